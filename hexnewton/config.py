@@ -1,0 +1,213 @@
+"""Typed configuration (OmegaConf structured configs), task loading and ``key=value`` overrides.
+
+The dataclasses below are the schema: OmegaConf rejects unknown keys and values of the wrong type,
+and :func:`load_config` turns its errors into one-line messages that name the nearest valid keys.
+A task is a YAML file under ``tasks/`` whose keys override these defaults.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
+
+from hexnewton.errors import ConfigError
+from hexnewton.robot import DEFAULT_URDF, REPO_ROOT
+
+TASKS_DIR = REPO_ROOT / "tasks"
+EVAL_TERRAINS_FILE = TASKS_DIR / "eval_terrains.yaml"
+
+
+@dataclass
+class TerrainCfg:
+    name: str = "flat"  # a registered terrain (hexnewton.terrains.terrain_names())
+    params: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0  # the terrain's own seed: the same map for every run that names it
+
+
+@dataclass
+class SolverCfg:
+    iterations: int = 10
+    ls_iterations: int = 10
+    integrator: str = "implicitfast"
+    cone: str = "pyramidal"
+    deterministic: bool = False  # MuJoCo Warp's deterministic mode (CUDA), for run-to-run reproducibility
+    nconmax: int | None = None  # contacts per world; None: sized from the robot's collision shapes
+    njmax: int | None = None  # constraint rows per world; None: sized from nconmax
+    use_cuda_graph: bool = True
+
+
+@dataclass
+class EnvCfg:
+    urdf: str = str(DEFAULT_URDF)
+    action_mode: str = "torque"  # torque (the paper) | position (PD targets around default_pose)
+    action_clip: float = 1.0  # actions are clipped to [-action_clip, action_clip]
+    torque_limit: float = 2.8  # [N·m] torque for action 1.0; also the clip
+    position_scale: float = 0.5  # [rad] PD target offset for action 1.0
+    position_kp: float = 6.0  # [N·m/rad]
+    position_kd: float = 0.05  # [N·m·s/rad], on top of the joints' own damping
+    armature: float = 0.003  # [kg·m²] reflected rotor inertia of the geared servos
+    physics_dt: float = 0.005  # [s]
+    decimation: int = 8  # physics steps per control step (8 x 5 ms = 25 Hz)
+    episode_length: int = 1024  # control steps
+    segment_frame: str = "body"  # body | world (the paper's odometry)
+    init_joint_noise: float = 0.0  # [rad] uniform perturbation of the initial joint pose
+    terminate_on_self_collision: bool = True
+    terminate_on_body_contact: bool = True
+    terminate_on_flip: bool = True
+    zero_reward_on_collision: bool = True
+    max_tilt: float = 1.2  # [rad] tilt of the body's z axis counted as a flip
+    max_lin_speed: float = 10.0  # [m/s] beyond this the state is non-physical and the env is reset
+    max_ang_speed: float = 50.0  # [rad/s]
+    contact_margin: float = 0.005  # [m] foot-terrain gap still counted as contact
+    rewards: dict[str, float] = field(default_factory=lambda: {"forward_velocity": 1.0})
+    terrain: TerrainCfg = field(default_factory=TerrainCfg)
+    solver: SolverCfg = field(default_factory=SolverCfg)
+
+
+@dataclass
+class PolicyCfg:
+    hidden_dims: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"
+    init_std: float = 0.5
+    obs_normalization: bool = False
+
+
+@dataclass
+class PPOCfg:
+    num_steps_per_env: int = 32
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 0.5
+    entropy_coef: float = 0.0
+    learning_rate: float = 1.0e-3
+    max_grad_norm: float = 0.5
+    schedule: str = "adaptive"  # adaptive (KL) | fixed
+    desired_kl: float = 0.01
+
+
+@dataclass
+class Config:
+    task: str = "hexapod_flat"
+    arch: str = "decentralized"  # centralized | decentralized
+    graph: str = "local"  # neighbour graph of the decentralized controller
+    mode: str = "ippo"  # ippo (six learners, the paper) | ctde (leg actors, one central critic)
+    seed: int = 0
+    device: str = "cpu"  # cpu | cuda | cuda:N
+    num_envs: int = 1024
+    max_iterations: int | None = None  # PPO iterations; None: from total_env_steps
+    total_env_steps: int = 5_120_000  # the paper's budget per controller
+    run_name: str | None = None  # default: <arch>_<mode>_s<seed>_<time>
+    log_root: str = "logs"
+    save_interval: int = 50  # iterations between checkpoints
+    resume: str | None = None  # a run directory or checkpoint to continue
+    env: EnvCfg = field(default_factory=EnvCfg)
+    policy: PolicyCfg = field(default_factory=PolicyCfg)
+    ppo: PPOCfg = field(default_factory=PPOCfg)
+
+
+def task_names() -> list[str]:
+    return sorted(p.stem for p in TASKS_DIR.glob("*.yaml") if p.stem != EVAL_TERRAINS_FILE.stem)
+
+
+def _all_keys(cfg: Any, prefix: str = "") -> list[str]:
+    keys = []
+    for key, value in cfg.items():
+        name = f"{prefix}{key}"
+        keys.append(name)
+        if isinstance(value, DictConfig) and OmegaConf.get_type(value) is not dict:
+            keys.extend(_all_keys(value, name + "."))
+    return keys
+
+
+def _explain(err: OmegaConfBaseException, schema: DictConfig, source: str) -> ConfigError:
+    key = getattr(err, "full_key", None) or ""
+    if isinstance(err, ConfigKeyError) or "Key '" in str(err) and "not in" in str(err):
+        nearest = difflib.get_close_matches(key, _all_keys(schema), n=3, cutoff=0.5)
+        hint = f"; did you mean {' or '.join(repr(k) for k in nearest)}?" if nearest else ""
+        return ConfigError(f"unknown config key '{key}' in {source}{hint}")
+    if isinstance(err, ValidationError):
+        expected = OmegaConf.select(schema, key) if key else None
+        kind = type(expected).__name__ if expected is not None else "another type"
+        return ConfigError(f"bad value for '{key}' in {source}: {str(err).splitlines()[0]} (expected {kind})")
+    return ConfigError(f"bad config in {source}: {str(err).splitlines()[0]}")
+
+
+def _merge(base: DictConfig, other: Any, source: str) -> DictConfig:
+    try:
+        return OmegaConf.merge(base, other)
+    except OmegaConfBaseException as err:
+        raise _explain(err, base, source) from None
+
+
+def parse_overrides(overrides: list[str]) -> DictConfig:
+    """``["a.b=1", "c=x"]`` -> DictConfig; values are parsed as YAML (numbers, lists, null)."""
+    for item in overrides:
+        if "=" not in item or item.startswith("="):
+            raise ConfigError(f"override '{item}' is not key=value (for example: num_envs=64 env.decimation=4)")
+    try:
+        return OmegaConf.from_dotlist(list(overrides))
+    except OmegaConfBaseException as err:
+        raise ConfigError(f"cannot parse overrides {overrides}: {str(err).splitlines()[0]}") from None
+
+
+def load_config(overrides: list[str] | None = None, task: str | None = None) -> DictConfig:
+    """Defaults <- ``tasks/<task>.yaml`` <- overrides; returns a read-only, validated config."""
+    cli = parse_overrides(overrides or [])
+    task = task or cli.get("task") or Config.task
+    path = TASKS_DIR / f"{task}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"unknown task '{task}'; tasks: {task_names()}")
+    schema = OmegaConf.structured(Config)
+    cfg = _merge(schema, OmegaConf.load(path), f"task file {path.name}")
+    cfg = _merge(cfg, cli, "the command line")
+    cfg.task = task
+    validate(cfg)
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+def validate(cfg: DictConfig) -> None:
+    """Checks of values that the schema's types alone do not catch."""
+    choices = {"arch": ("centralized", "decentralized"), "mode": ("ctde", "ippo")}
+    for key, accepted in choices.items():
+        if cfg[key] not in accepted:
+            raise ConfigError(f"unknown {key} '{cfg[key]}'; accepted: {list(accepted)}")
+    if cfg.env.action_mode not in ("torque", "position"):
+        raise ConfigError(f"unknown env.action_mode '{cfg.env.action_mode}'; accepted: ['torque', 'position']")
+    if cfg.env.segment_frame not in ("body", "world"):
+        raise ConfigError(f"unknown env.segment_frame '{cfg.env.segment_frame}'; accepted: ['body', 'world']")
+    if cfg.num_envs <= 0:
+        raise ConfigError(f"num_envs must be a positive number of environments, got {cfg.num_envs}")
+    if cfg.max_iterations is not None and cfg.max_iterations <= 0:
+        raise ConfigError(f"max_iterations must be positive, got {cfg.max_iterations}")
+    device = str(cfg.device)
+    if not (device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
+        raise ConfigError(f"unknown device '{device}'; accepted: cpu, cuda, cuda:N")
+
+
+def eval_terrain(name: str) -> DictConfig:
+    """A named evaluation terrain from ``tasks/eval_terrains.yaml`` (flat, rough_005, ...)."""
+    table = OmegaConf.load(EVAL_TERRAINS_FILE)
+    if name not in table:
+        raise ConfigError(f"unknown evaluation terrain '{name}'; accepted: {sorted(table)}")
+    return _merge(OmegaConf.structured(TerrainCfg), table[name], f"{EVAL_TERRAINS_FILE.name}:{name}")
+
+
+def to_yaml(cfg: DictConfig) -> str:
+    return OmegaConf.to_yaml(cfg)
+
+
+def from_yaml_file(path: str | Path) -> DictConfig:
+    """A resolved run config saved next to checkpoints, re-validated against the schema."""
+    schema = OmegaConf.structured(Config)
+    cfg = _merge(schema, OmegaConf.load(path), str(path))
+    OmegaConf.set_readonly(cfg, True)
+    return cfg

@@ -1,0 +1,453 @@
+"""The batched hexapod environment: Newton + MuJoCo Warp physics, Warp kernels for everything per env.
+
+``HexapodEnv`` implements rsl-rl's :class:`~rsl_rl.env.VecEnv`. One control step (25 Hz by default) is:
+clip and apply the actions -> ``decimation`` physics substeps -> rewards, terminations, episode
+statistics -> reset of the envs that are done -> observations. On CUDA all of it is captured once as a
+CUDA graph and replayed, so a step makes no host round-trip. Torch sees the Warp buffers through
+``wp.to_torch`` (shared memory, no copies).
+"""
+
+from __future__ import annotations
+
+import math
+
+import newton
+import numpy as np
+import torch
+import warp as wp
+from omegaconf import DictConfig, OmegaConf
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from hexnewton import kernels
+from hexnewton.config import EnvCfg
+from hexnewton.errors import ConfigError
+from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
+from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, validate_urdf
+from hexnewton.terrains import Terrain, make_terrain
+
+wp.config.quiet = True
+
+REWARD_TERMS: tuple[str, ...] = (
+    "forward_velocity",  # body COM velocity along world x [m/s] (the paper's reward)
+    "lateral_velocity",  # -|v_y| [m/s]
+    "action_rate",  # -sum of squared action changes
+    "torque",  # -sum of squared normalised joint torques (torque mode)
+    "upright",  # z of the body's up axis minus 1 (0 when level)
+    "alive",  # 1 per step
+)
+"""Named reward terms, in the order of the kernel's columns (hexnewton.kernels.TERM_*)."""
+
+STAT_NAMES: tuple[str, ...] = (
+    "episodes", "return", "length", "distance", "self_collision", "body_contact", "flip", "time_out", "guard",
+) + tuple(f"term_{name}" for name in REWARD_TERMS)
+"""Columns of the per-group episode statistics (hexnewton.kernels.STAT_*)."""
+
+assert len(REWARD_TERMS) == kernels.NUM_REWARD_TERMS and len(STAT_NAMES) == kernels.NUM_STATS
+
+
+def resolve_device(device: str) -> str:
+    """Check that ``device`` exists here; return it in Warp's spelling."""
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available() or wp.get_cuda_device_count() == 0:
+            raise ConfigError(f"device '{device}' was asked for but no CUDA GPU is available here; use device=cpu")
+        index = int(device.split(":")[1]) if ":" in device else 0
+        if index >= wp.get_cuda_device_count():
+            raise ConfigError(f"device '{device}' does not exist; this machine has cuda:0..cuda:{wp.get_cuda_device_count() - 1}")
+        return f"cuda:{index}"
+    if device != "cpu":
+        raise ConfigError(f"unknown device '{device}'; accepted: cpu, cuda, cuda:N")
+    return "cpu"
+
+
+def build_robot_builder(env_cfg: EnvCfg) -> newton.ModelBuilder:
+    """One hexapod from the URDF, with armature and the actuation of ``env_cfg.action_mode``."""
+    joints = validate_urdf(env_cfg.urdf)
+    builder = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
+    builder.default_joint_cfg.armature = env_cfg.armature
+    builder.default_shape_cfg.mu = 1.0
+    builder.add_urdf(env_cfg.urdf, floating=True, enable_self_collisions=False)
+    labels = [label.split("/")[-1] for label in builder.joint_label]
+    for name in JOINT_NAMES:
+        dof = builder.joint_qd_start[labels.index(name)]
+        if env_cfg.action_mode == "position":
+            builder.joint_target_mode[dof] = int(newton.JointTargetMode.POSITION)
+            builder.joint_target_ke[dof] = env_cfg.position_kp
+            builder.joint_target_kd[dof] = env_cfg.position_kd
+        else:
+            builder.joint_target_mode[dof] = int(newton.JointTargetMode.EFFORT)
+            builder.joint_target_ke[dof] = 0.0
+            builder.joint_target_kd[dof] = 0.0
+        builder.joint_effort_limit[dof] = min(joints[name].effort, env_cfg.torque_limit)
+    return builder
+
+
+def add_terrain(scene: newton.ModelBuilder, terrain: Terrain) -> None:
+    cfg = newton.ModelBuilder.ShapeConfig(mu=1.0)
+    if terrain.is_plane:
+        scene.add_ground_plane(cfg=cfg)
+        return
+    rows, cols = terrain.heights.shape
+    lo, hi = float(terrain.heights.min()), float(terrain.heights.max())
+    field = newton.Heightfield(
+        data=terrain.heights, nrow=rows, ncol=cols, hx=terrain.size_x / 2, hy=terrain.size_y / 2,
+        min_z=lo, max_z=hi if hi > lo else lo + 1e-3,
+    )
+    scene.add_shape_heightfield(heightfield=field, cfg=cfg)
+
+
+class HexapodEnv(VecEnv):
+    """``num_envs`` PhantomX hexapods, each in its own Newton world, on one shared terrain.
+
+    Args:
+        cfg: an :class:`~hexnewton.config.EnvCfg` (dataclass or DictConfig).
+        num_envs: number of robots.
+        device: ``cpu``, ``cuda`` or ``cuda:N``.
+        seed: seeds the reset perturbations and spawn positions.
+        group_size: envs per statistics group (several learners sharing one simulator each own a group).
+    """
+
+    def __init__(self, cfg: EnvCfg | DictConfig, num_envs: int, device: str = "cpu", seed: int = 0, group_size: int | None = None):
+        if not isinstance(num_envs, int) or num_envs <= 0:
+            raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if isinstance(cfg, DictConfig):
+            cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EnvCfg), cfg))
+        if cfg.action_mode not in ("torque", "position"):
+            raise ConfigError(f"unknown action_mode '{cfg.action_mode}'; accepted: ['torque', 'position']")
+        if cfg.segment_frame not in ("body", "world"):
+            raise ConfigError(f"unknown segment_frame '{cfg.segment_frame}'; accepted: ['body', 'world']")
+        if cfg.decimation <= 0 or cfg.physics_dt <= 0:
+            raise ConfigError(f"decimation and physics_dt must be positive, got {cfg.decimation} and {cfg.physics_dt}")
+        unknown = [name for name in cfg.rewards if name not in REWARD_TERMS]
+        if unknown:
+            raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(REWARD_TERMS)}")
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.num_actions = len(JOINT_NAMES)
+        self.max_episode_length = cfg.episode_length
+        self.wp_device = resolve_device(device)
+        self.device = torch.device(self.wp_device)
+        self.seed = seed
+        self.group_size = group_size or num_envs
+        if num_envs % self.group_size:
+            raise ConfigError(f"num_envs {num_envs} is not a multiple of group_size {self.group_size}")
+        self.control_dt = cfg.physics_dt * cfg.decimation
+        self.layout = ObservationLayout(ACTOR_TERMS)
+        self.privileged_layout = ObservationLayout(PRIVILEGED_TERMS)
+
+        self.terrain = make_terrain(cfg.terrain.name, cfg.terrain.params, seed=cfg.terrain.seed)
+        with wp.ScopedDevice(self.wp_device):
+            self._build_model()
+            self._build_buffers()
+            self._capture()
+            self.reset()
+
+    # --- construction ---------------------------------------------------------------------------------
+    def _build_model(self) -> None:
+        cfg = self.cfg
+        robot = build_robot_builder(cfg)
+        scene = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+        scene.replicate(robot, self.num_envs)
+        add_terrain(scene, self.terrain)
+        self.model = scene.finalize(device=self.wp_device)
+        self.robot_shape_count = robot.shape_count
+        nconmax = cfg.solver.nconmax or 4 * robot.shape_count
+        njmax = cfg.solver.njmax or 6 * nconmax + 2 * len(JOINT_NAMES)
+        self.solver = newton.solvers.SolverMuJoCo(
+            self.model,
+            use_mujoco_contacts=True,
+            solver="newton",
+            integrator=cfg.solver.integrator,
+            cone=cfg.solver.cone,
+            iterations=cfg.solver.iterations,
+            ls_iterations=cfg.solver.ls_iterations,
+            nconmax=nconmax,
+            njmax=njmax,
+            deterministic=wp.DeterministicMode.GPU_TO_GPU if cfg.solver.deterministic and self.wp_device != "cpu" else None,
+        )
+        self.state_0 = self.model.state()
+        self.state_1 = self.model.state()
+        self.control = self.model.control()
+        self.geometry = self._robot_geometry(robot)
+
+    def _robot_geometry(self, robot: newton.ModelBuilder) -> kernels.RobotGeometry:
+        joint_labels = [label.split("/")[-1] for label in robot.joint_label]
+        body_labels = [label.split("/")[-1] for label in robot.body_label]
+        joint_ids = [joint_labels.index(name) for name in JOINT_NAMES]
+        segment_body = np.array([body_labels.index(link) for link in LINK_NAMES], dtype=np.int32).reshape(6, 3)
+        # collision shapes: foot = the sphere on each tibia link, capsules of femur and tibia, body box
+        shape_type = np.asarray(robot.shape_type)
+        shape_body = np.asarray(robot.shape_body)
+        shape_scale = np.asarray(robot.shape_scale, dtype=np.float64)
+        base = body_labels.index("base_link")
+
+        def shapes(body: int, kind: int) -> list[int]:
+            return [s for s in range(robot.shape_count) if shape_body[s] == body and shape_type[s] == kind]
+
+        tibia = int(segment_body[0, 2])
+        foot = shapes(tibia, int(newton.GeoType.SPHERE))
+        tibia_caps = shapes(tibia, int(newton.GeoType.CAPSULE))
+        femur_caps = shapes(int(segment_body[0, 1]), int(newton.GeoType.CAPSULE))
+        box = shapes(base, int(newton.GeoType.BOX))
+        if not (foot and tibia_caps and femur_caps and box):
+            raise ConfigError(f"URDF '{self.cfg.urdf}' needs a sphere foot and a capsule on each tibia, a capsule on each femur and a box on the base")
+        foot_xform = robot.shape_transform[foot[0]]
+        self._np_geometry = {
+            "segment_body": segment_body,
+            "foot_offset": np.array(foot_xform[:3], dtype=np.float64),
+            "foot_radius": float(shape_scale[foot[0]][0]),
+        }
+        lower = np.array([robot.joint_limit_lower[robot.joint_qd_start[j]] for j in joint_ids], dtype=np.float32)
+        upper = np.array([robot.joint_limit_upper[robot.joint_qd_start[j]] for j in joint_ids], dtype=np.float32)
+        default_q = np.clip(np.zeros(len(JOINT_NAMES), dtype=np.float32), lower, upper)
+        # standing height: the base above the lowest foot bottom in the default pose
+        fk_state = self._default_pose_body_q(robot, joint_ids, default_q)
+        foot_z = [_transform_point(fk_state[segment_body[leg, 2]], self._np_geometry["foot_offset"])[2] for leg in range(6)]
+        stand_height = float(fk_state[base][2] - (min(foot_z) - self._np_geometry["foot_radius"]))
+        pairs = sorted({tuple(sorted((LEG_NAMES.index(a), LEG_NAMES.index(b)))) for a, ns in NEIGHBOUR_RING.items() for b in ns})
+
+        geo = kernels.RobotGeometry()
+        geo.bodies_per_world = robot.body_count
+        geo.coords_per_world = robot.joint_coord_count
+        geo.dofs_per_world = robot.joint_dof_count
+        geo.segment_body = wp.array(segment_body, dtype=int)
+        geo.joint_coord = wp.array([robot.joint_q_start[j] for j in joint_ids], dtype=int)
+        geo.joint_dof = wp.array([robot.joint_qd_start[j] for j in joint_ids], dtype=int)
+        geo.command_sign = wp.array(joint_command_signs(), dtype=float)
+        geo.joint_lower = wp.array(lower, dtype=float)
+        geo.joint_upper = wp.array(upper, dtype=float)
+        geo.default_q = wp.array(default_q, dtype=float)
+        geo.leg_pairs = wp.array(np.array(pairs, dtype=np.int32), dtype=int)
+        geo.foot_offset = wp.vec3(*self._np_geometry["foot_offset"])
+        geo.foot_radius = self._np_geometry["foot_radius"]
+        geo.femur_radius = float(shape_scale[femur_caps[0]][0])
+        geo.tibia_radius = float(shape_scale[tibia_caps[0]][0])
+        geo.body_half_extents = wp.vec3(*[float(v) for v in shape_scale[box[0]][:3]])
+        geo.stand_height = stand_height
+        self.joint_lower, self.joint_upper, self.default_q = lower, upper, default_q
+        self.stand_height = stand_height
+        return geo
+
+    @staticmethod
+    def _default_pose_body_q(robot: newton.ModelBuilder, joint_ids: list[int], default_q: np.ndarray) -> np.ndarray:
+        model = robot.finalize(device="cpu")
+        q = model.joint_q.numpy()
+        for j, value in zip(joint_ids, default_q):
+            q[robot.joint_q_start[j]] = value
+        state = model.state()
+        newton.eval_fk(model, wp.array(q, dtype=float, device="cpu"), model.joint_qd, state)
+        return state.body_q.numpy()
+
+    def _terrain_sampler(self) -> kernels.TerrainSampler:
+        sampler = kernels.TerrainSampler()
+        t = self.terrain
+        sampler.heights = wp.array(t.heights if t.heights is not None else np.zeros((2, 2), np.float32), dtype=float)
+        sampler.size_x = float(t.size_x or 1.0)
+        sampler.size_y = float(t.size_y or 1.0)
+        sampler.is_plane = int(t.is_plane)
+        return sampler
+
+    def _build_buffers(self) -> None:
+        n, cfg = self.num_envs, self.cfg
+        self.terrain_sampler = self._terrain_sampler()
+        tc = kernels.TerminationConfig()
+        tc.max_episode_length = cfg.episode_length
+        tc.self_collision = int(cfg.terminate_on_self_collision)
+        tc.body_contact = int(cfg.terminate_on_body_contact)
+        tc.flip = int(cfg.terminate_on_flip)
+        tc.min_up_z = math.cos(cfg.max_tilt)
+        tc.max_lin_speed = cfg.max_lin_speed
+        tc.max_ang_speed = cfg.max_ang_speed
+        tc.contact_margin = cfg.contact_margin
+        tc.zero_reward_on_collision = int(cfg.zero_reward_on_collision)
+        self.termination_cfg = tc
+        self.reward_weights = wp.array([float(cfg.rewards.get(name, 0.0)) for name in REWARD_TERMS], dtype=float)
+        self.spawn_box = wp.vec4(*self.terrain.spawn_box)
+
+        def zeros(*shape, dtype=float):
+            return wp.zeros(shape, dtype=dtype)
+
+        self.actions_wp = zeros(n, self.num_actions)
+        self.last_action = zeros(n, self.num_actions)
+        self.previous_action = zeros(n, self.num_actions)
+        self.actor_obs = zeros(n, self.layout.dim)
+        self.privileged_obs = zeros(n, self.privileged_layout.dim)
+        self.foot_contact = zeros(n, len(LEG_NAMES))
+        self.reward_wp = zeros(n)
+        self.done_wp = zeros(n, dtype=int)
+        self.time_out_wp = zeros(n, dtype=int)
+        self.episode_length_wp = zeros(n, dtype=int)
+        self.episode_terms = zeros(n, kernels.NUM_REWARD_TERMS)
+        self.episode_return = zeros(n)
+        self.spawn_x = zeros(n)
+        self.reset_count = zeros(n, dtype=int)
+        self.guard_count = zeros(1, dtype=int)
+        self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
+        self.world_mask = zeros(n + 1, dtype=wp.bool)
+        self.articulation_mask = zeros(n, dtype=wp.bool)
+        # torch views (shared memory)
+        self.actions = wp.to_torch(self.actions_wp)
+        self.obs_buf = wp.to_torch(self.actor_obs)
+        self.privileged_buf = wp.to_torch(self.privileged_obs)
+        self.rew_buf = wp.to_torch(self.reward_wp)
+        self.done_buf = wp.to_torch(self.done_wp)
+        self.time_out_buf = wp.to_torch(self.time_out_wp)
+        self.episode_length_buf = wp.to_torch(self.episode_length_wp)
+
+    # --- the step -------------------------------------------------------------------------------------
+    def _launch(self, kernel, inputs) -> None:
+        wp.launch(kernel, dim=self.num_envs, inputs=inputs, device=self.wp_device)
+
+    def _physics(self) -> None:
+        for i in range(self.cfg.decimation):
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.physics_dt)
+            if i == self.cfg.decimation - 1 and self.cfg.decimation % 2 == 1:
+                self.state_0.assign(self.state_1)  # keep state_0 the same buffer for the captured graph
+            else:
+                self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def _reset_done(self) -> None:
+        """Reset the envs whose done flag is set (in-kernel mask; no host round-trip)."""
+        s = self.state_0
+        self._launch(kernels.reset_envs_kernel, [
+            self.done_wp, self.geometry, self.terrain_sampler, self.spawn_box, float(self.cfg.init_joint_noise),
+            int(self.seed), self.reset_count, s.joint_q, s.joint_qd, self.last_action, self.previous_action,
+            self.control.joint_f, self.control.joint_target_q, self.episode_length_wp, self.episode_terms,
+            self.episode_return, self.spawn_x, self.world_mask, self.articulation_mask,
+        ])
+        self.solver.reset(s, world_mask=self.world_mask, flags=int(newton.StateFlags.NONE))
+        newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.articulation_mask)
+
+    def _observe(self) -> None:
+        sl = self.layout.slices
+        self._launch(kernels.compute_observations_kernel, [
+            self.state_0.body_q, self.state_0.body_qd, self.last_action, self.geometry, self.terrain_sampler,
+            int(self.cfg.segment_frame == "world"), float(self.cfg.contact_margin),
+            sl["segment_positions"].start, sl["foot_contacts"].start, sl["orientation"].start, sl["last_action"].start,
+            self.actor_obs, self.privileged_obs, self.foot_contact,
+        ])
+
+    def _step_device(self) -> None:
+        """Everything one control step does on the device (captured as a graph on CUDA)."""
+        s = self.state_0
+        wp.launch(kernels.copy_actions_kernel, dim=(self.num_envs, self.num_actions), inputs=[self.last_action, self.previous_action])
+        self._launch(kernels.apply_actions_kernel, [
+            self.actions_wp, self.geometry, int(self.cfg.action_mode == "position"), float(self.cfg.action_clip),
+            float(self.cfg.torque_limit), float(self.cfg.position_scale), self.last_action,
+            self.control.joint_f, self.control.joint_target_q,
+        ])
+        self._physics()
+        s = self.state_0
+        self._launch(kernels.evaluate_step_kernel, [
+            s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
+            self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
+            int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
+            self.reward_wp, self.done_wp, self.time_out_wp, self.guard_count, self.stats,
+        ])
+        self._reset_done()
+        self._observe()
+
+    def _capture(self) -> None:
+        self.graph = None
+        device = wp.get_device(self.wp_device)
+        if not (device.is_cuda and self.cfg.solver.use_cuda_graph):
+            return
+        # one eager step initialises the solver's lazy buffers; reset() afterwards restores the state
+        self.done_wp.fill_(1)
+        self._reset_done()
+        self._step_device()
+        with wp.ScopedCapture(device=device) as capture:
+            self._step_device()
+        self.graph = capture.graph
+
+    # --- VecEnv ---------------------------------------------------------------------------------------
+    def reset(self) -> TensorDict:
+        """Reset every env (new spawn, zero episode counters) and return the observations."""
+        with wp.ScopedDevice(self.wp_device):
+            self.reset_count.zero_()  # a full reset restarts every env's random stream
+            self.done_wp.fill_(1)
+            self._reset_done()
+            self.done_wp.zero_()
+            self.stats.zero_()
+            self.guard_count.zero_()
+            self._observe()
+        return self.get_observations()
+
+    def get_observations(self) -> TensorDict:
+        return TensorDict({"policy": self.obs_buf, "privileged": self.privileged_buf}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        self.actions.copy_(actions)
+        if self.graph is not None:
+            wp.capture_launch(self.graph)
+        else:
+            with wp.ScopedDevice(self.wp_device):
+                self._step_device()
+        extras = {"time_outs": self.time_out_buf.clone()}
+        return self.get_observations().clone(), self.rew_buf.clone(), self.done_buf.clone(), extras
+
+    # --- statistics -----------------------------------------------------------------------------------
+    def pop_episode_stats(self) -> np.ndarray:
+        """Sums over the episodes finished since the last call, per group: (groups, len(STAT_NAMES)).
+
+        One device-to-host copy; call it once per training iteration, not per step.
+        """
+        stats = self.stats.numpy().copy()
+        self.stats.zero_()
+        return stats
+
+    def pop_guard_count(self) -> int:
+        count = int(self.guard_count.numpy()[0])
+        self.guard_count.zero_()
+        return count
+
+    # --- helpers for tests, play and evaluation -------------------------------------------------------
+    def joint_positions(self) -> torch.Tensor:
+        """(num_envs, 18) joint angles [rad] in action order."""
+        q = wp.to_torch(self.state_0.joint_q).view(self.num_envs, -1)
+        return q[:, wp.to_torch(self.geometry.joint_coord).long()]
+
+    def joint_velocities(self) -> torch.Tensor:
+        qd = wp.to_torch(self.state_0.joint_qd).view(self.num_envs, -1)
+        return qd[:, wp.to_torch(self.geometry.joint_dof).long()]
+
+    def body_poses(self) -> torch.Tensor:
+        """(num_envs, bodies, 7) world poses (x, y, z, qx, qy, qz, qw)."""
+        return wp.to_torch(self.state_0.body_q).view(self.num_envs, -1, 7)
+
+    def base_velocity(self) -> torch.Tensor:
+        """(num_envs, 6) base COM linear [m/s] and angular [rad/s] velocity, world frame."""
+        return wp.to_torch(self.state_0.body_qd).view(self.num_envs, -1, 6)[:, 0]
+
+    def body_names(self) -> list[str]:
+        return [label.split("/")[-1] for label in self.model.body_label[: self.geometry.bodies_per_world]]
+
+    def foot_positions(self) -> np.ndarray:
+        """(num_envs, 6, 3) foot sphere centres [m, world]."""
+        poses = self.state_0.body_q.numpy().reshape(self.num_envs, -1, 7)
+        seg = self._np_geometry["segment_body"]
+        return np.stack([[_transform_point(poses[e, seg[leg, 2]], self._np_geometry["foot_offset"]) for leg in range(6)] for e in range(self.num_envs)])
+
+    def terrain_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Terrain height [m] under points, by the same bilinear rule the kernels use."""
+        t = self.terrain
+        if t.is_plane:
+            return np.zeros_like(np.asarray(x, dtype=np.float64))
+        rows, cols = t.heights.shape
+        u = np.clip((np.asarray(x) / t.size_x + 0.5) * (cols - 1), 0, cols - 1)
+        v = np.clip((np.asarray(y) / t.size_y + 0.5) * (rows - 1), 0, rows - 1)
+        c0 = np.minimum(np.floor(u).astype(int), cols - 2)
+        r0 = np.minimum(np.floor(v).astype(int), rows - 2)
+        fu, fv = u - c0, v - r0
+        h = t.heights
+        return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * ((1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1])
+
+
+def _transform_point(pose: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Apply a Newton pose (x, y, z, qx, qy, qz, qw) to a point."""
+    p, (x, y, z, w) = np.asarray(pose[:3], dtype=np.float64), pose[3:7]
+    u = np.array([x, y, z], dtype=np.float64)
+    v = np.asarray(point, dtype=np.float64)
+    return p + v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))

@@ -1,0 +1,469 @@
+"""Warp kernels of the hexapod environment, batched over all envs (one thread per env).
+
+Orchestration lives in :mod:`hexnewton.env`; this module holds only device code. Units: metres,
+seconds, radians, newton-metres. Body poses are Newton transforms (position, quaternion xyzw),
+body twists are (linear velocity of the COM, angular velocity), both in the world frame.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+# Action modes (EnvCfg.action_mode)
+ACTION_TORQUE = wp.constant(0)
+ACTION_POSITION = wp.constant(1)
+
+# Reward terms, in the column order of the episode-term buffers. The Python side
+# (hexnewton.env.REWARD_TERMS) lists the same names in the same order.
+TERM_FORWARD_VELOCITY = wp.constant(0)
+TERM_LATERAL_VELOCITY = wp.constant(1)
+TERM_ACTION_RATE = wp.constant(2)
+TERM_TORQUE = wp.constant(3)
+TERM_UPRIGHT = wp.constant(4)
+TERM_ALIVE = wp.constant(5)
+NUM_REWARD_TERMS = 6
+
+# Columns of the per-group episode statistics buffer (hexnewton.env.STAT_NAMES lists them).
+STAT_EPISODES = wp.constant(0)
+STAT_RETURN = wp.constant(1)
+STAT_LENGTH = wp.constant(2)
+STAT_DISTANCE = wp.constant(3)
+STAT_SELF_COLLISION = wp.constant(4)
+STAT_BODY_CONTACT = wp.constant(5)
+STAT_FLIP = wp.constant(6)
+STAT_TIME_OUT = wp.constant(7)
+STAT_GUARD = wp.constant(8)
+STAT_TERMS = wp.constant(9)  # first of NUM_REWARD_TERMS columns
+NUM_STATS = 9 + NUM_REWARD_TERMS
+
+LEGS = 6
+JOINTS = 18
+
+
+@wp.struct
+class TerrainSampler:
+    """Height of the ground under a point: a plane at z = 0, or a bilinear height field."""
+
+    heights: wp.array2d[float]  # [m], rows along y, columns along x
+    size_x: float  # [m]
+    size_y: float  # [m]
+    is_plane: int
+
+
+@wp.struct
+class RobotGeometry:
+    """Where things are in one world's slice of the Newton arrays, and the robot's collision shapes."""
+
+    bodies_per_world: int
+    coords_per_world: int
+    dofs_per_world: int
+    segment_body: wp.array2d[int]  # [leg, segment] -> body index within a world
+    joint_coord: wp.array[int]  # [joint] -> joint_q index within a world (action order)
+    joint_dof: wp.array[int]  # [joint] -> joint_qd / joint_f index within a world
+    command_sign: wp.array[float]  # [joint] +1 or -1 (left coxa mirrored)
+    joint_lower: wp.array[float]  # [rad]
+    joint_upper: wp.array[float]  # [rad]
+    default_q: wp.array[float]  # [rad] pose that reset and position targets start from
+    leg_pairs: wp.array2d[int]  # [pair, 2] legs checked against each other for self-collision
+    foot_offset: wp.vec3  # foot sphere centre in the tibia link frame [m]
+    foot_radius: float  # [m]
+    femur_radius: float  # [m]
+    tibia_radius: float  # [m]
+    body_half_extents: wp.vec3  # [m]
+    stand_height: float  # base height above the ground in the default pose [m]
+
+
+@wp.struct
+class TerminationConfig:
+    max_episode_length: int
+    self_collision: int
+    body_contact: int
+    flip: int
+    min_up_z: float  # body z axis' world z below this counts as a flip
+    max_lin_speed: float  # [m/s] beyond this the state is treated as non-physical
+    max_ang_speed: float  # [rad/s]
+    contact_margin: float  # [m]
+    zero_reward_on_collision: int
+
+
+@wp.func
+def terrain_height(t: TerrainSampler, x: float, y: float) -> float:
+    if t.is_plane != 0:
+        return 0.0
+    rows = t.heights.shape[0]
+    cols = t.heights.shape[1]
+    u = wp.clamp((x / t.size_x + 0.5) * float(cols - 1), 0.0, float(cols - 1))
+    v = wp.clamp((y / t.size_y + 0.5) * float(rows - 1), 0.0, float(rows - 1))
+    c0 = wp.min(int(wp.floor(u)), cols - 2)
+    r0 = wp.min(int(wp.floor(v)), rows - 2)
+    fu = u - float(c0)
+    fv = v - float(r0)
+    h00 = t.heights[r0, c0]
+    h01 = t.heights[r0, c0 + 1]
+    h10 = t.heights[r0 + 1, c0]
+    h11 = t.heights[r0 + 1, c0 + 1]
+    return (1.0 - fv) * ((1.0 - fu) * h00 + fu * h01) + fv * ((1.0 - fu) * h10 + fu * h11)
+
+
+@wp.func
+def on_terrain(t: TerrainSampler, x: float, y: float, margin: float) -> bool:
+    if t.is_plane != 0:
+        return True
+    return wp.abs(x) < 0.5 * t.size_x - margin and wp.abs(y) < 0.5 * t.size_y - margin
+
+
+@wp.func
+def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> float:
+    """Closest distance between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision Detection 5.1.9)."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    s = float(0.0)
+    t = float(0.0)
+    eps = 1.0e-12
+    if a <= eps and e <= eps:
+        return wp.length(r)
+    if a <= eps:
+        t = wp.clamp(f / e, 0.0, 1.0)
+    else:
+        c = wp.dot(d1, r)
+        if e <= eps:
+            s = wp.clamp(-c / a, 0.0, 1.0)
+        else:
+            b = wp.dot(d1, d2)
+            denom = a * e - b * b
+            if denom > eps:
+                s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = wp.clamp(-c / a, 0.0, 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return wp.length((p1 + d1 * s) - (p2 + d2 * t))
+
+
+@wp.func
+def inside_box(p: wp.vec3, half: wp.vec3, inflate: float) -> bool:
+    return wp.abs(p[0]) < half[0] + inflate and wp.abs(p[1]) < half[1] + inflate and wp.abs(p[2]) < half[2] + inflate
+
+
+@wp.func
+def foot_position(body_q: wp.array[wp.transform], geo: RobotGeometry, base: int, leg: int) -> wp.vec3:
+    return wp.transform_point(body_q[base + geo.segment_body[leg, 2]], geo.foot_offset)
+
+
+@wp.func
+def leg_points(body_q: wp.array[wp.transform], geo: RobotGeometry, base: int, leg: int):
+    """Femur joint, tibia joint and foot centre of a leg [m, world]."""
+    femur = wp.transform_get_translation(body_q[base + geo.segment_body[leg, 1]])
+    tibia = wp.transform_get_translation(body_q[base + geo.segment_body[leg, 2]])
+    return femur, tibia, foot_position(body_q, geo, base, leg)
+
+
+@wp.func
+def self_collision(body_q: wp.array[wp.transform], geo: RobotGeometry, base: int) -> bool:
+    """True if two legs' capsules overlap, or a tibia/foot is inside the body box."""
+    root = body_q[base]
+    for p in range(geo.leg_pairs.shape[0]):
+        fa, ta, ca = leg_points(body_q, geo, base, geo.leg_pairs[p, 0])
+        fb, tb, cb = leg_points(body_q, geo, base, geo.leg_pairs[p, 1])
+        rf = geo.femur_radius
+        rt = wp.max(geo.tibia_radius, geo.foot_radius)
+        if segment_distance(fa, ta, fb, tb) < rf + rf:
+            return True
+        if segment_distance(fa, ta, tb, cb) < rf + rt:
+            return True
+        if segment_distance(ta, ca, fb, tb) < rt + rf:
+            return True
+        if segment_distance(ta, ca, tb, cb) < rt + rt:
+            return True
+    for leg in range(LEGS):
+        femur, tibia, foot = leg_points(body_q, geo, base, leg)
+        foot_b = wp.transform_point(wp.transform_inverse(root), foot)
+        mid_b = wp.transform_point(wp.transform_inverse(root), 0.5 * (tibia + foot))
+        if inside_box(foot_b, geo.body_half_extents, geo.foot_radius) or inside_box(
+            mid_b, geo.body_half_extents, geo.tibia_radius
+        ):
+            return True
+    return False
+
+
+@wp.func
+def body_touches_ground(root: wp.transform, geo: RobotGeometry, terrain: TerrainSampler, margin: float) -> bool:
+    """True if any of 3 x 3 points on the body box's underside is at or below the terrain."""
+    h = geo.body_half_extents
+    for i in range(3):
+        for j in range(3):
+            local = wp.vec3(h[0] * float(i - 1), h[1] * float(j - 1), -h[2])
+            p = wp.transform_point(root, local)
+            if p[2] < terrain_height(terrain, p[0], p[1]) + margin:
+                return True
+    return False
+
+
+@wp.func
+def is_finite_transform(x: wp.transform) -> bool:
+    p = wp.transform_get_translation(x)
+    q = wp.transform_get_rotation(x)
+    return wp.isfinite(p) and wp.isfinite(q)
+
+
+@wp.kernel
+def apply_actions_kernel(
+    actions: wp.array2d[float],
+    geo: RobotGeometry,
+    action_mode: int,
+    action_clip: float,
+    torque_limit: float,
+    position_scale: float,
+    last_action: wp.array2d[float],
+    joint_f: wp.array[float],
+    joint_target_q: wp.array[float],
+):
+    """Clip the policy's actions, remember them, and write joint torques [N·m] or PD targets [rad]."""
+    env = wp.tid()
+    for j in range(JOINTS):
+        a = wp.clamp(actions[env, j], -action_clip, action_clip)
+        if not wp.isfinite(a):
+            a = 0.0
+        last_action[env, j] = a
+        command = geo.command_sign[j] * a
+        if action_mode == ACTION_TORQUE:
+            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = wp.clamp(command * torque_limit, -torque_limit, torque_limit)
+        else:
+            target = wp.clamp(geo.default_q[j] + position_scale * command, geo.joint_lower[j], geo.joint_upper[j])
+            joint_target_q[env * geo.coords_per_world + geo.joint_coord[j]] = target
+
+
+@wp.kernel
+def evaluate_step_kernel(
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    last_action: wp.array2d[float],
+    previous_action: wp.array2d[float],
+    joint_f: wp.array[float],
+    geo: RobotGeometry,
+    terrain: TerrainSampler,
+    term_cfg: TerminationConfig,
+    reward_weights: wp.array[float],
+    torque_limit: float,
+    group_size: int,
+    episode_length: wp.array[int],
+    episode_terms: wp.array2d[float],
+    episode_return: wp.array[float],
+    spawn_x: wp.array[float],
+    reward: wp.array[float],
+    done: wp.array[int],
+    time_out: wp.array[int],
+    guard_count: wp.array[int],
+    stats: wp.array2d[float],
+):
+    """Reward terms, terminations and episode book-keeping after the physics of one control step."""
+    env = wp.tid()
+    base = env * geo.bodies_per_world
+    root = body_q[base]
+    twist = body_qd[base]
+    lin = wp.spatial_top(twist)
+    ang = wp.spatial_bottom(twist)
+
+    # --- non-finite / non-physical guard -------------------------------------------------------------
+    finite = is_finite_transform(root) and wp.isfinite(lin) and wp.isfinite(ang)
+    for k in range(geo.coords_per_world):
+        finite = finite and wp.isfinite(joint_q[env * geo.coords_per_world + k])
+    for k in range(geo.dofs_per_world):
+        finite = finite and wp.isfinite(joint_qd[env * geo.dofs_per_world + k])
+    for leg in range(LEGS):
+        for s in range(3):
+            finite = finite and is_finite_transform(body_q[base + geo.segment_body[leg, s]])
+    guard = not finite
+    if finite:
+        guard = wp.length(lin) > term_cfg.max_lin_speed or wp.length(ang) > term_cfg.max_ang_speed
+
+    # --- terminations ----------------------------------------------------------------------------------
+    collided = False
+    touched = False
+    flipped = False
+    timed_out = False
+    if not guard:
+        pos = wp.transform_get_translation(root)
+        up = wp.quat_rotate(wp.transform_get_rotation(root), wp.vec3(0.0, 0.0, 1.0))
+        collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
+        touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
+        flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
+        timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length or not on_terrain(terrain, pos[0], pos[1], 0.5)
+
+    # --- reward terms (weighted); zero on a guarded step or, optionally, on the step of a collision ----
+    r = float(0.0)
+    if not guard and not (collided and term_cfg.zero_reward_on_collision != 0):
+        up = wp.quat_rotate(wp.transform_get_rotation(root), wp.vec3(0.0, 0.0, 1.0))
+        action_rate = float(0.0)
+        torque = float(0.0)
+        for j in range(JOINTS):
+            da = last_action[env, j] - previous_action[env, j]
+            action_rate += da * da
+            tau = joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] / torque_limit
+            torque += tau * tau
+        terms = wp.vector(lin[0], -wp.abs(lin[1]), -action_rate, -torque, up[2] - 1.0, 1.0, length=NUM_REWARD_TERMS)
+        for k in range(NUM_REWARD_TERMS):
+            w = reward_weights[k]
+            if w != 0.0:
+                episode_terms[env, k] = episode_terms[env, k] + w * terms[k]
+                r += w * terms[k]
+    reward[env] = r
+    episode_return[env] = episode_return[env] + r
+    episode_length[env] = episode_length[env] + 1
+
+    is_done = guard or collided or touched or flipped or timed_out
+    done[env] = int(is_done)
+    time_out[env] = int(timed_out or guard)  # a guarded step is bootstrapped, not punished
+    if guard:
+        wp.atomic_add(guard_count, 0, 1)
+    if is_done:
+        g = env // group_size
+        wp.atomic_add(stats, g, STAT_EPISODES, 1.0)
+        wp.atomic_add(stats, g, STAT_RETURN, episode_return[env])
+        wp.atomic_add(stats, g, STAT_LENGTH, float(episode_length[env]))
+        if not guard:
+            wp.atomic_add(stats, g, STAT_DISTANCE, wp.transform_get_translation(root)[0] - spawn_x[env])
+        wp.atomic_add(stats, g, STAT_SELF_COLLISION, float(int(collided)))
+        wp.atomic_add(stats, g, STAT_BODY_CONTACT, float(int(touched and not collided)))
+        wp.atomic_add(stats, g, STAT_FLIP, float(int(flipped and not (collided or touched))))
+        wp.atomic_add(stats, g, STAT_TIME_OUT, float(int(timed_out and not (collided or touched or flipped))))
+        wp.atomic_add(stats, g, STAT_GUARD, float(int(guard)))
+        for k in range(NUM_REWARD_TERMS):
+            wp.atomic_add(stats, g, STAT_TERMS + k, episode_terms[env, k])
+
+
+@wp.kernel
+def reset_envs_kernel(
+    done: wp.array[int],
+    geo: RobotGeometry,
+    terrain: TerrainSampler,
+    spawn_box: wp.vec4,
+    joint_noise: float,
+    seed: int,
+    reset_count: wp.array[int],
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+    last_action: wp.array2d[float],
+    previous_action: wp.array2d[float],
+    joint_f: wp.array[float],
+    joint_target_q: wp.array[float],
+    episode_length: wp.array[int],
+    episode_terms: wp.array2d[float],
+    episode_return: wp.array[float],
+    spawn_x: wp.array[float],
+    world_mask: wp.array[wp.bool],
+    articulation_mask: wp.array[wp.bool],
+):
+    """Put every done env back to a standing pose on the terrain, with optional joint noise [rad]."""
+    env = wp.tid()
+    is_done = done[env] != 0
+    world_mask[env] = is_done
+    articulation_mask[env] = is_done
+    if not is_done:
+        return
+    # one random stream per env and reset, so a rollout does not depend on which other envs reset
+    rng = wp.rand_init(seed, env * 65537 + reset_count[env])
+    reset_count[env] = reset_count[env] + 1
+    x = spawn_box[0] + wp.randf(rng) * (spawn_box[1] - spawn_box[0])
+    y = spawn_box[2] + wp.randf(rng) * (spawn_box[3] - spawn_box[2])
+    # stand on the highest terrain point under the robot's footprint
+    ground = float(-1.0e6)
+    reach = 0.3
+    for i in range(5):
+        for j in range(5):
+            dx = reach * (float(i) / 2.0 - 1.0)
+            dy = reach * (float(j) / 2.0 - 1.0)
+            ground = wp.max(ground, terrain_height(terrain, x + dx, y + dy))
+    qs = env * geo.coords_per_world
+    joint_q[qs + 0] = x
+    joint_q[qs + 1] = y
+    joint_q[qs + 2] = ground + geo.stand_height + 0.005
+    joint_q[qs + 3] = 0.0
+    joint_q[qs + 4] = 0.0
+    joint_q[qs + 5] = 0.0
+    joint_q[qs + 6] = 1.0
+    for k in range(geo.dofs_per_world):
+        joint_qd[env * geo.dofs_per_world + k] = 0.0
+        joint_f[env * geo.dofs_per_world + k] = 0.0
+    for j in range(JOINTS):
+        noise = joint_noise * (2.0 * wp.randf(rng) - 1.0)
+        q = wp.clamp(geo.default_q[j] + noise, geo.joint_lower[j], geo.joint_upper[j])
+        joint_q[qs + geo.joint_coord[j]] = q
+        joint_target_q[qs + geo.joint_coord[j]] = geo.default_q[j]
+        last_action[env, j] = 0.0
+        previous_action[env, j] = 0.0
+    episode_length[env] = 0
+    episode_return[env] = 0.0
+    for k in range(episode_terms.shape[1]):
+        episode_terms[env, k] = 0.0
+    spawn_x[env] = x
+
+
+@wp.kernel
+def compute_observations_kernel(
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    last_action: wp.array2d[float],
+    geo: RobotGeometry,
+    terrain: TerrainSampler,
+    world_frame: int,
+    contact_margin: float,
+    segment_start: int,
+    contact_start: int,
+    orientation_start: int,
+    action_start: int,
+    actor_obs: wp.array2d[float],
+    privileged_obs: wp.array2d[float],
+    foot_contact: wp.array2d[float],
+):
+    """The paper's observation (segment positions, foot contacts, 6-d orientation, last action) and the
+    critic's privileged extras (body-frame velocities, height above the terrain)."""
+    env = wp.tid()
+    base = env * geo.bodies_per_world
+    root = body_q[base]
+    root_inv = wp.transform_inverse(root)
+    rot = wp.transform_get_rotation(root)
+    pos = wp.transform_get_translation(root)
+    for leg in range(LEGS):
+        for s in range(3):
+            p = wp.transform_get_translation(body_q[base + geo.segment_body[leg, s]])
+            if world_frame == 0:
+                p = wp.transform_point(root_inv, p)
+            for k in range(3):
+                actor_obs[env, segment_start + leg * 9 + s * 3 + k] = p[k]
+        foot = foot_position(body_q, geo, base, leg)
+        gap = foot[2] - geo.foot_radius - terrain_height(terrain, foot[0], foot[1])
+        c = float(0.0)
+        if gap < contact_margin:
+            c = 1.0
+        foot_contact[env, leg] = c
+        actor_obs[env, contact_start + leg] = c
+    col0 = wp.quat_rotate(rot, wp.vec3(1.0, 0.0, 0.0))
+    col1 = wp.quat_rotate(rot, wp.vec3(0.0, 1.0, 0.0))
+    for k in range(3):
+        actor_obs[env, orientation_start + k] = col0[k]
+        actor_obs[env, orientation_start + 3 + k] = col1[k]
+    for j in range(JOINTS):
+        actor_obs[env, action_start + j] = last_action[env, j]
+    twist = body_qd[base]
+    lin_b = wp.quat_rotate_inv(rot, wp.spatial_top(twist))
+    ang_b = wp.quat_rotate_inv(rot, wp.spatial_bottom(twist))
+    for k in range(3):
+        privileged_obs[env, k] = lin_b[k]
+        privileged_obs[env, 3 + k] = ang_b[k]
+    privileged_obs[env, 6] = pos[2] - terrain_height(terrain, pos[0], pos[1])
+
+
+@wp.kernel
+def copy_actions_kernel(src: wp.array2d[float], dst: wp.array2d[float]):
+    env, j = wp.tid()
+    dst[env, j] = src[env, j]

@@ -1,0 +1,163 @@
+"""Terrains: a registry of generators, each a function from parameters (+ seed) to a :class:`Terrain`.
+
+A new terrain is one function decorated with :func:`register_terrain`; tasks name it in their config
+(``terrain.name``, ``terrain.params``). All robots share one terrain: every robot lives in its own
+simulated world, so robots spawned at the same place never touch each other.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hexnewton.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """A ground plane (``heights is None``) or a height field centred on the world origin.
+
+    Attributes:
+        heights: elevation [m] of the grid points, shape (rows along y, columns along x), or None.
+        size_x, size_y: extent of the height field [m] (ignored for a plane).
+        spawn_box: (x_min, x_max, y_min, y_max) [m] where robots are spawned, facing +x.
+    """
+
+    heights: np.ndarray | None
+    size_x: float = 0.0
+    size_y: float = 0.0
+    spawn_box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def is_plane(self) -> bool:
+        return self.heights is None
+
+    @property
+    def cell_size(self) -> float:
+        """Largest grid spacing [m] (0 for a plane)."""
+        if self.heights is None:
+            return 0.0
+        rows, cols = self.heights.shape
+        return max(self.size_x / (cols - 1), self.size_y / (rows - 1))
+
+
+TerrainFn = Callable[..., Terrain]
+_REGISTRY: dict[str, TerrainFn] = {}
+
+
+def register_terrain(name: str) -> Callable[[TerrainFn], TerrainFn]:
+    """Register ``fn(seed, **params) -> Terrain`` under ``name``."""
+
+    def decorate(fn: TerrainFn) -> TerrainFn:
+        _REGISTRY[name] = fn
+        return fn
+
+    return decorate
+
+
+def terrain_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def make_terrain(name: str, params: dict | None = None, seed: int = 0) -> Terrain:
+    """Build the registered terrain ``name``; parameters are checked against the generator's signature."""
+    if name not in _REGISTRY:
+        raise ConfigError(f"unknown terrain '{name}'; registered terrains: {terrain_names()}")
+    fn = _REGISTRY[name]
+    params = dict(params or {})
+    accepted = [p for p in inspect.signature(fn).parameters if p != "seed"]
+    unknown = [key for key in params if key not in accepted]
+    if unknown:
+        raise ConfigError(f"terrain '{name}' has no parameters {unknown}; accepted: {accepted}")
+    terrain = fn(seed=seed, **params)
+    if terrain.heights is not None:
+        validate_heights(terrain, name)
+    return terrain
+
+
+def validate_heights(terrain: Terrain, name: str) -> None:
+    heights = terrain.heights
+    if heights.ndim != 2 or min(heights.shape) < 2:
+        raise ConfigError(f"terrain '{name}': heights must be a 2-d grid of at least 2 x 2, got shape {heights.shape}")
+    if not np.all(np.isfinite(heights)):
+        bad = int(np.size(heights) - np.count_nonzero(np.isfinite(heights)))
+        raise ConfigError(f"terrain '{name}': height field contains {bad} non-finite values (NaN/inf); heights must be finite [m]")
+    if terrain.size_x <= 0 or terrain.size_y <= 0:
+        raise ConfigError(f"terrain '{name}': size must be positive [m], got {terrain.size_x} x {terrain.size_y}")
+    x0, x1, y0, y1 = terrain.spawn_box
+    if not (-terrain.size_x / 2 <= x0 <= x1 <= terrain.size_x / 2 and -terrain.size_y / 2 <= y0 <= y1 <= terrain.size_y / 2):
+        raise ConfigError(f"terrain '{name}': spawn box {terrain.spawn_box} does not lie inside the terrain")
+
+
+def edge_spawn_box(size: float, margin: float = 1.0, depth: float = 1.0) -> tuple[float, float, float, float]:
+    """Spawn near the -x edge, so the robot has the most terrain ahead of it; across half the width."""
+    half = size / 2
+    return (-half + margin, -half + margin + depth, -half / 2, half / 2)
+
+
+@register_terrain("flat")
+def flat(seed: int = 0) -> Terrain:
+    """An infinite ground plane at z = 0; robots spawn at the origin."""
+    return Terrain(heights=None)
+
+
+def diamond_square_heights(levels: int, roughness: float, rng: np.random.Generator) -> np.ndarray:
+    """Raw diamond-square elevation on a (2**levels + 1)^2 grid, in arbitrary units.
+
+    ``roughness`` in (0, 1] is the factor by which the random displacement shrinks at each finer level:
+    larger values keep more small-scale bumps.
+    """
+    n = 2**levels + 1
+    h = np.zeros((n, n))
+    h[0, 0], h[0, -1], h[-1, 0], h[-1, -1] = rng.uniform(-1, 1, 4)
+    step, scale = n - 1, 1.0
+    while step > 1:
+        half = step // 2
+        # diamond step: centre of each square = mean of its corners + noise
+        corners = h[0:-1:step, 0:-1:step] + h[0:-1:step, step::step] + h[step::step, 0:-1:step] + h[step::step, step::step]
+        h[half::step, half::step] = corners / 4 + rng.uniform(-scale, scale, corners.shape)
+        # square step: edge midpoints = mean of their (up to four) neighbours + noise
+        for row_start, col_start in ((0, half), (half, 0)):
+            rows = np.arange(row_start, n, step)
+            cols = np.arange(col_start, n, step)
+            r, c = np.meshgrid(rows, cols, indexing="ij")
+            total = np.zeros(r.shape)
+            count = np.zeros(r.shape)
+            for dr, dc in ((-half, 0), (half, 0), (0, -half), (0, half)):
+                rr, cc = r + dr, c + dc
+                ok = (rr >= 0) & (rr < n) & (cc >= 0) & (cc < n)
+                total[ok] += h[rr[ok], cc[ok]]
+                count[ok] += 1
+            h[r, c] = total / count + rng.uniform(-scale, scale, r.shape)
+        step, scale = half, scale * roughness
+    return h
+
+
+@register_terrain("diamond_square")
+def diamond_square(
+    seed: int = 0, max_height: float = 0.10, roughness: float = 0.5, size: float = 20.0, resolution: int = 257
+) -> Terrain:
+    """Uneven ground from the diamond-square algorithm, as in the paper (20 m x 20 m, up to 0.10 m).
+
+    Args:
+        max_height: highest point [m]; heights span [0, max_height].
+        roughness: in (0, 1]; larger is bumpier at small scales.
+        size: side of the square terrain [m].
+        resolution: grid points per side; ``resolution - 1`` must be a power of two.
+    """
+    if not max_height > 0:
+        raise ConfigError(f"terrain 'diamond_square': max_height must be > 0 [m], got {max_height}")
+    if not 0 < roughness <= 1:
+        raise ConfigError(f"terrain 'diamond_square': roughness must be in (0, 1], got {roughness}")
+    if not size > 0:
+        raise ConfigError(f"terrain 'diamond_square': size must be > 0 [m], got {size}")
+    levels = int(round(np.log2(max(resolution - 1, 1))))
+    if resolution < 3 or 2**levels + 1 != resolution:
+        accepted = [2**k + 1 for k in range(2, 12)]
+        raise ConfigError(f"terrain 'diamond_square': resolution must be 2**k + 1 grid points, got {resolution}; accepted: {accepted}")
+    raw = diamond_square_heights(levels, roughness, np.random.default_rng(seed))
+    heights = (raw - raw.min()) / (raw.max() - raw.min()) * max_height
+    return Terrain(heights=heights.astype(np.float32), size_x=size, size_y=size, spawn_box=edge_spawn_box(size))
