@@ -158,17 +158,20 @@ def parse_overrides(overrides: list[str]) -> DictConfig:
         raise ConfigError(f"cannot parse overrides {overrides}: {str(err).splitlines()[0]}") from None
 
 
-def load_config(overrides: list[str] | None = None, task: str | None = None) -> DictConfig:
-    """Defaults <- ``tasks/<task>.yaml`` <- overrides; returns a read-only, validated config."""
+def load_config(overrides: list[str] | None = None, task: str | None = None, base: str | Path | None = None) -> DictConfig:
+    """Defaults <- ``tasks/<task>.yaml`` (or a saved run config ``base``) <- overrides; read-only, validated."""
     cli = parse_overrides(overrides or [])
-    task = task or cli.get("task") or Config.task
-    path = TASKS_DIR / f"{task}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"unknown task '{task}'; tasks: {task_names()}")
     schema = OmegaConf.structured(Config)
-    cfg = _merge(schema, OmegaConf.load(path), f"task file {path.name}")
+    if base is not None:
+        cfg = _merge(schema, OmegaConf.load(base), str(base))
+    else:
+        task = cli.get("task") or task or Config.task
+        path = TASKS_DIR / f"{task}.yaml"
+        if not path.is_file():
+            raise ConfigError(f"unknown task '{task}'; tasks: {task_names()}")
+        cfg = _merge(schema, OmegaConf.load(path), f"task file {path.name}")
+        cfg.task = task
     cfg = _merge(cfg, cli, "the command line")
-    cfg.task = task
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
@@ -205,9 +208,8 @@ def to_yaml(cfg: DictConfig) -> str:
     return OmegaConf.to_yaml(cfg)
 
 
-def from_yaml_file(path: str | Path) -> DictConfig:
-    """A resolved run config saved next to checkpoints, re-validated against the schema."""
-    schema = OmegaConf.structured(Config)
-    cfg = _merge(schema, OmegaConf.load(path), str(path))
+def from_yaml_text(text: str, source: str) -> DictConfig:
+    """A resolved run config (as saved in a checkpoint), re-validated against the schema."""
+    cfg = _merge(OmegaConf.structured(Config), OmegaConf.create(text), source)
     OmegaConf.set_readonly(cfg, True)
     return cfg

@@ -60,14 +60,17 @@ def resolve_device(device: str) -> str:
     return "cpu"
 
 
-def build_robot_builder(env_cfg: EnvCfg) -> newton.ModelBuilder:
-    """One hexapod from the URDF, with armature and the actuation of ``env_cfg.action_mode``."""
+def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3) -> newton.ModelBuilder:
+    """One hexapod from the URDF, with armature and the actuation of ``env_cfg.action_mode``; its base
+    starts ``height`` [m] above the origin (clear of the terrain, so the initial contact set is small)."""
     joints = validate_urdf(env_cfg.urdf)
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
     builder.default_joint_cfg.armature = env_cfg.armature
     builder.default_shape_cfg.mu = 1.0
-    builder.add_urdf(env_cfg.urdf, floating=True, enable_self_collisions=False)
+    builder.add_urdf(
+        env_cfg.urdf, xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True, enable_self_collisions=False
+    )
     labels = [label.split("/")[-1] for label in builder.joint_label]
     for name in JOINT_NAMES:
         dof = builder.joint_qd_start[labels.index(name)]
@@ -146,7 +149,8 @@ class HexapodEnv(VecEnv):
     # --- construction ---------------------------------------------------------------------------------
     def _build_model(self) -> None:
         cfg = self.cfg
-        robot = build_robot_builder(cfg)
+        terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
+        robot = build_robot_builder(cfg, height=terrain_top + 0.3)
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(robot, self.num_envs)
@@ -234,6 +238,7 @@ class HexapodEnv(VecEnv):
     def _default_pose_body_q(robot: newton.ModelBuilder, joint_ids: list[int], default_q: np.ndarray) -> np.ndarray:
         model = robot.finalize(device="cpu")
         q = model.joint_q.numpy()
+        q[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
         for j, value in zip(joint_ids, default_q):
             q[robot.joint_q_start[j]] = value
         state = model.state()
@@ -284,6 +289,7 @@ class HexapodEnv(VecEnv):
         self.spawn_x = zeros(n)
         self.reset_count = zeros(n, dtype=int)
         self.guard_count = zeros(1, dtype=int)
+        self.overflow_seen = zeros(1, dtype=int)
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)
@@ -307,6 +313,8 @@ class HexapodEnv(VecEnv):
                 self.state_0.assign(self.state_1)  # keep state_0 the same buffer for the captured graph
             else:
                 self.state_0, self.state_1 = self.state_1, self.state_0
+        overflow = self.solver.mjw_data.overflow
+        wp.launch(kernels.record_overflow_kernel, dim=overflow.shape[0], inputs=[overflow, self.overflow_seen])
 
     def _reset_done(self) -> None:
         """Reset the envs whose done flag is set (in-kernel mask; no host round-trip)."""
@@ -397,6 +405,10 @@ class HexapodEnv(VecEnv):
         stats = self.stats.numpy().copy()
         self.stats.zero_()
         return stats
+
+    def contacts_overflowed(self) -> bool:
+        """True if MuJoCo Warp ran out of contact or constraint capacity in any step so far."""
+        return bool(self.overflow_seen.numpy()[0])
 
     def pop_guard_count(self) -> int:
         count = int(self.guard_count.numpy()[0])

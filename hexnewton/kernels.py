@@ -464,6 +464,14 @@ def compute_observations_kernel(
 
 
 @wp.kernel
+def record_overflow_kernel(overflow: wp.array[int], seen: wp.array[int]):
+    """Remember whether MuJoCo Warp dropped contacts or constraints in any world (its bitmask != 0)."""
+    world = wp.tid()
+    if overflow[world] != 0:
+        wp.atomic_max(seen, 0, 1)
+
+
+@wp.kernel
 def copy_actions_kernel(src: wp.array2d[float], dst: wp.array2d[float]):
     env, j = wp.tid()
     dst[env, j] = src[env, j]

@@ -1,0 +1,203 @@
+"""Policies: the centralized MLP and six neighbour-masked leg MLPs, as rsl-rl models.
+
+The centralized controller is rsl-rl's own :class:`~rsl_rl.models.MLPModel` (84 -> 64 -> 64 -> 18, tanh).
+The decentralized controller is :class:`LegMLPModel`: an ``MLPModel`` whose ``mlp`` is a
+:class:`LegMLP`, six small networks with stacked weights evaluated in one batched pass. Each leg reads
+only the observation indices that its neighbourhood (a graph from :mod:`hexnewton.layout`) gives it.
+Because only ``mlp`` differs, rsl-rl's distribution, normalisation and ``as_jit()``/``as_onnx()`` export
+work unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import EmpiricalNormalization
+from rsl_rl.utils import resolve_callable, resolve_nn_activation
+from tensordict import TensorDict
+
+from hexnewton.errors import ConfigError
+from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
+from hexnewton.robot import LEG_NAMES
+
+NUM_LEGS = len(LEG_NAMES)
+
+
+class StackedLinear(nn.Module):
+    """``legs`` independent linear layers: (batch, legs, fan_in) -> (batch, legs, fan_out)."""
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor):
+        super().__init__()
+        self.weight = nn.Parameter(weight)  # (legs, fan_in, fan_out)
+        self.bias = nn.Parameter(bias)  # (legs, fan_out)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return torch.einsum("bli,lio->blo", h, self.weight) + self.bias
+
+
+class LegMLP(nn.Module):
+    """``NUM_LEGS`` MLPs with stacked weights: leg ``l`` maps ``x[:, input_indices[l]]`` to its outputs.
+
+    Legs with fewer inputs than the widest are padded with index 0 and a zero mask, so a padded slot
+    contributes nothing and receives no gradient from any real input.
+
+    Input: (batch, obs_dim). Output: (batch, NUM_LEGS * outputs_per_leg), leg-major.
+    """
+
+    def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str):
+        super().__init__()
+        width = max(len(idx) for idx in input_indices)
+        index = torch.zeros(len(input_indices), width, dtype=torch.long)
+        mask = torch.zeros(len(input_indices), width)
+        for leg, idx in enumerate(input_indices):
+            index[leg, : len(idx)] = torch.tensor(idx, dtype=torch.long)
+            mask[leg, : len(idx)] = 1.0
+        self.register_buffer("index", index)
+        self.register_buffer("input_mask", mask)
+        self.num_legs = len(input_indices)
+        self.outputs_per_leg = outputs_per_leg
+        self.input_sizes = [len(idx) for idx in input_indices]
+        dims = [width, *hidden_dims, outputs_per_leg]
+        layers = []
+        for layer, (fan_in, fan_out) in enumerate(zip(dims[:-1], dims[1:])):
+            # the same default initialisation as nn.Linear, using each leg's real fan-in
+            w = torch.empty(self.num_legs, fan_in, fan_out)
+            b = torch.empty(self.num_legs, fan_out)
+            for leg in range(self.num_legs):
+                real_fan_in = self.input_sizes[leg] if layer == 0 else fan_in
+                bound = 1.0 / math.sqrt(real_fan_in)
+                nn.init.uniform_(w[leg], -bound, bound)
+                nn.init.uniform_(b[leg], -bound, bound)
+            if layer == 0:
+                w = w * mask.unsqueeze(-1)
+            layers.append(StackedLinear(w, b))
+        self.hidden = nn.ModuleList(layers[:-1])
+        self.output = layers[-1]
+        self.activation = resolve_nn_activation(activation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = x[:, self.index] * self.input_mask  # (batch, legs, width)
+        for layer in self.hidden:
+            h = self.activation(layer(h))
+        h = self.output(h)
+        return h.reshape(h.shape[0], self.num_legs * self.outputs_per_leg)
+
+    def effective_parameter_count(self) -> int:
+        """Parameters that can affect an output (padded first-layer weights excluded)."""
+        total = sum(p.numel() for p in self.parameters())
+        first = self.hidden[0] if len(self.hidden) else self.output
+        padded = sum(self.index.shape[1] - n for n in self.input_sizes) * first.weight.shape[2]
+        return total - padded
+
+
+class LegMLPModel(MLPModel):
+    """Decentralized controller (actor or per-leg critic) for rsl-rl.
+
+    Args (beyond rsl-rl's ``MLPModel``):
+        graph: neighbour graph name (``local``, ``fully_decentral``, ``single_neighbour``, ``two_sides``,
+            ``centralized``).
+        outputs_per_leg: 3 for an actor (one torque per joint), 1 for a per-leg critic (one value per leg;
+            rsl-rl's ``output_dim`` is then ignored and the model returns ``NUM_LEGS`` values).
+    """
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (64, 64),
+        activation: str = "tanh",
+        obs_normalization: bool = False,
+        distribution_cfg: dict | None = None,
+        graph: str = "local",
+        outputs_per_leg: int = 3,
+    ) -> None:
+        nn.Module.__init__(self)
+        self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
+        self.layout = ObservationLayout(ACTOR_TERMS)
+        if self.obs_groups[0] != "policy" or self.obs_dim < self.layout.dim:
+            raise ConfigError(
+                f"graph '{graph}' reads the {self.layout.dim}-d hexapod observation layout from group 'policy', but the "
+                f"'{obs_set}' set is {self.obs_groups} with {self.obs_dim} inputs"
+            )
+        self.graph = graph
+        self.input_indices = leg_input_indices(self.layout, graph)
+        if distribution_cfg is not None and output_dim != NUM_LEGS * outputs_per_leg:
+            raise ConfigError(f"the actor must have {NUM_LEGS} x {outputs_per_leg} outputs, the environment wants {output_dim}")
+        self.obs_normalization = obs_normalization
+        self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
+        if distribution_cfg is not None:
+            cfg = dict(distribution_cfg)
+            self.distribution = resolve_callable(cfg.pop("class_name"))(output_dim, **cfg)
+        else:
+            self.distribution = None
+        self.mlp = LegMLP(self.input_indices, outputs_per_leg, list(hidden_dims), activation)
+
+    def get_output_log_prob_per_leg(self, outputs: torch.Tensor) -> torch.Tensor:
+        """(batch, NUM_LEGS) log-probabilities of each leg's actions under the current distribution."""
+        log_prob = self.distribution._distribution.log_prob(outputs)  # (batch, 18)
+        return log_prob.view(log_prob.shape[0], NUM_LEGS, -1).sum(-1)
+
+    @property
+    def output_entropy_per_leg(self) -> torch.Tensor:
+        entropy = self.distribution._distribution.entropy()
+        return entropy.view(entropy.shape[0], NUM_LEGS, -1).sum(-1)
+
+    def get_kl_divergence_per_leg(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        old_mean, old_std = old_params
+        new_mean, new_std = new_params
+        kl = torch.distributions.kl_divergence(torch.distributions.Normal(old_mean, old_std), torch.distributions.Normal(new_mean, new_std))
+        return kl.view(kl.shape[0], NUM_LEGS, -1).sum(-1)
+
+    def per_leg_parameters(self) -> list[tuple[torch.Tensor, int]]:
+        """(parameter, legs-dim view size) pairs whose first axis (after a view) indexes the leg."""
+        params = [(p, NUM_LEGS) for p in self.mlp.parameters()]
+        if self.distribution is not None:
+            params += [(p, NUM_LEGS) for p in self.distribution.parameters()]
+        return params
+
+    def clip_grad_norm_per_leg(self, max_norm: float) -> torch.Tensor:
+        """Clip each leg's gradient norm separately (six independent learners); returns the norms."""
+        grads = [(p.grad.view(legs, -1)) for p, legs in self.per_leg_parameters() if p.grad is not None]
+        norms = torch.sqrt(sum(g.pow(2).sum(-1) for g in grads))
+        scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(scale.unsqueeze(-1))
+        return norms
+
+
+def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict, dict]:
+    """rsl-rl ``actor``, ``critic`` and ``obs_groups`` configs for an architecture and training mode."""
+    common = {
+        "hidden_dims": list(policy_cfg.hidden_dims),
+        "activation": policy_cfg.activation,
+        "obs_normalization": bool(policy_cfg.obs_normalization),
+    }
+    distribution = {"class_name": "rsl_rl.modules:GaussianDistribution", "init_std": float(policy_cfg.init_std)}
+    if arch == "centralized":
+        actor = {"class_name": "rsl_rl.models:MLPModel", **common, "distribution_cfg": distribution}
+        critic = {"class_name": "rsl_rl.models:MLPModel", **common}
+        return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
+    if arch != "decentralized":
+        raise ConfigError(f"unknown arch '{arch}'; accepted: ['centralized', 'decentralized']")
+    actor = {"class_name": "hexnewton.policies:LegMLPModel", **common, "distribution_cfg": distribution, "graph": graph, "outputs_per_leg": 3}
+    if mode == "ippo":
+        critic = {"class_name": "hexnewton.policies:LegMLPModel", **common, "graph": graph, "outputs_per_leg": 1}
+        return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
+    if mode == "ctde":
+        critic = {"class_name": "rsl_rl.models:MLPModel", **common}
+        return actor, critic, {"actor": ["policy"], "critic": ["policy", "privileged"]}
+    raise ConfigError(f"unknown mode '{mode}'; accepted: ['ctde', 'ippo']")
+
+
+def build_actor_for_benchmark(arch: str, batch: int, device: str, cfg) -> tuple[nn.Module, TensorDict]:
+    """An actor of ``arch`` and a random observation batch, for timing forward + backward."""
+    layout = ObservationLayout(ACTOR_TERMS)
+    obs = TensorDict({"policy": torch.randn(batch, layout.dim, device=device)}, batch_size=[batch], device=device)
+    actor_cfg, _, groups = model_spec(arch, cfg.graph, "ippo", cfg.policy)
+    actor_cls = resolve_callable(actor_cfg.pop("class_name"))
+    return actor_cls(obs, groups, "actor", NUM_LEGS * 3, **actor_cfg).to(device), obs

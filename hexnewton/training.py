@@ -1,0 +1,283 @@
+"""Training: the rsl-rl config for an architecture, a runner with atomic checkpoints and sync-free logging.
+
+``HexRunner`` is rsl-rl's :class:`~rsl_rl.runners.OnPolicyRunner` with its own ``learn`` loop: the same
+act / step / process / compute_returns / update calls, but episode statistics are summed on the device
+by the environment's kernels and read once per iteration (rsl-rl's logger reads the done flags to the
+host every step), checkpoints are written atomically, and progress goes to the console, TensorBoard and
+``progress.csv``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import datetime
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from rsl_rl.runners import OnPolicyRunner
+
+from hexnewton.config import to_yaml
+from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
+from hexnewton.errors import ConfigError
+from hexnewton.policies import model_spec
+
+CHECKPOINT_FORMAT = "hexnewton-checkpoint-1"
+
+
+def rsl_rl_config(cfg: DictConfig) -> dict:
+    """The dict rsl-rl's runner and PPO expect (a fresh copy; rsl-rl pops keys from what it is given)."""
+    actor, critic, obs_groups = model_spec(cfg.arch, cfg.graph, cfg.mode, cfg.policy)
+    ppo = OmegaConf.to_container(cfg.ppo)
+    num_steps = ppo.pop("num_steps_per_env")
+    use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
+    algorithm = {"class_name": "hexnewton.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
+    return copy.deepcopy({
+        "num_steps_per_env": num_steps,
+        "save_interval": cfg.save_interval,
+        "obs_groups": obs_groups,
+        "algorithm": algorithm,
+        "actor": actor,
+        "critic": critic,
+        "run_name": cfg.run_name,
+        "check_for_nan": False,  # the environment's non-finite guard resets such envs itself
+    })
+
+
+def iterations_for(cfg: DictConfig) -> int:
+    if cfg.max_iterations is not None:
+        return int(cfg.max_iterations)
+    return max(1, math.ceil(cfg.total_env_steps / (cfg.num_envs * cfg.ppo.num_steps_per_env)))
+
+
+def checkpoint_identity(cfg: DictConfig) -> dict:
+    """What a checkpoint must match to be loaded into a model built from ``cfg``."""
+    return {"arch": cfg.arch, "graph": cfg.graph if cfg.arch == "decentralized" else None,
+            "mode": cfg.mode if cfg.arch == "decentralized" else None,
+            "hidden_dims": list(cfg.policy.hidden_dims)}
+
+
+def atomic_torch_save(obj, path: Path) -> None:
+    """Write to a temporary file in the same folder, flush it to disk, then rename over ``path``."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Load a hexnewton checkpoint, or raise ConfigError saying why it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"checkpoint '{path}' does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means "not a checkpoint"
+        raise ConfigError(f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err}); it is corrupt or not a torch file") from None
+    infos = data.get("infos") if isinstance(data, dict) else None
+    if not isinstance(infos, dict) or infos.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError(f"'{path}' is not a hexnewton checkpoint (no '{CHECKPOINT_FORMAT}' record); train one with scripts/train.py")
+    return data
+
+
+def checkpoints_in(run_dir: Path) -> list[Path]:
+    """model_<iterations>.pt files of a run, newest first."""
+    found = [p for p in run_dir.glob("model_*.pt") if p.stem.split("_")[-1].isdigit()]
+    return sorted(found, key=lambda p: int(p.stem.split("_")[-1]), reverse=True)
+
+
+def newest_valid_checkpoint(target: str | Path) -> Path:
+    """``target`` itself if it is a file, else the newest checkpoint in the run directory that loads."""
+    target = Path(target)
+    if target.is_file():
+        read_checkpoint(target)
+        return target
+    if not target.is_dir():
+        raise ConfigError(f"resume target '{target}' is neither a checkpoint file nor a run directory")
+    problems = []
+    for path in checkpoints_in(target):
+        try:
+            read_checkpoint(path)
+            return path
+        except ConfigError as err:
+            problems.append(str(err))
+    raise ConfigError(f"run directory '{target}' holds no valid checkpoint" + (f" ({'; '.join(problems)})" if problems else ""))
+
+
+def run_dir_of(checkpoint: Path) -> Path:
+    return checkpoint.parent
+
+
+class HexRunner(OnPolicyRunner):
+    """rsl-rl's on-policy runner with atomic checkpoints and once-per-iteration logging."""
+
+    def __init__(self, env: HexapodEnv, cfg: DictConfig, log_dir: str | Path | None):
+        self.run_cfg = cfg
+        super().__init__(env, rsl_rl_config(cfg), log_dir=None, device=str(env.device))
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        self.writer = None
+        self.total_env_steps = 0
+        self.timing = {"collect": 0.0, "update": 0.0}
+        self.history: list[dict] = []
+
+    # --- checkpoints --------------------------------------------------------------------------------
+    def save(self, path: str | Path, infos: dict | None = None) -> None:
+        data = self.alg.save()
+        data["iter"] = self.current_learning_iteration
+        data["infos"] = {
+            "format": CHECKPOINT_FORMAT,
+            **checkpoint_identity(self.run_cfg),
+            "task": self.run_cfg.task,
+            "env_steps": self.total_env_steps,
+            "config_yaml": to_yaml(self.run_cfg),
+            "torch_rng": torch.get_rng_state(),
+            **(infos or {}),
+        }
+        atomic_torch_save(data, Path(path))
+
+    def load(self, path: str | Path, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
+        data = read_checkpoint(path)
+        infos = data["infos"]
+        mine = checkpoint_identity(self.run_cfg)
+        theirs = {key: infos.get(key) for key in mine}
+        if theirs != mine:
+            raise ConfigError(f"checkpoint '{path}' holds a {describe(theirs)} controller, but this run builds a {describe(mine)} one")
+        data = torch.load(path, map_location=self.device, weights_only=False)
+        self.alg.load(data, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("iteration", True):
+            self.current_learning_iteration = int(data["iter"])
+            self.total_env_steps = int(infos.get("env_steps", 0))
+        if isinstance(infos.get("torch_rng"), torch.Tensor):
+            torch.set_rng_state(infos["torch_rng"])
+        return infos
+
+    # --- the loop -----------------------------------------------------------------------------------
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        env, alg = self.env, self.alg
+        steps_per_iter = self.cfg["num_steps_per_env"] * env.num_envs
+        obs = env.get_observations().to(self.device)
+        alg.train_mode()
+        if self.is_distributed:
+            alg.broadcast_parameters()
+        self._open_logs()
+        start_it = self.current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        wall_start = time.perf_counter()
+        for it in range(start_it, total_it):
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                for _ in range(self.cfg["num_steps_per_env"]):
+                    actions = alg.act(obs)
+                    obs, rewards, dones, extras = env.step(actions.to(env.device))
+                    alg.process_env_step(obs.to(self.device), rewards.to(self.device), dones.to(self.device), extras)
+                alg.compute_returns(obs)
+            t1 = time.perf_counter()
+            losses = alg.update()
+            t2 = time.perf_counter()
+            self.current_learning_iteration = it + 1
+            self.total_env_steps += steps_per_iter * self.gpu_world_size
+            self.timing["collect"] += t1 - t0
+            self.timing["update"] += t2 - t1
+            record = self._log(it, total_it, t2 - t0, t1 - t0, t2 - t1, losses, time.perf_counter() - wall_start, it + 1 - start_it)
+            self.history.append(record)
+            if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
+                self.save(self.log_dir / f"model_{it + 1}.pt")
+        if self.log_dir is not None and not self._is_secondary_rank():
+            self.save(self.log_dir / f"model_{self.current_learning_iteration}.pt")
+        if self.writer is not None:
+            self.writer.flush()
+
+    def _is_secondary_rank(self) -> bool:
+        return self.is_distributed and self.gpu_global_rank != 0
+
+    def _open_logs(self) -> None:
+        if self.log_dir is None or self.writer is not None or self._is_secondary_rank():
+            return
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10)
+        self.progress_path = self.log_dir / "progress.csv"
+
+    def _log(self, it: int, total_it: int, iter_s: float, collect_s: float, update_s: float, losses: dict, elapsed: float, done_its: int) -> dict:
+        stats = self.env.pop_episode_stats().sum(0)
+        if self.is_distributed:
+            t = torch.tensor(stats, device=self.device)
+            torch.distributed.all_reduce(t)
+            stats = t.cpu().numpy()
+        guarded = self.env.pop_guard_count()
+        s = dict(zip(STAT_NAMES, stats.tolist()))
+        episodes = s["episodes"]
+        steps_per_s = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size / max(iter_s, 1e-9)
+        record = {"iteration": it + 1, "env_steps": self.total_env_steps, "episodes": episodes,
+                  "steps_per_s": steps_per_s, "guarded_resets": guarded, **{f"loss_{k}": v for k, v in losses.items()}}
+        if episodes > 0:
+            length = s["length"] / episodes
+            record.update({
+                "mean_return": s["return"] / episodes,
+                "mean_episode_length": length,
+                "mean_forward_velocity": s["distance"] / max(s["length"] - s["guard"], 1.0) / self.env.control_dt,
+            })
+            for reason in ("self_collision", "body_contact", "flip", "time_out"):
+                record[f"end_{reason}"] = s[reason] / episodes
+            for name in REWARD_TERMS:
+                record[f"term_{name}"] = s[f"term_{name}"] / episodes
+        if self.writer is None:
+            return record
+        w, step = self.writer, it + 1
+        for key, value in record.items():
+            if key in ("iteration",):
+                continue
+            tag = {"mean_return": "Train/mean_reward", "mean_episode_length": "Train/mean_episode_length",
+                   "mean_forward_velocity": "Metrics/forward_velocity_mps", "steps_per_s": "Perf/env_steps_per_s",
+                   "guarded_resets": "Metrics/guarded_resets", "env_steps": "Perf/total_env_steps",
+                   "episodes": "Train/episodes"}.get(key)
+            if tag is None:
+                group, _, name = key.partition("_")
+                tag = {"loss": "Loss/", "term": "Episode_Reward/", "end": "Episode_Termination/"}[group] + name
+            w.add_scalar(tag, value, step)
+        w.add_scalar("Loss/learning_rate", self.alg.learning_rate, step)
+        w.add_scalar("Policy/mean_std", self.alg.get_policy().output_std.mean().item(), step)
+        self._write_progress(record)
+        eta = datetime.timedelta(seconds=int(elapsed / done_its * (total_it - it - 1)))
+        ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
+        vel = f"{record['mean_forward_velocity']:+.3f}" if "mean_forward_velocity" in record else "   n/a"
+        print(f"it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
+              f"{steps_per_s:>9,.0f} steps/s | collect {collect_s:5.2f}s update {update_s:5.2f}s | ETA {eta}", flush=True)
+        return record
+
+    def _write_progress(self, record: dict) -> None:
+        columns = ["iteration", "env_steps", "episodes", "mean_return", "mean_episode_length", "mean_forward_velocity",
+                   "steps_per_s", "guarded_resets", "loss_value", "loss_surrogate", "loss_entropy"]
+        new = not self.progress_path.exists()
+        with open(self.progress_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow({k: record.get(k, "") for k in columns})
+
+
+def describe(identity: dict) -> str:
+    if identity.get("arch") == "decentralized":
+        return f"decentralized (graph={identity.get('graph')}, mode={identity.get('mode')}, hidden={identity.get('hidden_dims')})"
+    return f"{identity.get('arch')} (hidden={identity.get('hidden_dims')})"
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+
+
+def build_training(cfg: DictConfig, log_dir: str | Path | None) -> tuple[HexRunner, HexapodEnv]:
+    """Environment + runner for ``cfg``; nothing is written until ``learn`` runs."""
+    seed_everything(cfg.seed)
+    env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=cfg.seed)
+    runner = HexRunner(env, cfg, log_dir)
+    return runner, env

@@ -1,0 +1,168 @@
+"""Throughput benchmark: simulation alone (random actions) and full PPO training, per env count.
+
+    python scripts/benchmark.py --mode sim --device cuda --num-envs 1024 4096 16384 65536 \
+        --out benchmarks/results/sim.json
+    python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
+    python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
+
+Each record is appended to the JSON file as soon as it is measured, so an interrupted run keeps what it
+had. Kernel compilation and graph capture (``compile_s``) are timed apart from the steady state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.config import load_config  # noqa: E402
+
+
+def device_name(device: str) -> str:
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(torch.device(device))
+    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
+def synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def memory_bytes(device: str) -> int:
+    return torch.cuda.max_memory_allocated() if device.startswith("cuda") else 0
+
+
+def versions() -> dict:
+    import importlib.metadata as md
+
+    return {p: md.version(p) for p in ("newton", "warp-lang", "mujoco-warp", "rsl-rl-lib", "torch")}
+
+
+def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
+    import warp as wp
+
+    from hexnewton.env import HexapodEnv
+
+    start = time.perf_counter()
+    env = HexapodEnv(cfg.env, num_envs, device=device, seed=0)
+    actions = torch.zeros(num_envs, env.num_actions, device=env.device)
+    env.step(actions)
+    synchronize(device)
+    compile_s = time.perf_counter() - start
+    generator = torch.Generator(device=env.device).manual_seed(0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        actions.uniform_(-1.0, 1.0, generator=generator)
+        env.step(actions)
+    synchronize(device)
+    elapsed = time.perf_counter() - start
+    stats = env.pop_episode_stats().sum(0)
+    record = {
+        "mode": "sim", "num_envs": num_envs, "substeps": cfg.env.decimation, "physics_dt": cfg.env.physics_dt,
+        "action_mode": cfg.env.action_mode, "terrain": cfg.env.terrain.name, "steps": steps,
+        "env_steps_per_s": num_envs * steps / elapsed,
+        "physics_steps_per_s": num_envs * steps * cfg.env.decimation / elapsed,
+        "compile_s": compile_s, "cuda_graph": env.graph is not None,
+        "episodes_ended": float(stats[0]), "guarded_resets": env.pop_guard_count(),
+        "contacts_overflowed": env.contacts_overflowed(),
+        "gpu_memory_bytes_per_env": memory_bytes(device) / num_envs if device.startswith("cuda") else None,
+    }
+    del env
+    wp.synchronize()
+    return record
+
+
+def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
+    from hexnewton.training import build_training
+
+    start = time.perf_counter()
+    runner, env = build_training(cfg, log_dir=None)
+    runner.learn(1)  # compile + first iteration
+    synchronize(device)
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    runner.learn(iterations)
+    synchronize(device)
+    elapsed = time.perf_counter() - start
+    steps = iterations * cfg.ppo.num_steps_per_env * num_envs
+    return {
+        "mode": "train", "arch": cfg.arch, "train_mode": cfg.mode, "num_envs": num_envs,
+        "substeps": cfg.env.decimation, "num_steps_per_env": cfg.ppo.num_steps_per_env,
+        "iterations": iterations, "env_steps_per_s": steps / elapsed,
+        "physics_steps_per_s": steps * cfg.env.decimation / elapsed, "compile_s": compile_s,
+        "collect_s": runner.timing["collect"], "update_s": runner.timing["update"],
+        "gpu_memory_bytes_per_env": memory_bytes(device) / num_envs if device.startswith("cuda") else None,
+    }
+
+
+def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
+    """Forward + backward of the actor on a batch of ``num_envs`` observations, per architecture."""
+    from hexnewton.policies import build_actor_for_benchmark
+
+    records = []
+    for arch in ("centralized", "decentralized"):
+        actor, obs = build_actor_for_benchmark(arch, num_envs, device, cfg)
+        for _ in range(5):
+            actor(obs, stochastic_output=True)
+            actor.get_output_log_prob(actor.distribution.sample()).sum().backward()
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            actions = actor(obs, stochastic_output=True)
+            actor.get_output_log_prob(actions).sum().backward()
+        synchronize(device)
+        records.append({"mode": "policy", "arch": arch, "num_envs": num_envs,
+                        "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats})
+    return records
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--mode", choices=["sim", "train", "policy"], nargs="+", default=["sim"])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
+    parser.add_argument("--steps", type=int, default=200, help="control steps per sim record")
+    parser.add_argument("--iterations", type=int, default=5, help="PPO iterations per train record")
+    parser.add_argument("--arch", nargs="+", default=["centralized", "decentralized"])
+    parser.add_argument("--task", default="hexapod_flat")
+    parser.add_argument("--out", default="benchmarks/results/benchmark.json")
+    parser.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. env.decimation=4)")
+    args = parser.parse_args()
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    records = json.loads(out.read_text()) if out.exists() else []
+    common = {"device": None, "versions": versions()}
+
+    def save(record: dict) -> None:
+        record = {**common, **record}
+        records.append(record)
+        out.write_text(json.dumps(records, indent=1))
+        print(json.dumps({k: v for k, v in record.items() if k != "versions"}), flush=True)
+
+    for mode in args.mode:
+        for num_envs in args.num_envs:
+            base = [f"device={args.device}", f"num_envs={num_envs}", *args.overrides]
+            cfg = load_config(base, task=args.task)
+            common["device"] = device_name(args.device)
+            if mode == "sim":
+                save(bench_sim(cfg, num_envs, args.steps, args.device))
+            elif mode == "policy":
+                for record in bench_policy(cfg, num_envs, 20, args.device):
+                    save(record)
+            else:
+                for arch in args.arch:
+                    cfg = load_config([*base, f"arch={arch}"], task=args.task)
+                    save(bench_train(cfg, num_envs, args.iterations, args.device))
+
+
+if __name__ == "__main__":
+    main()

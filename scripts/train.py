@@ -1,0 +1,82 @@
+"""Train a hexapod controller with PPO.
+
+    python scripts/train.py task=hexapod_flat                    # GPU defaults from the task file
+    python scripts/train.py task=hexapod_flat device=cpu num_envs=16 max_iterations=3
+    python scripts/train.py task=hexapod_rough arch=centralized seed=3 ppo.learning_rate=3e-4
+    python scripts/train.py resume=logs/hexapod_flat/<run>        # continue the newest valid checkpoint
+
+Writes logs/<task>/<run>/: model_<iterations>.pt checkpoints, TensorBoard events, progress.csv and the
+resolved config.yaml.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import run_cli  # noqa: E402
+from hexnewton.config import load_config, to_yaml  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.training import build_training, checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
+
+
+def truncate_progress(run_dir: Path, iterations: int) -> None:
+    """Drop progress rows written after the checkpoint a resumed run restarts from."""
+    path = run_dir / "progress.csv"
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    keep = [row for row in rows if int(row["iteration"]) <= iterations]
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        writer.writeheader()
+        writer.writerows(keep)
+
+
+def main(argv: list[str]) -> int:
+    cfg = load_config(argv)
+    checkpoint = None
+    if cfg.resume:
+        checkpoint = newest_valid_checkpoint(cfg.resume)
+        run_dir = checkpoint.parent
+        saved = run_dir / "config.yaml"
+        if not saved.is_file():
+            raise ConfigError(f"run directory '{run_dir}' has no config.yaml to resume from")
+        cfg = load_config([a for a in argv if not a.startswith("resume=")], base=saved)
+    else:
+        run_name = cfg.run_name or f"{cfg.arch}_{cfg.mode}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir = Path(cfg.log_root) / cfg.task / run_name
+        if run_dir.exists() and checkpoints_in(run_dir):
+            raise ConfigError(f"run directory '{run_dir}' already holds checkpoints; pick another run_name or resume={run_dir}")
+    runner, env = build_training(cfg, run_dir)
+    if checkpoint is not None:
+        runner.load(checkpoint)
+        truncate_progress(run_dir, runner.current_learning_iteration)
+        print(f"resuming {checkpoint} at iteration {runner.current_learning_iteration + 1}", flush=True)
+    remaining = iterations_for(cfg) - runner.current_learning_iteration
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(to_yaml(cfg))
+    print(f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | mode {cfg.mode} | {cfg.num_envs} envs on {env.device} "
+          f"| {iterations_for(cfg)} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs:,} steps | logs {run_dir}", flush=True)
+    if remaining <= 0:
+        print(f"nothing to do: {runner.current_learning_iteration} of {iterations_for(cfg)} iterations are done")
+        return 0
+    try:
+        runner.learn(remaining)
+    except KeyboardInterrupt:
+        runner.save(run_dir / f"model_{runner.current_learning_iteration}.pt")
+        print(f"interrupted; saved {run_dir / f'model_{runner.current_learning_iteration}.pt'}", file=sys.stderr)
+        return 130
+    print(f"done: {run_dir / f'model_{runner.current_learning_iteration}.pt'}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
