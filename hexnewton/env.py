@@ -38,6 +38,9 @@ REWARD_TERMS: tuple[str, ...] = (
 )
 """Named reward terms, in the order of the kernel's columns (hexnewton.kernels.TERM_*)."""
 
+END_REASONS: dict[int, str] = {1: "self_collision", 2: "body_contact", 3: "flip", 4: "time_out", 5: "guarded_reset"}
+"""Codes of ``HexapodEnv.final_episode_buf[:, 3]``."""
+
 STAT_NAMES: tuple[str, ...] = (
     "episodes", "return", "length", "distance", "self_collision", "body_contact", "flip", "time_out", "guard",
 ) + tuple(f"term_{name}" for name in REWARD_TERMS)
@@ -290,6 +293,7 @@ class HexapodEnv(VecEnv):
         self.reset_count = zeros(n, dtype=int)
         self.guard_count = zeros(1, dtype=int)
         self.overflow_seen = zeros(1, dtype=int)
+        self.final_episode = zeros(n, 4)
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)
@@ -301,6 +305,7 @@ class HexapodEnv(VecEnv):
         self.done_buf = wp.to_torch(self.done_wp)
         self.time_out_buf = wp.to_torch(self.time_out_wp)
         self.episode_length_buf = wp.to_torch(self.episode_length_wp)
+        self.final_episode_buf = wp.to_torch(self.final_episode)
 
     # --- the step -------------------------------------------------------------------------------------
     def _launch(self, kernel, inputs) -> None:
@@ -352,7 +357,7 @@ class HexapodEnv(VecEnv):
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
-            self.reward_wp, self.done_wp, self.time_out_wp, self.guard_count, self.stats,
+            self.reward_wp, self.done_wp, self.time_out_wp, self.guard_count, self.stats, self.final_episode,
         ])
         self._reset_done()
         self._observe()

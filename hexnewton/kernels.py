@@ -264,8 +264,13 @@ def evaluate_step_kernel(
     time_out: wp.array[int],
     guard_count: wp.array[int],
     stats: wp.array2d[float],
+    final_episode: wp.array2d[float],
 ):
-    """Reward terms, terminations and episode book-keeping after the physics of one control step."""
+    """Reward terms, terminations and episode book-keeping after the physics of one control step.
+
+    ``final_episode[env]`` receives (return, length, distance [m], end reason) of the episode that ends;
+    end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset.
+    """
     env = wp.tid()
     base = env * geo.bodies_per_world
     root = body_q[base]
@@ -326,12 +331,27 @@ def evaluate_step_kernel(
     if guard:
         wp.atomic_add(guard_count, 0, 1)
     if is_done:
+        reason = float(4.0)
+        if guard:
+            reason = 5.0
+        elif collided:
+            reason = 1.0
+        elif touched:
+            reason = 2.0
+        elif flipped:
+            reason = 3.0
+        distance = float(0.0)
+        if not guard:
+            distance = wp.transform_get_translation(root)[0] - spawn_x[env]
+        final_episode[env, 0] = episode_return[env]
+        final_episode[env, 1] = float(episode_length[env])
+        final_episode[env, 2] = distance
+        final_episode[env, 3] = reason
         g = env // group_size
         wp.atomic_add(stats, g, STAT_EPISODES, 1.0)
         wp.atomic_add(stats, g, STAT_RETURN, episode_return[env])
         wp.atomic_add(stats, g, STAT_LENGTH, float(episode_length[env]))
-        if not guard:
-            wp.atomic_add(stats, g, STAT_DISTANCE, wp.transform_get_translation(root)[0] - spawn_x[env])
+        wp.atomic_add(stats, g, STAT_DISTANCE, distance)
         wp.atomic_add(stats, g, STAT_SELF_COLLISION, float(int(collided)))
         wp.atomic_add(stats, g, STAT_BODY_CONTACT, float(int(touched and not collided)))
         wp.atomic_add(stats, g, STAT_FLIP, float(int(flipped and not (collided or touched))))

@@ -1,0 +1,131 @@
+"""Running trained controllers: load a checkpoint, roll out episodes batched over envs, summarise them.
+
+Used by ``scripts/play.py`` (few envs, recorded), ``scripts/evaluate.py`` (the paper's 100 episodes, all
+in parallel) and the study.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from hexnewton.config import eval_terrain, from_yaml_text
+from hexnewton.env import END_REASONS, HexapodEnv
+from hexnewton.errors import ConfigError
+from hexnewton.training import HexRunner, read_checkpoint, seed_everything
+
+
+def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None) -> DictConfig:
+    """The run config stored in a checkpoint, with ``overrides`` (dotted keys) applied; the evaluation
+    terrain name, if given as ``terrain``, replaces the training terrain."""
+    data = read_checkpoint(checkpoint)
+    cfg = OmegaConf.create(OmegaConf.to_container(from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))))
+    overrides = dict(overrides or {})
+    terrain = overrides.pop("terrain", None)
+    if terrain is not None:
+        cfg.env.terrain = eval_terrain(terrain)
+    for key, value in overrides.items():
+        if OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
+            raise ConfigError(f"unknown config key '{key}'")
+        OmegaConf.update(cfg, key, value, merge=False)
+    return from_yaml_text(OmegaConf.to_yaml(cfg), str(checkpoint))
+
+
+def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, HexRunner, torch.nn.Module]:
+    """Env built from ``cfg`` and the checkpoint's actor on its device (architecture checked)."""
+    seed_everything(cfg.seed)
+    env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=cfg.seed)
+    runner = HexRunner(env, cfg, log_dir=None)
+    runner.load(checkpoint, load_cfg={"actor": True, "critic": True, "optimizer": False, "iteration": False})
+    return env, runner, runner.get_inference_policy(device=str(env.device))
+
+
+@dataclass
+class Rollout:
+    """Per-step records of the envs (filled only when ``record=True``)."""
+
+    time: list = field(default_factory=list)
+    joint_positions: list = field(default_factory=list)
+    joint_velocities: list = field(default_factory=list)
+    body_poses: list = field(default_factory=list)
+    foot_contacts: list = field(default_factory=list)
+    actions: list = field(default_factory=list)
+    rewards: list = field(default_factory=list)
+    dones: list = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: np.stack(values) for name, values in self.__dict__.items()}
+
+
+def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: bool = False, on_step=None, max_steps: int | None = None) -> tuple[dict[str, np.ndarray], Rollout]:
+    """Run every env until its first episode ends (or ``max_steps``); return per-env episode results.
+
+    Results: ``return``, ``length`` (steps), ``distance`` [m] along +x, ``mean_velocity`` [m/s],
+    ``end_reason`` (name). Episodes still running at ``max_steps`` are reported as time-outs so far.
+    """
+    obs = env.reset()
+    n = env.num_envs
+    finished = torch.zeros(n, dtype=torch.bool, device=env.device)
+    results = torch.zeros(n, 4, device=env.device)
+    running_return = torch.zeros(n, device=env.device)
+    rollout = Rollout()
+    steps = max_steps or env.max_episode_length
+    with torch.inference_mode():
+        for step in range(steps):
+            actions = policy(obs, stochastic_output=True) if stochastic else policy(obs)
+            if record:
+                rollout.time.append(step * env.control_dt)
+                rollout.joint_positions.append(env.joint_positions().cpu().numpy().copy())
+                rollout.joint_velocities.append(env.joint_velocities().cpu().numpy().copy())
+                rollout.body_poses.append(env.body_poses().cpu().numpy().copy())
+                rollout.foot_contacts.append(env.foot_contact.numpy().copy())
+            obs, rewards, dones, _ = env.step(actions)
+            if record:
+                rollout.actions.append(actions.cpu().numpy().copy())
+                rollout.rewards.append(rewards.cpu().numpy().copy())
+                rollout.dones.append(dones.cpu().numpy().copy())
+            if on_step is not None:
+                on_step(env)
+            running_return += torch.where(finished, torch.zeros_like(rewards), rewards)
+            newly = (dones > 0) & ~finished
+            results[newly] = env.final_episode_buf[newly]
+            finished |= newly
+            if bool(finished.all()):
+                break
+    open_envs = ~finished
+    if bool(open_envs.any()):
+        # still walking when max_steps ran out: report what they have so far
+        base_x = env.body_poses()[:, 0, 0]
+        spawn_x = torch.as_tensor(env.spawn_x.numpy(), device=env.device)
+        results[open_envs, 0] = running_return[open_envs]
+        results[open_envs, 1] = env.episode_length_buf[open_envs].float()
+        results[open_envs, 2] = (base_x - spawn_x)[open_envs]
+        results[open_envs, 3] = 4.0
+    r = results.cpu().numpy()
+    length = r[:, 1]
+    return {
+        "return": r[:, 0],
+        "length": length,
+        "distance": r[:, 2],
+        "mean_velocity": r[:, 2] / np.maximum(length, 1) / env.control_dt,
+        "end_reason": np.array([END_REASONS.get(int(code), "unknown") for code in r[:, 3]]),
+    }, rollout
+
+
+def summarize(results: dict[str, np.ndarray]) -> dict:
+    reasons = results["end_reason"]
+    return {
+        "episodes": int(len(reasons)),
+        "mean_return": float(np.mean(results["return"])),
+        "std_return": float(np.std(results["return"], ddof=1)) if len(reasons) > 1 else 0.0,
+        "mean_forward_velocity": float(np.mean(results["mean_velocity"])),
+        "mean_distance": float(np.mean(results["distance"])),
+        "mean_length": float(np.mean(results["length"])),
+        "falls": int(np.sum((reasons == "body_contact") | (reasons == "flip"))),
+        "self_collisions": int(np.sum(reasons == "self_collision")),
+        "time_outs": int(np.sum(reasons == "time_out")),
+    }

@@ -1,0 +1,62 @@
+"""Evaluate a checkpoint as the paper did: N episodes (run in parallel), per-episode returns to CSV.
+
+    python scripts/evaluate.py checkpoint=logs/hexapod_flat/<run>/model_208.pt terrain=rough_010 episodes=100
+    python scripts/evaluate.py checkpoint=... terrain=flat episodes=100 device=cuda out=results/eval.csv
+
+Terrains: flat, rough_005, rough_010, rough_015 (tasks/eval_terrains.yaml). Prints mean, std, mean
+forward velocity [m/s], distance [m] and falls; writes <run>/eval/<checkpoint>_<terrain>.csv and .json.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize  # noqa: E402
+
+DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "cpu", "out": None, "stochastic": "false", "seed": 12345}
+
+
+def write_csv(path: Path, results: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["episode", "return", "length", "distance", "mean_velocity", "end_reason"])
+        for i in range(len(results["return"])):
+            writer.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
+                             f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
+    tmp.replace(path)
+
+
+def main(argv: list[str]) -> int:
+    args, overrides = split_script_args(argv, DEFAULTS)
+    if "checkpoint" not in args:
+        raise ConfigError("checkpoint=<path to model_N.pt> is required")
+    episodes = int(args["episodes"])
+    if episodes <= 0:
+        raise ConfigError(f"episodes must be positive, got {episodes}")
+    checkpoint = Path(args["checkpoint"])
+    extra = dict(item.split("=", 1) for item in overrides)
+    cfg = config_from_checkpoint(checkpoint, {"terrain": args["terrain"], "num_envs": episodes, "device": args["device"],
+                                              "seed": int(args["seed"]), "env.init_joint_noise": 0.0, **extra})
+    env, _, policy = load_policy(checkpoint, cfg)
+    results, _ = run_episodes(env, policy, stochastic=args["stochastic"].lower() == "true")
+    summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}
+    out = Path(args["out"]) if args.get("out") else checkpoint.parent / "eval" / f"{checkpoint.stem}_{args['terrain']}.csv"
+    write_csv(out, results)
+    out.with_suffix(".json").write_text(json.dumps(summary, indent=1))
+    print(f"{args['terrain']}: return {summary['mean_return']:.2f} ± {summary['std_return']:.2f} over {episodes} episodes | "
+          f"v {summary['mean_forward_velocity']:+.3f} m/s | distance {summary['mean_distance']:.2f} m | falls {summary['falls']} | "
+          f"self-collisions {summary['self_collisions']} -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
