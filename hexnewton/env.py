@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco_warp
 import newton
 import numpy as np
 import torch
@@ -27,6 +28,17 @@ from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, 
 from hexnewton.terrains import Terrain, make_terrain
 
 wp.config.quiet = True
+
+_Overflow = mujoco_warp.OverflowType
+CAPACITY_OVERFLOW_BITS = int(
+    _Overflow.NEFC | _Overflow.NJMAX_NNZ | _Overflow.BROADPHASE | _Overflow.NARROWPHASE | _Overflow.CCD
+    | _Overflow.HFIELD | _Overflow.NVMAX | _Overflow.EPA_HORIZON
+)
+"""MuJoCo Warp overflow flags that mean dropped contacts or constraints (not solver iteration limits)."""
+SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
+
+MAX_TERRAIN_CELL = 0.15
+"""[m] Coarsest height-field spacing accepted: finer than the spacing of neighbouring feet."""
 
 REWARD_TERMS: tuple[str, ...] = (
     "forward_velocity",  # body COM velocity along world x [m/s] (the paper's reward)
@@ -143,6 +155,11 @@ class HexapodEnv(VecEnv):
         self.privileged_layout = ObservationLayout(PRIVILEGED_TERMS)
 
         self.terrain = make_terrain(cfg.terrain.name, cfg.terrain.params, seed=cfg.terrain.seed)
+        if self.terrain.cell_size > MAX_TERRAIN_CELL:
+            raise ConfigError(
+                f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than {MAX_TERRAIN_CELL} m: "
+                "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
+            )
         with wp.ScopedDevice(self.wp_device):
             self._build_model()
             self._build_buffers()
@@ -174,6 +191,9 @@ class HexapodEnv(VecEnv):
             njmax=njmax,
             deterministic=wp.DeterministicMode.GPU_TO_GPU if cfg.solver.deterministic and self.wp_device != "cpu" else None,
         )
+        # hitting the solver's iteration limit in a step is normal under random actions; don't print it
+        opt = self.solver.mjw_model.opt
+        opt.warn_overflow = int(opt.warn_overflow) & ~SOLVER_LIMIT_BITS
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -319,7 +339,7 @@ class HexapodEnv(VecEnv):
             else:
                 self.state_0, self.state_1 = self.state_1, self.state_0
         overflow = self.solver.mjw_data.overflow
-        wp.launch(kernels.record_overflow_kernel, dim=overflow.shape[0], inputs=[overflow, self.overflow_seen])
+        wp.launch(kernels.record_overflow_kernel, dim=overflow.shape[0], inputs=[overflow, CAPACITY_OVERFLOW_BITS, self.overflow_seen])
 
     def _reset_done(self) -> None:
         """Reset the envs whose done flag is set (in-kernel mask; no host round-trip)."""
@@ -421,6 +441,19 @@ class HexapodEnv(VecEnv):
         return count
 
     # --- helpers for tests, play and evaluation -------------------------------------------------------
+    def refresh(self) -> None:
+        """Recompute body poses from the joint state and the observations, after editing the state by hand."""
+        with wp.ScopedDevice(self.wp_device):
+            s = self.state_0
+            newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
+            self._observe()
+
+    def root_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Writable torch views of the free joints: (num_envs, 7) pose and (num_envs, 6) velocity."""
+        q = wp.to_torch(self.state_0.joint_q).view(self.num_envs, -1)
+        qd = wp.to_torch(self.state_0.joint_qd).view(self.num_envs, -1)
+        return q[:, :7], qd[:, :6]
+
     def joint_positions(self) -> torch.Tensor:
         """(num_envs, 18) joint angles [rad] in action order."""
         q = wp.to_torch(self.state_0.joint_q).view(self.num_envs, -1)

@@ -484,10 +484,10 @@ def compute_observations_kernel(
 
 
 @wp.kernel
-def record_overflow_kernel(overflow: wp.array[int], seen: wp.array[int]):
-    """Remember whether MuJoCo Warp dropped contacts or constraints in any world (its bitmask != 0)."""
+def record_overflow_kernel(overflow: wp.array[int], capacity_bits: int, seen: wp.array[int]):
+    """Remember whether MuJoCo Warp dropped contacts or constraints in any world (a capacity bit is set)."""
     world = wp.tid()
-    if overflow[world] != 0:
+    if (overflow[world] & capacity_bits) != 0:
         wp.atomic_max(seen, 0, 1)
 
 

@@ -36,8 +36,13 @@ def synchronize(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def memory_bytes(device: str) -> int:
-    return torch.cuda.max_memory_allocated() if device.startswith("cuda") else 0
+def device_memory_used(device: str) -> int:
+    """Bytes in use on the whole GPU (Warp's and torch's allocations alike); 0 on the CPU."""
+    if not device.startswith("cuda"):
+        return 0
+    torch.cuda.synchronize()
+    free, total = torch.cuda.mem_get_info(torch.device(device))
+    return total - free
 
 
 def versions() -> dict:
@@ -51,6 +56,7 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
 
     from hexnewton.env import HexapodEnv
 
+    baseline = device_memory_used(device)
     start = time.perf_counter()
     env = HexapodEnv(cfg.env, num_envs, device=device, seed=0)
     actions = torch.zeros(num_envs, env.num_actions, device=env.device)
@@ -73,7 +79,7 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
         "compile_s": compile_s, "cuda_graph": env.graph is not None,
         "episodes_ended": float(stats[0]), "guarded_resets": env.pop_guard_count(),
         "contacts_overflowed": env.contacts_overflowed(),
-        "gpu_memory_bytes_per_env": memory_bytes(device) / num_envs if device.startswith("cuda") else None,
+        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
     del env
     wp.synchronize()
@@ -83,6 +89,7 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
 def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
     from hexnewton.training import build_training
 
+    baseline = device_memory_used(device)
     start = time.perf_counter()
     runner, env = build_training(cfg, log_dir=None)
     runner.learn(1)  # compile + first iteration
@@ -99,7 +106,7 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
         "iterations": iterations, "env_steps_per_s": steps / elapsed,
         "physics_steps_per_s": steps * cfg.env.decimation / elapsed, "compile_s": compile_s,
         "collect_s": runner.timing["collect"], "update_s": runner.timing["update"],
-        "gpu_memory_bytes_per_env": memory_bytes(device) / num_envs if device.startswith("cuda") else None,
+        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
 
 

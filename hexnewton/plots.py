@@ -1,0 +1,47 @@
+"""Figures from result files (matplotlib, headless)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def read_progress(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a run's progress.csv as float arrays (empty cells -> NaN)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    return {key: np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows]) for key in rows[0]}
+
+
+def plot_learning_curves(runs: dict[str, list[Path]], out: str | Path, *, column: str = "mean_return", title: str = "") -> None:
+    """Mean ± std over seeds of ``column`` against env steps, one line per label in ``runs``."""
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for label, paths in runs.items():
+        curves = [read_progress(p) for p in paths]
+        curves = [c for c in curves if c]
+        if not curves:
+            continue
+        n = min(len(c["env_steps"]) for c in curves)
+        steps = curves[0]["env_steps"][:n]
+        values = np.stack([c[column][:n] for c in curves])
+        mean = np.nanmean(values, axis=0)
+        ax.plot(steps, mean, label=f"{label} (n={len(curves)})")
+        if len(curves) > 1:
+            std = np.nanstd(values, axis=0)
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel({"mean_return": "mean episode return (sum of v_x per step)", "mean_forward_velocity": "forward velocity [m/s]"}.get(column, column))
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)

@@ -1,0 +1,61 @@
+"""Shared fixtures. Environments are expensive to build (Newton model + MuJoCo Warp), so tests share them
+per module and restore them with ``env.reset()``."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def has_cuda() -> bool:
+    return torch.cuda.is_available()
+
+
+def pytest_collection_modifyitems(config, items):
+    if has_cuda():
+        return
+    skip = pytest.mark.skip(reason="needs a CUDA GPU")
+    for item in items:
+        if "gpu" in item.keywords:
+            item.add_marker(skip)
+
+
+def make_env(num_envs: int = 4, seed: int = 0, terrain: str | None = None, terrain_override: dict | None = None, **env_overrides):
+    """A CPU env; ``terrain`` names an evaluation terrain, ``terrain_override`` gives name/params directly."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.config import EnvCfg, TerrainCfg, eval_terrain
+    from hexnewton.env import HexapodEnv
+
+    cfg = EnvCfg()
+    for key, value in env_overrides.items():
+        setattr(cfg, key, value)
+    if terrain is not None:
+        cfg.terrain = OmegaConf.to_object(eval_terrain(terrain))
+    if terrain_override is not None:
+        cfg.terrain = TerrainCfg(**terrain_override)
+    return HexapodEnv(cfg, num_envs, device="cpu", seed=seed)
+
+
+@pytest.fixture(scope="module")
+def position_env():
+    return make_env(4, action_mode="position")
+
+
+@pytest.fixture(scope="module")
+def torque_env():
+    return make_env(4, action_mode="torque")
+
+
+def run_script(script: str, *args: str, cwd: Path, timeout: int = 300) -> subprocess.CompletedProcess:
+    """Run ``scripts/<script>`` with key=value args; returns the finished process (never raises on exit code)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.run([sys.executable, str(REPO / "scripts" / script), *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout)

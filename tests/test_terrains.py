@@ -1,0 +1,110 @@
+"""Terrains: diamond-square properties, robots resting on a height field, contact capacity, the README example."""
+
+import re
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO, make_env
+from hexnewton.errors import ConfigError
+from hexnewton.terrains import diamond_square, make_terrain, terrain_names
+
+
+def test_diamond_square_size_range_and_determinism():
+    t = diamond_square(seed=3, max_height=0.1, resolution=65, size=20.0)
+    assert t.heights.shape == (65, 65)
+    assert t.heights.min() == pytest.approx(0.0, abs=1e-7) and t.heights.max() == pytest.approx(0.1, rel=1e-6)
+    assert np.array_equal(t.heights, diamond_square(seed=3, max_height=0.1, resolution=65).heights)
+    assert not np.array_equal(t.heights, diamond_square(seed=4, max_height=0.1, resolution=65).heights)
+    assert t.cell_size == pytest.approx(20.0 / 64)
+
+
+def test_roughness_raises_small_scale_variation():
+    def neighbour_difference(roughness):
+        h = diamond_square(seed=0, max_height=0.1, roughness=roughness, resolution=129).heights
+        return np.mean(np.abs(np.diff(h, axis=0))) + np.mean(np.abs(np.diff(h, axis=1)))
+
+    smooth, medium, rough = (neighbour_difference(r) for r in (0.3, 0.5, 0.8))
+    assert smooth < medium < rough
+
+
+def test_bad_terrain_parameters():
+    with pytest.raises(ConfigError, match="registered terrains"):
+        make_terrain("moon")
+    with pytest.raises(ConfigError, match="max_height must be > 0"):
+        make_terrain("diamond_square", {"max_height": 0.0})
+    with pytest.raises(ConfigError, match="resolution must be 2\\*\\*k \\+ 1"):
+        make_terrain("diamond_square", {"resolution": 100})
+    with pytest.raises(ConfigError, match="no parameters"):
+        make_terrain("diamond_square", {"height": 0.1})
+
+
+def test_height_field_with_nan_is_rejected():
+    from hexnewton.terrains import Terrain, register_terrain
+
+    @register_terrain("_nan_test")
+    def nan_terrain(seed: int = 0) -> Terrain:
+        h = np.zeros((9, 9), np.float32)
+        h[4, 4] = np.nan
+        return Terrain(heights=h, size_x=4.0, size_y=4.0, spawn_box=(-1, 1, -1, 1))
+
+    with pytest.raises(ConfigError, match="non-finite"):
+        make_terrain("_nan_test")
+
+
+def test_too_coarse_terrain_is_rejected():
+    with pytest.raises(ConfigError, match="cell size"):
+        make_env(1, terrain=None, terrain_override={"name": "diamond_square", "params": {"resolution": 5, "size": 20.0}})
+
+
+@pytest.fixture(scope="module")
+def rough_env():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = make_env(16, terrain="rough_010", action_mode="position")
+    env.build_warnings = [str(w.message) for w in caught]
+    return env
+
+
+def test_robots_rest_on_rough_terrain(rough_env):
+    env = rough_env
+    env.reset()
+    zero = torch.zeros(env.num_envs, env.num_actions)
+    for _ in range(50):  # 2 s
+        _, _, dones, _ = env.step(zero)
+        assert not dones.any()
+    feet = env.foot_positions()
+    ground = env.terrain_height(feet[..., 0], feet[..., 1])
+    gap = feet[..., 2] - env._np_geometry["foot_radius"] - ground
+    assert np.all(gap > -0.01), "feet penetrate the height field"
+    in_contact = env.foot_contact.numpy()
+    assert np.all(in_contact.sum(1) >= 4), "a standing hexapod has most feet on the ground"
+    base = env.body_poses()[:, 0, :3].numpy()
+    assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.05)
+
+
+def test_no_contacts_dropped_on_height_field(rough_env):
+    env = rough_env
+    env.reset()
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+    assert not env.contacts_overflowed()
+    assert not [m for m in env.build_warnings if "nconmax" in m or "njmax" in m or "exceeded" in m]
+
+
+def test_readme_terrain_example_builds_and_steps():
+    readme = (REPO / "README.md").read_text()
+    match = re.search(r"## Adding a terrain.*?```python\n(.*?)```", readme, re.S)
+    assert match, "README.md lost its 'Adding a terrain' example"
+    namespace = {}
+    exec(compile(match.group(1), "README.md", "exec"), namespace)
+    assert "stairs" in terrain_names()
+    terrain = make_terrain("stairs", {"step_height": 0.04})
+    assert terrain.heights.max() > 0.03
+    env = make_env(2, terrain=None, terrain_override={"name": "stairs", "params": {"step_height": 0.04}}, action_mode="position")
+    for _ in range(5):
+        obs, reward, _, _ = env.step(torch.zeros(2, env.num_actions))
+    assert torch.all(torch.isfinite(obs["policy"])) and torch.all(torch.isfinite(reward))
