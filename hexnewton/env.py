@@ -317,6 +317,8 @@ class HexapodEnv(VecEnv):
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)
+        self.guard_mask = zeros(n, dtype=wp.bool)
+        self._solver_world_rows = per_world_float_rows(self.solver.mjw_data, n)
         # torch views (shared memory)
         self.actions = wp.to_torch(self.actions_wp)
         self.obs_buf = wp.to_torch(self.actor_obs)
@@ -353,6 +355,7 @@ class HexapodEnv(VecEnv):
         self.solver.reset(s, world_mask=self.world_mask, flags=int(newton.StateFlags.NONE))
         newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.articulation_mask)
 
+
     def _observe(self) -> None:
         sl = self.layout.slices
         self._launch(kernels.compute_observations_kernel, [
@@ -377,8 +380,12 @@ class HexapodEnv(VecEnv):
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
-            self.reward_wp, self.done_wp, self.time_out_wp, self.guard_count, self.stats, self.final_episode,
+            self.reward_wp, self.done_wp, self.time_out_wp, self.guard_count, self.stats, self.final_episode, self.guard_mask,
         ])
+        # a non-finite world leaves NaN in MuJoCo Warp's padded buffers (e.g. unused constraint-Jacobian rows,
+        # which dense kernels still multiply by zero): clear that world's slice of every per-world buffer
+        for rows in self._solver_world_rows:
+            wp.launch(kernels.zero_masked_rows_kernel, dim=rows.shape, inputs=[rows, self.guard_mask])
         self._reset_done()
         self._observe()
 
@@ -493,6 +500,25 @@ class HexapodEnv(VecEnv):
         fu, fv = u - c0, v - r0
         h = t.heights
         return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * ((1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1])
+
+
+def per_world_float_rows(data, num_worlds: int) -> list[wp.array]:
+    """(num_worlds, k) float32 views of every float buffer of MuJoCo Warp data (and its ``efc`` part) whose
+    first axis is the world."""
+    views = []
+    for holder in (data, getattr(data, "efc", None)):
+        if holder is None:
+            continue
+        for name in vars(holder):
+            a = getattr(holder, name)
+            if not isinstance(a, wp.array) or a.ndim < 2 or a.shape[0] != num_worlds or not a.is_contiguous:
+                continue
+            scalar = getattr(a.dtype, "_wp_scalar_type_", a.dtype)
+            if scalar is not wp.float32:
+                continue
+            width = a.size * wp.types.type_size_in_bytes(a.dtype) // 4 // num_worlds
+            views.append(wp.array(ptr=a.ptr, dtype=wp.float32, shape=(num_worlds, width), device=a.device, copy=False))
+    return views
 
 
 def _transform_point(pose: np.ndarray, point: np.ndarray) -> np.ndarray:

@@ -265,6 +265,7 @@ def evaluate_step_kernel(
     guard_count: wp.array[int],
     stats: wp.array2d[float],
     final_episode: wp.array2d[float],
+    guard_mask: wp.array[wp.bool],
 ):
     """Reward terms, terminations and episode book-keeping after the physics of one control step.
 
@@ -328,6 +329,7 @@ def evaluate_step_kernel(
     is_done = guard or collided or touched or flipped or timed_out
     done[env] = int(is_done)
     time_out[env] = int(timed_out or guard)  # a guarded step is bootstrapped, not punished
+    guard_mask[env] = guard
     if guard:
         wp.atomic_add(guard_count, 0, 1)
     if is_done:
@@ -489,6 +491,14 @@ def record_overflow_kernel(overflow: wp.array[int], capacity_bits: int, seen: wp
     world = wp.tid()
     if (overflow[world] & capacity_bits) != 0:
         wp.atomic_max(seen, 0, 1)
+
+
+@wp.kernel
+def zero_masked_rows_kernel(rows: wp.array2d[float], mask: wp.array[wp.bool]):
+    """rows[w, :] = 0 where mask[w]: clears one world's slice of a solver buffer."""
+    world, k = wp.tid()
+    if mask[world]:
+        rows[world, k] = 0.0
 
 
 @wp.kernel

@@ -83,7 +83,7 @@ class LegMLP(nn.Module):
         for layer in self.hidden:
             h = self.activation(layer(h))
         h = self.output(h)
-        return h.reshape(h.shape[0], self.num_legs * self.outputs_per_leg)
+        return h.flatten(1)  # (batch, legs * outputs), leg-major; no batch size baked into exports
 
     def effective_parameter_count(self) -> int:
         """Parameters that can affect an output (padded first-layer weights excluded)."""
