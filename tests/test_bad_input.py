@@ -1,0 +1,147 @@
+"""Bad input: each case exits non-zero with one clear line naming what is accepted, and writes no run."""
+
+import xml.etree.ElementTree as ET
+
+import pytest
+import torch
+
+from conftest import REPO, run_script
+from hexnewton.errors import ConfigError
+from hexnewton.robot import DEFAULT_URDF
+
+
+def assert_refused(result, *needles):
+    assert result.returncode == 2, (result.returncode, result.stdout[-500:], result.stderr[-1500:])
+    message = result.stderr.strip().splitlines()[-1]
+    assert message.startswith("error: ")
+    for needle in needles:
+        assert needle in message, message
+
+
+def load_script(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+TRAIN = load_script("train")
+
+
+def train_args(tmp_path, *args):
+    return ["device=cpu", "num_envs=4", "max_iterations=1", f"log_root={tmp_path / 'logs'}", *args]
+
+
+def train(tmp_path, *args):
+    """The real command line: a subprocess, for the exit code and the one-line message."""
+    return run_script("train.py", *train_args(tmp_path, *args), cwd=tmp_path)
+
+
+def refused_in_process(tmp_path, *args) -> str:
+    with pytest.raises(ConfigError) as info:
+        TRAIN.main(train_args(tmp_path, *args))
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+@pytest.mark.parametrize("args,needles", [
+    (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat", "hexapod_rough"]),
+    (["num_env=8"], ["unknown config key 'num_env'", "num_envs"]),
+    (["env.decimaton=4"], ["env.decimaton", "env.decimation"]),
+    (["num_envs=lots"], ["num_envs"]),
+    (["num_envs=-4"], ["num_envs must be a positive"]),
+    (["arch=modular"], ["unknown arch 'modular'", "centralized", "decentralized"]),
+    (["graph=ring"], ["unknown neighbour graph 'ring'", "local"]),
+    (["env.action_mode=velocity"], ["env.action_mode", "torque", "position"]),
+    (["device=cuda"], ["no CUDA GPU"]),
+    (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),
+    (["task=hexapod_rough", "env.terrain.params.max_height=-0.1"], ["max_height must be > 0"]),
+    (["nonsense"], ["not key=value"]),
+])
+def test_train_refuses_bad_input(tmp_path, args, needles):
+    if args == ["device=cuda"] and torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    message = refused_in_process(tmp_path, *args)
+    for needle in needles:
+        assert needle in message, message
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("*")), "a refused run left files"
+
+
+@pytest.mark.parametrize("args,needles", [
+    (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat"]),
+    (["num_env=8"], ["num_envs"]),
+])
+def test_command_line_exits_non_zero_with_one_line(tmp_path, args, needles):
+    assert_refused(train(tmp_path, *args), *needles)
+    assert not (tmp_path / "logs").exists()
+
+
+def test_urdf_missing_a_leg_joint(tmp_path):
+    root = ET.parse(DEFAULT_URDF).getroot()
+    root.remove(next(j for j in root.findall("joint") if j.get("name") == "lr_tibia"))
+    broken = tmp_path / "three_legs.urdf"
+    ET.ElementTree(root).write(broken)
+    message = refused_in_process(tmp_path, f"env.urdf={broken}")
+    assert "lr_tibia" in message and "18 revolute joints" in message
+    assert not (tmp_path / "logs").exists()
+
+
+def test_height_field_with_nan(tmp_path):
+    from hexnewton.errors import ConfigError
+    from hexnewton.terrains import Terrain, make_terrain, register_terrain
+    import numpy as np
+
+    @register_terrain("_bad_input_nan")
+    def nan_field(seed: int = 0) -> Terrain:
+        h = np.full((5, 5), 0.01, np.float32)
+        h[2, 2] = np.inf
+        return Terrain(heights=h, size_x=1.0, size_y=1.0, spawn_box=(0, 0, 0, 0))
+
+    with pytest.raises(ConfigError, match="non-finite"):
+        make_terrain("_bad_input_nan")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad_ckpt")
+    result = run_script("train.py", "device=cpu", "num_envs=4", "max_iterations=1", "ppo.num_steps_per_env=4",
+                        "run_name=ok", f"log_root={root}", cwd=root)
+    assert result.returncode == 0, result.stderr[-1500:]
+    return root / "hexapod_flat" / "ok" / "model_1.pt"
+
+
+@pytest.mark.parametrize("script", ["play", "evaluate"])
+def test_missing_and_foreign_checkpoints(tmp_path, script):
+    main = load_script(script).main
+
+    def refused(*args):
+        with pytest.raises(ConfigError) as info:
+            main(list(args))
+        return str(info.value)
+
+    assert "does not exist" in refused(f"checkpoint={tmp_path / 'nope.pt'}")
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    assert "not a hexnewton checkpoint" in refused(f"checkpoint={foreign}")
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x00\x01 not torch")
+    assert "cannot be read" in refused(f"checkpoint={garbage}")
+    assert "checkpoint=" in refused()
+
+
+def test_checkpoint_played_as_the_other_architecture(checkpoint, tmp_path):
+    with pytest.raises(ConfigError) as info:
+        load_script("play").main([f"checkpoint={checkpoint}", "arch=centralized", "steps=2"])
+    assert "decentralized" in str(info.value) and "centralized" in str(info.value)
+    assert not (checkpoint.parent / "rollouts").exists()
+
+
+def test_resume_into_another_architecture(checkpoint, tmp_path):
+    with pytest.raises(ConfigError) as info:
+        TRAIN.main([f"resume={checkpoint.parent}", "arch=centralized"])
+    assert "decentralized" in str(info.value) and "centralized" in str(info.value)
+    with pytest.raises(ConfigError, match="neither a checkpoint file nor a run directory"):
+        TRAIN.main([f"resume={tmp_path / 'nothing_here'}"])

@@ -1,0 +1,83 @@
+"""The researcher's entry points, end to end on the CPU at tiny sizes: train, resume, play, evaluate."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from conftest import run_script
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    result = run_script("train.py", "task=hexapod_flat", "device=cpu", "num_envs=16", "max_iterations=3", "run_name=cli",
+                        f"log_root={root}", cwd=root)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return root, root / "hexapod_flat" / "cli", result.stdout
+
+
+def test_train_writes_checkpoint_events_config_and_progress(trained):
+    _, run, stdout = trained
+    assert (run / "model_3.pt").is_file()
+    assert list(run.glob("events.out.tfevents.*"))
+    assert "arch: decentralized" in (run / "config.yaml").read_text()
+    rows = list(csv.DictReader(open(run / "progress.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert "it     3/3" in stdout and "steps/s" in stdout and "ETA" in stdout
+
+
+def test_tensorboard_has_the_named_scalars(trained):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    _, run, _ = trained
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in ("Loss/surrogate", "Loss/value", "Perf/env_steps_per_s", "Loss/learning_rate"):
+        assert tag in tags, tag
+
+
+def test_resume_continues_at_the_next_iteration(trained, tmp_path):
+    import shutil
+
+    root, run, _ = trained
+    copy = tmp_path / "hexapod_flat" / "cli"
+    shutil.copytree(run, copy)
+    result = run_script("train.py", f"resume={copy}", "max_iterations=4", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "at iteration 4" in result.stdout and "it     4/4" in result.stdout
+    assert (copy / "model_4.pt").is_file()
+    rows = list(csv.DictReader(open(copy / "progress.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+
+
+def test_play_writes_rollouts_gif_usd_and_exports(trained):
+    _, run, _ = trained
+    result = run_script("play.py", f"checkpoint={run / 'model_3.pt'}", "episodes=2", "steps=12", cwd=run)
+    assert result.returncode == 0, result.stderr[-2000:]
+    data = np.load(run / "rollouts" / "model_3_flat.npz")
+    steps = data["time"].shape[0]
+    assert 1 <= steps <= 12
+    assert data["joint_positions"].shape == (steps, 2, 18)
+    assert data["body_poses"].shape == (steps, 2, 19, 7)
+    assert data["foot_contacts"].shape == (steps, 2, 6)
+    assert data["actions"].shape == (steps, 2, 18) and data["rewards"].shape == (steps, 2)
+    assert list(data["joint_names"][:3]) == ["lf_coxa", "lf_femur", "lf_tibia"]
+    assert (run / "rollouts" / "model_3_flat.gif").stat().st_size > 1000
+    usd = (run / "rollouts" / "model_3_flat.usda").read_text()
+    assert usd.startswith("#usda")
+    for name in ("policy.pt", "policy.onnx", "policy_spec.json"):
+        assert (run / "exported" / name).is_file()
+
+
+def test_evaluate_writes_per_episode_csv(trained):
+    _, run, _ = trained
+    result = run_script("evaluate.py", f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=4",
+                        "env.episode_length=30", cwd=run)
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))
+    assert len(rows) == 4
+    assert {"return", "length", "distance", "mean_velocity", "end_reason"} <= set(rows[0])
+    assert all(0 < int(r["length"]) <= 30 for r in rows)
+    assert "rough_005: return" in result.stdout
