@@ -122,11 +122,12 @@ class HexapodEnv(VecEnv):
         cfg: an :class:`~hexnewton.config.EnvCfg` (dataclass or DictConfig).
         num_envs: number of robots.
         device: ``cpu``, ``cuda`` or ``cuda:N``.
-        seed: seeds the reset perturbations and spawn positions.
-        group_size: envs per statistics group (several learners sharing one simulator each own a group).
+        seed: seeds the reset perturbations and spawn positions; a list gives one seed per group.
+        group_size: envs per group (several learners sharing one simulator each own a group of envs, with
+            its own seed and its own episode statistics).
     """
 
-    def __init__(self, cfg: EnvCfg | DictConfig, num_envs: int, device: str = "cpu", seed: int = 0, group_size: int | None = None):
+    def __init__(self, cfg: EnvCfg | DictConfig, num_envs: int, device: str = "cpu", seed: int | list[int] = 0, group_size: int | None = None):
         if not isinstance(num_envs, int) or num_envs <= 0:
             raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
         if isinstance(cfg, DictConfig):
@@ -146,10 +147,13 @@ class HexapodEnv(VecEnv):
         self.max_episode_length = cfg.episode_length
         self.wp_device = resolve_device(device)
         self.device = torch.device(self.wp_device)
-        self.seed = seed
         self.group_size = group_size or num_envs
         if num_envs % self.group_size:
             raise ConfigError(f"num_envs {num_envs} is not a multiple of group_size {self.group_size}")
+        self.num_groups = num_envs // self.group_size
+        self.group_seeds = list(seed) if isinstance(seed, (list, tuple)) else [int(seed)] * self.num_groups
+        if len(self.group_seeds) != self.num_groups:
+            raise ConfigError(f"{len(self.group_seeds)} seeds given for {self.num_groups} groups of envs")
         self.control_dt = cfg.physics_dt * cfg.decimation
         self.layout = ObservationLayout(ACTOR_TERMS)
         self.privileged_layout = ObservationLayout(PRIVILEGED_TERMS)
@@ -318,6 +322,7 @@ class HexapodEnv(VecEnv):
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)
         self.guard_mask = zeros(n, dtype=wp.bool)
+        self.env_seed = wp.array(np.repeat(np.array(self.group_seeds, dtype=np.int32), self.group_size), dtype=int)
         self._solver_world_rows = per_world_float_rows(self.solver.mjw_data, n)
         # torch views (shared memory)
         self.actions = wp.to_torch(self.actions_wp)
@@ -348,7 +353,7 @@ class HexapodEnv(VecEnv):
         s = self.state_0
         self._launch(kernels.reset_envs_kernel, [
             self.done_wp, self.geometry, self.terrain_sampler, self.spawn_box, float(self.cfg.init_joint_noise),
-            int(self.seed), self.reset_count, s.joint_q, s.joint_qd, self.last_action, self.previous_action,
+            self.env_seed, int(self.group_size), self.reset_count, s.joint_q, s.joint_qd, self.last_action, self.previous_action,
             self.control.joint_f, self.control.joint_target_q, self.episode_length_wp, self.episode_terms,
             self.episode_return, self.spawn_x, self.world_mask, self.articulation_mask,
         ])

@@ -44,6 +44,33 @@ def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, He
     return env, runner, runner.get_inference_policy(device=str(env.device))
 
 
+def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Module:
+    """The actor of a checkpoint as an rsl-rl model in eval mode (no environment needed)."""
+    from rsl_rl.utils import resolve_callable
+
+    from hexnewton.training import rsl_rl_config
+
+    data = read_checkpoint(checkpoint)
+    cfg = from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))
+    spec = rsl_rl_config(cfg)
+    actor_cfg = dict(spec["actor"])
+    actor = resolve_callable(actor_cfg.pop("class_name"))(obs_template, spec["obs_groups"], "actor", 18, **actor_cfg)
+    actor.load_state_dict(data["actor_state_dict"])
+    return actor.to(device).eval()
+
+
+class GroupPolicy:
+    """Several controllers acting on consecutive groups of one simulator's envs."""
+
+    def __init__(self, actors: list[torch.nn.Module], group_size: int):
+        self.actors, self.group_size = actors, group_size
+
+    def __call__(self, obs, stochastic_output: bool = False):
+        parts = [actor(obs[k * self.group_size:(k + 1) * self.group_size], stochastic_output=stochastic_output)
+                 for k, actor in enumerate(self.actors)]
+        return torch.cat(parts)
+
+
 @dataclass
 class Rollout:
     """Per-step records of the envs (filled only when ``record=True``)."""

@@ -370,7 +370,8 @@ def reset_envs_kernel(
     terrain: TerrainSampler,
     spawn_box: wp.vec4,
     joint_noise: float,
-    seed: int,
+    env_seed: wp.array[int],
+    group_size: int,
     reset_count: wp.array[int],
     joint_q: wp.array[float],
     joint_qd: wp.array[float],
@@ -392,8 +393,9 @@ def reset_envs_kernel(
     articulation_mask[env] = is_done
     if not is_done:
         return
-    # one random stream per env and reset, so a rollout does not depend on which other envs reset
-    rng = wp.rand_init(seed, env * 65537 + reset_count[env])
+    # one random stream per (seed, env within its group, reset): a rollout depends neither on which other
+    # envs reset nor on where the group sits in a simulator shared by several learners
+    rng = wp.rand_init(env_seed[env], (env % group_size) * 65537 + reset_count[env])
     reset_count[env] = reset_count[env] + 1
     x = spawn_box[0] + wp.randf(rng) * (spawn_box[1] - spawn_box[0])
     y = spawn_box[2] + wp.randf(rng) * (spawn_box[3] - spawn_box[2])

@@ -9,6 +9,7 @@ host every step), checkpoints are written atomically, and progress goes to the c
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import datetime
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 
 from hexnewton.config import to_yaml
@@ -160,35 +162,21 @@ class HexRunner(OnPolicyRunner):
 
     # --- the loop -----------------------------------------------------------------------------------
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        env, alg = self.env, self.alg
-        steps_per_iter = self.cfg["num_steps_per_env"] * env.num_envs
-        obs = env.get_observations().to(self.device)
-        alg.train_mode()
-        if self.is_distributed:
-            alg.broadcast_parameters()
-        self._open_logs()
-        start_it = self.current_learning_iteration
-        total_it = start_it + num_learning_iterations
-        wall_start = time.perf_counter()
-        for it in range(start_it, total_it):
-            t0 = time.perf_counter()
-            with torch.inference_mode():
-                for _ in range(self.cfg["num_steps_per_env"]):
-                    actions = alg.act(obs)
-                    obs, rewards, dones, extras = env.step(actions.to(env.device))
-                    alg.process_env_step(obs.to(self.device), rewards.to(self.device), dones.to(self.device), extras)
-                alg.compute_returns(obs)
-            t1 = time.perf_counter()
-            losses = alg.update()
-            t2 = time.perf_counter()
-            self.current_learning_iteration = it + 1
-            self.total_env_steps += steps_per_iter * self.gpu_world_size
-            self.timing["collect"] += t1 - t0
-            self.timing["update"] += t2 - t1
-            record = self._log(it, total_it, t2 - t0, t1 - t0, t2 - t1, losses, time.perf_counter() - wall_start, it + 1 - start_it)
-            self.history.append(record)
-            if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
-                self.save(self.log_dir / f"model_{it + 1}.pt")
+        train_learners([self], self.env, num_learning_iterations)
+
+    def finish_iteration(self, it: int, total_it: int, stats_row: np.ndarray, collect_s: float, update_s: float,
+                         losses: dict, elapsed: float, done_its: int) -> None:
+        """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint."""
+        self.current_learning_iteration = it + 1
+        self.total_env_steps += self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size
+        self.timing["collect"] += collect_s
+        self.timing["update"] += update_s
+        record = self._log(it, total_it, stats_row, collect_s + update_s, collect_s, update_s, losses, elapsed, done_its)
+        self.history.append(record)
+        if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
+            self.save(self.log_dir / f"model_{it + 1}.pt")
+
+    def finish_training(self) -> None:
         if self.log_dir is not None and not self._is_secondary_rank():
             self.save(self.log_dir / f"model_{self.current_learning_iteration}.pt")
         if self.writer is not None:
@@ -206,14 +194,14 @@ class HexRunner(OnPolicyRunner):
         self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10)
         self.progress_path = self.log_dir / "progress.csv"
 
-    def _log(self, it: int, total_it: int, iter_s: float, collect_s: float, update_s: float, losses: dict, elapsed: float, done_its: int) -> dict:
-        stats = self.env.pop_episode_stats().sum(0)
+    def _log(self, it: int, total_it: int, stats: np.ndarray, iter_s: float, collect_s: float, update_s: float,
+             losses: dict, elapsed: float, done_its: int) -> dict:
         if self.is_distributed:
             t = torch.tensor(stats, device=self.device)
             torch.distributed.all_reduce(t)
             stats = t.cpu().numpy()
-        guarded = self.env.pop_guard_count()
         s = dict(zip(STAT_NAMES, stats.tolist()))
+        guarded = int(s["guard"])
         episodes = s["episodes"]
         steps_per_s = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size / max(iter_s, 1e-9)
         record = {"iteration": it + 1, "env_steps": self.total_env_steps, "episodes": episodes,
@@ -249,7 +237,8 @@ class HexRunner(OnPolicyRunner):
         eta = datetime.timedelta(seconds=int(elapsed / done_its * (total_it - it - 1)))
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
         vel = f"{record['mean_forward_velocity']:+.3f}" if "mean_forward_velocity" in record else "   n/a"
-        print(f"it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
+        name = f"[{self.run_cfg.run_name}] " if isinstance(self.env, EnvSlice) else ""
+        print(f"{name}it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
               f"{steps_per_s:>9,.0f} steps/s | collect {collect_s:5.2f}s update {update_s:5.2f}s | ETA {eta}", flush=True)
         return record
 
@@ -262,6 +251,104 @@ class HexRunner(OnPolicyRunner):
             if new:
                 writer.writeheader()
             writer.writerow({k: record.get(k, "") for k in columns})
+
+
+class EnvSlice(VecEnv):
+    """One learner's view of a simulator shared by several: the envs of group ``group``.
+
+    Observations are slices of the simulator's; the simulator itself is stepped by :func:`train_learners`.
+    """
+
+    def __init__(self, env: HexapodEnv, group: int):
+        self.parent, self.group = env, group
+        self.lo, self.hi = group * env.group_size, (group + 1) * env.group_size
+        self.num_envs, self.num_actions = env.group_size, env.num_actions
+        self.max_episode_length, self.device, self.cfg = env.max_episode_length, env.device, env.cfg
+        self.control_dt = env.control_dt
+        self.episode_length_buf = env.episode_length_buf[self.lo:self.hi]
+
+    def get_observations(self):
+        return self.parent.get_observations()[self.lo:self.hi]
+
+    def step(self, actions):
+        raise RuntimeError("a learner's EnvSlice is stepped through its shared simulator (hexnewton.training.train_learners)")
+
+
+@contextlib.contextmanager
+def learner_rng(runner: "HexRunner"):
+    """Run with ``runner``'s own torch random stream (so learners sharing a process do not share one)."""
+    state = getattr(runner, "rng_state", None)
+    if state is None:
+        yield
+        return
+    cuda = runner.device.startswith("cuda")
+    saved = (torch.get_rng_state(), torch.cuda.get_rng_state(runner.device) if cuda else None)
+    torch.set_rng_state(state[0])
+    if cuda:
+        torch.cuda.set_rng_state(state[1], runner.device)
+    try:
+        yield
+    finally:
+        runner.rng_state = (torch.get_rng_state(), torch.cuda.get_rng_state(runner.device) if cuda else None)
+        torch.set_rng_state(saved[0])
+        if cuda:
+            torch.cuda.set_rng_state(saved[1], runner.device)
+
+
+def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int]) -> None:
+    """PPO for one or several learners on one simulator: learner k acts on, and learns from, group k.
+
+    ``iterations`` (one number, or one per learner) counts further iterations; a learner that has done its
+    share stops acting (its envs get zero actions) and stops updating.
+    """
+    remaining = [iterations] * len(runners) if isinstance(iterations, int) else list(iterations)
+    steps = {r.cfg["num_steps_per_env"] for r in runners}
+    if len(steps) != 1:
+        raise ConfigError(f"learners sharing a simulator need one num_steps_per_env, got {sorted(steps)}")
+    num_steps = steps.pop()
+    bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(len(runners))]
+    if len(runners) != env.num_groups:
+        raise ConfigError(f"{len(runners)} learners for a simulator of {env.num_groups} groups")
+    for runner in runners:
+        runner.alg.train_mode()
+        if runner.is_distributed:
+            runner.alg.broadcast_parameters()
+        runner._open_logs()
+    starts = [r.current_learning_iteration for r in runners]
+    totals = [start + n for start, n in zip(starts, remaining)]
+    obs = env.get_observations()
+    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    wall_start = time.perf_counter()
+    for it in range(max(remaining, default=0)):
+        active = [k for k in range(len(runners)) if it < remaining[k]]
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(num_steps):
+                actions.zero_()
+                for k in active:
+                    lo, hi = bounds[k]
+                    with learner_rng(runners[k]):
+                        actions[lo:hi] = runners[k].alg.act(obs[lo:hi])
+                obs, rewards, dones, extras = env.step(actions)
+                for k in active:
+                    lo, hi = bounds[k]
+                    runners[k].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": extras["time_outs"][lo:hi]})
+            for k in active:
+                with learner_rng(runners[k]):
+                    runners[k].alg.compute_returns(obs[bounds[k][0]:bounds[k][1]])
+        t1 = time.perf_counter()
+        losses = {}
+        for k in active:
+            with learner_rng(runners[k]):
+                losses[k] = runners[k].alg.update()
+        t2 = time.perf_counter()
+        stats = env.pop_episode_stats()
+        for k in active:
+            runner = runners[k]
+            runner.finish_iteration(starts[k] + it, totals[k], stats[k], t1 - t0, t2 - t1, losses[k],
+                                    time.perf_counter() - wall_start, it + 1)
+    for runner in runners:
+        runner.finish_training()
 
 
 def describe(identity: dict) -> str:

@@ -1,0 +1,59 @@
+"""Statistics of the study (scipy): architecture comparisons and learning-curve markers."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+
+def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
+    """Standardised mean difference with the pooled standard deviation."""
+    na, nb = len(a), len(b)
+    if na < 2 or nb < 2:
+        return float("nan")
+    pooled = np.sqrt(((na - 1) * np.var(a, ddof=1) + (nb - 1) * np.var(b, ddof=1)) / (na + nb - 2))
+    return float((np.mean(a) - np.mean(b)) / pooled) if pooled > 0 else float("nan")
+
+
+def compare_architectures(decentralized: np.ndarray, centralized: np.ndarray, top: int = 10) -> dict:
+    """Mean ± std, two-tailed Welch t-test, Cohen's d and the rank-sum test on each side's ``top`` best."""
+    d, c = np.asarray(decentralized, float), np.asarray(centralized, float)
+    result = {"n_decentralized": len(d), "n_centralized": len(c),
+              "decentralized_mean": float(np.mean(d)) if len(d) else float("nan"),
+              "decentralized_std": float(np.std(d, ddof=1)) if len(d) > 1 else float("nan"),
+              "centralized_mean": float(np.mean(c)) if len(c) else float("nan"),
+              "centralized_std": float(np.std(c, ddof=1)) if len(c) > 1 else float("nan"),
+              "welch_p": float("nan"), "cohens_d": cohens_d(d, c), "top10_ranksum_p": float("nan")}
+    if len(d) > 1 and len(c) > 1:
+        result["welch_p"] = float(stats.ttest_ind(d, c, equal_var=False).pvalue)
+        k = min(top, len(d), len(c))
+        result["top10_ranksum_p"] = float(stats.mannwhitneyu(np.sort(d)[-k:], np.sort(c)[-k:], alternative="two-sided").pvalue)
+    return result
+
+
+def mean_curve(runs: list[list[dict]], column: str = "mean_return") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and std over runs of ``column`` against env steps (runs cut to the shortest)."""
+    n = min(len(r) for r in runs)
+    steps = np.array([float(row["env_steps"]) for row in runs[0][:n]])
+    values = np.array([[float(row[column]) if row[column] not in ("", None) else np.nan for row in r[:n]] for r in runs])
+    # an iteration in which no episode ended has no return: carry the previous value forward
+    for v in values:
+        for i in range(1, n):
+            if np.isnan(v[i]):
+                v[i] = v[i - 1]
+    values = np.nan_to_num(values, nan=0.0)
+    return steps, values.mean(0), values.std(0)
+
+
+def learning_curve_marker(decentralized, centralized, final_fraction: float = 0.05) -> dict:
+    """Where the decentralized mean curve first reaches the centralized final mean (the mean of the last
+    ``final_fraction`` of the centralized curve)."""
+    steps_d, mean_d, _ = decentralized
+    _, mean_c, _ = centralized
+    tail = max(1, int(len(mean_c) * final_fraction))
+    final = float(np.mean(mean_c[-tail:]))
+    reached = np.nonzero(mean_d >= final)[0]
+    if len(reached) == 0:
+        return {"centralized_final": final, "env_steps": None, "fraction": None}
+    step = float(steps_d[reached[0]])
+    return {"centralized_final": final, "env_steps": step, "fraction": step / float(steps_d[-1])}

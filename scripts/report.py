@@ -1,0 +1,194 @@
+"""Statistics, figures and docs/REPRODUCTION.md from a study's result files (scripts/study.py).
+
+    python scripts/report.py study=results/study [doc=docs/REPRODUCTION.md]
+
+Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and <study>/study.json; a
+missing or unreadable file is an error that names it. Writes <study>/table2.csv, <study>/stats.json,
+<study>/learning_curves.png, <study>/violins.png and the markdown report.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.stats import compare_architectures, learning_curve_marker, mean_curve  # noqa: E402
+
+PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean, std, centralized mean, std, Welch p)
+    ("flat", "flat"): (657.11, 68.07, 546.70, 131.23, 0.011),
+    ("flat", "rough_010"): (492.69, 79.22, 441.50, 48.00, 0.050),
+    ("rough_010", "flat"): (397.91, 83.87, 334.06, 112.94, 0.102),
+    ("rough_010", "rough_010"): (424.30, 40.09, 382.42, 51.23, 0.023),
+}
+PAPER_TOP10_P, PAPER_EFFECT, PAPER_REACHED = 0.041, 1.02, (2187, 5000)
+
+
+def read_csv(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise ConfigError(f"result file {path} is missing; run scripts/study.py first")
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, csv.Error, UnicodeDecodeError) as err:
+        raise ConfigError(f"result file {path} cannot be read: {err}") from None
+    if not rows:
+        raise ConfigError(f"result file {path} is empty")
+    return rows
+
+
+def scores(summary: list[dict], arch: str, eval_terrain: str, train_terrain: str) -> np.ndarray:
+    return np.array([float(r["mean_return"]) for r in summary
+                     if r["arch"] == arch and r["eval_terrain"] == eval_terrain and r["train_terrain"] == train_terrain])
+
+
+def plot_curves(study: Path, train_terrain: str, marker: dict | None, out: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
+    curves = {}
+    for arch in ("centralized", "decentralized"):
+        paths = sorted((study / "train" / train_terrain).glob(f"{arch}_s*/progress.csv"))
+        if not paths:
+            raise ConfigError(f"no learning curves for {arch} under {study / 'train' / train_terrain}")
+        steps, mean, std = mean_curve([read_csv(p) for p in paths])
+        curves[arch] = (steps, mean)
+        ax.plot(steps, mean, label=f"{arch} (n={len(paths)})")
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+    if marker and marker.get("env_steps") is not None:
+        ax.axvline(marker["env_steps"], color="k", ls="--", lw=1)
+        ax.axhline(marker["centralized_final"], color="0.5", ls=":", lw=1)
+        ax.annotate(f"decentralized reaches centralized final\nat {marker['env_steps']:,.0f} steps ({marker['fraction']:.0%})",
+                    (marker["env_steps"], marker["centralized_final"]), fontsize=7, xytext=(5, -30), textcoords="offset points")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean episode return")
+    ax.set_title(f"learning curves, trained on {train_terrain} (mean ± std over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return curves
+
+
+def plot_violins(summary: list[dict], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conditions = [("flat", "flat"), ("flat", "rough_010"), ("rough_010", "flat"), ("rough_010", "rough_010")]
+    fig, axes = plt.subplots(1, 4, figsize=(11, 3.5), dpi=120, sharey=True)
+    for ax, (ev, tr) in zip(axes, conditions):
+        data = [scores(summary, a, ev, tr) for a in ("decentralized", "centralized")]
+        if all(len(d) > 1 for d in data):
+            ax.violinplot(data, showmeans=True)
+        for i, d in enumerate(data):
+            ax.scatter(np.full(len(d), i + 1), d, s=8, color="k", zorder=3)
+        ax.set_xticks([1, 2], ["decentral", "central"])
+        ax.set_title(f"eval {ev}\ntrained {tr}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("controller score (mean return, 100 episodes)")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def main(argv: list[str]) -> int:
+    args, rest = split_script_args(argv, {"study": "results/study", "doc": "docs/REPRODUCTION.md"})
+    if rest:
+        raise ConfigError(f"unknown arguments {rest}; accepted: study=<dir> doc=<file>")
+    study = Path(args["study"])
+    summary = read_csv(study / "summary.csv")
+    meta_path = study / "study.json"
+    if not meta_path.is_file():
+        raise ConfigError(f"result file {meta_path} is missing; run scripts/study.py first")
+    meta = json.loads(meta_path.read_text())
+    for row in summary:  # every evaluation file the summary was made from must still be there
+        read_csv(study / "eval" / f"{row['controller']}_on_{row['eval_terrain']}.csv")
+    eval_terrains = sorted({r["eval_terrain"] for r in summary})
+    train_terrains = sorted({r["train_terrain"] for r in summary})
+    table = []
+    for ev in eval_terrains:
+        for tr in train_terrains:
+            d, c = scores(summary, "decentralized", ev, tr), scores(summary, "centralized", ev, tr)
+            table.append({"eval_terrain": ev, "train_terrain": tr, **compare_architectures(d, c)})
+    with open(study / "table2.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(table[0].keys()))
+        w.writeheader()
+        w.writerows(table)
+    markers, figures = {}, []
+    for tr in train_terrains:
+        paths = {a: sorted((study / "train" / tr).glob(f"{a}_s*/progress.csv")) for a in ("centralized", "decentralized")}
+        curves = {a: mean_curve([read_csv(p) for p in ps]) for a, ps in paths.items() if ps}
+        markers[tr] = learning_curve_marker(curves["decentralized"], curves["centralized"]) if len(curves) == 2 else None
+        plot_curves(study, tr, markers[tr], study / f"learning_curves_{tr}.png")
+        figures.append(f"learning_curves_{tr}.png")
+    plot_violins(summary, study / "violins.png")
+    figures.append("violins.png")
+    (study / "stats.json").write_text(json.dumps({"table2": table, "learning_curve_markers": markers}, indent=1, default=float))
+    doc = Path(args["doc"])
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(render_markdown(study, doc, meta, table, markers, figures))
+    print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
+    return 0
+
+
+def fmt(mean: float, std: float) -> str:
+    return f"{mean:.2f} ± {std:.2f}"
+
+
+def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], markers: dict, figures: list[str]) -> str:
+    import os
+
+    rel = Path(os.path.relpath(study, doc.parent))
+    total = sum(sum(call.values()) for call in meta.get("calls", []))
+    lines = ["# Reproduction of Schilling et al. (2020)", "",
+             "*Generated by `scripts/report.py` from the result files in "
+             f"`{study}`; edit the generator, not this file.*", "",
+             f"Device: {meta.get('device')}. Wall-clock time of the study: {total:.0f} s over {len(meta.get('calls', []))} call(s) "
+             f"(train {sum(c.get('train_s', 0) for c in meta.get('calls', [])):.0f} s, evaluation "
+             f"{sum(c.get('eval_s', 0) for c in meta.get('calls', [])):.0f} s). Settings: `{json.dumps(meta.get('settings'))}`.", "",
+             "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)", "",
+             "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p | paper: decentralized | paper: centralized | paper p |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for row in table:
+        paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
+        p_cols = f"{fmt(paper[0], paper[1])} | {fmt(paper[2], paper[3])} | {paper[4]:.3f}" if paper else "– | – | –"
+        lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {fmt(row['decentralized_mean'], row['decentralized_std'])} "
+                     f"| {fmt(row['centralized_mean'], row['centralized_std'])} | {row['welch_p']:.3g} | {row['cohens_d']:.2f} "
+                     f"| {row['top10_ranksum_p']:.3g} | {p_cols} |")
+    lines += ["", f"Paper: top-10 rank-sum p = {PAPER_TOP10_P} and effect size {PAPER_EFFECT} on flat/flat.", "", "## Learning speed", ""]
+    for tr, m in markers.items():
+        if m and m.get("env_steps") is not None:
+            lines.append(f"- trained on {tr}: the decentralized mean reaches the centralized final mean ({m['centralized_final']:.1f}) "
+                         f"at {m['env_steps']:,.0f} env steps ({m['fraction']:.0%} of training); the paper: epoch "
+                         f"{PAPER_REACHED[0]} of {PAPER_REACHED[1]} ({PAPER_REACHED[0] / PAPER_REACHED[1]:.0%}).")
+        else:
+            lines.append(f"- trained on {tr}: the decentralized mean curve does not reach the centralized final mean.")
+    lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures]
+    lines += ["", "## Where we agree and differ", ""]
+    for row in table:
+        paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
+        better = row["decentralized_mean"] > row["centralized_mean"]
+        agree = paper is None or better == (paper[0] > paper[2])
+        lines.append(f"- eval {row['eval_terrain']} / train {row['train_terrain']}: decentralized is "
+                     f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = {row['welch_p']:.3g})"
+                     + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}."))
+    lines += ["", "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
+              "`robots/phantomx`, batched PPO) and are not expected to match; the relations are what is compared."]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,175 @@
+"""The paper's protocol in one command: train {centralized, decentralized} x seeds x {flat, rough_010}, then
+evaluate every final controller for N episodes on flat, rough_005, rough_010 and rough_015.
+
+    python scripts/study.py device=cuda                                   # 60 controllers, 5.12 M steps each
+    python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 out=/tmp/smoke
+
+All learners of one training terrain share one simulator (hexnewton.multi); evaluation runs every controller's
+episodes of one terrain in one simulator. Results go to <out>/: train/<terrain>/<arch>_s<seed>/ (checkpoints,
+progress.csv), eval/<arch>_<terrain>_s<seed>_on_<eval terrain>.csv, summary.csv and study.json (settings and
+time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue.
+Then: python scripts/report.py study=<out>
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.config import load_config, to_yaml  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.evaluation import GroupPolicy, config_from_checkpoint, load_actor, run_episodes, summarize  # noqa: E402
+from hexnewton.multi import build_learners, train_together  # noqa: E402
+from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
+
+TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
+DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
+            "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
+            "first_seed": 0}
+
+
+def controller_name(arch: str, terrain: str, seed: int) -> str:
+    return f"{arch}_{terrain}_s{seed}"
+
+
+def train_phase(args: dict, overrides: list[str], out: Path) -> list[dict]:
+    """Train what is not finished; return every controller with its final checkpoint."""
+    controllers = []
+    for terrain in args["train_terrains"]:
+        if terrain not in TRAIN_TASKS:
+            raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(TRAIN_TASKS)}")
+        cfgs, dirs, pending = [], [], []
+        for arch in args["archs"]:
+            for seed in args["seeds"]:
+                cfg = load_config([f"task={TRAIN_TASKS[terrain]}", f"arch={arch}", f"seed={seed}", f"device={args['device']}",
+                                   f"run_name={arch}_s{seed}", *overrides])
+                run_dir = out / "train" / terrain / f"{arch}_s{seed}"
+                total = iterations_for(cfg)
+                final = run_dir / f"model_{total}.pt"
+                controllers.append({"arch": arch, "train_terrain": terrain, "seed": seed, "checkpoint": final, "iterations": total})
+                if final.is_file():
+                    continue
+                cfgs.append(cfg)
+                dirs.append(run_dir)
+        if not cfgs:
+            print(f"[train {terrain}] all {len(args['archs']) * len(args['seeds'])} controllers finished", flush=True)
+            continue
+        print(f"[train {terrain}] {len(cfgs)} learners x {cfgs[0].num_envs} envs in one simulator, "
+              f"{iterations_for(cfgs[0])} iterations each", flush=True)
+        env, runners = build_learners(cfgs, dirs)
+        for runner, run_dir, cfg in zip(runners, dirs, cfgs):
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / "config.yaml").write_text(to_yaml(cfg))
+            if checkpoints_in(run_dir):
+                runner.load(newest_valid_checkpoint(run_dir))
+                print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
+        train_together(env, runners, iterations_for(cfgs[0]))
+        del env, runners
+    return controllers
+
+
+def read_eval_csv(path: Path) -> dict | None:
+    """Per-episode results of an evaluation file, or None if it is missing or corrupt (said by name)."""
+    if not path.is_file():
+        return None
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        return {"return": [float(r["return"]) for r in rows], "rows": rows}
+    except (KeyError, ValueError, csv.Error) as err:
+        print(f"  {path} is corrupt ({err}); evaluating again", flush=True)
+        return None
+
+
+def eval_phase(args: dict, controllers: list[dict], out: Path) -> None:
+    episodes = args["episodes"]
+    for terrain in args["eval_terrains"]:
+        todo = [c for c in controllers if read_eval_csv(eval_path(out, c, terrain)) is None]
+        if not todo:
+            print(f"[eval {terrain}] all evaluations present", flush=True)
+            continue
+        print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator", flush=True)
+        cfg = config_from_checkpoint(todo[0]["checkpoint"], {"terrain": terrain, "num_envs": episodes * len(todo),
+                                                             "device": args["device"], "env.init_joint_noise": 0.0})
+        from hexnewton.env import HexapodEnv
+
+        env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[12345 + i for i in range(len(todo))], group_size=episodes)
+        template = env.get_observations()[:episodes]
+        actors = [load_actor(c["checkpoint"], template, str(env.device)) for c in todo]
+        results, _ = run_episodes(env, GroupPolicy(actors, episodes))
+        for k, c in enumerate(todo):
+            part = {key: value[k * episodes:(k + 1) * episodes] for key, value in results.items()}
+            write_eval(eval_path(out, c, terrain), part)
+
+
+def eval_path(out: Path, c: dict, terrain: str) -> Path:
+    return out / "eval" / f"{controller_name(c['arch'], c['train_terrain'], c['seed'])}_on_{terrain}.csv"
+
+
+def write_eval(path: Path, results: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "return", "length", "distance", "mean_velocity", "end_reason"])
+        for i in range(len(results["return"])):
+            w.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
+                        f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
+    tmp.replace(path)
+
+
+def write_summary(args: dict, controllers: list[dict], out: Path) -> None:
+    import numpy as np
+
+    rows = []
+    for c in controllers:
+        for terrain in args["eval_terrains"]:
+            path = eval_path(out, c, terrain)
+            data = read_eval_csv(path)
+            if data is None:
+                raise ConfigError(f"evaluation result {path} is missing or corrupt; rerun scripts/study.py with the same arguments")
+            r = {k: np.array([row[k] for row in data["rows"]]) for k in ("return", "length", "distance", "mean_velocity", "end_reason")}
+            s = summarize({"return": r["return"].astype(float), "length": r["length"].astype(float), "distance": r["distance"].astype(float),
+                           "mean_velocity": r["mean_velocity"].astype(float), "end_reason": r["end_reason"]})
+            rows.append({"controller": controller_name(c["arch"], c["train_terrain"], c["seed"]), "arch": c["arch"],
+                         "train_terrain": c["train_terrain"], "seed": c["seed"], "eval_terrain": terrain, **s})
+    with open(out / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def main(argv: list[str]) -> int:
+    own, overrides = split_script_args(argv, DEFAULTS)
+    first = int(own["first_seed"])
+    args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
+            "train_terrains": own["train_terrains"].split(","), "eval_terrains": own["eval_terrains"].split(","),
+            "episodes": int(own["episodes"]), "device": own["device"]}
+    out = Path(own["out"])
+    timings = {}
+    t = time.perf_counter()
+    controllers = train_phase(args, overrides, out)
+    timings["train_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    eval_phase(args, controllers, out)
+    timings["eval_s"] = time.perf_counter() - t
+    write_summary(args, controllers, out)
+    device = torch.cuda.get_device_name() if args["device"].startswith("cuda") else "cpu"
+    record = {"device": device, "settings": {**args, "overrides": overrides}, "this_call": timings}
+    previous = json.loads((out / "study.json").read_text()) if (out / "study.json").exists() else {}
+    record["calls"] = previous.get("calls", []) + [timings]
+    (out / "study.json").write_text(json.dumps(record, indent=1))
+    print(f"study done in {sum(timings.values()):.1f} s (train {timings['train_s']:.1f} s, eval {timings['eval_s']:.1f} s) -> {out}/summary.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

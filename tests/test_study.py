@@ -1,0 +1,79 @@
+"""Many learners on one simulator, and the study pipeline end to end at tiny sizes."""
+
+import csv
+import json
+
+import torch
+
+from conftest import REPO
+from hexnewton.config import load_config
+from hexnewton.multi import build_learners, train_together
+from hexnewton.training import build_training
+
+
+def _cfg(seed, arch="decentralized"):
+    return load_config(["num_envs=4", "ppo.num_steps_per_env=4", f"seed={seed}", f"arch={arch}", "env.init_joint_noise=0.05"])
+
+
+def test_learner_beside_others_sees_what_it_sees_alone():
+    runner, env = build_training(_cfg(5), log_dir=None)
+    first_obs = env.get_observations()["policy"].clone()
+    runner.learn(2)
+    alone = runner.alg.actor.state_dict()
+
+    shared_env, runners = build_learners([_cfg(4, "centralized"), _cfg(5), _cfg(6)], [None, None, None])
+    assert torch.equal(shared_env.get_observations()["policy"][4:8], first_obs)
+    train_together(shared_env, runners, 2)
+    beside = runners[1].alg.actor.state_dict()
+    assert all(torch.equal(alone[k], beside[k]) for k in alone)
+    assert runner.history[0]["env_steps"] == runners[1].history[0]["env_steps"] == 16
+    # a learner with another seed learned something else
+    other = runners[2].alg.actor.state_dict()
+    assert not all(torch.equal(alone[k], other[k]) for k in alone)
+
+
+def _study(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("study", REPO / "scripts" / "study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    args = ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
+            "env.episode_length=20", "eval_terrains=flat,rough_010", f"out={tmp_path}"]
+    assert study.main(args) == 0
+    return capsys.readouterr().out
+
+
+def test_study_smoke_resume_and_report(tmp_path, capsys):
+    out = _study(tmp_path, capsys)
+    rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert len(rows) == 2 * 2 * 2 * 2  # archs x seeds x train terrains x eval terrains
+    assert {r["arch"] for r in rows} == {"centralized", "decentralized"}
+    assert (tmp_path / "train" / "rough_010" / "decentralized_s1" / "model_2.pt").is_file()
+    # interrupted study: one evaluation missing, one corrupt -> only those are redone, no controller retrained
+    (tmp_path / "eval" / "centralized_flat_s0_on_flat.csv").unlink()
+    (tmp_path / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text("episode,return\n0,not-a-number\n")
+    out = _study(tmp_path, capsys)
+    assert "[train flat] all 4 controllers finished" in out and "[train rough_010] all 4 controllers finished" in out
+    assert "decentralized_flat_s1_on_rough_010.csv is corrupt" in out
+    assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
+    assert len(json.loads((tmp_path / "study.json").read_text())["calls"]) == 2
+
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("report", REPO / "scripts" / "report.py")
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    doc = tmp_path / "REPRODUCTION.md"
+    assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
+    text = doc.read_text()
+    assert "Table II" in text and "657.11" in text
+    for name in ("table2.csv", "violins.png", "learning_curves_flat.png", "stats.json"):
+        assert (tmp_path / name).is_file(), name
+    # a result file gone missing is named
+    (tmp_path / "eval" / "centralized_flat_s1_on_flat.csv").unlink()
+    from hexnewton.errors import ConfigError
+    import pytest
+
+    with pytest.raises(ConfigError, match="centralized_flat_s1_on_flat.csv"):
+        report.main([f"study={tmp_path}", f"doc={doc}"])
