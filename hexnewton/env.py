@@ -389,8 +389,10 @@ class HexapodEnv(VecEnv):
         ])
         # a non-finite world leaves NaN in MuJoCo Warp's padded buffers (e.g. unused constraint-Jacobian rows,
         # which dense kernels still multiply by zero): clear that world's slice of every per-world buffer
-        for rows in self._solver_world_rows:
-            wp.launch(kernels.zero_masked_rows_kernel, dim=rows.shape, inputs=[rows, self.guard_mask])
+        # (on the CPU, where every launch costs Python time, only when some world was guarded)
+        if wp.get_device(self.wp_device).is_cuda or self.guard_mask.numpy().any():
+            for rows in self._solver_world_rows:
+                wp.launch(kernels.zero_masked_rows_kernel, dim=rows.shape, inputs=[rows, self.guard_mask])
         self._reset_done()
         self._observe()
 

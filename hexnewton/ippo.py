@@ -103,7 +103,7 @@ class IPPO(PPO):
         return (advantages - flat.mean(0)) / (flat.std(0) + 1e-8)
 
     def update(self) -> dict[str, float]:
-        sums = {"value": 0.0, "surrogate": 0.0, "entropy": 0.0}
+        sums = {"value": 0.0, "surrogate": 0.0, "entropy": 0.0}  # device tensors: one host read per update
         updates = 0
         for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
             advantages = batch.advantages
@@ -149,13 +149,13 @@ class IPPO(PPO):
             self.critic.clip_grad_norm_per_leg(self.max_grad_norm)
             self.optimizer.step()
 
-            sums["value"] += value_loss.item() / NUM_LEGS
-            sums["surrogate"] += surrogate_loss.item() / NUM_LEGS
-            sums["entropy"] += entropy.mean().item()
+            sums["value"] += value_loss.detach() / NUM_LEGS
+            sums["surrogate"] += surrogate_loss.detach() / NUM_LEGS
+            sums["entropy"] += entropy.mean().detach()
             updates += 1
 
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)
         self.critic.update_normalization(obs)
         self.storage.clear()
-        return {key: value / max(updates, 1) for key, value in sums.items()}
+        return {key: float(value) / max(updates, 1) for key, value in sums.items()}

@@ -45,3 +45,24 @@ def plot_learning_curves(runs: dict[str, list[Path]], out: str | Path, *, column
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def plot_throughput(records: list[dict], out: str | Path, title: str = "") -> None:
+    """env-steps/s against env count: simulation alone and full PPO training per architecture."""
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    series: dict[str, list[tuple[int, float]]] = {}
+    for r in records:
+        label = "simulation alone (random actions)" if r["mode"] == "sim" else f"PPO training, {r['arch']}"
+        series.setdefault(label, []).append((r["num_envs"], r["env_steps_per_s"]))
+    for label, points in series.items():
+        points.sort()
+        ax.plot([p[0] for p in points], [p[1] for p in points], marker="o", label=label)
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("envs")
+    ax.set_ylabel("env steps / s")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)

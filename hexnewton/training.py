@@ -51,10 +51,11 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     })
 
 
-def iterations_for(cfg: DictConfig) -> int:
+def iterations_for(cfg: DictConfig, world_size: int = 1) -> int:
+    """PPO iterations: ``max_iterations``, else the env-step budget over the steps all ranks collect per iteration."""
     if cfg.max_iterations is not None:
         return int(cfg.max_iterations)
-    return max(1, math.ceil(cfg.total_env_steps / (cfg.num_envs * cfg.ppo.num_steps_per_env)))
+    return max(1, math.ceil(cfg.total_env_steps / (cfg.num_envs * cfg.ppo.num_steps_per_env * world_size)))
 
 
 def checkpoint_identity(cfg: DictConfig) -> dict:

@@ -12,6 +12,7 @@ resolved config.yaml.
 from __future__ import annotations
 
 import csv
+import os
 import sys
 import time
 from pathlib import Path
@@ -40,7 +41,27 @@ def truncate_progress(run_dir: Path, iterations: int) -> None:
         writer.writerows(keep)
 
 
+def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:
+    """Under torchrun: each rank gets its own GPU (cuda:LOCAL_RANK) and seed (seed + RANK); returns
+    (argv with those overrides, rank, world size)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return argv, 0, 1
+    rank, local = int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+    # NVLink multicast stays off on shared machines (it can take the host's GPUs out of service)
+    for key, value in (("NCCL_NVLS_ENABLE", "0"), ("TORCH_SYMM_MEM_DISABLE_MULTICAST", "1"), ("NVSHMEM_DISABLE_NVLS", "1")):
+        os.environ.setdefault(key, value)
+    base = load_config(argv)
+    if not str(base.device).startswith("cuda"):
+        raise ConfigError("torchrun training needs device=cuda (one GPU per rank)")
+    extra = [f"device=cuda:{local}", f"seed={base.seed + rank}"]
+    if base.run_name is None and not base.resume:
+        extra.append(f"run_name={base.arch}_{base.mode}_s{base.seed}_{os.environ.get('TORCHELASTIC_RUN_ID', 'torchrun')}")
+    return [*argv, *extra], rank, world
+
+
 def main(argv: list[str]) -> int:
+    argv, rank, world = distributed_overrides(argv)
     cfg = load_config(argv)
     checkpoint = None
     if cfg.resume:
@@ -60,13 +81,18 @@ def main(argv: list[str]) -> int:
         runner.load(checkpoint)
         truncate_progress(run_dir, runner.current_learning_iteration)
         print(f"resuming {checkpoint} at iteration {runner.current_learning_iteration + 1}", flush=True)
-    remaining = iterations_for(cfg) - runner.current_learning_iteration
+    total = iterations_for(cfg, world)
+    remaining = total - runner.current_learning_iteration
+    if rank != 0:
+        runner.learn(max(remaining, 0))
+        return 0
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(to_yaml(cfg))
     print(f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | mode {cfg.mode} | {cfg.num_envs} envs on {env.device} "
-          f"| {iterations_for(cfg)} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs:,} steps | logs {run_dir}", flush=True)
+          f"| {total} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs * world:,} steps | logs {run_dir}"
+          + (f" | {world} GPUs" if world > 1 else ""), flush=True)
     if remaining <= 0:
-        print(f"nothing to do: {runner.current_learning_iteration} of {iterations_for(cfg)} iterations are done")
+        print(f"nothing to do: {runner.current_learning_iteration} of {total} iterations are done")
         return 0
     try:
         runner.learn(remaining)
