@@ -6,6 +6,7 @@ in parallel) and the study.
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -156,3 +157,20 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
         "self_collisions": int(np.sum(reasons == "self_collision")),
         "time_outs": int(np.sum(reasons == "time_out")),
     }
+
+
+EPISODE_COLUMNS = ("episode", "return", "length", "distance", "mean_velocity", "end_reason")
+
+
+def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
+    """Per-episode results (as :func:`run_episodes` returns them) to CSV, written atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(EPISODE_COLUMNS)
+        for i in range(len(results["return"])):
+            writer.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
+                             f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
+    tmp.replace(path)

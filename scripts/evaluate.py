@@ -9,7 +9,6 @@ forward velocity [m/s], distance [m] and falls; writes <run>/eval/<checkpoint>_<
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
@@ -18,21 +17,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize  # noqa: E402
+from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize, write_episode_csv  # noqa: E402
 
 DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "cpu", "out": None, "stochastic": "false", "seed": 12345}
-
-
-def write_csv(path: Path, results: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["episode", "return", "length", "distance", "mean_velocity", "end_reason"])
-        for i in range(len(results["return"])):
-            writer.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
-                             f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
-    tmp.replace(path)
 
 
 def main(argv: list[str]) -> int:
@@ -50,7 +37,7 @@ def main(argv: list[str]) -> int:
     results, _ = run_episodes(env, policy, stochastic=args["stochastic"].lower() == "true")
     summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}
     out = Path(args["out"]) if args.get("out") else checkpoint.parent / "eval" / f"{checkpoint.stem}_{args['terrain']}.csv"
-    write_csv(out, results)
+    write_episode_csv(out, results)
     out.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     print(f"{args['terrain']}: return {summary['mean_return']:.2f} ± {summary['std_return']:.2f} over {episodes} episodes | "
           f"v {summary['mean_forward_velocity']:+.3f} m/s | distance {summary['mean_distance']:.2f} m | falls {summary['falls']} | "

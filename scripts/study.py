@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 from hexnewton.config import load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import GroupPolicy, config_from_checkpoint, load_actor, run_episodes, summarize  # noqa: E402
+from hexnewton.evaluation import GroupPolicy, config_from_checkpoint, load_actor, run_episodes, summarize, write_episode_csv  # noqa: E402
 from hexnewton.multi import build_learners, train_together  # noqa: E402
 from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
 
@@ -46,7 +46,7 @@ def train_phase(args: dict, overrides: list[str], out: Path) -> list[dict]:
     for terrain in args["train_terrains"]:
         if terrain not in TRAIN_TASKS:
             raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(TRAIN_TASKS)}")
-        cfgs, dirs, pending = [], [], []
+        cfgs, dirs = [], []
         for arch in args["archs"]:
             for seed in args["seeds"]:
                 cfg = load_config([f"task={TRAIN_TASKS[terrain]}", f"arch={arch}", f"seed={seed}", f"device={args['device']}",
@@ -107,23 +107,11 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> None:
         results, _ = run_episodes(env, GroupPolicy(actors, episodes))
         for k, c in enumerate(todo):
             part = {key: value[k * episodes:(k + 1) * episodes] for key, value in results.items()}
-            write_eval(eval_path(out, c, terrain), part)
+            write_episode_csv(eval_path(out, c, terrain), part)
 
 
 def eval_path(out: Path, c: dict, terrain: str) -> Path:
     return out / "eval" / f"{controller_name(c['arch'], c['train_terrain'], c['seed'])}_on_{terrain}.csv"
-
-
-def write_eval(path: Path, results: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["episode", "return", "length", "distance", "mean_velocity", "end_reason"])
-        for i in range(len(results["return"])):
-            w.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
-                        f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
-    tmp.replace(path)
 
 
 def write_summary(args: dict, controllers: list[dict], out: Path) -> None:
