@@ -193,7 +193,7 @@ class HexapodEnv(VecEnv):
             ls_iterations=cfg.solver.ls_iterations,
             nconmax=nconmax,
             njmax=njmax,
-            deterministic=wp.DeterministicMode.GPU_TO_GPU if cfg.solver.deterministic and self.wp_device != "cpu" else None,
+            deterministic=wp.DeterministicMode.RUN_TO_RUN if cfg.solver.deterministic and self.wp_device != "cpu" else None,
         )
         # hitting the solver's iteration limit in a step is normal under random actions; don't print it
         opt = self.solver.mjw_model.opt

@@ -207,6 +207,9 @@ class HexRunner(OnPolicyRunner):
         steps_per_s = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size / max(iter_s, 1e-9)
         record = {"iteration": it + 1, "env_steps": self.total_env_steps, "episodes": episodes,
                   "steps_per_s": steps_per_s, "guarded_resets": guarded, **{f"loss_{k}": v for k, v in losses.items()}}
+        if self.device.startswith("cuda"):
+            free, total = torch.cuda.mem_get_info(torch.device(self.device))
+            record["gpu_memory_mb"] = (total - free) / 2**20  # whole device, Warp's buffers included
         if episodes > 0:
             length = s["length"] / episodes
             record.update({
@@ -227,6 +230,7 @@ class HexRunner(OnPolicyRunner):
             tag = {"mean_return": "Train/mean_reward", "mean_episode_length": "Train/mean_episode_length",
                    "mean_forward_velocity": "Metrics/forward_velocity_mps", "steps_per_s": "Perf/env_steps_per_s",
                    "guarded_resets": "Metrics/guarded_resets", "env_steps": "Perf/total_env_steps",
+                   "gpu_memory_mb": "Perf/gpu_memory_mb",
                    "episodes": "Train/episodes"}.get(key)
             if tag is None:
                 group, _, name = key.partition("_")
@@ -245,8 +249,11 @@ class HexRunner(OnPolicyRunner):
 
     def _write_progress(self, record: dict) -> None:
         columns = ["iteration", "env_steps", "episodes", "mean_return", "mean_episode_length", "mean_forward_velocity",
-                   "steps_per_s", "guarded_resets", "loss_value", "loss_surrogate", "loss_entropy"]
+                   "steps_per_s", "guarded_resets", "gpu_memory_mb", "loss_value", "loss_surrogate", "loss_entropy"]
         new = not self.progress_path.exists()
+        if not new:  # keep the header of a file that an earlier version of the run started
+            with open(self.progress_path, newline="") as f:
+                columns = next(csv.reader(f), columns)
         with open(self.progress_path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
             if new:

@@ -131,9 +131,35 @@ def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
     return records
 
 
+def bench_determinism(cfg, repeats: int, iterations: int) -> list[dict]:
+    """Train the same seed ``repeats`` times with MuJoCo Warp's deterministic mode off and on; the spread of
+    the final mean return and whether the actor parameters came out identical."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    from hexnewton.training import build_training
+
+    records = []
+    for deterministic in (False, True):
+        returns, digests = [], []
+        for _ in range(repeats):
+            run_cfg = OmegaConf.merge(cfg, {"env": {"solver": {"deterministic": deterministic}}})
+            runner, _ = build_training(run_cfg, log_dir=None)
+            runner.learn(iterations)
+            returns.append(next((h["mean_return"] for h in reversed(runner.history) if "mean_return" in h), float("nan")))
+            blob = b"".join(v.detach().cpu().numpy().tobytes() for v in runner.alg.actor.state_dict().values())
+            digests.append(hashlib.sha256(blob).hexdigest()[:16])
+        records.append({"mode": "determinism", "deterministic": deterministic, "arch": cfg.arch, "num_envs": cfg.num_envs,
+                        "iterations": iterations, "final_mean_returns": returns,
+                        "return_spread": float(max(returns) - min(returns)), "identical_parameters": len(set(digests)) == 1})
+    return records
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "policy"], nargs="+", default=["sim"])
+    parser.add_argument("--mode", choices=["sim", "train", "policy", "determinism"], nargs="+", default=["sim"])
+    parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
     parser.add_argument("--steps", type=int, default=200, help="control steps per sim record")
@@ -162,6 +188,9 @@ def main() -> None:
             common["device"] = device_name(args.device)
             if mode == "sim":
                 save(bench_sim(cfg, num_envs, args.steps, args.device))
+            elif mode == "determinism":
+                for record in bench_determinism(cfg, args.repeats, args.iterations):
+                    save(record)
             elif mode == "policy":
                 for record in bench_policy(cfg, num_envs, 20, args.device):
                     save(record)
