@@ -27,7 +27,7 @@ NUM_LEGS = len(LEG_NAMES)
 
 
 class StackedLinear(nn.Module):
-    """``legs`` independent linear layers: (batch, legs, fan_in) -> (batch, legs, fan_out)."""
+    """``legs`` independent linear layers on leg-major activations: (legs, batch, fan_in) -> (legs, batch, fan_out)."""
 
     def __init__(self, weight: torch.Tensor, bias: torch.Tensor):
         super().__init__()
@@ -35,7 +35,11 @@ class StackedLinear(nn.Module):
         self.bias = nn.Parameter(bias)  # (legs, fan_out)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return torch.einsum("bli,lio->blo", h, self.weight) + self.bias
+        return torch.baddbmm(self.bias.unsqueeze(1), h, self.weight)
+
+    def extra_repr(self) -> str:
+        legs, fan_in, fan_out = self.weight.shape
+        return f"legs={legs}, in_features={fan_in}, out_features={fan_out}"
 
 
 class LegMLP(nn.Module):
@@ -79,11 +83,13 @@ class LegMLP(nn.Module):
         self.activation = resolve_nn_activation(activation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = x[:, self.index] * self.input_mask  # (batch, legs, width)
+        # leg-major layout (legs, batch, width) so every layer is one batched matmul without copies
+        h = x.t()[self.index] * self.input_mask.unsqueeze(-1)  # (legs, width, batch)
+        h = h.transpose(1, 2)
         for layer in self.hidden:
             h = self.activation(layer(h))
-        h = self.output(h)
-        return h.flatten(1)  # (batch, legs * outputs), leg-major; no batch size baked into exports
+        h = self.output(h)  # (legs, batch, outputs)
+        return h.transpose(0, 1).flatten(1)  # (batch, legs * outputs), leg-major; no batch size baked into exports
 
     def effective_parameter_count(self) -> int:
         """Parameters that can affect an output (padded first-layer weights excluded)."""
