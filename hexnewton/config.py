@@ -183,6 +183,10 @@ def validate(cfg: DictConfig) -> None:
     for key, accepted in choices.items():
         if cfg[key] not in accepted:
             raise ConfigError(f"unknown {key} '{cfg[key]}'; accepted: {list(accepted)}")
+    from hexnewton.layout import NEIGHBOUR_GRAPHS
+
+    if cfg.graph not in NEIGHBOUR_GRAPHS:
+        raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
     if cfg.env.action_mode not in ("torque", "position"):
         raise ConfigError(f"unknown env.action_mode '{cfg.env.action_mode}'; accepted: ['torque', 'position']")
     if cfg.env.segment_frame not in ("body", "world"):

@@ -180,7 +180,6 @@ class HexapodEnv(VecEnv):
         scene.replicate(robot, self.num_envs)
         add_terrain(scene, self.terrain)
         self.model = scene.finalize(device=self.wp_device)
-        self.robot_shape_count = robot.shape_count
         nconmax = cfg.solver.nconmax or 4 * robot.shape_count
         njmax = cfg.solver.njmax or 6 * nconmax + 2 * len(JOINT_NAMES)
         self.solver = newton.solvers.SolverMuJoCo(
