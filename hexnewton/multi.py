@@ -46,6 +46,7 @@ def build_learners(cfgs: list[DictConfig], log_dirs: list[Path | None]) -> tuple
     return env, runners
 
 
-def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: int) -> None:
-    """Train every learner up to ``total_iterations`` (each from where its checkpoint left it)."""
-    train_learners(runners, env, [max(0, total_iterations - r.current_learning_iteration) for r in runners])
+def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: int, batched_updates: bool = False) -> None:
+    """Train every learner up to ``total_iterations`` (each from where its checkpoint left it); with
+    ``batched_updates`` the PPO updates of learners of one architecture run as one vmapped computation."""
+    train_learners(runners, env, [max(0, total_iterations - r.current_learning_iteration) for r in runners], batched_updates)

@@ -303,11 +303,13 @@ def learner_rng(runner: "HexRunner"):
             torch.cuda.set_rng_state(saved[1], runner.device)
 
 
-def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int]) -> None:
+def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int], batched_updates: bool = False) -> None:
     """PPO for one or several learners on one simulator: learner k acts on, and learns from, group k.
 
     ``iterations`` (one number, or one per learner) counts further iterations; a learner that has done its
-    share stops acting (its envs get zero actions) and stops updating.
+    share stops acting (its envs get zero actions) and stops updating. With ``batched_updates`` the learners of
+    one architecture are updated together in one vmapped computation (:mod:`hexnewton.batched_update`)
+    instead of one after another.
     """
     remaining = [iterations] * len(runners) if isinstance(iterations, int) else list(iterations)
     steps = {r.cfg["num_steps_per_env"] for r in runners}
@@ -346,9 +348,20 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
                     runners[k].alg.compute_returns(obs[bounds[k][0]:bounds[k][1]])
         t1 = time.perf_counter()
         losses = {}
-        for k in active:
-            with learner_rng(runners[k]):
-                losses[k] = runners[k].alg.update()
+        if batched_updates and len(active) > 1:
+            from hexnewton.batched_update import batched_update
+
+            groups: dict[tuple, list[int]] = {}
+            for k in active:
+                alg = runners[k].alg
+                groups.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
+            for members in groups.values():
+                for k, loss in zip(members, batched_update([runners[k].alg for k in members])):
+                    losses[k] = loss
+        else:
+            for k in active:
+                with learner_rng(runners[k]):
+                    losses[k] = runners[k].alg.update()
         t2 = time.perf_counter()
         stats = env.pop_episode_stats()
         for k in active:

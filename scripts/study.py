@@ -4,7 +4,9 @@ evaluate every final controller for N episodes on flat, rough_005, rough_010 and
     python scripts/study.py device=cuda                                   # 60 controllers, 5.12 M steps each
     python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 out=/tmp/smoke
 
-All learners of one training terrain share one simulator (hexnewton.multi); evaluation runs every controller's
+All learners of one training terrain share one simulator (hexnewton.multi); by default their PPO updates run one
+after another, which keeps each learner bit-identical to training it alone, and batched_updates=true runs the
+updates of the learners of one architecture as one vmapped computation (hexnewton.batched_update); evaluation runs every controller's
 episodes of one terrain in one simulator. Results go to <out>/: train/<terrain>/<arch>_s<seed>/ (checkpoints,
 progress.csv), eval/<arch>_<terrain>_s<seed>_on_<eval terrain>.csv, summary.csv and study.json (settings and
 time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue.
@@ -33,7 +35,7 @@ from hexnewton.training import checkpoints_in, iterations_for, newest_valid_chec
 TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
             "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
-            "first_seed": 0}
+            "first_seed": 0, "batched_updates": "false"}
 
 
 def controller_name(arch: str, terrain: str, seed: int) -> str:
@@ -71,7 +73,7 @@ def train_phase(args: dict, overrides: list[str], out: Path) -> list[dict]:
             if checkpoints_in(run_dir):
                 runner.load(newest_valid_checkpoint(run_dir))
                 print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
-        train_together(env, runners, iterations_for(cfgs[0]))
+        train_together(env, runners, iterations_for(cfgs[0]), batched_updates=args["batched_updates"])
         del env, runners
     return controllers
 
@@ -140,7 +142,7 @@ def main(argv: list[str]) -> int:
     first = int(own["first_seed"])
     args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
             "train_terrains": own["train_terrains"].split(","), "eval_terrains": own["eval_terrains"].split(","),
-            "episodes": int(own["episodes"]), "device": own["device"]}
+            "episodes": int(own["episodes"]), "device": own["device"], "batched_updates": own["batched_updates"].lower() == "true"}
     out = Path(own["out"])
     timings = {}
     t = time.perf_counter()

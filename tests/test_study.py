@@ -39,7 +39,7 @@ def _study(tmp_path, capsys):
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     args = ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
-            "env.episode_length=20", "eval_terrains=flat,rough_010", f"out={tmp_path}"]
+            "env.episode_length=20", "eval_terrains=flat,rough_010", "batched_updates=true", f"out={tmp_path}"]
     assert study.main(args) == 0
     return capsys.readouterr().out
 

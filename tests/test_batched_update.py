@@ -1,0 +1,61 @@
+"""Batched PPO updates across learners: the same maths as rsl-rl's PPO and IPPO, and no cross-talk."""
+
+import copy
+
+import pytest
+import torch
+
+from hexnewton.batched_update import batched_update
+from test_policies import DummyHexEnv, runner_for
+
+
+def collect(runner, env, steps=8):
+    alg = runner.alg
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(steps):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+
+
+def params_of(runner):
+    return [p.detach().clone() for p in list(runner.alg.actor.parameters()) + list(runner.alg.critic.parameters())]
+
+
+@pytest.mark.parametrize("arch,mode", [("centralized", "ippo"), ("decentralized", "ippo"), ("decentralized", "ctde")])
+@pytest.mark.parametrize("schedule", ["fixed", "adaptive"])
+def test_full_batch_update_matches_rsl_rl(arch, mode, schedule):
+    torch.manual_seed(0)
+    env = DummyHexEnv(num_envs=16)
+    runner = runner_for(arch, mode, env, num_learning_epochs=2, num_mini_batches=1, schedule=schedule)
+    collect(runner, env)
+    twin = copy.deepcopy(runner)
+    losses_ref = runner.alg.update()  # rsl-rl (or IPPO) on one full-batch minibatch per epoch
+    losses = batched_update([twin.alg])[0]
+    for ref, got in zip(params_of(runner), params_of(twin)):
+        assert torch.allclose(ref, got, atol=2e-5), (ref - got).abs().max()
+    assert twin.alg.learning_rate == pytest.approx(runner.alg.learning_rate)
+    for key in ("value", "surrogate", "entropy"):
+        assert losses[key] == pytest.approx(losses_ref[key], rel=1e-4, abs=1e-6), key
+
+
+def test_learners_do_not_influence_each_other():
+    torch.manual_seed(1)
+    runners = []
+    for seed in range(3):
+        env = DummyHexEnv(num_envs=8, seed=seed)
+        runner = runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=1)
+        collect(runner, env)
+        runners.append(runner)
+    alone = copy.deepcopy(runners[1])
+    before = params_of(alone)
+    batched_update([r.alg for r in runners])
+    batched_update([alone.alg])
+    # learner 1 ends where it ends when updated on its own: the other learners' data did not reach it
+    for together, by_itself, start in zip(params_of(runners[1]), params_of(alone), before):
+        assert torch.allclose(together, by_itself, atol=1e-6)
+        assert not torch.equal(together, start)
+    # and the learners, trained on different data, differ
+    assert not all(torch.allclose(a, b) for a, b in zip(params_of(runners[0]), params_of(runners[2])))
