@@ -1,0 +1,36 @@
+"""CUDA-only checks (skipped on machines without a GPU): the captured graph steps exactly like eager code."""
+
+import pytest
+import torch
+
+from hexnewton.config import EnvCfg, SolverCfg
+
+pytestmark = pytest.mark.gpu
+
+
+def _env(use_graph: bool):
+    from hexnewton.env import HexapodEnv
+
+    cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=use_graph, deterministic=True), init_joint_noise=0.05)
+    return HexapodEnv(cfg, 64, device="cuda", seed=3)
+
+
+def test_graph_capture_matches_eager_stepping():
+    graph, eager = _env(True), _env(False)
+    assert graph.graph is not None and eager.graph is None
+    generator = torch.Generator(device="cuda").manual_seed(0)
+    for _ in range(20):
+        actions = torch.rand(64, 18, device="cuda", generator=generator) * 2 - 1
+        obs_g, rew_g, done_g, _ = graph.step(actions)
+        obs_e, rew_e, done_e, _ = eager.step(actions)
+        assert torch.allclose(obs_g["policy"], obs_e["policy"], atol=1e-5)
+        assert torch.allclose(rew_g, rew_e, atol=1e-5) and torch.equal(done_g, done_e)
+
+
+def test_one_training_iteration_on_cuda():
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training
+
+    runner, _ = build_training(load_config(["device=cuda", "num_envs=256", "max_iterations=1"]), log_dir=None)
+    runner.learn(1)
+    assert all(torch.isfinite(p).all() for p in runner.alg.actor.parameters())
