@@ -8,6 +8,7 @@ import time
 import pytest
 import torch
 import warp as wp
+from rsl_rl.utils import check_nan
 
 from conftest import REPO, make_env
 from hexnewton.config import load_config
@@ -24,6 +25,7 @@ def test_nan_in_one_env_resets_only_that_env():
             wp.to_torch(guarded.state_0.joint_qd).view(3, -1)[1, 7] = float("nan")
         obs_ref, rew_ref, _, _ = reference.step(actions)
         obs, rew, dones, extras = guarded.step(actions)
+        check_nan(obs, rew, dones)  # rsl-rl's own NaN check never fires
         assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["privileged"]).all() and torch.isfinite(rew).all()
         # the other envs' trajectories are bit-identical to a run without the NaN
         assert torch.equal(obs["policy"][[0, 2]], obs_ref["policy"][[0, 2]])
