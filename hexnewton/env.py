@@ -27,7 +27,11 @@ from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, validate_urdf
 from hexnewton.terrains import Terrain, make_terrain
 
-wp.config.quiet = True
+# no per-module "load on device" lines (warp >= 1.19 has log levels; older versions a quiet flag)
+if hasattr(wp, "LOG_WARNING"):
+    wp.config.log_level = wp.LOG_WARNING
+else:
+    wp.config.quiet = True
 
 _Overflow = mujoco_warp.OverflowType
 CAPACITY_OVERFLOW_BITS = int(
