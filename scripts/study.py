@@ -10,6 +10,7 @@ updates of the learners of one architecture as one vmapped computation (hexnewto
 episodes of one terrain in one simulator. Results go to <out>/: train/<terrain>/<arch>_s<seed>/ (checkpoints,
 progress.csv), eval/<arch>_<terrain>_s<seed>_on_<eval terrain>.csv, summary.csv and study.json (settings and
 time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue.
+gpus=N spreads the learners over N processes, one per GPU (cuda:0..N-1), before the evaluation.
 Then: python scripts/report.py study=<out>
 """
 
@@ -35,7 +36,7 @@ from hexnewton.training import checkpoints_in, iterations_for, newest_valid_chec
 TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
             "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
-            "first_seed": 0, "batched_updates": "false"}
+            "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None}
 
 
 def controller_name(arch: str, terrain: str, seed: int) -> str:
@@ -49,20 +50,20 @@ def train_phase(args: dict, overrides: list[str], out: Path) -> list[dict]:
         if terrain not in TRAIN_TASKS:
             raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(TRAIN_TASKS)}")
         cfgs, dirs = [], []
-        for arch in args["archs"]:
-            for seed in args["seeds"]:
-                cfg = load_config([f"task={TRAIN_TASKS[terrain]}", f"arch={arch}", f"seed={seed}", f"device={args['device']}",
-                                   f"run_name={arch}_s{seed}", *overrides])
-                run_dir = out / "train" / terrain / f"{arch}_s{seed}"
-                total = iterations_for(cfg)
-                final = run_dir / f"model_{total}.pt"
-                controllers.append({"arch": arch, "train_terrain": terrain, "seed": seed, "checkpoint": final, "iterations": total})
-                if final.is_file():
-                    continue
-                cfgs.append(cfg)
-                dirs.append(run_dir)
+        mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"]) if i % args["shards"] == args["shard"]]
+        for arch, seed in mine:
+            cfg = load_config([f"task={TRAIN_TASKS[terrain]}", f"arch={arch}", f"seed={seed}", f"device={args['device']}",
+                               f"run_name={arch}_s{seed}", *overrides])
+            run_dir = out / "train" / terrain / f"{arch}_s{seed}"
+            total = iterations_for(cfg)
+            final = run_dir / f"model_{total}.pt"
+            controllers.append({"arch": arch, "train_terrain": terrain, "seed": seed, "checkpoint": final, "iterations": total})
+            if final.is_file():
+                continue
+            cfgs.append(cfg)
+            dirs.append(run_dir)
         if not cfgs:
-            print(f"[train {terrain}] all {len(args['archs']) * len(args['seeds'])} controllers finished", flush=True)
+            print(f"[train {terrain}] all {len(mine)} controllers finished", flush=True)
             continue
         print(f"[train {terrain}] {len(cfgs)} learners x {cfgs[0].num_envs} envs in one simulator, "
               f"{iterations_for(cfgs[0])} iterations each", flush=True)
@@ -137,15 +138,37 @@ def write_summary(args: dict, controllers: list[dict], out: Path) -> None:
         w.writerows(rows)
 
 
+def train_on_gpus(argv: list[str], gpus: int, device: str) -> None:
+    """Spread the learners over ``gpus`` processes, one per GPU (on a CPU-only machine: processes on the CPU)."""
+    import subprocess
+
+    procs = []
+    for rank in range(gpus):
+        rank_device = f"cuda:{rank}" if device.startswith("cuda") else "cpu"
+        args = [a for a in argv if not a.startswith(("gpus=", "device=", "shard="))]
+        procs.append(subprocess.Popen([sys.executable, __file__, *args, f"device={rank_device}", f"shard={rank}/{gpus}"]))
+    failed = [rank for rank, p in enumerate(procs) if p.wait() != 0]
+    if failed:
+        raise ConfigError(f"training shards {failed} of {gpus} failed (see their output above); rerun to resume")
+
+
 def main(argv: list[str]) -> int:
     own, overrides = split_script_args(argv, DEFAULTS)
     first = int(own["first_seed"])
+    shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
     args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
             "train_terrains": own["train_terrains"].split(","), "eval_terrains": own["eval_terrains"].split(","),
-            "episodes": int(own["episodes"]), "device": own["device"], "batched_updates": own["batched_updates"].lower() == "true"}
+            "episodes": int(own["episodes"]), "device": own["device"], "batched_updates": own["batched_updates"].lower() == "true",
+            "shard": shard, "shards": shards}
     out = Path(own["out"])
+    if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
+        train_phase(args, overrides, out)
+        return 0
     timings = {}
     t = time.perf_counter()
+    gpus = int(own["gpus"])
+    if gpus > 1:
+        train_on_gpus(argv, gpus, args["device"])
     controllers = train_phase(args, overrides, out)
     timings["train_s"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -153,6 +176,8 @@ def main(argv: list[str]) -> int:
     timings["eval_s"] = time.perf_counter() - t
     write_summary(args, controllers, out)
     device = torch.cuda.get_device_name() if args["device"].startswith("cuda") else "cpu"
+    if gpus > 1:
+        device = f"{gpus} x {device}"
     record = {"device": device, "settings": {**args, "overrides": overrides}, "this_call": timings}
     previous = json.loads((out / "study.json").read_text()) if (out / "study.json").exists() else {}
     record["calls"] = previous.get("calls", []) + [timings]

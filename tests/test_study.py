@@ -77,3 +77,17 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
 
     with pytest.raises(ConfigError, match="centralized_flat_s1_on_flat.csv"):
         report.main([f"study={tmp_path}", f"doc={doc}"])
+
+
+def test_study_spreads_learners_over_processes(tmp_path):
+    """gpus=N runs one training process per device (here: two CPU processes), then evaluates everything."""
+    from conftest import run_script
+
+    result = run_script("study.py", "device=cpu", "gpus=2", "seeds=2", "total_env_steps=128", "num_envs=4",
+                        "ppo.num_steps_per_env=32", "episodes=2", "env.episode_length=10", "train_terrains=flat",
+                        "eval_terrains=flat", f"out={tmp_path}", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.count("[train flat] 2 learners") == 2  # each process trained its half
+    rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert sorted(r["controller"] for r in rows) == sorted(f"{a}_flat_s{s}" for a in ("centralized", "decentralized") for s in (0, 1))
+    assert json.loads((tmp_path / "study.json").read_text())["device"].startswith("2 x")
