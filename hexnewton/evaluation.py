@@ -89,7 +89,8 @@ class Rollout:
         return {name: np.stack(values) for name, values in self.__dict__.items()}
 
 
-def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: bool = False, on_step=None, max_steps: int | None = None) -> tuple[dict[str, np.ndarray], Rollout]:
+def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: bool = False, on_step=None,
+                 max_steps: int | None = None, progress_every: int = 256) -> tuple[dict[str, np.ndarray], Rollout]:
     """Run every env until its first episode ends (or ``max_steps``); return per-env episode results.
 
     Results: ``return``, ``length`` (steps), ``distance`` [m] along +x, ``mean_velocity`` [m/s],
@@ -124,6 +125,8 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
             finished |= newly
             if bool(finished.all()):
                 break
+            if progress_every and (step + 1) % progress_every == 0:
+                print(f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished", flush=True)
     open_envs = ~finished
     if bool(open_envs.any()):
         # still walking when max_steps ran out: report what they have so far
