@@ -4,6 +4,8 @@
         --out benchmarks/results/sim.json
     python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
     python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
+    python scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 2   # where the time goes
+    python scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 20 --repeats 3
 
 Each record is appended to the JSON file as soon as it is measured, so an interrupted run keeps what it
 had. Kernel compilation and graph capture (``compile_s``) are timed apart from the steady state.
@@ -156,9 +158,56 @@ def bench_determinism(cfg, repeats: int, iterations: int) -> list[dict]:
     return records
 
 
+def kernel_category(name: str) -> str:
+    """Which part of the step a profiled kernel belongs to, from its name."""
+    lowered = name.lower()
+    if "memcpy" in lowered and ("dtoh" in lowered or "device -> host" in lowered or "devicetohost" in lowered):
+        return "copy device->host"
+    if "memcpy" in lowered or "memset" in lowered:
+        return "copy/memset on device"
+    if any(k in lowered for k in ("broadphase", "narrowphase", "collision", "_nxn", "primitive_", "hfield", "ccd", "contact")):
+        return "physics: collision"
+    if any(k in name for k in ("evaluate_step_kernel", "compute_observations_kernel", "apply_actions_kernel",
+                               "reset_envs_kernel", "copy_actions_kernel", "zero_masked_rows_kernel", "record_overflow_kernel")):
+        return "hexnewton kernels (obs/reward/termination/reset)"
+    if "_cuda_forward" in lowered or "wp_" in lowered or "warp" in lowered or "__locals__" in name or "mujoco" in lowered:
+        return "physics: MuJoCo Warp / Newton"
+    return "torch (policy, PPO update)"
+
+
+def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
+    """Profile full training iterations with torch.profiler (CUPTI sees Warp's kernels too): GPU time per
+    category, and the number of device-to-host copies per control step."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from hexnewton.training import build_training
+
+    runner, _ = build_training(cfg, log_dir=None)
+    runner.learn(1)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
+    with profile(activities=activities) as prof:
+        runner.learn(iterations)
+        synchronize(device)
+    totals: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    for event in prof.key_averages():
+        device_us = getattr(event, "device_time_total", 0.0) or getattr(event, "cuda_time_total", 0.0)
+        if device_us <= 0 and "memcpy" not in event.key.lower():
+            continue
+        category = kernel_category(event.key)
+        totals[category] = totals.get(category, 0.0) + device_us
+        counts[category] = counts.get(category, 0) + event.count
+    prof.export_chrome_trace(str(out.with_suffix(".trace.json")))
+    return {"mode": "profile", "arch": cfg.arch, "num_envs": cfg.num_envs, "iterations": iterations,
+            "device_time_ms_by_category": {k: v / 1e3 for k, v in sorted(totals.items(), key=lambda kv: -kv[1])},
+            "launches_by_category": counts,
+            # whole iterations: rollout (should be 0) plus rsl-rl's per-minibatch loss/KL reads in the update
+            "device_to_host_copies_per_iteration": counts.get("copy device->host", 0) / iterations}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "policy", "determinism"], nargs="+", default=["sim"])
+    parser.add_argument("--mode", choices=["sim", "train", "policy", "determinism", "profile"], nargs="+", default=["sim"])
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
@@ -188,6 +237,9 @@ def main() -> None:
             common["device"] = device_name(args.device)
             if mode == "sim":
                 save(bench_sim(cfg, num_envs, args.steps, args.device))
+            elif mode == "profile":
+                for arch in args.arch:
+                    save(bench_profile(load_config([*base, f"arch={arch}"], task=args.task), args.iterations, args.device, out))
             elif mode == "determinism":
                 for record in bench_determinism(cfg, args.repeats, args.iterations):
                     save(record)
