@@ -182,9 +182,19 @@ def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
 
     from hexnewton.training import build_training
 
-    runner, _ = build_training(cfg, log_dir=None)
+    runner, env = build_training(cfg, log_dir=None)
     runner.learn(1)
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
+    # the rollout alone: policy inference, env step, storage (what must make no host round-trip)
+    obs = env.get_observations()
+    with profile(activities=activities) as rollout_prof, torch.inference_mode():
+        for _ in range(cfg.ppo.num_steps_per_env):
+            actions = runner.alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            runner.alg.process_env_step(obs, rewards, dones, extras)
+        synchronize(device)
+    runner.alg.storage.clear()
+    rollout_copies = sum(e.count for e in rollout_prof.key_averages() if kernel_category(e.key) == "copy device->host")
     with profile(activities=activities) as prof:
         runner.learn(iterations)
         synchronize(device)
@@ -202,7 +212,8 @@ def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
             "device_time_ms_by_category": {k: v / 1e3 for k, v in sorted(totals.items(), key=lambda kv: -kv[1])},
             "launches_by_category": counts,
             # whole iterations: rollout (should be 0) plus rsl-rl's per-minibatch loss/KL reads in the update
-            "device_to_host_copies_per_iteration": counts.get("copy device->host", 0) / iterations}
+            "device_to_host_copies_per_iteration": counts.get("copy device->host", 0) / iterations,
+            "rollout_device_to_host_copies_per_step": rollout_copies / cfg.ppo.num_steps_per_env}
 
 
 def main() -> None:
