@@ -233,7 +233,7 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     records = json.loads(out.read_text()) if out.exists() else []
-    common = {"device": None, "versions": versions()}
+    common = {"device": None, "versions": versions(), "overrides": args.overrides}
 
     def save(record: dict) -> None:
         record = {**common, **record}
