@@ -318,7 +318,6 @@ class HexapodEnv(VecEnv):
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
         self.reset_count = zeros(n, dtype=int)
-        self.guard_count = zeros(1, dtype=int)
         self.overflow_seen = zeros(1, dtype=int)
         self.final_episode = zeros(n, 4)
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
@@ -363,7 +362,6 @@ class HexapodEnv(VecEnv):
         self.solver.reset(s, world_mask=self.world_mask, flags=int(newton.StateFlags.NONE))
         newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.articulation_mask)
 
-
     def _observe(self) -> None:
         sl = self.layout.slices
         self._launch(kernels.compute_observations_kernel, [
@@ -388,7 +386,7 @@ class HexapodEnv(VecEnv):
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
-            self.reward_wp, self.done_wp, self.time_out_wp, self.guard_count, self.stats, self.final_episode, self.guard_mask,
+            self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode, self.guard_mask,
         ])
         # a non-finite world leaves NaN in MuJoCo Warp's padded buffers (e.g. unused constraint-Jacobian rows,
         # which dense kernels still multiply by zero): clear that world's slice of every per-world buffer
@@ -421,7 +419,6 @@ class HexapodEnv(VecEnv):
             self._reset_done()
             self.done_wp.zero_()
             self.stats.zero_()
-            self.guard_count.zero_()
             self._observe()
         return self.get_observations()
 
@@ -453,8 +450,11 @@ class HexapodEnv(VecEnv):
         return bool(self.overflow_seen.numpy()[0])
 
     def pop_guard_count(self) -> int:
-        count = int(self.guard_count.numpy()[0])
-        self.guard_count.zero_()
+        """Guarded (non-finite or over-speed) resets since the last call, from the episode statistics
+        (every guarded reset ends an episode); clears only that column."""
+        column = self.stats.numpy()[:, kernels.STAT_GUARD]
+        count = int(column.sum())
+        wp.launch(kernels.zero_stat_column_kernel, dim=self.num_groups, inputs=[self.stats, int(kernels.STAT_GUARD)], device=self.wp_device)
         return count
 
     # --- helpers for tests, play and evaluation -------------------------------------------------------
@@ -531,9 +531,13 @@ def per_world_float_rows(data, num_worlds: int) -> list[wp.array]:
     return views
 
 
+def rotate_vectors(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` (..., 3) by quaternions (..., 4) in Newton's xyzw order (NumPy, host side)."""
+    quat, v = np.asarray(quat, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    u, w = quat[..., :3], quat[..., 3:4]
+    return v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
+
+
 def _transform_point(pose: np.ndarray, point: np.ndarray) -> np.ndarray:
     """Apply a Newton pose (x, y, z, qx, qy, qz, qw) to a point."""
-    p, (x, y, z, w) = np.asarray(pose[:3], dtype=np.float64), pose[3:7]
-    u = np.array([x, y, z], dtype=np.float64)
-    v = np.asarray(point, dtype=np.float64)
-    return p + v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
+    return np.asarray(pose[:3], dtype=np.float64) + rotate_vectors(pose[3:7], point)

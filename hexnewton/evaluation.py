@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, HexapodEnv
 from hexnewton.errors import ConfigError
+from hexnewton.robot import JOINT_NAMES
 from hexnewton.training import HexRunner, read_checkpoint, seed_everything
 
 
@@ -55,7 +56,7 @@ def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Mo
     cfg = from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))
     spec = rsl_rl_config(cfg)
     actor_cfg = dict(spec["actor"])
-    actor = resolve_callable(actor_cfg.pop("class_name"))(obs_template, spec["obs_groups"], "actor", 18, **actor_cfg)
+    actor = resolve_callable(actor_cfg.pop("class_name"))(obs_template, spec["obs_groups"], "actor", len(JOINT_NAMES), **actor_cfg)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(device).eval()
 

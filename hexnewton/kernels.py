@@ -262,7 +262,6 @@ def evaluate_step_kernel(
     reward: wp.array[float],
     done: wp.array[int],
     time_out: wp.array[int],
-    guard_count: wp.array[int],
     stats: wp.array2d[float],
     final_episode: wp.array2d[float],
     guard_mask: wp.array[wp.bool],
@@ -278,6 +277,7 @@ def evaluate_step_kernel(
     twist = body_qd[base]
     lin = wp.spatial_top(twist)
     ang = wp.spatial_bottom(twist)
+    up = wp.quat_rotate(wp.transform_get_rotation(root), wp.vec3(0.0, 0.0, 1.0))
 
     # --- non-finite / non-physical guard -------------------------------------------------------------
     finite = is_finite_transform(root) and wp.isfinite(lin) and wp.isfinite(ang)
@@ -299,7 +299,6 @@ def evaluate_step_kernel(
     timed_out = False
     if not guard:
         pos = wp.transform_get_translation(root)
-        up = wp.quat_rotate(wp.transform_get_rotation(root), wp.vec3(0.0, 0.0, 1.0))
         collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
         touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
         flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
@@ -308,7 +307,6 @@ def evaluate_step_kernel(
     # --- reward terms (weighted); zero on a guarded step or, optionally, on the step of a collision ----
     r = float(0.0)
     if not guard and not (collided and term_cfg.zero_reward_on_collision != 0):
-        up = wp.quat_rotate(wp.transform_get_rotation(root), wp.vec3(0.0, 0.0, 1.0))
         action_rate = float(0.0)
         torque = float(0.0)
         for j in range(JOINTS):
@@ -330,8 +328,6 @@ def evaluate_step_kernel(
     done[env] = int(is_done)
     time_out[env] = int(timed_out or guard)  # a guarded step is bootstrapped, not punished
     guard_mask[env] = guard
-    if guard:
-        wp.atomic_add(guard_count, 0, 1)
     if is_done:
         reason = float(4.0)
         if guard:
@@ -501,6 +497,12 @@ def zero_masked_rows_kernel(rows: wp.array2d[float], mask: wp.array[wp.bool]):
     world, k = wp.tid()
     if mask[world]:
         rows[world, k] = 0.0
+
+
+@wp.kernel
+def zero_stat_column_kernel(stats: wp.array2d[float], column: int):
+    group = wp.tid()
+    stats[group, column] = 0.0
 
 
 @wp.kernel

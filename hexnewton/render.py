@@ -11,11 +11,7 @@ import imageio.v2 as imageio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-
-def _rotate(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v`` (..., 3) by quaternions (..., 4) in xyzw order."""
-    u, w = quat[..., :3], quat[..., 3:4]
-    return v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
+from hexnewton.env import rotate_vectors  # noqa: E402
 
 
 def leg_polylines(poses: np.ndarray, segment_body: np.ndarray, foot_offset: np.ndarray) -> np.ndarray:
@@ -24,7 +20,7 @@ def leg_polylines(poses: np.ndarray, segment_body: np.ndarray, foot_offset: np.n
     for leg in range(segment_body.shape[0]):
         pts = [poses[segment_body[leg, s], :3] for s in range(3)]
         tibia = poses[segment_body[leg, 2]]
-        pts.append(tibia[:3] + _rotate(tibia[3:7], foot_offset))
+        pts.append(tibia[:3] + rotate_vectors(tibia[3:7], foot_offset))
         lines.append(pts)
     return np.array(lines)
 
@@ -32,7 +28,7 @@ def leg_polylines(poses: np.ndarray, segment_body: np.ndarray, foot_offset: np.n
 def body_outline(pose: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
     hx, hy, _ = half_extents
     corners = np.array([[hx, hy, 0], [hx, -hy, 0], [-hx, -hy, 0], [-hx, hy, 0], [hx, hy, 0]], dtype=float)
-    return pose[:3] + _rotate(np.broadcast_to(pose[3:7], (5, 4)), corners)
+    return pose[:3] + rotate_vectors(np.broadcast_to(pose[3:7], (5, 4)), corners)
 
 
 def render_gif(

@@ -114,10 +114,6 @@ def newest_valid_checkpoint(target: str | Path) -> Path:
     raise ConfigError(f"run directory '{target}' holds no valid checkpoint" + (f" ({'; '.join(problems)})" if problems else ""))
 
 
-def run_dir_of(checkpoint: Path) -> Path:
-    return checkpoint.parent
-
-
 class HexRunner(OnPolicyRunner):
     """rsl-rl's on-policy runner with atomic checkpoints and once-per-iteration logging."""
 
@@ -152,7 +148,7 @@ class HexRunner(OnPolicyRunner):
         theirs = {key: infos.get(key) for key in mine}
         if theirs != mine:
             raise ConfigError(f"checkpoint '{path}' holds a {describe(theirs)} controller, but this run builds a {describe(mine)} one")
-        data = torch.load(path, map_location=self.device, weights_only=False)
+        # tensors were read to the CPU; load_state_dict copies them onto the models' and optimizer's device
         self.alg.load(data, load_cfg, strict)
         if load_cfg is None or load_cfg.get("iteration", True):
             self.current_learning_iteration = int(data["iter"])

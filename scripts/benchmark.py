@@ -72,6 +72,7 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
         env.step(actions)
     synchronize(device)
     elapsed = time.perf_counter() - start
+    guarded = env.pop_guard_count()
     stats = env.pop_episode_stats().sum(0)
     record = {
         "mode": "sim", "num_envs": num_envs, "substeps": cfg.env.decimation, "physics_dt": cfg.env.physics_dt,
@@ -79,7 +80,7 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
         "env_steps_per_s": num_envs * steps / elapsed,
         "physics_steps_per_s": num_envs * steps * cfg.env.decimation / elapsed,
         "compile_s": compile_s, "cuda_graph": env.graph is not None,
-        "episodes_ended": float(stats[0]), "guarded_resets": env.pop_guard_count(),
+        "episodes_ended": float(stats[0]), "guarded_resets": guarded,
         "contacts_overflowed": env.contacts_overflowed(),
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
