@@ -202,7 +202,7 @@ class HexRunner(OnPolicyRunner):
         episodes = s["episodes"]
         steps_per_s = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size / max(iter_s, 1e-9)
         record = {"iteration": it + 1, "env_steps": self.total_env_steps, "episodes": episodes,
-                  "steps_per_s": steps_per_s, "guarded_resets": guarded, **{f"loss_{k}": v for k, v in losses.items()}}
+                  "steps_per_s": steps_per_s, "collect_s": collect_s, "update_s": update_s, "guarded_resets": guarded, **{f"loss_{k}": v for k, v in losses.items()}}
         if self.device.startswith("cuda"):
             free, total = torch.cuda.mem_get_info(torch.device(self.device))
             record["gpu_memory_mb"] = (total - free) / 2**20  # whole device, Warp's buffers included
@@ -226,7 +226,7 @@ class HexRunner(OnPolicyRunner):
             tag = {"mean_return": "Train/mean_reward", "mean_episode_length": "Train/mean_episode_length",
                    "mean_forward_velocity": "Metrics/forward_velocity_mps", "steps_per_s": "Perf/env_steps_per_s",
                    "guarded_resets": "Metrics/guarded_resets", "env_steps": "Perf/total_env_steps",
-                   "gpu_memory_mb": "Perf/gpu_memory_mb",
+                   "gpu_memory_mb": "Perf/gpu_memory_mb", "collect_s": "Perf/collection_time_s", "update_s": "Perf/learning_time_s",
                    "episodes": "Train/episodes"}.get(key)
             if tag is None:
                 group, _, name = key.partition("_")

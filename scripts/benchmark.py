@@ -14,8 +14,11 @@ had. Kernel compilation and graph capture (``compile_s``) are timed apart from t
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import platform
+import re
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -159,21 +162,37 @@ def bench_determinism(cfg, repeats: int, iterations: int) -> list[dict]:
     return records
 
 
-def kernel_category(name: str) -> str:
-    """Which part of the step a profiled kernel belongs to, from its name."""
+WARP_KERNEL_SUFFIX = re.compile(r"(_[0-9a-f]{8})?_cuda_kernel_(forward|backward)$")
+
+
+def warp_kernel_modules() -> dict[str, str]:
+    """Python module of every loaded Warp kernel, by kernel key (the CUDA name is ``<key>_<hash>_cuda_kernel_forward``)."""
+    from warp._src import context
+
+    return {key: name for name, module in context.user_modules.items() for key in module.kernels}
+
+
+def kernel_category(name: str, modules: dict[str, str]) -> str:
+    """Which part of the step a profiled kernel or copy belongs to, from its name and its Warp module."""
     lowered = name.lower()
     if "memcpy" in lowered and ("dtoh" in lowered or "device -> host" in lowered or "devicetohost" in lowered):
         return "copy device->host"
     if "memcpy" in lowered or "memset" in lowered:
         return "copy/memset on device"
-    if any(k in lowered for k in ("broadphase", "narrowphase", "collision", "_nxn", "primitive_", "hfield", "ccd", "contact")):
-        return "physics: collision"
-    if any(k in name for k in ("evaluate_step_kernel", "compute_observations_kernel", "apply_actions_kernel",
-                               "reset_envs_kernel", "copy_actions_kernel", "zero_masked_rows_kernel", "record_overflow_kernel")):
+    if not WARP_KERNEL_SUFFIX.search(name):
+        return "torch (policy, PPO update)"
+    module = modules.get(WARP_KERNEL_SUFFIX.sub("", name), "")
+    if module.startswith("hexnewton"):
         return "hexnewton kernels (obs/reward/termination/reset)"
-    if "_cuda_forward" in lowered or "wp_" in lowered or "warp" in lowered or "__locals__" in name or "mujoco" in lowered:
-        return "physics: MuJoCo Warp / Newton"
-    return "torch (policy, PPO update)"
+    if "collision" in module or any(k in lowered for k in ("broadphase", "narrowphase", "ccd", "hfield", "sap_", "primitive")):
+        return "physics: collision (MuJoCo Warp)"
+    if module == "mujoco_warp._src.solver":
+        return "physics: constraint solver (MuJoCo Warp)"
+    if module.startswith("mujoco_warp"):
+        return "physics: dynamics (MuJoCo Warp)"
+    if module.startswith("newton"):
+        return "Newton (state conversion, kinematics)"
+    return "other Warp kernels"
 
 
 def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
@@ -195,26 +214,46 @@ def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
             runner.alg.process_env_step(obs, rewards, dones, extras)
         synchronize(device)
     runner.alg.storage.clear()
-    rollout_copies = sum(e.count for e in rollout_prof.key_averages() if kernel_category(e.key) == "copy device->host")
+    modules = warp_kernel_modules()
     with profile(activities=activities) as prof:
         runner.learn(iterations)
         synchronize(device)
-    totals: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    for event in prof.key_averages():
-        device_us = getattr(event, "device_time_total", 0.0) or getattr(event, "cuda_time_total", 0.0)
-        if device_us <= 0 and "memcpy" not in event.key.lower():
-            continue
-        category = kernel_category(event.key)
-        totals[category] = totals.get(category, 0.0) + device_us
-        counts[category] = counts.get(category, 0) + event.count
-    prof.export_chrome_trace(str(out.with_suffix(".trace.json")))
+    rollout = device_time_by_category(rollout_prof, modules)
+    whole = device_time_by_category(prof, modules)
+    trace = out.with_name(f"{out.stem}_{cfg.arch}_trace.json")
+    prof.export_chrome_trace(str(trace))
+    with open(trace, "rb") as src, gzip.open(f"{trace}.gz", "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    trace.unlink()
     return {"mode": "profile", "arch": cfg.arch, "num_envs": cfg.num_envs, "iterations": iterations,
-            "device_time_ms_by_category": {k: v / 1e3 for k, v in sorted(totals.items(), key=lambda kv: -kv[1])},
-            "launches_by_category": counts,
+            "device_time_ms_by_category": whole["ms"], "launches_by_category": whole["count"],
+            "top_kernels": whole["top"],
+            "rollout_device_time_ms_by_category": rollout["ms"],
             # whole iterations: rollout (should be 0) plus rsl-rl's per-minibatch loss/KL reads in the update
-            "device_to_host_copies_per_iteration": counts.get("copy device->host", 0) / iterations,
-            "rollout_device_to_host_copies_per_step": rollout_copies / cfg.ppo.num_steps_per_env}
+            "device_to_host_copies_per_iteration": whole["count"].get("copy device->host", 0) / iterations,
+            "rollout_device_to_host_copies_per_step": rollout["count"].get("copy device->host", 0) / cfg.ppo.num_steps_per_env,
+            "trace": f"{trace.name}.gz"}
+
+
+def device_time_by_category(prof, modules: dict[str, str], top: int = 15) -> dict:
+    """Device time [ms] and count per category over the profiler's device-side records (kernels, copies,
+    memsets: each counted once, not again through the CPU op that launched it), and the ``top`` kernels."""
+    from torch.autograd import DeviceType
+
+    ms: dict[str, float] = {}
+    count: dict[str, int] = {}
+    per_kernel: dict[str, float] = {}
+    for event in prof.events():
+        if event.device_type != DeviceType.CUDA:
+            continue
+        category = kernel_category(event.name, modules)
+        duration_ms = event.time_range.elapsed_us() / 1e3
+        ms[category] = ms.get(category, 0.0) + duration_ms
+        count[category] = count.get(category, 0) + 1
+        per_kernel[event.name] = per_kernel.get(event.name, 0.0) + duration_ms
+    ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1])[:top]
+    return {"ms": dict(sorted(ms.items(), key=lambda kv: -kv[1])), "count": count,
+            "top": [{"kernel": name[:120], "category": kernel_category(name, modules), "ms": t} for name, t in ranked]}
 
 
 def main() -> None:

@@ -1,0 +1,89 @@
+#!/usr/bin/env bash
+# The GPU runs behind the committed results, as phases that run in the background on the device machine
+# (a process in its own session outlives the call that started it), so one phase may span several calls.
+# Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
+#
+#   bash scripts/gpu_session.sh start study bench soak   # run these phases one after another, in the background
+#   bash scripts/gpu_session.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
+#
+# Phases:
+#   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
+#   bench  sim / train / determinism / profile benchmarks on this card
+#   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
+# Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
+# checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
+set -u
+HX=${HX:-/tmp/hx}
+mkdir -p "$HX/logs" "$HX/bench"
+
+phase_study() {
+  python3 scripts/study.py device=cuda batched_updates=true out="$HX/study"
+}
+
+phase_bench() {
+  local b="$HX/bench"
+  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 4096 16384 65536 --steps 100 --out "$b/sim.json"
+  python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --out "$b/train.json"
+  python3 scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 10 --repeats 3 --arch decentralized \
+    --out "$b/determinism.json"
+  python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --out "$b/profile.json"
+}
+
+phase_soak() {
+  local run="$HX/soak/hexapod_rough/soak"
+  if ls "$run"/model_*.pt >/dev/null 2>&1; then
+    python3 scripts/train.py resume="$run"
+  else
+    python3 scripts/train.py task=hexapod_rough arch=decentralized num_envs=16384 total_env_steps=100000000 \
+      device=cuda save_interval=20 log_root="$HX/soak" run_name=soak
+  fi
+}
+
+run_phases() {
+  for phase in "$@"; do
+    echo "$(date +%s) start $phase" >>"$HX/logs/phases.txt"
+    "phase_$phase" >"$HX/logs/$phase.log" 2>&1
+    echo "$(date +%s) end $phase rc=$?" >>"$HX/logs/phases.txt"
+  done
+}
+
+pack() {
+  local out=${OUT:-/tmp/out}
+  mkdir -p "$out"
+  tar czf "$out/hx_small.tgz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' --exclude='*trace.json.gz' .
+  (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf "$out/hx_traces.tgz" --null -T -)
+  # the newest checkpoint of every run directory
+  (cd "$HX" && for d in $(find . -name 'model_*.pt' -printf '%h\n' | sort -u); do
+     ls -v "$d"/model_*.pt | tail -1
+   done | tar czf - -T - | split -b 15M - "$out/hx_ckpt.tgz.part-")
+  ls -la "$out"
+}
+
+case "${1:-}" in
+  start)
+    shift
+    setsid nohup bash "$0" run "$@" >"$HX/logs/driver.log" 2>&1 </dev/null &
+    echo $! >"$HX/driver.pid"
+    echo "started phases: $*"
+    ;;
+  run)
+    shift
+    run_phases "$@"
+    ;;
+  wait)
+    limit=${2:-560}
+    t0=$(date +%s)
+    while kill -0 "$(cat "$HX/driver.pid" 2>/dev/null)" 2>/dev/null && [ $(($(date +%s) - t0)) -lt "$limit" ]; do
+      sleep 10
+      if [ $((($(date +%s) - t0) % 60)) -lt 10 ]; then  # about once a minute: the last line of each log
+        for f in "$HX"/logs/*.log; do [ -s "$f" ] && echo "$(basename "$f"): $(tail -c 300 "$f" | tail -1)"; done
+      fi
+    done
+    cat "$HX/logs/phases.txt" 2>/dev/null
+    pack
+    ;;
+  *)
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: study bench soak)" >&2
+    exit 2
+    ;;
+esac

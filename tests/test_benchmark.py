@@ -1,0 +1,46 @@
+"""scripts/benchmark.py: the records it writes and how the profile sorts kernels into categories."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+
+from conftest import REPO
+
+
+def _benchmark_module():
+    spec = importlib.util.spec_from_file_location("benchmark", REPO / "scripts" / "benchmark.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_profile_categories_follow_the_kernels_warp_module():
+    bench = _benchmark_module()
+    modules = {"evaluate_step_kernel": "hexnewton.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
+               "_kinematics_branch": "mujoco_warp._src.smooth", "eval_articulation_fk": "newton._src.sim.articulation",
+               "_primitive_narrowphase": "mujoco_warp._src.collision_primitive"}
+    expected = {
+        "evaluate_step_kernel_1a2b3c4d_cuda_kernel_forward": "hexnewton kernels (obs/reward/termination/reset)",
+        "_solve_init_efc_00ff00ff_cuda_kernel_forward": "physics: constraint solver (MuJoCo Warp)",
+        "_kinematics_branch_deadbeef_cuda_kernel_forward": "physics: dynamics (MuJoCo Warp)",
+        "_primitive_narrowphase_12345678_cuda_kernel_forward": "physics: collision (MuJoCo Warp)",
+        "eval_articulation_fk_abcdef01_cuda_kernel_forward": "Newton (state conversion, kinematics)",
+        "ampere_sgemm_64x32_sliced1x4_tn": "torch (policy, PPO update)",
+        "Memcpy DtoH (Device -> Pinned)": "copy device->host",
+        "Memset (Device)": "copy/memset on device",
+    }
+    assert {name: bench.kernel_category(name, modules) for name in expected} == expected
+
+
+def test_sim_record_is_written_with_throughput_and_no_guarded_resets(tmp_path):
+    out = tmp_path / "sim.json"
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), "--mode", "sim", "--num-envs", "4",
+                             "--steps", "5", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (record,) = json.loads(out.read_text())
+    assert record["mode"] == "sim" and record["num_envs"] == 4 and record["steps"] == 5
+    assert record["env_steps_per_s"] > 0 and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
+    assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
