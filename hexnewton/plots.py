@@ -66,3 +66,21 @@ def plot_throughput(records: list[dict], out: str | Path, title: str = "") -> No
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def plot_progress_columns(progress: str | Path, columns: list[str], out: str | Path, title: str = "") -> None:
+    """One panel per ``progress.csv`` column against env steps (e.g. a soak run's GPU memory and guarded resets)."""
+    data = read_progress(progress)
+    missing = [c for c in columns if c not in data]
+    if missing:
+        raise KeyError(f"{progress} has no column(s) {missing}; it has {sorted(data)}")
+    fig, axes = plt.subplots(len(columns), 1, figsize=(6.5, 1.9 * len(columns) + 0.6), dpi=120, sharex=True, squeeze=False)
+    for ax, column in zip(axes[:, 0], columns):
+        ax.plot(data["env_steps"], data[column], lw=1.2)
+        ax.set_ylabel(column, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("env steps")
+    axes[0, 0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
