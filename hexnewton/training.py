@@ -245,7 +245,7 @@ class HexRunner(OnPolicyRunner):
 
     def _write_progress(self, record: dict) -> None:
         columns = ["iteration", "env_steps", "episodes", "mean_return", "mean_episode_length", "mean_forward_velocity",
-                   "steps_per_s", "guarded_resets", "gpu_memory_mb", "loss_value", "loss_surrogate", "loss_entropy"]
+                   "steps_per_s", "collect_s", "update_s", "guarded_resets", "gpu_memory_mb", "loss_value", "loss_surrogate", "loss_entropy"]
         new = not self.progress_path.exists()
         if not new:  # keep the header of a file that an earlier version of the run started
             with open(self.progress_path, newline="") as f:

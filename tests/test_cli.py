@@ -81,3 +81,14 @@ def test_evaluate_writes_per_episode_csv(trained):
     assert {"return", "length", "distance", "mean_velocity", "end_reason"} <= set(rows[0])
     assert all(0 < int(r["length"]) <= 30 for r in rows)
     assert "rough_005: return" in result.stdout
+
+
+def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_path):
+    _, run_dir, _ = trained
+    out = tmp_path / "progress.png"
+    result = run_script("plot_run.py", f"run={run_dir}", "columns=mean_return,collect_s,update_s", f"out={out}", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-1500:]
+    assert out.stat().st_size > 5000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    result = run_script("plot_run.py", f"run={run_dir}", "columns=mean_return,no_such_column", f"out={tmp_path / 'x.png'}", cwd=tmp_path)
+    assert result.returncode == 2 and "no_such_column" in result.stderr and "mean_return" in result.stderr
+    assert not (tmp_path / "x.png").exists()
