@@ -169,9 +169,16 @@ class HexapodEnv(VecEnv):
                 "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
             )
         with wp.ScopedDevice(self.wp_device):
-            self._build_model()
-            self._build_buffers()
-            self._capture()
+            try:
+                self._build_model()
+                self._build_buffers()
+                self._capture()  # on CUDA this compiles and runs the whole control step once
+            except wp.WarpDeterminismError as err:
+                first = str(err).strip().splitlines()[0]
+                raise ConfigError(
+                    "env.solver.deterministic=true: Warp's deterministic mode cannot compile a kernel of the installed "
+                    f"newton/MuJoCo Warp ({first}); run with env.solver.deterministic=false"
+                ) from None
             self.reset()
 
     # --- construction ---------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, He
     seed_everything(cfg.seed)
     env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=cfg.seed)
     runner = HexRunner(env, cfg, log_dir=None)
-    runner.load(checkpoint, load_cfg={"actor": True, "critic": True, "optimizer": False, "iteration": False})
+    runner.load(checkpoint, load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False})
     return env, runner, runner.get_inference_policy(device=str(env.device))
 
 

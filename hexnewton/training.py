@@ -90,6 +90,14 @@ def read_checkpoint(path: str | Path) -> dict:
     return data
 
 
+def save_actor_only(checkpoint: str | Path, out: str | Path) -> None:
+    """A copy of ``checkpoint`` with the actor alone (no critic, no optimizer state): enough to play, evaluate and
+    export the controller, a fifth of the size; training cannot resume from it."""
+    data = read_checkpoint(checkpoint)
+    slim = {"actor_state_dict": data["actor_state_dict"], "iter": data["iter"], "infos": {**data["infos"], "actor_only": True}}
+    atomic_torch_save(slim, Path(out))
+
+
 def checkpoints_in(run_dir: Path) -> list[Path]:
     """model_<iterations>.pt files of a run, newest first."""
     found = [p for p in run_dir.glob("model_*.pt") if p.stem.split("_")[-1].isdigit()]
@@ -148,6 +156,9 @@ class HexRunner(OnPolicyRunner):
         theirs = {key: infos.get(key) for key in mine}
         if theirs != mine:
             raise ConfigError(f"checkpoint '{path}' holds a {describe(theirs)} controller, but this run builds a {describe(mine)} one")
+        wants_training_state = load_cfg is None or load_cfg.get("critic", True) or load_cfg.get("optimizer", True)
+        if infos.get("actor_only") and wants_training_state:
+            raise ConfigError(f"checkpoint '{path}' holds only the actor (saved for evaluation); it cannot resume training")
         # tensors were read to the CPU; load_state_dict copies them onto the models' and optimizer's device
         self.alg.load(data, load_cfg, strict)
         if load_cfg is None or load_cfg.get("iteration", True):

@@ -137,39 +137,56 @@ def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
     return records
 
 
-def bench_determinism(cfg, repeats: int, iterations: int) -> list[dict]:
-    """Train the same seed ``repeats`` times with MuJoCo Warp's deterministic mode off and on; the spread of
-    the final mean return and whether the actor parameters came out identical."""
+def bench_determinism(cfg, repeats: int, iterations: int):
+    """Train the same seed ``repeats`` times with MuJoCo Warp's deterministic mode off and on; yields, per mode,
+    the spread of the final mean return and whether the actor parameters came out identical (or why the mode
+    could not run)."""
     import hashlib
 
     from omegaconf import OmegaConf
 
+    from hexnewton.errors import ConfigError
     from hexnewton.training import build_training
 
-    records = []
     for deterministic in (False, True):
+        record = {"mode": "determinism", "deterministic": deterministic, "arch": cfg.arch, "num_envs": cfg.num_envs,
+                  "iterations": iterations}
         returns, digests = [], []
-        for _ in range(repeats):
-            run_cfg = OmegaConf.merge(cfg, {"env": {"solver": {"deterministic": deterministic}}})
-            runner, _ = build_training(run_cfg, log_dir=None)
-            runner.learn(iterations)
-            returns.append(next((h["mean_return"] for h in reversed(runner.history) if "mean_return" in h), float("nan")))
-            blob = b"".join(v.detach().cpu().numpy().tobytes() for v in runner.alg.actor.state_dict().values())
-            digests.append(hashlib.sha256(blob).hexdigest()[:16])
-        records.append({"mode": "determinism", "deterministic": deterministic, "arch": cfg.arch, "num_envs": cfg.num_envs,
-                        "iterations": iterations, "final_mean_returns": returns,
-                        "return_spread": float(max(returns) - min(returns)), "identical_parameters": len(set(digests)) == 1})
-    return records
+        try:
+            for _ in range(repeats):
+                run_cfg = OmegaConf.merge(cfg, {"env": {"solver": {"deterministic": deterministic}}})
+                runner, _ = build_training(run_cfg, log_dir=None)
+                runner.learn(iterations)
+                returns.append(next((h["mean_return"] for h in reversed(runner.history) if "mean_return" in h), float("nan")))
+                blob = b"".join(v.detach().cpu().numpy().tobytes() for v in runner.alg.actor.state_dict().values())
+                digests.append(hashlib.sha256(blob).hexdigest()[:16])
+        except ConfigError as err:
+            yield {**record, "error": str(err)}
+            continue
+        yield {**record, "final_mean_returns": returns, "return_spread": float(max(returns) - min(returns)),
+               "identical_parameters": len(set(digests)) == 1}
 
 
 WARP_KERNEL_SUFFIX = re.compile(r"(_[0-9a-f]{8})?_cuda_kernel_(forward|backward)$")
 
 
 def warp_kernel_modules() -> dict[str, str]:
-    """Python module of every loaded Warp kernel, by kernel key (the CUDA name is ``<key>_<hash>_cuda_kernel_forward``)."""
+    """Python module of every Warp kernel, and of every function that builds kernels (MuJoCo Warp's factories
+    make closures whose CUDA name is ``<factory>__locals__<kernel>_<hash>_cuda_kernel_forward``), by name."""
+    import inspect
+
     from warp._src import context
 
-    return {key: name for name, module in context.user_modules.items() for key in module.kernels}
+    owners = {}
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(("mujoco_warp.", "newton.", "hexnewton.")):
+            continue
+        for attr, value in list(vars(module).items()):
+            if inspect.isfunction(value) and value.__module__ == name:
+                owners.setdefault(attr, name)
+    # kernels of Python modules (MuJoCo Warp's generated kernels live in "unique" modules named after themselves)
+    owners.update({key: name for name, module in context.user_modules.items() if name in sys.modules for key in module.kernels})
+    return owners
 
 
 def kernel_category(name: str, modules: dict[str, str]) -> str:
@@ -181,13 +198,16 @@ def kernel_category(name: str, modules: dict[str, str]) -> str:
         return "copy/memset on device"
     if not WARP_KERNEL_SUFFIX.search(name):
         return "torch (policy, PPO update)"
-    module = modules.get(WARP_KERNEL_SUFFIX.sub("", name), "")
+    key = WARP_KERNEL_SUFFIX.sub("", name)
+    module = modules.get(key) or modules.get(key.split("__locals__")[0], "")
     if module.startswith("hexnewton"):
         return "hexnewton kernels (obs/reward/termination/reset)"
     if "collision" in module or any(k in lowered for k in ("broadphase", "narrowphase", "ccd", "hfield", "sap_", "primitive")):
         return "physics: collision (MuJoCo Warp)"
     if module == "mujoco_warp._src.solver":
         return "physics: constraint solver (MuJoCo Warp)"
+    if module == "mujoco_warp._src.constraint":
+        return "physics: constraint rows (MuJoCo Warp)"
     if module.startswith("mujoco_warp"):
         return "physics: dynamics (MuJoCo Warp)"
     if module.startswith("newton"):
@@ -240,20 +260,42 @@ def device_time_by_category(prof, modules: dict[str, str], top: int = 15) -> dic
     memsets: each counted once, not again through the CPU op that launched it), and the ``top`` kernels."""
     from torch.autograd import DeviceType
 
+    return summarize_device_records(((e.name, e.time_range.elapsed_us() / 1e3) for e in prof.events()
+                                     if e.device_type == DeviceType.CUDA), modules, top)
+
+
+def summarize_device_records(records, modules: dict[str, str], top: int = 15) -> dict:
+    """``records``: (kernel or copy name, duration [ms]) pairs -> ms and count per category, and the ``top`` kernels."""
     ms: dict[str, float] = {}
     count: dict[str, int] = {}
     per_kernel: dict[str, float] = {}
-    for event in prof.events():
-        if event.device_type != DeviceType.CUDA:
-            continue
-        category = kernel_category(event.name, modules)
-        duration_ms = event.time_range.elapsed_us() / 1e3
+    for name, duration_ms in records:
+        category = kernel_category(name, modules)
         ms[category] = ms.get(category, 0.0) + duration_ms
         count[category] = count.get(category, 0) + 1
-        per_kernel[event.name] = per_kernel.get(event.name, 0.0) + duration_ms
+        per_kernel[name] = per_kernel.get(name, 0.0) + duration_ms
     ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1])[:top]
     return {"ms": dict(sorted(ms.items(), key=lambda kv: -kv[1])), "count": count,
             "top": [{"kernel": name[:120], "category": kernel_category(name, modules), "ms": t} for name, t in ranked]}
+
+
+def categorize_trace(trace: Path, task: str) -> dict:
+    """Device time by category from a saved Chrome trace (``--from-trace``), with this machine's kernel modules
+    (build one small env first so that every Warp module is loaded)."""
+    from hexnewton.env import HexapodEnv
+
+    cfg = load_config(["device=cpu"], task=task)
+    env = HexapodEnv(cfg.env, 1, device="cpu", seed=0)
+    env.step(torch.zeros(1, env.num_actions))
+    opener = gzip.open if trace.suffix == ".gz" else open
+    with opener(trace, "rt") as f:
+        data = json.load(f)
+    events = data["traceEvents"]
+    device = next((d.get("name") for d in data.get("deviceProperties", [])), "unknown (not in the trace)")
+    device_records = ((e["name"], e["dur"] / 1e3) for e in events if e.get("cat") in ("kernel", "gpu_memcpy", "gpu_memset"))
+    summary = summarize_device_records(device_records, warp_kernel_modules())
+    return {"mode": "profile_trace", "device": device, "trace": trace.name, "device_time_ms_by_category": summary["ms"],
+            "launches_by_category": summary["count"], "top_kernels": summary["top"]}
 
 
 def main() -> None:
@@ -267,6 +309,8 @@ def main() -> None:
     parser.add_argument("--arch", nargs="+", default=["centralized", "decentralized"])
     parser.add_argument("--task", default="hexapod_flat")
     parser.add_argument("--out", default="benchmarks/results/benchmark.json")
+    parser.add_argument("--from-trace", nargs="+", type=Path, default=[],
+                        help="instead of measuring: device time by category from saved profile traces (*.trace.json[.gz])")
     parser.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. env.decimation=4)")
     args = parser.parse_args()
 
@@ -281,6 +325,10 @@ def main() -> None:
         out.write_text(json.dumps(records, indent=1))
         print(json.dumps({k: v for k, v in record.items() if k != "versions"}), flush=True)
 
+    if args.from_trace:
+        for trace in args.from_trace:
+            save(categorize_trace(trace, args.task))
+        return
     for mode in args.mode:
         for num_envs in args.num_envs:
             base = [f"device={args.device}", f"num_envs={num_envs}", *args.overrides]

@@ -16,7 +16,10 @@ set -u
 HX=${HX:-/tmp/hx}
 mkdir -p "$HX/logs" "$HX/bench"
 
+# Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
+# skipped and the soak resumes from its newest checkpoint.
 phase_study() {
+  [ -d "$HX/study" ] || cp -r results/study "$HX/study"
   python3 scripts/study.py device=cuda batched_updates=true out="$HX/study"
 }
 
@@ -31,6 +34,9 @@ phase_bench() {
 
 phase_soak() {
   local run="$HX/soak/hexapod_rough/soak"
+  if [ ! -d "$run" ] && ls results/soak_h100/model_*.pt >/dev/null 2>&1; then
+    mkdir -p "$run" && cp results/soak_h100/{config.yaml,progress.csv,model_*.pt} "$run/"
+  fi
   if ls "$run"/model_*.pt >/dev/null 2>&1; then
     python3 scripts/train.py resume="$run"
   else

@@ -145,3 +145,43 @@ def test_resume_into_another_architecture(checkpoint, tmp_path):
     assert "decentralized" in str(info.value) and "centralized" in str(info.value)
     with pytest.raises(ConfigError, match="neither a checkpoint file nor a run directory"):
         TRAIN.main([f"resume={tmp_path / 'nothing_here'}"])
+
+
+def test_deterministic_mode_that_cannot_compile_is_named(monkeypatch):
+    """Warp refuses to compile some newton/MuJoCo Warp kernels in deterministic mode: one line naming the switch."""
+    import newton
+    import warp as wp
+
+    from hexnewton.config import EnvCfg, SolverCfg
+    from hexnewton.env import HexapodEnv
+
+    def refuse(self, *args, **kwargs):
+        raise wp.WarpDeterminismError('Error while parsing function "k":\n    a[i] += b[i]\n;Deterministic mode cannot compile this kernel.')
+
+    monkeypatch.setattr(newton.solvers.SolverMuJoCo, "__init__", refuse)
+    with pytest.raises(ConfigError) as info:
+        HexapodEnv(EnvCfg(solver=SolverCfg(deterministic=True)), 2, device="cpu")
+    message = str(info.value)
+    assert "\n" not in message and "env.solver.deterministic=false" in message and 'function "k"' in message
+
+
+def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(checkpoint, tmp_path):
+    import shutil
+
+    from hexnewton.evaluation import load_actor
+    from hexnewton.layout import ACTOR_TERMS, ObservationLayout
+    from hexnewton.training import save_actor_only
+    from tensordict import TensorDict
+
+    run = tmp_path / "run"
+    shutil.copytree(checkpoint.parent, run)
+    slim = run / "model_1.pt"
+    save_actor_only(checkpoint, slim)
+    assert slim.stat().st_size < checkpoint.stat().st_size / 2
+    obs = TensorDict({"policy": torch.randn(5, ObservationLayout(ACTOR_TERMS).dim)}, batch_size=[5])
+    with torch.no_grad():
+        assert torch.equal(load_actor(slim, obs, "cpu")(obs), load_actor(checkpoint, obs, "cpu")(obs))
+    result = run_script("evaluate.py", f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-1500:]
+    with pytest.raises(ConfigError, match="holds only the actor"):
+        TRAIN.main([f"resume={run}", "max_iterations=2"])

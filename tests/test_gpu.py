@@ -11,7 +11,7 @@ pytestmark = pytest.mark.gpu
 def _env(use_graph: bool):
     from hexnewton.env import HexapodEnv
 
-    cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=use_graph, deterministic=True), init_joint_noise=0.05)
+    cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=use_graph, deterministic=False), init_joint_noise=0.05)
     return HexapodEnv(cfg, 64, device="cuda", seed=3)
 
 
@@ -34,3 +34,17 @@ def test_one_training_iteration_on_cuda():
     runner, _ = build_training(load_config(["device=cuda", "num_envs=256", "max_iterations=1"]), log_dir=None)
     runner.learn(1)
     assert all(torch.isfinite(p).all() for p in runner.alg.actor.parameters())
+
+
+def test_deterministic_switch_builds_or_names_itself():
+    """newton 1.8 / MuJoCo Warp 3.17 kernels do not compile under Warp's deterministic mode (seen on an H100)."""
+    from hexnewton.env import HexapodEnv
+    from hexnewton.errors import ConfigError
+
+    try:
+        env = HexapodEnv(EnvCfg(solver=SolverCfg(deterministic=True)), 16, device="cuda", seed=0)
+    except ConfigError as err:
+        assert "env.solver.deterministic=false" in str(err)
+    else:
+        _, rewards, _, _ = env.step(torch.zeros(16, 18, device="cuda"))
+        assert torch.isfinite(rewards).all()
