@@ -15,7 +15,7 @@ import math
 import torch
 import torch.nn as nn
 from rsl_rl.models import MLPModel
-from rsl_rl.modules import EmpiricalNormalization
+from rsl_rl.modules import EmpiricalNormalization, GaussianDistribution
 from rsl_rl.utils import resolve_callable, resolve_nn_activation
 from tensordict import TensorDict
 
@@ -24,6 +24,19 @@ from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
 from hexnewton.robot import LEG_NAMES
 
 NUM_LEGS = len(LEG_NAMES)
+
+
+class SyncFreeGaussian(GaussianDistribution):
+    """rsl-rl's Gaussian action distribution with a sampler that never waits for the GPU.
+
+    ``torch.normal(mean, std)`` checks ``std >= 0`` on the host, a device-to-host copy and synchronisation per
+    call (two per control step of the rollout, seen in the H100 profile of ``benchmark.py --mode profile``). The
+    std here is clamped to a positive range, so ``mean + std * N(0, 1)`` draws from the same distribution.
+    """
+
+    def sample(self) -> torch.Tensor:
+        with torch.no_grad():
+            return self.mean + self.std * torch.randn_like(self.mean)
 
 
 class StackedLinear(nn.Module):
@@ -183,7 +196,7 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
         "activation": policy_cfg.activation,
         "obs_normalization": bool(policy_cfg.obs_normalization),
     }
-    distribution = {"class_name": "rsl_rl.modules:GaussianDistribution", "init_std": float(policy_cfg.init_std)}
+    distribution = {"class_name": "hexnewton.policies:SyncFreeGaussian", "init_std": float(policy_cfg.init_std)}
     if arch == "centralized":
         actor = {"class_name": "rsl_rl.models:MLPModel", **common, "distribution_cfg": distribution}
         critic = {"class_name": "rsl_rl.models:MLPModel", **common}

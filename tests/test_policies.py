@@ -180,3 +180,18 @@ def test_exported_models_match_torch():
             # rsl-rl exports for one observation at a time (batch 1), as a robot runs it
             got = np.concatenate([evaluator.run(None, {"obs": row[None].numpy()})[0] for row in obs["policy"]])
         assert np.allclose(got, expected.numpy(), atol=1e-5), arch
+
+
+def test_sync_free_gaussian_draws_the_same_distribution_without_gradients():
+    from hexnewton.policies import SyncFreeGaussian
+
+    torch.manual_seed(0)
+    dist = SyncFreeGaussian(18, init_std=0.3)
+    mean = torch.linspace(-1.0, 1.0, 18).repeat(20000, 1).requires_grad_()
+    dist.update(mean)
+    samples = dist.sample()
+    assert samples.shape == mean.shape and not samples.requires_grad
+    assert torch.allclose(samples.mean(0), mean[0].detach(), atol=0.01)
+    assert torch.allclose(samples.std(0), torch.full((18,), 0.3), rtol=0.03)
+    reference = torch.distributions.Normal(mean.detach(), 0.3).sample()
+    assert abs(reference.std().item() - samples.std().item()) < 0.01  # same spread as torch's sampler
