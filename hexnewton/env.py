@@ -331,6 +331,7 @@ class HexapodEnv(VecEnv):
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)
         self.guard_mask = zeros(n, dtype=wp.bool)
+        self.any_guarded = zeros(1, dtype=wp.int32)
         self.env_seed = wp.array(np.repeat(np.array(self.group_seeds, dtype=np.int32), self.group_size), dtype=int)
         self._solver_world_rows = per_world_float_rows(self.solver.mjw_data, n)
         # torch views (shared memory)
@@ -389,20 +390,24 @@ class HexapodEnv(VecEnv):
         ])
         self._physics()
         s = self.state_0
+        self.any_guarded.zero_()
         self._launch(kernels.evaluate_step_kernel, [
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
             self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode, self.guard_mask,
+            self.any_guarded,
         ])
-        # a non-finite world leaves NaN in MuJoCo Warp's padded buffers (e.g. unused constraint-Jacobian rows,
-        # which dense kernels still multiply by zero): clear that world's slice of every per-world buffer
-        # (on the CPU, where every launch costs Python time, only when some world was guarded)
-        if wp.get_device(self.wp_device).is_cuda or self.guard_mask.numpy().any():
-            for rows in self._solver_world_rows:
-                wp.launch(kernels.zero_masked_rows_kernel, dim=rows.shape, inputs=[rows, self.guard_mask])
+        # only in a step where some world was guarded (inside the CUDA graph: a conditional node)
+        wp.capture_if(self.any_guarded, on_true=self._clear_guarded_worlds)
         self._reset_done()
         self._observe()
+
+    def _clear_guarded_worlds(self) -> None:
+        """A non-finite world leaves NaN in MuJoCo Warp's padded buffers (e.g. unused constraint-Jacobian rows,
+        which dense kernels still multiply by zero): clear the guarded worlds' slice of every per-world buffer."""
+        for rows in self._solver_world_rows:
+            wp.launch(kernels.zero_masked_rows_kernel, dim=rows.shape, inputs=[rows, self.guard_mask])
 
     def _capture(self) -> None:
         self.graph = None

@@ -265,8 +265,11 @@ def evaluate_step_kernel(
     stats: wp.array2d[float],
     final_episode: wp.array2d[float],
     guard_mask: wp.array[wp.bool],
+    any_guarded: wp.array[wp.int32],
 ):
     """Reward terms, terminations and episode book-keeping after the physics of one control step.
+
+    ``any_guarded[0]`` (zeroed before the launch) becomes 1 if some env was guarded in this step.
 
     ``final_episode[env]`` receives (return, length, distance [m], end reason) of the episode that ends;
     end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset.
@@ -328,6 +331,8 @@ def evaluate_step_kernel(
     done[env] = int(is_done)
     time_out[env] = int(timed_out or guard)  # a guarded step is bootstrapped, not punished
     guard_mask[env] = guard
+    if guard:
+        any_guarded[0] = 1  # every writer writes the same value
     if is_done:
         reason = float(4.0)
         if guard:
