@@ -410,10 +410,12 @@ class HexapodEnv(VecEnv):
             wp.launch(kernels.zero_masked_rows_kernel, dim=rows.shape, inputs=[rows, self.guard_mask])
 
     def _capture(self) -> None:
+        """Record the whole control step once; ``step`` replays it. On CUDA a CUDA graph; on the CPU Warp's
+        launch recording (APIC), replayed in C++ without Python's per-launch cost (same results, bit for bit)."""
         self.graph = None
-        device = wp.get_device(self.wp_device)
-        if not (device.is_cuda and self.cfg.solver.use_cuda_graph):
+        if not self.cfg.solver.use_cuda_graph:
             return
+        device = wp.get_device(self.wp_device)
         # one eager step initialises the solver's lazy buffers; reset() afterwards restores the state
         self.done_wp.fill_(1)
         self._reset_done()

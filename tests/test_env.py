@@ -218,3 +218,26 @@ def test_bad_env_arguments():
         HexapodEnv(EnvCfg(), -4)
     with pytest.raises(ConfigError, match="does not exist"):
         make_env(1, urdf="/nonexistent/robot.urdf")
+
+
+def test_captured_cpu_step_matches_eager_stepping_bit_for_bit():
+    """On the CPU the control step is recorded once and replayed (Warp's APIC capture): the same numbers as eager."""
+    from hexnewton.config import EnvCfg, SolverCfg
+    from hexnewton.env import HexapodEnv
+
+    def env(capture):
+        cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=capture), init_joint_noise=0.05, episode_length=15)
+        return HexapodEnv(cfg, 8, device="cpu", seed=3)
+
+    captured, eager = env(True), env(False)
+    assert captured.graph is not None and eager.graph is None
+    generator = torch.Generator().manual_seed(0)
+    ended = 0
+    for _ in range(40):  # episodes of 15 steps: they end and reset inside the recording
+        actions = torch.rand(8, 18, generator=generator) * 2 - 1
+        obs_c, rew_c, done_c, extras_c = captured.step(actions)
+        obs_e, rew_e, done_e, extras_e = eager.step(actions)
+        assert torch.equal(obs_c["policy"], obs_e["policy"]) and torch.equal(rew_c, rew_e)
+        assert torch.equal(done_c, done_e) and torch.equal(extras_c["time_outs"], extras_e["time_outs"])
+        ended += int(done_c.sum())
+    assert ended >= 8
