@@ -332,6 +332,7 @@ class HexapodEnv(VecEnv):
         self.articulation_mask = zeros(n, dtype=wp.bool)
         self.guard_mask = zeros(n, dtype=wp.bool)
         self.any_guarded = zeros(1, dtype=wp.int32)
+        self.any_done = zeros(1, dtype=wp.int32)
         self.env_seed = wp.array(np.repeat(np.array(self.group_seeds, dtype=np.int32), self.group_size), dtype=int)
         self._solver_world_rows = per_world_float_rows(self.solver.mjw_data, n)
         # torch views (shared memory)
@@ -391,16 +392,17 @@ class HexapodEnv(VecEnv):
         self._physics()
         s = self.state_0
         self.any_guarded.zero_()
+        self.any_done.zero_()
         self._launch(kernels.evaluate_step_kernel, [
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
             self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode, self.guard_mask,
-            self.any_guarded,
+            self.any_guarded, self.any_done,
         ])
-        # only in a step where some world was guarded (inside the CUDA graph: a conditional node)
+        # only in a step where some world was guarded / some env is done (in the recording: conditional nodes)
         wp.capture_if(self.any_guarded, on_true=self._clear_guarded_worlds)
-        self._reset_done()
+        wp.capture_if(self.any_done, on_true=self._reset_done)
         self._observe()
 
     def _clear_guarded_worlds(self) -> None:

@@ -266,10 +266,12 @@ def evaluate_step_kernel(
     final_episode: wp.array2d[float],
     guard_mask: wp.array[wp.bool],
     any_guarded: wp.array[wp.int32],
+    any_done: wp.array[wp.int32],
 ):
     """Reward terms, terminations and episode book-keeping after the physics of one control step.
 
-    ``any_guarded[0]`` (zeroed before the launch) becomes 1 if some env was guarded in this step.
+    ``any_guarded[0]`` and ``any_done[0]`` (zeroed before the launch) become 1 if some env was guarded, or is
+    done, in this step.
 
     ``final_episode[env]`` receives (return, length, distance [m], end reason) of the episode that ends;
     end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset.
@@ -334,6 +336,7 @@ def evaluate_step_kernel(
     if guard:
         any_guarded[0] = 1  # every writer writes the same value
     if is_done:
+        any_done[0] = 1
         reason = float(4.0)
         if guard:
             reason = 5.0
