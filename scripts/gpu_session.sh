@@ -3,10 +3,11 @@
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
-#   bash scripts/gpu_session.sh start study bench soak   # run these phases one after another, in the background
+#   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
 #   bash scripts/gpu_session.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
 #
 # Phases:
+#   check  the CUDA tests (tests/test_gpu.py); if they fail, no later phase runs
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   bench  sim / train / determinism / profile benchmarks on this card
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
@@ -21,6 +22,10 @@ mkdir -p "$HX/logs" "$HX/bench"
 phase_study() {
   [ -d "$HX/study" ] || cp -r results/study "$HX/study"
   python3 scripts/study.py device=cuda batched_updates=true out="$HX/study"
+}
+
+phase_check() {
+  python3 -m pytest -q -m gpu tests/test_gpu.py
 }
 
 phase_bench() {
@@ -49,7 +54,12 @@ run_phases() {
   for phase in "$@"; do
     echo "$(date +%s) start $phase" >>"$HX/logs/phases.txt"
     "phase_$phase" >"$HX/logs/$phase.log" 2>&1
-    echo "$(date +%s) end $phase rc=$?" >>"$HX/logs/phases.txt"
+    rc=$?
+    echo "$(date +%s) end $phase rc=$rc" >>"$HX/logs/phases.txt"
+    if [ "$phase" = check ] && [ $rc -ne 0 ]; then
+      echo "$(date +%s) check failed: later phases not run" >>"$HX/logs/phases.txt"
+      break
+    fi
   done
 }
 
@@ -89,7 +99,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: study bench soak)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study bench soak)" >&2
     exit 2
     ;;
 esac
