@@ -4,6 +4,7 @@
         --out benchmarks/results/sim.json
     python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
     python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
+    python scripts/benchmark.py --mode legs --device cuda --num-envs 131072   # ways to multiply the six leg networks
     python scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 2   # where the time goes
     python scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 20 --repeats 3
 
@@ -134,6 +135,73 @@ def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
         synchronize(device)
         records.append({"mode": "policy", "arch": arch, "num_envs": num_envs,
                         "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats})
+    return records
+
+
+def leg_layer_variants(cfg, batch: int, device: str) -> dict:
+    """Forward + backward functions of the six leg networks (one PPO minibatch of ``batch`` observations) written
+    four ways, to choose how ``LegMLP`` should multiply: its own batched ``baddbmm``, six plain GEMMs (one per
+    leg), one block-diagonal GEMM per layer, and ``baddbmm`` with TF32 tensor cores."""
+    from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
+    from hexnewton.policies import LegMLP
+
+    layout = ObservationLayout(ACTOR_TERMS)
+    indices = leg_input_indices(layout, cfg.graph)
+    net = LegMLP(indices, 3, list(cfg.policy.hidden_dims), cfg.policy.activation).to(device)
+    obs = torch.randn(batch, layout.dim, device=device)
+    layers = [*net.hidden, net.output]
+    legs = len(indices)
+
+    def stacked():
+        return net(obs)
+
+    def per_leg():
+        outputs = []
+        for leg, idx in enumerate(indices):
+            h = obs[:, idx]
+            for k, layer in enumerate(layers):
+                h = torch.addmm(layer.bias[leg], h, layer.weight[leg, : h.shape[1]])
+                h = net.activation(h) if k < len(layers) - 1 else h
+            outputs.append(h)
+        return torch.cat(outputs, 1)
+
+    def block_diagonal():
+        h = (obs.t()[net.index] * net.input_mask.unsqueeze(-1)).permute(2, 0, 1).reshape(batch, -1)  # (batch, legs*width)
+        for k, layer in enumerate(layers):
+            weight = torch.block_diag(*layer.weight.unbind(0))  # (legs*fan_in, legs*fan_out)
+            h = torch.addmm(layer.bias.reshape(-1), h, weight)
+            h = net.activation(h) if k < len(layers) - 1 else h
+        return h
+
+    def tf32():
+        previous = torch.backends.cuda.matmul.allow_tf32
+        torch.backends.cuda.matmul.allow_tf32 = True
+        try:
+            return net(obs)
+        finally:
+            torch.backends.cuda.matmul.allow_tf32 = previous
+
+    reference = stacked().detach()
+    variants = {"baddbmm (LegMLP now)": stacked, "six addmm, one per leg": per_leg, "block-diagonal addmm": block_diagonal,
+                "baddbmm, TF32": tf32}
+    errors = {name: float((fn().detach() - reference).abs().max()) for name, fn in variants.items()}
+    return {"variants": variants, "max_abs_error": errors, "legs": legs}
+
+
+def bench_leg_layers(cfg, batch: int, repeats: int, device: str) -> list[dict]:
+    """Time forward + backward (gradients of the weights, as in the PPO update) of each leg-layer variant."""
+    setup = leg_layer_variants(cfg, batch, device)
+    records = []
+    for name, fn in setup["variants"].items():
+        for _ in range(3):
+            fn().square().sum().backward()
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn().square().sum().backward()
+        synchronize(device)
+        records.append({"mode": "legs", "variant": name, "batch": batch, "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
+                        "max_abs_error_vs_baddbmm": setup["max_abs_error"][name]})
     return records
 
 
@@ -300,7 +368,7 @@ def categorize_trace(trace: Path, task: str) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "policy", "determinism", "profile"], nargs="+", default=["sim"])
+    parser.add_argument("--mode", choices=["sim", "train", "policy", "legs", "determinism", "profile"], nargs="+", default=["sim"])
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
@@ -344,6 +412,9 @@ def main() -> None:
                     save(record)
             elif mode == "policy":
                 for record in bench_policy(cfg, num_envs, 20, args.device):
+                    save(record)
+            elif mode == "legs":  # --num-envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
+                for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)
             else:
                 for arch in args.arch:

@@ -44,3 +44,15 @@ def test_sim_record_is_written_with_throughput_and_no_guarded_resets(tmp_path):
     assert record["mode"] == "sim" and record["num_envs"] == 4 and record["steps"] == 5
     assert record["env_steps_per_s"] > 0 and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
     assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
+
+
+def test_leg_layer_variants_compute_the_same_networks():
+    from hexnewton.config import load_config
+
+    bench = _benchmark_module()
+    cfg = load_config(["device=cpu"])
+    setup = bench.leg_layer_variants(cfg, 64, "cpu")
+    assert setup["legs"] == 6 and len(setup["variants"]) == 4
+    assert max(setup["max_abs_error"].values()) < 1e-5
+    out = setup["variants"]["six addmm, one per leg"]()
+    assert out.shape == (64, 18) and out.requires_grad
