@@ -34,6 +34,7 @@ phase_bench() {
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --out "$b/train.json"
   python3 scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 10 --repeats 3 --arch decentralized \
     --out "$b/determinism.json"
+  python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"
   python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --out "$b/profile.json"
 }
 
