@@ -19,6 +19,7 @@ from hexnewton.errors import ConfigError
 from hexnewton.robot import DEFAULT_URDF, REPO_ROOT
 
 TASKS_DIR = REPO_ROOT / "tasks"
+LEG_MATMULS = ("batched", "per_leg")
 EVAL_TERRAINS_FILE = TASKS_DIR / "eval_terrains.yaml"
 
 
@@ -75,6 +76,7 @@ class PolicyCfg:
     activation: str = "tanh"
     init_std: float = 0.5
     obs_normalization: bool = False
+    leg_matmul: str = "batched"  # decentralized: batched (one baddbmm per layer) | per_leg (six GEMMs); same networks
 
 
 @dataclass
@@ -185,6 +187,8 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"unknown {key} '{cfg[key]}'; accepted: {list(accepted)}")
     from hexnewton.layout import NEIGHBOUR_GRAPHS
 
+    if cfg.policy.leg_matmul not in LEG_MATMULS:
+        raise ConfigError(f"unknown policy.leg_matmul '{cfg.policy.leg_matmul}'; accepted: {list(LEG_MATMULS)}")
     if cfg.graph not in NEIGHBOUR_GRAPHS:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
     if cfg.env.action_mode not in ("torque", "position"):

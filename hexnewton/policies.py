@@ -62,10 +62,18 @@ class LegMLP(nn.Module):
     contributes nothing and receives no gradient from any real input.
 
     Input: (batch, obs_dim). Output: (batch, NUM_LEGS * outputs_per_leg), leg-major.
+
+    ``matmul``: ``batched`` multiplies all legs in one ``baddbmm`` per layer; ``per_leg`` runs one plain GEMM per
+    leg and layer (the same function and parameters; which is faster depends on the device and batch size,
+    ``scripts/benchmark.py --mode legs`` measures it).
     """
 
-    def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str):
+    def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str,
+                 matmul: str = "batched"):
         super().__init__()
+        if matmul not in ("batched", "per_leg"):
+            raise ConfigError(f"unknown leg matmul '{matmul}'; accepted: ['batched', 'per_leg']")
+        self.matmul = matmul
         width = max(len(idx) for idx in input_indices)
         index = torch.zeros(len(input_indices), width, dtype=torch.long)
         mask = torch.zeros(len(input_indices), width)
@@ -96,6 +104,8 @@ class LegMLP(nn.Module):
         self.activation = resolve_nn_activation(activation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.matmul == "per_leg":
+            return self._forward_per_leg(x)
         # leg-major layout (legs, batch, width) so every layer is one batched matmul without copies
         h = x.t()[self.index] * self.input_mask.unsqueeze(-1)  # (legs, width, batch)
         h = h.transpose(1, 2)
@@ -103,6 +113,15 @@ class LegMLP(nn.Module):
             h = self.activation(layer(h))
         h = self.output(h)  # (legs, batch, outputs)
         return h.transpose(0, 1).flatten(1)  # (batch, legs * outputs), leg-major; no batch size baked into exports
+
+    def _forward_per_leg(self, x: torch.Tensor) -> torch.Tensor:
+        outputs = []
+        for leg in range(self.num_legs):
+            h = x[:, self.index[leg]] * self.input_mask[leg]  # padded slots read x[:, 0] and are zeroed
+            for layer in self.hidden:
+                h = self.activation(torch.addmm(layer.bias[leg], h, layer.weight[leg]))
+            outputs.append(torch.addmm(self.output.bias[leg], h, self.output.weight[leg]))
+        return torch.cat(outputs, 1)
 
     def effective_parameter_count(self) -> int:
         """Parameters that can affect an output (padded first-layer weights excluded)."""
@@ -134,6 +153,7 @@ class LegMLPModel(MLPModel):
         distribution_cfg: dict | None = None,
         graph: str = "local",
         outputs_per_leg: int = 3,
+        leg_matmul: str = "batched",
     ) -> None:
         nn.Module.__init__(self)
         self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
@@ -154,7 +174,7 @@ class LegMLPModel(MLPModel):
             self.distribution = resolve_callable(cfg.pop("class_name"))(output_dim, **cfg)
         else:
             self.distribution = None
-        self.mlp = LegMLP(self.input_indices, outputs_per_leg, list(hidden_dims), activation)
+        self.mlp = LegMLP(self.input_indices, outputs_per_leg, list(hidden_dims), activation, leg_matmul)
 
     def get_output_log_prob_per_leg(self, outputs: torch.Tensor) -> torch.Tensor:
         """(batch, NUM_LEGS) log-probabilities of each leg's actions under the current distribution."""
@@ -203,9 +223,10 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
         return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
     if arch != "decentralized":
         raise ConfigError(f"unknown arch '{arch}'; accepted: ['centralized', 'decentralized']")
-    actor = {"class_name": "hexnewton.policies:LegMLPModel", **common, "distribution_cfg": distribution, "graph": graph, "outputs_per_leg": 3}
+    legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "batched"))}
+    actor = {"class_name": "hexnewton.policies:LegMLPModel", **common, "distribution_cfg": distribution, **legs, "outputs_per_leg": 3}
     if mode == "ippo":
-        critic = {"class_name": "hexnewton.policies:LegMLPModel", **common, "graph": graph, "outputs_per_leg": 1}
+        critic = {"class_name": "hexnewton.policies:LegMLPModel", **common, **legs, "outputs_per_leg": 1}
         return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
     if mode == "ctde":
         critic = {"class_name": "rsl_rl.models:MLPModel", **common}

@@ -155,15 +155,11 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
     def stacked():
         return net(obs)
 
+    per_leg_net = LegMLP(indices, 3, list(cfg.policy.hidden_dims), cfg.policy.activation, matmul="per_leg").to(device)
+    per_leg_net.load_state_dict(net.state_dict())
+
     def per_leg():
-        outputs = []
-        for leg, idx in enumerate(indices):
-            h = obs[:, idx]
-            for k, layer in enumerate(layers):
-                h = torch.addmm(layer.bias[leg], h, layer.weight[leg, : h.shape[1]])
-                h = net.activation(h) if k < len(layers) - 1 else h
-            outputs.append(h)
-        return torch.cat(outputs, 1)
+        return per_leg_net(obs)
 
     def block_diagonal():
         h = (obs.t()[net.index] * net.input_mask.unsqueeze(-1)).permute(2, 0, 1).reshape(batch, -1)  # (batch, legs*width)
@@ -182,7 +178,7 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
             torch.backends.cuda.matmul.allow_tf32 = previous
 
     reference = stacked().detach()
-    variants = {"baddbmm (LegMLP now)": stacked, "six addmm, one per leg": per_leg, "block-diagonal addmm": block_diagonal,
+    variants = {"batched: baddbmm (policy.leg_matmul=batched)": stacked, "per_leg: six addmm (policy.leg_matmul=per_leg)": per_leg, "block-diagonal addmm": block_diagonal,
                 "baddbmm, TF32": tf32}
     errors = {name: float((fn().detach() - reference).abs().max()) for name, fn in variants.items()}
     return {"variants": variants, "max_abs_error": errors, "legs": legs}

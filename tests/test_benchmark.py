@@ -54,5 +54,5 @@ def test_leg_layer_variants_compute_the_same_networks():
     setup = bench.leg_layer_variants(cfg, 64, "cpu")
     assert setup["legs"] == 6 and len(setup["variants"]) == 4
     assert max(setup["max_abs_error"].values()) < 1e-5
-    out = setup["variants"]["six addmm, one per leg"]()
+    out = setup["variants"]["per_leg: six addmm (policy.leg_matmul=per_leg)"]()
     assert out.shape == (64, 18) and out.requires_grad

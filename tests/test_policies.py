@@ -195,3 +195,29 @@ def test_sync_free_gaussian_draws_the_same_distribution_without_gradients():
     assert torch.allclose(samples.std(0), torch.full((18,), 0.3), rtol=0.03)
     reference = torch.distributions.Normal(mean.detach(), 0.3).sample()
     assert abs(reference.std().item() - samples.std().item()) < 0.01  # same spread as torch's sampler
+
+
+@pytest.mark.parametrize("graph", ["local", "single_neighbour", "centralized"])
+def test_per_leg_matmul_is_the_same_network_as_the_batched_one(graph):
+    from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
+    from hexnewton.policies import LegMLP
+
+    indices = leg_input_indices(ObservationLayout(ACTOR_TERMS), graph)
+    torch.manual_seed(0)
+    batched = LegMLP(indices, 3, [64, 64], "tanh", matmul="batched")
+    per_leg = LegMLP(indices, 3, [64, 64], "tanh", matmul="per_leg")
+    per_leg.load_state_dict(batched.state_dict())
+    x = torch.randn(32, ObservationLayout(ACTOR_TERMS).dim)
+    out_b, out_p = batched(x), per_leg(x)
+    assert torch.allclose(out_b, out_p, atol=1e-6)
+    out_b.square().sum().backward()
+    out_p.square().sum().backward()
+    for (name, p_b), p_p in zip(batched.named_parameters(), per_leg.parameters()):
+        assert torch.allclose(p_b.grad, p_p.grad, atol=1e-5), name
+
+
+def test_unknown_leg_matmul_is_refused():
+    from hexnewton.config import load_config
+
+    with pytest.raises(ConfigError, match="policy.leg_matmul 'fast'.*batched.*per_leg"):
+        load_config(["policy.leg_matmul=fast"])
