@@ -19,6 +19,7 @@ from rsl_rl.modules import EmpiricalNormalization, GaussianDistribution
 from rsl_rl.utils import resolve_callable, resolve_nn_activation
 from tensordict import TensorDict
 
+from hexnewton.config import LEG_MATMULS
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
 from hexnewton.robot import LEG_NAMES
@@ -71,8 +72,8 @@ class LegMLP(nn.Module):
     def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str,
                  matmul: str = "batched"):
         super().__init__()
-        if matmul not in ("batched", "per_leg"):
-            raise ConfigError(f"unknown leg matmul '{matmul}'; accepted: ['batched', 'per_leg']")
+        if matmul not in LEG_MATMULS:
+            raise ConfigError(f"unknown leg matmul '{matmul}'; accepted: {list(LEG_MATMULS)}")
         self.matmul = matmul
         width = max(len(idx) for idx in input_indices)
         index = torch.zeros(len(input_indices), width, dtype=torch.long)
