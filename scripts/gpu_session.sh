@@ -69,6 +69,16 @@ pack() {
   (cd "$HX" && for d in $(find . -name 'model_*.pt' -printf '%h\n' | sort -u); do
      ls -v "$d"/model_*.pt | tail -1
    done | tar czf - -T - | split -b 15M - "$out/hx_ckpt.tgz.part-")
+  # Warp's kernel cache (CUDA binaries for this card's architecture), if small enough to come back: keep it in
+  # .gpu/warp_cache/ here and carry it next time; scripts/gpu_install.sh unpacks it (saves the first compile)
+  if [ -d "$HOME/.cache/warp" ]; then
+    tar czf /tmp/warp_cache.tgz -C "$HOME/.cache" warp
+    if [ "$(stat -c %s /tmp/warp_cache.tgz)" -lt 31457280 ]; then
+      split -b 15M /tmp/warp_cache.tgz "$out/warp_cache.tgz.part-"
+    else
+      echo "warp kernel cache is $(du -h /tmp/warp_cache.tgz | cut -f1) compressed: not sent back"
+    fi
+  fi
   ls -la "$out"
 }
 
