@@ -24,12 +24,13 @@ def params_of(runner):
     return [p.detach().clone() for p in list(runner.alg.actor.parameters()) + list(runner.alg.critic.parameters())]
 
 
-@pytest.mark.parametrize("arch,mode", [("centralized", "ippo"), ("decentralized", "ippo"), ("decentralized", "ctde")])
+@pytest.mark.parametrize("arch,mode,leg_matmul", [("centralized", "ippo", "batched"), ("decentralized", "ippo", "batched"),
+                                                 ("decentralized", "ctde", "batched"), ("decentralized", "ippo", "per_leg")])
 @pytest.mark.parametrize("schedule", ["fixed", "adaptive"])
-def test_full_batch_update_matches_rsl_rl(arch, mode, schedule):
+def test_full_batch_update_matches_rsl_rl(arch, mode, leg_matmul, schedule):
     torch.manual_seed(0)
     env = DummyHexEnv(num_envs=16)
-    runner = runner_for(arch, mode, env, num_learning_epochs=2, num_mini_batches=1, schedule=schedule)
+    runner = runner_for(arch, mode, env, leg_matmul, num_learning_epochs=2, num_mini_batches=1, schedule=schedule)
     collect(runner, env)
     twin = copy.deepcopy(runner)
     losses_ref = runner.alg.update()  # rsl-rl (or IPPO) on one full-batch minibatch per epoch

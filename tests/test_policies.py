@@ -115,11 +115,12 @@ class DummyHexEnv(VecEnv):
         return self.get_observations(), reward, dones, {"time_outs": dones.clone()}
 
 
-def runner_for(arch, mode, env, **ppo_overrides):
+def runner_for(arch, mode, env, leg_matmul="batched", **ppo_overrides):
     from hexnewton.training import rsl_rl_config
 
+    policy = OmegaConf.merge(OmegaConf.structured(PolicyCfg), {"leg_matmul": leg_matmul})
     cfg = OmegaConf.create({"arch": arch, "graph": "local", "mode": mode, "save_interval": 100, "run_name": None,
-                            "policy": OmegaConf.structured(PolicyCfg), "ppo": OmegaConf.merge(OmegaConf.structured(PPOCfg), {"num_steps_per_env": 8, **ppo_overrides})})
+                            "policy": policy, "ppo": OmegaConf.merge(OmegaConf.structured(PPOCfg), {"num_steps_per_env": 8, **ppo_overrides})})
     return OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
 
 
