@@ -12,6 +12,7 @@
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   bench  sim / train / determinism / profile benchmarks on this card
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
+#   fast   5.12 M env steps of one controller at 8192 envs, both architectures (progress.csv has the times)
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
 set -u
@@ -37,6 +38,13 @@ phase_bench() {
     --out "$b/determinism.json"
   python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"
   python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --out "$b/profile.json"
+}
+
+phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s)
+  for arch in centralized decentralized; do
+    python3 scripts/train.py task=hexapod_flat arch=$arch num_envs=8192 device=cuda log_root="$HX/fast" run_name=$arch \
+      save_interval=1000
+  done
 }
 
 phase_soak() {
@@ -106,7 +114,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study bench soak)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study bench soak fast)" >&2
     exit 2
     ;;
 esac
