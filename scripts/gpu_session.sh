@@ -44,6 +44,8 @@ phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs
   for arch in centralized decentralized; do
     python3 scripts/train.py task=hexapod_flat arch=$arch num_envs=8192 device=cuda log_root="$HX/fast" run_name=$arch \
       save_interval=1000
+    python3 scripts/evaluate.py checkpoint="$(ls -v "$HX/fast/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
+      episodes=100 device=cuda
   done
 }
 
