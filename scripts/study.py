@@ -43,10 +43,12 @@ def controller_name(arch: str, terrain: str, seed: int) -> str:
     return f"{arch}_{terrain}_s{seed}"
 
 
-def train_phase(args: dict, overrides: list[str], out: Path) -> list[dict]:
-    """Train what is not finished; return every controller with its final checkpoint."""
+def train_phase(args: dict, overrides: list[str], out: Path, on_terrain_done=None) -> list[dict]:
+    """Train what is not finished; return every controller with its final checkpoint. ``on_terrain_done(key,
+    seconds)`` is told how long each training terrain took that had learners left to train."""
     controllers = []
     for terrain in args["train_terrains"]:
+        started = time.perf_counter()
         if terrain not in TRAIN_TASKS:
             raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(TRAIN_TASKS)}")
         cfgs, dirs = [], []
@@ -76,6 +78,8 @@ def train_phase(args: dict, overrides: list[str], out: Path) -> list[dict]:
                 print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
         train_together(env, runners, iterations_for(cfgs[0]), batched_updates=args["batched_updates"])
         del env, runners
+        if on_terrain_done is not None:
+            on_terrain_done(f"train_{terrain}_s", time.perf_counter() - started)
     return controllers
 
 
@@ -164,25 +168,34 @@ def main(argv: list[str]) -> int:
     if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
         train_phase(args, overrides, out)
         return 0
-    timings = {}
-    t = time.perf_counter()
     gpus = int(own["gpus"])
-    if gpus > 1:
-        train_on_gpus(argv, gpus, args["device"])
-    controllers = train_phase(args, overrides, out)
-    timings["train_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    eval_phase(args, controllers, out)
-    timings["eval_s"] = time.perf_counter() - t
-    write_summary(args, controllers, out)
     device = torch.cuda.get_device_name() if args["device"].startswith("cuda") else "cpu"
     if gpus > 1:
         device = f"{gpus} x {device}"
-    record = {"device": device, "settings": {**args, "overrides": overrides}, "this_call": timings}
-    previous = json.loads((out / "study.json").read_text()) if (out / "study.json").exists() else {}
-    record["calls"] = previous.get("calls", []) + [timings]
-    (out / "study.json").write_text(json.dumps(record, indent=1))
-    print(f"study done in {sum(timings.values()):.1f} s (train {timings['train_s']:.1f} s, eval {timings['eval_s']:.1f} s) -> {out}/summary.csv")
+    # study.json: the settings and one record per call, written as each phase ends (an interrupted call keeps
+    # the time of what it finished); the study's wall-clock time is the sum over calls
+    meta_path = out / "study.json"
+    previous = json.loads(meta_path.read_text()).get("calls", []) if meta_path.exists() else []
+    this_call = {"device": device}
+
+    def record(key: str, seconds: float) -> None:
+        this_call[key] = seconds
+        out.mkdir(parents=True, exist_ok=True)
+        meta = {"device": device, "settings": {**args, "overrides": overrides}, "calls": previous + [this_call]}
+        meta_path.write_text(json.dumps(meta, indent=1))
+
+    t = time.perf_counter()
+    if gpus > 1:
+        train_on_gpus(argv, gpus, args["device"])
+        record("train_s", time.perf_counter() - t)
+    controllers = train_phase(args, overrides, out, on_terrain_done=record)
+    t = time.perf_counter()
+    eval_phase(args, controllers, out)
+    record("eval_s", time.perf_counter() - t)
+    write_summary(args, controllers, out)
+    seconds = sum(v for k, v in this_call.items() if k.endswith("_s"))
+    print(f"study call done in {seconds:.1f} s ({', '.join(f'{k} {v:.1f} s' for k, v in this_call.items() if k.endswith('_s'))}) "
+          f"-> {out}/summary.csv")
     return 0
 
 

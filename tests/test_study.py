@@ -57,7 +57,9 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "[train flat] all 4 controllers finished" in out and "[train rough_010] all 4 controllers finished" in out
     assert "decentralized_flat_s1_on_rough_010.csv is corrupt" in out
     assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
-    assert len(json.loads((tmp_path / "study.json").read_text())["calls"]) == 2
+    first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
+    assert {"device", "train_flat_s", "train_rough_010_s", "eval_s"} == set(first) and first["train_flat_s"] > 0
+    assert {"device", "eval_s"} == set(second)  # nothing left to train in the second call
 
     import importlib.util
 
@@ -68,6 +70,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
+    assert "over 2 call(s)" in text and "train_rough_010_s" in text
     for name in ("table2.csv", "violins.png", "learning_curves_flat.png", "stats.json"):
         assert (tmp_path / name).is_file(), name
     # a result file gone missing is named
