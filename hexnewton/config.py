@@ -20,6 +20,7 @@ from hexnewton.robot import DEFAULT_URDF, REPO_ROOT
 
 TASKS_DIR = REPO_ROOT / "tasks"
 LEG_MATMULS = ("batched", "per_leg")
+MATMUL_PRECISIONS = ("highest", "high", "medium")
 EVAL_TERRAINS_FILE = TASKS_DIR / "eval_terrains.yaml"
 
 
@@ -77,6 +78,7 @@ class PolicyCfg:
     init_std: float = 0.5
     obs_normalization: bool = False
     leg_matmul: str = "batched"  # decentralized: batched (one baddbmm per layer) | per_leg (six GEMMs); same networks
+    matmul_precision: str = "highest"  # torch.set_float32_matmul_precision: highest (FP32) | high (TF32 on GPUs) | medium
 
 
 @dataclass
@@ -187,6 +189,8 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"unknown {key} '{cfg[key]}'; accepted: {list(accepted)}")
     from hexnewton.layout import NEIGHBOUR_GRAPHS
 
+    if cfg.policy.matmul_precision not in MATMUL_PRECISIONS:
+        raise ConfigError(f"unknown policy.matmul_precision '{cfg.policy.matmul_precision}'; accepted: {list(MATMUL_PRECISIONS)}")
     if cfg.policy.leg_matmul not in LEG_MATMULS:
         raise ConfigError(f"unknown policy.leg_matmul '{cfg.policy.leg_matmul}'; accepted: {list(LEG_MATMULS)}")
     if cfg.graph not in NEIGHBOUR_GRAPHS:

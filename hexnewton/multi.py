@@ -16,7 +16,7 @@ from hexnewton.env import HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.training import EnvSlice, HexRunner, seed_everything, train_learners
 
-SHARED_KEYS = ("env", "num_envs", "device", "ppo.num_steps_per_env")
+SHARED_KEYS = ("env", "num_envs", "device", "ppo.num_steps_per_env", "policy.matmul_precision")  # the last is process-wide
 
 
 def check_shareable(cfgs: list[DictConfig]) -> None:

@@ -127,6 +127,7 @@ class HexRunner(OnPolicyRunner):
 
     def __init__(self, env: HexapodEnv, cfg: DictConfig, log_dir: str | Path | None):
         self.run_cfg = cfg
+        torch.set_float32_matmul_precision(cfg.policy.get("matmul_precision", "highest"))  # process-wide
         super().__init__(env, rsl_rl_config(cfg), log_dir=None, device=str(env.device))
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.writer = None

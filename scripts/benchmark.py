@@ -170,16 +170,16 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
         return h
 
     def tf32():
-        previous = torch.backends.cuda.matmul.allow_tf32
-        torch.backends.cuda.matmul.allow_tf32 = True
+        previous = torch.get_float32_matmul_precision()
+        torch.set_float32_matmul_precision("high")  # TF32 tensor cores on GPUs
         try:
             return net(obs)
         finally:
-            torch.backends.cuda.matmul.allow_tf32 = previous
+            torch.set_float32_matmul_precision(previous)
 
     reference = stacked().detach()
     variants = {"batched: baddbmm (policy.leg_matmul=batched)": stacked, "per_leg: six addmm (policy.leg_matmul=per_leg)": per_leg, "block-diagonal addmm": block_diagonal,
-                "baddbmm, TF32": tf32}
+                "batched, TF32 (policy.matmul_precision=high)": tf32}
     errors = {name: float((fn().detach() - reference).abs().max()) for name, fn in variants.items()}
     return {"variants": variants, "max_abs_error": errors, "legs": legs}
 

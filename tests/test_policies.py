@@ -222,3 +222,16 @@ def test_unknown_leg_matmul_is_refused():
 
     with pytest.raises(ConfigError, match="policy.leg_matmul 'fast'.*batched.*per_leg"):
         load_config(["policy.leg_matmul=fast"])
+
+
+def test_matmul_precision_is_applied_and_checked():
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training
+
+    with pytest.raises(ConfigError, match="policy.matmul_precision 'fp16'.*highest.*high.*medium"):
+        load_config(["policy.matmul_precision=fp16"])
+    try:
+        build_training(load_config(["device=cpu", "num_envs=2", "policy.matmul_precision=high"]), log_dir=None)
+        assert torch.get_float32_matmul_precision() == "high"
+    finally:
+        torch.set_float32_matmul_precision("highest")
