@@ -33,11 +33,17 @@ phase_check() {
 phase_bench() {
   local b="$HX/bench"
   python3 scripts/benchmark.py --mode sim --device cuda --num-envs 4096 16384 65536 --steps 100 --out "$b/sim.json"
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --out "$b/train.json"
+  # one process per architecture: in session 2 the second architecture of one process showed 3.5x the
+  # constraint-solver time of the first in the profile (cause not known; the CPU shows no such effect)
+  for arch in decentralized centralized; do
+    python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch $arch --out "$b/train.json"
+  done
   python3 scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 10 --repeats 3 --arch decentralized \
     --out "$b/determinism.json"
   python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"
-  python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --out "$b/profile.json"
+  for arch in decentralized centralized; do
+    python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch --out "$b/profile.json"
+  done
 }
 
 phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s)
