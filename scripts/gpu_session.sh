@@ -20,9 +20,10 @@ HX=${HX:-/tmp/hx}
 mkdir -p "$HX/logs" "$HX/bench"
 
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
-# skipped and the soak resumes from its newest checkpoint.
+# skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
+# instead (what the study's time target is about).
 phase_study() {
-  [ -d "$HX/study" ] || cp -r results/study "$HX/study"
+  [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
   python3 scripts/study.py device=cuda batched_updates=true out="$HX/study"
 }
 
