@@ -12,6 +12,7 @@
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   bench  sim / train / determinism / profile benchmarks on this card
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
+#   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at 8192 envs, both architectures (progress.csv has the times)
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
@@ -54,6 +55,13 @@ phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs
     python3 scripts/evaluate.py checkpoint="$(ls -v "$HX/fast/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
       episodes=100 device=cuda
   done
+}
+
+phase_ddp1() {  # issue #9 on a one-GPU machine: the torchrun/NCCL code path with one rank, then resume through it
+  local run="$HX/ddp1/hexapod_flat/ddp1"
+  torchrun --standalone --nproc_per_node=1 scripts/train.py task=hexapod_flat device=cuda num_envs=1024 max_iterations=3 \
+    log_root="$HX/ddp1" run_name=ddp1 save_interval=1
+  torchrun --standalone --nproc_per_node=1 scripts/train.py resume="$run" max_iterations=5
 }
 
 phase_soak() {
@@ -123,7 +131,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study bench soak fast)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study bench soak fast ddp1)" >&2
     exit 2
     ;;
 esac
