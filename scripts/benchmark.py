@@ -3,6 +3,7 @@
     python scripts/benchmark.py --mode sim --device cuda --num-envs 1024 4096 16384 65536 \
         --out benchmarks/results/sim.json
     python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
+    python scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2   # the study's shape
     python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
     python scripts/benchmark.py --mode legs --device cuda --num-envs 131072   # ways to multiply the six leg networks
     python scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 2   # where the time goes
@@ -115,6 +116,37 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
         "collect_s": runner.timing["collect"], "update_s": runner.timing["update"],
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
+
+
+def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: str) -> dict:
+    """K learners (half centralized, half decentralized) of ``num_envs`` envs each on one simulator, as the study
+    runs them: seconds per iteration of collection and of batched updates, and of the simulation alone for the
+    same worlds (so collection minus simulation is the learners' own cost)."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.multi import build_learners
+    from hexnewton.training import train_learners
+
+    cfgs = [OmegaConf.merge(cfg, {"arch": "centralized" if k < learners // 2 else "decentralized", "seed": k})
+            for k in range(learners)]
+    env, runners = build_learners(cfgs, [None] * learners)
+    train_learners(runners, env, 1, batched_updates=True)  # warm-up: compile and capture
+    for runner in runners:
+        runner.timing = {"collect": 0.0, "update": 0.0}
+    train_learners(runners, env, iterations, batched_updates=True)
+    collect_s, update_s = runners[0].timing["collect"] / iterations, runners[0].timing["update"] / iterations
+    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    synchronize(device)
+    start = time.perf_counter()
+    for _ in range(cfg.ppo.num_steps_per_env):
+        env.step(actions)
+    synchronize(device)
+    sim_s = time.perf_counter() - start
+    steps = env.num_envs * cfg.ppo.num_steps_per_env
+    return {"mode": "learners", "learners": learners, "num_envs_per_learner": num_envs, "worlds": env.num_envs,
+            "iterations": iterations, "collect_s_per_iteration": collect_s, "update_s_per_iteration": update_s,
+            "sim_alone_s_per_iteration": sim_s, "env_steps_per_s": steps / (collect_s + update_s),
+            "sim_alone_env_steps_per_s": steps / sim_s}
 
 
 def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
@@ -364,7 +396,9 @@ def categorize_trace(trace: Path, task: str) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "policy", "legs", "determinism", "profile"], nargs="+", default=["sim"])
+    parser.add_argument("--mode", choices=["sim", "train", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
+                        default=["sim"])
+    parser.add_argument("--learners", type=int, default=30, help="learners on one simulator in learners mode")
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
@@ -409,6 +443,8 @@ def main() -> None:
             elif mode == "policy":
                 for record in bench_policy(cfg, num_envs, 20, args.device):
                     save(record)
+            elif mode == "learners":
+                save(bench_learners(cfg, args.learners, num_envs, args.iterations, args.device))
             elif mode == "legs":  # --num-envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
                 for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)

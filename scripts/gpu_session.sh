@@ -40,6 +40,7 @@ phase_bench() {
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch $arch --out "$b/train.json"
   done
+  python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners.json"
   python3 scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 10 --repeats 3 --arch decentralized \
     --out "$b/determinism.json"
   python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"

@@ -56,3 +56,14 @@ def test_leg_layer_variants_compute_the_same_networks():
     assert max(setup["max_abs_error"].values()) < 1e-5
     out = setup["variants"]["per_leg: six addmm (policy.leg_matmul=per_leg)"]()
     assert out.shape == (64, 18) and out.requires_grad
+
+
+def test_learners_record_times_collection_updates_and_the_simulation_alone(tmp_path):
+    out = tmp_path / "learners.json"
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), "--mode", "learners", "--learners", "2",
+                             "--num-envs", "2", "--iterations", "1", "--out", str(out), "ppo.num_steps_per_env=4"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (record,) = json.loads(out.read_text())
+    assert record["mode"] == "learners" and record["worlds"] == 4 and record["learners"] == 2
+    assert min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"]) > 0
