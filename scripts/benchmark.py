@@ -103,17 +103,22 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
     runner.learn(1)  # compile + first iteration
     synchronize(device)
     compile_s = time.perf_counter() - start
+    warm_up = dict(runner.timing)
     start = time.perf_counter()
     runner.learn(iterations)
     synchronize(device)
     elapsed = time.perf_counter() - start
     steps = iterations * cfg.ppo.num_steps_per_env * num_envs
+    measured = {key: (runner.timing[key] - warm_up[key]) / iterations for key in ("collect", "update")}
     return {
         "mode": "train", "arch": cfg.arch, "train_mode": cfg.mode, "num_envs": num_envs,
         "substeps": cfg.env.decimation, "num_steps_per_env": cfg.ppo.num_steps_per_env,
         "iterations": iterations, "env_steps_per_s": steps / elapsed,
         "physics_steps_per_s": steps * cfg.env.decimation / elapsed, "compile_s": compile_s,
+        # collect_s / update_s: totals including the warm-up iteration (as in the records of sessions 1-2);
+        # the *_per_iteration fields are means over the measured iterations only, as in --mode learners
         "collect_s": runner.timing["collect"], "update_s": runner.timing["update"],
+        "collect_s_per_iteration": measured["collect"], "update_s_per_iteration": measured["update"],
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
 

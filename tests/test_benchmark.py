@@ -67,3 +67,16 @@ def test_learners_record_times_collection_updates_and_the_simulation_alone(tmp_p
     (record,) = json.loads(out.read_text())
     assert record["mode"] == "learners" and record["worlds"] == 4 and record["learners"] == 2
     assert min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"]) > 0
+
+
+def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(tmp_path):
+    out = tmp_path / "train.json"
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), "--mode", "train", "--num-envs", "2",
+                             "--iterations", "2", "--arch", "centralized", "--out", str(out), "ppo.num_steps_per_env=4"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (record,) = json.loads(out.read_text())
+    assert record["mode"] == "train" and record["arch"] == "centralized" and record["iterations"] == 2
+    # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
+    assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
+    assert 0 < 2 * record["update_s_per_iteration"] < record["update_s"]
