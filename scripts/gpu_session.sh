@@ -10,7 +10,8 @@
 #   check  the CUDA tests (tests/test_gpu.py), first, to read in its log (later phases run either way: a broken
 #          build fails them within seconds, while a numerical mismatch need not stop the measurements)
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
-#   bench  sim / train / determinism / profile benchmarks on this card
+#   probe  the determinism spread and a profile of one training iteration per architecture
+#   bench  sim / train / learners / leg-layer benchmarks on this card
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at 8192 envs, both architectures (progress.csv has the times)
@@ -41,9 +42,13 @@ phase_bench() {
     python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch $arch --out "$b/train.json"
   done
   python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners.json"
+  python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"
+}
+
+phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spread and a profile of the rollout
+  local b="$HX/bench"
   python3 scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 10 --repeats 3 --arch decentralized \
     --out "$b/determinism.json"
-  python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch --out "$b/profile.json"
   done
@@ -132,7 +137,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study bench soak fast ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench soak fast ddp1)" >&2
     exit 2
     ;;
 esac
