@@ -59,6 +59,8 @@ policy:
   activation: tanh
   init_std: 0.5
   obs_normalization: false
+  leg_matmul: batched
+  matmul_precision: highest
 ppo:
   num_steps_per_env: 32
   num_learning_epochs: 5
