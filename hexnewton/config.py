@@ -77,7 +77,7 @@ class PolicyCfg:
     activation: str = "tanh"
     init_std: float = 0.5
     obs_normalization: bool = False
-    leg_matmul: str = "batched"  # decentralized: batched (one baddbmm per layer) | per_leg (six GEMMs); same networks
+    leg_matmul: str = "per_leg"  # decentralized: per_leg (six GEMMs per layer) | batched (one baddbmm); same networks
     matmul_precision: str = "highest"  # torch.set_float32_matmul_precision: highest (FP32) | high (TF32 on GPUs) | medium
 
 

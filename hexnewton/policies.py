@@ -66,11 +66,13 @@ class LegMLP(nn.Module):
 
     ``matmul``: ``batched`` multiplies all legs in one ``baddbmm`` per layer; ``per_leg`` runs one plain GEMM per
     leg and layer (the same function and parameters; which is faster depends on the device and batch size,
-    ``scripts/benchmark.py --mode legs`` measures it).
+    ``scripts/benchmark.py --mode legs`` measures it). ``per_leg`` is the default: on an H100, forward + backward
+    at the update's minibatch of 131072 rows took 3.8 ms against 15.5 ms for ``batched``, whose ``baddbmm``
+    cuBLAS runs in small FP32 tiles (``benchmarks/results/legs_h100.json``).
     """
 
     def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str,
-                 matmul: str = "batched"):
+                 matmul: str = "per_leg"):
         super().__init__()
         if matmul not in LEG_MATMULS:
             raise ConfigError(f"unknown leg matmul '{matmul}'; accepted: {list(LEG_MATMULS)}")
@@ -154,7 +156,7 @@ class LegMLPModel(MLPModel):
         distribution_cfg: dict | None = None,
         graph: str = "local",
         outputs_per_leg: int = 3,
-        leg_matmul: str = "batched",
+        leg_matmul: str = "per_leg",
     ) -> None:
         nn.Module.__init__(self)
         self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
@@ -224,7 +226,7 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
         return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
     if arch != "decentralized":
         raise ConfigError(f"unknown arch '{arch}'; accepted: ['centralized', 'decentralized']")
-    legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "batched"))}
+    legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "per_leg"))}
     actor = {"class_name": "hexnewton.policies:LegMLPModel", **common, "distribution_cfg": distribution, **legs, "outputs_per_leg": 3}
     if mode == "ippo":
         critic = {"class_name": "hexnewton.policies:LegMLPModel", **common, **legs, "outputs_per_leg": 1}
