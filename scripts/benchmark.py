@@ -8,6 +8,8 @@
     python scripts/benchmark.py --mode legs --device cuda --num-envs 131072   # ways to multiply the six leg networks
     python scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 2   # where the time goes
     python scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 20 --repeats 3
+    python scripts/benchmark.py --plot benchmarks/results/sim_h100.json benchmarks/results/train_h100.json \
+        --out benchmarks/results/throughput_h100.png   # env-steps/s vs envs from saved records
 
 Each record is appended to the JSON file as soon as it is measured, so an interrupted run keeps what it
 had. Kernel compilation and graph capture (``compile_s``) are timed apart from the steady state.
@@ -399,6 +401,25 @@ def categorize_trace(trace: Path, task: str) -> dict:
             "launches_by_category": summary["count"], "top_kernels": summary["top"]}
 
 
+def plot_records(files: list[Path], out: Path) -> None:
+    """The throughput figure (env-steps/s vs envs, simulation alone and training per architecture) from record files."""
+    from hexnewton.plots import plot_throughput
+
+    if out.suffix != ".png":
+        raise SystemExit(f"--plot writes a PNG; --out {out} does not end in .png")
+    records = []
+    for path in files:
+        try:
+            records += [r for r in json.loads(path.read_text()) if r.get("mode") in ("sim", "train")]
+        except (OSError, json.JSONDecodeError) as err:
+            raise SystemExit(f"cannot read benchmark records {path}: {err}") from None
+    if not records:
+        raise SystemExit(f"no sim or train records in {', '.join(map(str, files))}")
+    devices = sorted({r["device"] for r in records})
+    plot_throughput(records, out, title=", ".join(devices))
+    print(f"wrote {out} ({len(records)} records)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mode", choices=["sim", "train", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
@@ -414,11 +435,16 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/benchmark.json")
     parser.add_argument("--from-trace", nargs="+", type=Path, default=[],
                         help="instead of measuring: device time by category from saved profile traces (*.trace.json[.gz])")
+    parser.add_argument("--plot", nargs="+", type=Path, default=[],
+                        help="instead of measuring: plot env-steps/s vs envs of the sim/train records in these files to --out (PNG)")
     parser.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. env.decimation=4)")
     args = parser.parse_args()
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if args.plot:
+        plot_records(args.plot, out)
+        return
     records = json.loads(out.read_text()) if out.exists() else []
     common = {"device": None, "versions": versions(), "overrides": args.overrides}
 

@@ -80,3 +80,17 @@ def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(tmp
     # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
     assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
     assert 0 < 2 * record["update_s_per_iteration"] < record["update_s"]
+
+
+def test_plot_draws_saved_sim_and_train_records_and_names_a_bad_file(tmp_path):
+    records = [{"device": "cpu", "mode": "sim", "num_envs": n, "env_steps_per_s": 10.0 * n} for n in (4, 16)]
+    records += [{"device": "cpu", "mode": "train", "arch": "centralized", "num_envs": 16, "env_steps_per_s": 90.0},
+                {"device": "cpu", "mode": "legs", "variant": "x", "fwd_bwd_ms": 1.0}]
+    (tmp_path / "r.json").write_text(json.dumps(records))
+    script = [sys.executable, str(REPO / "scripts" / "benchmark.py"), "--plot"]
+    ok = subprocess.run([*script, str(tmp_path / "r.json"), "--out", str(tmp_path / "t.png")], capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    assert "3 records" in ok.stdout and (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
+    (tmp_path / "bad.json").write_text("{not json")
+    bad = subprocess.run([*script, str(tmp_path / "bad.json"), "--out", str(tmp_path / "u.png")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "bad.json" in bad.stderr and not (tmp_path / "u.png").exists()
