@@ -91,11 +91,15 @@ class Rollout:
 
 
 def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: bool = False, on_step=None,
-                 max_steps: int | None = None, progress_every: int = 256) -> tuple[dict[str, np.ndarray], Rollout]:
+                 max_steps: int | None = None, progress_every: int = 256, check_every: int = 16) -> tuple[dict[str, np.ndarray], Rollout]:
     """Run every env until its first episode ends (or ``max_steps``); return per-env episode results.
 
     Results: ``return``, ``length`` (steps), ``distance`` [m] along +x, ``mean_velocity`` [m/s],
     ``end_reason`` (name). Episodes still running at ``max_steps`` are reported as time-outs so far.
+
+    Whether all episodes have ended is read to the host (a synchronisation) only every ``check_every`` steps
+    without ``record``/``on_step``, so the GPU is not left idle while the host launches the next step; the steps
+    run after the last episode ended change no result (an env's result is taken when its first episode ends).
     """
     obs = env.reset()
     n = env.num_envs
@@ -124,7 +128,7 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
             newly = (dones > 0) & ~finished
             results[newly] = env.final_episode_buf[newly]
             finished |= newly
-            if bool(finished.all()):
+            if (record or on_step is not None or (step + 1) % check_every == 0) and bool(finished.all()):
                 break
             if progress_every and (step + 1) % progress_every == 0:
                 print(f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished", flush=True)
