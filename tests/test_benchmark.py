@@ -17,6 +17,15 @@ def _benchmark_module():
     return module
 
 
+def _measure(tmp_path, *args: str) -> list[dict]:
+    """Run benchmark.py with ``args`` (a mode, sizes, overrides) into a fresh file; its records."""
+    out = tmp_path / "records.json"
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), *args, "--out", str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return json.loads(out.read_text())
+
+
 def test_profile_categories_follow_the_kernels_warp_module():
     bench = _benchmark_module()
     modules = {"evaluate_step_kernel": "hexnewton.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
@@ -36,11 +45,7 @@ def test_profile_categories_follow_the_kernels_warp_module():
 
 
 def test_sim_record_is_written_with_throughput_and_no_guarded_resets(tmp_path):
-    out = tmp_path / "sim.json"
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), "--mode", "sim", "--num-envs", "4",
-                             "--steps", "5", "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
-    (record,) = json.loads(out.read_text())
+    (record,) = _measure(tmp_path, "--mode", "sim", "--num-envs", "4", "--steps", "5")
     assert record["mode"] == "sim" and record["num_envs"] == 4 and record["steps"] == 5
     assert record["env_steps_per_s"] > 0 and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
     assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
@@ -59,23 +64,15 @@ def test_leg_layer_variants_compute_the_same_networks():
 
 
 def test_learners_record_times_collection_updates_and_the_simulation_alone(tmp_path):
-    out = tmp_path / "learners.json"
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), "--mode", "learners", "--learners", "2",
-                             "--num-envs", "2", "--iterations", "1", "--out", str(out), "ppo.num_steps_per_env=4"],
-                            capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
-    (record,) = json.loads(out.read_text())
+    (record,) = _measure(tmp_path, "--mode", "learners", "--learners", "2", "--num-envs", "2", "--iterations", "1",
+                         "ppo.num_steps_per_env=4")
     assert record["mode"] == "learners" and record["worlds"] == 4 and record["learners"] == 2
     assert min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"]) > 0
 
 
 def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(tmp_path):
-    out = tmp_path / "train.json"
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), "--mode", "train", "--num-envs", "2",
-                             "--iterations", "2", "--arch", "centralized", "--out", str(out), "ppo.num_steps_per_env=4"],
-                            capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
-    (record,) = json.loads(out.read_text())
+    (record,) = _measure(tmp_path, "--mode", "train", "--arch", "centralized", "--num-envs", "2", "--iterations", "2",
+                         "ppo.num_steps_per_env=4")
     assert record["mode"] == "train" and record["arch"] == "centralized" and record["iterations"] == 2
     # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
     assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
