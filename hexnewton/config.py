@@ -19,7 +19,7 @@ from hexnewton.errors import ConfigError
 from hexnewton.robot import DEFAULT_URDF, REPO_ROOT
 
 TASKS_DIR = REPO_ROOT / "tasks"
-LEG_MATMULS = ("batched", "per_leg")
+LEG_MATMULS = ("auto", "batched", "per_leg")
 MATMUL_PRECISIONS = ("highest", "high", "medium")
 EVAL_TERRAINS_FILE = TASKS_DIR / "eval_terrains.yaml"
 
@@ -77,7 +77,7 @@ class PolicyCfg:
     activation: str = "tanh"
     init_std: float = 0.5
     obs_normalization: bool = False
-    leg_matmul: str = "per_leg"  # decentralized: per_leg (six GEMMs per layer) | batched (one baddbmm); same networks
+    leg_matmul: str = "auto"  # decentralized: auto (by batch size) | per_leg (six GEMMs per layer) | batched (one baddbmm); same networks
     matmul_precision: str = "highest"  # torch.set_float32_matmul_precision: highest (FP32) | high (TF32 on GPUs) | medium
 
 

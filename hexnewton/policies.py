@@ -25,6 +25,7 @@ from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
 from hexnewton.robot import LEG_NAMES
 
 NUM_LEGS = len(LEG_NAMES)
+PER_LEG_MIN_ROWS = 32768  # leg_matmul=auto: six plain GEMMs from this batch size on, one baddbmm below
 
 
 class SyncFreeGaussian(GaussianDistribution):
@@ -65,18 +66,22 @@ class LegMLP(nn.Module):
     Input: (batch, obs_dim). Output: (batch, NUM_LEGS * outputs_per_leg), leg-major.
 
     ``matmul``: ``batched`` multiplies all legs in one ``baddbmm`` per layer; ``per_leg`` runs one plain GEMM per
-    leg and layer (the same function and parameters; which is faster depends on the device and batch size,
-    ``scripts/benchmark.py --mode legs`` measures it). ``per_leg`` is the default: on an H100, forward + backward
-    at the update's minibatch of 131072 rows took 3.8 ms against 15.5 ms for ``batched``, whose ``baddbmm``
-    cuBLAS runs in small FP32 tiles (``benchmarks/results/legs_h100.json``).
+    leg and layer (the same function and parameters); ``auto`` (the default) takes ``per_leg`` for batches of at
+    least ``PER_LEG_MIN_ROWS`` rows and ``batched`` below. Measured with ``scripts/benchmark.py --mode legs``: on
+    an H100, forward + backward at the update's minibatch of 131072 rows took 3.8 ms per-leg against 15.5 ms
+    batched, whose ``baddbmm`` cuBLAS runs in small FP32 tiles (``benchmarks/results/legs_h100.json``); on the
+    2-core CPU per-leg was faster at 32768 rows and slower at 4096. At rollout sizes the six GEMMs' 5x more
+    operations cost host time (0.6 vs 0.3 ms per learner and step on the CPU with 12 learners of 2 envs), which
+    matters when many small learners share a simulator.
     """
 
     def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str,
-                 matmul: str = "per_leg"):
+                 matmul: str = "auto"):
         super().__init__()
         if matmul not in LEG_MATMULS:
             raise ConfigError(f"unknown leg matmul '{matmul}'; accepted: {list(LEG_MATMULS)}")
         self.matmul = matmul
+        self.per_leg_min_rows = PER_LEG_MIN_ROWS  # an attribute, so TorchScript export can read it
         width = max(len(idx) for idx in input_indices)
         index = torch.zeros(len(input_indices), width, dtype=torch.long)
         mask = torch.zeros(len(input_indices), width)
@@ -107,7 +112,7 @@ class LegMLP(nn.Module):
         self.activation = resolve_nn_activation(activation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.matmul == "per_leg":
+        if self.matmul == "per_leg" or (self.matmul == "auto" and x.shape[0] >= self.per_leg_min_rows):
             return self._forward_per_leg(x)
         # leg-major layout (legs, batch, width) so every layer is one batched matmul without copies
         h = x.t()[self.index] * self.input_mask.unsqueeze(-1)  # (legs, width, batch)
@@ -156,7 +161,7 @@ class LegMLPModel(MLPModel):
         distribution_cfg: dict | None = None,
         graph: str = "local",
         outputs_per_leg: int = 3,
-        leg_matmul: str = "per_leg",
+        leg_matmul: str = "auto",
     ) -> None:
         nn.Module.__init__(self)
         self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
@@ -226,7 +231,7 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
         return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
     if arch != "decentralized":
         raise ConfigError(f"unknown arch '{arch}'; accepted: ['centralized', 'decentralized']")
-    legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "per_leg"))}
+    legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "auto"))}
     actor = {"class_name": "hexnewton.policies:LegMLPModel", **common, "distribution_cfg": distribution, **legs, "outputs_per_leg": 3}
     if mode == "ippo":
         critic = {"class_name": "hexnewton.policies:LegMLPModel", **common, **legs, "outputs_per_leg": 1}

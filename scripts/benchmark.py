@@ -186,7 +186,7 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
 
     layout = ObservationLayout(ACTOR_TERMS)
     indices = leg_input_indices(layout, cfg.graph)
-    net = LegMLP(indices, 3, list(cfg.policy.hidden_dims), cfg.policy.activation).to(device)
+    net = LegMLP(indices, 3, list(cfg.policy.hidden_dims), cfg.policy.activation, matmul="batched").to(device)
     obs = torch.randn(batch, layout.dim, device=device)
     layers = [*net.hidden, net.output]
     legs = len(indices)

@@ -12,7 +12,7 @@
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
 #   bench  sim / train / learners / leg-layer benchmarks on this card
-#   perleg decentralized train and learners records only (after the per_leg default)
+#   perleg decentralized train and learners records only (after the leg_matmul=auto default)
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at 8192 envs, both architectures (progress.csv has the times)
@@ -55,7 +55,7 @@ phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spr
   done
 }
 
-phase_perleg() {  # the decentralized training records again after policy.leg_matmul became per_leg (issue #7's 70 %)
+phase_perleg() {  # the decentralized training records again after policy.leg_matmul became auto (issue #7's 70 %)
   local b="$HX/bench"
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch decentralized --out "$b/train_per_leg.json"
   python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners_per_leg.json"

@@ -217,10 +217,30 @@ def test_per_leg_matmul_is_the_same_network_as_the_batched_one(graph):
         assert torch.allclose(p_b.grad, p_p.grad, atol=1e-5), name
 
 
+def test_auto_leg_matmul_takes_per_leg_gemms_from_the_row_threshold_on(monkeypatch):
+    from hexnewton import policies
+    from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
+
+    monkeypatch.setattr(policies, "PER_LEG_MIN_ROWS", 16)
+    indices = leg_input_indices(ObservationLayout(ACTOR_TERMS), "local")
+    torch.manual_seed(0)
+    auto = policies.LegMLP(indices, 3, [64, 64], "tanh")
+    batched = policies.LegMLP(indices, 3, [64, 64], "tanh", matmul="batched")
+    batched.load_state_dict(auto.state_dict())
+    assert auto.matmul == "auto"
+    calls = []
+    per_leg = auto._forward_per_leg
+    monkeypatch.setattr(auto, "_forward_per_leg", lambda x: calls.append(x.shape[0]) or per_leg(x))
+    for rows in (8, 15, 16, 40):
+        x = torch.randn(rows, ObservationLayout(ACTOR_TERMS).dim)
+        assert torch.allclose(auto(x), batched(x), atol=1e-6)
+    assert calls == [16, 40]
+
+
 def test_unknown_leg_matmul_is_refused():
     from hexnewton.config import load_config
 
-    with pytest.raises(ConfigError, match="policy.leg_matmul 'fast'.*batched.*per_leg"):
+    with pytest.raises(ConfigError, match="policy.leg_matmul 'fast'.*auto.*batched.*per_leg"):
         load_config(["policy.leg_matmul=fast"])
 
 
