@@ -26,7 +26,8 @@ from hexnewton.policies import NUM_LEGS
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def _check(algs) -> None:
+def check_batchable(algs) -> None:
+    """Raise ConfigError unless ``algs`` can be batched: one architecture, training mode and PPO setting."""
     first = algs[0]
     kinds = {(type(a), type(a.actor), type(a.critic)) for a in algs}
     if len(kinds) != 1:
@@ -54,7 +55,7 @@ def _stack(tensors: list[torch.Tensor]) -> torch.Tensor:
 
 def batched_update(algs: list) -> list[dict[str, float]]:
     """Run ``update()`` of every algorithm in ``algs`` (rsl-rl PPO or IPPO) as one batched computation."""
-    _check(algs)
+    check_batchable(algs)
     first = algs[0]
     ippo = isinstance(first, IPPO)
     K = len(algs)

@@ -245,7 +245,7 @@ class HexRunner(OnPolicyRunner):
                 tag = {"loss": "Loss/", "term": "Episode_Reward/", "end": "Episode_Termination/"}[group] + name
             w.add_scalar(tag, value, step)
         w.add_scalar("Loss/learning_rate", self.alg.learning_rate, step)
-        w.add_scalar("Policy/mean_std", self.alg.get_policy().output_std.mean().item(), step)
+        w.add_scalar("Policy/mean_std", action_std(self.alg.actor).mean().item(), step)
         self._write_progress(record)
         eta = datetime.timedelta(seconds=int(elapsed / done_its * (total_it - it - 1)))
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
@@ -290,6 +290,15 @@ class EnvSlice(VecEnv):
         raise RuntimeError("a learner's EnvSlice is stepped through its shared simulator (hexnewton.training.train_learners)")
 
 
+def action_std(actor) -> torch.Tensor:
+    """The actor's action standard deviation from its parameters (learners acting in a group never run their own
+    actor's forward pass, which is what rsl-rl's ``output_std`` reads)."""
+    dist = actor.distribution
+    if dist.std_type == "scalar":
+        return dist.std_param.detach().clamp(dist.std_range[0], dist.std_range[1])
+    return dist.log_std_param.detach().clamp(dist.log_std_range[0], dist.log_std_range[1]).exp()
+
+
 @contextlib.contextmanager
 def learner_rng(runner: "HexRunner"):
     """Run with ``runner``'s own torch random stream (so learners sharing a process do not share one)."""
@@ -315,9 +324,9 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
     """PPO for one or several learners on one simulator: learner k acts on, and learns from, group k.
 
     ``iterations`` (one number, or one per learner) counts further iterations; a learner that has done its
-    share stops acting (its envs get zero actions) and stops updating. With ``batched_updates`` the learners of
-    one architecture are updated together in one vmapped computation (:mod:`hexnewton.batched_update`)
-    instead of one after another.
+    share stops acting (its envs get zero actions) and stops updating. With ``batched_updates`` neighbouring
+    learners of one architecture act as one group (:mod:`hexnewton.batched_rollout`) and are updated together in
+    one vmapped computation (:mod:`hexnewton.batched_update`) instead of one after another.
     """
     remaining = [iterations] * len(runners) if isinstance(iterations, int) else list(iterations)
     steps = {r.cfg["num_steps_per_env"] for r in runners}
@@ -334,26 +343,49 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
         runner._open_logs()
     starts = [r.current_learning_iteration for r in runners]
     totals = [start + n for start, n in zip(starts, remaining)]
+    if batched_updates:
+        from hexnewton.batched_rollout import learner_groups
+
+        acting = learner_groups([r.alg for r in runners], bounds)
+    else:
+        acting = [([k], None) for k in range(len(runners))]
     obs = env.get_observations()
     actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
     wall_start = time.perf_counter()
     for it in range(max(remaining, default=0)):
         active = [k for k in range(len(runners)) if it < remaining[k]]
+        plan = []  # (rows, group) for each group acting together, (rows, learner) for each learner acting alone
+        for members, group in acting:
+            if group is not None and all(it < remaining[k] for k in members):
+                plan.append(((group.lo, group.hi), group))
+            else:
+                plan.extend((bounds[k], k) for k in members if it < remaining[k])
         t0 = time.perf_counter()
         with torch.inference_mode():
+            for _, who in plan:
+                if not isinstance(who, int):
+                    who.refresh()
             for _ in range(num_steps):
                 actions.zero_()
-                for k in active:
-                    lo, hi = bounds[k]
-                    with learner_rng(runners[k]):
-                        actions[lo:hi] = runners[k].alg.act(obs[lo:hi])
+                for (lo, hi), who in plan:
+                    if isinstance(who, int):
+                        with learner_rng(runners[who]):
+                            actions[lo:hi] = runners[who].alg.act(obs[lo:hi])
+                    else:
+                        actions[lo:hi] = who.act(obs[lo:hi])
                 obs, rewards, dones, extras = env.step(actions)
-                for k in active:
-                    lo, hi = bounds[k]
-                    runners[k].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": extras["time_outs"][lo:hi]})
-            for k in active:
-                with learner_rng(runners[k]):
-                    runners[k].alg.compute_returns(obs[bounds[k][0]:bounds[k][1]])
+                time_outs = extras["time_outs"]
+                for (lo, hi), who in plan:
+                    if isinstance(who, int):
+                        runners[who].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": time_outs[lo:hi]})
+                    else:
+                        who.process_env_step(rewards[lo:hi], dones[lo:hi], time_outs[lo:hi])
+            for (lo, hi), who in plan:
+                if isinstance(who, int):
+                    with learner_rng(runners[who]):
+                        runners[who].alg.compute_returns(obs[lo:hi])
+                else:
+                    who.compute_returns(obs[lo:hi])
         t1 = time.perf_counter()
         losses = {}
         if batched_updates and len(active) > 1:

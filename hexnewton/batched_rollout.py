@@ -1,0 +1,184 @@
+"""Acting, recording and returns for many learners at once: one batched forward pass per group and control step.
+
+With dozens of small learners on one simulator, calling every learner's ``act``/``process_env_step`` one after
+another costs host time in every control step (on the H100, 0.345 s of the 2.21 s of one study iteration of
+30 learners x 1024 envs). Learners of one architecture and training mode whose env groups are neighbours act as
+one :class:`LearnerGroup`: their parameters are stacked (once per iteration, after the updates), one
+``torch.func.vmap`` of the actor and one of the critic give every learner's actions and values, and one write
+per field records the step into their rollout storages, which are made views of one stacked tensor per field
+(learner ``k``'s storage is ``stacked[k]``), so everything else rsl-rl does with a storage is unchanged.
+
+The sampling noise of a group comes from one draw of torch's random stream, so a learner of a group sees other
+(equally distributed) noise than it would alone; training them one after another (``batched_updates=false``)
+keeps each learner bit-identical to training it alone. ``tests/test_batched_rollout.py`` checks that what a
+group records is what each learner's own ``act``/``process_env_step``/``compute_returns`` would record for the
+same actions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict
+from torch.func import functional_call, vmap
+
+from hexnewton.batched_update import check_batchable
+from hexnewton.errors import ConfigError
+from hexnewton.ippo import IPPO
+from hexnewton.policies import NUM_LEGS
+
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _vmapped(module: torch.nn.Module):
+    """``f(stacked_params, x)``: ``module`` applied with learner k's parameters to ``x[k]``."""
+    return vmap(lambda params, x: functional_call(module, params, (x,)))
+
+
+def _stacked_params(modules: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
+    names = [n for n, _ in modules[0].named_parameters()]
+    return {n: torch.stack([dict(m.named_parameters())[n].detach() for m in modules]) for n in names}
+
+
+class LearnerGroup:
+    """K learners (rsl-rl PPO or :class:`~hexnewton.ippo.IPPO` of one architecture) acting on K neighbouring
+    env groups of ``num_envs`` envs each: rows ``[lo, lo + K * num_envs)`` of the simulator."""
+
+    def __init__(self, algs: list, lo: int, num_envs: int):
+        check_batchable(algs)
+        first = algs[0]
+        for alg in algs:
+            if alg.gamma != first.gamma or alg.lam != first.lam:
+                raise ConfigError("a learner group needs one discount (gamma) and one GAE lambda")
+        self.algs, self.K, self.N = algs, len(algs), num_envs
+        self.lo, self.hi = lo, lo + len(algs) * num_envs
+        self.per_leg = isinstance(first, IPPO)
+        self.actor_forward, self.critic_forward = _vmapped(first.actor.mlp), _vmapped(first.critic.mlp)
+        self.actor_groups, self.critic_groups = first.actor.obs_groups, first.critic.obs_groups
+        self.std_range = first.actor.distribution.std_range
+        self._stack_storage()
+
+    def _stack_storage(self) -> None:
+        """Make every learner's storage fields views ``stacked[k]`` of one (K, T, N, ...) tensor per field."""
+        storages = [a.storage for a in self.algs]
+        st = storages[0]
+        T = st.num_transitions_per_env
+        device = st.device
+        obs = TensorDict({key: torch.stack([s.observations[key] for s in storages]) for key in st.observations.keys()},
+                         batch_size=[self.K, T, self.N], device=device)
+        self.storage = {"observations": obs}
+        for name in ("actions", "rewards", "dones", "values", "actions_log_prob", "returns", "advantages"):
+            self.storage[name] = torch.stack([getattr(s, name) for s in storages])
+        num_actions = st.actions.shape[-1]
+        self.storage["mean"] = torch.zeros(self.K, T, self.N, num_actions, device=device)
+        self.storage["std"] = torch.zeros(self.K, T, self.N, num_actions, device=device)
+        for k, s in enumerate(storages):
+            s.observations = obs[k]
+            for name in ("actions", "rewards", "dones", "values", "actions_log_prob", "returns", "advantages"):
+                setattr(s, name, self.storage[name][k])
+            s.distribution_params = (self.storage["mean"][k], self.storage["std"][k])
+
+    def refresh(self) -> None:
+        """Stack the learners' current parameters (call after every update, before acting)."""
+        self.actor_params = _stacked_params([a.actor.mlp for a in self.algs])
+        self.critic_params = _stacked_params([a.critic.mlp for a in self.algs])
+        std = torch.stack([a.actor.distribution.std_param.detach() for a in self.algs])
+        self.std = std.clamp(self.std_range[0], self.std_range[1])  # (K, actions)
+
+    def _inputs(self, obs: TensorDict, groups) -> torch.Tensor:
+        return torch.cat([obs[g] for g in groups], dim=-1).view(self.K, self.N, -1)
+
+    def values(self, obs: TensorDict) -> torch.Tensor:
+        """(K, N, values per learner) critic outputs for the group's rows ``obs`` of the simulator."""
+        return self.critic_forward(self.critic_params, self._inputs(obs, self.critic_groups))
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """Sample every learner's actions for the group's rows ``obs`` (K * N rows) and record them."""
+        step = self.algs[0].storage.step
+        if step >= self.algs[0].storage.num_transitions_per_env:
+            raise OverflowError("Rollout buffer overflow! Compute returns and update before acting again.")
+        mean = self.actor_forward(self.actor_params, self._inputs(obs, self.actor_groups))  # (K, N, actions)
+        std = self.std.unsqueeze(1).expand_as(mean)
+        actions = mean + std * torch.randn_like(mean)
+        log_prob = -((actions - mean) ** 2) / (2 * std**2) - torch.log(std) - LOG_SQRT_2PI  # torch's Normal.log_prob
+        if self.per_leg:
+            log_prob = log_prob.view(self.K, self.N, NUM_LEGS, -1).sum(-1)
+        else:
+            log_prob = log_prob.sum(-1, keepdim=True)
+        self.last_values = self.values(obs)
+        st = self.storage
+        for key in st["observations"].keys():
+            st["observations"][key][:, step].copy_(obs[key].view(self.K, self.N, -1))
+        st["actions"][:, step].copy_(actions)
+        st["values"][:, step].copy_(self.last_values)
+        st["actions_log_prob"][:, step].copy_(log_prob)
+        st["mean"][:, step].copy_(mean)
+        st["std"][:, step].copy_(std)
+        return actions.view(self.K * self.N, -1)
+
+    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, time_outs: torch.Tensor) -> None:
+        """Record the rewards (time-outs bootstrapped with the step's values, as rsl-rl does) and dones."""
+        st, step = self.storage, self.algs[0].storage.step
+        rewards = rewards.view(self.K, self.N, 1).expand_as(self.last_values)
+        time_outs = time_outs.view(self.K, self.N, 1).to(rewards.dtype)
+        st["rewards"][:, step].copy_(rewards + self.algs[0].gamma * (self.last_values * time_outs))
+        st["dones"][:, step].copy_(dones.view(self.K, self.N, 1))
+        for alg in self.algs:
+            alg.storage.step += 1
+
+    def compute_returns(self, obs: TensorDict) -> None:
+        """GAE returns and advantages of every learner (rsl-rl's ``compute_returns``, per leg for IPPO)."""
+        first, st = self.algs[0], self.storage
+        gamma, lam = first.gamma, first.lam
+        next_values = self.values(obs)
+        advantage = 0
+        T = first.storage.num_transitions_per_env
+        for step in reversed(range(T)):
+            if step < T - 1:
+                next_values = st["values"][:, step + 1]
+            next_is_not_terminal = 1.0 - st["dones"][:, step].float()
+            delta = st["rewards"][:, step] + next_is_not_terminal * gamma * next_values - st["values"][:, step]
+            advantage = delta + next_is_not_terminal * gamma * lam * advantage
+            st["returns"][:, step] = advantage + st["values"][:, step]
+        advantages = st["returns"] - st["values"]
+        if not first.normalize_advantage_per_mini_batch:
+            # per learner over all its samples (rsl-rl), or per learner and leg (IPPO)
+            flat = advantages.view(self.K, -1, advantages.shape[-1]) if self.per_leg else advantages.view(self.K, -1, 1)
+            dims = (1,) if self.per_leg else (1, 2)
+            mean = flat.mean(dims, keepdim=True)
+            std = flat.std(dims, keepdim=True)
+            advantages = ((flat - mean) / (std + 1e-8)).view_as(advantages)
+        st["advantages"].copy_(advantages)
+        for k, alg in enumerate(self.algs):
+            alg.storage.returns, alg.storage.advantages = st["returns"][k], st["advantages"][k]
+
+
+def _kind(alg) -> tuple:
+    return type(alg), type(alg.actor), type(alg.critic)
+
+
+def learner_groups(algs: list, bounds: list[tuple[int, int]]) -> list[tuple[list[int], LearnerGroup | None]]:
+    """Split learners into maximal runs of neighbours (learner k's env rows ``bounds[k]`` end where k + 1's begin)
+    of one kind: ``[(members, group)]``, with group None for a learner that acts alone (a run of one, or of
+    learners that cannot be batched, e.g. with observation normalisation)."""
+    runs: list[list[int]] = []
+    for k, alg in enumerate(algs):
+        if runs and _kind(algs[runs[-1][-1]]) == _kind(alg) and bounds[runs[-1][-1]][1] == bounds[k][0]:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    result = []
+    for members in runs:
+        group = None
+        if len(members) > 1:
+            lo, hi = bounds[members[0]]
+            try:
+                group = LearnerGroup([algs[k] for k in members], lo, hi - lo)
+            except ConfigError:
+                pass
+        if group is None:
+            result.extend(([k], None) for k in members)
+        else:
+            result.append((members, group))
+    return result
