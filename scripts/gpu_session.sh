@@ -15,7 +15,7 @@
 #   perleg decentralized train and learners records only (after the leg_matmul=auto default)
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
-#   fast   5.12 M env steps of one controller at 8192 envs, both architectures (progress.csv has the times)
+#   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
 set -u
@@ -61,11 +61,14 @@ phase_perleg() {  # the decentralized training records again after policy.leg_ma
   python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners_per_leg.json"
 }
 
-phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s)
+phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s);
+  # session 3 ran 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more minibatches keep the
+  # number of gradient steps of the 1024-env runs (157 iterations x 4) with fewer, larger iterations
+  local envs=${FAST_ENVS:-4096} minibatches=${FAST_MINIBATCHES:-16}
   for arch in centralized decentralized; do
-    python3 scripts/train.py task=hexapod_flat arch=$arch num_envs=8192 device=cuda log_root="$HX/fast" run_name=$arch \
-      save_interval=1000
-    python3 scripts/evaluate.py checkpoint="$(ls -v "$HX/fast/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
+    python3 scripts/train.py task=hexapod_flat arch=$arch num_envs=$envs ppo.num_mini_batches=$minibatches device=cuda \
+      log_root="$HX/fast_$envs" run_name=$arch save_interval=1000
+    python3 scripts/evaluate.py checkpoint="$(ls -v "$HX/fast_$envs/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
       episodes=100 device=cuda
   done
 }
