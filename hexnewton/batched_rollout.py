@@ -17,18 +17,14 @@ same actions.
 
 from __future__ import annotations
 
-import math
-
 import torch
 from tensordict import TensorDict
 from torch.func import functional_call, vmap
 
-from hexnewton.batched_update import check_batchable
+from hexnewton.batched_update import check_batchable, gaussian_log_prob
 from hexnewton.errors import ConfigError
 from hexnewton.ippo import IPPO
 from hexnewton.policies import NUM_LEGS
-
-LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 def _vmapped(module: torch.nn.Module):
@@ -101,7 +97,7 @@ class LearnerGroup:
         mean = self.actor_forward(self.actor_params, self._inputs(obs, self.actor_groups))  # (K, N, actions)
         std = self.std.unsqueeze(1).expand_as(mean)
         actions = mean + std * torch.randn_like(mean)
-        log_prob = -((actions - mean) ** 2) / (2 * std**2) - torch.log(std) - LOG_SQRT_2PI  # torch's Normal.log_prob
+        log_prob = gaussian_log_prob(actions, mean, std)
         if self.per_leg:
             log_prob = log_prob.view(self.K, self.N, NUM_LEGS, -1).sum(-1)
         else:

@@ -45,6 +45,11 @@ def check_batchable(algs) -> None:
                 raise ConfigError(f"batched updates need one PPO setting '{key}' for all learners")
 
 
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Element-wise log-density of ``actions`` under N(mean, std), as torch's ``Normal.log_prob``."""
+    return -((actions - mean) ** 2) / (2 * std**2) - torch.log(std) - LOG_SQRT_2PI
+
+
 def _inputs(model, observations) -> torch.Tensor:
     return torch.cat([observations[g] for g in model.obs_groups], dim=-1)
 
@@ -111,7 +116,7 @@ def batched_update(algs: list) -> list[dict[str, float]]:
         mean = functional_call(actor_mlp, {n: p[f"actor.{n}"] for n in actor_names}, (batch["actor_obs"],))
         values = functional_call(critic_mlp, {n: p[f"critic.{n}"] for n in critic_names}, (batch["critic_obs"],))
         std = p["std"].clamp(std_lo, std_hi)
-        log_prob = -((batch["actions"] - mean) ** 2) / (2 * std**2) - torch.log(std) - LOG_SQRT_2PI
+        log_prob = gaussian_log_prob(batch["actions"], mean, std)
         entropy = (0.5 + LOG_SQRT_2PI + torch.log(std)).expand_as(mean)
         old_mean, old_std = batch["old_mean"], batch["old_std"]
         kl = torch.log(std / old_std) + (old_std**2 + (old_mean - mean) ** 2) / (2 * std**2) - 0.5
