@@ -141,6 +141,7 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
         results[open_envs, 1] = env.episode_length_buf[open_envs].float()
         results[open_envs, 2] = (base_x - spawn_x)[open_envs]
         results[open_envs, 3] = 4.0
+    env.warn_if_overflowed()
     r = results.cpu().numpy()
     length = r[:, 1]
     return {

@@ -404,6 +404,7 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
                     losses[k] = runners[k].alg.update()
         t2 = time.perf_counter()
         stats = env.pop_episode_stats()
+        env.warn_if_overflowed()
         for k in active:
             runner = runners[k]
             runner.finish_iteration(starts[k] + it, totals[k], stats[k], t1 - t0, t2 - t1, losses[k],

@@ -7,6 +7,7 @@ import warp as wp
 
 from conftest import make_env
 from hexnewton import kernels
+from hexnewton.config import SolverCfg
 from hexnewton.env import REWARD_TERMS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ObservationLayout, leg_input_indices
@@ -241,3 +242,19 @@ def test_captured_cpu_step_matches_eager_stepping_bit_for_bit():
         assert torch.equal(done_c, done_e) and torch.equal(extras_c["time_outs"], extras_e["time_outs"])
         ended += int(done_c.sum())
     assert ended >= 8
+
+
+def test_contact_capacity_flat_default_holds_and_overflow_warns(capsys):
+    """Flat ground keeps 38 contact candidates per world every step: the default capacity holds them under random
+    torques; a capacity below that drops contacts, which the env reports once instead of hiding."""
+    generator = torch.Generator().manual_seed(0)
+    for nconmax, overflows in ((None, False), (16, True)):
+        env = make_env(num_envs=8, action_mode="torque", solver=SolverCfg(nconmax=nconmax))
+        env.reset()
+        for _ in range(20):
+            env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+        assert env.contacts_overflowed() == overflows
+        assert env.warn_if_overflowed() == overflows
+        env.warn_if_overflowed()
+        warnings = capsys.readouterr().out.count("ran out of contact or constraint capacity")
+        assert warnings == (1 if overflows else 0)
