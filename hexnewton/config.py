@@ -95,6 +95,9 @@ class PPOCfg:
     max_grad_norm: float = 0.5
     schedule: str = "adaptive"  # adaptive (KL) | fixed
     desired_kl: float = 0.01
+    # run a learner's update through hexnewton.batched_update (as one learner of a batch): losses, KL and the adaptive
+    # learning rate stay on the device, where rsl-rl's PPO reads them to the host in every minibatch
+    vmapped_update: bool = False
 
 
 @dataclass

@@ -37,6 +37,7 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     actor, critic, obs_groups = model_spec(cfg.arch, cfg.graph, cfg.mode, cfg.policy)
     ppo = OmegaConf.to_container(cfg.ppo)
     num_steps = ppo.pop("num_steps_per_env")
+    ppo.pop("vmapped_update", None)  # hexnewton's, not rsl-rl's
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
     algorithm = {"class_name": "hexnewton.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
     return copy.deepcopy({
@@ -388,20 +389,21 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
                     who.compute_returns(obs[lo:hi])
         t1 = time.perf_counter()
         losses = {}
-        if batched_updates and len(active) > 1:
-            from hexnewton.batched_update import batched_update
+        from hexnewton.batched_update import batched_update
 
-            groups: dict[tuple, list[int]] = {}
-            for k in active:
-                alg = runners[k].alg
+        groups: dict[tuple, list[int]] = {}  # learners updated together; a learner alone with ppo.vmapped_update too
+        for k in active:
+            alg = runners[k].alg
+            if batched_updates and len(active) > 1:
                 groups.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
-            for members in groups.values():
-                for k, loss in zip(members, batched_update([runners[k].alg for k in members])):
-                    losses[k] = loss
-        else:
-            for k in active:
+            elif runners[k].run_cfg.ppo.get("vmapped_update", False):
+                groups[(k,)] = [k]
+            else:
                 with learner_rng(runners[k]):
-                    losses[k] = runners[k].alg.update()
+                    losses[k] = alg.update()
+        for members in groups.values():
+            for k, loss in zip(members, batched_update([runners[k].alg for k in members])):
+                losses[k] = loss
         t2 = time.perf_counter()
         stats = env.pop_episode_stats()
         env.warn_if_overflowed()

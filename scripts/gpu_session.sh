@@ -12,7 +12,8 @@
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
 #   bench  sim / train / learners / leg-layer benchmarks on this card
-#   perleg decentralized train and learners records only (after the leg_matmul=auto default)
+#   perleg decentralized train and learners records (after leg_matmul=auto and the batched rollout), and train
+#          records with ppo.vmapped_update=true
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
@@ -59,6 +60,11 @@ phase_perleg() {  # the decentralized training records again after policy.leg_ma
   local b="$HX/bench"
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch decentralized --out "$b/train_per_leg.json"
   python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners_per_leg.json"
+  # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both architectures
+  for arch in decentralized centralized; do
+    python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch \
+      --out "$b/train_vmapped_update.json" ppo.vmapped_update=true
+  done
 }
 
 phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s);

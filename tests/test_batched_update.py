@@ -1,6 +1,7 @@
 """Batched PPO updates across learners: the same maths as rsl-rl's PPO and IPPO, and no cross-talk."""
 
 import copy
+import math
 
 import pytest
 import torch
@@ -60,3 +61,21 @@ def test_learners_do_not_influence_each_other():
         assert not torch.equal(together, start)
     # and the learners, trained on different data, differ
     assert not all(torch.allclose(a, b) for a, b in zip(params_of(runners[0]), params_of(runners[2])))
+
+
+@pytest.mark.parametrize("arch", ["centralized", "decentralized"])
+def test_one_learner_trains_through_the_vmapped_update(arch, monkeypatch):
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training
+
+    cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8", f"arch={arch}", "ppo.vmapped_update=true"])
+    runner, env = build_training(cfg, log_dir=None)
+    monkeypatch.setattr(type(runner.alg), "update", lambda self: pytest.fail("rsl-rl's update ran"))
+    before = params_of(runner)
+    runner.learn(2)
+    after = params_of(runner)
+    assert runner.current_learning_iteration == 2
+    assert all(torch.isfinite(p).all() for p in after)
+    assert not all(torch.equal(a, b) for a, b in zip(before, after))
+    record = runner.history[-1]
+    assert all(math.isfinite(record[f"loss_{k}"]) for k in ("value", "surrogate", "entropy"))
