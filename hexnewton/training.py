@@ -24,6 +24,8 @@ from omegaconf import DictConfig, OmegaConf
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 
+from hexnewton.batched_rollout import learner_groups
+from hexnewton.batched_update import batched_update
 from hexnewton.config import to_yaml
 from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
 from hexnewton.errors import ConfigError
@@ -344,66 +346,22 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
         runner._open_logs()
     starts = [r.current_learning_iteration for r in runners]
     totals = [start + n for start, n in zip(starts, remaining)]
-    if batched_updates:
-        from hexnewton.batched_rollout import learner_groups
-
-        acting = learner_groups([r.alg for r in runners], bounds)
-    else:
-        acting = [([k], None) for k in range(len(runners))]
+    acting = learner_groups([r.alg for r in runners], bounds) if batched_updates else [([k], None) for k in range(len(runners))]
     obs = env.get_observations()
     actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
     wall_start = time.perf_counter()
     for it in range(max(remaining, default=0)):
         active = [k for k in range(len(runners)) if it < remaining[k]]
-        plan = []  # (rows, group) for each group acting together, (rows, learner) for each learner acting alone
+        plan = []  # (rows, group) for each group acting together, (rows, learner index) for each learner acting alone
         for members, group in acting:
             if group is not None and all(it < remaining[k] for k in members):
                 plan.append(((group.lo, group.hi), group))
             else:
                 plan.extend((bounds[k], k) for k in members if it < remaining[k])
         t0 = time.perf_counter()
-        with torch.inference_mode():
-            for _, who in plan:
-                if not isinstance(who, int):
-                    who.refresh()
-            for _ in range(num_steps):
-                actions.zero_()
-                for (lo, hi), who in plan:
-                    if isinstance(who, int):
-                        with learner_rng(runners[who]):
-                            actions[lo:hi] = runners[who].alg.act(obs[lo:hi])
-                    else:
-                        actions[lo:hi] = who.act(obs[lo:hi])
-                obs, rewards, dones, extras = env.step(actions)
-                time_outs = extras["time_outs"]
-                for (lo, hi), who in plan:
-                    if isinstance(who, int):
-                        runners[who].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": time_outs[lo:hi]})
-                    else:
-                        who.process_env_step(rewards[lo:hi], dones[lo:hi], time_outs[lo:hi])
-            for (lo, hi), who in plan:
-                if isinstance(who, int):
-                    with learner_rng(runners[who]):
-                        runners[who].alg.compute_returns(obs[lo:hi])
-                else:
-                    who.compute_returns(obs[lo:hi])
+        obs = _collect(runners, env, plan, obs, actions, num_steps)
         t1 = time.perf_counter()
-        losses = {}
-        from hexnewton.batched_update import batched_update
-
-        groups: dict[tuple, list[int]] = {}  # learners updated together; a learner alone with ppo.vmapped_update too
-        for k in active:
-            alg = runners[k].alg
-            if batched_updates and len(active) > 1:
-                groups.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
-            elif runners[k].run_cfg.ppo.get("vmapped_update", False):
-                groups[(k,)] = [k]
-            else:
-                with learner_rng(runners[k]):
-                    losses[k] = alg.update()
-        for members in groups.values():
-            for k, loss in zip(members, batched_update([runners[k].alg for k in members])):
-                losses[k] = loss
+        losses = _update(runners, active, batched_updates)
         t2 = time.perf_counter()
         stats = env.pop_episode_stats()
         env.warn_if_overflowed()
@@ -413,6 +371,56 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
                                     time.perf_counter() - wall_start, it + 1)
     for runner in runners:
         runner.finish_training()
+
+
+def _collect(runners: list["HexRunner"], env: HexapodEnv, plan: list, obs, actions: torch.Tensor, num_steps: int):
+    """One rollout of ``num_steps`` control steps: every entry of ``plan`` acts on its rows and records its
+    transitions, then computes its returns; envs of no entry get zero actions. Returns the last observations."""
+    with torch.inference_mode():
+        for _, who in plan:
+            if not isinstance(who, int):
+                who.refresh()
+        for _ in range(num_steps):
+            actions.zero_()
+            for (lo, hi), who in plan:
+                if isinstance(who, int):
+                    with learner_rng(runners[who]):
+                        actions[lo:hi] = runners[who].alg.act(obs[lo:hi])
+                else:
+                    actions[lo:hi] = who.act(obs[lo:hi])
+            obs, rewards, dones, extras = env.step(actions)
+            time_outs = extras["time_outs"]
+            for (lo, hi), who in plan:
+                if isinstance(who, int):
+                    runners[who].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": time_outs[lo:hi]})
+                else:
+                    who.process_env_step(rewards[lo:hi], dones[lo:hi], time_outs[lo:hi])
+        for (lo, hi), who in plan:
+            if isinstance(who, int):
+                with learner_rng(runners[who]):
+                    runners[who].alg.compute_returns(obs[lo:hi])
+            else:
+                who.compute_returns(obs[lo:hi])
+    return obs
+
+
+def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> dict[int, dict]:
+    """PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per learner
+    with ``ppo.vmapped_update``) through :func:`hexnewton.batched_update.batched_update`, else rsl-rl's own."""
+    losses, batches = {}, {}
+    for k in active:
+        alg = runners[k].alg
+        if batched_updates and len(active) > 1:
+            batches.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
+        elif runners[k].run_cfg.ppo.get("vmapped_update", False):
+            batches[(k,)] = [k]
+        else:
+            with learner_rng(runners[k]):
+                losses[k] = alg.update()
+    for members in batches.values():
+        for k, loss in zip(members, batched_update([runners[k].alg for k in members])):
+            losses[k] = loss
+    return losses
 
 
 def describe(identity: dict) -> str:
