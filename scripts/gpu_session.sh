@@ -7,7 +7,7 @@
 #   bash scripts/gpu_session.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
 #
 # Phases:
-#   check  the CUDA tests (tests/test_gpu.py), first, to read in its log (later phases run either way: a broken
+#   check  the CUDA tests (every test marked gpu), first, to read in its log (later phases run either way: a broken
 #          build fails them within seconds, while a numerical mismatch need not stop the measurements)
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
@@ -32,7 +32,7 @@ phase_study() {
 }
 
 phase_check() {
-  python3 -m pytest -q -m gpu tests/test_gpu.py
+  python3 -m pytest -q -m gpu tests/
 }
 
 phase_bench() {

@@ -1,5 +1,6 @@
 """Learners acting as one group record what each learner's own act/process_env_step/compute_returns would."""
 
+import pytest
 import torch
 
 from hexnewton.batched_rollout import learner_groups
@@ -11,9 +12,9 @@ from hexnewton.training import train_learners
 STEPS = 6
 
 
-def _learners(specs):
+def _learners(specs, device="cpu"):
     """Learners (arch, mode, seed) on one simulator of 3 envs each; short episodes so time-outs happen."""
-    cfgs = [load_config(["num_envs=3", f"ppo.num_steps_per_env={STEPS}", f"seed={seed}", f"arch={arch}", f"mode={mode}",
+    cfgs = [load_config([f"device={device}", "num_envs=3", f"ppo.num_steps_per_env={STEPS}", f"seed={seed}", f"arch={arch}", f"mode={mode}",
                          "env.episode_length=4", "env.init_joint_noise=0.05"]) for arch, mode, seed in specs]
     env, runners = build_learners(cfgs, [None] * len(cfgs))
     bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(len(runners))]
@@ -29,9 +30,10 @@ def test_groups_are_runs_of_neighbours_of_one_kind():
     assert (groups[0][1].lo, groups[0][1].hi) == (0, 6) and (groups[2][1].lo, groups[2][1].hi) == (9, 15)
 
 
-def test_group_records_what_each_learner_would():
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
+def test_group_records_what_each_learner_would(device):
     env, runners, bounds = _learners([("centralized", "ippo", 0), ("centralized", "ippo", 1),
-                                      ("decentralized", "ippo", 2), ("decentralized", "ippo", 3)])
+                                      ("decentralized", "ippo", 2), ("decentralized", "ippo", 3)], device)
     groups = [g for _, g in learner_groups([r.alg for r in runners], bounds)]
     assert all(g is not None for g in groups) and len(groups) == 2
     obs = env.get_observations()
