@@ -2,8 +2,8 @@
 
     python scripts/report.py study=results/study [doc=docs/REPRODUCTION.md]
 
-Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and <study>/study.json; a
-missing or unreadable file is an error that names it. Writes <study>/table2.csv, <study>/stats.json,
+Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and config.yaml and
+<study>/study.json; a missing or unreadable file is an error that names it. Writes <study>/table2.csv, <study>/stats.json,
 <study>/learning_curves.png, <study>/violins.png and the markdown report.
 """
 
@@ -29,6 +29,9 @@ PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean,
     ("rough_010", "rough_010"): (424.30, 40.09, 382.42, 51.23, 0.023),
 }
 PAPER_TOP10_P, PAPER_EFFECT, PAPER_REACHED = 0.041, 1.02, (2187, 5000)
+# REFERENCE.md, baselines ppo2: 1 env, 1024 steps per update, 32 minibatches, 10 epochs, lr 1e-4 constant, 5000 updates
+PAPER_PPO = {"envs": 1, "steps_per_env": 1024, "batch": 1024, "minibatches": 32, "minibatch": 32, "epochs": 10,
+             "learning_rate": "1e-4 constant", "updates": 5000}
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -104,6 +107,30 @@ def plot_violins(summary: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
+    """PPO sizes of the study's controllers (from the first controller of each architecture and training terrain)."""
+    from hexnewton.config import from_yaml_text
+
+    rows = []
+    for tr in train_terrains:
+        for arch in ("centralized", "decentralized"):
+            runs = sorted((study / "train" / tr).glob(f"{arch}_s*"))
+            if not runs:
+                continue
+            path = runs[0] / "config.yaml"
+            if not path.is_file():
+                raise ConfigError(f"result file {path} is missing")
+            cfg = from_yaml_text(path.read_text(), str(path))
+            ppo = cfg.ppo
+            batch = cfg.num_envs * ppo.num_steps_per_env
+            rows.append({"train_terrain": tr, "arch": arch, "envs": cfg.num_envs, "steps_per_env": ppo.num_steps_per_env,
+                         "batch": batch, "minibatches": ppo.num_mini_batches, "minibatch": batch // ppo.num_mini_batches,
+                         "epochs": ppo.num_learning_epochs,
+                         "learning_rate": f"{ppo.learning_rate:g} {ppo.schedule}" + (f" (KL {ppo.desired_kl:g})" if ppo.schedule == "adaptive" else ""),
+                         "updates": -(-cfg.total_env_steps // batch) if cfg.max_iterations is None else cfg.max_iterations})
+    return rows
+
+
 def main(argv: list[str]) -> int:
     args, rest = split_script_args(argv, {"study": "results/study", "doc": "docs/REPRODUCTION.md"})
     if rest:
@@ -139,7 +166,7 @@ def main(argv: list[str]) -> int:
     (study / "stats.json").write_text(json.dumps({"table2": table, "learning_curve_markers": markers}, indent=1, default=float))
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(render_markdown(study, doc, meta, table, markers, figures))
+    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains)))
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
 
@@ -148,7 +175,8 @@ def fmt(mean: float, std: float) -> str:
     return f"{mean:.2f} ± {std:.2f}"
 
 
-def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], markers: dict, figures: list[str]) -> str:
+def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], markers: dict, figures: list[str],
+                    setup: list[dict]) -> str:
     import os
 
     rel = Path(os.path.relpath(study, doc.parent))
@@ -165,6 +193,19 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
              f"(train {train:.0f} s, evaluation {evaluation:.0f} s; per call: "
              f"{'; '.join(', '.join(f'{k} {v:.0f} s' for k, v in c.items()) for c in seconds)}). "
              f"Settings: `{json.dumps(meta.get('settings'))}`.", "",
+             "## PPO set-up against the paper's", "",
+             "Same sample budget per controller; the batch per update is larger (many envs instead of one), so there are "
+             "fewer, larger updates.", "",
+             "| controllers | envs | steps per env and update | batch | minibatches | minibatch | epochs | learning rate | updates |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    keys = ("envs", "steps_per_env", "batch", "minibatches", "minibatch", "epochs", "learning_rate", "updates")
+    for row in setup:
+        lines.append(f"| {row['arch']}, trained on {row['train_terrain']} | " + " | ".join(str(row[k]) for k in keys) + " |")
+    lines.append("| the paper (baselines ppo2) | " + " | ".join(str(PAPER_PPO[k]) for k in keys) + " |")
+    if (meta.get("settings") or {}).get("batched_updates"):
+        lines += ["", "Learners of one architecture acted and were updated as one batched computation (`batched_updates=true`): "
+                  "the same PPO per learner, with each learner's action noise drawn from its group's random stream."]
+    lines += ["",
              "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)", "",
              "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p | paper: decentralized | paper: centralized | paper p |",
              "|---|---|---|---|---|---|---|---|---|---|"]

@@ -71,6 +71,9 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
     assert "over 2 call(s)" in text and "train_rough_010_s" in text
+    # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
+    assert "| centralized, trained on flat | 4 | 32 | 128 | 4 | 32 | 5 |" in text and "| 2 |" in text
+    assert "| the paper (baselines ppo2) | 1 | 1024 | 1024 | 32 | 32 | 10 |" in text
     for name in ("table2.csv", "violins.png", "learning_curves_flat.png", "stats.json"):
         assert (tmp_path / name).is_file(), name
     # a result file gone missing is named
