@@ -185,3 +185,19 @@ def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(che
     assert result.returncode == 0, result.stderr[-1500:]
     with pytest.raises(ConfigError, match="holds only the actor"):
         TRAIN.main([f"resume={run}", "max_iterations=2"])
+
+
+def test_torchrun_ranks_get_their_own_gpu_seed_and_shared_run_name(monkeypatch):
+    """What torchrun's environment turns into per rank (the multi-GPU run itself needs GPUs and NCCL)."""
+    import os
+
+    environ = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "NCCL_NVLS_ENABLE", "NVSHMEM_DISABLE_NVLS")}
+    monkeypatch.setattr(os, "environ", environ)  # the NCCL settings it writes stay in this test
+    assert TRAIN.distributed_overrides(["device=cuda"]) == (["device=cuda"], 0, 1)
+    environ.update(WORLD_SIZE="4", RANK="3", LOCAL_RANK="1", TORCHELASTIC_RUN_ID="job7")
+    argv, rank, world = TRAIN.distributed_overrides(["device=cuda", "seed=10", "arch=centralized"])
+    assert (rank, world) == (3, 4)
+    assert argv[-3:] == ["device=cuda:1", "seed=13", "run_name=centralized_ippo_s10_job7"]
+    assert environ["NCCL_NVLS_ENABLE"] == "0" and environ["NVSHMEM_DISABLE_NVLS"] == "1"
+    with pytest.raises(ConfigError, match="needs device=cuda"):
+        TRAIN.distributed_overrides(["device=cpu"])
