@@ -21,9 +21,9 @@ import torch
 from tensordict import TensorDict
 from torch.func import functional_call, vmap
 
-from hexnewton.batched_update import check_batchable, gaussian_log_prob
+from hexnewton.batched_update import check_batchable, gaussian_log_prob, model_inputs
 from hexnewton.errors import ConfigError
-from hexnewton.ippo import IPPO
+from hexnewton.ippo import IPPO, gae_returns
 from hexnewton.policies import NUM_LEGS
 
 
@@ -51,7 +51,6 @@ class LearnerGroup:
         self.lo, self.hi = lo, lo + len(algs) * num_envs
         self.per_leg = isinstance(first, IPPO)
         self.actor_forward, self.critic_forward = _vmapped(first.actor.mlp), _vmapped(first.critic.mlp)
-        self.actor_groups, self.critic_groups = first.actor.obs_groups, first.critic.obs_groups
         self.std_range = first.actor.distribution.std_range
         self._stack_storage()
 
@@ -82,19 +81,19 @@ class LearnerGroup:
         std = torch.stack([a.actor.distribution.std_param.detach() for a in self.algs])
         self.std = std.clamp(self.std_range[0], self.std_range[1])  # (K, actions)
 
-    def _inputs(self, obs: TensorDict, groups) -> torch.Tensor:
-        return torch.cat([obs[g] for g in groups], dim=-1).view(self.K, self.N, -1)
+    def _inputs(self, model, obs: TensorDict) -> torch.Tensor:
+        return model_inputs(model, obs).view(self.K, self.N, -1)
 
     def values(self, obs: TensorDict) -> torch.Tensor:
         """(K, N, values per learner) critic outputs for the group's rows ``obs`` of the simulator."""
-        return self.critic_forward(self.critic_params, self._inputs(obs, self.critic_groups))
+        return self.critic_forward(self.critic_params, self._inputs(self.algs[0].critic, obs))
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         """Sample every learner's actions for the group's rows ``obs`` (K * N rows) and record them."""
         step = self.algs[0].storage.step
         if step >= self.algs[0].storage.num_transitions_per_env:
             raise OverflowError("Rollout buffer overflow! Compute returns and update before acting again.")
-        mean = self.actor_forward(self.actor_params, self._inputs(obs, self.actor_groups))  # (K, N, actions)
+        mean = self.actor_forward(self.actor_params, self._inputs(self.algs[0].actor, obs))  # (K, N, actions)
         std = self.std.unsqueeze(1).expand_as(mean)
         actions = mean + std * torch.randn_like(mean)
         log_prob = gaussian_log_prob(actions, mean, std)
@@ -126,25 +125,14 @@ class LearnerGroup:
     def compute_returns(self, obs: TensorDict) -> None:
         """GAE returns and advantages of every learner (rsl-rl's ``compute_returns``, per leg for IPPO)."""
         first, st = self.algs[0], self.storage
-        gamma, lam = first.gamma, first.lam
-        next_values = self.values(obs)
-        advantage = 0
-        T = first.storage.num_transitions_per_env
-        for step in reversed(range(T)):
-            if step < T - 1:
-                next_values = st["values"][:, step + 1]
-            next_is_not_terminal = 1.0 - st["dones"][:, step].float()
-            delta = st["rewards"][:, step] + next_is_not_terminal * gamma * next_values - st["values"][:, step]
-            advantage = delta + next_is_not_terminal * gamma * lam * advantage
-            st["returns"][:, step] = advantage + st["values"][:, step]
+        time_major = lambda t: t.transpose(0, 1)  # noqa: E731  (K, T, ...) -> (T, K, ...), a view
+        gae_returns(time_major(st["rewards"]), time_major(st["values"]), time_major(st["dones"]), self.values(obs),
+                    first.gamma, first.lam, out=time_major(st["returns"]))
         advantages = st["returns"] - st["values"]
         if not first.normalize_advantage_per_mini_batch:
-            # per learner over all its samples (rsl-rl), or per learner and leg (IPPO)
-            flat = advantages.view(self.K, -1, advantages.shape[-1]) if self.per_leg else advantages.view(self.K, -1, 1)
-            dims = (1,) if self.per_leg else (1, 2)
-            mean = flat.mean(dims, keepdim=True)
-            std = flat.std(dims, keepdim=True)
-            advantages = ((flat - mean) / (std + 1e-8)).view_as(advantages)
+            # per learner over all its samples and per value column: one column (rsl-rl), one per leg (IPPO)
+            flat = advantages.view(self.K, -1, advantages.shape[-1])
+            advantages = ((flat - flat.mean(1, keepdim=True)) / (flat.std(1, keepdim=True) + 1e-8)).view_as(advantages)
         st["advantages"].copy_(advantages)
         for k, alg in enumerate(self.algs):
             alg.storage.returns, alg.storage.advantages = st["returns"][k], st["advantages"][k]

@@ -50,7 +50,8 @@ def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: torch.Tens
     return -((actions - mean) ** 2) / (2 * std**2) - torch.log(std) - LOG_SQRT_2PI
 
 
-def _inputs(model, observations) -> torch.Tensor:
+def model_inputs(model, observations) -> torch.Tensor:
+    """The input of ``model``'s MLP: its observation groups side by side (no normalisation: not batchable)."""
     return torch.cat([observations[g] for g in model.obs_groups], dim=-1)
 
 
@@ -69,16 +70,12 @@ def batched_update(algs: list) -> list[dict[str, float]]:
     # --- stacked parameters and Adam state --------------------------------------------------------------
     actor_names = [n for n, _ in first.actor.mlp.named_parameters()]
     critic_names = [n for n, _ in first.critic.mlp.named_parameters()]
-    params = {
-        **{f"actor.{n}": _stack([dict(a.actor.mlp.named_parameters())[n] for a in algs]) for n in actor_names},
-        **{f"critic.{n}": _stack([dict(a.critic.mlp.named_parameters())[n] for a in algs]) for n in critic_names},
-        "std": _stack([a.actor.distribution.std_param for a in algs]),
-    }
     live = {
         **{f"actor.{n}": [dict(a.actor.mlp.named_parameters())[n] for a in algs] for n in actor_names},
         **{f"critic.{n}": [dict(a.critic.mlp.named_parameters())[n] for a in algs] for n in critic_names},
         "std": [a.actor.distribution.std_param for a in algs],
     }
+    params = {key: _stack(plist) for key, plist in live.items()}
     betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
     moments = {}
     for key, plist in live.items():
@@ -97,8 +94,8 @@ def batched_update(algs: list) -> list[dict[str, float]]:
         return t.flatten(0, 1)
 
     data = {
-        "actor_obs": _stack([flat(_inputs(a.actor, a.storage.observations)) for a in algs]),
-        "critic_obs": _stack([flat(_inputs(a.critic, a.storage.observations)) for a in algs]),
+        "actor_obs": _stack([flat(model_inputs(a.actor, a.storage.observations)) for a in algs]),
+        "critic_obs": _stack([flat(model_inputs(a.critic, a.storage.observations)) for a in algs]),
         "actions": _stack([flat(a.storage.actions) for a in algs]),
         "old_log_prob": _stack([flat(a.storage.actions_log_prob) for a in algs]),
         "advantages": _stack([flat(a.storage.advantages) for a in algs]),

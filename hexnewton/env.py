@@ -196,7 +196,7 @@ class HexapodEnv(VecEnv):
         # 38 contact candidates per world on flat (every step; MuJoCo generates plane contacts within the broadphase
         # margin and makes constraints of few), <= 6.1 on height fields, <= 75 constraint rows. Oversized buffers
         # cost time in every step (kernels loop over them): the earlier 4 x shapes / 6 x contacts sizing ran the
-        # 64-env CPU benchmark at 842 env-steps/s, this one at 1123. Overflow is never silent (warn_if_overflowed).
+        # 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
         nconmax = cfg.solver.nconmax or 2 * robot.shape_count
         njmax = cfg.solver.njmax or 4 * nconmax + 2 * len(JOINT_NAMES)
         self.solver = newton.solvers.SolverMuJoCo(
@@ -332,6 +332,7 @@ class HexapodEnv(VecEnv):
         self.spawn_x = zeros(n)
         self.reset_count = zeros(n, dtype=int)
         self.overflow_seen = zeros(1, dtype=int)
+        self._overflow_warned = False
         self.final_episode = zeros(n, 4)
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
         self.world_mask = zeros(n + 1, dtype=wp.bool)
@@ -475,7 +476,7 @@ class HexapodEnv(VecEnv):
         """Print one warning (the first time) if MuJoCo Warp dropped contacts or constraints; a host read."""
         if not self.contacts_overflowed():
             return False
-        if not getattr(self, "_overflow_warned", False):
+        if not self._overflow_warned:
             self._overflow_warned = True
             d = self.solver.mjw_data
             print(f"WARNING: MuJoCo Warp ran out of contact or constraint capacity (contacts {d.naconmax} for "

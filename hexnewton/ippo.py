@@ -18,6 +18,23 @@ from hexnewton.errors import ConfigError
 from hexnewton.policies import NUM_LEGS, LegMLPModel
 
 
+def gae_returns(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor, gamma: float,
+                lam: float, out: torch.Tensor) -> None:
+    """Generalised advantage estimation (rsl-rl's recursion): ``out[t]`` = advantage + value of step ``t``.
+
+    Time is the leading axis of ``rewards``, ``values``, ``dones`` (T, ...) and ``out``; ``last_values`` are the
+    values after the last step. Trailing axes may be one value per env or one per leg.
+    """
+    advantage = 0
+    steps = rewards.shape[0]
+    for step in reversed(range(steps)):
+        next_values = last_values if step == steps - 1 else values[step + 1]
+        next_is_not_terminal = 1.0 - dones[step].float()
+        delta = rewards[step] + next_is_not_terminal * gamma * next_values - values[step]
+        advantage = delta + next_is_not_terminal * gamma * lam * advantage
+        out[step] = advantage + values[step]
+
+
 class PerLegRolloutStorage(RolloutStorage):
     """Rollout storage whose rewards, values, log-probs, returns and advantages have one column per leg."""
 
@@ -85,14 +102,7 @@ class IPPO(PPO):
 
     def compute_returns(self, obs: TensorDict) -> None:
         st = self.storage
-        last_values = self.critic(obs).detach()
-        advantage = 0
-        for step in reversed(range(st.num_transitions_per_env)):
-            next_values = last_values if step == st.num_transitions_per_env - 1 else st.values[step + 1]
-            next_is_not_terminal = 1.0 - st.dones[step].float()
-            delta = st.rewards[step] + next_is_not_terminal * self.gamma * next_values - st.values[step]
-            advantage = delta + next_is_not_terminal * self.gamma * self.lam * advantage
-            st.returns[step] = advantage + st.values[step]
+        gae_returns(st.rewards, st.values, st.dones, self.critic(obs).detach(), self.gamma, self.lam, out=st.returns)
         st.advantages = st.returns - st.values
         if not self.normalize_advantage_per_mini_batch:
             st.advantages = self._normalize_per_leg(st.advantages)
