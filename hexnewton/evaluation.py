@@ -20,6 +20,14 @@ from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.training import HexRunner, read_checkpoint, seed_everything
 
+EVAL_SEED = 12345
+"""Seed of the evaluation starts. Starts depend on (seed, episode index), so controllers evaluated with one seed
+(in one simulator or apart) start their episode i from the same state: a paired comparison."""
+EVAL_INIT_JOINT_NOISE = 0.05
+"""[rad] Evaluation episodes start from the default pose with each joint moved by up to this much (uniform), so
+the episodes of a deterministic controller on flat ground are a sample, not one episode repeated (with 0 they are
+identical on the CPU and differ only by float rounding on a GPU)."""
+
 
 def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None) -> DictConfig:
     """The run config stored in a checkpoint, with ``overrides`` (dotted keys) applied; the evaluation

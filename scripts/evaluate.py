@@ -5,6 +5,8 @@
 
 Terrains: flat, rough_005, rough_010, rough_015 (tasks/eval_terrains.yaml). Prints mean, std, mean
 forward velocity [m/s], distance [m] and falls; writes <run>/eval/<checkpoint>_<terrain>.csv and .json.
+Episodes start from the default pose with every joint moved by up to joint_noise [rad] (default 0.05), from
+seed=12345: the same starts for every controller.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize, write_episode_csv  # noqa: E402
+from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, config_from_checkpoint, load_policy,  # noqa: E402
+                                  run_episodes, summarize, write_episode_csv)
 
-DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "cpu", "out": None, "stochastic": "false", "seed": 12345}
+DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "cpu", "out": None, "stochastic": "false", "seed": EVAL_SEED,
+            "joint_noise": EVAL_INIT_JOINT_NOISE}
 
 
 def main(argv: list[str]) -> int:
@@ -32,7 +36,7 @@ def main(argv: list[str]) -> int:
     checkpoint = Path(args["checkpoint"])
     extra = dict(item.split("=", 1) for item in overrides)
     cfg = config_from_checkpoint(checkpoint, {"terrain": args["terrain"], "num_envs": episodes, "device": args["device"],
-                                              "seed": int(args["seed"]), "env.init_joint_noise": 0.0, **extra})
+                                              "seed": int(args["seed"]), "env.init_joint_noise": float(args["joint_noise"]), **extra})
     env, _, policy = load_policy(checkpoint, cfg)
     results, _ = run_episodes(env, policy, stochastic=args["stochastic"].lower() == "true")
     summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}

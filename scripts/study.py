@@ -1,5 +1,6 @@
 """The paper's protocol in one command: train {centralized, decentralized} x seeds x {flat, rough_010}, then
-evaluate every final controller for N episodes on flat, rough_005, rough_010 and rough_015.
+evaluate every final controller for N episodes on flat, rough_005, rough_010 and rough_015, every controller from
+the same N starts (default pose moved by up to eval_joint_noise=0.05 rad per joint; hexnewton.evaluation).
 
     python scripts/study.py device=cuda                                   # 60 controllers, 5.12 M steps each
     python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 out=/tmp/smoke
@@ -29,14 +30,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 from hexnewton.config import load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import GroupPolicy, config_from_checkpoint, load_actor, run_episodes, summarize, write_episode_csv  # noqa: E402
+from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, GroupPolicy, config_from_checkpoint,  # noqa: E402
+                                  load_actor, run_episodes, summarize, write_episode_csv)
 from hexnewton.multi import build_learners, train_together  # noqa: E402
 from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
 
 TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
             "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
-            "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None}
+            "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None, "eval_joint_noise": EVAL_INIT_JOINT_NOISE}
 
 
 def controller_name(arch: str, terrain: str, seed: int) -> str:
@@ -105,10 +107,10 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> None:
             continue
         print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator", flush=True)
         cfg = config_from_checkpoint(todo[0]["checkpoint"], {"terrain": terrain, "num_envs": episodes * len(todo),
-                                                             "device": args["device"], "env.init_joint_noise": 0.0})
+                                                             "device": args["device"], "env.init_joint_noise": args["eval_joint_noise"]})
         from hexnewton.env import HexapodEnv
 
-        env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[12345 + i for i in range(len(todo))], group_size=episodes)
+        env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(todo), group_size=episodes)
         template = env.get_observations()[:episodes]
         actors = [load_actor(c["checkpoint"], template, str(env.device)) for c in todo]
         results, _ = run_episodes(env, GroupPolicy(actors, episodes))
@@ -162,7 +164,7 @@ def main(argv: list[str]) -> int:
     shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
     args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
             "train_terrains": own["train_terrains"].split(","), "eval_terrains": own["eval_terrains"].split(","),
-            "episodes": int(own["episodes"]), "device": own["device"], "batched_updates": own["batched_updates"].lower() == "true",
+            "episodes": int(own["episodes"]), "eval_joint_noise": float(own["eval_joint_noise"]), "device": own["device"], "batched_updates": own["batched_updates"].lower() == "true",
             "shard": shard, "shards": shards}
     out = Path(own["out"])
     if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else

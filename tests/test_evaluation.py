@@ -34,3 +34,17 @@ def test_checking_for_the_end_less_often_runs_longer_but_gives_the_same_results(
     assert list(results_a["end_reason"]) == list(results_b["end_reason"]) == ["time_out"] * 3
     for key in ("return", "length", "distance", "mean_velocity"):
         np.testing.assert_array_equal(results_a[key], results_b[key])
+
+
+def test_evaluation_starts_are_a_sample_and_the_same_for_every_controller():
+    """Two controllers' groups of 3 episodes, as the study evaluates them in one simulator."""
+    from hexnewton.config import EnvCfg
+    from hexnewton.env import HexapodEnv
+    from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE, EVAL_SEED
+
+    env = HexapodEnv(EnvCfg(init_joint_noise=EVAL_INIT_JOINT_NOISE), 6, device="cpu", seed=[EVAL_SEED] * 2, group_size=3)
+    env.reset()
+    q = env.joint_positions()
+    assert torch.equal(q[:3], q[3:]), "episode i of every controller starts from the same pose"
+    assert not torch.equal(q[0], q[1]) and not torch.equal(q[1], q[2]), "the episodes of one controller start apart"
+    assert (q[:3] - q[:3].mean(0)).abs().max() <= 2 * EVAL_INIT_JOINT_NOISE
