@@ -45,6 +45,14 @@ def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None
     return from_yaml_text(OmegaConf.to_yaml(cfg), str(checkpoint))
 
 
+def evaluation_config(checkpoint: str | Path, terrain: str, num_envs: int, device: str,
+                      joint_noise: float = EVAL_INIT_JOINT_NOISE, overrides: dict | None = None) -> DictConfig:
+    """The checkpoint's config set up for evaluation episodes: ``num_envs`` of them on ``terrain``, each starting
+    from the default pose perturbed by up to ``joint_noise`` [rad] per joint."""
+    return config_from_checkpoint(checkpoint, {"terrain": terrain, "num_envs": num_envs, "device": device,
+                                               "env.init_joint_noise": float(joint_noise), **(overrides or {})})
+
+
 def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, HexRunner, torch.nn.Module]:
     """Env built from ``cfg`` and the checkpoint's actor on its device (architecture checked)."""
     seed_everything(cfg.seed)

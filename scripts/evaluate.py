@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, config_from_checkpoint, load_policy,  # noqa: E402
+from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, evaluation_config, load_policy,  # noqa: E402
                                   run_episodes, summarize, write_episode_csv)
 
 DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "cpu", "out": None, "stochastic": "false", "seed": EVAL_SEED,
@@ -35,8 +35,8 @@ def main(argv: list[str]) -> int:
         raise ConfigError(f"episodes must be positive, got {episodes}")
     checkpoint = Path(args["checkpoint"])
     extra = dict(item.split("=", 1) for item in overrides)
-    cfg = config_from_checkpoint(checkpoint, {"terrain": args["terrain"], "num_envs": episodes, "device": args["device"],
-                                              "seed": int(args["seed"]), "env.init_joint_noise": float(args["joint_noise"]), **extra})
+    cfg = evaluation_config(checkpoint, args["terrain"], episodes, args["device"], args["joint_noise"],
+                            {"seed": int(args["seed"]), **extra})
     env, _, policy = load_policy(checkpoint, cfg)
     results, _ = run_episodes(env, policy, stochastic=args["stochastic"].lower() == "true")
     summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 from hexnewton.config import load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, GroupPolicy, config_from_checkpoint,  # noqa: E402
+from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, GroupPolicy, evaluation_config,  # noqa: E402
                                   load_actor, run_episodes, summarize, write_episode_csv)
 from hexnewton.multi import build_learners, train_together  # noqa: E402
 from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
@@ -106,8 +106,7 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> None:
             print(f"[eval {terrain}] all evaluations present", flush=True)
             continue
         print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator", flush=True)
-        cfg = config_from_checkpoint(todo[0]["checkpoint"], {"terrain": terrain, "num_envs": episodes * len(todo),
-                                                             "device": args["device"], "env.init_joint_noise": args["eval_joint_noise"]})
+        cfg = evaluation_config(todo[0]["checkpoint"], terrain, episodes * len(todo), args["device"], args["eval_joint_noise"])
         from hexnewton.env import HexapodEnv
 
         env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(todo), group_size=episodes)
