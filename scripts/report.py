@@ -110,6 +110,7 @@ def plot_violins(summary: list[dict], out: Path) -> None:
 def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
     """PPO sizes of the study's controllers (from the first controller of each architecture and training terrain)."""
     from hexnewton.config import from_yaml_text
+    from hexnewton.training import iterations_for
 
     rows = []
     for tr in train_terrains:
@@ -127,7 +128,7 @@ def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
                          "batch": batch, "minibatches": ppo.num_mini_batches, "minibatch": batch // ppo.num_mini_batches,
                          "epochs": ppo.num_learning_epochs,
                          "learning_rate": f"{ppo.learning_rate:g} {ppo.schedule}" + (f" (KL {ppo.desired_kl:g})" if ppo.schedule == "adaptive" else ""),
-                         "updates": -(-cfg.total_env_steps // batch) if cfg.max_iterations is None else cfg.max_iterations})
+                         "updates": iterations_for(cfg)})
     return rows
 
 
