@@ -58,7 +58,10 @@ phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spr
 
 phase_perleg() {  # the decentralized training records again after policy.leg_matmul became auto (issue #7's 70 %)
   local b="$HX/bench"
+  # the simulation-alone baseline on this very card (the card may be an H200 or another H100 than session 3's)
+  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 1024 16384 65536 --steps 100 --out "$b/sim_per_leg.json"
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch decentralized --out "$b/train_per_leg.json"
+  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch centralized --out "$b/train_per_leg.json"
   python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners_per_leg.json"
   # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both architectures
   for arch in decentralized centralized; do
