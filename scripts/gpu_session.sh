@@ -12,8 +12,9 @@
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
 #   bench  sim / train / learners / leg-layer benchmarks on this card
-#   perleg decentralized train and learners records (after leg_matmul=auto and the batched rollout), and train
-#          records with ppo.vmapped_update=true
+#   perleg sim and train records at 16384 envs on this card (after leg_matmul=auto), and train records with
+#          ppo.vmapped_update=true
+#   learners the study's shape (30 learners x 1024 envs) with the batched rollout
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
@@ -56,18 +57,23 @@ phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spr
   done
 }
 
-phase_perleg() {  # the decentralized training records again after policy.leg_matmul became auto (issue #7's 70 %)
+phase_perleg() {  # issue #7's 70 % at 16384 envs after policy.leg_matmul became auto, each record beside the simulation-
+  # alone baseline of this very card (it may be an H200 or another H100 than session 3's); one process per record
   local b="$HX/bench"
-  # the simulation-alone baseline on this very card (the card may be an H200 or another H100 than session 3's)
-  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 1024 16384 65536 --steps 100 --out "$b/sim_per_leg.json"
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch decentralized --out "$b/train_per_leg.json"
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch centralized --out "$b/train_per_leg.json"
-  python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners_per_leg.json"
+  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 16384 --steps 100 --out "$b/sim_per_leg.json"
+  for arch in decentralized centralized; do
+    python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch --out "$b/train_per_leg.json"
+  done
   # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both architectures
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch \
       --out "$b/train_vmapped_update.json" ppo.vmapped_update=true
   done
+}
+
+phase_learners() {  # the study's shape with the batched rollout (30 learners x 1024 envs)
+  python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 \
+    --out "$HX/bench/learners_per_leg.json"
 }
 
 phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s);
@@ -156,7 +162,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg soak fast ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg learners soak fast ddp1)" >&2
     exit 2
     ;;
 esac
