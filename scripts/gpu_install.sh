@@ -1,10 +1,20 @@
 #!/usr/bin/env bash
-# On the GPU machine: assemble the wheel parts sent by ../shared/gpu/README.md's calls and install them
-# into /tmp/site. Source it: `source scripts/gpu_install.sh` (sets PYTHONPATH).
+# On the GPU machine: install the packages sent by ../shared/gpu/README.md's calls into /tmp/site. Source it:
+# `source scripts/gpu_install.sh` (sets PYTHONPATH). Two forms of what was sent are accepted:
+#   /tmp/wh/site.tar.xz.part-*  a site directory installed here for Python 3.12 (pip --target --platform) and
+#                               xz-compressed: 123 MiB, three calls instead of the wheels' five
+#   /tmp/wh/part.*              ../shared/gpu/pack-wheels.sh's wheel tarball parts, installed with pip
 set -e
 if [ ! -d /tmp/site ]; then
-  cat /tmp/wh/part.* | tar x -C /tmp/wh
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site /tmp/wh/*.whl
+  if ls /tmp/wh/site.tar.xz.part-* >/dev/null 2>&1; then
+    cat /tmp/wh/site.tar.xz.part-* | python3 -c '
+import sys, tarfile
+tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall("/tmp/site_unpack", filter="tar")'
+    mv /tmp/site_unpack/site312 /tmp/site
+  else
+    cat /tmp/wh/part.* | tar x -C /tmp/wh
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site /tmp/wh/*.whl
+  fi
 fi
 # a kernel cache brought back by scripts/gpu_session.sh from an earlier machine (carried as .gpu/warp_cache)
 if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -d "$HOME/.cache/warp" ]; then
