@@ -12,8 +12,8 @@
 #   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
 #   bench  sim / train / learners / leg-layer benchmarks on this card
-#   perleg sim and train records at 16384 envs on this card (after leg_matmul=auto), and train records with
-#          ppo.vmapped_update=true
+#   perleg sim and train records at 16384 envs on this card (after leg_matmul=auto)
+#   vmapped train records at 16384 envs with ppo.vmapped_update=true
 #   learners the study's shape (30 learners x 1024 envs) with the batched rollout
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
@@ -64,10 +64,12 @@ phase_perleg() {  # issue #7's 70 % at 16384 envs after policy.leg_matmul became
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch --out "$b/train_per_leg.json"
   done
-  # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both architectures
+}
+
+phase_vmapped() {  # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both archs
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch \
-      --out "$b/train_vmapped_update.json" ppo.vmapped_update=true
+      --out "$HX/bench/train_vmapped_update.json" ppo.vmapped_update=true
   done
 }
 
@@ -162,7 +164,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg learners soak fast ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast ddp1)" >&2
     exit 2
     ;;
 esac
