@@ -10,7 +10,7 @@ if [ ! -d /tmp/site ]; then
     cat /tmp/wh/site.tar.xz.part-* | python3 -c '
 import sys, tarfile
 tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall("/tmp/site_unpack", filter="tar")'
-    mv /tmp/site_unpack/site312 /tmp/site
+    mv /tmp/site_unpack/site312 /tmp/site  # the directory name scripts/gpu_pack_site.sh packs
   else
     cat /tmp/wh/part.* | tar x -C /tmp/wh
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site /tmp/wh/*.whl

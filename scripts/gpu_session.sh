@@ -61,15 +61,18 @@ phase_perleg() {  # issue #7's 70 % at 16384 envs after policy.leg_matmul became
   # alone baseline of this very card (it may be an H200 or another H100 than session 3's); one process per record
   local b="$HX/bench"
   python3 scripts/benchmark.py --mode sim --device cuda --num-envs 16384 --steps 100 --out "$b/sim_per_leg.json"
-  for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch --out "$b/train_per_leg.json"
-  done
+  train_records_16384 "$b/train_per_leg.json"
 }
 
 phase_vmapped() {  # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both archs
+  train_records_16384 "$HX/bench/train_vmapped_update.json" ppo.vmapped_update=true
+}
+
+train_records_16384() {  # OUT [OVERRIDE...]: 3 training iterations at 16384 envs per architecture, one process each
+  local out=$1
+  shift
   for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch \
-      --out "$HX/bench/train_vmapped_update.json" ppo.vmapped_update=true
+    python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch --out "$out" "$@"
   done
 }
 
