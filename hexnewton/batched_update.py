@@ -60,64 +60,187 @@ def _stack(tensors: list[torch.Tensor]) -> torch.Tensor:
 
 
 def batched_update(algs: list) -> list[dict[str, float]]:
-    """Run ``update()`` of every algorithm in ``algs`` (rsl-rl PPO or IPPO) as one batched computation."""
-    check_batchable(algs)
-    first = algs[0]
-    ippo = isinstance(first, IPPO)
-    K = len(algs)
-    device = first.device
+    """Run ``update()`` of every algorithm in ``algs`` (rsl-rl PPO or IPPO) as one batched computation, once."""
+    return BatchedUpdate(algs)()
 
-    # --- stacked parameters and Adam state --------------------------------------------------------------
-    actor_names = [n for n, _ in first.actor.mlp.named_parameters()]
-    critic_names = [n for n, _ in first.critic.mlp.named_parameters()]
-    live = {
-        **{f"actor.{n}": [dict(a.actor.mlp.named_parameters())[n] for a in algs] for n in actor_names},
-        **{f"critic.{n}": [dict(a.critic.mlp.named_parameters())[n] for a in algs] for n in critic_names},
-        "std": [a.actor.distribution.std_param for a in algs],
-    }
-    params = {key: _stack(plist) for key, plist in live.items()}
-    betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
-    moments = {}
-    for key, plist in live.items():
-        m1, m2, steps = [], [], []
-        for alg, p in zip(algs, plist):
-            state = alg.optimizer.state.get(p, {})
-            m1.append(state.get("exp_avg", torch.zeros_like(p)))
-            m2.append(state.get("exp_avg_sq", torch.zeros_like(p)))
-            steps.append(float(state.get("step", torch.tensor(0.0))))
-        moments[key] = [_stack(m1), _stack(m2), torch.tensor(steps, device=device)]
-    lr = torch.tensor([a.learning_rate for a in algs], device=device)
-    std_lo, std_hi = first.actor.distribution.std_range
 
-    # --- stacked rollout data (K, T*N, ...) ---------------------------------------------------------------
-    def flat(t: torch.Tensor) -> torch.Tensor:
-        return t.flatten(0, 1)
+class BatchedUpdate:
+    """The PPO update of ``algs`` as one batched computation, kept from one iteration to the next.
 
-    data = {
-        "actor_obs": _stack([flat(model_inputs(a.actor, a.storage.observations)) for a in algs]),
-        "critic_obs": _stack([flat(model_inputs(a.critic, a.storage.observations)) for a in algs]),
-        "actions": _stack([flat(a.storage.actions) for a in algs]),
-        "old_log_prob": _stack([flat(a.storage.actions_log_prob) for a in algs]),
-        "advantages": _stack([flat(a.storage.advantages) for a in algs]),
-        "returns": _stack([flat(a.storage.returns) for a in algs]),
-        "old_values": _stack([flat(a.storage.values) for a in algs]),
-        "old_mean": _stack([flat(a.storage.distribution_params[0]) for a in algs]),
-        "old_std": _stack([flat(a.storage.distribution_params[1]) for a in algs]),
-    }
-    samples = data["actions"].shape[1]
-    mini = samples // first.num_mini_batches
-    clip, vcoef, ecoef = first.clip_param, first.value_loss_coef, first.entropy_coef
-    actor_mlp, critic_mlp = first.actor.mlp, first.critic.mlp
+    Parameters, Adam moments and rollout data live in stacked buffers that this object owns; each call copies
+    the learners' rollouts in, runs the epochs of minibatches and writes parameters and optimizer state back.
+    With ``cuda_graph=True`` on a CUDA device the part after the rollout copy (state in, every epoch and
+    minibatch, state out) is captured as one CUDA graph on the second call and replayed from then on, so the
+    host launches one graph instead of ~200 kernels per minibatch; the first call runs eagerly (it creates the
+    optimizer state the graph reads). The graph is captured again whenever a parameter or optimizer-state
+    tensor it reads was replaced (a checkpoint load, say). The random minibatch permutations come from torch's
+    default generator, which CUDA graphs advance on every replay. Elsewhere every call runs eagerly.
+    """
 
-    def loss_fn(p, batch):
-        mean = functional_call(actor_mlp, {n: p[f"actor.{n}"] for n in actor_names}, (batch["actor_obs"],))
-        values = functional_call(critic_mlp, {n: p[f"critic.{n}"] for n in critic_names}, (batch["critic_obs"],))
+    def __init__(self, algs: list, cuda_graph: bool = False):
+        check_batchable(algs)
+        self.algs = algs
+        first = algs[0]
+        self.ippo = isinstance(first, IPPO)
+        self.K = len(algs)
+        self.device = torch.device(first.device)
+        self.cuda_graph = cuda_graph and self.device.type == "cuda"
+        self.updates_per_call = first.num_learning_epochs * first.num_mini_batches
+        self.actor_names = [n for n, _ in first.actor.mlp.named_parameters()]
+        self.critic_names = [n for n, _ in first.critic.mlp.named_parameters()]
+        self.live = {
+            **{f"actor.{n}": [dict(a.actor.mlp.named_parameters())[n] for a in algs] for n in self.actor_names},
+            **{f"critic.{n}": [dict(a.critic.mlp.named_parameters())[n] for a in algs] for n in self.critic_names},
+            "std": [a.actor.distribution.std_param for a in algs],
+        }
+        self.params = {key: _stack(plist) for key, plist in self.live.items()}
+        self.moments = {key: [torch.zeros_like(p), torch.zeros_like(p), torch.zeros(self.K, device=self.device)]
+                        for key, p in self.params.items()}
+        self.lr = torch.zeros(self.K, device=self.device)
+        self.sums = torch.zeros(self.K, 3, device=self.device)
+        self.data: dict[str, torch.Tensor] | None = None
+        self.grads_of = vmap(grad(self._loss, has_aux=True))
+        self.graph = None
+        self.graph_reads: list[int] = []
+
+    # --- one call -------------------------------------------------------------------------------------------
+    def __call__(self) -> list[dict[str, float]]:
+        self._copy_rollouts()
+        host_steps = {key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
+                      for key, plist in self.live.items()}  # CPU tensors in torch's Adam: no device read
+        for key, steps in host_steps.items():
+            self.moments[key][2].copy_(torch.tensor(steps))
+        self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
+        if not self.cuda_graph:
+            self._state_in_update_state_out()
+        else:
+            reads = self._graph_reads()
+            if self.graph is None and not self.graph_reads:  # first call: eagerly, on a side stream as before a capture
+                self._run_on_side_stream(self._state_in_update_state_out)
+                self.graph_reads = self._graph_reads()
+            else:
+                if self.graph is None or reads != self.graph_reads:
+                    self.graph = torch.cuda.CUDAGraph()
+                    with torch.cuda.graph(self.graph):
+                        self._state_in_update_state_out()
+                    self.graph_reads = reads
+                self.graph.replay()
+        # one read from the device per call: learning rates and loss sums
+        host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten()]).tolist()
+        results = []
+        scale = NUM_LEGS if self.ippo else 1
+        for k, alg in enumerate(self.algs):
+            alg.learning_rate = host[k]
+            for group in alg.optimizer.param_groups:
+                group["lr"] = alg.learning_rate
+            for key, plist in self.live.items():
+                alg.optimizer.state[plist[k]]["step"] = torch.tensor(host_steps[key][k] + self.updates_per_call)
+            alg.storage.clear()
+            surrogate, value, entropy = host[self.K + 3 * k: self.K + 3 * k + 3]
+            results.append({"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale})
+        return results
+
+    def _run_on_side_stream(self, fn) -> None:
+        side = torch.cuda.Stream(self.device)
+        side.wait_stream(torch.cuda.current_stream(self.device))
+        with torch.cuda.stream(side):
+            fn()
+        torch.cuda.current_stream(self.device).wait_stream(side)
+
+    def _graph_reads(self) -> list[int]:
+        """Addresses of the learners' tensors a captured graph reads and writes (parameters, Adam moments)."""
+        addresses = []
+        for key, plist in self.live.items():
+            for alg, p in zip(self.algs, plist):
+                state = alg.optimizer.state.get(p, {})
+                addresses += [p.data_ptr()] + [state[m].data_ptr() if m in state else 0 for m in ("exp_avg", "exp_avg_sq")]
+        return addresses
+
+    # --- rollout data in ------------------------------------------------------------------------------------
+    def _copy_rollouts(self) -> None:
+        """Copy every learner's rollout (T, N, ...) into the stacked buffers (K, T*N, ...), eagerly: rsl-rl
+        replaces some storage tensors (the advantages) in every iteration, so a graph must not read them."""
+        sources = {
+            "actor_obs": lambda a: model_inputs(a.actor, a.storage.observations),
+            "critic_obs": lambda a: model_inputs(a.critic, a.storage.observations),
+            "actions": lambda a: a.storage.actions,
+            "old_log_prob": lambda a: a.storage.actions_log_prob,
+            "advantages": lambda a: a.storage.advantages,
+            "returns": lambda a: a.storage.returns,
+            "old_values": lambda a: a.storage.values,
+            "old_mean": lambda a: a.storage.distribution_params[0],
+            "old_std": lambda a: a.storage.distribution_params[1],
+        }
+        if self.data is None:
+            self.data = {key: _stack([get(a).flatten(0, 1) for a in self.algs]) for key, get in sources.items()}
+            return
+        for key, get in sources.items():
+            for k, alg in enumerate(self.algs):
+                self.data[key][k].copy_(get(alg).flatten(0, 1))
+
+    # --- the update (what a graph captures) -----------------------------------------------------------------
+    def _state_in_update_state_out(self) -> None:
+        with torch.no_grad():
+            for key, plist in self.live.items():
+                m1, m2, _ = self.moments[key]
+                for k, (alg, p) in enumerate(zip(self.algs, plist)):
+                    self.params[key][k].copy_(p)
+                    state = alg.optimizer.state.get(p, {})
+                    if "exp_avg" in state:
+                        m1[k].copy_(state["exp_avg"])
+                        m2[k].copy_(state["exp_avg_sq"])
+                    else:
+                        m1[k].zero_()
+                        m2[k].zero_()
+        self._epochs()
+        with torch.no_grad():
+            for key, plist in self.live.items():
+                m1, m2, _ = self.moments[key]
+                for k, (alg, p) in enumerate(zip(self.algs, plist)):
+                    p.copy_(self.params[key][k])
+                    state = alg.optimizer.state.setdefault(p, {})
+                    if "exp_avg" in state:
+                        state["exp_avg"].copy_(m1[k])
+                        state["exp_avg_sq"].copy_(m2[k])
+                    else:  # first update: created here, outside any capture (see __call__)
+                        state["exp_avg"], state["exp_avg_sq"] = m1[k].clone(), m2[k].clone()
+
+    def _epochs(self) -> None:
+        first, K, data = self.algs[0], self.K, self.data
+        samples = data["actions"].shape[1]
+        mini = samples // first.num_mini_batches
+        learner = torch.arange(K, device=self.device)[:, None]
+        units = NUM_LEGS if self.ippo else 1
+        self.sums.zero_()
+        for _ in range(first.num_learning_epochs):
+            order = torch.argsort(torch.rand(K, samples, device=self.device), dim=1)
+            for i in range(first.num_mini_batches):
+                idx = order[:, i * mini:(i + 1) * mini]
+                batch = {key: value[learner, idx] for key, value in data.items()}
+                grads, (surrogate, value, entropy, kl) = self.grads_of(self.params, batch)
+                if first.desired_kl is not None and first.schedule == "adaptive":
+                    with torch.no_grad():
+                        lr = torch.where(kl > first.desired_kl * 2.0, torch.clamp(self.lr / 1.5, min=1e-5), self.lr)
+                        lr = torch.where((kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr)
+                        self.lr.copy_(lr)
+                _clip(grads, "actor.", units, first.max_grad_norm, K, extra=["std"])
+                _clip(grads, "critic.", units, first.max_grad_norm, K)
+                betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
+                _adam(self.params, grads, self.moments, self.lr, betas, eps)
+                self.sums += torch.stack([surrogate, value, entropy], 1).detach()
+
+    def _loss(self, p, batch):
+        first = self.algs[0]
+        clip, vcoef, ecoef = first.clip_param, first.value_loss_coef, first.entropy_coef
+        std_lo, std_hi = first.actor.distribution.std_range
+        mean = functional_call(first.actor.mlp, {n: p[f"actor.{n}"] for n in self.actor_names}, (batch["actor_obs"],))
+        values = functional_call(first.critic.mlp, {n: p[f"critic.{n}"] for n in self.critic_names}, (batch["critic_obs"],))
         std = p["std"].clamp(std_lo, std_hi)
         log_prob = gaussian_log_prob(batch["actions"], mean, std)
         entropy = (0.5 + LOG_SQRT_2PI + torch.log(std)).expand_as(mean)
         old_mean, old_std = batch["old_mean"], batch["old_std"]
         kl = torch.log(std / old_std) + (old_std**2 + (old_mean - mean) ** 2) / (2 * std**2) - 0.5
-        if ippo:
+        if self.ippo:
             unit = lambda t: t.view(t.shape[0], NUM_LEGS, -1).sum(-1)  # noqa: E731
             log_prob, entropy, kl = unit(log_prob), unit(entropy), unit(kl)
             advantages, old_log_prob = batch["advantages"], batch["old_log_prob"]
@@ -136,49 +259,7 @@ def batched_update(algs: list) -> list[dict[str, float]]:
         entropy_term = entropy.mean(0).sum()
         loss = surrogate + vcoef * value - ecoef * entropy_term
         kl_mean = kl.mean(0)
-        return loss, (surrogate, value, entropy_term, kl_mean.max() if ippo else kl_mean)
-
-    grads_of = vmap(grad(loss_fn, has_aux=True))
-    learner = torch.arange(K, device=device)[:, None]
-    units = NUM_LEGS if ippo else 1
-    sums = torch.zeros(K, 3, device=device)
-    updates = 0
-    for _ in range(first.num_learning_epochs):
-        order = torch.argsort(torch.rand(K, samples, device=device), dim=1)
-        for i in range(first.num_mini_batches):
-            idx = order[:, i * mini:(i + 1) * mini]
-            batch = {key: value[learner, idx] for key, value in data.items()}
-            grads, (surrogate, value, entropy, kl) = grads_of(params, batch)
-            if first.desired_kl is not None and first.schedule == "adaptive":
-                with torch.no_grad():
-                    lr = torch.where(kl > first.desired_kl * 2.0, torch.clamp(lr / 1.5, min=1e-5), lr)
-                    lr = torch.where((kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr)
-            _clip(grads, "actor.", units, first.max_grad_norm, K, extra=["std"])
-            _clip(grads, "critic.", units, first.max_grad_norm, K)
-            _adam(params, grads, moments, lr, betas, eps)
-            sums += torch.stack([surrogate, value, entropy], 1).detach()
-            updates += 1
-
-    # --- write back -----------------------------------------------------------------------------------------
-    with torch.no_grad():
-        for key, plist in live.items():
-            for k, (alg, p) in enumerate(zip(algs, plist)):
-                p.copy_(params[key][k])
-                state = alg.optimizer.state.setdefault(p, {})
-                state["step"] = torch.tensor(float(moments[key][2][k]))
-                state["exp_avg"] = moments[key][0][k].clone()
-                state["exp_avg_sq"] = moments[key][1][k].clone()
-    results = []
-    host_lr, host_sums = lr.tolist(), (sums / max(updates, 1)).tolist()
-    for k, alg in enumerate(algs):
-        alg.learning_rate = host_lr[k]
-        for group in alg.optimizer.param_groups:
-            group["lr"] = alg.learning_rate
-        alg.storage.clear()
-        surrogate, value, entropy = host_sums[k]
-        scale = NUM_LEGS if ippo else 1
-        results.append({"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale})
-    return results
+        return loss, (surrogate, value, entropy_term, kl_mean.max() if self.ippo else kl_mean)
 
 
 def _clip(grads: dict, prefix: str, units: int, max_norm: float, K: int, extra: tuple | list = ()) -> None:

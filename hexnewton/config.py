@@ -98,6 +98,9 @@ class PPOCfg:
     # run a learner's update through hexnewton.batched_update (as one learner of a batch): losses, KL and the adaptive
     # learning rate stay on the device, where rsl-rl's PPO reads them to the host in every minibatch
     vmapped_update: bool = False
+    # capture the vmapped update (this learner's, or a study's batched one) as one CUDA graph, replayed every
+    # iteration: one launch instead of ~200 kernel launches per minibatch; implies vmapped_update; eager on the CPU
+    cuda_graph_update: bool = False
 
 
 @dataclass

@@ -25,7 +25,7 @@ from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 
 from hexnewton.batched_rollout import learner_groups
-from hexnewton.batched_update import batched_update
+from hexnewton.batched_update import BatchedUpdate
 from hexnewton.config import to_yaml
 from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
 from hexnewton.errors import ConfigError
@@ -40,6 +40,7 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     ppo = OmegaConf.to_container(cfg.ppo)
     num_steps = ppo.pop("num_steps_per_env")
     ppo.pop("vmapped_update", None)  # hexnewton's, not rsl-rl's
+    ppo.pop("cuda_graph_update", None)
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
     algorithm = {"class_name": "hexnewton.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
     return copy.deepcopy({
@@ -137,6 +138,7 @@ class HexRunner(OnPolicyRunner):
         self.total_env_steps = 0
         self.timing = {"collect": 0.0, "update": 0.0}
         self.history: list[dict] = []
+        self.updates: dict[tuple, object] = {}  # BatchedUpdate objects of the batches this runner leads
 
     # --- checkpoints --------------------------------------------------------------------------------
     def save(self, path: str | Path, infos: dict | None = None) -> None:
@@ -360,6 +362,8 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
                 plan.extend((bounds[k], k) for k in members if it < remaining[k])
         t0 = time.perf_counter()
         obs = _collect(runners, env, plan, obs, actions, num_steps)
+        if torch.device(env.device).type == "cuda":  # so that collect_s holds the rollout's GPU work, not only its launches
+            torch.cuda.synchronize(env.device)
         t1 = time.perf_counter()
         losses = _update(runners, active, batched_updates)
         t2 = time.perf_counter()
@@ -406,19 +410,26 @@ def _collect(runners: list["HexRunner"], env: HexapodEnv, plan: list, obs, actio
 
 def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> dict[int, dict]:
     """PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per learner
-    with ``ppo.vmapped_update``) through :func:`hexnewton.batched_update.batched_update`, else rsl-rl's own."""
+    with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through :class:`hexnewton.batched_update.BatchedUpdate`,
+    else rsl-rl's own. A batch's update object (its buffers, a captured graph) is kept on its first learner's
+    runner for the next iteration."""
     losses, batches = {}, {}
     for k in active:
-        alg = runners[k].alg
+        alg, ppo = runners[k].alg, runners[k].run_cfg.ppo
         if batched_updates and len(active) > 1:
             batches.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
-        elif runners[k].run_cfg.ppo.get("vmapped_update", False):
+        elif ppo.get("vmapped_update", False) or ppo.get("cuda_graph_update", False):
             batches[(k,)] = [k]
         else:
             with learner_rng(runners[k]):
                 losses[k] = alg.update()
     for members in batches.values():
-        for k, loss in zip(members, batched_update([runners[k].alg for k in members])):
+        owner = runners[members[0]]
+        update = owner.updates.get(tuple(members))
+        if update is None:
+            graph = all(runners[k].run_cfg.ppo.get("cuda_graph_update", False) for k in members)
+            update = owner.updates[tuple(members)] = BatchedUpdate([runners[k].alg for k in members], cuda_graph=graph)
+        for k, loss in zip(members, update()):
             losses[k] = loss
     return losses
 

@@ -18,6 +18,9 @@
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
+#   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
+#   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
+# STUDY_OVERRIDES are passed to scripts/study.py (e.g. ppo.cuda_graph_update=true once `check` passed with it).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
 set -u
@@ -29,7 +32,7 @@ mkdir -p "$HX/logs" "$HX/bench"
 # instead (what the study's time target is about).
 phase_study() {
   [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
-  python3 scripts/study.py device=cuda batched_updates=true out="$HX/study"
+  python3 scripts/study.py device=cuda batched_updates=true out="$HX/study" ${STUDY_OVERRIDES:-}
 }
 
 phase_check() {
@@ -81,15 +84,29 @@ phase_learners() {  # the study's shape with the batched rollout (30 learners x 
     --out "$HX/bench/learners_per_leg.json"
 }
 
-phase_fast() {  # the paper's 5.12 M env steps for one controller with more envs per iteration (issue #7's < 20 s);
-  # session 3 ran 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more minibatches keep the
-  # number of gradient steps of the 1024-env runs (157 iterations x 4) with fewer, larger iterations
-  local envs=${FAST_ENVS:-4096} minibatches=${FAST_MINIBATCHES:-16}
+phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one controller with more envs per iteration (issue
+  # #7's < 20 s); session 3 ran 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more
+  # minibatches keep the number of gradient steps of the 1024-env runs (157 iterations x 4) with fewer, larger iterations
+  local envs=${FAST_ENVS:-4096} minibatches=${FAST_MINIBATCHES:-16} tag=${1:-}
+  shift || true
+  local root="$HX/fast${tag}_$envs"
   for arch in centralized decentralized; do
     python3 scripts/train.py task=hexapod_flat arch=$arch num_envs=$envs ppo.num_mini_batches=$minibatches device=cuda \
-      log_root="$HX/fast_$envs" run_name=$arch save_interval=1000
-    python3 scripts/evaluate.py checkpoint="$(ls -v "$HX/fast_$envs/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
+      log_root="$root" run_name=$arch save_interval=1000 "$@"
+    python3 scripts/evaluate.py checkpoint="$(ls -v "$root/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
       episodes=100 device=cuda
+  done
+}
+
+phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs
+  train_records_16384 "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
+  phase_fast _graph ppo.cuda_graph_update=true
+}
+
+phase_profile() {  # where one iteration's time goes at this code (session 3's profile was before leg_matmul=auto)
+  for arch in decentralized centralized; do
+    python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch \
+      --out "$HX/bench/profile.json" ${PROFILE_OVERRIDES:-}
   done
 }
 
@@ -167,7 +184,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph profile ddp1)" >&2
     exit 2
     ;;
 esac

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from hexnewton.batched_update import batched_update
+from hexnewton.batched_update import BatchedUpdate, batched_update
 from test_policies import DummyHexEnv, runner_for
 
 
@@ -25,6 +25,14 @@ def params_of(runner):
     return [p.detach().clone() for p in list(runner.alg.actor.parameters()) + list(runner.alg.critic.parameters())]
 
 
+def adam_steps(runner):
+    return [float(state["step"]) for state in runner.alg.optimizer.state.values()]
+
+
+def adam_moments(runner):
+    return [state[m].clone() for state in runner.alg.optimizer.state.values() for m in ("exp_avg", "exp_avg_sq")]
+
+
 @pytest.mark.parametrize("arch,mode,leg_matmul", [("centralized", "ippo", "batched"), ("decentralized", "ippo", "batched"),
                                                  ("decentralized", "ctde", "batched"), ("decentralized", "ippo", "per_leg")])
 @pytest.mark.parametrize("schedule", ["fixed", "adaptive"])
@@ -39,6 +47,7 @@ def test_full_batch_update_matches_rsl_rl(arch, mode, leg_matmul, schedule):
     for ref, got in zip(params_of(runner), params_of(twin)):
         assert torch.allclose(ref, got, atol=2e-5), (ref - got).abs().max()
     assert twin.alg.learning_rate == pytest.approx(runner.alg.learning_rate)
+    assert adam_steps(twin) == adam_steps(runner)  # Adam's bias correction goes on from the same step count
     for key in ("value", "surrogate", "entropy"):
         assert losses[key] == pytest.approx(losses_ref[key], rel=1e-4, abs=1e-6), key
 
@@ -63,12 +72,13 @@ def test_learners_do_not_influence_each_other():
     assert not all(torch.allclose(a, b) for a, b in zip(params_of(runners[0]), params_of(runners[2])))
 
 
-@pytest.mark.parametrize("arch", ["centralized", "decentralized"])
-def test_one_learner_trains_through_the_vmapped_update(arch, monkeypatch):
+@pytest.mark.parametrize("arch,switch", [("centralized", "vmapped_update"), ("decentralized", "vmapped_update"),
+                                         ("decentralized", "cuda_graph_update")])
+def test_one_learner_trains_through_the_vmapped_update(arch, switch, monkeypatch):
     from hexnewton.config import load_config
     from hexnewton.training import build_training
 
-    cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8", f"arch={arch}", "ppo.vmapped_update=true"])
+    cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8", f"arch={arch}", f"ppo.{switch}=true"])
     runner, env = build_training(cfg, log_dir=None)
     monkeypatch.setattr(type(runner.alg), "update", lambda self: pytest.fail("rsl-rl's update ran"))
     before = params_of(runner)
@@ -79,3 +89,51 @@ def test_one_learner_trains_through_the_vmapped_update(arch, monkeypatch):
     assert not all(torch.equal(a, b) for a, b in zip(before, after))
     record = runner.history[-1]
     assert all(math.isfinite(record[f"loss_{k}"]) for k in ("value", "surrogate", "entropy"))
+
+
+def test_update_object_kept_across_iterations_matches_fresh_updates():
+    """One BatchedUpdate called every iteration (its buffers reused, as training keeps it) leaves parameters,
+    Adam moments, step counts and learning rates where a fresh batched update per iteration does."""
+    runners, twins = [], []
+    for seed in range(2):
+        env = DummyHexEnv(num_envs=8, seed=seed)
+        runners.append(runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=2))
+    twins = copy.deepcopy(runners)
+    kept = BatchedUpdate([r.alg for r in runners])
+    for it in range(3):
+        torch.manual_seed(10 + it)
+        for r in runners:
+            collect(r, r.env)
+        torch.manual_seed(10 + it)
+        for r in twins:
+            collect(r, r.env)
+        torch.manual_seed(100 + it)
+        got = kept()
+        torch.manual_seed(100 + it)
+        want = batched_update([r.alg for r in twins])
+        assert got == pytest.approx(want)
+    for a, b in zip(runners, twins):
+        for x, y in zip(params_of(a) + adam_moments(a), params_of(b) + adam_moments(b)):
+            assert torch.equal(x, y)
+        assert adam_steps(a) == adam_steps(b) == [3 * 2 * 2.0] * len(adam_steps(a))
+        assert a.alg.learning_rate == b.alg.learning_rate
+
+
+def test_checkpoint_after_vmapped_update_resumes(tmp_path):
+    """The optimizer state written back by the vmapped update survives a checkpoint: a resumed run has the same
+    parameters, moments and step counts and trains on."""
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training
+
+    overrides = ["num_envs=4", "ppo.num_steps_per_env=8", "ppo.cuda_graph_update=true"]  # on the CPU: eager
+    runner, _ = build_training(load_config(overrides), log_dir=None)
+    runner.learn(2)
+    runner.save(tmp_path / "model_2.pt")
+    resumed, _ = build_training(load_config(overrides), log_dir=None)
+    resumed.load(tmp_path / "model_2.pt")
+    for x, y in zip(params_of(runner) + adam_moments(runner), params_of(resumed) + adam_moments(resumed)):
+        assert torch.equal(x, y)
+    assert adam_steps(resumed) == adam_steps(runner) == [2 * 5 * 4.0] * len(adam_steps(runner))
+    resumed.learn(1)
+    assert resumed.current_learning_iteration == 3
+    assert adam_steps(resumed) == [3 * 5 * 4.0] * len(adam_steps(resumed))

@@ -51,3 +51,52 @@ def test_deterministic_switch_builds_or_names_itself():
     else:
         _, rewards, _, _ = env.step(torch.zeros(16, 18, device="cuda"))
         assert torch.isfinite(rewards).all()
+
+
+@pytest.mark.parametrize("arch", ["centralized", "decentralized"])
+def test_captured_update_matches_eager_update(arch):
+    """ppo.cuda_graph_update: the update replayed from a CUDA graph moves parameters as the eager vmapped update
+    does on the same rollouts, is captured once, and is captured again after the optimizer state was replaced (a
+    checkpoint load). One minibatch per epoch, so the random sample order changes only the order of sums."""
+    import copy
+
+    from hexnewton.batched_update import BatchedUpdate
+    from test_batched_update import collect, params_of
+    from test_policies import DummyHexEnv, runner_for
+
+    torch.manual_seed(0)
+    captured = runner_for(arch, "ippo", DummyHexEnv(num_envs=256, device="cuda"), device="cuda", num_learning_epochs=3,
+                          num_mini_batches=1)
+    eager = copy.deepcopy(captured)
+    graph_update, eager_update = BatchedUpdate([captured.alg], cuda_graph=True), BatchedUpdate([eager.alg])
+    graphs = []
+    for it in range(4):
+        if it == 3:
+            for runner in (captured, eager):
+                runner.alg.optimizer.load_state_dict(copy.deepcopy(runner.alg.optimizer.state_dict()))
+        for runner in (captured, eager):
+            torch.manual_seed(it)
+            collect(runner, runner.env)
+        got, want = graph_update(), eager_update()
+        graphs.append(graph_update.graph)
+        for key in want:
+            assert got[key] == pytest.approx(want[key], rel=1e-3, abs=1e-5), key
+        for x, y in zip(params_of(captured), params_of(eager)):
+            assert torch.allclose(x, y, atol=1e-4), (x - y).abs().max()
+    assert graphs[0] is None and graphs[1] is not None and graphs[2] is graphs[1]  # eager, captured, replayed
+    assert graphs[3] is not graphs[2]  # new optimizer tensors: captured again
+    assert captured.alg.learning_rate == pytest.approx(eager.alg.learning_rate)
+
+
+def test_training_with_cuda_graph_update():
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training
+
+    cfg = load_config(["device=cuda", "num_envs=256", "ppo.cuda_graph_update=true"])
+    runner, _ = build_training(cfg, log_dir=None)
+    before = [p.detach().clone() for p in runner.alg.actor.parameters()]
+    runner.learn(3)
+    after = list(runner.alg.actor.parameters())
+    assert all(torch.isfinite(p).all() for p in after)
+    assert not all(torch.equal(a, b) for a, b in zip(before, after))
+    assert next(iter(runner.updates.values())).graph is not None

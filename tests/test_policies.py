@@ -92,16 +92,17 @@ class DummyHexEnv(VecEnv):
     """A linear system with the hexapod's observation and action sizes. The reward is a leg's first action
     (``rewarded_leg``), so only that leg can influence it."""
 
-    def __init__(self, num_envs=64, rewarded_leg=None, seed=0):
+    def __init__(self, num_envs=64, rewarded_leg=None, seed=0, device="cpu"):
         self.num_envs, self.num_actions, self.max_episode_length = num_envs, 18, 50
-        self.device, self.cfg = torch.device("cpu"), {}
-        self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long)
+        self.device, self.cfg = torch.device(device), {}
+        self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long, device=device)
         self.rewarded_leg = rewarded_leg
-        self.gen = torch.Generator().manual_seed(seed)
-        self.obs = torch.randn(num_envs, LAYOUT.dim, generator=self.gen)
+        self.gen = torch.Generator().manual_seed(seed)  # on the CPU, so a device gets the same numbers
+        self.obs = torch.randn(num_envs, LAYOUT.dim, generator=self.gen).to(device)
 
     def get_observations(self):
-        return TensorDict({"policy": self.obs.clone(), "privileged": self.obs[:, :7].clone()}, batch_size=[self.num_envs])
+        return TensorDict({"policy": self.obs.clone(), "privileged": self.obs[:, :7].clone()}, batch_size=[self.num_envs],
+                          device=self.device)
 
     def step(self, actions):
         self.episode_length_buf += 1
@@ -111,17 +112,17 @@ class DummyHexEnv(VecEnv):
             reward = -actions.pow(2).mean(-1)
         else:
             reward = actions[:, 3 * self.rewarded_leg]
-        self.obs = 0.9 * self.obs + 0.1 * torch.randn(self.num_envs, LAYOUT.dim, generator=self.gen)
+        self.obs = 0.9 * self.obs + 0.1 * torch.randn(self.num_envs, LAYOUT.dim, generator=self.gen).to(self.device)
         return self.get_observations(), reward, dones, {"time_outs": dones.clone()}
 
 
-def runner_for(arch, mode, env, leg_matmul="batched", **ppo_overrides):
+def runner_for(arch, mode, env, leg_matmul="batched", device="cpu", **ppo_overrides):
     from hexnewton.training import rsl_rl_config
 
     policy = OmegaConf.merge(OmegaConf.structured(PolicyCfg), {"leg_matmul": leg_matmul})
     cfg = OmegaConf.create({"arch": arch, "graph": "local", "mode": mode, "save_interval": 100, "run_name": None,
                             "policy": policy, "ppo": OmegaConf.merge(OmegaConf.structured(PPOCfg), {"num_steps_per_env": 8, **ppo_overrides})})
-    return OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
+    return OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device=device)
 
 
 @pytest.mark.parametrize("arch,mode", [("centralized", "ippo"), ("decentralized", "ctde"), ("decentralized", "ippo")])
