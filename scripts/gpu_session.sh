@@ -9,7 +9,7 @@
 # Phases:
 #   check  the CUDA tests (every test marked gpu), first, to read in its log (later phases run either way: a broken
 #          build fails them within seconds, while a numerical mismatch need not stop the measurements)
-#   study  the paper's protocol (scripts/study.py, batched PPO updates), resumable
+#   study  the paper's protocol (scripts/study.py, batched PPO updates; captured as a CUDA graph if `check` passed), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
 #   bench  sim / train / learners / leg-layer benchmarks on this card
 #   perleg sim and train records at 16384 envs on this card (after leg_matmul=auto)
@@ -20,7 +20,7 @@
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
-# STUDY_OVERRIDES are passed to scripts/study.py (e.g. ppo.cuda_graph_update=true once `check` passed with it).
+# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides.
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
 set -u
@@ -30,13 +30,16 @@ mkdir -p "$HX/logs" "$HX/bench"
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
 # skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
 # instead (what the study's time target is about).
-phase_study() {
+phase_study() {  # with the update as a CUDA graph when `check` passed earlier in this machine's life
   [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
-  python3 scripts/study.py device=cuda batched_updates=true out="$HX/study" ${STUDY_OVERRIDES:-}
+  local graph=""
+  [ -f "$HX/cuda_tests_passed" ] && graph=ppo.cuda_graph_update=true
+  echo "study overrides: $graph ${STUDY_OVERRIDES:-}"
+  python3 scripts/study.py device=cuda batched_updates=true out="$HX/study" $graph ${STUDY_OVERRIDES:-}
 }
 
 phase_check() {
-  python3 -m pytest -q -m gpu tests/
+  python3 -m pytest -q -m gpu tests/ && touch "$HX/cuda_tests_passed"
 }
 
 phase_bench() {
