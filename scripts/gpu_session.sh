@@ -103,6 +103,9 @@ phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one control
 
 phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs
   train_records_16384 "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
+  # and the decentralized rollout's leg layers as six GEMMs (auto picks one baddbmm below 32768 rows: 16384 here)
+  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
+    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
   phase_fast _graph ppo.cuda_graph_update=true
 }
 
