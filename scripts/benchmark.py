@@ -3,6 +3,7 @@
     python scripts/benchmark.py --mode sim --device cuda --num-envs 1024 4096 16384 65536 \
         --out benchmarks/results/sim.json
     python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
+    python scripts/benchmark.py --mode update --device cuda --num-envs 4096 --repeats 5 ppo.num_mini_batches=16   # the update alone
     python scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2   # the study's shape
     python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
     python scripts/benchmark.py --mode legs --device cuda --num-envs 131072   # ways to multiply the six leg networks
@@ -123,6 +124,39 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
         "collect_s_per_iteration": measured["collect"], "update_s_per_iteration": measured["update"],
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
+
+
+def bench_update(cfg, repeats: int, device: str) -> list[dict]:
+    """The PPO update alone, three ways, on one rollout of ``cfg``'s training: rsl-rl's (or IPPO's) ``update``,
+    the vmapped update run eagerly, and the same captured as a CUDA graph (``ppo.cuda_graph_update``; on CUDA
+    only). Storage keeps its data after an update (``clear`` only rewinds), so every repeat updates on the same
+    rollout; parameters move on, which does not change the work."""
+    from hexnewton.batched_update import BatchedUpdate
+    from hexnewton.training import build_training
+
+    runner, env = build_training(cfg, log_dir=None)
+    runner.learn(1)  # one real rollout (and the kernels' compilation)
+    alg = runner.alg
+    variants = {"rsl_rl": alg.update, "vmapped": BatchedUpdate([alg])}
+    if device.startswith("cuda"):
+        variants["cuda_graph"] = BatchedUpdate([alg], cuda_graph=True)
+    minibatches = cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
+    records = []
+    for name, update in variants.items():
+        for _ in range(2):  # warm-up; for the graph: the eager first call, then the capture
+            update()
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            update()
+        synchronize(device)
+        seconds = (time.perf_counter() - start) / repeats
+        records.append({"mode": "update", "arch": cfg.arch, "train_mode": cfg.mode, "num_envs": cfg.num_envs,
+                        "num_mini_batches": cfg.ppo.num_mini_batches, "num_learning_epochs": cfg.ppo.num_learning_epochs,
+                        "samples_per_minibatch": cfg.num_envs * cfg.ppo.num_steps_per_env // cfg.ppo.num_mini_batches,
+                        "variant": name, "repeats": repeats, "s_per_update": seconds, "ms_per_minibatch": 1e3 * seconds / minibatches})
+    del env
+    return records
 
 
 def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: str) -> dict:
@@ -422,10 +456,10 @@ def plot_records(files: list[Path], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
+    parser.add_argument("--mode", choices=["sim", "train", "update", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
                         default=["sim"])
     parser.add_argument("--learners", type=int, default=30, help="learners on one simulator in learners mode")
-    parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode, updates per variant in update mode")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
     parser.add_argument("--steps", type=int, default=200, help="control steps per sim record")
@@ -474,6 +508,10 @@ def main() -> None:
             elif mode == "policy":
                 for record in bench_policy(cfg, num_envs, 20, args.device):
                     save(record)
+            elif mode == "update":
+                for arch in args.arch:
+                    for record in bench_update(load_config([*base, f"arch={arch}"], task=args.task), args.repeats, args.device):
+                        save(record)
             elif mode == "learners":
                 save(bench_learners(cfg, args.learners, num_envs, args.iterations, args.device))
             elif mode == "legs":  # --num-envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)

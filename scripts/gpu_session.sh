@@ -19,6 +19,7 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
+#   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides.
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
@@ -109,6 +110,14 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   phase_fast _graph ppo.cuda_graph_update=true
 }
 
+phase_update() {  # the PPO update alone (rsl-rl's, vmapped, CUDA graph) at the 16384-env and the fast runs' sizes
+  for arch in decentralized centralized; do
+    python3 scripts/benchmark.py --mode update --device cuda --num-envs 16384 --repeats 5 --arch $arch --out "$HX/bench/update.json"
+    python3 scripts/benchmark.py --mode update --device cuda --num-envs 4096 --repeats 5 --arch $arch \
+      --out "$HX/bench/update.json" ppo.num_mini_batches=16
+  done
+}
+
 phase_profile() {  # where one iteration's time goes at this code (session 3's profile was before leg_matmul=auto)
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch \
@@ -190,7 +199,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph profile ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph update profile ddp1)" >&2
     exit 2
     ;;
 esac

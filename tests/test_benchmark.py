@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from conftest import REPO
 
 
@@ -77,6 +79,15 @@ def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(tmp
     # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
     assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
     assert 0 < 2 * record["update_s_per_iteration"] < record["update_s"]
+
+
+def test_update_records_time_each_way_of_updating_on_one_rollout(tmp_path):
+    records = _measure(tmp_path, "--mode", "update", "--arch", "decentralized", "--num-envs", "2", "--repeats", "1",
+                       "ppo.num_steps_per_env=4", "ppo.num_mini_batches=2")
+    assert [r["variant"] for r in records] == ["rsl_rl", "vmapped"]  # the CUDA graph only on CUDA
+    for r in records:
+        assert r["mode"] == "update" and r["samples_per_minibatch"] == 4 and r["ms_per_minibatch"] > 0
+        assert r["s_per_update"] * 1e3 == pytest.approx(r["ms_per_minibatch"] * 5 * 2)
 
 
 def test_plot_draws_saved_sim_and_train_records_and_names_a_bad_file(tmp_path):
