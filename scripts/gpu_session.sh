@@ -107,6 +107,9 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   # and the decentralized rollout's leg layers as six GEMMs (auto picks one baddbmm below 32768 rows: 16384 here)
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
     --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
+  # and TF32 for the leg GEMMs (session 3 measured it only for baddbmm, where cuBLAS kept its FP32 kernel)
+  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
+    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
   phase_fast _graph ppo.cuda_graph_update=true
 }
 
