@@ -206,6 +206,9 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
     if (meta.get("settings") or {}).get("batched_updates"):
         lines += ["", "Learners of one architecture acted and were updated as one batched computation (`batched_updates=true`): "
                   "the same PPO per learner, with each learner's action noise drawn from its group's random stream."]
+    if "ppo.cuda_graph_update=true" in ((meta.get("settings") or {}).get("overrides") or []):
+        lines += ["", "The batched update ran as one captured CUDA graph per iteration (`ppo.cuda_graph_update=true`): the "
+                  "same computation, launched at once instead of kernel by kernel."]
     lines += ["",
              "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)", "",
              "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p | paper: decentralized | paper: centralized | paper p |",

@@ -39,7 +39,8 @@ def _study(tmp_path, capsys):
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
     args = ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
-            "env.episode_length=20", "eval_terrains=flat,rough_010", "batched_updates=true", f"out={tmp_path}"]
+            "env.episode_length=20", "eval_terrains=flat,rough_010", "batched_updates=true", f"out={tmp_path}",
+            "ppo.cuda_graph_update=true"]  # eager on the CPU: the study's GPU setting, end to end
     assert study.main(args) == 0
     return capsys.readouterr().out
 
@@ -71,6 +72,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
     assert "over 2 call(s)" in text and "train_rough_010_s" in text
+    assert "one captured CUDA graph per iteration" in text
     # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
     assert "| centralized, trained on flat | 4 | 32 | 128 | 4 | 32 | 5 |" in text and "| 2 |" in text
     assert "| the paper (baselines ppo2) | 1 | 1024 | 1024 | 32 | 32 | 10 |" in text
