@@ -19,6 +19,7 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
+#   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per record
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides.
@@ -113,6 +114,20 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   phase_fast _graph ppo.cuda_graph_update=true
 }
 
+phase_sweep() {  # issue #7's table and plot at this code: sim and train for 256 ... 65536 envs, one process per record
+  # (a second simulator in one process ran slower in session 2), the update captured if `check` passed
+  local b="$HX/bench" graph=""
+  [ -f "$HX/cuda_tests_passed" ] && graph=ppo.cuda_graph_update=true
+  for envs in 256 1024 4096 16384 65536; do
+    python3 scripts/benchmark.py --mode sim --device cuda --num-envs $envs --steps 100 --out "$b/sweep_sim.json"
+    for arch in decentralized centralized; do
+      python3 scripts/benchmark.py --mode train --device cuda --num-envs $envs --iterations 3 --arch $arch \
+        --out "$b/sweep_train.json" $graph
+    done
+  done
+  python3 scripts/benchmark.py --plot "$b/sweep_sim.json" "$b/sweep_train.json" --out "$b/sweep.png"
+}
+
 phase_update() {  # the PPO update alone (rsl-rl's, vmapped, CUDA graph) at the 16384-env and the fast runs' sizes
   for arch in decentralized centralized; do
     python3 scripts/benchmark.py --mode update --device cuda --num-envs 16384 --repeats 5 --arch $arch --out "$HX/bench/update.json"
@@ -202,7 +217,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph update profile ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph update sweep profile ddp1)" >&2
     exit 2
     ;;
 esac
