@@ -3,10 +3,12 @@
 import csv
 import json
 
+import pytest
 import torch
 
 from conftest import REPO
 from hexnewton.config import load_config
+from hexnewton.errors import ConfigError
 from hexnewton.multi import build_learners, train_together
 from hexnewton.training import build_training
 
@@ -78,11 +80,22 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "| the paper (baselines ppo2) | 1 | 1024 | 1024 | 32 | 32 | 10 |" in text
     for name in ("table2.csv", "violins.png", "learning_curves_flat.png", "stats.json"):
         assert (tmp_path / name).is_file(), name
+    # exported for git: small files and actor-only checkpoints, from which the same report follows
+    spec = importlib.util.spec_from_file_location("export_study", REPO / "scripts" / "export_study.py")
+    export = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(export)
+    kept = tmp_path / "kept"
+    assert export.main([f"src={tmp_path}", f"dst={kept}"]) == 0
+    run = kept / "train" / "rough_010" / "decentralized_s1"
+    assert sorted(p.name for p in run.iterdir()) == ["config.yaml", "model_2.pt", "progress.csv"]
+    assert torch.load(run / "model_2.pt", weights_only=False)["infos"]["actor_only"]
+    assert not list(kept.rglob("events.out.tfevents*"))
+    assert report.main([f"study={kept}", f"doc={kept / 'REPRODUCTION.md'}"]) == 0
+    assert "657.11" in (kept / "REPRODUCTION.md").read_text()
+    with pytest.raises(ConfigError, match="no study.json"):
+        export.main([f"src={run}", f"dst={kept}"])
     # a result file gone missing is named
     (tmp_path / "eval" / "centralized_flat_s1_on_flat.csv").unlink()
-    from hexnewton.errors import ConfigError
-    import pytest
-
     with pytest.raises(ConfigError, match="centralized_flat_s1_on_flat.csv"):
         report.main([f"study={tmp_path}", f"doc={doc}"])
 

@@ -1,0 +1,74 @@
+"""Copy a study's result files into a directory meant for git (such as results/study): small files only.
+
+    python scripts/export_study.py src=/tmp/hx/study dst=results/study
+    python scripts/report.py study=results/study doc=docs/REPRODUCTION.md
+
+Copies study.json, summary.csv, every evaluation CSV/JSON under eval/, and for each controller under
+train/<terrain>/<name>/ its progress.csv, config.yaml and its newest checkpoint with the actor alone
+(``hexnewton.training.save_actor_only``: enough to play, evaluate and report, about a fifth of the size).
+TensorBoard events and older checkpoints stay behind. Files already in ``dst`` are replaced; a checkpoint that
+does not load is named and stops the export.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.training import checkpoints_in, save_actor_only  # noqa: E402
+
+DEFAULTS = {"src": None, "dst": None}
+CONTROLLER_FILES = ("progress.csv", "config.yaml")
+
+
+def export_study(src: Path, dst: Path) -> dict[str, int]:
+    """Copy the small result files of the study in ``src`` to ``dst``; counts of what was copied."""
+    if not (src / "study.json").is_file():
+        raise ConfigError(f"'{src}' is not a study directory: it has no study.json (scripts/study.py writes one)")
+    counts = {"files": 0, "controllers": 0}
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in ("study.json", "summary.csv"):
+        if (src / name).is_file():
+            shutil.copy2(src / name, dst / name)
+            counts["files"] += 1
+    for path in sorted((src / "eval").glob("*")) if (src / "eval").is_dir() else []:
+        if path.suffix in (".csv", ".json"):
+            (dst / "eval").mkdir(exist_ok=True)
+            shutil.copy2(path, dst / "eval" / path.name)
+            counts["files"] += 1
+    for run in sorted(p for p in (src / "train").glob("*/*") if p.is_dir()):
+        target = dst / run.relative_to(src)
+        target.mkdir(parents=True, exist_ok=True)
+        for name in CONTROLLER_FILES:
+            if (run / name).is_file():
+                shutil.copy2(run / name, target / name)
+                counts["files"] += 1
+        newest = checkpoints_in(run)
+        if newest:
+            for old in checkpoints_in(target):  # one checkpoint per controller in dst, the newest
+                old.unlink()
+            save_actor_only(newest[0], target / newest[0].name)
+            counts["controllers"] += 1
+    return counts
+
+
+def main(argv: list[str]) -> int:
+    args, rest = split_script_args(argv, DEFAULTS)
+    if rest:
+        raise ConfigError(f"unknown argument(s) {rest}; accepted: src=<study directory> dst=<directory>")
+    if "src" not in args or "dst" not in args:
+        raise ConfigError("src=<study directory> and dst=<directory> are required")
+    src, dst = Path(args["src"]), Path(args["dst"])
+    counts = export_study(src, dst)
+    print(f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
+          f"from {src} to {dst}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
