@@ -142,7 +142,8 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
                 on_step(env)
             running_return += torch.where(finished, torch.zeros_like(rewards), rewards)
             newly = (dones > 0) & ~finished
-            results[newly] = env.final_episode_buf[newly]
+            # torch.where, not results[newly] = ...: a boolean-mask write reads the mask's size to the host every step
+            results = torch.where(newly.unsqueeze(-1), env.final_episode_buf, results)
             finished |= newly
             if (record or on_step is not None or (step + 1) % check_every == 0) and bool(finished.all()):
                 break
@@ -153,6 +154,7 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
         # still walking when max_steps ran out: report what they have so far
         base_x = env.body_poses()[:, 0, 0]
         spawn_x = torch.as_tensor(env.spawn_x.numpy(), device=env.device)
+        results = results.clone()  # made in inference mode above, written to here
         results[open_envs, 0] = running_return[open_envs]
         results[open_envs, 1] = env.episode_length_buf[open_envs].float()
         results[open_envs, 2] = (base_x - spawn_x)[open_envs]
