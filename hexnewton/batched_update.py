@@ -113,18 +113,15 @@ class BatchedUpdate:
         self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
         if not self.cuda_graph:
             self._state_in_update_state_out()
+        elif self.graph is None and not self.graph_reads:  # first call: eagerly, on a side stream as before a capture
+            self._run_on_side_stream(self._state_in_update_state_out)
+            self.graph_reads = self._graph_reads()
         else:
             reads = self._graph_reads()
-            if self.graph is None and not self.graph_reads:  # first call: eagerly, on a side stream as before a capture
-                self._run_on_side_stream(self._state_in_update_state_out)
-                self.graph_reads = self._graph_reads()
-            else:
-                if self.graph is None or reads != self.graph_reads:
-                    self.graph = torch.cuda.CUDAGraph()
-                    with torch.cuda.graph(self.graph):
-                        self._state_in_update_state_out()
-                    self.graph_reads = reads
-                self.graph.replay()
+            if self.graph is None or reads != self.graph_reads:
+                self.graph = self._capture(self._state_in_update_state_out)
+                self.graph_reads = reads
+            self.graph.replay()
         # one read from the device per call: learning rates and loss sums
         host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten()]).tolist()
         results = []
@@ -139,6 +136,14 @@ class BatchedUpdate:
             surrogate, value, entropy = host[self.K + 3 * k: self.K + 3 * k + 3]
             results.append({"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale})
         return results
+
+    @staticmethod
+    def _capture(fn) -> torch.cuda.CUDAGraph:
+        """A CUDA graph of what ``fn`` launches (nothing runs until ``replay``)."""
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            fn()
+        return graph
 
     def _run_on_side_stream(self, fn) -> None:
         side = torch.cuda.Stream(self.device)

@@ -137,3 +137,35 @@ def test_checkpoint_after_vmapped_update_resumes(tmp_path):
     resumed.learn(1)
     assert resumed.current_learning_iteration == 3
     assert adam_steps(resumed) == [3 * 5 * 4.0] * len(adam_steps(resumed))
+
+
+def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state_load(monkeypatch):
+    """The CUDA-graph path's control flow, on the CPU with a stand-in graph whose replay runs what was captured:
+    the first call runs eagerly, the second captures, later calls replay, and replacing the optimizer's tensors
+    (a checkpoint load) makes it capture again; throughout it ends where the eager update does."""
+    class StandInGraph:
+        def __init__(self, fn):
+            self.replay = fn
+
+    captures = []
+    monkeypatch.setattr(BatchedUpdate, "_capture", staticmethod(lambda fn: captures.append(fn) or StandInGraph(fn)))
+    monkeypatch.setattr(BatchedUpdate, "_run_on_side_stream", lambda self, fn: fn())
+    runner = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=8), num_learning_epochs=2, num_mini_batches=2)
+    twin = copy.deepcopy(runner)
+    graphed, eager = BatchedUpdate([runner.alg]), BatchedUpdate([twin.alg])
+    graphed.cuda_graph = True  # as on a CUDA device
+    for it in range(5):
+        if it == 3:
+            for r in (runner, twin):
+                r.alg.optimizer.load_state_dict(copy.deepcopy(r.alg.optimizer.state_dict()))
+        for r in (runner, twin):
+            torch.manual_seed(it)
+            collect(r, r.env)
+        torch.manual_seed(50 + it)
+        got = graphed()
+        torch.manual_seed(50 + it)
+        assert got == eager()
+        assert len(captures) == [0, 1, 1, 2, 2][it]
+    for x, y in zip(params_of(runner) + adam_moments(runner), params_of(twin) + adam_moments(twin)):
+        assert torch.equal(x, y)
+    assert adam_steps(runner) == adam_steps(twin) == [5 * 2 * 2.0] * len(adam_steps(runner))
