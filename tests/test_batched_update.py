@@ -25,6 +25,19 @@ def params_of(runner):
     return [p.detach().clone() for p in list(runner.alg.actor.parameters()) + list(runner.alg.critic.parameters())]
 
 
+def collect_each(runners, seed):
+    """The same rollout for each of ``runners`` (copies of one another): one collect per runner from one seed."""
+    for runner in runners:
+        torch.manual_seed(seed)
+        collect(runner, runner.env)
+
+
+def reload_optimizer_state(runners):
+    """What a checkpoint load does to a running update: the optimizer's state tensors replaced by equal ones."""
+    for runner in runners:
+        runner.alg.optimizer.load_state_dict(copy.deepcopy(runner.alg.optimizer.state_dict()))
+
+
 def adam_steps(runner):
     return [float(state["step"]) for state in runner.alg.optimizer.state.values()]
 
@@ -156,11 +169,8 @@ def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state
     graphed.cuda_graph = True  # as on a CUDA device
     for it in range(5):
         if it == 3:
-            for r in (runner, twin):
-                r.alg.optimizer.load_state_dict(copy.deepcopy(r.alg.optimizer.state_dict()))
-        for r in (runner, twin):
-            torch.manual_seed(it)
-            collect(r, r.env)
+            reload_optimizer_state([runner, twin])
+        collect_each([runner, twin], seed=it)
         torch.manual_seed(50 + it)
         got = graphed()
         torch.manual_seed(50 + it)

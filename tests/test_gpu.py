@@ -61,7 +61,7 @@ def test_captured_update_matches_eager_update(arch):
     import copy
 
     from hexnewton.batched_update import BatchedUpdate
-    from test_batched_update import collect, params_of
+    from test_batched_update import collect_each, params_of, reload_optimizer_state
     from test_policies import DummyHexEnv, runner_for
 
     torch.manual_seed(0)
@@ -72,11 +72,8 @@ def test_captured_update_matches_eager_update(arch):
     graphs = []
     for it in range(4):
         if it == 3:
-            for runner in (captured, eager):
-                runner.alg.optimizer.load_state_dict(copy.deepcopy(runner.alg.optimizer.state_dict()))
-        for runner in (captured, eager):
-            torch.manual_seed(it)
-            collect(runner, runner.env)
+            reload_optimizer_state([captured, eager])
+        collect_each([captured, eager], seed=it)
         got, want = graph_update(), eager_update()
         graphs.append(graph_update.graph)
         for key in want:
