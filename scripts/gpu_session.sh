@@ -32,10 +32,14 @@ mkdir -p "$HX/logs" "$HX/bench"
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
 # skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
 # instead (what the study's time target is about).
+graph_if_checked() {  # the override that captures the PPO update, once `check` passed on this machine
+  [ -f "$HX/cuda_tests_passed" ] && echo ppo.cuda_graph_update=true
+}
+
 phase_study() {  # with the update as a CUDA graph when `check` passed earlier in this machine's life
   [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
-  local graph=""
-  [ -f "$HX/cuda_tests_passed" ] && graph=ppo.cuda_graph_update=true
+  local graph
+  graph=$(graph_if_checked)
   echo "study overrides: $graph ${STUDY_OVERRIDES:-}"
   python3 scripts/study.py device=cuda batched_updates=true out="$HX/study" $graph ${STUDY_OVERRIDES:-}
 }
@@ -116,8 +120,8 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
 
 phase_sweep() {  # issue #7's table and plot at this code: sim and train for 256 ... 65536 envs, one process per record
   # (a second simulator in one process ran slower in session 2), the update captured if `check` passed
-  local b="$HX/bench" graph=""
-  [ -f "$HX/cuda_tests_passed" ] && graph=ppo.cuda_graph_update=true
+  local b="$HX/bench" graph
+  graph=$(graph_if_checked)
   for envs in 256 1024 4096 16384 65536; do
     python3 scripts/benchmark.py --mode sim --device cuda --num-envs $envs --steps 100 --out "$b/sweep_sim.json"
     for arch in decentralized centralized; do
