@@ -16,7 +16,8 @@ tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall("/tmp/site_unpack
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site /tmp/wh/*.whl
   fi
 fi
-# a kernel cache brought back by scripts/gpu_session.sh from an earlier machine (carried as .gpu/warp_cache)
+# a kernel cache (carried as .gpu/warp_cache): brought back by scripts/gpu_session.sh from an earlier machine, or
+# compiled on the CPU machine by scripts/gpu_precompile.py
 if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -d "$HOME/.cache/warp" ]; then
   mkdir -p "$HOME/.cache" && cat .gpu/warp_cache/warp_cache.tgz.part-* | tar xz -C "$HOME/.cache"
 fi

@@ -3,6 +3,7 @@
 import io
 import os
 import subprocess
+import sys
 import tarfile
 
 from conftest import REPO
@@ -40,3 +41,46 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     assert _names(checkpoints) == {"study/train/flat/centralized_s0/model_157.pt"}  # the newest only, by number
     cache = b"".join(p.read_bytes() for p in sorted(out.glob("warp_cache.tgz.part-*")))
     assert _names(cache) == {"warp/kernel.o"}
+
+
+PRECOMPILE_PROBE = """
+import sys, warp as wp
+sys.path.insert(0, {repo!r})
+sys.argv = ["gpu_precompile.py"]
+import importlib.util
+spec = importlib.util.spec_from_file_location("gpu_precompile", {repo!r} + "/scripts/gpu_precompile.py")
+pre = importlib.util.module_from_spec(spec); spec.loader.exec_module(pre)
+compiled, failed = pre.compile_cuda_beside_cpu_loads(90)
+
+@wp.kernel
+def scale_kernel(x: wp.array(dtype=float), s: float):
+    x[wp.tid()] = x[wp.tid()] * s
+
+x = wp.ones(8, dtype=float, device="cpu")
+wp.launch(scale_kernel, dim=8, inputs=[x, 3.0], device="cpu")
+wp.launch(scale_kernel, dim=8, inputs=[x, 2.0], device="cpu", block_dim=64)
+assert x.numpy().tolist() == [6.0] * 8  # the CPU launch itself still runs
+from pathlib import Path
+print(len(compiled), len(failed), pre.pack_cuda_binaries(Path(wp.config.kernel_cache_dir), 90, Path({out!r}), 1 << 20))
+print(sorted((b, now) for _, b, now in compiled))
+"""
+
+
+def test_precompile_writes_the_cuda_binaries_a_gpu_launch_looks_up(tmp_path):
+    """scripts/gpu_precompile.py: each CPU module load also compiles that module for sm_90 under the name and
+    block size a CUDA launch would use (default 256, an explicit block_dim kept), and packs binaries + metadata only."""
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    env = dict(os.environ, WARP_CACHE_PATH=str(cache))
+    probe = tmp_path / "probe.py"  # a file: Warp reads kernel sources from their file
+    probe.write_text(PRECOMPILE_PROBE.format(repo=str(REPO), out=str(out)))
+    result = subprocess.run([sys.executable, str(probe)], env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    counts, variants = result.stdout.strip().splitlines()[-2:]
+    assert counts == "2 0 2"  # two CUDA variants of the test's module (block sizes 256 and 64), both packed
+    assert variants == "[(64, True), (256, True)]"
+    names = _names(b"".join(p.read_bytes() for p in sorted(out.glob("warp_cache.tgz.part-*"))))
+    assert len(names) == 4 and all(n.startswith("warp/") and n.endswith((".sm90.cubin", ".meta")) for n in names)
+    # the same names Warp's loader derives for a CUDA device of this architecture
+    cached = {p.name for p in cache.rglob("*.sm90.cubin")}
+    assert len(cached) == 2 and all(n.split("/")[-1] in cached for n in names if n.endswith(".cubin"))

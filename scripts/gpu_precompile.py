@@ -1,0 +1,140 @@
+"""Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
+does not spend device time compiling them (about 1-2 min of a fresh machine's time in sessions 1-6).
+
+    python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.tgz.part-* (carried to the GPU)
+    python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache
+
+Warp names every compiled module by a hash of its kernels and options; that hash does not depend on the
+device, so a CUDA binary compiled here with Warp's NVRTC (no GPU or driver needed) is what the GPU machine
+looks up in its kernel cache. This script steps the environment on the CPU (flat ground and a height field,
+the two kinds of terrain contact the GPU runs build) and, each time Warp loads a module for the CPU, also
+compiles it for ``sm_<arch>`` (90: H100 and H200) with the block size the same launch would have on CUDA
+(Warp's CPU launches use one thread per block). The CUDA binaries and their metadata are packed in 15 MiB
+parts in the form ``scripts/gpu_install.sh`` unpacks.
+
+Not everything can be had here: MuJoCo Warp picks some kernels and block sizes by device (CPU fallbacks with one
+thread per block, its broadphase's block size from the world count, graph-conditional solver loops only on CUDA),
+and MathDx's tile Cholesky kernels do not compile without a GPU. Those the GPU compiles, as before: a cache entry
+is found by its hash, so it can be missing but not wrong.
+"""
+
+from __future__ import annotations
+
+import io
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+
+DEFAULTS = {"arch": 90, "envs": 2, "steps": 3, "out": ".gpu/warp_cache", "part_mib": 15, "verbose": "false"}
+CUDA_DEFAULT_BLOCK_DIM = 256  # what a CUDA launch without block_dim gets (warp._src.context._resolve_launch_block_dim)
+
+
+def compile_cuda_beside_cpu_loads(arch: int) -> tuple[list[tuple[str, int, bool]], list[tuple[str, str]]]:
+    """Make every CPU module load also compile that module for ``sm_<arch>``. Returns the two lists it fills as
+    modules are loaded: (module name, CUDA block size, compiled now rather than found in the cache) and
+    (module name, error) for modules that could not be compiled here."""
+    import warp as wp
+    from warp._src import context
+
+    compiled: list[tuple[str, int, bool]] = []
+    failed: list[tuple[str, str]] = []
+    done: set[tuple[str, bytes, int]] = set()
+    requested = {"block_dim": None}
+    resolve_block_dim = context._resolve_launch_block_dim
+    load = context.Module.load
+
+    def remember_requested(device, block_dim):
+        if device.is_cpu:
+            requested["block_dim"] = block_dim
+        return resolve_block_dim(device, block_dim)
+
+    def load_and_compile_for_cuda(module, device, block_dim=None, *args, **kwargs):
+        result = load(module, device, block_dim, *args, **kwargs)
+        if context.runtime.get_device(device).is_cpu:
+            wanted = requested["block_dim"]
+            requested["block_dim"] = None
+            cuda_block_dim = wanted if wanted is not None and wanted > 0 else CUDA_DEFAULT_BLOCK_DIM
+            key = (module.name, module.get_module_hash(cuda_block_dim), cuda_block_dim)
+            if key not in done:
+                done.add(key)
+                try:
+                    fresh = module._compile(None, output_arch=arch, options=module.resolved_options[cuda_block_dim])
+                    compiled.append((module.name, cuda_block_dim, fresh))
+                except Exception as err:  # e.g. MathDx's LTO kernels, which need a GPU here: compiled there
+                    failed.append((module.name, f"{type(err).__name__}: {str(err).splitlines()[-1][:160]}"))
+        return result
+
+    context._resolve_launch_block_dim = remember_requested
+    context.Module.load = load_and_compile_for_cuda
+    wp.init()
+    return compiled, failed
+
+
+def step_environments(envs: int, steps: int) -> None:
+    """Build and step the environment on flat ground and on a height field (each: reset, random actions)."""
+    import torch
+
+    from hexnewton.config import load_config
+    from hexnewton.env import HexapodEnv
+
+    for task in ("hexapod_flat", "hexapod_rough"):
+        cfg = load_config([f"task={task}", "device=cpu"])
+        env = HexapodEnv(cfg.env, envs, device="cpu", seed=0)
+        for _ in range(steps):
+            env.step(torch.rand(envs, env.num_actions) * 2 - 1)
+        del env
+
+
+def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int) -> int:
+    """Tar the module directories that hold ``sm_<arch>`` binaries (binaries and metadata, no sources) as
+    ``warp/<version>/...`` and split it into parts; returns the number of modules packed."""
+    modules = sorted({p.parent for p in cache_dir.glob(f"*/*.sm{arch}*.cubin")})
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
+        for directory in modules:
+            for f in sorted(directory.iterdir()):
+                if f.suffix in (".cubin", ".meta"):
+                    tar.add(f, arcname=f"warp/{cache_dir.name}/{directory.name}/{f.name}")
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("warp_cache.tgz.part-*"):
+        old.unlink()
+    data = buffer.getvalue()
+    for i in range(0, len(data), part_bytes):
+        (out / f"warp_cache.tgz.part-{i // part_bytes:02d}").write_bytes(data[i:i + part_bytes])
+    return len(modules)
+
+
+def main(argv: list[str]) -> int:
+    own, rest = split_script_args(argv, DEFAULTS)
+    if rest:
+        from hexnewton.errors import ConfigError
+
+        raise ConfigError(f"unknown arguments {rest}; accepted: {', '.join(f'{k}=' for k in DEFAULTS)}")
+    arch = int(own["arch"])
+    started = time.perf_counter()
+    compiled, failed = compile_cuda_beside_cpu_loads(arch)
+    step_environments(int(own["envs"]), int(own["steps"]))
+    import warp as wp
+
+    cache_dir = Path(wp.config.kernel_cache_dir)
+    count = pack_cuda_binaries(cache_dir, arch, Path(own["out"]), int(own["part_mib"]) * 2**20)
+    size = sum(p.stat().st_size for p in Path(own["out"]).glob("warp_cache.tgz.part-*"))
+    for name, error in failed:
+        print(f"not compiled here (the GPU compiles it): {name}: {error}")
+    fresh = sum(1 for *_, now in compiled if now)
+    if own["verbose"] == "true":
+        for name, block_dim, now in compiled:
+            print(f"  {name} block_dim={block_dim}: {'compiled' if now else 'cached'}")
+    print(f"{len(compiled)} module variants for sm_{arch} ({fresh} compiled now, {len(compiled) - fresh} found in the "
+          f"cache); {count} modules packed ({size / 2**20:.1f} MiB) into {own['out']} in "
+          f"{time.perf_counter() - started:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
