@@ -3,6 +3,8 @@
     python scripts/benchmark.py --mode sim --device cuda --num-envs 1024 4096 16384 65536 \
         --out benchmarks/results/sim.json
     python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
+    python scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3   # sim, then
+        # both architectures' training, on one simulator: one build, and each train record's fraction of that sim
     python scripts/benchmark.py --mode update --device cuda --num-envs 4096 --repeats 5 ppo.num_mini_batches=16   # the update alone
     python scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2   # the study's shape
     python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
@@ -69,10 +71,20 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
     baseline = device_memory_used(device)
     start = time.perf_counter()
     env = HexapodEnv(cfg.env, num_envs, device=device, seed=0)
+    record = measure_sim(env, cfg, steps, device, start, baseline)
+    del env
+    wp.synchronize()
+    return record
+
+
+def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: int) -> dict:
+    """Simulation alone on ``env`` (random actions); ``built_from`` (perf_counter) and ``baseline`` (device
+    memory) were read before the environment was built, so compile and memory include the build."""
+    num_envs = env.num_envs
     actions = torch.zeros(num_envs, env.num_actions, device=env.device)
     env.step(actions)
     synchronize(device)
-    compile_s = time.perf_counter() - start
+    compile_s = time.perf_counter() - built_from
     generator = torch.Generator(device=env.device).manual_seed(0)
     start = time.perf_counter()
     for _ in range(steps):
@@ -82,7 +94,7 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
     elapsed = time.perf_counter() - start
     guarded = env.pop_guard_count()
     stats = env.pop_episode_stats().sum(0)
-    record = {
+    return {
         "mode": "sim", "num_envs": num_envs, "substeps": cfg.env.decimation, "physics_dt": cfg.env.physics_dt,
         "action_mode": cfg.env.action_mode, "terrain": cfg.env.terrain.name, "steps": steps,
         "env_steps_per_s": num_envs * steps / elapsed,
@@ -92,9 +104,6 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
         "contacts_overflowed": env.contacts_overflowed(),
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
-    del env
-    wp.synchronize()
-    return record
 
 
 def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
@@ -103,14 +112,20 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
     baseline = device_memory_used(device)
     start = time.perf_counter()
     runner, env = build_training(cfg, log_dir=None)
+    return measure_train(runner, cfg, iterations, device, start, baseline)
+
+
+def measure_train(runner, cfg, iterations: int, device: str, built_from: float, baseline: int) -> dict:
+    """Full PPO training with ``runner``: one warm-up iteration (compile, capture), then ``iterations`` timed."""
     runner.learn(1)  # compile + first iteration
     synchronize(device)
-    compile_s = time.perf_counter() - start
+    compile_s = time.perf_counter() - built_from
     warm_up = dict(runner.timing)
     start = time.perf_counter()
     runner.learn(iterations)
     synchronize(device)
     elapsed = time.perf_counter() - start
+    num_envs = runner.env.num_envs
     steps = iterations * cfg.ppo.num_steps_per_env * num_envs
     measured = {key: (runner.timing[key] - warm_up[key]) / iterations for key in ("collect", "update")}
     return {
@@ -124,6 +139,38 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
         "collect_s_per_iteration": measured["collect"], "update_s_per_iteration": measured["update"],
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
+
+
+def bench_one_simulator(cfg, archs: list[str], steps: int, iterations: int, device: str, arch_cfg) -> list[dict]:
+    """The simulation alone and then full training of each architecture on one simulator (one build, the same
+    worlds, reset between runs): a sim record and one train record per architecture, each train record with
+    its fraction of that simulator's own env-steps/s. One process and one build per env count instead of one per
+    record; a second simulator in one process is what this avoids (session 2 saw one run slower). Memory: each
+    train record counts the simulator and its own runner (the runner before it is freed first)."""
+    import gc
+
+    from hexnewton.env import HexapodEnv
+    from hexnewton.training import HexRunner, seed_everything
+
+    baseline = device_memory_used(device)
+    start = time.perf_counter()
+    env = HexapodEnv(cfg.env, cfg.num_envs, device=device, seed=0)
+    sim = measure_sim(env, cfg, steps, device, start, baseline)
+    records = [{**sim, "shared_simulator": True}]
+    for arch in archs:
+        train_cfg = arch_cfg(arch)
+        env.reset()
+        seed_everything(train_cfg.seed)
+        start = time.perf_counter()
+        runner = HexRunner(env, train_cfg, None)
+        record = measure_train(runner, train_cfg, iterations, device, start, baseline)
+        records.append({**record, "shared_simulator": True, "sim_alone_env_steps_per_s": sim["env_steps_per_s"],
+                        "fraction_of_sim_alone": record["env_steps_per_s"] / sim["env_steps_per_s"]})
+        del runner
+        gc.collect()
+        if device.startswith("cuda"):
+            torch.cuda.empty_cache()
+    return records
 
 
 def bench_update(cfg, repeats: int, device: str) -> list[dict]:
@@ -456,7 +503,7 @@ def plot_records(files: list[Path], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "update", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
+    parser.add_argument("--mode", choices=["sim", "train", "sweep", "update", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
                         default=["sim"])
     parser.add_argument("--learners", type=int, default=30, help="learners on one simulator in learners mode")
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode, updates per variant in update mode")
@@ -499,6 +546,10 @@ def main() -> None:
             common["device"] = device_name(args.device)
             if mode == "sim":
                 save(bench_sim(cfg, num_envs, args.steps, args.device))
+            elif mode == "sweep":
+                arch_cfg = lambda arch: load_config([*base, f"arch={arch}"], task=args.task)  # noqa: E731
+                for record in bench_one_simulator(cfg, args.arch, args.steps, args.iterations, args.device, arch_cfg):
+                    save(record)
             elif mode == "profile":
                 for arch in args.arch:
                     save(bench_profile(load_config([*base, f"arch={arch}"], task=args.task), args.iterations, args.device, out))

@@ -19,7 +19,7 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
-#   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per record
+#   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides.
@@ -108,7 +108,9 @@ phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one control
 }
 
 phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs
-  train_records_16384 "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
+  # the simulation alone and both architectures' training on one simulator (the 70 % is taken within one process)
+  python3 scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3 \
+    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
   # and the decentralized rollout's leg layers as six GEMMs (auto picks one baddbmm below 32768 rows: 16384 here)
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
     --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
@@ -118,18 +120,16 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   phase_fast _graph ppo.cuda_graph_update=true
 }
 
-phase_sweep() {  # issue #7's table and plot at this code: sim and train for 256 ... 65536 envs, one process per record
-  # (a second simulator in one process ran slower in session 2), the update captured if `check` passed
-  local b="$HX/bench" graph
+phase_sweep() {  # issue #7's table and plot at this code: per env count one process (a second simulator in one
+  # process ran slower in session 2) that times the simulation alone and both architectures' training on one
+  # simulator; the update captured if `check` passed. SWEEP_ENVS overrides the env counts.
+  local b="$HX/bench" graph envs
   graph=$(graph_if_checked)
-  for envs in 256 1024 4096 16384 65536; do
-    python3 scripts/benchmark.py --mode sim --device cuda --num-envs $envs --steps 100 --out "$b/sweep_sim.json"
-    for arch in decentralized centralized; do
-      python3 scripts/benchmark.py --mode train --device cuda --num-envs $envs --iterations 3 --arch $arch \
-        --out "$b/sweep_train.json" $graph
-    done
+  for envs in ${SWEEP_ENVS:-256 1024 4096 16384 65536}; do
+    python3 scripts/benchmark.py --mode sweep --device cuda --num-envs $envs --steps 100 --iterations 3 \
+      --out "$b/sweep.json" $graph
   done
-  python3 scripts/benchmark.py --plot "$b/sweep_sim.json" "$b/sweep_train.json" --out "$b/sweep.png"
+  python3 scripts/benchmark.py --plot "$b/sweep.json" --out "$b/sweep.png"
 }
 
 phase_update() {  # the PPO update alone (rsl-rl's, vmapped, CUDA graph) at the 16384-env and the fast runs' sizes

@@ -102,3 +102,18 @@ def test_plot_draws_saved_sim_and_train_records_and_names_a_bad_file(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     bad = subprocess.run([*script, str(tmp_path / "bad.json"), "--out", str(tmp_path / "u.png")], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "bad.json" in bad.stderr and not (tmp_path / "u.png").exists()
+
+
+def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(tmp_path):
+    sim, *train = _measure(tmp_path, "--mode", "sweep", "--num-envs", "3", "--steps", "4", "--iterations", "1",
+                           "ppo.num_steps_per_env=4")
+    assert sim["mode"] == "sim" and sim["num_envs"] == 3 and sim["shared_simulator"]
+    assert [r["arch"] for r in train] == ["centralized", "decentralized"] and all(r["mode"] == "train" for r in train)
+    for record in train:
+        assert record["num_envs"] == 3 and record["sim_alone_env_steps_per_s"] == sim["env_steps_per_s"]
+        assert record["fraction_of_sim_alone"] == pytest.approx(record["env_steps_per_s"] / sim["env_steps_per_s"])
+        assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
+    # the plot takes sweep records like sim and train ones
+    bench = _benchmark_module()
+    bench.plot_records([tmp_path / "records.json"], tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").stat().st_size > 0
