@@ -17,13 +17,16 @@ Then: python scripts/report.py study=<out>
 
 from __future__ import annotations
 
-import csv
-import json
-import sys
 import time
-from pathlib import Path
 
-import torch
+_UNCLAIMED_START = time.perf_counter()  # before the heavy imports: a call's wall-clock time includes them
+
+import csv  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -157,7 +160,15 @@ def train_on_gpus(argv: list[str], gpus: int, device: str) -> None:
         raise ConfigError(f"training shards {failed} of {gpus} failed (see their output above); rerun to resume")
 
 
+def call_start_time() -> float:
+    """perf_counter() at this process's start for its first call of main (imports included), else now."""
+    global _UNCLAIMED_START
+    start, _UNCLAIMED_START = _UNCLAIMED_START or time.perf_counter(), None
+    return start
+
+
 def main(argv: list[str]) -> int:
+    call_started = call_start_time()
     own, overrides = split_script_args(argv, DEFAULTS)
     first = int(own["first_seed"])
     shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
@@ -174,13 +185,15 @@ def main(argv: list[str]) -> int:
     if gpus > 1:
         device = f"{gpus} x {device}"
     # study.json: the settings and one record per call, written as each phase ends (an interrupted call keeps
-    # the time of what it finished); the study's wall-clock time is the sum over calls
+    # the time of what it finished): seconds per phase and the call's wall-clock time so far (call_wall_s, with
+    # imports and start-up); the study's wall-clock time is the sum over calls
     meta_path = out / "study.json"
     previous = json.loads(meta_path.read_text()).get("calls", []) if meta_path.exists() else []
     this_call = {"device": device}
 
     def record(key: str, seconds: float) -> None:
         this_call[key] = seconds
+        this_call["call_wall_s"] = time.perf_counter() - call_started
         out.mkdir(parents=True, exist_ok=True)
         meta = {"device": device, "settings": {**args, "overrides": overrides}, "calls": previous + [this_call]}
         meta_path.write_text(json.dumps(meta, indent=1))
@@ -194,8 +207,8 @@ def main(argv: list[str]) -> int:
     eval_phase(args, controllers, out)
     record("eval_s", time.perf_counter() - t)
     write_summary(args, controllers, out)
-    seconds = sum(v for k, v in this_call.items() if k.endswith("_s"))
-    print(f"study call done in {seconds:.1f} s ({', '.join(f'{k} {v:.1f} s' for k, v in this_call.items() if k.endswith('_s'))}) "
+    phases = {k: v for k, v in this_call.items() if k.endswith("_s") and k != "call_wall_s"}
+    print(f"study call done in {this_call['call_wall_s']:.1f} s ({', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}) "
           f"-> {out}/summary.csv")
     return 0
 

@@ -61,8 +61,11 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "decentralized_flat_s1_on_rough_010.csv is corrupt" in out
     assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert {"device", "train_flat_s", "train_rough_010_s", "eval_s"} == set(first) and first["train_flat_s"] > 0
-    assert {"device", "eval_s"} == set(second)  # nothing left to train in the second call
+    assert {"device", "train_flat_s", "train_rough_010_s", "eval_s", "call_wall_s"} == set(first) and first["train_flat_s"] > 0
+    assert {"device", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
+    # a call's wall-clock time holds its phases and its start-up
+    assert first["call_wall_s"] >= first["train_flat_s"] + first["train_rough_010_s"] + first["eval_s"]
+    assert second["call_wall_s"] >= second["eval_s"]
 
     import importlib.util
 
@@ -73,7 +76,8 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
-    assert "over 2 call(s)" in text and "train_rough_010_s" in text
+    total = first["call_wall_s"] + second["call_wall_s"]
+    assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text and "train_rough_010_s" in text
     assert "one captured CUDA graph per iteration" in text
     # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
     assert "| centralized, trained on flat | 4 | 32 | 128 | 4 | 32 | 5 |" in text and "| 2 |" in text
