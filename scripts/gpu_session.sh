@@ -20,7 +20,7 @@
 #   learners the study's shape (30 learners x 1024 envs) with the batched rollout
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
-#   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), both architectures
+#   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
@@ -103,7 +103,7 @@ phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one control
   local envs=${FAST_ENVS:-4096} minibatches=${FAST_MINIBATCHES:-16} tag=${1:-}
   shift || true
   local root="$HX/fast${tag}_$envs"
-  for arch in centralized decentralized; do
+  for arch in ${FAST_ARCHS:-centralized decentralized}; do
     python3 scripts/train.py task=hexapod_flat arch=$arch num_envs=$envs ppo.num_mini_batches=$minibatches device=cuda \
       log_root="$root" run_name=$arch save_interval=1000 "$@"
     python3 scripts/evaluate.py checkpoint="$(ls -v "$root/hexapod_flat/$arch"/model_*.pt | tail -1)" terrain=flat \
@@ -122,6 +122,9 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
     --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
   phase_fast _graph ppo.cuda_graph_update=true
+  # in a captured update the six per-leg GEMMs cost no host time, which is why auto keeps one baddbmm below 32768
+  # rows (the fast runs' minibatches are 8192): the decentralized fast run once more with per_leg everywhere
+  FAST_ARCHS=decentralized phase_fast _graph_per_leg ppo.cuda_graph_update=true policy.leg_matmul=per_leg
 }
 
 phase_sweep() {  # issue #7's table and plot at this code: per env count one process (a second simulator in one
