@@ -1,5 +1,5 @@
 """Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
-does not spend device time compiling them (about 1-2 min of a fresh machine's time in sessions 1-6).
+does not spend device time compiling them (the first build on a fresh machine took 115 s on the H200 of session 1).
 
     python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.tgz.part-* (carried to the GPU)
     python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache
