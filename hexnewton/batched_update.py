@@ -73,8 +73,8 @@ class BatchedUpdate:
     minibatch, state out) is captured as one CUDA graph on the second call and replayed from then on, so the
     host launches one graph instead of ~200 kernels per minibatch; the first call runs eagerly (it creates the
     optimizer state the graph reads). The graph is captured again whenever a parameter or optimizer-state
-    tensor it reads was replaced (a checkpoint load, say). The random minibatch permutations come from torch's
-    default generator, which CUDA graphs advance on every replay. Elsewhere every call runs eagerly.
+    tensor it reads was replaced (a checkpoint load, say). The random minibatch permutations are drawn before
+    each call from torch's default generator, outside any graph. Elsewhere every call runs eagerly.
     """
 
     def __init__(self, algs: list, cuda_graph: bool = False):
@@ -99,6 +99,7 @@ class BatchedUpdate:
         self.lr = torch.zeros(self.K, device=self.device)
         self.sums = torch.zeros(self.K, 3, device=self.device)
         self.data: dict[str, torch.Tensor] | None = None
+        self.orders: torch.Tensor | None = None  # (epochs, K, samples) sample order per epoch and learner
         self.grads_of = vmap(grad(self._loss, has_aux=True))
         self.graph = None
         self.graph_reads: list[int] = []
@@ -111,6 +112,7 @@ class BatchedUpdate:
         for key, steps in host_steps.items():
             self.moments[key][2].copy_(torch.tensor(steps))
         self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
+        self._draw_minibatch_orders()
         if not self.cuda_graph:
             self._state_in_update_state_out()
         elif self.graph is None and not self.graph_reads:  # first call: eagerly, on a side stream as before a capture
@@ -183,6 +185,17 @@ class BatchedUpdate:
             for k, alg in enumerate(self.algs):
                 self.data[key][k].copy_(get(alg).flatten(0, 1))
 
+    def _draw_minibatch_orders(self) -> None:
+        """Each learner's sample order for every epoch, drawn eagerly into a buffer the update reads: sorting is
+        kept out of a captured graph (CUB's segmented sorts may synchronise with the host, which capture forbids)."""
+        first = self.algs[0]
+        shape = (first.num_learning_epochs, self.K, self.data["actions"].shape[1])
+        orders = torch.argsort(torch.rand(shape, device=self.device), dim=2)
+        if self.orders is None:
+            self.orders = orders
+        else:
+            self.orders.copy_(orders)
+
     # --- the update (what a graph captures) -----------------------------------------------------------------
     def _state_in_update_state_out(self) -> None:
         with torch.no_grad():
@@ -217,8 +230,8 @@ class BatchedUpdate:
         learner = torch.arange(K, device=self.device)[:, None]
         units = NUM_LEGS if self.ippo else 1
         self.sums.zero_()
-        for _ in range(first.num_learning_epochs):
-            order = torch.argsort(torch.rand(K, samples, device=self.device), dim=1)
+        for epoch in range(first.num_learning_epochs):
+            order = self.orders[epoch]
             for i in range(first.num_mini_batches):
                 idx = order[:, i * mini:(i + 1) * mini]
                 batch = {key: value[learner, idx] for key, value in data.items()}
