@@ -28,7 +28,8 @@
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 keeps the study and
 # the sweep on the eager update even after `check` passed (e.g. to rerun a study whose capture failed).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
-# checkpoints and traces), hx_traces.tgz (profiler traces), hx_ckpt.tgz.part-* (final checkpoints).
+# checkpoints and traces), hx_traces.tgz (profiler traces, if < 15 MiB), hx_ckpt.tgz.part-* (newest checkpoints),
+# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), warp_cache parts.
 set -u
 HX=${HX:-/tmp/hx}
 mkdir -p "$HX/logs" "$HX/bench"
@@ -182,13 +183,26 @@ run_phases() {
   done
 }
 
-pack() {
-  local out=${OUT:-/tmp/out}
+pack() {  # at most 8 files of 16 MiB, 64 MiB in all come back (the device tool's limits)
+  local out=${OUT:-/tmp/out} skip_study=()
   mkdir -p "$out"
+  # a finished study (summary.csv written) as it goes into git: small files and actor-only checkpoints (about 6 MB
+  # for 60 controllers instead of 36); an unfinished one keeps its full checkpoints below, to resume from
+  if [ -f "$HX/study/summary.csv" ] && rm -rf /tmp/study_export && \
+     python3 scripts/export_study.py src="$HX/study" dst=/tmp/study_export/study; then
+    tar czf "$out/study_export.tgz" -C /tmp/study_export study
+    skip_study=(-path ./study -prune -o)
+  fi
   tar czf "$out/hx_small.tgz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' --exclude='*trace.json.gz' .
-  (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf "$out/hx_traces.tgz" --null -T -)
-  # the newest checkpoint of every run directory
-  (cd "$HX" && for d in $(find . -name 'model_*.pt' -printf '%h\n' | sort -u); do
+  # profiler traces only if they fit (their categorised sums are in the records of hx_small.tgz)
+  (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf /tmp/hx_traces.tgz --null -T -)
+  if [ "$(stat -c %s /tmp/hx_traces.tgz)" -lt 15728640 ]; then
+    cp /tmp/hx_traces.tgz "$out/"
+  else
+    echo "profiler traces are $(du -h /tmp/hx_traces.tgz | cut -f1) compressed: not sent back"
+  fi
+  # the newest checkpoint of every run directory (of the study only while it is unfinished)
+  (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
      ls -v "$d"/model_*.pt | tail -1
    done | tar czf - -T - | split -b 15M - "$out/hx_ckpt.tgz.part-")
   # Warp's kernel cache (CUDA binaries for this card's architecture), if small enough to come back: keep it in

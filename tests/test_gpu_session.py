@@ -43,6 +43,41 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     assert _names(cache) == {"warp/kernel.o"}
 
 
+def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
+    """A finished study (summary.csv present) comes back as scripts/export_study.py writes it (actor-only
+    checkpoints, no events); its full checkpoints stay behind, those of other runs still come."""
+    import torch
+
+    from hexnewton.training import CHECKPOINT_FORMAT
+
+    hx, out, home = tmp_path / "hx", tmp_path / "out", tmp_path / "home"
+    run = hx / "study" / "train" / "flat" / "decentralized_s0"
+    run.mkdir(parents=True)
+    full = {"actor_state_dict": {"w": torch.ones(3)}, "critic_state_dict": {"w": torch.ones(3)},
+            "optimizer_state_dict": {}, "iter": 157, "infos": {"format": CHECKPOINT_FORMAT}}
+    torch.save(full, run / "model_157.pt")
+    (run / "progress.csv").write_text("iteration\n1\n")
+    (run / "events.out.tfevents.1").write_bytes(b"x")
+    for name in ("study.json", "summary.csv"):
+        (hx / "study" / name).write_text("{}" if name.endswith("json") else "controller\n")
+    (hx / "fast_4096" / "hexapod_flat" / "centralized").mkdir(parents=True)
+    torch.save(full, hx / "fast_4096" / "hexapod_flat" / "centralized" / "model_40.pt")
+    home.mkdir()
+
+    env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    exported = _names((out / "study_export.tgz").read_bytes())
+    assert exported == {"study/study.json", "study/summary.csv", "study/train/flat/decentralized_s0/model_157.pt",
+                        "study/train/flat/decentralized_s0/progress.csv"}
+    with tarfile.open(out / "study_export.tgz") as tar:
+        slim = torch.load(tar.extractfile("study/train/flat/decentralized_s0/model_157.pt"), weights_only=False)
+    assert slim["infos"]["actor_only"] and "optimizer_state_dict" not in slim
+    checkpoints = b"".join(p.read_bytes() for p in sorted(out.glob("hx_ckpt.tgz.part-*")))
+    assert _names(checkpoints) == {"fast_4096/hexapod_flat/centralized/model_40.pt"}
+
+
 PRECOMPILE_PROBE = """
 import sys, warp as wp
 sys.path.insert(0, {repo!r})
