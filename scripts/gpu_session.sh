@@ -123,9 +123,26 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
     --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
   phase_fast _graph ppo.cuda_graph_update=true
+  # an architecture still at >= 20 s: the same gradient steps in half the iterations, 8192 envs x 32 minibatches
+  # (at 4096 envs the rollout alone is ≈ 0.33 s per iteration on an H100: 13 s of the 40 iterations)
+  local slow
+  slow=$(fast_runs_over_20s "$HX/fast_graph_4096")
+  echo "fast runs at 20 s or more after their first iteration: ${slow:-none}"
+  [ -z "$slow" ] || FAST_ARCHS="$slow" FAST_ENVS=8192 FAST_MINIBATCHES=32 phase_fast _graph ppo.cuda_graph_update=true
   # in a captured update the six per-leg GEMMs cost no host time, which is why auto keeps one baddbmm below 32768
   # rows (the fast runs' minibatches are 8192): the decentralized fast run once more with per_leg everywhere
   FAST_ARCHS=decentralized phase_fast _graph_per_leg ppo.cuda_graph_update=true policy.leg_matmul=per_leg
+}
+
+fast_runs_over_20s() {  # ROOT: the architectures whose fast run under ROOT took >= 20 s after its first iteration
+  python3 - "$1" <<'PY'
+import csv, pathlib, sys
+for arch in ("centralized", "decentralized"):
+    path = pathlib.Path(sys.argv[1]) / "hexapod_flat" / arch / "progress.csv"
+    rows = list(csv.DictReader(open(path))) if path.is_file() else []
+    if rows and sum(float(r["collect_s"]) + float(r["update_s"]) for r in rows[1:]) >= 20:
+        print(arch)
+PY
 }
 
 phase_sweep() {  # issue #7's table and plot at this code: per env count one process (a second simulator in one
