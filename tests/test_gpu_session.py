@@ -81,7 +81,6 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
 PRECOMPILE_PROBE = """
 import sys, warp as wp
 sys.path.insert(0, {repo!r})
-sys.argv = ["gpu_precompile.py"]
 import importlib.util
 spec = importlib.util.spec_from_file_location("gpu_precompile", {repo!r} + "/scripts/gpu_precompile.py")
 pre = importlib.util.module_from_spec(spec); spec.loader.exec_module(pre)
