@@ -22,6 +22,7 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
+#   graph_legs  the decentralized 16384-env record and fast run with per-leg GEMMs, and the record with TF32
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
@@ -112,16 +113,11 @@ phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one control
   done
 }
 
-phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs
+phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs (issue #7's
+  # targets); the per-leg and TF32 variants follow in phase graph_legs
   # the simulation alone and both architectures' training on one simulator (the 70 % is taken within one process)
   python3 scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3 \
     --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
-  # and the decentralized rollout's leg layers as six GEMMs (auto picks one baddbmm below 32768 rows: 16384 here)
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
-    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
-  # and TF32 for the leg GEMMs (session 3 measured it only for baddbmm, where cuBLAS kept its FP32 kernel)
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
-    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
   phase_fast _graph ppo.cuda_graph_update=true
   # an architecture still at >= 20 s: the same gradient steps in half the iterations, 8192 envs x 32 minibatches
   # (at 4096 envs the rollout alone is ≈ 0.33 s per iteration on an H100: 13 s of the 40 iterations)
@@ -129,6 +125,15 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   slow=$(fast_runs_over_20s "$HX/fast_graph_4096")
   echo "fast runs at 20 s or more after their first iteration: ${slow:-none}"
   [ -z "$slow" ] || FAST_ARCHS="$slow" FAST_ENVS=8192 FAST_MINIBATCHES=32 phase_fast _graph ppo.cuda_graph_update=true
+}
+
+phase_graph_legs() {  # the decentralized variants with the update captured: the rollout's leg layers as six GEMMs
+  # (auto picks one baddbmm below 32768 rows: 16384 here) and TF32 for the leg GEMMs (session 3 measured it only for
+  # baddbmm, where cuBLAS kept its FP32 kernel)
+  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
+    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
+  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
+    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
   # in a captured update the six per-leg GEMMs cost no host time, which is why auto keeps one baddbmm below 32768
   # rows (the fast runs' minibatches are 8192): the decentralized fast run once more with per_leg everywhere
   FAST_ARCHS=decentralized phase_fast _graph_per_leg ppo.cuda_graph_update=true policy.leg_matmul=per_leg
@@ -259,7 +264,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph update sweep profile ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph graph_legs update sweep profile ddp1)" >&2
     exit 2
     ;;
 esac
