@@ -15,6 +15,7 @@ checks that a full-batch update matches them.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch.func import functional_call, grad, vmap
@@ -121,9 +122,12 @@ class BatchedUpdate:
         else:
             reads = self._graph_reads()
             if self.graph is None or reads != self.graph_reads:
-                self.graph = self._capture(self._state_in_update_state_out)
+                self.graph = self._capture_or_none(self._state_in_update_state_out)
                 self.graph_reads = reads
-            self.graph.replay()
+            if self.graph is None:  # the capture failed: this and every later update eagerly
+                self._state_in_update_state_out()
+            else:
+                self.graph.replay()
         # one read from the device per call: learning rates and loss sums
         host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten()]).tolist()
         results = []
@@ -138,6 +142,18 @@ class BatchedUpdate:
             surrogate, value, entropy = host[self.K + 3 * k: self.K + 3 * k + 3]
             results.append({"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale})
         return results
+
+    def _capture_or_none(self, fn) -> torch.cuda.CUDAGraph | None:
+        """``_capture(fn)``, or None after a warning if the capture fails (nothing ran during it, so the state is as
+        before); the update then stays eager for the rest of this object's life, a slower but equal update."""
+        try:
+            return self._capture(fn)
+        except RuntimeError as error:
+            warnings.warn(f"the PPO update could not be captured as a CUDA graph ({error}); continuing with the eager "
+                          "update (ppo.cuda_graph_update=false gives the same without trying)", RuntimeWarning,
+                          stacklevel=3)
+            self.cuda_graph = False
+            return None
 
     @staticmethod
     def _capture(fn) -> torch.cuda.CUDAGraph:

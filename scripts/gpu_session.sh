@@ -27,7 +27,7 @@
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 keeps the study and
-# the sweep on the eager update even after `check` passed (e.g. to rerun a study whose capture failed).
+# the sweep on the eager update even after `check` passed, GRAPH_UPDATE=1 captures it before `check` has run.
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces, if < 15 MiB), hx_ckpt.tgz.part-* (newest checkpoints),
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), warp_cache parts.
@@ -38,8 +38,13 @@ mkdir -p "$HX/logs" "$HX/bench"
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
 # skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
 # instead (what the study's time target is about).
-graph_if_checked() {  # the override that captures the PPO update, once `check` passed on this machine (GRAPH_UPDATE=0: never)
-  [ "${GRAPH_UPDATE:-1}" != 0 ] && [ -f "$HX/cuda_tests_passed" ] && echo ppo.cuda_graph_update=true
+graph_if_checked() {  # the override that captures the PPO update, once `check` passed on this machine; GRAPH_UPDATE=0:
+  # never, GRAPH_UPDATE=1: also before `check` (a capture that fails warns and the update goes on eagerly)
+  case "${GRAPH_UPDATE:-auto}" in
+    0) ;;
+    1) echo ppo.cuda_graph_update=true ;;
+    *) [ -f "$HX/cuda_tests_passed" ] && echo ppo.cuda_graph_update=true ;;
+  esac
 }
 
 phase_study() {  # with the update as a CUDA graph when `check` passed earlier in this machine's life

@@ -179,3 +179,30 @@ def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state
     for x, y in zip(params_of(runner) + adam_moments(runner), params_of(twin) + adam_moments(twin)):
         assert torch.equal(x, y)
     assert adam_steps(runner) == adam_steps(twin) == [5 * 2 * 2.0] * len(adam_steps(runner))
+
+
+def test_failed_graph_capture_warns_and_continues_eagerly(monkeypatch):
+    """A capture that raises (as CUDA does for an operation a graph cannot hold) leaves the update eager: a warning
+    that names the setting, and the same parameters, moments and losses as the eager update, call after call."""
+    def failing_capture(fn):
+        raise RuntimeError("operation not permitted when stream is capturing")
+
+    monkeypatch.setattr(BatchedUpdate, "_capture", staticmethod(failing_capture))
+    monkeypatch.setattr(BatchedUpdate, "_run_on_side_stream", lambda self, fn: fn())
+    runner = runner_for("centralized", "ippo", DummyHexEnv(num_envs=8), num_learning_epochs=2, num_mini_batches=2)
+    twin = copy.deepcopy(runner)
+    graphed, eager = BatchedUpdate([runner.alg]), BatchedUpdate([twin.alg])
+    graphed.cuda_graph = True  # as on a CUDA device
+    for it in range(3):
+        collect_each([runner, twin], seed=it)
+        torch.manual_seed(70 + it)
+        if it == 1:  # the second call is the one that captures
+            with pytest.warns(RuntimeWarning, match="ppo.cuda_graph_update=false"):
+                got = graphed()
+        else:
+            got = graphed()
+        torch.manual_seed(70 + it)
+        assert got == eager()
+    assert graphed.cuda_graph is False and graphed.graph is None
+    for x, y in zip(params_of(runner) + adam_moments(runner), params_of(twin) + adam_moments(twin)):
+        assert torch.equal(x, y)
