@@ -2,7 +2,7 @@
 # On the GPU machine: install the packages sent by ../shared/gpu/README.md's calls into /tmp/site. Source it:
 # `source scripts/gpu_install.sh` (sets PYTHONPATH). Two forms of what was sent are accepted:
 #   /tmp/wh/site.tar.xz.part-*  a site directory installed here for Python 3.12 (pip --target --platform) and
-#                               xz-compressed: 123 MiB, three calls instead of the wheels' five
+#                               xz-compressed: 88 MiB, two calls instead of the wheels' five
 #   /tmp/wh/part.*              ../shared/gpu/pack-wheels.sh's wheel tarball parts, installed with pip
 set -e
 if [ ! -d /tmp/site ]; then

@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Here, once per version change: turn the wheels of ../shared/gpu/pack-wheels.sh (.gpu/p1 .. .gpu/pN) into a site
-# directory installed for the GPU machine's Python 3.12 and xz-compressed, split into parts of 48 MiB:
-# .gpu/x1 .. .gpu/xM (three today, against the wheels' five, because xz packs warp.so a third smaller than the
-# wheel's zip). scripts/gpu_install.sh on the GPU machine unpacks them. Takes ~3 min on 2 cores.
+# directory installed for the GPU machine's Python 3.12 and xz-compressed, split into parts of 46 MiB:
+# .gpu/x1, .gpu/x2 (two calls, against the wheels' five). What the GPU runs never imports is left out (tests,
+# examples, MuJoCo's experimental studio and Filament renderer, C headers: 88 MB of 532), and xz's dictionary is
+# larger than its preset's (warp.so alone is 291 MB with long-range repeats): 88 MiB instead of 123.
+# scripts/gpu_install.sh on the GPU machine unpacks them. Takes ~7 min on 2 cores (xz with this dictionary is one
+# thread).
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 work=$(mktemp -d)
@@ -11,9 +14,12 @@ mkdir -p "$work/wheels"
 cat .gpu/p*/part.* | tar x -C "$work/wheels"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target "$work/site312" \
   --platform manylinux_2_28_x86_64 --python-version 3.12 --implementation cp --only-binary=:all: "$work"/wheels/*.whl
-tar cf - -C "$work" site312 | xz -T0 -6 >"$work/site.tar.xz"
+site=$work/site312
+rm -rf "$site"/mujoco/experimental "$site"/mujoco/include "$site"/mujoco/_render_filament*.so "$site"/mujoco_warp/test_data \
+  "$site"/newton/tests "$site"/warp/tests "$site"/warp/examples
+tar cf - -C "$work" site312 | xz -T1 --lzma2=preset=9e,dict=384MiB >"$work/site.tar.xz"
 rm -rf .gpu/x[0-9]*
-split -b 48M "$work/site.tar.xz" "$work/site.tar.xz.part-"
+split -b 46M "$work/site.tar.xz" "$work/site.tar.xz.part-"
 n=0
 for f in "$work"/site.tar.xz.part-*; do
   n=$((n + 1)); mkdir -p ".gpu/x$n"; mv "$f" ".gpu/x$n/"
