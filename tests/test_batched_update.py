@@ -152,6 +152,18 @@ def test_checkpoint_after_vmapped_update_resumes(tmp_path):
     assert adam_steps(resumed) == [3 * 5 * 4.0] * len(adam_steps(resumed))
 
 
+def graphed_and_eager_twins(monkeypatch, arch, capture):
+    """Two equal runners, one updated by a BatchedUpdate that takes the CUDA-graph path on the CPU (``capture``
+    stands in for the graph capture, the side stream runs inline) and one by an eager BatchedUpdate."""
+    monkeypatch.setattr(BatchedUpdate, "_capture", staticmethod(capture))
+    monkeypatch.setattr(BatchedUpdate, "_run_on_side_stream", lambda self, fn: fn())
+    runner = runner_for(arch, "ippo", DummyHexEnv(num_envs=8), num_learning_epochs=2, num_mini_batches=2)
+    twin = copy.deepcopy(runner)
+    graphed, eager = BatchedUpdate([runner.alg]), BatchedUpdate([twin.alg])
+    graphed.cuda_graph = True  # as on a CUDA device
+    return runner, twin, graphed, eager
+
+
 def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state_load(monkeypatch):
     """The CUDA-graph path's control flow, on the CPU with a stand-in graph whose replay runs what was captured:
     the first call runs eagerly, the second captures, later calls replay, and replacing the optimizer's tensors
@@ -161,12 +173,8 @@ def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state
             self.replay = fn
 
     captures = []
-    monkeypatch.setattr(BatchedUpdate, "_capture", staticmethod(lambda fn: captures.append(fn) or StandInGraph(fn)))
-    monkeypatch.setattr(BatchedUpdate, "_run_on_side_stream", lambda self, fn: fn())
-    runner = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=8), num_learning_epochs=2, num_mini_batches=2)
-    twin = copy.deepcopy(runner)
-    graphed, eager = BatchedUpdate([runner.alg]), BatchedUpdate([twin.alg])
-    graphed.cuda_graph = True  # as on a CUDA device
+    runner, twin, graphed, eager = graphed_and_eager_twins(
+        monkeypatch, "decentralized", lambda fn: captures.append(fn) or StandInGraph(fn))
     for it in range(5):
         if it == 3:
             reload_optimizer_state([runner, twin])
@@ -187,12 +195,7 @@ def test_failed_graph_capture_warns_and_continues_eagerly(monkeypatch):
     def failing_capture(fn):
         raise RuntimeError("operation not permitted when stream is capturing")
 
-    monkeypatch.setattr(BatchedUpdate, "_capture", staticmethod(failing_capture))
-    monkeypatch.setattr(BatchedUpdate, "_run_on_side_stream", lambda self, fn: fn())
-    runner = runner_for("centralized", "ippo", DummyHexEnv(num_envs=8), num_learning_epochs=2, num_mini_batches=2)
-    twin = copy.deepcopy(runner)
-    graphed, eager = BatchedUpdate([runner.alg]), BatchedUpdate([twin.alg])
-    graphed.cuda_graph = True  # as on a CUDA device
+    runner, twin, graphed, eager = graphed_and_eager_twins(monkeypatch, "centralized", failing_capture)
     for it in range(3):
         collect_each([runner, twin], seed=it)
         torch.manual_seed(70 + it)
