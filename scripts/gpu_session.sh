@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
-# Before the lease, on this (CPU) machine, ~6 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
+# Before the lease, on this (CPU) machine, ~10 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
 # && python scripts/gpu_precompile.py` (the site parts .gpu/x1, .gpu/x2 and the CUDA kernel cache .gpu/warp_cache), then
 # two calls: carry .gpu/x1, then .gpu/x2 + .gpu/warp_cache with gpu_install.sh and `start`.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
