@@ -47,7 +47,7 @@ graph_if_checked() {  # the override that captures the PPO update, once `check` 
   esac
 }
 
-phase_study() {  # with the update as a CUDA graph when `check` passed earlier in this machine's life
+phase_study() {  # with the update as a CUDA graph when graph_if_checked says so
   [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
   local graph
   graph=$(graph_if_checked)
