@@ -22,6 +22,7 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
+#   graph_fast  only the fast runs of `graph` (after a sweep with GRAPH_UPDATE=1, which holds the 16384-env records)
 #   graph_legs  the decentralized 16384-env record and fast run with per-leg GEMMs, and the record with TF32
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
@@ -123,6 +124,10 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   # the simulation alone and both architectures' training on one simulator (the 70 % is taken within one process)
   python3 scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3 \
     --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
+  phase_graph_fast
+}
+
+phase_graph_fast() {  # the fast runs with the update captured (a sweep with GRAPH_UPDATE=1 already holds the records)
   phase_fast _graph ppo.cuda_graph_update=true
   # an architecture still at >= 20 s: the same gradient steps in half the iterations, 8192 envs x 32 minibatches
   # (at 4096 envs the rollout alone is ≈ 0.33 s per iteration on an H100: 13 s of the 40 iterations)
