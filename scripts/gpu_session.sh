@@ -274,7 +274,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph graph_legs update sweep profile ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph graph_fast graph_legs update sweep profile ddp1)" >&2
     exit 2
     ;;
 esac
