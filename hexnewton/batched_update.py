@@ -124,7 +124,7 @@ class BatchedUpdate:
             if self.graph is None or reads != self.graph_reads:
                 self.graph = self._capture_or_none(self._state_in_update_state_out)
                 self.graph_reads = reads
-            if self.graph is None:  # the capture failed: this and every later update eagerly
+            if self.graph is None:  # the capture failed: this update eagerly, later ones by the first branch
                 self._state_in_update_state_out()
             else:
                 self.graph.replay()
