@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
-# Before the lease, on this (CPU) machine, ~10 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
+# Before the lease, on this (CPU) machine, ~8 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
 # && python scripts/gpu_precompile.py` (the site parts .gpu/x1, .gpu/x2 and the CUDA kernel cache .gpu/warp_cache), then
 # two calls: carry .gpu/x1, then .gpu/x2 + .gpu/warp_cache with gpu_install.sh and `start`.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
@@ -250,9 +250,14 @@ pack() {  # at most 8 files of 16 MiB, 64 MiB in all come back (the device tool'
   ls -la "$out"
 }
 
+phases() { declare -F | sed -n 's/^declare -f phase_//p' | tr '\n' ' '; }  # every phase_* function above
+
 case "${1:-}" in
   start)
     shift
+    for phase in "$@"; do  # a misspelt phase is refused here, not found minutes later in its log
+      declare -F "phase_$phase" >/dev/null || { echo "unknown phase '$phase'; phases: $(phases)" >&2; exit 2; }
+    done
     setsid nohup bash "$0" run "$@" >"$HX/logs/driver.log" 2>&1 </dev/null &
     echo $! >"$HX/driver.pid"
     echo "started phases: $*"
@@ -274,7 +279,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: check study probe bench perleg vmapped learners soak fast graph graph_fast graph_legs update sweep profile ddp1)" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: $(phases))" >&2
     exit 2
     ;;
 esac

@@ -118,3 +118,14 @@ def test_precompile_writes_the_cuda_binaries_a_gpu_launch_looks_up(tmp_path):
     # the same names Warp's loader derives for a CUDA device of this architecture
     cached = {p.name for p in cache.rglob("*.sm90.cubin")}
     assert len(cached) == 2 and all(n.split("/")[-1] in cached for n in names if n.endswith(".cubin"))
+
+
+def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
+    hx = tmp_path / "hx"
+    env = dict(os.environ, HX=str(hx))
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "start", "sweep", "grpah_fast"],
+                            env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert "unknown phase 'grpah_fast'" in result.stderr
+    assert "graph_fast" in result.stderr.split("phases:")[1].split()  # the accepted names are listed
+    assert not (hx / "driver.pid").exists()  # not even the valid phase was started
