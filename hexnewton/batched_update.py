@@ -71,11 +71,11 @@ class BatchedUpdate:
     Parameters, Adam moments and rollout data live in stacked buffers that this object owns; each call copies
     the learners' rollouts in, runs the epochs of minibatches and writes parameters and optimizer state back.
     With ``cuda_graph=True`` on a CUDA device the part after the rollout copy (state in, every epoch and
-    minibatch, state out) is captured as one CUDA graph on the second call and replayed from then on, so the
-    host launches one graph instead of ~200 kernels per minibatch; the first call runs eagerly (it creates the
-    optimizer state the graph reads). The graph is captured again whenever a parameter or optimizer-state
-    tensor it reads was replaced (a checkpoint load, say). The random minibatch permutations are drawn before
-    each call from torch's default generator, outside any graph. Elsewhere every call runs eagerly.
+    minibatch, state out) is captured as one CUDA graph at the end of the first call and replayed from then on,
+    so the host launches one graph instead of ~200 kernels per minibatch; the first call's update itself runs
+    eagerly (it creates the optimizer state the graph reads). The graph is captured again whenever a parameter or
+    optimizer-state tensor it reads was replaced (a checkpoint load, say). The random minibatch permutations are
+    drawn before each call from torch's default generator, outside any graph. Elsewhere every call runs eagerly.
     """
 
     def __init__(self, algs: list, cuda_graph: bool = False):
@@ -116,9 +116,13 @@ class BatchedUpdate:
         self._draw_minibatch_orders()
         if not self.cuda_graph:
             self._state_in_update_state_out()
-        elif self.graph is None and not self.graph_reads:  # first call: eagerly, on a side stream as before a capture
+        elif self.graph is None and not self.graph_reads:
+            # first call: eagerly, on a side stream as before a capture (it creates the optimizer state the graph
+            # reads), then the capture for the next calls, so that its cost falls into the first iteration with the
+            # kernels' compilation (nothing runs during a capture)
             self._run_on_side_stream(self._state_in_update_state_out)
             self.graph_reads = self._graph_reads()
+            self.graph = self._capture_or_none(self._state_in_update_state_out)
         else:
             reads = self._graph_reads()
             if self.graph is None or reads != self.graph_reads:

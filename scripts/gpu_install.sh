@@ -16,6 +16,11 @@ tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall("/tmp/site_unpack
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site /tmp/wh/*.whl
   fi
 fi
+# pure-Python dependencies the GPU machine lacks (omegaconf, antlr4, PyYAML, imageio), packed by
+# scripts/gpu_pack_site.sh as .gpu/x3/pydeps.tgz and sent with the second call
+if [ -f .gpu/x3/pydeps.tgz ] && [ ! -d /tmp/site/omegaconf ]; then
+  tar xzf .gpu/x3/pydeps.tgz -C /tmp/site
+fi
 # a kernel cache (carried as .gpu/warp_cache): brought back by scripts/gpu_session.sh from an earlier machine, or
 # compiled on the CPU machine by scripts/gpu_precompile.py
 if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -d "$HOME/.cache/warp" ]; then

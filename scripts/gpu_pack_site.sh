@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Here, once per version change: turn the wheels of ../shared/gpu/pack-wheels.sh (.gpu/p1 .. .gpu/pN) into a site
 # directory installed for the GPU machine's Python 3.12 and xz-compressed, split into parts of 46 MiB:
-# .gpu/x1, .gpu/x2 (two calls, against the wheels' five). What the GPU runs never imports is left out (tests,
-# examples, MuJoCo's experimental studio and Filament renderer, C headers: 88 MB of 532), and xz's dictionary is
-# larger than its preset's (warp.so alone is 291 MB with long-range repeats): 88 MiB instead of 123.
+# .gpu/x1, .gpu/x2 (two calls, against the wheels' five), and .gpu/x3 (1.4 MiB of pure-Python dependencies, below).
+# What the GPU runs never imports is left out (tests, examples, MuJoCo's experimental studio and Filament renderer,
+# C headers: 88 MB of 532), and xz's dictionary is larger than its preset's (warp.so alone is 291 MB with long-range
+# repeats): 88 MiB instead of 123.
 # scripts/gpu_install.sh on the GPU machine unpacks them. Takes ~7 min on 2 cores (xz with this dictionary is one
 # thread).
 set -euo pipefail
@@ -24,4 +25,12 @@ n=0
 for f in "$work"/site.tar.xz.part-*; do
   n=$((n + 1)); mkdir -p ".gpu/x$n"; mv "$f" ".gpu/x$n/"
 done
+# the pure-Python dependencies the wheels lack and the GPU machine does not have (its Python 3.12 has torch, numpy,
+# scipy, matplotlib, tensorboard, onnx): omegaconf with antlr4, PyYAML (its pure-Python fallback there), imageio;
+# .gpu/x3, sent with the second call and unpacked by scripts/gpu_install.sh (session 35 lost its first phases to
+# "No module named 'omegaconf'")
+deps=$(python3 -c "import omegaconf, os; print(os.path.dirname(os.path.dirname(omegaconf.__file__)))")
+mkdir -p .gpu/x3
+(cd "$deps" && tar czf - --exclude=__pycache__ omegaconf antlr4 yaml _yaml imageio omegaconf-*.dist-info \
+  antlr4_python3_runtime-*.dist-info [Pp]y[Yy][Aa][Mm][Ll]-*.dist-info imageio-*.dist-info) >.gpu/x3/pydeps.tgz
 ls -la .gpu/x*/

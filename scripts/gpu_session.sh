@@ -3,7 +3,7 @@
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
 # Before the lease, on this (CPU) machine, ~8 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
 # && python scripts/gpu_precompile.py` (the site parts .gpu/x1, .gpu/x2 and the CUDA kernel cache .gpu/warp_cache), then
-# two calls: carry .gpu/x1, then .gpu/x2 + .gpu/warp_cache with gpu_install.sh and `start`.
+# two calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with gpu_install.sh and `start`.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background

@@ -166,7 +166,7 @@ def graphed_and_eager_twins(monkeypatch, arch, capture):
 
 def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state_load(monkeypatch):
     """The CUDA-graph path's control flow, on the CPU with a stand-in graph whose replay runs what was captured:
-    the first call runs eagerly, the second captures, later calls replay, and replacing the optimizer's tensors
+    the first call runs eagerly and then captures, later calls replay, and replacing the optimizer's tensors
     (a checkpoint load) makes it capture again; throughout it ends where the eager update does."""
     class StandInGraph:
         def __init__(self, fn):
@@ -183,7 +183,7 @@ def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state
         got = graphed()
         torch.manual_seed(50 + it)
         assert got == eager()
-        assert len(captures) == [0, 1, 1, 2, 2][it]
+        assert len(captures) == [1, 1, 1, 2, 2][it]
     for x, y in zip(params_of(runner) + adam_moments(runner), params_of(twin) + adam_moments(twin)):
         assert torch.equal(x, y)
     assert adam_steps(runner) == adam_steps(twin) == [5 * 2 * 2.0] * len(adam_steps(runner))
@@ -199,7 +199,7 @@ def test_failed_graph_capture_warns_and_continues_eagerly(monkeypatch):
     for it in range(3):
         collect_each([runner, twin], seed=it)
         torch.manual_seed(70 + it)
-        if it == 1:  # the second call is the one that captures
+        if it == 0:  # the first call is the one that captures
             with pytest.warns(RuntimeWarning, match="ppo.cuda_graph_update=false"):
                 got = graphed()
         else:

@@ -56,8 +56,9 @@ def test_deterministic_switch_builds_or_names_itself():
 @pytest.mark.parametrize("arch", ["centralized", "decentralized"])
 def test_captured_update_matches_eager_update(arch):
     """ppo.cuda_graph_update: the update replayed from a CUDA graph moves parameters as the eager vmapped update
-    does on the same rollouts, is captured once, and is captured again after the optimizer state was replaced (a
-    checkpoint load). One minibatch per epoch, so the random sample order changes only the order of sums."""
+    does on the same rollouts, is captured once (in the first call, after its eager update), and is captured again
+    after the optimizer state was replaced (a checkpoint load). One minibatch per epoch, so the random sample order
+    changes only the order of sums."""
     import copy
 
     from hexnewton.batched_update import BatchedUpdate
@@ -76,11 +77,12 @@ def test_captured_update_matches_eager_update(arch):
         collect_each([captured, eager], seed=it)
         got, want = graph_update(), eager_update()
         graphs.append(graph_update.graph)
-        for key in want:
-            assert got[key] == pytest.approx(want[key], rel=1e-3, abs=1e-5), key
+        assert len(got) == len(want) == 1  # one dict of losses per learner
+        for key in want[0]:
+            assert got[0][key] == pytest.approx(want[0][key], rel=1e-3, abs=1e-5), key
         for x, y in zip(params_of(captured), params_of(eager)):
             assert torch.allclose(x, y, atol=1e-4), (x - y).abs().max()
-    assert graphs[0] is None and graphs[1] is not None and graphs[2] is graphs[1]  # eager, captured, replayed
+    assert graphs[0] is not None and graphs[1] is graphs[0] and graphs[2] is graphs[0]  # captured once, replayed
     assert graphs[3] is not graphs[2]  # new optimizer tensors: captured again
     assert captured.alg.learning_rate == pytest.approx(eager.alg.learning_rate)
 
