@@ -258,6 +258,9 @@ case "${1:-}" in
     for phase in "$@"; do  # a misspelt phase is refused here, not found minutes later in its log
       declare -F "phase_$phase" >/dev/null || { echo "unknown phase '$phase'; phases: $(phases)" >&2; exit 2; }
     done
+    for phase in "$@"; do  # so that `wait` shows no line of an earlier start's run of these phases
+      rm -f "$HX/logs/$phase.log"
+    done
     setsid nohup bash "$0" run "$@" >"$HX/logs/driver.log" 2>&1 </dev/null &
     echo $! >"$HX/driver.pid"
     echo "started phases: $*"
