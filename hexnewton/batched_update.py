@@ -116,7 +116,7 @@ class BatchedUpdate:
         self._draw_minibatch_orders()
         if not self.cuda_graph:
             self._state_in_update_state_out()
-        elif self.graph is None and not self.graph_reads:
+        elif not self.graph_reads:
             # first call: eagerly, on a side stream as before a capture (it creates the optimizer state the graph
             # reads), then the capture for the next calls, so that its cost falls into the first iteration with the
             # kernels' compilation (nothing runs during a capture)
@@ -125,7 +125,7 @@ class BatchedUpdate:
             self.graph = self._capture_or_none(self._state_in_update_state_out)
         else:
             reads = self._graph_reads()
-            if self.graph is None or reads != self.graph_reads:
+            if reads != self.graph_reads:
                 self.graph = self._capture_or_none(self._state_in_update_state_out)
                 self.graph_reads = reads
             if self.graph is None:  # the capture failed: this update eagerly, later ones by the first branch
