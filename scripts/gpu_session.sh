@@ -129,12 +129,12 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
 
 phase_graph_fast() {  # the fast runs with the update captured (a sweep with GRAPH_UPDATE=1 already holds the records)
   phase_fast _graph ppo.cuda_graph_update=true
-  # an architecture still at >= 20 s: the same gradient steps in half the iterations, 8192 envs x 32 minibatches
-  # (at 4096 envs the rollout alone is ≈ 0.33 s per iteration on an H100: 13 s of the 40 iterations)
+  # an architecture still at >= 20 s: the same shape with 4 instead of 5 PPO epochs (a fifth less update work per
+  # iteration; session 35's 8192 envs x 32 minibatches in 20 iterations reached the time but did not learn)
   local slow
   slow=$(fast_runs_over_20s "$HX/fast_graph_4096")
   echo "fast runs at 20 s or more after their first iteration: ${slow:-none}"
-  [ -z "$slow" ] || FAST_ARCHS="$slow" FAST_ENVS=8192 FAST_MINIBATCHES=32 phase_fast _graph ppo.cuda_graph_update=true
+  [ -z "$slow" ] || FAST_ARCHS="$slow" phase_fast _graph_4epochs ppo.cuda_graph_update=true ppo.num_learning_epochs=4
 }
 
 phase_graph_legs() {  # the decentralized variants with the update captured: the rollout's leg layers as six GEMMs
