@@ -70,7 +70,7 @@ def test_captured_update_matches_eager_update(arch):
                           num_mini_batches=1)
     eager = copy.deepcopy(captured)
     graph_update, eager_update = BatchedUpdate([captured.alg], cuda_graph=True), BatchedUpdate([eager.alg])
-    graphs = []
+    graphs, initial = [], params_of(eager)
     for it in range(4):
         if it == 3:
             reload_optimizer_state([captured, eager])
@@ -80,8 +80,12 @@ def test_captured_update_matches_eager_update(arch):
         assert len(got) == len(want) == 1  # one dict of losses per learner
         for key in want[0]:
             assert got[0][key] == pytest.approx(want[0][key], rel=1e-3, abs=1e-5), key
-        for x, y in zip(params_of(captured), params_of(eager)):
-            assert torch.allclose(x, y, atol=1e-4), (x - y).abs().max()
+        # within 5 % of how far the eager update moved each tensor so far: cuBLAS may pick other kernels under
+        # capture, and Adam turns their rounding into steps of up to the learning rate where a gradient is ~0
+        # (session 36, H200: 1.0e-4 apart); a stale or skipped replay is off by about one whole update
+        for x, y, x0 in zip(params_of(captured), params_of(eager), initial):
+            moved = (y - x0).abs().max().item()
+            assert (x - y).abs().max().item() <= 0.05 * moved + 1e-6, ((x - y).abs().max(), moved)
     assert graphs[0] is not None and graphs[1] is graphs[0] and graphs[2] is graphs[0]  # captured once, replayed
     assert graphs[3] is not graphs[2]  # new optimizer tensors: captured again
     assert captured.alg.learning_rate == pytest.approx(eager.alg.learning_rate)
