@@ -7,6 +7,7 @@ would see alone; the GPU is full even when each learner uses a small batch.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -46,7 +47,10 @@ def build_learners(cfgs: list[DictConfig], log_dirs: list[Path | None]) -> tuple
     return env, runners
 
 
-def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: int, batched_updates: bool = False) -> None:
+def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: int, batched_updates: bool = False,
+                   on_iteration: Callable[[int], None] | None = None) -> None:
     """Train every learner up to ``total_iterations`` (each from where its checkpoint left it); with
-    ``batched_updates`` the PPO updates of learners of one architecture run as one vmapped computation."""
-    train_learners(runners, env, [max(0, total_iterations - r.current_learning_iteration) for r in runners], batched_updates)
+    ``batched_updates`` the PPO updates of learners of one architecture run as one vmapped computation;
+    ``on_iteration(n)`` after each iteration (n: iterations done in this call)."""
+    train_learners(runners, env, [max(0, total_iterations - r.current_learning_iteration) for r in runners], batched_updates,
+                   on_iteration)

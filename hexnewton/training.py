@@ -16,6 +16,7 @@ import datetime
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -325,13 +326,15 @@ def learner_rng(runner: "HexRunner"):
             torch.cuda.set_rng_state(saved[1], runner.device)
 
 
-def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int], batched_updates: bool = False) -> None:
+def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int], batched_updates: bool = False,
+                   on_iteration: Callable[[int], None] | None = None) -> None:
     """PPO for one or several learners on one simulator: learner k acts on, and learns from, group k.
 
     ``iterations`` (one number, or one per learner) counts further iterations; a learner that has done its
     share stops acting (its envs get zero actions) and stops updating. With ``batched_updates`` neighbouring
     learners of one architecture act as one group (:mod:`hexnewton.batched_rollout`) and are updated together in
-    one vmapped computation (:mod:`hexnewton.batched_update`) instead of one after another.
+    one vmapped computation (:mod:`hexnewton.batched_update`) instead of one after another. ``on_iteration(n)``
+    is called after each iteration, with the number of iterations done in this call.
     """
     remaining = [iterations] * len(runners) if isinstance(iterations, int) else list(iterations)
     steps = {r.cfg["num_steps_per_env"] for r in runners}
@@ -373,6 +376,8 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
             runner = runners[k]
             runner.finish_iteration(starts[k] + it, totals[k], stats[k], t1 - t0, t2 - t1, losses[k],
                                     time.perf_counter() - wall_start, it + 1)
+        if on_iteration is not None:
+            on_iteration(it + 1)
     for runner in runners:
         runner.finish_training()
 

@@ -23,6 +23,7 @@ _UNCLAIMED_START = time.perf_counter()  # before the heavy imports: a call's wal
 
 import csv  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -48,9 +49,10 @@ def controller_name(arch: str, terrain: str, seed: int) -> str:
     return f"{arch}_{terrain}_s{seed}"
 
 
-def train_phase(args: dict, overrides: list[str], out: Path, on_terrain_done=None) -> list[dict]:
-    """Train what is not finished; return every controller with its final checkpoint. ``on_terrain_done(key,
-    seconds)`` is told how long each training terrain took that had learners left to train."""
+def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -> list[dict]:
+    """Train what is not finished; return every controller with its final checkpoint. ``on_progress(key,
+    seconds)`` is told, after every iteration and at the end, how long each training terrain that had learners
+    left to train has taken so far in this call (so an interrupted call keeps the time its checkpoints hold)."""
     controllers = []
     for terrain in args["train_terrains"]:
         started = time.perf_counter()
@@ -81,10 +83,12 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_terrain_done=Non
             if checkpoints_in(run_dir):
                 runner.load(newest_valid_checkpoint(run_dir))
                 print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
-        train_together(env, runners, iterations_for(cfgs[0]), batched_updates=args["batched_updates"])
+        key = f"train_{terrain}_s"
+        progress = None if on_progress is None else (lambda _, key=key, t=started: on_progress(key, time.perf_counter() - t))
+        train_together(env, runners, iterations_for(cfgs[0]), batched_updates=args["batched_updates"], on_iteration=progress)
         del env, runners
-        if on_terrain_done is not None:
-            on_terrain_done(f"train_{terrain}_s", time.perf_counter() - started)
+        if on_progress is not None:
+            on_progress(key, time.perf_counter() - started)
     return controllers
 
 
@@ -184,9 +188,10 @@ def main(argv: list[str]) -> int:
     device = torch.cuda.get_device_name() if args["device"].startswith("cuda") else "cpu"
     if gpus > 1:
         device = f"{gpus} x {device}"
-    # study.json: the settings and one record per call, written as each phase ends (an interrupted call keeps
-    # the time of what it finished): seconds per phase and the call's wall-clock time so far (call_wall_s, with
-    # imports and start-up); the study's wall-clock time is the sum over calls
+    # study.json: the settings and one record per call, written after every training iteration and as each phase
+    # ends (an interrupted call keeps the time of what it did, to within one iteration): seconds per phase and the
+    # call's wall-clock time so far (call_wall_s, with imports and start-up); the study's wall-clock time is the sum
+    # over calls
     meta_path = out / "study.json"
     previous = json.loads(meta_path.read_text()).get("calls", []) if meta_path.exists() else []
     this_call = {"device": device}
@@ -196,13 +201,15 @@ def main(argv: list[str]) -> int:
         this_call["call_wall_s"] = time.perf_counter() - call_started
         out.mkdir(parents=True, exist_ok=True)
         meta = {"device": device, "settings": {**args, "overrides": overrides}, "calls": previous + [this_call]}
-        meta_path.write_text(json.dumps(meta, indent=1))
+        tmp = meta_path.with_name(f".{meta_path.name}.tmp")  # written whole or not at all: a kill leaves the last one
+        tmp.write_text(json.dumps(meta, indent=1))
+        os.replace(tmp, meta_path)
 
     t = time.perf_counter()
     if gpus > 1:
         train_on_gpus(argv, gpus, args["device"])
         record("train_s", time.perf_counter() - t)
-    controllers = train_phase(args, overrides, out, on_terrain_done=record)
+    controllers = train_phase(args, overrides, out, on_progress=record)
     t = time.perf_counter()
     eval_phase(args, controllers, out)
     record("eval_s", time.perf_counter() - t)

@@ -34,17 +34,51 @@ def test_learner_beside_others_sees_what_it_sees_alone():
     assert not all(torch.equal(alone[k], other[k]) for k in alone)
 
 
-def _study(tmp_path, capsys):
+def _load_study():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("study", REPO / "scripts" / "study.py")
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
-    args = ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
+    return study
+
+
+def _study_args(tmp_path):
+    return ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
             "env.episode_length=20", "eval_terrains=flat,rough_010", "batched_updates=true", f"out={tmp_path}",
             "ppo.cuda_graph_update=true"]  # eager on the CPU: the study's GPU setting, end to end
-    assert study.main(args) == 0
+
+
+def _study(tmp_path, capsys):
+    assert _load_study().main(_study_args(tmp_path)) == 0
     return capsys.readouterr().out
+
+
+def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeypatch):
+    """A call killed during training (a device machine taken back) has written its training time so far, so the
+    sum over calls counts the iterations the next call resumes from."""
+    study = _load_study()
+    real_train_together = study.train_together
+
+    def killed_after_one_iteration(env, runners, total, batched_updates=False, on_iteration=None):
+        def then_killed(done):
+            on_iteration(done)
+            raise KeyboardInterrupt
+
+        real_train_together(env, runners, total, batched_updates, then_killed)
+
+    monkeypatch.setattr(study, "train_together", killed_after_one_iteration)
+    args = [*_study_args(tmp_path), "train_terrains=flat", "save_interval=1"]
+    with pytest.raises(KeyboardInterrupt):
+        study.main(args)
+    (interrupted,) = json.loads((tmp_path / "study.json").read_text())["calls"]
+    assert set(interrupted) == {"device", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
+    assert (tmp_path / "train" / "flat" / "centralized_s0" / "model_1.pt").is_file()
+    monkeypatch.setattr(study, "train_together", real_train_together)
+    assert study.main(args) == 0
+    first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
+    assert first == interrupted and second["train_flat_s"] > 0 and "eval_s" in second
+    assert not list(tmp_path.glob(".study.json.tmp"))
 
 
 def test_study_smoke_resume_and_report(tmp_path, capsys):
