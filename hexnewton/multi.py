@@ -52,5 +52,5 @@ def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: 
     """Train every learner up to ``total_iterations`` (each from where its checkpoint left it); with
     ``batched_updates`` the PPO updates of learners of one architecture run as one vmapped computation;
     ``on_iteration(n)`` after each iteration (n: iterations done in this call)."""
-    train_learners(runners, env, [max(0, total_iterations - r.current_learning_iteration) for r in runners], batched_updates,
-                   on_iteration)
+    remaining = [max(0, total_iterations - r.current_learning_iteration) for r in runners]
+    train_learners(runners, env, remaining, batched_updates, on_iteration)

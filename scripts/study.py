@@ -84,11 +84,14 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
                 runner.load(newest_valid_checkpoint(run_dir))
                 print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
         key = f"train_{terrain}_s"
-        progress = None if on_progress is None else (lambda _, key=key, t=started: on_progress(key, time.perf_counter() - t))
-        train_together(env, runners, iterations_for(cfgs[0]), batched_updates=args["batched_updates"], on_iteration=progress)
+
+        def progress(_iterations_done=None):  # called within this loop's turn only
+            if on_progress is not None:
+                on_progress(key, time.perf_counter() - started)
+
+        train_together(env, runners, iterations_for(cfgs[0]), args["batched_updates"], progress)
         del env, runners
-        if on_progress is not None:
-            on_progress(key, time.perf_counter() - started)
+        progress()
     return controllers
 
 
