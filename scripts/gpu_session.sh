@@ -8,6 +8,7 @@
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
 #   bash scripts/gpu_session.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
+#   bash scripts/gpu_session.sh restore DIR              # on a fresh machine: unpack an earlier wait's files into $HX
 #
 # Phases:
 #   check  the CUDA tests (every test marked gpu), first, to read in its log (later phases run either way: a broken
@@ -269,6 +270,15 @@ case "${1:-}" in
     shift
     run_phases "$@"
     ;;
+  restore)  # DIR: what one earlier `wait` brought back (hx_small.tgz, hx_ckpt.tgz.part-*), unpacked into $HX, so that
+    # `start study` on a fresh machine resumes where the last pack left it (after a machine was taken back)
+    dir=${2:?usage: bash scripts/gpu_session.sh restore DIR (the files of an earlier wait: hx_small.tgz, hx_ckpt.tgz.part-*)}
+    [ -f "$dir/hx_small.tgz" ] || { echo "restore: no hx_small.tgz in $dir" >&2; exit 2; }
+    tar xzf "$dir/hx_small.tgz" -C "$HX"
+    if compgen -G "$dir/hx_ckpt.tgz.part-*" >/dev/null; then cat "$dir"/hx_ckpt.tgz.part-* | tar xzf - -C "$HX"; fi
+    rm -f "$HX/driver.pid"  # a process id of the other machine
+    echo "restored into $HX: $(find "$HX" -name 'model_*.pt' | wc -l) checkpoints"
+    ;;
   wait)
     limit=${2:-560}
     t0=$(date +%s)
@@ -282,7 +292,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS   (phases: $(phases))" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS | restore DIR   (phases: $(phases))" >&2
     exit 2
     ;;
 esac

@@ -129,3 +129,33 @@ def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     assert "unknown phase 'grpah_fast'" in result.stderr
     assert "graph_fast" in result.stderr.split("phases:")[1].split()  # the accepted names are listed
     assert not (hx / "driver.pid").exists()  # not even the valid phase was started
+
+
+def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
+    """After a machine was taken back, `restore` puts the last pack's study files and newest checkpoints into a fresh
+    $HX, so that the study resumes from them; a missing pack is refused by name."""
+    hx, out, home, fresh = tmp_path / "hx", tmp_path / "out", tmp_path / "home", tmp_path / "fresh"
+    run = hx / "study" / "train" / "flat" / "centralized_s0"
+    run.mkdir(parents=True)
+    (run / "model_50.pt").write_bytes(b"old")
+    (run / "model_100.pt").write_bytes(b"new")
+    (run / "progress.csv").write_text("iteration\n1\n")
+    (hx / "study" / "study.json").write_text('{"calls": []}')
+    (hx / "driver.pid").write_text("12345\n")
+    home.mkdir()
+    script = str(REPO / "scripts" / "gpu_session.sh")
+    env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
+    assert subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, timeout=60).returncode == 0
+
+    env["HX"] = str(fresh)
+    result = subprocess.run(["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    restored = fresh / "study" / "train" / "flat" / "centralized_s0"
+    assert sorted(p.name for p in restored.iterdir()) == ["model_100.pt", "progress.csv"]
+    assert (restored / "model_100.pt").read_bytes() == b"new"
+    assert (fresh / "study" / "study.json").read_text() == '{"calls": []}'
+    assert not (fresh / "driver.pid").exists()
+    missing = subprocess.run(["bash", script, "restore", str(tmp_path / "nothing")], env=env, cwd=REPO,
+                             capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "no hx_small.tgz" in missing.stderr
