@@ -92,3 +92,20 @@ def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_pa
     result = run_script("plot_run.py", f"run={run_dir}", "columns=mean_return,no_such_column", f"out={tmp_path / 'x.png'}", cwd=tmp_path)
     assert result.returncode == 2 and "no_such_column" in result.stderr and "mean_return" in result.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_fast_task_is_the_papers_budget_in_40_iterations_and_trains():
+    """tasks/hexapod_flat_fast.yaml (issue #7's < 20 s run): 5.12 M env steps as 40 iterations of 4096 envs x 32
+    steps; at a tiny size its settings train on the CPU (the captured update runs eagerly there)."""
+    import torch
+
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training, iterations_for
+
+    cfg = load_config(["task=hexapod_flat_fast"])
+    assert (cfg.num_envs, cfg.ppo.num_steps_per_env, iterations_for(cfg)) == (4096, 32, 40)
+    assert cfg.total_env_steps == 5_120_000 and cfg.env.terrain.name == "flat"
+    runner, _ = build_training(load_config(["task=hexapod_flat_fast", "num_envs=8"]), log_dir=None)
+    before = [p.detach().clone() for p in runner.alg.actor.parameters()]
+    runner.learn(1)
+    assert not all(torch.equal(a, b) for a, b in zip(before, runner.alg.actor.parameters()))
