@@ -27,23 +27,32 @@ from hexnewton.policies import NUM_LEGS
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def check_batchable(algs) -> None:
-    """Raise ConfigError unless ``algs`` can be batched: one architecture, training mode and PPO setting."""
+def batching_problem(algs) -> str | None:
+    """Why ``algs`` cannot go through one vmapped update (one architecture, training mode and PPO setting, no
+    observation normalisation, scalar std, no RND / symmetry / multi-GPU), or None if they can."""
     first = algs[0]
     kinds = {(type(a), type(a.actor), type(a.critic)) for a in algs}
     if len(kinds) != 1:
-        raise ConfigError("batched updates need learners of one architecture and training mode")
+        return "batched updates need learners of one architecture and training mode"
     for a in algs:
         if a.actor.obs_normalization or a.critic.obs_normalization:
-            raise ConfigError("batched updates do not support policy.obs_normalization=true")
+            return "batched updates do not support policy.obs_normalization=true"
         if a.actor.distribution.std_type != "scalar":
-            raise ConfigError("batched updates support the scalar Gaussian std only")
+            return "batched updates support the scalar Gaussian std only"
         if a.rnd is not None or a.symmetry is not None or a.is_multi_gpu:
-            raise ConfigError("batched updates do not support RND, symmetry or multi-GPU learners")
+            return "batched updates do not support RND, symmetry or multi-GPU learners"
         for key in ("num_learning_epochs", "num_mini_batches", "clip_param", "value_loss_coef", "entropy_coef",
                     "max_grad_norm", "use_clipped_value_loss", "schedule", "desired_kl", "normalize_advantage_per_mini_batch"):
             if getattr(a, key) != getattr(first, key):
-                raise ConfigError(f"batched updates need one PPO setting '{key}' for all learners")
+                return f"batched updates need one PPO setting '{key}' for all learners"
+    return None
+
+
+def check_batchable(algs) -> None:
+    """Raise ConfigError (saying why) unless ``algs`` can be batched."""
+    problem = batching_problem(algs)
+    if problem is not None:
+        raise ConfigError(problem)
 
 
 def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:

@@ -99,8 +99,10 @@ class PPOCfg:
     # learning rate stay on the device, where rsl-rl's PPO reads them to the host in every minibatch
     vmapped_update: bool = False
     # capture the vmapped update (this learner's, or a study's batched one) as one CUDA graph, replayed every
-    # iteration: one launch instead of ~200 kernel launches per minibatch; implies vmapped_update; eager on the CPU
-    cuda_graph_update: bool = False
+    # iteration: one launch instead of ~200 kernel launches per minibatch; implies vmapped_update; eager on the CPU.
+    # null (the default): on CUDA wherever the update can be batched (not with obs_normalization, RND, symmetry or
+    # multi-GPU, which keep rsl-rl's update), never on the CPU (rsl-rl's update there); true: also on the CPU (eagerly)
+    cuda_graph_update: bool | None = None
 
 
 @dataclass

@@ -26,7 +26,7 @@ from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 
 from hexnewton.batched_rollout import learner_groups
-from hexnewton.batched_update import BatchedUpdate
+from hexnewton.batched_update import BatchedUpdate, batching_problem
 from hexnewton.config import to_yaml
 from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
 from hexnewton.errors import ConfigError
@@ -413,6 +413,15 @@ def _collect(runners: list["HexRunner"], env: HexapodEnv, plan: list, obs, actio
     return obs
 
 
+def wants_graph_update(runner: "HexRunner") -> bool:
+    """``ppo.cuda_graph_update`` resolved for this learner: null (the default) means on CUDA whenever its update can
+    be batched (see :func:`hexnewton.batched_update.batching_problem`), rsl-rl's own update otherwise."""
+    value = runner.run_cfg.ppo.get("cuda_graph_update")
+    if value is None:
+        return str(runner.device).startswith("cuda") and batching_problem([runner.alg]) is None
+    return bool(value)
+
+
 def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> dict[int, dict]:
     """PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per learner
     with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through :class:`hexnewton.batched_update.BatchedUpdate`,
@@ -423,7 +432,7 @@ def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool
         alg, ppo = runners[k].alg, runners[k].run_cfg.ppo
         if batched_updates and len(active) > 1:
             batches.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
-        elif ppo.get("vmapped_update", False) or ppo.get("cuda_graph_update", False):
+        elif ppo.get("vmapped_update", False) or wants_graph_update(runners[k]):
             batches[(k,)] = [k]
         else:
             with learner_rng(runners[k]):
@@ -432,7 +441,7 @@ def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool
         owner = runners[members[0]]
         update = owner.updates.get(tuple(members))
         if update is None:
-            graph = all(runners[k].run_cfg.ppo.get("cuda_graph_update", False) for k in members)
+            graph = all(wants_graph_update(runners[k]) for k in members)
             update = owner.updates[tuple(members)] = BatchedUpdate([runners[k].alg for k in members], cuda_graph=graph)
         for k, loss in zip(members, update()):
             losses[k] = loss

@@ -117,6 +117,8 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
 
 def measure_train(runner, cfg, iterations: int, device: str, built_from: float, baseline: int) -> dict:
     """Full PPO training with ``runner``: one warm-up iteration (compile, capture), then ``iterations`` timed."""
+    from hexnewton.training import wants_graph_update
+
     runner.learn(1)  # compile + first iteration
     synchronize(device)
     compile_s = time.perf_counter() - built_from
@@ -131,6 +133,7 @@ def measure_train(runner, cfg, iterations: int, device: str, built_from: float, 
     return {
         "mode": "train", "arch": cfg.arch, "train_mode": cfg.mode, "num_envs": num_envs,
         "substeps": cfg.env.decimation, "num_steps_per_env": cfg.ppo.num_steps_per_env,
+        "cuda_graph_update": wants_graph_update(runner),  # the update as one CUDA graph (the default on CUDA)
         "iterations": iterations, "env_steps_per_s": steps / elapsed,
         "physics_steps_per_s": steps * cfg.env.decimation / elapsed, "compile_s": compile_s,
         # collect_s / update_s: totals including the warm-up iteration (as in the records of sessions 1-2);

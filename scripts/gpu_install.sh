@@ -22,9 +22,11 @@ if [ -f .gpu/x3/pydeps.tgz ] && [ ! -d /tmp/site/omegaconf ]; then
   tar xzf .gpu/x3/pydeps.tgz -C /tmp/site
 fi
 # a kernel cache (carried as .gpu/warp_cache): brought back by scripts/gpu_session.sh from an earlier machine, or
-# compiled on the CPU machine by scripts/gpu_precompile.py
-if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -d "$HOME/.cache/warp" ]; then
-  mkdir -p "$HOME/.cache" && cat .gpu/warp_cache/warp_cache.tgz.part-* | tar xz -C "$HOME/.cache"
+# compiled on the CPU machine by scripts/gpu_precompile.py. Unpacked once per machine, by whichever call carries it
+# (a marker, not warp's folder, says so: an earlier call's `import warp` may have made that folder already)
+if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -f "$HOME/.cache/hx_warp_cache_unpacked" ]; then
+  mkdir -p "$HOME/.cache" && cat .gpu/warp_cache/warp_cache.tgz.part-* | tar xz -C "$HOME/.cache" &&
+    touch "$HOME/.cache/hx_warp_cache_unpacked"
 fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 set +e

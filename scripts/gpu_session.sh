@@ -3,7 +3,9 @@
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
 # Before the lease, on this (CPU) machine, ~8 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
 # && python scripts/gpu_precompile.py` (the site parts .gpu/x1, .gpu/x2 and the CUDA kernel cache .gpu/warp_cache), then
-# two calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with gpu_install.sh and `start`.
+# calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 with `source scripts/gpu_install.sh`, then .gpu/warp_cache (and an
+# earlier machine's files to `restore`, if any) with gpu_install.sh again and `start` (x2, x3, the cache and the
+# repository together passed the 64 MiB a call carries in session 37).
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
@@ -40,12 +42,13 @@ mkdir -p "$HX/logs" "$HX/bench"
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
 # skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
 # instead (what the study's time target is about).
-graph_if_checked() {  # the override that captures the PPO update, once `check` passed on this machine; GRAPH_UPDATE=0:
-  # never, GRAPH_UPDATE=1: also before `check` (a capture that fails warns and the update goes on eagerly)
+graph_if_checked() {  # the override that captures the PPO update (the default on CUDA since session 37) once `check`
+  # passed on this machine and keeps it eager before; GRAPH_UPDATE=0: never, GRAPH_UPDATE=1: also before `check` (a
+  # capture that fails warns and the update goes on eagerly)
   case "${GRAPH_UPDATE:-auto}" in
-    0) ;;
+    0) echo ppo.cuda_graph_update=false ;;
     1) echo ppo.cuda_graph_update=true ;;
-    *) [ -f "$HX/cuda_tests_passed" ] && echo ppo.cuda_graph_update=true ;;
+    *) if [ -f "$HX/cuda_tests_passed" ]; then echo ppo.cuda_graph_update=true; else echo ppo.cuda_graph_update=false; fi ;;
   esac
 }
 

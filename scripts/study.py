@@ -40,6 +40,9 @@ from hexnewton.multi import build_learners, train_together  # noqa: E402
 from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
 
 TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
+# iterations between a learner's checkpoints (before the overrides, which may change it): a call cut off (a GPU
+# machine taken back) loses at most this many iterations per learner; session 37 lost ~40 with the tasks' 50
+STUDY_SAVE_INTERVAL = 10
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
             "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
             "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None, "eval_joint_noise": EVAL_INIT_JOINT_NOISE}
@@ -62,7 +65,7 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
         mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"]) if i % args["shards"] == args["shard"]]
         for arch, seed in mine:
             cfg = load_config([f"task={TRAIN_TASKS[terrain]}", f"arch={arch}", f"seed={seed}", f"device={args['device']}",
-                               f"run_name={arch}_s{seed}", *overrides])
+                               f"run_name={arch}_s{seed}", f"save_interval={STUDY_SAVE_INTERVAL}", *overrides])
             run_dir = out / "train" / terrain / f"{arch}_s{seed}"
             total = iterations_for(cfg)
             final = run_dir / f"model_{total}.pt"

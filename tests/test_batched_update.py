@@ -104,6 +104,39 @@ def test_one_learner_trains_through_the_vmapped_update(arch, switch, monkeypatch
     assert all(math.isfinite(record[f"loss_{k}"]) for k in ("value", "surrogate", "entropy"))
 
 
+@pytest.mark.parametrize("device,setting,obs_normalization,wanted", [
+    ("cuda", None, False, True),  # the default on CUDA: captured
+    ("cuda", None, True, False),  # ... unless the update cannot be batched: rsl-rl's
+    ("cuda", False, False, False),
+    ("cpu", None, False, False),  # the default on the CPU: rsl-rl's
+    ("cpu", True, False, True),  # asked for: eager on the CPU
+])
+def test_cuda_graph_update_default_resolves_by_device_and_batchability(device, setting, obs_normalization, wanted):
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from hexnewton.training import wants_graph_update
+
+    runner = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=4))
+    runner.alg.actor.obs_normalization = obs_normalization
+    stand_in = SimpleNamespace(run_cfg=OmegaConf.create({"ppo": {"cuda_graph_update": setting}}), device=device, alg=runner.alg)
+    assert wants_graph_update(stand_in) is wanted
+
+
+def test_default_cpu_training_uses_rsl_rls_update(monkeypatch):
+    from hexnewton.batched_update import BatchedUpdate
+    from hexnewton.config import load_config
+    from hexnewton.training import build_training
+
+    cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8"])
+    assert cfg.ppo.cuda_graph_update is None
+    runner, _ = build_training(cfg, log_dir=None)
+    monkeypatch.setattr(BatchedUpdate, "__call__", lambda self: pytest.fail("the vmapped update ran on the CPU by default"))
+    runner.learn(1)
+    assert runner.current_learning_iteration == 1
+
+
 def test_update_object_kept_across_iterations_matches_fresh_updates():
     """One BatchedUpdate called every iteration (its buffers reused, as training keeps it) leaves parameters,
     Adam moments, step counts and learning rates where a fresh batched update per iteration does."""

@@ -76,6 +76,7 @@ def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(tmp
     (record,) = _measure(tmp_path, "--mode", "train", "--arch", "centralized", "--num-envs", "2", "--iterations", "2",
                          "ppo.num_steps_per_env=4")
     assert record["mode"] == "train" and record["arch"] == "centralized" and record["iterations"] == 2
+    assert record["cuda_graph_update"] is False  # the CPU's default: rsl-rl's update
     # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
     assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
     assert 0 < 2 * record["update_s_per_iteration"] < record["update_s"]

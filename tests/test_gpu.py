@@ -91,11 +91,13 @@ def test_captured_update_matches_eager_update(arch):
     assert captured.alg.learning_rate == pytest.approx(eager.alg.learning_rate)
 
 
-def test_training_with_cuda_graph_update():
+@pytest.mark.parametrize("setting", [["ppo.cuda_graph_update=true"], []], ids=["explicit", "default"])
+def test_training_with_cuda_graph_update(setting):
+    """The captured update trains, both when asked for and by default on CUDA (ppo.cuda_graph_update=null)."""
     from hexnewton.config import load_config
     from hexnewton.training import build_training
 
-    cfg = load_config(["device=cuda", "num_envs=256", "ppo.cuda_graph_update=true"])
+    cfg = load_config(["device=cuda", "num_envs=256", *setting])
     runner, _ = build_training(cfg, log_dir=None)
     before = [p.detach().clone() for p in runner.alg.actor.parameters()]
     runner.learn(3)

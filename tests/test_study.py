@@ -5,6 +5,7 @@ import json
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from conftest import REPO
 from hexnewton.config import load_config
@@ -87,6 +88,9 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert len(rows) == 2 * 2 * 2 * 2  # archs x seeds x train terrains x eval terrains
     assert {r["arch"] for r in rows} == {"centralized", "decentralized"}
     assert (tmp_path / "train" / "rough_010" / "decentralized_s1" / "model_2.pt").is_file()
+    # learners checkpoint every STUDY_SAVE_INTERVAL iterations (not the tasks' 50), so a cut-off call loses little
+    saved = OmegaConf.load(tmp_path / "train" / "flat" / "centralized_s0" / "config.yaml")
+    assert saved.save_interval == _load_study().STUDY_SAVE_INTERVAL < 50
     # interrupted study: one evaluation missing, one corrupt -> only those are redone, no controller retrained
     (tmp_path / "eval" / "centralized_flat_s0_on_flat.csv").unlink()
     (tmp_path / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text("episode,return\n0,not-a-number\n")
