@@ -15,7 +15,7 @@
 # Phases:
 #   check  the CUDA tests (every test marked gpu), first, to read in its log (later phases run either way: a broken
 #          build fails them within seconds, while a numerical mismatch need not stop the measurements)
-#   study  the paper's protocol (scripts/study.py, batched PPO updates; captured as a CUDA graph if `check` passed), resumable
+#   study  the paper's protocol (scripts/study.py, batched PPO updates; captured as one CUDA graph unless GRAPH_UPDATE=0), resumable
 #   probe  the determinism spread and a profile of one training iteration per architecture
 #   bench  sim / train / learners / leg-layer benchmarks on this card
 #   perleg sim and train records at 16384 envs on this card (after leg_matmul=auto)
@@ -25,13 +25,13 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
-#   graph_fast  only the fast runs of `graph` (after a sweep with GRAPH_UPDATE=1, which holds the 16384-env records)
+#   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
 #   graph_legs  the decentralized 16384-env record and fast run with per-leg GEMMs, and the record with TF32
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
-# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 keeps the study and
-# the sweep on the eager update even after `check` passed, GRAPH_UPDATE=1 captures it before `check` has run.
+# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
+# the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces, if < 15 MiB), hx_ckpt.tgz.part-* (newest checkpoints),
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), warp_cache parts.
@@ -42,26 +42,22 @@ mkdir -p "$HX/logs" "$HX/bench"
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
 # skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
 # instead (what the study's time target is about).
-graph_if_checked() {  # the override that captures the PPO update (the default on CUDA since session 37) once `check`
-  # passed on this machine and keeps it eager before; GRAPH_UPDATE=0: never, GRAPH_UPDATE=1: also before `check` (a
-  # capture that fails warns and the update goes on eagerly)
-  case "${GRAPH_UPDATE:-auto}" in
-    0) echo ppo.cuda_graph_update=false ;;
-    1) echo ppo.cuda_graph_update=true ;;
-    *) if [ -f "$HX/cuda_tests_passed" ]; then echo ppo.cuda_graph_update=true; else echo ppo.cuda_graph_update=false; fi ;;
-  esac
+update_override() {  # the override that says which PPO update the study and the sweep use, named so that their records
+  # say it: captured as a CUDA graph (the default on CUDA since session 37, whose `check` passed on an H200; a capture
+  # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update
+  if [ "${GRAPH_UPDATE:-1}" = 0 ]; then echo ppo.cuda_graph_update=false; else echo ppo.cuda_graph_update=true; fi
 }
 
-phase_study() {  # with the update as a CUDA graph when graph_if_checked says so
+phase_study() {  # with the PPO update update_override names
   [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
   local graph
-  graph=$(graph_if_checked)
+  graph=$(update_override)
   echo "study overrides: $graph ${STUDY_OVERRIDES:-}"
   python3 scripts/study.py device=cuda batched_updates=true out="$HX/study" $graph ${STUDY_OVERRIDES:-}
 }
 
 phase_check() {
-  python3 -m pytest -q -m gpu tests/ && touch "$HX/cuda_tests_passed"
+  python3 -m pytest -q -m gpu tests/
 }
 
 phase_bench() {
@@ -131,7 +127,7 @@ phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env reco
   phase_graph_fast
 }
 
-phase_graph_fast() {  # the fast runs with the update captured (a sweep with GRAPH_UPDATE=1 already holds the records)
+phase_graph_fast() {  # the fast runs with the update captured (a sweep already holds the 16384-env records)
   phase_fast _graph ppo.cuda_graph_update=true
   # an architecture still at >= 20 s: the same shape with 4 instead of 5 PPO epochs (a fifth less update work per
   # iteration; session 35's 8192 envs x 32 minibatches in 20 iterations reached the time but did not learn)
@@ -168,7 +164,7 @@ phase_sweep() {  # issue #7's table and plot at this code: per env count one pro
   # process ran slower in session 2) that times the simulation alone and both architectures' training on one
   # simulator; the update captured if `check` passed. SWEEP_ENVS overrides the env counts.
   local b="$HX/bench" graph envs
-  graph=$(graph_if_checked)
+  graph=$(update_override)
   for envs in ${SWEEP_ENVS:-256 1024 4096 16384 65536}; do
     python3 scripts/benchmark.py --mode sweep --device cuda --num-envs $envs --steps 100 --iterations 3 \
       --out "$b/sweep.json" $graph
