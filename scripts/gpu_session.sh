@@ -162,7 +162,7 @@ PY
 
 phase_sweep() {  # issue #7's table and plot at this code: per env count one process (a second simulator in one
   # process ran slower in session 2) that times the simulation alone and both architectures' training on one
-  # simulator; the update captured if `check` passed. SWEEP_ENVS overrides the env counts.
+  # simulator; the PPO update as update_override names it. SWEEP_ENVS overrides the env counts.
   local b="$HX/bench" graph envs
   graph=$(update_override)
   for envs in ${SWEEP_ENVS:-256 1024 4096 16384 65536}; do

@@ -41,7 +41,8 @@ from hexnewton.training import checkpoints_in, iterations_for, newest_valid_chec
 
 TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
 # iterations between a learner's checkpoints (before the overrides, which may change it): a call cut off (a GPU
-# machine taken back) loses at most this many iterations per learner; session 37 lost ~40 with the tasks' 50
+# machine taken back) loses at most this many iterations per learner (the tasks' 50 could lose up to 49; session
+# 37's rough half, cut off at iteration 101, was lucky)
 STUDY_SAVE_INTERVAL = 10
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
             "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
