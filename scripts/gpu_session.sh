@@ -30,6 +30,8 @@
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
+#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds, and a profile of one
+#          training iteration on the height map
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
@@ -185,6 +187,16 @@ phase_profile() {  # where one iteration's time goes at this code (session 3's p
     python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch \
       --out "$HX/bench/profile.json" ${PROFILE_OVERRIDES:-}
   done
+}
+
+phase_rough() {  # why the study's rough collection costs 1.9x the flat one (session 37, H200): the simulation alone at
+  # the study's 30720 worlds on flat and on its 0.10 m height map (257 x 257 points, 7.8 cm cells; a coarser map is
+  # refused: cells over 0.15 m put a foot pair on one facet), then a profile of one training iteration on the map
+  local b="$HX/bench"
+  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 100 --out "$b/rough_sim.json"
+  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 100 --out "$b/rough_sim.json" task=hexapod_rough
+  python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch decentralized \
+    --out "$b/rough_profile.json" task=hexapod_rough
 }
 
 phase_ddp1() {  # issue #9 on a one-GPU machine: the torchrun/NCCL code path with one rank, then resume through it
