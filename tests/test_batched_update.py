@@ -125,7 +125,6 @@ def test_cuda_graph_update_default_resolves_by_device_and_batchability(device, s
 
 
 def test_default_cpu_training_uses_rsl_rls_update(monkeypatch):
-    from hexnewton.batched_update import BatchedUpdate
     from hexnewton.config import load_config
     from hexnewton.training import build_training
 
