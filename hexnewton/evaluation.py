@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torch.func import functional_call, vmap
 
+from hexnewton.batched_update import model_inputs
 from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, HexapodEnv
 from hexnewton.errors import ConfigError
@@ -78,15 +80,51 @@ def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Mo
 
 
 class GroupPolicy:
-    """Several controllers acting on consecutive groups of one simulator's envs."""
+    """Several controllers acting on consecutive groups of one simulator's envs (``group_size`` envs each).
+
+    Deterministic actions of neighbouring controllers of one architecture (no observation normalisation) come
+    from one ``torch.func.vmap`` of their stacked MLPs, so evaluating 60 controllers costs two forward passes per
+    control step, not 60; a stochastic call, or a controller that cannot be stacked, runs each actor on its own.
+    """
 
     def __init__(self, actors: list[torch.nn.Module], group_size: int):
         self.actors, self.group_size = actors, group_size
+        runs: list[list[int]] = []  # maximal runs of neighbouring actors that can be stacked
+        for k, actor in enumerate(actors):
+            if runs and _stackable(actors[runs[-1][-1]], actor):
+                runs[-1].append(k)
+            else:
+                runs.append([k])
+        # (first actor, end, stacked MLP parameters or None: each actor on its own)
+        self.runs = [(run[0], run[-1] + 1, _stacked_mlp_params([actors[k] for k in run]) if len(run) > 1 else None)
+                     for run in runs]
+        self.forwards = {lo: vmap(lambda p, x, mlp=actors[lo].mlp: functional_call(mlp, p, (x,)))
+                         for lo, _, params in self.runs if params is not None}
 
     def __call__(self, obs, stochastic_output: bool = False):
-        parts = [actor(obs[k * self.group_size:(k + 1) * self.group_size], stochastic_output=stochastic_output)
-                 for k, actor in enumerate(self.actors)]
+        parts = []
+        for lo, hi, params in self.runs:
+            if params is None or stochastic_output:
+                parts.extend(self.actors[k](obs[k * self.group_size:(k + 1) * self.group_size], stochastic_output=stochastic_output)
+                             for k in range(lo, hi))
+            else:
+                first, rows = self.actors[lo], slice(lo * self.group_size, hi * self.group_size)
+                inputs = model_inputs(first, obs[rows]).view(hi - lo, self.group_size, -1)
+                output = self.forwards[lo](params, inputs).flatten(0, 1)
+                parts.append(first.distribution.deterministic_output(output) if first.distribution is not None else output)
         return torch.cat(parts)
+
+
+def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    """Whether the deterministic actions of ``a`` and ``b`` can come from one vmapped MLP."""
+    return (type(a) is type(b) and not a.obs_normalization and not b.obs_normalization
+            and list(a.obs_groups) == list(b.obs_groups)
+            and [(n, p.shape) for n, p in a.mlp.named_parameters()] == [(n, p.shape) for n, p in b.mlp.named_parameters()])
+
+
+def _stacked_mlp_params(actors: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
+    return {name: torch.stack([dict(a.mlp.named_parameters())[name].detach() for a in actors])
+            for name, _ in actors[0].mlp.named_parameters()}
 
 
 @dataclass

@@ -48,3 +48,39 @@ def test_evaluation_starts_are_a_sample_and_the_same_for_every_controller():
     assert torch.equal(q[:3], q[3:]), "episode i of every controller starts from the same pose"
     assert not torch.equal(q[0], q[1]) and not torch.equal(q[1], q[2]), "the episodes of one controller start apart"
     assert (q[:3] - q[:3].mean(0)).abs().max() <= 2 * EVAL_INIT_JOINT_NOISE
+
+
+def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_alone():
+    """Five controllers (3 centralized, 2 decentralized, one centralized with observation normalisation between)
+    on groups of 4 envs: the stacked deterministic actions are each controller's own."""
+    from rsl_rl.utils import resolve_callable
+    from tensordict import TensorDict
+
+    from hexnewton.config import PolicyCfg
+    from hexnewton.evaluation import GroupPolicy
+    from hexnewton.layout import ObservationLayout
+    from hexnewton.policies import model_spec
+
+    dim, group = ObservationLayout().dim, 4
+
+    def actor(arch, seed, obs_normalization=False):
+        torch.manual_seed(seed)
+        spec = dict(model_spec(arch, "local", "ippo", PolicyCfg())[0])
+        template = TensorDict({"policy": torch.randn(2, dim)}, batch_size=[2])
+        model = resolve_callable(spec.pop("class_name"))(template, {"actor": ["policy"]}, "actor", 18,
+                                                         **{**spec, "obs_normalization": obs_normalization})
+        if obs_normalization:  # a normaliser that has seen data, so it changes the input
+            model.obs_normalizer.update(torch.randn(64, dim) * 3 + 1)
+        return model.eval()
+
+    actors = [actor("centralized", 0), actor("centralized", 1), actor("centralized", 2, obs_normalization=True),
+              actor("centralized", 3), actor("decentralized", 4), actor("decentralized", 5)]
+    policy = GroupPolicy(actors, group)
+    assert [(lo, hi, params is not None) for lo, hi, params in policy.runs] == [(0, 2, True), (2, 3, False), (3, 4, False), (4, 6, True)]
+    obs = TensorDict({"policy": torch.randn(len(actors) * group, dim)}, batch_size=[len(actors) * group])
+    with torch.inference_mode():
+        actions = policy(obs)
+        alone = torch.cat([a(obs[k * group:(k + 1) * group]) for k, a in enumerate(actors)])
+    assert actions.shape == (len(actors) * group, 18)
+    torch.testing.assert_close(actions, alone, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(actions[:group], actions[group:2 * group])  # the controllers differ
