@@ -8,6 +8,12 @@ train/<terrain>/<name>/ its progress.csv, config.yaml and its newest checkpoint 
 (``hexnewton.training.save_actor_only``: enough to play, evaluate and report, about a fifth of the size).
 TensorBoard events and older checkpoints stay behind. Files already in ``dst`` are replaced; a checkpoint that
 does not load is named and stops the export.
+
+    python scripts/export_study.py src=/tmp/hx/study dst=/tmp/part finished_only=true
+
+exports an unfinished study's finished parts: the controllers whose final checkpoint exists (the iterations their
+config.yaml asks for) and the evaluation files, so what a GPU call finished can be committed and kept even if the
+rest is lost with the machine (a controller still training is left out: its actor alone could not resume it).
 """
 
 from __future__ import annotations
@@ -19,15 +25,25 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.config import from_yaml_text  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.training import checkpoints_in, save_actor_only  # noqa: E402
+from hexnewton.training import checkpoints_in, iterations_for, save_actor_only  # noqa: E402
 
-DEFAULTS = {"src": None, "dst": None}
+DEFAULTS = {"src": None, "dst": None, "finished_only": "false"}
 CONTROLLER_FILES = ("progress.csv", "config.yaml")
 
 
-def export_study(src: Path, dst: Path) -> dict[str, int]:
-    """Copy the small result files of the study in ``src`` to ``dst``; counts of what was copied."""
+def is_finished(run: Path) -> bool:
+    """Whether the controller trained in ``run`` has its final checkpoint (as many iterations as its config asks)."""
+    config = run / "config.yaml"
+    if not config.is_file():
+        return False
+    return (run / f"model_{iterations_for(from_yaml_text(config.read_text(), str(config)))}.pt").is_file()
+
+
+def export_study(src: Path, dst: Path, finished_only: bool = False) -> dict[str, int]:
+    """Copy the small result files of the study in ``src`` to ``dst`` (with ``finished_only``: of its finished
+    controllers only); counts of what was copied."""
     if not (src / "study.json").is_file():
         raise ConfigError(f"'{src}' is not a study directory: it has no study.json (scripts/study.py writes one)")
     counts = {"files": 0, "controllers": 0}
@@ -42,6 +58,8 @@ def export_study(src: Path, dst: Path) -> dict[str, int]:
             shutil.copy2(path, dst / "eval" / path.name)
             counts["files"] += 1
     for run in sorted(p for p in (src / "train").glob("*/*") if p.is_dir()):
+        if finished_only and not is_finished(run):
+            continue
         target = dst / run.relative_to(src)
         target.mkdir(parents=True, exist_ok=True)
         for name in CONTROLLER_FILES:
@@ -60,11 +78,14 @@ def export_study(src: Path, dst: Path) -> dict[str, int]:
 def main(argv: list[str]) -> int:
     args, rest = split_script_args(argv, DEFAULTS)
     if rest:
-        raise ConfigError(f"unknown argument(s) {rest}; accepted: src=<study directory> dst=<directory>")
+        raise ConfigError(f"unknown argument(s) {rest}; accepted: src=<study directory> dst=<directory> "
+                          f"finished_only=true|false")
     if "src" not in args or "dst" not in args:
         raise ConfigError("src=<study directory> and dst=<directory> are required")
     src, dst = Path(args["src"]), Path(args["dst"])
-    counts = export_study(src, dst)
+    if args["finished_only"].lower() not in ("true", "false"):
+        raise ConfigError(f"finished_only must be true or false, not '{args['finished_only']}'")
+    counts = export_study(src, dst, args["finished_only"].lower() == "true")
     print(f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
           f"from {src} to {dst}")
     return 0

@@ -36,7 +36,8 @@
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
 # checkpoints and traces), hx_traces.tgz (profiler traces, if < 15 MiB), hx_ckpt.tgz.part-* (newest checkpoints),
-# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), warp_cache parts.
+# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study; of an unfinished one
+# its finished parts, study_partial.tgz), warp_cache parts.
 set -u
 HX=${HX:-/tmp/hx}
 mkdir -p "$HX/logs" "$HX/bench"
@@ -236,6 +237,11 @@ pack() {  # at most 8 files of 16 MiB, 64 MiB in all come back (the device tool'
      python3 scripts/export_study.py src="$HX/study" dst=/tmp/study_export/study; then
     tar czf "$out/study_export.tgz" -C /tmp/study_export study
     skip_study=(-path ./study -prune -o)
+  elif [ -f "$HX/study/study.json" ] && rm -rf /tmp/study_export && \
+     python3 scripts/export_study.py src="$HX/study" dst=/tmp/study_export/study finished_only=true; then
+    # an unfinished one: also its finished parts as they go into git (final controllers, evaluation files), to
+    # commit at once, since the full checkpoints below are git-ignored and do not reach the next session
+    tar czf "$out/study_partial.tgz" -C /tmp/study_export study
   fi
   tar czf "$out/hx_small.tgz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' --exclude='*trace.json.gz' .
   # profiler traces only if they fit (their categorised sums are in the records of hx_small.tgz)

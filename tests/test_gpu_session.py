@@ -78,6 +78,44 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     assert _names(checkpoints) == {"fast_4096/hexapod_flat/centralized/model_40.pt"}
 
 
+
+def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
+    """An unfinished study (no summary.csv) comes back whole for resuming (its newest full checkpoints) and, as
+    study_partial.tgz, as it would go into git: the controllers with their final checkpoint and the evaluations."""
+    import torch
+
+    from hexnewton.config import load_config, to_yaml
+    from hexnewton.training import CHECKPOINT_FORMAT, iterations_for
+
+    cfg = load_config(["task=hexapod_flat"])
+    final = iterations_for(cfg)
+    hx, out, home = tmp_path / "hx", tmp_path / "out", tmp_path / "home"
+    home.mkdir()
+    for name, iteration in (("centralized_s0", final), ("centralized_s1", final - 7)):
+        run = hx / "study" / "train" / "rough_010" / name
+        run.mkdir(parents=True)
+        (run / "config.yaml").write_text(to_yaml(cfg))
+        (run / "progress.csv").write_text("iteration\n1\n")
+        full = {"actor_state_dict": {"w": torch.ones(3)}, "critic_state_dict": {"w": torch.ones(3)},
+                "optimizer_state_dict": {}, "iter": iteration, "infos": {"format": CHECKPOINT_FORMAT}}
+        torch.save(full, run / f"model_{iteration}.pt")
+    (hx / "study" / "eval").mkdir()
+    (hx / "study" / "eval" / "centralized_flat_s0_on_flat.csv").write_text("return\n1.0\n")
+    (hx / "study" / "study.json").write_text("{}")
+
+    env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert not (out / "study_export.tgz").exists()
+    base = "study/train/rough_010/centralized_s0/"
+    assert _names((out / "study_partial.tgz").read_bytes()) == {
+        "study/study.json", "study/eval/centralized_flat_s0_on_flat.csv",
+        base + "config.yaml", base + "progress.csv", base + f"model_{final}.pt"}
+    checkpoints = b"".join(p.read_bytes() for p in sorted(out.glob("hx_ckpt.tgz.part-*")))
+    assert _names(checkpoints) == {base + f"model_{final}.pt", f"study/train/rough_010/centralized_s1/model_{final - 7}.pt"}
+
+
 PRECOMPILE_PROBE = """
 import sys, warp as wp
 sys.path.insert(0, {repo!r})
