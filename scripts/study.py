@@ -212,6 +212,9 @@ def main(argv: list[str]) -> int:
         tmp.write_text(json.dumps(meta, indent=1))
         os.replace(tmp, meta_path)
 
+    # summary.csv says the study is finished (gpu_session.sh then sends it as for git, without the full checkpoints
+    # to resume from); a call that has work left, or new settings, makes it again at its end from the result files
+    (out / "summary.csv").unlink(missing_ok=True)
     t = time.perf_counter()
     if gpus > 1:
         train_on_gpus(argv, gpus, args["device"])

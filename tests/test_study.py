@@ -70,8 +70,11 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
 
     monkeypatch.setattr(study, "train_together", killed_after_one_iteration)
     args = [*_study_args(tmp_path), "train_terrains=flat", "save_interval=1"]
+    tmp_path.mkdir(exist_ok=True)
+    (tmp_path / "summary.csv").write_text("controller\n")  # an earlier call's: the study is not finished now
     with pytest.raises(KeyboardInterrupt):
         study.main(args)
+    assert not (tmp_path / "summary.csv").exists()
     (interrupted,) = json.loads((tmp_path / "study.json").read_text())["calls"]
     assert set(interrupted) == {"device", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
     assert (tmp_path / "train" / "flat" / "centralized_s0" / "model_1.pt").is_file()
@@ -79,6 +82,7 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
     assert study.main(args) == 0
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
     assert first == interrupted and second["train_flat_s"] > 0 and "eval_s" in second
+    assert (tmp_path / "summary.csv").read_text().startswith("controller,arch")
     assert not list(tmp_path.glob(".study.json.tmp"))
 
 
