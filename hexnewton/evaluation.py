@@ -83,8 +83,9 @@ class GroupPolicy:
     """Several controllers acting on consecutive groups of one simulator's envs (``group_size`` envs each).
 
     Deterministic actions of neighbouring controllers of one architecture (no observation normalisation) come
-    from one ``torch.func.vmap`` of their stacked MLPs, so evaluating 60 controllers costs two forward passes per
-    control step, not 60; a stochastic call, or a controller that cannot be stacked, runs each actor on its own.
+    from one ``torch.func.vmap`` of their stacked MLPs, so the study's 60 controllers cost four forward passes per
+    control step (each training terrain's centralized and decentralized ones), not 60; a stochastic call, or a
+    controller that cannot be stacked, runs each actor on its own.
     """
 
     def __init__(self, actors: list[torch.nn.Module], group_size: int):
