@@ -27,12 +27,12 @@ from hexnewton.ippo import IPPO, gae_returns
 from hexnewton.policies import NUM_LEGS
 
 
-def _vmapped(module: torch.nn.Module):
+def vmapped_forward(module: torch.nn.Module):
     """``f(stacked_params, x)``: ``module`` applied with learner k's parameters to ``x[k]``."""
     return vmap(lambda params, x: functional_call(module, params, (x,)))
 
 
-def _stacked_params(modules: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
+def stacked_params(modules: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
     names = [n for n, _ in modules[0].named_parameters()]
     return {n: torch.stack([dict(m.named_parameters())[n].detach() for m in modules]) for n in names}
 
@@ -50,7 +50,7 @@ class LearnerGroup:
         self.algs, self.K, self.N = algs, len(algs), num_envs
         self.lo, self.hi = lo, lo + len(algs) * num_envs
         self.per_leg = isinstance(first, IPPO)
-        self.actor_forward, self.critic_forward = _vmapped(first.actor.mlp), _vmapped(first.critic.mlp)
+        self.actor_forward, self.critic_forward = vmapped_forward(first.actor.mlp), vmapped_forward(first.critic.mlp)
         self.std_range = first.actor.distribution.std_range
         self._stack_storage()
 
@@ -76,8 +76,8 @@ class LearnerGroup:
 
     def refresh(self) -> None:
         """Stack the learners' current parameters (call after every update, before acting)."""
-        self.actor_params = _stacked_params([a.actor.mlp for a in self.algs])
-        self.critic_params = _stacked_params([a.critic.mlp for a in self.algs])
+        self.actor_params = stacked_params([a.actor.mlp for a in self.algs])
+        self.critic_params = stacked_params([a.critic.mlp for a in self.algs])
         std = torch.stack([a.actor.distribution.std_param.detach() for a in self.algs])
         self.std = std.clamp(self.std_range[0], self.std_range[1])  # (K, actions)
 

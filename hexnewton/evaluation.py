@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch.func import functional_call, vmap
 
+from hexnewton.batched_rollout import stacked_params, vmapped_forward
 from hexnewton.batched_update import model_inputs
 from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, HexapodEnv
@@ -97,10 +97,9 @@ class GroupPolicy:
             else:
                 runs.append([k])
         # (first actor, end, stacked MLP parameters or None: each actor on its own)
-        self.runs = [(run[0], run[-1] + 1, _stacked_mlp_params([actors[k] for k in run]) if len(run) > 1 else None)
+        self.runs = [(run[0], run[-1] + 1, stacked_params([actors[k].mlp for k in run]) if len(run) > 1 else None)
                      for run in runs]
-        self.forwards = {lo: vmap(lambda p, x, mlp=actors[lo].mlp: functional_call(mlp, p, (x,)))
-                         for lo, _, params in self.runs if params is not None}
+        self.forwards = {lo: vmapped_forward(actors[lo].mlp) for lo, _, params in self.runs if params is not None}
 
     def __call__(self, obs, stochastic_output: bool = False):
         parts = []
@@ -121,11 +120,6 @@ def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
     return (type(a) is type(b) and not a.obs_normalization and not b.obs_normalization
             and list(a.obs_groups) == list(b.obs_groups)
             and [(n, p.shape) for n, p in a.mlp.named_parameters()] == [(n, p.shape) for n, p in b.mlp.named_parameters()])
-
-
-def _stacked_mlp_params(actors: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
-    return {name: torch.stack([dict(a.mlp.named_parameters())[name].detach() for a in actors])
-            for name, _ in actors[0].mlp.named_parameters()}
 
 
 @dataclass

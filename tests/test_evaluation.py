@@ -51,8 +51,8 @@ def test_evaluation_starts_are_a_sample_and_the_same_for_every_controller():
 
 
 def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_alone():
-    """Five controllers (3 centralized, 2 decentralized, one centralized with observation normalisation between)
-    on groups of 4 envs: the stacked deterministic actions are each controller's own."""
+    """Six controllers on groups of 4 envs (centralized x 2, one with observation normalisation, centralized,
+    decentralized x 2): the stacked deterministic actions are each controller's own."""
     from rsl_rl.utils import resolve_callable
     from tensordict import TensorDict
 

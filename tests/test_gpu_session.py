@@ -78,7 +78,6 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     assert _names(checkpoints) == {"fast_4096/hexapod_flat/centralized/model_40.pt"}
 
 
-
 def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
     """An unfinished study (no summary.csv) comes back whole for resuming (its newest full checkpoints) and, as
     study_partial.tgz, as it would go into git: the controllers with their final checkpoint and the evaluations."""
