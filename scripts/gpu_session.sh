@@ -3,9 +3,10 @@
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
 # Before the lease, on this (CPU) machine, ~8 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
 # && python scripts/gpu_precompile.py` (the site parts .gpu/x1, .gpu/x2 and the CUDA kernel cache .gpu/warp_cache), then
-# calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 with `source scripts/gpu_install.sh`, then .gpu/warp_cache (and an
-# earlier machine's files to `restore`, if any) with gpu_install.sh again and `start` (x2, x3, the cache and the
-# repository together passed the 64 MiB a call carries in session 37).
+# calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with `source scripts/gpu_install.sh` and `start`
+# (59 MB with the repository and the 2.2 MiB cache gpu_precompile.py makes; a larger cache brought back from a GPU,
+# like session 37's 10.5 MB, passes the 64 MiB a call carries: send it, and an earlier machine's files to `restore`,
+# in a third call with gpu_install.sh again).
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
