@@ -34,3 +34,11 @@ def split_script_args(argv: list[str], script_keys: dict[str, object]) -> tuple[
         else:
             rest.append(item)
     return own, rest
+
+
+def bool_arg(own: dict[str, str], key: str) -> bool:
+    """A script's own ``key=true|false`` argument from :func:`split_script_args`; any other value is refused."""
+    value = own[key].lower()
+    if value not in ("true", "false"):
+        raise ConfigError(f"{key} must be true or false, not '{own[key]}'")
+    return value == "true"

@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.config import from_yaml_text  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.training import checkpoints_in, iterations_for, save_actor_only  # noqa: E402
@@ -83,9 +83,7 @@ def main(argv: list[str]) -> int:
     if "src" not in args or "dst" not in args:
         raise ConfigError("src=<study directory> and dst=<directory> are required")
     src, dst = Path(args["src"]), Path(args["dst"])
-    if args["finished_only"].lower() not in ("true", "false"):
-        raise ConfigError(f"finished_only must be true or false, not '{args['finished_only']}'")
-    counts = export_study(src, dst, args["finished_only"].lower() == "true")
+    counts = export_study(src, dst, bool_arg(args, "finished_only"))
     print(f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
           f"from {src} to {dst}")
     return 0

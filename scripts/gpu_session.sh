@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
-# Before the lease, on this (CPU) machine, ~8 min: `bash ../shared/gpu/pack-wheels.sh && bash scripts/gpu_pack_site.sh
-# && python scripts/gpu_precompile.py` (the site parts .gpu/x1, .gpu/x2 and the CUDA kernel cache .gpu/warp_cache), then
+# Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site parts .gpu/x1, .gpu/x2, .gpu/x3
+# and the CUDA kernel cache .gpu/warp_cache; ~12 min, ~30 s when .gpu/ holds parts of the installed versions), then
 # calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with `source scripts/gpu_install.sh` and `start`
 # (59 MB with the repository and the 2.2 MiB cache gpu_precompile.py makes; a larger cache brought back from a GPU,
 # like session 37's 10.5 MB, passes the 64 MiB a call carries: send it, and an earlier machine's files to `restore`,

@@ -14,6 +14,16 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 
 
+def load_script(name: str):
+    """Import ``scripts/<name>.py`` as a module (the scripts are not a package), to test its functions."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def has_cuda() -> bool:
     return torch.cuda.is_available()
 

@@ -5,7 +5,7 @@ import xml.etree.ElementTree as ET
 import pytest
 import torch
 
-from conftest import REPO, run_script
+from conftest import load_script, run_script
 from hexnewton.errors import ConfigError
 from hexnewton.robot import DEFAULT_URDF
 
@@ -16,15 +16,6 @@ def assert_refused(result, *needles):
     assert message.startswith("error: ")
     for needle in needles:
         assert needle in message, message
-
-
-def load_script(name):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 TRAIN = load_script("train")

@@ -2,21 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 
 import pytest
 
-from conftest import REPO
-
-
-def _benchmark_module():
-    spec = importlib.util.spec_from_file_location("benchmark", REPO / "scripts" / "benchmark.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import REPO, load_script
 
 
 def _measure(tmp_path, *args: str) -> list[dict]:
@@ -29,7 +21,7 @@ def _measure(tmp_path, *args: str) -> list[dict]:
 
 
 def test_profile_categories_follow_the_kernels_warp_module():
-    bench = _benchmark_module()
+    bench = load_script("benchmark")
     modules = {"evaluate_step_kernel": "hexnewton.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
                "_kinematics_branch": "mujoco_warp._src.smooth", "eval_articulation_fk": "newton._src.sim.articulation",
                "_primitive_narrowphase": "mujoco_warp._src.collision_primitive"}
@@ -56,7 +48,7 @@ def test_sim_record_is_written_with_throughput_and_no_guarded_resets(tmp_path):
 def test_leg_layer_variants_compute_the_same_networks():
     from hexnewton.config import load_config
 
-    bench = _benchmark_module()
+    bench = load_script("benchmark")
     cfg = load_config(["device=cpu"])
     setup = bench.leg_layer_variants(cfg, 64, "cpu")
     assert setup["legs"] == 6 and len(setup["variants"]) == 4
@@ -115,6 +107,6 @@ def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(t
         assert record["fraction_of_sim_alone"] == pytest.approx(record["env_steps_per_s"] / sim["env_steps_per_s"])
         assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
     # the plot takes sweep records like sim and train ones
-    bench = _benchmark_module()
+    bench = load_script("benchmark")
     bench.plot_records([tmp_path / "records.json"], tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0

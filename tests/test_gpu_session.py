@@ -1,12 +1,17 @@
 """scripts/gpu_session.sh packs a GPU session's results into the few files the device tool brings back."""
 
 import io
+import json
 import os
+import shutil
 import subprocess
 import sys
 import tarfile
 
-from conftest import REPO
+import pytest
+from conftest import REPO, load_script
+
+from hexnewton.errors import ConfigError
 
 
 def _names(data: bytes) -> set[str]:
@@ -196,3 +201,50 @@ def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
     missing = subprocess.run(["bash", script, "restore", str(tmp_path / "nothing")], env=env, cwd=REPO,
                              capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "no hx_small.tgz" in missing.stderr
+
+
+def test_prepare_packs_again_only_when_the_parts_are_missing_or_of_other_versions(tmp_path):
+    prepare = load_script("gpu_prepare")
+    stamp = prepare.packing_stamp()
+    assert stamp["newton"] != "not installed" and len(stamp["gpu_pack_site.sh sha256"]) == 64
+    gpu = tmp_path / ".gpu"
+    assert "no site part x1, x2, x3" in prepare.why_pack_again(gpu, stamp)
+    for part in prepare.SITE_PARTS:
+        (gpu / part).mkdir(parents=True)
+        (gpu / part / "site.tar.xz.part-aa").write_bytes(b"x")
+    assert "versions.json is missing" in prepare.why_pack_again(gpu, stamp)
+    (gpu / "versions.json").write_text(json.dumps(dict(stamp, newton="0.1")))
+    assert f"newton 0.1 -> {stamp['newton']}" in prepare.why_pack_again(gpu, stamp)
+    (gpu / "versions.json").write_text(json.dumps(stamp))
+    assert prepare.why_pack_again(gpu, stamp) is None
+
+
+def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
+    """pack-wheels.sh starts with `rm -rf .gpu`: files brought back from a GPU survive the packing."""
+    prepare = load_script("gpu_prepare")
+    gpu = tmp_path / ".gpu"
+    (gpu / "x1").mkdir(parents=True)
+    (gpu / "resume" / "rough_010").mkdir(parents=True)
+    (gpu / "resume" / "rough_010" / "model_100.pt").write_bytes(b"checkpoint")
+    assert [p.name for p in prepare.kept_entries(gpu)] == ["resume"]
+
+    def fake_step(command, what):  # what the two scripts do to .gpu/, in short
+        if what == "wheels":
+            shutil.rmtree(gpu)
+            (gpu / "p1").mkdir(parents=True)
+        else:
+            for part in prepare.SITE_PARTS:
+                (gpu / part).mkdir()
+                (gpu / part / "site.tar.xz.part-aa").write_bytes(b"x")
+
+    monkeypatch.setattr(prepare, "run_step", fake_step)
+    stamp = prepare.packing_stamp()
+    prepare.pack_site(gpu, stamp)
+    assert (gpu / "resume" / "rough_010" / "model_100.pt").read_bytes() == b"checkpoint"
+    assert not (tmp_path / ".gpu_kept").exists()
+    assert prepare.why_pack_again(gpu, stamp) is None  # parts and their versions.json written
+    assert json.loads((gpu / "versions.json").read_text()) == stamp
+
+    (tmp_path / ".gpu_kept").mkdir()  # left by an interrupted run: refused, not overwritten
+    with pytest.raises(ConfigError, match="interrupted run"):
+        prepare.pack_site(gpu, stamp)

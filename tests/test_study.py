@@ -7,7 +7,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from conftest import REPO
+from conftest import load_script
 from hexnewton.config import load_config
 from hexnewton.errors import ConfigError
 from hexnewton.multi import build_learners, train_together
@@ -35,15 +35,6 @@ def test_learner_beside_others_sees_what_it_sees_alone():
     assert not all(torch.equal(alone[k], other[k]) for k in alone)
 
 
-def _load_study():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("study", REPO / "scripts" / "study.py")
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-    return study
-
-
 def _study_args(tmp_path):
     return ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
             "env.episode_length=20", "eval_terrains=flat,rough_010", "batched_updates=true", f"out={tmp_path}",
@@ -51,14 +42,14 @@ def _study_args(tmp_path):
 
 
 def _study(tmp_path, capsys):
-    assert _load_study().main(_study_args(tmp_path)) == 0
+    assert load_script("study").main(_study_args(tmp_path)) == 0
     return capsys.readouterr().out
 
 
 def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeypatch):
     """A call killed during training (a device machine taken back) has written its training time so far, so the
     sum over calls counts the iterations the next call resumes from."""
-    study = _load_study()
+    study = load_script("study")
     real_train_together = study.train_together
 
     def killed_after_one_iteration(env, runners, total, batched_updates=False, on_iteration=None):
@@ -94,7 +85,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert (tmp_path / "train" / "rough_010" / "decentralized_s1" / "model_2.pt").is_file()
     # learners checkpoint every STUDY_SAVE_INTERVAL iterations (not the tasks' 50), so a cut-off call loses little
     saved = OmegaConf.load(tmp_path / "train" / "flat" / "centralized_s0" / "config.yaml")
-    assert saved.save_interval == _load_study().STUDY_SAVE_INTERVAL < 50
+    assert saved.save_interval == load_script("study").STUDY_SAVE_INTERVAL < 50
     # interrupted study: one evaluation missing, one corrupt -> only those are redone, no controller retrained
     (tmp_path / "eval" / "centralized_flat_s0_on_flat.csv").unlink()
     (tmp_path / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text("episode,return\n0,not-a-number\n")
@@ -109,11 +100,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert first["call_wall_s"] >= first["train_flat_s"] + first["train_rough_010_s"] + first["eval_s"]
     assert second["call_wall_s"] >= second["eval_s"]
 
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("report", REPO / "scripts" / "report.py")
-    report = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(report)
+    report = load_script("report")
     doc = tmp_path / "REPRODUCTION.md"
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
@@ -127,9 +114,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     for name in ("table2.csv", "violins.png", "learning_curves_flat.png", "stats.json"):
         assert (tmp_path / name).is_file(), name
     # exported for git: small files and actor-only checkpoints, from which the same report follows
-    spec = importlib.util.spec_from_file_location("export_study", REPO / "scripts" / "export_study.py")
-    export = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(export)
+    export = load_script("export_study")
     kept = tmp_path / "kept"
     assert export.main([f"src={tmp_path}", f"dst={kept}"]) == 0
     run = kept / "train" / "rough_010" / "decentralized_s1"

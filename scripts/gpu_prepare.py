@@ -1,0 +1,135 @@
+"""Here, on the CPU machine, before a GPU lease: make what the GPU calls carry (scripts/gpu_session.sh's header),
+skipping what is already current.
+
+    python scripts/gpu_prepare.py              # ~12 min the first time, ~30 s when the site parts are current
+    python scripts/gpu_prepare.py force=true   # pack the site again even so
+
+1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``../shared/gpu/pack-wheels.sh`` (the wheels of the
+   versions installed here), then ``scripts/gpu_pack_site.sh``. Skipped when ``.gpu/versions.json`` says they were
+   packed from the versions installed now by the ``gpu_pack_site.sh`` of now.
+2. The CUDA kernel cache ``.gpu/warp_cache`` (``scripts/gpu_precompile.py``; seconds when Warp's cache here holds
+   the kernels already).
+
+``pack-wheels.sh`` empties ``.gpu/`` first (``rm -rf .gpu``): anything else kept there (files brought back from a
+GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. Session 39 lost a complete
+``.gpu/`` that a checkout had kept by packing again without looking.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+
+DEFAULTS = {"force": "false"}
+# what the site parts hold: pack-wheels.sh's packages (x1, x2) and gpu_pack_site.sh's pure-Python ones (x3)
+PACKED_DISTRIBUTIONS = ("newton", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib", "tensordict",
+                        "omegaconf", "antlr4-python3-runtime", "PyYAML", "imageio")
+SITE_PARTS = ("x1", "x2", "x3")
+# what pack-wheels.sh, gpu_pack_site.sh and gpu_precompile.py write into .gpu/ (their parts and work files)
+GENERATED = re.compile(r"(p\d+|x\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
+
+
+def packing_stamp(repo: Path = REPO) -> dict[str, str]:
+    """What the site parts depend on: the installed version of each packed distribution and the packing recipe."""
+    stamp = {}
+    for name in PACKED_DISTRIBUTIONS:
+        try:
+            stamp[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            stamp[name] = "not installed"
+    recipe = (repo / "scripts" / "gpu_pack_site.sh").read_bytes()
+    stamp["gpu_pack_site.sh sha256"] = hashlib.sha256(recipe).hexdigest()
+    return stamp
+
+
+def why_pack_again(gpu_dir: Path, stamp: dict[str, str]) -> str | None:
+    """Why the site parts in ``gpu_dir`` cannot be carried as they are, or None when they can."""
+    missing = [part for part in SITE_PARTS if not (gpu_dir / part).is_dir() or not any((gpu_dir / part).iterdir())]
+    if missing:
+        return f"no site part {', '.join(missing)} in {gpu_dir}"
+    stamp_file = gpu_dir / "versions.json"
+    if not stamp_file.is_file():
+        return f"{stamp_file} is missing (parts of unknown versions)"
+    try:
+        packed = json.loads(stamp_file.read_text())
+    except json.JSONDecodeError as err:
+        return f"{stamp_file} is not JSON ({err})"
+    changed = [f"{key} {packed.get(key, 'absent')} -> {value}" for key, value in stamp.items()
+               if packed.get(key) != value]
+    return f"packed from other versions: {'; '.join(changed)}" if changed else None
+
+
+def kept_entries(gpu_dir: Path) -> list[Path]:
+    """The entries of ``gpu_dir`` that no packing step writes, which ``pack-wheels.sh`` would delete."""
+    if not gpu_dir.is_dir():
+        return []
+    return sorted(p for p in gpu_dir.iterdir() if not GENERATED.fullmatch(p.name))
+
+
+def run_step(command: list[str], what: str) -> None:
+    """Run one packing step from the repository root, its output passed through; a failure stops the script."""
+    print(f"== {what}: {' '.join(command)}", flush=True)
+    t0 = time.monotonic()
+    result = subprocess.run(command, cwd=REPO, check=False)
+    if result.returncode != 0:
+        raise SystemExit(f"error: {what} failed (exit code {result.returncode})")
+    print(f"== {what}: {time.monotonic() - t0:.0f} s", flush=True)
+
+
+def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
+    """pack-wheels.sh and gpu_pack_site.sh, with the entries they would delete moved aside and back."""
+    aside = gpu_dir.parent / ".gpu_kept"
+    if aside.exists():
+        raise ConfigError(f"{aside} exists, left by an interrupted run: move what it holds back into {gpu_dir} "
+                          "(or elsewhere) and delete it, then run this again")
+    kept = kept_entries(gpu_dir)
+    if kept:
+        aside.mkdir()
+        for entry in kept:
+            shutil.move(str(entry), aside / entry.name)
+        print(f"moved aside while packing (pack-wheels.sh empties {gpu_dir.name}/): {', '.join(p.name for p in kept)}")
+    run_step(["bash", str(REPO.parent / "shared" / "gpu" / "pack-wheels.sh")], "wheels")
+    run_step(["bash", "scripts/gpu_pack_site.sh"], "site parts")
+    (gpu_dir / "versions.json").write_text(json.dumps(stamp, indent=1) + "\n")
+    for entry in kept:
+        shutil.move(str(aside / entry.name), gpu_dir / entry.name)
+    if kept:
+        aside.rmdir()
+
+
+def main(argv: list[str]) -> int:
+    own, rest = split_script_args(argv, DEFAULTS)
+    if rest:
+        raise ConfigError(f"unknown argument(s) {rest}; accepted: {', '.join(f'{k}=...' for k in DEFAULTS)}")
+    force = bool_arg(own, "force")
+    gpu_dir = REPO / ".gpu"
+    stamp = packing_stamp()
+    reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
+    if reason is None:
+        print(f"site parts {', '.join(SITE_PARTS)} are current (newton {stamp['newton']}, warp-lang "
+              f"{stamp['warp-lang']}, {gpu_dir / 'versions.json'}): not packed again")
+    else:
+        print(f"packing the site parts ({reason})")
+        pack_site(gpu_dir, stamp)
+    run_step([sys.executable, "scripts/gpu_precompile.py"], "kernel cache")
+    sizes = {p.name: sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) / 2**20
+             for p in sorted(gpu_dir.iterdir()) if p.is_dir() and p.name in (*SITE_PARTS, "warp_cache")}
+    print("ready to carry: " + ", ".join(f".gpu/{name} {mib:.1f} MiB" for name, mib in sizes.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
