@@ -11,8 +11,8 @@ skipping what is already current.
    the kernels already).
 
 ``pack-wheels.sh`` empties ``.gpu/`` first (``rm -rf .gpu``): anything else kept there (files brought back from a
-GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. Session 39 lost a complete
-``.gpu/`` that a checkout had kept by packing again without looking.
+GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. (Session 39's checkout had
+kept a complete ``.gpu/``, and packing again without looking deleted it.)
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ SITE_PARTS = ("x1", "x2", "x3")
 GENERATED = re.compile(r"(p\d+|x\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
 
 
-def packing_stamp(repo: Path = REPO) -> dict[str, str]:
+def packing_stamp() -> dict[str, str]:
     """What the site parts depend on: the installed version of each packed distribution and the packing recipe."""
     stamp = {}
     for name in PACKED_DISTRIBUTIONS:
@@ -50,7 +50,7 @@ def packing_stamp(repo: Path = REPO) -> dict[str, str]:
             stamp[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             stamp[name] = "not installed"
-    recipe = (repo / "scripts" / "gpu_pack_site.sh").read_bytes()
+    recipe = (REPO / "scripts" / "gpu_pack_site.sh").read_bytes()
     stamp["gpu_pack_site.sh sha256"] = hashlib.sha256(recipe).hexdigest()
     return stamp
 
@@ -101,13 +101,16 @@ def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
         for entry in kept:
             shutil.move(str(entry), aside / entry.name)
         print(f"moved aside while packing (pack-wheels.sh empties {gpu_dir.name}/): {', '.join(p.name for p in kept)}")
-    run_step(["bash", str(REPO.parent / "shared" / "gpu" / "pack-wheels.sh")], "wheels")
-    run_step(["bash", "scripts/gpu_pack_site.sh"], "site parts")
-    (gpu_dir / "versions.json").write_text(json.dumps(stamp, indent=1) + "\n")
-    for entry in kept:
-        shutil.move(str(aside / entry.name), gpu_dir / entry.name)
-    if kept:
-        aside.rmdir()
+    try:
+        run_step(["bash", str(REPO.parent / "shared" / "gpu" / "pack-wheels.sh")], "wheels")
+        run_step(["bash", "scripts/gpu_pack_site.sh"], "site parts")
+        (gpu_dir / "versions.json").write_text(json.dumps(stamp, indent=1) + "\n")
+    finally:  # back even when a step failed (a killed run leaves them in .gpu_kept/, refused above next time)
+        gpu_dir.mkdir(exist_ok=True)
+        for entry in kept:
+            shutil.move(str(aside / entry.name), gpu_dir / entry.name)
+        if kept:
+            aside.rmdir()
 
 
 def main(argv: list[str]) -> int:
@@ -125,8 +128,8 @@ def main(argv: list[str]) -> int:
         print(f"packing the site parts ({reason})")
         pack_site(gpu_dir, stamp)
     run_step([sys.executable, "scripts/gpu_precompile.py"], "kernel cache")
-    sizes = {p.name: sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) / 2**20
-             for p in sorted(gpu_dir.iterdir()) if p.is_dir() and p.name in (*SITE_PARTS, "warp_cache")}
+    sizes = {name: sum(f.stat().st_size for f in (gpu_dir / name).rglob("*") if f.is_file()) / 2**20
+             for name in (*SITE_PARTS, "warp_cache")}
     print("ready to carry: " + ", ".join(f".gpu/{name} {mib:.1f} MiB" for name, mib in sizes.items()))
     return 0
 

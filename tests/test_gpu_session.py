@@ -245,6 +245,16 @@ def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
     assert prepare.why_pack_again(gpu, stamp) is None  # parts and their versions.json written
     assert json.loads((gpu / "versions.json").read_text()) == stamp
 
-    (tmp_path / ".gpu_kept").mkdir()  # left by an interrupted run: refused, not overwritten
+    def failing_step(command, what):
+        shutil.rmtree(gpu)
+        raise SystemExit(f"error: {what} failed (exit code 1)")
+
+    monkeypatch.setattr(prepare, "run_step", failing_step)  # a failed step: the kept files come back all the same
+    with pytest.raises(SystemExit):
+        prepare.pack_site(gpu, stamp)
+    assert (gpu / "resume" / "rough_010" / "model_100.pt").read_bytes() == b"checkpoint"
+    assert not (tmp_path / ".gpu_kept").exists()
+
+    (tmp_path / ".gpu_kept").mkdir()  # left by a killed run: refused, not overwritten
     with pytest.raises(ConfigError, match="interrupted run"):
         prepare.pack_site(gpu, stamp)
