@@ -17,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, evaluation_config, load_policy,  # noqa: E402
                                   run_episodes, summarize, write_episode_csv)
@@ -33,12 +33,13 @@ def main(argv: list[str]) -> int:
     episodes = int(args["episodes"])
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
+    stochastic = bool_arg(args, "stochastic")
     checkpoint = Path(args["checkpoint"])
     extra = dict(item.split("=", 1) for item in overrides)
     cfg = evaluation_config(checkpoint, args["terrain"], episodes, args["device"], args["joint_noise"],
                             {"seed": int(args["seed"]), **extra})
     env, _, policy = load_policy(checkpoint, cfg)
-    results, _ = run_episodes(env, policy, stochastic=args["stochastic"].lower() == "true")
+    results, _ = run_episodes(env, policy, stochastic=stochastic)
     summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}
     out = Path(args["out"]) if args.get("out") else checkpoint.parent / "eval" / f"{checkpoint.stem}_{args['terrain']}.csv"
     write_episode_csv(out, results)

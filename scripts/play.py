@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize  # noqa: E402
 from hexnewton.layout import leg_input_indices  # noqa: E402
@@ -73,6 +73,7 @@ def main(argv: list[str]) -> int:
     episodes = int(args["episodes"])
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
+    usd, gif, stochastic = (bool_arg(args, key) for key in ("usd", "gif", "stochastic"))
     extra = dict(item.split("=", 1) for item in overrides)
     if "arch" in args:
         extra["arch"] = args["arch"]
@@ -84,17 +85,17 @@ def main(argv: list[str]) -> int:
     out.mkdir(exist_ok=True)
     stem = f"{checkpoint.stem}_{args['terrain']}"
     viewer, hook = (None, None)
-    if args["usd"].lower() == "true":
+    if usd:
         viewer, hook = record_usd(out / f"{stem}.usda", env)
     steps = int(args["steps"]) if args.get("steps") else None
-    results, rollout = run_episodes(env, policy, stochastic=args["stochastic"].lower() == "true", record=True, on_step=hook, max_steps=steps)
+    results, rollout = run_episodes(env, policy, stochastic=stochastic, record=True, on_step=hook, max_steps=steps)
     if viewer is not None:
         viewer.close()
     arrays = rollout.arrays()
     np.savez_compressed(out / f"{stem}.npz", **arrays, joint_names=np.array(JOINT_NAMES), body_names=np.array(env.body_names()),
                         leg_names=np.array(LEG_NAMES), control_dt=env.control_dt, episode_return=results["return"],
                         episode_length=results["length"], end_reason=results["end_reason"])
-    if args["gif"].lower() == "true":
+    if gif:
         geo = env._np_geometry
         render_gif(out / f"{stem}.gif", arrays["body_poses"][:, 0], geo["segment_body"], geo["foot_offset"],
                    np.array([float(v) for v in env.geometry.body_half_extents]), env.control_dt,

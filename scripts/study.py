@@ -31,7 +31,7 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.config import load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, GroupPolicy, evaluation_config,  # noqa: E402
@@ -185,7 +185,7 @@ def main(argv: list[str]) -> int:
     shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
     args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
             "train_terrains": own["train_terrains"].split(","), "eval_terrains": own["eval_terrains"].split(","),
-            "episodes": int(own["episodes"]), "eval_joint_noise": float(own["eval_joint_noise"]), "device": own["device"], "batched_updates": own["batched_updates"].lower() == "true",
+            "episodes": int(own["episodes"]), "eval_joint_noise": float(own["eval_joint_noise"]), "device": own["device"], "batched_updates": bool_arg(own, "batched_updates"),
             "shard": shard, "shards": shards}
     out = Path(own["out"])
     if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else

@@ -123,6 +123,17 @@ def test_missing_and_foreign_checkpoints(tmp_path, script):
     assert "checkpoint=" in refused()
 
 
+@pytest.mark.parametrize("script,flag", [("play", "usd"), ("play", "gif"), ("play", "stochastic"),
+                                         ("evaluate", "stochastic"), ("study", "batched_updates")])
+def test_true_false_flags_refuse_other_words(tmp_path, script, flag):
+    """A flag such as ``stochastic=yes`` is refused by name, before any work, instead of silently meaning false."""
+    with pytest.raises(ConfigError) as info:
+        where = f"out={tmp_path / 'study'}" if script == "study" else f"checkpoint={tmp_path / 'model_1.pt'}"
+        load_script(script).main([where, f"{flag}=yes"])
+    assert str(info.value) == f"{flag} must be true or false, not 'yes'"
+    assert not any(tmp_path.iterdir()), "a refused run left files"
+
+
 def test_checkpoint_played_as_the_other_architecture(checkpoint, tmp_path):
     with pytest.raises(ConfigError) as info:
         load_script("play").main([f"checkpoint={checkpoint}", "arch=centralized", "steps=2"])
