@@ -92,10 +92,32 @@ def validate_heights(terrain: Terrain, name: str) -> None:
         raise ConfigError(f"terrain '{name}': spawn box {terrain.spawn_box} does not lie inside the terrain")
 
 
-def edge_spawn_box(size: float, margin: float = 1.0, depth: float = 1.0) -> tuple[float, float, float, float]:
-    """Spawn near the -x edge, so the robot has the most terrain ahead of it; across half the width."""
+def edge_spawn_box(
+    size: float, margin: float = 1.0, depth: float = 1.0, width: float | None = None
+) -> tuple[float, float, float, float]:
+    """Spawn near the -x edge, so the robot has the most terrain ahead of it; across half the width.
+
+    Args:
+        size: extent of the terrain along x [m].
+        margin, depth: the box starts ``margin`` [m] inside the -x edge and is ``depth`` [m] deep.
+        width: extent along y [m]; ``size`` when None (a square terrain).
+    """
     half = size / 2
-    return (-half + margin, -half + margin + depth, -half / 2, half / 2)
+    half_width = (size if width is None else width) / 2
+    return (-half + margin, -half + margin + depth, -half_width / 2, half_width / 2)
+
+
+def mirror_tile_x(heights: np.ndarray, tiles: int) -> np.ndarray:
+    """``tiles`` copies of a height grid side by side along x, every second one mirrored.
+
+    Mirroring makes neighbouring copies share their seam column, so the ground stays continuous and every
+    patch of it is a patch of the original: the same bumps, only more of them ahead of the robot.
+    """
+    copies = [heights]
+    for k in range(1, tiles):
+        copy = heights[:, ::-1] if k % 2 else heights
+        copies.append(copy[:, 1:])
+    return np.concatenate(copies, axis=1)
 
 
 @register_terrain("flat")
@@ -138,15 +160,24 @@ def diamond_square_heights(levels: int, roughness: float, rng: np.random.Generat
 
 @register_terrain("diamond_square")
 def diamond_square(
-    seed: int = 0, max_height: float = 0.10, roughness: float = 0.5, size: float = 20.0, resolution: int = 257
+    seed: int = 0,
+    max_height: float = 0.10,
+    roughness: float = 0.5,
+    size: float = 20.0,
+    resolution: int = 257,
+    tiles_x: int = 1,
 ) -> Terrain:
     """Uneven ground from the diamond-square algorithm, as in the paper (20 m x 20 m, up to 0.10 m).
 
     Args:
         max_height: highest point [m]; heights span [0, max_height].
         roughness: in (0, 1]; larger is bumpier at small scales.
-        size: side of the square terrain [m].
+        size: side of the square map [m].
         resolution: grid points per side; ``resolution - 1`` must be a power of two.
+        tiles_x: copies of the map along +x (:func:`mirror_tile_x`), so the ground ahead is ``tiles_x * size``
+            long [m] with the same bumps. A robot walking 0.6 m/s covers 25 m in a 1024-step episode, more
+            than the 19 m ahead of it on one 20 m map: the evaluation terrains use 3 copies, so an episode
+            ends by its step limit or a fall, not by reaching the far edge.
     """
     if not max_height > 0:
         raise ConfigError(f"terrain 'diamond_square': max_height must be > 0 [m], got {max_height}")
@@ -158,6 +189,11 @@ def diamond_square(
     if resolution < 3 or 2**levels + 1 != resolution:
         accepted = [2**k + 1 for k in range(2, 12)]
         raise ConfigError(f"terrain 'diamond_square': resolution must be 2**k + 1 grid points, got {resolution}; accepted: {accepted}")
+    if not (isinstance(tiles_x, int) and tiles_x >= 1):
+        raise ConfigError(f"terrain 'diamond_square': tiles_x must be a whole number >= 1, got {tiles_x!r}")
     raw = diamond_square_heights(levels, roughness, np.random.default_rng(seed))
-    heights = (raw - raw.min()) / (raw.max() - raw.min()) * max_height
-    return Terrain(heights=heights.astype(np.float32), size_x=size, size_y=size, spawn_box=edge_spawn_box(size))
+    heights = mirror_tile_x((raw - raw.min()) / (raw.max() - raw.min()) * max_height, tiles_x)
+    length = tiles_x * size
+    return Terrain(
+        heights=heights.astype(np.float32), size_x=length, size_y=size, spawn_box=edge_spawn_box(length, width=size)
+    )

@@ -108,3 +108,30 @@ def test_readme_terrain_example_builds_and_steps():
     for _ in range(5):
         obs, reward, _, _ = env.step(torch.zeros(2, env.num_actions))
     assert torch.all(torch.isfinite(obs["policy"])) and torch.all(torch.isfinite(reward))
+
+
+def test_tiled_map_repeats_the_map_mirrored_and_stays_continuous():
+    one = diamond_square(seed=5, max_height=0.1, resolution=33, size=8.0)
+    three = diamond_square(seed=5, max_height=0.1, resolution=33, size=8.0, tiles_x=3)
+    h1, h3 = one.heights, three.heights
+    assert h3.shape == (33, 3 * 32 + 1)
+    assert (three.size_x, three.size_y) == (24.0, 8.0) and three.cell_size == pytest.approx(one.cell_size)
+    assert np.array_equal(h3[:, :33], h1)  # first copy as is
+    assert np.array_equal(h3[:, 32:65], h1[:, ::-1])  # second mirrored, sharing the seam column
+    assert np.array_equal(h3[:, 64:], h1)
+    steps = np.abs(np.diff(h3, axis=1))
+    assert steps.max() <= np.abs(np.diff(h1, axis=1)).max()  # no step at a seam beyond the map's own
+    x0, x1, y0, y1 = three.spawn_box
+    assert -12.0 < x0 < x1 < -12.0 + 3.0 and -4.0 < y0 < y1 < 4.0  # near the -x edge, inside the narrow side
+    with pytest.raises(ConfigError, match="tiles_x must be a whole number >= 1"):
+        make_terrain("diamond_square", {"tiles_x": 0})
+
+
+def test_evaluation_terrains_leave_a_whole_episode_of_ground_ahead():
+    from hexnewton.config import eval_terrain
+
+    for name in ("rough_005", "rough_010", "rough_015"):
+        spec = eval_terrain(name)
+        terrain = make_terrain(spec.name, dict(spec.params), seed=spec.seed)
+        ahead = terrain.size_x / 2 - terrain.spawn_box[1]
+        assert ahead > 1.2 * 1024 * 0.04  # [m]: 1024 steps of 0.04 s at 1.2 m/s, twice the study's fastest walkers
