@@ -84,6 +84,13 @@ def plot_curves(study: Path, train_terrain: str, marker: dict | None, out: Path)
     return curves
 
 
+def score_label(summary: list[dict]) -> str:
+    """The violins' axis label, with the episodes per controller the summary holds."""
+    counts = sorted({int(r["episodes"]) for r in summary})
+    episodes = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+    return f"controller score (mean return, {episodes} episodes)"
+
+
 def plot_violins(summary: list[dict], out: Path) -> None:
     import matplotlib
 
@@ -98,10 +105,11 @@ def plot_violins(summary: list[dict], out: Path) -> None:
             ax.violinplot(data, showmeans=True)
         for i, d in enumerate(data):
             ax.scatter(np.full(len(d), i + 1), d, s=8, color="k", zorder=3)
+        ax.set_xlim(0.5, 2.5)
         ax.set_xticks([1, 2], ["decentral", "central"])
         ax.set_title(f"eval {ev}\ntrained {tr}", fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("controller score (mean return, 100 episodes)")
+    axes[0].set_ylabel(score_label(summary))
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)

@@ -143,3 +143,9 @@ def test_study_spreads_learners_over_processes(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
     assert sorted(r["controller"] for r in rows) == sorted(f"{a}_flat_s{s}" for a in ("centralized", "decentralized") for s in (0, 1))
     assert json.loads((tmp_path / "study.json").read_text())["device"].startswith("2 x")
+
+
+def test_violin_label_names_the_episodes_evaluated():
+    report = load_script("report")
+    assert report.score_label([{"episodes": "10"}, {"episodes": "10"}]) == "controller score (mean return, 10 episodes)"
+    assert report.score_label([{"episodes": "100"}, {"episodes": "2"}]).endswith("(mean return, 2-100 episodes)")
