@@ -175,7 +175,7 @@ def diamond_square(
         size: side of the square map [m].
         resolution: grid points per side; ``resolution - 1`` must be a power of two.
         tiles_x: copies of the map along +x (:func:`mirror_tile_x`), so the ground ahead is ``tiles_x * size``
-            long [m] with the same bumps. A robot walking 0.6 m/s covers 25 m in a 1024-step episode, more
+            long [m] with the same bumps. A robot walking 0.6 m/s covers about 24 m in a 1024-step episode, more
             than the 19 m ahead of it on one 20 m map: the evaluation terrains use 3 copies, so an episode
             ends by its step limit or a fall, not by reaching the far edge.
     """

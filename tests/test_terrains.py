@@ -128,10 +128,12 @@ def test_tiled_map_repeats_the_map_mirrored_and_stays_continuous():
 
 
 def test_evaluation_terrains_leave_a_whole_episode_of_ground_ahead():
-    from hexnewton.config import eval_terrain
+    from hexnewton.config import eval_terrain, load_config
 
+    env = load_config(task="hexapod_flat").env
+    episode_s = env.episode_length * env.decimation * env.physics_dt  # 1024 steps of 0.04 s
     for name in ("rough_005", "rough_010", "rough_015"):
         spec = eval_terrain(name)
         terrain = make_terrain(spec.name, dict(spec.params), seed=spec.seed)
         ahead = terrain.size_x / 2 - terrain.spawn_box[1]
-        assert ahead > 1.2 * 1024 * 0.04  # [m]: 1024 steps of 0.04 s at 1.2 m/s, twice the study's fastest walkers
+        assert ahead > 1.2 * episode_s  # [m]: at 1.2 m/s, twice the study's fastest walkers' mean speed
