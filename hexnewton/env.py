@@ -54,11 +54,14 @@ REWARD_TERMS: tuple[str, ...] = (
 )
 """Named reward terms, in the order of the kernel's columns (hexnewton.kernels.TERM_*)."""
 
-END_REASONS: dict[int, str] = {1: "self_collision", 2: "body_contact", 3: "flip", 4: "time_out", 5: "guarded_reset"}
+END_REASONS: dict[int, str] = {
+    1: "self_collision", 2: "body_contact", 3: "flip", 4: "time_out", 5: "guarded_reset", 6: "off_terrain",
+}
 """Codes of ``HexapodEnv.final_episode_buf[:, 3]``."""
 
 STAT_NAMES: tuple[str, ...] = (
     "episodes", "return", "length", "distance", "self_collision", "body_contact", "flip", "time_out", "guard",
+    "off_terrain",
 ) + tuple(f"term_{name}" for name in REWARD_TERMS)
 """Columns of the per-group episode statistics (hexnewton.kernels.STAT_*)."""
 

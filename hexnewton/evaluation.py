@@ -216,6 +216,7 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
         "falls": int(np.sum((reasons == "body_contact") | (reasons == "flip"))),
         "self_collisions": int(np.sum(reasons == "self_collision")),
         "time_outs": int(np.sum(reasons == "time_out")),
+        "off_terrain": int(np.sum(reasons == "off_terrain")),
     }
 
 

@@ -33,8 +33,9 @@ STAT_BODY_CONTACT = wp.constant(5)
 STAT_FLIP = wp.constant(6)
 STAT_TIME_OUT = wp.constant(7)
 STAT_GUARD = wp.constant(8)
-STAT_TERMS = wp.constant(9)  # first of NUM_REWARD_TERMS columns
-NUM_STATS = 9 + NUM_REWARD_TERMS
+STAT_OFF_TERRAIN = wp.constant(9)
+STAT_TERMS = wp.constant(10)  # first of NUM_REWARD_TERMS columns
+NUM_STATS = 10 + NUM_REWARD_TERMS
 
 LEGS = 6
 JOINTS = 18
@@ -274,7 +275,9 @@ def evaluate_step_kernel(
     done, in this step.
 
     ``final_episode[env]`` receives (return, length, distance [m], end reason) of the episode that ends;
-    end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset.
+    end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain (the
+    root came within 0.5 m of a height map's edge). Time-outs and leaving the terrain are both truncations: their
+    ``time_out`` flag is set, so training bootstraps them.
     """
     env = wp.tid()
     base = env * geo.bodies_per_world
@@ -302,12 +305,14 @@ def evaluate_step_kernel(
     touched = False
     flipped = False
     timed_out = False
+    off_terrain = False
     if not guard:
         pos = wp.transform_get_translation(root)
         collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
         touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
         flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
-        timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length or not on_terrain(terrain, pos[0], pos[1], 0.5)
+        timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length
+        off_terrain = not on_terrain(terrain, pos[0], pos[1], 0.5)
 
     # --- reward terms (weighted); zero on a guarded step or, optionally, on the step of a collision ----
     r = float(0.0)
@@ -329,9 +334,9 @@ def evaluate_step_kernel(
     episode_return[env] = episode_return[env] + r
     episode_length[env] = episode_length[env] + 1
 
-    is_done = guard or collided or touched or flipped or timed_out
+    is_done = guard or collided or touched or flipped or timed_out or off_terrain
     done[env] = int(is_done)
-    time_out[env] = int(timed_out or guard)  # a guarded step is bootstrapped, not punished
+    time_out[env] = int(timed_out or off_terrain or guard)  # a guarded step is bootstrapped, not punished
     guard_mask[env] = guard
     if guard:
         any_guarded[0] = 1  # every writer writes the same value
@@ -346,6 +351,8 @@ def evaluate_step_kernel(
             reason = 2.0
         elif flipped:
             reason = 3.0
+        elif off_terrain and not timed_out:
+            reason = 6.0
         distance = float(0.0)
         if not guard:
             distance = wp.transform_get_translation(root)[0] - spawn_x[env]
@@ -363,6 +370,7 @@ def evaluate_step_kernel(
         wp.atomic_add(stats, g, STAT_FLIP, float(int(flipped and not (collided or touched))))
         wp.atomic_add(stats, g, STAT_TIME_OUT, float(int(timed_out and not (collided or touched or flipped))))
         wp.atomic_add(stats, g, STAT_GUARD, float(int(guard)))
+        wp.atomic_add(stats, g, STAT_OFF_TERRAIN, float(int(off_terrain and not (collided or touched or flipped or timed_out))))
         for k in range(NUM_REWARD_TERMS):
             wp.atomic_add(stats, g, STAT_TERMS + k, episode_terms[env, k])
 

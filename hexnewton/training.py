@@ -231,7 +231,7 @@ class HexRunner(OnPolicyRunner):
                 "mean_episode_length": length,
                 "mean_forward_velocity": s["distance"] / max(s["length"] - s["guard"], 1.0) / self.env.control_dt,
             })
-            for reason in ("self_collision", "body_contact", "flip", "time_out"):
+            for reason in ("self_collision", "body_contact", "flip", "time_out", "off_terrain"):
                 record[f"end_{reason}"] = s[reason] / episodes
             for name in REWARD_TERMS:
                 record[f"term_{name}"] = s[f"term_{name}"] / episodes

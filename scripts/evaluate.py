@@ -46,7 +46,7 @@ def main(argv: list[str]) -> int:
     out.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     print(f"{args['terrain']}: return {summary['mean_return']:.2f} ± {summary['std_return']:.2f} over {episodes} episodes | "
           f"v {summary['mean_forward_velocity']:+.3f} m/s | distance {summary['mean_distance']:.2f} m | falls {summary['falls']} | "
-          f"self-collisions {summary['self_collisions']} -> {out}")
+          f"self-collisions {summary['self_collisions']} | off the terrain {summary['off_terrain']} -> {out}")
     return 0
 
 

@@ -52,6 +52,27 @@ def scores(summary: list[dict], arch: str, eval_terrain: str, train_terrain: str
                      if r["arch"] == arch and r["eval_terrain"] == eval_terrain and r["train_terrain"] == train_terrain])
 
 
+END_COLUMNS = (("falls", "falls"), ("self_collisions", "self-collisions"), ("off_terrain", "off the terrain"),
+               ("time_outs", "time-outs"))
+"""summary.csv columns that count how evaluation episodes ended, and their headings in the report."""
+
+
+def episode_ends(summary: list[dict]) -> list[dict]:
+    """Per (evaluated on, trained on, architecture): episodes, how they ended (counts summed over the controllers) and
+    the mean distance walked [m]. A count that summary.csv lacks (studies from before it was recorded) is None."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in summary:
+        groups.setdefault((r["eval_terrain"], r["train_terrain"], r["arch"]), []).append(r)
+    rows = []
+    for (ev, tr, arch), rs in sorted(groups.items()):
+        row = {"eval_terrain": ev, "train_terrain": tr, "arch": arch, "episodes": sum(int(r["episodes"]) for r in rs)}
+        for key, _ in END_COLUMNS:
+            row[key] = sum(int(r[key]) for r in rs) if all(r.get(key) not in (None, "") for r in rs) else None
+        row["mean_distance"] = float(np.mean([float(r["mean_distance"]) for r in rs]))
+        rows.append(row)
+    return rows
+
+
 def plot_curves(study: Path, train_terrain: str, marker: dict | None, out: Path) -> dict:
     import matplotlib
 
@@ -175,7 +196,8 @@ def main(argv: list[str]) -> int:
     (study / "stats.json").write_text(json.dumps({"table2": table, "learning_curve_markers": markers}, indent=1, default=float))
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains)))
+    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains),
+                                   episode_ends(summary)))
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
 
@@ -185,7 +207,7 @@ def fmt(mean: float, std: float) -> str:
 
 
 def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], markers: dict, figures: list[str],
-                    setup: list[dict]) -> str:
+                    setup: list[dict], ends: list[dict]) -> str:
     import os
 
     rel = Path(os.path.relpath(study, doc.parent))
@@ -229,6 +251,15 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {fmt(row['decentralized_mean'], row['decentralized_std'])} "
                      f"| {fmt(row['centralized_mean'], row['centralized_std'])} | {row['welch_p']:.3g} | {row['cohens_d']:.2f} "
                      f"| {row['top10_ranksum_p']:.3g} | {p_cols} |")
+    lines += ["", "## How the evaluation episodes ended", "",
+              "Counts over all controllers of a kind; an episode that reaches the time limit is a time-out, one whose robot "
+              "comes within 0.5 m of the height map's edge is off the terrain (both are truncations, not failures).", "",
+              "| evaluated on | trained on | controllers | episodes | " + " | ".join(h for _, h in END_COLUMNS)
+              + " | mean distance [m] |", "|---|---|---|---|" + "---|" * len(END_COLUMNS) + "---|"]
+    for row in ends:
+        counts = " | ".join("–" if row[k] is None else str(row[k]) for k, _ in END_COLUMNS)
+        lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {row['arch']} | {row['episodes']} | {counts} "
+                     f"| {row['mean_distance']:.1f} |")
     lines += ["", f"Paper: top-10 rank-sum p = {PAPER_TOP10_P} and effect size {PAPER_EFFECT} on flat/flat.", "", "## Learning speed", ""]
     for tr, m in markers.items():
         if m and m.get("env_steps") is not None:

@@ -105,6 +105,9 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
+    episodes = sum(int(r["episodes"]) for r in rows if r["arch"] == "centralized" and r["eval_terrain"] == "rough_010"
+                   and r["train_terrain"] == "flat")
+    assert f"| rough_010 | flat | centralized | {episodes} |" in text, "the episode-ends table counts every episode"
     total = first["call_wall_s"] + second["call_wall_s"]
     assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text and "train_rough_010_s" in text
     assert "one captured CUDA graph per iteration" in text
@@ -149,3 +152,20 @@ def test_violin_label_names_the_episodes_evaluated():
     report = load_script("report")
     assert report.score_label([{"episodes": "10"}, {"episodes": "10"}]) == "controller score (mean return, 10 episodes)"
     assert report.score_label([{"episodes": "100"}, {"episodes": "2"}]).endswith("(mean return, 2-100 episodes)")
+
+
+def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
+    report = load_script("report")
+
+    def row(arch, seed, falls, off, distance, **extra):
+        return {"arch": arch, "seed": seed, "eval_terrain": "rough_010", "train_terrain": "flat", "episodes": "10",
+                "falls": str(falls), "self_collisions": "0", "time_outs": str(10 - falls - off), "off_terrain": str(off),
+                "mean_distance": str(distance), **extra}
+
+    ends = report.episode_ends([row("decentralized", 0, 3, 1, 12.0), row("decentralized", 1, 5, 0, 8.0),
+                                row("centralized", 0, 7, 2, 4.0, off_terrain="")])
+    by_arch = {r["arch"]: r for r in ends}
+    assert by_arch["decentralized"]["episodes"] == 20 and by_arch["decentralized"]["falls"] == 8
+    assert by_arch["decentralized"]["off_terrain"] == 1 and by_arch["decentralized"]["time_outs"] == 11
+    assert by_arch["decentralized"]["mean_distance"] == 10.0
+    assert by_arch["centralized"]["off_terrain"] is None, "a count the summary lacks is not reported as 0"

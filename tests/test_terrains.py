@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from conftest import REPO, make_env
+from hexnewton.env import END_REASONS, STAT_NAMES
 from hexnewton.errors import ConfigError
 from hexnewton.terrains import diamond_square, make_terrain, terrain_names
 
@@ -137,3 +138,20 @@ def test_evaluation_terrains_leave_a_whole_episode_of_ground_ahead():
         terrain = make_terrain(spec.name, dict(spec.params), seed=spec.seed)
         ahead = terrain.size_x / 2 - terrain.spawn_box[1]
         assert ahead > 1.2 * episode_s  # [m]: at 1.2 m/s, twice the study's fastest walkers' mean speed
+
+
+def test_leaving_the_height_map_is_a_truncation_named_off_terrain(rough_env):
+    env = rough_env
+    env.reset()
+    env.pop_episode_stats()
+    pose, _ = env.root_state()
+    edge_x = 0.5 * env.terrain.size_x - 0.3  # [m] inside the map, but within the kernel's 0.5 m margin
+    pose[2, 0] = edge_x
+    pose[2, 2] = float(env.terrain_height(np.array([edge_x]), pose[2:3, 1].numpy())[0]) + env.stand_height + 0.05
+    env.refresh()
+    _, _, dones, extras = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert dones.nonzero().flatten().tolist() == [2]
+    assert extras["time_outs"][2] == 1, "leaving the map is bootstrapped like a time-out, not punished"
+    assert END_REASONS[int(env.final_episode_buf[2, 3].item())] == "off_terrain"
+    stats = dict(zip(STAT_NAMES, env.pop_episode_stats().sum(0)))
+    assert stats["episodes"] == 1 and stats["off_terrain"] == 1 and stats["time_out"] == 0
