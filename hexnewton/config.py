@@ -170,6 +170,14 @@ def parse_overrides(overrides: list[str]) -> DictConfig:
         raise ConfigError(f"cannot parse overrides {overrides}: {str(err).splitlines()[0]}") from None
 
 
+def dotted_overrides(overrides: list[str]) -> dict:
+    """``["env.terrain.params.max_height=0.05"]`` -> ``{"env.terrain.params.max_height": 0.05}``: dotted keys with
+    values parsed as YAML, as :func:`parse_overrides` parses them (so a number stays a number in untyped fields)."""
+    parsed = parse_overrides(overrides)
+    keys = [item.split("=", 1)[0] for item in overrides]
+    return {key: OmegaConf.select(parsed, key) for key in keys}
+
+
 def load_config(overrides: list[str] | None = None, task: str | None = None, base: str | Path | None = None) -> DictConfig:
     """Defaults <- ``tasks/<task>.yaml`` (or a saved run config ``base``) <- overrides; read-only, validated."""
     cli = parse_overrides(overrides or [])

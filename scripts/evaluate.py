@@ -18,6 +18,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
+from hexnewton.config import dotted_overrides  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, evaluation_config, load_policy,  # noqa: E402
                                   run_episodes, summarize, write_episode_csv)
@@ -35,7 +36,7 @@ def main(argv: list[str]) -> int:
         raise ConfigError(f"episodes must be positive, got {episodes}")
     stochastic = bool_arg(args, "stochastic")
     checkpoint = Path(args["checkpoint"])
-    extra = dict(item.split("=", 1) for item in overrides)
+    extra = dotted_overrides(overrides)
     cfg = evaluation_config(checkpoint, args["terrain"], episodes, args["device"], args["joint_noise"],
                             {"seed": int(args["seed"]), **extra})
     env, _, policy = load_policy(checkpoint, cfg)

@@ -22,6 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
+from hexnewton.config import dotted_overrides  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize  # noqa: E402
 from hexnewton.layout import leg_input_indices  # noqa: E402
@@ -74,7 +75,7 @@ def main(argv: list[str]) -> int:
     if episodes <= 0:
         raise ConfigError(f"episodes must be positive, got {episodes}")
     usd, gif, stochastic = (bool_arg(args, key) for key in ("usd", "gif", "stochastic"))
-    extra = dict(item.split("=", 1) for item in overrides)
+    extra = dotted_overrides(overrides)
     if "arch" in args:
         extra["arch"] = args["arch"]
     cfg = config_from_checkpoint(checkpoint, {"terrain": args["terrain"], "num_envs": episodes, "device": args["device"],

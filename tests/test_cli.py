@@ -73,8 +73,9 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained):
 
 def test_evaluate_writes_per_episode_csv(trained):
     _, run, _ = trained
+    # an override of an untyped field (terrain params) is parsed as a number, not passed on as text
     result = run_script("evaluate.py", f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=4",
-                        "env.episode_length=30", cwd=run)
+                        "env.episode_length=30", "env.terrain.params.max_height=0.025", cwd=run)
     assert result.returncode == 0, result.stderr[-2000:]
     rows = list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))
     assert len(rows) == 4
