@@ -41,6 +41,11 @@ class SolverCfg:
     nconmax: int | None = None  # contacts per world; None: sized from the robot's collision shapes
     njmax: int | None = None  # constraint rows per world; None: sized from nconmax
     use_cuda_graph: bool = True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
+    contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.env.contact_pipeline)
+
+
+CONTACT_PIPELINES = ("auto", "mujoco", "newton")
+"""Accepted ``env.solver.contacts``; ``auto`` is MuJoCo Warp's on a plane, Newton's on a height field."""
 
 
 @dataclass
@@ -213,6 +218,8 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
     if cfg.env.action_mode not in ("torque", "position"):
         raise ConfigError(f"unknown env.action_mode '{cfg.env.action_mode}'; accepted: ['torque', 'position']")
+    if cfg.env.solver.contacts not in CONTACT_PIPELINES:
+        raise ConfigError(f"unknown env.solver.contacts '{cfg.env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
     if cfg.env.segment_frame not in ("body", "world"):
         raise ConfigError(f"unknown env.segment_frame '{cfg.env.segment_frame}'; accepted: ['body', 'world']")
     if cfg.num_envs <= 0:

@@ -41,6 +41,10 @@ CAPACITY_OVERFLOW_BITS = int(
 """MuJoCo Warp overflow flags that mean dropped contacts or constraints (not solver iteration limits)."""
 SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
 
+NEWTON_CONTACT_GAP = 0.01
+"""[m] Distance within which Newton's collision pipeline reports a contact before the shapes touch (its
+default, 0.1 m, gave about 200 contacts per robot on a height field and overflowed the solver's buffer)."""
+
 MAX_TERRAIN_CELL = 0.15
 """[m] Coarsest height-field spacing accepted: finer than the spacing of neighbouring feet."""
 
@@ -82,14 +86,29 @@ def resolve_device(device: str) -> str:
     return "cpu"
 
 
-def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3) -> newton.ModelBuilder:
+def contact_pipeline(contacts: str, terrain: Terrain) -> str:
+    """Who finds the contacts: ``mujoco`` (MuJoCo Warp's collision detection) or ``newton`` (Newton's
+    :class:`newton.CollisionPipeline`, whose contacts the solver takes as given). ``auto`` picks MuJoCo Warp's on a
+    plane and Newton's on a height field: MuJoCo Warp 3.17 collides a foot with a height field through one prism per
+    triangle and gives about a third of the contacts a sideways normal even on a flat height field (measured in
+    session 42: the flat controllers of ``results/study`` fell in most episodes there and scored 24 instead of 739
+    on the plane); with Newton's contacts they walk there as on the plane."""
+    if contacts == "auto":
+        return "mujoco" if terrain.is_plane else "newton"
+    return contacts
+
+
+def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float | None = None) -> newton.ModelBuilder:
     """One hexapod from the URDF, with armature and the actuation of ``env_cfg.action_mode``; its base
-    starts ``height`` [m] above the origin (clear of the terrain, so the initial contact set is small)."""
+    starts ``height`` [m] above the origin (clear of the terrain, so the initial contact set is small).
+    ``contact_gap`` [m], if given, is the shapes' contact gap for Newton's collision pipeline."""
     joints = validate_urdf(env_cfg.urdf)
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
     builder.default_joint_cfg.armature = env_cfg.armature
     builder.default_shape_cfg.mu = 1.0
+    if contact_gap is not None:
+        builder.rigid_gap = contact_gap
     builder.add_urdf(
         env_cfg.urdf, xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True, enable_self_collisions=False
     )
@@ -108,8 +127,8 @@ def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3) -> newton.ModelBui
     return builder
 
 
-def add_terrain(scene: newton.ModelBuilder, terrain: Terrain) -> None:
-    cfg = newton.ModelBuilder.ShapeConfig(mu=1.0)
+def add_terrain(scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float | None = None) -> None:
+    cfg = newton.ModelBuilder.ShapeConfig(mu=1.0, gap=contact_gap)
     if terrain.is_plane:
         scene.add_ground_plane(cfg=cfg)
         return
@@ -188,11 +207,13 @@ class HexapodEnv(VecEnv):
     def _build_model(self) -> None:
         cfg = self.cfg
         terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
-        robot = build_robot_builder(cfg, height=terrain_top + 0.3)
+        self.contact_pipeline = contact_pipeline(cfg.solver.contacts, self.terrain)
+        gap = NEWTON_CONTACT_GAP if self.contact_pipeline == "newton" else None  # MuJoCo Warp's contacts: as built before
+        robot = build_robot_builder(cfg, height=terrain_top + 0.3, contact_gap=gap)
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(robot, self.num_envs)
-        add_terrain(scene, self.terrain)
+        add_terrain(scene, self.terrain, contact_gap=gap)
         self.model = scene.finalize(device=self.wp_device)
         # Capacity per world. Contacts come from one pool over all worlds, constraint rows per world. Measured on the
         # CPU (64 envs, random torques and the trained flat controllers of results/study, on flat and rough_015):
@@ -204,7 +225,7 @@ class HexapodEnv(VecEnv):
         njmax = cfg.solver.njmax or 4 * nconmax + 2 * len(JOINT_NAMES)
         self.solver = newton.solvers.SolverMuJoCo(
             self.model,
-            use_mujoco_contacts=True,
+            use_mujoco_contacts=self.contact_pipeline == "mujoco",
             solver="newton",
             integrator=cfg.solver.integrator,
             cone=cfg.solver.cone,
@@ -217,6 +238,10 @@ class HexapodEnv(VecEnv):
         # hitting the solver's iteration limit in a step is normal under random actions; don't print it
         opt = self.solver.mjw_model.opt
         opt.warn_overflow = int(opt.warn_overflow) & ~SOLVER_LIMIT_BITS
+        self.collision_pipeline, self.newton_contacts = None, None
+        if self.contact_pipeline == "newton":  # as many contacts in all as the solver takes
+            self.collision_pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=nconmax * self.num_envs)
+            self.newton_contacts = self.collision_pipeline.contacts()
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -361,7 +386,12 @@ class HexapodEnv(VecEnv):
 
     def _physics(self) -> None:
         for i in range(self.cfg.decimation):
-            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.physics_dt)
+            if self.collision_pipeline is not None:
+                found = self.newton_contacts
+                self.collision_pipeline.collide(self.state_0, found)
+                wp.launch(kernels.record_contact_count_overflow_kernel, dim=1,
+                          inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen])
+            self.solver.step(self.state_0, self.state_1, self.control, self.newton_contacts, self.cfg.physics_dt)
             if i == self.cfg.decimation - 1 and self.cfg.decimation % 2 == 1:
                 self.state_0.assign(self.state_1)  # keep state_0 the same buffer for the captured graph
             else:
@@ -472,7 +502,8 @@ class HexapodEnv(VecEnv):
         return stats
 
     def contacts_overflowed(self) -> bool:
-        """True if MuJoCo Warp ran out of contact or constraint capacity in any step so far."""
+        """True if MuJoCo Warp, or Newton's collision pipeline, ran out of contact or constraint capacity in any step
+        so far."""
         return bool(self.overflow_seen.numpy()[0])
 
     def warn_if_overflowed(self) -> bool:
@@ -482,7 +513,7 @@ class HexapodEnv(VecEnv):
         if not self._overflow_warned:
             self._overflow_warned = True
             d = self.solver.mjw_data
-            print(f"WARNING: MuJoCo Warp ran out of contact or constraint capacity (contacts {d.naconmax} for "
+            print(f"WARNING: the simulation ran out of contact or constraint capacity ({self.contact_pipeline} contacts, {d.naconmax} for "
                   f"{self.num_envs} worlds, {d.njmax} constraint rows per world) and dropped some: the physics of "
                   f"this run is not the intended one. Raise env.solver.nconmax (contacts per world) or "
                   f"env.solver.njmax.", flush=True)

@@ -508,6 +508,13 @@ def record_overflow_kernel(overflow: wp.array[int], capacity_bits: int, seen: wp
 
 
 @wp.kernel
+def record_contact_count_overflow_kernel(count: wp.array[wp.int32], capacity: int, seen: wp.array[int]):
+    """Remember whether Newton's collision pipeline found more contacts than its buffer holds (some were dropped)."""
+    if count[0] > capacity:
+        wp.atomic_max(seen, 0, 1)
+
+
+@wp.kernel
 def zero_masked_rows_kernel(rows: wp.array2d[float], mask: wp.array[wp.bool]):
     """rows[w, :] = 0 where mask[w]: clears one world's slice of a solver buffer."""
     world, k = wp.tid()

@@ -47,6 +47,7 @@ def refused_in_process(tmp_path, *args) -> str:
     (["arch=modular"], ["unknown arch 'modular'", "centralized", "decentralized"]),
     (["graph=ring"], ["unknown neighbour graph 'ring'", "local"]),
     (["env.action_mode=velocity"], ["env.action_mode", "torque", "position"]),
+    (["env.solver.contacts=physx"], ["unknown env.solver.contacts 'physx'", "auto", "mujoco", "newton"]),
     (["device=cuda"], ["no CUDA GPU"]),
     (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),
     (["task=hexapod_rough", "env.terrain.params.max_height=-0.1"], ["max_height must be > 0"]),

@@ -221,16 +221,23 @@ def test_bad_env_arguments():
         make_env(1, urdf="/nonexistent/robot.urdf")
 
 
-def test_captured_cpu_step_matches_eager_stepping_bit_for_bit():
-    """On the CPU the control step is recorded once and replayed (Warp's APIC capture): the same numbers as eager."""
-    from hexnewton.config import EnvCfg, SolverCfg
+@pytest.mark.parametrize("terrain", [None, "rough_010"])
+def test_captured_cpu_step_matches_eager_stepping_bit_for_bit(terrain):
+    """On the CPU the control step is recorded once and replayed (Warp's APIC capture): the same numbers as eager,
+    on the plane (MuJoCo Warp's contacts) and on a height field (Newton's collision pipeline inside the recording)."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.config import EnvCfg, SolverCfg, eval_terrain
     from hexnewton.env import HexapodEnv
 
     def env(capture):
         cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=capture), init_joint_noise=0.05, episode_length=15)
+        if terrain is not None:
+            cfg.terrain = OmegaConf.to_object(eval_terrain(terrain))
         return HexapodEnv(cfg, 8, device="cpu", seed=3)
 
     captured, eager = env(True), env(False)
+    assert captured.contact_pipeline == ("mujoco" if terrain is None else "newton")
     assert captured.graph is not None and eager.graph is None
     generator = torch.Generator().manual_seed(0)
     ended = 0
@@ -258,3 +265,14 @@ def test_contact_capacity_flat_default_holds_and_overflow_warns(capsys):
         env.warn_if_overflowed()
         warnings = capsys.readouterr().out.count("ran out of contact or constraint capacity")
         assert warnings == (1 if overflows else 0)
+
+
+def test_newton_contacts_beyond_capacity_are_reported():
+    """On a height field Newton's collision pipeline finds the contacts; more than it holds is reported too."""
+    generator = torch.Generator().manual_seed(0)
+    for nconmax, overflows in ((None, False), (2, True)):
+        env = make_env(num_envs=4, terrain="rough_010", action_mode="position", solver=SolverCfg(nconmax=nconmax))
+        assert env.contact_pipeline == "newton"
+        for _ in range(10):
+            env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+        assert env.contacts_overflowed() == overflows
