@@ -277,8 +277,13 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         lines.append(f"- eval {row['eval_terrain']} / train {row['train_terrain']}: decentralized is "
                      f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = {row['welch_p']:.3g})"
                      + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}."))
+    overrides = (meta.get("settings") or {}).get("overrides") or []
+    contacts = next((o.split("=", 1)[1] for o in overrides if o.startswith("env.solver.contacts=")), "auto")
+    found_by = ("MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields" if contacts == "auto"
+                else f"contacts found by {contacts} on every terrain")
     lines += ["", "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
-              "`robots/phantomx`, batched PPO) and are not expected to match; the relations are what is compared."]
+              f"`robots/phantomx`, {found_by} (`env.solver.contacts={contacts}`), batched PPO) and are not expected to "
+              "match; the relations are what is compared."]
     return "\n".join(lines) + "\n"
 
 

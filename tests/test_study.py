@@ -111,6 +111,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     total = first["call_wall_s"] + second["call_wall_s"]
     assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text and "train_rough_010_s" in text
     assert "one captured CUDA graph per iteration" in text
+    assert "Newton's collision pipeline on the height fields (`env.solver.contacts=auto`)" in text
     # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
     assert "| centralized, trained on flat | 4 | 32 | 128 | 4 | 32 | 5 |" in text and "| 2 |" in text
     assert "| the paper (baselines ppo2) | 1 | 1024 | 1024 | 32 | 32 | 10 |" in text
