@@ -89,10 +89,11 @@ def resolve_device(device: str) -> str:
 def contact_pipeline(contacts: str, terrain: Terrain) -> str:
     """Who finds the contacts: ``mujoco`` (MuJoCo Warp's collision detection) or ``newton`` (Newton's
     :class:`newton.CollisionPipeline`, whose contacts the solver takes as given). ``auto`` picks MuJoCo Warp's on a
-    plane and Newton's on a height field: MuJoCo Warp 3.17 collides a foot with a height field through one prism per
-    triangle and gives about a third of the contacts a sideways normal even on a flat height field (measured in
-    session 42: the flat controllers of ``results/study`` fell in most episodes there and scored 24 instead of 739
-    on the plane); with Newton's contacts they walk there as on the plane."""
+    plane and Newton's on a height field: MuJoCo Warp 3.17 collides a robot with a height field through one prism
+    per triangle, and on a height field only 1 mm high most of its leg-capsule contacts came out sideways and up to
+    79 mm deep (measured in session 42 on the CPU: the flat controller ``decentralized_s0`` of ``results/study``
+    walked 1.0 m in an episode there, 30 m on the plane); with Newton's contacts it walked 29.6 m (README,
+    "Contacts on height fields")."""
     if contacts == "auto":
         return "mujoco" if terrain.is_plane else "newton"
     return contacts
