@@ -219,7 +219,9 @@ class HexapodEnv(VecEnv):
         # Capacity per world. Contacts come from one pool over all worlds, constraint rows per world. Measured on the
         # CPU (64 envs, random torques and the trained flat controllers of results/study, on flat and rough_015):
         # 38 contact candidates per world on flat (every step; MuJoCo generates plane contacts within the broadphase
-        # margin and makes constraints of few), <= 6.1 on height fields, <= 75 constraint rows. Oversized buffers
+        # margin and makes constraints of few), <= 6.1 on height fields with MuJoCo Warp's contacts, <= 75 constraint
+        # rows; on height fields Newton's pipeline (session 42, 16 envs on rough_010, random position targets) found up
+        # to 38 per world within NEWTON_CONTACT_GAP, and none overflowed in the preview of 300 walking envs. Oversized buffers
         # cost time in every step (kernels loop over them): the earlier 4 x shapes / 6 x contacts sizing ran the
         # 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
         nconmax = cfg.solver.nconmax or 2 * robot.shape_count
