@@ -225,16 +225,9 @@ def test_bad_env_arguments():
 def test_captured_cpu_step_matches_eager_stepping_bit_for_bit(terrain):
     """On the CPU the control step is recorded once and replayed (Warp's APIC capture): the same numbers as eager,
     on the plane (MuJoCo Warp's contacts) and on a height field (Newton's collision pipeline inside the recording)."""
-    from omegaconf import OmegaConf
-
-    from hexnewton.config import EnvCfg, SolverCfg, eval_terrain
-    from hexnewton.env import HexapodEnv
-
     def env(capture):
-        cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=capture), init_joint_noise=0.05, episode_length=15)
-        if terrain is not None:
-            cfg.terrain = OmegaConf.to_object(eval_terrain(terrain))
-        return HexapodEnv(cfg, 8, device="cpu", seed=3)
+        return make_env(8, seed=3, terrain=terrain, solver=SolverCfg(use_cuda_graph=capture), init_joint_noise=0.05,
+                        episode_length=15)
 
     captured, eager = env(True), env(False)
     assert captured.contact_pipeline == ("mujoco" if terrain is None else "newton")

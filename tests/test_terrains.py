@@ -9,7 +9,7 @@ import torch
 
 from conftest import REPO, make_env
 from hexnewton.env import END_REASONS, STAT_NAMES
-from hexnewton.evaluation import evaluation_config, load_policy, run_episodes
+from hexnewton.evaluation import EVAL_SEED, evaluation_config, load_policy, run_episodes
 from hexnewton.errors import ConfigError
 from hexnewton.terrains import diamond_square, make_terrain, terrain_names
 
@@ -163,7 +163,7 @@ FLAT_CONTROLLER = REPO / "results" / "study" / "train" / "flat" / "decentralized
 
 def _walk(terrain: str, overrides: dict, steps: int = 150) -> dict:
     """A controller trained on the plane, 4 envs for ``steps`` control steps (6 s) from the evaluation starts."""
-    cfg = evaluation_config(FLAT_CONTROLLER, terrain, 4, "cpu", overrides={"seed": 12345, **overrides})
+    cfg = evaluation_config(FLAT_CONTROLLER, terrain, 4, "cpu", overrides={"seed": EVAL_SEED, **overrides})
     env, _, policy = load_policy(FLAT_CONTROLLER, cfg)
     results, _ = run_episodes(env, policy, max_steps=steps)
     assert not env.contacts_overflowed()
@@ -173,7 +173,7 @@ def _walk(terrain: str, overrides: dict, steps: int = 150) -> dict:
 def test_a_flat_height_field_is_walked_like_the_plane():
     """A height field 1 mm high is ground like the plane: a controller that walks on the plane walks as far on it,
     without falling. (With MuJoCo Warp 3.17's own height-field contacts, env.solver.contacts=mujoco, the same
-    controller fell in most of these episodes and walked a tenth as far: hexnewton.env.contact_pipeline.)"""
+    controller walked 1.3 m in these 150 steps against 4.1 m on the plane: hexnewton.env.contact_pipeline.)"""
     plane = _walk("flat", {})
     field = _walk("rough_010", {"env.terrain.params.max_height": 0.001})
     assert list(field["end_reason"]) == ["time_out"] * 4, f"episodes ended early on a flat height field: {field}"
