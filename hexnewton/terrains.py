@@ -120,6 +120,19 @@ def mirror_tile_x(heights: np.ndarray, tiles: int) -> np.ndarray:
     return np.concatenate(copies, axis=1)
 
 
+def mirror_tile_y(heights: np.ndarray, tiles: int) -> np.ndarray:
+    """``tiles`` (odd) copies of a height grid along y with the original in the middle, its neighbours mirrored.
+
+    As :func:`mirror_tile_x`, the ground stays continuous across the seams; the middle copy keeps the original's
+    place, so robots spawned on it stand on the same ground as on the untiled map and only go further sideways.
+    """
+    side = (tiles - 1) // 2
+    mirrored = heights[::-1]
+    above = [(mirrored if k % 2 else heights)[1:] for k in range(1, side + 1)]
+    below = [(mirrored if k % 2 else heights)[:-1] for k in range(1, side + 1)]
+    return np.concatenate(below[::-1] + [heights] + above, axis=0)
+
+
 @register_terrain("flat")
 def flat(seed: int = 0) -> Terrain:
     """An infinite ground plane at z = 0; robots spawn at the origin."""
@@ -166,6 +179,7 @@ def diamond_square(
     size: float = 20.0,
     resolution: int = 257,
     tiles_x: int = 1,
+    tiles_y: int = 1,
 ) -> Terrain:
     """Uneven ground from the diamond-square algorithm, as in the paper (20 m x 20 m, up to 0.10 m).
 
@@ -178,6 +192,10 @@ def diamond_square(
             long [m] with the same bumps. A robot walking 0.6 m/s covers about 24 m in a 1024-step episode, more
             than the 19 m ahead of it on one 20 m map: the evaluation terrains use 3 copies, so an episode
             ends by its step limit or a fall, not by reaching the far edge.
+        tiles_y: copies along y, an odd number with the original in the middle (:func:`mirror_tile_y`); robots
+            spawn across the middle copy's half width either way. A controller whose heading drifts leaves a 20 m
+            map sideways within an episode (10 m from a spawn point at most 5 m off the centre line): the evaluation
+            terrains use 3 copies, so the ground is 60 m wide.
     """
     if not max_height > 0:
         raise ConfigError(f"terrain 'diamond_square': max_height must be > 0 [m], got {max_height}")
@@ -191,9 +209,14 @@ def diamond_square(
         raise ConfigError(f"terrain 'diamond_square': resolution must be 2**k + 1 grid points, got {resolution}; accepted: {accepted}")
     if not (isinstance(tiles_x, int) and tiles_x >= 1):
         raise ConfigError(f"terrain 'diamond_square': tiles_x must be a whole number >= 1, got {tiles_x!r}")
+    if not (isinstance(tiles_y, int) and tiles_y >= 1 and tiles_y % 2 == 1):
+        raise ConfigError(f"terrain 'diamond_square': tiles_y must be an odd whole number >= 1, got {tiles_y!r}")
     raw = diamond_square_heights(levels, roughness, np.random.default_rng(seed))
-    heights = mirror_tile_x((raw - raw.min()) / (raw.max() - raw.min()) * max_height, tiles_x)
+    heights = mirror_tile_y(mirror_tile_x((raw - raw.min()) / (raw.max() - raw.min()) * max_height, tiles_x), tiles_y)
     length = tiles_x * size
     return Terrain(
-        heights=heights.astype(np.float32), size_x=length, size_y=size, spawn_box=edge_spawn_box(length, width=size)
+        heights=heights.astype(np.float32),
+        size_x=length,
+        size_y=tiles_y * size,
+        spawn_box=edge_spawn_box(length, width=size),
     )

@@ -129,6 +129,31 @@ def test_tiled_map_repeats_the_map_mirrored_and_stays_continuous():
         make_terrain("diamond_square", {"tiles_x": 0})
 
 
+def test_tiling_along_y_keeps_the_original_in_the_middle_and_the_spawn_box():
+    one = diamond_square(seed=5, max_height=0.1, resolution=33, size=8.0, tiles_x=3)
+    wide = diamond_square(seed=5, max_height=0.1, resolution=33, size=8.0, tiles_x=3, tiles_y=3)
+    h1, h3 = one.heights, wide.heights
+    assert h3.shape == (3 * 32 + 1, 3 * 32 + 1) and (wide.size_x, wide.size_y) == (24.0, 24.0)
+    assert np.array_equal(h3[32:65], h1)  # the middle copy is the map as it was, at the same y
+    assert np.array_equal(h3[:33], h1[::-1]) and np.array_equal(h3[64:], h1[::-1])  # mirrored either side
+    assert np.abs(np.diff(h3, axis=0)).max() <= np.abs(np.diff(h1, axis=0)).max()  # no step at a seam
+    assert wide.spawn_box == one.spawn_box and wide.cell_size == pytest.approx(one.cell_size)
+    # the same ground under the same (x, y): sampled as the kernels sample it
+    x = np.array([-11.0, -3.3, 0.0, 5.1, 11.0])
+    y = np.array([-3.9, -1.2, 0.0, 2.5, 3.9])
+
+    def sampled(t):
+        rows, cols = t.heights.shape
+        u = np.round((x / t.size_x + 0.5) * (cols - 1)).astype(int)
+        v = np.round((y / t.size_y + 0.5) * (rows - 1)).astype(int)
+        return t.heights[v, u]
+
+    assert np.array_equal(sampled(one), sampled(wide))
+    for bad in (0, 2):
+        with pytest.raises(ConfigError, match="tiles_y must be an odd whole number >= 1"):
+            make_terrain("diamond_square", {"tiles_y": bad})
+
+
 def test_evaluation_terrains_leave_a_whole_episode_of_ground_ahead():
     from hexnewton.config import eval_terrain, load_config
 
@@ -139,6 +164,8 @@ def test_evaluation_terrains_leave_a_whole_episode_of_ground_ahead():
         terrain = make_terrain(spec.name, dict(spec.params), seed=spec.seed)
         ahead = terrain.size_x / 2 - terrain.spawn_box[1]
         assert ahead > 1.2 * episode_s  # [m]: at 1.2 m/s, twice the study's fastest walkers' mean speed
+        aside = terrain.size_y / 2 - terrain.spawn_box[3]
+        assert aside > 0.5 * 1.2 * episode_s  # [m]: a 1.2 m/s walker may drift sideways at up to 30 degrees
 
 
 def test_leaving_the_height_map_is_a_truncation_named_off_terrain(rough_env):
