@@ -45,6 +45,12 @@ NEWTON_CONTACT_GAP = 0.01
 """[m] Distance within which Newton's collision pipeline reports a contact before the shapes touch (its
 default, 0.1 m, gave about 200 contacts per robot on a height field and overflowed the solver's buffer)."""
 
+NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
+"""Height-field cells (triangle pairs) Newton's pipeline may test against one robot's shapes in a step. Measured on
+the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
+64. Newton's own estimate, 128 for each of the 19 shapes that meet the ground, would take 5.9 GiB at the study's 30720
+worlds, this 1.0 GiB; an overflow is printed by Newton ("Triangle pair buffer overflowed")."""
+
 MAX_TERRAIN_CELL = 0.15
 """[m] Coarsest height-field spacing accepted: finer than the spacing of neighbouring feet."""
 
@@ -243,7 +249,11 @@ class HexapodEnv(VecEnv):
         opt.warn_overflow = int(opt.warn_overflow) & ~SOLVER_LIMIT_BITS
         self.collision_pipeline, self.newton_contacts = None, None
         if self.contact_pipeline == "newton":  # as many contacts in all as the solver takes
-            self.collision_pipeline = newton.CollisionPipeline(self.model, rigid_contact_max=nconmax * self.num_envs)
+            self.collision_pipeline = newton.CollisionPipeline(
+                self.model,
+                rigid_contact_max=nconmax * self.num_envs,
+                max_triangle_pairs=max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * self.num_envs, 1_000_000),  # Newton's own minimum
+            )
             self.newton_contacts = self.collision_pipeline.contacts()
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()

@@ -269,3 +269,19 @@ def test_newton_contacts_beyond_capacity_are_reported():
         for _ in range(10):
             env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
         assert env.contacts_overflowed() == overflows
+
+
+def test_height_field_cells_tested_per_world_stay_within_the_budget():
+    """NEWTON_TRIANGLE_PAIRS_PER_WORLD sizes the pipeline's triangle-pair buffer for thousands of worlds; the
+    cells it tests per world under violent motion on the roughest evaluation map keep a margin of 2 below it."""
+    from hexnewton.env import NEWTON_TRIANGLE_PAIRS_PER_WORLD
+
+    env = make_env(num_envs=16, terrain="rough_015", action_mode="position")
+    narrow = env.collision_pipeline.narrow_phase
+    assert narrow.max_triangle_pairs == max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * env.num_envs, 1_000_000)
+    generator = torch.Generator().manual_seed(1)
+    peak = 0
+    for _ in range(60):
+        env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+        peak = max(peak, int(narrow.triangle_pairs_count.numpy()[0]))
+    assert 0 < peak / env.num_envs < NEWTON_TRIANGLE_PAIRS_PER_WORLD / 2
