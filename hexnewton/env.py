@@ -48,7 +48,7 @@ default, 0.1 m, gave about 200 contacts per robot on a height field and overflow
 NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
 """Height-field cells (triangle pairs) Newton's pipeline may test against one robot's shapes in a step. Measured on
 the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
-64. Newton's own estimate, 128 for each of the 19 shapes that meet the ground, would take 5.9 GiB at the study's 30720
+64. Newton's own estimate, 128 for each of the 19 shapes that meet the ground, would take 5.7 GiB at the study's 30720
 worlds, this 1.0 GiB; an overflow is printed by Newton ("Triangle pair buffer overflowed")."""
 
 MAX_TERRAIN_CELL = 0.15
