@@ -581,18 +581,8 @@ class HexapodEnv(VecEnv):
         return np.stack([[_transform_point(poses[e, seg[leg, 2]], self._np_geometry["foot_offset"]) for leg in range(6)] for e in range(self.num_envs)])
 
     def terrain_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Terrain height [m] under points, by the same bilinear rule the kernels use."""
-        t = self.terrain
-        if t.is_plane:
-            return np.zeros_like(np.asarray(x, dtype=np.float64))
-        rows, cols = t.heights.shape
-        u = np.clip((np.asarray(x) / t.size_x + 0.5) * (cols - 1), 0, cols - 1)
-        v = np.clip((np.asarray(y) / t.size_y + 0.5) * (rows - 1), 0, rows - 1)
-        c0 = np.minimum(np.floor(u).astype(int), cols - 2)
-        r0 = np.minimum(np.floor(v).astype(int), rows - 2)
-        fu, fv = u - c0, v - r0
-        h = t.heights
-        return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * ((1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1])
+        """Terrain height [m] under points, by the same bilinear rule the kernels use (:meth:`Terrain.height_at`)."""
+        return self.terrain.height_at(x, y)
 
 
 def per_world_float_rows(data, num_worlds: int) -> list[wp.array]:

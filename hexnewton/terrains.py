@@ -43,6 +43,20 @@ class Terrain:
         rows, cols = self.heights.shape
         return max(self.size_x / (cols - 1), self.size_y / (rows - 1))
 
+    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Terrain height [m] under points at ``x``, ``y`` [m], by the bilinear rule the kernels use
+        (``kernels.terrain_height``); 0 on a plane, the edge's height beyond the map."""
+        if self.heights is None:
+            return np.zeros_like(np.asarray(x, dtype=np.float64))
+        rows, cols = self.heights.shape
+        u = np.clip((np.asarray(x) / self.size_x + 0.5) * (cols - 1), 0, cols - 1)
+        v = np.clip((np.asarray(y) / self.size_y + 0.5) * (rows - 1), 0, rows - 1)
+        c0 = np.minimum(np.floor(u).astype(int), cols - 2)
+        r0 = np.minimum(np.floor(v).astype(int), rows - 2)
+        fu, fv = u - c0, v - r0
+        h = self.heights
+        return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * ((1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1])
+
 
 TerrainFn = Callable[..., Terrain]
 _REGISTRY: dict[str, TerrainFn] = {}

@@ -19,6 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.config import dotted_overrides  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.stats import compare_architectures, learning_curve_marker, mean_curve  # noqa: E402
 
@@ -277,8 +278,8 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         lines.append(f"- eval {row['eval_terrain']} / train {row['train_terrain']}: decentralized is "
                      f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = {row['welch_p']:.3g})"
                      + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}."))
-    overrides = (meta.get("settings") or {}).get("overrides") or []
-    contacts = next((o.split("=", 1)[1] for o in overrides if o.startswith("env.solver.contacts=")), "auto")
+    overrides = dotted_overrides((meta.get("settings") or {}).get("overrides") or [])
+    contacts = overrides.get("env.solver.contacts", "auto")
     found_by = ("MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields" if contacts == "auto"
                 else f"contacts found by {contacts} on every terrain")
     lines += ["", "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "

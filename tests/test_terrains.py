@@ -138,17 +138,11 @@ def test_tiling_along_y_keeps_the_original_in_the_middle_and_the_spawn_box():
     assert np.array_equal(h3[:33], h1[::-1]) and np.array_equal(h3[64:], h1[::-1])  # mirrored either side
     assert np.abs(np.diff(h3, axis=0)).max() <= np.abs(np.diff(h1, axis=0)).max()  # no step at a seam
     assert wide.spawn_box == one.spawn_box and wide.cell_size == pytest.approx(one.cell_size)
-    # the same ground under the same (x, y): sampled as the kernels sample it
+    # the same ground under the same (x, y), sampled as the kernels sample it (bilinearly: the wider map's grid
+    # coordinate differs in the last bits of its fraction, 1e-17 m in height; the float32 heights resolve 1e-8 m)
     x = np.array([-11.0, -3.3, 0.0, 5.1, 11.0])
     y = np.array([-3.9, -1.2, 0.0, 2.5, 3.9])
-
-    def sampled(t):
-        rows, cols = t.heights.shape
-        u = np.round((x / t.size_x + 0.5) * (cols - 1)).astype(int)
-        v = np.round((y / t.size_y + 0.5) * (rows - 1)).astype(int)
-        return t.heights[v, u]
-
-    assert np.array_equal(sampled(one), sampled(wide))
+    np.testing.assert_allclose(wide.height_at(x, y), one.height_at(x, y), rtol=0, atol=1e-12)
     for bad in (0, 2):
         with pytest.raises(ConfigError, match="tiles_y must be an odd whole number >= 1"):
             make_terrain("diamond_square", {"tiles_y": bad})
