@@ -38,7 +38,7 @@ class SolverCfg:
     integrator: str = "implicitfast"
     cone: str = "pyramidal"
     deterministic: bool = False  # MuJoCo Warp's deterministic mode (CUDA), for run-to-run reproducibility
-    nconmax: int | None = None  # contacts per world; None: sized from the robot's collision shapes
+    nconmax: int | None = None  # contacts per world; None: from the robot's shapes; pool >= MIN_CONTACT_POOL
     njmax: int | None = None  # constraint rows per world; None: sized from nconmax
     use_cuda_graph: bool = True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
     contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.env.contact_pipeline)

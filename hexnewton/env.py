@@ -45,6 +45,11 @@ NEWTON_CONTACT_GAP = 0.01
 """[m] Distance within which Newton's collision pipeline reports a contact before the shapes touch (its
 default, 0.1 m, gave about 200 contacts per robot on a height field and overflowed the solver's buffer)."""
 
+MIN_CONTACT_POOL = 256
+"""Contacts the shared pool holds at least under the default sizing. Many worlds share one pool, so one world's peak
+borrows the others' room; a lone world (play.py, a single-env evaluation) has only its own: one world alone under
+random position targets on rough_015 peaked at 51 contacts against its 50 (session 43, CPU)."""
+
 NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
 """Height-field cells (triangle pairs) Newton's pipeline may test against one robot's shapes in a step. Measured on
 the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
@@ -230,8 +235,11 @@ class HexapodEnv(VecEnv):
         # to 38 per world within NEWTON_CONTACT_GAP, and none overflowed in the preview of 300 walking envs. Oversized buffers
         # cost time in every step (kernels loop over them): the earlier 4 x shapes / 6 x contacts sizing ran the
         # 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
-        nconmax = cfg.solver.nconmax or 2 * robot.shape_count
-        njmax = cfg.solver.njmax or 4 * nconmax + 2 * len(JOINT_NAMES)
+        # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
+        # constraint rows stay sized from the per-world figure.
+        nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
+        nconmax = cfg.solver.nconmax or max(nconmax_per_world, -(-MIN_CONTACT_POOL // self.num_envs))
+        njmax = cfg.solver.njmax or 4 * nconmax_per_world + 2 * len(JOINT_NAMES)
         self.solver = newton.solvers.SolverMuJoCo(
             self.model,
             use_mujoco_contacts=self.contact_pipeline == "mujoco",

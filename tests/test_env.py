@@ -271,6 +271,20 @@ def test_newton_contacts_beyond_capacity_are_reported():
         assert env.contacts_overflowed() == overflows
 
 
+def test_a_lone_world_gets_a_contact_pool_of_its_own():
+    """Many worlds share one contact pool; a single world (play.py) gets MIN_CONTACT_POOL by default, which holds its
+    peak under random targets on the roughest map, where the per-world figure alone (50) overflows."""
+    from hexnewton.env import MIN_CONTACT_POOL
+
+    for nconmax, overflows in ((None, False), (50, True)):
+        env = make_env(num_envs=1, terrain="rough_015", action_mode="position", solver=SolverCfg(nconmax=nconmax))
+        assert env.solver.mjw_data.naconmax == (nconmax or MIN_CONTACT_POOL)
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(200):
+            env.step(torch.rand(1, env.num_actions, generator=generator) * 2 - 1)
+        assert env.contacts_overflowed() == overflows
+
+
 def test_height_field_cells_tested_per_world_stay_within_the_budget():
     """NEWTON_TRIANGLE_PAIRS_PER_WORLD sizes the pipeline's triangle-pair buffer for thousands of worlds; the
     cells it tests per world under violent motion on the roughest evaluation map keep a margin of 2 below it."""
