@@ -148,13 +148,15 @@ def test_tiling_along_y_keeps_the_original_in_the_middle_and_the_spawn_box():
             make_terrain("diamond_square", {"tiles_y": bad})
 
 
-def test_evaluation_terrains_leave_a_whole_episode_of_ground_ahead():
+def test_rough_terrains_leave_a_whole_episode_of_ground_ahead():
+    """The training task's map and the evaluation maps: walking cuts no episode short at an edge."""
     from hexnewton.config import eval_terrain, load_config
 
     env = load_config(task="hexapod_flat").env
     episode_s = env.episode_length * env.decimation * env.physics_dt  # 1024 steps of 0.04 s
-    for name in ("rough_005", "rough_010", "rough_015"):
-        spec = eval_terrain(name)
+    specs = [eval_terrain(name) for name in ("rough_005", "rough_010", "rough_015")]
+    specs.append(load_config(task="hexapod_rough").env.terrain)
+    for spec in specs:
         terrain = make_terrain(spec.name, dict(spec.params), seed=spec.seed)
         ahead = terrain.size_x / 2 - terrain.spawn_box[1]
         assert ahead > 1.2 * episode_s  # [m]: at 1.2 m/s, twice the study's fastest walkers' mean speed
