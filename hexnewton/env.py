@@ -238,7 +238,7 @@ class HexapodEnv(VecEnv):
         # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
         # constraint rows stay sized from the per-world figure.
         nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
-        nconmax = cfg.solver.nconmax or max(nconmax_per_world, -(-MIN_CONTACT_POOL // self.num_envs))
+        nconmax = cfg.solver.nconmax or max(nconmax_per_world, math.ceil(MIN_CONTACT_POOL / self.num_envs))
         njmax = cfg.solver.njmax or 4 * nconmax_per_world + 2 * len(JOINT_NAMES)
         self.solver = newton.solvers.SolverMuJoCo(
             self.model,

@@ -204,12 +204,12 @@ def diamond_square(
         resolution: grid points per side; ``resolution - 1`` must be a power of two.
         tiles_x: copies of the map along +x (:func:`mirror_tile_x`), so the ground ahead is ``tiles_x * size``
             long [m] with the same bumps. A robot walking 0.6 m/s covers about 24 m in a 1024-step episode, more
-            than the 19 m ahead of it on one 20 m map: the evaluation terrains use 3 copies, so an episode
-            ends by its step limit or a fall, not by reaching the far edge.
+            than the 19 m ahead of it on one 20 m map: the evaluation terrains and ``hexapod_rough`` use 3 copies,
+            so an episode ends by its step limit or a fall, not by reaching the far edge.
         tiles_y: copies along y, an odd number with the original in the middle (:func:`mirror_tile_y`); robots
             spawn across the middle copy's half width either way. A controller whose heading drifts can leave a 20 m
-            map sideways within an episode (5-15 m from a spawn point to a side edge): the evaluation terrains use
-            3 copies, so the ground is 60 m wide (25-35 m to a side edge).
+            map sideways within an episode (5-15 m from a spawn point to a side edge): the evaluation terrains and
+            ``hexapod_rough`` use 3 copies, so the ground is 60 m wide (25-35 m to a side edge).
     """
     if not max_height > 0:
         raise ConfigError(f"terrain 'diamond_square': max_height must be > 0 [m], got {max_height}")

@@ -54,6 +54,12 @@ def make_env(num_envs: int = 4, seed: int = 0, terrain: str | None = None, terra
     return HexapodEnv(cfg, num_envs, device="cpu", seed=seed)
 
 
+def step_with_random_actions(env, steps: int, generator: torch.Generator) -> None:
+    """Step ``env`` ``steps`` times with actions drawn uniformly from [-1, 1] by ``generator``."""
+    for _ in range(steps):
+        env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+
+
 @pytest.fixture(scope="module")
 def position_env():
     return make_env(4, action_mode="position")

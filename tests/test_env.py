@@ -5,7 +5,7 @@ import pytest
 import torch
 import warp as wp
 
-from conftest import make_env
+from conftest import make_env, step_with_random_actions
 from hexnewton import kernels
 from hexnewton.config import SolverCfg
 from hexnewton.env import REWARD_TERMS, HexapodEnv
@@ -251,8 +251,7 @@ def test_contact_capacity_flat_default_holds_and_overflow_warns(capsys):
     for nconmax, overflows in ((None, False), (16, True)):
         env = make_env(num_envs=8, action_mode="torque", solver=SolverCfg(nconmax=nconmax))
         env.reset()
-        for _ in range(20):
-            env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+        step_with_random_actions(env, 20, generator)
         assert env.contacts_overflowed() == overflows
         assert env.warn_if_overflowed() == overflows
         env.warn_if_overflowed()
@@ -266,8 +265,7 @@ def test_newton_contacts_beyond_capacity_are_reported():
     for nconmax, overflows in ((None, False), (2, True)):
         env = make_env(num_envs=4, terrain="rough_010", action_mode="position", solver=SolverCfg(nconmax=nconmax))
         assert env.contact_pipeline == "newton"
-        for _ in range(10):
-            env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+        step_with_random_actions(env, 10, generator)
         assert env.contacts_overflowed() == overflows
 
 
@@ -279,9 +277,7 @@ def test_a_lone_world_gets_a_contact_pool_of_its_own():
     for nconmax, overflows in ((None, False), (50, True)):
         env = make_env(num_envs=1, terrain="rough_015", action_mode="position", solver=SolverCfg(nconmax=nconmax))
         assert env.solver.mjw_data.naconmax == (nconmax or MIN_CONTACT_POOL)
-        generator = torch.Generator().manual_seed(0)
-        for _ in range(200):
-            env.step(torch.rand(1, env.num_actions, generator=generator) * 2 - 1)
+        step_with_random_actions(env, 200, torch.Generator().manual_seed(0))
         assert env.contacts_overflowed() == overflows
 
 

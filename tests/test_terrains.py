@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, make_env
+from conftest import REPO, make_env, step_with_random_actions
 from hexnewton.env import END_REASONS, STAT_NAMES
 from hexnewton.evaluation import EVAL_SEED, evaluation_config, load_policy, run_episodes
 from hexnewton.errors import ConfigError
@@ -90,9 +90,7 @@ def test_robots_rest_on_rough_terrain(rough_env):
 def test_no_contacts_dropped_on_height_field(rough_env):
     env = rough_env
     env.reset()
-    generator = torch.Generator().manual_seed(0)
-    for _ in range(30):
-        env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
+    step_with_random_actions(env, 30, torch.Generator().manual_seed(0))
     assert not env.contacts_overflowed()
     assert not [m for m in env.build_warnings if "nconmax" in m or "njmax" in m or "exceeded" in m]
 
