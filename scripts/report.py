@@ -113,15 +113,24 @@ def score_label(summary: list[dict]) -> str:
     return f"controller score (mean return, {episodes} episodes)"
 
 
+def violin_grid(summary: list[dict]) -> list[list[tuple[str, str]]]:
+    """The violins' panels as (eval terrain, train terrain) pairs: one row per training terrain and one column per
+    evaluation terrain the summary holds (the full study's 2 x 4, which contains the paper's four conditions)."""
+    eval_terrains = sorted({r["eval_terrain"] for r in summary})
+    train_terrains = sorted({r["train_terrain"] for r in summary})
+    return [[(ev, tr) for ev in eval_terrains] for tr in train_terrains]
+
+
 def plot_violins(summary: list[dict], out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    conditions = [("flat", "flat"), ("flat", "rough_010"), ("rough_010", "flat"), ("rough_010", "rough_010")]
-    fig, axes = plt.subplots(1, 4, figsize=(11, 3.5), dpi=120, sharey=True)
-    for ax, (ev, tr) in zip(axes, conditions):
+    grid = violin_grid(summary)
+    rows, cols = len(grid), len(grid[0])
+    fig, axes = plt.subplots(rows, cols, figsize=(2.75 * cols + 0.5, 3.5 * rows), dpi=120, sharey=True, squeeze=False)
+    for ax, (ev, tr) in zip(axes.flat, (pair for row in grid for pair in row)):
         data = [scores(summary, a, ev, tr) for a in ("decentralized", "centralized")]
         if all(len(d) > 1 for d in data):
             ax.violinplot(data, showmeans=True)
@@ -131,7 +140,8 @@ def plot_violins(summary: list[dict], out: Path) -> None:
         ax.set_xticks([1, 2], ["decentral", "central"])
         ax.set_title(f"eval {ev}\ntrained {tr}", fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(score_label(summary))
+    for row_axes in axes:
+        row_axes[0].set_ylabel(score_label(summary))
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)

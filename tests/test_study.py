@@ -155,6 +155,19 @@ def test_violin_label_names_the_episodes_evaluated():
     assert report.score_label([{"episodes": "100"}, {"episodes": "2"}]).endswith("(mean return, 2-100 episodes)")
 
 
+def test_violins_show_every_condition_the_study_evaluated():
+    report = load_script("report")
+    summary = [{"eval_terrain": ev, "train_terrain": tr} for tr in ("rough_010", "flat")
+               for ev in ("rough_015", "flat", "rough_005", "rough_010")]
+    grid = report.violin_grid(summary)
+    assert len(grid) == 2 and all(len(row) == 4 for row in grid)
+    assert grid[0][0] == ("flat", "flat") and grid[1][2] == ("rough_010", "rough_010")
+    paper_conditions = {("flat", "flat"), ("flat", "rough_010"), ("rough_010", "flat"), ("rough_010", "rough_010")}
+    assert paper_conditions <= {pair for row in grid for pair in row}
+    preview = report.violin_grid([{"eval_terrain": ev, "train_terrain": "flat"} for ev in ("rough_005", "rough_015")])
+    assert preview == [[("rough_005", "flat"), ("rough_015", "flat")]], "a preview's panels are the terrains it holds"
+
+
 def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
     report = load_script("report")
 
