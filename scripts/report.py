@@ -113,11 +113,15 @@ def score_label(summary: list[dict]) -> str:
     return f"controller score (mean return, {episodes} episodes)"
 
 
+def summary_terrains(summary: list[dict]) -> tuple[list[str], list[str]]:
+    """The evaluation terrains and the training terrains the summary holds, each sorted by name."""
+    return sorted({r["eval_terrain"] for r in summary}), sorted({r["train_terrain"] for r in summary})
+
+
 def violin_grid(summary: list[dict]) -> list[list[tuple[str, str]]]:
     """The violins' panels as (eval terrain, train terrain) pairs: one row per training terrain and one column per
     evaluation terrain the summary holds (the full study's 2 x 4, which contains the paper's four conditions)."""
-    eval_terrains = sorted({r["eval_terrain"] for r in summary})
-    train_terrains = sorted({r["train_terrain"] for r in summary})
+    eval_terrains, train_terrains = summary_terrains(summary)
     return [[(ev, tr) for ev in eval_terrains] for tr in train_terrains]
 
 
@@ -184,8 +188,7 @@ def main(argv: list[str]) -> int:
     meta = json.loads(meta_path.read_text())
     for row in summary:  # every evaluation file the summary was made from must still be there
         read_csv(study / "eval" / f"{row['controller']}_on_{row['eval_terrain']}.csv")
-    eval_terrains = sorted({r["eval_terrain"] for r in summary})
-    train_terrains = sorted({r["train_terrain"] for r in summary})
+    eval_terrains, train_terrains = summary_terrains(summary)
     table = []
     for ev in eval_terrains:
         for tr in train_terrains:
