@@ -42,6 +42,9 @@ class SolverCfg:
     njmax: int | None = None  # constraint rows per world; None: sized from nconmax
     use_cuda_graph: bool = True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
     contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.env.contact_pipeline)
+    sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
+    # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
+    # about 2000 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_TRIANGLE_PAIRS)
 
 
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")

@@ -50,6 +50,10 @@ MIN_CONTACT_POOL = 256
 borrows the others' room; a lone world (play.py, a single-env evaluation) has only its own: one world alone under
 random position targets on rough_015 peaked at 51 contacts against its 50 (session 43, CPU)."""
 
+SORTED_CONTACTS_MAX_TRIANGLE_PAIRS = (1 << 20) - 1
+"""Triangle pairs Newton 1.8's pipeline can sort (``deterministic=True``): it packs a contact's buffer index into 20
+bits and refuses a larger buffer."""
+
 NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
 """Height-field cells (triangle pairs) Newton's pipeline may test against one robot's shapes in a step. Measured on
 the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
@@ -202,6 +206,13 @@ class HexapodEnv(VecEnv):
                 f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than {MAX_TERRAIN_CELL} m: "
                 "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
             )
+        most_sorted = SORTED_CONTACTS_MAX_TRIANGLE_PAIRS // NEWTON_TRIANGLE_PAIRS_PER_WORLD
+        if cfg.solver.sorted_contacts and contact_pipeline(cfg.solver.contacts, self.terrain) == "newton" and num_envs > most_sorted:
+            raise ConfigError(
+                f"env.solver.sorted_contacts=true takes at most {most_sorted} envs on a height field (Newton sorts at "
+                f"most {SORTED_CONTACTS_MAX_TRIANGLE_PAIRS} triangle pairs, {NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world); "
+                f"got num_envs={num_envs}: use fewer envs or env.solver.sorted_contacts=false"
+            )
         with wp.ScopedDevice(self.wp_device):
             try:
                 self._build_model()
@@ -261,6 +272,7 @@ class HexapodEnv(VecEnv):
                 self.model,
                 rigid_contact_max=nconmax * self.num_envs,
                 max_triangle_pairs=max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * self.num_envs, 1_000_000),  # Newton's own minimum
+                deterministic=cfg.solver.sorted_contacts,
             )
             self.newton_contacts = self.collision_pipeline.contacts()
         self.state_0 = self.model.state()

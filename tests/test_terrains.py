@@ -199,3 +199,42 @@ def test_a_flat_height_field_is_walked_like_the_plane():
     field = _walk("rough_010", {"env.terrain.params.max_height": 0.001})
     assert list(field["end_reason"]) == ["time_out"] * 4, f"episodes ended early on a flat height field: {field}"
     assert field["distance"].mean() > 0.8 * plane["distance"].mean(), (field["distance"], plane["distance"])
+
+
+def _rough_poses_of_first_group(groups: int, sorted_contacts: bool, steps: int = 6) -> torch.Tensor:
+    """Base poses of the first 2 envs after ``steps`` control steps of the same random torques on rough_010, in a
+    simulator of ``groups`` x 2 envs whose groups start alike (as the study evaluates controllers side by side)."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.config import EnvCfg, SolverCfg, eval_terrain
+    from hexnewton.env import HexapodEnv
+
+    cfg = EnvCfg(init_joint_noise=0.05, terrain=OmegaConf.to_object(eval_terrain("rough_010")),
+                 solver=SolverCfg(sorted_contacts=sorted_contacts))
+    env = HexapodEnv(cfg, 2 * groups, device="cpu", seed=[EVAL_SEED] * groups, group_size=2)
+    assert env.contact_pipeline == "newton"
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(steps):
+        env.step((torch.rand(2, env.num_actions, generator=gen) * 2 - 1).repeat(groups, 1))
+    return env.body_poses()[:2, 0].clone()
+
+
+def test_an_episode_on_a_height_field_does_not_depend_on_how_many_worlds_share_the_simulator():
+    """With Newton's contacts sorted (env.solver.sorted_contacts=true) the first group's robots move
+    bit for bit alike beside 0 or 2 other groups. Unsorted, the contacts' order depends on the number of worlds, and
+    the poses differed from the first step on (4.7e-10 m, 0.4 m after 40 steps, session 46 on the CPU); session 43's
+    and 46's CPU evaluations of the same controllers on rough_010 gave different episodes that way."""
+    alone = _rough_poses_of_first_group(1, sorted_contacts=True)
+    beside_others = _rough_poses_of_first_group(3, sorted_contacts=True)
+    assert torch.equal(alone, beside_others), (alone - beside_others).abs().max()
+
+
+def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
+    """Newton 1.8 sorts at most 2**20 - 1 triangle pairs; more worlds than that holds are refused before building."""
+    from hexnewton.config import SolverCfg
+    from hexnewton.env import NEWTON_TRIANGLE_PAIRS_PER_WORLD, SORTED_CONTACTS_MAX_TRIANGLE_PAIRS
+
+    too_many = SORTED_CONTACTS_MAX_TRIANGLE_PAIRS // NEWTON_TRIANGLE_PAIRS_PER_WORLD + 1
+    with pytest.raises(ConfigError, match=r"sorted_contacts=true takes at most \d+ envs.*sorted_contacts=false"):
+        make_env(too_many, terrain="rough_010", solver=SolverCfg(sorted_contacts=True))
