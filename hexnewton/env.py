@@ -206,8 +206,9 @@ class HexapodEnv(VecEnv):
                 f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than {MAX_TERRAIN_CELL} m: "
                 "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
             )
+        self.contact_pipeline = contact_pipeline(cfg.solver.contacts, self.terrain)
         most_sorted = SORTED_CONTACTS_MAX_TRIANGLE_PAIRS // NEWTON_TRIANGLE_PAIRS_PER_WORLD
-        if cfg.solver.sorted_contacts and contact_pipeline(cfg.solver.contacts, self.terrain) == "newton" and num_envs > most_sorted:
+        if cfg.solver.sorted_contacts and self.contact_pipeline == "newton" and num_envs > most_sorted:
             raise ConfigError(
                 f"env.solver.sorted_contacts=true takes at most {most_sorted} envs on a height field (Newton sorts at "
                 f"most {SORTED_CONTACTS_MAX_TRIANGLE_PAIRS} triangle pairs, {NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world); "
@@ -230,7 +231,6 @@ class HexapodEnv(VecEnv):
     def _build_model(self) -> None:
         cfg = self.cfg
         terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
-        self.contact_pipeline = contact_pipeline(cfg.solver.contacts, self.terrain)
         gap = NEWTON_CONTACT_GAP if self.contact_pipeline == "newton" else None  # MuJoCo Warp's contacts: as built before
         robot = build_robot_builder(cfg, height=terrain_top + 0.3, contact_gap=gap)
         scene = newton.ModelBuilder()

@@ -37,8 +37,10 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-def make_env(num_envs: int = 4, seed: int = 0, terrain: str | None = None, terrain_override: dict | None = None, **env_overrides):
-    """A CPU env; ``terrain`` names an evaluation terrain, ``terrain_override`` gives name/params directly."""
+def make_env(num_envs: int = 4, seed: int | list[int] = 0, terrain: str | None = None, terrain_override: dict | None = None,
+             group_size: int | None = None, **env_overrides):
+    """A CPU env; ``terrain`` names an evaluation terrain, ``terrain_override`` gives name/params directly; ``seed``
+    and ``group_size`` as for :class:`HexapodEnv`."""
     from omegaconf import OmegaConf
 
     from hexnewton.config import EnvCfg, TerrainCfg, eval_terrain
@@ -51,7 +53,7 @@ def make_env(num_envs: int = 4, seed: int = 0, terrain: str | None = None, terra
         cfg.terrain = OmegaConf.to_object(eval_terrain(terrain))
     if terrain_override is not None:
         cfg.terrain = TerrainCfg(**terrain_override)
-    return HexapodEnv(cfg, num_envs, device="cpu", seed=seed)
+    return HexapodEnv(cfg, num_envs, device="cpu", seed=seed, group_size=group_size)
 
 
 def step_with_random_actions(env, steps: int, generator: torch.Generator) -> None:

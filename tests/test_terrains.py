@@ -204,14 +204,10 @@ def test_a_flat_height_field_is_walked_like_the_plane():
 def _rough_poses_of_first_group(groups: int, sorted_contacts: bool, steps: int = 6) -> torch.Tensor:
     """Base poses of the first 2 envs after ``steps`` control steps of the same random torques on rough_010, in a
     simulator of ``groups`` x 2 envs whose groups start alike (as the study evaluates controllers side by side)."""
-    from omegaconf import OmegaConf
+    from hexnewton.config import SolverCfg
 
-    from hexnewton.config import EnvCfg, SolverCfg, eval_terrain
-    from hexnewton.env import HexapodEnv
-
-    cfg = EnvCfg(init_joint_noise=0.05, terrain=OmegaConf.to_object(eval_terrain("rough_010")),
-                 solver=SolverCfg(sorted_contacts=sorted_contacts))
-    env = HexapodEnv(cfg, 2 * groups, device="cpu", seed=[EVAL_SEED] * groups, group_size=2)
+    env = make_env(2 * groups, seed=[EVAL_SEED] * groups, group_size=2, terrain="rough_010", init_joint_noise=0.05,
+                   solver=SolverCfg(sorted_contacts=sorted_contacts))
     assert env.contact_pipeline == "newton"
     env.reset()
     gen = torch.Generator().manual_seed(0)
