@@ -44,7 +44,7 @@ class SolverCfg:
     contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.env.contact_pipeline)
     sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
-    # about 2000 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_TRIANGLE_PAIRS)
+    # 8191 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
 
 
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")

@@ -54,6 +54,18 @@ SORTED_CONTACTS_MAX_TRIANGLE_PAIRS = (1 << 20) - 1
 """Triangle pairs Newton 1.8's pipeline can sort (``deterministic=True``): it packs a contact's buffer index into 20
 bits and refuses a larger buffer."""
 
+SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD = 128
+"""Triangle pairs per world that a sorted pipeline keeps at least: above the 110 one world used at most and the 91
+per world that 64 used at most (random position targets on rough_015, the CPU, session 43). The pool is shared, so
+beyond 2047 worlds a sorted pipeline holds SORTED_CONTACTS_MAX_TRIANGLE_PAIRS in all and fewer than
+NEWTON_TRIANGLE_PAIRS_PER_WORLD each; an overflow is recorded (``contacts_overflowed``), not silent."""
+
+SORTED_CONTACTS_MAX_ENVS = SORTED_CONTACTS_MAX_TRIANGLE_PAIRS // SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD
+"""Most envs a simulator with sorted contacts (``env.solver.sorted_contacts``) takes on a height field: 8191."""
+
+NEWTON_MIN_TRIANGLE_PAIRS = 1_000_000
+"""Triangle pairs Newton's pipeline holds at least (its own estimate never goes below this)."""
+
 NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
 """Height-field cells (triangle pairs) Newton's pipeline may test against one robot's shapes in a step. Measured on
 the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
@@ -207,12 +219,12 @@ class HexapodEnv(VecEnv):
                 "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
             )
         self.contact_pipeline = contact_pipeline(cfg.solver.contacts, self.terrain)
-        most_sorted = SORTED_CONTACTS_MAX_TRIANGLE_PAIRS // NEWTON_TRIANGLE_PAIRS_PER_WORLD
-        if cfg.solver.sorted_contacts and self.contact_pipeline == "newton" and num_envs > most_sorted:
+        if cfg.solver.sorted_contacts and self.contact_pipeline == "newton" and num_envs > SORTED_CONTACTS_MAX_ENVS:
             raise ConfigError(
-                f"env.solver.sorted_contacts=true takes at most {most_sorted} envs on a height field (Newton sorts at "
-                f"most {SORTED_CONTACTS_MAX_TRIANGLE_PAIRS} triangle pairs, {NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world); "
-                f"got num_envs={num_envs}: use fewer envs or env.solver.sorted_contacts=false"
+                f"env.solver.sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs on a height field (Newton sorts at "
+                f"most {SORTED_CONTACTS_MAX_TRIANGLE_PAIRS} triangle pairs, and each world needs "
+                f"{SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD}); got num_envs={num_envs}: use fewer envs or "
+                "env.solver.sorted_contacts=false"
             )
         with wp.ScopedDevice(self.wp_device):
             try:
@@ -268,10 +280,13 @@ class HexapodEnv(VecEnv):
         opt.warn_overflow = int(opt.warn_overflow) & ~SOLVER_LIMIT_BITS
         self.collision_pipeline, self.newton_contacts = None, None
         if self.contact_pipeline == "newton":  # as many contacts in all as the solver takes
+            triangle_pairs = max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * self.num_envs, NEWTON_MIN_TRIANGLE_PAIRS)
+            if cfg.solver.sorted_contacts:
+                triangle_pairs = min(triangle_pairs, SORTED_CONTACTS_MAX_TRIANGLE_PAIRS)
             self.collision_pipeline = newton.CollisionPipeline(
                 self.model,
                 rigid_contact_max=nconmax * self.num_envs,
-                max_triangle_pairs=max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * self.num_envs, 1_000_000),  # Newton's own minimum
+                max_triangle_pairs=triangle_pairs,
                 deterministic=cfg.solver.sorted_contacts,
             )
             self.newton_contacts = self.collision_pipeline.contacts()
@@ -392,7 +407,7 @@ class HexapodEnv(VecEnv):
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
         self.reset_count = zeros(n, dtype=int)
-        self.overflow_seen = zeros(1, dtype=int)
+        self.overflow_seen = zeros(2, dtype=int)  # [contacts or constraint rows, height-field cells (triangle pairs)]
         self._overflow_warned = False
         self.final_episode = zeros(n, 4)
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
@@ -422,8 +437,11 @@ class HexapodEnv(VecEnv):
             if self.collision_pipeline is not None:
                 found = self.newton_contacts
                 self.collision_pipeline.collide(self.state_0, found)
-                wp.launch(kernels.record_contact_count_overflow_kernel, dim=1,
-                          inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen])
+                wp.launch(kernels.record_count_overflow_kernel, dim=1,
+                          inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen, 0])
+                narrow = self.collision_pipeline.narrow_phase
+                wp.launch(kernels.record_count_overflow_kernel, dim=1,
+                          inputs=[narrow.triangle_pairs_count, narrow.max_triangle_pairs, self.overflow_seen, 1])
             self.solver.step(self.state_0, self.state_1, self.control, self.newton_contacts, self.cfg.physics_dt)
             if i == self.cfg.decimation - 1 and self.cfg.decimation % 2 == 1:
                 self.state_0.assign(self.state_1)  # keep state_0 the same buffer for the captured graph
@@ -535,21 +553,32 @@ class HexapodEnv(VecEnv):
         return stats
 
     def contacts_overflowed(self) -> bool:
-        """True if MuJoCo Warp, or Newton's collision pipeline, ran out of contact or constraint capacity in any step
-        so far."""
-        return bool(self.overflow_seen.numpy()[0])
+        """True if MuJoCo Warp, or Newton's collision pipeline, ran out of contact, constraint or height-field cell
+        (triangle pair) capacity in any step so far."""
+        return bool(self.overflow_seen.numpy().any())
 
     def warn_if_overflowed(self) -> bool:
-        """Print one warning (the first time) if MuJoCo Warp dropped contacts or constraints; a host read."""
-        if not self.contacts_overflowed():
+        """Print one warning (the first time) if contacts, constraints or height-field cells were dropped, saying
+        which and what to change; a host read."""
+        seen = self.overflow_seen.numpy()
+        if not seen.any():
             return False
         if not self._overflow_warned:
             self._overflow_warned = True
             d = self.solver.mjw_data
-            print(f"WARNING: the simulation ran out of contact or constraint capacity ({self.contact_pipeline} contacts, {d.naconmax} for "
-                  f"{self.num_envs} worlds, {d.njmax} constraint rows per world) and dropped some: the physics of "
-                  f"this run is not the intended one. Raise env.solver.nconmax (contacts per world) or "
-                  f"env.solver.njmax.", flush=True)
+            if seen[0]:
+                print(f"WARNING: the simulation ran out of contact or constraint capacity ({self.contact_pipeline} contacts, {d.naconmax} for "
+                      f"{self.num_envs} worlds, {d.njmax} constraint rows per world) and dropped some: the physics of "
+                      f"this run is not the intended one. Raise env.solver.nconmax (contacts per world) or "
+                      f"env.solver.njmax.", flush=True)
+            if seen[1]:
+                narrow = self.collision_pipeline.narrow_phase
+                advice = ("use fewer envs in one simulator or env.solver.sorted_contacts=false (then "
+                          f"{NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world)" if self.cfg.solver.sorted_contacts else
+                          "raise hexnewton.env.NEWTON_TRIANGLE_PAIRS_PER_WORLD")
+                print(f"WARNING: Newton's collision pipeline tested more height-field cells than its buffer holds "
+                      f"({narrow.max_triangle_pairs} triangle pairs for {self.num_envs} worlds) and dropped some contacts: "
+                      f"the physics of this run is not the intended one; {advice}.", flush=True)
         return True
 
     def pop_guard_count(self) -> int:

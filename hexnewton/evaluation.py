@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from hexnewton.batched_rollout import stacked_params, vmapped_forward
 from hexnewton.batched_update import model_inputs
 from hexnewton.config import eval_terrain, from_yaml_text
-from hexnewton.env import END_REASONS, HexapodEnv
+from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.training import HexRunner, read_checkpoint, seed_everything
@@ -50,9 +50,15 @@ def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None
 def evaluation_config(checkpoint: str | Path, terrain: str, num_envs: int, device: str,
                       joint_noise: float = EVAL_INIT_JOINT_NOISE, overrides: dict | None = None) -> DictConfig:
     """The checkpoint's config set up for evaluation episodes: ``num_envs`` of them on ``terrain``, each starting
-    from the default pose perturbed by up to ``joint_noise`` [rad] per joint."""
+    from the default pose perturbed by up to ``joint_noise`` [rad] per joint.
+
+    Newton's contacts are sorted where Newton can sort them (up to SORTED_CONTACTS_MAX_ENVS envs), so that on a
+    height field a controller's episodes are the same whichever other controllers share the simulator: evaluated
+    alone, beside others, or in a resumed study. ``overrides`` may say otherwise."""
     return config_from_checkpoint(checkpoint, {"terrain": terrain, "num_envs": num_envs, "device": device,
-                                               "env.init_joint_noise": float(joint_noise), **(overrides or {})})
+                                               "env.init_joint_noise": float(joint_noise),
+                                               "env.solver.sorted_contacts": num_envs <= SORTED_CONTACTS_MAX_ENVS,
+                                               **(overrides or {})})
 
 
 def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, HexRunner, torch.nn.Module]:
@@ -85,7 +91,10 @@ class GroupPolicy:
     Deterministic actions of neighbouring controllers of one architecture (no observation normalisation) come
     from one ``torch.func.vmap`` of their stacked MLPs, so the study's 60 controllers cost four forward passes per
     control step (each training terrain's centralized and decentralized ones), not 60; a stochastic call, or a
-    controller that cannot be stacked, runs each actor on its own.
+    controller that cannot be stacked, runs each actor on its own. A stackable controller without stackable
+    neighbours goes through the vmap too (a stack of one): a plain forward pass rounds differently in the last bit
+    (2.4e-7 in an action, the CPU), which a height field amplifies, while a controller's rows of the vmap came out
+    bit-identical in stacks of 1, 2, 5 and 15 (the CPU) — so its episodes do not depend on who shares the simulator.
     """
 
     def __init__(self, actors: list[torch.nn.Module], group_size: int):
@@ -97,7 +106,7 @@ class GroupPolicy:
             else:
                 runs.append([k])
         # (first actor, end, stacked MLP parameters or None: each actor on its own)
-        self.runs = [(run[0], run[-1] + 1, stacked_params([actors[k].mlp for k in run]) if len(run) > 1 else None)
+        self.runs = [(run[0], run[-1] + 1, stacked_params([actors[k].mlp for k in run]) if _stackable(actors[run[0]], actors[run[0]]) else None)
                      for run in runs]
         self.forwards = {lo: vmapped_forward(actors[lo].mlp) for lo, _, params in self.runs if params is not None}
 

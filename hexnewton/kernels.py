@@ -508,10 +508,11 @@ def record_overflow_kernel(overflow: wp.array[int], capacity_bits: int, seen: wp
 
 
 @wp.kernel
-def record_contact_count_overflow_kernel(count: wp.array[wp.int32], capacity: int, seen: wp.array[int]):
-    """Remember whether Newton's collision pipeline found more contacts than its buffer holds (some were dropped)."""
+def record_count_overflow_kernel(count: wp.array[wp.int32], capacity: int, seen: wp.array[int], slot: int):
+    """Remember in ``seen[slot]`` whether one of Newton's collision pipeline's counters (contacts found, height-field
+    cells tested) went past its buffer's capacity (the rest were dropped)."""
     if count[0] > capacity:
-        wp.atomic_max(seen, 0, 1)
+        wp.atomic_max(seen, slot, 1)
 
 
 @wp.kernel

@@ -6,8 +6,8 @@ does not spend device time compiling them (the first build on a fresh machine to
 
 Warp names every compiled module by a hash of its kernels and options; that hash does not depend on the
 device, so a CUDA binary compiled here with Warp's NVRTC (no GPU or driver needed) is what the GPU machine
-looks up in its kernel cache. This script steps the environment on the CPU (flat ground and a height field,
-the two kinds of terrain contact the GPU runs build) and, each time Warp loads a module for the CPU, also
+looks up in its kernel cache. This script steps the environment on the CPU (flat ground, a height field, and one
+with sorted contacts: the kinds of terrain contact the GPU runs build) and, each time Warp loads a module for the CPU, also
 compiles it for ``sm_<arch>`` (90: H100 and H200) with the block size the same launch would have on CUDA
 (Warp's CPU launches use one thread per block). The CUDA binaries and their metadata are packed in 15 MiB
 parts in the form ``scripts/gpu_install.sh`` unpacks.
@@ -76,14 +76,15 @@ def compile_cuda_beside_cpu_loads(arch: int) -> tuple[list[tuple[str, int, bool]
 
 
 def step_environments(envs: int, steps: int) -> None:
-    """Build and step the environment on flat ground and on a height field (each: reset, random actions)."""
+    """Build and step the environment on flat ground, on a height field, and on a height field with sorted contacts
+    as evaluations run it (each: reset, random actions)."""
     import torch
 
     from hexnewton.config import load_config
     from hexnewton.env import HexapodEnv
 
-    for task in ("hexapod_flat", "hexapod_rough"):
-        cfg = load_config([f"task={task}", "device=cpu"])
+    for overrides in (["task=hexapod_flat"], ["task=hexapod_rough"], ["task=hexapod_rough", "env.solver.sorted_contacts=true"]):
+        cfg = load_config([*overrides, "device=cpu"])
         env = HexapodEnv(cfg.env, envs, device="cpu", seed=0)
         for _ in range(steps):
             env.step(torch.rand(envs, env.num_actions) * 2 - 1)

@@ -282,16 +282,36 @@ def test_a_lone_world_gets_a_contact_pool_of_its_own():
 
 
 def test_height_field_cells_tested_per_world_stay_within_the_budget():
-    """NEWTON_TRIANGLE_PAIRS_PER_WORLD sizes the pipeline's triangle-pair buffer for thousands of worlds; the
-    cells it tests per world under violent motion on the roughest evaluation map keep a margin of 2 below it."""
-    from hexnewton.env import NEWTON_TRIANGLE_PAIRS_PER_WORLD
+    """NEWTON_TRIANGLE_PAIRS_PER_WORLD sizes the pipeline's triangle-pair buffer for thousands of worlds, and a sorted
+    pipeline keeps SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD at least; the cells tested per world under violent
+    motion on the roughest evaluation map stay below the smaller budget (so below half the larger)."""
+    from hexnewton.env import NEWTON_MIN_TRIANGLE_PAIRS, NEWTON_TRIANGLE_PAIRS_PER_WORLD, SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD
 
     env = make_env(num_envs=16, terrain="rough_015", action_mode="position")
     narrow = env.collision_pipeline.narrow_phase
-    assert narrow.max_triangle_pairs == max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * env.num_envs, 1_000_000)
+    assert narrow.max_triangle_pairs == max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * env.num_envs, NEWTON_MIN_TRIANGLE_PAIRS)
     generator = torch.Generator().manual_seed(1)
     peak = 0
     for _ in range(60):
         env.step(torch.rand(env.num_envs, env.num_actions, generator=generator) * 2 - 1)
         peak = max(peak, int(narrow.triangle_pairs_count.numpy()[0]))
-    assert 0 < peak / env.num_envs < NEWTON_TRIANGLE_PAIRS_PER_WORLD / 2
+    assert 0 < peak / env.num_envs < SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD <= NEWTON_TRIANGLE_PAIRS_PER_WORLD / 2
+    assert not env.contacts_overflowed()
+
+
+def test_height_field_cells_beyond_the_buffer_are_reported(monkeypatch, capsys):
+    """A triangle-pair buffer too small for the height-field cells under the feet drops contacts; the env records
+    it and says so once, naming the buffer (Newton itself only prints a line from a kernel)."""
+    import hexnewton.env as env_module
+
+    monkeypatch.setattr(env_module, "NEWTON_MIN_TRIANGLE_PAIRS", 0)
+    monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 2)
+    env = make_env(num_envs=4, terrain="rough_015", action_mode="position")
+    assert env.collision_pipeline.narrow_phase.max_triangle_pairs == 8
+    step_with_random_actions(env, 5, torch.Generator().manual_seed(0))
+    assert env.contacts_overflowed()
+    assert env.warn_if_overflowed()
+    env.warn_if_overflowed()
+    out = capsys.readouterr().out
+    assert out.count("tested more height-field cells than its buffer holds (8 triangle pairs for 4 worlds)") == 1
+    assert "ran out of contact or constraint capacity" not in out

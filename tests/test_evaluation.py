@@ -52,7 +52,8 @@ def test_evaluation_starts_are_a_sample_and_the_same_for_every_controller():
 
 def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_alone():
     """Six controllers on groups of 4 envs (centralized x 2, one with observation normalisation, centralized,
-    decentralized x 2): the stacked deterministic actions are each controller's own."""
+    decentralized x 2): the stacked deterministic actions are each controller's own. The lone centralized one after
+    the normalised one is a stack of one (so its actions are rounded as in any stack), the normalised one runs alone."""
     from rsl_rl.utils import resolve_callable
     from tensordict import TensorDict
 
@@ -76,7 +77,7 @@ def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_al
     actors = [actor("centralized", 0), actor("centralized", 1), actor("centralized", 2, obs_normalization=True),
               actor("centralized", 3), actor("decentralized", 4), actor("decentralized", 5)]
     policy = GroupPolicy(actors, group)
-    assert [(lo, hi, params is not None) for lo, hi, params in policy.runs] == [(0, 2, True), (2, 3, False), (3, 4, False), (4, 6, True)]
+    assert [(lo, hi, params is not None) for lo, hi, params in policy.runs] == [(0, 2, True), (2, 3, False), (3, 4, True), (4, 6, True)]
     obs = TensorDict({"policy": torch.randn(len(actors) * group, dim)}, batch_size=[len(actors) * group])
     with torch.inference_mode():
         actions = policy(obs)

@@ -227,10 +227,45 @@ def test_an_episode_on_a_height_field_does_not_depend_on_how_many_worlds_share_t
 
 
 def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
-    """Newton 1.8 sorts at most 2**20 - 1 triangle pairs; more worlds than that holds are refused before building."""
+    """Newton 1.8 sorts at most 2**20 - 1 triangle pairs; more worlds than that holds at
+    SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD each are refused before building."""
     from hexnewton.config import SolverCfg
-    from hexnewton.env import NEWTON_TRIANGLE_PAIRS_PER_WORLD, SORTED_CONTACTS_MAX_TRIANGLE_PAIRS
+    from hexnewton.env import SORTED_CONTACTS_MAX_ENVS, SORTED_CONTACTS_MAX_TRIANGLE_PAIRS, SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD
 
-    too_many = SORTED_CONTACTS_MAX_TRIANGLE_PAIRS // NEWTON_TRIANGLE_PAIRS_PER_WORLD + 1
-    with pytest.raises(ConfigError, match=r"sorted_contacts=true takes at most \d+ envs.*sorted_contacts=false"):
-        make_env(too_many, terrain="rough_010", solver=SolverCfg(sorted_contacts=True))
+    assert SORTED_CONTACTS_MAX_ENVS * SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD <= SORTED_CONTACTS_MAX_TRIANGLE_PAIRS
+    with pytest.raises(ConfigError, match=rf"sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs.*sorted_contacts=false"):
+        make_env(SORTED_CONTACTS_MAX_ENVS + 1, terrain="rough_010", solver=SolverCfg(sorted_contacts=True))
+
+
+def test_a_sorted_pipeline_holds_no_more_triangle_pairs_than_newton_sorts(monkeypatch):
+    """Where NEWTON_TRIANGLE_PAIRS_PER_WORLD for every world would pass Newton's sorting limit, a sorted pipeline is
+    built with the limit (the worlds share it) instead of failing in Newton; an unsorted one keeps the full budget."""
+    import hexnewton.env as env_module
+    from hexnewton.config import SolverCfg
+
+    monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 1 << 19)  # 2 worlds: 2**20, one too many
+    for sorted_contacts, held in ((True, env_module.SORTED_CONTACTS_MAX_TRIANGLE_PAIRS), (False, 1 << 20)):
+        env = make_env(2, terrain="rough_010", solver=SolverCfg(sorted_contacts=sorted_contacts))
+        assert env.collision_pipeline.narrow_phase.max_triangle_pairs == held
+
+
+def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
+    """The study evaluates many controllers in one simulator and, resumed, only the unfinished ones: on a height field
+    a controller's episodes must not depend on which others share it. evaluation_config sorts Newton's contacts
+    (up to SORTED_CONTACTS_MAX_ENVS envs) for that; unsorted they differed (session 46)."""
+    from hexnewton.env import SORTED_CONTACTS_MAX_ENVS, HexapodEnv
+    from hexnewton.evaluation import GroupPolicy, load_actor
+
+    episodes, steps = 2, 40
+    other = REPO / "results" / "study" / "train" / "flat" / "decentralized_s1" / "model_157.pt"
+    assert not evaluation_config(FLAT_CONTROLLER, "rough_010", SORTED_CONTACTS_MAX_ENVS + 1, "cpu").env.solver.sorted_contacts
+    returns = []
+    for checkpoints in ([FLAT_CONTROLLER], [other, FLAT_CONTROLLER]):
+        cfg = evaluation_config(FLAT_CONTROLLER, "rough_010", episodes * len(checkpoints), "cpu")
+        assert cfg.env.solver.sorted_contacts
+        env = HexapodEnv(cfg.env, cfg.num_envs, device="cpu", seed=[EVAL_SEED] * len(checkpoints), group_size=episodes)
+        template = env.get_observations()[:episodes]
+        policy = GroupPolicy([load_actor(c, template, "cpu") for c in checkpoints], episodes)
+        results, _ = run_episodes(env, policy, max_steps=steps)
+        returns.append(results["return"][-episodes:])
+    assert np.array_equal(returns[0], returns[1]), returns
