@@ -61,13 +61,15 @@ def evaluation_config(checkpoint: str | Path, terrain: str, num_envs: int, devic
                                                **(overrides or {})})
 
 
-def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, HexRunner, torch.nn.Module]:
-    """Env built from ``cfg`` and the checkpoint's actor on its device (architecture checked)."""
+def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, HexRunner, GroupPolicy]:
+    """Env built from ``cfg`` and the checkpoint's actor on its device (architecture checked), as a
+    :class:`GroupPolicy` of one: its deterministic actions are rounded as in the study's stacked evaluation, so
+    ``scripts/evaluate.py`` gives a study controller's episodes."""
     seed_everything(cfg.seed)
     env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=cfg.seed)
     runner = HexRunner(env, cfg, log_dir=None)
     runner.load(checkpoint, load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False})
-    return env, runner, runner.get_inference_policy(device=str(env.device))
+    return env, runner, GroupPolicy([runner.get_inference_policy(device=str(env.device))], env.num_envs)
 
 
 def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Module:
