@@ -133,6 +133,19 @@ def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
             and [(n, p.shape) for n, p in a.mlp.named_parameters()] == [(n, p.shape) for n, p in b.mlp.named_parameters()])
 
 
+def evaluate_side_by_side(checkpoints: list[str | Path], terrain: str, episodes: int, device: str,
+                          joint_noise: float = EVAL_INIT_JOINT_NOISE, max_steps: int | None = None) -> list[dict[str, np.ndarray]]:
+    """``episodes`` episodes of each controller on ``terrain``, all in one simulator (one group of envs per
+    controller, each group from the same EVAL_SEED starts): the study's evaluation. Per checkpoint its episodes'
+    results, as :func:`run_episodes` gives them."""
+    cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise)
+    env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(checkpoints), group_size=episodes)
+    template = env.get_observations()[:episodes]
+    actors = [load_actor(c, template, str(env.device)) for c in checkpoints]
+    results, _ = run_episodes(env, GroupPolicy(actors, episodes), max_steps=max_steps)
+    return [{key: value[k * episodes:(k + 1) * episodes] for key, value in results.items()} for k in range(len(checkpoints))]
+
+
 @dataclass
 class Rollout:
     """Per-step records of the envs (filled only when ``record=True``)."""

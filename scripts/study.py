@@ -34,8 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.config import load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, GroupPolicy, evaluation_config,  # noqa: E402
-                                  load_actor, run_episodes, summarize, write_episode_csv)
+from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE, evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
 from hexnewton.multi import build_learners, train_together  # noqa: E402
 from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
 
@@ -120,15 +119,8 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> None:
             print(f"[eval {terrain}] all evaluations present", flush=True)
             continue
         print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator", flush=True)
-        cfg = evaluation_config(todo[0]["checkpoint"], terrain, episodes * len(todo), args["device"], args["eval_joint_noise"])
-        from hexnewton.env import HexapodEnv
-
-        env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(todo), group_size=episodes)
-        template = env.get_observations()[:episodes]
-        actors = [load_actor(c["checkpoint"], template, str(env.device)) for c in todo]
-        results, _ = run_episodes(env, GroupPolicy(actors, episodes))
-        for k, c in enumerate(todo):
-            part = {key: value[k * episodes:(k + 1) * episodes] for key, value in results.items()}
+        parts = evaluate_side_by_side([c["checkpoint"] for c in todo], terrain, episodes, args["device"], args["eval_joint_noise"])
+        for c, part in zip(todo, parts):
             write_episode_csv(eval_path(out, c, terrain), part)
 
 

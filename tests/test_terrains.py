@@ -251,25 +251,20 @@ def test_a_sorted_pipeline_holds_no_more_triangle_pairs_than_newton_sorts(monkey
 
 def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
     """The study evaluates many controllers in one simulator and, resumed, only the unfinished ones, and
-    scripts/evaluate.py one alone: on a height field a controller's episodes must not depend on which others share it. evaluation_config sorts Newton's contacts
-    (up to SORTED_CONTACTS_MAX_ENVS envs) for that; unsorted they differed (session 46)."""
-    from hexnewton.env import SORTED_CONTACTS_MAX_ENVS, HexapodEnv
-    from hexnewton.evaluation import GroupPolicy, load_actor
+    scripts/evaluate.py one alone: on a height field a controller's episodes must not depend on which others share
+    it. evaluation_config sorts Newton's contacts (up to SORTED_CONTACTS_MAX_ENVS envs) for that; unsorted they
+    differed (session 46)."""
+    from hexnewton.env import SORTED_CONTACTS_MAX_ENVS
+    from hexnewton.evaluation import evaluate_side_by_side
 
     episodes, steps = 2, 40
     other = REPO / "results" / "study" / "train" / "flat" / "decentralized_s1" / "model_157.pt"
+    assert evaluation_config(FLAT_CONTROLLER, "rough_010", 2 * episodes, "cpu").env.solver.sorted_contacts
     assert not evaluation_config(FLAT_CONTROLLER, "rough_010", SORTED_CONTACTS_MAX_ENVS + 1, "cpu").env.solver.sorted_contacts
-    returns = []
-    for checkpoints in ([FLAT_CONTROLLER], [other, FLAT_CONTROLLER]):
-        cfg = evaluation_config(FLAT_CONTROLLER, "rough_010", episodes * len(checkpoints), "cpu")
-        assert cfg.env.solver.sorted_contacts
-        env = HexapodEnv(cfg.env, cfg.num_envs, device="cpu", seed=[EVAL_SEED] * len(checkpoints), group_size=episodes)
-        template = env.get_observations()[:episodes]
-        policy = GroupPolicy([load_actor(c, template, "cpu") for c in checkpoints], episodes)
-        results, _ = run_episodes(env, policy, max_steps=steps)
-        returns.append(results["return"][-episodes:])
+    (alone,) = evaluate_side_by_side([FLAT_CONTROLLER], "rough_010", episodes, "cpu", max_steps=steps)
+    _, beside_another = evaluate_side_by_side([other, FLAT_CONTROLLER], "rough_010", episodes, "cpu", max_steps=steps)
     # and as scripts/evaluate.py runs one controller
     cfg = evaluation_config(FLAT_CONTROLLER, "rough_010", episodes, "cpu", overrides={"seed": EVAL_SEED})
     env, _, policy = load_policy(FLAT_CONTROLLER, cfg)
-    returns.append(run_episodes(env, policy, max_steps=steps)[0]["return"])
+    returns = [alone["return"], beside_another["return"], run_episodes(env, policy, max_steps=steps)[0]["return"]]
     assert np.array_equal(returns[0], returns[1]) and np.array_equal(returns[0], returns[2]), returns
