@@ -7,6 +7,7 @@ in parallel) and the study.
 from __future__ import annotations
 
 import csv
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -181,6 +182,7 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
     running_return = torch.zeros(n, device=env.device)
     rollout = Rollout()
     steps = max_steps or env.max_episode_length
+    started = time.perf_counter()
     with torch.inference_mode():
         for step in range(steps):
             actions = policy(obs, stochastic_output=True) if stochastic else policy(obs)
@@ -205,7 +207,9 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
             if (record or on_step is not None or (step + 1) % check_every == 0) and bool(finished.all()):
                 break
             if progress_every and (step + 1) % progress_every == 0:
-                print(f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished", flush=True)
+                elapsed = time.perf_counter() - started
+                print(f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished, {elapsed:.0f} s so far, "
+                      f"at most {elapsed / (step + 1) * (steps - step - 1):.0f} s left", flush=True)
     open_envs = ~finished
     if bool(open_envs.any()):
         # still walking when max_steps ran out: report what they have so far

@@ -23,12 +23,16 @@ class EndingSoon:
         return torch.zeros(self.env.num_envs, self.env.num_actions)
 
 
-def test_checking_for_the_end_less_often_runs_longer_but_gives_the_same_results():
+def test_checking_for_the_end_less_often_runs_longer_but_gives_the_same_results(capsys):
     every_step, sparse = make_env(3, action_mode="position", seed=2), make_env(3, action_mode="position", seed=2)
     policy_a, policy_b = EndingSoon(every_step), EndingSoon(sparse)
-    results_a, _ = run_episodes(every_step, policy_a, check_every=1)
-    results_b, _ = run_episodes(sparse, policy_b, check_every=4)
+    results_a, _ = run_episodes(every_step, policy_a, check_every=1, progress_every=2)
+    results_b, _ = run_episodes(sparse, policy_b, check_every=4, progress_every=0)
     assert (policy_a.calls, policy_b.calls) == (6, 8)  # stopped as soon as it looked: after step 6 vs step 8
+    progress = capsys.readouterr().out.splitlines()  # after steps 2 and 4; step 6 ended the run first
+    steps = every_step.max_episode_length
+    assert [line.split(":")[0].strip() for line in progress] == [f"step 2/{steps}", f"step 4/{steps}"]
+    assert "1 of 3 episodes finished" in progress[1] and all(" s left" in line for line in progress)
     # the counters were moved, so each episode ends at the full length after 3, 5 and 6 control steps
     assert results_a["length"].tolist() == [every_step.max_episode_length] * 3
     assert list(results_a["end_reason"]) == list(results_b["end_reason"]) == ["time_out"] * 3
