@@ -209,7 +209,7 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
             if progress_every and (step + 1) % progress_every == 0:
                 elapsed = time.perf_counter() - started
                 print(f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished, {elapsed:.0f} s so far, "
-                      f"at most {elapsed / (step + 1) * (steps - step - 1):.0f} s left", flush=True)
+                      f"at most {elapsed / (step + 1) * (steps - step - 1):.0f} s left at this pace", flush=True)
     open_envs = ~finished
     if bool(open_envs.any()):
         # still walking when max_steps ran out: report what they have so far

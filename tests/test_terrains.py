@@ -259,7 +259,7 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
 
     episodes, steps = 2, 40
     other = REPO / "results" / "study" / "train" / "flat" / "decentralized_s1" / "model_157.pt"
-    assert evaluation_config(FLAT_CONTROLLER, "rough_010", 2 * episodes, "cpu").env.solver.sorted_contacts
+    assert all(evaluation_config(FLAT_CONTROLLER, "rough_010", n * episodes, "cpu").env.solver.sorted_contacts for n in (1, 2))
     assert not evaluation_config(FLAT_CONTROLLER, "rough_010", SORTED_CONTACTS_MAX_ENVS + 1, "cpu").env.solver.sorted_contacts
     (alone,) = evaluate_side_by_side([FLAT_CONTROLLER], "rough_010", episodes, "cpu", max_steps=steps)
     _, beside_another = evaluate_side_by_side([other, FLAT_CONTROLLER], "rough_010", episodes, "cpu", max_steps=steps)
