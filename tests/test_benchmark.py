@@ -11,13 +11,35 @@ import pytest
 from conftest import REPO, load_script
 
 
-def _measure(tmp_path, *args: str) -> list[dict]:
-    """Run benchmark.py with ``args`` (a mode, sizes, overrides) into a fresh file; its records."""
-    out = tmp_path / "records.json"
+def _measure(out_dir, *args: str) -> list[dict]:
+    """Run benchmark.py with ``args`` (modes, sizes, overrides) into a fresh file in ``out_dir``; its records."""
+    out = out_dir / "records.json"
     result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), *args, "--out", str(out)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     return json.loads(out.read_text())
+
+
+# Each benchmark process spends ~13 s importing torch, Newton and Warp on the CPU, so the tests below share two
+# processes, each measuring several modes in turn (as a user's `--mode sim sweep train` does); each test checks
+# its own mode's records.
+@pytest.fixture(scope="module")
+def simulation_and_training_records(tmp_path_factory) -> dict[str, list[dict]]:
+    """``--mode sim sweep train`` for both architectures: 3 envs, 5 control steps, 2 measured PPO iterations."""
+    out_dir = tmp_path_factory.mktemp("sim_train")
+    records = _measure(out_dir, "--mode", "sim", "sweep", "train", "--num-envs", "3", "--steps", "5", "--iterations", "2",
+                       "ppo.num_steps_per_env=4")
+    assert [r["mode"] for r in records] == ["sim", "sim", "train", "train", "train", "train"]
+    return {"sim": records[:1], "sweep": records[1:4], "train": records[4:], "file": [out_dir / "records.json"]}
+
+
+@pytest.fixture(scope="module")
+def update_and_learners_records(tmp_path_factory) -> dict[str, list[dict]]:
+    """``--mode update learners``: the decentralized update alone, and two learners sharing one simulator."""
+    records = _measure(tmp_path_factory.mktemp("update_learners"), "--mode", "update", "learners", "--arch", "decentralized",
+                       "--num-envs", "2", "--repeats", "1", "--learners", "2", "--iterations", "1",
+                       "ppo.num_steps_per_env=4", "ppo.num_mini_batches=2")
+    return {mode: [r for r in records if r["mode"] == mode] for mode in ("update", "learners")}
 
 
 def test_profile_categories_follow_the_kernels_warp_module():
@@ -38,9 +60,9 @@ def test_profile_categories_follow_the_kernels_warp_module():
     assert {name: bench.kernel_category(name, modules) for name in expected} == expected
 
 
-def test_sim_record_is_written_with_throughput_and_no_guarded_resets(tmp_path):
-    (record,) = _measure(tmp_path, "--mode", "sim", "--num-envs", "4", "--steps", "5")
-    assert record["mode"] == "sim" and record["num_envs"] == 4 and record["steps"] == 5
+def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_and_training_records):
+    (record,) = simulation_and_training_records["sim"]
+    assert record["mode"] == "sim" and record["num_envs"] == 3 and record["steps"] == 5 and "shared_simulator" not in record
     assert record["env_steps_per_s"] > 0 and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
     assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
 
@@ -57,29 +79,28 @@ def test_leg_layer_variants_compute_the_same_networks():
     assert out.shape == (64, 18) and out.requires_grad
 
 
-def test_learners_record_times_collection_updates_and_the_simulation_alone(tmp_path):
-    (record,) = _measure(tmp_path, "--mode", "learners", "--learners", "2", "--num-envs", "2", "--iterations", "1",
-                         "ppo.num_steps_per_env=4")
+def test_learners_record_times_collection_updates_and_the_simulation_alone(update_and_learners_records):
+    (record,) = update_and_learners_records["learners"]
     assert record["mode"] == "learners" and record["worlds"] == 4 and record["learners"] == 2
     assert min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"]) > 0
 
 
-def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(tmp_path):
-    (record,) = _measure(tmp_path, "--mode", "train", "--arch", "centralized", "--num-envs", "2", "--iterations", "2",
-                         "ppo.num_steps_per_env=4")
-    assert record["mode"] == "train" and record["arch"] == "centralized" and record["iterations"] == 2
-    assert record["cuda_graph_update"] is False  # the CPU's default: rsl-rl's update
-    # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
-    assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
-    assert 0 < 2 * record["update_s_per_iteration"] < record["update_s"]
+def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(simulation_and_training_records):
+    records = simulation_and_training_records["train"]
+    assert [r["arch"] for r in records] == ["centralized", "decentralized"] and not any("shared_simulator" in r for r in records)
+    for record in records:
+        assert record["mode"] == "train" and record["num_envs"] == 3 and record["iterations"] == 2
+        assert record["cuda_graph_update"] is False  # the CPU's default: rsl-rl's update
+        # the totals hold the warm-up iteration too, so they exceed two measured iterations' worth
+        assert 0 < 2 * record["collect_s_per_iteration"] < record["collect_s"]
+        assert 0 < 2 * record["update_s_per_iteration"] < record["update_s"]
 
 
-def test_update_records_time_each_way_of_updating_on_one_rollout(tmp_path):
-    records = _measure(tmp_path, "--mode", "update", "--arch", "decentralized", "--num-envs", "2", "--repeats", "1",
-                       "ppo.num_steps_per_env=4", "ppo.num_mini_batches=2")
+def test_update_records_time_each_way_of_updating_on_one_rollout(update_and_learners_records):
+    records = update_and_learners_records["update"]
     assert [r["variant"] for r in records] == ["rsl_rl", "vmapped"]  # the CUDA graph only on CUDA
     for r in records:
-        assert r["mode"] == "update" and r["samples_per_minibatch"] == 4 and r["ms_per_minibatch"] > 0
+        assert r["mode"] == "update" and r["arch"] == "decentralized" and r["samples_per_minibatch"] == 4 and r["ms_per_minibatch"] > 0
         assert r["s_per_update"] * 1e3 == pytest.approx(r["ms_per_minibatch"] * 5 * 2)
 
 
@@ -97,9 +118,8 @@ def test_plot_draws_saved_sim_and_train_records_and_names_a_bad_file(tmp_path):
     assert bad.returncode != 0 and "bad.json" in bad.stderr and not (tmp_path / "u.png").exists()
 
 
-def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(tmp_path):
-    sim, *train = _measure(tmp_path, "--mode", "sweep", "--num-envs", "3", "--steps", "4", "--iterations", "1",
-                           "ppo.num_steps_per_env=4")
+def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(simulation_and_training_records, tmp_path):
+    sim, *train = simulation_and_training_records["sweep"]
     assert sim["mode"] == "sim" and sim["num_envs"] == 3 and sim["shared_simulator"]
     assert [r["arch"] for r in train] == ["centralized", "decentralized"] and all(r["mode"] == "train" for r in train)
     for record in train:
@@ -108,5 +128,5 @@ def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(t
         assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
     # the plot takes sweep records like sim and train ones
     bench = load_script("benchmark")
-    bench.plot_records([tmp_path / "records.json"], tmp_path / "sweep.png")
+    bench.plot_records(simulation_and_training_records["file"], tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0
