@@ -22,7 +22,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import run_cli  # noqa: E402
 from hexnewton.config import load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.training import build_training, checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
 
 
 def truncate_progress(run_dir: Path, iterations: int) -> None:
@@ -63,6 +62,10 @@ def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:
 def main(argv: list[str]) -> int:
     argv, rank, world = distributed_overrides(argv)
     cfg = load_config(argv)
+    # imported once the config has been read, so a bad override is answered at once and not after the ~13 s
+    # (measured on the CPU) that importing Newton, Warp and rsl-rl takes
+    from hexnewton.training import build_training, checkpoints_in, iterations_for, newest_valid_checkpoint
+
     checkpoint = None
     if cfg.resume:
         checkpoint = newest_valid_checkpoint(cfg.resume)
