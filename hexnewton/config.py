@@ -8,6 +8,7 @@ A task is a YAML file under ``tasks/`` whose keys override these defaults.
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -251,3 +252,10 @@ def from_yaml_text(text: str, source: str) -> DictConfig:
     cfg = _merge(OmegaConf.structured(Config), OmegaConf.create(text), source)
     OmegaConf.set_readonly(cfg, True)
     return cfg
+
+
+def iterations_for(cfg: DictConfig, world_size: int = 1) -> int:
+    """PPO iterations: ``max_iterations``, else the env-step budget over the steps all ranks collect per iteration."""
+    if cfg.max_iterations is not None:
+        return int(cfg.max_iterations)
+    return max(1, math.ceil(cfg.total_env_steps / (cfg.num_envs * cfg.ppo.num_steps_per_env * world_size)))

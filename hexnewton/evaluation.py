@@ -21,7 +21,8 @@ from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
-from hexnewton.training import HexRunner, read_checkpoint, seed_everything
+from hexnewton.checkpoints import read_checkpoint
+from hexnewton.training import HexRunner, seed_everything
 
 EVAL_SEED = 12345
 """Seed of the evaluation starts. Starts depend on (seed, episode index), so controllers evaluated with one seed

@@ -5,7 +5,7 @@
 
 Copies study.json, summary.csv, every evaluation CSV/JSON under eval/, and for each controller under
 train/<terrain>/<name>/ its progress.csv, config.yaml and its newest checkpoint with the actor alone
-(``hexnewton.training.save_actor_only``: enough to play, evaluate and report, about a fifth of the size).
+(``hexnewton.checkpoints.save_actor_only``: enough to play, evaluate and report, about a fifth of the size).
 TensorBoard events and older checkpoints stay behind. Files already in ``dst`` are replaced; a checkpoint that
 does not load is named and stops the export.
 
@@ -24,10 +24,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.checkpoints import checkpoints_in, save_actor_only  # noqa: E402
 from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
-from hexnewton.config import from_yaml_text  # noqa: E402
+from hexnewton.config import from_yaml_text, iterations_for  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.training import checkpoints_in, iterations_for, save_actor_only  # noqa: E402
 
 DEFAULTS = {"src": None, "dst": None, "finished_only": "false"}
 CONTROLLER_FILES = ("progress.csv", "config.yaml")

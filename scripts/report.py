@@ -153,8 +153,7 @@ def plot_violins(summary: list[dict], out: Path) -> None:
 
 def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
     """PPO sizes of the study's controllers (from the first controller of each architecture and training terrain)."""
-    from hexnewton.config import from_yaml_text
-    from hexnewton.training import iterations_for
+    from hexnewton.config import from_yaml_text, iterations_for
 
     rows = []
     for tr in train_terrains:

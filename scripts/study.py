@@ -31,12 +31,12 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.checkpoints import checkpoints_in, newest_valid_checkpoint  # noqa: E402
 from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
-from hexnewton.config import load_config, to_yaml  # noqa: E402
+from hexnewton.config import iterations_for, load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE, evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
 from hexnewton.multi import build_learners, train_together  # noqa: E402
-from hexnewton.training import checkpoints_in, iterations_for, newest_valid_checkpoint  # noqa: E402
 
 TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
 # iterations between a learner's checkpoints (before the overrides, which may change it): a call cut off (a GPU

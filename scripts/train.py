@@ -19,8 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.checkpoints import checkpoints_in, newest_valid_checkpoint  # noqa: E402
 from hexnewton.cli import run_cli  # noqa: E402
-from hexnewton.config import load_config, to_yaml  # noqa: E402
+from hexnewton.config import iterations_for, load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
 
@@ -64,7 +65,7 @@ def main(argv: list[str]) -> int:
     cfg = load_config(argv)
     # imported once the config has been read, so a bad override is answered at once and not after the ~13 s
     # (measured on the CPU) that importing Newton, Warp and rsl-rl takes
-    from hexnewton.training import build_training, checkpoints_in, iterations_for, newest_valid_checkpoint
+    from hexnewton.training import build_training
 
     checkpoint = None
     if cfg.resume:

@@ -173,7 +173,7 @@ def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(che
 
     from hexnewton.evaluation import load_actor
     from hexnewton.layout import ACTOR_TERMS, ObservationLayout
-    from hexnewton.training import save_actor_only
+    from hexnewton.checkpoints import save_actor_only
     from tensordict import TensorDict
 
     run = tmp_path / "run"

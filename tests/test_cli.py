@@ -100,8 +100,8 @@ def test_fast_task_is_the_papers_budget_in_40_iterations_and_trains():
     steps; at a tiny size its settings train on the CPU (the captured update runs eagerly there)."""
     import torch
 
-    from hexnewton.config import load_config
-    from hexnewton.training import build_training, iterations_for
+    from hexnewton.config import iterations_for, load_config
+    from hexnewton.training import build_training
 
     cfg = load_config(["task=hexapod_flat_fast"])
     assert (cfg.num_envs, cfg.ppo.num_steps_per_env, iterations_for(cfg)) == (4096, 32, 40)

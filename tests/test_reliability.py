@@ -13,7 +13,8 @@ from rsl_rl.utils import check_nan
 from conftest import REPO, make_env
 from hexnewton.config import load_config
 from hexnewton.errors import ConfigError
-from hexnewton.training import atomic_torch_save, build_training, newest_valid_checkpoint, read_checkpoint
+from hexnewton.checkpoints import atomic_torch_save, newest_valid_checkpoint, read_checkpoint
+from hexnewton.training import build_training
 
 
 def test_nan_in_one_env_resets_only_that_env():
