@@ -99,9 +99,9 @@ def test_height_field_with_nan(tmp_path):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad_ckpt")
-    result = run_script("train.py", "device=cpu", "num_envs=4", "max_iterations=1", "ppo.num_steps_per_env=4",
-                        "run_name=ok", f"log_root={root}", cwd=root)
-    assert result.returncode == 0, result.stderr[-1500:]
+    # in this process: a subprocess would spend ~13 s importing Newton and Warp (the command line is test_cli's)
+    assert TRAIN.main(["device=cpu", "num_envs=4", "max_iterations=1", "ppo.num_steps_per_env=4", "run_name=ok",
+                       f"log_root={root}"]) == 0
     return root / "hexapod_flat" / "ok" / "model_1.pt"
 
 
@@ -184,8 +184,8 @@ def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(che
     obs = TensorDict({"policy": torch.randn(5, ObservationLayout(ACTOR_TERMS).dim)}, batch_size=[5])
     with torch.no_grad():
         assert torch.equal(load_actor(slim, obs, "cpu")(obs), load_actor(checkpoint, obs, "cpu")(obs))
-    result = run_script("evaluate.py", f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-1500:]
+    assert load_script("evaluate").main([f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10"]) == 0
+    assert (run / "eval" / "model_1_flat.csv").is_file()
     with pytest.raises(ConfigError, match="holds only the actor"):
         TRAIN.main([f"resume={run}", "max_iterations=2"])
 
