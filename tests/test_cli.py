@@ -1,11 +1,13 @@
-"""The researcher's entry points, end to end on the CPU at tiny sizes: train, resume, play, evaluate."""
+"""The researcher's entry points, end to end on the CPU at tiny sizes: train, resume, play, evaluate. Training and
+playing run as real commands (subprocesses); resuming and evaluating call the same scripts' ``main`` in this process,
+since each subprocess spends ~13 s importing Newton and Warp (resuming as a command: test_reliability's SIGKILL test)."""
 
 import csv
 
 import numpy as np
 import pytest
 
-from conftest import run_script
+from conftest import load_script, run_script
 
 
 @pytest.fixture(scope="module")
@@ -38,15 +40,15 @@ def test_tensorboard_has_the_named_scalars(trained):
         assert tag in tags, tag
 
 
-def test_resume_continues_at_the_next_iteration(trained, tmp_path):
+def test_resume_continues_at_the_next_iteration(trained, tmp_path, capsys):
     import shutil
 
     root, run, _ = trained
     copy = tmp_path / "hexapod_flat" / "cli"
     shutil.copytree(run, copy)
-    result = run_script("train.py", f"resume={copy}", "max_iterations=4", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-2000:]
-    assert "at iteration 4" in result.stdout and "it     4/4" in result.stdout
+    assert load_script("train").main([f"resume={copy}", "max_iterations=4"]) == 0
+    stdout = capsys.readouterr().out
+    assert "at iteration 4" in stdout and "it     4/4" in stdout
     assert (copy / "model_4.pt").is_file()
     rows = list(csv.DictReader(open(copy / "progress.csv")))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
@@ -71,17 +73,16 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained):
         assert (run / "exported" / name).is_file()
 
 
-def test_evaluate_writes_per_episode_csv(trained):
+def test_evaluate_writes_per_episode_csv(trained, capsys):
     _, run, _ = trained
     # an override of an untyped field (terrain params) is parsed as a number, not passed on as text
-    result = run_script("evaluate.py", f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=4",
-                        "env.episode_length=30", "env.terrain.params.max_height=0.025", cwd=run)
-    assert result.returncode == 0, result.stderr[-2000:]
+    assert load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=4",
+                                         "env.episode_length=30", "env.terrain.params.max_height=0.025"]) == 0
     rows = list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))
     assert len(rows) == 4
     assert {"return", "length", "distance", "mean_velocity", "end_reason"} <= set(rows[0])
     assert all(0 < int(r["length"]) <= 30 for r in rows)
-    assert "rough_005: return" in result.stdout
+    assert "rough_005: return" in capsys.readouterr().out
 
 
 def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_path):
