@@ -55,6 +55,11 @@ def packing_stamp() -> dict[str, str]:
     return stamp
 
 
+def missing_distributions(stamp: dict[str, str]) -> list[str]:
+    """Packed distributions not installed here: packing would fail on them, after minutes of work."""
+    return [name for name in PACKED_DISTRIBUTIONS if stamp[name] == "not installed"]
+
+
 def why_pack_again(gpu_dir: Path, stamp: dict[str, str]) -> str | None:
     """Why the site parts in ``gpu_dir`` cannot be carried as they are, or None when they can."""
     missing = [part for part in SITE_PARTS if not (gpu_dir / part).is_dir() or not any((gpu_dir / part).iterdir())]
@@ -120,6 +125,10 @@ def main(argv: list[str]) -> int:
     force = bool_arg(own, "force")
     gpu_dir = REPO / ".gpu"
     stamp = packing_stamp()
+    missing = missing_distributions(stamp)
+    if missing:  # session 49's fresh checkout lacked omegaconf and failed after 9.6 min of packing
+        raise ConfigError(f"{', '.join(missing)} not installed here, and the site parts carry them; "
+                          f'install the project first: pip install -e ".[dev]"')
     reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
     if reason is None:
         print(f"site parts {', '.join(SITE_PARTS)} are current (newton {stamp['newton']}, warp-lang "

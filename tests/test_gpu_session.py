@@ -220,6 +220,17 @@ def test_prepare_packs_again_only_when_the_parts_are_missing_or_of_other_version
     assert prepare.why_pack_again(gpu, stamp) is None
 
 
+def test_prepare_refuses_before_packing_when_a_packed_distribution_is_not_installed(monkeypatch):
+    prepare = load_script("gpu_prepare")
+    stamp = dict(prepare.packing_stamp(), omegaconf="not installed")
+    monkeypatch.setattr(prepare, "packing_stamp", lambda: stamp)
+    monkeypatch.setattr(prepare, "pack_site", lambda *a: pytest.fail("packed although omegaconf is missing"))
+    monkeypatch.setattr(prepare, "run_step", lambda *a: pytest.fail("went on although omegaconf is missing"))
+    with pytest.raises(ConfigError) as info:
+        prepare.main(["force=true"])
+    assert str(info.value).startswith("omegaconf not installed here") and 'pip install -e ".[dev]"' in str(info.value)
+
+
 def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
     """pack-wheels.sh starts with `rm -rf .gpu`: files brought back from a GPU survive the packing."""
     prepare = load_script("gpu_prepare")
