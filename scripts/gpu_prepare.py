@@ -1,7 +1,7 @@
 """Here, on the CPU machine, before a GPU lease: make what the GPU calls carry (scripts/gpu_session.sh's header),
 skipping what is already current.
 
-    python scripts/gpu_prepare.py              # ~12 min the first time, ~30 s when the site parts are current
+    python scripts/gpu_prepare.py              # 12-19 min the first time (18.5 on session 49's fresh checkout), ~50 s when current
     python scripts/gpu_prepare.py force=true   # pack the site again even so
 
 1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``../shared/gpu/pack-wheels.sh`` (the wheels of the
