@@ -17,11 +17,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from hexnewton.batched_rollout import stacked_params, vmapped_forward
 from hexnewton.batched_update import model_inputs
+from hexnewton.checkpoints import read_checkpoint
 from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
-from hexnewton.checkpoints import read_checkpoint
 from hexnewton.training import HexRunner, seed_everything
 
 EVAL_SEED = 12345

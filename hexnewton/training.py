@@ -31,6 +31,7 @@ from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.policies import model_spec
 
+
 def rsl_rl_config(cfg: DictConfig) -> dict:
     """The dict rsl-rl's runner and PPO expect (a fresh copy; rsl-rl pops keys from what it is given)."""
     actor, critic, obs_groups = model_spec(cfg.arch, cfg.graph, cfg.mode, cfg.policy)

@@ -63,8 +63,8 @@ def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:
 def main(argv: list[str]) -> int:
     argv, rank, world = distributed_overrides(argv)
     cfg = load_config(argv)
-    # imported once the config has been read, so a bad override is answered at once and not after the ~13 s
-    # (measured on the CPU) that importing Newton, Warp and rsl-rl takes
+    # imported once the config has been read, so a bad override is refused in 2-3 s (importing torch) and not after
+    # the ~13 s that importing Newton, Warp and rsl-rl takes (both measured on the CPU)
     from hexnewton.training import build_training
 
     checkpoint = None

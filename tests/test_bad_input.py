@@ -171,9 +171,9 @@ def test_deterministic_mode_that_cannot_compile_is_named(monkeypatch):
 def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(checkpoint, tmp_path):
     import shutil
 
+    from hexnewton.checkpoints import save_actor_only
     from hexnewton.evaluation import load_actor
     from hexnewton.layout import ACTOR_TERMS, ObservationLayout
-    from hexnewton.checkpoints import save_actor_only
     from tensordict import TensorDict
 
     run = tmp_path / "run"

@@ -88,9 +88,8 @@ def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
     study_partial.tgz, as it would go into git: the controllers with their final checkpoint and the evaluations."""
     import torch
 
-    from hexnewton.config import load_config, to_yaml
     from hexnewton.checkpoints import CHECKPOINT_FORMAT
-    from hexnewton.config import iterations_for
+    from hexnewton.config import iterations_for, load_config, to_yaml
 
     cfg = load_config(["task=hexapod_flat"])
     final = iterations_for(cfg)
