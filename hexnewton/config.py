@@ -46,10 +46,18 @@ class SolverCfg:
     sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
     # 8191 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
+    contact_gap: float = 0.005  # [m] Newton's pipeline reports a contact once two shapes are this close (height fields;
+    # 0.01 until session 50, which moved the robots bit for bit alike and reported 37 % more contacts, README)
+    height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
+    # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
 
 
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 """Accepted ``env.solver.contacts``; ``auto`` is MuJoCo Warp's on a plane, Newton's on a height field."""
+
+HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
+"""Accepted ``env.solver.height_field_colliders``: every collision shape of the URDF collides with a height field, or
+only the foot spheres and the body box (the femur and tibia capsules pass through it)."""
 
 
 @dataclass
@@ -224,6 +232,11 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown env.action_mode '{cfg.env.action_mode}'; accepted: ['torque', 'position']")
     if cfg.env.solver.contacts not in CONTACT_PIPELINES:
         raise ConfigError(f"unknown env.solver.contacts '{cfg.env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
+    if cfg.env.solver.height_field_colliders not in HEIGHT_FIELD_COLLIDERS:
+        raise ConfigError(f"unknown env.solver.height_field_colliders '{cfg.env.solver.height_field_colliders}'; "
+                          f"accepted: {list(HEIGHT_FIELD_COLLIDERS)}")
+    if not cfg.env.solver.contact_gap > 0:
+        raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {cfg.env.solver.contact_gap}")
     if cfg.env.segment_frame not in ("body", "world"):
         raise ConfigError(f"unknown env.segment_frame '{cfg.env.segment_frame}'; accepted: ['body', 'world']")
     if cfg.num_envs <= 0:

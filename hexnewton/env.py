@@ -21,7 +21,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hexnewton import kernels
-from hexnewton.config import EnvCfg
+from hexnewton.config import HEIGHT_FIELD_COLLIDERS, EnvCfg
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, validate_urdf
@@ -40,10 +40,6 @@ CAPACITY_OVERFLOW_BITS = int(
 )
 """MuJoCo Warp overflow flags that mean dropped contacts or constraints (not solver iteration limits)."""
 SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
-
-NEWTON_CONTACT_GAP = 0.01
-"""[m] Distance within which Newton's collision pipeline reports a contact before the shapes touch (its
-default, 0.1 m, gave about 200 contacts per robot on a height field and overflowed the solver's buffer)."""
 
 MIN_CONTACT_POOL = 256
 """Contacts the shared pool holds at least under the default sizing. Many worlds share one pool, so one world's peak
@@ -155,6 +151,21 @@ def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float
     return builder
 
 
+def keep_height_field_colliders(robot: newton.ModelBuilder, which: str) -> None:
+    """``which`` (``env.solver.height_field_colliders``): ``all`` keeps every collision shape of the URDF;
+    ``feet_and_body`` turns off the leg capsules' collisions (femur and tibia), so that only the foot spheres and the
+    body box touch a height field. The robot collides with nothing else in Newton's pipeline (self-collision is off and
+    each robot has its own world); the legs' self-collisions are found by ``hexnewton.kernels.self_collision``."""
+    if which not in HEIGHT_FIELD_COLLIDERS:
+        raise ConfigError(f"unknown env.solver.height_field_colliders '{which}'; accepted: {list(HEIGHT_FIELD_COLLIDERS)}")
+    if which == "all":
+        return
+    collide = int(newton.ShapeFlags.COLLIDE_SHAPES)
+    for shape, kind in enumerate(robot.shape_type):
+        if kind == int(newton.GeoType.CAPSULE):
+            robot.shape_flags[shape] &= ~collide
+
+
 def add_terrain(scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float | None = None) -> None:
     cfg = newton.ModelBuilder.ShapeConfig(mu=1.0, gap=contact_gap)
     if terrain.is_plane:
@@ -243,8 +254,10 @@ class HexapodEnv(VecEnv):
     def _build_model(self) -> None:
         cfg = self.cfg
         terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
-        gap = NEWTON_CONTACT_GAP if self.contact_pipeline == "newton" else None  # MuJoCo Warp's contacts: as built before
+        gap = cfg.solver.contact_gap if self.contact_pipeline == "newton" else None  # MuJoCo Warp's contacts: as built before
         robot = build_robot_builder(cfg, height=terrain_top + 0.3, contact_gap=gap)
+        if self.contact_pipeline == "newton":
+            keep_height_field_colliders(robot, cfg.solver.height_field_colliders)
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(robot, self.num_envs)
@@ -255,7 +268,7 @@ class HexapodEnv(VecEnv):
         # 38 contact candidates per world on flat (every step; MuJoCo generates plane contacts within the broadphase
         # margin and makes constraints of few), <= 6.1 on height fields with MuJoCo Warp's contacts, <= 75 constraint
         # rows; on height fields Newton's pipeline (session 42, 16 envs on rough_010, random position targets) found up
-        # to 38 per world within NEWTON_CONTACT_GAP, and none overflowed in the preview of 300 walking envs. Oversized buffers
+        # to 38 per world within env.solver.contact_gap (0.01 m), and none overflowed in the preview of 300 walking envs. Oversized buffers
         # cost time in every step (kernels loop over them): the earlier 4 x shapes / 6 x contacts sizing ran the
         # 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
         # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;

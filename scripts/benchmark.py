@@ -389,6 +389,8 @@ def kernel_category(name: str, modules: dict[str, str]) -> str:
     module = modules.get(key) or modules.get(key.split("__locals__")[0], "")
     if module.startswith("hexnewton"):
         return "hexnewton kernels (obs/reward/termination/reset)"
+    if module.startswith(("newton._src.geometry", "newton._src.sim.collide", "newton._src.utils.heightfield")):
+        return "physics: collision (Newton's pipeline)"
     if "collision" in module or any(k in lowered for k in ("broadphase", "narrowphase", "ccd", "hfield", "sap_", "primitive")):
         return "physics: collision (MuJoCo Warp)"
     if module == "mujoco_warp._src.solver":

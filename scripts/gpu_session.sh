@@ -11,6 +11,7 @@
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
 #   bash scripts/gpu_session.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
+#   bash scripts/gpu_session.sh stop                     # end the running phases now (then `wait 1` packs what they left)
 #   bash scripts/gpu_session.sh restore DIR              # on a fresh machine: unpack an earlier wait's files into $HX
 #
 # Phases:
@@ -31,8 +32,8 @@
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
-#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds, and a profile of one
-#          training iteration on the height map
+#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (three contact
+#          settings), and a profile of one training iteration on the height map
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
@@ -191,12 +192,16 @@ phase_profile() {  # where one iteration's time goes at this code (session 3's p
   done
 }
 
-phase_rough() {  # why the study's rough collection costs 1.9x the flat one (session 37, H200): the simulation alone at
-  # the study's 30720 worlds on flat and on its 0.10 m height map (257 x 257 points, 7.8 cm cells; a coarser map is
-  # refused: cells over 0.15 m put a foot pair on one facet), then a profile of one training iteration on the map
-  local b="$HX/bench"
-  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 100 --out "$b/rough_sim.json"
-  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 100 --out "$b/rough_sim.json" task=hexapod_rough
+phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training
+  # iteration took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m map
+  # (257 x 257 points, 7.8 cm cells) with the contact gap of sessions 42-49 (0.01 m), with the default (0.005 m), and
+  # with the feet and body alone colliding; then a profile of one training iteration on the map
+  local b="$HX/bench" variant
+  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json"
+  for variant in env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 env.solver.height_field_colliders=feet_and_body; do
+    python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json" \
+      task=hexapod_rough "$variant"
+  done
   python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch decentralized \
     --out "$b/rough_profile.json" task=hexapod_rough
 }
@@ -297,6 +302,15 @@ case "${1:-}" in
     rm -f "$HX/driver.pid"  # a process id of the other machine
     echo "restored into $HX: $(find "$HX" -name 'model_*.pt' | wc -l) checkpoints"
     ;;
+  stop)  # end the running phases now: the driver and all it started (its own process group, from setsid)
+    pid=$(cat "$HX/driver.pid" 2>/dev/null) || { echo "stop: no phases were started here" >&2; exit 2; }
+    if kill -- -"$pid" 2>/dev/null; then
+      echo "$(date +%s) stopped by request" >>"$HX/logs/phases.txt"
+      echo "stopped the phases of driver $pid"
+    else
+      echo "stop: driver $pid is not running" >&2
+    fi
+    ;;
   wait)
     limit=${2:-560}
     t0=$(date +%s)
@@ -310,7 +324,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS | restore DIR   (phases: $(phases))" >&2
+    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS | stop | restore DIR   (phases: $(phases))" >&2
     exit 2
     ;;
 esac

@@ -48,6 +48,8 @@ def refused_in_process(tmp_path, *args) -> str:
     (["graph=ring"], ["unknown neighbour graph 'ring'", "local"]),
     (["env.action_mode=velocity"], ["env.action_mode", "torque", "position"]),
     (["env.solver.contacts=physx"], ["unknown env.solver.contacts 'physx'", "auto", "mujoco", "newton"]),
+    (["env.solver.height_field_colliders=legs"], ["unknown env.solver.height_field_colliders 'legs'", "all", "feet_and_body"]),
+    (["env.solver.contact_gap=0"], ["env.solver.contact_gap must be a positive distance in metres, got 0"]),
     (["device=cuda"], ["no CUDA GPU"]),
     (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),
     (["task=hexapod_rough", "env.terrain.params.max_height=-0.1"], ["max_height must be > 0"]),

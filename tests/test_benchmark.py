@@ -46,13 +46,16 @@ def test_profile_categories_follow_the_kernels_warp_module():
     bench = load_script("benchmark")
     modules = {"evaluate_step_kernel": "hexnewton.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
                "_kinematics_branch": "mujoco_warp._src.smooth", "eval_articulation_fk": "newton._src.sim.articulation",
-               "_primitive_narrowphase": "mujoco_warp._src.collision_primitive"}
+               "_primitive_narrowphase": "mujoco_warp._src.collision_primitive",
+               "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel": "newton._src.geometry.narrow_phase"}
     expected = {
         "evaluate_step_kernel_1a2b3c4d_cuda_kernel_forward": "hexnewton kernels (obs/reward/termination/reset)",
         "_solve_init_efc_00ff00ff_cuda_kernel_forward": "physics: constraint solver (MuJoCo Warp)",
         "_kinematics_branch_deadbeef_cuda_kernel_forward": "physics: dynamics (MuJoCo Warp)",
         "_primitive_narrowphase_12345678_cuda_kernel_forward": "physics: collision (MuJoCo Warp)",
         "eval_articulation_fk_abcdef01_cuda_kernel_forward": "Newton (state conversion, kinematics)",
+        "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel_0a1b2c3d_cuda_kernel_forward":
+            "physics: collision (Newton's pipeline)",
         "ampere_sgemm_64x32_sliced1x4_tn": "torch (policy, PPO update)",
         "Memcpy DtoH (Device -> Pinned)": "copy device->host",
         "Memset (Device)": "copy/memset on device",

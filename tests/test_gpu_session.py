@@ -173,6 +173,22 @@ def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     assert not (hx / "driver.pid").exists()  # not even the valid phase was started
 
 
+def test_stop_ends_the_running_phases_and_records_it(tmp_path):
+    """`stop` kills the driver's process group (a phase's python process with it) and records it in phases.txt."""
+    hx = tmp_path / "hx"
+    (hx / "logs").mkdir(parents=True)
+    env = dict(os.environ, HX=str(hx))
+    script = str(REPO / "scripts" / "gpu_session.sh")
+    driver = subprocess.Popen(["bash", "-c", "sleep 300 & wait"], start_new_session=True)  # as `start` runs it: setsid
+    (hx / "driver.pid").write_text(f"{driver.pid}\n")
+    result = subprocess.run(["bash", script, "stop"], env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert driver.wait(timeout=10) != 0  # ended by the signal, not after its 300 s
+    assert "stopped by request" in (hx / "logs" / "phases.txt").read_text()
+    again = subprocess.run(["bash", script, "stop"], env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert "is not running" in again.stderr
+
+
 def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
     """After a machine was taken back, `restore` puts the last pack's study files and newest checkpoints into a fresh
     $HX, so that the study resumes from them; a missing pack is refused by name."""

@@ -268,3 +268,55 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
     env, _, policy = load_policy(FLAT_CONTROLLER, cfg)
     returns = [alone["return"], beside_another["return"], run_episodes(env, policy, max_steps=steps)[0]["return"]]
     assert np.array_equal(returns[0], returns[1]) and np.array_equal(returns[0], returns[2]), returns
+
+
+
+def _rough_walk_with_contacts(solver, steps: int = 25):
+    """2 robots under the same random torques on rough_010 for ``steps`` control steps (they land after about 5):
+    the env, the contacts Newton's pipeline reported over the steps, and the shape types that touched the ground."""
+    import newton
+
+    env = make_env(2, seed=EVAL_SEED, terrain="rough_010", init_joint_noise=0.05, solver=solver)
+    env.reset()
+    shape_type = env.model.shape_type.numpy()
+    terrain_type = int(newton.GeoType.HFIELD)
+    gen = torch.Generator().manual_seed(0)
+    reported, touching = 0, set()
+    for _ in range(steps):
+        env.step(torch.rand(2, env.num_actions, generator=gen) * 2 - 1)
+        found = env.newton_contacts
+        count = int(found.rigid_contact_count.numpy()[0])
+        reported += count
+        for shapes in (found.rigid_contact_shape0.numpy()[:count], found.rigid_contact_shape1.numpy()[:count]):
+            touching |= {int(t) for t in shape_type[shapes] if t != terrain_type}
+    return env, reported, touching
+
+
+def test_a_smaller_contact_gap_reports_fewer_contacts_and_moves_the_robots_alike():
+    """MuJoCo Warp acts on a contact only once the shapes touch, so a contact reported within the gap but apart does
+    nothing but cost time unless it closes within the step: with half the gap the sorted contacts move the robots bit for bit alike."""
+    from hexnewton.config import SolverCfg
+
+    wide, reported_wide, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.01))
+    narrow, reported_narrow, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.005))
+    assert 0 < reported_narrow < reported_wide
+    poses_wide, poses_narrow = wide.body_poses(), narrow.body_poses()
+    assert torch.equal(poses_wide, poses_narrow), (poses_wide - poses_narrow).abs().max()
+
+
+def test_feet_and_body_alone_collide_with_a_height_field_when_asked():
+    """env.solver.height_field_colliders=feet_and_body: no leg capsule touches the ground and the feet still carry the
+    robots (spheres in contact, no foot sunk into the ground, bases above it); by default capsules touch too."""
+    import newton
+
+    from hexnewton.config import SolverCfg
+
+    capsule, sphere = int(newton.GeoType.CAPSULE), int(newton.GeoType.SPHERE)
+    env, reported, touching = _rough_walk_with_contacts(SolverCfg(height_field_colliders="feet_and_body"))
+    assert reported > 0 and sphere in touching and capsule not in touching, touching
+    feet = env.foot_positions()
+    assert np.all(feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1]) > -0.01)
+    base = env.body_poses()[:, 0, :3].numpy()
+    assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.03), base
+    _, _, touching_all = _rough_walk_with_contacts(SolverCfg())
+    assert capsule in touching_all, touching_all
