@@ -46,8 +46,9 @@ class SolverCfg:
     sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
     # 8191 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
-    contact_gap: float = 0.005  # [m] Newton's pipeline reports a contact once two shapes are this close (height fields;
-    # 0.01 until session 50, which moved the robots bit for bit alike and reported 37 % more contacts, README)
+    contact_gap: float = 0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
+    # report a contact once they are closer than the sum of their gaps, 2 x contact_gap; 0.01 until session 50 (the
+    # robots moved bit for bit alike, with 37 % fewer contacts at 0.005: README, "Contacts on height fields")
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
 

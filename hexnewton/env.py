@@ -125,7 +125,8 @@ def contact_pipeline(contacts: str, terrain: Terrain) -> str:
 def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float | None = None) -> newton.ModelBuilder:
     """One hexapod from the URDF, with armature and the actuation of ``env_cfg.action_mode``; its base
     starts ``height`` [m] above the origin (clear of the terrain, so the initial contact set is small).
-    ``contact_gap`` [m], if given, is the shapes' contact gap for Newton's collision pipeline."""
+    ``contact_gap`` [m], if given, is each shape's contact gap for Newton's collision pipeline (a pair reports a
+    contact within the sum of its two shapes' gaps)."""
     joints = validate_urdf(env_cfg.urdf)
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
@@ -268,7 +269,7 @@ class HexapodEnv(VecEnv):
         # 38 contact candidates per world on flat (every step; MuJoCo generates plane contacts within the broadphase
         # margin and makes constraints of few), <= 6.1 on height fields with MuJoCo Warp's contacts, <= 75 constraint
         # rows; on height fields Newton's pipeline (session 42, 16 envs on rough_010, random position targets) found up
-        # to 38 per world within env.solver.contact_gap (0.01 m), and none overflowed in the preview of 300 walking envs. Oversized buffers
+        # to 38 per world within 2 x env.solver.contact_gap (0.01 m each), and none overflowed in the preview of 300 walking envs. Oversized buffers
         # cost time in every step (kernels loop over them): the earlier 4 x shapes / 6 x contacts sizing ran the
         # 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
         # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;

@@ -293,8 +293,8 @@ def _rough_walk_with_contacts(solver, steps: int = 25):
 
 
 def test_a_smaller_contact_gap_reports_fewer_contacts_and_moves_the_robots_alike():
-    """MuJoCo Warp acts on a contact only once the shapes touch, so a contact reported within the gap but apart does
-    nothing but cost time unless it closes within the step: with half the gap the sorted contacts move the robots bit for bit alike."""
+    """Halving each shape's gap (0.01 -> 0.005 m) drops contacts reported while the shapes are still apart, and the
+    sorted contacts that remain move the robots bit for bit alike."""
     from hexnewton.config import SolverCfg
 
     wide, reported_wide, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.01))
