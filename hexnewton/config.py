@@ -49,6 +49,8 @@ class SolverCfg:
     contact_gap: float = 0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
     # report a contact once they are closer than the sum of their gaps, 2 x contact_gap; 0.01 until session 50 (the
     # robots moved bit for bit alike, with 37 % fewer contacts at 0.005: README, "Contacts on height fields")
+    reduce_contacts: bool = True  # Newton's pipeline merges a shape's contacts with a height field's cells into a few
+    # (its contact reduction); false passes one contact per cell triangle to the solver
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
 

@@ -302,6 +302,7 @@ class HexapodEnv(VecEnv):
                 rigid_contact_max=nconmax * self.num_envs,
                 max_triangle_pairs=triangle_pairs,
                 deterministic=cfg.solver.sorted_contacts,
+                reduce_contacts=cfg.solver.reduce_contacts,
             )
             self.newton_contacts = self.collision_pipeline.contacts()
         self.state_0 = self.model.state()

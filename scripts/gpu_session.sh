@@ -32,7 +32,7 @@
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
-#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (three contact
+#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (four contact
 #          settings), and a profile of one training iteration on the height map
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
@@ -194,11 +194,13 @@ phase_profile() {  # where one iteration's time goes at this code (session 3's p
 
 phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training
   # iteration took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m map
-  # (257 x 257 points, 7.8 cm cells) with the contact gap of sessions 42-49 (0.01 m), with the default (0.005 m), and
-  # with the feet and body alone colliding; then a profile of one training iteration on the map
+  # (257 x 257 points, 7.8 cm cells) with the contact gap of sessions 42-49 (0.01 m per shape), with the default
+  # (0.005 m), without Newton's contact reduction, and with the feet and body alone colliding; then a profile of one
+  # training iteration on the map
   local b="$HX/bench" variant
   python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json"
-  for variant in env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 env.solver.height_field_colliders=feet_and_body; do
+  for variant in env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 env.solver.reduce_contacts=false \
+      env.solver.height_field_colliders=feet_and_body; do
     python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json" \
       task=hexapod_rough "$variant"
   done

@@ -320,3 +320,15 @@ def test_feet_and_body_alone_collide_with_a_height_field_when_asked():
     assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.03), base
     _, _, touching_all = _rough_walk_with_contacts(SolverCfg())
     assert capsule in touching_all, touching_all
+
+
+def test_unreduced_height_field_contacts_are_more_and_still_carry_the_robots():
+    """env.solver.reduce_contacts=false: Newton passes one contact per touching cell triangle instead of merging a
+    shape's contacts with the height field into a few; more contacts, and still no foot sunk into the ground."""
+    from hexnewton.config import SolverCfg
+
+    _, reported_reduced, _ = _rough_walk_with_contacts(SolverCfg())
+    env, reported_all, _ = _rough_walk_with_contacts(SolverCfg(reduce_contacts=False))
+    assert reported_all > reported_reduced > 0
+    feet = env.foot_positions()
+    assert np.all(feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1]) > -0.01)
