@@ -44,7 +44,8 @@ SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
 MIN_CONTACT_POOL = 256
 """Contacts the shared pool holds at least under the default sizing. Many worlds share one pool, so one world's peak
 borrows the others' room; a lone world (play.py, a single-env evaluation) has only its own: one world alone under
-random position targets on rough_015 peaked at 51 contacts against its 50 (session 43, CPU)."""
+random position targets on rough_015 peaked at 51 contacts against its 50 (session 43, CPU, a 0.01 m contact gap per
+shape; 41 with the 0.005 m of session 50)."""
 
 SORTED_CONTACTS_MAX_TRIANGLE_PAIRS = (1 << 20) - 1
 """Triangle pairs Newton 1.8's pipeline can sort (``deterministic=True``): it packs a contact's buffer index into 20

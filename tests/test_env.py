@@ -271,10 +271,10 @@ def test_newton_contacts_beyond_capacity_are_reported():
 
 def test_a_lone_world_gets_a_contact_pool_of_its_own():
     """Many worlds share one contact pool; a single world (play.py) gets MIN_CONTACT_POOL by default, which holds its
-    peak under random targets on the roughest map, where the per-world figure alone (50) overflows."""
+    peak under random targets on the roughest map (41 contacts, session 50 on the CPU), where 40 of its own overflow."""
     from hexnewton.env import MIN_CONTACT_POOL
 
-    for nconmax, overflows in ((None, False), (50, True)):
+    for nconmax, overflows in ((None, False), (40, True)):
         env = make_env(num_envs=1, terrain="rough_015", action_mode="position", solver=SolverCfg(nconmax=nconmax))
         assert env.solver.mjw_data.naconmax == (nconmax or MIN_CONTACT_POOL)
         step_with_random_actions(env, 200, torch.Generator().manual_seed(0))
