@@ -68,6 +68,21 @@ def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_
     assert record["mode"] == "sim" and record["num_envs"] == 3 and record["steps"] == 5 and "shared_simulator" not in record
     assert record["env_steps_per_s"] > 0 and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
     assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
+    assert record["newton_contacts_per_env_last_step"] is None  # the plane: MuJoCo Warp's contacts
+
+
+def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
+    """On a height field a sim record says what Newton's pipeline found in the last physics step, per env: robots
+    that have landed touch the ground (15 control steps: they land after about 5)."""
+    from hexnewton.config import load_config
+    from hexnewton.env import HexapodEnv
+
+    bench = load_script("benchmark")
+    cfg = load_config(["task=hexapod_rough", "device=cpu", "num_envs=2"])
+    env = HexapodEnv(cfg.env, 2, device="cpu", seed=0)
+    record = bench.measure_sim(env, cfg, 15, "cpu", 0.0, 0)
+    contacts, cell_pairs = record["newton_contacts_per_env_last_step"], record["height_field_cell_pairs_per_env_last_step"]
+    assert contacts > 0 and cell_pairs > 0, record
 
 
 def test_leg_layer_variants_compute_the_same_networks():
