@@ -42,3 +42,10 @@ def bool_arg(own: dict[str, str], key: str) -> bool:
     if value not in ("true", "false"):
         raise ConfigError(f"{key} must be true or false, not '{own[key]}'")
     return value == "true"
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages a measurement depends on (recorded with benchmark and study results)."""
+    import importlib.metadata as md
+
+    return {name: md.version(name) for name in ("newton", "warp-lang", "mujoco-warp", "rsl-rl-lib", "torch")}

@@ -34,6 +34,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.cli import package_versions  # noqa: E402
 from hexnewton.config import load_config  # noqa: E402
 
 
@@ -55,12 +56,6 @@ def device_memory_used(device: str) -> int:
     torch.cuda.synchronize()
     free, total = torch.cuda.mem_get_info(torch.device(device))
     return total - free
-
-
-def versions() -> dict:
-    import importlib.metadata as md
-
-    return {p: md.version(p) for p in ("newton", "warp-lang", "mujoco-warp", "rsl-rl-lib", "torch")}
 
 
 def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
@@ -538,7 +533,7 @@ def main() -> None:
         plot_records(args.plot, out)
         return
     records = json.loads(out.read_text()) if out.exists() else []
-    common = {"device": None, "versions": versions(), "overrides": args.overrides}
+    common = {"device": None, "versions": package_versions(), "overrides": args.overrides}
 
     def save(record: dict) -> None:
         record = {**common, **record}

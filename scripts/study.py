@@ -32,7 +32,7 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.checkpoints import checkpoints_in, newest_valid_checkpoint  # noqa: E402
-from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import bool_arg, package_versions, run_cli, split_script_args  # noqa: E402
 from hexnewton.config import iterations_for, load_config, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE, evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
@@ -193,7 +193,7 @@ def main(argv: list[str]) -> int:
     # over calls
     meta_path = out / "study.json"
     previous = json.loads(meta_path.read_text()).get("calls", []) if meta_path.exists() else []
-    this_call = {"device": device}
+    this_call = {"device": device, "versions": package_versions()}
 
     def record(key: str, seconds: float) -> None:
         this_call[key] = seconds

@@ -67,7 +67,8 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
         study.main(args)
     assert not (tmp_path / "summary.csv").exists()
     (interrupted,) = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert set(interrupted) == {"device", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
+    assert set(interrupted) == {"device", "versions", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
+    assert interrupted["versions"]["torch"] == torch.__version__ and set(interrupted["versions"]) >= {"newton", "warp-lang"}
     assert (tmp_path / "train" / "flat" / "centralized_s0" / "model_1.pt").is_file()
     monkeypatch.setattr(study, "train_together", real_train_together)
     assert study.main(args) == 0
@@ -94,8 +95,8 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "decentralized_flat_s1_on_rough_010.csv is corrupt" in out
     assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert {"device", "train_flat_s", "train_rough_010_s", "eval_s", "call_wall_s"} == set(first) and first["train_flat_s"] > 0
-    assert {"device", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
+    assert {"device", "versions", "train_flat_s", "train_rough_010_s", "eval_s", "call_wall_s"} == set(first) and first["train_flat_s"] > 0
+    assert {"device", "versions", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
     # a call's wall-clock time holds its phases and its start-up
     assert first["call_wall_s"] >= first["train_flat_s"] + first["train_rough_010_s"] + first["eval_s"]
     assert second["call_wall_s"] >= second["eval_s"]
