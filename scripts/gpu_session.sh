@@ -4,7 +4,8 @@
 # Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site parts .gpu/x1, .gpu/x2, .gpu/x3
 # and the CUDA kernel cache .gpu/warp_cache; ~12 min, ~30 s when .gpu/ holds parts of the installed versions), then
 # calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with `source scripts/gpu_install.sh` and `start`
-# (59 MB with the repository and the 2.2 MiB cache gpu_precompile.py makes; a larger cache brought back from a GPU,
+# (session 50: the first call 62.1 MB with the repository's 13.9 MB of tracked files, the second 62.5 MB with the
+# 2.7 MB cache gpu_precompile.py makes, against the 67.1 MB = 64 MiB a call carries; a larger cache brought back from a GPU,
 # like session 37's 10.5 MB, passes the 64 MiB a call carries: send it, and an earlier machine's files to `restore`,
 # in a third call with gpu_install.sh again).
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
