@@ -307,7 +307,7 @@ case "${1:-}" in
     ;;
   stop)  # end the running phases now: the driver and all it started (its own process group, from setsid)
     pid=$(cat "$HX/driver.pid" 2>/dev/null) || { echo "stop: no phases were started here" >&2; exit 2; }
-    if kill -- -"$pid" 2>/dev/null; then
+    if kill -0 "$pid" 2>/dev/null && kill -- -"$pid" 2>/dev/null; then  # the driver itself decides: running or not
       echo "$(date +%s) stopped by request" >>"$HX/logs/phases.txt"
       echo "stopped the phases of driver $pid"
     else
