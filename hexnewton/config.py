@@ -63,6 +63,12 @@ HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
 only the foot spheres and the body box (the femur and tibia capsules pass through it)."""
 
 
+def check_height_field_colliders(which: str) -> None:
+    """Refuse an ``env.solver.height_field_colliders`` that is not one of HEIGHT_FIELD_COLLIDERS, naming those."""
+    if which not in HEIGHT_FIELD_COLLIDERS:
+        raise ConfigError(f"unknown env.solver.height_field_colliders '{which}'; accepted: {list(HEIGHT_FIELD_COLLIDERS)}")
+
+
 @dataclass
 class EnvCfg:
     urdf: str = str(DEFAULT_URDF)
@@ -235,9 +241,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown env.action_mode '{cfg.env.action_mode}'; accepted: ['torque', 'position']")
     if cfg.env.solver.contacts not in CONTACT_PIPELINES:
         raise ConfigError(f"unknown env.solver.contacts '{cfg.env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
-    if cfg.env.solver.height_field_colliders not in HEIGHT_FIELD_COLLIDERS:
-        raise ConfigError(f"unknown env.solver.height_field_colliders '{cfg.env.solver.height_field_colliders}'; "
-                          f"accepted: {list(HEIGHT_FIELD_COLLIDERS)}")
+    check_height_field_colliders(cfg.env.solver.height_field_colliders)
     if not cfg.env.solver.contact_gap > 0:
         raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {cfg.env.solver.contact_gap}")
     if cfg.env.segment_frame not in ("body", "world"):

@@ -21,7 +21,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hexnewton import kernels
-from hexnewton.config import HEIGHT_FIELD_COLLIDERS, EnvCfg
+from hexnewton.config import EnvCfg, check_height_field_colliders
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, validate_urdf
@@ -158,8 +158,7 @@ def keep_height_field_colliders(robot: newton.ModelBuilder, which: str) -> None:
     ``feet_and_body`` turns off the leg capsules' collisions (femur and tibia), so that only the foot spheres and the
     body box touch a height field. The robot collides with nothing else in Newton's pipeline (self-collision is off and
     each robot has its own world); the legs' self-collisions are found by ``hexnewton.kernels.self_collision``."""
-    if which not in HEIGHT_FIELD_COLLIDERS:
-        raise ConfigError(f"unknown env.solver.height_field_colliders '{which}'; accepted: {list(HEIGHT_FIELD_COLLIDERS)}")
+    check_height_field_colliders(which)
     if which == "all":
         return
     collide = int(newton.ShapeFlags.COLLIDE_SHAPES)
@@ -271,8 +270,8 @@ class HexapodEnv(VecEnv):
         # margin and makes constraints of few), <= 6.1 on height fields with MuJoCo Warp's contacts, <= 75 constraint
         # rows; on height fields Newton's pipeline (session 42, 16 envs on rough_010, random position targets) found up
         # to 38 per world within 2 x env.solver.contact_gap (0.01 m each then), and none overflowed in the preview of
-        # 300 walking envs. Oversized buffers cost time in every step (kernels loop over them): the earlier 4 x shapes / 6 x contacts sizing ran the
-        # 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
+        # 300 walking envs. Oversized buffers cost time in every step (kernels loop over them): the earlier 4 x shapes /
+        # 6 x contacts sizing ran the 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
         # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
         # constraint rows stay sized from the per-world figure.
         nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count

@@ -89,10 +89,10 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
     elapsed = time.perf_counter() - start
     guarded = env.pop_guard_count()
     stats = env.pop_episode_stats().sum(0)
-    found = None  # Newton's contacts on a height field: what the last physics step found, per env
+    contacts = cell_pairs = None  # Newton's pipeline on a height field: what its last physics step found, per env
     if env.collision_pipeline is not None:
-        found = {"contacts": int(env.newton_contacts.rigid_contact_count.numpy()[0]) / num_envs,
-                 "cell_pairs": int(env.collision_pipeline.narrow_phase.triangle_pairs_count.numpy()[0]) / num_envs}
+        contacts = int(env.newton_contacts.rigid_contact_count.numpy()[0]) / num_envs
+        cell_pairs = int(env.collision_pipeline.narrow_phase.triangle_pairs_count.numpy()[0]) / num_envs
     return {
         "mode": "sim", "num_envs": num_envs, "substeps": cfg.env.decimation, "physics_dt": cfg.env.physics_dt,
         "action_mode": cfg.env.action_mode, "terrain": cfg.env.terrain.name, "steps": steps,
@@ -101,8 +101,8 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
         "compile_s": compile_s, "cuda_graph": env.graph is not None,
         "episodes_ended": float(stats[0]), "guarded_resets": guarded,
         "contacts_overflowed": env.contacts_overflowed(),
-        "newton_contacts_per_env_last_step": found and found["contacts"],
-        "height_field_cell_pairs_per_env_last_step": found and found["cell_pairs"],
+        "newton_contacts_per_env_last_step": contacts,
+        "height_field_cell_pairs_per_env_last_step": cell_pairs,
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
     }
 

@@ -2,7 +2,7 @@
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
 # Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site parts .gpu/x1, .gpu/x2, .gpu/x3
-# and the CUDA kernel cache .gpu/warp_cache; ~12 min, ~30 s when .gpu/ holds parts of the installed versions), then
+# and the CUDA kernel cache .gpu/warp_cache; 12-19 min, ~30-50 s when .gpu/ holds parts of the installed versions), then
 # calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with `source scripts/gpu_install.sh` and `start`
 # (session 50: the first call 62.1 MB with the repository's 13.9 MB of tracked files, the second 62.5 MB with the
 # 2.7 MB cache gpu_precompile.py makes, against the 67.1 MB = 64 MiB a call carries; a larger cache brought back from a GPU,

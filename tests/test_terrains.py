@@ -70,6 +70,12 @@ def rough_env():
     return env
 
 
+def _feet_above_ground(env) -> np.ndarray:
+    """How far each foot sphere's bottom is above the terrain under its centre [m], per env and leg."""
+    feet = env.foot_positions()
+    return feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1])
+
+
 def test_robots_rest_on_rough_terrain(rough_env):
     env = rough_env
     env.reset()
@@ -77,10 +83,7 @@ def test_robots_rest_on_rough_terrain(rough_env):
     for _ in range(50):  # 2 s
         _, _, dones, _ = env.step(zero)
         assert not dones.any()
-    feet = env.foot_positions()
-    ground = env.terrain_height(feet[..., 0], feet[..., 1])
-    gap = feet[..., 2] - env._np_geometry["foot_radius"] - ground
-    assert np.all(gap > -0.01), "feet penetrate the height field"
+    assert np.all(_feet_above_ground(env) > -0.01), "feet penetrate the height field"
     in_contact = env.foot_contact.numpy()
     assert np.all(in_contact.sum(1) >= 4), "a standing hexapod has most feet on the ground"
     base = env.body_poses()[:, 0, :3].numpy()
@@ -270,7 +273,6 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
     assert np.array_equal(returns[0], returns[1]) and np.array_equal(returns[0], returns[2]), returns
 
 
-
 def _rough_walk_with_contacts(solver, steps: int = 25):
     """2 robots under the same random torques on rough_010 for ``steps`` control steps (they land after about 5):
     the env, the contacts Newton's pipeline reported over the steps, and the shape types that touched the ground."""
@@ -314,8 +316,7 @@ def test_feet_and_body_alone_collide_with_a_height_field_when_asked():
     capsule, sphere = int(newton.GeoType.CAPSULE), int(newton.GeoType.SPHERE)
     env, reported, touching = _rough_walk_with_contacts(SolverCfg(height_field_colliders="feet_and_body"))
     assert reported > 0 and sphere in touching and capsule not in touching, touching
-    feet = env.foot_positions()
-    assert np.all(feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1]) > -0.01)
+    assert np.all(_feet_above_ground(env) > -0.01)
     base = env.body_poses()[:, 0, :3].numpy()
     assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.03), base
     _, _, touching_all = _rough_walk_with_contacts(SolverCfg())
@@ -330,5 +331,4 @@ def test_unreduced_height_field_contacts_are_more_and_still_carry_the_robots():
     _, reported_reduced, _ = _rough_walk_with_contacts(SolverCfg())
     env, reported_all, _ = _rough_walk_with_contacts(SolverCfg(reduce_contacts=False))
     assert reported_all > reported_reduced > 0
-    feet = env.foot_positions()
-    assert np.all(feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1]) > -0.01)
+    assert np.all(_feet_above_ground(env) > -0.01)
