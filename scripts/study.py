@@ -10,7 +10,9 @@ after another, which keeps each learner bit-identical to training it alone, and 
 updates of the learners of one architecture as one vmapped computation (hexnewton.batched_update); evaluation runs every controller's
 episodes of one terrain in one simulator. Results go to <out>/: train/<terrain>/<arch>_s<seed>/ (checkpoints,
 progress.csv), eval/<arch>_<terrain>_s<seed>_on_<eval terrain>.csv, summary.csv and study.json (settings and
-time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue.
+time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue. A study
+may be made in several calls (archs=centralized on one device, archs=decentralized on another); a call with nothing
+left to train or evaluate (device=cpu will do) only writes summary.csv and adds no call to study.json.
 gpus=N spreads the learners over N processes, one per GPU (cuda:0..N-1), before the evaluation.
 Then: python scripts/report.py study=<out>
 """
@@ -111,17 +113,29 @@ def read_eval_csv(path: Path) -> dict | None:
         return None
 
 
-def eval_phase(args: dict, controllers: list[dict], out: Path) -> None:
-    episodes = args["episodes"]
+def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
+    """Evaluate what has no valid result file yet; return whether anything was."""
+    episodes, evaluated = args["episodes"], False
     for terrain in args["eval_terrains"]:
         todo = [c for c in controllers if read_eval_csv(eval_path(out, c, terrain)) is None]
         if not todo:
             print(f"[eval {terrain}] all evaluations present", flush=True)
             continue
+        evaluated = True
         print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator", flush=True)
         parts = evaluate_side_by_side([c["checkpoint"] for c in todo], terrain, episodes, args["device"], args["eval_joint_noise"])
         for c, part in zip(todo, parts):
             write_episode_csv(eval_path(out, c, terrain), part)
+    return evaluated
+
+
+def study_settings(earlier: dict | None, current: dict) -> dict:
+    """The settings of a study made in several calls (say one per architecture): the current call's, with the
+    seeds, architectures and terrains of the earlier calls kept, so that study.json describes all that was run."""
+    merged = dict(current)
+    for key in ("seeds", "archs", "train_terrains", "eval_terrains"):
+        merged[key] = list(dict.fromkeys([*(earlier or {}).get(key, []), *current[key]]))
+    return merged
 
 
 def eval_path(out: Path, c: dict, terrain: str) -> Path:
@@ -192,14 +206,16 @@ def main(argv: list[str]) -> int:
     # call's wall-clock time so far (call_wall_s, with imports and start-up); the study's wall-clock time is the sum
     # over calls
     meta_path = out / "study.json"
-    previous = json.loads(meta_path.read_text()).get("calls", []) if meta_path.exists() else []
-    this_call = {"device": device, "versions": package_versions()}
+    earlier = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    settings = {**args, "overrides": overrides}
+    this_call = {"device": device, "versions": package_versions(), "settings": settings}
 
     def record(key: str, seconds: float) -> None:
         this_call[key] = seconds
         this_call["call_wall_s"] = time.perf_counter() - call_started
         out.mkdir(parents=True, exist_ok=True)
-        meta = {"device": device, "settings": {**args, "overrides": overrides}, "calls": previous + [this_call]}
+        meta = {"device": device, "settings": study_settings(earlier.get("settings"), settings),
+                "calls": earlier.get("calls", []) + [this_call]}
         tmp = meta_path.with_name(f".{meta_path.name}.tmp")  # written whole or not at all: a kill leaves the last one
         tmp.write_text(json.dumps(meta, indent=1))
         os.replace(tmp, meta_path)
@@ -213,12 +229,12 @@ def main(argv: list[str]) -> int:
         record("train_s", time.perf_counter() - t)
     controllers = train_phase(args, overrides, out, on_progress=record)
     t = time.perf_counter()
-    eval_phase(args, controllers, out)
-    record("eval_s", time.perf_counter() - t)
+    if eval_phase(args, controllers, out):
+        record("eval_s", time.perf_counter() - t)
     write_summary(args, controllers, out)
     phases = {k: v for k, v in this_call.items() if k.endswith("_s") and k != "call_wall_s"}
-    print(f"study call done in {this_call['call_wall_s']:.1f} s ({', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}) "
-          f"-> {out}/summary.csv")
+    done = f"{', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}" if phases else "nothing left to train or evaluate"
+    print(f"study call done in {time.perf_counter() - call_started:.1f} s ({done}) -> {out}/summary.csv")
     return 0
 
 

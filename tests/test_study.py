@@ -67,7 +67,8 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
         study.main(args)
     assert not (tmp_path / "summary.csv").exists()
     (interrupted,) = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert set(interrupted) == {"device", "versions", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
+    assert set(interrupted) == {"device", "versions", "settings", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
+    assert interrupted["settings"]["train_terrains"] == ["flat"]
     assert interrupted["versions"]["torch"] == torch.__version__ and set(interrupted["versions"]) >= {"newton", "warp-lang"}
     assert (tmp_path / "train" / "flat" / "centralized_s0" / "model_1.pt").is_file()
     monkeypatch.setattr(study, "train_together", real_train_together)
@@ -95,8 +96,13 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "decentralized_flat_s1_on_rough_010.csv is corrupt" in out
     assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert {"device", "versions", "train_flat_s", "train_rough_010_s", "eval_s", "call_wall_s"} == set(first) and first["train_flat_s"] > 0
-    assert {"device", "versions", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
+    assert {"device", "versions", "settings", "train_flat_s", "train_rough_010_s", "eval_s", "call_wall_s"} == set(first) and first["train_flat_s"] > 0
+    assert {"device", "versions", "settings", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
+    # a third call has nothing to do: it writes summary.csv again and records no call
+    (tmp_path / "summary.csv").unlink()
+    out = _study(tmp_path, capsys)
+    assert "[eval flat] all evaluations present" in out and len(list(csv.DictReader(open(tmp_path / "summary.csv")))) == len(rows)
+    assert len(json.loads((tmp_path / "study.json").read_text())["calls"]) == 2
     # a call's wall-clock time holds its phases and its start-up
     assert first["call_wall_s"] >= first["train_flat_s"] + first["train_rough_010_s"] + first["eval_s"]
     assert second["call_wall_s"] >= second["eval_s"]
@@ -134,6 +140,17 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     (tmp_path / "eval" / "centralized_flat_s1_on_flat.csv").unlink()
     with pytest.raises(ConfigError, match="centralized_flat_s1_on_flat.csv"):
         report.main([f"study={tmp_path}", f"doc={doc}"])
+
+
+def test_a_study_made_in_several_calls_keeps_the_settings_of_each():
+    study = load_script("study")
+    first = {"seeds": [0, 1], "archs": ["centralized"], "train_terrains": ["flat", "rough_010"],
+             "eval_terrains": ["flat"], "episodes": 100, "overrides": []}
+    second = {**first, "archs": ["decentralized"], "seeds": [1, 2], "episodes": 50}
+    merged = study.study_settings(first, second)
+    assert merged["archs"] == ["centralized", "decentralized"] and merged["seeds"] == [0, 1, 2]
+    assert merged["episodes"] == 50 and merged["train_terrains"] == ["flat", "rough_010"]
+    assert study.study_settings(None, second) == second
 
 
 def test_study_spreads_learners_over_processes(tmp_path):
