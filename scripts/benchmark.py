@@ -372,8 +372,11 @@ def warp_kernel_modules() -> dict[str, str]:
         for attr, value in list(vars(module).items()):
             if inspect.isfunction(value) and value.__module__ == name:
                 owners.setdefault(attr, name)
-    # kernels of Python modules (MuJoCo Warp's generated kernels live in "unique" modules named after themselves)
-    owners.update({key: name for name, module in context.user_modules.items() if name in sys.modules for key in module.kernels})
+    # every kernel by the Python module that defines it: kernels declared with module="unique" (MuJoCo Warp's
+    # generated ones, Newton's height-field contact kernel) live in Warp modules named after themselves
+    for module in list(context.user_modules.values()):
+        for key, kernel in list(module.kernels.items()):
+            owners[key] = getattr(getattr(kernel, "func", None), "__module__", None) or module.name
     return owners
 
 

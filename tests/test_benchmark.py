@@ -63,6 +63,16 @@ def test_profile_categories_follow_the_kernels_warp_module():
     assert {name: bench.kernel_category(name, modules) for name in expected} == expected
 
 
+def test_a_kernel_in_a_module_of_its_own_is_counted_with_its_python_module():
+    """Newton's height-field contact kernel (module="unique") was 'other Warp kernels' in session 51's profile."""
+    from newton._src.geometry import contact_reduction_global
+
+    bench = load_script("benchmark")
+    kernel = contact_reduction_global.mesh_triangle_contacts_to_reducer_kernel
+    name = f"{kernel.key}_8d80547d_cuda_kernel_forward"
+    assert bench.kernel_category(name, bench.warp_kernel_modules()) == "physics: collision (Newton's pipeline)"
+
+
 def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_and_training_records):
     (record,) = simulation_and_training_records["sim"]
     assert record["mode"] == "sim" and record["num_envs"] == 3 and record["steps"] == 5 and "shared_simulator" not in record
