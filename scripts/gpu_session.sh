@@ -35,6 +35,8 @@
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
 #   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (four contact
 #          settings), and a profile of one training iteration on the height map
+#   target training iterations of the study's 30 learners x 1024 envs on flat and on the 0.10 m map (every shape
+#          colliding, then feet and body alone): what issue #8's 15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
@@ -207,6 +209,17 @@ phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (s
   done
   python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch decentralized \
     --out "$b/rough_profile.json" task=hexapod_rough
+}
+
+phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 30 learners x 1024 envs (batched captured
+  # updates, fresh policies), on the plane and on the 0.10 m map with every shape colliding (how sessions 50-51
+  # trained) and with the feet and body alone (2.4x the simulation speed in session 51, an H200)
+  local b="$HX/bench" variant
+  for variant in "task=hexapod_flat" "task=hexapod_rough" "task=hexapod_rough env.solver.height_field_colliders=feet_and_body"; do
+    # shellcheck disable=SC2086  # $variant is one or two overrides
+    python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 3 \
+      --out "$b/target_learners.json" ppo.cuda_graph_update=true $variant
+  done
 }
 
 phase_ddp1() {  # issue #9 on a one-GPU machine: the torchrun/NCCL code path with one rank, then resume through it
