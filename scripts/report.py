@@ -48,6 +48,23 @@ def read_csv(path: Path) -> list[dict]:
     return rows
 
 
+ARCHS = ("centralized", "decentralized")
+
+
+def check_both_architectures(study: Path, summary: list[dict]) -> None:
+    """Refuse, before anything is written, a study the report cannot compare: every (trained on, evaluated on) of
+    summary.csv needs controllers of both architectures, and every training terrain both architectures' learning
+    curves (a study made one architecture per call is reported once the last call is done)."""
+    for tr, ev in sorted({(r["train_terrain"], r["eval_terrain"]) for r in summary}):
+        missing = [a for a in ARCHS if not any(r["arch"] == a and r["train_terrain"] == tr and r["eval_terrain"] == ev for r in summary)]
+        if missing:
+            raise ConfigError(f"{study / 'summary.csv'} has no {' or '.join(missing)} controllers trained on {tr} and "
+                              f"evaluated on {ev}; the report compares both architectures (run scripts/study.py for the missing ones)")
+        for arch in ARCHS:
+            if not list((study / "train" / tr).glob(f"{arch}_s*/progress.csv")):
+                raise ConfigError(f"no learning curves for {arch} under {study / 'train' / tr}")
+
+
 def scores(summary: list[dict], arch: str, eval_terrain: str, train_terrain: str) -> np.ndarray:
     return np.array([float(r["mean_return"]) for r in summary
                      if r["arch"] == arch and r["eval_terrain"] == eval_terrain and r["train_terrain"] == train_terrain])
@@ -82,10 +99,8 @@ def plot_curves(study: Path, train_terrain: str, marker: dict | None, out: Path)
 
     fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
     curves = {}
-    for arch in ("centralized", "decentralized"):
+    for arch in ARCHS:
         paths = sorted((study / "train" / train_terrain).glob(f"{arch}_s*/progress.csv"))
-        if not paths:
-            raise ConfigError(f"no learning curves for {arch} under {study / 'train' / train_terrain}")
         steps, mean, std = mean_curve([read_csv(p) for p in paths])
         curves[arch] = (steps, mean)
         ax.plot(steps, mean, label=f"{arch} (n={len(paths)})")
@@ -157,7 +172,7 @@ def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
 
     rows = []
     for tr in train_terrains:
-        for arch in ("centralized", "decentralized"):
+        for arch in ARCHS:
             runs = sorted((study / "train" / tr).glob(f"{arch}_s*"))
             if not runs:
                 continue
@@ -187,6 +202,7 @@ def main(argv: list[str]) -> int:
     meta = json.loads(meta_path.read_text())
     for row in summary:  # every evaluation file the summary was made from must still be there
         read_csv(study / "eval" / f"{row['controller']}_on_{row['eval_terrain']}.csv")
+    check_both_architectures(study, summary)
     eval_terrains, train_terrains = summary_terrains(summary)
     table = []
     for ev in eval_terrains:
@@ -199,9 +215,9 @@ def main(argv: list[str]) -> int:
         w.writerows(table)
     markers, figures = {}, []
     for tr in train_terrains:
-        paths = {a: sorted((study / "train" / tr).glob(f"{a}_s*/progress.csv")) for a in ("centralized", "decentralized")}
+        paths = {a: sorted((study / "train" / tr).glob(f"{a}_s*/progress.csv")) for a in ARCHS}
         curves = {a: mean_curve([read_csv(p) for p in ps]) for a, ps in paths.items() if ps}
-        markers[tr] = learning_curve_marker(curves["decentralized"], curves["centralized"]) if len(curves) == 2 else None
+        markers[tr] = learning_curve_marker(curves["decentralized"], curves["centralized"])
         plot_curves(study, tr, markers[tr], study / f"learning_curves_{tr}.png")
         figures.append(f"learning_curves_{tr}.png")
     plot_violins(summary, study / "violins.png")

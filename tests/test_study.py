@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 
 import pytest
 import torch
@@ -136,6 +137,17 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "657.11" in (kept / "REPRODUCTION.md").read_text()
     with pytest.raises(ConfigError, match="no study.json"):
         export.main([f"src={run}", f"dst={kept}"])
+    # one architecture so far (a study made one per call): refused before any file is written
+    half = tmp_path / "half"
+    shutil.copytree(kept, half, ignore=shutil.ignore_patterns("table2.csv", "*.png", "stats.json", "*.md"))
+    centralized = [r for r in csv.DictReader(open(half / "summary.csv")) if r["arch"] == "centralized"]
+    with open(half / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(centralized[0]))
+        w.writeheader()
+        w.writerows(centralized)
+    with pytest.raises(ConfigError, match="no decentralized controllers trained on flat and evaluated on flat"):
+        report.main([f"study={half}", f"doc={half / 'REPRODUCTION.md'}"])
+    assert not [p.name for p in half.iterdir() if p.suffix in (".png", ".md") or p.name in ("table2.csv", "stats.json")]
     # a result file gone missing is named
     (tmp_path / "eval" / "centralized_flat_s1_on_flat.csv").unlink()
     with pytest.raises(ConfigError, match="centralized_flat_s1_on_flat.csv"):
