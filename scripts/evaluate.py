@@ -27,6 +27,15 @@ DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "c
             "joint_noise": EVAL_INIT_JOINT_NOISE}
 
 
+def count_rows(path: Path) -> int | str:
+    """Data rows of an episode CSV, or "?" if it cannot be read."""
+    try:
+        with open(path) as f:
+            return max(sum(1 for _ in f) - 1, 0)
+    except (OSError, UnicodeDecodeError):
+        return "?"
+
+
 def main(argv: list[str]) -> int:
     args, overrides = split_script_args(argv, DEFAULTS)
     if "checkpoint" not in args:
@@ -43,11 +52,13 @@ def main(argv: list[str]) -> int:
     results, _ = run_episodes(env, policy, stochastic=stochastic)
     summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}
     out = Path(args["out"]) if args.get("out") else checkpoint.parent / "eval" / f"{checkpoint.stem}_{args['terrain']}.csv"
+    # the default name holds the checkpoint and terrain only: say so when an earlier evaluation's files are replaced
+    replaced = f" (replaced an earlier evaluation there, of {count_rows(out)} episodes)" if out.is_file() else ""
     write_episode_csv(out, results)
     out.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     print(f"{args['terrain']}: return {summary['mean_return']:.2f} ± {summary['std_return']:.2f} over {episodes} episodes | "
           f"v {summary['mean_forward_velocity']:+.3f} m/s | distance {summary['mean_distance']:.2f} m | falls {summary['falls']} | "
-          f"self-collisions {summary['self_collisions']} | off the terrain {summary['off_terrain']} -> {out}")
+          f"self-collisions {summary['self_collisions']} | off the terrain {summary['off_terrain']} -> {out}{replaced}")
     return 0
 
 

@@ -83,6 +83,11 @@ def test_evaluate_writes_per_episode_csv(trained, capsys):
     assert {"return", "length", "distance", "mean_velocity", "end_reason"} <= set(rows[0])
     assert all(0 < int(r["length"]) <= 30 for r in rows)
     assert "rough_005: return" in capsys.readouterr().out
+    # evaluated again under the same default name: the output says that the earlier files were replaced
+    assert load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2",
+                                         "env.episode_length=10"]) == 0
+    assert "replaced an earlier evaluation there, of 4 episodes" in capsys.readouterr().out
+    assert len(list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))) == 2
 
 
 def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_path):
