@@ -233,7 +233,7 @@ def main(argv: list[str]) -> int:
         record("eval_s", time.perf_counter() - t)
     write_summary(args, controllers, out)
     phases = {k: v for k, v in this_call.items() if k.endswith("_s") and k != "call_wall_s"}
-    done = f"{', '.join(f'{k} {v:.1f} s' for k, v in phases.items())}" if phases else "nothing left to train or evaluate"
+    done = ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()) or "nothing left to train or evaluate"
     print(f"study call done in {time.perf_counter() - call_started:.1f} s ({done}) -> {out}/summary.csv")
     return 0
 
