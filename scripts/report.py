@@ -60,6 +60,7 @@ def check_both_architectures(study: Path, summary: list[dict]) -> None:
         if missing:
             raise ConfigError(f"{study / 'summary.csv'} has no {' or '.join(missing)} controllers trained on {tr} and "
                               f"evaluated on {ev}; the report compares both architectures (run scripts/study.py for the missing ones)")
+    for tr in sorted({r["train_terrain"] for r in summary}):
         for arch in ARCHS:
             if not list((study / "train" / tr).glob(f"{arch}_s*/progress.csv")):
                 raise ConfigError(f"no learning curves for {arch} under {study / 'train' / tr}")
@@ -91,19 +92,22 @@ def episode_ends(summary: list[dict]) -> list[dict]:
     return rows
 
 
-def plot_curves(study: Path, train_terrain: str, marker: dict | None, out: Path) -> dict:
+def learning_curves(study: Path, train_terrain: str) -> dict[str, tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+    """Per architecture: how many seeds trained on ``train_terrain``, and their mean curve (env steps, mean, std)."""
+    paths = {a: sorted((study / "train" / train_terrain).glob(f"{a}_s*/progress.csv")) for a in ARCHS}
+    return {a: (len(ps), mean_curve([read_csv(p) for p in ps])) for a, ps in paths.items()}
+
+
+def plot_curves(train_terrain: str, curves: dict, marker: dict | None, out: Path) -> None:
+    """Draw ``curves`` (as learning_curves returns them) with ± std bands and the marker, if any."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
-    curves = {}
-    for arch in ARCHS:
-        paths = sorted((study / "train" / train_terrain).glob(f"{arch}_s*/progress.csv"))
-        steps, mean, std = mean_curve([read_csv(p) for p in paths])
-        curves[arch] = (steps, mean)
-        ax.plot(steps, mean, label=f"{arch} (n={len(paths)})")
+    for arch, (seeds, (steps, mean, std)) in curves.items():
+        ax.plot(steps, mean, label=f"{arch} (n={seeds})")
         ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
     if marker and marker.get("env_steps") is not None:
         ax.axvline(marker["env_steps"], color="k", ls="--", lw=1)
@@ -118,7 +122,6 @@ def plot_curves(study: Path, train_terrain: str, marker: dict | None, out: Path)
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
-    return curves
 
 
 def score_label(summary: list[dict]) -> str:
@@ -215,10 +218,9 @@ def main(argv: list[str]) -> int:
         w.writerows(table)
     markers, figures = {}, []
     for tr in train_terrains:
-        paths = {a: sorted((study / "train" / tr).glob(f"{a}_s*/progress.csv")) for a in ARCHS}
-        curves = {a: mean_curve([read_csv(p) for p in ps]) for a, ps in paths.items() if ps}
-        markers[tr] = learning_curve_marker(curves["decentralized"], curves["centralized"])
-        plot_curves(study, tr, markers[tr], study / f"learning_curves_{tr}.png")
+        curves = learning_curves(study, tr)
+        markers[tr] = learning_curve_marker(curves["decentralized"][1], curves["centralized"][1])
+        plot_curves(tr, curves, markers[tr], study / f"learning_curves_{tr}.png")
         figures.append(f"learning_curves_{tr}.png")
     plot_violins(summary, study / "violins.png")
     figures.append("violins.png")
