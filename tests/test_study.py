@@ -117,7 +117,9 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
                    and r["train_terrain"] == "flat")
     assert f"| rough_010 | flat | centralized | {episodes} |" in text, "the episode-ends table counts every episode"
     total = first["call_wall_s"] + second["call_wall_s"]
-    assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text and "train_rough_010_s" in text
+    assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text
+    assert f"| 1 | cpu | training on rough_010 | {first['train_rough_010_s']:.1f} |" in text, "the time per phase"
+    assert f"| 2 | cpu | whole call (start-up included) | {second['call_wall_s']:.1f} |" in text
     assert "one captured CUDA graph per iteration" in text
     assert "Newton's collision pipeline on the height fields (`env.solver.contacts=auto`)" in text
     # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
@@ -213,3 +215,20 @@ def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
     assert by_arch["decentralized"]["off_terrain"] == 1 and by_arch["decentralized"]["time_outs"] == 11
     assert by_arch["decentralized"]["mean_distance"] == 10.0
     assert by_arch["centralized"]["off_terrain"] is None, "a count the summary lacks is not reported as 0"
+
+
+def test_discussion_counts_the_papers_relations_in_our_table():
+    report = load_script("report")
+    def row(ev, tr, d, c, p, d_std=10.0, c_std=20.0):
+        return {"eval_terrain": ev, "train_terrain": tr, "decentralized_mean": d, "decentralized_std": d_std,
+                "centralized_mean": c, "centralized_std": c_std, "welch_p": p}
+    table = [row("flat", "flat", 600.0, 500.0, 0.01), row("rough_010", "flat", 300.0, 400.0, 0.2, d_std=30.0)]
+    lines = report.discussion(table, {"flat": {"fraction": 0.5}})
+    text = "\n".join(lines)
+    assert "here 1 of 2 conditions (flat/flat)" in text
+    assert "the decentralized mean in 1 of 2 conditions here; in the paper in 2 of 2" in text
+    assert "smaller std in 1 of 2 conditions" in text
+    # 300 / 600 and 400 / 500; the paper's flat-trained controllers lose 39 % each
+    assert "trained on flat (mean score on rough_010 against flat): decentralized -50%, centralized -20%; the paper: " \
+           "decentralized -39%, centralized -39%" in text
+    assert "at 50% of training here, at 44% in the paper" in text
