@@ -53,6 +53,8 @@ class SolverCfg:
     # (its contact reduction); false passes one contact per cell triangle to the solver
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
+    leg_contacts: str = "newton"  # newton | closed_form: who finds the legs' (spheres', capsules') contacts with a height
+    # field: Newton's pipeline, or this project's closed-form kernel (hexnewton.leg_contacts); LEG_CONTACTS
 
 
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")
@@ -61,6 +63,16 @@ CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
 """Accepted ``env.solver.height_field_colliders``: every collision shape of the URDF collides with a height field, or
 only the foot spheres and the body box (the femur and tibia capsules pass through it)."""
+
+
+LEG_CONTACTS = ("newton", "closed_form")
+"""Accepted ``env.solver.leg_contacts``: who finds the leg shapes' contacts with a height field."""
+
+
+def check_leg_contacts(which: str) -> None:
+    """Refuse an ``env.solver.leg_contacts`` that is not one of LEG_CONTACTS, naming those."""
+    if which not in LEG_CONTACTS:
+        raise ConfigError(f"unknown env.solver.leg_contacts '{which}'; accepted: {list(LEG_CONTACTS)}")
 
 
 def check_height_field_colliders(which: str) -> None:
@@ -242,6 +254,7 @@ def validate(cfg: DictConfig) -> None:
     if cfg.env.solver.contacts not in CONTACT_PIPELINES:
         raise ConfigError(f"unknown env.solver.contacts '{cfg.env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
     check_height_field_colliders(cfg.env.solver.height_field_colliders)
+    check_leg_contacts(cfg.env.solver.leg_contacts)
     if not cfg.env.solver.contact_gap > 0:
         raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {cfg.env.solver.contact_gap}")
     if cfg.env.segment_frame not in ("body", "world"):

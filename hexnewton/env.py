@@ -21,9 +21,10 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hexnewton import kernels
-from hexnewton.config import EnvCfg, check_height_field_colliders
+from hexnewton.config import EnvCfg, check_height_field_colliders, check_leg_contacts
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
+from hexnewton.leg_contacts import LegHeightFieldContacts, take_leg_shapes
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, validate_urdf
 from hexnewton.terrains import Terrain, make_terrain
 
@@ -257,8 +258,12 @@ class HexapodEnv(VecEnv):
         terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
         gap = cfg.solver.contact_gap if self.contact_pipeline == "newton" else None  # MuJoCo Warp's contacts: as built before
         robot = build_robot_builder(cfg, height=terrain_top + 0.3, contact_gap=gap)
+        leg_shapes = None
         if self.contact_pipeline == "newton":
             keep_height_field_colliders(robot, cfg.solver.height_field_colliders)
+            check_leg_contacts(cfg.solver.leg_contacts)
+            if cfg.solver.leg_contacts == "closed_form":
+                leg_shapes = take_leg_shapes(robot)
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(robot, self.num_envs)
@@ -305,6 +310,10 @@ class HexapodEnv(VecEnv):
                 reduce_contacts=cfg.solver.reduce_contacts,
             )
             self.newton_contacts = self.collision_pipeline.contacts()
+        self.leg_contacts = None
+        if leg_shapes is not None:
+            self.leg_contacts = LegHeightFieldContacts(self.model, self.num_envs, robot.shape_count, *leg_shapes,
+                                                       self.terrain.heights, self.terrain.size_x, self.terrain.size_y)
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -452,6 +461,8 @@ class HexapodEnv(VecEnv):
             if self.collision_pipeline is not None:
                 found = self.newton_contacts
                 self.collision_pipeline.collide(self.state_0, found)
+                if self.leg_contacts is not None:
+                    self.leg_contacts.write(self.state_0, found)
                 wp.launch(kernels.record_count_overflow_kernel, dim=1,
                           inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen, 0])
                 narrow = self.collision_pipeline.narrow_phase

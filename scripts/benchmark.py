@@ -91,7 +91,8 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
     stats = env.pop_episode_stats().sum(0)
     contacts = cell_pairs = None  # Newton's pipeline on a height field: what its last physics step found, per env
     if env.collision_pipeline is not None:
-        contacts = int(env.newton_contacts.rigid_contact_count.numpy()[0]) / num_envs
+        written = int(env.newton_contacts.rigid_contact_count.numpy()[0])  # closed-form leg contacts leave empty slots
+        contacts = int((env.newton_contacts.rigid_contact_shape0.numpy()[:written] >= 0).sum()) / num_envs
         cell_pairs = int(env.collision_pipeline.narrow_phase.triangle_pairs_count.numpy()[0]) / num_envs
     return {
         "mode": "sim", "num_envs": num_envs, "substeps": cfg.env.decimation, "physics_dt": cfg.env.physics_dt,

@@ -1,0 +1,268 @@
+"""Warp kernels: closed-form contacts of the legs' spheres and capsules with a height field.
+
+The height field is Newton's (:class:`newton.Heightfield`): ``heights[row, col]`` [m] at ``x = -hx + col * dx``,
+``y = -hy + row * dy``, each cell split into the triangles (00, 10, 11) and (00, 11, 01). A foot sphere is tested
+against the triangles under its bounding box by the closest point on each triangle to its centre; a capsule by the
+closest points of its axis segment and each triangle. Contacts are written in :class:`newton.Contacts`' convention
+for a robot shape against the ground (see ``hexnewton.leg_contacts``), into fixed slots, so their order never depends
+on thread timing.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+SLOTS_PER_SHAPE = 2
+"""Contact slots per leg shape: one for a sphere, up to two for a capsule (its closest point on each half)."""
+
+SPHERE = wp.constant(0)
+CAPSULE = wp.constant(1)
+
+
+@wp.func
+def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
+    """The point of triangle ``abc`` closest to ``p`` (Voronoi regions of vertices, edges and face)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return a
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return b
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        return a + ab * (d1 / (d1 - d3))
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return c
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        return a + ac * (d2 / (d2 - d6))
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+    denom = 1.0 / (va + vb + vc)
+    return a + ab * (vb * denom) + ac * (vc * denom)
+
+
+@wp.func
+def closest_segment_parameters(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> wp.vec2:
+    """Parameters ``(s, t)`` in [0, 1] of the closest points ``p0 + s (p1 - p0)`` and ``q0 + t (q1 - q0)``."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    c = wp.dot(d1, r)
+    b = wp.dot(d1, d2)
+    denom = a * e - b * b
+    s = float(0.0)
+    if denom > 1.0e-12:
+        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = wp.clamp(-c / a, 0.0, 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return wp.vec2(s, t)
+
+
+@wp.func
+def signed_gap(p: wp.vec3, q: wp.vec3, face_normal: wp.vec3) -> float:
+    """Distance [m] from the triangle point ``q`` to ``p``, negative where ``p`` lies under the triangle's plane."""
+    d = wp.length(p - q)
+    if wp.dot(p - q, face_normal) < 0.0:
+        return -d
+    return d
+
+
+@wp.func
+def contact_normal(p: wp.vec3, q: wp.vec3, face_normal: wp.vec3) -> wp.vec3:
+    """Unit normal from the ground point ``q`` towards the shape's core point ``p`` (the face's where they meet)."""
+    d = p - q
+    length = wp.length(d)
+    if length < 1.0e-7:
+        return face_normal
+    n = d / length
+    if wp.dot(n, face_normal) < 0.0:
+        return -n
+    return n
+
+
+@wp.func
+def triangle_vertex(heights: wp.array2d[float], row: int, col: int, x0: float, y0: float, dx: float, dy: float) -> wp.vec3:
+    return wp.vec3(x0 + float(col) * dx, y0 + float(row) * dy, heights[row, col])
+
+
+@wp.kernel
+def leg_height_field_contacts_kernel(
+    body_q: wp.array[wp.transform],
+    shape_body: wp.array[int],
+    shape_transform: wp.array[wp.transform],
+    shape_scale: wp.array[wp.vec3],
+    shape_gap: wp.array[float],
+    shape_margin: wp.array[float],
+    leg_shapes: wp.array[int],
+    leg_shape_kind: wp.array[int],
+    ground_shape: int,
+    heights: wp.array2d[float],
+    hx: float,
+    hy: float,
+    first_slot: wp.array[int],
+    # newton.Contacts
+    contact_shape0: wp.array[wp.int32],
+    contact_shape1: wp.array[wp.int32],
+    contact_point0: wp.array[wp.vec3],
+    contact_point1: wp.array[wp.vec3],
+    contact_offset0: wp.array[wp.vec3],
+    contact_offset1: wp.array[wp.vec3],
+    contact_normal_out: wp.array[wp.vec3],
+    contact_margin0: wp.array[wp.float32],
+    contact_margin1: wp.array[wp.float32],
+    contact_tids: wp.array[wp.int32],
+    contact_max: int,
+):
+    """One thread per leg shape: its contacts with the height field, in slots ``first_slot[0] + SLOTS_PER_SHAPE *
+    thread + k``; a slot left empty gets shape -1, which the solver skips."""
+    tid = wp.tid()
+    shape = leg_shapes[tid]
+    body = shape_body[shape]
+    X_ws = wp.transform_multiply(body_q[body], shape_transform[shape])
+    radius = shape_scale[shape][0]
+    half_height = float(0.0)
+    if leg_shape_kind[tid] == CAPSULE:
+        half_height = shape_scale[shape][1]
+    # the capsule's axis is its local z; a sphere is a capsule of no length
+    a = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, -half_height))
+    b = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, half_height))
+    reach = radius + shape_margin[shape] + shape_gap[shape] + shape_gap[ground_shape] + shape_margin[ground_shape]
+
+    nrow = heights.shape[0]
+    ncol = heights.shape[1]
+    dx = 2.0 * hx / float(ncol - 1)
+    dy = 2.0 * hy / float(nrow - 1)
+    col_begin = wp.max(int(wp.floor((wp.min(a[0], b[0]) - reach + hx) / dx)), 0)
+    col_end = wp.min(int(wp.floor((wp.max(a[0], b[0]) + reach + hx) / dx)), ncol - 2)
+    row_begin = wp.max(int(wp.floor((wp.min(a[1], b[1]) - reach + hy) / dy)), 0)
+    row_end = wp.min(int(wp.floor((wp.max(a[1], b[1]) + reach + hy) / dy)), nrow - 2)
+
+    # best contact on each half of the axis (a sphere only uses the first): separation of the surfaces [m]
+    best_sep = wp.vec2(1.0e10, 1.0e10)
+    best_p0 = wp.vec3(0.0)
+    best_q0 = wp.vec3(0.0)
+    best_n0 = wp.vec3(0.0, 0.0, 1.0)
+    best_p1 = wp.vec3(0.0)
+    best_q1 = wp.vec3(0.0)
+    best_n1 = wp.vec3(0.0, 0.0, 1.0)
+    lowest = wp.min(a[2], b[2]) - reach
+    for row in range(row_begin, row_end + 1):
+        for col in range(col_begin, col_end + 1):
+            v00 = triangle_vertex(heights, row, col, -hx, -hy, dx, dy)
+            v10 = triangle_vertex(heights, row, col + 1, -hx, -hy, dx, dy)
+            v11 = triangle_vertex(heights, row + 1, col + 1, -hx, -hy, dx, dy)
+            v01 = triangle_vertex(heights, row + 1, col, -hx, -hy, dx, dy)
+            if lowest > wp.max(wp.max(v00[2], v10[2]), wp.max(v11[2], v01[2])):
+                continue  # the shape is higher above every point of this cell than it can reach
+            for sub in range(2):
+                v1 = v10
+                v2 = v11
+                if sub == 1:
+                    v1 = v11
+                    v2 = v01
+                face = wp.normalize(wp.cross(v1 - v00, v2 - v00))
+                # closest pair of the axis and the triangle: the ends, the axis against each edge, the axis through the face
+                s = float(0.0)
+                q = closest_point_on_triangle(a, v00, v1, v2)
+                gap = signed_gap(a, q, face)
+                qb = closest_point_on_triangle(b, v00, v1, v2)
+                gb = signed_gap(b, qb, face)
+                if gb < gap:
+                    s = 1.0
+                    q = qb
+                    gap = gb
+                if half_height > 0.0:
+                    for edge in range(3):
+                        e0 = v00
+                        e1 = v1
+                        if edge == 1:
+                            e0 = v1
+                            e1 = v2
+                        elif edge == 2:
+                            e0 = v2
+                            e1 = v00
+                        st = closest_segment_parameters(a, b, e0, e1)
+                        pe = a + (b - a) * st[0]
+                        qe = e0 + (e1 - e0) * st[1]
+                        ge = signed_gap(pe, qe, face)
+                        if ge < gap:
+                            s = st[0]
+                            q = qe
+                            gap = ge
+                p = a + (b - a) * s
+                n = contact_normal(p, q, face)
+                separation = gap - radius
+                if s <= 0.5:
+                    if separation < best_sep[0]:
+                        best_sep[0] = separation
+                        best_p0 = p
+                        best_q0 = q
+                        best_n0 = n
+                else:
+                    if separation < best_sep[1]:
+                        best_sep[1] = separation
+                        best_p1 = p
+                        best_q1 = q
+                        best_n1 = n
+    if half_height == 0.0 and best_sep[1] < best_sep[0]:  # a sphere: one contact, its closest
+        best_sep[0] = best_sep[1]
+        best_p0 = best_p1
+        best_q0 = best_q1
+        best_n0 = best_n1
+    X_bw = wp.transform_inverse(body_q[body])
+    allowed = shape_gap[shape] + shape_gap[ground_shape]
+    thickness = radius + shape_margin[shape]
+    for k in range(SLOTS_PER_SHAPE):
+        slot = first_slot[0] + SLOTS_PER_SHAPE * tid + k
+        if slot >= contact_max:
+            return
+        sep = best_sep[k]
+        p = best_p0
+        q = best_q0
+        n = best_n0
+        if k == 1:
+            p = best_p1
+            q = best_q1
+            n = best_n1
+        if sep > allowed or (k == 1 and half_height == 0.0):
+            contact_shape0[slot] = -1
+            contact_shape1[slot] = -1
+            continue
+        # Newton's convention for a static shape 0 (the ground): point0 in the world, point1 the core point in the
+        # body frame, the normal from shape 0 to shape 1, offsets along it by each side's thickness
+        contact_shape0[slot] = ground_shape
+        contact_shape1[slot] = shape
+        contact_point0[slot] = q
+        contact_point1[slot] = wp.transform_point(X_bw, p)
+        contact_normal_out[slot] = n
+        contact_offset0[slot] = n * shape_margin[ground_shape]
+        contact_offset1[slot] = wp.transform_vector(X_bw, -thickness * n)
+        contact_margin0[slot] = shape_margin[ground_shape]
+        contact_margin1[slot] = thickness
+        contact_tids[slot] = 0
+
+
+@wp.kernel
+def reserve_contact_slots_kernel(contact_count: wp.array[wp.int32], slots: int, first_slot: wp.array[int]):
+    """Reserve ``slots`` contact slots after the ones the collision pipeline wrote (one thread)."""
+    first_slot[0] = contact_count[0]
+    contact_count[0] = contact_count[0] + slots

@@ -1,0 +1,123 @@
+"""Closed-form leg contacts with a height field (env.solver.leg_contacts=closed_form) against Newton's pipeline."""
+
+from pathlib import Path
+
+import newton
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from scipy.spatial.transform import Rotation
+
+from hexnewton import leg_contact_kernels as lk
+from hexnewton.config import load_config
+from hexnewton.env import HexapodEnv
+from hexnewton.errors import ConfigError
+
+
+@wp.kernel
+def _closest_points_kernel(points: wp.array[wp.vec3], tris: wp.array2d[wp.vec3], segs: wp.array2d[wp.vec3],
+                           on_triangle: wp.array[wp.vec3], segment_params: wp.array[wp.vec2]):
+    i = wp.tid()
+    on_triangle[i] = lk.closest_point_on_triangle(points[i], tris[i, 0], tris[i, 1], tris[i, 2])
+    segment_params[i] = lk.closest_segment_parameters(segs[i, 0], segs[i, 1], segs[i, 2], segs[i, 3])
+
+
+def test_closest_points_are_no_farther_than_any_sampled_point():
+    rng = np.random.default_rng(0)
+    n = 200
+    points = rng.normal(size=(n, 3)).astype(np.float32)
+    tris = rng.normal(size=(n, 3, 3)).astype(np.float32)
+    segs = rng.normal(size=(n, 4, 3)).astype(np.float32)
+    on_triangle = wp.zeros(n, dtype=wp.vec3)
+    params = wp.zeros(n, dtype=wp.vec2)
+    wp.launch(_closest_points_kernel, dim=n, inputs=[wp.array(points, dtype=wp.vec3), wp.array(tris, dtype=wp.vec3),
+                                                      wp.array(segs, dtype=wp.vec3), on_triangle, params])
+    q, st = on_triangle.numpy(), params.numpy()
+    # barycentric samples of each triangle, parameter grids of each segment pair
+    u, v = np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41))
+    keep = u + v <= 1
+    bary = np.stack([1 - u[keep] - v[keep], u[keep], v[keep]], 1)
+    s, t = (g.ravel() for g in np.meshgrid(np.linspace(0, 1, 101), np.linspace(0, 1, 101)))
+    for i in range(n):
+        samples = bary @ tris[i]
+        assert np.linalg.norm(q[i] - points[i]) <= np.linalg.norm(samples - points[i], axis=1).min() + 1e-5
+        assert 0 <= st[i, 0] <= 1 and 0 <= st[i, 1] <= 1
+        p0, p1, q0, q1 = segs[i]
+        best = np.linalg.norm((p0 + np.outer(s, p1 - p0)) - (q0 + np.outer(t, q1 - q0)), axis=1).min()
+        found = np.linalg.norm((p0 + st[i, 0] * (p1 - p0)) - (q0 + st[i, 1] * (q1 - q0)))
+        assert found <= best + 1e-5
+
+
+def _deepest_per_shape(env) -> dict[int, tuple[float, np.ndarray]]:
+    """Each robot shape's deepest contact with the ground: separation of the surfaces [m] and normal."""
+    c, m = env.newton_contacts, env.model
+    n = int(c.rigid_contact_count.numpy()[0])
+    body_q, shape_body = env.state_0.body_q.numpy(), m.shape_body.numpy()
+    deepest = {}
+    for i in range(n):
+        shape0, shape = int(c.rigid_contact_shape0.numpy()[i]), int(c.rigid_contact_shape1.numpy()[i])
+        if shape0 < 0:
+            continue  # an empty slot
+        pose = body_q[shape_body[shape]]
+        core = Rotation.from_quat(pose[3:]).apply(c.rigid_contact_point1.numpy()[i]) + pose[:3]
+        normal = c.rigid_contact_normal.numpy()[i]
+        separation = float(np.dot(core - c.rigid_contact_point0.numpy()[i], normal)
+                           - c.rigid_contact_margin0.numpy()[i] - c.rigid_contact_margin1.numpy()[i])
+        if shape not in deepest or separation < deepest[shape][0]:
+            deepest[shape] = (separation, normal)
+    return deepest
+
+
+def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
+    overrides = ["task=hexapod_rough", "env.action_mode=position"]
+    newton_env = HexapodEnv(load_config(overrides).env, num_envs=4, device="cpu", seed=0)
+    own_env = HexapodEnv(load_config(overrides + ["env.solver.leg_contacts=closed_form"]).env, num_envs=4, device="cpu", seed=0)
+    rng = np.random.default_rng(0)
+    compared = 0
+    for step in range(30):
+        newton_env.step(torch.tensor(rng.uniform(-1, 1, (4, 18)), dtype=torch.float32))
+        if step % 5 != 4:
+            continue
+        own_env.state_0.body_q.assign(newton_env.state_0.body_q)
+        for env in (newton_env, own_env):
+            env.collision_pipeline.collide(env.state_0, env.newton_contacts)
+        own_env.leg_contacts.write(own_env.state_0, own_env.newton_contacts)
+        theirs, ours = _deepest_per_shape(newton_env), _deepest_per_shape(own_env)
+        assert set(ours) == set(theirs), "the same shapes touch the ground"
+        for shape, (separation, normal) in theirs.items():
+            assert ours[shape][0] == pytest.approx(separation, abs=1e-4)
+            assert np.dot(ours[shape][1], normal) > np.cos(np.radians(1.0))
+        compared += len(theirs)
+    assert compared > 50, "the random targets put legs on the ground"
+    # the legs' contacts are all ours: Newton's pipeline wrote none for a sphere or capsule
+    written_by_newton = own_env.newton_contacts.rigid_contact_shape1.numpy()[:int(own_env.leg_contacts.first_slot.numpy()[0])]
+    kinds = own_env.model.shape_type.numpy()[written_by_newton]
+    assert not np.isin(kinds, [int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)]).any()
+
+
+def test_every_leg_shape_keeps_its_mujoco_geom():
+    """SolverMuJoCo leaves a shape without the collision flag out of its MuJoCo model and then converts that shape's
+    contacts with no geom; the leg shapes leave Newton's pipeline by collision group and keep their geoms."""
+    env = HexapodEnv(load_config(["task=hexapod_rough", "env.solver.leg_contacts=closed_form"]).env, num_envs=2, device="cpu")
+    geoms = env.solver.newton_shape_to_mjc_geom.numpy()[env.leg_contacts.leg_shapes.numpy()]
+    assert np.all(geoms >= 0), geoms
+    assert np.all(env.model.shape_collision_group.numpy()[env.leg_contacts.leg_shapes.numpy()] == 0)
+
+
+def test_a_rough_trained_controller_walks_on_closed_form_leg_contacts():
+    """The study's decentralized_s0 trained on rough_010 (Newton's contacts) walks 80 steps from the evaluation's starts
+    on the closed-form contacts without falling, forwards (with shapes left out of MuJoCo's model it flipped)."""
+    from hexnewton.evaluation import evaluation_config, load_policy, run_episodes
+
+    checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/rough_010/decentralized_s0/model_157.pt"
+    cfg = evaluation_config(checkpoint, "rough_010", 4, "cpu", overrides={"env.solver.leg_contacts": "closed_form"})
+    env, _, policy = load_policy(checkpoint, cfg)
+    results, _ = run_episodes(env, policy, max_steps=80, progress_every=10**9)
+    assert list(results["end_reason"]) == ["time_out"] * 4, results["end_reason"]
+    assert np.all(results["distance"] > 0.5), results["distance"]
+
+
+def test_unknown_leg_contacts_is_refused():
+    with pytest.raises(ConfigError, match=r"env.solver.leg_contacts 'gjk'; accepted: \['newton', 'closed_form'\]"):
+        load_config(["task=hexapod_rough", "env.solver.leg_contacts=gjk"])
