@@ -78,30 +78,28 @@ def closest_segment_parameters(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec
 
 
 @wp.func
-def signed_gap(p: wp.vec3, q: wp.vec3, face_normal: wp.vec3) -> float:
-    """Distance [m] from the triangle point ``q`` to ``p``, negative where ``p`` lies under the triangle's plane."""
-    d = wp.length(p - q)
-    if wp.dot(p - q, face_normal) < 0.0:
-        return -d
-    return d
-
-
-@wp.func
-def contact_normal(p: wp.vec3, q: wp.vec3, face_normal: wp.vec3) -> wp.vec3:
-    """Unit normal from the ground point ``q`` towards the shape's core point ``p`` (the face's where they meet)."""
-    d = p - q
-    length = wp.length(d)
-    if length < 1.0e-7:
-        return face_normal
-    n = d / length
-    if wp.dot(n, face_normal) < 0.0:
-        return -n
-    return n
-
-
-@wp.func
 def triangle_vertex(heights: wp.array2d[float], row: int, col: int, x0: float, y0: float, dx: float, dy: float) -> wp.vec3:
     return wp.vec3(x0 + float(col) * dx, y0 + float(row) * dy, heights[row, col])
+
+
+@wp.func
+def ground_under(p: wp.vec3, heights: wp.array2d[float], hx: float, hy: float, dx: float, dy: float) -> wp.vec4:
+    """The triangle under ``p``'s (x, y) (clamped to the height field): its unit normal and the signed distance [m]
+    of ``p`` from its plane, negative below it (inside the ground)."""
+    nrow = heights.shape[0]
+    ncol = heights.shape[1]
+    col_f = wp.clamp((p[0] + hx) / dx, 0.0, float(ncol - 1))
+    row_f = wp.clamp((p[1] + hy) / dy, 0.0, float(nrow - 1))
+    col = wp.min(int(col_f), ncol - 2)
+    row = wp.min(int(row_f), nrow - 2)
+    v00 = triangle_vertex(heights, row, col, -hx, -hy, dx, dy)
+    v1 = triangle_vertex(heights, row, col + 1, -hx, -hy, dx, dy)
+    v2 = triangle_vertex(heights, row + 1, col + 1, -hx, -hy, dx, dy)
+    if col_f - float(col) < row_f - float(row):
+        v1 = v2
+        v2 = triangle_vertex(heights, row + 1, col, -hx, -hy, dx, dy)
+    n = wp.normalize(wp.cross(v1 - v00, v2 - v00))
+    return wp.vec4(n[0], n[1], n[2], wp.dot(p - v00, n))
 
 
 @wp.kernel
@@ -115,6 +113,7 @@ def leg_height_field_contacts_kernel(
     leg_shapes: wp.array[int],
     leg_shape_kind: wp.array[int],
     ground_shape: int,
+    contact_range: float,
     heights: wp.array2d[float],
     hx: float,
     hy: float,
@@ -145,7 +144,9 @@ def leg_height_field_contacts_kernel(
     # the capsule's axis is its local z; a sphere is a capsule of no length
     a = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, -half_height))
     b = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, half_height))
-    reach = radius + shape_margin[shape] + shape_gap[shape] + shape_gap[ground_shape] + shape_margin[ground_shape]
+    surfaces = radius + shape_margin[shape] + shape_margin[ground_shape]  # from the core point to the ground's surface [m]
+    allowed = contact_range  # the widest separation of the surfaces reported [m]
+    reach = surfaces + allowed
 
     nrow = heights.shape[0]
     ncol = heights.shape[1]
@@ -156,7 +157,7 @@ def leg_height_field_contacts_kernel(
     row_begin = wp.max(int(wp.floor((wp.min(a[1], b[1]) - reach + hy) / dy)), 0)
     row_end = wp.min(int(wp.floor((wp.max(a[1], b[1]) + reach + hy) / dy)), nrow - 2)
 
-    # best contact on each half of the axis (a sphere only uses the first): separation of the surfaces [m]
+    # the closest contact on each half of the axis (a sphere has only the first): separation of the surfaces [m]
     best_sep = wp.vec2(1.0e10, 1.0e10)
     best_p0 = wp.vec3(0.0)
     best_q0 = wp.vec3(0.0)
@@ -180,56 +181,54 @@ def leg_height_field_contacts_kernel(
                     v1 = v11
                     v2 = v01
                 face = wp.normalize(wp.cross(v1 - v00, v2 - v00))
-                # closest pair of the axis and the triangle: the ends, the axis against each edge, the axis through the face
-                s = float(0.0)
-                q = closest_point_on_triangle(a, v00, v1, v2)
-                gap = signed_gap(a, q, face)
-                qb = closest_point_on_triangle(b, v00, v1, v2)
-                gb = signed_gap(b, qb, face)
-                if gb < gap:
-                    s = 1.0
-                    q = qb
-                    gap = gb
-                if half_height > 0.0:
-                    for edge in range(3):
+                # candidate pairs of the axis and the triangle: each end's closest point on the triangle (an end under
+                # the face gives its depth), and the axis against each edge; a sphere has one, its centre
+                candidates = 5
+                if half_height == 0.0:
+                    candidates = 1
+                for c in range(candidates):
+                    s = float(0.0)
+                    q = wp.vec3(0.0)
+                    if c < 2:
+                        s = float(c)
+                        q = closest_point_on_triangle(a + (b - a) * s, v00, v1, v2)
+                    else:
                         e0 = v00
                         e1 = v1
-                        if edge == 1:
+                        if c == 3:
                             e0 = v1
                             e1 = v2
-                        elif edge == 2:
+                        elif c == 4:
                             e0 = v2
                             e1 = v00
                         st = closest_segment_parameters(a, b, e0, e1)
-                        pe = a + (b - a) * st[0]
-                        qe = e0 + (e1 - e0) * st[1]
-                        ge = signed_gap(pe, qe, face)
-                        if ge < gap:
-                            s = st[0]
-                            q = qe
-                            gap = ge
-                p = a + (b - a) * s
-                n = contact_normal(p, q, face)
-                separation = gap - radius
-                if s <= 0.5:
-                    if separation < best_sep[0]:
-                        best_sep[0] = separation
-                        best_p0 = p
-                        best_q0 = q
-                        best_n0 = n
-                else:
-                    if separation < best_sep[1]:
+                        s = st[0]
+                        q = e0 + (e1 - e0) * st[1]
+                    p = a + (b - a) * s
+                    # outside the ground the distance to this triangle's closest point; inside it (under the surface)
+                    # the depth below the triangle under p, whose plane is then the nearest surface (gentle slopes)
+                    under = ground_under(p, heights, hx, hy, dx, dy)
+                    n = wp.vec3(under[0], under[1], under[2])
+                    separation = under[3] - surfaces
+                    if under[3] < 0.0:
+                        q = p - n * under[3]
+                    else:
+                        gap = wp.length(p - q)
+                        separation = gap - surfaces
+                        if gap > 1.0e-7:
+                            n = (p - q) / gap
+                    if s <= 0.5:
+                        if separation < best_sep[0]:
+                            best_sep[0] = separation
+                            best_p0 = p
+                            best_q0 = q
+                            best_n0 = n
+                    elif separation < best_sep[1]:
                         best_sep[1] = separation
                         best_p1 = p
                         best_q1 = q
                         best_n1 = n
-    if half_height == 0.0 and best_sep[1] < best_sep[0]:  # a sphere: one contact, its closest
-        best_sep[0] = best_sep[1]
-        best_p0 = best_p1
-        best_q0 = best_q1
-        best_n0 = best_n1
     X_bw = wp.transform_inverse(body_q[body])
-    allowed = shape_gap[shape] + shape_gap[ground_shape]
     thickness = radius + shape_margin[shape]
     for k in range(SLOTS_PER_SHAPE):
         slot = first_slot[0] + SLOTS_PER_SHAPE * tid + k

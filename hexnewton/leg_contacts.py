@@ -62,6 +62,8 @@ class LegHeightFieldContacts:
         self.slots = lk.SLOTS_PER_SHAPE * self.leg_shapes.shape[0]
         self.first_slot = wp.zeros(1, dtype=int, device=device)
         self.model = model
+        gaps = model.shape_gap.numpy()  # Newton's rule: a contact once the surfaces are closer than the sum of the gaps
+        self.contact_range = float(gaps[self.leg_shapes.numpy()].max() + gaps[self.ground_shape])
 
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
@@ -72,7 +74,7 @@ class LegHeightFieldContacts:
             lk.leg_height_field_contacts_kernel,
             dim=self.leg_shapes.shape[0],
             inputs=[state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_gap, m.shape_margin,
-                    self.leg_shapes, self.leg_kinds, self.ground_shape, self.heights, self.hx, self.hy, self.first_slot,
+                    self.leg_shapes, self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx, self.hy, self.first_slot,
                     contacts.rigid_contact_shape0, contacts.rigid_contact_shape1, contacts.rigid_contact_point0,
                     contacts.rigid_contact_point1, contacts.rigid_contact_offset0, contacts.rigid_contact_offset1,
                     contacts.rigid_contact_normal, contacts.rigid_contact_margin0, contacts.rigid_contact_margin1,

@@ -198,12 +198,12 @@ phase_profile() {  # where one iteration's time goes at this code (session 3's p
 phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training
   # iteration took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m map
   # (257 x 257 points, 7.8 cm cells) with the contact gap of sessions 42-49 (0.01 m per shape), with the default
-  # (0.005 m), without Newton's contact reduction, and with the feet and body alone colliding; then a profile of one
-  # training iteration on the map
+  # (0.005 m), without Newton's contact reduction, with the feet and body alone colliding, and with this project's
+  # closed-form leg contacts (session 52); then a profile of one training iteration on the map
   local b="$HX/bench" variant
   python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json"
-  for variant in env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 env.solver.reduce_contacts=false \
-      env.solver.height_field_colliders=feet_and_body; do
+  for variant in env.solver.leg_contacts=closed_form env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 \
+      env.solver.reduce_contacts=false env.solver.height_field_colliders=feet_and_body; do
     python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json" \
       task=hexapod_rough "$variant"
   done
@@ -213,9 +213,11 @@ phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (s
 
 phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 30 learners x 1024 envs (batched captured
   # updates, fresh policies), on the plane and on the 0.10 m map with every shape colliding (how sessions 50-51
-  # trained) and with the feet and body alone (2.4x the simulation speed in session 51, an H200)
+  # trained), with this project's closed-form leg contacts (session 52), and with the feet and body alone (2.4x the
+  # simulation speed in session 51, an H200)
   local b="$HX/bench" variant
-  for variant in "task=hexapod_flat" "task=hexapod_rough" "task=hexapod_rough env.solver.height_field_colliders=feet_and_body"; do
+  for variant in "task=hexapod_rough env.solver.leg_contacts=closed_form" "task=hexapod_flat" "task=hexapod_rough" \
+      "task=hexapod_rough env.solver.height_field_colliders=feet_and_body"; do
     # shellcheck disable=SC2086  # $variant is one or two overrides
     python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 3 \
       --out "$b/target_learners.json" ppo.cuda_graph_update=true $variant

@@ -118,6 +118,27 @@ def test_a_rough_trained_controller_walks_on_closed_form_leg_contacts():
     assert np.all(results["distance"] > 0.5), results["distance"]
 
 
+def test_on_a_flat_height_field_the_legs_contacts_are_the_planes():
+    """A height field 1 micrometre high, walked by a flat-trained controller: every closed-form contact pushes straight
+    up and none reports a leg sunk deeper than 2 cm (a capsule whose axis dipped under the surface used to get contacts
+    from its neighbouring triangles' edges, 80-110 mm deep and sideways, and walked 10 % less far)."""
+    from hexnewton.evaluation import evaluation_config, load_policy
+
+    checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/flat/decentralized_s0/model_157.pt"
+    cfg = evaluation_config(checkpoint, "rough_010", 2, "cpu", overrides={"env.solver.leg_contacts": "closed_form",
+                                                                           "env.terrain.params.max_height": 1e-6})
+    env, _, policy = load_policy(checkpoint, cfg)
+    obs, seen = env.reset(), 0
+    for _ in range(60):
+        with torch.no_grad():
+            obs, _, _, _ = env.step(policy(obs))
+        deepest = _deepest_per_shape(env)
+        for separation, normal in deepest.values():
+            assert normal[2] > np.cos(np.radians(1.0)) and separation > -0.02, (separation, normal)
+        seen += len(deepest)
+    assert seen > 100, "the legs touched the ground"
+
+
 def test_unknown_leg_contacts_is_refused():
     with pytest.raises(ConfigError, match=r"env.solver.leg_contacts 'gjk'; accepted: \['newton', 'closed_form'\]"):
         load_config(["task=hexapod_rough", "env.solver.leg_contacts=gjk"])
