@@ -3,7 +3,8 @@
 The height field is Newton's (:class:`newton.Heightfield`): ``heights[row, col]`` [m] at ``x = -hx + col * dx``,
 ``y = -hy + row * dy``, each cell split into the triangles (00, 10, 11) and (00, 11, 01). A foot sphere is tested
 against the triangles under its bounding box by the closest point on each triangle to its centre; a capsule by the
-closest points of its axis segment and each triangle. Contacts are written in :class:`newton.Contacts`' convention
+closest points of its axis segment and each triangle. A point under the ground takes its depth and normal from the
+triangle under it (not from a neighbouring triangle whose extended plane it may lie under). Contacts are written in :class:`newton.Contacts`' convention
 for a robot shape against the ground (see ``hexnewton.leg_contacts``), into fixed slots, so their order never depends
 on thread timing.
 """
@@ -108,7 +109,6 @@ def leg_height_field_contacts_kernel(
     shape_body: wp.array[int],
     shape_transform: wp.array[wp.transform],
     shape_scale: wp.array[wp.vec3],
-    shape_gap: wp.array[float],
     shape_margin: wp.array[float],
     leg_shapes: wp.array[int],
     leg_shape_kind: wp.array[int],
@@ -180,9 +180,8 @@ def leg_height_field_contacts_kernel(
                 if sub == 1:
                     v1 = v11
                     v2 = v01
-                face = wp.normalize(wp.cross(v1 - v00, v2 - v00))
-                # candidate pairs of the axis and the triangle: each end's closest point on the triangle (an end under
-                # the face gives its depth), and the axis against each edge; a sphere has one, its centre
+                # candidate pairs of the axis and the triangle: each end and its closest point on the triangle, and the
+                # axis against each edge; a sphere has one, its centre
                 candidates = 5
                 if half_height == 0.0:
                     candidates = 1

@@ -73,7 +73,7 @@ class LegHeightFieldContacts:
         wp.launch(
             lk.leg_height_field_contacts_kernel,
             dim=self.leg_shapes.shape[0],
-            inputs=[state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_gap, m.shape_margin,
+            inputs=[state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin,
                     self.leg_shapes, self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx, self.hy, self.first_slot,
                     contacts.rigid_contact_shape0, contacts.rigid_contact_shape1, contacts.rigid_contact_point0,
                     contacts.rigid_contact_point1, contacts.rigid_contact_offset0, contacts.rigid_contact_offset1,

@@ -73,6 +73,11 @@ def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
     overrides = ["task=hexapod_rough", "env.action_mode=position"]
     newton_env = HexapodEnv(load_config(overrides).env, num_envs=4, device="cpu", seed=0)
     own_env = HexapodEnv(load_config(overrides + ["env.solver.leg_contacts=closed_form"]).env, num_envs=4, device="cpu", seed=0)
+    # SolverMuJoCo leaves a shape without the collision flag out of its MuJoCo model and then converts that shape's
+    # contacts with no geom: the leg shapes leave Newton's pipeline by collision group 0 and keep their geoms
+    legs = own_env.leg_contacts.leg_shapes.numpy()
+    assert np.all(own_env.solver.newton_shape_to_mjc_geom.numpy()[legs] >= 0)
+    assert np.all(own_env.model.shape_collision_group.numpy()[legs] == 0)
     rng = np.random.default_rng(0)
     compared = 0
     for step in range(30):
@@ -94,15 +99,6 @@ def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
     written_by_newton = own_env.newton_contacts.rigid_contact_shape1.numpy()[:int(own_env.leg_contacts.first_slot.numpy()[0])]
     kinds = own_env.model.shape_type.numpy()[written_by_newton]
     assert not np.isin(kinds, [int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)]).any()
-
-
-def test_every_leg_shape_keeps_its_mujoco_geom():
-    """SolverMuJoCo leaves a shape without the collision flag out of its MuJoCo model and then converts that shape's
-    contacts with no geom; the leg shapes leave Newton's pipeline by collision group and keep their geoms."""
-    env = HexapodEnv(load_config(["task=hexapod_rough", "env.solver.leg_contacts=closed_form"]).env, num_envs=2, device="cpu")
-    geoms = env.solver.newton_shape_to_mjc_geom.numpy()[env.leg_contacts.leg_shapes.numpy()]
-    assert np.all(geoms >= 0), geoms
-    assert np.all(env.model.shape_collision_group.numpy()[env.leg_contacts.leg_shapes.numpy()] == 0)
 
 
 def test_a_rough_trained_controller_walks_on_closed_form_leg_contacts():
