@@ -4,9 +4,9 @@ The height field is Newton's (:class:`newton.Heightfield`): ``heights[row, col]`
 ``y = -hy + row * dy``, each cell split into the triangles (00, 10, 11) and (00, 11, 01). A foot sphere is tested
 against the triangles under its bounding box by the closest point on each triangle to its centre; a capsule by the
 closest points of its axis segment and each triangle. A point under the ground takes its depth and normal from the
-triangle under it (not from a neighbouring triangle whose extended plane it may lie under). Contacts are written in :class:`newton.Contacts`' convention
-for a robot shape against the ground (see ``hexnewton.leg_contacts``), into fixed slots, so their order never depends
-on thread timing.
+triangle under it (not from a neighbouring triangle whose extended plane it may lie under). Contacts are written in
+:class:`newton.Contacts`' convention for a robot shape against the ground (see ``hexnewton.leg_contacts``), into
+fixed slots, so their order never depends on thread timing.
 """
 
 from __future__ import annotations
@@ -79,7 +79,9 @@ def closest_segment_parameters(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec
 
 
 @wp.func
-def triangle_vertex(heights: wp.array2d[float], row: int, col: int, x0: float, y0: float, dx: float, dy: float) -> wp.vec3:
+def triangle_vertex(heights: wp.array2d[float], row: int, col: int, x0: float, y0: float, dx: float,
+                    dy: float) -> wp.vec3:
+    """The height field's grid point ``(row, col)`` [m]."""
     return wp.vec3(x0 + float(col) * dx, y0 + float(row) * dy, heights[row, col])
 
 
@@ -144,7 +146,7 @@ def leg_height_field_contacts_kernel(
     # the capsule's axis is its local z; a sphere is a capsule of no length
     a = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, -half_height))
     b = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, half_height))
-    surfaces = radius + shape_margin[shape] + shape_margin[ground_shape]  # from the core point to the ground's surface [m]
+    surfaces = radius + shape_margin[shape] + shape_margin[ground_shape]  # core point to the ground's surface [m]
     allowed = contact_range  # the widest separation of the surfaces reported [m]
     reach = surfaces + allowed
 

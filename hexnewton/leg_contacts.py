@@ -49,13 +49,16 @@ class LegHeightFieldContacts:
     def __init__(self, model: newton.Model, worlds: int, shapes_per_robot: int, robot_shapes: list[int],
                  robot_kinds: list[int], heights: np.ndarray, size_x: float, size_y: float):
         self.ground_shape = worlds * shapes_per_robot
-        if model.shape_count != self.ground_shape + 1 or int(model.shape_type.numpy()[-1]) != int(newton.GeoType.HFIELD):
+        last_is_height_field = int(model.shape_type.numpy()[-1]) == int(newton.GeoType.HFIELD)
+        if model.shape_count != self.ground_shape + 1 or not last_is_height_field:
             raise ConfigError("env.solver.leg_contacts=closed_form needs the height field as the model's last shape")
         if not np.allclose(model.shape_transform.numpy()[-1], [0, 0, 0, 0, 0, 0, 1]):
-            raise ConfigError("env.solver.leg_contacts=closed_form takes a height field centred on the origin, unrotated")
+            raise ConfigError("env.solver.leg_contacts=closed_form takes a height field centred on the origin, "
+                              "unrotated")
         device = model.device
         offsets = np.arange(worlds)[:, None] * shapes_per_robot
-        self.leg_shapes = wp.array((offsets + np.asarray(robot_shapes)[None]).ravel().astype(np.int32), dtype=int, device=device)
+        shapes = (offsets + np.asarray(robot_shapes)[None]).ravel().astype(np.int32)
+        self.leg_shapes = wp.array(shapes, dtype=int, device=device)
         self.leg_kinds = wp.array(np.tile(np.asarray(robot_kinds, dtype=np.int32), worlds), dtype=int, device=device)
         self.heights = wp.array(np.ascontiguousarray(heights, dtype=np.float32), dtype=float, device=device)
         self.hx, self.hy = size_x / 2, size_y / 2
@@ -68,13 +71,14 @@ class LegHeightFieldContacts:
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
         m = self.model
-        wp.launch(lk.reserve_contact_slots_kernel, dim=1, inputs=[contacts.rigid_contact_count, self.slots, self.first_slot],
-                  device=m.device)
+        wp.launch(lk.reserve_contact_slots_kernel, dim=1,
+                  inputs=[contacts.rigid_contact_count, self.slots, self.first_slot], device=m.device)
         wp.launch(
             lk.leg_height_field_contacts_kernel,
             dim=self.leg_shapes.shape[0],
             inputs=[state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin,
-                    self.leg_shapes, self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx, self.hy, self.first_slot,
+                    self.leg_shapes, self.leg_kinds, self.ground_shape, self.contact_range, self.heights,
+                    self.hx, self.hy, self.first_slot,
                     contacts.rigid_contact_shape0, contacts.rigid_contact_shape1, contacts.rigid_contact_point0,
                     contacts.rigid_contact_point1, contacts.rigid_contact_offset0, contacts.rigid_contact_offset1,
                     contacts.rigid_contact_normal, contacts.rigid_contact_margin0, contacts.rigid_contact_margin1,

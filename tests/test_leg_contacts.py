@@ -72,7 +72,8 @@ def _deepest_per_shape(env) -> dict[int, tuple[float, np.ndarray]]:
 def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
     overrides = ["task=hexapod_rough", "env.action_mode=position"]
     newton_env = HexapodEnv(load_config(overrides).env, num_envs=4, device="cpu", seed=0)
-    own_env = HexapodEnv(load_config(overrides + ["env.solver.leg_contacts=closed_form"]).env, num_envs=4, device="cpu", seed=0)
+    own_cfg = load_config(overrides + ["env.solver.leg_contacts=closed_form"])
+    own_env = HexapodEnv(own_cfg.env, num_envs=4, device="cpu", seed=0)
     # SolverMuJoCo leaves a shape without the collision flag out of its MuJoCo model and then converts that shape's
     # contacts with no geom: the leg shapes leave Newton's pipeline by collision group 0 and keep their geoms
     legs = own_env.leg_contacts.leg_shapes.numpy()
@@ -96,7 +97,8 @@ def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
         compared += len(theirs)
     assert compared > 50, "the random targets put legs on the ground"
     # the legs' contacts are all ours: Newton's pipeline wrote none for a sphere or capsule
-    written_by_newton = own_env.newton_contacts.rigid_contact_shape1.numpy()[:int(own_env.leg_contacts.first_slot.numpy()[0])]
+    first_leg_slot = int(own_env.leg_contacts.first_slot.numpy()[0])
+    written_by_newton = own_env.newton_contacts.rigid_contact_shape1.numpy()[:first_leg_slot]
     kinds = own_env.model.shape_type.numpy()[written_by_newton]
     assert not np.isin(kinds, [int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)]).any()
 
