@@ -352,13 +352,23 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
                      f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = {row['welch_p']:.3g})"
                      + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}."))
     overrides = dotted_overrides((meta.get("settings") or {}).get("overrides") or [])
-    contacts = overrides.get("env.solver.contacts", "auto")
-    found_by = ("MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields" if contacts == "auto"
-                else f"contacts found by {contacts} on every terrain")
     lines += ["", "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
-              f"`robots/phantomx`, {found_by} (`env.solver.contacts={contacts}`), batched PPO) and are not expected to "
-              "match; the relations are what is compared."]
+              f"`robots/phantomx`, {contacts_used(overrides)}, batched PPO) and are not expected to match; the relations "
+              "are what is compared."]
     return "\n".join(lines) + "\n"
+
+
+def contacts_used(overrides: dict) -> str:
+    """Who found the study's contacts, from its overrides (README, "Contacts on height fields")."""
+    contacts = overrides.get("env.solver.contacts", "auto")
+    if contacts != "auto":
+        return f"contacts found by {contacts} on every terrain (`env.solver.contacts={contacts}`)"
+    if overrides.get("env.solver.leg_contacts", "newton") == "closed_form":
+        return ("MuJoCo Warp's contacts on the plane; on the height fields this project's closed-form leg contacts and "
+                "Newton's collision pipeline for the boxes (`env.solver.contacts=auto`, "
+                "`env.solver.leg_contacts=closed_form`)")
+    return ("MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields "
+            "(`env.solver.contacts=auto`)")
 
 
 if __name__ == "__main__":

@@ -232,3 +232,11 @@ def test_discussion_counts_the_papers_relations_in_our_table():
     assert "trained on flat (mean score on rough_010 against flat): decentralized -50%, centralized -20%; the paper: " \
            "decentralized -39%, centralized -39%" in text
     assert "at 50% of training here, at 44% in the paper" in text
+
+
+def test_the_report_names_the_contacts_the_study_used():
+    report = load_script("report")
+    assert "Newton's collision pipeline on the height fields (`env.solver.contacts=auto`)" in report.contacts_used({})
+    closed = report.contacts_used({"env.solver.leg_contacts": "closed_form"})
+    assert "closed-form leg contacts" in closed and "`env.solver.leg_contacts=closed_form`" in closed
+    assert report.contacts_used({"env.solver.contacts": "mujoco"}).startswith("contacts found by mujoco on every terrain")
