@@ -114,8 +114,9 @@ def on_terrain(t: TerrainSampler, x: float, y: float, margin: float) -> bool:
 
 
 @wp.func
-def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> float:
-    """Closest distance between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision Detection 5.1.9)."""
+def closest_segment_parameters(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> wp.vec2:
+    """Parameters ``(s, t)`` in [0, 1] of the closest points ``p1 + s (q1 - p1)`` and ``p2 + t (q2 - p2)`` of two
+    segments (Ericson, Real-Time Collision Detection 5.1.9); a segment of no length is its point."""
     d1 = q1 - p1
     d2 = q2 - p2
     r = p1 - p2
@@ -126,7 +127,7 @@ def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> floa
     t = float(0.0)
     eps = 1.0e-12
     if a <= eps and e <= eps:
-        return wp.length(r)
+        return wp.vec2(0.0, 0.0)
     if a <= eps:
         t = wp.clamp(f / e, 0.0, 1.0)
     else:
@@ -145,7 +146,14 @@ def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> floa
             elif t > 1.0:
                 t = 1.0
                 s = wp.clamp((b - c) / a, 0.0, 1.0)
-    return wp.length((p1 + d1 * s) - (p2 + d2 * t))
+    return wp.vec2(s, t)
+
+
+@wp.func
+def segment_distance(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3) -> float:
+    """Closest distance [m] between segments p1-q1 and p2-q2."""
+    st = closest_segment_parameters(p1, q1, p2, q2)
+    return wp.length((p1 + (q1 - p1) * st[0]) - (p2 + (q2 - p2) * st[1]))
 
 
 @wp.func

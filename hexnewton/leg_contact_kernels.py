@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from hexnewton import kernels
+
 SLOTS_PER_SHAPE = 2
 """Contact slots per leg shape: one for a sphere, up to two for a capsule (its closest point on each half)."""
 
@@ -51,31 +53,6 @@ def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) ->
         return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
     denom = 1.0 / (va + vb + vc)
     return a + ab * (vb * denom) + ac * (vc * denom)
-
-
-@wp.func
-def closest_segment_parameters(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> wp.vec2:
-    """Parameters ``(s, t)`` in [0, 1] of the closest points ``p0 + s (p1 - p0)`` and ``q0 + t (q1 - q0)``."""
-    d1 = p1 - p0
-    d2 = q1 - q0
-    r = p0 - q0
-    a = wp.dot(d1, d1)
-    e = wp.dot(d2, d2)
-    f = wp.dot(d2, r)
-    c = wp.dot(d1, r)
-    b = wp.dot(d1, d2)
-    denom = a * e - b * b
-    s = float(0.0)
-    if denom > 1.0e-12:
-        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
-    t = (b * s + f) / e
-    if t < 0.0:
-        t = 0.0
-        s = wp.clamp(-c / a, 0.0, 1.0)
-    elif t > 1.0:
-        t = 1.0
-        s = wp.clamp((b - c) / a, 0.0, 1.0)
-    return wp.vec2(s, t)
 
 
 @wp.func
@@ -202,7 +179,7 @@ def leg_height_field_contacts_kernel(
                         elif c == 4:
                             e0 = v2
                             e1 = v00
-                        st = closest_segment_parameters(a, b, e0, e1)
+                        st = kernels.closest_segment_parameters(a, b, e0, e1)
                         s = st[0]
                         q = e0 + (e1 - e0) * st[1]
                     p = a + (b - a) * s

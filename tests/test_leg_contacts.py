@@ -9,6 +9,7 @@ import torch
 import warp as wp
 from scipy.spatial.transform import Rotation
 
+from hexnewton import kernels
 from hexnewton import leg_contact_kernels as lk
 from hexnewton.config import load_config
 from hexnewton.env import HexapodEnv
@@ -20,7 +21,7 @@ def _closest_points_kernel(points: wp.array[wp.vec3], tris: wp.array2d[wp.vec3],
                            on_triangle: wp.array[wp.vec3], segment_params: wp.array[wp.vec2]):
     i = wp.tid()
     on_triangle[i] = lk.closest_point_on_triangle(points[i], tris[i, 0], tris[i, 1], tris[i, 2])
-    segment_params[i] = lk.closest_segment_parameters(segs[i, 0], segs[i, 1], segs[i, 2], segs[i, 3])
+    segment_params[i] = kernels.closest_segment_parameters(segs[i, 0], segs[i, 1], segs[i, 2], segs[i, 3])
 
 
 def test_closest_points_are_no_farther_than_any_sampled_point():
