@@ -124,8 +124,7 @@ def leg_height_field_contacts_kernel(
     a = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, -half_height))
     b = wp.transform_point(X_ws, wp.vec3(0.0, 0.0, half_height))
     surfaces = radius + shape_margin[shape] + shape_margin[ground_shape]  # core point to the ground's surface [m]
-    allowed = contact_range  # the widest separation of the surfaces reported [m]
-    reach = surfaces + allowed
+    reach = surfaces + contact_range  # contact_range: the widest separation of the surfaces reported [m]
 
     nrow = heights.shape[0]
     ncol = heights.shape[1]
@@ -145,6 +144,10 @@ def leg_height_field_contacts_kernel(
     best_q1 = wp.vec3(0.0)
     best_n1 = wp.vec3(0.0, 0.0, 1.0)
     lowest = wp.min(a[2], b[2]) - reach
+    # the ends' ground below them does not depend on the triangle tested
+    end1 = a + (b - a)
+    under_a = ground_under(a, heights, hx, hy, dx, dy)
+    under_b = ground_under(end1, heights, hx, hy, dx, dy)
     for row in range(row_begin, row_end + 1):
         for col in range(col_begin, col_end + 1):
             v00 = triangle_vertex(heights, row, col, -hx, -hy, dx, dy)
@@ -166,10 +169,15 @@ def leg_height_field_contacts_kernel(
                     candidates = 1
                 for c in range(candidates):
                     s = float(0.0)
+                    p = a
+                    under = under_a
                     q = wp.vec3(0.0)
                     if c < 2:
-                        s = float(c)
-                        q = closest_point_on_triangle(a + (b - a) * s, v00, v1, v2)
+                        if c == 1:
+                            s = 1.0
+                            p = end1
+                            under = under_b
+                        q = closest_point_on_triangle(p, v00, v1, v2)
                     else:
                         e0 = v00
                         e1 = v1
@@ -182,10 +190,10 @@ def leg_height_field_contacts_kernel(
                         st = kernels.closest_segment_parameters(a, b, e0, e1)
                         s = st[0]
                         q = e0 + (e1 - e0) * st[1]
-                    p = a + (b - a) * s
+                        p = a + (b - a) * s
+                        under = ground_under(p, heights, hx, hy, dx, dy)
                     # outside the ground the distance to this triangle's closest point; inside it (under the surface)
                     # the depth below the triangle under p, whose plane is then the nearest surface (gentle slopes)
-                    under = ground_under(p, heights, hx, hy, dx, dy)
                     n = wp.vec3(under[0], under[1], under[2])
                     separation = under[3] - surfaces
                     if under[3] < 0.0:
@@ -220,7 +228,7 @@ def leg_height_field_contacts_kernel(
             p = best_p1
             q = best_q1
             n = best_n1
-        if sep > allowed or (k == 1 and half_height == 0.0):
+        if sep > contact_range or (k == 1 and half_height == 0.0):
             contact_shape0[slot] = -1
             contact_shape1[slot] = -1
             continue

@@ -33,10 +33,11 @@
 #   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
-#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (four contact
-#          settings), and a profile of one training iteration on the height map
-#   target training iterations of the study's 30 learners x 1024 envs on flat and on the 0.10 m map (every shape
-#          colliding, then feet and body alone): what issue #8's 15 minutes need
+#   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (five contact
+#          settings, the closed-form leg contacts first), and a profile of one training iteration on the height map
+#   target training iterations of the study's 30 learners x 1024 envs on the 0.10 m map with the closed-form leg
+#          contacts, on flat, and on the map with every shape colliding and with feet and body alone: what issue #8's
+#          15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but

@@ -257,7 +257,7 @@ def discussion(table: list[dict], markers: dict, alpha: float = 0.05) -> list[st
     for trained in sorted({tr for _, tr in by_condition}):
         flat, rough = by_condition.get(("flat", trained)), by_condition.get(("rough_010", trained))
         paper_flat, paper_rough = PAPER.get(("flat", trained)), PAPER.get(("rough_010", trained))
-        if flat is None or rough is None or flat is rough:
+        if flat is None or rough is None:
             continue
         ours = ", ".join(f"{arch} {rough[f'{arch}_mean'] / flat[f'{arch}_mean'] - 1:+.0%}"
                          for arch in ("decentralized", "centralized"))
