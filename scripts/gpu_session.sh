@@ -215,10 +215,11 @@ phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (s
 phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 30 learners x 1024 envs (batched captured
   # updates, fresh policies), on the plane and on the 0.10 m map with every shape colliding (how sessions 50-51
   # trained), with this project's closed-form leg contacts (session 52), and with the feet and body alone (2.4x the
-  # simulation speed in session 51, an H200)
-  local b="$HX/bench" variant
-  for variant in "task=hexapod_rough env.solver.leg_contacts=closed_form" "task=hexapod_flat" "task=hexapod_rough" \
-      "task=hexapod_rough env.solver.height_field_colliders=feet_and_body"; do
+  # simulation speed in session 51, an H200); TARGET_VARIANTS="a b;c" runs only these (';' between variants)
+  local b="$HX/bench" variant variants=("task=hexapod_rough env.solver.leg_contacts=closed_form" "task=hexapod_flat"
+    "task=hexapod_rough" "task=hexapod_rough env.solver.height_field_colliders=feet_and_body")
+  [ -z "${TARGET_VARIANTS:-}" ] || IFS=';' read -ra variants <<<"$TARGET_VARIANTS"
+  for variant in "${variants[@]}"; do
     # shellcheck disable=SC2086  # $variant is one or two overrides
     python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 3 \
       --out "$b/target_learners.json" ppo.cuda_graph_update=true $variant
