@@ -173,6 +173,30 @@ def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     assert not (hx / "driver.pid").exists()  # not even the valid phase was started
 
 
+def _target_runs(tmp_path, **extra_env) -> list[list[str]]:
+    """The benchmark command lines phase `target` runs, with a stand-in python3 that only records its arguments."""
+    hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
+    bin_dir.mkdir(parents=True)
+    (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$*" >> {calls}\n')
+    (bin_dir / "python3").chmod(0o755)
+    env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", "target"], env=env, cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert "end target rc=0" in (hx / "logs" / "phases.txt").read_text()
+    return [line.split() for line in calls.read_text().splitlines()]
+
+
+def test_target_runs_every_variant_or_only_those_target_variants_names(tmp_path):
+    every = _target_runs(tmp_path / "every")
+    assert len(every) == 4 and all(run[:4] == ["scripts/benchmark.py", "--mode", "learners", "--device"] for run in every)
+    assert every[0][-2:] == ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"]  # the closed-form contacts first
+    named = _target_runs(tmp_path / "named",
+                         TARGET_VARIANTS="task=hexapod_rough env.solver.leg_contacts=closed_form;task=hexapod_flat")
+    assert [run[run.index("ppo.cuda_graph_update=true") + 1:] for run in named] == [
+        ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"], ["task=hexapod_flat"]]
+
+
 def test_stop_ends_the_running_phases_and_records_it(tmp_path):
     """`stop` kills the driver's process group (a phase's python process with it) and records it in phases.txt."""
     hx = tmp_path / "hx"
