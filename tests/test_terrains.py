@@ -324,12 +324,23 @@ def test_feet_and_body_alone_collide_with_a_height_field_when_asked():
 
 
 def test_closed_form_leg_contacts_carry_the_robots():
-    """env.solver.leg_contacts=closed_form: under random torques the feet and the leg capsules touch the ground through
-    this project's kernel, no foot sinks into it, the bases stay above it and no contact is dropped."""
+    """env.solver.leg_contacts=closed_form: robots holding the default pose stand on their feet as with Newton's
+    contacts (no foot sunk, most feet touching, bases high), and under random torques the feet and the leg capsules
+    touch the ground through this project's kernel, no foot sinks into it, the bases stay above it and no contact is
+    dropped."""
     import newton
 
     from hexnewton.config import SolverCfg
 
+    env = make_env(4, terrain="rough_010", action_mode="position", solver=SolverCfg(leg_contacts="closed_form"))
+    env.reset()
+    for _ in range(50):  # 2 s
+        _, _, dones, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
+        assert not dones.any()
+    assert np.all(_feet_above_ground(env) > -0.01), "feet penetrate the height field"
+    assert np.all(env.foot_contact.numpy().sum(1) >= 4), "a standing hexapod has most feet on the ground"
+    base = env.body_poses()[:, 0, :3].numpy()
+    assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.05), base
     env, reported, touching = _rough_walk_with_contacts(SolverCfg(leg_contacts="closed_form"))
     assert reported > 0 and {int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)} <= touching, touching
     assert np.all(_feet_above_ground(env) > -0.01)
