@@ -145,9 +145,8 @@ def leg_height_field_contacts_kernel(
     best_n1 = wp.vec3(0.0, 0.0, 1.0)
     lowest = wp.min(a[2], b[2]) - reach
     # the ends' ground below them does not depend on the triangle tested
-    end1 = a + (b - a)
     under_a = ground_under(a, heights, hx, hy, dx, dy)
-    under_b = ground_under(end1, heights, hx, hy, dx, dy)
+    under_b = ground_under(b, heights, hx, hy, dx, dy)
     for row in range(row_begin, row_end + 1):
         for col in range(col_begin, col_end + 1):
             v00 = triangle_vertex(heights, row, col, -hx, -hy, dx, dy)
@@ -175,7 +174,7 @@ def leg_height_field_contacts_kernel(
                     if c < 2:
                         if c == 1:
                             s = 1.0
-                            p = end1
+                            p = b
                             under = under_b
                         q = closest_point_on_triangle(p, v00, v1, v2)
                     else:
