@@ -198,9 +198,9 @@ phase_profile() {  # where one iteration's time goes at this code (session 3's p
 
 phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training
   # iteration took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m map
-  # (257 x 257 points, 7.8 cm cells) with the contact gap of sessions 42-49 (0.01 m per shape), with the default
-  # (0.005 m), without Newton's contact reduction, with the feet and body alone colliding, and with this project's
-  # closed-form leg contacts (session 52); then a profile of one training iteration on the map
+  # (257 x 257 points, 7.8 cm cells) with this project's closed-form leg contacts (session 52), with the contact gap of
+  # sessions 42-49 (0.01 m per shape), with the default (0.005 m), without Newton's contact reduction, and with the feet
+  # and body alone colliding; then a profile of one training iteration on the map
   local b="$HX/bench" variant
   python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json"
   for variant in env.solver.leg_contacts=closed_form env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 \
