@@ -49,8 +49,9 @@ HX=${HX:-/tmp/hx}
 mkdir -p "$HX/logs" "$HX/bench"
 
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
-# skipped and the soak resumes from its newest checkpoint. STUDY_FRESH=1 runs the whole study from nothing
-# instead (what the study's time target is about).
+# skipped and the soak resumes from its newest checkpoint. STUDY_FROM=DIR resumes the study committed in DIR instead
+# (say the finished half of a new study, kept beside results/study); STUDY_FRESH=1 runs the whole study from nothing
+# (what the study's time target is about).
 update_override() {  # the override that says which PPO update the study and the sweep use, named so that their records
   # say it: captured as a CUDA graph (the default on CUDA since session 37, whose `check` passed on an H200; a capture
   # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update
@@ -58,7 +59,11 @@ update_override() {  # the override that says which PPO update the study and the
 }
 
 phase_study() {  # with the PPO update update_override names
-  [ -d "$HX/study" ] || [ "${STUDY_FRESH:-0}" = 1 ] || cp -r results/study "$HX/study"
+  local from=${STUDY_FROM:-results/study}
+  if [ ! -d "$HX/study" ] && [ "${STUDY_FRESH:-0}" != 1 ]; then
+    [ -d "$from" ] || { echo "study: STUDY_FROM=$from is not a directory (a committed study, e.g. results/study)" >&2; return 2; }
+    cp -r "$from" "$HX/study"
+  fi
   local graph
   graph=$(update_override)
   echo "study overrides: $graph ${STUDY_OVERRIDES:-}"
@@ -250,7 +255,8 @@ run_phases() {
   for phase in "$@"; do
     echo "$(date +%s) start $phase" >>"$HX/logs/phases.txt"
     "phase_$phase" >"$HX/logs/$phase.log" 2>&1
-    echo "$(date +%s) end $phase rc=$?" >>"$HX/logs/phases.txt"
+    local rc=$?  # read before the line below: its $(date) would reset $? to date's own status
+    echo "$(date +%s) end $phase rc=$rc" >>"$HX/logs/phases.txt"
   done
 }
 

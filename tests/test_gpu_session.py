@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 import tarfile
+from pathlib import Path
 
 import pytest
 from conftest import REPO, load_script
@@ -195,6 +196,41 @@ def test_target_runs_every_variant_or_only_those_target_variants_names(tmp_path)
                          TARGET_VARIANTS="task=hexapod_rough env.solver.leg_contacts=closed_form;task=hexapod_flat")
     assert [run[run.index("ppo.cuda_graph_update=true") + 1:] for run in named] == [
         ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"], ["task=hexapod_flat"]]
+
+
+def _study_run(tmp_path, **extra_env) -> tuple[subprocess.CompletedProcess, Path, list[str]]:
+    """Phase `study` with a stand-in python3: what it ran (one line of arguments, if any) and the study it resumed."""
+    hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
+    bin_dir.mkdir(parents=True)
+    (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$*" >> {calls}\n')
+    (bin_dir / "python3").chmod(0o755)
+    env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", "study"], env=env, cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    return result, hx, calls.read_text().splitlines() if calls.exists() else []
+
+
+def test_study_resumes_the_committed_study_or_the_one_study_from_names(tmp_path):
+    _, hx, calls = _study_run(tmp_path / "default")
+    assert (hx / "study" / "study.json").read_bytes() == (REPO / "results" / "study" / "study.json").read_bytes()
+    assert len(calls) == 1 and f"out={hx / 'study'}" in calls[0].split()
+
+    half = tmp_path / "half"
+    (half / "eval").mkdir(parents=True)
+    (half / "eval" / "decentralized_rough_010_s0_on_flat.csv").write_text("return\n1.0\n")
+    _, hx, calls = _study_run(tmp_path / "named", STUDY_FROM=str(half))
+    assert sorted(p.name for p in (hx / "study").rglob("*") if p.is_file()) == ["decentralized_rough_010_s0_on_flat.csv"]
+    assert len(calls) == 1
+
+    _, hx, calls = _study_run(tmp_path / "fresh", STUDY_FROM=str(half), STUDY_FRESH="1")
+    assert not (hx / "study").exists() and len(calls) == 1  # study.py makes it from nothing
+
+
+def test_study_from_a_missing_directory_says_so_and_runs_nothing(tmp_path):
+    _, hx, calls = _study_run(tmp_path, STUDY_FROM=str(tmp_path / "no_such_study"))
+    assert "end study rc=2" in (hx / "logs" / "phases.txt").read_text()
+    assert "no_such_study is not a directory" in (hx / "logs" / "study.log").read_text()
+    assert calls == [] and not (hx / "study").exists()
 
 
 def test_stop_ends_the_running_phases_and_records_it(tmp_path):
