@@ -174,18 +174,25 @@ def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     assert not (hx / "driver.pid").exists()  # not even the valid phase was started
 
 
-def _target_runs(tmp_path, **extra_env) -> list[list[str]]:
-    """The benchmark command lines phase `target` runs, with a stand-in python3 that only records its arguments."""
+def _run_phase(tmp_path, phase: str, **extra_env) -> tuple[Path, list[list[str]]]:
+    """`gpu_session.sh run PHASE` with a stand-in python3 that only records its arguments: $HX and the command
+    lines the phase ran (none if it stopped first)."""
     hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
     bin_dir.mkdir(parents=True)
     (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$*" >> {calls}\n')
     (bin_dir / "python3").chmod(0o755)
     env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", "target"], env=env, cwd=REPO,
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", phase], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
+    assert result.returncode == 0, result.stderr  # `run` itself; the phase's status is in phases.txt
+    return hx, [line.split() for line in calls.read_text().splitlines()] if calls.exists() else []
+
+
+def _target_runs(tmp_path, **extra_env) -> list[list[str]]:
+    """The benchmark command lines phase `target` runs."""
+    hx, runs = _run_phase(tmp_path, "target", **extra_env)
     assert "end target rc=0" in (hx / "logs" / "phases.txt").read_text()
-    return [line.split() for line in calls.read_text().splitlines()]
+    return runs
 
 
 def test_target_runs_every_variant_or_only_those_target_variants_names(tmp_path):
@@ -198,36 +205,24 @@ def test_target_runs_every_variant_or_only_those_target_variants_names(tmp_path)
         ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"], ["task=hexapod_flat"]]
 
 
-def _study_run(tmp_path, **extra_env) -> tuple[subprocess.CompletedProcess, Path, list[str]]:
-    """Phase `study` with a stand-in python3: what it ran (one line of arguments, if any) and the study it resumed."""
-    hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
-    bin_dir.mkdir(parents=True)
-    (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$*" >> {calls}\n')
-    (bin_dir / "python3").chmod(0o755)
-    env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", "study"], env=env, cwd=REPO,
-                            capture_output=True, text=True, timeout=60)
-    return result, hx, calls.read_text().splitlines() if calls.exists() else []
-
-
 def test_study_resumes_the_committed_study_or_the_one_study_from_names(tmp_path):
-    _, hx, calls = _study_run(tmp_path / "default")
+    hx, calls = _run_phase(tmp_path / "default", "study")
     assert (hx / "study" / "study.json").read_bytes() == (REPO / "results" / "study" / "study.json").read_bytes()
-    assert len(calls) == 1 and f"out={hx / 'study'}" in calls[0].split()
+    assert len(calls) == 1 and f"out={hx / 'study'}" in calls[0]
 
     half = tmp_path / "half"
     (half / "eval").mkdir(parents=True)
     (half / "eval" / "decentralized_rough_010_s0_on_flat.csv").write_text("return\n1.0\n")
-    _, hx, calls = _study_run(tmp_path / "named", STUDY_FROM=str(half))
+    hx, calls = _run_phase(tmp_path / "named", "study", STUDY_FROM=str(half))
     assert sorted(p.name for p in (hx / "study").rglob("*") if p.is_file()) == ["decentralized_rough_010_s0_on_flat.csv"]
     assert len(calls) == 1
 
-    _, hx, calls = _study_run(tmp_path / "fresh", STUDY_FROM=str(half), STUDY_FRESH="1")
+    hx, calls = _run_phase(tmp_path / "fresh", "study", STUDY_FROM=str(half), STUDY_FRESH="1")
     assert not (hx / "study").exists() and len(calls) == 1  # study.py makes it from nothing
 
 
 def test_study_from_a_missing_directory_says_so_and_runs_nothing(tmp_path):
-    _, hx, calls = _study_run(tmp_path, STUDY_FROM=str(tmp_path / "no_such_study"))
+    hx, calls = _run_phase(tmp_path, "study", STUDY_FROM=str(tmp_path / "no_such_study"))
     assert "end study rc=2" in (hx / "logs" / "phases.txt").read_text()
     assert "no_such_study is not a directory" in (hx / "logs" / "study.log").read_text()
     assert calls == [] and not (hx / "study").exists()
