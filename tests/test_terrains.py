@@ -76,18 +76,22 @@ def _feet_above_ground(env) -> np.ndarray:
     return feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1])
 
 
-def test_robots_rest_on_rough_terrain(rough_env):
-    env = rough_env
+def _assert_robots_stand(env) -> None:
+    """Robots holding the default pose for 2 s on a height map: none ends, no foot sinks into the ground, each has
+    at least four feet on it and its base more than 5 cm above the ground under it."""
     env.reset()
     zero = torch.zeros(env.num_envs, env.num_actions)
     for _ in range(50):  # 2 s
         _, _, dones, _ = env.step(zero)
         assert not dones.any()
     assert np.all(_feet_above_ground(env) > -0.01), "feet penetrate the height field"
-    in_contact = env.foot_contact.numpy()
-    assert np.all(in_contact.sum(1) >= 4), "a standing hexapod has most feet on the ground"
+    assert np.all(env.foot_contact.numpy().sum(1) >= 4), "a standing hexapod has most feet on the ground"
     base = env.body_poses()[:, 0, :3].numpy()
-    assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.05)
+    assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.05), base
+
+
+def test_robots_rest_on_rough_terrain(rough_env):
+    _assert_robots_stand(rough_env)
 
 
 def test_no_contacts_dropped_on_height_field(rough_env):
@@ -332,15 +336,8 @@ def test_closed_form_leg_contacts_carry_the_robots():
 
     from hexnewton.config import SolverCfg
 
-    env = make_env(4, terrain="rough_010", action_mode="position", solver=SolverCfg(leg_contacts="closed_form"))
-    env.reset()
-    for _ in range(50):  # 2 s
-        _, _, dones, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
-        assert not dones.any()
-    assert np.all(_feet_above_ground(env) > -0.01), "feet penetrate the height field"
-    assert np.all(env.foot_contact.numpy().sum(1) >= 4), "a standing hexapod has most feet on the ground"
-    base = env.body_poses()[:, 0, :3].numpy()
-    assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.05), base
+    _assert_robots_stand(make_env(4, terrain="rough_010", action_mode="position",
+                                  solver=SolverCfg(leg_contacts="closed_form")))
     env, reported, touching = _rough_walk_with_contacts(SolverCfg(leg_contacts="closed_form"))
     assert reported > 0 and {int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)} <= touching, touching
     assert np.all(_feet_above_ground(env) > -0.01)
