@@ -9,7 +9,7 @@ max_iterations: null
 total_env_steps: 5120000
 run_name: centralized_s11
 log_root: logs
-save_interval: 50
+save_interval: 10
 resume: null
 env:
   urdf: /work/main/robots/phantomx/phantomx.urdf
@@ -48,6 +48,12 @@ env:
     nconmax: null
     njmax: null
     use_cuda_graph: true
+    contacts: auto
+    sorted_contacts: false
+    contact_gap: 0.005
+    reduce_contacts: true
+    height_field_colliders: all
+    leg_contacts: closed_form
 policy:
   hidden_dims:
   - 64
@@ -55,6 +61,8 @@ policy:
   activation: tanh
   init_std: 0.5
   obs_normalization: false
+  leg_matmul: auto
+  matmul_precision: highest
 ppo:
   num_steps_per_env: 32
   num_learning_epochs: 5
@@ -68,3 +76,5 @@ ppo:
   max_grad_norm: 0.5
   schedule: adaptive
   desired_kl: 0.01
+  vmapped_update: false
+  cuda_graph_update: true

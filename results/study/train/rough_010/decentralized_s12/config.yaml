@@ -59,6 +59,7 @@ env:
     contact_gap: 0.005
     reduce_contacts: true
     height_field_colliders: all
+    leg_contacts: closed_form
 policy:
   hidden_dims:
   - 64
