@@ -1,25 +1,26 @@
 #!/usr/bin/env bash
-# On the GPU machine: install the packages sent by ../shared/gpu/README.md's calls into /tmp/site. Source it:
-# `source scripts/gpu_install.sh` (sets PYTHONPATH). Two forms of what was sent are accepted:
+# On the GPU machine: install the packages sent by ../shared/gpu/README.md's calls into $HX_SITE (default /tmp/site).
+# Source it: `source scripts/gpu_install.sh` (sets PYTHONPATH). Two forms of what was sent are accepted:
 #   /tmp/wh/site.tar.xz.part-*  a site directory installed here for Python 3.12 (pip --target --platform) and
 #                               xz-compressed: 88 MiB, two calls instead of the wheels' five
 #   /tmp/wh/part.*              ../shared/gpu/pack-wheels.sh's wheel tarball parts, installed with pip
 set -e
-if [ ! -d /tmp/site ]; then
+HX_SITE=${HX_SITE:-/tmp/site}
+if [ ! -d "$HX_SITE" ]; then
   if ls /tmp/wh/site.tar.xz.part-* >/dev/null 2>&1; then
     cat /tmp/wh/site.tar.xz.part-* | python3 -c '
 import sys, tarfile
 tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall("/tmp/site_unpack", filter="tar")'
-    mv /tmp/site_unpack/site312 /tmp/site  # the directory name scripts/gpu_pack_site.sh packs
+    mv /tmp/site_unpack/site312 "$HX_SITE"  # the directory name scripts/gpu_pack_site.sh packs
   else
     cat /tmp/wh/part.* | tar x -C /tmp/wh
-    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site /tmp/wh/*.whl
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HX_SITE" /tmp/wh/*.whl
   fi
 fi
 # pure-Python dependencies the GPU machine lacks (omegaconf, antlr4, PyYAML, imageio), packed by
 # scripts/gpu_pack_site.sh as .gpu/x3/pydeps.tgz and sent with the second call
-if [ -f .gpu/x3/pydeps.tgz ] && [ ! -d /tmp/site/omegaconf ]; then
-  tar xzf .gpu/x3/pydeps.tgz -C /tmp/site
+if [ -f .gpu/x3/pydeps.tgz ] && [ ! -d "$HX_SITE/omegaconf" ]; then
+  tar xzf .gpu/x3/pydeps.tgz -C "$HX_SITE"
 fi
 # a kernel cache (carried as .gpu/warp_cache): brought back by scripts/gpu_session.sh from an earlier machine, or
 # compiled on the CPU machine by scripts/gpu_precompile.py. Unpacked once per machine, by whichever call carries it
@@ -28,5 +29,5 @@ if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -f "$HOME/.ca
   mkdir -p "$HOME/.cache" && cat .gpu/warp_cache/warp_cache.tgz.part-* | tar xz -C "$HOME/.cache" &&
     touch "$HOME/.cache/hx_warp_cache_unpacked"
 fi
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+export PYTHONPATH=$HX_SITE:$PWD PYTHONUNBUFFERED=1
 set +e

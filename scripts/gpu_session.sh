@@ -46,6 +46,11 @@
 # its finished parts, study_partial.tgz), warp_cache parts.
 set -u
 HX=${HX:-/tmp/hx}
+# A call that did not `source scripts/gpu_install.sh` (a later call's `wait`, whose export_study.py imports omegaconf)
+# still finds the packages an earlier call installed: session 55's study came back unexported for want of it
+if [ -d "${HX_SITE:-/tmp/site}" ] && [[ ":${PYTHONPATH:-}:" != *":${HX_SITE:-/tmp/site}:"* ]]; then
+  source scripts/gpu_install.sh
+fi
 mkdir -p "$HX/logs" "$HX/bench"
 
 # Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are

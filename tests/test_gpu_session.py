@@ -163,6 +163,27 @@ def test_precompile_writes_the_cuda_binaries_a_gpu_launch_looks_up(tmp_path):
     assert len(cached) == 2 and all(n.split("/")[-1] in cached for n in names if n.endswith(".cubin"))
 
 
+def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_path):
+    """A call that only runs `wait` (no `source scripts/gpu_install.sh`) still exports a finished study with the
+    installed packages on PYTHONPATH: session 55's export failed at `import omegaconf` without them."""
+    hx, out, home, site, bin_dir = (tmp_path / name for name in ("hx", "out", "home", "site", "bin"))
+    (site / "omegaconf").mkdir(parents=True)  # an installed site, its pure-Python dependencies unpacked
+    (hx / "study").mkdir(parents=True)
+    (hx / "study" / "summary.csv").write_text("controller\n")
+    home.mkdir()
+    bin_dir.mkdir()
+    calls = tmp_path / "calls.txt"
+    (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$PYTHONPATH $*" >> {calls}\nexit 1\n')
+    (bin_dir / "python3").chmod(0o755)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.update(HX=str(hx), OUT=str(out), HOME=str(home), HX_SITE=str(site), PATH=f"{bin_dir}:{os.environ['PATH']}")
+    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    export = [line.split() for line in calls.read_text().splitlines() if "scripts/export_study.py" in line]
+    assert export and export[0][0].split(":")[:2] == [str(site), str(REPO)]
+
+
 def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     hx = tmp_path / "hx"
     env = dict(os.environ, HX=str(hx))
