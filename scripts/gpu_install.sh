@@ -22,11 +22,14 @@ fi
 if [ -f .gpu/x3/pydeps.tgz ] && [ ! -d "$HX_SITE/omegaconf" ]; then
   tar xzf .gpu/x3/pydeps.tgz -C "$HX_SITE"
 fi
-# a kernel cache (carried as .gpu/warp_cache): brought back by scripts/gpu_session.sh from an earlier machine, or
-# compiled on the CPU machine by scripts/gpu_precompile.py. Unpacked once per machine, by whichever call carries it
-# (a marker, not warp's folder, says so: an earlier call's `import warp` may have made that folder already)
-if ls .gpu/warp_cache/warp_cache.tgz.part-* >/dev/null 2>&1 && [ ! -f "$HOME/.cache/hx_warp_cache_unpacked" ]; then
-  mkdir -p "$HOME/.cache" && cat .gpu/warp_cache/warp_cache.tgz.part-* | tar xz -C "$HOME/.cache" &&
+# the kernel cache (carried as .gpu/warp_cache, xz-compressed): what scripts/gpu_precompile.py compiled on the CPU
+# machine, with what an earlier GPU machine compiled and scripts/gpu_session.sh brought back. Unpacked once per
+# machine, by whichever call carries it (a marker, not warp's folder, says so: an earlier call's `import warp` may
+# have made that folder already)
+if ls .gpu/warp_cache/warp_cache.txz.part-* >/dev/null 2>&1 && [ ! -f "$HOME/.cache/hx_warp_cache_unpacked" ]; then
+  mkdir -p "$HOME/.cache" && cat .gpu/warp_cache/warp_cache.txz.part-* | python3 -c '
+import sys, tarfile
+tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall(sys.argv[1], filter="tar")' "$HOME/.cache" &&
     touch "$HOME/.cache/hx_warp_cache_unpacked"
 fi
 export PYTHONPATH=$HX_SITE:$PWD PYTHONUNBUFFERED=1

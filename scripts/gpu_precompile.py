@@ -1,8 +1,8 @@
 """Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
 does not spend device time compiling them (the first build on a fresh machine took 115 s on the H200 of session 1).
 
-    python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.tgz.part-* (carried to the GPU)
-    python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache
+    python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
+    python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache from_gpu=.gpu/warp_cache_from_gpu
 
 Warp names every compiled module by a hash of its kernels and options; that hash does not depend on the
 device, so a CUDA binary compiled here with Warp's NVRTC (no GPU or driver needed) is what the GPU machine
@@ -15,12 +15,18 @@ parts in the form ``scripts/gpu_install.sh`` unpacks.
 Not everything can be had here: MuJoCo Warp picks some kernels and block sizes by device (CPU fallbacks with one
 thread per block, its broadphase's block size from the world count, graph-conditional solver loops only on CUDA),
 and MathDx's tile Cholesky kernels do not compile without a GPU. Those the GPU compiles, as before: a cache entry
-is found by its hash, so it can be missing but not wrong.
+is found by its hash, so it can be missing but not wrong. Once a GPU machine has compiled them, its cache comes back
+with ``scripts/gpu_session.sh wait`` (``warp_cache.tgz.part-*``); kept in ``.gpu/warp_cache_from_gpu/`` (``from_gpu``),
+its binaries and metadata of this Warp version (CUDA ``.cubin``, the GPU host's CPU ``.o``) are packed too. On a fresh
+H100 in session 55 the first 30 x 1024-env rough-ground process took 189 s with the CPU-built cache alone (18 modules
+compiled there), 54 s with the GPU-built one and 42 s with everything compiled already (the same machine's second).
+xz packs the union of both (session 55: 1.8 MB) smaller than gzip packed the CPU-built part alone (2.7 MB).
 """
 
 from __future__ import annotations
 
 import io
+import lzma
 import sys
 import tarfile
 import time
@@ -30,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
 
-DEFAULTS = {"arch": 90, "envs": 2, "steps": 3, "out": ".gpu/warp_cache", "part_mib": 15, "verbose": "false"}
+DEFAULTS = {"arch": 90, "envs": 2, "steps": 3, "out": ".gpu/warp_cache", "from_gpu": ".gpu/warp_cache_from_gpu",
+            "part_mib": 15, "verbose": "false"}
 CUDA_DEFAULT_BLOCK_DIM = 256  # what a CUDA launch without block_dim gets (warp._src.context._resolve_launch_block_dim)
 
 
@@ -92,23 +99,47 @@ def step_environments(envs: int, steps: int) -> None:
         del env
 
 
-def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int) -> int:
+def gpu_built_binaries(parts_dir: Path, version: str) -> dict[str, bytes]:
+    """The binaries and metadata (``.cubin``, ``.o``, ``.meta``) of Warp ``version`` in a kernel cache brought back
+    from a GPU machine (``parts_dir``: a ``gpu_session.sh wait``'s ``warp_cache.tgz.part-*``), by name in the pack
+    (``warp/<version>/<module>/<file>``); {} when ``parts_dir`` holds none. Sources and MathDx's LTO inputs are left out:
+    a module whose binary is cached is not compiled again."""
+    parts = sorted(parts_dir.glob("warp_cache.tgz.part-*"))
+    if not parts:
+        return {}
+    found = {}
+    with tarfile.open(fileobj=io.BytesIO(b"".join(p.read_bytes() for p in parts)), mode="r:gz") as tar:
+        for member in tar.getmembers():
+            path = Path(member.name)
+            if (member.isfile() and len(path.parts) == 4 and path.parts[:2] == ("warp", version)
+                    and path.parts[2] != "lto" and path.suffix in (".cubin", ".o", ".meta")):
+                found[path.as_posix()] = tar.extractfile(member).read()
+    return found
+
+
+def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int,
+                       from_gpu: dict[str, bytes] | None = None) -> int:
     """Tar the module directories that hold ``sm_<arch>`` binaries (binaries and metadata, no sources) as
-    ``warp/<version>/...`` and split it into parts; returns the number of modules packed."""
+    ``warp/<version>/...``, with the entries of ``from_gpu`` (``gpu_built_binaries``) that these lack, xz-compressed,
+    and split it into parts; returns the number of modules packed."""
     modules = sorted({p.parent for p in cache_dir.glob(f"*/*.sm{arch}*.cubin")})
+    entries = {f"warp/{cache_dir.name}/{directory.name}/{f.name}": f.read_bytes()
+               for directory in modules for f in sorted(directory.iterdir()) if f.suffix in (".cubin", ".meta")}
+    for name, data in (from_gpu or {}).items():
+        entries.setdefault(name, data)
     buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        for directory in modules:
-            for f in sorted(directory.iterdir()):
-                if f.suffix in (".cubin", ".meta"):
-                    tar.add(f, arcname=f"warp/{cache_dir.name}/{directory.name}/{f.name}")
+    with tarfile.open(fileobj=buffer, mode="w:xz", preset=9 | lzma.PRESET_EXTREME) as tar:
+        for name in sorted(entries):
+            info = tarfile.TarInfo(name)
+            info.size = len(entries[name])
+            tar.addfile(info, io.BytesIO(entries[name]))
     out.mkdir(parents=True, exist_ok=True)
-    for old in out.glob("warp_cache.tgz.part-*"):
+    for old in out.glob("warp_cache.t*z.part-*"):  # this pack's parts, and the .tgz ones packed before session 55
         old.unlink()
     data = buffer.getvalue()
     for i in range(0, len(data), part_bytes):
-        (out / f"warp_cache.tgz.part-{i // part_bytes:02d}").write_bytes(data[i:i + part_bytes])
-    return len(modules)
+        (out / f"warp_cache.txz.part-{i // part_bytes:02d}").write_bytes(data[i:i + part_bytes])
+    return len({name.rsplit("/", 1)[0] for name in entries})
 
 
 def main(argv: list[str]) -> int:
@@ -124,8 +155,9 @@ def main(argv: list[str]) -> int:
     import warp as wp
 
     cache_dir = Path(wp.config.kernel_cache_dir)
-    count = pack_cuda_binaries(cache_dir, arch, Path(own["out"]), int(own["part_mib"]) * 2**20)
-    size = sum(p.stat().st_size for p in Path(own["out"]).glob("warp_cache.tgz.part-*"))
+    from_gpu = gpu_built_binaries(Path(own["from_gpu"]), cache_dir.name)
+    count = pack_cuda_binaries(cache_dir, arch, Path(own["out"]), int(own["part_mib"]) * 2**20, from_gpu)
+    size = sum(p.stat().st_size for p in Path(own["out"]).glob("warp_cache.txz.part-*"))
     for name, error in failed:
         print(f"not compiled here (the GPU compiles it): {name}: {error}")
     fresh = sum(1 for *_, now in compiled if now)
@@ -133,7 +165,8 @@ def main(argv: list[str]) -> int:
         for name, block_dim, now in compiled:
             print(f"  {name} block_dim={block_dim}: {'compiled' if now else 'cached'}")
     print(f"{len(compiled)} module variants for sm_{arch} ({fresh} compiled now, {len(compiled) - fresh} found in the "
-          f"cache); {count} modules packed ({size / 2**20:.1f} MiB) into {own['out']} in "
+          f"cache); {count} modules packed ({size / 2**20:.1f} MiB, {len(from_gpu)} files from {own['from_gpu']}) "
+          f"into {own['out']} in "
           f"{time.perf_counter() - started:.0f} s")
     return 0
 

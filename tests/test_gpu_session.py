@@ -16,7 +16,7 @@ from hexnewton.errors import ConfigError
 
 
 def _names(data: bytes) -> set[str]:
-    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as tar:
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r:*") as tar:  # gzip (what `wait` packs) or xz (the cache)
         return {m.name.lstrip("./") for m in tar.getmembers() if m.isfile()}
 
 
@@ -156,11 +156,67 @@ def test_precompile_writes_the_cuda_binaries_a_gpu_launch_looks_up(tmp_path):
     counts, variants = result.stdout.strip().splitlines()[-2:]
     assert counts == "2 0 2"  # two CUDA variants of the test's module (block sizes 256 and 64), both packed
     assert variants == "[(64, True), (256, True)]"
-    names = _names(b"".join(p.read_bytes() for p in sorted(out.glob("warp_cache.tgz.part-*"))))
+    names = _names(b"".join(p.read_bytes() for p in sorted(out.glob("warp_cache.txz.part-*"))))
     assert len(names) == 4 and all(n.startswith("warp/") and n.endswith((".sm90.cubin", ".meta")) for n in names)
     # the same names Warp's loader derives for a CUDA device of this architecture
     cached = {p.name for p in cache.rglob("*.sm90.cubin")}
     assert len(cached) == 2 and all(n.split("/")[-1] in cached for n in names if n.endswith(".cubin"))
+
+
+def _tgz(files: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
+        for name, data in files.items():
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+    return buffer.getvalue()
+
+
+def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(tmp_path):
+    """gpu_precompile.py packs the CPU-built CUDA binaries with the binaries and metadata of the same Warp version in a
+    kernel cache a GPU brought back (not its sources, LTO inputs or other versions; the CPU-built entry kept where
+    both have one); scripts/gpu_install.sh unpacks the pack into Warp's cache folder, once per machine."""
+    pre = load_script("gpu_precompile")
+    cache = tmp_path / "cache" / "1.19.0"
+    (cache / "wp_a_1").mkdir(parents=True)
+    (cache / "wp_a_1" / "wp_a_1.sm90.cubin").write_bytes(b"cpu-built a")
+    (cache / "wp_a_1" / "wp_a_1.meta").write_bytes(b"{}")
+    (cache / "wp_a_1" / "wp_a_1.cu").write_bytes(b"source")
+    back = tmp_path / "from_gpu"
+    back.mkdir()
+    gpu = {"warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin": b"gpu-built a", "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin": b"b",
+           "warp/1.19.0/wp_b_2/wp_b_2.meta": b"{}", "warp/1.19.0/wp_b_2/wp_b_2.cu": b"source",
+           "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o": b"c", "warp/1.19.0/lto/x.lto": b"lto",
+           "warp/1.18.0/wp_d_4/wp_d_4.sm90.cubin": b"old version"}
+    data = _tgz(gpu)
+    (back / "warp_cache.tgz.part-aa").write_bytes(data[:100])  # split as `wait` splits it
+    (back / "warp_cache.tgz.part-ab").write_bytes(data[100:])
+    from_gpu = pre.gpu_built_binaries(back, "1.19.0")
+    assert sorted(from_gpu) == ["warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin", "warp/1.19.0/wp_b_2/wp_b_2.meta",
+                                "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin", "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o"]
+    assert pre.gpu_built_binaries(tmp_path / "nothing", "1.19.0") == {}
+
+    work = tmp_path / "checkout"  # gpu_install.sh reads .gpu/ from the directory it is sourced in
+    (work / ".gpu" / "warp_cache").mkdir(parents=True)
+    (work / ".gpu" / "warp_cache" / "warp_cache.tgz.part-00").write_bytes(b"a pack of an older form")
+    assert pre.pack_cuda_binaries(cache, 90, work / ".gpu" / "warp_cache", 1 << 20, from_gpu) == 3
+    assert [p.name for p in (work / ".gpu" / "warp_cache").iterdir()] == ["warp_cache.txz.part-00"]
+
+    home, site = tmp_path / "home", tmp_path / "site"
+    (site / "omegaconf").mkdir(parents=True)
+    home.mkdir()
+    env = dict(os.environ, HOME=str(home), HX_SITE=str(site))
+    install = f"source {REPO / 'scripts' / 'gpu_install.sh'}"
+    result = subprocess.run(["bash", "-c", install], env=env, cwd=work, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    unpacked = {p.relative_to(home / ".cache").as_posix(): p.read_bytes()
+                for p in (home / ".cache" / "warp").rglob("*") if p.is_file()}
+    assert unpacked == {"warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin": b"cpu-built a", "warp/1.19.0/wp_a_1/wp_a_1.meta": b"{}",
+                        **{name: gpu[name] for name in from_gpu if "wp_a_1" not in name}}
+    (home / ".cache" / "warp" / "1.19.0" / "wp_a_1" / "wp_a_1.meta").unlink()
+    subprocess.run(["bash", "-c", install], env=env, cwd=work, check=True, timeout=60)
+    assert not (home / ".cache" / "warp" / "1.19.0" / "wp_a_1" / "wp_a_1.meta").exists()  # once per machine
 
 
 def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_path):
