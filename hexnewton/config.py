@@ -53,8 +53,10 @@ class SolverCfg:
     # (its contact reduction); false passes one contact per cell triangle to the solver
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
-    leg_contacts: str = "newton"  # newton | closed_form: who finds the legs' (spheres', capsules') contacts with a height
-    # field: Newton's pipeline, or this project's closed-form kernel (hexnewton.leg_contacts); LEG_CONTACTS
+    leg_contacts: str = "closed_form"  # closed_form | newton: who finds the legs' (spheres', capsules') contacts with a
+    # height field: this project's closed-form kernel (hexnewton.leg_contacts; the default since session 55, whose study
+    # trained with it: a rough_010 iteration of 30 x 1024 envs 1.98 s on an H100, against 12.3 s with Newton's in
+    # session 50) or Newton's pipeline (the boxes' contacts are Newton's either way); LEG_CONTACTS
 
 
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")

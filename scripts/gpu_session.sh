@@ -206,28 +206,33 @@ phase_profile() {  # where one iteration's time goes at this code (session 3's p
   done
 }
 
-phase_rough() {  # Newton's height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training
-  # iteration took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m map
-  # (257 x 257 points, 7.8 cm cells) with this project's closed-form leg contacts (session 52), with the contact gap of
-  # sessions 42-49 (0.01 m per shape), with the default (0.005 m), without Newton's contact reduction, and with the feet
-  # and body alone colliding; then a profile of one training iteration on the map
-  local b="$HX/bench" variant
+phase_rough() {  # height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training iteration
+  # with Newton's took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m
+  # map (257 x 257 points, 7.8 cm cells) with this project's closed-form leg contacts (the default since session 55),
+  # and with Newton's for every shape: its contact gap of sessions 42-49 (0.01 m per shape), the default (0.005 m),
+  # without its contact reduction, and with the feet and body alone colliding; then a profile of one training
+  # iteration on the map
+  local b="$HX/bench" variant newton=env.solver.leg_contacts=newton
   python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json"
-  for variant in env.solver.leg_contacts=closed_form env.solver.contact_gap=0.01 env.solver.contact_gap=0.005 \
-      env.solver.reduce_contacts=false env.solver.height_field_colliders=feet_and_body; do
+  for variant in env.solver.leg_contacts=closed_form "$newton env.solver.contact_gap=0.01" \
+      "$newton env.solver.contact_gap=0.005" "$newton env.solver.reduce_contacts=false" \
+      "$newton env.solver.height_field_colliders=feet_and_body"; do
+    # shellcheck disable=SC2086  # $variant is one or two overrides
     python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json" \
-      task=hexapod_rough "$variant"
+      task=hexapod_rough $variant
   done
   python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch decentralized \
     --out "$b/rough_profile.json" task=hexapod_rough
 }
 
 phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 30 learners x 1024 envs (batched captured
-  # updates, fresh policies), on the plane and on the 0.10 m map with every shape colliding (how sessions 50-51
-  # trained), with this project's closed-form leg contacts (session 52), and with the feet and body alone (2.4x the
-  # simulation speed in session 51, an H200); TARGET_VARIANTS="a b;c" runs only these (';' between variants)
+  # updates, fresh policies) on the 0.10 m map with this project's closed-form leg contacts (session 52; the study's
+  # since session 55), on the plane, and on the map with Newton's contacts for every shape (how sessions 50-51
+  # trained) and for the feet and body alone (2.4x the simulation speed in session 51, an H200);
+  # TARGET_VARIANTS="a b;c" runs only these (';' between variants)
   local b="$HX/bench" variant variants=("task=hexapod_rough env.solver.leg_contacts=closed_form" "task=hexapod_flat"
-    "task=hexapod_rough" "task=hexapod_rough env.solver.height_field_colliders=feet_and_body")
+    "task=hexapod_rough env.solver.leg_contacts=newton"
+    "task=hexapod_rough env.solver.leg_contacts=newton env.solver.height_field_colliders=feet_and_body")
   [ -z "${TARGET_VARIANTS:-}" ] || IFS=';' read -ra variants <<<"$TARGET_VARIANTS"
   for variant in "${variants[@]}"; do
     # shellcheck disable=SC2086  # $variant is one or two overrides

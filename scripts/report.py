@@ -19,7 +19,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from hexnewton.cli import run_cli, split_script_args  # noqa: E402
-from hexnewton.config import dotted_overrides  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.stats import compare_architectures, learning_curve_marker, mean_curve  # noqa: E402
 
@@ -171,7 +170,8 @@ def plot_violins(summary: list[dict], out: Path) -> None:
 
 
 def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
-    """PPO sizes of the study's controllers (from the first controller of each architecture and training terrain)."""
+    """PPO sizes and contact settings of the study's controllers (from the first controller of each architecture and
+    training terrain)."""
     from hexnewton.config import from_yaml_text, iterations_for
 
     rows = []
@@ -190,7 +190,8 @@ def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
                          "batch": batch, "minibatches": ppo.num_mini_batches, "minibatch": batch // ppo.num_mini_batches,
                          "epochs": ppo.num_learning_epochs,
                          "learning_rate": f"{ppo.learning_rate:g} {ppo.schedule}" + (f" (KL {ppo.desired_kl:g})" if ppo.schedule == "adaptive" else ""),
-                         "updates": iterations_for(cfg)})
+                         "updates": iterations_for(cfg), "contacts": cfg.env.solver.contacts,
+                         "leg_contacts": cfg.env.solver.leg_contacts})
     return rows
 
 
@@ -351,24 +352,24 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         lines.append(f"- eval {row['eval_terrain']} / train {row['train_terrain']}: decentralized is "
                      f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = {row['welch_p']:.3g})"
                      + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}."))
-    overrides = dotted_overrides((meta.get("settings") or {}).get("overrides") or [])
+    contacts = "; ".join(dict.fromkeys(contacts_used(row["contacts"], row["leg_contacts"]) for row in setup))
     lines += ["", "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
-              f"`robots/phantomx`, {contacts_used(overrides)}, batched PPO) and are not expected to match; the relations "
+              f"`robots/phantomx`, {contacts}, batched PPO) and are not expected to match; the relations "
               "are what is compared."]
     return "\n".join(lines) + "\n"
 
 
-def contacts_used(overrides: dict) -> str:
-    """Who found the study's contacts, from its overrides (README, "Contacts on height fields")."""
-    contacts = overrides.get("env.solver.contacts", "auto")
+def contacts_used(contacts: str, leg_contacts: str) -> str:
+    """Who found a controller's contacts, from its ``env.solver.contacts`` and ``env.solver.leg_contacts`` (README,
+    "Contacts on height fields")."""
     if contacts != "auto":
         return f"contacts found by {contacts} on every terrain (`env.solver.contacts={contacts}`)"
-    if overrides.get("env.solver.leg_contacts", "newton") == "closed_form":
+    if leg_contacts == "closed_form":
         return ("MuJoCo Warp's contacts on the plane; on the height fields this project's closed-form leg contacts and "
                 "Newton's collision pipeline for the boxes (`env.solver.contacts=auto`, "
                 "`env.solver.leg_contacts=closed_form`)")
     return ("MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields "
-            "(`env.solver.contacts=auto`)")
+            "(`env.solver.contacts=auto`, `env.solver.leg_contacts=newton`)")
 
 
 if __name__ == "__main__":

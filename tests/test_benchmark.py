@@ -88,7 +88,7 @@ def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
     from hexnewton.env import HexapodEnv
 
     bench = load_script("benchmark")
-    cfg = load_config(["task=hexapod_rough", "device=cpu", "num_envs=2"])
+    cfg = load_config(["task=hexapod_rough", "device=cpu", "num_envs=2", "env.solver.leg_contacts=newton"])
     env = HexapodEnv(cfg.env, 2, device="cpu", seed=0)
     record = bench.measure_sim(env, cfg, 15, "cpu", 0.0, 0)
     contacts, cell_pairs = record["newton_contacts_per_env_last_step"], record["height_field_cell_pairs_per_env_last_step"]

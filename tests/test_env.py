@@ -275,7 +275,8 @@ def test_a_lone_world_gets_a_contact_pool_of_its_own():
     from hexnewton.env import MIN_CONTACT_POOL
 
     for nconmax, overflows in ((None, False), (40, True)):
-        env = make_env(num_envs=1, terrain="rough_015", action_mode="position", solver=SolverCfg(nconmax=nconmax))
+        env = make_env(num_envs=1, terrain="rough_015", action_mode="position",
+                       solver=SolverCfg(nconmax=nconmax, leg_contacts="newton"))
         assert env.solver.mjw_data.naconmax == (nconmax or MIN_CONTACT_POOL)
         step_with_random_actions(env, 200, torch.Generator().manual_seed(0))
         assert env.contacts_overflowed() == overflows
@@ -287,7 +288,7 @@ def test_height_field_cells_tested_per_world_stay_within_the_budget():
     motion on the roughest evaluation map stay below the smaller budget (so below half the larger)."""
     from hexnewton.env import NEWTON_MIN_TRIANGLE_PAIRS, NEWTON_TRIANGLE_PAIRS_PER_WORLD, SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD
 
-    env = make_env(num_envs=16, terrain="rough_015", action_mode="position")
+    env = make_env(num_envs=16, terrain="rough_015", action_mode="position", solver=SolverCfg(leg_contacts="newton"))
     narrow = env.collision_pipeline.narrow_phase
     assert narrow.max_triangle_pairs == max(NEWTON_TRIANGLE_PAIRS_PER_WORLD * env.num_envs, NEWTON_MIN_TRIANGLE_PAIRS)
     generator = torch.Generator().manual_seed(1)
@@ -306,7 +307,7 @@ def test_height_field_cells_beyond_the_buffer_are_reported(monkeypatch, capsys):
 
     monkeypatch.setattr(env_module, "NEWTON_MIN_TRIANGLE_PAIRS", 0)
     monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 2)
-    env = make_env(num_envs=4, terrain="rough_015", action_mode="position")
+    env = make_env(num_envs=4, terrain="rough_015", action_mode="position", solver=SolverCfg(leg_contacts="newton"))
     assert env.collision_pipeline.narrow_phase.max_triangle_pairs == 8
     step_with_random_actions(env, 5, torch.Generator().manual_seed(0))
     assert env.contacts_overflowed()

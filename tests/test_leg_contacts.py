@@ -72,7 +72,8 @@ def _deepest_per_shape(env) -> dict[int, tuple[float, np.ndarray]]:
 
 def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
     overrides = ["task=hexapod_rough", "env.action_mode=position"]
-    newton_env = HexapodEnv(load_config(overrides).env, num_envs=4, device="cpu", seed=0)
+    newton_cfg = load_config(overrides + ["env.solver.leg_contacts=newton"])
+    newton_env = HexapodEnv(newton_cfg.env, num_envs=4, device="cpu", seed=0)
     own_cfg = load_config(overrides + ["env.solver.leg_contacts=closed_form"])
     own_env = HexapodEnv(own_cfg.env, num_envs=4, device="cpu", seed=0)
     # SolverMuJoCo leaves a shape without the collision flag out of its MuJoCo model and then converts that shape's

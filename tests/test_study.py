@@ -121,7 +121,8 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert f"| 1 | cpu | training on rough_010 | {first['train_rough_010_s']:.1f} |" in text, "the time per phase"
     assert f"| 2 | cpu | whole call (start-up included) | {second['call_wall_s']:.1f} |" in text
     assert "one captured CUDA graph per iteration" in text
-    assert "Newton's collision pipeline on the height fields (`env.solver.contacts=auto`)" in text
+    # the contacts the controllers' configs name (the default, env.solver.leg_contacts=closed_form since session 55)
+    assert "this project's closed-form leg contacts and Newton's collision pipeline for the boxes" in text
     # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
     assert "| centralized, trained on flat | 4 | 32 | 128 | 4 | 32 | 5 |" in text and "| 2 |" in text
     assert "| the paper (baselines ppo2) | 1 | 1024 | 1024 | 32 | 32 | 10 |" in text
@@ -236,7 +237,8 @@ def test_discussion_counts_the_papers_relations_in_our_table():
 
 def test_the_report_names_the_contacts_the_study_used():
     report = load_script("report")
-    assert "Newton's collision pipeline on the height fields (`env.solver.contacts=auto`)" in report.contacts_used({})
-    closed = report.contacts_used({"env.solver.leg_contacts": "closed_form"})
+    newton = report.contacts_used("auto", "newton")
+    assert "Newton's collision pipeline on the height fields" in newton and "`env.solver.leg_contacts=newton`" in newton
+    closed = report.contacts_used("auto", "closed_form")
     assert "closed-form leg contacts" in closed and "`env.solver.leg_contacts=closed_form`" in closed
-    assert report.contacts_used({"env.solver.contacts": "mujoco"}).startswith("contacts found by mujoco on every terrain")
+    assert report.contacts_used("mujoco", "closed_form").startswith("contacts found by mujoco on every terrain")

@@ -214,7 +214,7 @@ def _rough_poses_of_first_group(groups: int, sorted_contacts: bool, steps: int =
     from hexnewton.config import SolverCfg
 
     env = make_env(2 * groups, seed=[EVAL_SEED] * groups, group_size=2, terrain="rough_010", init_joint_noise=0.05,
-                   solver=SolverCfg(sorted_contacts=sorted_contacts))
+                   solver=SolverCfg(sorted_contacts=sorted_contacts, leg_contacts="newton"))
     assert env.contact_pipeline == "newton"
     env.reset()
     gen = torch.Generator().manual_seed(0)
@@ -303,8 +303,10 @@ def test_a_smaller_contact_gap_reports_fewer_contacts_and_moves_the_robots_alike
     sorted contacts that remain move the robots bit for bit alike."""
     from hexnewton.config import SolverCfg
 
-    wide, reported_wide, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.01))
-    narrow, reported_narrow, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.005))
+    wide, reported_wide, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.01,
+                                                                     leg_contacts="newton"))
+    narrow, reported_narrow, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.005,
+                                                                         leg_contacts="newton"))
     assert 0 < reported_narrow < reported_wide
     poses_wide, poses_narrow = wide.body_poses(), narrow.body_poses()
     assert torch.equal(poses_wide, poses_narrow), (poses_wide - poses_narrow).abs().max()
@@ -351,7 +353,7 @@ def test_unreduced_height_field_contacts_are_more_and_still_carry_the_robots():
     shape's contacts with the height field into a few; more contacts, and still no foot sunk into the ground."""
     from hexnewton.config import SolverCfg
 
-    _, reported_reduced, _ = _rough_walk_with_contacts(SolverCfg())
-    env, reported_all, _ = _rough_walk_with_contacts(SolverCfg(reduce_contacts=False))
+    _, reported_reduced, _ = _rough_walk_with_contacts(SolverCfg(leg_contacts="newton"))
+    env, reported_all, _ = _rough_walk_with_contacts(SolverCfg(reduce_contacts=False, leg_contacts="newton"))
     assert reported_all > reported_reduced > 0
     assert np.all(_feet_above_ground(env) > -0.01)
