@@ -8,7 +8,8 @@ skipping what is already current.
    versions installed here), then ``scripts/gpu_pack_site.sh``. Skipped when ``.gpu/versions.json`` says they were
    packed from the versions installed now by the ``gpu_pack_site.sh`` of now.
 2. The CUDA kernel cache ``.gpu/warp_cache`` (``scripts/gpu_precompile.py``; seconds when Warp's cache here holds
-   the kernels already).
+   the kernels already), with the binaries of the cache a GPU brought back if ``.gpu/warp_cache_from_gpu/`` holds
+   one (a ``gpu_session.sh wait``'s ``warp_cache.tgz.part-*``: what the GPU compiled that the CPU cannot).
 
 ``pack-wheels.sh`` empties ``.gpu/`` first (``rm -rf .gpu``): anything else kept there (files brought back from a
 GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. (Session 39's checkout had

@@ -4,10 +4,12 @@
 # Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site parts .gpu/x1, .gpu/x2, .gpu/x3
 # and the CUDA kernel cache .gpu/warp_cache; 12-19 min, ~30-50 s when .gpu/ holds parts of the installed versions), then
 # calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with `source scripts/gpu_install.sh` and `start`
-# (session 50: the first call 62.1 MB with the repository's 13.9 MB of tracked files, the second 62.5 MB with the
-# 2.7 MB cache gpu_precompile.py makes, against the 67.1 MB = 64 MiB a call carries; a larger cache brought back from a GPU,
-# like session 37's 10.5 MB, passes the 64 MiB a call carries: send it, and an earlier machine's files to `restore`,
-# in a third call with gpu_install.sh again).
+# (session 55: the first call 65.3 MB with the repository's 17.1 MB of tracked files, the second 64.9 MB with the
+# 1.7 MiB cache, against the 67.1 MB = 64 MiB a call carries). The kernel cache a `wait` brings back
+# (warp_cache.tgz.part-*, 11 MB in session 55) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/,
+# and gpu_prepare.py packs its binaries into .gpu/warp_cache with the CPU-built ones (a fresh H100's first rough
+# process: 189 s without them, 47 s with them). An earlier machine's files for `restore` go in a third call with
+# gpu_install.sh again.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
