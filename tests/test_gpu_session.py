@@ -219,6 +219,13 @@ def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(t
     assert not (home / ".cache" / "warp" / "1.19.0" / "wp_a_1" / "wp_a_1.meta").exists()  # once per machine
 
 
+def _stand_in_python3(bin_dir: Path, body: str) -> None:
+    """A `python3` in ``bin_dir`` (put first on PATH) that runs the shell lines ``body`` instead of Python."""
+    bin_dir.mkdir(parents=True)
+    (bin_dir / "python3").write_text(f"#!/bin/sh\n{body}\n")
+    (bin_dir / "python3").chmod(0o755)
+
+
 def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_path):
     """A call that only runs `wait` (no `source scripts/gpu_install.sh`) still exports a finished study with the
     installed packages on PYTHONPATH: session 55's export failed at `import omegaconf` without them."""
@@ -227,10 +234,8 @@ def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_p
     (hx / "study").mkdir(parents=True)
     (hx / "study" / "summary.csv").write_text("controller\n")
     home.mkdir()
-    bin_dir.mkdir()
     calls = tmp_path / "calls.txt"
-    (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$PYTHONPATH $*" >> {calls}\nexit 1\n')
-    (bin_dir / "python3").chmod(0o755)
+    _stand_in_python3(bin_dir, f'echo "$PYTHONPATH $*" >> {calls}\nexit 1')  # records, then fails: no export made
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.update(HX=str(hx), OUT=str(out), HOME=str(home), HX_SITE=str(site), PATH=f"{bin_dir}:{os.environ['PATH']}")
     result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
@@ -255,9 +260,7 @@ def _run_phase(tmp_path, phase: str, **extra_env) -> tuple[Path, list[list[str]]
     """`gpu_session.sh run PHASE` with a stand-in python3 that only records its arguments: $HX and the command
     lines the phase ran (none if it stopped first)."""
     hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
-    bin_dir.mkdir(parents=True)
-    (bin_dir / "python3").write_text(f'#!/bin/sh\necho "$*" >> {calls}\n')
-    (bin_dir / "python3").chmod(0o755)
+    _stand_in_python3(bin_dir, f'echo "$*" >> {calls}')
     env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
     result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", phase], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=60)

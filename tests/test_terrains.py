@@ -91,7 +91,17 @@ def _assert_robots_stand(env) -> None:
 
 
 def test_robots_rest_on_rough_terrain(rough_env):
+    """With the default leg contacts, this project's closed-form ones (env.solver.leg_contacts=closed_form)."""
+    assert rough_env.leg_contacts is not None
     _assert_robots_stand(rough_env)
+
+
+def test_robots_rest_on_rough_terrain_with_newtons_leg_contacts():
+    from hexnewton.config import SolverCfg
+
+    env = make_env(4, terrain="rough_010", action_mode="position", solver=SolverCfg(leg_contacts="newton"))
+    assert env.leg_contacts is None
+    _assert_robots_stand(env)
 
 
 def test_no_contacts_dropped_on_height_field(rough_env):
@@ -330,16 +340,13 @@ def test_feet_and_body_alone_collide_with_a_height_field_when_asked():
 
 
 def test_closed_form_leg_contacts_carry_the_robots():
-    """env.solver.leg_contacts=closed_form: robots holding the default pose stand on their feet as with Newton's
-    contacts (no foot sunk, most feet touching, bases high), and under random torques the feet and the leg capsules
-    touch the ground through this project's kernel, no foot sinks into it, the bases stay above it and no contact is
-    dropped."""
+    """env.solver.leg_contacts=closed_form: under random torques the feet and the leg capsules touch the ground through
+    this project's kernel, no foot sinks into it, the bases stay above it and no contact is dropped (standing on them:
+    test_robots_rest_on_rough_terrain, the default)."""
     import newton
 
     from hexnewton.config import SolverCfg
 
-    _assert_robots_stand(make_env(4, terrain="rough_010", action_mode="position",
-                                  solver=SolverCfg(leg_contacts="closed_form")))
     env, reported, touching = _rough_walk_with_contacts(SolverCfg(leg_contacts="closed_form"))
     assert reported > 0 and {int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)} <= touching, touching
     assert np.all(_feet_above_ground(env) > -0.01)
