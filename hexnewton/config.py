@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from hexnewton.errors import ConfigError
-from hexnewton.robot import DEFAULT_URDF, REPO_ROOT
+from hexnewton.robot import DEFAULT_URDF_NAME, REPO_ROOT
 
 TASKS_DIR = REPO_ROOT / "tasks"
 LEG_MATMULS = ("auto", "batched", "per_leg")
@@ -85,7 +85,7 @@ def check_height_field_colliders(which: str) -> None:
 
 @dataclass
 class EnvCfg:
-    urdf: str = str(DEFAULT_URDF)
+    urdf: str = DEFAULT_URDF_NAME  # a URDF file: absolute, or relative to the working directory or else the repository
     action_mode: str = "torque"  # torque (the paper) | position (PD targets around default_pose)
     action_clip: float = 1.0  # actions are clipped to [-action_clip, action_clip]
     torque_limit: float = 2.8  # [N·m] torque for action 1.0; also the clip

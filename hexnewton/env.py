@@ -25,7 +25,9 @@ from hexnewton.config import EnvCfg, check_height_field_colliders, check_leg_con
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.leg_contacts import LegHeightFieldContacts, take_leg_shapes
-from hexnewton.robot import JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, validate_urdf
+from hexnewton.robot import (
+    JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, resolve_urdf, validate_urdf,
+)
 from hexnewton.terrains import Terrain, make_terrain
 
 # no per-module "load on device" lines (warp >= 1.19 has log levels; older versions a quiet flag)
@@ -129,7 +131,8 @@ def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float
     starts ``height`` [m] above the origin (clear of the terrain, so the initial contact set is small).
     ``contact_gap`` [m], if given, is each shape's contact gap for Newton's collision pipeline (a pair reports a
     contact within the sum of its two shapes' gaps)."""
-    joints = validate_urdf(env_cfg.urdf)
+    urdf = resolve_urdf(env_cfg.urdf)
+    joints = validate_urdf(urdf)
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
     builder.default_joint_cfg.armature = env_cfg.armature
@@ -137,7 +140,7 @@ def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float
     if contact_gap is not None:
         builder.rigid_gap = contact_gap
     builder.add_urdf(
-        env_cfg.urdf, xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True, enable_self_collisions=False
+        str(urdf), xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True, enable_self_collisions=False
     )
     labels = [label.split("/")[-1] for label in builder.joint_label]
     for name in JOINT_NAMES:

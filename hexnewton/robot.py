@@ -13,7 +13,10 @@ from pathlib import Path
 from hexnewton.errors import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_URDF = REPO_ROOT / "robots" / "phantomx" / "phantomx.urdf"
+ROBOTS_DIR = "robots"
+DEFAULT_URDF_NAME = f"{ROBOTS_DIR}/phantomx/phantomx.urdf"
+"""The default robot as run configs store it: relative to the repository root, so a run stays valid in any clone."""
+DEFAULT_URDF = REPO_ROOT / DEFAULT_URDF_NAME
 
 LEG_NAMES: tuple[str, ...] = ("lf", "lm", "lr", "rf", "rm", "rr")
 """Leg order used throughout: left/right x front/middle/rear."""
@@ -48,6 +51,35 @@ def joint_command_signs() -> list[float]:
     return [-1.0 if name in MIRRORED_JOINTS else 1.0 for name in JOINT_NAMES]
 
 
+_REPLACED_URDFS: set[str] = set()
+
+
+def resolve_urdf(path: str | Path) -> Path:
+    """The file a run config's ``env.urdf`` names, on this machine.
+
+    An absolute path is taken as it is; a relative one from the working directory if it exists there, else from the
+    repository root (``robots/phantomx/phantomx.urdf`` names the same robot in every clone). An absolute path that does
+    not exist but lies in a ``robots/<robot>/`` folder (a run trained in another checkout, which stored its own
+    absolute path) is taken as this checkout's robot of the same name, and that is said once per path.
+    """
+    path = Path(path)
+    if not path.is_absolute():
+        return path.resolve() if path.is_file() else REPO_ROOT / path
+    if path.is_file():
+        return path
+    parts = path.parts
+    if ROBOTS_DIR in parts[:-1]:
+        inside = Path(*parts[len(parts) - 1 - parts[::-1].index(ROBOTS_DIR):])
+        here = REPO_ROOT / inside
+        if here.is_file():
+            if str(path) not in _REPLACED_URDFS:
+                _REPLACED_URDFS.add(str(path))
+                print(f"note: URDF '{path}' does not exist on this machine (a run made in another checkout); "
+                      f"using this checkout's '{inside.as_posix()}'", flush=True)
+            return here
+    return path
+
+
 @dataclass(frozen=True)
 class UrdfJoint:
     name: str
@@ -65,9 +97,9 @@ def validate_urdf(path: str | Path) -> dict[str, UrdfJoint]:
     Raises:
         ConfigError: the file is missing, is not XML, or lacks a joint or limit the environment needs.
     """
-    path = Path(path)
+    path = resolve_urdf(path)
     if not path.is_file():
-        raise ConfigError(f"URDF file '{path}' does not exist (the default robot is '{DEFAULT_URDF}')")
+        raise ConfigError(f"URDF file '{path}' does not exist (the default robot is '{DEFAULT_URDF_NAME}')")
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as err:

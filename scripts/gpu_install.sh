@@ -17,7 +17,7 @@ tarfile.open(fileobj=sys.stdin.buffer, mode="r|xz").extractall("/tmp/site_unpack
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HX_SITE" /tmp/wh/*.whl
   fi
 fi
-# pure-Python dependencies the GPU machine lacks (omegaconf, antlr4, PyYAML, imageio), packed by
+# pure-Python dependencies the GPU machine lacks (omegaconf and what it requires, PyYAML, imageio), packed by
 # scripts/gpu_pack_site.sh as .gpu/x3/pydeps.tgz and sent with the second call
 if [ -f .gpu/x3/pydeps.tgz ] && [ ! -d "$HX_SITE/omegaconf" ]; then
   tar xzf .gpu/x3/pydeps.tgz -C "$HX_SITE"

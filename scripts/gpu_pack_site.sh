@@ -26,11 +26,9 @@ for f in "$work"/site.tar.xz.part-*; do
   n=$((n + 1)); mkdir -p ".gpu/x$n"; mv "$f" ".gpu/x$n/"
 done
 # the pure-Python dependencies the wheels lack and the GPU machine does not have (its Python 3.12 has torch, numpy,
-# scipy, matplotlib, tensorboard, onnx): omegaconf with antlr4, PyYAML (its pure-Python fallback there), imageio;
-# .gpu/x3, sent with the second call and unpacked by scripts/gpu_install.sh (session 35 lost its first phases to
-# "No module named 'omegaconf'")
-deps=$(python3 -c "import omegaconf, os; print(os.path.dirname(os.path.dirname(omegaconf.__file__)))")
-mkdir -p .gpu/x3
-(cd "$deps" && tar czf - --exclude=__pycache__ omegaconf antlr4 yaml _yaml imageio omegaconf-*.dist-info \
-  antlr4_python3_runtime-*.dist-info [Pp]y[Yy][Aa][Mm][Ll]-*.dist-info imageio-*.dist-info) >.gpu/x3/pydeps.tgz
+# scipy, matplotlib, tensorboard, onnx): omegaconf and what it requires, PyYAML (its pure-Python fallback there),
+# imageio, as installed here (gpu_prepare.pure_python_distributions); .gpu/x3, sent with the second call and unpacked
+# by scripts/gpu_install.sh
+python3 -c 'import sys; sys.path.insert(0, "scripts"); from gpu_prepare import pack_pure_python; pack_pure_python(sys.argv[1])' \
+  .gpu/x3/pydeps.tgz
 ls -la .gpu/x*/

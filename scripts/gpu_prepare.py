@@ -35,10 +35,58 @@ from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
 DEFAULTS = {"force": "false"}
-# what the site parts hold: pack-wheels.sh's packages (x1, x2) and gpu_pack_site.sh's pure-Python ones (x3)
-PACKED_DISTRIBUTIONS = ("newton", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib", "tensordict",
-                        "omegaconf", "antlr4-python3-runtime", "PyYAML", "imageio")
+# what the site parts hold: pack-wheels.sh's packages (x1, x2) and gpu_pack_site.sh's pure-Python ones (x3: these,
+# with what omegaconf requires at run time as its installed metadata says, pure_python_distributions())
+WHEEL_DISTRIBUTIONS = ("newton", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib", "tensordict")
+PURE_PYTHON_ROOTS = ("omegaconf", "PyYAML", "imageio")
 SITE_PARTS = ("x1", "x2", "x3")
+
+
+def requirement_names(distribution: str) -> list[str]:
+    """The distributions ``distribution`` requires at run time (no extras), from its installed metadata."""
+    names = []
+    for requirement in importlib.metadata.requires(distribution) or []:
+        name, _, marker = requirement.partition(";")
+        if "extra" not in marker:
+            names.append(re.split(r"[\s\[(<>=!~]", name.strip(), maxsplit=1)[0])
+    return names
+
+
+def pure_python_distributions() -> list[str]:
+    """What ``.gpu/x3`` carries: PURE_PYTHON_ROOTS and the distributions omegaconf requires (omegaconf 2.3 needs
+    antlr4-python3-runtime, 2.4 does not); a distribution that is not installed is listed, so that the check before
+    packing names it."""
+    names = list(PURE_PYTHON_ROOTS)
+    try:
+        names += requirement_names("omegaconf")
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    canonical = {}
+    for name in names:
+        canonical.setdefault(re.sub(r"[-_.]+", "-", name).lower(), name)
+    return list(canonical.values())
+
+
+def packed_distributions() -> list[str]:
+    return [*WHEEL_DISTRIBUTIONS, *pure_python_distributions()]
+
+
+def pack_pure_python(out: str | Path) -> None:
+    """A gzipped tar of the installed files of pure_python_distributions() (their modules and dist-info), laid out
+    as in site-packages: what gpu_install.sh unpacks into the GPU machine's site."""
+    import tarfile
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(out, "w:gz") as tar:
+        for name in pure_python_distributions():
+            dist = importlib.metadata.distribution(name)
+            for file in dist.files or []:
+                if "__pycache__" in file.parts or file.parts[0] == ".." or file.suffix == ".pyc":
+                    continue  # compiled files, and scripts installed outside site-packages
+                path = Path(dist.locate_file(file))
+                if path.is_file():
+                    tar.add(path, arcname=str(file))
 # what pack-wheels.sh, gpu_pack_site.sh and gpu_precompile.py write into .gpu/ (their parts and work files)
 GENERATED = re.compile(r"(p\d+|x\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
 
@@ -46,7 +94,7 @@ GENERATED = re.compile(r"(p\d+|x\d+|warp_cache|wheels|wheels\.tar|part\.\d+|vers
 def packing_stamp() -> dict[str, str]:
     """What the site parts depend on: the installed version of each packed distribution and the packing recipe."""
     stamp = {}
-    for name in PACKED_DISTRIBUTIONS:
+    for name in packed_distributions():
         try:
             stamp[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
@@ -58,7 +106,7 @@ def packing_stamp() -> dict[str, str]:
 
 def missing_distributions(stamp: dict[str, str]) -> list[str]:
     """Packed distributions not installed here: packing would fail on them, after minutes of work."""
-    return [name for name in PACKED_DISTRIBUTIONS if stamp[name] == "not installed"]
+    return [name for name in packed_distributions() if stamp.get(name) == "not installed"]
 
 
 def why_pack_again(gpu_dir: Path, stamp: dict[str, str]) -> str | None:

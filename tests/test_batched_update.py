@@ -156,7 +156,9 @@ def test_update_object_kept_across_iterations_matches_fresh_updates():
         got = kept()
         torch.manual_seed(100 + it)
         want = batched_update([r.alg for r in twins])
-        assert got == pytest.approx(want)
+        assert [sorted(g) for g in got] == [sorted(w) for w in want]  # one dict of losses per learner, same names
+        for g, w in zip(got, want):
+            assert [g[name] for name in sorted(g)] == pytest.approx([w[name] for name in sorted(w)])
     for a, b in zip(runners, twins):
         for x, y in zip(params_of(a) + adam_moments(a), params_of(b) + adam_moments(b)):
             assert torch.equal(x, y)

@@ -73,6 +73,7 @@ def test_a_kernel_in_a_module_of_its_own_is_counted_with_its_python_module():
     assert bench.kernel_category(name, bench.warp_kernel_modules()) == "physics: collision (Newton's pipeline)"
 
 
+@pytest.mark.slow
 def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_and_training_records):
     (record,) = simulation_and_training_records["sim"]
     assert record["mode"] == "sim" and record["num_envs"] == 3 and record["steps"] == 5 and "shared_simulator" not in record
@@ -81,6 +82,7 @@ def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_
     assert record["newton_contacts_per_env_last_step"] is None  # the plane: MuJoCo Warp's contacts
 
 
+@pytest.mark.slow
 def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
     """On a height field a sim record says what Newton's pipeline found in the last physics step, per env: robots
     that have landed touch the ground (15 control steps: they land after about 5)."""
@@ -107,6 +109,7 @@ def test_leg_layer_variants_compute_the_same_networks():
     assert out.shape == (64, 18) and out.requires_grad
 
 
+@pytest.mark.slow
 def test_learners_record_times_collection_updates_and_the_simulation_alone(update_and_learners_records):
     (record,) = update_and_learners_records["learners"]
     assert record["mode"] == "learners" and record["worlds"] == 4 and record["learners"] == 2

@@ -19,6 +19,7 @@ def trained(tmp_path_factory):
     return root, root / "hexapod_flat" / "cli", result.stdout
 
 
+@pytest.mark.slow
 def test_train_writes_checkpoint_events_config_and_progress(trained):
     _, run, stdout = trained
     assert (run / "model_3.pt").is_file()
@@ -54,6 +55,7 @@ def test_resume_continues_at_the_next_iteration(trained, tmp_path, capsys):
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_play_writes_rollouts_gif_usd_and_exports(trained):
     _, run, _ = trained
     result = run_script("play.py", f"checkpoint={run / 'model_3.pt'}", "episodes=2", "steps=12", cwd=run)
@@ -73,6 +75,7 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained):
         assert (run / "exported" / name).is_file()
 
 
+@pytest.mark.slow
 def test_evaluate_writes_per_episode_csv(trained, capsys):
     _, run, _ = trained
     # an override of an untyped field (terrain params) is parsed as a number, not passed on as text

@@ -269,6 +269,7 @@ def test_newton_contacts_beyond_capacity_are_reported():
         assert env.contacts_overflowed() == overflows
 
 
+@pytest.mark.slow
 def test_a_lone_world_gets_a_contact_pool_of_its_own():
     """Many worlds share one contact pool; a single world (play.py) gets MIN_CONTACT_POOL by default, which holds its
     peak under random targets on the roughest map (41 contacts, session 50 on the CPU), where 40 of its own overflow."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from conftest import make_env
@@ -89,3 +90,31 @@ def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_al
     assert actions.shape == (len(actors) * group, 18)
     torch.testing.assert_close(actions, alone, rtol=1e-5, atol=1e-6)
     assert not torch.allclose(actions[:group], actions[group:2 * group])  # the controllers differ
+
+
+@pytest.mark.slow
+def test_a_checkpoint_trained_in_another_checkout_evaluates_from_any_directory(tmp_path):
+    """A committed study controller, as a checkpoint whose config names the URDF by the absolute path of the
+    checkout that trained it (which does not exist here), evaluated by scripts/evaluate.py from a directory outside
+    this checkout: it runs on this checkout's robot, says so, and writes only beside the copied checkpoint."""
+    import json
+
+    from conftest import REPO, run_script
+
+    from hexnewton.checkpoints import atomic_torch_save, read_checkpoint
+
+    data = read_checkpoint(REPO / "results" / "study" / "train" / "flat" / "centralized_s0" / "model_157.pt")
+    old_home = "/home/someone/old-clone"
+    text = data["infos"]["config_yaml"]
+    assert "urdf: " in text
+    lines = [f"  urdf: {old_home}/robots/phantomx/phantomx.urdf" if line.strip().startswith("urdf:") else line
+             for line in text.splitlines()]
+    data["infos"]["config_yaml"] = "\n".join(lines) + "\n"
+    checkpoint = tmp_path / "elsewhere" / "model_157.pt"
+    checkpoint.parent.mkdir()
+    atomic_torch_save(data, checkpoint)
+    result = run_script("evaluate.py", f"checkpoint={checkpoint}", "episodes=2", "env.episode_length=25", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert f"note: URDF '{old_home}/robots/phantomx/phantomx.urdf' does not exist" in result.stdout
+    summary = json.loads((checkpoint.parent / "eval" / "model_157_flat.json").read_text())
+    assert summary["episodes"] == 2 and summary["mean_length"] == 25 and summary["mean_distance"] > 0

@@ -381,6 +381,32 @@ def test_prepare_refuses_before_packing_when_a_packed_distribution_is_not_instal
     assert str(info.value).startswith("omegaconf not installed here") and 'pip install -e ".[dev]"' in str(info.value)
 
 
+def test_pure_python_part_carries_what_the_installed_omegaconf_requires(tmp_path, monkeypatch):
+    """The x3 part follows omegaconf's own metadata: 2.3 needs antlr4-python3-runtime, 2.4 does not; extras and
+    the names' spellings do not add entries; the tarball holds each carried distribution's modules and dist-info."""
+    prepare = load_script("gpu_prepare")
+    real = prepare.importlib.metadata.requires
+
+    def requires(name):
+        if name == "omegaconf":
+            return ["antlr4-python3-runtime==4.9.*", "PyYAML>=5.1.0", 'pytest; extra == "dev"']
+        return real(name)
+
+    monkeypatch.setattr(prepare.importlib.metadata, "requires", requires)
+    assert prepare.pure_python_distributions() == ["omegaconf", "PyYAML", "imageio", "antlr4-python3-runtime"]
+    stamp = prepare.packing_stamp()
+    assert "antlr4-python3-runtime" in stamp
+    monkeypatch.setattr(prepare.importlib.metadata, "requires", real)
+    assert "pytest" not in prepare.pure_python_distributions()
+    tarball = tmp_path / "pydeps.tgz"
+    prepare.pack_pure_python(tarball)
+    names = _names(tarball.read_bytes())
+    tops = {name.split("/")[0] for name in names}
+    assert {"omegaconf", "yaml", "imageio"} <= tops
+    assert any(top.startswith("omegaconf-") and top.endswith(".dist-info") for top in tops)
+    assert not any("__pycache__" in name for name in names)
+
+
 def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
     """pack-wheels.sh starts with `rm -rf .gpu`: files brought back from a GPU survive the packing."""
     prepare = load_script("gpu_prepare")

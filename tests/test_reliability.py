@@ -81,6 +81,7 @@ def test_corrupt_checkpoints_are_named_and_skipped(tmp_path):
         newest_valid_checkpoint(tmp_path)
 
 
+@pytest.mark.slow
 def test_sigkill_while_checkpointing_then_resume(tmp_path):
     args = ["task=hexapod_flat", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "max_iterations=400",
             "save_interval=1", "run_name=killed", f"log_root={tmp_path}"]

@@ -92,3 +92,26 @@ def test_validate_urdf_missing_file_and_bad_xml(tmp_path):
     bad.write_text("<robot><link name='base_link'>")
     with pytest.raises(ConfigError, match="not valid XML"):
         validate_urdf(bad)
+
+
+def test_run_configs_name_the_robot_by_a_path_that_holds_in_any_clone(tmp_path, monkeypatch, capsys):
+    """The default is stored relative to the repository; an absolute path of another checkout (as runs trained before
+    stored it) is taken as this checkout's robot of that name, said once; any other missing path stays missing."""
+    from hexnewton.config import EnvCfg
+    from hexnewton.robot import DEFAULT_URDF_NAME, resolve_urdf
+
+    assert EnvCfg().urdf == DEFAULT_URDF_NAME and not DEFAULT_URDF_NAME.startswith("/")
+    monkeypatch.chdir(tmp_path)  # a working directory outside the checkout
+    assert resolve_urdf(DEFAULT_URDF_NAME) == DEFAULT_URDF
+    elsewhere = tmp_path / "someone" / "old-clone" / DEFAULT_URDF_NAME
+    assert resolve_urdf(elsewhere) == DEFAULT_URDF and resolve_urdf(str(elsewhere)) == DEFAULT_URDF
+    said = capsys.readouterr().out
+    assert said.count("note: URDF") == 1 and str(elsewhere) in said and f"'{DEFAULT_URDF_NAME}'" in said
+    assert validate_urdf(elsewhere).keys() == validate_urdf(DEFAULT_URDF).keys()
+    own = tmp_path / "mine.urdf"
+    own.write_text(DEFAULT_URDF.read_text())
+    assert resolve_urdf("mine.urdf") == own  # relative to the working directory first
+    with pytest.raises(ConfigError, match="does not exist"):
+        validate_urdf(tmp_path / "robots" / "phantomx" / "no_such_robot.urdf")
+    with pytest.raises(ConfigError, match="does not exist"):
+        validate_urdf("/nowhere/at/all.urdf")

@@ -80,6 +80,7 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
     assert not list(tmp_path.glob(".study.json.tmp"))
 
 
+@pytest.mark.slow
 def test_study_smoke_resume_and_report(tmp_path, capsys):
     out = _study(tmp_path, capsys)
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
@@ -168,6 +169,7 @@ def test_a_study_made_in_several_calls_keeps_the_settings_of_each():
     assert study.study_settings(None, second) == second
 
 
+@pytest.mark.slow
 def test_study_spreads_learners_over_processes(tmp_path):
     """gpus=N runs one training process per device (here: two CPU processes), then evaluates everything."""
     from conftest import run_script

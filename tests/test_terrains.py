@@ -355,6 +355,7 @@ def test_closed_form_leg_contacts_carry_the_robots():
     assert not env.contacts_overflowed()
 
 
+@pytest.mark.slow
 def test_unreduced_height_field_contacts_are_more_and_still_carry_the_robots():
     """env.solver.reduce_contacts=false: Newton passes one contact per touching cell triangle instead of merging a
     shape's contacts with the height field into a few; more contacts, and still no foot sunk into the ground."""

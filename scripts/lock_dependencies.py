@@ -1,0 +1,118 @@
+"""The dependency lock: ``requirements.lock`` pins every package the README's commands and ``.ci/run`` install.
+
+    python scripts/lock_dependencies.py            # write requirements.lock anew: the newest releases that the ranges
+                                                   # in pyproject.toml allow, resolved in a fresh virtual environment
+    python scripts/lock_dependencies.py --check    # run the tests (-m "not slow") against the newest releases allowed,
+                                                   # without the lock, and say which versions differ from it
+
+pyproject.toml keeps the supported ranges; the lock is what a fresh install gets (``pip install -c
+requirements.lock -e .``), so the suite passes tomorrow as it does today. ``--check`` shows drift before users meet
+it: a new release that breaks a test fails there first, and the lock is refreshed once it passes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+LOCK = REPO / "requirements.lock"
+TORCH = "torch==2.13.0"  # installed first: this version's CPU build lies on the development machines' disk
+
+
+def run(command: list[str], **kwargs) -> subprocess.CompletedProcess:
+    print("$ " + " ".join(command), flush=True)
+    return subprocess.run(command, check=True, **kwargs)
+
+
+def fresh_environment(where: Path, constraints: Path | None = None) -> Path:
+    """A new virtual environment in ``where`` with torch and the project (editable, with its ``dev`` extra); its
+    python."""
+    run([sys.executable, "-m", "venv", str(where)])
+    python = where / "bin" / "python"
+    run([str(python), "-m", "pip", "install", "-q", "--upgrade", "pip"])
+    run([str(python), "-m", "pip", "install", "-q", TORCH])
+    extra = ["-c", str(constraints)] if constraints else []
+    run([str(python), "-m", "pip", "install", "-q", *extra, "-e", f"{REPO}[dev]"])
+    return python
+
+
+def frozen(python: Path) -> dict[str, str]:
+    """name -> version of every installed distribution but the project; local labels dropped (``2.13.0+cpu`` is
+    pinned as ``2.13.0``, which the CPU and the CUDA builds both satisfy)."""
+    out = subprocess.run([str(python), "-m", "pip", "freeze", "--exclude-editable"], check=True, capture_output=True,
+                         text=True).stdout
+    pins = {}
+    for line in out.splitlines():
+        match = re.fullmatch(r"([A-Za-z0-9_.\-]+)==([^+\s]+)(\+\S+)?", line.strip())
+        if match:
+            pins[match.group(1)] = match.group(2)
+    return pins
+
+
+def read_lock(path: Path = LOCK) -> dict[str, str]:
+    pins = {}
+    for line in path.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            pins[name] = version
+    return pins
+
+
+def lock_text(pins: dict[str, str]) -> str:
+    today = datetime.date.today().isoformat()
+    header = (
+        "# Every package a fresh install of hexnewton gets, pinned: the README's commands and .ci/run install with\n"
+        "# `pip install -c requirements.lock ...`. pyproject.toml holds the supported ranges.\n"
+        f"# Resolved on {today} with Python {platform.python_version()} ({sys.platform}, {platform.machine()}) by\n"
+        "# `python scripts/lock_dependencies.py` (run it again to refresh; `--check` tests the newest releases first).\n"
+    )
+    return header + "".join(f"{name}=={pins[name]}\n" for name in sorted(pins, key=str.lower))
+
+
+def differences(old: dict[str, str], new: dict[str, str]) -> list[str]:
+    lines = []
+    for name in sorted(set(old) | set(new), key=str.lower):
+        if old.get(name) != new.get(name):
+            lines.append(f"  {name}: {old.get(name, 'not in the lock')} -> {new.get(name, 'not installed')}")
+    return lines
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="example: python scripts/lock_dependencies.py --check")
+    parser.add_argument("--check", action="store_true",
+                        help='run the tests (-m "not slow") against the newest allowed releases; the lock is not written')
+    parser.add_argument("--keep", metavar="DIR", type=Path, default=None,
+                        help="build the environment in DIR (a new folder) and keep it, instead of a temporary one")
+    args = parser.parse_args(argv)
+    if args.keep is not None and args.keep.exists():
+        parser.error(f"--keep {args.keep}: that path exists; name a new folder")
+    with tempfile.TemporaryDirectory(prefix="hexnewton-lock-") as tmp:
+        where = args.keep or Path(tmp) / "venv"
+        python = fresh_environment(where)
+        newest = frozen(python)
+        had_lock = LOCK.is_file()
+        changed = differences(read_lock(), newest) if had_lock else []
+        if args.check:
+            code = subprocess.run([str(python), "-m", "pytest", "-q", "-m", "not slow"], cwd=REPO).returncode
+            print("newest allowed releases against requirements.lock:")
+            print("\n".join(changed) or "  the same versions")
+            print("tests passed with the newest releases" if code == 0 else f"tests FAILED with the newest releases (pytest exit {code})")
+            return 0 if code == 0 else 1
+        LOCK.write_text(lock_text(newest))
+        print(f"wrote {LOCK} ({len(newest)} packages)")
+        if had_lock:
+            print("\n".join(changed) or "  no version changed")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
