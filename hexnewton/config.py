@@ -30,6 +30,7 @@ class TerrainCfg:
     name: str = "flat"  # a registered terrain (hexnewton.terrains.terrain_names())
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0  # the terrain's own seed: the same map for every run that names it
+    friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (the robot's: 1)
 
 
 @dataclass
@@ -59,6 +60,8 @@ class SolverCfg:
     # session 50) or Newton's pipeline (the boxes' contacts are Newton's either way); LEG_CONTACTS
 
 
+RESET_MODES = ("stand", "drop")
+OFF_TERRAIN_MODES = ("truncate", "no_progress")
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 """Accepted ``env.solver.contacts``; ``auto`` is MuJoCo Warp's on a plane, Newton's on a height field."""
 
@@ -96,8 +99,16 @@ class EnvCfg:
     physics_dt: float = 0.005  # [s]
     decimation: int = 8  # physics steps per control step (8 x 5 ms = 25 Hz)
     episode_length: int = 1024  # control steps
-    segment_frame: str = "body"  # body | world (the paper's odometry)
+    segment_frame: str = "body"  # body (the original's limb odometry) | world
     init_joint_noise: float = 0.0  # [rad] uniform perturbation of the initial joint pose
+    reset_mode: str = "stand"  # stand: an episode starts standing in the default pose | drop: from where the robot came
+    # to rest after falling from drop_height with zero commands for settle_time (the original's spawn), found once per env
+    drop_height: float = 1.0  # [m] base above the ground when dropped (reset_mode=drop)
+    settle_time: float = 2.0  # [s] simulated after the drop, before the episode's first observation (reset_mode=drop)
+    spawn_point: list[float] | None = None  # [m] (x, y) where every robot starts, instead of the terrain's spawn box
+    off_terrain: str = "truncate"  # what leaving a height map does. truncate: the episode ends (bootstrapped) once the
+    # base is within 0.5 m of the edge | no_progress: the robot walks off onto a catch plane 1 m below the map and earns
+    # no reward for the rest of the episode, which runs to its step limit (the original's map had nothing beyond its edge)
     terminate_on_self_collision: bool = True
     terminate_on_body_contact: bool = True
     terminate_on_flip: bool = True
@@ -135,6 +146,8 @@ class PPOCfg:
     max_grad_norm: float = 0.5
     schedule: str = "adaptive"  # adaptive (KL) | fixed
     desired_kl: float = 0.01
+    adam_eps: float = 1.0e-8  # Adam's epsilon (torch's default; baselines ppo2 used 1e-5)
+    normalize_advantage_per_mini_batch: bool = False  # false: over the whole rollout (rsl-rl) | true: per minibatch (ppo2)
     # run a learner's update through hexnewton.batched_update (as one learner of a batch): losses, KL and the adaptive
     # learning rate stay on the device, where rsl-rl's PPO reads them to the host in every minibatch
     vmapped_update: bool = False
@@ -167,6 +180,23 @@ class Config:
 
 def task_names() -> list[str]:
     return sorted(p.stem for p in TASKS_DIR.glob("*.yaml") if p.stem != EVAL_TERRAINS_FILE.stem)
+
+
+def task_chain(task: str) -> list[Path]:
+    """The task files that make ``task``, base first: a task file may start from another one (``extends: <task>``)
+    and override some of its keys."""
+    chain: list[Path] = []
+    name: str | None = task
+    while name is not None:
+        path = TASKS_DIR / f"{name}.yaml"
+        if not path.is_file():
+            where = f" (extended by {chain[0].stem})" if chain else ""
+            raise ConfigError(f"unknown task '{name}'{where}; tasks: {task_names()}")
+        if path in chain:
+            raise ConfigError(f"task '{task}' extends itself through {[p.stem for p in chain]}")
+        chain.insert(0, path)
+        name = OmegaConf.load(path).get("extends")
+    return chain
 
 
 def _all_keys(cfg: Any, prefix: str = "") -> list[str]:
@@ -226,12 +256,22 @@ def load_config(overrides: list[str] | None = None, task: str | None = None, bas
         cfg = _merge(schema, OmegaConf.load(base), str(base))
     else:
         task = cli.get("task") or task or Config.task
-        path = TASKS_DIR / f"{task}.yaml"
-        if not path.is_file():
-            raise ConfigError(f"unknown task '{task}'; tasks: {task_names()}")
-        cfg = _merge(schema, OmegaConf.load(path), f"task file {path.name}")
+        cfg = schema
+        for path in task_chain(task):
+            text = OmegaConf.load(path)
+            text.pop("extends", None)
+            cfg = _merge(cfg, text, f"task file {path.name}")
         cfg.task = task
     cfg = _merge(cfg, cli, "the command line")
+    validate(cfg)
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+def config_from_dict(tree: dict, overrides: list[str] | None = None, source: str = "a composed config") -> DictConfig:
+    """Defaults <- ``tree`` (a whole or partial config as nested dicts) <- overrides; read-only, validated."""
+    cfg = _merge(OmegaConf.structured(Config), tree, source)
+    cfg = _merge(cfg, parse_overrides(overrides or []), "the command line")
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
@@ -259,6 +299,11 @@ def validate(cfg: DictConfig) -> None:
     check_leg_contacts(cfg.env.solver.leg_contacts)
     if not cfg.env.solver.contact_gap > 0:
         raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {cfg.env.solver.contact_gap}")
+    for key, accepted in (("reset_mode", RESET_MODES), ("off_terrain", OFF_TERRAIN_MODES)):
+        if cfg.env[key] not in accepted:
+            raise ConfigError(f"unknown env.{key} '{cfg.env[key]}'; accepted: {list(accepted)}")
+    if not cfg.ppo.adam_eps > 0:
+        raise ConfigError(f"ppo.adam_eps must be positive, got {cfg.ppo.adam_eps}")
     if cfg.env.segment_frame not in ("body", "world"):
         raise ConfigError(f"unknown env.segment_frame '{cfg.env.segment_frame}'; accepted: ['body', 'world']")
     if cfg.num_envs <= 0:

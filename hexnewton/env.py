@@ -21,7 +21,9 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hexnewton import kernels
-from hexnewton.config import EnvCfg, check_height_field_colliders, check_leg_contacts
+from hexnewton.config import (
+    OFF_TERRAIN_MODES, RESET_MODES, EnvCfg, check_height_field_colliders, check_leg_contacts,
+)
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.leg_contacts import LegHeightFieldContacts, take_leg_shapes
@@ -71,6 +73,10 @@ NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
 the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
 64. Newton's own estimate, 128 for each of the 19 shapes that meet the ground, would take 5.7 GiB at the study's 30720
 worlds, this 1.0 GiB; an overflow is printed by Newton ("Triangle pair buffer overflowed")."""
+
+CATCH_PLANE_DEPTH = 1.0
+"""[m] How far below a height map's lowest point the catch plane of ``env.off_terrain=no_progress`` lies: a robot that
+walks off the map falls onto it (at about 4.4 m/s, well inside the velocity guard) instead of falling for ever."""
 
 MAX_TERRAIN_CELL = 0.15
 """[m] Coarsest height-field spacing accepted: finer than the spacing of neighbouring feet."""
@@ -171,8 +177,10 @@ def keep_height_field_colliders(robot: newton.ModelBuilder, which: str) -> None:
             robot.shape_flags[shape] &= ~collide
 
 
-def add_terrain(scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float | None = None) -> None:
-    cfg = newton.ModelBuilder.ShapeConfig(mu=1.0, gap=contact_gap)
+def add_terrain(scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float | None = None,
+                friction: float = 1.0) -> None:
+    """The ground: a plane, or the terrain's height field (the scene's last shape), of the given friction."""
+    cfg = newton.ModelBuilder.ShapeConfig(mu=friction, gap=contact_gap)
     if terrain.is_plane:
         scene.add_ground_plane(cfg=cfg)
         return
@@ -208,6 +216,14 @@ class HexapodEnv(VecEnv):
             raise ConfigError(f"unknown segment_frame '{cfg.segment_frame}'; accepted: ['body', 'world']")
         if cfg.decimation <= 0 or cfg.physics_dt <= 0:
             raise ConfigError(f"decimation and physics_dt must be positive, got {cfg.decimation} and {cfg.physics_dt}")
+        for key, accepted in (("reset_mode", RESET_MODES), ("off_terrain", OFF_TERRAIN_MODES)):
+            if getattr(cfg, key) not in accepted:
+                raise ConfigError(f"unknown env.{key} '{getattr(cfg, key)}'; accepted: {list(accepted)}")
+        if cfg.reset_mode == "drop" and not (cfg.drop_height > 0 and cfg.settle_time >= 0):
+            raise ConfigError(f"env.drop_height [m] must be > 0 and env.settle_time [s] >= 0, got {cfg.drop_height} and "
+                              f"{cfg.settle_time}")
+        if not cfg.terrain.friction > 0:
+            raise ConfigError(f"env.terrain.friction must be a positive friction coefficient, got {cfg.terrain.friction}")
         unknown = [name for name in cfg.rewards if name not in REWARD_TERMS]
         if unknown:
             raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(REWARD_TERMS)}")
@@ -234,6 +250,7 @@ class HexapodEnv(VecEnv):
                 f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than {MAX_TERRAIN_CELL} m: "
                 "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
             )
+        self.spawn_box = self._spawn_box()
         self.contact_pipeline = contact_pipeline(cfg.solver.contacts, self.terrain)
         if cfg.solver.sorted_contacts and self.contact_pipeline == "newton" and num_envs > SORTED_CONTACTS_MAX_ENVS:
             raise ConfigError(
@@ -246,6 +263,8 @@ class HexapodEnv(VecEnv):
             try:
                 self._build_model()
                 self._build_buffers()
+                if cfg.reset_mode == "drop":
+                    self._settle_after_drop()
                 self._capture()  # on CUDA this compiles and runs the whole control step once
             except wp.WarpDeterminismError as err:
                 first = str(err).strip().splitlines()[0]
@@ -256,6 +275,20 @@ class HexapodEnv(VecEnv):
             self.reset()
 
     # --- construction ---------------------------------------------------------------------------------
+    def _spawn_box(self) -> wp.vec4:
+        """(x_min, x_max, y_min, y_max) [m] of the spawn: the terrain's, or ``spawn_point`` alone."""
+        point = self.cfg.spawn_point
+        if point is None:
+            return wp.vec4(*self.terrain.spawn_box)
+        if len(point) != 2:
+            raise ConfigError(f"env.spawn_point must be [x, y] in metres, got {list(point)}")
+        x, y = (float(v) for v in point)
+        t = self.terrain
+        if not t.is_plane and not (abs(x) <= t.size_x / 2 - 0.5 and abs(y) <= t.size_y / 2 - 0.5):
+            raise ConfigError(f"env.spawn_point {[x, y]} is not on the terrain: its height map spans "
+                              f"|x| <= {t.size_x / 2} m, |y| <= {t.size_y / 2} m; a spawn point lies at least 0.5 m inside its edge")
+        return wp.vec4(x, x, y, y)
+
     def _build_model(self) -> None:
         cfg = self.cfg
         terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
@@ -270,7 +303,10 @@ class HexapodEnv(VecEnv):
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(robot, self.num_envs)
-        add_terrain(scene, self.terrain, contact_gap=gap)
+        if cfg.off_terrain == "no_progress" and not self.terrain.is_plane:
+            catch = newton.ModelBuilder.ShapeConfig(mu=1.0, gap=gap)
+            scene.add_ground_plane(height=float(self.terrain.heights.min()) - CATCH_PLANE_DEPTH, cfg=catch)
+        add_terrain(scene, self.terrain, contact_gap=gap, friction=cfg.terrain.friction)
         self.model = scene.finalize(device=self.wp_device)
         # Capacity per world. Contacts come from one pool over all worlds, constraint rows per world. Measured on the
         # CPU (64 envs, random torques and the trained flat controllers of results/study, on flat and rough_015):
@@ -375,7 +411,6 @@ class HexapodEnv(VecEnv):
         geo.femur_radius = float(shape_scale[femur_caps[0]][0])
         geo.tibia_radius = float(shape_scale[tibia_caps[0]][0])
         geo.body_half_extents = wp.vec3(*[float(v) for v in shape_scale[box[0]][:3]])
-        geo.stand_height = stand_height
         self.joint_lower, self.joint_upper, self.default_q = lower, upper, default_q
         self.stand_height = stand_height
         return geo
@@ -413,9 +448,9 @@ class HexapodEnv(VecEnv):
         tc.max_ang_speed = cfg.max_ang_speed
         tc.contact_margin = cfg.contact_margin
         tc.zero_reward_on_collision = int(cfg.zero_reward_on_collision)
+        tc.off_terrain_no_progress = int(cfg.off_terrain == "no_progress")
         self.termination_cfg = tc
         self.reward_weights = wp.array([float(cfg.rewards.get(name, 0.0)) for name in REWARD_TERMS], dtype=float)
-        self.spawn_box = wp.vec4(*self.terrain.spawn_box)
 
         def zeros(*shape, dtype=float):
             return wp.zeros(shape, dtype=dtype)
@@ -433,6 +468,10 @@ class HexapodEnv(VecEnv):
         self.episode_terms = zeros(n, kernels.NUM_REWARD_TERMS)
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
+        self.left_terrain = zeros(n, dtype=int)
+        self.rest_q = wp.clone(self.state_0.joint_q)  # reset_mode=drop: each env's state after the drop
+        self.rest_qd = wp.clone(self.state_0.joint_qd)
+        self.restore_rest = 0  # 1 once _settle_after_drop has filled rest_q / rest_qd
         self.reset_count = zeros(n, dtype=int)
         self.overflow_seen = zeros(2, dtype=int)  # [contacts or constraint rows, height-field cells (triangle pairs)]
         self._overflow_warned = False
@@ -479,17 +518,34 @@ class HexapodEnv(VecEnv):
         overflow = self.solver.mjw_data.overflow
         wp.launch(kernels.record_overflow_kernel, dim=overflow.shape[0], inputs=[overflow, CAPACITY_OVERFLOW_BITS, self.overflow_seen])
 
-    def _reset_done(self) -> None:
-        """Reset the envs whose done flag is set (in-kernel mask; no host round-trip)."""
+    def _reset_done(self, base_height: float | None = None) -> None:
+        """Reset the envs whose done flag is set (in-kernel mask; no host round-trip): to their rest state after the
+        drop once it is known, else standing (or ``base_height`` [m] above the ground)."""
         s = self.state_0
+        height = self.stand_height + 0.005 if base_height is None else base_height
         self._launch(kernels.reset_envs_kernel, [
-            self.done_wp, self.geometry, self.terrain_sampler, self.spawn_box, float(self.cfg.init_joint_noise),
+            self.done_wp, self.geometry, self.terrain_sampler, self.spawn_box, float(height),
+            float(self.cfg.init_joint_noise), int(self.restore_rest), self.rest_q, self.rest_qd,
             self.env_seed, int(self.group_size), self.reset_count, s.joint_q, s.joint_qd, self.last_action, self.previous_action,
             self.control.joint_f, self.control.joint_target_q, self.episode_length_wp, self.episode_terms,
-            self.episode_return, self.spawn_x, self.world_mask, self.articulation_mask,
+            self.episode_return, self.spawn_x, self.left_terrain, self.world_mask, self.articulation_mask,
         ])
         self.solver.reset(s, world_mask=self.world_mask, flags=int(newton.StateFlags.NONE))
         newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.articulation_mask)
+
+    def _settle_after_drop(self) -> None:
+        """``reset_mode=drop``: every env's robot is dropped once, its base ``drop_height`` above the ground at its
+        spawn point, in the default pose (moved by up to ``init_joint_noise`` per joint, from the env's seed), and
+        simulated with zero commands for ``settle_time``; where it comes to rest is the start of each of its episodes.
+        The first episode's random stream is kept, so this costs no randomness of the episodes."""
+        self.done_wp.fill_(1)
+        self._reset_done(base_height=float(self.cfg.drop_height))
+        for _ in range(math.ceil(self.cfg.settle_time / self.control_dt)):
+            self._physics()
+        self.rest_q.assign(self.state_0.joint_q)
+        self.rest_qd.assign(self.state_0.joint_qd)
+        self.restore_rest = 1
+        self.reset_count.zero_()
 
     def _observe(self) -> None:
         sl = self.layout.slices
@@ -517,7 +573,7 @@ class HexapodEnv(VecEnv):
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
-            self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode, self.guard_mask,
+            self.left_terrain, self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode, self.guard_mask,
             self.any_guarded, self.any_done,
         ])
         # only in a step where some world was guarded / some env is done (in the recording: conditional nodes)

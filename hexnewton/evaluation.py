@@ -101,8 +101,10 @@ class GroupPolicy:
     bit-identical in stacks of 1, 2, 5 and 15 (the CPU) — so its episodes do not depend on who shares the simulator.
     """
 
-    def __init__(self, actors: list[torch.nn.Module], group_size: int):
+    def __init__(self, actors: list[torch.nn.Module], group_size: int, noise_seed: int = EVAL_SEED):
         self.actors, self.group_size = actors, group_size
+        self.noise_seed = noise_seed
+        self.generators: list[torch.Generator] | None = None
         runs: list[list[int]] = []  # maximal runs of neighbouring actors that can be stacked
         for k, actor in enumerate(actors):
             if runs and _stackable(actors[runs[-1][-1]], actor):
@@ -115,17 +117,34 @@ class GroupPolicy:
         self.forwards = {lo: vmapped_forward(actors[lo].mlp) for lo, _, params in self.runs if params is not None}
 
     def __call__(self, obs, stochastic_output: bool = False):
+        """Each controller's actions on its rows: the policy's mean, or with ``stochastic_output`` a draw from its
+        Gaussian, mean + std * N(0, 1), whose noise comes from the controller's own generator (seeded with
+        ``noise_seed``): the same noise for every controller, whoever shares the simulator (common random numbers)."""
         parts = []
         for lo, hi, params in self.runs:
-            if params is None or stochastic_output:
+            if params is None:
                 parts.extend(self.actors[k](obs[k * self.group_size:(k + 1) * self.group_size], stochastic_output=stochastic_output)
                              for k in range(lo, hi))
-            else:
-                first, rows = self.actors[lo], slice(lo * self.group_size, hi * self.group_size)
-                inputs = model_inputs(first, obs[rows]).view(hi - lo, self.group_size, -1)
-                output = self.forwards[lo](params, inputs).flatten(0, 1)
-                parts.append(first.distribution.deterministic_output(output) if first.distribution is not None else output)
+                continue
+            first, rows = self.actors[lo], slice(lo * self.group_size, hi * self.group_size)
+            inputs = model_inputs(first, obs[rows]).view(hi - lo, self.group_size, -1)
+            output = self.forwards[lo](params, inputs).flatten(0, 1)
+            mean = first.distribution.deterministic_output(output) if first.distribution is not None else output
+            if stochastic_output and first.distribution is not None:
+                mean = mean + self._noise(lo, hi, mean)
+            parts.append(mean)
         return torch.cat(parts)
+
+    def _noise(self, lo: int, hi: int, mean: torch.Tensor) -> torch.Tensor:
+        """std * N(0, 1) for controllers lo..hi-1 (their rows of ``mean``), each from its own generator."""
+        from hexnewton.training import action_std
+
+        if self.generators is None:
+            self.generators = [torch.Generator(device=mean.device).manual_seed(self.noise_seed) for _ in self.actors]
+        shape = (self.group_size, mean.shape[-1])
+        noise = [torch.randn(shape, generator=self.generators[k], device=mean.device) * action_std(self.actors[k])
+                 for k in range(lo, hi)]
+        return torch.cat(noise)
 
 
 def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
@@ -136,15 +155,18 @@ def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
 
 
 def evaluate_side_by_side(checkpoints: list[str | Path], terrain: str, episodes: int, device: str,
-                          joint_noise: float = EVAL_INIT_JOINT_NOISE, max_steps: int | None = None) -> list[dict[str, np.ndarray]]:
+                          joint_noise: float = EVAL_INIT_JOINT_NOISE, max_steps: int | None = None,
+                          stochastic: bool = False, overrides: dict | None = None) -> list[dict[str, np.ndarray]]:
     """``episodes`` episodes of each controller on ``terrain``, all in one simulator (one group of envs per
-    controller, each group from the same EVAL_SEED starts): the study's evaluation. Per checkpoint its episodes'
-    results, as :func:`run_episodes` gives them."""
-    cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise)
+    controller, each group from the same EVAL_SEED starts): the study's evaluation. ``stochastic``: actions drawn from
+    each policy's Gaussian (the original's evaluation), else its mean. ``overrides`` (dotted keys) change the
+    evaluation config further (the ground of a study profile, say). Per checkpoint its episodes' results, as
+    :func:`run_episodes` gives them."""
+    cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise, overrides)
     env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(checkpoints), group_size=episodes)
     template = env.get_observations()[:episodes]
     actors = [load_actor(c, template, str(env.device)) for c in checkpoints]
-    results, _ = run_episodes(env, GroupPolicy(actors, episodes), max_steps=max_steps)
+    results, _ = run_episodes(env, GroupPolicy(actors, episodes), max_steps=max_steps, stochastic=stochastic)
     return [{key: value[k * episodes:(k + 1) * episodes] for key, value in results.items()} for k in range(len(checkpoints))]
 
 

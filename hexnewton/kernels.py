@@ -71,7 +71,6 @@ class RobotGeometry:
     femur_radius: float  # [m]
     tibia_radius: float  # [m]
     body_half_extents: wp.vec3  # [m]
-    stand_height: float  # base height above the ground in the default pose [m]
 
 
 @wp.struct
@@ -85,6 +84,7 @@ class TerminationConfig:
     max_ang_speed: float  # [rad/s]
     contact_margin: float  # [m]
     zero_reward_on_collision: int
+    off_terrain_no_progress: int  # 0: leaving a height map truncates the episode; 1: no reward from then on
 
 
 @wp.func
@@ -268,6 +268,7 @@ def evaluate_step_kernel(
     episode_terms: wp.array2d[float],
     episode_return: wp.array[float],
     spawn_x: wp.array[float],
+    left_terrain: wp.array[int],
     reward: wp.array[float],
     done: wp.array[int],
     time_out: wp.array[int],
@@ -283,9 +284,11 @@ def evaluate_step_kernel(
     done, in this step.
 
     ``final_episode[env]`` receives (return, length, distance [m], end reason) of the episode that ends;
-    end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain (the
-    root came within 0.5 m of a height map's edge). Time-outs and leaving the terrain are both truncations: their
-    ``time_out`` flag is set, so training bootstraps them.
+    end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain. Off the
+    terrain: with ``off_terrain_no_progress`` 0 the root came within 0.5 m of a height map's edge and the episode
+    ends there; with 1 the root went past the edge (``left_terrain[env]`` is set), the robot fell onto the catch plane
+    below, no step earns reward from then on, and the episode runs to its step limit. Time-outs and leaving the
+    terrain are both truncations: their ``time_out`` flag is set, so training bootstraps them.
     """
     env = wp.tid()
     base = env * geo.bodies_per_world
@@ -320,11 +323,16 @@ def evaluate_step_kernel(
         touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
         flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
         timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length
-        off_terrain = not on_terrain(terrain, pos[0], pos[1], 0.5)
+        if term_cfg.off_terrain_no_progress != 0:
+            if not on_terrain(terrain, pos[0], pos[1], 0.0):
+                left_terrain[env] = 1
+        else:
+            off_terrain = not on_terrain(terrain, pos[0], pos[1], 0.5)
+    walked_off = left_terrain[env] != 0
 
     # --- reward terms (weighted); zero on a guarded step or, optionally, on the step of a collision ----
     r = float(0.0)
-    if not guard and not (collided and term_cfg.zero_reward_on_collision != 0):
+    if not guard and not walked_off and not (collided and term_cfg.zero_reward_on_collision != 0):
         action_rate = float(0.0)
         torque = float(0.0)
         for j in range(JOINTS):
@@ -345,6 +353,7 @@ def evaluate_step_kernel(
     is_done = guard or collided or touched or flipped or timed_out or off_terrain
     done[env] = int(is_done)
     time_out[env] = int(timed_out or off_terrain or guard)  # a guarded step is bootstrapped, not punished
+    off_terrain = off_terrain or walked_off  # for the record: the episode ended off the terrain
     guard_mask[env] = guard
     if guard:
         any_guarded[0] = 1  # every writer writes the same value
@@ -359,7 +368,7 @@ def evaluate_step_kernel(
             reason = 2.0
         elif flipped:
             reason = 3.0
-        elif off_terrain and not timed_out:
+        elif off_terrain and (walked_off or not timed_out):
             reason = 6.0
         distance = float(0.0)
         if not guard:
@@ -376,9 +385,10 @@ def evaluate_step_kernel(
         wp.atomic_add(stats, g, STAT_SELF_COLLISION, float(int(collided)))
         wp.atomic_add(stats, g, STAT_BODY_CONTACT, float(int(touched and not collided)))
         wp.atomic_add(stats, g, STAT_FLIP, float(int(flipped and not (collided or touched))))
-        wp.atomic_add(stats, g, STAT_TIME_OUT, float(int(timed_out and not (collided or touched or flipped))))
+        ended_off = off_terrain and not (collided or touched or flipped) and (walked_off or not timed_out)
+        wp.atomic_add(stats, g, STAT_TIME_OUT, float(int(timed_out and not (collided or touched or flipped or ended_off))))
         wp.atomic_add(stats, g, STAT_GUARD, float(int(guard)))
-        wp.atomic_add(stats, g, STAT_OFF_TERRAIN, float(int(off_terrain and not (collided or touched or flipped or timed_out))))
+        wp.atomic_add(stats, g, STAT_OFF_TERRAIN, float(int(ended_off)))
         for k in range(NUM_REWARD_TERMS):
             wp.atomic_add(stats, g, STAT_TERMS + k, episode_terms[env, k])
 
@@ -389,7 +399,11 @@ def reset_envs_kernel(
     geo: RobotGeometry,
     terrain: TerrainSampler,
     spawn_box: wp.vec4,
+    base_height: float,
     joint_noise: float,
+    restore: int,
+    rest_q: wp.array[float],
+    rest_qd: wp.array[float],
     env_seed: wp.array[int],
     group_size: int,
     reset_count: wp.array[int],
@@ -403,10 +417,16 @@ def reset_envs_kernel(
     episode_terms: wp.array2d[float],
     episode_return: wp.array[float],
     spawn_x: wp.array[float],
+    left_terrain: wp.array[int],
     world_mask: wp.array[wp.bool],
     articulation_mask: wp.array[wp.bool],
 ):
-    """Put every done env back to a standing pose on the terrain, with optional joint noise [rad]."""
+    """Start a new episode in every done env.
+
+    ``restore`` 0: the base ``base_height`` [m] above the highest ground under the robot's footprint at a random
+    point of the spawn box, level, facing +x, at rest, the joints at the default pose moved by up to ``joint_noise``
+    [rad] each. ``restore`` 1: the state in ``rest_q`` / ``rest_qd`` (each env's slice), where the env's robot came
+    to rest after a drop (``HexapodEnv`` with ``reset_mode=drop``)."""
     env = wp.tid()
     is_done = done[env] != 0
     world_mask[env] = is_done
@@ -417,6 +437,25 @@ def reset_envs_kernel(
     # envs reset nor on where the group sits in a simulator shared by several learners
     rng = wp.rand_init(env_seed[env], (env % group_size) * 65537 + reset_count[env])
     reset_count[env] = reset_count[env] + 1
+    qs = env * geo.coords_per_world
+    episode_length[env] = 0
+    episode_return[env] = 0.0
+    left_terrain[env] = 0
+    for k in range(episode_terms.shape[1]):
+        episode_terms[env, k] = 0.0
+    for k in range(geo.dofs_per_world):
+        joint_f[env * geo.dofs_per_world + k] = 0.0
+    for j in range(JOINTS):
+        joint_target_q[qs + geo.joint_coord[j]] = geo.default_q[j]
+        last_action[env, j] = 0.0
+        previous_action[env, j] = 0.0
+    if restore != 0:
+        for k in range(geo.coords_per_world):
+            joint_q[qs + k] = rest_q[qs + k]
+        for k in range(geo.dofs_per_world):
+            joint_qd[env * geo.dofs_per_world + k] = rest_qd[env * geo.dofs_per_world + k]
+        spawn_x[env] = rest_q[qs + 0]
+        return
     x = spawn_box[0] + wp.randf(rng) * (spawn_box[1] - spawn_box[0])
     y = spawn_box[2] + wp.randf(rng) * (spawn_box[3] - spawn_box[2])
     # stand on the highest terrain point under the robot's footprint
@@ -427,28 +466,19 @@ def reset_envs_kernel(
             dx = reach * (float(i) / 2.0 - 1.0)
             dy = reach * (float(j) / 2.0 - 1.0)
             ground = wp.max(ground, terrain_height(terrain, x + dx, y + dy))
-    qs = env * geo.coords_per_world
     joint_q[qs + 0] = x
     joint_q[qs + 1] = y
-    joint_q[qs + 2] = ground + geo.stand_height + 0.005
+    joint_q[qs + 2] = ground + base_height
     joint_q[qs + 3] = 0.0
     joint_q[qs + 4] = 0.0
     joint_q[qs + 5] = 0.0
     joint_q[qs + 6] = 1.0
     for k in range(geo.dofs_per_world):
         joint_qd[env * geo.dofs_per_world + k] = 0.0
-        joint_f[env * geo.dofs_per_world + k] = 0.0
     for j in range(JOINTS):
         noise = joint_noise * (2.0 * wp.randf(rng) - 1.0)
         q = wp.clamp(geo.default_q[j] + noise, geo.joint_lower[j], geo.joint_upper[j])
         joint_q[qs + geo.joint_coord[j]] = q
-        joint_target_q[qs + geo.joint_coord[j]] = geo.default_q[j]
-        last_action[env, j] = 0.0
-        previous_action[env, j] = 0.0
-    episode_length[env] = 0
-    episode_return[env] = 0.0
-    for k in range(episode_terms.shape[1]):
-        episode_terms[env, k] = 0.0
     spawn_x[env] = x
 
 

@@ -40,7 +40,8 @@ class LegHeightFieldContacts:
     """Writes the leg shapes' height-field contacts of every world after Newton's pipeline has written the rest.
 
     Args:
-        model: the finalized model: ``worlds`` copies of a robot of ``shapes_per_robot`` shapes, then the height field.
+        model: the finalized model: ``worlds`` copies of a robot of ``shapes_per_robot`` shapes, then other static
+            shapes (a catch plane), then the height field.
         robot_shapes, robot_kinds: what :func:`take_leg_shapes` returned for one robot.
         heights: the height field's elevations [m], ``(rows, cols)``; columns along x, rows along y.
         size_x, size_y: its extent [m], centred on the origin.
@@ -48,9 +49,9 @@ class LegHeightFieldContacts:
 
     def __init__(self, model: newton.Model, worlds: int, shapes_per_robot: int, robot_shapes: list[int],
                  robot_kinds: list[int], heights: np.ndarray, size_x: float, size_y: float):
-        self.ground_shape = worlds * shapes_per_robot
+        self.ground_shape = model.shape_count - 1  # after the robots' shapes (and a catch plane, if any)
         last_is_height_field = int(model.shape_type.numpy()[-1]) == int(newton.GeoType.HFIELD)
-        if model.shape_count != self.ground_shape + 1 or not last_is_height_field:
+        if self.ground_shape < worlds * shapes_per_robot or not last_is_height_field:
             raise ConfigError("env.solver.leg_contacts=closed_form needs the height field as the model's last shape")
         if not np.allclose(model.shape_transform.numpy()[-1], [0, 0, 0, 0, 0, 0, 1]):
             raise ConfigError("env.solver.leg_contacts=closed_form takes a height field centred on the origin, "

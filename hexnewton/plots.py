@@ -84,3 +84,23 @@ def plot_progress_columns(progress: str | Path, columns: list[str], out: str | P
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def plot_forest(rows: list[dict], out: str | Path, *, title: str = "", xlabel: str = "") -> None:
+    """One row per ``rows`` entry: its ``difference`` with the interval ``low``..``high`` and ``label`` (top to
+    bottom in the given order), a line at zero, the Welch p beside each interval."""
+    fig, ax = plt.subplots(figsize=(7, 0.55 * len(rows) + 1.4), dpi=120)
+    y = np.arange(len(rows))[::-1]
+    for yi, row in zip(y, rows):
+        ax.errorbar(row["difference"], yi, xerr=[[row["difference"] - row["low"]], [row["high"] - row["difference"]]],
+                    fmt="o", color="C0" if yi != y[0] else "C3", capsize=3)
+        ax.annotate(f"p = {row['welch_p']:.2g}", (row["high"], yi), xytext=(6, 0), textcoords="offset points",
+                    va="center", fontsize=8)
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_yticks(y, [row["label"] for row in rows])
+    ax.set_xlabel(xlabel)
+    ax.set_title(title, fontsize=10)
+    ax.margins(x=0.25)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)

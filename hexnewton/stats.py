@@ -57,3 +57,19 @@ def learning_curve_marker(decentralized, centralized, final_fraction: float = 0.
         return {"centralized_final": final, "env_steps": None, "fraction": None}
     step = float(steps_d[reached[0]])
     return {"centralized_final": final, "env_steps": step, "fraction": step / float(steps_d[-1])}
+
+
+def difference_of_means(decentralized: np.ndarray, centralized: np.ndarray, confidence: float = 0.95,
+                        resamples: int = 10_000, seed: int = 0) -> dict:
+    """Decentralized minus centralized mean score, its bootstrap interval (each group resampled on its own,
+    percentile method, scipy.stats.bootstrap) and the two-tailed Welch p."""
+    d, c = np.asarray(decentralized, float), np.asarray(centralized, float)
+    out = {"n_decentralized": len(d), "n_centralized": len(c), "difference": float(np.mean(d) - np.mean(c)),
+           "low": float("nan"), "high": float("nan"), "welch_p": float("nan"), "confidence": confidence}
+    if len(d) > 1 and len(c) > 1:
+        interval = stats.bootstrap((d, c), lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis),
+                                   paired=False, vectorized=True, confidence_level=confidence, n_resamples=resamples,
+                                   method="percentile", random_state=np.random.default_rng(seed)).confidence_interval
+        out.update(low=float(interval.low), high=float(interval.high),
+                   welch_p=float(stats.ttest_ind(d, c, equal_var=False).pvalue))
+    return out

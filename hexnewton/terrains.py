@@ -58,6 +58,24 @@ class Terrain:
         return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * ((1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1])
 
 
+def surface_statistics(terrain: Terrain, window: float = 0.4) -> dict[str, float]:
+    """How uneven a terrain is at a robot's scale: the grid spacing [m], the median and 90th percentile of the slope
+    [deg] over the grid points, and the median relief [m] (highest minus lowest point) within square windows of side
+    ``window`` [m] (about the PhantomX's footprint). A plane is all zeros."""
+    from scipy import ndimage
+
+    if terrain.heights is None:
+        return {"cell_m": 0.0, "median_slope_deg": 0.0, "p90_slope_deg": 0.0, "median_relief_m": 0.0}
+    h = terrain.heights.astype(np.float64)
+    cell = terrain.cell_size
+    gy, gx = np.gradient(h, cell)
+    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
+    size = int(round(window / cell)) + 1
+    relief = ndimage.maximum_filter(h, size=size) - ndimage.minimum_filter(h, size=size)
+    return {"cell_m": cell, "median_slope_deg": float(np.median(slope)), "p90_slope_deg": float(np.percentile(slope, 90)),
+            "median_relief_m": float(np.median(relief))}
+
+
 TerrainFn = Callable[..., Terrain]
 _REGISTRY: dict[str, TerrainFn] = {}
 

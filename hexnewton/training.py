@@ -39,6 +39,7 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     num_steps = ppo.pop("num_steps_per_env")
     ppo.pop("vmapped_update", None)  # hexnewton's, not rsl-rl's
     ppo.pop("cuda_graph_update", None)
+    ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
     algorithm = {"class_name": "hexnewton.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
     return copy.deepcopy({
@@ -67,6 +68,8 @@ class HexRunner(OnPolicyRunner):
         self.run_cfg = cfg
         torch.set_float32_matmul_precision(cfg.policy.get("matmul_precision", "highest"))  # process-wide
         super().__init__(env, rsl_rl_config(cfg), log_dir=None, device=str(env.device))
+        for group in self.alg.optimizer.param_groups:
+            group["eps"] = float(cfg.ppo.get("adam_eps", 1.0e-8))
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.writer = None
         self.total_env_steps = 0

@@ -84,15 +84,17 @@ def compile_cuda_beside_cpu_loads(arch: int) -> tuple[list[tuple[str, int, bool]
 
 def step_environments(envs: int, steps: int) -> None:
     """Build and step the environment on flat ground, on a height field (the closed-form leg contacts, the default),
-    on a height field with sorted contacts as evaluations run it, and with Newton's contacts for the legs too (each:
-    reset, random actions)."""
+    on a height field with sorted contacts as evaluations run it, with Newton's contacts for the legs too, and the
+    paper tasks (the drop reset, the catch plane, elliptic friction cones) as they train and evaluate (each: reset,
+    random actions)."""
     import torch
 
     from hexnewton.config import load_config
     from hexnewton.env import HexapodEnv
 
     for overrides in (["task=hexapod_flat"], ["task=hexapod_rough"], ["task=hexapod_rough", "env.solver.sorted_contacts=true"],
-                      ["task=hexapod_rough", "env.solver.leg_contacts=newton"]):
+                      ["task=hexapod_rough", "env.solver.leg_contacts=newton"], ["task=hexapod_flat_paper"],
+                      ["task=hexapod_rough_paper"], ["task=hexapod_rough_paper", "env.solver.sorted_contacts=true"]):
         cfg = load_config([*overrides, "device=cpu"])
         env = HexapodEnv(cfg.env, envs, device="cpu", seed=0)
         for _ in range(steps):

@@ -28,6 +28,8 @@
 #   learners the study's shape (30 learners x 1024 envs) with the batched rollout
 #   soak   100 M env steps of hexapod_rough, decentralized, 16384 envs, resumable
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
+#   paper_bench  the paper profile's learners (30 x 1024 samples, 320 minibatches per update) on flat and the untiled map
+#   paper_smoke  the paper-profile study end to end at 2 seeds x 20 updates, 20 sampled episodes per evaluation terrain
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
@@ -124,6 +126,23 @@ train_records_16384() {  # OUT [OVERRIDE...]: 3 training iterations at 16384 env
 phase_learners() {  # the study's shape with the batched rollout (30 learners x 1024 envs)
   python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 \
     --out "$HX/bench/learners_per_leg.json"
+}
+
+phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples per update (16 envs x 64 steps, or
+  # 64 x 16), 10 epochs x 32 minibatches, on flat and on the untiled 0.10 m map: collection and update per iteration
+  local task shape
+  for task in hexapod_flat_paper hexapod_rough_paper; do
+    for shape in "16 64" "64 16"; do
+      set -- $shape
+      python3 scripts/benchmark.py --mode learners --device cuda --task "$task" --learners 30 --num-envs "$1" \
+        --iterations 5 "ppo.num_steps_per_env=$2" --out "$HX/bench/paper_learners.json"
+    done
+  done
+}
+
+phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 updates, 20 sampled episodes per terrain
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true seeds=2 max_iterations=20 episodes=20 \
+    out="$HX/paper_smoke" $(update_override)
 }
 
 phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one controller with more envs per iteration (issue

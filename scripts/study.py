@@ -1,19 +1,29 @@
 """The paper's protocol in one command: train {centralized, decentralized} x seeds x {flat, rough_010}, then
-evaluate every final controller for N episodes on flat, rough_005, rough_010 and rough_015, every controller from
-the same N starts (default pose moved by up to eval_joint_noise=0.05 rad per joint; hexnewton.evaluation).
+evaluate every final controller for N episodes on flat, rough_005, rough_010 and rough_015 (and, in the paper profile,
+on bumpy_2cm and bumpy_4cm, uneven at the robot's scale: docs/TERRAINS.md), every controller from the same N starts.
 
-    python scripts/study.py device=cuda                                   # 60 controllers, 5.12 M steps each
+    python scripts/study.py device=cuda                                   # the scaled profile: 60 controllers
+    python scripts/study.py device=cuda profile=paper out=results/study_paper          # the original's set-up
+    python scripts/study.py device=cuda profile=paper swap=ppo train_terrains=flat seeds=8 out=results/ablation/ppo
     python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 out=/tmp/smoke
+
+Profiles (hexnewton.profiles): ``scaled`` (tasks hexapod_flat / hexapod_rough, many envs per learner, deterministic
+evaluation from starts moved by up to eval_joint_noise=0.05 rad per joint) and ``paper`` (hexapod_flat_paper /
+hexapod_rough_paper: the original's PPO regime, robot, terminations, drop reset, friction, untiled map, stochastic
+evaluation). ``swap=`` takes the named factors (ppo, episode, robot, friction, map, evaluation) from the other
+profile: the factor ablation. ``train_from=DIR`` evaluates the controllers another study trained (a variant that only
+changes the evaluation), refusing them if they were trained otherwise than this variant would train them.
 
 All learners of one training terrain share one simulator (hexnewton.multi); by default their PPO updates run one
 after another, which keeps each learner bit-identical to training it alone, and batched_updates=true runs the
 updates of the learners of one architecture as one vmapped computation (hexnewton.batched_update); evaluation runs every controller's
 episodes of one terrain in one simulator. Results go to <out>/: train/<terrain>/<arch>_s<seed>/ (checkpoints,
 progress.csv), eval/<arch>_<terrain>_s<seed>_on_<eval terrain>.csv, summary.csv and study.json (settings and
-time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue. A study
-may be made in several calls (archs=centralized on one device, archs=decentralized on another); a call with nothing
-left to train or evaluate (device=cpu will do) only writes summary.csv and adds no call to study.json.
-gpus=N spreads the learners over N processes, one per GPU (cuda:0..N-1), before the evaluation.
+time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue; a call
+whose profile, swapped factors, overrides or evaluation settings differ from those the study was started with is
+refused, naming both. A study may be made in several calls (archs=centralized on one device, archs=decentralized on
+another); a call with nothing left to train or evaluate (device=cpu will do) only writes summary.csv and adds no
+call to study.json. gpus=N spreads the learners over N processes, one per GPU (cuda:0..N-1), before the evaluation.
 Then: python scripts/report.py study=<out>
 """
 
@@ -33,45 +43,71 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton import profiles  # noqa: E402
 from hexnewton.checkpoints import checkpoints_in, newest_valid_checkpoint  # noqa: E402
 from hexnewton.cli import bool_arg, package_versions, run_cli, split_script_args  # noqa: E402
-from hexnewton.config import iterations_for, load_config, to_yaml  # noqa: E402
+from hexnewton.config import from_yaml_text, iterations_for, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE, evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
+from hexnewton.evaluation import evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
 from hexnewton.multi import build_learners, train_together  # noqa: E402
 
-TRAIN_TASKS = {"flat": "hexapod_flat", "rough_010": "hexapod_rough"}
-# iterations between a learner's checkpoints (before the overrides, which may change it): a call cut off (a GPU
-# machine taken back) loses at most this many iterations per learner (the tasks' 50 could lose up to 49; session
-# 37's rough half, cut off at iteration 101, was lucky)
+# iterations between a learner's checkpoints (before the overrides, which may change it), at least: a call cut off
+# (a GPU machine taken back) loses fewer; a run of many iterations saves about CHECKPOINTS_PER_RUN times
 STUDY_SAVE_INTERVAL = 10
+CHECKPOINTS_PER_RUN = 50
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
-            "eval_terrains": "flat,rough_005,rough_010,rough_015", "episodes": 100, "device": "cuda", "out": "results/study",
-            "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None, "eval_joint_noise": EVAL_INIT_JOINT_NOISE}
+            "eval_terrains": None, "episodes": 100, "device": "cuda", "out": "results/study",
+            "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None, "eval_joint_noise": None,
+            "profile": "scaled", "swap": "", "train_from": None}
+FIXED_SETTINGS = ("profile", "swap", "overrides", "episodes", "eval_joint_noise", "stochastic_evaluation")
+"""Settings every call of one study must share (seeds, architectures and terrains may be added)."""
 
 
 def controller_name(arch: str, terrain: str, seed: int) -> str:
     return f"{arch}_{terrain}_s{seed}"
 
 
+def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, seed: int):
+    """The training config of one controller of the study's variant (its profile with its swapped factors)."""
+    base = profiles.config_for(args["profile"], terrain, args["swap"], overrides)
+    interval = max(STUDY_SAVE_INTERVAL, iterations_for(base) // CHECKPOINTS_PER_RUN)
+    return profiles.config_for(args["profile"], terrain, args["swap"],
+                               [f"arch={arch}", f"seed={seed}", f"device={args['device']}", f"run_name={arch}_s{seed}",
+                                f"save_interval={interval}", *overrides])
+
+
+def same_training(a, b) -> bool:
+    """Whether two run configs train the same controller (the device and where its files go aside)."""
+    keep = lambda cfg: {k: v for k, v in from_yaml_text(to_yaml(cfg), "a run config").items()  # noqa: E731
+                        if k not in ("device", "log_root", "resume", "save_interval")}
+    return keep(a) == keep(b)
+
+
 def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -> list[dict]:
     """Train what is not finished; return every controller with its final checkpoint. ``on_progress(key,
     seconds)`` is told, after every iteration and at the end, how long each training terrain that had learners
-    left to train has taken so far in this call (so an interrupted call keeps the time its checkpoints hold)."""
+    left to train has taken so far in this call (so an interrupted call keeps the time its checkpoints hold).
+    With ``train_from`` the controllers are another study's, checked to be trained as this variant trains them."""
     controllers = []
+    source = Path(args["train_from"]) if args.get("train_from") else out
     for terrain in args["train_terrains"]:
         started = time.perf_counter()
-        if terrain not in TRAIN_TASKS:
-            raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(TRAIN_TASKS)}")
         cfgs, dirs = [], []
         mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"]) if i % args["shards"] == args["shard"]]
         for arch, seed in mine:
-            cfg = load_config([f"task={TRAIN_TASKS[terrain]}", f"arch={arch}", f"seed={seed}", f"device={args['device']}",
-                               f"run_name={arch}_s{seed}", f"save_interval={STUDY_SAVE_INTERVAL}", *overrides])
-            run_dir = out / "train" / terrain / f"{arch}_s{seed}"
+            cfg = learner_config(args, overrides, terrain, arch, seed)
+            run_dir = source / "train" / terrain / f"{arch}_s{seed}"
             total = iterations_for(cfg)
             final = run_dir / f"model_{total}.pt"
             controllers.append({"arch": arch, "train_terrain": terrain, "seed": seed, "checkpoint": final, "iterations": total})
+            if args.get("train_from"):
+                saved = run_dir / "config.yaml"
+                if not final.is_file() or not saved.is_file():
+                    raise ConfigError(f"train_from={source}: {final} is missing; train that study first")
+                if not same_training(from_yaml_text(saved.read_text(), str(saved)), cfg):
+                    raise ConfigError(f"train_from={source}: {run_dir} was trained with other settings than this "
+                                      f"variant (profile={args['profile']} swap={','.join(args['swap']) or '-'}) trains")
+                continue
             if final.is_file():
                 continue
             cfgs.append(cfg)
@@ -122,11 +158,28 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
             print(f"[eval {terrain}] all evaluations present", flush=True)
             continue
         evaluated = True
-        print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator", flush=True)
-        parts = evaluate_side_by_side([c["checkpoint"] for c in todo], terrain, episodes, args["device"], args["eval_joint_noise"])
+        how = "sampled" if args["stochastic_evaluation"] else "mean"
+        print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator ({how} actions)", flush=True)
+        ground = profiles.evaluation_terrain(args["profile"], terrain, args["swap"])
+        parts = evaluate_side_by_side([c["checkpoint"] for c in todo], terrain, episodes, args["device"],
+                                      args["eval_joint_noise"], stochastic=args["stochastic_evaluation"], overrides=ground)
         for c, part in zip(todo, parts):
             write_episode_csv(eval_path(out, c, terrain), part)
     return evaluated
+
+
+def check_same_study(earlier: dict | None, current: dict, out: Path) -> None:
+    """Refuse a call whose fixed settings differ from those the study in ``out`` was started with, naming both.
+    A study.json written before profiles existed was of the scaled profile, with nothing swapped."""
+    if not earlier:
+        return
+    before = {"profile": "scaled", "swap": [], "stochastic_evaluation": False, **earlier}
+    differ = [k for k in FIXED_SETTINGS if k in before and before[k] != current[k]]
+    if differ:
+        was = " ".join(f"{k}={before[k]}" for k in differ)
+        now = " ".join(f"{k}={current[k]}" for k in differ)
+        raise ConfigError(f"{out} holds a study made with {was}; this call asks for {now}: give it another out= or "
+                          "the study's own settings")
 
 
 def study_settings(earlier: dict | None, current: dict) -> dict:
@@ -189,10 +242,21 @@ def main(argv: list[str]) -> int:
     own, overrides = split_script_args(argv, DEFAULTS)
     first = int(own["first_seed"])
     shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
+    profile, swap = own["profile"], [f for f in own["swap"].split(",") if f]
+    profiles.other(profile)  # refuses an unknown profile
+    profiles.check_swapped(swap)
+    evaluation = profiles.evaluation_settings(profile, swap)
+    noise = float(own["eval_joint_noise"]) if "eval_joint_noise" in own else evaluation.evaluation_joint_noise
     args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
-            "train_terrains": own["train_terrains"].split(","), "eval_terrains": own["eval_terrains"].split(","),
-            "episodes": int(own["episodes"]), "eval_joint_noise": float(own["eval_joint_noise"]), "device": own["device"], "batched_updates": bool_arg(own, "batched_updates"),
-            "shard": shard, "shards": shards}
+            "train_terrains": own["train_terrains"].split(","),
+            "eval_terrains": (own["eval_terrains"].split(",") if "eval_terrains" in own
+                              else list(profiles.PROFILES[profile].evaluation_terrains)),
+            "episodes": int(own["episodes"]), "eval_joint_noise": noise, "device": own["device"], "batched_updates": bool_arg(own, "batched_updates"),
+            "shard": shard, "shards": shards, "profile": profile, "swap": swap,
+            "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own.get("train_from")}
+    for terrain in args["train_terrains"]:
+        if terrain not in profiles.TRAIN_TERRAINS:
+            raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(profiles.TRAIN_TERRAINS)}")
     out = Path(own["out"])
     if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
         train_phase(args, overrides, out)
@@ -208,6 +272,7 @@ def main(argv: list[str]) -> int:
     meta_path = out / "study.json"
     earlier = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     settings = {**args, "overrides": overrides}
+    check_same_study(earlier.get("settings"), settings, out)
     this_call = {"device": device, "versions": package_versions(), "settings": settings}
 
     def record(key: str, seconds: float) -> None:

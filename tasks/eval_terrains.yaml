@@ -14,3 +14,13 @@ rough_015:
   name: diamond_square
   params: {max_height: 0.15, roughness: 0.5, size: 20.0, resolution: 257, tiles_x: 3, tiles_y: 3}
   seed: 1001
+# Uneven at the robot's scale (its feet stand about 0.2 m apart; the maps above vary little within that): finer cells and
+# more small-scale relief. Slopes and relief per map: docs/TERRAINS.md (python scripts/terrain_stats.py).
+bumpy_2cm:
+  name: diamond_square
+  params: {max_height: 0.06, roughness: 0.9, size: 20.0, resolution: 1025, tiles_x: 3, tiles_y: 3}
+  seed: 1001
+bumpy_4cm:
+  name: diamond_square
+  params: {max_height: 0.12, roughness: 0.85, size: 20.0, resolution: 513, tiles_x: 3, tiles_y: 3}
+  seed: 1001

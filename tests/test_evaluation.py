@@ -92,6 +92,43 @@ def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_al
     assert not torch.allclose(actions[:group], actions[group:2 * group])  # the controllers differ
 
 
+def test_sampled_actions_are_each_controllers_gaussian_with_noise_of_its_own():
+    """Stochastic evaluation: a controller's sampled actions are its mean plus its std times noise from its own
+    generator, so they are the same beside other controllers as alone, and over many draws have its mean and std."""
+    from rsl_rl.utils import resolve_callable
+    from tensordict import TensorDict
+
+    from hexnewton.config import PolicyCfg
+    from hexnewton.evaluation import GroupPolicy
+    from hexnewton.layout import ObservationLayout
+    from hexnewton.policies import model_spec
+    from hexnewton.training import action_std
+
+    dim, group = ObservationLayout().dim, 2000
+
+    def actor(seed, init_std):
+        torch.manual_seed(seed)
+        spec = dict(model_spec("decentralized", "local", "ippo", PolicyCfg(init_std=init_std))[0])
+        template = TensorDict({"policy": torch.randn(2, dim)}, batch_size=[2])
+        return resolve_callable(spec.pop("class_name"))(template, {"actor": ["policy"]}, "actor", 18, **spec).eval()
+
+    first, second = actor(0, 0.36), actor(1, 0.8)
+    obs_one = torch.randn(1, dim).expand(group, dim)
+    obs = TensorDict({"policy": torch.cat([obs_one, obs_one])}, batch_size=[2 * group])
+    with torch.inference_mode():
+        both = GroupPolicy([first, second], group)(obs, stochastic_output=True)
+        alone = GroupPolicy([second], group)(obs[group:], stochastic_output=True)
+        means = GroupPolicy([first, second], group)(obs)
+    torch.testing.assert_close(both[group:], alone, rtol=1e-5, atol=1e-6)
+    for k, model in enumerate((first, second)):
+        draws, mean = both[k * group:(k + 1) * group], means[k * group]
+        assert (draws.mean(0) - mean).abs().max() < 4 * action_std(model).max() / group**0.5
+        torch.testing.assert_close(draws.std(0), action_std(model).expand(18), rtol=0.08, atol=0)
+    noise_first = (both[:group] - means[:group]) / action_std(first)
+    noise_second = (both[group:] - means[group:]) / action_std(second)
+    torch.testing.assert_close(noise_first, noise_second, rtol=1e-4, atol=1e-4)  # common random numbers
+
+
 @pytest.mark.slow
 def test_a_checkpoint_trained_in_another_checkout_evaluates_from_any_directory(tmp_path):
     """A committed study controller, as a checkpoint whose config names the URDF by the absolute path of the

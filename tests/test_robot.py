@@ -1,6 +1,7 @@
 """The PhantomX URDF: facts from REFERENCE.md, physical consistency, and the URDF validator."""
 
 import math
+import sys
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -21,13 +22,86 @@ def urdf():
     return ET.parse(DEFAULT_URDF).getroot()
 
 
-def test_urdf_is_what_the_generator_writes():
+def make_urdf_module():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("make_urdf", DEFAULT_URDF.parent / "make_urdf.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclass looks its module up there
     spec.loader.exec_module(module)
+    return module
+
+
+def test_urdfs_are_what_the_generator_writes():
+    module = make_urdf_module()
     assert DEFAULT_URDF.read_text() == module.make_urdf(), "run python robots/phantomx/make_urdf.py"
+    for robot in module.ROBOTS:
+        assert (DEFAULT_URDF.parent / robot.file).read_text() == module.make_urdf(robot), "run python robots/phantomx/make_urdf.py"
+    assert [robot.file for robot in module.ROBOTS] == ["phantomx.urdf", "phantomx_reference.urdf"]
+
+
+def total_mass(root) -> float:
+    return sum(float(link.find("inertial/mass").get("value")) for link in root.findall("link"))
+
+
+def test_reference_robot_has_the_originals_masses_ranges_and_no_damping():
+    from hexnewton.robot import DEFAULT_URDF as design
+
+    reference = ET.parse(design.parent / "phantomx_reference.urdf").getroot()
+    assert total_mass(reference) == pytest.approx(1.0 + 24 * 0.3244)  # 8.78 kg
+    assert total_mass(ET.parse(design).getroot()) == pytest.approx(2.08, abs=0.01)
+    widths = {}
+    for joint in reference.findall("joint"):
+        if joint.get("type") != "revolute":
+            continue
+        lo, hi = float(joint.find("limit").get("lower")), float(joint.find("limit").get("upper"))
+        widths.setdefault(joint.get("name").split("_")[1], set()).add(round(hi - lo, 5))
+        assert float(joint.find("dynamics").get("damping")) == 0.0
+    assert widths == {"coxa": {1.0472}, "femur": {1.0}, "tibia": {0.5}}
+    assert set(validate_urdf(design.parent / "phantomx_reference.urdf")) == set(JOINT_NAMES)
+
+
+def _original_left_front_leg(thigh: float, tibia: float):
+    """Tibia joint and tibia direction of the original's left front leg (REFERENCE.md's joint frames, coxa at 0),
+    in that leg's plane: (outward, up) from the coxa joint [m]. The tibia points along its frame's z axis."""
+    from scipy.spatial.transform import Rotation
+
+    def frame(xyz, rpy, about_x=0.0):
+        m = np.eye(4)
+        m[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix() @ Rotation.from_euler("x", about_x).as_matrix()
+        m[:3, 3] = xyz
+        return m
+
+    c1 = frame((0.1248, 0.06164, 0.001116), (0, 4.7123, 2.356194))
+    c2 = c1 @ frame((0, -0.054, 0), (0, 1.5704, 3.14159))
+    thigh_frame = c2 @ frame((0, 0, 0), (0, 3.14159, 3.14159), thigh)
+    tibia_frame = thigh_frame @ frame((0, -0.0645, -0.0145), (-1.5707, 0, 3.14159), tibia)
+    outward = np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0])
+    joint = tibia_frame[:3, 3] - c1[:3, 3]
+    direction = tibia_frame[:3, 2]
+    return np.array([joint @ outward, joint[2]]), np.array([direction @ outward, direction[2]])
+
+
+def _left_front_leg(femur: float, tibia: float):
+    """The same for this model's joint conventions (femur axis -y, tibia axis -y, zero: femur horizontal, tibia
+    vertical)."""
+    joint = np.array([0.054, 0.0]) + np.array([0.0645 * math.cos(femur) + 0.0145 * math.sin(femur),
+                                               0.0645 * math.sin(femur) - 0.0145 * math.cos(femur)])
+    return joint, np.array([math.sin(femur + tibia), -math.cos(femur + tibia)])
+
+
+def test_reference_ranges_are_the_originals_mapped_by_forward_kinematics():
+    """At every corner of the original's femur/tibia ranges the original's leg and this model's leg, at the mapped
+    angles, put the tibia joint at the same place and point the tibia the same way."""
+    module = make_urdf_module()
+    original, mapped = module.ORIGINAL_LIMITS, module.reference_limits()
+    for i in (0, 1):
+        for j in (0, 1):
+            theirs = _original_left_front_leg(original["femur"][i], original["tibia"][j])
+            ours = _left_front_leg(mapped["femur"][1 - i], mapped["tibia"][j])
+            np.testing.assert_allclose(theirs[0], ours[0], atol=2e-4)
+            np.testing.assert_allclose(theirs[1], ours[1], atol=2e-3)
+            assert ours[1][1] < 0, "the foot is below the tibia joint everywhere in the range"
 
 
 def test_eighteen_revolute_joints_with_limits(urdf):

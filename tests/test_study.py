@@ -4,6 +4,7 @@ import csv
 import json
 import shutil
 
+import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -244,3 +245,86 @@ def test_the_report_names_the_contacts_the_study_used():
     closed = report.contacts_used("auto", "closed_form")
     assert "closed-form leg contacts" in closed and "`env.solver.leg_contacts=closed_form`" in closed
     assert report.contacts_used("mujoco", "closed_form").startswith("contacts found by mujoco on every terrain")
+
+
+def _paper_args(out, *extra):
+    return ["device=cpu", "profile=paper", "seeds=1", "max_iterations=2", "num_envs=2", "ppo.num_steps_per_env=8",
+            "ppo.num_mini_batches=2", "ppo.num_learning_epochs=1", "episodes=2", "env.episode_length=20",
+            "env.settle_time=0.2", "train_terrains=flat", "eval_terrains=flat,rough_010", f"out={out}", *extra]
+
+
+def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_path, capsys):
+    """A tiny study in the paper profile trains the original's set-up and evaluates with sampled actions; a call with
+    other fixed settings is refused before it touches the study; an evaluation-only variant evaluates the same
+    controllers (train_from), and one that would train them otherwise is refused."""
+    study = load_script("study")
+    paper = tmp_path / "paper"
+    assert study.main(_paper_args(paper)) == 0
+    settings = json.loads((paper / "study.json").read_text())["settings"]
+    assert (settings["profile"], settings["swap"], settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (
+        "paper", [], True, 0.0)
+    run = OmegaConf.load(paper / "train" / "flat" / "centralized_s0" / "config.yaml")
+    assert run.env.urdf.endswith("phantomx_reference.urdf") and run.env.reset_mode == "drop" and run.ppo.adam_eps == 1e-5
+    assert run.env.terrain.friction == 10.0 and not run.env.terminate_on_body_contact
+    with open(paper / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["arch"], r["eval_terrain"]) for r in rows} == {(a, t) for a in ("centralized", "decentralized")
+                                                              for t in ("flat", "rough_010")}
+    summary = (paper / "summary.csv").read_text()
+    with pytest.raises(ConfigError, match=r"made with swap=\[\]; this call asks for swap=\['ppo'\]"):
+        study.main(_paper_args(paper, "swap=ppo"))
+    assert (paper / "summary.csv").read_text() == summary, "a refused call leaves the study as it was"
+
+    deterministic = tmp_path / "paper_deterministic"
+    assert study.main(_paper_args(deterministic, "swap=evaluation", f"train_from={paper}")) == 0
+    assert not (deterministic / "train").exists(), "the controllers are the paper study's"
+    settings = json.loads((deterministic / "study.json").read_text())["settings"]
+    assert (settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (False, 0.05)
+    assert (deterministic / "eval" / "centralized_flat_s0_on_rough_010.csv").is_file()
+    with pytest.raises(ConfigError, match="trained with other settings"):
+        study.main(_paper_args(tmp_path / "robot", "swap=robot", f"train_from={paper}"))
+    with pytest.raises(ConfigError, match="unknown factors \\['tiling'\\]"):
+        study.main(_paper_args(tmp_path / "x", "swap=tiling"))
+    capsys.readouterr()
+
+
+def _fake_study(path, swap, decentralized, centralized, profile="paper"):
+    path.mkdir(parents=True)
+    (path / "study.json").write_text(json.dumps({"settings": {"profile": profile, "swap": swap}}))
+    with open(path / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["controller", "arch", "train_terrain", "seed", "eval_terrain", "mean_return"])
+        w.writeheader()
+        for arch, values in (("decentralized", decentralized), ("centralized", centralized)):
+            for seed, value in enumerate(values):
+                for ev, shift in (("flat", 0.0), ("rough_010", -100.0)):
+                    w.writerow({"controller": f"{arch}_flat_s{seed}", "arch": arch, "train_terrain": "flat", "seed": seed,
+                                "eval_terrain": ev, "mean_return": value + shift})
+
+
+def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
+    """report.py ablation=: one row per study and condition, the difference with a bootstrap interval that holds it
+    and the Welch p; a forest plot per evaluation terrain and the markdown table."""
+    from hexnewton.stats import difference_of_means
+
+    baseline, ablation = tmp_path / "study_paper", tmp_path / "ablation"
+    _fake_study(baseline, [], [650, 660, 640, 700, 655, 645, 670, 690], [540, 560, 520, 600, 555, 530, 575, 545])
+    _fake_study(ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600], [602, 612, 588, 618, 604, 598, 610, 606])
+    doc = tmp_path / "ABLATION.md"
+    assert load_script("report").main([f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]) == 0
+    with open(ablation / "ablation.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["label"], r["eval_terrain"]) for r in rows] == [
+        ("paper profile", "flat"), ("paper profile", "rough_010"),
+        ("paper profile, ppo as in the scaled one", "flat"), ("paper profile, ppo as in the scaled one", "rough_010")]
+    first, ppo = rows[0], rows[2]
+    assert float(first["difference"]) == pytest.approx(663.75 - 553.125)
+    assert float(first["low"]) < float(first["difference"]) < float(first["high"])
+    assert float(first["low"]) > 0 and float(first["welch_p"]) < 1e-4
+    assert float(ppo["low"]) < 0 < float(ppo["high"]) and float(ppo["welch_p"]) > 0.5
+    assert (ablation / "forest_flat.png").stat().st_size > 5000 and (ablation / "forest_rough_010.png").is_file()
+    text = doc.read_text()
+    assert "| flat | paper profile | 8 / 8 |" in text and "forest_flat.png" in text
+    same = difference_of_means(np.arange(10.0), np.arange(10.0))
+    assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
+    with pytest.raises(ConfigError, match="is not a directory"):
+        load_script("report").main([f"ablation={tmp_path / 'none'}", f"baseline={baseline}", f"doc={doc}"])

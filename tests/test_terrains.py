@@ -365,3 +365,26 @@ def test_unreduced_height_field_contacts_are_more_and_still_carry_the_robots():
     env, reported_all, _ = _rough_walk_with_contacts(SolverCfg(reduce_contacts=False, leg_contacts="newton"))
     assert reported_all > reported_reduced > 0
     assert np.all(_feet_above_ground(env) > -0.01)
+
+
+def test_bumpy_maps_are_uneven_at_the_robots_scale_and_the_papers_are_not():
+    """The paper-like maps vary by a few millimetres under a 0.4 m footprint (rough_010: median slope 0.39 deg, 3.2 mm);
+    the bumpy ones by centimetres, on a finer grid."""
+    from hexnewton.config import eval_terrain
+    from hexnewton.terrains import surface_statistics
+
+    def stats(name):
+        cfg = eval_terrain(name)
+        return surface_statistics(make_terrain(cfg.name, dict(cfg.params), seed=cfg.seed))
+
+    rough, flat = stats("rough_010"), stats("flat")
+    assert rough["median_slope_deg"] < 1.0 and rough["median_relief_m"] < 0.005 and rough["cell_m"] > 0.07
+    assert flat == {"cell_m": 0.0, "median_slope_deg": 0.0, "p90_slope_deg": 0.0, "median_relief_m": 0.0}
+    for name in ("bumpy_2cm", "bumpy_4cm"):
+        bumpy = stats(name)
+        assert 0.015 <= bumpy["cell_m"] <= 0.05 and bumpy["median_slope_deg"] > 5.0 and bumpy["median_relief_m"] > 0.015
+        assert bumpy["p90_slope_deg"] > bumpy["median_slope_deg"]
+
+
+def test_robots_rest_on_the_bumpy_map():
+    _assert_robots_stand(make_env(4, terrain="bumpy_2cm", action_mode="position"))

@@ -1,0 +1,154 @@
+"""The original study's set-up as settings: the drop reset, a map with nothing beyond its edge, friction per terrain,
+the paper tasks and their PPO settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from hexnewton.config import EnvCfg, TerrainCfg, load_config
+from hexnewton.errors import ConfigError
+
+SMALL_MAP = {"max_height": 0.05, "roughness": 0.5, "size": 4.0, "resolution": 65, "tiles_x": 1, "tiles_y": 1}
+
+
+def paper_env(num_envs: int, seed=0, group_size=None, terrain: TerrainCfg | None = None, **overrides):
+    """A CPU env of hexapod_rough_paper's env settings on a 4 m map (or ``terrain``)."""
+    from hexnewton.env import HexapodEnv
+
+    cfg = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env)
+    cfg.terrain = terrain or TerrainCfg(name="diamond_square", params=dict(SMALL_MAP), seed=1, friction=1.0)
+    cfg.spawn_point = [-1.5, 0.0]
+    for key, value in overrides.items():
+        setattr(cfg, key, value)
+    return HexapodEnv(cfg, num_envs, device="cpu", seed=seed, group_size=group_size)
+
+
+def test_dropped_robots_start_every_episode_where_they_came_to_rest():
+    """reset_mode=drop: each env's robot fell from 1 m and rests on the ground (slow, within its joint ranges, feet on
+    the ground); every reset returns it to that state exactly; envs of one seed rest alike, other seeds elsewhere."""
+    env = paper_env(6, seed=[3, 3, 7], group_size=2, init_joint_noise=0.1, settle_time=2.0)
+    q0, qd0 = env.root_state()[0].clone(), env.root_state()[1].clone()
+    joints = env.joint_positions().clone()
+    assert np.allclose(q0[:, :2].numpy(), [-1.5, 0.0], atol=0.1), "dropped at the spawn point"
+    assert (q0[:, 2] < 0.3).all() and (q0[:, 2] > env.terrain_height(-1.5, 0.0)).all(), "fell from 1 m onto the ground"
+    assert qd0.abs().max() < 0.2, "at rest before the first observation"
+    lower, upper = torch.as_tensor(env.joint_lower), torch.as_tensor(env.joint_upper)
+    assert ((joints >= lower - 0.02) & (joints <= upper + 0.02)).all()
+    feet = env.foot_positions()
+    ground = env.terrain_height(feet[..., 0], feet[..., 1])
+    assert (feet[..., 2] - ground > 0.005).all() and ((feet[..., 2] - ground) < 0.03).sum() >= 6
+    torch.testing.assert_close(joints[:2], joints[2:4], atol=1e-4, rtol=0)  # one seed: one start per env index
+    assert (joints[0] - joints[1]).abs().max() > 0.02, "the joint noise differs between the envs of a group"
+    assert (joints[:2] - joints[4:]).abs().max() > 0.02, "and between seeds"
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(10):
+        env.step(torch.rand(6, 18, generator=generator) * 2 - 1)
+    env.reset()
+    assert torch.equal(env.root_state()[0], q0) and torch.equal(env.joint_positions(), joints)
+
+
+def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_limit():
+    """off_terrain=no_progress: past the edge the robot falls onto the catch plane, no guard fires, its reward is 0
+    for the rest of the episode, which ends at its step limit, counted as off the terrain; the other env walks on."""
+    from hexnewton.env import CATCH_PLANE_DEPTH, END_REASONS
+
+    env = paper_env(2, episode_length=40, settle_time=0.5)
+    pose, velocity = env.root_state()
+    pose[0, 0] = 2.3  # past the +x edge of the 4 m map
+    velocity[0, 0] = 1.0  # moving on forwards: its reward would be positive
+    env.refresh()
+    rewards, lowest = [], np.inf
+    for step in range(39):
+        obs, reward, done, extras = env.step(torch.zeros(2, 18))
+        rewards.append(reward.clone())
+        lowest = min(lowest, float(env.root_state()[0][0, 2]))
+        assert not done.any(), f"no episode ends before the step limit (step {step})"
+    obs, reward, done, extras = env.step(torch.zeros(2, 18))
+    assert done.tolist() == [1, 1] and extras["time_outs"].tolist() == [1, 1]
+    assert torch.stack(rewards)[:, 0].abs().max() == 0.0, "nothing earned off the map"
+    floor = float(env.terrain.heights.min()) - CATCH_PLANE_DEPTH
+    assert floor - 0.05 < lowest < float(env.terrain.heights.min()) - 0.5, "it fell and the catch plane holds it"
+    assert env.pop_guard_count() == 0
+    assert [END_REASONS[int(code)] for code in env.final_episode_buf[:, 3]] == ["off_terrain", "time_out"]
+    stats = env.pop_episode_stats()[0]
+    from hexnewton.env import STAT_NAMES
+
+    row = dict(zip(STAT_NAMES, stats))
+    assert (row["episodes"], row["off_terrain"], row["time_out"]) == (2, 1, 1)
+
+
+def test_a_truncating_map_still_ends_the_episode_near_the_edge():
+    env = paper_env(1, episode_length=40, settle_time=0.2, off_terrain="truncate")
+    pose, _ = env.root_state()
+    pose[0, 0] = 1.8  # within 0.5 m of the +x edge
+    env.refresh()
+    obs, reward, done, extras = env.step(torch.zeros(1, 18))
+    assert done.tolist() == [1] and extras["time_outs"].tolist() == [1]
+
+
+def test_the_ground_has_the_friction_its_terrain_asks_for():
+    """MuJoCo takes the larger of two shapes' friction: the robot's is 1, the ground's decides."""
+    from hexnewton.env import HexapodEnv
+
+    for friction in (1.0, 10.0):
+        env = HexapodEnv(EnvCfg(terrain=TerrainCfg(name="flat", friction=friction)), 1, device="cpu")
+        geom_friction = env.solver.mjw_model.geom_friction.numpy()[0, :, 0]
+        assert geom_friction.max() == pytest.approx(friction) and geom_friction.min() == pytest.approx(1.0)
+
+
+def test_spawn_points_off_the_map_and_unknown_modes_are_refused():
+    with pytest.raises(ConfigError, match="spawn_point"):
+        _spawn(5.0)
+    for key, value in (("env.reset_mode", "fall"), ("env.off_terrain", "wrap")):
+        with pytest.raises(ConfigError, match=f"unknown {key}"):
+            load_config(["task=hexapod_rough_paper", f"{key}={value}"])
+    with pytest.raises(ConfigError, match="env.terrain.friction"):
+        paper_env(1, terrain=TerrainCfg(name="flat", friction=0.0))
+
+
+def _spawn(x: float):
+    from hexnewton.env import HexapodEnv
+
+    cfg = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env)
+    cfg.terrain = TerrainCfg(name="diamond_square", params=dict(SMALL_MAP), seed=1)
+    cfg.spawn_point = [x, 0.0]
+    return HexapodEnv(cfg, 1, device="cpu")
+
+
+def test_paper_tasks_are_one_setting_on_two_grounds():
+    """hexapod_rough_paper extends hexapod_flat_paper: they differ in the terrain alone; the PPO settings are the
+    original's: 1024 samples per update in 32 minibatches of 32, 10 epochs, 5000 updates, lr 1e-4 constant."""
+    flat, rough = (OmegaConf.to_container(load_config([f"task={t}"])) for t in ("hexapod_flat_paper", "hexapod_rough_paper"))
+    assert flat.pop("task") == "hexapod_flat_paper" and rough.pop("task") == "hexapod_rough_paper"
+    assert flat["env"].pop("terrain") == {"name": "flat", "params": {}, "seed": 0, "friction": 10.0}
+    terrain = rough["env"].pop("terrain")
+    assert (terrain["params"]["tiles_x"], terrain["params"]["tiles_y"], terrain["friction"]) == (1, 1, 1.0)
+    assert flat == rough
+    ppo = flat["ppo"]
+    samples = flat["num_envs"] * ppo["num_steps_per_env"]
+    assert (samples, samples // ppo["num_mini_batches"], ppo["num_learning_epochs"], flat["max_iterations"]) == (1024, 32, 10, 5000)
+    assert (ppo["learning_rate"], ppo["schedule"], ppo["adam_eps"]) == (1e-4, "fixed", 1e-5)
+    assert flat["policy"]["init_std"] * flat["env"]["torque_limit"] == pytest.approx(1.0, abs=1e-5)  # 1 N·m
+
+
+def test_a_task_that_extends_a_missing_or_itself_is_refused(tmp_path, monkeypatch):
+    import hexnewton.config as config
+
+    monkeypatch.setattr(config, "TASKS_DIR", tmp_path)
+    (tmp_path / "a.yaml").write_text("extends: b\n")
+    (tmp_path / "b.yaml").write_text("extends: a\n")
+    (tmp_path / "c.yaml").write_text("extends: nowhere\n")
+    with pytest.raises(ConfigError, match="extends itself"):
+        load_config(["task=a"])
+    with pytest.raises(ConfigError, match="unknown task 'nowhere' \\(extended by c\\)"):
+        load_config(["task=c"])
+
+
+def test_adam_epsilon_reaches_the_optimizer():
+    from hexnewton.training import build_training
+
+    runner, _ = build_training(load_config(["num_envs=2", "ppo.num_steps_per_env=4", "ppo.adam_eps=1e-5"]), log_dir=None)
+    assert {group["eps"] for group in runner.alg.optimizer.param_groups} == {1e-5}
