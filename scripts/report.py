@@ -1,6 +1,7 @@
 """Statistics, figures and docs/REPRODUCTION.md from a study's result files (scripts/study.py).
 
     python scripts/report.py study=results/study [doc=docs/REPRODUCTION.md]
+    python scripts/report.py study=results/study_paper beside=results/study     # the scaled study's Table II beside
     python scripts/report.py ablation=results/ablation baseline=results/study_paper [doc=docs/ABLATION.md]
 
 Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and config.yaml and
@@ -170,6 +171,17 @@ def plot_violins(summary: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+def architecture_table(summary: list[dict]) -> list[dict]:
+    """Table II: per (evaluated on, trained on) the two architectures' scores compared (compare_architectures)."""
+    eval_terrains, train_terrains = summary_terrains(summary)
+    table = []
+    for ev in eval_terrains:
+        for tr in train_terrains:
+            d, c = scores(summary, "decentralized", ev, tr), scores(summary, "centralized", ev, tr)
+            table.append({"eval_terrain": ev, "train_terrain": tr, **compare_architectures(d, c)})
+    return table
+
+
 def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
     """PPO sizes and contact settings of the study's controllers (from the first controller of each architecture and
     training terrain)."""
@@ -273,10 +285,10 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
 
 def main(argv: list[str]) -> int:
     args, rest = split_script_args(argv, {"study": "results/study", "doc": None, "ablation": None,
-                                          "baseline": "results/study_paper"})
+                                          "baseline": "results/study_paper", "beside": None})
     if rest:
-        raise ConfigError(f"unknown arguments {rest}; accepted: study=<dir> doc=<file>, or ablation=<dir> "
-                          "baseline=<dir> doc=<file>")
+        raise ConfigError(f"unknown arguments {rest}; accepted: study=<dir> [beside=<dir>] doc=<file>, or "
+                          "ablation=<dir> baseline=<dir> doc=<file>")
     if args.get("ablation"):
         ablation_report(Path(args["ablation"]), Path(args["baseline"]), Path(args.get("doc") or "docs/ABLATION.md"))
         return 0
@@ -291,11 +303,15 @@ def main(argv: list[str]) -> int:
         read_csv(study / "eval" / f"{row['controller']}_on_{row['eval_terrain']}.csv")
     check_both_architectures(study, summary)
     eval_terrains, train_terrains = summary_terrains(summary)
-    table = []
-    for ev in eval_terrains:
-        for tr in train_terrains:
-            d, c = scores(summary, "decentralized", ev, tr), scores(summary, "centralized", ev, tr)
-            table.append({"eval_terrain": ev, "train_terrain": tr, **compare_architectures(d, c)})
+    table = architecture_table(summary)
+    beside = None
+    if args.get("beside"):  # another study's Table II beside this one's (the scaled profile beside the paper's)
+        other = Path(args["beside"])
+        other_meta = other / "study.json"
+        if not other_meta.is_file():
+            raise ConfigError(f"beside={other}: result file {other_meta} is missing")
+        label = variant_label(json.loads(other_meta.read_text()).get("settings") or {})
+        beside = (label, {(r["eval_terrain"], r["train_terrain"]): r for r in architecture_table(read_csv(other / "summary.csv"))})
     with open(study / "table2.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(table[0].keys()))
         w.writeheader()
@@ -312,7 +328,7 @@ def main(argv: list[str]) -> int:
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text(render_markdown(study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains),
-                                   episode_ends(summary)))
+                                   episode_ends(summary), beside))
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
 
@@ -357,7 +373,7 @@ def discussion(table: list[dict], markers: dict, alpha: float = 0.05) -> list[st
 
 
 def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], markers: dict, figures: list[str],
-                    setup: list[dict], ends: list[dict]) -> str:
+                    setup: list[dict], ends: list[dict], beside: tuple[str, dict] | None = None) -> str:
     import os
 
     rel = Path(os.path.relpath(study, doc.parent))
@@ -382,10 +398,12 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         lines += [f"| {i} | {device} | {PHASE_NAMES.get(k, k)} | {v:.1f} |" for k, v in phases.items()]
         if "call_wall_s" in call:
             lines.append(f"| {i} | {device} | whole call (start-up included) | {call['call_wall_s']:.1f} |")
+    same_regime = all(row["batch"] == PAPER_PPO["batch"] and row["updates"] == PAPER_PPO["updates"] for row in setup)
     lines += ["",
              "## PPO set-up against the paper's", "",
-             "Same sample budget per controller; the batch per update is larger (many envs instead of one), so there are "
-             "fewer, larger updates.", "",
+             ("The paper's regime: 1024 samples per update and 5000 updates (from several envs instead of one)." if same_regime
+              else "Same sample budget per controller; the batch per update is larger (many envs instead of one), so "
+                   "there are fewer, larger updates."), "",
              "| controllers | envs | steps per env and update | batch | minibatches | minibatch | epochs | learning rate | updates |",
              "|---|---|---|---|---|---|---|---|---|"]
     keys = ("envs", "steps_per_env", "batch", "minibatches", "minibatch", "epochs", "learning_rate", "updates")
@@ -400,14 +418,19 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
                   "same computation, launched at once instead of kernel by kernel."]
     lines += ["",
              "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)", "",
-             "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p | paper: decentralized | paper: centralized | paper p |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p | paper: decentralized | paper: centralized | paper p |"
+             + (f" {beside[0]}: decentralized | {beside[0]}: centralized | {beside[0]}: Welch p |" if beside else ""),
+             "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if beside else "")]
     for row in table:
         paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
         p_cols = f"{fmt(paper[0], paper[1])} | {fmt(paper[2], paper[3])} | {paper[4]:.3f}" if paper else "– | – | –"
+        other = beside[1].get((row["eval_terrain"], row["train_terrain"])) if beside else None
+        b_cols = "" if not beside else (" – | – | – |" if other is None else
+                                        f" {fmt(other['decentralized_mean'], other['decentralized_std'])} | "
+                                        f"{fmt(other['centralized_mean'], other['centralized_std'])} | {other['welch_p']:.3g} |")
         lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {fmt(row['decentralized_mean'], row['decentralized_std'])} "
                      f"| {fmt(row['centralized_mean'], row['centralized_std'])} | {row['welch_p']:.3g} | {row['cohens_d']:.2f} "
-                     f"| {row['top10_ranksum_p']:.3g} | {p_cols} |")
+                     f"| {row['top10_ranksum_p']:.3g} | {p_cols} |{b_cols}")
     lines += ["", "## How the evaluation episodes ended", "",
               "Counts over all controllers of a kind; an episode that reaches the time limit is a time-out, one whose robot "
               "comes within 0.5 m of the height map's edge is off the terrain (both are truncations, not failures).", "",

@@ -281,6 +281,11 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     settings = json.loads((deterministic / "study.json").read_text())["settings"]
     assert (settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (False, 0.05)
     assert (deterministic / "eval" / "centralized_flat_s0_on_rough_010.csv").is_file()
+    doc = tmp_path / "REPRODUCTION.md"
+    assert load_script("report").main([f"study={paper}", f"beside={deterministic}", f"doc={doc}"]) == 0
+    header = next(line for line in doc.read_text().splitlines() if line.startswith("| evaluated on | trained on | decentralized"))
+    assert header.endswith("paper profile, evaluation as in the scaled one: Welch p |")
+    assert sum(line.startswith("| rough_010 | flat |") and line.count("|") == 14 for line in doc.read_text().splitlines()) == 1
     with pytest.raises(ConfigError, match="trained with other settings"):
         study.main(_paper_args(tmp_path / "robot", "swap=robot", f"train_from={paper}"))
     with pytest.raises(ConfigError, match="unknown factors \\['tiling'\\]"):
