@@ -98,14 +98,29 @@ class BatchedUpdate:
         self.updates_per_call = first.num_learning_epochs * first.num_mini_batches
         self.actor_names = [n for n, _ in first.actor.mlp.named_parameters()]
         self.critic_names = [n for n, _ in first.critic.mlp.named_parameters()]
-        self.live = {
+        self.live = {  # the actor's parameters and std first, then the critic's (the flat layout's two column ranges)
             **{f"actor.{n}": [dict(a.actor.mlp.named_parameters())[n] for a in algs] for n in self.actor_names},
-            **{f"critic.{n}": [dict(a.critic.mlp.named_parameters())[n] for a in algs] for n in self.critic_names},
             "std": [a.actor.distribution.std_param for a in algs],
+            **{f"critic.{n}": [dict(a.critic.mlp.named_parameters())[n] for a in algs] for n in self.critic_names},
         }
-        self.params = {key: _stack(plist) for key, plist in self.live.items()}
-        self.moments = {key: [torch.zeros_like(p), torch.zeros_like(p), torch.zeros(self.K, device=self.device)]
-                        for key, p in self.params.items()}
+        # Parameters and Adam moments of all learners in three (K, units, P) buffers: units are the legs of ippo (each
+        # leg's gradient is clipped on its own) or 1; each parameter is a column range of them, viewed in the shape
+        # the loss takes (a leg-major std of 18 actions as (6, 3)). Clipping and Adam then run once on the whole buffer
+        # instead of once per parameter tensor: 17 kernels per minibatch instead of about 280.
+        self.units = NUM_LEGS if self.ippo else 1
+        self.unit_shapes = {key: self._unit_shape(plist[0]) for key, plist in self.live.items()}
+        sizes = [math.prod(shape) // self.units for shape in self.unit_shapes.values()]
+        self.columns = {key: (sum(sizes[:i]), sum(sizes[:i + 1])) for i, key in enumerate(self.live)}
+        self.actor_columns = self.columns["std"][1]  # actor parameters and std come first
+        width = sum(sizes)
+        self.flat = torch.zeros(self.K, self.units, width, device=self.device)
+        self.flat_m1, self.flat_m2 = torch.zeros_like(self.flat), torch.zeros_like(self.flat)
+        self.step = torch.zeros(self.K, device=self.device)  # Adam's step count per learner (one for all its tensors)
+        self.params = {key: self._view(self.flat, key) for key in self.live}
+        self.moments = {key: (self._view(self.flat_m1, key), self._view(self.flat_m2, key)) for key in self.live}
+        for key, plist in self.live.items():
+            for k, param in enumerate(plist):
+                self.params[key][k].copy_(param.detach().view(self.unit_shapes[key]))
         self.lr = torch.zeros(self.K, device=self.device)
         self.sums = torch.zeros(self.K, 3, device=self.device)
         self.data: dict[str, torch.Tensor] | None = None
@@ -114,13 +129,26 @@ class BatchedUpdate:
         self.graph = None
         self.graph_reads: list[int] = []
 
+    def _unit_shape(self, param: torch.Tensor) -> tuple[int, ...]:
+        """How a learner's parameter sits in the flat layout: its own shape, with units (legs) leading."""
+        if self.units == 1 or param.shape[0] == self.units:
+            return tuple(param.shape)
+        return (self.units, param.numel() // self.units)  # the std of 18 leg-major actions
+
+    def _view(self, flat: torch.Tensor, key: str) -> torch.Tensor:
+        lo, hi = self.columns[key]
+        return flat[:, :, lo:hi].view(self.K, *self.unit_shapes[key])
+
     # --- one call -------------------------------------------------------------------------------------------
     def __call__(self) -> list[dict[str, float]]:
         self._copy_rollouts()
         host_steps = {key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
                       for key, plist in self.live.items()}  # CPU tensors in torch's Adam: no device read
-        for key, steps in host_steps.items():
-            self.moments[key][2].copy_(torch.tensor(steps))
+        steps = next(iter(host_steps.values()))
+        if any(other != steps for other in host_steps.values()):
+            raise ConfigError("a learner's parameters have taken different numbers of Adam steps; the batched update "
+                              "takes one count per learner")
+        self.step.copy_(torch.tensor(steps))
         self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
         self._draw_minibatch_orders()
         if not self.cuda_graph:
@@ -229,35 +257,36 @@ class BatchedUpdate:
     def _state_in_update_state_out(self) -> None:
         with torch.no_grad():
             for key, plist in self.live.items():
-                m1, m2, _ = self.moments[key]
+                m1, m2 = self.moments[key]
+                shape = self.unit_shapes[key]
                 for k, (alg, p) in enumerate(zip(self.algs, plist)):
-                    self.params[key][k].copy_(p)
+                    self.params[key][k].copy_(p.view(shape))
                     state = alg.optimizer.state.get(p, {})
                     if "exp_avg" in state:
-                        m1[k].copy_(state["exp_avg"])
-                        m2[k].copy_(state["exp_avg_sq"])
+                        m1[k].copy_(state["exp_avg"].view(shape))
+                        m2[k].copy_(state["exp_avg_sq"].view(shape))
                     else:
                         m1[k].zero_()
                         m2[k].zero_()
         self._epochs()
         with torch.no_grad():
             for key, plist in self.live.items():
-                m1, m2, _ = self.moments[key]
+                m1, m2 = self.moments[key]
                 for k, (alg, p) in enumerate(zip(self.algs, plist)):
-                    p.copy_(self.params[key][k])
+                    p.copy_(self.params[key][k].reshape(p.shape))
                     state = alg.optimizer.state.setdefault(p, {})
                     if "exp_avg" in state:
-                        state["exp_avg"].copy_(m1[k])
-                        state["exp_avg_sq"].copy_(m2[k])
+                        state["exp_avg"].copy_(m1[k].reshape(p.shape))
+                        state["exp_avg_sq"].copy_(m2[k].reshape(p.shape))
                     else:  # first update: created here, outside any capture (see __call__)
-                        state["exp_avg"], state["exp_avg_sq"] = m1[k].clone(), m2[k].clone()
+                        state["exp_avg"] = m1[k].reshape(p.shape).clone()
+                        state["exp_avg_sq"] = m2[k].reshape(p.shape).clone()
 
     def _epochs(self) -> None:
         first, K, data = self.algs[0], self.K, self.data
         samples = data["actions"].shape[1]
         mini = samples // first.num_mini_batches
         learner = torch.arange(K, device=self.device)[:, None]
-        units = NUM_LEGS if self.ippo else 1
         self.sums.zero_()
         for epoch in range(first.num_learning_epochs):
             order = self.orders[epoch]
@@ -270,10 +299,11 @@ class BatchedUpdate:
                         lr = torch.where(kl > first.desired_kl * 2.0, torch.clamp(self.lr / 1.5, min=1e-5), self.lr)
                         lr = torch.where((kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr)
                         self.lr.copy_(lr)
-                _clip(grads, "actor.", units, first.max_grad_norm, K, extra=["std"])
-                _clip(grads, "critic.", units, first.max_grad_norm, K)
+                flat_grad = torch.cat([grads[key].reshape(K, self.units, -1) for key in self.live], dim=2)
+                _clip(flat_grad[:, :, :self.actor_columns], first.max_grad_norm)
+                _clip(flat_grad[:, :, self.actor_columns:], first.max_grad_norm)
                 betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
-                _adam(self.params, grads, self.moments, self.lr, betas, eps)
+                _adam(self.flat, flat_grad, self.flat_m1, self.flat_m2, self.step, self.lr, betas, eps)
                 self.sums += torch.stack([surrogate, value, entropy], 1).detach()
 
     def _loss(self, p, batch):
@@ -282,7 +312,7 @@ class BatchedUpdate:
         std_lo, std_hi = first.actor.distribution.std_range
         mean = functional_call(first.actor.mlp, {n: p[f"actor.{n}"] for n in self.actor_names}, (batch["actor_obs"],))
         values = functional_call(first.critic.mlp, {n: p[f"critic.{n}"] for n in self.critic_names}, (batch["critic_obs"],))
-        std = p["std"].clamp(std_lo, std_hi)
+        std = p["std"].reshape(-1).clamp(std_lo, std_hi)  # (legs, 3) in the flat layout of ippo
         log_prob = gaussian_log_prob(batch["actions"], mean, std)
         entropy = (0.5 + LOG_SQRT_2PI + torch.log(std)).expand_as(mean)
         old_mean, old_std = batch["old_mean"], batch["old_std"]
@@ -309,28 +339,23 @@ class BatchedUpdate:
         return loss, (surrogate, value, entropy_term, kl_mean.max() if self.ippo else kl_mean)
 
 
-def _clip(grads: dict, prefix: str, units: int, max_norm: float, K: int, extra: tuple | list = ()) -> None:
-    """Clip gradient norms per learner and, for ``units`` > 1 (legs), per unit of each learner."""
-    keys = [k for k in grads if k.startswith(prefix)] + list(extra)
-    views = [grads[k].view(K, units, -1) for k in keys]
-    norm = torch.sqrt(sum(v.pow(2).sum(-1) for v in views))  # (K, units)
-    scale = (max_norm / (norm + 1e-6)).clamp(max=1.0)
-    for v in views:
-        v.mul_(scale.unsqueeze(-1))
+def _clip(grad: torch.Tensor, max_norm: float) -> None:
+    """Clip a (K, units, columns) gradient's norm per learner and unit (leg) to ``max_norm``, in place."""
+    norm = grad.pow(2).sum(-1).sqrt()
+    grad.mul_((max_norm / (norm + 1e-6)).clamp(max=1.0).unsqueeze(-1))
 
 
-def _adam(params: dict, grads: dict, moments: dict, lr: torch.Tensor, betas, eps: float) -> None:
-    """Adam (as torch.optim.Adam, no weight decay) with a learning rate per learner (axis 0)."""
+def _adam(param: torch.Tensor, grad: torch.Tensor, m1: torch.Tensor, m2: torch.Tensor, step: torch.Tensor,
+          lr: torch.Tensor, betas, eps: float) -> None:
+    """Adam (as torch.optim.Adam, no weight decay) on (K, ...) buffers with a step count and a learning rate per
+    learner (axis 0)."""
     b1, b2 = betas
     with torch.no_grad():
-        for key, p in params.items():
-            m1, m2, step = moments[key]
-            g = grads[key]
-            step += 1
-            m1.mul_(b1).add_(g, alpha=1 - b1)
-            m2.mul_(b2).addcmul_(g, g, value=1 - b2)
-            shape = (-1,) + (1,) * (p.dim() - 1)
-            bias1 = (1 - b1 ** step).view(shape)
-            bias2 = (1 - b2 ** step).view(shape)
-            denom = (m2 / bias2).sqrt_().add_(eps)
-            p.sub_(lr.view(shape) / bias1 * m1 / denom)
+        step += 1
+        m1.mul_(b1).add_(grad, alpha=1 - b1)
+        m2.mul_(b2).addcmul_(grad, grad, value=1 - b2)
+        shape = (-1,) + (1,) * (param.dim() - 1)
+        bias1 = (1 - b1 ** step).view(shape)
+        bias2 = (1 - b2 ** step).view(shape)
+        denom = (m2 / bias2).sqrt_().add_(eps)
+        param.sub_(lr.view(shape) / bias1 * m1 / denom)

@@ -129,8 +129,16 @@ phase_learners() {  # the study's shape with the batched rollout (30 learners x 
 }
 
 phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples per update (16 envs x 64 steps, or
-  # 64 x 16), 10 epochs x 32 minibatches, on flat and on the untiled 0.10 m map: collection and update per iteration
+  # 64 x 16), 10 epochs x 32 minibatches, on flat and on the untiled 0.10 m map: collection and update per iteration.
+  # BASELINE_UPDATE=<a batched_update.py> first times the flat 16 x 64 shape with that file in place of this one's
+  # (the update before a change, on the same card), into paper_learners_baseline.json
   local task shape
+  if [ -n "${BASELINE_UPDATE:-}" ]; then
+    cp hexnewton/batched_update.py /tmp/batched_update_current.py && cp "$BASELINE_UPDATE" hexnewton/batched_update.py
+    python3 scripts/benchmark.py --mode learners --device cuda --task hexapod_flat_paper --learners 30 --num-envs 16 \
+      --iterations 5 ppo.num_steps_per_env=64 --out "$HX/bench/paper_learners_baseline.json"
+    cp /tmp/batched_update_current.py hexnewton/batched_update.py
+  fi
   for task in hexapod_flat_paper hexapod_rough_paper; do
     for shape in "16 64" "64 16"; do
       set -- $shape
