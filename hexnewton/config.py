@@ -277,6 +277,29 @@ def config_from_dict(tree: dict, overrides: list[str] | None = None, source: str
     return cfg
 
 
+def validate_env(env: EnvCfg | DictConfig) -> None:
+    """Checks of an env config's values that its types alone do not catch (the config loader and HexapodEnv, which
+    may be given an EnvCfg directly, both call it)."""
+    choices = {"action_mode": ("torque", "position"), "segment_frame": ("body", "world"), "reset_mode": RESET_MODES,
+               "off_terrain": OFF_TERRAIN_MODES}
+    for key, accepted in choices.items():
+        if getattr(env, key) not in accepted:
+            raise ConfigError(f"unknown env.{key} '{getattr(env, key)}'; accepted: {list(accepted)}")
+    if not (env.decimation > 0 and env.physics_dt > 0):
+        raise ConfigError(f"env.decimation and env.physics_dt must be positive, got {env.decimation} and {env.physics_dt}")
+    if env.reset_mode == "drop" and not (env.drop_height > 0 and env.settle_time >= 0):
+        raise ConfigError(f"env.drop_height [m] must be > 0 and env.settle_time [s] >= 0, got {env.drop_height} and "
+                          f"{env.settle_time}")
+    if not env.terrain.friction > 0:
+        raise ConfigError(f"env.terrain.friction must be a positive friction coefficient, got {env.terrain.friction}")
+    if env.solver.contacts not in CONTACT_PIPELINES:
+        raise ConfigError(f"unknown env.solver.contacts '{env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
+    check_height_field_colliders(env.solver.height_field_colliders)
+    check_leg_contacts(env.solver.leg_contacts)
+    if not env.solver.contact_gap > 0:
+        raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {env.solver.contact_gap}")
+
+
 def validate(cfg: DictConfig) -> None:
     """Checks of values that the schema's types alone do not catch."""
     choices = {"arch": ("centralized", "decentralized"), "mode": ("ctde", "ippo")}
@@ -291,21 +314,9 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"unknown policy.leg_matmul '{cfg.policy.leg_matmul}'; accepted: {list(LEG_MATMULS)}")
     if cfg.graph not in NEIGHBOUR_GRAPHS:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
-    if cfg.env.action_mode not in ("torque", "position"):
-        raise ConfigError(f"unknown env.action_mode '{cfg.env.action_mode}'; accepted: ['torque', 'position']")
-    if cfg.env.solver.contacts not in CONTACT_PIPELINES:
-        raise ConfigError(f"unknown env.solver.contacts '{cfg.env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
-    check_height_field_colliders(cfg.env.solver.height_field_colliders)
-    check_leg_contacts(cfg.env.solver.leg_contacts)
-    if not cfg.env.solver.contact_gap > 0:
-        raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {cfg.env.solver.contact_gap}")
-    for key, accepted in (("reset_mode", RESET_MODES), ("off_terrain", OFF_TERRAIN_MODES)):
-        if cfg.env[key] not in accepted:
-            raise ConfigError(f"unknown env.{key} '{cfg.env[key]}'; accepted: {list(accepted)}")
+    validate_env(cfg.env)
     if not cfg.ppo.adam_eps > 0:
         raise ConfigError(f"ppo.adam_eps must be positive, got {cfg.ppo.adam_eps}")
-    if cfg.env.segment_frame not in ("body", "world"):
-        raise ConfigError(f"unknown env.segment_frame '{cfg.env.segment_frame}'; accepted: ['body', 'world']")
     if cfg.num_envs <= 0:
         raise ConfigError(f"num_envs must be a positive number of environments, got {cfg.num_envs}")
     if cfg.max_iterations is not None and cfg.max_iterations <= 0:

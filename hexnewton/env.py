@@ -21,9 +21,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hexnewton import kernels
-from hexnewton.config import (
-    OFF_TERRAIN_MODES, RESET_MODES, EnvCfg, check_height_field_colliders, check_leg_contacts,
-)
+from hexnewton.config import EnvCfg, check_height_field_colliders, check_leg_contacts, validate_env
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.leg_contacts import LegHeightFieldContacts, take_leg_shapes
@@ -210,20 +208,7 @@ class HexapodEnv(VecEnv):
             raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
         if isinstance(cfg, DictConfig):
             cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EnvCfg), cfg))
-        if cfg.action_mode not in ("torque", "position"):
-            raise ConfigError(f"unknown action_mode '{cfg.action_mode}'; accepted: ['torque', 'position']")
-        if cfg.segment_frame not in ("body", "world"):
-            raise ConfigError(f"unknown segment_frame '{cfg.segment_frame}'; accepted: ['body', 'world']")
-        if cfg.decimation <= 0 or cfg.physics_dt <= 0:
-            raise ConfigError(f"decimation and physics_dt must be positive, got {cfg.decimation} and {cfg.physics_dt}")
-        for key, accepted in (("reset_mode", RESET_MODES), ("off_terrain", OFF_TERRAIN_MODES)):
-            if getattr(cfg, key) not in accepted:
-                raise ConfigError(f"unknown env.{key} '{getattr(cfg, key)}'; accepted: {list(accepted)}")
-        if cfg.reset_mode == "drop" and not (cfg.drop_height > 0 and cfg.settle_time >= 0):
-            raise ConfigError(f"env.drop_height [m] must be > 0 and env.settle_time [s] >= 0, got {cfg.drop_height} and "
-                              f"{cfg.settle_time}")
-        if not cfg.terrain.friction > 0:
-            raise ConfigError(f"env.terrain.friction must be a positive friction coefficient, got {cfg.terrain.friction}")
+        validate_env(cfg)
         unknown = [name for name in cfg.rewards if name not in REWARD_TERMS]
         if unknown:
             raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(REWARD_TERMS)}")
