@@ -29,17 +29,31 @@ class Profile:
 
 PAPERS_TERRAINS = ("flat", "rough_005", "rough_010", "rough_015")
 PROFILES: dict[str, Profile] = {
-    "paper": Profile(tasks={"flat": "hexapod_flat_paper", "rough": "hexapod_rough_paper"},
-                     stochastic_evaluation=True, evaluation_joint_noise=0.0,
-                     evaluation_terrains=(*PAPERS_TERRAINS, "bumpy_2cm", "bumpy_4cm")),
-    "scaled": Profile(tasks={"flat": "hexapod_flat", "rough": "hexapod_rough"},
-                      stochastic_evaluation=False, evaluation_joint_noise=0.05, evaluation_terrains=PAPERS_TERRAINS),
+    "paper": Profile(
+        tasks={"flat": "hexapod_flat_paper", "rough": "hexapod_rough_paper"},
+        stochastic_evaluation=True,
+        evaluation_joint_noise=0.0,
+        evaluation_terrains=(*PAPERS_TERRAINS, "bumpy_2cm", "bumpy_4cm"),
+    ),
+    "scaled": Profile(
+        tasks={"flat": "hexapod_flat", "rough": "hexapod_rough"},
+        stochastic_evaluation=False,
+        evaluation_joint_noise=0.05,
+        evaluation_terrains=PAPERS_TERRAINS,
+    ),
 }
 
 FACTORS: dict[str, tuple[str, ...]] = {
     "ppo": ("num_envs", "max_iterations", "total_env_steps", "save_interval", "policy.init_std", "ppo"),
-    "episode": ("env.terminate_on_self_collision", "env.terminate_on_body_contact", "env.terminate_on_flip",
-                "env.zero_reward_on_collision", "env.reset_mode", "env.drop_height", "env.settle_time"),
+    "episode": (
+        "env.terminate_on_self_collision",
+        "env.terminate_on_body_contact",
+        "env.terminate_on_flip",
+        "env.zero_reward_on_collision",
+        "env.reset_mode",
+        "env.drop_height",
+        "env.settle_time",
+    ),
     "robot": ("env.urdf", "env.armature"),
     "friction": ("env.terrain.friction", "env.solver.cone"),
     "map": ("env.terrain.params", "env.spawn_point", "env.off_terrain"),
@@ -49,8 +63,14 @@ FACTORS: dict[str, tuple[str, ...]] = {
 evaluated (``Profile.stochastic_evaluation`` and ``evaluation_joint_noise``), not a training setting. ``friction``
 carries the friction cone with the friction: MuJoCo's pyramidal cones let a robot sink into ground of friction 10."""
 
-TERRAIN_KINDS = {"flat": "flat", "rough_005": "rough", "rough_010": "rough", "rough_015": "rough", "bumpy_2cm": "rough",
-                 "bumpy_4cm": "rough"}
+TERRAIN_KINDS = {
+    "flat": "flat",
+    "rough_005": "rough",
+    "rough_010": "rough",
+    "rough_015": "rough",
+    "bumpy_2cm": "rough",
+    "bumpy_4cm": "rough",
+}
 """The study's evaluation conditions and the kind of ground of each."""
 
 TRAIN_TERRAINS = {"flat": "flat", "rough_010": "rough"}
@@ -69,8 +89,9 @@ def other(profile: str) -> str:
     return "scaled" if profile == "paper" else "paper"
 
 
-def config_for(profile: str, train_terrain: str, swapped: list[str] | tuple[str, ...] = (),
-               overrides: list[str] | None = None) -> DictConfig:
+def config_for(
+    profile: str, train_terrain: str, swapped: list[str] | tuple[str, ...] = (), overrides: list[str] | None = None
+) -> DictConfig:
     """The training config of ``profile`` on ``train_terrain`` (a key of TRAIN_TERRAINS) with the settings of the
     ``swapped`` factors taken from the other profile's task of the same ground, then ``overrides``."""
     check_swapped(list(swapped))
@@ -107,8 +128,11 @@ def evaluation_terrain(profile: str, condition: str, swapped: list[str] | tuple[
         if key in train.env.terrain.params:
             terrain["params"][key] = int(train.env.terrain.params[key])
     spawn = train.env.spawn_point
-    return {"env.terrain": terrain, "env.off_terrain": str(train.env.off_terrain),
-            "env.spawn_point": list(spawn) if spawn is not None else None}
+    return {
+        "env.terrain": terrain,
+        "env.off_terrain": str(train.env.off_terrain),
+        "env.spawn_point": list(spawn) if spawn is not None else None,
+    }
 
 
 def differing_keys(profile_a: str = "paper", profile_b: str = "scaled") -> dict[str, set[str]]:

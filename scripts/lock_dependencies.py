@@ -46,8 +46,9 @@ def fresh_environment(where: Path, constraints: Path | None = None) -> Path:
 def frozen(python: Path) -> dict[str, str]:
     """name -> version of every installed distribution but the project; local labels dropped (``2.13.0+cpu`` is
     pinned as ``2.13.0``, which the CPU and the CUDA builds both satisfy)."""
-    out = subprocess.run([str(python), "-m", "pip", "freeze", "--exclude-editable"], check=True, capture_output=True,
-                         text=True).stdout
+    out = subprocess.run(
+        [str(python), "-m", "pip", "freeze", "--exclude-editable"], check=True, capture_output=True, text=True
+    ).stdout
     pins = {}
     for line in out.splitlines():
         match = re.fullmatch(r"([A-Za-z0-9_.\-]+)==([^+\s]+)(\+\S+)?", line.strip())
@@ -72,7 +73,8 @@ def lock_text(pins: dict[str, str]) -> str:
         "# Every package a fresh install of hexnewton gets, pinned: the README's commands and .ci/run install with\n"
         "# `pip install -c requirements.lock ...`. pyproject.toml holds the supported ranges.\n"
         f"# Resolved on {today} with Python {platform.python_version()} ({sys.platform}, {platform.machine()}) by\n"
-        "# `python scripts/lock_dependencies.py` (run it again to refresh; `--check` tests the newest releases first).\n"
+        "# `python scripts/lock_dependencies.py` (run it again to refresh; `--check` tests the newest releases\n"
+        "# first).\n"
     )
     return header + "".join(f"{name}=={pins[name]}\n" for name in sorted(pins, key=str.lower))
 
@@ -86,12 +88,23 @@ def differences(old: dict[str, str], new: dict[str, str]) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="example: python scripts/lock_dependencies.py --check")
-    parser.add_argument("--check", action="store_true",
-                        help='run the tests (-m "not slow") against the newest allowed releases; the lock is not written')
-    parser.add_argument("--keep", metavar="DIR", type=Path, default=None,
-                        help="build the environment in DIR (a new folder) and keep it, instead of a temporary one")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="example: python scripts/lock_dependencies.py --check",
+    )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help='run the tests (-m "not slow") against the newest allowed releases; the lock is not written',
+    )
+    parser.add_argument(
+        "--keep",
+        metavar="DIR",
+        type=Path,
+        default=None,
+        help="build the environment in DIR (a new folder) and keep it, instead of a temporary one",
+    )
     args = parser.parse_args(argv)
     if args.keep is not None and args.keep.exists():
         parser.error(f"--keep {args.keep}: that path exists; name a new folder")
@@ -105,7 +118,11 @@ def main(argv: list[str]) -> int:
             code = subprocess.run([str(python), "-m", "pytest", "-q", "-m", "not slow"], cwd=REPO).returncode
             print("newest allowed releases against requirements.lock:")
             print("\n".join(changed) or "  the same versions")
-            print("tests passed with the newest releases" if code == 0 else f"tests FAILED with the newest releases (pytest exit {code})")
+            print(
+                "tests passed with the newest releases"
+                if code == 0
+                else f"tests FAILED with the newest releases (pytest exit {code})"
+            )
             return 0 if code == 0 else 1
         LOCK.write_text(lock_text(newest))
         print(f"wrote {LOCK} ({len(newest)} packages)")

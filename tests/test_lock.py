@@ -18,7 +18,9 @@ def test_the_lock_pins_every_declared_dependency_within_its_range():
         name = canonicalize_name(requirement.name)
         assert name in pins, f"{requirement.name} is not in requirements.lock: run python scripts/lock_dependencies.py"
         assert requirement.specifier.contains(pins[name], prereleases=True), (
-            f"requirements.lock pins {requirement.name}=={pins[name]}, outside pyproject.toml's '{requirement.specifier}'")
+            f"requirements.lock pins {requirement.name}=={pins[name]}, "
+            f"outside pyproject.toml's '{requirement.specifier}'"
+        )
 
 
 def test_lock_text_reads_back_and_drops_local_version_labels(tmp_path, monkeypatch):
@@ -35,7 +37,9 @@ def test_lock_text_reads_back_and_drops_local_version_labels(tmp_path, monkeypat
     assert lock.read_lock(path) == pins
     assert path.read_text().splitlines()[-2:] == ["numpy==2.4.6", "torch==2.13.0"]
     assert lock.differences(pins, {**pins, "numpy": "2.5.0", "new": "1.0"}) == [
-        "  new: not in the lock -> 1.0", "  numpy: 2.4.6 -> 2.5.0"]
+        "  new: not in the lock -> 1.0",
+        "  numpy: 2.4.6 -> 2.5.0",
+    ]
 
 
 def test_ci_and_the_readme_install_from_the_lock():

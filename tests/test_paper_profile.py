@@ -121,7 +121,9 @@ def _spawn(x: float):
 def test_paper_tasks_are_one_setting_on_two_grounds():
     """hexapod_rough_paper extends hexapod_flat_paper: they differ in the terrain alone; the PPO settings are the
     original's: 1024 samples per update in 32 minibatches of 32, 10 epochs, 5000 updates, lr 1e-4 constant."""
-    flat, rough = (OmegaConf.to_container(load_config([f"task={t}"])) for t in ("hexapod_flat_paper", "hexapod_rough_paper"))
+    flat, rough = (
+        OmegaConf.to_container(load_config([f"task={t}"])) for t in ("hexapod_flat_paper", "hexapod_rough_paper")
+    )
     assert flat.pop("task") == "hexapod_flat_paper" and rough.pop("task") == "hexapod_rough_paper"
     assert flat["env"].pop("terrain") == {"name": "flat", "params": {}, "seed": 0, "friction": 10.0}
     terrain = rough["env"].pop("terrain")
@@ -129,7 +131,12 @@ def test_paper_tasks_are_one_setting_on_two_grounds():
     assert flat == rough
     ppo = flat["ppo"]
     samples = flat["num_envs"] * ppo["num_steps_per_env"]
-    assert (samples, samples // ppo["num_mini_batches"], ppo["num_learning_epochs"], flat["max_iterations"]) == (1024, 32, 10, 5000)
+    assert (samples, samples // ppo["num_mini_batches"], ppo["num_learning_epochs"], flat["max_iterations"]) == (
+        1024,
+        32,
+        10,
+        5000,
+    )
     assert (ppo["learning_rate"], ppo["schedule"], ppo["adam_eps"]) == (1e-4, "fixed", 1e-5)
     assert flat["policy"]["init_std"] * flat["env"]["torque_limit"] == pytest.approx(1.0, abs=1e-5)  # 1 N·m
 
@@ -150,5 +157,7 @@ def test_a_task_that_extends_a_missing_or_itself_is_refused(tmp_path, monkeypatc
 def test_adam_epsilon_reaches_the_optimizer():
     from hexnewton.training import build_training
 
-    runner, _ = build_training(load_config(["num_envs=2", "ppo.num_steps_per_env=4", "ppo.adam_eps=1e-5"]), log_dir=None)
+    runner, _ = build_training(
+        load_config(["num_envs=2", "ppo.num_steps_per_env=4", "ppo.adam_eps=1e-5"]), log_dir=None
+    )
     assert {group["eps"] for group in runner.alg.optimizer.param_groups} == {1e-5}
