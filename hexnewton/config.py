@@ -30,7 +30,7 @@ class TerrainCfg:
     name: str = "flat"  # a registered terrain (hexnewton.terrains.terrain_names())
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0  # the terrain's own seed: the same map for every run that names it
-    friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (the robot's: 1)
+    friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (robot: 1)
 
 
 @dataclass
@@ -101,14 +101,16 @@ class EnvCfg:
     episode_length: int = 1024  # control steps
     segment_frame: str = "body"  # body (the original's limb odometry) | world
     init_joint_noise: float = 0.0  # [rad] uniform perturbation of the initial joint pose
-    reset_mode: str = "stand"  # stand: an episode starts standing in the default pose | drop: from where the robot came
-    # to rest after falling from drop_height with zero commands for settle_time (the original's spawn), found once per env
+    reset_mode: str = "stand"  # stand: an episode starts standing in the default pose | drop: from where the robot
+    # came to rest after falling from drop_height with zero commands for settle_time (the original's spawn), found once
+    # per env
     drop_height: float = 1.0  # [m] base above the ground when dropped (reset_mode=drop)
     settle_time: float = 2.0  # [s] simulated after the drop, before the episode's first observation (reset_mode=drop)
     spawn_point: list[float] | None = None  # [m] (x, y) where every robot starts, instead of the terrain's spawn box
     off_terrain: str = "truncate"  # what leaving a height map does. truncate: the episode ends (bootstrapped) once the
     # base is within 0.5 m of the edge | no_progress: the robot walks off onto a catch plane 1 m below the map and earns
-    # no reward for the rest of the episode, which runs to its step limit (the original's map had nothing beyond its edge)
+    # no reward for the rest of the episode, which runs to its step limit (the original's map had nothing beyond its
+    # edge)
     terminate_on_self_collision: bool = True
     terminate_on_body_contact: bool = True
     terminate_on_flip: bool = True
@@ -147,7 +149,8 @@ class PPOCfg:
     schedule: str = "adaptive"  # adaptive (KL) | fixed
     desired_kl: float = 0.01
     adam_eps: float = 1.0e-8  # Adam's epsilon (torch's default; baselines ppo2 used 1e-5)
-    normalize_advantage_per_mini_batch: bool = False  # false: over the whole rollout (rsl-rl) | true: per minibatch (ppo2)
+    normalize_advantage_per_mini_batch: bool = False  # false: over the whole rollout (rsl-rl) | true: per minibatch
+    # (baselines ppo2)
     # run a learner's update through hexnewton.batched_update (as one learner of a batch): losses, KL and the adaptive
     # learning rate stay on the device, where rsl-rl's PPO reads them to the host in every minibatch
     vmapped_update: bool = False
@@ -286,7 +289,8 @@ def validate_env(env: EnvCfg | DictConfig) -> None:
         if getattr(env, key) not in accepted:
             raise ConfigError(f"unknown env.{key} '{getattr(env, key)}'; accepted: {list(accepted)}")
     if not (env.decimation > 0 and env.physics_dt > 0):
-        raise ConfigError(f"env.decimation and env.physics_dt must be positive, got {env.decimation} and {env.physics_dt}")
+        raise ConfigError(f"env.decimation and env.physics_dt must be positive, got {env.decimation} and "
+                          f"{env.physics_dt}")
     if env.reset_mode == "drop" and not (env.drop_height > 0 and env.settle_time >= 0):
         raise ConfigError(f"env.drop_height [m] must be > 0 and env.settle_time [s] >= 0, got {env.drop_height} and "
                           f"{env.settle_time}")

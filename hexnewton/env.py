@@ -144,7 +144,8 @@ def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float
     if contact_gap is not None:
         builder.rigid_gap = contact_gap
     builder.add_urdf(
-        str(urdf), xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True, enable_self_collisions=False
+        str(urdf), xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True,
+        enable_self_collisions=False,
     )
     labels = [label.split("/")[-1] for label in builder.joint_label]
     for name in JOINT_NAMES:
@@ -271,7 +272,8 @@ class HexapodEnv(VecEnv):
         t = self.terrain
         if not t.is_plane and not (abs(x) <= t.size_x / 2 - 0.5 and abs(y) <= t.size_y / 2 - 0.5):
             raise ConfigError(f"env.spawn_point {[x, y]} is not on the terrain: its height map spans "
-                              f"|x| <= {t.size_x / 2} m, |y| <= {t.size_y / 2} m; a spawn point lies at least 0.5 m inside its edge")
+                              f"|x| <= {t.size_x / 2} m, |y| <= {t.size_y / 2} m; a spawn point lies at least 0.5 m "
+                              "inside its edge")
         return wp.vec4(x, x, y, y)
 
     def _build_model(self) -> None:
@@ -558,7 +560,8 @@ class HexapodEnv(VecEnv):
             s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
             self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
             int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
-            self.left_terrain, self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode, self.guard_mask,
+            self.left_terrain, self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode,
+            self.guard_mask,
             self.any_guarded, self.any_done,
         ])
         # only in a step where some world was guarded / some env is done (in the recording: conditional nodes)

@@ -386,7 +386,8 @@ def evaluate_step_kernel(
         wp.atomic_add(stats, g, STAT_BODY_CONTACT, float(int(touched and not collided)))
         wp.atomic_add(stats, g, STAT_FLIP, float(int(flipped and not (collided or touched))))
         ended_off = off_terrain and not (collided or touched or flipped) and (walked_off or not timed_out)
-        wp.atomic_add(stats, g, STAT_TIME_OUT, float(int(timed_out and not (collided or touched or flipped or ended_off))))
+        timed_out_only = timed_out and not (collided or touched or flipped or ended_off)
+        wp.atomic_add(stats, g, STAT_TIME_OUT, float(int(timed_out_only)))
         wp.atomic_add(stats, g, STAT_GUARD, float(int(guard)))
         wp.atomic_add(stats, g, STAT_OFF_TERRAIN, float(int(ended_off)))
         for k in range(NUM_REWARD_TERMS):

@@ -72,7 +72,8 @@ def surface_statistics(terrain: Terrain, window: float = 0.4) -> dict[str, float
     slope = np.degrees(np.arctan(np.hypot(gx, gy)))
     size = int(round(window / cell)) + 1
     relief = ndimage.maximum_filter(h, size=size) - ndimage.minimum_filter(h, size=size)
-    return {"cell_m": cell, "median_slope_deg": float(np.median(slope)), "p90_slope_deg": float(np.percentile(slope, 90)),
+    return {"cell_m": cell, "median_slope_deg": float(np.median(slope)),
+            "p90_slope_deg": float(np.percentile(slope, 90)),
             "median_relief_m": float(np.median(relief))}
 
 

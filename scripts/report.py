@@ -233,7 +233,8 @@ def ablation_rows(studies: list[Path]) -> list[dict]:
             d, c = scores(summary, "decentralized", ev, tr), scores(summary, "centralized", ev, tr)
             if len(d) == 0 or len(c) == 0:
                 continue
-            rows.append({"study": str(study), "label": variant_label(settings), "swap": "+".join(settings.get("swap", [])),
+            rows.append({"study": str(study), "label": variant_label(settings),
+                         "swap": "+".join(settings.get("swap", [])),
                          "eval_terrain": ev, "train_terrain": tr, "decentralized_mean": float(np.mean(d)),
                          "centralized_mean": float(np.mean(c)), **difference_of_means(d, c)})
     return rows
@@ -248,7 +249,8 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
 
     if not ablation.is_dir():
         raise ConfigError(f"ablation={ablation} is not a directory of studies (scripts/study.py out=<it>/<factor>)")
-    variants = sorted(d for d in ablation.iterdir() if (d / "study.json").is_file() and d.resolve() != baseline.resolve())
+    variants = sorted(d for d in ablation.iterdir()
+                      if (d / "study.json").is_file() and d.resolve() != baseline.resolve())
     rows = ablation_rows([baseline, *variants])
     if not rows:
         raise ConfigError(f"no study under {baseline} or {ablation} evaluated controllers trained on flat")
@@ -271,7 +273,8 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
              "one factor (hexnewton.profiles.FACTORS) set as in the scaled profile. The difference is the "
              "decentralized minus the centralized mean score, with a 95 % bootstrap interval (each architecture's "
              "controllers resampled on their own, percentile method) and the two-tailed Welch p.", "",
-             "| evaluated on | study | controllers per architecture | decentralized | centralized | difference | 95 % interval | Welch p |",
+             "| evaluated on | study | controllers per architecture | decentralized | centralized | difference "
+             "| 95 % interval | Welch p |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['eval_terrain']} | {r['label']} | {r['n_decentralized']} / {r['n_centralized']} "
@@ -311,7 +314,8 @@ def main(argv: list[str]) -> int:
         if not other_meta.is_file():
             raise ConfigError(f"beside={other}: result file {other_meta} is missing")
         label = variant_label(json.loads(other_meta.read_text()).get("settings") or {})
-        beside = (label, {(r["eval_terrain"], r["train_terrain"]): r for r in architecture_table(read_csv(other / "summary.csv"))})
+        other_table = architecture_table(read_csv(other / "summary.csv"))
+        beside = (label, {(r["eval_terrain"], r["train_terrain"]): r for r in other_table})
     with open(study / "table2.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(table[0].keys()))
         w.writeheader()
@@ -401,7 +405,8 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
     same_regime = all(row["batch"] == PAPER_PPO["batch"] and row["updates"] == PAPER_PPO["updates"] for row in setup)
     lines += ["",
              "## PPO set-up against the paper's", "",
-             ("The paper's regime: 1024 samples per update and 5000 updates (from several envs instead of one)." if same_regime
+             ("The paper's regime: 1024 samples per update and 5000 updates (from several envs instead of one)."
+              if same_regime
               else "Same sample budget per controller; the batch per update is larger (many envs instead of one), so "
                    "there are fewer, larger updates."), "",
              "| controllers | envs | steps per env and update | batch | minibatches | minibatch | epochs | learning rate | updates |",
@@ -418,7 +423,8 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
                   "same computation, launched at once instead of kernel by kernel."]
     lines += ["",
              "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)", "",
-             "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p | paper: decentralized | paper: centralized | paper p |"
+             "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p "
+             "| paper: decentralized | paper: centralized | paper p |"
              + (f" {beside[0]}: decentralized | {beside[0]}: centralized | {beside[0]}: Welch p |" if beside else ""),
              "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if beside else "")]
     for row in table:
@@ -427,7 +433,8 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         other = beside[1].get((row["eval_terrain"], row["train_terrain"])) if beside else None
         b_cols = "" if not beside else (" – | – | – |" if other is None else
                                         f" {fmt(other['decentralized_mean'], other['decentralized_std'])} | "
-                                        f"{fmt(other['centralized_mean'], other['centralized_std'])} | {other['welch_p']:.3g} |")
+                                        f"{fmt(other['centralized_mean'], other['centralized_std'])} | "
+                                        f"{other['welch_p']:.3g} |")
         lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {fmt(row['decentralized_mean'], row['decentralized_std'])} "
                      f"| {fmt(row['centralized_mean'], row['centralized_std'])} | {row['welch_p']:.3g} | {row['cohens_d']:.2f} "
                      f"| {row['top10_ranksum_p']:.3g} | {p_cols} |{b_cols}")

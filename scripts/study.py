@@ -106,7 +106,8 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
                     raise ConfigError(f"train_from={source}: {final} is missing; train that study first")
                 if not same_training(from_yaml_text(saved.read_text(), str(saved)), cfg):
                     raise ConfigError(f"train_from={source}: {run_dir} was trained with other settings than this "
-                                      f"variant (profile={args['profile']} swap={','.join(args['swap']) or '-'}) trains")
+                                      f"variant (profile={args['profile']} swap={','.join(args['swap']) or '-'}) "
+                                      "trains")
                 continue
             if final.is_file():
                 continue
@@ -159,10 +160,12 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
             continue
         evaluated = True
         how = "sampled" if args["stochastic_evaluation"] else "mean"
-        print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator ({how} actions)", flush=True)
+        print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator ({how} actions)",
+              flush=True)
         ground = profiles.evaluation_terrain(args["profile"], terrain, args["swap"])
         parts = evaluate_side_by_side([c["checkpoint"] for c in todo], terrain, episodes, args["device"],
-                                      args["eval_joint_noise"], stochastic=args["stochastic_evaluation"], overrides=ground)
+                                      args["eval_joint_noise"], stochastic=args["stochastic_evaluation"],
+                                      overrides=ground)
         for c, part in zip(todo, parts):
             write_episode_csv(eval_path(out, c, terrain), part)
     return evaluated
@@ -251,7 +254,8 @@ def main(argv: list[str]) -> int:
             "train_terrains": own["train_terrains"].split(","),
             "eval_terrains": (own["eval_terrains"].split(",") if "eval_terrains" in own
                               else list(profiles.PROFILES[profile].evaluation_terrains)),
-            "episodes": int(own["episodes"]), "eval_joint_noise": noise, "device": own["device"], "batched_updates": bool_arg(own, "batched_updates"),
+            "episodes": int(own["episodes"]), "eval_joint_noise": noise, "device": own["device"],
+            "batched_updates": bool_arg(own, "batched_updates"),
             "shard": shard, "shards": shards, "profile": profile, "swap": swap,
             "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own.get("train_from")}
     for terrain in args["train_terrains"]:

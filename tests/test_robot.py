@@ -36,7 +36,8 @@ def test_urdfs_are_what_the_generator_writes():
     module = make_urdf_module()
     assert DEFAULT_URDF.read_text() == module.make_urdf(), "run python robots/phantomx/make_urdf.py"
     for robot in module.ROBOTS:
-        assert (DEFAULT_URDF.parent / robot.file).read_text() == module.make_urdf(robot), "run python robots/phantomx/make_urdf.py"
+        written = (DEFAULT_URDF.parent / robot.file).read_text()
+        assert written == module.make_urdf(robot), "run python robots/phantomx/make_urdf.py"
     assert [robot.file for robot in module.ROBOTS] == ["phantomx.urdf", "phantomx_reference.urdf"]
 
 

@@ -264,7 +264,8 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert (settings["profile"], settings["swap"], settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (
         "paper", [], True, 0.0)
     run = OmegaConf.load(paper / "train" / "flat" / "centralized_s0" / "config.yaml")
-    assert run.env.urdf.endswith("phantomx_reference.urdf") and run.env.reset_mode == "drop" and run.ppo.adam_eps == 1e-5
+    assert run.env.urdf.endswith("phantomx_reference.urdf") and run.env.reset_mode == "drop"
+    assert run.ppo.adam_eps == 1e-5
     assert run.env.terrain.friction == 10.0 and not run.env.terminate_on_body_contact
     with open(paper / "summary.csv") as f:
         rows = list(csv.DictReader(f))
@@ -283,9 +284,10 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert (deterministic / "eval" / "centralized_flat_s0_on_rough_010.csv").is_file()
     doc = tmp_path / "REPRODUCTION.md"
     assert load_script("report").main([f"study={paper}", f"beside={deterministic}", f"doc={doc}"]) == 0
-    header = next(line for line in doc.read_text().splitlines() if line.startswith("| evaluated on | trained on | decentralized"))
+    lines = doc.read_text().splitlines()
+    header = next(line for line in lines if line.startswith("| evaluated on | trained on | decentralized"))
     assert header.endswith("paper profile, evaluation as in the scaled one: Welch p |")
-    assert sum(line.startswith("| rough_010 | flat |") and line.count("|") == 14 for line in doc.read_text().splitlines()) == 1
+    assert sum(line.startswith("| rough_010 | flat |") and line.count("|") == 14 for line in lines) == 1
     with pytest.raises(ConfigError, match="trained with other settings"):
         study.main(_paper_args(tmp_path / "robot", "swap=robot", f"train_from={paper}"))
     with pytest.raises(ConfigError, match="unknown factors \\['tiling'\\]"):
@@ -302,8 +304,8 @@ def _fake_study(path, swap, decentralized, centralized, profile="paper"):
         for arch, values in (("decentralized", decentralized), ("centralized", centralized)):
             for seed, value in enumerate(values):
                 for ev, shift in (("flat", 0.0), ("rough_010", -100.0)):
-                    w.writerow({"controller": f"{arch}_flat_s{seed}", "arch": arch, "train_terrain": "flat", "seed": seed,
-                                "eval_terrain": ev, "mean_return": value + shift})
+                    w.writerow({"controller": f"{arch}_flat_s{seed}", "arch": arch, "train_terrain": "flat",
+                                "seed": seed, "eval_terrain": ev, "mean_return": value + shift})
 
 
 def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
@@ -313,7 +315,8 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
 
     baseline, ablation = tmp_path / "study_paper", tmp_path / "ablation"
     _fake_study(baseline, [], [650, 660, 640, 700, 655, 645, 670, 690], [540, 560, 520, 600, 555, 530, 575, 545])
-    _fake_study(ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600], [602, 612, 588, 618, 604, 598, 610, 606])
+    _fake_study(ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600],
+                [602, 612, 588, 618, 604, 598, 610, 606])
     doc = tmp_path / "ABLATION.md"
     assert load_script("report").main([f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]) == 0
     with open(ablation / "ablation.csv") as f:

@@ -88,8 +88,8 @@ def reference_limits() -> dict:
     (``tests/test_robot.py`` checks it): its coxa axis is this coxa axis; its thigh axis is this femur axis reversed,
     with the same zero (femur horizontal), so femur = -thigh; its tibia axis is this tibia axis, and at tibia 0 its
     tibia frame's z axis continues the femur outward, a quarter turn from this zero (tibia vertical), so
-    tibia = original + pi/2. The original's link meshes are not in REFERENCE.md: the tibia taken along that z axis is the
-    reading under which its range [-2.0, -1.5] puts the foot below and outside the femur joint (along its y axis the
+    tibia = original + pi/2. The original's link meshes are not in REFERENCE.md: the tibia taken along that z axis is
+    the reading under which its range [-2.0, -1.5] puts the foot below and outside the femur joint (along its y axis the
     foot would end above the body or under the coxa)."""
     (c_lo, c_hi), (f_lo, f_hi), (t_lo, t_hi) = (ORIGINAL_LIMITS[k] for k in ("coxa", "femur", "tibia"))
     return {"coxa": (c_lo, c_hi), "femur": (-f_hi, -f_lo),
@@ -171,7 +171,8 @@ def leg(name: str, spec: RobotSpec) -> str:
     out += "  </link>\n"
     # tibia link: vertical capsule down from the tibia axis, sphere foot at the tip
     out += f'  <link name="{name}_tibia_link">\n'
-    out += inertial(spec.tibia_mass, (0, 0, -TIBIA_LENGTH / 2), rod_inertia(spec.tibia_mass, TIBIA_LENGTH, TIBIA_RADIUS, "z"))
+    out += inertial(spec.tibia_mass, (0, 0, -TIBIA_LENGTH / 2),
+                    rod_inertia(spec.tibia_mass, TIBIA_LENGTH, TIBIA_RADIUS, "z"))
     out += (
         f'    <collision name="{name}_tibia">\n      <origin xyz="0 0 {-tibia_rod / 2:.6g}" rpy="0 0 0"/>\n'
         f'      <geometry><capsule radius="{TIBIA_RADIUS}" height="{tibia_rod:.6g}"/></geometry>\n    </collision>\n'
@@ -180,7 +181,8 @@ def leg(name: str, spec: RobotSpec) -> str:
     )
     out += "  </link>\n"
     yaw_rad = math.radians(yaw)
-    out += joint(f"{name}_coxa", "base_link", f"{name}_coxa_link", (x, y, z), (0, 0, yaw_rad), (0, 0, 1), spec.limits["coxa"],
+    out += joint(f"{name}_coxa", "base_link", f"{name}_coxa_link", (x, y, z), (0, 0, yaw_rad), (0, 0, 1),
+                 spec.limits["coxa"],
                  spec.joint_damping)
     out += joint(
         f"{name}_femur", f"{name}_coxa_link", f"{name}_femur_link", (COXA_LENGTH, 0, 0), (0, 0, 0), (0, -1, 0),
