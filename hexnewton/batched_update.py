@@ -128,6 +128,9 @@ class BatchedUpdate:
         self.grads_of = vmap(grad(self._loss, has_aux=True))
         self.graph = None
         self.graph_reads: list[int] = []
+        self.stream: torch.cuda.Stream | None = None  # where a replayed graph runs (CUDA)
+        self.replayed_on_stream = False
+        self.host_steps: dict[str, list[float]] = {}
 
     def _unit_shape(self, param: torch.Tensor) -> tuple[int, ...]:
         """How a learner's parameter sits in the flat layout: its own shape, with units (legs) leading."""
@@ -141,6 +144,13 @@ class BatchedUpdate:
 
     # --- one call -------------------------------------------------------------------------------------------
     def __call__(self) -> list[dict[str, float]]:
+        self.launch()
+        return self.collect()
+
+    def launch(self) -> None:
+        """Start the update: copy the rollouts in and run (or launch) every epoch and minibatch. A replayed graph is
+        launched on this update's own CUDA stream, so that the updates of several batches (one per architecture)
+        launched one after another run at the same time; :meth:`collect` waits for it."""
         self._copy_rollouts()
         host_steps = {key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
                       for key, plist in self.live.items()}  # CPU tensors in torch's Adam: no device read
@@ -167,9 +177,24 @@ class BatchedUpdate:
                 self.graph_reads = reads
             if self.graph is None:  # the capture failed: this update eagerly, later ones by the first branch
                 self._state_in_update_state_out()
-            else:
+            elif self.device.type != "cuda":  # a stand-in graph (the tests of this control flow on the CPU)
                 self.graph.replay()
-        # one read from the device per call: learning rates and loss sums
+            else:
+                if self.stream is None:
+                    self.stream = torch.cuda.Stream(self.device)
+                self.stream.wait_stream(torch.cuda.current_stream(self.device))  # the rollouts and orders copied in
+                with torch.cuda.stream(self.stream):
+                    self.graph.replay()
+                self.replayed_on_stream = True
+        self.host_steps = host_steps
+
+    def collect(self) -> list[dict[str, float]]:
+        """Finish the update :meth:`launch` started: one read from the device (learning rates and loss sums), then
+        each learner's learning rate, Adam step counts and storage; per learner its mean losses."""
+        if self.replayed_on_stream:
+            torch.cuda.current_stream(self.device).wait_stream(self.stream)
+            self.replayed_on_stream = False
+        host_steps = self.host_steps
         host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten()]).tolist()
         results = []
         scale = NUM_LEGS if self.ippo else 1

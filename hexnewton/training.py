@@ -373,13 +373,17 @@ def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool
         else:
             with learner_rng(runners[k]):
                 losses[k] = alg.update()
-    for members in batches.values():
+    launched = []
+    for members in batches.values():  # all launched first: captured updates of several batches run concurrently
         owner = runners[members[0]]
         update = owner.updates.get(tuple(members))
         if update is None:
             graph = all(wants_graph_update(runners[k]) for k in members)
             update = owner.updates[tuple(members)] = BatchedUpdate([runners[k].alg for k in members], cuda_graph=graph)
-        for k, loss in zip(members, update()):
+        update.launch()
+        launched.append((members, update))
+    for members, update in launched:
+        for k, loss in zip(members, update.collect()):
             losses[k] = loss
     return losses
 

@@ -105,3 +105,63 @@ def test_training_with_cuda_graph_update(setting):
     assert all(torch.isfinite(p).all() for p in after)
     assert not all(torch.equal(a, b) for a, b in zip(before, after))
     assert next(iter(runner.updates.values())).graph is not None
+
+
+def test_concurrent_replays_of_two_batches_update_as_one_after_the_other():
+    """Two captured batched updates (a centralized and a decentralized batch) launched one after the other on their
+    own streams and collected afterwards leave every parameter, Adam moment and learning rate where running them one
+    after the other does, on the same rollouts and sample orders."""
+    concurrent_and_sequential_updates_agree("cuda")
+
+
+def concurrent_and_sequential_updates_agree(device: str) -> None:
+    from hexnewton.batched_update import BatchedUpdate
+    from test_batched_update import collect_each
+    from test_policies import DummyHexEnv, runner_for
+
+    torch.manual_seed(0)
+    runners = [runner_for(arch, "ippo", DummyHexEnv(num_envs=256, device=device), device=device, num_learning_epochs=2,
+                          num_mini_batches=4) for arch in ("centralized", "centralized", "decentralized", "decentralized")]
+    batches = [BatchedUpdate([r.alg for r in runners[:2]], cuda_graph=True),
+               BatchedUpdate([r.alg for r in runners[2:]], cuda_graph=True)]
+    collect_each(runners, seed=0)
+    for update in batches:  # the first call: eager, then (on CUDA) the capture
+        update()
+    collect_each(runners, seed=1)
+
+    def live():
+        return [t for r in runners for t in [*r.alg.actor.parameters(), *r.alg.critic.parameters(),
+                                             *(s[m] for s in r.alg.optimizer.state.values()
+                                               for m in ("exp_avg", "exp_avg_sq"))]]
+
+    def snapshot():
+        return ([t.detach().clone() for t in live()], [r.alg.learning_rate for r in runners],
+                [[s["step"].clone() for s in r.alg.optimizer.state.values()] for r in runners])
+
+    def restore(state):
+        tensors, rates, steps = state
+        with torch.no_grad():
+            for t, saved in zip(live(), tensors):
+                t.copy_(saved)  # in place: a graph holds these addresses
+        for r, rate, step in zip(runners, rates, steps):
+            r.alg.learning_rate = rate
+            for s, saved in zip(r.alg.optimizer.state.values(), step):
+                s["step"] = saved.clone()
+
+    before = snapshot()
+    torch.manual_seed(7)
+    for update in batches:
+        update.launch()
+    concurrent_losses = [loss for update in batches for loss in update.collect()]
+    concurrent = snapshot()
+    restore(before)
+    torch.manual_seed(7)
+    sequential_losses = [loss for update in batches for loss in update()]
+    sequential = snapshot()
+    assert device == "cpu" or all(u.graph is not None for u in batches)
+    assert not all(torch.equal(x, y) for x, y in zip(before[0], sequential[0])), "the update moved the parameters"
+    for x, y in zip(concurrent[0], sequential[0]):
+        torch.testing.assert_close(x, y, rtol=0, atol=1e-6)
+    assert concurrent[1] == sequential[1]
+    for a, b in zip(concurrent_losses, sequential_losses):
+        assert a == pytest.approx(b, rel=1e-5, abs=1e-7)
