@@ -5,6 +5,7 @@ found newest-first in a run directory. Needs only torch, so scripts that handle 
 from __future__ import annotations
 
 import os
+import pickle
 from pathlib import Path
 
 import torch
@@ -30,8 +31,18 @@ def read_checkpoint(path: str | Path) -> dict:
     if not path.is_file():
         raise ConfigError(f"checkpoint '{path}' does not exist")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means "not a checkpoint"
+        # tensors and plain data only: a file that needs more (any other object, code to run) is refused unread
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        unsafe = [line.split(". Please")[0] for line in lines if "GLOBAL" in line]
+        if not unsafe:  # not a pickle at all
+            detail = next((line for line in lines if line.startswith("Unsupported")), lines[0] if lines else "")
+            raise ConfigError(f"checkpoint '{path}' cannot be read ({detail[:160]}); it is corrupt or not a torch "
+                              "file") from None
+        raise ConfigError(f"checkpoint '{path}' holds objects other than tensors and plain data, which hexnewton "
+                          f"checkpoints never do; refused without running them ({unsafe[0][:160]})") from None
+    except Exception as err:  # noqa: BLE001 - any other failure to read means "not a checkpoint"
         raise ConfigError(f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err}); it is corrupt or not a torch file") from None
     infos = data.get("infos") if isinstance(data, dict) else None
     if not isinstance(infos, dict) or infos.get("format") != CHECKPOINT_FORMAT:

@@ -120,3 +120,38 @@ def test_same_seed_gives_identical_parameters_on_cpu():
     first, second, other = _train_twice(3), _train_twice(3), _train_twice(4)
     assert all(torch.equal(first[k], second[k]) for k in first)
     assert not all(torch.equal(first[k], other[k]) for k in first)
+
+
+class _RunsCode:
+    """A pickled object whose loading would call ``Path.touch`` on a marker file: what a crafted checkpoint does."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        from pathlib import Path
+
+        return (Path.touch, (Path(self.marker),))
+
+
+def test_a_crafted_checkpoint_is_refused_without_running_its_code(tmp_path):
+    """Checkpoints are read as tensors and plain data only: one whose pickle would run code is refused, the code is
+    not run (no marker appears), and every committed checkpoint still loads."""
+    import subprocess
+
+    from conftest import REPO
+
+    from hexnewton.checkpoints import CHECKPOINT_FORMAT, read_checkpoint
+    from hexnewton.errors import ConfigError
+
+    marker = tmp_path / "code_ran"
+    crafted = tmp_path / "model_1.pt"
+    torch.save({"infos": {"format": CHECKPOINT_FORMAT}, "payload": _RunsCode(marker)}, crafted)
+    with pytest.raises(ConfigError, match="holds objects other than tensors and plain data"):
+        read_checkpoint(crafted)
+    assert not marker.exists()
+    committed = [REPO / f for f in subprocess.run(["git", "ls-files", "*model_*.pt"], cwd=REPO, capture_output=True,
+                                                 text=True, check=True).stdout.split()]
+    assert len(committed) >= 60
+    for path in committed:
+        assert read_checkpoint(path)["infos"]["format"] == CHECKPOINT_FORMAT
