@@ -22,7 +22,7 @@ from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
-from hexnewton.training import HexRunner, seed_everything
+from hexnewton.training import HexRunner, action_std, seed_everything
 
 EVAL_SEED = 12345
 """Seed of the evaluation starts. Starts depend on (seed, episode index), so controllers evaluated with one seed
@@ -137,8 +137,6 @@ class GroupPolicy:
 
     def _noise(self, lo: int, hi: int, mean: torch.Tensor) -> torch.Tensor:
         """std * N(0, 1) for controllers lo..hi-1 (their rows of ``mean``), each from its own generator."""
-        from hexnewton.training import action_std
-
         if self.generators is None:
             self.generators = [torch.Generator(device=mean.device).manual_seed(self.noise_seed) for _ in self.actors]
         shape = (self.group_size, mean.shape[-1])

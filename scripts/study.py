@@ -67,10 +67,14 @@ def controller_name(arch: str, terrain: str, seed: int) -> str:
     return f"{arch}_{terrain}_s{seed}"
 
 
-def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, seed: int):
-    """The training config of one controller of the study's variant (its profile with its swapped factors)."""
+def save_interval(args: dict, overrides: list[str], terrain: str) -> int:
+    """Iterations between the checkpoints of the study's learners on ``terrain`` (before the overrides)."""
     base = profiles.config_for(args["profile"], terrain, args["swap"], overrides)
-    interval = max(STUDY_SAVE_INTERVAL, iterations_for(base) // CHECKPOINTS_PER_RUN)
+    return max(STUDY_SAVE_INTERVAL, iterations_for(base) // CHECKPOINTS_PER_RUN)
+
+
+def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, seed: int, interval: int):
+    """The training config of one controller of the study's variant (its profile with its swapped factors)."""
     return profiles.config_for(args["profile"], terrain, args["swap"],
                                [f"arch={arch}", f"seed={seed}", f"device={args['device']}", f"run_name={arch}_s{seed}",
                                 f"save_interval={interval}", *overrides])
@@ -94,8 +98,9 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
         started = time.perf_counter()
         cfgs, dirs = [], []
         mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"]) if i % args["shards"] == args["shard"]]
+        interval = save_interval(args, overrides, terrain)
         for arch, seed in mine:
-            cfg = learner_config(args, overrides, terrain, arch, seed)
+            cfg = learner_config(args, overrides, terrain, arch, seed, interval)
             run_dir = source / "train" / terrain / f"{arch}_s{seed}"
             total = iterations_for(cfg)
             final = run_dir / f"model_{total}.pt"
