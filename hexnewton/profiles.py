@@ -83,6 +83,11 @@ def check_swapped(swapped: list[str]) -> None:
         raise ConfigError(f"unknown factors {unknown}; accepted: {list(FACTORS)}")
 
 
+def check_train_terrain(train_terrain: str) -> None:
+    if train_terrain not in TRAIN_TERRAINS:
+        raise ConfigError(f"unknown training terrain '{train_terrain}'; accepted: {sorted(TRAIN_TERRAINS)}")
+
+
 def other(profile: str) -> str:
     if profile not in PROFILES:
         raise ConfigError(f"unknown profile '{profile}'; accepted: {list(PROFILES)}")
@@ -95,8 +100,7 @@ def config_for(
     """The training config of ``profile`` on ``train_terrain`` (a key of TRAIN_TERRAINS) with the settings of the
     ``swapped`` factors taken from the other profile's task of the same ground, then ``overrides``."""
     check_swapped(list(swapped))
-    if train_terrain not in TRAIN_TERRAINS:
-        raise ConfigError(f"unknown training terrain '{train_terrain}'; accepted: {sorted(TRAIN_TERRAINS)}")
+    check_train_terrain(train_terrain)
     kind = TRAIN_TERRAINS[train_terrain]
     own = OmegaConf.to_container(load_config([f"task={PROFILES[profile].tasks[kind]}"]))
     donor = OmegaConf.to_container(load_config([f"task={PROFILES[other(profile)].tasks[kind]}"]))
@@ -114,7 +118,7 @@ def evaluation_settings(profile: str, swapped: list[str] | tuple[str, ...] = ())
 
 
 def evaluation_terrain(profile: str, condition: str, swapped: list[str] | tuple[str, ...] = ()) -> dict:
-    """The ground of evaluation ``condition`` (flat, rough_005, rough_010, rough_015) for a variant: the evaluation
+    """The ground of evaluation ``condition`` (a key of TERRAIN_KINDS) for a variant: the evaluation
     map of tasks/eval_terrains.yaml (its height and seed: ground no controller trained on) laid out as the variant's
     training ground of that kind lies (tiling, friction), and what leaving it does (``env.off_terrain``). Returns the
     overrides for an evaluation config: ``env.terrain`` as a dict, and ``env.off_terrain``, ``env.spawn_point``."""

@@ -263,9 +263,8 @@ def main(argv: list[str]) -> int:
             "batched_updates": bool_arg(own, "batched_updates"),
             "shard": shard, "shards": shards, "profile": profile, "swap": swap,
             "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own.get("train_from")}
-    for terrain in args["train_terrains"]:
-        if terrain not in profiles.TRAIN_TERRAINS:
-            raise ConfigError(f"unknown training terrain '{terrain}'; accepted: {sorted(profiles.TRAIN_TERRAINS)}")
+    for terrain in args["train_terrains"]:  # before any work
+        profiles.check_train_terrain(terrain)
     out = Path(own["out"])
     if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
         train_phase(args, overrides, out)

@@ -161,3 +161,22 @@ def test_adam_epsilon_reaches_the_optimizer():
         load_config(["num_envs=2", "ppo.num_steps_per_env=4", "ppo.adam_eps=1e-5"]), log_dir=None
     )
     assert {group["eps"] for group in runner.alg.optimizer.param_groups} == {1e-5}
+
+
+def test_every_setting_the_two_profiles_differ_in_belongs_to_one_factor():
+    """The ablation can only switch what a factor names: no difference between the paper and the scaled tasks may
+    fall outside the factors, and swapping every training factor gives the scaled task's settings."""
+    from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE
+    from hexnewton.profiles import FACTORS, PROFILES, config_for, differing_keys, factor_of
+
+    differing = differing_keys()
+    assert differing["flat"] and differing["rough"]
+    for kind, keys in differing.items():
+        assert {key: factor_of(key) for key in keys if factor_of(key) is None} == {}, kind
+    assert factor_of("ppo.learning_rate") == "ppo" and factor_of("env.terrain.params.tiles_x") == "map"
+    training = [f for f in FACTORS if f != "evaluation"]
+    for terrain, task in (("flat", "hexapod_flat"), ("rough_010", "hexapod_rough")):
+        every = OmegaConf.to_container(config_for("paper", terrain, training))
+        scaled = OmegaConf.to_container(load_config([f"task={task}"]))
+        assert {k: v for k, v in every.items() if k != "task"} == {k: v for k, v in scaled.items() if k != "task"}
+    assert PROFILES["scaled"].evaluation_joint_noise == EVAL_INIT_JOINT_NOISE
