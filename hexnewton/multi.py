@@ -15,7 +15,7 @@ from omegaconf import DictConfig
 
 from hexnewton.env import HexapodEnv
 from hexnewton.errors import ConfigError
-from hexnewton.training import EnvSlice, HexRunner, seed_everything, train_learners
+from hexnewton.training import EnvSlice, HexRunner, Simulator, seed_everything, train_simulators
 
 SHARED_KEYS = ("env", "num_envs", "device", "ppo.num_steps_per_env", "policy.matmul_precision")  # the last is process-wide
 
@@ -52,5 +52,10 @@ def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: 
     """Train every learner up to ``total_iterations`` (each from where its checkpoint left it); with
     ``batched_updates`` the PPO updates of learners of one architecture run as one vmapped computation;
     ``on_iteration(n)`` after each iteration (n: iterations done in this call)."""
-    remaining = [max(0, total_iterations - r.current_learning_iteration) for r in runners]
-    train_learners(runners, env, remaining, batched_updates, on_iteration)
+    train_simulators([simulator_to(env, runners, total_iterations)], batched_updates, on_iteration)
+
+
+def simulator_to(env: HexapodEnv, runners: list[HexRunner], total_iterations: int, rng_seed: int | None = None) -> Simulator:
+    """The simulator and its learners, each to be trained up to ``total_iterations`` from where its checkpoint left
+    it (:func:`hexnewton.training.train_simulators`)."""
+    return Simulator(env, runners, [max(0, total_iterations - r.current_learning_iteration) for r in runners], rng_seed)

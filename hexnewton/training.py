@@ -15,10 +15,12 @@ import csv
 import datetime
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+import warp as wp
 from omegaconf import DictConfig, OmegaConf
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
@@ -262,6 +264,93 @@ def learner_rng(runner: "HexRunner"):
             torch.cuda.set_rng_state(saved[1], runner.device)
 
 
+@dataclass
+class Simulator:
+    """One simulator and the learners acting on it (learner k on env group k), as :func:`train_simulators` trains
+    them. ``iterations`` counts further iterations (one number, or one per learner). ``rng_seed`` gives the
+    simulator a torch random stream of its own (action noise, minibatch orders), so that simulators trained together
+    draw what each would draw alone; None means the process's own stream, which only one simulator may use."""
+
+    env: HexapodEnv
+    runners: list["HexRunner"]
+    iterations: int | list[int]
+    rng_seed: int | None = None
+
+
+class _Trainee:
+    """What :func:`train_simulators` keeps per simulator: what is left to do, its acting groups, the last
+    observations, and on CUDA the stream its rollout runs on."""
+
+    def __init__(self, sim: Simulator, batched_updates: bool):
+        env, runners = sim.env, sim.runners
+        self.env, self.runners, self.batched_updates = env, runners, batched_updates
+        self.remaining = [sim.iterations] * len(runners) if isinstance(sim.iterations, int) else list(sim.iterations)
+        steps = {r.cfg["num_steps_per_env"] for r in runners}
+        if len(steps) != 1:
+            raise ConfigError(f"learners sharing a simulator need one num_steps_per_env, got {sorted(steps)}")
+        self.num_steps = steps.pop()
+        if len(runners) != env.num_groups:
+            raise ConfigError(f"{len(runners)} learners for a simulator of {env.num_groups} groups")
+        self.bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(len(runners))]
+        self.starts = [r.current_learning_iteration for r in runners]
+        self.totals = [start + n for start, n in zip(self.starts, self.remaining)]
+        self.acting = (learner_groups([r.alg for r in runners], self.bounds) if batched_updates
+                       else [([k], None) for k in range(len(runners))])
+        self.cuda = torch.device(env.device).type == "cuda"
+        self.stream = torch.cuda.Stream(env.device) if self.cuda else None
+        self.wp_stream = wp.stream_from_torch(self.stream) if self.cuda else None
+        self.rng_state = None
+        if sim.rng_seed is not None:
+            saved = _rng_state(env.device)
+            torch.manual_seed(sim.rng_seed)
+            self.rng_state = _rng_state(env.device)
+            _set_rng_state(env.device, saved)
+        self.obs = env.get_observations()
+        self.actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+
+    def active(self, it: int) -> list[int]:
+        return [k for k in range(len(self.runners)) if it < self.remaining[k]]
+
+    def plan(self, it: int) -> list:
+        """(rows, group) for each group acting together, (rows, learner index) for each learner acting alone."""
+        plan = []
+        for members, group in self.acting:
+            if group is not None and all(it < self.remaining[k] for k in members):
+                plan.append(((group.lo, group.hi), group))
+            else:
+                plan.extend((self.bounds[k], k) for k in members if it < self.remaining[k])
+        return plan
+
+    @contextlib.contextmanager
+    def turn(self):
+        """Run with this simulator's random stream and, on CUDA, its stream for torch and Warp alike."""
+        saved = None
+        if self.rng_state is not None:
+            saved = _rng_state(self.env.device)
+            _set_rng_state(self.env.device, self.rng_state)
+        try:
+            if self.stream is None:
+                yield
+            else:
+                with torch.cuda.stream(self.stream), wp.ScopedStream(self.wp_stream, sync_enter=False, sync_exit=False):
+                    yield
+        finally:
+            if saved is not None:
+                self.rng_state = _rng_state(self.env.device)
+                _set_rng_state(self.env.device, saved)
+
+
+def _rng_state(device) -> tuple:
+    cuda = torch.device(device).type == "cuda"
+    return torch.get_rng_state(), torch.cuda.get_rng_state(device) if cuda else None
+
+
+def _set_rng_state(device, state: tuple) -> None:
+    torch.set_rng_state(state[0])
+    if state[1] is not None:
+        torch.cuda.set_rng_state(state[1], device)
+
+
 def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int], batched_updates: bool = False,
                    on_iteration: Callable[[int], None] | None = None) -> None:
     """PPO for one or several learners on one simulator: learner k acts on, and learns from, group k.
@@ -272,81 +361,104 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
     one vmapped computation (:mod:`hexnewton.batched_update`) instead of one after another. ``on_iteration(n)``
     is called after each iteration, with the number of iterations done in this call.
     """
-    remaining = [iterations] * len(runners) if isinstance(iterations, int) else list(iterations)
-    steps = {r.cfg["num_steps_per_env"] for r in runners}
-    if len(steps) != 1:
-        raise ConfigError(f"learners sharing a simulator need one num_steps_per_env, got {sorted(steps)}")
-    num_steps = steps.pop()
-    bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(len(runners))]
-    if len(runners) != env.num_groups:
-        raise ConfigError(f"{len(runners)} learners for a simulator of {env.num_groups} groups")
-    for runner in runners:
-        runner.alg.train_mode()
-        if runner.is_distributed:
-            runner.alg.broadcast_parameters()
-        runner._open_logs()
-    starts = [r.current_learning_iteration for r in runners]
-    totals = [start + n for start, n in zip(starts, remaining)]
-    acting = learner_groups([r.alg for r in runners], bounds) if batched_updates else [([k], None) for k in range(len(runners))]
-    obs = env.get_observations()
-    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    train_simulators([Simulator(env, runners, iterations)], batched_updates, on_iteration)
+
+
+def train_simulators(sims: list[Simulator], batched_updates: bool = False,
+                     on_iteration: Callable[[int], None] | None = None) -> None:
+    """:func:`train_learners` for several simulators at once (e.g. one per training terrain and architecture):
+    each iteration, every simulator's rollout advances one control step after another's, and on CUDA each runs on
+    its own stream, so that the simulators' small, latency-bound steps overlap on the GPU; then every update is
+    launched before any is collected (captured updates of several batches run at the same time). A learner's
+    result does not depend on which simulators it is trained beside (given each simulator's ``rng_seed``)."""
+    if sum(s.rng_seed is None for s in sims) > 1:
+        raise ConfigError("simulators trained together need an rng_seed each (at most one may use the process's stream)")
+    trainees = [_Trainee(sim, batched_updates) for sim in sims]
+    for t in trainees:
+        for runner in t.runners:
+            runner.alg.train_mode()
+            if runner.is_distributed:
+                runner.alg.broadcast_parameters()
+            runner._open_logs()
     wall_start = time.perf_counter()
-    for it in range(max(remaining, default=0)):
-        active = [k for k in range(len(runners)) if it < remaining[k]]
-        plan = []  # (rows, group) for each group acting together, (rows, learner index) for each learner acting alone
-        for members, group in acting:
-            if group is not None and all(it < remaining[k] for k in members):
-                plan.append(((group.lo, group.hi), group))
-            else:
-                plan.extend((bounds[k], k) for k in members if it < remaining[k])
+    for it in range(max((n for t in trainees for n in t.remaining), default=0)):
+        going = [(t, t.plan(it)) for t in trainees if t.active(it)]
         t0 = time.perf_counter()
-        obs = _collect(runners, env, plan, obs, actions, num_steps)
-        if torch.device(env.device).type == "cuda":  # so that collect_s holds the rollout's GPU work, not only its launches
-            torch.cuda.synchronize(env.device)
+        _collect_all(going)
         t1 = time.perf_counter()
-        losses = _update(runners, active, batched_updates)
+        launched = []
+        for t, _ in going:
+            with t.turn():
+                launched.append(_launch_updates(t.runners, t.active(it), t.batched_updates))
+        losses = [_collect_updates(*pending) for pending in launched]
         t2 = time.perf_counter()
-        stats = env.pop_episode_stats()
-        env.warn_if_overflowed()
-        for k in active:
-            runner = runners[k]
-            runner.finish_iteration(starts[k] + it, totals[k], stats[k], t1 - t0, t2 - t1, losses[k],
-                                    time.perf_counter() - wall_start, it + 1)
+        for (t, _), lost in zip(going, losses):
+            stats = t.env.pop_episode_stats()
+            t.env.warn_if_overflowed()
+            for k in t.active(it):
+                t.runners[k].finish_iteration(t.starts[k] + it, t.totals[k], stats[k], t1 - t0, t2 - t1, lost[k],
+                                              time.perf_counter() - wall_start, it + 1)
         if on_iteration is not None:
             on_iteration(it + 1)
-    for runner in runners:
-        runner.finish_training()
+    for t in trainees:
+        for runner in t.runners:
+            runner.finish_training()
 
 
-def _collect(runners: list["HexRunner"], env: HexapodEnv, plan: list, obs, actions: torch.Tensor, num_steps: int):
-    """One rollout of ``num_steps`` control steps: every entry of ``plan`` acts on its rows and records its
-    transitions, then computes its returns; envs of no entry get zero actions. Returns the last observations."""
+def _collect_all(going: list) -> None:
+    """One rollout of every simulator in ``going`` ((trainee, plan) pairs), their control steps interleaved."""
+    devices = {t.env.device for t, _ in going if t.cuda}
+    for device in devices:  # what the last iteration left on any stream (statistics reset, parameters written)
+        torch.cuda.synchronize(device)
     with torch.inference_mode():
-        for _, who in plan:
-            if not isinstance(who, int):
-                who.refresh()
-        for _ in range(num_steps):
-            actions.zero_()
-            for (lo, hi), who in plan:
-                if isinstance(who, int):
-                    with learner_rng(runners[who]):
-                        actions[lo:hi] = runners[who].alg.act(obs[lo:hi])
-                else:
-                    actions[lo:hi] = who.act(obs[lo:hi])
-            obs, rewards, dones, extras = env.step(actions)
-            time_outs = extras["time_outs"]
-            for (lo, hi), who in plan:
-                if isinstance(who, int):
-                    runners[who].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": time_outs[lo:hi]})
-                else:
-                    who.process_env_step(rewards[lo:hi], dones[lo:hi], time_outs[lo:hi])
-        for (lo, hi), who in plan:
-            if isinstance(who, int):
-                with learner_rng(runners[who]):
-                    runners[who].alg.compute_returns(obs[lo:hi])
-            else:
-                who.compute_returns(obs[lo:hi])
+        for t, plan in going:
+            with t.turn():
+                _begin_rollout(t.runners, plan)
+        for _ in range(going[0][0].num_steps if going else 0):
+            for t, plan in going:
+                with t.turn():
+                    t.obs = _control_step(t.runners, t.env, plan, t.obs, t.actions)
+        for t, plan in going:
+            with t.turn():
+                _end_rollout(t.runners, plan, t.obs)
+    for device in devices:  # so that collect_s holds the rollout's GPU work, not only its launches
+        torch.cuda.synchronize(device)
+
+
+def _begin_rollout(runners: list["HexRunner"], plan: list) -> None:
+    for _, who in plan:
+        if not isinstance(who, int):
+            who.refresh()
+
+
+def _control_step(runners: list["HexRunner"], env: HexapodEnv, plan: list, obs, actions: torch.Tensor):
+    """Every entry of ``plan`` acts on its rows and records its transition; envs of no entry get zero actions.
+    Returns the next observations."""
+    actions.zero_()
+    for (lo, hi), who in plan:
+        if isinstance(who, int):
+            with learner_rng(runners[who]):
+                actions[lo:hi] = runners[who].alg.act(obs[lo:hi])
+        else:
+            actions[lo:hi] = who.act(obs[lo:hi])
+    obs, rewards, dones, extras = env.step(actions)
+    time_outs = extras["time_outs"]
+    for (lo, hi), who in plan:
+        if isinstance(who, int):
+            runners[who].alg.process_env_step(obs[lo:hi], rewards[lo:hi], dones[lo:hi], {"time_outs": time_outs[lo:hi]})
+        else:
+            who.process_env_step(rewards[lo:hi], dones[lo:hi], time_outs[lo:hi])
     return obs
+
+
+def _end_rollout(runners: list["HexRunner"], plan: list, obs) -> None:
+    """Every entry of ``plan`` computes its returns from the last observations."""
+    for (lo, hi), who in plan:
+        if isinstance(who, int):
+            with learner_rng(runners[who]):
+                runners[who].alg.compute_returns(obs[lo:hi])
+        else:
+            who.compute_returns(obs[lo:hi])
 
 
 def wants_graph_update(runner: "HexRunner") -> bool:
@@ -358,11 +470,12 @@ def wants_graph_update(runner: "HexRunner") -> bool:
     return bool(value)
 
 
-def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> dict[int, dict]:
-    """PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per learner
-    with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through :class:`hexnewton.batched_update.BatchedUpdate`,
-    else rsl-rl's own. A batch's update object (its buffers, a captured graph) is kept on its first learner's
-    runner for the next iteration."""
+def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> tuple[dict, list]:
+    """Start the PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per
+    learner with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through
+    :class:`hexnewton.batched_update.BatchedUpdate`, launched and not yet collected; rsl-rl's own update runs now.
+    A batch's update object (its buffers, a captured graph) is kept on its first learner's runner for the next
+    iteration. Returns the losses done so far and the launched batches, for :func:`_collect_updates`."""
     losses, batches = {}, {}
     for k in active:
         alg, ppo = runners[k].alg, runners[k].run_cfg.ppo
@@ -382,6 +495,11 @@ def _update(runners: list["HexRunner"], active: list[int], batched_updates: bool
             update = owner.updates[tuple(members)] = BatchedUpdate([runners[k].alg for k in members], cuda_graph=graph)
         update.launch()
         launched.append((members, update))
+    return losses, launched
+
+
+def _collect_updates(losses: dict, launched: list) -> dict[int, dict]:
+    """Finish the updates :func:`_launch_updates` launched; every active learner's losses."""
     for members, update in launched:
         for k, loss in zip(members, update.collect()):
             losses[k] = loss

@@ -6,7 +6,9 @@
     python scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3   # sim, then
         # both architectures' training, on one simulator: one build, and each train record's fraction of that sim
     python scripts/benchmark.py --mode update --device cuda --num-envs 4096 --repeats 5 ppo.num_mini_batches=16   # the update alone
-    python scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2   # the study's shape
+    python scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2   # one simulator
+    python scripts/benchmark.py --mode study --device cuda --tasks hexapod_flat_paper hexapod_rough_paper --learners 30 \
+        --num-envs 16 ppo.num_steps_per_env=64   # the study's layout: one simulator per task and architecture, at once
     python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
     python scripts/benchmark.py --mode legs --device cuda --num-envs 131072   # ways to multiply the six leg networks
     python scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 2   # where the time goes
@@ -240,6 +242,40 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
             "iterations": iterations, "collect_s_per_iteration": collect_s, "update_s_per_iteration": update_s,
             "sim_alone_s_per_iteration": sim_s, "env_steps_per_s": steps / (collect_s + update_s),
             "sim_alone_env_steps_per_s": steps / sim_s}
+
+
+def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> dict:
+    """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
+    learners, all trained at once (hexnewton.training.train_simulators: on CUDA each simulator on its own stream,
+    the updates of all launched together): seconds per iteration of collection and of the updates, for every
+    simulator's learners at once."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.multi import build_learners, simulator_to
+    from hexnewton.training import train_simulators
+
+    sims = []
+    for index, (task, cfg) in enumerate(cfgs_by_task.items()):
+        for arch_index, arch in enumerate(("centralized", "decentralized")):
+            cfgs = [OmegaConf.merge(cfg, {"arch": arch, "seed": k}) for k in range(learners // 2)]
+            env, runners = build_learners(cfgs, [None] * len(cfgs))
+            sims.append(simulator_to(env, runners, 0, rng_seed=2 * index + arch_index))
+    for sim in sims:
+        sim.iterations = [1] * len(sim.runners)
+    train_simulators(sims, batched_updates=True)  # warm-up: compile and capture
+    for sim in sims:
+        sim.iterations = [iterations] * len(sim.runners)
+        for runner in sim.runners:
+            runner.timing = {"collect": 0.0, "update": 0.0}
+    train_simulators(sims, batched_updates=True)
+    first = sims[0].runners[0]
+    collect_s, update_s = first.timing["collect"] / iterations, first.timing["update"] / iterations
+    worlds = sum(sim.env.num_envs for sim in sims)
+    steps = worlds * first.cfg["num_steps_per_env"]
+    return {"mode": "study", "tasks": list(cfgs_by_task), "simulators": len(sims), "learners": learners * len(cfgs_by_task),
+            "num_envs_per_learner": first.env.num_envs, "worlds": worlds, "iterations": iterations,
+            "collect_s_per_iteration": collect_s, "update_s_per_iteration": update_s,
+            "env_steps_per_s": steps / (collect_s + update_s)}
 
 
 def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
@@ -513,9 +549,9 @@ def plot_records(files: list[Path], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "sweep", "update", "learners", "policy", "legs", "determinism", "profile"], nargs="+",
+    parser.add_argument("--mode", choices=["sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile"], nargs="+",
                         default=["sim"])
-    parser.add_argument("--learners", type=int, default=30, help="learners on one simulator in learners mode")
+    parser.add_argument("--learners", type=int, default=30, help="learners on one simulator in learners mode, per task in study mode")
     parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode, updates per variant in update mode")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
@@ -523,6 +559,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=5, help="PPO iterations per train record")
     parser.add_argument("--arch", nargs="+", default=["centralized", "decentralized"])
     parser.add_argument("--task", default="hexapod_flat")
+    parser.add_argument("--tasks", nargs="+", default=None,
+                        help="study mode: the training tasks trained at once (default: --task); --learners learners each")
     parser.add_argument("--out", default="benchmarks/results/benchmark.json")
     parser.add_argument("--from-trace", nargs="+", type=Path, default=[],
                         help="instead of measuring: device time by category from saved profile traces (*.trace.json[.gz])")
@@ -575,6 +613,9 @@ def main() -> None:
                         save(record)
             elif mode == "learners":
                 save(bench_learners(cfg, args.learners, num_envs, args.iterations, args.device))
+            elif mode == "study":
+                cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
+                save(bench_study_layout(cfgs, args.learners, args.iterations))
             elif mode == "legs":  # --num-envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
                 for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)

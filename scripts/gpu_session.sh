@@ -30,6 +30,9 @@
 #   ddp1   torchrun with one rank (the multi-GPU code path on one GPU), 3 iterations and a resume to 5
 #   paper_bench  the paper profile's learners (30 x 1024 samples, 320 minibatches per update) on flat and the untiled map
 #   paper_smoke  the paper-profile study end to end at 2 seeds x 20 updates, 20 sampled episodes per evaluation terrain
+#   paper_baseline  one simulator per training terrain of 30 paper-profile learners (64 x 16), one terrain after the other
+#   paper_layout  the study's layout: a simulator per training terrain and architecture, all trained at once
+#   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
@@ -146,6 +149,26 @@ phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples 
         --iterations 5 "ppo.num_steps_per_env=$2" --out "$HX/bench/paper_learners.json"
     done
   done
+}
+
+phase_paper_baseline() {  # one simulator per training terrain, trained one after the other (learners mode, 30 learners
+  # of 64 envs x 16 steps): what the study's layout (every terrain and architecture at once, paper_study) is against
+  for task in hexapod_flat_paper hexapod_rough_paper; do
+    python3 scripts/benchmark.py --mode learners --device cuda --task "$task" --learners 30 --num-envs 64 \
+      --iterations 3 ppo.num_steps_per_env=16 --out "$HX/bench/paper_learners_one_simulator.json"
+  done
+}
+
+phase_paper_layout() {  # the study's layout alone: one simulator per training terrain and architecture, all at once
+  python3 scripts/benchmark.py --mode study --device cuda --tasks hexapod_flat_paper hexapod_rough_paper --learners 30 \
+    --num-envs 64 --iterations 3 ppo.num_steps_per_env=16 --out "$HX/bench/paper_study_layout.json"
+}
+
+phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates, then the evaluations), resumable: it goes
+  # on from $HX/study (a `restore`d earlier call's) or from results/study_paper if committed, else from nothing
+  if [ ! -d "$HX/study" ] && [ -d results/study_paper ]; then cp -r results/study_paper "$HX/study"; fi
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true out="$HX/study" $(update_override) \
+    ${STUDY_OVERRIDES:-}
 }
 
 phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 updates, 20 sampled episodes per terrain

@@ -31,7 +31,8 @@ PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean,
     ("rough_010", "rough_010"): (424.30, 40.09, 382.42, 51.23, 0.023),
 }
 PAPER_TOP10_P, PAPER_EFFECT, PAPER_REACHED = 0.041, 1.02, (2187, 5000)
-PHASE_NAMES = {"eval_s": "evaluation", "train_flat_s": "training on flat", "train_rough_010_s": "training on rough_010"}
+PHASE_NAMES = {"eval_s": "evaluation", "train_s": "training (every terrain and architecture at once)",
+               "train_flat_s": "training on flat", "train_rough_010_s": "training on rough_010"}
 # REFERENCE.md, baselines ppo2: 1 env, 1024 steps per update, 32 minibatches, 10 epochs, lr 1e-4 constant, 5000 updates
 PAPER_PPO = {"envs": 1, "steps_per_env": 1024, "batch": 1024, "minibatches": 32, "minibatch": 32, "epochs": 10,
              "learning_rate": "1e-4 constant", "updates": 5000}

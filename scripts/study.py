@@ -14,9 +14,11 @@ evaluation). ``swap=`` takes the named factors (ppo, episode, robot, friction, m
 profile: the factor ablation. ``train_from=DIR`` evaluates the controllers another study trained (a variant that only
 changes the evaluation), refusing them if they were trained otherwise than this variant would train them.
 
-All learners of one training terrain share one simulator (hexnewton.multi); by default their PPO updates run one
-after another, which keeps each learner bit-identical to training it alone, and batched_updates=true runs the
-updates of the learners of one architecture as one vmapped computation (hexnewton.batched_update); evaluation runs every controller's
+The learners of one training terrain and architecture share one simulator (hexnewton.multi), and every terrain's
+and architecture's simulator trains at once (on CUDA each on its own stream, so that their small steps overlap on the
+GPU); by default the learners' PPO updates run one after another, which keeps each learner bit-identical to
+training it alone, and batched_updates=true runs the updates of the learners of one simulator as one vmapped
+computation (hexnewton.batched_update); evaluation runs every controller's
 episodes of one terrain in one simulator. Results go to <out>/: train/<terrain>/<arch>_s<seed>/ (checkpoints,
 progress.csv), eval/<arch>_<terrain>_s<seed>_on_<eval terrain>.csv, summary.csv and study.json (settings and
 time per phase). Rerunning resumes: finished controllers and evaluations are kept, unfinished ones continue; a call
@@ -37,6 +39,7 @@ import csv  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
+import zlib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
@@ -49,7 +52,8 @@ from hexnewton.cli import bool_arg, package_versions, run_cli, split_script_args
 from hexnewton.config import from_yaml_text, iterations_for, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
-from hexnewton.multi import build_learners, train_together  # noqa: E402
+from hexnewton.multi import build_learners, simulator_to  # noqa: E402
+from hexnewton.training import train_simulators  # noqa: E402
 
 # iterations between a learner's checkpoints (before the overrides, which may change it), at least: a call cut off
 # (a GPU machine taken back) loses fewer; a run of many iterations saves about CHECKPOINTS_PER_RUN times
@@ -88,17 +92,19 @@ def same_training(a, b) -> bool:
 
 
 def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -> list[dict]:
-    """Train what is not finished; return every controller with its final checkpoint. ``on_progress(key,
-    seconds)`` is told, after every iteration and at the end, how long each training terrain that had learners
-    left to train has taken so far in this call (so an interrupted call keeps the time its checkpoints hold).
-    With ``train_from`` the controllers are another study's, checked to be trained as this variant trains them."""
-    controllers = []
+    """Train what is not finished; return every controller with its final checkpoint. The unfinished learners of
+    each training terrain and architecture share one simulator, and all these simulators train at once
+    (hexnewton.training.train_simulators: on CUDA each on its own stream). ``on_progress("train_s", seconds)`` is
+    told after every iteration and at the end how long the training has taken so far in this call (so an
+    interrupted call keeps the time its checkpoints hold). With ``train_from`` the controllers are another study's,
+    checked to be trained as this variant trains them."""
+    controllers, sims = [], []
     source = Path(args["train_from"]) if args.get("train_from") else out
+    mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"])
+            if i % args["shards"] == args["shard"]]
     for terrain in args["train_terrains"]:
-        started = time.perf_counter()
-        cfgs, dirs = [], []
-        mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"]) if i % args["shards"] == args["shard"]]
         interval = save_interval(args, overrides, terrain)
+        todo = {}  # arch -> [(cfg, run_dir)] of its unfinished learners
         for arch, seed in mine:
             cfg = learner_config(args, overrides, terrain, arch, seed, interval)
             run_dir = source / "train" / terrain / f"{arch}_s{seed}"
@@ -114,30 +120,33 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
                                       f"variant (profile={args['profile']} swap={','.join(args['swap']) or '-'}) "
                                       "trains")
                 continue
-            if final.is_file():
-                continue
-            cfgs.append(cfg)
-            dirs.append(run_dir)
-        if not cfgs:
+            if not final.is_file():
+                todo.setdefault(arch, []).append((cfg, run_dir))
+        if not todo:
             print(f"[train {terrain}] all {len(mine)} controllers finished", flush=True)
-            continue
-        print(f"[train {terrain}] {len(cfgs)} learners x {cfgs[0].num_envs} envs in one simulator, "
-              f"{iterations_for(cfgs[0])} iterations each", flush=True)
-        env, runners = build_learners(cfgs, dirs)
-        for runner, run_dir, cfg in zip(runners, dirs, cfgs):
-            run_dir.mkdir(parents=True, exist_ok=True)
-            (run_dir / "config.yaml").write_text(to_yaml(cfg))
-            if checkpoints_in(run_dir):
-                runner.load(newest_valid_checkpoint(run_dir))
-                print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
-        key = f"train_{terrain}_s"
+        for arch, learners in todo.items():
+            cfgs, dirs = [c for c, _ in learners], [d for _, d in learners]
+            print(f"[train {terrain}] {len(cfgs)} {arch} learners x {cfgs[0].num_envs} envs in one simulator, "
+                  f"{iterations_for(cfgs[0])} iterations each", flush=True)
+            env, runners = build_learners(cfgs, dirs)
+            for runner, run_dir, cfg in zip(runners, dirs, cfgs):
+                run_dir.mkdir(parents=True, exist_ok=True)
+                (run_dir / "config.yaml").write_text(to_yaml(cfg))
+                if checkpoints_in(run_dir):
+                    runner.load(newest_valid_checkpoint(run_dir))
+                    print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
+            # a random stream of its own, the same for this terrain, architecture and set of seeds in every call
+            rng_seed = zlib.crc32(f"{terrain}/{arch}/{[int(c.seed) for c in cfgs]}".encode())
+            sims.append(simulator_to(env, runners, iterations_for(cfgs[0]), rng_seed))
+    if sims:
+        started = time.perf_counter()
 
-        def progress(_iterations_done=None):  # called within this loop's turn only
+        def progress(_iterations_done=None):
             if on_progress is not None:
-                on_progress(key, time.perf_counter() - started)
+                on_progress("train_s", time.perf_counter() - started)
 
-        train_together(env, runners, iterations_for(cfgs[0]), args["batched_updates"], progress)
-        del env, runners
+        train_simulators(sims, args["batched_updates"], progress)
+        del sims
         progress()
     return controllers
 

@@ -1,10 +1,11 @@
 # The original study's set-up on flat ground (REFERENCE.md, "The original set-up, point by point"); every key below
-# is one of its points. Departures, each a setting of its own: 16 envs x 64 steps per update instead of one env x
-# 1024 steps (the same 1024 samples), MuJoCo Warp at 5 ms instead of Gazebo-Bullet at 1 ms (faithful:
+# is one of its points. Departures, each a setting of its own: 64 envs x 16 steps per update instead of one env x
+# 1024 steps (the same 1024 samples; collected twice as fast as 16 x 64, which the fragment-length check
+# compares: num_envs=16 ppo.num_steps_per_env=64), MuJoCo Warp at 5 ms instead of Gazebo-Bullet at 1 ms (faithful:
 # env.physics_dt=0.001 env.decimation=40 env.armature=0), armature 0.01 kg m^2 (the reference robot is unstable at 5 ms
 # with less), elliptic friction cones (pyramidal ones let the robot sink into ground of friction 10).
 task: hexapod_flat_paper
-num_envs: 16
+num_envs: 64
 max_iterations: 5000  # PPO updates of 1024 samples
 save_interval: 250
 env:
@@ -26,7 +27,7 @@ env:
 policy:
   init_std: 0.357143  # 1 N·m per torque (log-std 0), in actions of 2.8 N·m
 ppo:
-  num_steps_per_env: 64
+  num_steps_per_env: 16
   num_mini_batches: 32  # of 32 samples
   num_learning_epochs: 10
   learning_rate: 1.0e-4

@@ -52,16 +52,16 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
     """A call killed during training (a device machine taken back) has written its training time so far, so the
     sum over calls counts the iterations the next call resumes from."""
     study = load_script("study")
-    real_train_together = study.train_together
+    real_train_simulators = study.train_simulators
 
-    def killed_after_one_iteration(env, runners, total, batched_updates=False, on_iteration=None):
+    def killed_after_one_iteration(sims, batched_updates=False, on_iteration=None):
         def then_killed(done):
             on_iteration(done)
             raise KeyboardInterrupt
 
-        real_train_together(env, runners, total, batched_updates, then_killed)
+        real_train_simulators(sims, batched_updates, then_killed)
 
-    monkeypatch.setattr(study, "train_together", killed_after_one_iteration)
+    monkeypatch.setattr(study, "train_simulators", killed_after_one_iteration)
     args = [*_study_args(tmp_path), "train_terrains=flat", "save_interval=1"]
     tmp_path.mkdir(exist_ok=True)
     (tmp_path / "summary.csv").write_text("controller\n")  # an earlier call's: the study is not finished now
@@ -69,14 +69,14 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
         study.main(args)
     assert not (tmp_path / "summary.csv").exists()
     (interrupted,) = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert set(interrupted) == {"device", "versions", "settings", "train_flat_s", "call_wall_s"} and interrupted["train_flat_s"] > 0
+    assert set(interrupted) == {"device", "versions", "settings", "train_s", "call_wall_s"} and interrupted["train_s"] > 0
     assert interrupted["settings"]["train_terrains"] == ["flat"]
     assert interrupted["versions"]["torch"] == torch.__version__ and set(interrupted["versions"]) >= {"newton", "warp-lang"}
     assert (tmp_path / "train" / "flat" / "centralized_s0" / "model_1.pt").is_file()
-    monkeypatch.setattr(study, "train_together", real_train_together)
+    monkeypatch.setattr(study, "train_simulators", real_train_simulators)
     assert study.main(args) == 0
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert first == interrupted and second["train_flat_s"] > 0 and "eval_s" in second
+    assert first == interrupted and second["train_s"] > 0 and "eval_s" in second
     assert (tmp_path / "summary.csv").read_text().startswith("controller,arch")
     assert not list(tmp_path.glob(".study.json.tmp"))
 
@@ -99,7 +99,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "decentralized_flat_s1_on_rough_010.csv is corrupt" in out
     assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert {"device", "versions", "settings", "train_flat_s", "train_rough_010_s", "eval_s", "call_wall_s"} == set(first) and first["train_flat_s"] > 0
+    assert {"device", "versions", "settings", "train_s", "eval_s", "call_wall_s"} == set(first) and first["train_s"] > 0
     assert {"device", "versions", "settings", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
     # a third call has nothing to do: it writes summary.csv again and records no call
     (tmp_path / "summary.csv").unlink()
@@ -107,7 +107,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "[eval flat] all evaluations present" in out and len(list(csv.DictReader(open(tmp_path / "summary.csv")))) == len(rows)
     assert len(json.loads((tmp_path / "study.json").read_text())["calls"]) == 2
     # a call's wall-clock time holds its phases and its start-up
-    assert first["call_wall_s"] >= first["train_flat_s"] + first["train_rough_010_s"] + first["eval_s"]
+    assert first["call_wall_s"] >= first["train_s"] + first["eval_s"]
     assert second["call_wall_s"] >= second["eval_s"]
 
     report = load_script("report")
@@ -120,7 +120,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert f"| rough_010 | flat | centralized | {episodes} |" in text, "the episode-ends table counts every episode"
     total = first["call_wall_s"] + second["call_wall_s"]
     assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text
-    assert f"| 1 | cpu | training on rough_010 | {first['train_rough_010_s']:.1f} |" in text, "the time per phase"
+    assert f"| 1 | cpu | training (every terrain and architecture at once) | {first['train_s']:.1f} |" in text, "the time per phase"
     assert f"| 2 | cpu | whole call (start-up included) | {second['call_wall_s']:.1f} |" in text
     assert "one captured CUDA graph per iteration" in text
     # the contacts the controllers' configs name (the default, env.solver.leg_contacts=closed_form since session 55)
@@ -179,7 +179,8 @@ def test_study_spreads_learners_over_processes(tmp_path):
                         "ppo.num_steps_per_env=32", "episodes=2", "env.episode_length=10", "train_terrains=flat",
                         "eval_terrains=flat", f"out={tmp_path}", cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert result.stdout.count("[train flat] 2 learners") == 2  # each process trained its half
+    for arch in ("centralized", "decentralized"):  # each process trained its half: one learner of each architecture
+        assert result.stdout.count(f"[train flat] 1 {arch} learners") == 2
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
     assert sorted(r["controller"] for r in rows) == sorted(f"{a}_flat_s{s}" for a in ("centralized", "decentralized") for s in (0, 1))
     assert json.loads((tmp_path / "study.json").read_text())["device"].startswith("2 x")
