@@ -144,7 +144,7 @@ class HexRunner(OnPolicyRunner):
         from torch.utils.tensorboard import SummaryWriter
 
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10)
+        self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10, max_queue=1000)  # a put never waits for the disk
         self.progress_path = self.log_dir / "progress.csv"
 
     def _log(self, it: int, total_it: int, stats: np.ndarray, iter_s: float, collect_s: float, update_s: float,

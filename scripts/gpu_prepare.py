@@ -10,6 +10,9 @@ skipping what is already current.
 2. The CUDA kernel cache ``.gpu/warp_cache`` (``scripts/gpu_precompile.py``; seconds when Warp's cache here holds
    the kernels already), with the binaries of the cache a GPU brought back if ``.gpu/warp_cache_from_gpu/`` holds
    one (a ``gpu_session.sh wait``'s ``warp_cache.tgz.part-*``: what the GPU compiled that the CPU cannot).
+3. What each call carries: the site tarball cut into ``.gpu/call1 .. callN``, each small enough to travel beside the
+   working tree (which every call carries, and which grows with committed results), the last call with ``.gpu/x3``
+   and ``.gpu/warp_cache``; the plan is printed, call by call.
 
 ``pack-wheels.sh`` empties ``.gpu/`` first (``rm -rf .gpu``): anything else kept there (files brought back from a
 GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. (Session 39's checkout had
@@ -18,9 +21,11 @@ kept a complete ``.gpu/``, and packing again without looking deleted it.)
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.metadata
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -88,7 +93,7 @@ def pack_pure_python(out: str | Path) -> None:
                 if path.is_file():
                     tar.add(path, arcname=str(file))
 # what pack-wheels.sh, gpu_pack_site.sh and gpu_precompile.py write into .gpu/ (their parts and work files)
-GENERATED = re.compile(r"(p\d+|x\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
+GENERATED = re.compile(r"(p\d+|x\d+|call\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
 
 
 def packing_stamp() -> dict[str, str]:
@@ -167,6 +172,64 @@ def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
             aside.rmdir()
 
 
+CALL_LIMIT = 64 * 2**20
+"""[bytes] What one device call carries: the working tree's tracked and untracked-not-ignored files with the named
+paths."""
+CALL_MARGIN = 2**20
+"""[bytes] Kept free in every call (files added to the tree after this script ran)."""
+LAST_CALL_EXTRAS = ("x3", "warp_cache")
+"""What the last call carries beside its share of the site: the pure-Python dependencies and the kernel cache."""
+
+
+def tree_bytes(repo: Path = REPO) -> int:
+    """The size of what every device call carries anyway: the files git tracks or would track (not ignored)."""
+    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=repo,
+                            check=True, capture_output=True).stdout.split(b"\0")
+    return sum((repo / name.decode()).stat().st_size for name in listed if name and (repo / name.decode()).is_file())
+
+
+def folder_bytes(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else 0
+
+
+def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
+    """Cut the site tarball (the parts in .gpu/x1, .gpu/x2) into ``.gpu/call1 .. callN``, each small enough to travel
+    beside the working tree (``tree`` bytes) in one call, the last one also with LAST_CALL_EXTRAS. Returns what each
+    call carries (paths relative to the repository). The tree grows with committed results: cut anew every time."""
+    parts = sorted(f for name in ("x1", "x2") for f in (gpu_dir / name).glob("site.tar.xz.part-*"))
+    total = sum(f.stat().st_size for f in parts)
+    extras = sum(folder_bytes(gpu_dir / name) for name in LAST_CALL_EXTRAS)
+    room = CALL_LIMIT - CALL_MARGIN - tree
+    if room - extras <= 0:
+        raise ConfigError(f"the working tree ({tree / 2**20:.1f} MiB) leaves no room in a {CALL_LIMIT / 2**20:.0f} MiB "
+                          f"device call for the site and the kernel cache ({extras / 2**20:.1f} MiB)")
+    calls = 1
+    while math.ceil(total / calls) > room or math.ceil(total / calls) + extras > room:
+        calls += 1
+    chunk = math.ceil(total / calls)
+    for old in gpu_dir.glob("call*"):
+        shutil.rmtree(old)
+    with contextlib.ExitStack() as stack:
+        sources = [stack.enter_context(open(f, "rb")) for f in parts]
+        reader = iter(sources)
+        current = next(reader)
+        for n in range(calls):
+            folder = gpu_dir / f"call{n + 1}"
+            folder.mkdir()
+            with open(folder / f"site.tar.xz.part-{chr(97 + n // 26)}{chr(97 + n % 26)}", "wb") as out:
+                left = chunk
+                while left > 0 and current is not None:
+                    data = current.read(min(left, 2**24))
+                    if not data:
+                        current = next(reader, None)
+                        continue
+                    out.write(data)
+                    left -= len(data)
+    plan = [[f".gpu/call{n + 1}"] for n in range(calls)]
+    plan[-1] += [f".gpu/{name}" for name in LAST_CALL_EXTRAS]
+    return plan
+
+
 def main(argv: list[str]) -> int:
     own, rest = split_script_args(argv, DEFAULTS)
     if rest:
@@ -186,9 +249,12 @@ def main(argv: list[str]) -> int:
         print(f"packing the site parts ({reason})")
         pack_site(gpu_dir, stamp)
     run_step([sys.executable, "scripts/gpu_precompile.py"], "kernel cache")
-    sizes = {name: sum(f.stat().st_size for f in (gpu_dir / name).rglob("*") if f.is_file()) / 2**20
-             for name in (*SITE_PARTS, "warp_cache")}
-    print("ready to carry: " + ", ".join(f".gpu/{name} {mib:.1f} MiB" for name, mib in sizes.items()))
+    tree = tree_bytes()
+    plan = split_for_calls(gpu_dir, tree)
+    print(f"ready to carry beside the working tree ({tree / 2**20:.1f} MiB), one call after another:")
+    for n, carry in enumerate(plan, 1):
+        mib = sum(folder_bytes(REPO / path) for path in carry) / 2**20
+        print(f"  call {n}: carry {json.dumps(carry)} ({mib:.1f} MiB)")
     return 0
 
 

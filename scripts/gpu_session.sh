@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
-# Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site parts .gpu/x1, .gpu/x2, .gpu/x3
-# and the CUDA kernel cache .gpu/warp_cache; 12-19 min, ~30-50 s when .gpu/ holds parts of the installed versions), then
-# calls: carry .gpu/x1, then .gpu/x2 + .gpu/x3 + .gpu/warp_cache with `source scripts/gpu_install.sh` and `start`
-# (session 55: the first call 65.3 MB with the repository's 17.1 MB of tracked files, the second 64.9 MB with the
-# 1.7 MiB cache, against the 67.1 MB = 64 MiB a call carries). The kernel cache a `wait` brings back
-# (warp_cache.tgz.part-*, 11 MB in session 55) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/,
-# and gpu_prepare.py packs its binaries into .gpu/warp_cache with the CPU-built ones (a fresh H100's first rough
-# process: 189 s without them, 47 s with them). An earlier machine's files for `restore` go in a third call with
-# gpu_install.sh again.
+# Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site, the CUDA kernel cache
+# .gpu/warp_cache, and what each call carries; 12-19 min, ~1 min when .gpu/ holds parts of the installed versions). It
+# prints the calls: every call carries the working tree too (18.4 MiB on 2026-12-22), so the site is cut into
+# .gpu/call1 .. callN to fit beside it, the last call also with .gpu/x3 and .gpu/warp_cache. Calls one after another
+# (within 30 s): `mkdir -p /tmp/wh && cp .gpu/call1/* /tmp/wh/`, `cp .gpu/call2/* /tmp/wh/`, ..., and in the last one
+# `cp .gpu/callN/* /tmp/wh/ && source scripts/gpu_install.sh && bash scripts/gpu_session.sh start <phases> &&
+# bash scripts/gpu_session.sh wait 540`; later calls `wait` again. The kernel cache a `wait` brings back
+# (warp_cache.tgz.part-*, 11 MB) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/, and gpu_prepare.py
+# packs its binaries into .gpu/warp_cache with the CPU-built ones (a fresh H100's first rough process: 189 s without
+# them, 47 s with them). An earlier machine's files for `restore` (a `wait`'s hx_small.tgz and hx_ckpt.tgz.part-*, kept
+# in a folder of .gpu/) go in a call of their own before `start`, with `source scripts/gpu_install.sh` again.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background

@@ -9,6 +9,7 @@ import sys
 import tarfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import REPO, load_script
 
@@ -446,3 +447,32 @@ def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
     (tmp_path / ".gpu_kept").mkdir()  # left by a killed run: refused, not overwritten
     with pytest.raises(ConfigError, match="interrupted run"):
         prepare.pack_site(gpu, stamp)
+
+
+def test_the_site_is_cut_into_calls_that_fit_beside_the_working_tree(tmp_path, monkeypatch):
+    """Each call carries the working tree besides its paths: the site tarball's pieces, put together again, are the
+    tarball, and no call (the last with the pure-Python part and the kernel cache) is over the limit."""
+    prepare = load_script("gpu_prepare")
+    monkeypatch.setattr(prepare, "CALL_LIMIT", 1000)
+    monkeypatch.setattr(prepare, "CALL_MARGIN", 10)
+    gpu = tmp_path / ".gpu"
+    rng = np.random.default_rng(0)
+    site = rng.integers(0, 256, 2500, dtype=np.uint8).tobytes()
+    for name, piece in (("x1", site[:1400]), ("x2", site[1400:])):
+        (gpu / name).mkdir(parents=True)
+        (gpu / name / f"site.tar.xz.part-a{'ab'[name == 'x2']}").write_bytes(piece)
+    for name, size in (("x3", 50), ("warp_cache", 70)):
+        (gpu / name).mkdir()
+        (gpu / name / "part").write_bytes(b"x" * size)
+    (gpu / "call9").mkdir()  # an earlier cut's folder is replaced
+    plan = prepare.split_for_calls(gpu, tree=300)
+    calls = sorted(gpu.glob("call*"))
+    assert [c.name for c in calls] == [f"call{n}" for n in range(1, len(plan) + 1)]
+    assert len(plan) == 5  # equal pieces of 500 bytes: 625 would not leave room for the last call's 120
+    assert b"".join((c / f.name).read_bytes() for c in calls for f in sorted(c.iterdir())) == site
+    for carry in plan:
+        carried = sum(prepare.folder_bytes(tmp_path / path) for path in carry)
+        assert carried + 300 <= 1000 - 10
+    assert plan[-1][1:] == [".gpu/x3", ".gpu/warp_cache"]
+    with pytest.raises(ConfigError, match="leaves no room"):
+        prepare.split_for_calls(gpu, tree=900)

@@ -9,38 +9,56 @@ from hexnewton.multi import build_learners, simulator_to
 from hexnewton.training import Simulator, train_simulators
 
 
-def _simulator(arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None) -> Simulator:
+def _simulator(arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2) -> Simulator:
     cfgs = [load_config([f"device={device}", "num_envs=3", "ppo.num_steps_per_env=6", f"seed={seed}", f"arch={arch}",
                          "env.episode_length=4", "env.init_joint_noise=0.05"], task=task)
             for seed in seeds]
     env, runners = build_learners(cfgs, [None] * len(cfgs))
-    return simulator_to(env, runners, 2, rng_seed)
+    return simulator_to(env, runners, iterations, rng_seed)
 
 
 def _weights(sim: Simulator) -> list[torch.Tensor]:
     return [p.detach().clone() for r in sim.runners for p in [*r.alg.actor.parameters(), *r.alg.critic.parameters()]]
 
 
-@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
-def test_simulators_trained_together_learn_what_each_learns_alone(device):
-    """Interleaving two simulators' rollouts (on CUDA: on two streams, their updates at once) changes nothing a learner
-    sees: each simulator keeps its own random stream and its own envs."""
+def _rollout(sim: Simulator, name: str) -> torch.Tensor:
+    """One storage field of every learner's last rollout, (learners, steps, envs, ...)."""
+    storages = [r.alg.storage for r in sim.runners]
+    return torch.stack([s.observations["policy"] if name == "observations" else getattr(s, name) for s in storages])
+
+
+def test_simulators_trained_together_learn_what_each_learns_alone():
+    """Interleaving two simulators' rollouts changes nothing a learner sees: each simulator keeps its own random
+    stream and its own envs, so every weight is the same as when the simulator is trained alone."""
     specs = [("centralized", "hexapod_flat", [0, 1], 11), ("decentralized", "hexapod_rough", [0, 1], 12)]
-    together = [_simulator(*spec[:3], device, spec[3]) for spec in specs]
+    together = [_simulator(*spec[:3], "cpu", spec[3]) for spec in specs]
     before = [_weights(sim) for sim in together]
     train_simulators(together, batched_updates=True)
     for spec, sim, start in zip(specs, together, before):
-        alone = _simulator(*spec[:3], device, spec[3])
+        alone = _simulator(*spec[:3], "cpu", spec[3])
         assert all(torch.equal(a, b) for a, b in zip(_weights(alone), start)), "the same initial weights"
         train_simulators([alone], batched_updates=True)
         got, want = _weights(sim), _weights(alone)
         assert not all(torch.equal(a, b) for a, b in zip(got, start)), "training changed the weights"
-        if device == "cpu":
-            assert all(torch.equal(a, b) for a, b in zip(got, want))
-        else:  # the physics' float atomics may differ in the last bits from one run to the next
-            for a, b in zip(got, want):
-                torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)
+        assert all(torch.equal(a, b) for a, b in zip(got, want))
         assert [h["env_steps"] for h in sim.runners[0].history] == [h["env_steps"] for h in alone.runners[0].history]
+
+
+@pytest.mark.gpu
+def test_simulators_on_their_own_cuda_streams_record_the_rollouts_of_each_alone():
+    """On CUDA each simulator runs on a stream of its own. The physics is not bit-reproducible there (float atomics),
+    so one iteration's rollouts are compared: the first step's actions exactly (the simulator's random stream, the
+    initial weights), every step's observations and rewards to within what float order changes; a missing
+    synchronisation between the streams (actions read before they are written) would differ by far more."""
+    specs = [("centralized", "hexapod_flat", [0, 1], 11), ("decentralized", "hexapod_rough", [0, 1], 12)]
+    together = [_simulator(*spec[:3], "cuda", spec[3], iterations=1) for spec in specs]
+    train_simulators(together, batched_updates=True)
+    for spec, sim in zip(specs, together):
+        alone = _simulator(*spec[:3], "cuda", spec[3], iterations=1)
+        train_simulators([alone], batched_updates=True)
+        assert torch.equal(_rollout(sim, "actions")[:, 0], _rollout(alone, "actions")[:, 0])
+        for name in ("observations", "rewards"):
+            torch.testing.assert_close(_rollout(sim, name), _rollout(alone, name), rtol=1e-3, atol=1e-3)
 
 
 def test_a_simulators_random_stream_is_its_own():
