@@ -35,6 +35,7 @@
 #   paper_baseline  one simulator per training terrain of 30 paper-profile learners (64 x 16), one terrain after the other
 #   paper_layout  the study's layout: a simulator per training terrain and architecture, all trained at once
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
+#   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
@@ -171,6 +172,12 @@ phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates,
   if [ ! -d "$HX/study" ] && [ -d results/study_paper ]; then cp -r results/study_paper "$HX/study"; fi
   python3 scripts/study.py device=cuda profile=paper batched_updates=true out="$HX/study" $(update_override) \
     ${STUDY_OVERRIDES:-}
+}
+
+phase_paper_ablation() {  # the factor ablation on flat: one study per factor in $HX/ablation/<factor>, all trained at once
+  # (8 seeds per architecture); resumable like the study
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
+    variants=ppo,episode,robot,friction,map out="$HX/ablation" $(update_override)
 }
 
 phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 updates, 20 sampled episodes per terrain

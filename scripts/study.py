@@ -5,13 +5,16 @@ on bumpy_2cm and bumpy_4cm, uneven at the robot's scale: docs/TERRAINS.md), ever
     python scripts/study.py device=cuda                                   # the scaled profile: 60 controllers
     python scripts/study.py device=cuda profile=paper out=results/study_paper          # the original's set-up
     python scripts/study.py device=cuda profile=paper swap=ppo train_terrains=flat seeds=8 out=results/ablation/ppo
+    python scripts/study.py device=cuda profile=paper variants=ppo,episode,robot,friction,map train_terrains=flat \
+        seeds=8 out=results/ablation                     # five variants trained at once, each in results/ablation/<variant>
     python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 out=/tmp/smoke
 
 Profiles (hexnewton.profiles): ``scaled`` (tasks hexapod_flat / hexapod_rough, many envs per learner, deterministic
 evaluation from starts moved by up to eval_joint_noise=0.05 rad per joint) and ``paper`` (hexapod_flat_paper /
 hexapod_rough_paper: the original's PPO regime, robot, terminations, drop reset, friction, untiled map, stochastic
 evaluation). ``swap=`` takes the named factors (ppo, episode, robot, friction, map, evaluation) from the other
-profile: the factor ablation. ``train_from=DIR`` evaluates the controllers another study trained (a variant that only
+profile: the factor ablation; ``variants=`` (factors joined by '+', variants by ',') makes one study per variant in
+out/<variant>, all their learners trained at once (each as its own study would train it). ``train_from=DIR`` evaluates the controllers another study trained (a variant that only
 changes the evaluation), refusing them if they were trained otherwise than this variant would train them.
 
 The learners of one training terrain and architecture share one simulator (hexnewton.multi), and every terrain's
@@ -62,7 +65,7 @@ CHECKPOINTS_PER_RUN = 50
 DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
             "eval_terrains": None, "episodes": 100, "device": "cuda", "out": "results/study",
             "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None, "eval_joint_noise": None,
-            "profile": "scaled", "swap": "", "train_from": None}
+            "profile": "scaled", "swap": "", "variants": "", "train_from": None}
 FIXED_SETTINGS = ("profile", "swap", "overrides", "episodes", "eval_joint_noise", "stochastic_evaluation")
 """Settings every call of one study must share (seeds, architectures and terrains may be added)."""
 
@@ -91,17 +94,17 @@ def same_training(a, b) -> bool:
     return keep(a) == keep(b)
 
 
-def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -> list[dict]:
-    """Train what is not finished; return every controller with its final checkpoint. The unfinished learners of
-    each training terrain and architecture share one simulator, and all these simulators train at once
-    (hexnewton.training.train_simulators: on CUDA each on its own stream). ``on_progress("train_s", seconds)`` is
-    told after every iteration and at the end how long the training has taken so far in this call (so an
-    interrupted call keeps the time its checkpoints hold). With ``train_from`` the controllers are another study's,
-    checked to be trained as this variant trains them."""
+def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "") -> tuple[list[dict], list]:
+    """Every controller of the study with its final checkpoint, and the simulators (hexnewton.training.Simulator)
+    that train what is not finished: the unfinished learners of each training terrain and architecture share one
+    simulator, resumed from their newest checkpoints. With ``train_from`` the controllers are another study's,
+    checked to be trained as this variant trains them, and there is nothing to train. ``label`` starts the lines
+    printed (a variant's name)."""
     controllers, sims = [], []
     source = Path(args["train_from"]) if args.get("train_from") else out
     mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"])
             if i % args["shards"] == args["shard"]]
+    name = f"[{label}] " if label else ""
     for terrain in args["train_terrains"]:
         interval = save_interval(args, overrides, terrain)
         todo = {}  # arch -> [(cfg, run_dir)] of its unfinished learners
@@ -123,10 +126,10 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
             if not final.is_file():
                 todo.setdefault(arch, []).append((cfg, run_dir))
         if not todo:
-            print(f"[train {terrain}] all {len(mine)} controllers finished", flush=True)
+            print(f"{name}[train {terrain}] all {len(mine)} controllers finished", flush=True)
         for arch, learners in todo.items():
             cfgs, dirs = [c for c, _ in learners], [d for _, d in learners]
-            print(f"[train {terrain}] {len(cfgs)} {arch} learners x {cfgs[0].num_envs} envs in one simulator, "
+            print(f"{name}[train {terrain}] {len(cfgs)} {arch} learners x {cfgs[0].num_envs} envs in one simulator, "
                   f"{iterations_for(cfgs[0])} iterations each", flush=True)
             env, runners = build_learners(cfgs, dirs)
             for runner, run_dir, cfg in zip(runners, dirs, cfgs):
@@ -135,19 +138,34 @@ def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -
                 if checkpoints_in(run_dir):
                     runner.load(newest_valid_checkpoint(run_dir))
                     print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
-            # a random stream of its own, the same for this terrain, architecture and set of seeds in every call
-            rng_seed = zlib.crc32(f"{terrain}/{arch}/{[int(c.seed) for c in cfgs]}".encode())
+            # a random stream of its own, the same for this variant, terrain, architecture and set of seeds in every call
+            key = f"{terrain}/{arch}/{[int(c.seed) for c in cfgs]}"
+            rng_seed = zlib.crc32((f"{'+'.join(args['swap'])}/{key}" if args["swap"] else key).encode())
             sims.append(simulator_to(env, runners, iterations_for(cfgs[0]), rng_seed))
-    if sims:
-        started = time.perf_counter()
+    return controllers, sims
 
-        def progress(_iterations_done=None):
-            if on_progress is not None:
-                on_progress("train_s", time.perf_counter() - started)
 
-        train_simulators(sims, args["batched_updates"], progress)
-        del sims
-        progress()
+def train_all(sims: list, batched_updates: bool, on_progress=None) -> None:
+    """Train the simulators at once (hexnewton.training.train_simulators: on CUDA each on its own stream).
+    ``on_progress(seconds)`` is told after every iteration and at the end how long the training has taken so far in
+    this call (so an interrupted call keeps the time its checkpoints hold)."""
+    if not sims:
+        return
+    started = time.perf_counter()
+
+    def progress(_iterations_done=None):
+        if on_progress is not None:
+            on_progress(time.perf_counter() - started)
+
+    train_simulators(sims, batched_updates, progress)
+    progress()
+
+
+def train_phase(args: dict, overrides: list[str], out: Path, on_progress=None) -> list[dict]:
+    """Train what is not finished (:func:`prepare_training`, :func:`train_all`); return every controller with its
+    final checkpoint."""
+    controllers, sims = prepare_training(args, overrides, out)
+    train_all(sims, args["batched_updates"], on_progress)
     return controllers
 
 
@@ -254,12 +272,11 @@ def call_start_time() -> float:
     return start
 
 
-def main(argv: list[str]) -> int:
-    call_started = call_start_time()
-    own, overrides = split_script_args(argv, DEFAULTS)
+def study_args(own: dict, swap: list[str]) -> dict:
+    """One study's settings from the script's own arguments, with ``swap`` as its swapped factors."""
     first = int(own["first_seed"])
     shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
-    profile, swap = own["profile"], [f for f in own["swap"].split(",") if f]
+    profile = own["profile"]
     profiles.other(profile)  # refuses an unknown profile
     profiles.check_swapped(swap)
     evaluation = profiles.evaluation_settings(profile, swap)
@@ -274,49 +291,95 @@ def main(argv: list[str]) -> int:
             "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own.get("train_from")}
     for terrain in args["train_terrains"]:  # before any work
         profiles.check_train_terrain(terrain)
-    out = Path(own["out"])
-    if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
-        train_phase(args, overrides, out)
-        return 0
-    gpus = int(own["gpus"])
-    device = torch.cuda.get_device_name() if args["device"].startswith("cuda") else "cpu"
-    if gpus > 1:
-        device = f"{gpus} x {device}"
-    # study.json: the settings and one record per call, written after every training iteration and as each phase
-    # ends (an interrupted call keeps the time of what it did, to within one iteration): seconds per phase and the
-    # call's wall-clock time so far (call_wall_s, with imports and start-up); the study's wall-clock time is the sum
-    # over calls
-    meta_path = out / "study.json"
-    earlier = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    settings = {**args, "overrides": overrides}
-    check_same_study(earlier.get("settings"), settings, out)
-    this_call = {"device": device, "versions": package_versions(), "settings": settings}
+    return args
 
-    def record(key: str, seconds: float) -> None:
-        this_call[key] = seconds
-        this_call["call_wall_s"] = time.perf_counter() - call_started
-        out.mkdir(parents=True, exist_ok=True)
-        meta = {"device": device, "settings": study_settings(earlier.get("settings"), settings),
-                "calls": earlier.get("calls", []) + [this_call]}
+
+def variant_list(own: dict) -> list[list[str]]:
+    """The studies one call makes: ``variants=ppo,episode+robot`` (each a set of factors joined by '+', each study in
+    out/<name>), or the one study of ``swap=``."""
+    if not own.get("variants"):
+        return [[f for f in own["swap"].split(",") if f]]
+    if own["swap"] or own.get("train_from") or int(own["gpus"]) > 1:
+        raise ConfigError("variants= trains several variants at once, each in out/<variant>; it takes no swap=, "
+                          "train_from= or gpus= (run those as studies of their own)")
+    variants = [[f for f in v.split("+") if f] for v in own["variants"].split(",") if v]
+    if any(not v for v in variants) or len({"+".join(v) for v in variants}) != len(variants):
+        raise ConfigError(f"variants={own['variants']}: each variant names one or more factors joined by '+', "
+                          f"each variant once; factors: {', '.join(profiles.FACTORS)}")
+    return variants
+
+
+class CallRecord:
+    """study.json: the settings and one record per call, written after every training iteration and as each phase
+    ends (an interrupted call keeps the time of what it did, to within one iteration): seconds per phase and the
+    call's wall-clock time so far (call_wall_s, with imports and start-up); the study's wall-clock time is the sum
+    over calls. Variants trained together record the same training time, that of all of them."""
+
+    def __init__(self, out: Path, earlier: dict, settings: dict, device: str, call_started: float):
+        self.out, self.earlier, self.settings, self.device, self.call_started = out, earlier, settings, device, call_started
+        self.this_call = {"device": device, "versions": package_versions(), "settings": settings}
+
+    def __call__(self, key: str, seconds: float) -> None:
+        self.this_call[key] = seconds
+        self.this_call["call_wall_s"] = time.perf_counter() - self.call_started
+        self.out.mkdir(parents=True, exist_ok=True)
+        meta = {"device": self.device, "settings": study_settings(self.earlier.get("settings"), self.settings),
+                "calls": self.earlier.get("calls", []) + [self.this_call]}
+        meta_path = self.out / "study.json"
         tmp = meta_path.with_name(f".{meta_path.name}.tmp")  # written whole or not at all: a kill leaves the last one
         tmp.write_text(json.dumps(meta, indent=1))
         os.replace(tmp, meta_path)
 
-    # summary.csv says the study is finished (gpu_session.sh then sends it as for git, without the full checkpoints
-    # to resume from); a call that has work left, or new settings, makes it again at its end from the result files
-    (out / "summary.csv").unlink(missing_ok=True)
-    t = time.perf_counter()
+    def phases(self) -> str:
+        phases = {k: v for k, v in self.this_call.items() if k.endswith("_s") and k != "call_wall_s"}
+        return ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()) or "nothing left to train or evaluate"
+
+
+def main(argv: list[str]) -> int:
+    call_started = call_start_time()
+    own, overrides = split_script_args(argv, DEFAULTS)
+    variants = variant_list(own)
+    named = bool(own.get("variants"))
+    studies = [(study_args(own, swap), Path(own["out"]) / "+".join(swap) if named else Path(own["out"]))
+               for swap in variants]  # every variant's settings checked before any work
+    if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
+        args, out = studies[0]
+        train_phase(args, overrides, out)
+        return 0
+    gpus = int(own["gpus"])
+    device = torch.cuda.get_device_name() if own["device"].startswith("cuda") else "cpu"
     if gpus > 1:
-        train_on_gpus(argv, gpus, args["device"])
-        record("train_s", time.perf_counter() - t)
-    controllers = train_phase(args, overrides, out, on_progress=record)
-    t = time.perf_counter()
-    if eval_phase(args, controllers, out):
-        record("eval_s", time.perf_counter() - t)
-    write_summary(args, controllers, out)
-    phases = {k: v for k, v in this_call.items() if k.endswith("_s") and k != "call_wall_s"}
-    done = ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()) or "nothing left to train or evaluate"
-    print(f"study call done in {time.perf_counter() - call_started:.1f} s ({done}) -> {out}/summary.csv")
+        device = f"{gpus} x {device}"
+    records = []
+    for args, out in studies:
+        meta_path = out / "study.json"
+        earlier = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        settings = {**args, "overrides": overrides}
+        check_same_study(earlier.get("settings"), settings, out)
+        records.append(CallRecord(out, earlier, settings, device, call_started))
+    # summary.csv says a study is finished (gpu_session.sh then sends it as for git, without the full checkpoints
+    # to resume from); a call that has work left, or new settings, makes it again at its end from the result files
+    for _, out in studies:
+        (out / "summary.csv").unlink(missing_ok=True)
+    if gpus > 1:
+        t = time.perf_counter()
+        train_on_gpus(argv, gpus, own["device"])
+        records[0]("train_s", time.perf_counter() - t)
+    prepared = [prepare_training(args, overrides, out, label="+".join(args["swap"]) if named else "")
+                for args, out in studies]
+    training = [record for record, (_, sims) in zip(records, prepared) if sims]
+
+    def progress(seconds: float) -> None:
+        for record in training:
+            record("train_s", seconds)
+
+    train_all([s for _, sims in prepared for s in sims], studies[0][0]["batched_updates"], progress)
+    for (args, out), (controllers, _), record in zip(studies, prepared, records):
+        t = time.perf_counter()
+        if eval_phase(args, controllers, out):
+            record("eval_s", time.perf_counter() - t)
+        write_summary(args, controllers, out)
+        print(f"study call done in {time.perf_counter() - call_started:.1f} s ({record.phases()}) -> {out}/summary.csv")
     return 0
 
 

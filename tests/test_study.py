@@ -337,3 +337,40 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="is not a directory"):
         load_script("report").main([f"ablation={tmp_path / 'none'}", f"baseline={baseline}", f"doc={doc}"])
+
+
+def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
+    """variants= makes one study per variant under out/<variant>, their learners trained at once; a variant's
+    controller is the one its own study (swap=) trains, and a repeated call has nothing left to do."""
+    study = load_script("study")
+    small = ["device=cpu", "seeds=1", "archs=decentralized", "total_env_steps=128", "num_envs=4",
+             "ppo.num_steps_per_env=16", "episodes=1", "env.episode_length=12", "train_terrains=flat",
+             "eval_terrains=flat", "batched_updates=true"]
+    assert study.main([*small, "variants=robot,episode+friction", f"out={tmp_path / 'ablation'}"]) == 0
+    assert study.main([*small, "swap=robot", f"out={tmp_path / 'alone'}"]) == 0
+    out = capsys.readouterr().out
+    assert "[robot] [train flat] 1 decentralized learners" in out and "[episode+friction] [train flat]" in out
+    calls = {}
+    for variant in ("robot", "episode+friction"):
+        meta = json.loads((tmp_path / "ablation" / variant / "study.json").read_text())
+        assert meta["settings"]["swap"] == variant.split("+")
+        (calls[variant],) = meta["calls"]
+        assert len(list(csv.DictReader(open(tmp_path / "ablation" / variant / "summary.csv")))) == 1
+    assert calls["robot"]["train_s"] == calls["episode+friction"]["train_s"] > 0, "one training for both"
+    together = torch.load(tmp_path / "ablation" / "robot" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
+                          weights_only=True)["actor_state_dict"]
+    alone = torch.load(tmp_path / "alone" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
+                       weights_only=True)["actor_state_dict"]
+    assert together.keys() == alone.keys() and all(torch.equal(together[k], alone[k]) for k in alone)
+    other = torch.load(tmp_path / "ablation" / "episode+friction" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
+                       weights_only=True)["actor_state_dict"]
+    assert not all(torch.equal(other[k], alone[k]) for k in alone), "another variant learned something else"
+    assert study.main([*small, "variants=robot,episode+friction", f"out={tmp_path / 'ablation'}"]) == 0
+    assert "all 1 controllers finished" in capsys.readouterr().out
+    with pytest.raises(ConfigError, match="takes no swap="):
+        study.main([*small, "variants=robot", "swap=ppo", f"out={tmp_path / 'x'}"])
+    with pytest.raises(ConfigError, match="each variant once"):
+        study.main([*small, "variants=robot,robot", f"out={tmp_path / 'x'}"])
+    with pytest.raises(ConfigError, match="unknown"):
+        study.main([*small, "variants=robot,gait", f"out={tmp_path / 'x'}"])
+    assert not (tmp_path / "x").exists(), "refused before anything was written"
