@@ -24,6 +24,7 @@ import warp as wp
 from omegaconf import DictConfig, OmegaConf
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
+from tensorboard.compat.proto.summary_pb2 import Summary
 
 from hexnewton.batched_rollout import learner_groups
 from hexnewton.batched_update import BatchedUpdate, batching_problem
@@ -175,7 +176,7 @@ class HexRunner(OnPolicyRunner):
                 record[f"term_{name}"] = s[f"term_{name}"] / episodes
         if self.writer is None:
             return record
-        w, step = self.writer, it + 1
+        scalars = []
         for key, value in record.items():
             if key in ("iteration",):
                 continue
@@ -187,9 +188,13 @@ class HexRunner(OnPolicyRunner):
             if tag is None:
                 group, _, name = key.partition("_")
                 tag = {"loss": "Loss/", "term": "Episode_Reward/", "end": "Episode_Termination/"}[group] + name
-            w.add_scalar(tag, value, step)
-        w.add_scalar("Loss/learning_rate", self.alg.learning_rate, step)
-        w.add_scalar("Policy/mean_std", action_std(self.alg.actor).mean().item(), step)
+            scalars.append((tag, value))
+        scalars.append(("Loss/learning_rate", self.alg.learning_rate))
+        scalars.append(("Policy/mean_std", action_std(self.alg.actor).mean().item()))
+        # one event with every scalar of the iteration (what add_scalar writes, one value each): one queue entry
+        # instead of ~27, which for many learners in one process was most of the logging's time
+        summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in scalars])
+        self.writer._get_file_writer().add_summary(summary, it + 1)
         self._write_progress(record)
         eta = datetime.timedelta(seconds=int(elapsed / done_its * (total_it - it - 1)))
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
@@ -203,9 +208,12 @@ class HexRunner(OnPolicyRunner):
         columns = ["iteration", "env_steps", "episodes", "mean_return", "mean_episode_length", "mean_forward_velocity",
                    "steps_per_s", "collect_s", "update_s", "guarded_resets", "gpu_memory_mb", "loss_value", "loss_surrogate", "loss_entropy"]
         new = not self.progress_path.exists()
-        if not new:  # keep the header of a file that an earlier version of the run started
-            with open(self.progress_path, newline="") as f:
+        if not new and getattr(self, "_progress_columns", None) is None:  # keep the header of a file an earlier
+            with open(self.progress_path, newline="") as f:  # version of the run started (read once)
                 columns = next(csv.reader(f), columns)
+        elif not new:
+            columns = self._progress_columns
+        self._progress_columns = columns
         with open(self.progress_path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
             if new:
