@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import sys
 from pathlib import Path
 
 import torch
@@ -47,7 +48,21 @@ def read_checkpoint(path: str | Path) -> dict:
     infos = data.get("infos") if isinstance(data, dict) else None
     if not isinstance(infos, dict) or infos.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError(f"'{path}' is not a hexnewton checkpoint (no '{CHECKPOINT_FORMAT}' record); train one with scripts/train.py")
+    bad = non_finite_parameters(data)
+    if bad:
+        raise ConfigError(f"checkpoint '{path}' holds non-finite parameters ({', '.join(bad[:3])}"
+                          f"{', ...' if len(bad) > 3 else ''}): its training diverged; use an earlier checkpoint")
     return data
+
+
+def non_finite_parameters(data: dict) -> list[str]:
+    """The names of the network tensors in a checkpoint's state dicts that hold NaN or infinity."""
+    bad = []
+    for part in ("actor_state_dict", "critic_state_dict"):
+        for name, tensor in (data.get(part) or {}).items():
+            if isinstance(tensor, torch.Tensor) and tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                bad.append(f"{part.split('_')[0]}.{name}")
+    return bad
 
 
 def save_actor_only(checkpoint: str | Path, out: str | Path) -> None:
@@ -76,6 +91,8 @@ def newest_valid_checkpoint(target: str | Path) -> Path:
     for path in checkpoints_in(target):
         try:
             read_checkpoint(path)
+            for problem in problems:  # newer checkpoints that do not load are named, not skipped in silence
+                print(f"note: skipped {problem}", file=sys.stderr)
             return path
         except ConfigError as err:
             problems.append(str(err))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
-from hexnewton.errors import ConfigError
+from hexnewton.errors import ConfigError, TrainingDiverged
 
 
 def run_cli(main: Callable[[list[str]], int | None]) -> None:
@@ -15,6 +15,9 @@ def run_cli(main: Callable[[list[str]], int | None]) -> None:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    except TrainingDiverged as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(3)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         sys.exit(130)

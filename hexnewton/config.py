@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from hexnewton.errors import ConfigError
+from hexnewton.run_dirs import PLAIN_NAME, check_plain_name
 from hexnewton.robot import DEFAULT_URDF_NAME, REPO_ROOT
 
 TASKS_DIR = REPO_ROOT / "tasks"
@@ -191,6 +192,8 @@ def task_chain(task: str) -> list[Path]:
     chain: list[Path] = []
     name: str | None = task
     while name is not None:
+        if not PLAIN_NAME.fullmatch(str(name)) or ".." in str(name):
+            raise ConfigError(f"task '{name}' is not a task name (a file of tasks/ without .yaml); tasks: {task_names()}")
         path = TASKS_DIR / f"{name}.yaml"
         if not path.is_file():
             where = f" (extended by {chain[0].stem})" if chain else ""
@@ -328,6 +331,42 @@ def validate(cfg: DictConfig) -> None:
     device = str(cfg.device)
     if not (device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
         raise ConfigError(f"unknown device '{device}'; accepted: cpu, cuda, cuda:N")
+    if cfg.run_name is not None:
+        check_plain_name(cfg.run_name, "run_name")
+    for key, low, high, closed_low in RANGES:
+        value = OmegaConf.select(cfg, key)
+        if value is None and key == "max_iterations":
+            continue
+        inside = math.isfinite(value) and (value >= low if closed_low else value > low) and value <= high
+        if not inside:
+            bracket = "[" if closed_low else "("
+            raise ConfigError(f"{key} must lie in {bracket}{low:g}, {high:g}], got {value}")
+
+
+RANGES = (  # (key, low, high, low included): values whose type alone accepts nonsense (NaN, a negative count)
+    ("seed", 0, 2**32 - 1, True),
+    ("total_env_steps", 0, 1e15, False),
+    ("save_interval", 0, 1e9, False),
+    ("ppo.num_steps_per_env", 0, 1e7, False),
+    ("ppo.num_learning_epochs", 0, 1e4, False),
+    ("ppo.num_mini_batches", 0, 1e7, False),
+    ("ppo.gamma", 0, 1, False),
+    ("ppo.lam", 0, 1, True),
+    ("ppo.learning_rate", 0, 1, False),
+    ("ppo.clip_param", 0, 10, False),
+    ("ppo.max_grad_norm", 0, 1e6, False),
+    ("ppo.value_loss_coef", 0, 1e6, True),
+    ("ppo.entropy_coef", 0, 1e3, True),
+    ("ppo.desired_kl", 0, 1e3, False),
+    ("env.physics_dt", 0, 0.1, False),
+    ("env.episode_length", 0, 1e9, False),
+    ("env.armature", 0, 1e3, True),
+    ("env.torque_limit", 0, 1e4, False),
+    ("env.init_joint_noise", 0, 3.2, True),
+    ("env.max_lin_speed", 0, 1e4, False),
+    ("env.max_ang_speed", 0, 1e5, False),
+)
+"""[units of each key] The accepted range of each numeric setting that needs one (the schema gives its type)."""
 
 
 def eval_terrain(name: str) -> DictConfig:
@@ -343,10 +382,35 @@ def to_yaml(cfg: DictConfig) -> str:
 
 
 def from_yaml_text(text: str, source: str) -> DictConfig:
-    """A resolved run config (as saved in a checkpoint), re-validated against the schema."""
-    cfg = _merge(OmegaConf.structured(Config), OmegaConf.create(text), source)
+    """A resolved run config (as saved in a checkpoint), re-validated against the schema; text that is not a YAML
+    mapping of config keys is a ConfigError naming ``source``."""
+    try:
+        tree = OmegaConf.create(text)
+    except Exception as err:  # noqa: BLE001 - yaml's and omegaconf's errors alike: not a config
+        raise ConfigError(f"{source} is not YAML ({str(err).splitlines()[0][:120]})") from None
+    if not isinstance(tree, DictConfig):
+        raise ConfigError(f"{source} is not a mapping of config keys")
+    cfg = _merge(OmegaConf.structured(Config), tree, source)
     OmegaConf.set_readonly(cfg, True)
     return cfg
+
+
+def flatten(tree: dict, prefix: str = "") -> dict:
+    """A nested config as {dotted key: value}; a table of reward weights stays one value."""
+    flat = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value and not name.endswith("rewards"):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def changed_keys(a: dict, b: dict) -> list[str]:
+    """The dotted keys in which two nested configs differ (present in one only, or of other values), sorted."""
+    fa, fb = flatten(a), flatten(b)
+    return sorted(k for k in set(fa) | set(fb) if fa.get(k, "absent") != fb.get(k, "absent"))
 
 
 def iterations_for(cfg: DictConfig, world_size: int = 1) -> int:

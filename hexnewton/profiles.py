@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from omegaconf import DictConfig, OmegaConf
 
-from hexnewton.config import config_from_dict, eval_terrain, load_config
+from hexnewton.config import changed_keys, config_from_dict, eval_terrain, load_config
 from hexnewton.errors import ConfigError
 
 
@@ -143,9 +143,9 @@ def differing_keys(profile_a: str = "paper", profile_b: str = "scaled") -> dict[
     """Per kind of ground, the settings (dotted keys) in which the two profiles' tasks differ, ``task`` aside."""
     out = {}
     for kind in ("flat", "rough"):
-        a = _flatten(OmegaConf.to_container(load_config([f"task={PROFILES[profile_a].tasks[kind]}"])))
-        b = _flatten(OmegaConf.to_container(load_config([f"task={PROFILES[profile_b].tasks[kind]}"])))
-        out[kind] = {k for k in set(a) | set(b) if a.get(k, "absent") != b.get(k, "absent") and k != "task"}
+        a = OmegaConf.to_container(load_config([f"task={PROFILES[profile_a].tasks[kind]}"]))
+        b = OmegaConf.to_container(load_config([f"task={PROFILES[profile_b].tasks[kind]}"]))
+        out[kind] = set(changed_keys(a, b)) - {"task"}
     return out
 
 
@@ -155,17 +155,6 @@ def factor_of(key: str) -> str | None:
         if any(key == k or key.startswith(k + ".") for k in keys):
             return factor
     return None
-
-
-def _flatten(tree: dict, prefix: str = "") -> dict:
-    flat = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and value and not name.endswith("rewards"):
-            flat.update(_flatten(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
 
 
 def _get(tree: dict, dotted: str):

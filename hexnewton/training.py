@@ -13,6 +13,7 @@ import contextlib
 import copy
 import csv
 import datetime
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,10 +29,12 @@ from tensorboard.compat.proto.summary_pb2 import Summary
 
 from hexnewton.batched_rollout import learner_groups
 from hexnewton.batched_update import BatchedUpdate, batching_problem
-from hexnewton.checkpoints import CHECKPOINT_FORMAT, atomic_torch_save, read_checkpoint
+from hexnewton.checkpoints import (
+    CHECKPOINT_FORMAT, atomic_torch_save, checkpoints_in, non_finite_parameters, read_checkpoint,
+)
 from hexnewton.config import to_yaml
 from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
-from hexnewton.errors import ConfigError
+from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.policies import model_spec
 
 
@@ -83,6 +86,11 @@ class HexRunner(OnPolicyRunner):
     # --- checkpoints --------------------------------------------------------------------------------
     def save(self, path: str | Path, infos: dict | None = None) -> None:
         data = self.alg.save()
+        bad = non_finite_parameters(data)
+        if bad:
+            raise TrainingDiverged(f"{self.run_cfg.run_name or 'the run'} has non-finite parameters "
+                                   f"({', '.join(bad[:3])}) at iteration {self.current_learning_iteration}; "
+                                   f"{path} was not written")
         data["iter"] = self.current_learning_iteration
         data["infos"] = {
             "format": CHECKPOINT_FORMAT,
@@ -120,7 +128,14 @@ class HexRunner(OnPolicyRunner):
 
     def finish_iteration(self, it: int, total_it: int, stats_row: np.ndarray, collect_s: float, update_s: float,
                          losses: dict, elapsed: float, done_its: int) -> None:
-        """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint."""
+        """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint. A non-finite loss stops
+        the run (:class:`~hexnewton.errors.TrainingDiverged`) before anything of it is logged or saved."""
+        bad = sorted(name for name, value in losses.items() if not math.isfinite(value))
+        if bad:
+            newest = checkpoints_in(self.log_dir)[:1] if self.log_dir is not None and self.log_dir.is_dir() else []
+            raise TrainingDiverged(f"{self.run_cfg.run_name or 'the run'} diverged in iteration {it + 1}: non-finite "
+                                   f"{', '.join(bad)} loss; nothing of it was saved (newest checkpoint: "
+                                   f"{newest[0] if newest else 'none'}); lower ppo.learning_rate or check the config")
         self.current_learning_iteration = it + 1
         self.total_env_steps += self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size
         self.timing["collect"] += collect_s

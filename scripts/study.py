@@ -40,7 +40,6 @@ _UNCLAIMED_START = time.perf_counter()  # before the heavy imports: a call's wal
 
 import csv  # noqa: E402
 import json  # noqa: E402
-import os  # noqa: E402
 import sys  # noqa: E402
 import zlib  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -56,6 +55,7 @@ from hexnewton.config import from_yaml_text, iterations_for, to_yaml  # noqa: E4
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
 from hexnewton.multi import build_learners, simulator_to  # noqa: E402
+from hexnewton.run_dirs import RunLock, atomic_write_text  # noqa: E402
 from hexnewton.training import train_simulators  # noqa: E402
 
 # iterations between a learner's checkpoints (before the overrides, which may change it), at least: a call cut off
@@ -134,7 +134,7 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
             env, runners = build_learners(cfgs, dirs)
             for runner, run_dir, cfg in zip(runners, dirs, cfgs):
                 run_dir.mkdir(parents=True, exist_ok=True)
-                (run_dir / "config.yaml").write_text(to_yaml(cfg))
+                atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
                 if checkpoints_in(run_dir):
                     runner.load(newest_valid_checkpoint(run_dir))
                     print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
@@ -325,10 +325,7 @@ class CallRecord:
         self.out.mkdir(parents=True, exist_ok=True)
         meta = {"device": self.device, "settings": study_settings(self.earlier.get("settings"), self.settings),
                 "calls": self.earlier.get("calls", []) + [self.this_call]}
-        meta_path = self.out / "study.json"
-        tmp = meta_path.with_name(f".{meta_path.name}.tmp")  # written whole or not at all: a kill leaves the last one
-        tmp.write_text(json.dumps(meta, indent=1))
-        os.replace(tmp, meta_path)
+        atomic_write_text(self.out / "study.json", json.dumps(meta, indent=1))  # a kill leaves the last one whole
 
     def phases(self) -> str:
         phases = {k: v for k, v in self.this_call.items() if k.endswith("_s") and k != "call_wall_s"}
@@ -350,13 +347,15 @@ def main(argv: list[str]) -> int:
     device = torch.cuda.get_device_name() if own["device"].startswith("cuda") else "cpu"
     if gpus > 1:
         device = f"{gpus} x {device}"
-    records = []
+    locks, records = [], []
     for args, out in studies:
         meta_path = out / "study.json"
         earlier = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         settings = {**args, "overrides": overrides}
         check_same_study(earlier.get("settings"), settings, out)
         records.append(CallRecord(out, earlier, settings, device, call_started))
+    for _, out in studies:  # a second call on the same study directory is refused while this one runs
+        locks.append(RunLock(out, "study directory"))
     # summary.csv says a study is finished (gpu_session.sh then sends it as for git, without the full checkpoints
     # to resume from); a call that has work left, or new settings, makes it again at its end from the result files
     for _, out in studies:

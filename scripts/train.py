@@ -13,16 +13,22 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.checkpoints import checkpoints_in, newest_valid_checkpoint  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from hexnewton.checkpoints import newest_valid_checkpoint, read_checkpoint  # noqa: E402
 from hexnewton.cli import run_cli  # noqa: E402
-from hexnewton.config import iterations_for, load_config, to_yaml  # noqa: E402
+from hexnewton.config import (  # noqa: E402
+    changed_keys, config_from_dict, from_yaml_text, iterations_for, load_config, to_yaml,
+)
 from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.run_dirs import LOCK_NAME, RunLock, atomic_write_text, remove_stale_temporaries  # noqa: E402
 
 
 def truncate_progress(run_dir: Path, iterations: int) -> None:
@@ -60,6 +66,30 @@ def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:
     return [*argv, *extra], rank, world
 
 
+def resumed_config(checkpoint: Path, overrides: list[str]):
+    """The run config a resume continues with: the one stored in the checkpoint (``config.yaml`` beside it is a
+    readable copy; where it is missing, unreadable or different, that is said, and it is written anew), with the
+    command line's overrides on top."""
+    stored = read_checkpoint(checkpoint)["infos"].get("config_yaml")
+    saved = checkpoint.parent / "config.yaml"
+    if stored is None:  # a checkpoint older than the stored config: config.yaml is all there is
+        if not saved.is_file():
+            raise ConfigError(f"{checkpoint} stores no config and '{saved}' does not exist: nothing to resume with")
+        return load_config(overrides, base=saved)
+    cfg = from_yaml_text(stored, f"the config stored in {checkpoint}")
+    try:
+        on_disk = from_yaml_text(saved.read_text(), str(saved)) if saved.is_file() else None
+        differ = None if on_disk is None else changed_keys(OmegaConf.to_container(on_disk), OmegaConf.to_container(cfg))
+        problem = f"'{saved}' is missing" if on_disk is None else (
+            f"'{saved}' differs from the checkpoint's config in {', '.join(differ[:5])}" if differ else None)
+    except (ConfigError, OSError, UnicodeDecodeError, ValueError) as err:
+        problem = f"'{saved}' cannot be read ({str(err).splitlines()[0][:120]})"
+    if problem:
+        print(f"note: {problem}; resuming with the config stored in {checkpoint.name} (config.yaml is written anew)",
+              file=sys.stderr)
+    return config_from_dict(OmegaConf.to_container(cfg), overrides, f"the config stored in {checkpoint}")
+
+
 def main(argv: list[str]) -> int:
     argv, rank, world = distributed_overrides(argv)
     cfg = load_config(argv)
@@ -67,20 +97,30 @@ def main(argv: list[str]) -> int:
     # the ~13 s that importing Newton, Warp and rsl-rl takes (both measured on the CPU)
     from hexnewton.training import build_training
 
-    checkpoint = None
+    checkpoint, created = None, None
     if cfg.resume:
         checkpoint = newest_valid_checkpoint(cfg.resume)
         run_dir = checkpoint.parent
-        saved = run_dir / "config.yaml"
-        if not saved.is_file():
-            raise ConfigError(f"run directory '{run_dir}' has no config.yaml to resume from")
-        cfg = load_config([a for a in argv if not a.startswith("resume=")], base=saved)
+        lock = RunLock(run_dir)
+        cfg = resumed_config(checkpoint, [a for a in argv if not a.startswith("resume=")])
     else:
         run_name = cfg.run_name or f"{cfg.arch}_{cfg.mode}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = Path(cfg.log_root) / cfg.task / run_name
-        if run_dir.exists() and checkpoints_in(run_dir):
-            raise ConfigError(f"run directory '{run_dir}' already holds checkpoints; pick another run_name or resume={run_dir}")
-    runner, env = build_training(cfg, run_dir)
+        if run_dir.exists() and any(p.name != LOCK_NAME for p in run_dir.iterdir()):
+            raise ConfigError(f"run directory '{run_dir}' already exists; pick another run_name or continue it "
+                              f"with resume={run_dir}")
+        missing = [p for p in [run_dir, *run_dir.parents] if not p.exists()]
+        created = missing[-1] if missing else None  # the topmost folder this run makes
+        lock = RunLock(run_dir)
+    for stale in remove_stale_temporaries(run_dir):
+        print(f"note: removed {stale}, left by a write that was killed", file=sys.stderr)
+    try:
+        runner, env = build_training(cfg, run_dir)
+    except BaseException:  # a refused config leaves no directory behind
+        lock.release()
+        if created is not None and all(p.name == LOCK_NAME for p in created.rglob("*") if p.is_file()):
+            shutil.rmtree(created)
+        raise
     if checkpoint is not None:
         runner.load(checkpoint)
         truncate_progress(run_dir, runner.current_learning_iteration)
@@ -90,8 +130,7 @@ def main(argv: list[str]) -> int:
     if rank != 0:
         runner.learn(max(remaining, 0))
         return 0
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(to_yaml(cfg))
+    atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
     print(f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | mode {cfg.mode} | {cfg.num_envs} envs on {env.device} "
           f"| {total} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs * world:,} steps | logs {run_dir}"
           + (f" | {world} GPUs" if world > 1 else ""), flush=True)
@@ -105,6 +144,7 @@ def main(argv: list[str]) -> int:
         print(f"interrupted; saved {run_dir / f'model_{runner.current_learning_iteration}.pt'}", file=sys.stderr)
         return 130
     print(f"done: {run_dir / f'model_{runner.current_learning_iteration}.pt'}")
+    lock.release()
     return 0
 
 

@@ -78,7 +78,7 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
     assert first == interrupted and second["train_s"] > 0 and "eval_s" in second
     assert (tmp_path / "summary.csv").read_text().startswith("controller,arch")
-    assert not list(tmp_path.glob(".study.json.tmp"))
+    assert not list(tmp_path.glob(".study.json.tmp*"))
 
 
 @pytest.mark.slow

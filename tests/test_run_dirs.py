@@ -1,0 +1,116 @@
+"""What training trusts on disk and on the command line: the checkpoint's own config on resume, one process per run
+directory, names that stay inside their roots, values in their ranges, and no saved state of a diverged run."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import load_script
+from hexnewton.checkpoints import atomic_torch_save, read_checkpoint
+from hexnewton.config import from_yaml_text, load_config
+from hexnewton.env import STAT_NAMES
+from hexnewton.errors import ConfigError, TrainingDiverged
+from hexnewton.run_dirs import RunLock, remove_stale_temporaries
+from hexnewton.training import build_training
+
+SMALL = ["task=hexapod_rough", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "save_interval=1"]
+
+
+def _trained_run(tmp_path, iterations=2):
+    train = load_script("train")
+    assert train.main([*SMALL, f"max_iterations={iterations}", "run_name=r", f"log_root={tmp_path}"]) == 0
+    return train, tmp_path / "hexapod_rough" / "r"
+
+
+@pytest.mark.slow
+def test_resume_takes_the_checkpoints_config_over_a_damaged_config_yaml(tmp_path, capsys):
+    train, run_dir = _trained_run(tmp_path)
+    stored = from_yaml_text(read_checkpoint(run_dir / "model_2.pt")["infos"]["config_yaml"], "checkpoint")
+    text = (run_dir / "config.yaml").read_text()
+    damages = {"": "differs from the checkpoint's config",  # an empty file reads as the schema's defaults
+               "\n".join(text.splitlines()[: len(text.splitlines()) // 2]) + "\n": "differs from the checkpoint's config",
+               "\x00\x01 binary": "cannot be read"}
+    for iteration, (damaged, said) in enumerate(damages.items(), start=3):
+        (run_dir / "config.yaml").write_text(damaged)
+        capsys.readouterr()
+        assert train.main([f"resume={run_dir}", f"max_iterations={iteration}"]) == 0
+        err = capsys.readouterr().err
+        assert said in err and "resuming with the config stored in" in err, err
+        again = from_yaml_text((run_dir / "config.yaml").read_text(), "config.yaml")
+        assert again.num_envs == stored.num_envs == 4 and again.env.terrain.name == stored.env.terrain.name
+        assert again.max_iterations == iteration
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    assert [int(r["env_steps"]) for r in rows] == [16 * k for k in range(1, 6)], "4 envs x 4 steps every iteration"
+    (run_dir / "config.yaml").unlink()
+    assert train.main([f"resume={run_dir}", "max_iterations=6"]) == 0
+    assert "is missing" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_run_directory_belongs_to_one_run(tmp_path):
+    train, run_dir = _trained_run(tmp_path, iterations=1)
+    with pytest.raises(ConfigError, match="already exists; pick another run_name or continue it with resume="):
+        train.main([*SMALL, "max_iterations=1", "run_name=r", f"log_root={tmp_path}"])
+    held = RunLock(run_dir)  # another process training in it: the OS lock refuses a second one
+    with pytest.raises(ConfigError, match=r"in use by another process \(pid \d+\)"):
+        train.main([f"resume={run_dir}", "max_iterations=2"])
+    held.release()
+    (run_dir / ".model_7.pt.tmp-999999999").write_bytes(b"")  # a killed write's temporary file
+    assert train.main([f"resume={run_dir}", "max_iterations=2"]) == 0
+    assert not (run_dir / ".model_7.pt.tmp-999999999").exists()
+
+
+def test_lock_and_stale_temporaries(tmp_path):
+    lock = RunLock(tmp_path)
+    with pytest.raises(ConfigError, match="in use"):
+        RunLock(tmp_path)
+    lock.release()
+    RunLock(tmp_path).release()  # free again
+    mine = tmp_path / ".progress.csv.tmp-1"  # pid 1 is alive: not stale
+    gone = tmp_path / ".config.yaml.tmp-999999999"
+    mine.write_text("x")
+    gone.write_text("x")
+    assert remove_stale_temporaries(tmp_path) == [gone] and mine.exists() and not gone.exists()
+
+
+@pytest.mark.parametrize("override, said", [
+    ("run_name=../../x", "not a plain name"), ("run_name=/tmp/x", "not a plain name"),
+    ("task=../tasks/hexapod_flat", "not a task name"), ("ppo.gamma=nan", "ppo.gamma must lie in (0, 1]"),
+    ("seed=-1", "seed must lie in [0,"), ("ppo.num_mini_batches=0", "ppo.num_mini_batches must lie in (0,"),
+    ("ppo.num_steps_per_env=0", "ppo.num_steps_per_env"), ("save_interval=0", "save_interval"),
+    ("env.armature=-1", "env.armature must lie in [0,"), ("total_env_steps=-1", "total_env_steps"),
+    ("env.episode_length=0", "env.episode_length"), ("env.physics_dt=nan", "env.physics_dt"),
+    ("env.init_joint_noise=nan", "env.init_joint_noise"), ("ppo.learning_rate=inf", "ppo.learning_rate"),
+])
+def test_values_outside_their_range_are_refused(override, said):
+    with pytest.raises(ConfigError) as info:
+        load_config([override])
+    assert said in str(info.value)
+
+
+def test_a_diverged_learner_saves_nothing(tmp_path):
+    runner, _ = build_training(load_config(SMALL), tmp_path)
+    runner._open_logs()
+    stats = np.zeros(len(STAT_NAMES))
+    with pytest.raises(TrainingDiverged, match="diverged in iteration 1: non-finite value loss; nothing of it was saved"):
+        runner.finish_iteration(0, 5, stats, 0.1, 0.1, {"value": math.nan, "surrogate": 0.0}, 0.2, 1)
+    assert not list(tmp_path.glob("model_*.pt")) and not (tmp_path / "progress.csv").exists()
+    with torch.no_grad():
+        next(runner.alg.actor.parameters()).view(-1)[0] = math.inf
+    with pytest.raises(TrainingDiverged, match="non-finite parameters"):
+        runner.save(tmp_path / "model_1.pt")
+    assert not (tmp_path / "model_1.pt").exists()
+
+
+def test_a_checkpoint_with_non_finite_weights_is_refused(tmp_path):
+    runner, _ = build_training(load_config(SMALL), tmp_path)
+    runner.save(tmp_path / "model_1.pt")
+    data = read_checkpoint(tmp_path / "model_1.pt")
+    name = next(iter(data["actor_state_dict"]))
+    data["actor_state_dict"][name].view(-1)[:64] = math.nan
+    atomic_torch_save(data, tmp_path / "model_2.pt")
+    with pytest.raises(ConfigError, match=rf"non-finite parameters \(actor.{name}\)"):
+        read_checkpoint(tmp_path / "model_2.pt")
