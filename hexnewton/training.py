@@ -160,7 +160,10 @@ class HexRunner(OnPolicyRunner):
         from torch.utils.tensorboard import SummaryWriter
 
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10, max_queue=1000)  # a put never waits for the disk
+        # a resumed run's TensorBoard drops what earlier files hold from the checkpoint's next iteration on (the
+        # iterations a killed run logged after its last checkpoint, trained again now): no step shown twice
+        purge = self.current_learning_iteration + 1 if self.current_learning_iteration > 0 else None
+        self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10, max_queue=1000, purge_step=purge)
         self.progress_path = self.log_dir / "progress.csv"
 
     def _log(self, it: int, total_it: int, stats: np.ndarray, iter_s: float, collect_s: float, update_s: float,

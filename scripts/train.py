@@ -12,6 +12,7 @@ resolved config.yaml.
 from __future__ import annotations
 
 import csv
+import math
 import os
 import shutil
 import sys
@@ -90,6 +91,15 @@ def resumed_config(checkpoint: Path, overrides: list[str]):
     return config_from_dict(OmegaConf.to_container(cfg), overrides, f"the config stored in {checkpoint}")
 
 
+def iterations_left(cfg, done_iterations: int, done_env_steps: int, world: int = 1) -> int:
+    """Iterations still to train: up to ``max_iterations``, else until ``total_env_steps`` counts the steps already
+    taken (a resume with another num_envs trains what is left of the budget, not its iterations)."""
+    if cfg.max_iterations is not None:
+        return iterations_for(cfg, world) - done_iterations
+    per_iteration = cfg.num_envs * cfg.ppo.num_steps_per_env * world
+    return max(0, math.ceil((cfg.total_env_steps - done_env_steps) / per_iteration))
+
+
 def main(argv: list[str]) -> int:
     argv, rank, world = distributed_overrides(argv)
     cfg = load_config(argv)
@@ -125,8 +135,8 @@ def main(argv: list[str]) -> int:
         runner.load(checkpoint)
         truncate_progress(run_dir, runner.current_learning_iteration)
         print(f"resuming {checkpoint} at iteration {runner.current_learning_iteration + 1}", flush=True)
-    total = iterations_for(cfg, world)
-    remaining = total - runner.current_learning_iteration
+    remaining = iterations_left(cfg, runner.current_learning_iteration, runner.total_env_steps, world)
+    total = runner.current_learning_iteration + max(remaining, 0)
     if rank != 0:
         runner.learn(max(remaining, 0))
         return 0

@@ -114,3 +114,29 @@ def test_a_checkpoint_with_non_finite_weights_is_refused(tmp_path):
     atomic_torch_save(data, tmp_path / "model_2.pt")
     with pytest.raises(ConfigError, match=rf"non-finite parameters \(actor.{name}\)"):
         read_checkpoint(tmp_path / "model_2.pt")
+
+
+@pytest.mark.slow
+def test_a_resume_with_other_envs_trains_what_is_left_of_the_budget_and_tensorboard_shows_each_step_once(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    train = load_script("train")
+    assert train.main([*SMALL, "total_env_steps=48", "run_name=r", f"log_root={tmp_path}"]) == 0  # 3 x 16 steps
+    run_dir = tmp_path / "hexapod_rough" / "r"
+    (run_dir / "model_3.pt").unlink()  # killed after logging iteration 3, before its checkpoint
+    assert train.main([f"resume={run_dir}", "num_envs=8", "total_env_steps=96"]) == 0
+    # 32 steps were taken by the checkpoint of iteration 2; 64 are left: two iterations of 8 envs x 4 steps
+    assert read_checkpoint(run_dir / "model_4.pt")["infos"]["env_steps"] == 96
+    assert not (run_dir / "model_5.pt").exists()
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    assert [e.step for e in events.Scalars("Perf/total_env_steps")] == [1, 2, 3, 4]
+    assert [e.value for e in events.Scalars("Perf/total_env_steps")] == [16, 32, 64, 96]
+
+
+def test_iterations_left_counts_the_steps_already_taken():
+    train = load_script("train")
+    cfg = load_config(["num_envs=8", "ppo.num_steps_per_env=4", "total_env_steps=2048"])
+    assert train.iterations_left(cfg, 10, 1280) == 24  # (2048 - 1280) / 32
+    assert train.iterations_left(cfg, 10, 2048) == 0
+    assert train.iterations_left(load_config(["max_iterations=12"]), 10, 0) == 2
