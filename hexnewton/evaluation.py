@@ -7,6 +7,7 @@ in parallel) and the study.
 from __future__ import annotations
 
 import csv
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -276,7 +277,7 @@ def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
     """Per-episode results (as :func:`run_episodes` returns them) to CSV, written atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(EPISODE_COLUMNS)

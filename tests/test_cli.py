@@ -7,6 +7,8 @@ import csv
 import numpy as np
 import pytest
 
+from hexnewton.errors import ConfigError
+
 from conftest import load_script, run_script
 
 
@@ -86,9 +88,14 @@ def test_evaluate_writes_per_episode_csv(trained, capsys):
     assert {"return", "length", "distance", "mean_velocity", "end_reason"} <= set(rows[0])
     assert all(0 < int(r["length"]) <= 30 for r in rows)
     assert "rough_005: return" in capsys.readouterr().out
-    # evaluated again under the same default name: the output says that the earlier files were replaced
+    # evaluated again under the same default name: refused before the work unless replace=true, which says it
+    with pytest.raises(ConfigError, match="already holds an evaluation of 4 episodes; give another out= or replace=true"):
+        load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2"])
+    for bad in (run / "eval", run / "eval" / "model_3_rough_005.json"):  # a folder, or a file that is not a .csv
+        with pytest.raises(ConfigError, match="must name a .csv file"):
+            load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", f"out={bad}"])
     assert load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2",
-                                         "env.episode_length=10"]) == 0
+                                         "env.episode_length=10", "replace=true"]) == 0
     assert "replaced an earlier evaluation there, of 4 episodes" in capsys.readouterr().out
     assert len(list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))) == 2
 
