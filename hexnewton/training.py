@@ -14,6 +14,7 @@ import copy
 import csv
 import datetime
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,6 +66,13 @@ def checkpoint_identity(cfg: DictConfig) -> dict:
     return {"arch": cfg.arch, "graph": cfg.graph if cfg.arch == "decentralized" else None,
             "mode": cfg.mode if cfg.arch == "decentralized" else None,
             "hidden_dims": list(cfg.policy.hidden_dims)}
+
+
+GUARD_WARN_FRACTION = 0.1
+"""Fraction of an iteration's env steps reset by the guard above which a run warns (once)."""
+GUARD_STOP_FRACTION = 0.5
+GUARD_STOP_ITERATIONS = 3
+"""A run stops after this many iterations in a row with more than GUARD_STOP_FRACTION of its steps guarded."""
 
 
 class HexRunner(OnPolicyRunner):
@@ -136,6 +144,7 @@ class HexRunner(OnPolicyRunner):
             raise TrainingDiverged(f"{self.run_cfg.run_name or 'the run'} diverged in iteration {it + 1}: non-finite "
                                    f"{', '.join(bad)} loss; nothing of it was saved (newest checkpoint: "
                                    f"{newest[0] if newest else 'none'}); lower ppo.learning_rate or check the config")
+        self._check_guard(it, float(stats_row[STAT_NAMES.index("guard")]))
         self.current_learning_iteration = it + 1
         self.total_env_steps += self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size
         self.timing["collect"] += collect_s
@@ -144,6 +153,24 @@ class HexRunner(OnPolicyRunner):
         self.history.append(record)
         if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
             self.save(self.log_dir / f"model_{it + 1}.pt")
+
+    def _check_guard(self, it: int, guarded: float) -> None:
+        """Warn once when more than GUARD_WARN_FRACTION of an iteration's env steps were reset by the guard
+        (non-finite or too fast states), and stop the run (TrainingDiverged) after GUARD_STOP_ITERATIONS
+        iterations in a row above GUARD_STOP_FRACTION: a simulation that unstable teaches nothing."""
+        fraction = guarded / (self.cfg["num_steps_per_env"] * self.env.num_envs)
+        name = self.run_cfg.run_name or "the run"
+        if fraction > GUARD_WARN_FRACTION and not getattr(self, "_guard_warned", False):
+            self._guard_warned = True
+            print(f"warning: {name}: {fraction:.0%} of iteration {it + 1}'s env steps were reset by the guard "
+                  "(non-finite or too fast states); check env.physics_dt, env.torque_limit, env.max_lin_speed",
+                  file=sys.stderr, flush=True)
+        self._guarded_in_a_row = getattr(self, "_guarded_in_a_row", 0) + 1 if fraction > GUARD_STOP_FRACTION else 0
+        if self._guarded_in_a_row >= GUARD_STOP_ITERATIONS:
+            raise TrainingDiverged(f"{name}: more than {GUARD_STOP_FRACTION:.0%} of the env steps were reset by the "
+                                   f"guard in {GUARD_STOP_ITERATIONS} iterations in a row (up to iteration {it + 1}): "
+                                   "the simulation is unstable; check env.physics_dt, env.torque_limit, "
+                                   "env.max_lin_speed")
 
     def finish_training(self) -> None:
         if self.log_dir is not None and not self._is_secondary_rank():

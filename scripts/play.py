@@ -8,7 +8,8 @@ Writes, next to the checkpoint's run:
                                         actions, rewards, dones; plus joint, body and leg names
   rollouts/<checkpoint>_<terrain>.gif   the first robot, rendered headless
   rollouts/<checkpoint>_<terrain>.usda  all robots through Newton's USD viewer (open in usdview / Omniverse)
-  exported/policy.pt, policy.onnx, policy_spec.json   TorchScript, ONNX and the observation/action spec
+  exported/<checkpoint>_policy.pt, .onnx, _spec.json   TorchScript, ONNX and the observation/action spec (which names
+                                        the checkpoint): one set per checkpoint, so playing another keeps these
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.checkpoints import read_checkpoint  # noqa: E402
 from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.config import dotted_overrides  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
@@ -28,6 +30,7 @@ from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episod
 from hexnewton.layout import leg_input_indices  # noqa: E402
 from hexnewton.render import render_gif  # noqa: E402
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES, joint_command_signs  # noqa: E402
+from hexnewton.run_dirs import atomic_write_text  # noqa: E402
 
 DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 2, "steps": None, "device": "cpu", "gif": "true",
             "usd": "true", "stochastic": "false", "seed": 0, "arch": None}
@@ -103,9 +106,11 @@ def main(argv: list[str]) -> int:
                    foot_contacts=arrays["foot_contacts"][:, 0],
                    terrain_height=None if env.terrain.is_plane else env.terrain_height, title=f"{cfg.arch} on {args['terrain']}")
     exported = run_dir / "exported"
-    runner.export_policy_to_jit(str(exported), "policy.pt")
-    runner.export_policy_to_onnx(str(exported), "policy.onnx")
-    (exported / "policy_spec.json").write_text(json.dumps(policy_spec(env, cfg), indent=1))
+    runner.export_policy_to_jit(str(exported), f"{checkpoint.stem}_policy.pt")
+    runner.export_policy_to_onnx(str(exported), f"{checkpoint.stem}_policy.onnx")
+    spec = {"checkpoint": str(checkpoint), "checkpoint_iteration": int(read_checkpoint(checkpoint)["iter"]),
+            **policy_spec(env, cfg)}
+    atomic_write_text(exported / f"{checkpoint.stem}_policy_spec.json", json.dumps(spec, indent=1))
     s = summarize(results)
     print(f"played {episodes} episodes on {args['terrain']}: return {s['mean_return']:.2f}, v {s['mean_forward_velocity']:+.3f} m/s, "
           f"falls {s['falls']} | rollouts in {out} | policy in {exported}")

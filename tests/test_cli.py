@@ -3,6 +3,7 @@ playing run as real commands (subprocesses); resuming and evaluating call the sa
 since each subprocess spends ~13 s importing Newton and Warp (resuming as a command: test_reliability's SIGKILL test)."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -73,7 +74,9 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained):
     assert (run / "rollouts" / "model_3_flat.gif").stat().st_size > 1000
     usd = (run / "rollouts" / "model_3_flat.usda").read_text()
     assert usd.startswith("#usda")
-    for name in ("policy.pt", "policy.onnx", "policy_spec.json"):
+    spec = json.loads((run / "exported" / "model_3_policy_spec.json").read_text())
+    assert spec["checkpoint"].endswith("model_3.pt") and spec["checkpoint_iteration"] == 3
+    for name in ("model_3_policy.pt", "model_3_policy.onnx", "model_3_policy_spec.json"):
         assert (run / "exported" / name).is_file()
 
 

@@ -140,3 +140,12 @@ def test_iterations_left_counts_the_steps_already_taken():
     assert train.iterations_left(cfg, 10, 1280) == 24  # (2048 - 1280) / 32
     assert train.iterations_left(cfg, 10, 2048) == 0
     assert train.iterations_left(load_config(["max_iterations=12"]), 10, 0) == 2
+
+
+def test_a_run_whose_steps_are_all_guarded_warns_then_stops(tmp_path, capsys):
+    """max_lin_speed far below any motion: every step of every env is reset by the guard."""
+    runner, env = build_training(load_config([*SMALL, "env.max_lin_speed=1e-6", "max_iterations=5"]), tmp_path)
+    with pytest.raises(TrainingDiverged, match="reset by the guard in 3 iterations in a row"):
+        runner.learn(5)
+    assert "warning:" in capsys.readouterr().err
+    assert runner.current_learning_iteration == 2, "stopped in the third iteration"
