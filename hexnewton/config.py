@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
@@ -233,6 +234,8 @@ def _merge(base: DictConfig, other: Any, source: str) -> DictConfig:
         return OmegaConf.merge(base, other)
     except OmegaConfBaseException as err:
         raise _explain(err, base, source) from None
+    except (TypeError, ValueError) as err:  # omegaconf's own: a list given where a table of keys belongs, say
+        raise ConfigError(f"bad config in {source}: {str(err).splitlines()[0]}") from None
 
 
 def parse_overrides(overrides: list[str]) -> DictConfig:
@@ -242,7 +245,7 @@ def parse_overrides(overrides: list[str]) -> DictConfig:
             raise ConfigError(f"override '{item}' is not key=value (for example: num_envs=64 env.decimation=4)")
     try:
         return OmegaConf.from_dotlist(list(overrides))
-    except OmegaConfBaseException as err:
+    except (OmegaConfBaseException, yaml.YAMLError) as err:
         raise ConfigError(f"cannot parse overrides {overrides}: {str(err).splitlines()[0]}") from None
 
 
