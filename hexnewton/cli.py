@@ -9,7 +9,11 @@ from hexnewton.errors import ConfigError, TrainingDiverged
 
 
 def run_cli(main: Callable[[list[str]], int | None]) -> None:
-    """Call ``main(argv)``; a :class:`ConfigError` becomes ``error: ...`` on stderr and exit code 2."""
+    """Call ``main(argv)``; a :class:`ConfigError` becomes ``error: ...`` on stderr and exit code 2. ``--help`` or
+    ``-h`` prints the script's docstring (its usage) instead."""
+    if any(arg in ("--help", "-h") for arg in sys.argv[1:]):
+        print((sys.modules["__main__"].__doc__ or "").strip() or f"usage: {sys.argv[0]} key=value ...")
+        sys.exit(0)
     try:
         code = main(sys.argv[1:])
     except ConfigError as err:

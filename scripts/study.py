@@ -344,6 +344,9 @@ def main(argv: list[str]) -> int:
         train_phase(args, overrides, out)
         return 0
     gpus = int(own["gpus"])
+    if own["device"].startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device={own['device']}, but torch sees no CUDA device here; give device=cpu (small "
+                          "sizes: see --help)")
     device = torch.cuda.get_device_name() if own["device"].startswith("cuda") else "cpu"
     if gpus > 1:
         device = f"{gpus} x {device}"

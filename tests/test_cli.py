@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from hexnewton.errors import ConfigError
 
@@ -129,3 +130,18 @@ def test_fast_task_is_the_papers_budget_in_40_iterations_and_trains():
     before = [p.detach().clone() for p in runner.alg.actor.parameters()]
     runner.learn(1)
     assert not all(torch.equal(a, b) for a, b in zip(before, runner.alg.actor.parameters()))
+
+
+@pytest.mark.parametrize("script", ["train.py", "study.py", "report.py"])
+def test_help_prints_the_scripts_usage(script, tmp_path):
+    result = run_script(script, "--help", cwd=tmp_path)
+    assert result.returncode == 0 and "python scripts/" + script.split(".")[0] in result.stdout, result.stderr[-500:]
+    assert not list(tmp_path.iterdir()), "--help writes nothing"
+
+
+def test_study_on_a_machine_without_cuda_says_so(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    result = run_script("study.py", "seeds=1", f"out={tmp_path / 's'}", cwd=tmp_path)
+    assert result.returncode == 2 and "torch sees no CUDA device here; give device=cpu" in result.stderr
+    assert not (tmp_path / "s").exists()
