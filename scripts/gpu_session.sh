@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
-# Before the lease, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site, the CUDA kernel cache
+# Before the GPU calls, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site, the CUDA kernel cache
 # .gpu/warp_cache, and what each call carries; 12-19 min, ~1 min when .gpu/ holds parts of the installed versions). It
 # prints the calls: every call carries the working tree too (18.4 MiB on 2026-12-22), so the site is cut into
 # .gpu/call1 .. callN to fit beside it, the last call also with .gpu/x3 and .gpu/warp_cache. Calls one after another
