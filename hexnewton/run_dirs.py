@@ -3,7 +3,9 @@ written whole or not at all. Needs only the standard library."""
 
 from __future__ import annotations
 
+import csv
 import fcntl
+import io
 import os
 import re
 from pathlib import Path
@@ -71,3 +73,20 @@ class RunLock:
 
     def __del__(self):
         self.release()
+
+
+def truncate_progress(run_dir: Path, iterations: int) -> None:
+    """Drop the progress.csv rows written after the checkpoint a resumed run restarts from (iteration
+    ``iterations``), so that the iterations it trains again are not listed twice."""
+    path = Path(run_dir) / "progress.csv"
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=list(rows[0].keys()), lineterminator="\r\n")
+    writer.writeheader()
+    writer.writerows(row for row in rows if int(row["iteration"]) <= iterations)
+    atomic_write_text(path, out.getvalue())

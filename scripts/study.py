@@ -55,7 +55,7 @@ from hexnewton.config import from_yaml_text, iterations_for, to_yaml  # noqa: E4
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
 from hexnewton.multi import build_learners, simulator_to  # noqa: E402
-from hexnewton.run_dirs import RunLock, atomic_write_text  # noqa: E402
+from hexnewton.run_dirs import RunLock, atomic_write_text, truncate_progress  # noqa: E402
 from hexnewton.training import train_simulators  # noqa: E402
 
 # iterations between a learner's checkpoints (before the overrides, which may change it), at least: a call cut off
@@ -137,6 +137,7 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
                 atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
                 if checkpoints_in(run_dir):
                     runner.load(newest_valid_checkpoint(run_dir))
+                    truncate_progress(run_dir, runner.current_learning_iteration)
                     print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
             # a random stream of its own, the same for this variant, terrain, architecture and set of seeds in every call
             key = f"{terrain}/{arch}/{[int(c.seed) for c in cfgs]}"

@@ -11,7 +11,6 @@ resolved config.yaml.
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import shutil
@@ -29,23 +28,9 @@ from hexnewton.config import (  # noqa: E402
     changed_keys, config_from_dict, from_yaml_text, iterations_for, load_config, to_yaml,
 )
 from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.run_dirs import LOCK_NAME, RunLock, atomic_write_text, remove_stale_temporaries  # noqa: E402
-
-
-def truncate_progress(run_dir: Path, iterations: int) -> None:
-    """Drop progress rows written after the checkpoint a resumed run restarts from."""
-    path = run_dir / "progress.csv"
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    keep = [row for row in rows if int(row["iteration"]) <= iterations]
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
-        writer.writeheader()
-        writer.writerows(keep)
+from hexnewton.run_dirs import (  # noqa: E402
+    LOCK_NAME, RunLock, atomic_write_text, remove_stale_temporaries, truncate_progress,
+)
 
 
 def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:

@@ -149,3 +149,12 @@ def test_a_run_whose_steps_are_all_guarded_warns_then_stops(tmp_path, capsys):
         runner.learn(5)
     assert "warning:" in capsys.readouterr().err
     assert runner.current_learning_iteration == 2, "stopped in the third iteration"
+
+
+def test_truncate_progress_drops_the_rows_after_the_checkpoint(tmp_path):
+    from hexnewton.run_dirs import truncate_progress
+
+    (tmp_path / "progress.csv").write_bytes(b"iteration,mean_return\r\n1,0.5\r\n2,0.7\r\n3,0.9\r\n")
+    truncate_progress(tmp_path, 2)
+    assert (tmp_path / "progress.csv").read_bytes() == b"iteration,mean_return\r\n1,0.5\r\n2,0.7\r\n"
+    truncate_progress(tmp_path / "absent", 2)  # no file: nothing to do
