@@ -36,6 +36,7 @@
 #   paper_layout  the study's layout: a simulator per training terrain and architecture, all trained at once
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
+#   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
@@ -178,6 +179,12 @@ phase_paper_ablation() {  # the factor ablation on flat: one study per factor in
   # (8 seeds per architecture); resumable like the study
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
     variants=ppo,episode,robot,friction,map out="$HX/ablation" $(update_override)
+}
+
+phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
+  # update (the study: 64 x 16), to compare with the study's seeds 0-3
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=4 \
+    num_envs=16 ppo.num_steps_per_env=64 out="$HX/fragment_16x64" $(update_override)
 }
 
 phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 updates, 20 sampled episodes per terrain
