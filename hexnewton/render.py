@@ -74,5 +74,5 @@ def render_gif(
         fig.canvas.draw()
         frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
-    imageio.mimsave(path, frames, duration=every * control_dt, loop=0)
+    imageio.mimsave(path, frames, duration=1000.0 * every * control_dt, loop=0)  # [ms] per frame: real time
     return len(frames)

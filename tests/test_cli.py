@@ -73,6 +73,10 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained):
     assert data["actions"].shape == (steps, 2, 18) and data["rewards"].shape == (steps, 2)
     assert list(data["joint_names"][:3]) == ["lf_coxa", "lf_femur", "lf_tibia"]
     assert (run / "rollouts" / "model_3_flat.gif").stat().st_size > 1000
+    from PIL import Image
+
+    with Image.open(run / "rollouts" / "model_3_flat.gif") as gif:  # every other control step of 40 ms: real time
+        assert gif.n_frames > 1 and gif.info["duration"] == 80
     usd = (run / "rollouts" / "model_3_flat.usda").read_text()
     assert usd.startswith("#usda")
     spec = json.loads((run / "exported" / "model_3_policy_spec.json").read_text())
