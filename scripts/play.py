@@ -8,8 +8,9 @@ Writes, next to the checkpoint's run:
                                         actions, rewards, dones; plus joint, body and leg names
   rollouts/<checkpoint>_<terrain>.gif   the first robot, rendered headless
   rollouts/<checkpoint>_<terrain>.usda  all robots through Newton's USD viewer (open in usdview / Omniverse)
-  exported/<checkpoint>_policy.pt, .onnx, _spec.json   TorchScript, ONNX and the observation/action spec (which names
-                                        the checkpoint): one set per checkpoint, so playing another keeps these
+  exported/<checkpoint>_policy.pt, .onnx, _spec.json   TorchScript, ONNX (self-contained, batch 1) and the
+                                        observation/action spec (which names the checkpoint): one set per checkpoint,
+                                        so playing another keeps these
 """
 
 from __future__ import annotations
@@ -49,6 +50,17 @@ def policy_spec(env, cfg) -> dict:
         "control_rate_hz": 1.0 / env.control_dt,
         "arch": cfg.arch, "graph": cfg.graph, "mode": cfg.mode,
     }
+
+
+def inline_onnx_weights(path: Path) -> None:
+    """Make an ONNX file self-contained: torch's exporter may put the weights in ``<name>.data`` beside it, which the
+    file then needs wherever it goes; here they move into the file (a policy's few hundred kB) and the .data goes.
+    The exported batch stays 1 (one observation at a time, as a robot runs it)."""
+    import onnx
+
+    model = onnx.load(str(path))  # reads the external data beside it
+    onnx.save_model(model, str(path), save_as_external_data=False)
+    Path(f"{path}.data").unlink(missing_ok=True)
 
 
 def record_usd(path: Path, env):
@@ -108,6 +120,7 @@ def main(argv: list[str]) -> int:
     exported = run_dir / "exported"
     runner.export_policy_to_jit(str(exported), f"{checkpoint.stem}_policy.pt")
     runner.export_policy_to_onnx(str(exported), f"{checkpoint.stem}_policy.onnx")
+    inline_onnx_weights(exported / f"{checkpoint.stem}_policy.onnx")
     spec = {"checkpoint": str(checkpoint), "checkpoint_iteration": int(read_checkpoint(checkpoint)["iter"]),
             **policy_spec(env, cfg)}
     atomic_write_text(exported / f"{checkpoint.stem}_policy_spec.json", json.dumps(spec, indent=1))

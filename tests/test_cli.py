@@ -4,6 +4,7 @@ since each subprocess spends ~13 s importing Newton and Warp (resuming as a comm
 
 import csv
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -60,7 +61,7 @@ def test_resume_continues_at_the_next_iteration(trained, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_play_writes_rollouts_gif_usd_and_exports(trained):
+def test_play_writes_rollouts_gif_usd_and_exports(trained, tmp_path):
     _, run, _ = trained
     result = run_script("play.py", f"checkpoint={run / 'model_3.pt'}", "episodes=2", "steps=12", cwd=run)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -81,6 +82,14 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained):
     assert usd.startswith("#usda")
     spec = json.loads((run / "exported" / "model_3_policy_spec.json").read_text())
     assert spec["checkpoint"].endswith("model_3.pt") and spec["checkpoint_iteration"] == 3
+    import onnx
+    from onnx.reference import ReferenceEvaluator
+
+    alone = tmp_path / "alone.onnx"  # the ONNX file runs on its own, copied without anything beside it
+    shutil.copy(run / "exported" / "model_3_policy.onnx", alone)
+    assert not (run / "exported" / "model_3_policy.onnx.data").exists()
+    actions = ReferenceEvaluator(onnx.load(str(alone))).run(None, {"obs": np.zeros((1, spec["observation"]["dim"]), dtype=np.float32)})[0]
+    assert actions.shape == (1, 18) and np.isfinite(actions).all()
     for name in ("model_3_policy.pt", "model_3_policy.onnx", "model_3_policy_spec.json"):
         assert (run / "exported" / name).is_file()
 
