@@ -88,7 +88,8 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained, tmp_path):
     alone = tmp_path / "alone.onnx"  # the ONNX file runs on its own, copied without anything beside it
     shutil.copy(run / "exported" / "model_3_policy.onnx", alone)
     assert not (run / "exported" / "model_3_policy.onnx.data").exists()
-    actions = ReferenceEvaluator(onnx.load(str(alone))).run(None, {"obs": np.zeros((1, spec["observation"]["dim"]), dtype=np.float32)})[0]
+    obs = np.zeros((1, spec["observation"]["dim"]), dtype=np.float32)
+    actions = ReferenceEvaluator(onnx.load(str(alone))).run(None, {"obs": obs})[0]
     assert actions.shape == (1, 18) and np.isfinite(actions).all()
     for name in ("model_3_policy.pt", "model_3_policy.onnx", "model_3_policy_spec.json"):
         assert (run / "exported" / name).is_file()
