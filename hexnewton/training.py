@@ -296,25 +296,37 @@ def action_std(actor) -> torch.Tensor:
     return dist.log_std_param.detach().clamp(dist.log_std_range[0], dist.log_std_range[1]).exp()
 
 
+def _rng_state(device) -> tuple:
+    cuda = torch.device(device).type == "cuda"
+    return torch.get_rng_state(), torch.cuda.get_rng_state(device) if cuda else None
+
+
+def _set_rng_state(device, state: tuple) -> None:
+    torch.set_rng_state(state[0])
+    if state[1] is not None:
+        torch.cuda.set_rng_state(state[1], device)
+
+
 @contextlib.contextmanager
-def learner_rng(runner: "HexRunner"):
-    """Run with ``runner``'s own torch random stream (so learners sharing a process do not share one)."""
-    state = getattr(runner, "rng_state", None)
+def own_random_stream(owner, device):
+    """Run with ``owner.rng_state`` as torch's random state (the CPU's and ``device``'s), kept up to date there; the
+    process's own state is back afterwards. An owner whose ``rng_state`` is None uses the process's."""
+    state = getattr(owner, "rng_state", None)
     if state is None:
         yield
         return
-    cuda = runner.device.startswith("cuda")
-    saved = (torch.get_rng_state(), torch.cuda.get_rng_state(runner.device) if cuda else None)
-    torch.set_rng_state(state[0])
-    if cuda:
-        torch.cuda.set_rng_state(state[1], runner.device)
+    saved = _rng_state(device)
+    _set_rng_state(device, state)
     try:
         yield
     finally:
-        runner.rng_state = (torch.get_rng_state(), torch.cuda.get_rng_state(runner.device) if cuda else None)
-        torch.set_rng_state(saved[0])
-        if cuda:
-            torch.cuda.set_rng_state(saved[1], runner.device)
+        owner.rng_state = _rng_state(device)
+        _set_rng_state(device, saved)
+
+
+def learner_rng(runner: "HexRunner"):
+    """Run with ``runner``'s own torch random stream (so learners sharing a process do not share one)."""
+    return own_random_stream(runner, runner.device)
 
 
 @dataclass
@@ -377,31 +389,12 @@ class _Trainee:
     @contextlib.contextmanager
     def turn(self):
         """Run with this simulator's random stream and, on CUDA, its stream for torch and Warp alike."""
-        saved = None
-        if self.rng_state is not None:
-            saved = _rng_state(self.env.device)
-            _set_rng_state(self.env.device, self.rng_state)
-        try:
+        with own_random_stream(self, self.env.device):
             if self.stream is None:
                 yield
             else:
                 with torch.cuda.stream(self.stream), wp.ScopedStream(self.wp_stream, sync_enter=False, sync_exit=False):
                     yield
-        finally:
-            if saved is not None:
-                self.rng_state = _rng_state(self.env.device)
-                _set_rng_state(self.env.device, saved)
-
-
-def _rng_state(device) -> tuple:
-    cuda = torch.device(device).type == "cuda"
-    return torch.get_rng_state(), torch.cuda.get_rng_state(device) if cuda else None
-
-
-def _set_rng_state(device, state: tuple) -> None:
-    torch.set_rng_state(state[0])
-    if state[1] is not None:
-        torch.cuda.set_rng_state(state[1], device)
 
 
 def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int], batched_updates: bool = False,
