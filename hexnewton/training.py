@@ -460,10 +460,11 @@ def _collect_all(going: list) -> None:
         for t, plan in going:
             with t.turn():
                 _begin_rollout(t.runners, plan)
-        for _ in range(going[0][0].num_steps if going else 0):
+        for step in range(max((t.num_steps for t, _ in going), default=0)):
             for t, plan in going:
-                with t.turn():
-                    t.obs = _control_step(t.runners, t.env, plan, t.obs, t.actions)
+                if step < t.num_steps:  # simulators may collect rollouts of other lengths (a variant's PPO regime)
+                    with t.turn():
+                        t.obs = _control_step(t.runners, t.env, plan, t.obs, t.actions)
         for t, plan in going:
             with t.turn():
                 _end_rollout(t.runners, plan, t.obs)

@@ -9,8 +9,9 @@ from hexnewton.multi import build_learners, simulator_to
 from hexnewton.training import Simulator, train_simulators
 
 
-def _simulator(arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2) -> Simulator:
-    cfgs = [load_config([f"device={device}", "num_envs=3", "ppo.num_steps_per_env=6", f"seed={seed}", f"arch={arch}",
+def _simulator(arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2,
+               steps: int = 6) -> Simulator:
+    cfgs = [load_config([f"device={device}", "num_envs=3", f"ppo.num_steps_per_env={steps}", f"seed={seed}", f"arch={arch}",
                          "env.episode_length=4", "env.init_joint_noise=0.05"], task=task)
             for seed in seeds]
     env, runners = build_learners(cfgs, [None] * len(cfgs))
@@ -59,6 +60,18 @@ def test_simulators_on_their_own_cuda_streams_record_the_rollouts_of_each_alone(
         assert torch.equal(_rollout(sim, "actions")[:, 0], _rollout(alone, "actions")[:, 0])
         for name in ("observations", "rewards"):
             torch.testing.assert_close(_rollout(sim, name), _rollout(alone, name), rtol=1e-3, atol=1e-3)
+
+
+def test_simulators_with_rollouts_of_other_lengths_train_together_as_alone():
+    """Variants of a study may collect rollouts of other lengths (their PPO regime): each simulator steps its own."""
+    together = [_simulator("centralized", "hexapod_flat", [0, 1], "cpu", 11, steps=4),
+                _simulator("centralized", "hexapod_flat", [0, 1], "cpu", 12, steps=8)]
+    train_simulators(together, batched_updates=True)
+    for sim, (seed, steps) in zip(together, ((11, 4), (12, 8))):
+        alone = _simulator("centralized", "hexapod_flat", [0, 1], "cpu", seed, steps=steps)
+        train_simulators([alone], batched_updates=True)
+        assert all(torch.equal(a, b) for a, b in zip(_weights(sim), _weights(alone)))
+        assert sim.runners[0].history[-1]["env_steps"] == 2 * 3 * steps
 
 
 def test_a_simulators_random_stream_is_its_own():
