@@ -7,7 +7,7 @@ in parallel) and the study.
 from __future__ import annotations
 
 import csv
-import os
+import io
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +23,7 @@ from hexnewton.config import eval_terrain, from_yaml_text
 from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
+from hexnewton.run_dirs import atomic_write_text
 from hexnewton.training import HexRunner, action_std, seed_everything
 
 EVAL_SEED = 12345
@@ -277,11 +278,10 @@ def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
     """Per-episode results (as :func:`run_episodes` returns them) to CSV, written atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(EPISODE_COLUMNS)
-        for i in range(len(results["return"])):
-            writer.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
-                             f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
-    tmp.replace(path)
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(EPISODE_COLUMNS)
+    for i in range(len(results["return"])):
+        writer.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
+                         f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
+    atomic_write_text(path, text.getvalue())
