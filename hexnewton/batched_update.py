@@ -24,6 +24,10 @@ from hexnewton.errors import ConfigError
 from hexnewton.ippo import IPPO
 from hexnewton.policies import NUM_LEGS
 
+DISCARDED = "discarded"
+"""Key of an update's losses, present (True) when the update came out non-finite and was discarded: the learner kept
+its parameters, Adam state and learning rate from before it."""
+
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
@@ -123,6 +127,9 @@ class BatchedUpdate:
                 self.params[key][k].copy_(param.detach().view(self.unit_shapes[key]))
         self.lr = torch.zeros(self.K, device=self.device)
         self.sums = torch.zeros(self.K, 3, device=self.device)
+        # each learner's state before the update, restored where its update comes out non-finite (``kept``: not)
+        self.before = [torch.zeros_like(t) for t in (self.flat, self.flat_m1, self.flat_m2, self.step, self.lr)]
+        self.kept = torch.ones(self.K, dtype=torch.bool, device=self.device)
         self.data: dict[str, torch.Tensor] | None = None
         self.orders: torch.Tensor | None = None  # (epochs, K, samples) sample order per epoch and learner
         self.grads_of = vmap(grad(self._loss, has_aux=True))
@@ -195,18 +202,21 @@ class BatchedUpdate:
             torch.cuda.current_stream(self.device).wait_stream(self.stream)
             self.replayed_on_stream = False
         host_steps = self.host_steps
-        host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten()]).tolist()
+        host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten(), self.kept.float()]).tolist()
         results = []
         scale = NUM_LEGS if self.ippo else 1
         for k, alg in enumerate(self.algs):
             alg.learning_rate = host[k]
             for group in alg.optimizer.param_groups:
                 group["lr"] = alg.learning_rate
+            kept = host[4 * self.K + k] > 0.5
             for key, plist in self.live.items():
-                alg.optimizer.state[plist[k]]["step"] = torch.tensor(host_steps[key][k] + self.updates_per_call)
+                alg.optimizer.state[plist[k]]["step"] = torch.tensor(host_steps[key][k] + (self.updates_per_call if kept
+                                                                                             else 0))
             alg.storage.clear()
             surrogate, value, entropy = host[self.K + 3 * k: self.K + 3 * k + 3]
-            results.append({"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale})
+            losses = {"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale}
+            results.append(losses if kept else {**losses, DISCARDED: True})
         return results
 
     def _capture_or_none(self, fn) -> torch.cuda.CUDAGraph | None:
@@ -293,8 +303,11 @@ class BatchedUpdate:
                     else:
                         m1[k].zero_()
                         m2[k].zero_()
+            for saved, now in zip(self.before, (self.flat, self.flat_m1, self.flat_m2, self.step, self.lr)):
+                saved.copy_(now)
         self._epochs()
         with torch.no_grad():
+            self._discard_non_finite()
             for key, plist in self.live.items():
                 m1, m2 = self.moments[key]
                 for k, (alg, p) in enumerate(zip(self.algs, plist)):
@@ -306,6 +319,16 @@ class BatchedUpdate:
                     else:  # first update: created here, outside any capture (see __call__)
                         state["exp_avg"] = m1[k].reshape(p.shape).clone()
                         state["exp_avg_sq"] = m2[k].reshape(p.shape).clone()
+
+    def _discard_non_finite(self) -> None:
+        """A learner whose parameters, Adam moments or losses came out of the update non-finite gets its state from
+        before the update back (on the device, no read): the update is discarded, not applied; ``kept`` says which
+        were kept. Where every value is finite, nothing changes, bit for bit."""
+        finite = torch.stack([torch.isfinite(t).flatten(1).all(1) for t in (self.flat, self.flat_m1, self.flat_m2)]
+                             + [torch.isfinite(self.sums).all(1)]).all(0)
+        self.kept.copy_(finite)
+        for saved, now in zip(self.before, (self.flat, self.flat_m1, self.flat_m2, self.step, self.lr)):
+            now.copy_(torch.where(finite.view((-1,) + (1,) * (now.dim() - 1)), now, saved))
 
     def _epochs(self) -> None:
         first, K, data = self.algs[0], self.K, self.data

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ class TerrainCfg:
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0  # the terrain's own seed: the same map for every run that names it
     friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (robot: 1)
+    module: str | None = None  # a module (dotted name) or .py file that registers `name`: a terrain of your own
 
 
 @dataclass
@@ -50,16 +51,16 @@ class SolverCfg:
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
     # 8191 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
     contact_gap: float = 0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
-    # report a contact once they are closer than the sum of their gaps, 2 x contact_gap; 0.01 until session 50 (the
-    # robots moved bit for bit alike, with 37 % fewer contacts at 0.005: README, "Contacts on height fields")
+    # report a contact once they are closer than the sum of their gaps, 2 x contact_gap (0.005 finds 37 % fewer contacts
+    # than 0.01, the robots moving bit for bit alike: README, "Contacts on height fields")
     reduce_contacts: bool = True  # Newton's pipeline merges a shape's contacts with a height field's cells into a few
     # (its contact reduction); false passes one contact per cell triangle to the solver
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
     leg_contacts: str = "closed_form"  # closed_form | newton: who finds the legs' (spheres', capsules') contacts with a
-    # height field: this project's closed-form kernel (hexnewton.leg_contacts; the default since session 55, whose study
-    # trained with it: a rough_010 iteration of 30 x 1024 envs 1.98 s on an H100, against 12.3 s with Newton's in
-    # session 50) or Newton's pipeline (the boxes' contacts are Newton's either way); LEG_CONTACTS
+    # height field: this project's closed-form kernel (hexnewton.leg_contacts: a rough_010 iteration of 30 x 1024 envs
+    # 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes' contacts are Newton's either
+    # way); LEG_CONTACTS
 
 
 RESET_MODES = ("stand", "drop")
@@ -153,14 +154,14 @@ class PPOCfg:
     adam_eps: float = 1.0e-8  # Adam's epsilon (torch's default; baselines ppo2 used 1e-5)
     normalize_advantage_per_mini_batch: bool = False  # false: over the whole rollout (rsl-rl) | true: per minibatch
     # (baselines ppo2)
-    # run a learner's update through hexnewton.batched_update (as one learner of a batch): losses, KL and the adaptive
-    # learning rate stay on the device, where rsl-rl's PPO reads them to the host in every minibatch
-    vmapped_update: bool = False
-    # capture the vmapped update (this learner's, or a study's batched one) as one CUDA graph, replayed every
-    # iteration: one launch instead of ~200 kernel launches per minibatch; implies vmapped_update; eager on the CPU.
-    # null (the default): on CUDA wherever the update can be batched (not with obs_normalization, RND, symmetry or
-    # multi-GPU, which keep rsl-rl's update), never on the CPU (rsl-rl's update there); true: also on the CPU (eagerly)
-    cuda_graph_update: bool | None = None
+    vmapped_update: bool = False  # run a learner's update through hexnewton.batched_update (as one learner of a
+    # batch): losses, KL and the adaptive learning rate stay on the device, where rsl-rl's PPO reads them to the host
+    # in every minibatch
+    cuda_graph_update: bool | None = None  # capture the vmapped update (this learner's, or a study's batched one) as
+    # one CUDA graph, replayed every iteration: one launch instead of ~200 kernel launches per minibatch; implies
+    # vmapped_update; eager on the CPU. null (the default): on CUDA wherever the update can be batched (not with
+    # obs_normalization, RND, symmetry or multi-GPU, which keep rsl-rl's update), never on the CPU; true: also on the
+    # CPU (eagerly)
 
 
 @dataclass
@@ -170,7 +171,7 @@ class Config:
     graph: str = "local"  # neighbour graph of the decentralized controller
     mode: str = "ippo"  # ippo (six learners, the paper) | ctde (leg actors, one central critic)
     seed: int = 0
-    device: str = "cpu"  # cpu | cuda | cuda:N
+    device: str = "auto"  # auto (cuda where torch sees one, else cpu) | cpu | cuda | cuda:N
     num_envs: int = 1024
     max_iterations: int | None = None  # PPO iterations; None: from total_env_steps
     total_env_steps: int = 5_120_000  # the paper's budget per controller
@@ -185,6 +186,19 @@ class Config:
 
 def task_names() -> list[str]:
     return sorted(p.stem for p in TASKS_DIR.glob("*.yaml") if p.stem != EVAL_TERRAINS_FILE.stem)
+
+
+def read_task_file(path: Path) -> DictConfig:
+    """A task file's keys (a YAML mapping), or a ConfigError naming the file and what is wrong with it."""
+    if not path.is_file():
+        raise ConfigError(f"task_file={path}: no such file")
+    try:
+        text = OmegaConf.load(path)
+    except Exception as err:  # noqa: BLE001 - yaml's and omegaconf's errors alike: not a task file
+        raise ConfigError(f"task file {path} is not YAML ({str(err).splitlines()[0][:120]})") from None
+    if not isinstance(text, DictConfig):
+        raise ConfigError(f"task file {path} is not a mapping of config keys")
+    return text
 
 
 def task_chain(task: str) -> list[Path]:
@@ -238,6 +252,10 @@ def _merge(base: DictConfig, other: Any, source: str) -> DictConfig:
         raise ConfigError(f"bad config in {source}: {str(err).splitlines()[0]}") from None
 
 
+CONFIG_KEYS = tuple(f.name for f in fields(Config))
+"""The run config's top-level keys (what a script's dotted overrides may start with)."""
+
+
 def parse_overrides(overrides: list[str]) -> DictConfig:
     """``["a.b=1", "c=x"]`` -> DictConfig; values are parsed as YAML (numbers, lists, null)."""
     for item in overrides:
@@ -257,21 +275,33 @@ def dotted_overrides(overrides: list[str]) -> dict:
     return {key: OmegaConf.select(parsed, key) for key in keys}
 
 
-def load_config(overrides: list[str] | None = None, task: str | None = None, base: str | Path | None = None) -> DictConfig:
-    """Defaults <- ``tasks/<task>.yaml`` (or a saved run config ``base``) <- overrides; read-only, validated."""
+def load_config(overrides: list[str] | None = None, task: str | None = None, base: str | Path | None = None,
+                task_file: str | Path | None = None) -> DictConfig:
+    """Defaults <- ``tasks/<task>.yaml`` (or a task file of the user's own, ``task_file``, or a saved run config
+    ``base``) <- overrides; read-only, validated."""
     cli = parse_overrides(overrides or [])
     schema = OmegaConf.structured(Config)
     if base is not None:
         cfg = _merge(schema, OmegaConf.load(base), str(base))
     else:
-        task = cli.get("task") or task or Config.task
+        if task_file is not None:
+            own = read_task_file(Path(task_file))
+            if "task" in cli:
+                raise ConfigError(f"give task= or task_file=, not both (task_file={task_file} names its task itself)")
+            task = str(own.get("task") or Path(task_file).stem)
+            check_plain_name(task, f"the task of {task_file} (its task: key, else its file name)")
+            chain = [*(task_chain(own["extends"]) if own.get("extends") else []), Path(task_file)]
+        else:
+            task = cli.get("task") or task or Config.task
+            chain = task_chain(task)
         cfg = schema
-        for path in task_chain(task):
-            text = OmegaConf.load(path)
+        for path in chain:
+            text = read_task_file(path)
             text.pop("extends", None)
             cfg = _merge(cfg, text, f"task file {path.name}")
         cfg.task = task
     cfg = _merge(cfg, cli, "the command line")
+    cfg.device = resolve_device(cfg.device)
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
@@ -281,9 +311,19 @@ def config_from_dict(tree: dict, overrides: list[str] | None = None, source: str
     """Defaults <- ``tree`` (a whole or partial config as nested dicts) <- overrides; read-only, validated."""
     cfg = _merge(OmegaConf.structured(Config), tree, source)
     cfg = _merge(cfg, parse_overrides(overrides or []), "the command line")
+    cfg.device = resolve_device(cfg.device)
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
+
+
+def resolve_device(device: str) -> str:
+    """``auto``: ``cuda`` where torch sees a CUDA device, else ``cpu``; any other name as it is (checked later)."""
+    if str(device) != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def validate_env(env: EnvCfg | DictConfig) -> None:
@@ -333,7 +373,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"max_iterations must be positive, got {cfg.max_iterations}")
     device = str(cfg.device)
     if not (device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
-        raise ConfigError(f"unknown device '{device}'; accepted: cpu, cuda, cuda:N")
+        raise ConfigError(f"unknown device '{device}'; accepted: auto, cpu, cuda, cuda:N")
     if cfg.run_name is not None:
         check_plain_name(cfg.run_name, "run_name")
     for key, low, high, closed_low in RANGES:
@@ -372,6 +412,20 @@ RANGES = (  # (key, low, high, low included): values whose type alone accepts no
 """[units of each key] The accepted range of each numeric setting that needs one (the schema gives its type)."""
 
 
+EVAL_SEED = 12345
+"""Seed of the evaluation starts. Starts depend on (seed, episode index), so controllers evaluated with one seed
+(in one simulator or apart) start their episode i from the same state: a paired comparison."""
+EVAL_INIT_JOINT_NOISE = 0.05
+"""[rad] Evaluation episodes start from the default pose with each joint moved by up to this much (uniform), so
+the episodes of a deterministic controller on flat ground are a sample, not one episode repeated (with 0 they are
+identical on the CPU and differ only by float rounding on a GPU)."""
+
+
+def evaluation_terrain_names() -> list[str]:
+    """The named evaluation terrains of ``tasks/eval_terrains.yaml``."""
+    return list(OmegaConf.load(EVAL_TERRAINS_FILE))
+
+
 def eval_terrain(name: str) -> DictConfig:
     """A named evaluation terrain from ``tasks/eval_terrains.yaml`` (flat, rough_005, ...)."""
     table = OmegaConf.load(EVAL_TERRAINS_FILE)
@@ -394,6 +448,7 @@ def from_yaml_text(text: str, source: str) -> DictConfig:
     if not isinstance(tree, DictConfig):
         raise ConfigError(f"{source} is not a mapping of config keys")
     cfg = _merge(OmegaConf.structured(Config), tree, source)
+    cfg.device = resolve_device(cfg.device)
     OmegaConf.set_readonly(cfg, True)
     return cfg
 
@@ -421,3 +476,44 @@ def iterations_for(cfg: DictConfig, world_size: int = 1) -> int:
     if cfg.max_iterations is not None:
         return int(cfg.max_iterations)
     return max(1, math.ceil(cfg.total_env_steps / (cfg.num_envs * cfg.ppo.num_steps_per_env * world_size)))
+
+
+def config_names() -> list[str]:
+    """Every dotted config key (``env.terrain.friction``, ...)."""
+    return list(flatten(OmegaConf.to_container(OmegaConf.structured(Config))))
+
+
+def config_help() -> str:
+    """Every config key as ``--help`` lists it: dotted name, default and what the schema's comment says of it."""
+    import dataclasses
+    import inspect
+    import re
+
+    def comments(cls) -> dict[str, str]:  # a field's trailing comment, with the comment lines that continue it
+        found, last = {}, None
+        for line in inspect.getsource(cls).splitlines()[1:]:
+            field_match = re.match(r"\s+(\w+): [^=]+=.*?(?:#\s*(.*))?$", line)
+            if field_match and not line.strip().startswith("#"):
+                last = field_match.group(1)
+                found[last] = field_match.group(2) or ""
+            elif line.strip().startswith("#") and last is not None and found.get(last):
+                found[last] += " " + line.strip().lstrip("#").strip()
+            else:
+                last = None
+        return found
+
+    lines = ["config keys (key=value; a task file sets many of them; the whole resolved config goes to "
+             "<run>/config.yaml):"]
+
+    def walk(cls, prefix: str) -> None:
+        notes = comments(cls)
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            if dataclasses.is_dataclass(default):
+                walk(type(default), f"{prefix}{f.name}.")
+                continue
+            note = f": {notes[f.name]}" if notes.get(f.name) else ""
+            lines.append(f"  {prefix}{f.name}={'null' if default is None else default}{note}")
+
+    walk(Config, "")
+    return "\n".join(lines)

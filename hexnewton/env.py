@@ -47,8 +47,8 @@ SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
 MIN_CONTACT_POOL = 256
 """Contacts the shared pool holds at least under the default sizing. Many worlds share one pool, so one world's peak
 borrows the others' room; a lone world (play.py, a single-env evaluation) has only its own: one world alone under
-random position targets on rough_015 peaked at 51 contacts against its 50 (session 43, CPU, a 0.01 m contact gap per
-shape; 41 with the 0.005 m of session 50)."""
+random position targets on rough_015 peaked at 51 contacts against its 50 (CPU, a 0.01 m contact gap per
+shape; 41 with a 0.005 m gap)."""
 
 SORTED_CONTACTS_MAX_TRIANGLE_PAIRS = (1 << 20) - 1
 """Triangle pairs Newton 1.8's pipeline can sort (``deterministic=True``): it packs a contact's buffer index into 20
@@ -56,7 +56,7 @@ bits and refuses a larger buffer."""
 
 SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD = 128
 """Triangle pairs per world that a sorted pipeline keeps at least: above the 110 one world used at most and the 91
-per world that 64 used at most (random position targets on rough_015, the CPU, session 43). The pool is shared, so
+per world that 64 used at most (random position targets on rough_015, the CPU). The pool is shared, so
 beyond 2047 worlds a sorted pipeline holds SORTED_CONTACTS_MAX_TRIANGLE_PAIRS in all and fewer than
 NEWTON_TRIANGLE_PAIRS_PER_WORLD each; an overflow is recorded (``contacts_overflowed``), not silent."""
 
@@ -68,7 +68,7 @@ NEWTON_MIN_TRIANGLE_PAIRS = 1_000_000
 
 NEWTON_TRIANGLE_PAIRS_PER_WORLD = 512
 """Height-field cells (triangle pairs) Newton's pipeline may test against one robot's shapes in a step. Measured on
-the CPU (session 43, 200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
+the CPU (200 steps of random position targets on rough_015): at most 110 in one world, 91 per world over
 64. Newton's own estimate, 128 for each of the 19 shapes that meet the ground, would take 5.7 GiB at the study's 30720
 worlds, this 1.0 GiB; an overflow is printed by Newton ("Triangle pair buffer overflowed")."""
 
@@ -122,7 +122,7 @@ def contact_pipeline(contacts: str, terrain: Terrain) -> str:
     :class:`newton.CollisionPipeline`, whose contacts the solver takes as given). ``auto`` picks MuJoCo Warp's on a
     plane and Newton's on a height field: MuJoCo Warp 3.17 collides a robot with a height field through one prism
     per triangle, and on a height field only 1 mm high most of its leg-capsule contacts came out sideways and up to
-    79 mm deep (measured in session 42 on the CPU: the flat controller ``decentralized_s0`` of ``results/study``
+    79 mm deep (measured on the CPU: the flat controller ``decentralized_s0`` of ``results/study``
     walked 1.0 m in an episode there, 30 m on the plane); with Newton's contacts it walked 29.6 m (README,
     "Contacts on height fields")."""
     if contacts == "auto":
@@ -230,7 +230,7 @@ class HexapodEnv(VecEnv):
         self.layout = ObservationLayout(ACTOR_TERMS)
         self.privileged_layout = ObservationLayout(PRIVILEGED_TERMS)
 
-        self.terrain = make_terrain(cfg.terrain.name, cfg.terrain.params, seed=cfg.terrain.seed)
+        self.terrain = make_terrain(cfg.terrain.name, cfg.terrain.params, seed=cfg.terrain.seed, module=cfg.terrain.module)
         if self.terrain.cell_size > MAX_TERRAIN_CELL:
             raise ConfigError(
                 f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than {MAX_TERRAIN_CELL} m: "
@@ -299,7 +299,7 @@ class HexapodEnv(VecEnv):
         # CPU (64 envs, random torques and the trained flat controllers of results/study, on flat and rough_015):
         # 38 contact candidates per world on flat (every step; MuJoCo generates plane contacts within the broadphase
         # margin and makes constraints of few), <= 6.1 on height fields with MuJoCo Warp's contacts, <= 75 constraint
-        # rows; on height fields Newton's pipeline (session 42, 16 envs on rough_010, random position targets) found up
+        # rows; on height fields Newton's pipeline (16 envs on rough_010, random position targets, CPU) found up
         # to 38 per world within 2 x env.solver.contact_gap (0.01 m each then), and none overflowed in the preview of
         # 300 walking envs. Oversized buffers cost time in every step (kernels loop over them): the earlier 4 x shapes /
         # 6 x contacts sizing ran the 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).

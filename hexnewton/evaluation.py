@@ -19,21 +19,15 @@ from omegaconf import DictConfig, OmegaConf
 from hexnewton.batched_rollout import stacked_params, vmapped_forward
 from hexnewton.batched_update import model_inputs
 from hexnewton.checkpoints import read_checkpoint
-from hexnewton.config import eval_terrain, from_yaml_text
+from hexnewton.config import (
+    EVAL_INIT_JOINT_NOISE, EVAL_SEED, TerrainCfg, eval_terrain, evaluation_terrain_names, from_yaml_text,
+)
 from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.run_dirs import atomic_write_text
+from hexnewton.terrains import import_terrain_module, terrain_names
 from hexnewton.training import HexRunner, action_std, seed_everything
-
-EVAL_SEED = 12345
-"""Seed of the evaluation starts. Starts depend on (seed, episode index), so controllers evaluated with one seed
-(in one simulator or apart) start their episode i from the same state: a paired comparison."""
-EVAL_INIT_JOINT_NOISE = 0.05
-"""[rad] Evaluation episodes start from the default pose with each joint moved by up to this much (uniform), so
-the episodes of a deterministic controller on flat ground are a sample, not one episode repeated (with 0 they are
-identical on the CPU and differ only by float rounding on a GPU)."""
-
 
 def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None) -> DictConfig:
     """The run config stored in a checkpoint, with ``overrides`` (dotted keys) applied; the evaluation
@@ -43,12 +37,26 @@ def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None
     overrides = dict(overrides or {})
     terrain = overrides.pop("terrain", None)
     if terrain is not None:
-        cfg.env.terrain = eval_terrain(terrain)
+        cfg.env.terrain = terrain_config(terrain, overrides.get("env.terrain.module"))
     for key, value in overrides.items():
-        if OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
+        # a terrain's parameters are the generator's to check (make_terrain), not the schema's
+        if not key.startswith("env.terrain.params.") and OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
             raise ConfigError(f"unknown config key '{key}'")
         OmegaConf.update(cfg, key, value, merge=False)
     return from_yaml_text(OmegaConf.to_yaml(cfg), str(checkpoint))
+
+
+def terrain_config(name: str, module: str | None = None) -> DictConfig:
+    """The ground ``name`` names: a named evaluation terrain (tasks/eval_terrains.yaml), else a registered terrain
+    with its default parameters (one of ``module``'s, which is imported first: a terrain of your own)."""
+    if name in evaluation_terrain_names():
+        return eval_terrain(name)
+    import_terrain_module(module)
+    if name not in terrain_names():
+        raise ConfigError(f"unknown terrain '{name}'; evaluation terrains: {', '.join(evaluation_terrain_names())}; "
+                          f"registered terrains: {', '.join(terrain_names())} (a terrain of your own: "
+                          "env.terrain.module=<module or .py file that registers it>)")
+    return OmegaConf.merge(OmegaConf.structured(TerrainCfg), {"name": name, "module": module})
 
 
 def evaluation_config(checkpoint: str | Path, terrain: str, num_envs: int, device: str,

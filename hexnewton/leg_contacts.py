@@ -2,7 +2,7 @@
 
 Newton's collision pipeline tests every robot shape against each height-field triangle under its bounding box with a
 generic convex test (GJK/MPR); on rough ground that is most of a training iteration's GPU time (docs/PERFORMANCE.md,
-"Session 51 on an H200"). The legs' shapes are spheres and capsules, whose distance to a triangle has a closed form
+"Newton's height-field contacts on an H200"). The legs' shapes are spheres and capsules, whose distance to a triangle has a closed form
 (``hexnewton.leg_contact_kernels``). With ``closed_form`` those shapes leave Newton's pipeline, which keeps the boxes
 (body and coxa links), and one thread per leg shape writes its contacts into the same :class:`newton.Contacts` after
 the pipeline has run, in the pipeline's convention, for SolverMuJoCo to take as it takes Newton's.

@@ -32,7 +32,7 @@ class SyncFreeGaussian(GaussianDistribution):
     """rsl-rl's Gaussian action distribution with a sampler that never waits for the GPU.
 
     ``torch.normal(mean, std)`` checks ``std >= 0`` on the host, a device-to-host copy and synchronisation per
-    call (two per control step of the rollout, seen in the H100 profile of ``benchmark.py --mode profile``). The
+    call (two per control step of the rollout, seen in the H100 profile of ``benchmark.py mode=profile``). The
     std here is clamped to a positive range, so ``mean + std * N(0, 1)`` draws from the same distribution.
     """
 
@@ -67,7 +67,7 @@ class LegMLP(nn.Module):
 
     ``matmul``: ``batched`` multiplies all legs in one ``baddbmm`` per layer; ``per_leg`` runs one plain GEMM per
     leg and layer (the same function and parameters); ``auto`` (the default) takes ``per_leg`` for batches of at
-    least ``PER_LEG_MIN_ROWS`` rows and ``batched`` below. Measured with ``scripts/benchmark.py --mode legs``: on
+    least ``PER_LEG_MIN_ROWS`` rows and ``batched`` below. Measured with ``scripts/benchmark.py mode=legs``: on
     an H100, forward + backward at the update's minibatch of 131072 rows took 3.8 ms per-leg against 15.5 ms
     batched, whose ``baddbmm`` cuBLAS runs in small FP32 tiles (``benchmarks/results/legs_h100.json``); on the
     2-core CPU per-leg was faster at 32768 rows and slower at 4096. At rollout sizes the six GEMMs' 5x more

@@ -90,3 +90,17 @@ def truncate_progress(run_dir: Path, iterations: int) -> None:
     writer.writeheader()
     writer.writerows(row for row in rows if int(row["iteration"]) <= iterations)
     atomic_write_text(path, out.getvalue())
+
+
+COMMITTED_RESULTS = Path(__file__).resolve().parent.parent / "results"
+"""The repository's committed results: play and evaluate never write into them by default."""
+
+
+def outputs_beside(run_dir: Path) -> Path:
+    """Where play and evaluate write a run's outputs by default: beside its checkpoints, unless the run is one of the
+    repository's committed results, whose outputs go to ``logs/from_results/<the same path>`` instead (relative to
+    the working directory), so that a default invocation changes nothing git tracks."""
+    resolved = run_dir.resolve()
+    if resolved.is_relative_to(COMMITTED_RESULTS):
+        return Path("logs") / "from_results" / resolved.relative_to(COMMITTED_RESULTS)
+    return run_dir

@@ -1,15 +1,20 @@
 """Terrains: a registry of generators, each a function from parameters (+ seed) to a :class:`Terrain`.
 
 A new terrain is one function decorated with :func:`register_terrain`; tasks name it in their config
-(``terrain.name``, ``terrain.params``). All robots share one terrain: every robot lives in its own
+(``terrain.name``, ``terrain.params``, and ``terrain.module``: the module or ``.py`` file that registers a terrain of
+your own, imported before the terrain is built, so training, play and evaluation all find it). All robots share one terrain: every robot lives in its own
 simulated world, so robots spawned at the same place never touch each other.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import inspect
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -95,10 +100,38 @@ def terrain_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make_terrain(name: str, params: dict | None = None, seed: int = 0) -> Terrain:
-    """Build the registered terrain ``name``; parameters are checked against the generator's signature."""
+def import_terrain_module(module: str | None) -> None:
+    """Import ``module``, which registers terrains of its own: a dotted module name on the Python path, or the path of
+    a ``.py`` file (relative to the working directory). None: nothing to import."""
+    if not module:
+        return
+    path = Path(module).resolve() if module.endswith(".py") else None
+    key = f"hexnewton_user_terrains.{path.stem}_{abs(hash(str(path)))}" if path else module
+    if key in sys.modules:
+        return
+    if path is not None and not path.is_file():
+        raise ConfigError(f"env.terrain.module={module}: no such file (a path is relative to the working directory)")
+    try:
+        if path is None:
+            importlib.import_module(module)
+        else:
+            spec = importlib.util.spec_from_file_location(key, path)
+            loaded = importlib.util.module_from_spec(spec)
+            sys.modules[key] = loaded
+            spec.loader.exec_module(loaded)
+    except Exception as err:  # noqa: BLE001 - whatever the user's module raises: said in one line
+        sys.modules.pop(key, None)
+        first = str(err).splitlines()[0][:160] if str(err) else ""
+        raise ConfigError(f"env.terrain.module={module} cannot be imported ({type(err).__name__}: {first})") from None
+
+
+def make_terrain(name: str, params: dict | None = None, seed: int = 0, module: str | None = None) -> Terrain:
+    """Build the registered terrain ``name`` (after importing ``module``, see :func:`import_terrain_module`);
+    parameters are checked against the generator's signature."""
+    import_terrain_module(module)
     if name not in _REGISTRY:
-        raise ConfigError(f"unknown terrain '{name}'; registered terrains: {terrain_names()}")
+        hint = "" if module else " (a terrain of your own: env.terrain.module=<module or .py file that registers it>)"
+        raise ConfigError(f"unknown terrain '{name}'; registered terrains: {terrain_names()}{hint}")
     fn = _REGISTRY[name]
     params = dict(params or {})
     accepted = [p for p in inspect.signature(fn).parameters if p != "seed"]

@@ -13,6 +13,7 @@ import contextlib
 import copy
 import csv
 import datetime
+import io
 import math
 import sys
 import time
@@ -29,7 +30,7 @@ from rsl_rl.runners import OnPolicyRunner
 from tensorboard.compat.proto.summary_pb2 import Summary
 
 from hexnewton.batched_rollout import learner_groups
-from hexnewton.batched_update import BatchedUpdate, batching_problem
+from hexnewton.batched_update import DISCARDED, BatchedUpdate, batching_problem
 from hexnewton.checkpoints import (
     CHECKPOINT_FORMAT, atomic_torch_save, checkpoints_in, non_finite_parameters, read_checkpoint,
 )
@@ -75,13 +76,32 @@ GUARD_STOP_ITERATIONS = 3
 """A run stops after this many iterations in a row with more than GUARD_STOP_FRACTION of its steps guarded."""
 
 
+DISCARD_STOP_ITERATIONS = 3
+"""A run stops after this many iterations in a row whose updates came out non-finite and were discarded."""
+
+
+FROZEN_STOP_FRACTION = 0.5
+"""A run stops after FROZEN_STOP_ITERATIONS iterations in a row with more than this fraction of its worlds frozen."""
+FROZEN_STOP_ITERATIONS = 3
+
+
+SUMMARY_EVERY_S = 10.0
+"""[s] Training several learners at once prints one line per simulator for all its learners, at most this often."""
+
+
+PRINT_MODELS = False
+"""Whether building a runner prints rsl-rl's summary of its observation sets and models (``Actor Model: ...``);
+the scripts' ``verbose=true`` turns it on."""
+
+
 class HexRunner(OnPolicyRunner):
     """rsl-rl's on-policy runner with atomic checkpoints and once-per-iteration logging."""
 
     def __init__(self, env: HexapodEnv, cfg: DictConfig, log_dir: str | Path | None):
         self.run_cfg = cfg
         torch.set_float32_matmul_precision(cfg.policy.get("matmul_precision", "highest"))  # process-wide
-        super().__init__(env, rsl_rl_config(cfg), log_dir=None, device=str(env.device))
+        with contextlib.nullcontext() if PRINT_MODELS else contextlib.redirect_stdout(io.StringIO()):
+            super().__init__(env, rsl_rl_config(cfg), log_dir=None, device=str(env.device))
         for group in self.alg.optimizer.param_groups:
             group["eps"] = float(cfg.ppo.get("adam_eps", 1.0e-8))
         self.log_dir = Path(log_dir) if log_dir is not None else None
@@ -90,6 +110,7 @@ class HexRunner(OnPolicyRunner):
         self.timing = {"collect": 0.0, "update": 0.0}
         self.history: list[dict] = []
         self.updates: dict[tuple, object] = {}  # BatchedUpdate objects of the batches this runner leads
+        self.quiet = False  # no progress line of its own (a simulator of many learners prints one for all of them)
 
     # --- checkpoints --------------------------------------------------------------------------------
     def save(self, path: str | Path, infos: dict | None = None) -> None:
@@ -136,10 +157,26 @@ class HexRunner(OnPolicyRunner):
 
     def finish_iteration(self, it: int, total_it: int, stats_row: np.ndarray, collect_s: float, update_s: float,
                          losses: dict, elapsed: float, done_its: int) -> None:
-        """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint. A non-finite loss stops
-        the run (:class:`~hexnewton.errors.TrainingDiverged`) before anything of it is logged or saved."""
+        """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint. An update discarded for
+        non-finite values (``DISCARDED`` in ``losses``) is said and counted; DISCARD_STOP_ITERATIONS of them in a row
+        stop the run (:class:`~hexnewton.errors.TrainingDiverged`) before anything of the last is logged or saved, as
+        does a non-finite loss of an update that was applied."""
+        losses = dict(losses)
+        discarded = losses.pop(DISCARDED, False)
         bad = sorted(name for name, value in losses.items() if not math.isfinite(value))
-        if bad:
+        name = self.run_cfg.run_name or "the run"
+        self._discarded_in_a_row = getattr(self, "_discarded_in_a_row", 0) + 1 if discarded else 0
+        if self._discarded_in_a_row >= DISCARD_STOP_ITERATIONS:
+            raise TrainingDiverged(f"{name}: the updates of {DISCARD_STOP_ITERATIONS} iterations in a row (up to "
+                                   f"iteration {it + 1}) came out non-finite ({', '.join(bad) or 'parameters'}) and "
+                                   "were discarded; the learner's parameters are those from before them; lower "
+                                   "ppo.learning_rate or check the config")
+        if discarded:
+            print(f"warning: {name}: the update of iteration {it + 1} came out non-finite "
+                  f"({', '.join(bad) or 'parameters'}) and was discarded (the learner keeps its parameters from before "
+                  f"it); {self._discarded_in_a_row} of {DISCARD_STOP_ITERATIONS} in a row stop the run",
+                  file=sys.stderr, flush=True)
+        elif bad:
             newest = checkpoints_in(self.log_dir)[:1] if self.log_dir is not None and self.log_dir.is_dir() else []
             raise TrainingDiverged(f"{self.run_cfg.run_name or 'the run'} diverged in iteration {it + 1}: non-finite "
                                    f"{', '.join(bad)} loss; nothing of it was saved (newest checkpoint: "
@@ -244,6 +281,8 @@ class HexRunner(OnPolicyRunner):
         eta = datetime.timedelta(seconds=int(elapsed / done_its * (total_it - it - 1)))
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
         vel = f"{record['mean_forward_velocity']:+.3f}" if "mean_forward_velocity" in record else "   n/a"
+        if self.quiet:
+            return record
         name = f"[{self.run_cfg.run_name}] " if isinstance(self.env, EnvSlice) else ""
         print(f"{name}it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
               f"{steps_per_s:>9,.0f} steps/s | collect {collect_s:5.2f}s update {update_s:5.2f}s | ETA {eta}", flush=True)
@@ -372,6 +411,8 @@ class _Trainee:
             _set_rng_state(env.device, saved)
         self.obs = env.get_observations()
         self.actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+        self.start_pose = self.start_length = None
+        self.frozen_in_a_row, self.frozen_warned = 0, False
 
     def active(self, it: int) -> list[int]:
         return [k for k in range(len(self.runners)) if it < self.remaining[k]]
@@ -385,6 +426,34 @@ class _Trainee:
             else:
                 plan.extend((self.bounds[k], k) for k in members if it < self.remaining[k])
         return plan
+
+    def note_rollout_start(self) -> None:
+        """Remember every world's base pose and episode step count as a rollout begins (on this simulator's stream)."""
+        self.start_pose = self.env.body_poses()[:, 0].clone()
+        self.start_length = self.env.episode_length_buf.clone()
+
+    def check_frozen(self, it: int) -> None:
+        """Count the worlds whose base pose did not change at all, bit for bit, over the rollout just collected while
+        their episode ran on (a simulation that has stopped: a robot on the ground or falling always moves a little):
+        warn once when there are any, and stop the run (TrainingDiverged) after FROZEN_STOP_ITERATIONS iterations in
+        a row with more than FROZEN_STOP_FRACTION of the worlds frozen."""
+        env = self.env
+        still = (env.body_poses()[:, 0] == self.start_pose).all(1)
+        running = env.episode_length_buf == self.start_length + self.num_steps
+        frozen = int((still & running).sum())
+        fraction = frozen / env.num_envs
+        name = f"the {len(self.runners)} learners of one simulator" if len(self.runners) > 1 else (
+            self.runners[0].run_cfg.run_name or "the run")
+        if frozen and not self.frozen_warned:
+            self.frozen_warned = True
+            print(f"warning: {name}: {frozen} of {env.num_envs} worlds did not move at all over iteration {it + 1}'s "
+                  f"rollout: their simulation has stopped (check env.physics_dt, env.torque_limit and the solver "
+                  "settings)", file=sys.stderr, flush=True)
+        self.frozen_in_a_row = self.frozen_in_a_row + 1 if fraction > FROZEN_STOP_FRACTION else 0
+        if self.frozen_in_a_row >= FROZEN_STOP_ITERATIONS:
+            raise TrainingDiverged(f"{name}: more than {FROZEN_STOP_FRACTION:.0%} of the worlds were frozen (no motion "
+                                   f"at all over a rollout) in {FROZEN_STOP_ITERATIONS} iterations in a row (up to "
+                                   f"iteration {it + 1}); check env.physics_dt, env.torque_limit and the solver settings")
 
     @contextlib.contextmanager
     def turn(self):
@@ -426,12 +495,19 @@ def train_simulators(sims: list[Simulator], batched_updates: bool = False,
             if runner.is_distributed:
                 runner.alg.broadcast_parameters()
             runner._open_logs()
-    wall_start = time.perf_counter()
-    for it in range(max((n for t in trainees for n in t.remaining), default=0)):
+    many = sum(len(t.runners) for t in trainees) > 1
+    for t in trainees:
+        for runner in t.runners:
+            runner.quiet = many
+    wall_start = last_summary = time.perf_counter()
+    iterations = max((n for t in trainees for n in t.remaining), default=0)
+    for it in range(iterations):
         going = [(t, t.plan(it)) for t in trainees if t.active(it)]
         t0 = time.perf_counter()
         _collect_all(going)
         t1 = time.perf_counter()
+        for t, _ in going:
+            t.check_frozen(it)
         launched = []
         for t, _ in going:
             with t.turn():
@@ -444,11 +520,34 @@ def train_simulators(sims: list[Simulator], batched_updates: bool = False,
             for k in t.active(it):
                 t.runners[k].finish_iteration(t.starts[k] + it, t.totals[k], stats[k], t1 - t0, t2 - t1, lost[k],
                                               time.perf_counter() - wall_start, it + 1)
+        if many and (time.perf_counter() - last_summary >= SUMMARY_EVERY_S or it + 1 == iterations):
+            last_summary = time.perf_counter()
+            for t, _ in going:
+                print(_summary_line(t, time.perf_counter() - wall_start, it + 1), flush=True)
         if on_iteration is not None:
             on_iteration(it + 1)
     for t in trainees:
         for runner in t.runners:
+            runner.quiet = False
             runner.finish_training()
+
+
+def _summary_line(t: "_Trainee", elapsed: float, done_its: int) -> str:
+    """One progress line for all the learners of a simulator: their iteration, the mean (and range) of their newest
+    mean returns, collect and update time, ETA."""
+    records = [r.history[-1] for r in t.runners if r.history]
+    first = t.runners[0]
+    place = first.log_dir.parent.name if first.log_dir is not None else first.run_cfg.task  # a study: the terrain
+    where = f"{place}/{first.run_cfg.arch}"
+    returns = [r["mean_return"] for r in records if "mean_return" in r]
+    ret = (f"return {np.mean(returns):7.2f} (min {min(returns):.1f}, max {max(returns):.1f})" if returns
+           else "return     n/a")
+    last = max(t.totals)
+    newest = max(r.current_learning_iteration for r in t.runners)
+    eta = datetime.timedelta(seconds=int(elapsed / max(done_its, 1) * max(last - newest, 0)))
+    rec = records[-1] if records else {}
+    return (f"[{where}, {len(t.runners)} learners] it {newest:5d}/{last} | {ret} | collect {rec.get('collect_s', 0):5.2f}s "
+            f"update {rec.get('update_s', 0):5.2f}s | ETA {eta}")
 
 
 def _collect_all(going: list) -> None:
@@ -459,6 +558,7 @@ def _collect_all(going: list) -> None:
     with torch.inference_mode():
         for t, plan in going:
             with t.turn():
+                t.note_rollout_start()
                 _begin_rollout(t.runners, plan)
         for step in range(max((t.num_steps for t, _ in going), default=0)):
             for t, plan in going:
@@ -532,7 +632,7 @@ def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updat
             batches[(k,)] = [k]
         else:
             with learner_rng(runners[k]):
-                losses[k] = alg.update()
+                losses[k] = guarded_update(alg)
     launched = []
     for members in batches.values():  # all launched first: captured updates of several batches run concurrently
         owner = runners[members[0]]
@@ -543,6 +643,26 @@ def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updat
         update.launch()
         launched.append((members, update))
     return losses, launched
+
+
+def guarded_update(alg) -> dict:
+    """rsl-rl's PPO update of one learner, discarded when its losses or parameters come out non-finite: the learner
+    then gets its parameters, Adam state and learning rate from before the update back, and its losses say
+    ``DISCARDED``. Where all is finite, the update is rsl-rl's, bit for bit."""
+    before = (copy.deepcopy(alg.actor.state_dict()), copy.deepcopy(alg.critic.state_dict()),
+              copy.deepcopy(alg.optimizer.state_dict()), alg.learning_rate)
+    losses = alg.update()
+    finite = all(math.isfinite(v) for v in losses.values()) and all(
+        bool(torch.isfinite(p).all()) for p in [*alg.actor.parameters(), *alg.critic.parameters()])
+    if finite:
+        return losses
+    alg.actor.load_state_dict(before[0])
+    alg.critic.load_state_dict(before[1])
+    alg.optimizer.load_state_dict(before[2])
+    alg.learning_rate = before[3]
+    for group in alg.optimizer.param_groups:
+        group["lr"] = alg.learning_rate
+    return {**losses, DISCARDED: True}
 
 
 def _collect_updates(losses: dict, launched: list) -> dict[int, dict]:

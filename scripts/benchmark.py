@@ -1,20 +1,20 @@
 """Throughput benchmark: simulation alone (random actions) and full PPO training, per env count.
 
-    python scripts/benchmark.py --mode sim --device cuda --num-envs 1024 4096 16384 65536 \
-        --out benchmarks/results/sim.json
-    python scripts/benchmark.py --mode train --arch centralized decentralized --device cuda ...
-    python scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3   # sim, then
+    python scripts/benchmark.py mode=sim device=cuda num_envs=1024,4096,16384,65536 \
+        out=benchmarks/results/sim.json
+    python scripts/benchmark.py mode=train arch=centralized,decentralized device=cuda ...
+    python scripts/benchmark.py mode=sweep device=cuda num_envs=16384 steps=100 iterations=3  # sim, then
         # both architectures' training, on one simulator: one build, and each train record's fraction of that sim
-    python scripts/benchmark.py --mode update --device cuda --num-envs 4096 --repeats 5 ppo.num_mini_batches=16   # the update alone
-    python scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2   # one simulator
-    python scripts/benchmark.py --mode study --device cuda --tasks hexapod_flat_paper hexapod_rough_paper --learners 30 \
-        --num-envs 16 ppo.num_steps_per_env=64   # the study's layout: one simulator per task and architecture, at once
-    python scripts/benchmark.py --mode policy --device cuda --num-envs 16384   # actor fwd+bwd cost
-    python scripts/benchmark.py --mode legs --device cuda --num-envs 131072   # ways to multiply the six leg networks
-    python scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 2   # where the time goes
-    python scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 20 --repeats 3
-    python scripts/benchmark.py --plot benchmarks/results/sim_h100.json benchmarks/results/train_h100.json \
-        --out benchmarks/results/throughput_h100.png   # env-steps/s vs envs from saved records
+    python scripts/benchmark.py mode=update device=cuda num_envs=4096 repeats=5 ppo.num_mini_batches=16  # the update alone
+    python scripts/benchmark.py mode=learners device=cuda learners=30 num_envs=1024 iterations=2  # one simulator
+    python scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+        num_envs=16 ppo.num_steps_per_env=64  # the study's layout: one simulator per task and architecture, at once
+    python scripts/benchmark.py mode=policy device=cuda num_envs=16384  # actor fwd+bwd cost
+    python scripts/benchmark.py mode=legs device=cuda num_envs=131072  # ways to multiply the six leg networks
+    python scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=2  # where the time goes
+    python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3
+    python scripts/benchmark.py plot=benchmarks/results/sim_h100.json,benchmarks/results/train_h100.json \
+        out=benchmarks/results/throughput_h100.png  # env-steps/s vs envs from saved records
 
 Each record is appended to the JSON file as soon as it is measured, so an interrupted run keeps what it
 had. Kernel compilation and graph capture (``compile_s``) are timed apart from the steady state.
@@ -22,7 +22,6 @@ had. Kernel compilation and graph capture (``compile_s``) are timed apart from t
 
 from __future__ import annotations
 
-import argparse
 import gzip
 import json
 import platform
@@ -31,13 +30,37 @@ import shutil
 import sys
 import time
 from pathlib import Path
-
-import torch
+from types import SimpleNamespace
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import package_versions  # noqa: E402
-from hexnewton.config import load_config  # noqa: E402
+from hexnewton.cli import Option, help_if_asked, package_versions, parse_options, run_cli  # noqa: E402
+
+MODES = ("sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile")
+OPTIONS = [
+    Option("mode", str, "sim", "what to measure, comma-separated (see above)", choices=MODES, listed=True),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("num_envs", int, [64], "env counts, one record each (legs: the minibatch size)", minimum=1, listed=True),
+    Option("steps", int, 200, "control steps per sim record", minimum=1),
+    Option("iterations", int, 5, "PPO iterations per train record", minimum=1),
+    Option("arch", str, "centralized,decentralized", "architectures", choices=("centralized", "decentralized"),
+           listed=True),
+    Option("task", str, "hexapod_flat", "the task measured"),
+    Option("tasks", str, None, "study mode: the training tasks trained at once, comma-separated (default: task)"),
+    Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
+    Option("repeats", int, 3, "runs per setting in determinism mode, updates per variant in update mode", minimum=1),
+    Option("out", str, "logs/benchmark.json", "the JSON file the records are appended to (plot: the PNG)"),
+    Option("from_trace", str, None, "instead of measuring: device time by category from saved profile traces "
+           "(*.trace.json[.gz]), comma-separated"),
+    Option("plot", str, None, "instead of measuring: env-steps/s vs envs of the sim/train records in these JSON "
+           "files, comma-separated, plotted to out (PNG)"),
+]
+help_if_asked(__name__, __doc__, OPTIONS, config=True)
+
+import torch  # noqa: E402
+
+from hexnewton.config import CONFIG_KEYS, load_config, resolve_device  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
 
 
 def device_name(device: str) -> str:
@@ -141,7 +164,7 @@ def measure_train(runner, cfg, iterations: int, device: str, built_from: float, 
         "iterations": iterations, "env_steps_per_s": steps / elapsed,
         "physics_steps_per_s": steps * cfg.env.decimation / elapsed, "compile_s": compile_s,
         # collect_s / update_s: totals including the warm-up iteration (as in the records of sessions 1-2);
-        # the *_per_iteration fields are means over the measured iterations only, as in --mode learners
+        # the *_per_iteration fields are means over the measured iterations only, as in mode=learners
         "collect_s": runner.timing["collect"], "update_s": runner.timing["update"],
         "collect_s_per_iteration": measured["collect"], "update_s_per_iteration": measured["update"],
         "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
@@ -152,7 +175,7 @@ def bench_one_simulator(cfg, archs: list[str], steps: int, iterations: int, devi
     """The simulation alone and then full training of each architecture on one simulator (one build, the same
     worlds, reset between runs): a sim record and one train record per architecture, each train record with
     its fraction of that simulator's own env-steps/s. One process and one build per env count instead of one per
-    record; a second simulator in one process is what this avoids (session 2 saw one run slower). Memory: each
+    record; a second simulator in one process is what this avoids (a second architecture's run in one process was seen slower on an H100). Memory: each
     train record counts the simulator and its own runner (the runner before it is freed first)."""
     import gc
 
@@ -510,7 +533,7 @@ def summarize_device_records(records, modules: dict[str, str], top: int = 15) ->
 
 
 def categorize_trace(trace: Path, task: str) -> dict:
-    """Device time by category from a saved Chrome trace (``--from-trace``), with this machine's kernel modules
+    """Device time by category from a saved Chrome trace (``from_trace=``), with this machine's kernel modules
     (build one small env first so that every Warp module is loaded)."""
     from hexnewton.env import HexapodEnv
 
@@ -533,47 +556,34 @@ def plot_records(files: list[Path], out: Path) -> None:
     from hexnewton.plots import plot_throughput
 
     if out.suffix != ".png":
-        raise SystemExit(f"--plot writes a PNG; --out {out} does not end in .png")
+        raise ConfigError(f"plot= writes a PNG; out={out} does not end in .png")
     records = []
     for path in files:
         try:
             records += [r for r in json.loads(path.read_text()) if r.get("mode") in ("sim", "train")]
         except (OSError, json.JSONDecodeError) as err:
-            raise SystemExit(f"cannot read benchmark records {path}: {err}") from None
+            raise ConfigError(f"cannot read benchmark records {path}: {str(err).splitlines()[0][:160]}") from None
     if not records:
-        raise SystemExit(f"no sim or train records in {', '.join(map(str, files))}")
+        raise ConfigError(f"no sim or train records in {', '.join(map(str, files))}")
     devices = sorted({r["device"] for r in records})
     plot_throughput(records, out, title=", ".join(devices))
     print(f"wrote {out} ({len(records)} records)")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--mode", choices=["sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile"], nargs="+",
-                        default=["sim"])
-    parser.add_argument("--learners", type=int, default=30, help="learners on one simulator in learners mode, per task in study mode")
-    parser.add_argument("--repeats", type=int, default=3, help="runs per setting in determinism mode, updates per variant in update mode")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
-    parser.add_argument("--steps", type=int, default=200, help="control steps per sim record")
-    parser.add_argument("--iterations", type=int, default=5, help="PPO iterations per train record")
-    parser.add_argument("--arch", nargs="+", default=["centralized", "decentralized"])
-    parser.add_argument("--task", default="hexapod_flat")
-    parser.add_argument("--tasks", nargs="+", default=None,
-                        help="study mode: the training tasks trained at once (default: --task); --learners learners each")
-    parser.add_argument("--out", default="benchmarks/results/benchmark.json")
-    parser.add_argument("--from-trace", nargs="+", type=Path, default=[],
-                        help="instead of measuring: device time by category from saved profile traces (*.trace.json[.gz])")
-    parser.add_argument("--plot", nargs="+", type=Path, default=[],
-                        help="instead of measuring: plot env-steps/s vs envs of the sim/train records in these files to --out (PNG)")
-    parser.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. env.decimation=4)")
-    args = parser.parse_args()
+def main(argv: list[str]) -> int:
+    own, overrides = parse_options(argv, OPTIONS, CONFIG_KEYS)
+    args = SimpleNamespace(**own, overrides=overrides)
+    args.mode, args.arch = args.mode.split(","), args.arch.split(",")
+    args.tasks = args.tasks.split(",") if args.tasks else None
+    args.from_trace = [Path(p) for p in args.from_trace.split(",")] if args.from_trace else []
+    args.plot = [Path(p) for p in args.plot.split(",")] if args.plot else []
+    args.device = resolve_device(args.device)
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.plot:
         plot_records(args.plot, out)
-        return
+        return 0
     records = json.loads(out.read_text()) if out.exists() else []
     common = {"device": None, "versions": package_versions(), "overrides": args.overrides}
 
@@ -586,7 +596,7 @@ def main() -> None:
     if args.from_trace:
         for trace in args.from_trace:
             save(categorize_trace(trace, args.task))
-        return
+        return 0
     for mode in args.mode:
         for num_envs in args.num_envs:
             base = [f"device={args.device}", f"num_envs={num_envs}", *args.overrides]
@@ -616,14 +626,15 @@ def main() -> None:
             elif mode == "study":
                 cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
                 save(bench_study_layout(cfgs, args.learners, args.iterations))
-            elif mode == "legs":  # --num-envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
+            elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
                 for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)
             else:
                 for arch in args.arch:
                     cfg = load_config([*base, f"arch={arch}"], task=args.task)
                     save(bench_train(cfg, num_envs, args.iterations, args.device))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main, OPTIONS, config=True)

@@ -23,13 +23,21 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.checkpoints import checkpoints_in, read_checkpoint  # noqa: E402
-from hexnewton.cli import package_versions, run_cli, split_script_args  # noqa: E402
-from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.cli import Option, help_if_asked, package_versions, parse_options, run_cli  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULTS = {"kills": 50, "eval_every": 5, "seed": 0, "out": "benchmarks/results/cpu/crash_test.json",
-            "max_wait": 6.0}
+OPTIONS = [
+    Option("kills", int, 50, "SIGKILLs, each at a random moment", minimum=1),
+    Option("eval_every", int, 5, "every this many kills, one lands in an evaluation instead of a training", minimum=1),
+    Option("seed", int, 0, "seed of the random moments", minimum=0),
+    Option("out", str, "logs/crash_test.json", "the JSON record to write"),
+    Option("max_wait", float, 6.0, "[s] the latest moment of a kill after the start", minimum=0, above=True),
+]
+help_if_asked(__name__, __doc__, OPTIONS)
+
+from hexnewton.checkpoints import checkpoints_in, read_checkpoint  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+
 TRAIN = ["task=hexapod_flat", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "save_interval=1",
          "max_iterations=100000", "run_name=crash"]
 
@@ -62,13 +70,9 @@ def check_run(run_dir: Path, verified: set[str]) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    args, rest = split_script_args(argv, DEFAULTS)
-    if rest:
-        raise ConfigError(f"unknown argument(s) {rest}; accepted: {', '.join(f'{k}=...' for k in DEFAULTS)}")
-    kills, eval_every, max_wait = int(args["kills"]), int(args["eval_every"]), float(args["max_wait"])
-    if kills <= 0 or eval_every <= 0 or max_wait <= 0:
-        raise ConfigError("kills, eval_every and max_wait must be positive")
-    rng = random.Random(int(args["seed"]))
+    args, _ = parse_options(argv, OPTIONS)
+    kills, eval_every, max_wait = args["kills"], args["eval_every"], args["max_wait"]
+    rng = random.Random(args["seed"])
     root = Path(tempfile.mkdtemp(prefix="hexnewton_crash_"))
     run_dir = root / "hexapod_flat" / "crash"
     trials, expected, verified = [], None, set()  # expected: (iteration, env steps) the next resume must start from
@@ -132,4 +136,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

@@ -3,9 +3,12 @@
     python scripts/evaluate.py checkpoint=logs/hexapod_flat/<run>/model_208.pt terrain=rough_010 episodes=100
     python scripts/evaluate.py checkpoint=... terrain=flat episodes=100 device=cuda out=results/eval.csv
 
-Terrains: flat, rough_005, rough_010, rough_015 (tasks/eval_terrains.yaml). Prints mean, std, mean
+terrain= takes a named evaluation terrain (flat, rough_005, rough_010, rough_015, bumpy_2cm, bumpy_4cm:
+tasks/eval_terrains.yaml) or any registered terrain, one of your own with env.terrain.module=<module or .py file that
+registers it>; env.terrain.params.<name>=<value> sets its parameters. Prints mean, std, mean
 forward velocity [m/s], distance [m] and falls; writes <run>/eval/<checkpoint>_<terrain>.csv and .json (or out=<file>.csv
-and the .json beside it). An existing evaluation there is kept and the call refused before any work, unless
+and the .json beside it; for a run among the repository's committed results, logs/from_results/<its path>/eval/...,
+so that nothing git tracks changes). An existing evaluation there is kept and the call refused before any work, unless
 replace=true; files are replaced only once the new ones are complete.
 Episodes start from the default pose with every joint moved by up to joint_noise [rad] (default 0.05), from
 seed=12345: the same starts for every controller.
@@ -13,21 +16,30 @@ seed=12345: the same starts for every controller.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
-from hexnewton.config import dotted_overrides  # noqa: E402
-from hexnewton.errors import ConfigError
-from hexnewton.run_dirs import atomic_write_text  # noqa: E402
-from hexnewton.evaluation import (EVAL_INIT_JOINT_NOISE, EVAL_SEED, evaluation_config, load_policy,  # noqa: E402
-                                  run_episodes, summarize, write_episode_csv)
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
+from hexnewton.config import CONFIG_KEYS, EVAL_INIT_JOINT_NOISE, EVAL_SEED  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.run_dirs import outputs_beside  # noqa: E402
 
-DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 100, "device": "cpu", "out": None, "stochastic": "false", "seed": EVAL_SEED,
-            "joint_noise": EVAL_INIT_JOINT_NOISE, "replace": "false"}
+OPTIONS = [
+    Option("checkpoint", str, None, "a model_<N>.pt of a training run", required=True),
+    Option("terrain", str, "flat", "a named evaluation terrain or a registered terrain (see above)"),
+    Option("episodes", int, 100, "episodes, all run at once", minimum=1),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("out", str, None, "the .csv to write (unset: <run>/eval/<checkpoint>_<terrain>.csv); its .json beside it"),
+    Option("stochastic", bool, False, "actions drawn from the policy's Gaussian (the original's evaluation) instead "
+           "of its mean"),
+    Option("seed", int, EVAL_SEED, "seed of the starts: the same starts for every controller", minimum=0),
+    Option("joint_noise", float, EVAL_INIT_JOINT_NOISE, "[rad] every joint of a start moved by up to this much",
+           minimum=0),
+    Option("replace", bool, False, "replace an earlier evaluation at out (once the new one is complete)"),
+    Option("verbose", bool, False, "print rsl-rl's model summary while loading"),
+]
 
 
 def count_rows(path: Path) -> int | str:
@@ -40,25 +52,28 @@ def count_rows(path: Path) -> int | str:
 
 
 def main(argv: list[str]) -> int:
-    args, overrides = split_script_args(argv, DEFAULTS)
-    if "checkpoint" not in args:
-        raise ConfigError("checkpoint=<path to model_N.pt> is required")
-    episodes = int(args["episodes"])
-    if episodes <= 0:
-        raise ConfigError(f"episodes must be positive, got {episodes}")
-    stochastic = bool_arg(args, "stochastic")
+    args, overrides = parse_options(argv, OPTIONS, CONFIG_KEYS)
     checkpoint = Path(args["checkpoint"])
-    out = Path(args["out"]) if args.get("out") else checkpoint.parent / "eval" / f"{checkpoint.stem}_{args['terrain']}.csv"
+    out = (Path(args["out"]) if args["out"] else
+           outputs_beside(checkpoint.parent) / "eval" / f"{checkpoint.stem}_{args['terrain']}.csv")
     if out.suffix != ".csv" or out.is_dir():  # checked before the work: its summary goes beside it as .json
         raise ConfigError(f"out={out} must name a .csv file (the summary is written beside it as .json)")
-    if out.exists() and not bool_arg(args, "replace"):
+    if out.exists() and not args["replace"]:
         raise ConfigError(f"{out} already holds an evaluation of {count_rows(out)} episodes; give another out= or "
                           "replace=true")
-    extra = dotted_overrides(overrides)
-    cfg = evaluation_config(checkpoint, args["terrain"], episodes, args["device"], args["joint_noise"],
-                            {"seed": int(args["seed"]), **extra})
+    import json
+
+    from hexnewton import training
+    from hexnewton.config import dotted_overrides, resolve_device
+    from hexnewton.evaluation import evaluation_config, load_policy, run_episodes, summarize, write_episode_csv
+    from hexnewton.run_dirs import atomic_write_text
+
+    training.PRINT_MODELS = args["verbose"]
+    episodes = args["episodes"]
+    cfg = evaluation_config(checkpoint, args["terrain"], episodes, resolve_device(args["device"]), args["joint_noise"],
+                            {"seed": args["seed"], **dotted_overrides(overrides)})
     env, _, policy = load_policy(checkpoint, cfg)
-    results, _ = run_episodes(env, policy, stochastic=stochastic)
+    results, _ = run_episodes(env, policy, stochastic=args["stochastic"])
     summary = {"checkpoint": str(checkpoint), "terrain": args["terrain"], "device": str(env.device), **summarize(results)}
     # replace=true: say so when an earlier evaluation's files are replaced (once the new ones are complete)
     replaced = f" (replaced an earlier evaluation there, of {count_rows(out)} episodes)" if out.is_file() else ""
@@ -71,4 +86,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

@@ -24,12 +24,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.cli import Option, help_if_asked, parse_options, run_cli  # noqa: E402
+
+OPTIONS = [
+    Option("src", str, None, "the study directory to export from", required=True),
+    Option("dst", str, None, "the directory to export into (for git)", required=True),
+    Option("finished_only", bool, False, "export only the controllers that finished training"),
+]
+help_if_asked(__name__, __doc__, OPTIONS)
+
 from hexnewton.checkpoints import checkpoints_in, save_actor_only  # noqa: E402
-from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
 from hexnewton.config import from_yaml_text, iterations_for  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
-DEFAULTS = {"src": None, "dst": None, "finished_only": "false"}
 CONTROLLER_FILES = ("progress.csv", "config.yaml")
 
 
@@ -76,18 +83,13 @@ def export_study(src: Path, dst: Path, finished_only: bool = False) -> dict[str,
 
 
 def main(argv: list[str]) -> int:
-    args, rest = split_script_args(argv, DEFAULTS)
-    if rest:
-        raise ConfigError(f"unknown argument(s) {rest}; accepted: src=<study directory> dst=<directory> "
-                          f"finished_only=true|false")
-    if "src" not in args or "dst" not in args:
-        raise ConfigError("src=<study directory> and dst=<directory> are required")
+    args, _ = parse_options(argv, OPTIONS)
     src, dst = Path(args["src"]), Path(args["dst"])
-    counts = export_study(src, dst, bool_arg(args, "finished_only"))
+    counts = export_study(src, dst, args["finished_only"])
     print(f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
           f"from {src} to {dst}")
     return 0
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

@@ -1,5 +1,5 @@
 """Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
-does not spend device time compiling them (the first build on a fresh machine took 115 s on the H200 of session 1).
+does not spend device time compiling them (the first build on a fresh machine took 115 s on an H200).
 
     python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
     python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache from_gpu=.gpu/warp_cache_from_gpu
@@ -18,9 +18,9 @@ and MathDx's tile Cholesky kernels do not compile without a GPU. Those the GPU c
 is found by its hash, so it can be missing but not wrong. Once a GPU machine has compiled them, its cache comes back
 with ``scripts/gpu_session.sh wait`` (``warp_cache.tgz.part-*``); kept in ``.gpu/warp_cache_from_gpu/`` (``from_gpu``),
 its binaries and metadata of this Warp version (CUDA ``.cubin``, the GPU host's CPU ``.o``) are packed too. On a fresh
-H100 in session 55 the first 30 x 1024-env rough-ground process took 189 s with the CPU-built cache alone (18 modules
+H100 the first 30 x 1024-env rough-ground process took 189 s with the CPU-built cache alone (18 modules
 compiled there), 54 s with the GPU-built one and 42 s with everything compiled already (the same machine's second).
-xz packs the union of both (session 55: 1.8 MB) smaller than gzip packed the CPU-built part alone (2.7 MB).
+xz packs the union of both (1.8 MB for the study's tasks) smaller than gzip packed the CPU-built part alone (2.7 MB).
 """
 
 from __future__ import annotations
@@ -34,10 +34,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 
-DEFAULTS = {"arch": 90, "envs": 2, "steps": 3, "out": ".gpu/warp_cache", "from_gpu": ".gpu/warp_cache_from_gpu",
-            "part_mib": 15, "verbose": "false"}
+OPTIONS = [
+    Option("arch", int, 90, "the CUDA architecture to compile for (sm_<arch>: 90 for H100 and H200)", minimum=1),
+    Option("envs", int, 2, "envs of each task stepped here to load its kernels", minimum=1),
+    Option("steps", int, 3, "control steps of each", minimum=1),
+    Option("out", str, ".gpu/warp_cache", "the folder of the packed cache parts"),
+    Option("from_gpu", str, ".gpu/warp_cache_from_gpu", "kernel binaries a GPU machine built, packed with these"),
+    Option("part_mib", int, 15, "[MiB] the size of one part", minimum=1),
+    Option("verbose", bool, False, "list every module compiled"),
+]
 CUDA_DEFAULT_BLOCK_DIM = 256  # what a CUDA launch without block_dim gets (warp._src.context._resolve_launch_block_dim)
 
 
@@ -137,7 +144,7 @@ def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int,
             info.size = len(entries[name])
             tar.addfile(info, io.BytesIO(entries[name]))
     out.mkdir(parents=True, exist_ok=True)
-    for old in out.glob("warp_cache.t*z.part-*"):  # this pack's parts, and the .tgz ones packed before session 55
+    for old in out.glob("warp_cache.t*z.part-*"):  # this pack's parts, and .tgz ones of an older pack
         old.unlink()
     data = buffer.getvalue()
     for i in range(0, len(data), part_bytes):
@@ -146,25 +153,21 @@ def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int,
 
 
 def main(argv: list[str]) -> int:
-    own, rest = split_script_args(argv, DEFAULTS)
-    if rest:
-        from hexnewton.errors import ConfigError
-
-        raise ConfigError(f"unknown arguments {rest}; accepted: {', '.join(f'{k}=' for k in DEFAULTS)}")
-    arch = int(own["arch"])
+    own, _ = parse_options(argv, OPTIONS)
+    arch = own["arch"]
     started = time.perf_counter()
     compiled, failed = compile_cuda_beside_cpu_loads(arch)
-    step_environments(int(own["envs"]), int(own["steps"]))
+    step_environments(own["envs"], own["steps"])
     import warp as wp
 
     cache_dir = Path(wp.config.kernel_cache_dir)
     from_gpu = gpu_built_binaries(Path(own["from_gpu"]), cache_dir.name)
-    count = pack_cuda_binaries(cache_dir, arch, Path(own["out"]), int(own["part_mib"]) * 2**20, from_gpu)
+    count = pack_cuda_binaries(cache_dir, arch, Path(own["out"]), own["part_mib"] * 2**20, from_gpu)
     size = sum(p.stat().st_size for p in Path(own["out"]).glob("warp_cache.txz.part-*"))
     for name, error in failed:
         print(f"not compiled here (the GPU compiles it): {name}: {error}")
     fresh = sum(1 for *_, now in compiled if now)
-    if own["verbose"] == "true":
+    if own["verbose"]:
         for name, block_dim, now in compiled:
             print(f"  {name} block_dim={block_dim}: {'compiled' if now else 'cached'}")
     print(f"{len(compiled)} module variants for sm_{arch} ({fresh} compiled now, {len(compiled) - fresh} found in the "
@@ -175,4 +178,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

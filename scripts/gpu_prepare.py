@@ -1,7 +1,7 @@
 """Here, on the CPU machine, before a GPU lease: make what the GPU calls carry (scripts/gpu_session.sh's header),
 skipping what is already current.
 
-    python scripts/gpu_prepare.py              # 12-19 min the first time (18.5 on session 49's fresh checkout), ~50 s when current
+    python scripts/gpu_prepare.py              # 12-19 min the first time (18.5 on a fresh checkout), ~50 s when current
     python scripts/gpu_prepare.py force=true   # pack the site again even so
 
 1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``../shared/gpu/pack-wheels.sh`` (the wheels of the
@@ -15,7 +15,7 @@ skipping what is already current.
    and ``.gpu/warp_cache``; the plan is printed, call by call.
 
 ``pack-wheels.sh`` empties ``.gpu/`` first (``rm -rf .gpu``): anything else kept there (files brought back from a
-GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. (Session 39's checkout had
+GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. (A checkout once had
 kept a complete ``.gpu/``, and packing again without looking deleted it.)
 """
 
@@ -36,10 +36,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
-DEFAULTS = {"force": "false"}
+OPTIONS = [Option("force", bool, False, "pack everything again, even the parts that are current")]
 # what the site parts hold: pack-wheels.sh's packages (x1, x2) and gpu_pack_site.sh's pure-Python ones (x3: these,
 # with what omegaconf requires at run time as its installed metadata says, pure_python_distributions())
 WHEEL_DISTRIBUTIONS = ("newton", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib", "tensordict")
@@ -231,14 +231,12 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
 
 
 def main(argv: list[str]) -> int:
-    own, rest = split_script_args(argv, DEFAULTS)
-    if rest:
-        raise ConfigError(f"unknown argument(s) {rest}; accepted: {', '.join(f'{k}=...' for k in DEFAULTS)}")
-    force = bool_arg(own, "force")
+    own, _ = parse_options(argv, OPTIONS)
+    force = own["force"]
     gpu_dir = REPO / ".gpu"
     stamp = packing_stamp()
     missing = missing_distributions(stamp)
-    if missing:  # session 49's fresh checkout lacked omegaconf and failed after 9.6 min of packing
+    if missing:  # a fresh checkout lacking omegaconf once failed after 9.6 min of packing
         raise ConfigError(f"{', '.join(missing)} not installed here, and the site parts carry them; "
                           f'install the project first: pip install -e ".[dev]"')
     reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
@@ -259,4 +257,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

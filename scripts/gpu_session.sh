@@ -58,18 +58,18 @@
 set -u
 HX=${HX:-/tmp/hx}
 # A call that did not `source scripts/gpu_install.sh` (a later call's `wait`, whose export_study.py imports omegaconf)
-# still finds the packages an earlier call installed: session 55's study came back unexported for want of it
+# still finds the packages an earlier call installed: a study once came back unexported for want of it
 if [ -d "${HX_SITE:-/tmp/site}" ] && [[ ":${PYTHONPATH:-}:" != *":${HX_SITE:-/tmp/site}:"* ]]; then
   source scripts/gpu_install.sh
 fi
 mkdir -p "$HX/logs" "$HX/bench"
 
-# Runs go on from what earlier sessions committed (results/study, results/soak_h100): finished controllers are
+# Runs go on from what is committed (results/study, results/soak_h100): finished controllers are
 # skipped and the soak resumes from its newest checkpoint. STUDY_FROM=DIR resumes the study committed in DIR instead
 # (say the finished half of a new study, kept beside results/study); STUDY_FRESH=1 runs the whole study from nothing
 # (what the study's time target is about).
 update_override() {  # the override that says which PPO update the study and the sweep use, named so that their records
-  # say it: captured as a CUDA graph (the default on CUDA since session 37, whose `check` passed on an H200; a capture
+  # say it: captured as a CUDA graph (the default on CUDA, whose `check` passed on an H200; a capture
   # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update
   if [ "${GRAPH_UPDATE:-1}" = 0 ]; then echo ppo.cuda_graph_update=false; else echo ppo.cuda_graph_update=true; fi
 }
@@ -92,29 +92,29 @@ phase_check() {
 
 phase_bench() {
   local b="$HX/bench"
-  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 4096 16384 65536 --steps 100 --out "$b/sim.json"
-  # one process per architecture: in session 2 the second architecture of one process showed 3.5x the
+  python3 scripts/benchmark.py mode=sim device=cuda num_envs=4096,16384,65536 steps=100 out="$b/sim.json"
+  # one process per architecture: on an H100 the second architecture of one process showed 3.5x the
   # constraint-solver time of the first in the profile (cause not known; the CPU shows no such effect)
   for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode train --device cuda --num-envs 1024 16384 --iterations 3 --arch $arch --out "$b/train.json"
+    python3 scripts/benchmark.py mode=train device=cuda num_envs=1024,16384 iterations=3 arch=$arch out="$b/train.json"
   done
-  python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 --out "$b/learners.json"
-  python3 scripts/benchmark.py --mode legs --device cuda --num-envs 131072 --out "$b/legs.json"
+  python3 scripts/benchmark.py mode=learners device=cuda learners=30 num_envs=1024 iterations=2 out="$b/learners.json"
+  python3 scripts/benchmark.py mode=legs device=cuda num_envs=131072 out="$b/legs.json"
 }
 
 phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spread and a profile of the rollout
   local b="$HX/bench"
-  python3 scripts/benchmark.py --mode determinism --device cuda --num-envs 4096 --iterations 10 --repeats 3 --arch decentralized \
-    --out "$b/determinism.json"
+  python3 scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=10 repeats=3 arch=decentralized \
+    out="$b/determinism.json"
   for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch --out "$b/profile.json"
+    python3 scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=1 arch=$arch out="$b/profile.json"
   done
 }
 
 phase_perleg() {  # issue #7's 70 % at 16384 envs after policy.leg_matmul became auto, each record beside the simulation-
-  # alone baseline of this very card (it may be an H200 or another H100 than session 3's); one process per record
+  # alone baseline of this very card (it may be an H200 or another H100 than the earlier records'); one process per record
   local b="$HX/bench"
-  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 16384 --steps 100 --out "$b/sim_per_leg.json"
+  python3 scripts/benchmark.py mode=sim device=cuda num_envs=16384 steps=100 out="$b/sim_per_leg.json"
   train_records_16384 "$b/train_per_leg.json"
 }
 
@@ -126,13 +126,13 @@ train_records_16384() {  # OUT [OVERRIDE...]: 3 training iterations at 16384 env
   local out=$1
   shift
   for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch $arch --out "$out" "$@"
+    python3 scripts/benchmark.py mode=train device=cuda num_envs=16384 iterations=3 arch=$arch out="$out" "$@"
   done
 }
 
 phase_learners() {  # the study's shape with the batched rollout (30 learners x 1024 envs)
-  python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 2 \
-    --out "$HX/bench/learners_per_leg.json"
+  python3 scripts/benchmark.py mode=learners device=cuda learners=30 num_envs=1024 iterations=2 \
+    out="$HX/bench/learners_per_leg.json"
 }
 
 phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples per update (16 envs x 64 steps, or
@@ -142,15 +142,15 @@ phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples 
   local task shape
   if [ -n "${BASELINE_UPDATE:-}" ]; then
     cp hexnewton/batched_update.py /tmp/batched_update_current.py && cp "$BASELINE_UPDATE" hexnewton/batched_update.py
-    python3 scripts/benchmark.py --mode learners --device cuda --task hexapod_flat_paper --learners 30 --num-envs 16 \
-      --iterations 5 ppo.num_steps_per_env=64 --out "$HX/bench/paper_learners_baseline.json"
+    python3 scripts/benchmark.py mode=learners device=cuda task=hexapod_flat_paper learners=30 num_envs=16 \
+      iterations=5 ppo.num_steps_per_env=64 out="$HX/bench/paper_learners_baseline.json"
     cp /tmp/batched_update_current.py hexnewton/batched_update.py
   fi
   for task in hexapod_flat_paper hexapod_rough_paper; do
     for shape in "16 64" "64 16"; do
       set -- $shape
-      python3 scripts/benchmark.py --mode learners --device cuda --task "$task" --learners 30 --num-envs "$1" \
-        --iterations 5 "ppo.num_steps_per_env=$2" --out "$HX/bench/paper_learners.json"
+      python3 scripts/benchmark.py mode=learners device=cuda task="$task" learners=30 num_envs="$1" \
+        iterations=5 "ppo.num_steps_per_env=$2" out="$HX/bench/paper_learners.json"
     done
   done
 }
@@ -158,14 +158,14 @@ phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples 
 phase_paper_baseline() {  # one simulator per training terrain, trained one after the other (learners mode, 30 learners
   # of 64 envs x 16 steps): what the study's layout (every terrain and architecture at once, paper_study) is against
   for task in hexapod_flat_paper hexapod_rough_paper; do
-    python3 scripts/benchmark.py --mode learners --device cuda --task "$task" --learners 30 --num-envs 64 \
-      --iterations 3 ppo.num_steps_per_env=16 --out "$HX/bench/paper_learners_one_simulator.json"
+    python3 scripts/benchmark.py mode=learners device=cuda task="$task" learners=30 num_envs=64 \
+      iterations=3 ppo.num_steps_per_env=16 out="$HX/bench/paper_learners_one_simulator.json"
   done
 }
 
 phase_paper_layout() {  # the study's layout alone: one simulator per training terrain and architecture, all at once
-  python3 scripts/benchmark.py --mode study --device cuda --tasks hexapod_flat_paper hexapod_rough_paper --learners 30 \
-    --num-envs 64 --iterations 3 ppo.num_steps_per_env=16 --out "$HX/bench/paper_study_layout.json"
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    num_envs=64 iterations=3 ppo.num_steps_per_env=16 out="$HX/bench/paper_study_layout.json"
 }
 
 phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates, then the evaluations), resumable: it goes
@@ -193,7 +193,7 @@ phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 
 }
 
 phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one controller with more envs per iteration (issue
-  # #7's < 20 s); session 3 ran 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more
+  # #7's < 20 s); 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more
   # minibatches keep the number of gradient steps of the 1024-env runs (157 iterations x 4) with fewer, larger iterations
   local envs=${FAST_ENVS:-4096} minibatches=${FAST_MINIBATCHES:-16} tag=${1:-}
   shift || true
@@ -209,15 +209,15 @@ phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one control
 phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs (issue #7's
   # targets); the per-leg and TF32 variants follow in phase graph_legs
   # the simulation alone and both architectures' training on one simulator (the 70 % is taken within one process)
-  python3 scripts/benchmark.py --mode sweep --device cuda --num-envs 16384 --steps 100 --iterations 3 \
-    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
+  python3 scripts/benchmark.py mode=sweep device=cuda num_envs=16384 steps=100 iterations=3 \
+    out="$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true
   phase_graph_fast
 }
 
 phase_graph_fast() {  # the fast runs with the update captured (a sweep already holds the 16384-env records)
   phase_fast _graph ppo.cuda_graph_update=true
   # an architecture still at >= 20 s: the same shape with 4 instead of 5 PPO epochs (a fifth less update work per
-  # iteration; session 35's 8192 envs x 32 minibatches in 20 iterations reached the time but did not learn)
+  # iteration; 8192 envs x 32 minibatches in 20 iterations reached the time but did not learn)
   local slow
   slow=$(fast_runs_over_20s "$HX/fast_graph_4096")
   echo "fast runs at 20 s or more after their first iteration: ${slow:-none}"
@@ -225,12 +225,12 @@ phase_graph_fast() {  # the fast runs with the update captured (a sweep already 
 }
 
 phase_graph_legs() {  # the decentralized variants with the update captured: the rollout's leg layers as six GEMMs
-  # (auto picks one baddbmm below 32768 rows: 16384 here) and TF32 for the leg GEMMs (session 3 measured it only for
+  # (auto picks one baddbmm below 32768 rows: 16384 here) and TF32 for the leg GEMMs (measured before only for
   # baddbmm, where cuBLAS kept its FP32 kernel)
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
-    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
-  python3 scripts/benchmark.py --mode train --device cuda --num-envs 16384 --iterations 3 --arch decentralized \
-    --out "$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
+  python3 scripts/benchmark.py mode=train device=cuda num_envs=16384 iterations=3 arch=decentralized \
+    out="$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.leg_matmul=per_leg
+  python3 scripts/benchmark.py mode=train device=cuda num_envs=16384 iterations=3 arch=decentralized \
+    out="$HX/bench/train_graph_update.json" ppo.cuda_graph_update=true policy.matmul_precision=high
   # in a captured update the six per-leg GEMMs cost no host time, which is why auto keeps one baddbmm below 32768
   # rows (the fast runs' minibatches are 8192): the decentralized fast run once more with per_leg everywhere
   FAST_ARCHS=decentralized phase_fast _graph_per_leg ppo.cuda_graph_update=true policy.leg_matmul=per_leg
@@ -248,55 +248,55 @@ PY
 }
 
 phase_sweep() {  # issue #7's table and plot at this code: per env count one process (a second simulator in one
-  # process ran slower in session 2) that times the simulation alone and both architectures' training on one
+  # process ran slower on an H100) that times the simulation alone and both architectures' training on one
   # simulator; the PPO update as update_override names it. SWEEP_ENVS overrides the env counts.
   local b="$HX/bench" graph envs
   graph=$(update_override)
   for envs in ${SWEEP_ENVS:-256 1024 4096 16384 65536}; do
-    python3 scripts/benchmark.py --mode sweep --device cuda --num-envs $envs --steps 100 --iterations 3 \
-      --out "$b/sweep.json" $graph
+    python3 scripts/benchmark.py mode=sweep device=cuda num_envs=$envs steps=100 iterations=3 \
+      out="$b/sweep.json",$graph
   done
-  python3 scripts/benchmark.py --plot "$b/sweep.json" --out "$b/sweep.png"
+  python3 scripts/benchmark.py plot="$b/sweep.json" out="$b/sweep.png"
 }
 
 phase_update() {  # the PPO update alone (rsl-rl's, vmapped, CUDA graph) at the 16384-env and the fast runs' sizes
   for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode update --device cuda --num-envs 16384 --repeats 5 --arch $arch --out "$HX/bench/update.json"
-    python3 scripts/benchmark.py --mode update --device cuda --num-envs 4096 --repeats 5 --arch $arch \
-      --out "$HX/bench/update.json" ppo.num_mini_batches=16
+    python3 scripts/benchmark.py mode=update device=cuda num_envs=16384 repeats=5 arch=$arch out="$HX/bench/update.json"
+    python3 scripts/benchmark.py mode=update device=cuda num_envs=4096 repeats=5 arch=$arch \
+      out="$HX/bench/update.json" ppo.num_mini_batches=16
   done
 }
 
-phase_profile() {  # where one iteration's time goes at this code (session 3's profile was before leg_matmul=auto)
+phase_profile() {  # where one iteration's time goes at this code (the earlier H100 profile was before leg_matmul=auto)
   for arch in decentralized centralized; do
-    python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch $arch \
-      --out "$HX/bench/profile.json" ${PROFILE_OVERRIDES:-}
+    python3 scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=1 arch=$arch \
+      out="$HX/bench/profile.json",${PROFILE_OVERRIDES:-}
   done
 }
 
-phase_rough() {  # height-field contacts at the study's 30720 worlds (session 50, H100: a rough_010 training iteration
+phase_rough() {  # height-field contacts at the study's 30720 worlds (H100: a rough_010 training iteration
   # with Newton's took 12.3 s against 1.44 s on the plane). The simulation alone, 50 steps each: on flat; on the 0.10 m
-  # map (257 x 257 points, 7.8 cm cells) with this project's closed-form leg contacts (the default since session 55),
-  # and with Newton's for every shape: its contact gap of sessions 42-49 (0.01 m per shape), the default (0.005 m),
+  # map (257 x 257 points, 7.8 cm cells) with this project's closed-form leg contacts (the default),
+  # and with Newton's for every shape: its earlier contact gap (0.01 m per shape), the default (0.005 m),
   # without its contact reduction, and with the feet and body alone colliding; then a profile of one training
   # iteration on the map
   local b="$HX/bench" variant newton=env.solver.leg_contacts=newton
-  python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json"
+  python3 scripts/benchmark.py mode=sim device=cuda num_envs=30720 steps=50 out="$b/rough_sim.json"
   for variant in env.solver.leg_contacts=closed_form "$newton env.solver.contact_gap=0.01" \
       "$newton env.solver.contact_gap=0.005" "$newton env.solver.reduce_contacts=false" \
       "$newton env.solver.height_field_colliders=feet_and_body"; do
     # shellcheck disable=SC2086  # $variant is one or two overrides
-    python3 scripts/benchmark.py --mode sim --device cuda --num-envs 30720 --steps 50 --out "$b/rough_sim.json" \
+    python3 scripts/benchmark.py mode=sim device=cuda num_envs=30720 steps=50 out="$b/rough_sim.json" \
       task=hexapod_rough $variant
   done
-  python3 scripts/benchmark.py --mode profile --device cuda --num-envs 16384 --iterations 1 --arch decentralized \
-    --out "$b/rough_profile.json" task=hexapod_rough
+  python3 scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=1 arch=decentralized \
+    out="$b/rough_profile.json" task=hexapod_rough
 }
 
 phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 30 learners x 1024 envs (batched captured
-  # updates, fresh policies) on the 0.10 m map with this project's closed-form leg contacts (session 52; the study's
-  # since session 55), on the plane, and on the map with Newton's contacts for every shape (how sessions 50-51
-  # trained) and for the feet and body alone (2.4x the simulation speed in session 51, an H200);
+  # updates, fresh policies) on the 0.10 m map with this project's closed-form leg contacts (the study's
+  # contacts), on the plane, and on the map with Newton's contacts for every shape (how the
+  # earlier studies trained) and for the feet and body alone (2.4x the simulation speed on an H200);
   # TARGET_VARIANTS="a b;c" runs only these (';' between variants)
   local b="$HX/bench" variant variants=("task=hexapod_rough env.solver.leg_contacts=closed_form" "task=hexapod_flat"
     "task=hexapod_rough env.solver.leg_contacts=newton"
@@ -304,8 +304,8 @@ phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 3
   [ -z "${TARGET_VARIANTS:-}" ] || IFS=';' read -ra variants <<<"$TARGET_VARIANTS"
   for variant in "${variants[@]}"; do
     # shellcheck disable=SC2086  # $variant is one or two overrides
-    python3 scripts/benchmark.py --mode learners --device cuda --learners 30 --num-envs 1024 --iterations 3 \
-      --out "$b/target_learners.json" ppo.cuda_graph_update=true $variant
+    python3 scripts/benchmark.py mode=learners device=cuda learners=30 num_envs=1024 iterations=3 \
+      out="$b/target_learners.json" ppo.cuda_graph_update=true $variant
   done
 }
 

@@ -1,40 +1,53 @@
-"""Run a trained controller, export the rollouts and a viewable animation, and export the policy.
+"""Run a trained controller, export the rollouts, a viewable animation, a gait diagram, and the policy.
 
     python scripts/play.py checkpoint=logs/hexapod_flat/<run>/model_208.pt
     python scripts/play.py checkpoint=... terrain=rough_010 episodes=4 steps=500 device=cpu
+    python scripts/play.py checkpoint=... terrain=stairs env.terrain.module=my_terrains.py env.terrain.params.step_height=0.04
 
-Writes, next to the checkpoint's run:
+Writes into out= (default: the checkpoint's run directory; for a run among the repository's committed results,
+logs/from_results/<its path>, so that nothing git tracks changes):
   rollouts/<checkpoint>_<terrain>.npz   per step: time, joint positions/velocities, body poses, foot contacts,
                                         actions, rewards, dones; plus joint, body and leg names
-  rollouts/<checkpoint>_<terrain>.gif   the first robot, rendered headless
+  rollouts/<checkpoint>_<terrain>.gif   the first robot, rendered headless, in real time
+  rollouts/<checkpoint>_<terrain>_gait.png  the first robot's gait diagram: foot contacts over time, a row per leg
   rollouts/<checkpoint>_<terrain>.usda  all robots through Newton's USD viewer (open in usdview / Omniverse)
-  exported/<checkpoint>_policy.pt, .onnx, _spec.json   TorchScript, ONNX (self-contained, batch 1) and the
-                                        observation/action spec (which names the checkpoint): one set per checkpoint,
-                                        so playing another keeps these
+  exported/<checkpoint>_policy.pt, .onnx, _spec.json   TorchScript, ONNX (one file, any batch size; checked against
+                                        TorchScript on a batch) and the observation/action spec (which names the
+                                        checkpoint): one set per checkpoint, so playing another keeps these
+terrain= takes a named evaluation terrain (tasks/eval_terrains.yaml) or any registered terrain, one of your own with
+env.terrain.module=<module or .py file that registers it>; env.terrain.params.<name>=<value> sets its parameters.
+Further dotted keys (env.episode_length=200) override the checkpoint's config.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.checkpoints import read_checkpoint  # noqa: E402
-from hexnewton.cli import bool_arg, run_cli, split_script_args  # noqa: E402
-from hexnewton.config import dotted_overrides  # noqa: E402
-from hexnewton.errors import ConfigError  # noqa: E402
-from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize  # noqa: E402
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
+from hexnewton.config import CONFIG_KEYS, EVAL_INIT_JOINT_NOISE  # noqa: E402
 from hexnewton.layout import leg_input_indices  # noqa: E402
-from hexnewton.render import render_gif  # noqa: E402
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES, joint_command_signs  # noqa: E402
-from hexnewton.run_dirs import atomic_write_text  # noqa: E402
 
-DEFAULTS = {"checkpoint": None, "terrain": "flat", "episodes": 2, "steps": None, "device": "cpu", "gif": "true",
-            "usd": "true", "stochastic": "false", "seed": 0, "arch": None}
+OPTIONS = [
+    Option("checkpoint", str, None, "a model_<N>.pt of a training run", required=True),
+    Option("terrain", str, "flat", "a named evaluation terrain or a registered terrain (see above)"),
+    Option("episodes", int, 2, "robots played side by side, one episode each", minimum=1),
+    Option("steps", int, None, "control steps at most (unset: the episode length)", minimum=1),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("joint_noise", float, EVAL_INIT_JOINT_NOISE, "[rad] each robot starts with every joint moved by up to this much "
+           "(0: all robots start alike)", minimum=0),
+    Option("stochastic", bool, False, "actions drawn from the policy's Gaussian instead of its mean"),
+    Option("seed", int, 0, "seed of the starts and of stochastic actions", minimum=0),
+    Option("gif", bool, True, "write the GIF animation"),
+    Option("usd", bool, True, "write the USD stage"),
+    Option("gait", bool, True, "write the gait diagram"),
+    Option("arch", str, None, "refuse a checkpoint of another architecture", choices=("centralized", "decentralized")),
+    Option("out", str, None, "the folder for rollouts/ and exported/ (unset: see above)"),
+    Option("verbose", bool, False, "print rsl-rl's model summary while loading"),
+]
 
 
 def policy_spec(env, cfg) -> dict:
@@ -50,17 +63,6 @@ def policy_spec(env, cfg) -> dict:
         "control_rate_hz": 1.0 / env.control_dt,
         "arch": cfg.arch, "graph": cfg.graph, "mode": cfg.mode,
     }
-
-
-def inline_onnx_weights(path: Path) -> None:
-    """Make an ONNX file self-contained: torch's exporter may put the weights in ``<name>.data`` beside it, which the
-    file then needs wherever it goes; here they move into the file (a policy's few hundred kB) and the .data goes.
-    The exported batch stays 1 (one observation at a time, as a robot runs it)."""
-    import onnx
-
-    model = onnx.load(str(path))  # reads the external data beside it
-    onnx.save_model(model, str(path), save_as_external_data=False)
-    Path(f"{path}.data").unlink(missing_ok=True)
 
 
 def record_usd(path: Path, env):
@@ -82,46 +84,62 @@ def record_usd(path: Path, env):
 
 
 def main(argv: list[str]) -> int:
-    args, overrides = split_script_args(argv, DEFAULTS)
-    if "checkpoint" not in args:
-        raise ConfigError("checkpoint=<path to model_N.pt> is required")
+    args, overrides = parse_options(argv, OPTIONS, CONFIG_KEYS)
     checkpoint = Path(args["checkpoint"])
-    episodes = int(args["episodes"])
-    if episodes <= 0:
-        raise ConfigError(f"episodes must be positive, got {episodes}")
-    usd, gif, stochastic = (bool_arg(args, key) for key in ("usd", "gif", "stochastic"))
+    import json
+
+    import numpy as np
+
+    from hexnewton import training
+    from hexnewton.checkpoints import read_checkpoint
+    from hexnewton.config import dotted_overrides, resolve_device
+    from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize
+    from hexnewton.export import export_policy
+    from hexnewton.plots import plot_gait
+    from hexnewton.render import render_gif
+    from hexnewton.run_dirs import atomic_write_text, outputs_beside
+
+    training.PRINT_MODELS = args["verbose"]
+    episodes = args["episodes"]
     extra = dotted_overrides(overrides)
-    if "arch" in args:
+    if args["arch"] is not None:
         extra["arch"] = args["arch"]
-    cfg = config_from_checkpoint(checkpoint, {"terrain": args["terrain"], "num_envs": episodes, "device": args["device"],
-                                              "seed": int(args["seed"]), **extra})
+    cfg = config_from_checkpoint(checkpoint, {"terrain": args["terrain"], "num_envs": episodes,
+                                              "device": resolve_device(args["device"]), "seed": args["seed"],
+                                              "env.init_joint_noise": args["joint_noise"], **extra})
+    print(f"building {episodes} robots on {args['terrain']} ({cfg.device}) ...", flush=True)
     env, runner, policy = load_policy(checkpoint, cfg)
-    run_dir = checkpoint.parent
+    run_dir = Path(args["out"]) if args["out"] else outputs_beside(checkpoint.parent)
     out = run_dir / "rollouts"
-    out.mkdir(exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     stem = f"{checkpoint.stem}_{args['terrain']}"
     viewer, hook = (None, None)
-    if usd:
+    if args["usd"]:
         viewer, hook = record_usd(out / f"{stem}.usda", env)
-    steps = int(args["steps"]) if args.get("steps") else None
-    results, rollout = run_episodes(env, policy, stochastic=stochastic, record=True, on_step=hook, max_steps=steps)
+    print(f"playing up to {args['steps'] or env.max_episode_length} control steps ...", flush=True)
+    results, rollout = run_episodes(env, policy, stochastic=args["stochastic"], record=True, on_step=hook,
+                                    max_steps=args["steps"], progress_every=128)
     if viewer is not None:
         viewer.close()
     arrays = rollout.arrays()
     np.savez_compressed(out / f"{stem}.npz", **arrays, joint_names=np.array(JOINT_NAMES), body_names=np.array(env.body_names()),
                         leg_names=np.array(LEG_NAMES), control_dt=env.control_dt, episode_return=results["return"],
                         episode_length=results["length"], end_reason=results["end_reason"])
-    if gif:
+    title = f"{cfg.arch} on {args['terrain']}"
+    if args["gait"]:
+        plot_gait(arrays["foot_contacts"][:, 0], env.control_dt, list(LEG_NAMES), out / f"{stem}_gait.png",
+                  title=f"{title}: foot contacts (dark) per leg, duty factor on the right")
+    if args["gif"]:
+        print("rendering the GIF ...", flush=True)
         geo = env._np_geometry
         render_gif(out / f"{stem}.gif", arrays["body_poses"][:, 0], geo["segment_body"], geo["foot_offset"],
                    np.array([float(v) for v in env.geometry.body_half_extents]), env.control_dt,
                    foot_contacts=arrays["foot_contacts"][:, 0],
-                   terrain_height=None if env.terrain.is_plane else env.terrain_height, title=f"{cfg.arch} on {args['terrain']}")
+                   terrain_height=None if env.terrain.is_plane else env.terrain_height, title=title)
     exported = run_dir / "exported"
-    runner.export_policy_to_jit(str(exported), f"{checkpoint.stem}_policy.pt")
-    runner.export_policy_to_onnx(str(exported), f"{checkpoint.stem}_policy.onnx")
-    inline_onnx_weights(exported / f"{checkpoint.stem}_policy.onnx")
+    _, _, difference = export_policy(runner.alg.get_policy(), exported, f"{checkpoint.stem}_policy")
     spec = {"checkpoint": str(checkpoint), "checkpoint_iteration": int(read_checkpoint(checkpoint)["iter"]),
+            "onnx_batch": "any (axis 0 of obs and actions)", "onnx_vs_torchscript_max_difference": difference,
             **policy_spec(env, cfg)}
     atomic_write_text(exported / f"{checkpoint.stem}_policy_spec.json", json.dumps(spec, indent=1))
     s = summarize(results)
@@ -131,4 +149,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

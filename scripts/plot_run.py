@@ -10,25 +10,27 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
-DEFAULTS = {"run": None, "columns": "mean_return,steps_per_s,gpu_memory_mb,guarded_resets", "out": None, "title": ""}
+OPTIONS = [
+    Option("run", str, None, "a run directory or its progress.csv", required=True),
+    Option("columns", str, "mean_return,steps_per_s,gpu_memory_mb,guarded_resets", "progress.csv columns, one panel "
+           "each, comma-separated"),
+    Option("out", str, None, "the PNG to write (unset: progress.png beside progress.csv)"),
+    Option("title", str, "", "the figure's title"),
+]
 
 
 def main(argv: list[str]) -> int:
-    own, rest = split_script_args(argv, DEFAULTS)
-    if rest:
-        raise ConfigError(f"unknown argument(s) {rest}; accepted: {sorted(DEFAULTS)}")
-    if not own["run"]:
-        raise ConfigError("run=<run directory or progress.csv> is required")
+    own, _ = parse_options(argv, OPTIONS)
     progress = Path(own["run"])
     progress = progress / "progress.csv" if progress.is_dir() else progress
     if not progress.is_file():
         raise ConfigError(f"no progress.csv at {progress}")
     from hexnewton.plots import plot_progress_columns
 
-    out = Path(own.get("out") or progress.with_name("progress.png"))
+    out = Path(own["out"] or progress.with_name("progress.png"))
     try:
         plot_progress_columns(progress, own["columns"].split(","), out, title=own["title"])
     except KeyError as err:
@@ -38,4 +40,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

@@ -1,12 +1,13 @@
-"""Statistics, figures and docs/REPRODUCTION.md from a study's result files (scripts/study.py).
+"""Statistics, figures and a markdown report from a study's result files (scripts/study.py).
 
-    python scripts/report.py study=results/study [doc=docs/REPRODUCTION.md]
-    python scripts/report.py study=results/study_paper beside=results/study     # the scaled study's Table II beside
-    python scripts/report.py ablation=results/ablation baseline=results/study_paper [doc=docs/ABLATION.md]
+    python scripts/report.py study=logs/study                          # writes logs/study/REPORT.md
+    python scripts/report.py study=results/study_paper beside=results/study doc=docs/REPRODUCTION.md
+    python scripts/report.py ablation=results/ablation baseline=results/study_paper doc=docs/ABLATION.md
 
 Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and config.yaml and
 <study>/study.json; a missing or unreadable file is an error that names it. Writes <study>/table2.csv, <study>/stats.json,
-<study>/learning_curves.png, <study>/violins.png and the markdown report.
+<study>/learning_curves.png, <study>/violins.png and the markdown report (doc=, by default <study>/REPORT.md, or
+<ablation>/REPORT.md: the committed docs only when named).
 """
 
 from __future__ import annotations
@@ -20,9 +21,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.stats import compare_architectures, difference_of_means, learning_curve_marker, mean_curve  # noqa: E402
+
+OPTIONS = [
+    Option("study", str, None, "a study directory (scripts/study.py's out=)"),
+    Option("beside", str, None, "another study whose Table II goes beside this one's"),
+    Option("ablation", str, None, "instead: a factor ablation's directory (study.py variants=), one study per variant"),
+    Option("baseline", str, "results/study_paper", "the study the ablation's variants are compared with"),
+    Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the study or ablation directory)"),
+]
 
 PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean, std, centralized mean, std, Welch p)
     ("flat", "flat"): (657.11, 68.07, 546.70, 131.23, 0.011),
@@ -288,16 +297,15 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
 
 
 def main(argv: list[str]) -> int:
-    args, rest = split_script_args(argv, {"study": "results/study", "doc": None, "ablation": None,
-                                          "baseline": "results/study_paper", "beside": None})
-    if rest:
-        raise ConfigError(f"unknown arguments {rest}; accepted: study=<dir> [beside=<dir>] doc=<file>, or "
-                          "ablation=<dir> baseline=<dir> doc=<file>")
-    if args.get("ablation"):
-        ablation_report(Path(args["ablation"]), Path(args["baseline"]), Path(args.get("doc") or "docs/ABLATION.md"))
+    args, _ = parse_options(argv, OPTIONS)
+    if args["ablation"]:
+        ablation = Path(args["ablation"])
+        ablation_report(ablation, Path(args["baseline"]), Path(args["doc"] or ablation / "REPORT.md"))
         return 0
-    args.setdefault("doc", "docs/REPRODUCTION.md")
+    if not args["study"]:
+        raise ConfigError("study=<study directory> (or ablation=<directory>) is required")
     study = Path(args["study"])
+    args["doc"] = args["doc"] or str(study / "REPORT.md")
     summary = read_csv(study / "summary.csv")
     meta_path = study / "study.json"
     if not meta_path.is_file():
@@ -309,7 +317,7 @@ def main(argv: list[str]) -> int:
     eval_terrains, train_terrains = summary_terrains(summary)
     table = architecture_table(summary)
     beside = None
-    if args.get("beside"):  # another study's Table II beside this one's (the scaled profile beside the paper's)
+    if args["beside"]:  # another study's Table II beside this one's (the scaled profile beside the paper's)
         other = Path(args["beside"])
         other_meta = other / "study.json"
         if not other_meta.is_file():
@@ -385,7 +393,7 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
     calls = meta.get("calls", [])
     seconds = [{k: v for k, v in call.items() if k.endswith("_s") and k != "call_wall_s" and isinstance(v, (int, float))}
                for call in calls]
-    # a call's wall-clock time with its imports and start-up (call_wall_s, since session 7), else its phases' sum
+    # a call's wall-clock time with its imports and start-up (call_wall_s, in study.json files written since it was added), else its phases' sum
     total = sum(call.get("call_wall_s", sum(phases.values())) for call, phases in zip(calls, seconds))
     train = sum(v for call in seconds for k, v in call.items() if k.startswith("train"))
     evaluation = sum(call.get("eval_s", 0) for call in seconds)
@@ -486,4 +494,4 @@ def contacts_used(contacts: str, leg_contacts: str) -> str:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

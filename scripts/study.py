@@ -38,19 +38,49 @@ import time
 
 _UNCLAIMED_START = time.perf_counter()  # before the heavy imports: a call's wall-clock time includes them
 
-import csv  # noqa: E402
-import json  # noqa: E402
 import sys  # noqa: E402
-import zlib  # noqa: E402
 from pathlib import Path  # noqa: E402
-
-import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.cli import Option, help_if_asked  # noqa: E402
+
+OPTIONS = [
+    Option("seeds", int, 15, "controllers per architecture and training terrain (seeds first_seed, first_seed+1, ...)",
+           minimum=1),
+    Option("first_seed", int, 0, "the first seed", minimum=0),
+    Option("archs", str, "centralized,decentralized", "architectures, comma-separated",
+           choices=("centralized", "decentralized"), listed=True),
+    Option("train_terrains", str, "flat,rough_010", "training terrains, comma-separated (flat, rough_010)"),
+    Option("eval_terrains", str, None, "evaluation terrains, comma-separated (unset: the profile's)"),
+    Option("episodes", int, 100, "evaluation episodes per controller and terrain", minimum=1),
+    Option("device", str, "auto", "auto (cuda; on a machine without one, an error: give device=cpu to run here), "
+           "cpu, cuda or cuda:N"),
+    Option("out", str, "logs/study", "the study directory (resumed if it exists)"),
+    Option("profile", str, "scaled", "scaled or paper (hexnewton.profiles)", choices=("scaled", "paper")),
+    Option("swap", str, "", "factors taken from the other profile, comma-separated (ppo, episode, robot, friction, "
+           "map, evaluation)"),
+    Option("variants", str, "", "one study per variant in out/<variant>, trained at once: factors joined by '+', "
+           "variants by ','"),
+    Option("train_from", str, None, "evaluate the controllers of this study directory instead of training"),
+    Option("batched_updates", bool, False, "the PPO updates of a simulator's learners as one vmapped computation"),
+    Option("eval_joint_noise", float, None, "[rad] evaluation starts moved by up to this much per joint (unset: "
+           "the profile's)", minimum=0),
+    Option("gpus", int, 1, "processes, one per GPU, that share the training", minimum=1),
+    Option("shard", str, None, "k/N: train the k-th of N shares only (set by gpus=N for its workers)"),
+]
+help_if_asked(__name__, __doc__, OPTIONS, config=True)
+
+import csv  # noqa: E402
+import json  # noqa: E402
+import zlib  # noqa: E402
+
+import torch  # noqa: E402
+
 from hexnewton import profiles  # noqa: E402
 from hexnewton.checkpoints import checkpoints_in, newest_valid_checkpoint  # noqa: E402
-from hexnewton.cli import bool_arg, package_versions, run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import package_versions, parse_options, run_cli  # noqa: E402
+from hexnewton.config import CONFIG_KEYS  # noqa: E402
 from hexnewton.config import from_yaml_text, iterations_for, to_yaml  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.evaluation import evaluate_side_by_side, summarize, write_episode_csv  # noqa: E402
@@ -62,10 +92,6 @@ from hexnewton.training import train_simulators  # noqa: E402
 # (a GPU machine taken back) loses fewer; a run of many iterations saves about CHECKPOINTS_PER_RUN times
 STUDY_SAVE_INTERVAL = 10
 CHECKPOINTS_PER_RUN = 50
-DEFAULTS = {"seeds": 15, "archs": "centralized,decentralized", "train_terrains": "flat,rough_010",
-            "eval_terrains": None, "episodes": 100, "device": "cuda", "out": "results/study",
-            "first_seed": 0, "batched_updates": "false", "gpus": 1, "shard": None, "eval_joint_noise": None,
-            "profile": "scaled", "swap": "", "variants": "", "train_from": None}
 FIXED_SETTINGS = ("profile", "swap", "overrides", "episodes", "eval_joint_noise", "stochastic_evaluation")
 """Settings every call of one study must share (seeds, architectures and terrains may be added)."""
 
@@ -275,32 +301,57 @@ def call_start_time() -> float:
 
 def study_args(own: dict, swap: list[str]) -> dict:
     """One study's settings from the script's own arguments, with ``swap`` as its swapped factors."""
-    first = int(own["first_seed"])
-    shard, shards = (int(x) for x in own["shard"].split("/")) if own.get("shard") else (0, 1)
+    first = own["first_seed"]
+    shard, shards = parse_shard(own["shard"]) if own["shard"] else (0, 1)
     profile = own["profile"]
     profiles.other(profile)  # refuses an unknown profile
     profiles.check_swapped(swap)
     evaluation = profiles.evaluation_settings(profile, swap)
-    noise = float(own["eval_joint_noise"]) if "eval_joint_noise" in own else evaluation.evaluation_joint_noise
-    args = {"seeds": list(range(first, first + int(own["seeds"]))), "archs": own["archs"].split(","),
+    noise = own["eval_joint_noise"] if own["eval_joint_noise"] is not None else evaluation.evaluation_joint_noise
+    args = {"seeds": list(range(first, first + own["seeds"])), "archs": own["archs"].split(","),
             "train_terrains": own["train_terrains"].split(","),
-            "eval_terrains": (own["eval_terrains"].split(",") if "eval_terrains" in own
+            "eval_terrains": (own["eval_terrains"].split(",") if own["eval_terrains"] is not None
                               else list(profiles.PROFILES[profile].evaluation_terrains)),
-            "episodes": int(own["episodes"]), "eval_joint_noise": noise, "device": own["device"],
-            "batched_updates": bool_arg(own, "batched_updates"),
+            "episodes": own["episodes"], "eval_joint_noise": noise, "device": own["device"],
+            "batched_updates": own["batched_updates"],
             "shard": shard, "shards": shards, "profile": profile, "swap": swap,
-            "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own.get("train_from")}
+            "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own["train_from"]}
     for terrain in args["train_terrains"]:  # before any work
         profiles.check_train_terrain(terrain)
     return args
 
 
+def parse_shard(text: str) -> tuple[int, int]:
+    """``k/N`` as (k, N), 0 <= k < N; anything else is refused."""
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"shard must be k/N (0 <= k < N), not '{text}'") from None
+    if not 0 <= k < n:
+        raise ConfigError(f"shard must be k/N with 0 <= k < N, not '{text}'")
+    return k, n
+
+
+def study_device(device: str, given: bool) -> str:
+    """The device a study runs on: ``auto`` is CUDA; a machine without CUDA refuses it (and an explicit cuda) in one
+    line, since the study's full sizes take days on a CPU: device=cpu runs it there anyway."""
+    if device == "auto" or device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            named = f"device={device}" if given else "the study (device=auto)"
+            raise ConfigError(f"{named} needs CUDA, but torch sees no CUDA device here; give device=cpu (small sizes: "
+                              "see --help)")
+        return "cuda" if device == "auto" else device
+    if device != "cpu":
+        raise ConfigError(f"unknown device '{device}'; accepted: auto, cpu, cuda, cuda:N")
+    return device
+
+
 def variant_list(own: dict) -> list[list[str]]:
     """The studies one call makes: ``variants=ppo,episode+robot`` (each a set of factors joined by '+', each study in
     out/<name>), or the one study of ``swap=``."""
-    if not own.get("variants"):
+    if not own["variants"]:
         return [[f for f in own["swap"].split(",") if f]]
-    if own["swap"] or own.get("train_from") or int(own["gpus"]) > 1:
+    if own["swap"] or own["train_from"] or own["gpus"] > 1:
         raise ConfigError("variants= trains several variants at once, each in out/<variant>; it takes no swap=, "
                           "train_from= or gpus= (run those as studies of their own)")
     variants = [[f for f in v.split("+") if f] for v in own["variants"].split(",") if v]
@@ -335,19 +386,17 @@ class CallRecord:
 
 def main(argv: list[str]) -> int:
     call_started = call_start_time()
-    own, overrides = split_script_args(argv, DEFAULTS)
+    own, overrides = parse_options(argv, OPTIONS, CONFIG_KEYS)
+    own["device"] = study_device(own["device"], any(a.startswith("device=") for a in argv))
     variants = variant_list(own)
-    named = bool(own.get("variants"))
+    named = bool(own["variants"])
     studies = [(study_args(own, swap), Path(own["out"]) / "+".join(swap) if named else Path(own["out"]))
                for swap in variants]  # every variant's settings checked before any work
-    if own.get("shard"):  # a worker of train_on_gpus: train its share of the learners, nothing else
+    if own["shard"]:  # a worker of train_on_gpus: train its share of the learners, nothing else
         args, out = studies[0]
         train_phase(args, overrides, out)
         return 0
-    gpus = int(own["gpus"])
-    if own["device"].startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device={own['device']}, but torch sees no CUDA device here; give device=cpu (small "
-                          "sizes: see --help)")
+    gpus = own["gpus"]
     device = torch.cuda.get_device_name() if own["device"].startswith("cuda") else "cpu"
     if gpus > 1:
         device = f"{gpus} x {device}"
@@ -387,4 +436,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS, config=True)

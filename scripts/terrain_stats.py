@@ -15,10 +15,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from omegaconf import OmegaConf  # noqa: E402
 
-from hexnewton.cli import run_cli, split_script_args  # noqa: E402
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.config import EVAL_TERRAINS_FILE, eval_terrain  # noqa: E402
-from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.terrains import make_terrain, surface_statistics  # noqa: E402
+
+
+OPTIONS = [Option("out", str, None, "a markdown file to write the table into as well (unset: printed only)")]
 
 
 def table() -> list[str]:
@@ -40,12 +42,10 @@ def table() -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    args, rest = split_script_args(argv, {"out": None})
-    if rest:
-        raise ConfigError(f"unknown arguments {rest}; accepted: out=<markdown file>")
+    args, _ = parse_options(argv, OPTIONS)
     lines = table()
     print("\n".join(lines))
-    if args.get("out"):
+    if args["out"]:
         text = [
             "# Evaluation terrains",
             "",
@@ -63,4 +63,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS)

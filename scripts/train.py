@@ -1,12 +1,14 @@
 """Train a hexapod controller with PPO.
 
-    python scripts/train.py task=hexapod_flat                    # GPU defaults from the task file
-    python scripts/train.py task=hexapod_flat device=cpu num_envs=16 max_iterations=3
+    python scripts/train.py task=hexapod_flat                    # the task file's sizes, on CUDA where there is one
+    python scripts/train.py task=hexapod_flat device=cpu num_envs=16 max_iterations=3   # a short run on the CPU
     python scripts/train.py task=hexapod_rough arch=centralized seed=3 ppo.learning_rate=3e-4
     python scripts/train.py resume=logs/hexapod_flat/<run>        # continue the newest valid checkpoint
+    python scripts/train.py task_file=my_task.yaml device=cpu     # a task file of your own, outside tasks/
 
 Writes logs/<task>/<run>/: model_<iterations>.pt checkpoints, TensorBoard events, progress.csv and the
-resolved config.yaml.
+resolved config.yaml. Arguments are config keys (listed below; a task file in tasks/ sets many of them) and the
+script's own options.
 """
 
 from __future__ import annotations
@@ -20,12 +22,20 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from hexnewton.cli import Option, help_if_asked, parse_options, run_cli  # noqa: E402
+
+OPTIONS = [
+    Option("task_file", str, None, "a task file of your own (YAML of config keys; may start from a task of tasks/ "
+           "with extends: <task>) instead of task=; its task: key, else its file name, names the run's folder"),
+    Option("verbose", bool, False, "print rsl-rl's model summary when the learner is built"),
+]
+help_if_asked(__name__, __doc__, OPTIONS, config=True)
+
 from omegaconf import OmegaConf  # noqa: E402
 
 from hexnewton.checkpoints import newest_valid_checkpoint, read_checkpoint  # noqa: E402
-from hexnewton.cli import run_cli  # noqa: E402
 from hexnewton.config import (  # noqa: E402
-    changed_keys, config_from_dict, from_yaml_text, iterations_for, load_config, to_yaml,
+    CONFIG_KEYS, changed_keys, config_from_dict, from_yaml_text, iterations_for, load_config, to_yaml,
 )
 from hexnewton.errors import ConfigError  # noqa: E402
 from hexnewton.run_dirs import (  # noqa: E402
@@ -33,7 +43,7 @@ from hexnewton.run_dirs import (  # noqa: E402
 )
 
 
-def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:
+def distributed_overrides(argv: list[str], task_file: str | None = None) -> tuple[list[str], int, int]:
     """Under torchrun: each rank gets its own GPU (cuda:LOCAL_RANK) and seed (seed + RANK); returns
     (argv with those overrides, rank, world size)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -43,7 +53,7 @@ def distributed_overrides(argv: list[str]) -> tuple[list[str], int, int]:
     # NVLink multicast stays off on shared machines (it can take the host's GPUs out of service)
     for key, value in (("NCCL_NVLS_ENABLE", "0"), ("TORCH_SYMM_MEM_DISABLE_MULTICAST", "1"), ("NVSHMEM_DISABLE_NVLS", "1")):
         os.environ.setdefault(key, value)
-    base = load_config(argv)
+    base = load_config(argv, task_file=task_file)
     if not str(base.device).startswith("cuda"):
         raise ConfigError("torchrun training needs device=cuda (one GPU per rank)")
     extra = [f"device=cuda:{local}", f"seed={base.seed + rank}"]
@@ -85,12 +95,25 @@ def iterations_left(cfg, done_iterations: int, done_env_steps: int, world: int =
     return max(0, math.ceil((cfg.total_env_steps - done_env_steps) / per_iteration))
 
 
+CPU_ENVS_NOTE = 64
+"""A training on the CPU of more envs than this, with device left to auto, prints a note (the task files size runs
+for a GPU)."""
+
+
 def main(argv: list[str]) -> int:
-    argv, rank, world = distributed_overrides(argv)
-    cfg = load_config(argv)
+    own, argv = parse_options(argv, OPTIONS, CONFIG_KEYS)
+    argv, rank, world = distributed_overrides(argv, own["task_file"])
+    cfg = load_config(argv, task_file=own["task_file"])
     # imported once the config has been read, so a bad override is refused in 2-3 s (importing torch) and not after
     # the ~13 s that importing Newton, Warp and rsl-rl takes (both measured on the CPU)
+    from hexnewton import training
     from hexnewton.training import build_training
+
+    training.PRINT_MODELS = own["verbose"]
+    if cfg.device == "cpu" and cfg.num_envs > CPU_ENVS_NOTE and not any(a.startswith("device=") for a in argv):
+        print(f"note: no CUDA device here, so this trains on the CPU with the task's {cfg.num_envs} envs, sized for a "
+              f"GPU: hours; for a short run give num_envs=16 max_iterations=8 (the ETA follows the first iteration)",
+              file=sys.stderr, flush=True)
 
     checkpoint, created = None, None
     if cfg.resume:
@@ -144,4 +167,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, OPTIONS, config=True)

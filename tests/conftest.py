@@ -3,6 +3,7 @@ per module and restore them with ``env.reset()``."""
 
 from __future__ import annotations
 
+import ast
 import os
 import subprocess
 import sys
@@ -77,3 +78,25 @@ def run_script(script: str, *args: str, cwd: Path, timeout: int = 300) -> subpro
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.run([sys.executable, str(REPO / "scripts" / script), *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)
+
+
+def script_options(script: str) -> list:
+    """A script's OPTIONS list, read without running the script (each script defines it before its heavy imports)."""
+    from hexnewton.cli import Option
+
+    source = (REPO / "scripts" / script).read_text()
+    start = source.index("OPTIONS = [")
+    depth, end = 0, start
+    for end in range(start + len("OPTIONS = "), len(source)):
+        depth += {"[": 1, "]": -1}.get(source[end], 0)
+        if depth == 0:
+            break
+    names = {"Option": Option, "EVAL_SEED": 12345, "EVAL_INIT_JOINT_NOISE": 0.05}
+    for node in ast.parse(source).body:  # the script's literal constants (MODES = (...)) the list may name
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            try:
+                names[node.targets[0].id] = ast.literal_eval(node.value)
+            except ValueError:
+                pass
+    exec(source[start:end + 1], names)  # noqa: S102 - the list literal alone, of this repository's own script
+    return names["OPTIONS"]

@@ -40,7 +40,7 @@ def refused_in_process(tmp_path, *args) -> str:
 
 @pytest.mark.parametrize("args,needles", [
     (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat", "hexapod_rough"]),
-    (["num_env=8"], ["unknown config key 'num_env'", "num_envs"]),
+    (["num_env=8"], ["unknown argument 'num_env'", "did you mean 'num_envs'"]),
     (["env.decimaton=4"], ["env.decimaton", "env.decimation"]),
     (["num_envs=lots"], ["num_envs"]),
     (["num_envs=-4"], ["num_envs must be a positive"]),
@@ -129,11 +129,12 @@ def test_missing_and_foreign_checkpoints(tmp_path, script):
 @pytest.mark.parametrize("script,flag", [("play", "usd"), ("play", "gif"), ("play", "stochastic"),
                                          ("evaluate", "stochastic"), ("study", "batched_updates")])
 def test_true_false_flags_refuse_other_words(tmp_path, script, flag):
-    """A flag such as ``stochastic=yes`` is refused by name, before any work, instead of silently meaning false."""
+    """A flag such as ``stochastic=maybe`` is refused by name, before any work, instead of silently meaning false
+    (true/false, yes/no, on/off and 1/0 are the words, as in the config)."""
     with pytest.raises(ConfigError) as info:
         where = f"out={tmp_path / 'study'}" if script == "study" else f"checkpoint={tmp_path / 'model_1.pt'}"
-        load_script(script).main([where, f"{flag}=yes"])
-    assert str(info.value) == f"{flag} must be true or false, not 'yes'"
+        load_script(script).main([where, f"{flag}=maybe", "device=cpu"])
+    assert str(info.value) == f"{flag} must be true or false, not 'maybe'"
     assert not any(tmp_path.iterdir()), "a refused run left files"
 
 

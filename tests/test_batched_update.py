@@ -243,3 +243,67 @@ def test_failed_graph_capture_warns_and_continues_eagerly(monkeypatch):
     assert graphed.cuda_graph is False and graphed.graph is None
     for x, y in zip(params_of(runner) + adam_moments(runner), params_of(twin) + adam_moments(twin)):
         assert torch.equal(x, y)
+
+
+def poison_rewards(runner):
+    """A rollout whose advantages are NaN (as a diverging critic or ppo.gamma=nan would make them)."""
+    with torch.inference_mode():  # the storage's tensors were made there
+        runner.alg.storage.rewards.fill_(math.nan)
+        runner.alg.compute_returns(runner.env.get_observations())
+
+
+@pytest.mark.parametrize("path", ["batched", "rsl_rl"])
+def test_a_non_finite_update_is_discarded_and_the_other_learners_update_as_alone(path):
+    from hexnewton.batched_update import DISCARDED
+    from hexnewton.training import guarded_update
+
+    torch.manual_seed(2)
+    runners = []
+    for seed in range(3):
+        env = DummyHexEnv(num_envs=8, seed=seed)
+        runner = runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=1)
+        collect(runner, env)
+        runners.append(runner)
+    alone = copy.deepcopy(runners[2])
+    poison_rewards(runners[1])
+    before = params_of(runners[1]), adam_moments(runners[1]), adam_steps(runners[1]), runners[1].alg.learning_rate
+    if path == "batched":
+        losses = batched_update([r.alg for r in runners])
+        reference = batched_update([alone.alg])[0]
+    else:
+        losses = []
+        for r in [*runners, alone]:
+            torch.manual_seed(7)  # rsl-rl draws each update's minibatch order from the process's stream
+            losses.append(guarded_update(r.alg))
+        reference = losses.pop()
+    assert losses[1].get(DISCARDED) is True and DISCARDED not in losses[0] and DISCARDED not in losses[2]
+    after = params_of(runners[1]), adam_moments(runners[1]), adam_steps(runners[1]), runners[1].alg.learning_rate
+    for was, now in zip(before[0] + before[1], after[0] + after[1]):  # nothing of the update was applied
+        assert torch.equal(was, now)
+    assert after[2] == before[2] or (not before[2] and not any(after[2]))  # no Adam step taken (none, or at 0)
+    assert after[3] == pytest.approx(before[3], rel=1e-6)  # the learning rate (the batched path keeps it in float32)
+    for together, by_itself in zip(params_of(runners[2]), params_of(alone)):
+        assert torch.allclose(together, by_itself, atol=1e-6)
+    assert losses[2]["value"] == pytest.approx(reference["value"], rel=1e-5)
+
+
+def test_discarded_updates_warn_and_three_in_a_row_stop_the_run(tmp_path, capsys):
+    import numpy as np
+
+    from hexnewton.batched_update import DISCARDED
+    from hexnewton.config import load_config
+    from hexnewton.env import STAT_NAMES
+    from hexnewton.errors import TrainingDiverged
+    from hexnewton.training import DISCARD_STOP_ITERATIONS, build_training
+
+    runner, _ = build_training(load_config(["device=cpu", "num_envs=4", "ppo.num_steps_per_env=4"]), tmp_path)
+    runner._open_logs()
+    stats = np.zeros(len(STAT_NAMES))
+    nan = {"value": math.nan, "surrogate": 0.0, DISCARDED: True}
+    runner.finish_iteration(0, 9, stats, 0.1, 0.1, nan, 0.2, 1)
+    assert "the update of iteration 1 came out non-finite (value) and was discarded" in capsys.readouterr().err
+    runner.finish_iteration(1, 9, stats, 0.1, 0.1, {"value": 1.0, "surrogate": 0.0}, 0.2, 2)  # the count starts again
+    for it in range(2, 2 + DISCARD_STOP_ITERATIONS - 1):
+        runner.finish_iteration(it, 9, stats, 0.1, 0.1, nan, 0.2, it + 1)
+    with pytest.raises(TrainingDiverged, match=f"updates of {DISCARD_STOP_ITERATIONS} iterations in a row"):
+        runner.finish_iteration(9, 9, stats, 0.1, 0.1, nan, 0.2, 10)

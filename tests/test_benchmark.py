@@ -14,20 +14,20 @@ from conftest import REPO, load_script
 def _measure(out_dir, *args: str) -> list[dict]:
     """Run benchmark.py with ``args`` (modes, sizes, overrides) into a fresh file in ``out_dir``; its records."""
     out = out_dir / "records.json"
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), *args, "--out", str(out)],
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), *args, f"out={out}"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     return json.loads(out.read_text())
 
 
 # Each benchmark process spends ~13 s importing torch, Newton and Warp on the CPU, so the tests below share two
-# processes, each measuring several modes in turn (as a user's `--mode sim sweep train` does); each test checks
+# processes, each measuring several modes in turn (as a user's `mode=sim,sweep,train` does); each test checks
 # its own mode's records.
 @pytest.fixture(scope="module")
 def simulation_and_training_records(tmp_path_factory) -> dict[str, list[dict]]:
-    """``--mode sim sweep train`` for both architectures: 3 envs, 5 control steps, 2 measured PPO iterations."""
+    """``mode=sim,sweep,train`` for both architectures: 3 envs, 5 control steps, 2 measured PPO iterations."""
     out_dir = tmp_path_factory.mktemp("sim_train")
-    records = _measure(out_dir, "--mode", "sim", "sweep", "train", "--num-envs", "3", "--steps", "5", "--iterations", "2",
+    records = _measure(out_dir, "mode=sim,sweep,train", "num_envs=3", "steps=5", "iterations=2", "device=cpu",
                        "ppo.num_steps_per_env=4")
     assert [r["mode"] for r in records] == ["sim", "sim", "train", "train", "train", "train"]
     return {"sim": records[:1], "sweep": records[1:4], "train": records[4:], "file": [out_dir / "records.json"]}
@@ -35,9 +35,9 @@ def simulation_and_training_records(tmp_path_factory) -> dict[str, list[dict]]:
 
 @pytest.fixture(scope="module")
 def update_and_learners_records(tmp_path_factory) -> dict[str, list[dict]]:
-    """``--mode update learners``: the decentralized update alone, and two learners sharing one simulator."""
-    records = _measure(tmp_path_factory.mktemp("update_learners"), "--mode", "update", "learners", "--arch", "decentralized",
-                       "--num-envs", "2", "--repeats", "1", "--learners", "2", "--iterations", "1",
+    """``mode=update,learners``: the decentralized update alone, and two learners sharing one simulator."""
+    records = _measure(tmp_path_factory.mktemp("update_learners"), "mode=update,learners", "arch=decentralized",
+                       "num_envs=2", "repeats=1", "learners=2", "iterations=1", "device=cpu",
                        "ppo.num_steps_per_env=4", "ppo.num_mini_batches=2")
     return {mode: [r for r in records if r["mode"] == mode] for mode in ("update", "learners")}
 
@@ -64,7 +64,7 @@ def test_profile_categories_follow_the_kernels_warp_module():
 
 
 def test_a_kernel_in_a_module_of_its_own_is_counted_with_its_python_module():
-    """Newton's height-field contact kernel (module="unique") was 'other Warp kernels' in session 51's profile."""
+    """Newton's height-field contact kernel (module="unique") was counted as 'other Warp kernels' in an H200 profile."""
     from newton._src.geometry import contact_reduction_global
 
     bench = load_script("benchmark")
@@ -140,12 +140,12 @@ def test_plot_draws_saved_sim_and_train_records_and_names_a_bad_file(tmp_path):
     records += [{"device": "cpu", "mode": "train", "arch": "centralized", "num_envs": 16, "env_steps_per_s": 90.0},
                 {"device": "cpu", "mode": "legs", "variant": "x", "fwd_bwd_ms": 1.0}]
     (tmp_path / "r.json").write_text(json.dumps(records))
-    script = [sys.executable, str(REPO / "scripts" / "benchmark.py"), "--plot"]
-    ok = subprocess.run([*script, str(tmp_path / "r.json"), "--out", str(tmp_path / "t.png")], capture_output=True, text=True, timeout=120)
+    script = [sys.executable, str(REPO / "scripts" / "benchmark.py")]
+    ok = subprocess.run([*script, f"plot={tmp_path / 'r.json'}", f"out={tmp_path / 't.png'}"], capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0, ok.stderr[-2000:]
     assert "3 records" in ok.stdout and (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
     (tmp_path / "bad.json").write_text("{not json")
-    bad = subprocess.run([*script, str(tmp_path / "bad.json"), "--out", str(tmp_path / "u.png")], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run([*script, f"plot={tmp_path / 'bad.json'}", f"out={tmp_path / 'u.png'}"], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "bad.json" in bad.stderr and not (tmp_path / "u.png").exists()
 
 

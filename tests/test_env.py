@@ -272,7 +272,7 @@ def test_newton_contacts_beyond_capacity_are_reported():
 @pytest.mark.slow
 def test_a_lone_world_gets_a_contact_pool_of_its_own():
     """Many worlds share one contact pool; a single world (play.py) gets MIN_CONTACT_POOL by default, which holds its
-    peak under random targets on the roughest map (41 contacts, session 50 on the CPU), where 40 of its own overflow."""
+    peak under random targets on the roughest map (41 contacts, on the CPU), where 40 of its own overflow."""
     from hexnewton.env import MIN_CONTACT_POOL
 
     for nconmax, overflows in ((None, False), (40, True)):

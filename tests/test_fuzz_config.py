@@ -1,5 +1,6 @@
-"""Property-based: any override of any config key is accepted or refused with a one-line ConfigError, never a
-traceback; an accepted config holds every ranged value inside its range."""
+"""Property-based: any override of any config key, and any value of any script's own option, is accepted or refused
+with a one-line ConfigError, never a traceback; an accepted config holds every ranged value inside its range, an
+accepted option value its type and minimum."""
 
 import json
 import math
@@ -8,8 +9,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from hexnewton.config import RANGES, Config, flatten, load_config
+from hexnewton.cli import parse_options
+from hexnewton.config import CONFIG_KEYS, RANGES, Config, flatten, load_config
 from hexnewton.errors import ConfigError
+
+from conftest import script_options
+
+SCRIPTS = ["train.py", "play.py", "evaluate.py", "study.py", "report.py", "plot_run.py", "export_study.py",
+           "terrain_stats.py", "crash_test.py", "benchmark.py"]
+SCRIPT_OPTIONS = [(script, option) for script in SCRIPTS for option in script_options(script)]
 
 KEYS = sorted(flatten(OmegaConf.to_container(OmegaConf.structured(Config))))
 VALUES = st.one_of(
@@ -42,3 +50,23 @@ def test_any_override_is_accepted_or_refused_in_one_line(key, value):
         got = OmegaConf.select(cfg, ranged)
         if got is not None:
             assert math.isfinite(got) and (got >= low if closed else got > low) and got <= high, override
+
+
+@settings(max_examples=400, deadline=None, derandomize=True)
+@given(which=st.sampled_from(SCRIPT_OPTIONS), value=VALUES)
+def test_any_script_option_value_is_accepted_typed_or_refused_in_one_line(which, value):
+    script, option = which
+    argument = as_override(option.name, value)
+    required = [f"{o.name}=x" for _, o in SCRIPT_OPTIONS if _ == script and o.required and o.name != option.name]
+    try:
+        values, rest = parse_options([*required, argument], script_options(script), CONFIG_KEYS)
+    except ConfigError as err:
+        assert str(err) and "\n" not in str(err), (script, argument)
+        return
+    got = values[option.name]
+    numbers = option.listed and option.kind in (int, float)  # a list of them
+    assert rest == [] and all(isinstance(v, option.kind) for v in (got if numbers else [got])), (script, argument, got)
+    if option.minimum is not None:
+        assert all(v > option.minimum if option.above else v >= option.minimum for v in (got if numbers else [got]))
+    if option.choices is not None:
+        assert all(item in option.choices for item in (got.split(",") if option.listed else [got]))

@@ -82,7 +82,7 @@ def test_captured_update_matches_eager_update(arch):
             assert got[0][key] == pytest.approx(want[0][key], rel=1e-3, abs=1e-5), key
         # within 5 % of how far the eager update moved each tensor so far: cuBLAS may pick other kernels under
         # capture, and Adam turns their rounding into steps of up to the learning rate where a gradient is ~0
-        # (session 36, H200: 1.0e-4 apart); a stale or skipped replay is off by about one whole update
+        # (on an H200: 1.0e-4 apart); a stale or skipped replay is off by about one whole update
         for x, y, x0 in zip(params_of(captured), params_of(eager), initial):
             moved = (y - x0).abs().max().item()
             assert (x - y).abs().max().item() <= 0.05 * moved + 1e-6, ((x - y).abs().max(), moved)

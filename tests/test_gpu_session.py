@@ -229,7 +229,7 @@ def _stand_in_python3(bin_dir: Path, body: str) -> None:
 
 def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_path):
     """A call that only runs `wait` (no `source scripts/gpu_install.sh`) still exports a finished study with the
-    installed packages on PYTHONPATH: session 55's export failed at `import omegaconf` without them."""
+    installed packages on PYTHONPATH: an export failed at `import omegaconf` without them."""
     hx, out, home, site, bin_dir = (tmp_path / name for name in ("hx", "out", "home", "site", "bin"))
     (site / "omegaconf").mkdir(parents=True)  # an installed site, its pure-Python dependencies unpacked
     (hx / "study").mkdir(parents=True)
@@ -278,7 +278,7 @@ def _target_runs(tmp_path, **extra_env) -> list[list[str]]:
 
 def test_target_runs_every_variant_or_only_those_target_variants_names(tmp_path):
     every = _target_runs(tmp_path / "every")
-    assert len(every) == 4 and all(run[:4] == ["scripts/benchmark.py", "--mode", "learners", "--device"] for run in every)
+    assert len(every) == 4 and all(run[:3] == ["scripts/benchmark.py", "mode=learners", "device=cuda"] for run in every)
     assert every[0][-2:] == ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"]  # the closed-form contacts first
     named = _target_runs(tmp_path / "named",
                          TARGET_VARIANTS="task=hexapod_rough env.solver.leg_contacts=closed_form;task=hexapod_flat")

@@ -125,7 +125,7 @@ def test_paper_tasks_are_one_setting_on_two_grounds():
         OmegaConf.to_container(load_config([f"task={t}"])) for t in ("hexapod_flat_paper", "hexapod_rough_paper")
     )
     assert flat.pop("task") == "hexapod_flat_paper" and rough.pop("task") == "hexapod_rough_paper"
-    assert flat["env"].pop("terrain") == {"name": "flat", "params": {}, "seed": 0, "friction": 10.0}
+    assert flat["env"].pop("terrain") == {"name": "flat", "params": {}, "seed": 0, "friction": 10.0, "module": None}
     terrain = rough["env"].pop("terrain")
     assert (terrain["params"]["tiles_x"], terrain["params"]["tiles_y"], terrain["friction"]) == (1, 1, 1.0)
     assert flat == rough

@@ -1,10 +1,12 @@
 """Reliability: the non-finite guard, atomic checkpoints, resuming after SIGKILL, CPU determinism."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -151,8 +153,9 @@ def test_a_crafted_checkpoint_is_refused_without_running_its_code(tmp_path):
     with pytest.raises(ConfigError, match="holds objects other than tensors and plain data"):
         read_checkpoint(crafted)
     assert not marker.exists()
-    committed = [REPO / f for f in subprocess.run(["git", "ls-files", "*model_*.pt"], cwd=REPO, capture_output=True,
-                                                 text=True, check=True).stdout.split()]
+    tracked = subprocess.run(["git", "ls-files", "*model_*.pt"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.split()
+    committed = [REPO / f for f in tracked if re.fullmatch(r"model_\d+\.pt", Path(f).name)]  # not the exports
     assert len(committed) >= 60
     for path in committed:
         assert read_checkpoint(path)["infos"]["format"] == CHECKPOINT_FORMAT

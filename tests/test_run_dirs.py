@@ -3,6 +3,7 @@ directory, names that stay inside their roots, values in their ranges, and no sa
 
 import csv
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,3 +159,37 @@ def test_truncate_progress_drops_the_rows_after_the_checkpoint(tmp_path):
     truncate_progress(tmp_path, 2)
     assert (tmp_path / "progress.csv").read_bytes() == b"iteration,mean_return\r\n1,0.5\r\n2,0.7\r\n"
     truncate_progress(tmp_path / "absent", 2)  # no file: nothing to do
+
+
+def test_outputs_of_a_committed_run_go_under_logs_not_into_results(tmp_path):
+    from hexnewton.run_dirs import COMMITTED_RESULTS, outputs_beside
+
+    committed = COMMITTED_RESULTS / "study" / "train" / "flat" / "centralized_s0"
+    assert outputs_beside(committed) == Path("logs") / "from_results" / "study" / "train" / "flat" / "centralized_s0"
+    assert outputs_beside(tmp_path / "my_run") == tmp_path / "my_run"
+
+
+def test_a_run_whose_worlds_stop_moving_warns_then_stops(tmp_path, capsys):
+    """Three of four worlds whose simulation stops (their bodies put back where they were after every step): the run
+    says so once, and stops when more than half its worlds stay frozen for three iterations in a row."""
+    runner, env = build_training(load_config([*SMALL, "max_iterations=6"]), tmp_path)
+    held = env.body_poses()[:3].clone()
+    step = env.step
+
+    def stopped_step(actions):
+        out = step(actions)
+        env.body_poses()[:3] = held
+        return out
+
+    env.step = stopped_step
+    with pytest.raises(TrainingDiverged, match="worlds were frozen .* in 3 iterations in a row"):
+        runner.learn(6)
+    err = capsys.readouterr().err
+    assert "3 of 4 worlds did not move at all over iteration 1's rollout" in err
+    assert runner.current_learning_iteration == 2, "stopped in the third iteration"
+
+
+def test_a_moving_run_has_no_frozen_worlds(tmp_path, capsys):
+    runner, _ = build_training(load_config([*SMALL, "max_iterations=2"]), tmp_path)
+    runner.learn(2)
+    assert "did not move" not in capsys.readouterr().err

@@ -86,3 +86,19 @@ def test_simulators_trained_together_need_their_own_random_streams():
     sims = [_simulator("centralized", "hexapod_flat", [0], "cpu", None) for _ in range(2)]
     with pytest.raises(ConfigError, match="need an rng_seed each"):
         train_simulators(sims)
+
+
+def test_many_learners_print_one_progress_line_per_simulator(capsys):
+    """Learners trained together print no line each: a simulator prints one for all of them (their iteration, the
+    mean and range of their returns, ETA), at its last iteration at least (a run of one learner keeps its own line:
+    test_cli)."""
+    sims = [_simulator("centralized", "hexapod_flat", [0, 1, 2], "cpu", 21, iterations=2),
+            _simulator("decentralized", "hexapod_flat", [0, 1], "cpu", 22, iterations=2)]
+    train_simulators(sims, batched_updates=True)
+    lines = capsys.readouterr().out.strip().splitlines()
+    progress = [line for line in lines if " it " in line]
+    assert len(progress) == 2, progress  # one per simulator (the last iteration; both take < 10 s here)
+    assert progress[0].startswith("[hexapod_flat/centralized, 3 learners] it     2/2 | return")
+    assert progress[1].startswith("[hexapod_flat/decentralized, 2 learners] it     2/2")
+    assert all("ETA" in line for line in progress)
+    assert not any(runner.quiet for sim in sims for runner in sim.runners), "each learner prints again afterwards"

@@ -123,7 +123,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert f"| 1 | cpu | training (every terrain and architecture at once) | {first['train_s']:.1f} |" in text, "the time per phase"
     assert f"| 2 | cpu | whole call (start-up included) | {second['call_wall_s']:.1f} |" in text
     assert "one captured CUDA graph per iteration" in text
-    # the contacts the controllers' configs name (the default, env.solver.leg_contacts=closed_form since session 55)
+    # the contacts the controllers' configs name (the default, env.solver.leg_contacts=closed_form)
     assert "this project's closed-form leg contacts and Newton's collision pipeline for the boxes" in text
     # PPO sizes against the paper's: 4 envs x 32 steps = 128 samples per update, 4 minibatches of 32, 256 / 128 updates
     assert "| centralized, trained on flat | 4 | 32 | 128 | 4 | 32 | 5 |" in text and "| 2 |" in text

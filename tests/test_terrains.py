@@ -236,8 +236,8 @@ def _rough_poses_of_first_group(groups: int, sorted_contacts: bool, steps: int =
 def test_an_episode_on_a_height_field_does_not_depend_on_how_many_worlds_share_the_simulator():
     """With Newton's contacts sorted (env.solver.sorted_contacts=true) the first group's robots move
     bit for bit alike beside 0 or 2 other groups. Unsorted, the contacts' order depends on the number of worlds, and
-    the poses differed from the first step on (4.7e-10 m, 0.4 m after 40 steps, session 46 on the CPU); session 43's
-    and 46's CPU evaluations of the same controllers on rough_010 gave different episodes that way."""
+    the poses differed from the first step on (4.7e-10 m, 0.4 m after 40 steps, on the CPU); two CPU evaluations of
+    the same controllers on rough_010 gave different episodes that way."""
     alone = _rough_poses_of_first_group(1, sorted_contacts=True)
     beside_others = _rough_poses_of_first_group(3, sorted_contacts=True)
     assert torch.equal(alone, beside_others), (alone - beside_others).abs().max()
@@ -270,7 +270,7 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
     """The study evaluates many controllers in one simulator and, resumed, only the unfinished ones, and
     scripts/evaluate.py one alone: on a height field a controller's episodes must not depend on which others share
     it. evaluation_config sorts Newton's contacts (up to SORTED_CONTACTS_MAX_ENVS envs) for that; unsorted they
-    differed (session 46)."""
+    differed."""
     from hexnewton.env import SORTED_CONTACTS_MAX_ENVS
     from hexnewton.evaluation import evaluate_side_by_side
 
