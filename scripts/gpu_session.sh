@@ -41,13 +41,13 @@
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
 #   graph_legs  the decentralized 16384-env record and fast run with per-leg GEMMs, and the record with TF32
-#   sweep  sim and train records for 256 ... 65536 envs and their plot (issue #7's table), one process per env count
+#   sweep  sim and train records for 256 ... 65536 envs and their plot (the throughput table of docs/PERFORMANCE.md), one process per env count
 #   update the PPO update alone, rsl-rl's / vmapped / CUDA graph, at 16384 envs x 4 and 4096 envs x 16 minibatches
 #   profile  one training iteration per architecture at 16384 envs under the profiler, PROFILE_OVERRIDES applied
 #   rough  the simulation alone on flat and on the 0.10 m height map at the study's 30720 worlds (five contact
 #          settings, the closed-form leg contacts first), and a profile of one training iteration on the height map
 #   target training iterations of the study's 30 learners x 1024 envs on the 0.10 m map with the closed-form leg
-#          contacts, on flat, and on the map with every shape colliding and with feet and body alone: what issue #8's
+#          contacts, on flat, and on the map with every shape colliding and with feet and body alone: what the study's
 #          15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
@@ -102,7 +102,7 @@ phase_bench() {
   python3 scripts/benchmark.py mode=legs device=cuda num_envs=131072 out="$b/legs.json"
 }
 
-phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spread and a profile of the rollout
+phase_probe() {  # the run-to-run spread and a profile of the rollout
   local b="$HX/bench"
   python3 scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=10 repeats=3 arch=decentralized \
     out="$b/determinism.json"
@@ -111,7 +111,7 @@ phase_probe() {  # the two measurements #6 and #7 still lack: the run-to-run spr
   done
 }
 
-phase_perleg() {  # issue #7's 70 % at 16384 envs after policy.leg_matmul became auto, each record beside the simulation-
+phase_perleg() {  # the 70 % target at 16384 envs after policy.leg_matmul became auto, each record beside the simulation-
   # alone baseline of this very card (it may be an H200 or another H100 than the earlier records'); one process per record
   local b="$HX/bench"
   python3 scripts/benchmark.py mode=sim device=cuda num_envs=16384 steps=100 out="$b/sim_per_leg.json"
@@ -192,8 +192,8 @@ phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 
     out="$HX/paper_smoke" $(update_override)
 }
 
-phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one controller with more envs per iteration (issue
-  # #7's < 20 s); 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more
+phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one controller with more envs per iteration (the
+  # < 20 s target); 8192 envs x 4 minibatches (20 PPO iterations: too few updates to learn); more
   # minibatches keep the number of gradient steps of the 1024-env runs (157 iterations x 4) with fewer, larger iterations
   local envs=${FAST_ENVS:-4096} minibatches=${FAST_MINIBATCHES:-16} tag=${1:-}
   shift || true
@@ -206,7 +206,7 @@ phase_fast() {  # [TAG OVERRIDE...] the paper's 5.12 M env steps for one control
   done
 }
 
-phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs (issue #7's
+phase_graph() {  # the PPO update captured as one CUDA graph: the 16384-env records and the fast runs (the
   # targets); the per-leg and TF32 variants follow in phase graph_legs
   # the simulation alone and both architectures' training on one simulator (the 70 % is taken within one process)
   python3 scripts/benchmark.py mode=sweep device=cuda num_envs=16384 steps=100 iterations=3 \
@@ -247,7 +247,7 @@ for arch in ("centralized", "decentralized"):
 PY
 }
 
-phase_sweep() {  # issue #7's table and plot at this code: per env count one process (a second simulator in one
+phase_sweep() {  # the throughput table and plot at this code: per env count one process (a second simulator in one
   # process ran slower on an H100) that times the simulation alone and both architectures' training on one
   # simulator; the PPO update as update_override names it. SWEEP_ENVS overrides the env counts.
   local b="$HX/bench" graph envs
@@ -293,7 +293,7 @@ phase_rough() {  # height-field contacts at the study's 30720 worlds (H100: a ro
     out="$b/rough_profile.json" task=hexapod_rough
 }
 
-phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 30 learners x 1024 envs (batched captured
+phase_target() {  # the study's 15-minute target: a training iteration of the study's 30 learners x 1024 envs (batched captured
   # updates, fresh policies) on the 0.10 m map with this project's closed-form leg contacts (the study's
   # contacts), on the plane, and on the map with Newton's contacts for every shape (how the
   # earlier studies trained) and for the feet and body alone (2.4x the simulation speed on an H200);
@@ -309,7 +309,7 @@ phase_target() {  # issue #8's 15 minutes: a training iteration of the study's 3
   done
 }
 
-phase_ddp1() {  # issue #9 on a one-GPU machine: the torchrun/NCCL code path with one rank, then resume through it
+phase_ddp1() {  # multi-GPU training on a one-GPU machine: the torchrun/NCCL code path with one rank, then resume through it
   local run="$HX/ddp1/hexapod_flat/ddp1"
   torchrun --standalone --nproc_per_node=1 scripts/train.py task=hexapod_flat device=cuda num_envs=1024 max_iterations=3 \
     log_root="$HX/ddp1" run_name=ddp1 save_interval=1

@@ -2,17 +2,16 @@
 
     python scripts/lock_dependencies.py            # write requirements.lock anew: the newest releases that the ranges
                                                    # in pyproject.toml allow, resolved in a fresh virtual environment
-    python scripts/lock_dependencies.py --check    # run the tests (-m "not slow") against the newest releases allowed,
+    python scripts/lock_dependencies.py check=true # run the tests (-m "not slow") against the newest releases allowed,
                                                    # without the lock, and say which versions differ from it
 
 pyproject.toml keeps the supported ranges; the lock is what a fresh install gets (``pip install -c
-requirements.lock -e .``), so the suite passes tomorrow as it does today. ``--check`` shows drift before users meet
+requirements.lock -e .``), so the suite passes tomorrow as it does today. ``check=true`` shows drift before users meet
 it: a new release that breaks a test fails there first, and the lock is refreshed once it passes.
 """
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import platform
 import re
@@ -21,6 +20,16 @@ import sys
 import tempfile
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
+from hexnewton.errors import ConfigError  # noqa: E402
+
+OPTIONS = [
+    Option("check", bool, False, 'run the tests (-m "not slow") against the newest allowed releases; the lock is not '
+           "written"),
+    Option("keep", str, None, "build the environment in this folder (a new one) and keep it, instead of a temporary one"),
+]
 REPO = Path(__file__).resolve().parent.parent
 LOCK = REPO / "requirements.lock"
 TORCH = "torch==2.13.0"  # installed first: this version's CPU build lies on the development machines' disk
@@ -73,7 +82,7 @@ def lock_text(pins: dict[str, str]) -> str:
         "# Every package a fresh install of hexnewton gets, pinned: the README's commands and .ci/run install with\n"
         "# `pip install -c requirements.lock ...`. pyproject.toml holds the supported ranges.\n"
         f"# Resolved on {today} with Python {platform.python_version()} ({sys.platform}, {platform.machine()}) by\n"
-        "# `python scripts/lock_dependencies.py` (run it again to refresh; `--check` tests the newest releases\n"
+        "# `python scripts/lock_dependencies.py` (run it again to refresh; `check=true` tests the newest releases\n"
         "# first).\n"
     )
     return header + "".join(f"{name}=={pins[name]}\n" for name in sorted(pins, key=str.lower))
@@ -88,33 +97,17 @@ def differences(old: dict[str, str], new: dict[str, str]) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="example: python scripts/lock_dependencies.py --check",
-    )
-    parser.add_argument(
-        "--check",
-        action="store_true",
-        help='run the tests (-m "not slow") against the newest allowed releases; the lock is not written',
-    )
-    parser.add_argument(
-        "--keep",
-        metavar="DIR",
-        type=Path,
-        default=None,
-        help="build the environment in DIR (a new folder) and keep it, instead of a temporary one",
-    )
-    args = parser.parse_args(argv)
-    if args.keep is not None and args.keep.exists():
-        parser.error(f"--keep {args.keep}: that path exists; name a new folder")
+    args, _ = parse_options(argv, OPTIONS)
+    keep = Path(args["keep"]) if args["keep"] else None
+    if keep is not None and keep.exists():
+        raise ConfigError(f"keep={keep}: that path exists; name a new folder")
     with tempfile.TemporaryDirectory(prefix="hexnewton-lock-") as tmp:
-        where = args.keep or Path(tmp) / "venv"
+        where = keep or Path(tmp) / "venv"
         python = fresh_environment(where)
         newest = frozen(python)
         had_lock = LOCK.is_file()
         changed = differences(read_lock(), newest) if had_lock else []
-        if args.check:
+        if args["check"]:
             code = subprocess.run([str(python), "-m", "pytest", "-q", "-m", "not slow"], cwd=REPO).returncode
             print("newest allowed releases against requirements.lock:")
             print("\n".join(changed) or "  the same versions")
@@ -132,4 +125,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    run_cli(main, OPTIONS)

@@ -130,7 +130,7 @@ def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_pa
 
 
 def test_fast_task_is_the_papers_budget_in_40_iterations_and_trains():
-    """tasks/hexapod_flat_fast.yaml (issue #7's < 20 s run): 5.12 M env steps as 40 iterations of 4096 envs x 32
+    """tasks/hexapod_flat_fast.yaml (the < 20 s run): 5.12 M env steps as 40 iterations of 4096 envs x 32
     steps; at a tiny size its settings train on the CPU (the captured update runs eagerly there)."""
     import torch
 

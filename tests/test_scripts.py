@@ -18,7 +18,7 @@ from hexnewton.errors import ConfigError
 from conftest import REPO, load_script, run_script, script_options
 
 USER_SCRIPTS = ["train.py", "play.py", "evaluate.py", "study.py", "report.py", "plot_run.py", "export_study.py",
-                "terrain_stats.py", "crash_test.py", "benchmark.py"]
+                "terrain_stats.py", "crash_test.py", "benchmark.py", "lock_dependencies.py"]
 HEAVY = ("torch", "warp", "newton", "rsl_rl", "mujoco_warp")
 CHECKPOINT = REPO / "results" / "hexapod_flat_h200" / "decentralized" / "model_157.pt"
 
