@@ -65,14 +65,20 @@ def test_full_batch_update_matches_rsl_rl(arch, mode, leg_matmul, schedule):
         assert losses[key] == pytest.approx(losses_ref[key], rel=1e-4, abs=1e-6), key
 
 
-def test_learners_do_not_influence_each_other():
-    torch.manual_seed(1)
+def three_decentralized_learners() -> list:
+    """Three decentralized learners, each with a rollout of its own env (seeds 0, 1, 2), 2 epochs of one minibatch."""
     runners = []
     for seed in range(3):
         env = DummyHexEnv(num_envs=8, seed=seed)
         runner = runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=1)
         collect(runner, env)
         runners.append(runner)
+    return runners
+
+
+def test_learners_do_not_influence_each_other():
+    torch.manual_seed(1)
+    runners = three_decentralized_learners()
     alone = copy.deepcopy(runners[1])
     before = params_of(alone)
     batched_update([r.alg for r in runners])
@@ -258,12 +264,7 @@ def test_a_non_finite_update_is_discarded_and_the_other_learners_update_as_alone
     from hexnewton.training import guarded_update
 
     torch.manual_seed(2)
-    runners = []
-    for seed in range(3):
-        env = DummyHexEnv(num_envs=8, seed=seed)
-        runner = runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=1)
-        collect(runner, env)
-        runners.append(runner)
+    runners = three_decentralized_learners()
     alone = copy.deepcopy(runners[2])
     poison_rewards(runners[1])
     before = params_of(runners[1]), adam_moments(runners[1]), adam_steps(runners[1]), runners[1].alg.learning_rate
