@@ -1,5 +1,5 @@
 """Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
-does not spend device time compiling them (the first build on a fresh machine took 115 s on an H200).
+does not spend its time compiling them (the first build on a fresh machine took 115 s on an H200).
 
     python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
     python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache from_gpu=.gpu/warp_cache_from_gpu
