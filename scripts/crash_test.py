@@ -13,6 +13,8 @@ env-step count that checkpoint holds. Writes one JSON record (counts and every t
 from __future__ import annotations
 
 import json
+import os
+import platform
 import random
 import signal
 import subprocess
@@ -116,7 +118,9 @@ def main(argv: list[str]) -> int:
     train_trials = [t for t in trials if t["killed"] == "train"]
     resumes = [t for t in train_trials if "resumed_correctly" in t]
     summary = {
-        "what": "SIGKILL at random moments of training (a checkpoint every iteration) and evaluation, CPU",
+        "what": "SIGKILL at random moments of training (a checkpoint every iteration) and evaluation, CPU "
+                f"({os.cpu_count()}-core {platform.machine()} machine; `python scripts/crash_test.py "
+                f"{' '.join(argv)}`)",
         "date": time.strftime("%Y-%m-%d"), "versions": package_versions(), "kills": kills,
         "kills_in_training": len(train_trials), "kills_in_evaluation": kills - len(train_trials),
         "processes_finished_before_their_kill": sum(t["exited_before_the_kill"] is not None for t in trials),
