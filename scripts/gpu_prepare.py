@@ -39,7 +39,11 @@ sys.path.insert(0, str(REPO))
 from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
-OPTIONS = [Option("force", bool, False, "pack everything again, even the parts that are current")]
+OPTIONS = [
+    Option("force", bool, False, "pack everything again, even the parts that are current"),
+    Option("resume", str, None, "a folder of an earlier wait's files (hx_small.tgz, hx_ckpt.tgz.part-*) to carry "
+           "too, spread over the calls' free room, for `gpu_session.sh restore /tmp/wh` in the last call"),
+]
 # what the site parts hold: pack-wheels.sh's packages (x1, x2) and gpu_pack_site.sh's pure-Python ones (x3: these,
 # with what omegaconf requires at run time as its installed metadata says, pure_python_distributions())
 WHEEL_DISTRIBUTIONS = ("newton", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib", "tensordict")
@@ -230,6 +234,56 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
     return plan
 
 
+RESUME_FILES = ("hx_small.tgz", "hx_ckpt.tgz.part-*")
+"""What `gpu_session.sh wait` brings back for `restore` on a fresh machine."""
+
+
+def add_resume_files(gpu_dir: Path, plan: list[list[str]], tree: int, resume: Path) -> list[list[str]]:
+    """Copy an earlier wait's files (RESUME_FILES in ``resume``) into the calls of ``plan`` where they fit beside the
+    working tree (largest first, into the first call with room), and into calls of their own after them where they
+    do not. Every call copies its folder into /tmp/wh, where `gpu_session.sh restore /tmp/wh` finds them. Returns the
+    plan with those calls added."""
+    files = sorted((f for pattern in RESUME_FILES for f in resume.glob(pattern)), key=lambda f: -f.stat().st_size)
+    if not any(f.name == "hx_small.tgz" for f in files):
+        raise ConfigError(f"resume={resume}: no hx_small.tgz there (a `gpu_session.sh wait`'s files)")
+    room = CALL_LIMIT - CALL_MARGIN - tree
+    carried = [sum(folder_bytes(gpu_dir.parent / path) for path in carry) for carry in plan]
+    plan = [list(carry) for carry in plan]
+    for f in files:
+        size = f.stat().st_size
+        fits = [n for n, used in enumerate(carried) if used + size <= room]
+        if not fits:
+            if size > room:
+                raise ConfigError(f"{f} ({size / 2**20:.1f} MiB) does not fit a device call beside the working tree")
+            folder = gpu_dir / f"call{len(plan) + 1}"
+            folder.mkdir()
+            plan.append([f".gpu/{folder.name}"])
+            carried.append(0)
+            fits = [len(plan) - 1]
+        n = fits[0]
+        shutil.copy2(f, gpu_dir / f"call{n + 1}" / f.name)
+        carried[n] += size
+    return plan
+
+
+def call_commands(plan: list[list[str]], installs: int, resumed: bool) -> list[str]:
+    """The command of each call of ``plan``: every call copies its folder into /tmp/wh; call ``installs`` (the last of
+    the site's) installs; the last call restores an earlier wait's files, if any."""
+    commands = []
+    for n in range(1, len(plan) + 1):
+        parts = [f"{'mkdir -p /tmp/wh && ' if n == 1 else ''}cp .gpu/call{n}/* /tmp/wh/"]
+        if n == installs:
+            parts.append("source scripts/gpu_install.sh")
+        if n == len(plan) and resumed:
+            if n != installs:
+                parts.append("source scripts/gpu_install.sh")
+            parts.append("bash scripts/gpu_session.sh restore /tmp/wh")
+        if n == len(plan):
+            parts.append("bash scripts/gpu_session.sh start <phases> && bash scripts/gpu_session.sh wait 520")
+        commands.append(" && ".join(parts))
+    return commands
+
+
 def main(argv: list[str]) -> int:
     own, _ = parse_options(argv, OPTIONS)
     force = own["force"]
@@ -249,10 +303,14 @@ def main(argv: list[str]) -> int:
     run_step([sys.executable, "scripts/gpu_precompile.py"], "kernel cache")
     tree = tree_bytes()
     plan = split_for_calls(gpu_dir, tree)
-    print(f"ready to carry beside the working tree ({tree / 2**20:.1f} MiB), one call after another:")
-    for n, carry in enumerate(plan, 1):
+    installs = len(plan)
+    if own["resume"]:
+        plan = add_resume_files(gpu_dir, plan, tree, Path(own["resume"]))
+    print(f"ready to carry beside the working tree ({tree / 2**20:.1f} MiB), one call after another (within 30 s):")
+    for n, (carry, command) in enumerate(zip(plan, call_commands(plan, installs, bool(own["resume"]))), 1):
         mib = sum(folder_bytes(REPO / path) for path in carry) / 2**20
-        print(f"  call {n}: carry {json.dumps(carry)} ({mib:.1f} MiB)")
+        print(f"  call {n}: carry {json.dumps(carry)} ({mib:.1f} MiB): {command}")
+    print("  then: bash scripts/gpu_session.sh wait 560, call after call")
     return 0
 
 

@@ -11,7 +11,8 @@
 # (warp_cache.tgz.part-*, 11 MB) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/, and gpu_prepare.py
 # packs its binaries into .gpu/warp_cache with the CPU-built ones (a fresh H100's first rough process: 189 s without
 # them, 47 s with them). An earlier machine's files for `restore` (a `wait`'s hx_small.tgz and hx_ckpt.tgz.part-*, kept
-# in a folder of .gpu/) go in a call of their own before `start`, with `source scripts/gpu_install.sh` again.
+# in a folder of .gpu/): `python scripts/gpu_prepare.py resume=<that folder>` spreads them over the calls' free room
+# (calls of their own where there is none) and prints each call's command, the last one with `restore /tmp/wh`.
 # Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
 #
 #   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background

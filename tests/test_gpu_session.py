@@ -476,3 +476,33 @@ def test_the_site_is_cut_into_calls_that_fit_beside_the_working_tree(tmp_path, m
     assert plan[-1][1:] == [".gpu/x3", ".gpu/warp_cache"]
     with pytest.raises(ConfigError, match="leaves no room"):
         prepare.split_for_calls(gpu, tree=900)
+
+
+def test_an_earlier_waits_files_are_spread_over_the_calls_and_restored_in_the_last(tmp_path, monkeypatch):
+    """gpu_prepare.py resume=DIR: hx_small.tgz and the checkpoint parts go where the calls have room (a call of their
+    own where none has), no call is over the limit, and the last call's command restores them from /tmp/wh."""
+    prepare = load_script("gpu_prepare")
+    monkeypatch.setattr(prepare, "CALL_LIMIT", 1000)
+    monkeypatch.setattr(prepare, "CALL_MARGIN", 10)
+    gpu = tmp_path / ".gpu"
+    for name, size in (("x1", 700), ("x2", 500), ("x3", 50), ("warp_cache", 70)):
+        (gpu / name).mkdir(parents=True)
+        (gpu / name / ("site.tar.xz.part-aa" if name in ("x1", "x2") else "part")).write_bytes(b"s" * size)
+    resume = tmp_path / "resume"
+    resume.mkdir()
+    wanted = {"hx_small.tgz": 200, "hx_ckpt.tgz.part-aa": 450, "hx_ckpt.tgz.part-ab": 120}
+    for name, size in wanted.items():
+        (resume / name).write_bytes(name.encode() * (size // len(name)) + b"x" * (size % len(name)))
+    plan = prepare.split_for_calls(gpu, tree=300)
+    installs = len(plan)
+    plan = prepare.add_resume_files(gpu, plan, 300, resume)
+    for carry in plan:
+        assert sum(prepare.folder_bytes(tmp_path / path) for path in carry) + 300 <= 1000 - 10
+    placed = {f.name: f.read_bytes() for c in gpu.glob("call*") for f in c.iterdir() if f.name.startswith("hx_")}
+    assert placed == {name: (resume / name).read_bytes() for name in wanted}
+    commands = prepare.call_commands(plan, installs, resumed=True)
+    assert commands[0].startswith("mkdir -p /tmp/wh && cp .gpu/call1/* /tmp/wh/")
+    assert "source scripts/gpu_install.sh" in commands[installs - 1]
+    assert "restore /tmp/wh" in commands[-1] and "restore" not in " ".join(commands[:-1])
+    with pytest.raises(ConfigError, match="no hx_small.tgz"):
+        prepare.add_resume_files(gpu, plan, 300, tmp_path)
