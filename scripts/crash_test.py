@@ -71,6 +71,19 @@ def check_run(run_dir: Path, verified: set[str]) -> dict:
             "newest_iteration": data["iter"] if data else 0, "newest_env_steps": data["infos"]["env_steps"] if data else 0}
 
 
+def final_resume(run_dir: Path, root: Path, expected: tuple[int, int]) -> dict:
+    """After the last kill: resume once more, for one iteration, and check that it continued after the newest
+    checkpoint (so that the last kill's recovery is checked too, not only those a later trial resumed)."""
+    iteration = expected[0]
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "train.py"), f"resume={run_dir}",
+                             f"max_iterations={iteration + 1}"], cwd=root, capture_output=True, text=True, timeout=600)
+    data = read_checkpoint(run_dir / f"model_{iteration + 1}.pt") if (run_dir / f"model_{iteration + 1}.pt").is_file() else None
+    return {"trial": "final resume", "exit_code": result.returncode,
+            "resumed_correctly": result.returncode == 0 and data is not None
+            and f"resuming {run_dir / f'model_{iteration}.pt'} at iteration {iteration + 1}" in result.stdout
+            and data["infos"]["env_steps"] == 16 * (iteration + 1)}
+
+
 def main(argv: list[str]) -> int:
     args, _ = parse_options(argv, OPTIONS)
     kills, eval_every, max_wait = args["kills"], args["eval_every"], args["max_wait"]
@@ -115,8 +128,10 @@ def main(argv: list[str]) -> int:
         trials.append(record)
         expected = (state["newest_iteration"], state["newest_env_steps"])
         print(json.dumps(record), flush=True)
+    final = final_resume(run_dir, root, expected)
+    print(json.dumps(final), flush=True)
     train_trials = [t for t in trials if t["killed"] == "train"]
-    resumes = [t for t in train_trials if "resumed_correctly" in t]
+    resumes = [t for t in train_trials if "resumed_correctly" in t] + [final]
     summary = {
         "what": "SIGKILL at random moments of training (a checkpoint every iteration) and evaluation, CPU "
                 f"({os.cpu_count()}-core {platform.machine()} machine; `python scripts/crash_test.py "
@@ -128,7 +143,7 @@ def main(argv: list[str]) -> int:
         "resumes": len(resumes), "resumes_continuing_correctly": sum(t["resumed_correctly"] for t in resumes),
         "partial_evaluation_files": sum(len(t.get("partial_evaluations", [])) for t in trials),
         "inconsistent_env_steps": sum(not t["env_steps_consistent"] for t in trials),
-        "trials": trials,
+        "trials": [*trials, final],
     }
     out = Path(args["out"])
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -172,3 +172,6 @@ def test_crash_test_kills_training_and_evaluation_and_checks_every_resume(tmp_pa
     assert record["kills"] == 2 and record["kills_in_training"] == 1 and record["kills_in_evaluation"] == 1
     assert record["unreadable_checkpoints"] == 0 and record["partial_evaluation_files"] == 0
     assert record["inconsistent_env_steps"] == 0 and record["trials"][0]["checkpoints"] >= 1
+    # the last kill's recovery is checked too: one more resume, for one iteration, after the newest checkpoint
+    assert record["trials"][-1]["trial"] == "final resume"
+    assert record["resumes"] == record["resumes_continuing_correctly"] == 1
