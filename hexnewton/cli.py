@@ -11,7 +11,7 @@ import difflib
 import math
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from hexnewton.errors import ConfigError, TrainingDiverged
 
@@ -38,8 +38,7 @@ class Option:
         """The value ``text`` gives this option, or a ConfigError saying what is accepted. A ``listed`` option of
         numbers gives the list of them; of texts, the text as given (each item checked against ``choices``)."""
         if self.listed and self.kind in (int, float):
-            return [Option(self.name, self.kind, None, self.help, minimum=self.minimum, above=self.above).parse(item)
-                    for item in text.split(",")]
+            return [replace(self, listed=False).parse(item) for item in text.split(",")]
         if self.kind is bool:
             if text.lower() in TRUE_WORDS or text.lower() in FALSE_WORDS:
                 return text.lower() in TRUE_WORDS

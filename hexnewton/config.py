@@ -192,13 +192,18 @@ def read_task_file(path: Path) -> DictConfig:
     """A task file's keys (a YAML mapping), or a ConfigError naming the file and what is wrong with it."""
     if not path.is_file():
         raise ConfigError(f"task_file={path}: no such file")
+    return yaml_mapping(path.read_text(), f"task file {path}")
+
+
+def yaml_mapping(text: str, source: str) -> DictConfig:
+    """``text`` as a YAML mapping of keys, or a ConfigError naming ``source``: not YAML, or not a mapping."""
     try:
-        text = OmegaConf.load(path)
-    except Exception as err:  # noqa: BLE001 - yaml's and omegaconf's errors alike: not a task file
-        raise ConfigError(f"task file {path} is not YAML ({str(err).splitlines()[0][:120]})") from None
-    if not isinstance(text, DictConfig):
-        raise ConfigError(f"task file {path} is not a mapping of config keys")
-    return text
+        tree = OmegaConf.create(text)
+    except Exception as err:  # noqa: BLE001 - yaml's and omegaconf's errors alike: not a config
+        raise ConfigError(f"{source} is not YAML ({str(err).splitlines()[0][:120]})") from None
+    if not isinstance(tree, DictConfig):
+        raise ConfigError(f"{source} is not a mapping of config keys")
+    return tree
 
 
 def task_chain(task: str) -> list[Path]:
@@ -441,13 +446,7 @@ def to_yaml(cfg: DictConfig) -> str:
 def from_yaml_text(text: str, source: str) -> DictConfig:
     """A resolved run config (as saved in a checkpoint), re-validated against the schema; text that is not a YAML
     mapping of config keys is a ConfigError naming ``source``."""
-    try:
-        tree = OmegaConf.create(text)
-    except Exception as err:  # noqa: BLE001 - yaml's and omegaconf's errors alike: not a config
-        raise ConfigError(f"{source} is not YAML ({str(err).splitlines()[0][:120]})") from None
-    if not isinstance(tree, DictConfig):
-        raise ConfigError(f"{source} is not a mapping of config keys")
-    cfg = _merge(OmegaConf.structured(Config), tree, source)
+    cfg = _merge(OmegaConf.structured(Config), yaml_mapping(text, source), source)
     cfg.device = resolve_device(cfg.device)
     OmegaConf.set_readonly(cfg, True)
     return cfg

@@ -178,7 +178,7 @@ class HexRunner(OnPolicyRunner):
                   file=sys.stderr, flush=True)
         elif bad:
             newest = checkpoints_in(self.log_dir)[:1] if self.log_dir is not None and self.log_dir.is_dir() else []
-            raise TrainingDiverged(f"{self.run_cfg.run_name or 'the run'} diverged in iteration {it + 1}: non-finite "
+            raise TrainingDiverged(f"{name} diverged in iteration {it + 1}: non-finite "
                                    f"{', '.join(bad)} loss; nothing of it was saved (newest checkpoint: "
                                    f"{newest[0] if newest else 'none'}); lower ppo.learning_rate or check the config")
         self._check_guard(it, float(stats_row[STAT_NAMES.index("guard")]))
@@ -278,11 +278,11 @@ class HexRunner(OnPolicyRunner):
         summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in scalars])
         self.writer._get_file_writer().add_summary(summary, it + 1)
         self._write_progress(record)
+        if self.quiet:
+            return record
         eta = datetime.timedelta(seconds=int(elapsed / done_its * (total_it - it - 1)))
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
         vel = f"{record['mean_forward_velocity']:+.3f}" if "mean_forward_velocity" in record else "   n/a"
-        if self.quiet:
-            return record
         name = f"[{self.run_cfg.run_name}] " if isinstance(self.env, EnvSlice) else ""
         print(f"{name}it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
               f"{steps_per_s:>9,.0f} steps/s | collect {collect_s:5.2f}s update {update_s:5.2f}s | ETA {eta}", flush=True)
@@ -652,8 +652,8 @@ def guarded_update(alg) -> dict:
     before = (copy.deepcopy(alg.actor.state_dict()), copy.deepcopy(alg.critic.state_dict()),
               copy.deepcopy(alg.optimizer.state_dict()), alg.learning_rate)
     losses = alg.update()
-    finite = all(math.isfinite(v) for v in losses.values()) and all(
-        bool(torch.isfinite(p).all()) for p in [*alg.actor.parameters(), *alg.critic.parameters()])
+    finite = all(math.isfinite(v) for v in losses.values()) and bool(torch.stack(  # one read from the device
+        [torch.isfinite(p).all() for p in [*alg.actor.parameters(), *alg.critic.parameters()]]).all())
     if finite:
         return losses
     alg.actor.load_state_dict(before[0])
