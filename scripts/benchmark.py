@@ -50,7 +50,7 @@ OPTIONS = [
     Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
     Option("repeats", int, 3, "runs per setting in determinism mode, updates per variant in update mode", minimum=1),
     Option("out", str, "logs/benchmark.json", "the JSON file the records are appended to (plot: the PNG)"),
-    Option("from_trace", str, None, "instead of measuring: device time by category from saved profile traces "
+    Option("from_trace", str, None, "instead of measuring: GPU kernel time by category from saved profile traces "
            "(*.trace.json[.gz]), comma-separated"),
     Option("plot", str, None, "instead of measuring: env-steps/s vs envs of the sim/train records in these JSON "
            "files, comma-separated, plotted to out (PNG)"),
@@ -533,7 +533,7 @@ def summarize_device_records(records, modules: dict[str, str], top: int = 15) ->
 
 
 def categorize_trace(trace: Path, task: str) -> dict:
-    """Device time by category from a saved Chrome trace (``from_trace=``), with this machine's kernel modules
+    """GPU kernel time by category from a saved Chrome trace (``from_trace=``), with this machine's kernel modules
     (build one small env first so that every Warp module is loaded)."""
     from hexnewton.env import HexapodEnv
 
