@@ -111,10 +111,10 @@ def step_environments(envs: int, steps: int) -> None:
 
 def gpu_built_binaries(parts_dir: Path, version: str) -> dict[str, bytes]:
     """The binaries and metadata (``.cubin``, ``.o``, ``.meta``) of Warp ``version`` in a kernel cache brought back
-    from a GPU machine (``parts_dir``: a ``gpu_session.sh wait``'s ``warp_cache.tgz.part-*``), by name in the pack
-    (``warp/<version>/<module>/<file>``); {} when ``parts_dir`` holds none. Sources and MathDx's LTO inputs are left out:
-    a module whose binary is cached is not compiled again."""
-    parts = sorted(parts_dir.glob("warp_cache.tgz.part-*"))
+    from a GPU machine (``parts_dir``: a ``gpu_session.sh wait``'s ``warp_cache.tgz``, whole or as ``.part-*``), by
+    name in the pack (``warp/<version>/<module>/<file>``); {} when ``parts_dir`` holds none. Sources and MathDx's LTO
+    inputs are left out: a module whose binary is cached is not compiled again."""
+    parts = sorted(parts_dir.glob("warp_cache.tgz")) or sorted(parts_dir.glob("warp_cache.tgz.part-*"))
     if not parts:
         return {}
     found = {}

@@ -234,7 +234,7 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
     return plan
 
 
-RESUME_FILES = ("hx_small.tgz", "hx_ckpt.tgz.part-*")
+RESUME_FILES = ("hx_small.tgz", "hx_small.tgz.part-*", "hx_ckpt.tgz", "hx_ckpt.tgz.part-*")
 """What `gpu_session.sh wait` brings back for `restore` on a fresh machine."""
 
 
@@ -244,7 +244,7 @@ def add_resume_files(gpu_dir: Path, plan: list[list[str]], tree: int, resume: Pa
     do not. Every call copies its folder into /tmp/wh, where `gpu_session.sh restore /tmp/wh` finds them. Returns the
     plan with those calls added."""
     files = sorted((f for pattern in RESUME_FILES for f in resume.glob(pattern)), key=lambda f: -f.stat().st_size)
-    if not any(f.name == "hx_small.tgz" for f in files):
+    if not any(f.name.startswith("hx_small.tgz") for f in files):
         raise ConfigError(f"resume={resume}: no hx_small.tgz there (a `gpu_session.sh wait`'s files)")
     room = CALL_LIMIT - CALL_MARGIN - tree
     carried = [sum(folder_bytes(gpu_dir.parent / path) for path in carry) for carry in plan]

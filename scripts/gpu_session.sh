@@ -52,10 +52,12 @@
 #          15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
-# Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT: hx_small.tgz (all but
-# checkpoints and traces), hx_traces.tgz (profiler traces, if < 15 MiB), hx_ckpt.tgz.part-* (newest checkpoints),
-# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study; of an unfinished one
-# its finished parts, study_partial.tgz), warp_cache parts.
+# Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
+# limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
+# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.tgz (all but
+# checkpoints and traces), hx_ckpt.tgz (newest checkpoints), study_partial.tgz (an unfinished study's finished parts),
+# hx_traces.tgz (profiler traces), warp_cache.tgz (Warp's kernel cache). What does not fit is named on stderr;
+# PACK_SKIP=hx_ckpt,warp_cache (say) leaves archives out.
 set -u
 HX=${HX:-/tmp/hx}
 # A call that did not `source scripts/gpu_install.sh` (a later call's `wait`, whose export_study.py imports omegaconf)
@@ -339,44 +341,70 @@ run_phases() {
   done
 }
 
-pack() {  # at most 8 files of 16 MiB, 64 MiB in all come back (the device tool's limits)
-  local out=${OUT:-/tmp/out} skip_study=()
+OUT_FILES=8                 # the device tool brings back at most 8 files,
+OUT_BYTES=$((63 * 1048576))  # 64 MiB in all (a MiB kept spare)
+PART_BYTES=15M               # and 16 MiB a file: larger archives go as NAME.part-aa, -ab, ...
+
+send() {  # ARCHIVE in $stage into $out, whole or in parts, if it fits in what is left of the files and bytes that
+  # come back
+  local archive=$1 files bytes
+  [ -f "$stage/$archive" ] || return 0
+  if [ "$(stat -c %s "$stage/$archive")" -gt 15728640 ]; then
+    split -b "$PART_BYTES" "$stage/$archive" "$stage/$archive.part-" && rm "$stage/$archive"
+  fi
+  files=$(find "$out" -type f | wc -l)
+  bytes=$(find "$out" -type f -printf '%s\n' | awk '{s += $1} END {print s + 0}')
+  local new_files new_bytes
+  new_files=$(find "$stage" -maxdepth 1 -type f -name "$archive*" | wc -l)
+  new_bytes=$(find "$stage" -maxdepth 1 -type f -name "$archive*" -printf '%s\n' | awk '{s += $1} END {print s + 0}')
+  if [ $((files + new_files)) -gt "$OUT_FILES" ] || [ $((bytes + new_bytes)) -gt "$OUT_BYTES" ]; then
+    echo "$archive ($((new_bytes / 1048576)) MiB in $new_files files) not sent back: beside what is packed before it," \
+         "it would pass the $OUT_FILES files or 64 MiB that come back" >&2
+    return 0
+  fi
+  mv "$stage/$archive"* "$out/"
+}
+
+pack() {  # archives in order of need, each sent while the device tool's limits leave room (send); PACK_SKIP=a,b
+  # names archives not to send (e.g. PACK_SKIP=hx_ckpt when the checkpoints are already here and no longer change)
+  local out=${OUT:-/tmp/out} stage=/tmp/hx_pack skip_study=()
   mkdir -p "$out"
+  rm -rf "$stage" && mkdir -p "$stage"
   # a finished study (summary.csv written) as it goes into git: small files and actor-only checkpoints (about 6 MB
   # for 60 controllers instead of 36); an unfinished one keeps its full checkpoints below, to resume from
   if [ -f "$HX/study/summary.csv" ] && rm -rf /tmp/study_export && \
      python3 scripts/export_study.py src="$HX/study" dst=/tmp/study_export/study; then
-    tar czf "$out/study_export.tgz" -C /tmp/study_export study
+    tar czf "$stage/study_export.tgz" -C /tmp/study_export study
     skip_study=(-path ./study -prune -o)
   elif [ -f "$HX/study/study.json" ] && rm -rf /tmp/study_export && \
      python3 scripts/export_study.py src="$HX/study" dst=/tmp/study_export/study finished_only=true; then
-    # an unfinished one: also its finished parts as they go into git (final controllers, evaluation files), to
-    # commit at once, since the full checkpoints below are git-ignored and do not reach the next session
-    tar czf "$out/study_partial.tgz" -C /tmp/study_export study
+    # an unfinished one: also its finished parts as they go into git (final controllers, evaluation files)
+    tar czf "$stage/study_partial.tgz" -C /tmp/study_export study
   fi
-  tar czf "$out/hx_small.tgz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' --exclude='*trace.json.gz' .
-  # profiler traces only if they fit (their categorised sums are in the records of hx_small.tgz)
-  (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf /tmp/hx_traces.tgz --null -T -)
-  if [ "$(stat -c %s /tmp/hx_traces.tgz)" -lt 15728640 ]; then
-    cp /tmp/hx_traces.tgz "$out/"
-  else
-    echo "profiler traces are $(du -h /tmp/hx_traces.tgz | cut -f1) compressed: not sent back"
-  fi
+  tar czf "$stage/hx_small.tgz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' --exclude='*trace.json.gz' .
   # the newest checkpoint of every run directory (of the study only while it is unfinished)
   (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
      ls -v "$d"/model_*.pt | tail -1
-   done | tar czf - -T - | split -b 15M - "$out/hx_ckpt.tgz.part-")
-  # Warp's kernel cache (CUDA binaries for this card's architecture), if small enough to come back: keep it in
-  # .gpu/warp_cache/ here and carry it next time; scripts/gpu_install.sh unpacks it (saves the first compile)
-  if [ -d "$HOME/.cache/warp" ]; then
-    tar czf /tmp/warp_cache.tgz -C "$HOME/.cache" warp
-    if [ "$(stat -c %s /tmp/warp_cache.tgz)" -lt 31457280 ]; then
-      split -b 15M /tmp/warp_cache.tgz "$out/warp_cache.tgz.part-"
-    else
-      echo "warp kernel cache is $(du -h /tmp/warp_cache.tgz | cut -f1) compressed: not sent back"
-    fi
-  fi
+   done | tar czf "$stage/hx_ckpt.tgz" -T -)
+  # profiler traces (their categorised sums are in the records of hx_small.tgz)
+  (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf "$stage/hx_traces.tgz" --null -T -)
+  # Warp's kernel cache (CUDA binaries for this card's architecture): keep it in .gpu/warp_cache_from_gpu/ here;
+  # gpu_prepare.py packs its binaries into .gpu/warp_cache (saves the first compile)
+  if [ -d "$HOME/.cache/warp" ]; then tar czf "$stage/warp_cache.tgz" -C "$HOME/.cache" warp; fi
+  for archive in study_export.tgz hx_small.tgz hx_ckpt.tgz study_partial.tgz hx_traces.tgz warp_cache.tgz; do
+    case ",${PACK_SKIP:-}," in
+      *",${archive%.tgz},"*) echo "${archive} not sent back (PACK_SKIP)" ;;
+      *) send "$archive" ;;
+    esac
+  done
   ls -la "$out"
+}
+
+unpack() {  # DIR NAME: the archive NAME of an earlier wait in DIR, whole or in parts, unpacked into $HX
+  if [ -f "$1/$2" ]; then tar xzf "$1/$2" -C "$HX"
+  elif compgen -G "$1/$2.part-*" >/dev/null; then cat "$1/$2".part-* | tar xzf - -C "$HX"
+  else return 1
+  fi
 }
 
 phases() { declare -F | sed -n 's/^declare -f phase_//p' | tr '\n' ' '; }  # every phase_* function above
@@ -398,12 +426,12 @@ case "${1:-}" in
     shift
     run_phases "$@"
     ;;
-  restore)  # DIR: what one earlier `wait` brought back (hx_small.tgz, hx_ckpt.tgz.part-*), unpacked into $HX, so that
-    # `start study` on a fresh machine resumes where the last pack left it (after a machine was taken back)
+  restore)  # DIR: what one earlier `wait` brought back (hx_small.tgz and hx_ckpt.tgz, whole or in parts), unpacked
+    # into $HX, so that `start study` on a fresh machine resumes where the last pack left it (after a machine was
+    # taken back)
     dir=${2:?usage: bash scripts/gpu_session.sh restore DIR (the files of an earlier wait: hx_small.tgz, hx_ckpt.tgz.part-*)}
-    [ -f "$dir/hx_small.tgz" ] || { echo "restore: no hx_small.tgz in $dir" >&2; exit 2; }
-    tar xzf "$dir/hx_small.tgz" -C "$HX"
-    if compgen -G "$dir/hx_ckpt.tgz.part-*" >/dev/null; then cat "$dir"/hx_ckpt.tgz.part-* | tar xzf - -C "$HX"; fi
+    unpack "$dir" hx_small.tgz || { echo "restore: no hx_small.tgz (or its parts) in $dir" >&2; exit 2; }
+    unpack "$dir" hx_ckpt.tgz || true
     rm -f "$HX/driver.pid"  # a process id of the other machine
     echo "restored into $HX: $(find "$HX" -name 'model_*.pt' | wc -l) checkpoints"
     ;;

@@ -16,6 +16,11 @@ from conftest import REPO, load_script
 from hexnewton.errors import ConfigError
 
 
+def _archive(out: Path, name: str) -> bytes:
+    """The archive ``name`` that `wait` packed into ``out``, whole or from its parts."""
+    return b"".join(p.read_bytes() for p in sorted(out.glob(f"{name}*")))
+
+
 def _names(data: bytes) -> set[str]:
     with tarfile.open(fileobj=io.BytesIO(data), mode="r:*") as tar:  # gzip (what `wait` packs) or xz (the cache)
         return {m.name.lstrip("./") for m in tar.getmembers() if m.isfile()}
@@ -44,9 +49,9 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     assert {"study/train/flat/centralized_s0/progress.csv", "logs/study.log"} <= small
     assert not any(n.endswith((".pt", ".gz")) or "tfevents" in n for n in small)
     assert _names((out / "hx_traces.tgz").read_bytes()) == {"bench/profile_centralized_trace.json.gz"}
-    checkpoints = b"".join(p.read_bytes() for p in sorted(out.glob("hx_ckpt.tgz.part-*")))
+    checkpoints = _archive(out, "hx_ckpt.tgz")
     assert _names(checkpoints) == {"study/train/flat/centralized_s0/model_157.pt"}  # the newest only, by number
-    cache = b"".join(p.read_bytes() for p in sorted(out.glob("warp_cache.tgz.part-*")))
+    cache = _archive(out, "warp_cache.tgz")
     assert _names(cache) == {"warp/kernel.o"}
 
 
@@ -81,7 +86,7 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     with tarfile.open(out / "study_export.tgz") as tar:
         slim = torch.load(tar.extractfile("study/train/flat/decentralized_s0/model_157.pt"), weights_only=False)
     assert slim["infos"]["actor_only"] and "optimizer_state_dict" not in slim
-    checkpoints = b"".join(p.read_bytes() for p in sorted(out.glob("hx_ckpt.tgz.part-*")))
+    checkpoints = _archive(out, "hx_ckpt.tgz")
     assert _names(checkpoints) == {"fast_4096/hexapod_flat/centralized/model_40.pt"}
 
 
@@ -118,7 +123,7 @@ def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
     assert _names((out / "study_partial.tgz").read_bytes()) == {
         "study/study.json", "study/eval/centralized_flat_s0_on_flat.csv",
         base + "config.yaml", base + "progress.csv", base + f"model_{final}.pt"}
-    checkpoints = b"".join(p.read_bytes() for p in sorted(out.glob("hx_ckpt.tgz.part-*")))
+    checkpoints = _archive(out, "hx_ckpt.tgz")
     assert _names(checkpoints) == {base + f"model_{final}.pt", f"study/train/rough_010/centralized_s1/model_{final - 7}.pt"}
 
 
@@ -506,3 +511,44 @@ def test_an_earlier_waits_files_are_spread_over_the_calls_and_restored_in_the_la
     assert "restore /tmp/wh" in commands[-1] and "restore" not in " ".join(commands[:-1])
     with pytest.raises(ConfigError, match="no hx_small.tgz"):
         prepare.add_resume_files(gpu, plan, 300, tmp_path)
+
+
+def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_name(tmp_path):
+    """An archive over 15 MiB comes back in parts that `restore` joins again; archives are sent in order of need
+    while the 8 files and 64 MiB that come back leave room, and one that does not fit is named, not sent."""
+    hx, out, home, fresh = tmp_path / "hx", tmp_path / "out", tmp_path / "home", tmp_path / "fresh"
+    run = hx / "study" / "train" / "flat" / "centralized_s0"
+    run.mkdir(parents=True)
+    (run / "progress.csv").write_text("iteration\n1\n")
+    (hx / "logs").mkdir()
+    big = os.urandom(20 * 2**20)  # incompressible: hx_small.tgz is about 20 MiB
+    (hx / "logs" / "study.log").write_bytes(big)
+    (run / "model_9.pt").write_bytes(os.urandom(30 * 2**20))  # hx_ckpt.tgz about 30 MiB
+    (home / ".cache" / "warp").mkdir(parents=True)
+    (home / ".cache" / "warp" / "kernel.o").write_bytes(os.urandom(20 * 2**20))  # beyond the 64 MiB: left out
+    script = str(REPO / "scripts" / "gpu_session.sh")
+    env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
+    result = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    sent = sorted(p.name for p in out.iterdir())
+    assert "hx_small.tgz.part-aa" in sent and "hx_small.tgz.part-ab" in sent and "hx_small.tgz" not in sent
+    assert all(p.stat().st_size <= 16 * 2**20 for p in out.iterdir())
+    assert sum(p.stat().st_size for p in out.iterdir()) <= 64 * 2**20 and len(sent) <= 8
+    assert not any(name.startswith("warp_cache") for name in sent)
+    assert "warp_cache.tgz" in result.stderr and "not sent back" in result.stderr
+
+    env["HX"] = str(fresh)
+    result = subprocess.run(["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert (fresh / "logs" / "study.log").read_bytes() == big
+    assert (fresh / "study" / "train" / "flat" / "centralized_s0" / "model_9.pt").stat().st_size == 30 * 2**20
+
+    skipped = tmp_path / "skipped"
+    env.update(HX=str(hx), OUT=str(skipped), PACK_SKIP="hx_ckpt,warp_cache")
+    result = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert not any(p.name.startswith(("hx_ckpt", "warp_cache")) for p in skipped.iterdir())
+    assert any(p.name.startswith("hx_small") for p in skipped.iterdir())
