@@ -18,8 +18,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from hexnewton.errors import ConfigError
-from hexnewton.run_dirs import PLAIN_NAME, check_plain_name
 from hexnewton.robot import DEFAULT_URDF_NAME, REPO_ROOT
+from hexnewton.run_dirs import PLAIN_NAME, check_plain_name
 
 TASKS_DIR = REPO_ROOT / "tasks"
 LEG_MATMULS = ("auto", "batched", "per_leg")
@@ -29,7 +29,7 @@ EVAL_TERRAINS_FILE = TASKS_DIR / "eval_terrains.yaml"
 
 @dataclass
 class TerrainCfg:
-    name: str = "flat"  # a registered terrain (hexnewton.terrains.terrain_names())
+    name: str = "flat"  # a registered terrain (hexnewton.sim.terrains.terrain_names())
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0  # the terrain's own seed: the same map for every run that names it
     friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (robot: 1)
@@ -46,10 +46,10 @@ class SolverCfg:
     nconmax: int | None = None  # contacts per world; None: from the robot's shapes; pool >= MIN_CONTACT_POOL
     njmax: int | None = None  # constraint rows per world; None: sized from nconmax
     use_cuda_graph: bool = True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
-    contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.env.contact_pipeline)
+    contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.sim.env.contact_pipeline)
     sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
-    # 8191 envs on a height field (hexnewton.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
+    # 8191 envs on a height field (hexnewton.sim.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
     contact_gap: float = 0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
     # report a contact once they are closer than the sum of their gaps, 2 x contact_gap (0.005 finds 37 % fewer contacts
     # than 0.01, the robots moving bit for bit alike: README, "Contacts on height fields")
@@ -58,7 +58,7 @@ class SolverCfg:
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
     leg_contacts: str = "closed_form"  # closed_form | newton: who finds the legs' (spheres', capsules') contacts with a
-    # height field: this project's closed-form kernel (hexnewton.leg_contacts: a rough_010 iteration of 30 x 1024 envs
+    # height field: this project's closed-form kernel (hexnewton.sim.leg_contacts: a rough_010 iteration of 30 x 1024 envs
     # 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes' contacts are Newton's either
     # way); LEG_CONTACTS
 
@@ -154,7 +154,7 @@ class PPOCfg:
     adam_eps: float = 1.0e-8  # Adam's epsilon (torch's default; baselines ppo2 used 1e-5)
     normalize_advantage_per_mini_batch: bool = False  # false: over the whole rollout (rsl-rl) | true: per minibatch
     # (baselines ppo2)
-    vmapped_update: bool = False  # run a learner's update through hexnewton.batched_update (as one learner of a
+    vmapped_update: bool = False  # run a learner's update through hexnewton.rl.batched_update (as one learner of a
     # batch): losses, KL and the adaptive learning rate stay on the device, where rsl-rl's PPO reads them to the host
     # in every minibatch
     cuda_graph_update: bool | None = None  # capture the vmapped update (this learner's, or a study's batched one) as

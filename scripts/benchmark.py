@@ -86,7 +86,7 @@ def device_memory_used(device: str) -> int:
 def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
     import warp as wp
 
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     baseline = device_memory_used(device)
     start = time.perf_counter()
@@ -134,7 +134,7 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
 
 
 def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     baseline = device_memory_used(device)
     start = time.perf_counter()
@@ -144,7 +144,7 @@ def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
 
 def measure_train(runner, cfg, iterations: int, device: str, built_from: float, baseline: int) -> dict:
     """Full PPO training with ``runner``: one warm-up iteration (compile, capture), then ``iterations`` timed."""
-    from hexnewton.training import wants_graph_update
+    from hexnewton.rl.training import wants_graph_update
 
     runner.learn(1)  # compile + first iteration
     synchronize(device)
@@ -179,8 +179,8 @@ def bench_one_simulator(cfg, archs: list[str], steps: int, iterations: int, devi
     train record counts the simulator and its own runner (the runner before it is freed first)."""
     import gc
 
-    from hexnewton.env import HexapodEnv
-    from hexnewton.training import HexRunner, seed_everything
+    from hexnewton.rl.training import HexRunner, seed_everything
+    from hexnewton.sim.env import HexapodEnv
 
     baseline = device_memory_used(device)
     start = time.perf_counter()
@@ -208,8 +208,8 @@ def bench_update(cfg, repeats: int, device: str) -> list[dict]:
     the vmapped update run eagerly, and the same captured as a CUDA graph (``ppo.cuda_graph_update``; on CUDA
     only). Storage keeps its data after an update (``clear`` only rewinds), so every repeat updates on the same
     rollout; parameters move on, which does not change the work."""
-    from hexnewton.batched_update import BatchedUpdate
-    from hexnewton.training import build_training
+    from hexnewton.rl.batched_update import BatchedUpdate
+    from hexnewton.rl.training import build_training
 
     runner, env = build_training(cfg, log_dir=None)
     runner.learn(1)  # one real rollout (and the kernels' compilation)
@@ -242,8 +242,8 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
     same worlds (so collection minus simulation is the learners' own cost)."""
     from omegaconf import OmegaConf
 
-    from hexnewton.multi import build_learners
-    from hexnewton.training import train_learners
+    from hexnewton.rl.multi import build_learners
+    from hexnewton.rl.training import train_learners
 
     cfgs = [OmegaConf.merge(cfg, {"arch": "centralized" if k < learners // 2 else "decentralized", "seed": k})
             for k in range(learners)]
@@ -269,13 +269,13 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
 
 def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> dict:
     """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
-    learners, all trained at once (hexnewton.training.train_simulators: on CUDA each simulator on its own stream,
+    learners, all trained at once (hexnewton.rl.training.train_simulators: on CUDA each simulator on its own stream,
     the updates of all launched together): seconds per iteration of collection and of the updates, for every
     simulator's learners at once."""
     from omegaconf import OmegaConf
 
-    from hexnewton.multi import build_learners, simulator_to
-    from hexnewton.training import train_simulators
+    from hexnewton.rl.multi import build_learners, simulator_to
+    from hexnewton.rl.training import train_simulators
 
     sims = []
     for index, (task, cfg) in enumerate(cfgs_by_task.items()):
@@ -303,7 +303,7 @@ def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> di
 
 def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
     """Forward + backward of the actor on a batch of ``num_envs`` observations, per architecture."""
-    from hexnewton.policies import build_actor_for_benchmark
+    from hexnewton.rl.policies import build_actor_for_benchmark
 
     records = []
     for arch in ("centralized", "decentralized"):
@@ -327,7 +327,7 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
     four ways, to choose how ``LegMLP`` should multiply: its own batched ``baddbmm``, six plain GEMMs (one per
     leg), one block-diagonal GEMM per layer, and ``baddbmm`` with TF32 tensor cores."""
     from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
-    from hexnewton.policies import LegMLP
+    from hexnewton.rl.policies import LegMLP
 
     layout = ObservationLayout(ACTOR_TERMS)
     indices = leg_input_indices(layout, cfg.graph)
@@ -394,7 +394,7 @@ def bench_determinism(cfg, repeats: int, iterations: int):
     from omegaconf import OmegaConf
 
     from hexnewton.errors import ConfigError
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     for deterministic in (False, True):
         record = {"mode": "determinism", "deterministic": deterministic, "arch": cfg.arch, "num_envs": cfg.num_envs,
@@ -473,7 +473,7 @@ def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
     category, and the number of device-to-host copies per control step."""
     from torch.profiler import ProfilerActivity, profile
 
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     runner, env = build_training(cfg, log_dir=None)
     runner.learn(1)
@@ -535,7 +535,7 @@ def summarize_device_records(records, modules: dict[str, str], top: int = 15) ->
 def categorize_trace(trace: Path, task: str) -> dict:
     """GPU kernel time by category from a saved Chrome trace (``from_trace=``), with this machine's kernel modules
     (build one small env first so that every Warp module is loaded)."""
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     cfg = load_config(["device=cpu"], task=task)
     env = HexapodEnv(cfg.env, 1, device="cpu", seed=0)
@@ -553,7 +553,7 @@ def categorize_trace(trace: Path, task: str) -> dict:
 
 def plot_records(files: list[Path], out: Path) -> None:
     """The throughput figure (env-steps/s vs envs, simulation alone and training per architecture) from record files."""
-    from hexnewton.plots import plot_throughput
+    from hexnewton.study.plots import plot_throughput
 
     if out.suffix != ".png":
         raise ConfigError(f"plot= writes a PNG; out={out} does not end in .png")

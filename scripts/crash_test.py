@@ -37,8 +37,8 @@ OPTIONS = [
 ]
 help_if_asked(__name__, __doc__, OPTIONS)
 
-from hexnewton.checkpoints import checkpoints_in, read_checkpoint  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.rl.checkpoints import checkpoints_in, read_checkpoint  # noqa: E402
 
 TRAIN = ["task=hexapod_flat", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "save_interval=1",
          "max_iterations=100000", "run_name=crash"]

@@ -63,9 +63,9 @@ def main(argv: list[str]) -> int:
                           "replace=true")
     import json
 
-    from hexnewton import training
     from hexnewton.config import dotted_overrides, resolve_device
-    from hexnewton.evaluation import evaluation_config, load_policy, run_episodes, summarize, write_episode_csv
+    from hexnewton.evaluation.episodes import evaluation_config, load_policy, run_episodes, summarize, write_episode_csv
+    from hexnewton.rl import training
     from hexnewton.run_dirs import atomic_write_text
 
     training.PRINT_MODELS = args["verbose"]

@@ -97,7 +97,7 @@ def step_environments(envs: int, steps: int) -> None:
     import torch
 
     from hexnewton.config import load_config
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     for overrides in (["task=hexapod_flat"], ["task=hexapod_rough"], ["task=hexapod_rough", "env.solver.sorted_contacts=true"],
                       ["task=hexapod_rough", "env.solver.leg_contacts=newton"], ["task=hexapod_flat_paper"],

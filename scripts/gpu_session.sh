@@ -121,7 +121,7 @@ phase_perleg() {  # the 70 % target at 16384 envs after policy.leg_matmul became
   train_records_16384 "$b/train_per_leg.json"
 }
 
-phase_vmapped() {  # the update through hexnewton.batched_update (no host reads per minibatch), one learner, both archs
+phase_vmapped() {  # the update through hexnewton.rl.batched_update (no host reads per minibatch), one learner, both archs
   train_records_16384 "$HX/bench/train_vmapped_update.json" ppo.vmapped_update=true
 }
 
@@ -144,10 +144,10 @@ phase_paper_bench() {  # the paper profile's shape: 30 learners of 1024 samples 
   # (the update before a change, on the same card), into paper_learners_baseline.json
   local task shape
   if [ -n "${BASELINE_UPDATE:-}" ]; then
-    cp hexnewton/batched_update.py /tmp/batched_update_current.py && cp "$BASELINE_UPDATE" hexnewton/batched_update.py
+    cp hexnewton/rl/batched_update.py /tmp/batched_update_current.py && cp "$BASELINE_UPDATE" hexnewton/rl/batched_update.py
     python3 scripts/benchmark.py mode=learners device=cuda task=hexapod_flat_paper learners=30 num_envs=16 \
       iterations=5 ppo.num_steps_per_env=64 out="$HX/bench/paper_learners_baseline.json"
-    cp /tmp/batched_update_current.py hexnewton/batched_update.py
+    cp /tmp/batched_update_current.py hexnewton/rl/batched_update.py
   fi
   for task in hexapod_flat_paper hexapod_rough_paper; do
     for shape in "16 64" "64 16"; do

@@ -90,14 +90,14 @@ def main(argv: list[str]) -> int:
 
     import numpy as np
 
-    from hexnewton import training
-    from hexnewton.checkpoints import read_checkpoint
     from hexnewton.config import dotted_overrides, resolve_device
-    from hexnewton.evaluation import config_from_checkpoint, load_policy, run_episodes, summarize
-    from hexnewton.export import export_policy
-    from hexnewton.plots import plot_gait
-    from hexnewton.render import render_gif
+    from hexnewton.evaluation.episodes import config_from_checkpoint, load_policy, run_episodes, summarize
+    from hexnewton.evaluation.export import export_policy
+    from hexnewton.evaluation.render import render_gif
+    from hexnewton.rl import training
+    from hexnewton.rl.checkpoints import read_checkpoint
     from hexnewton.run_dirs import atomic_write_text, outputs_beside
+    from hexnewton.study.plots import plot_gait
 
     training.PRINT_MODELS = args["verbose"]
     episodes = args["episodes"]

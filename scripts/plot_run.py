@@ -28,7 +28,7 @@ def main(argv: list[str]) -> int:
     progress = progress / "progress.csv" if progress.is_dir() else progress
     if not progress.is_file():
         raise ConfigError(f"no progress.csv at {progress}")
-    from hexnewton.plots import plot_progress_columns
+    from hexnewton.study.plots import plot_progress_columns
 
     out = Path(own["out"] or progress.with_name("progress.png"))
     try:

@@ -17,8 +17,7 @@ from omegaconf import OmegaConf  # noqa: E402
 
 from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.config import EVAL_TERRAINS_FILE, eval_terrain  # noqa: E402
-from hexnewton.terrains import make_terrain, surface_statistics  # noqa: E402
-
+from hexnewton.sim.terrains import make_terrain, surface_statistics  # noqa: E402
 
 OPTIONS = [Option("out", str, None, "a markdown file to write the table into as well (unset: printed only)")]
 

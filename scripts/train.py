@@ -33,13 +33,23 @@ help_if_asked(__name__, __doc__, OPTIONS, config=True)
 
 from omegaconf import OmegaConf  # noqa: E402
 
-from hexnewton.checkpoints import newest_valid_checkpoint, read_checkpoint  # noqa: E402
 from hexnewton.config import (  # noqa: E402
-    CONFIG_KEYS, changed_keys, config_from_dict, from_yaml_text, iterations_for, load_config, to_yaml,
+    CONFIG_KEYS,
+    changed_keys,
+    config_from_dict,
+    from_yaml_text,
+    iterations_for,
+    load_config,
+    to_yaml,
 )
 from hexnewton.errors import ConfigError  # noqa: E402
+from hexnewton.rl.checkpoints import newest_valid_checkpoint, read_checkpoint  # noqa: E402
 from hexnewton.run_dirs import (  # noqa: E402
-    LOCK_NAME, RunLock, atomic_write_text, remove_stale_temporaries, truncate_progress,
+    LOCK_NAME,
+    RunLock,
+    atomic_write_text,
+    remove_stale_temporaries,
+    truncate_progress,
 )
 
 
@@ -106,8 +116,8 @@ def main(argv: list[str]) -> int:
     cfg = load_config(argv, task_file=own["task_file"])
     # imported once the config has been read, so a bad override is refused in 2-3 s (importing torch) and not after
     # the ~13 s that importing Newton, Warp and rsl-rl takes (both measured on the CPU)
-    from hexnewton import training
-    from hexnewton.training import build_training
+    from hexnewton.rl import training
+    from hexnewton.rl.training import build_training
 
     training.PRINT_MODELS = own["verbose"]
     if cfg.device == "cpu" and cfg.num_envs > CPU_ENVS_NOTE and not any(a.startswith("device=") for a in argv):

@@ -25,6 +25,18 @@ def load_script(name: str):
     return module
 
 
+LIBRARY_MAINS = {"study": "hexnewton.study.protocol", "report": "hexnewton.study.report",
+                 "export_study": "hexnewton.study.export"}
+"""Scripts whose work is a library module's ``main(argv)``: the script only answers --help and calls it."""
+
+
+def script_main(name: str):
+    """The ``main(argv)`` that ``scripts/<name>.py`` runs: a library module's, else the script's own."""
+    import importlib
+
+    return importlib.import_module(LIBRARY_MAINS[name]).main if name in LIBRARY_MAINS else load_script(name).main
+
+
 def has_cuda() -> bool:
     return torch.cuda.is_available()
 
@@ -45,7 +57,7 @@ def make_env(num_envs: int = 4, seed: int | list[int] = 0, terrain: str | None =
     from omegaconf import OmegaConf
 
     from hexnewton.config import EnvCfg, TerrainCfg, eval_terrain
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     cfg = EnvCfg()
     for key, value in env_overrides.items():
@@ -81,8 +93,16 @@ def run_script(script: str, *args: str, cwd: Path, timeout: int = 300) -> subpro
 
 
 def script_options(script: str) -> list:
-    """A script's OPTIONS list, read without running the script (each script defines it before its heavy imports)."""
+    """A script's OPTIONS list, read without running the script (each script defines it before its heavy imports;
+    the study's commands take theirs from hexnewton.study.options)."""
     from hexnewton.cli import Option
+
+    name = script.removesuffix(".py")
+    if name in LIBRARY_MAINS:
+        from hexnewton.study import options
+
+        return {"study": options.STUDY_OPTIONS, "report": options.REPORT_OPTIONS,
+                "export_study": options.EXPORT_OPTIONS}[name]
 
     source = (REPO / "scripts" / script).read_text()
     start = source.index("OPTIONS = [")

@@ -4,8 +4,8 @@ import xml.etree.ElementTree as ET
 
 import pytest
 import torch
+from conftest import load_script, run_script, script_main
 
-from conftest import load_script, run_script
 from hexnewton.errors import ConfigError
 from hexnewton.robot import DEFAULT_URDF
 
@@ -84,9 +84,10 @@ def test_urdf_missing_a_leg_joint(tmp_path):
 
 
 def test_height_field_with_nan(tmp_path):
-    from hexnewton.errors import ConfigError
-    from hexnewton.terrains import Terrain, make_terrain, register_terrain
     import numpy as np
+
+    from hexnewton.errors import ConfigError
+    from hexnewton.sim.terrains import Terrain, make_terrain, register_terrain
 
     @register_terrain("_bad_input_nan")
     def nan_field(seed: int = 0) -> Terrain:
@@ -109,7 +110,7 @@ def checkpoint(tmp_path_factory):
 
 @pytest.mark.parametrize("script", ["play", "evaluate"])
 def test_missing_and_foreign_checkpoints(tmp_path, script):
-    main = load_script(script).main
+    main = script_main(script)
 
     def refused(*args):
         with pytest.raises(ConfigError) as info:
@@ -133,7 +134,7 @@ def test_true_false_flags_refuse_other_words(tmp_path, script, flag):
     (true/false, yes/no, on/off and 1/0 are the words, as in the config)."""
     with pytest.raises(ConfigError) as info:
         where = f"out={tmp_path / 'study'}" if script == "study" else f"checkpoint={tmp_path / 'model_1.pt'}"
-        load_script(script).main([where, f"{flag}=maybe", "device=cpu"])
+        script_main(script)([where, f"{flag}=maybe", "device=cpu"])
     assert str(info.value) == f"{flag} must be true or false, not 'maybe'"
     assert not any(tmp_path.iterdir()), "a refused run left files"
 
@@ -159,7 +160,7 @@ def test_deterministic_mode_that_cannot_compile_is_named(monkeypatch):
     import warp as wp
 
     from hexnewton.config import EnvCfg, SolverCfg
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     def refuse(self, *args, **kwargs):
         raise wp.WarpDeterminismError('Error while parsing function "k":\n    a[i] += b[i]\n;Deterministic mode cannot compile this kernel.')
@@ -174,10 +175,11 @@ def test_deterministic_mode_that_cannot_compile_is_named(monkeypatch):
 def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(checkpoint, tmp_path):
     import shutil
 
-    from hexnewton.checkpoints import save_actor_only
-    from hexnewton.evaluation import load_actor
-    from hexnewton.layout import ACTOR_TERMS, ObservationLayout
     from tensordict import TensorDict
+
+    from hexnewton.evaluation.episodes import load_actor
+    from hexnewton.layout import ACTOR_TERMS, ObservationLayout
+    from hexnewton.rl.checkpoints import save_actor_only
 
     run = tmp_path / "run"
     shutil.copytree(checkpoint.parent, run)

@@ -3,11 +3,11 @@
 import pytest
 import torch
 
-from hexnewton.batched_rollout import learner_groups
 from hexnewton.config import load_config
-from hexnewton.ippo import IPPO
-from hexnewton.multi import build_learners
-from hexnewton.training import train_learners
+from hexnewton.rl.batched_rollout import learner_groups
+from hexnewton.rl.ippo import IPPO
+from hexnewton.rl.multi import build_learners
+from hexnewton.rl.training import train_learners
 
 STEPS = 6
 

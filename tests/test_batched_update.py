@@ -5,9 +5,9 @@ import math
 
 import pytest
 import torch
-
-from hexnewton.batched_update import BatchedUpdate, batched_update
 from test_policies import DummyHexEnv, runner_for
+
+from hexnewton.rl.batched_update import BatchedUpdate, batched_update
 
 
 def collect(runner, env, steps=8):
@@ -95,7 +95,7 @@ def test_learners_do_not_influence_each_other():
                                          ("decentralized", "cuda_graph_update")])
 def test_one_learner_trains_through_the_vmapped_update(arch, switch, monkeypatch):
     from hexnewton.config import load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8", f"arch={arch}", f"ppo.{switch}=true"])
     runner, env = build_training(cfg, log_dir=None)
@@ -122,7 +122,7 @@ def test_cuda_graph_update_default_resolves_by_device_and_batchability(device, s
 
     from omegaconf import OmegaConf
 
-    from hexnewton.training import wants_graph_update
+    from hexnewton.rl.training import wants_graph_update
 
     runner = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=4))
     runner.alg.actor.obs_normalization = obs_normalization
@@ -132,7 +132,7 @@ def test_cuda_graph_update_default_resolves_by_device_and_batchability(device, s
 
 def test_default_cpu_training_uses_rsl_rls_update(monkeypatch):
     from hexnewton.config import load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8"])
     assert cfg.ppo.cuda_graph_update is None
@@ -176,7 +176,7 @@ def test_checkpoint_after_vmapped_update_resumes(tmp_path):
     """The optimizer state written back by the vmapped update survives a checkpoint: a resumed run has the same
     parameters, moments and step counts and trains on."""
     from hexnewton.config import load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     overrides = ["num_envs=4", "ppo.num_steps_per_env=8", "ppo.cuda_graph_update=true"]  # on the CPU: eager
     runner, _ = build_training(load_config(overrides), log_dir=None)
@@ -260,8 +260,8 @@ def poison_rewards(runner):
 
 @pytest.mark.parametrize("path", ["batched", "rsl_rl"])
 def test_a_non_finite_update_is_discarded_and_the_other_learners_update_as_alone(path):
-    from hexnewton.batched_update import DISCARDED
-    from hexnewton.training import guarded_update
+    from hexnewton.rl.batched_update import DISCARDED
+    from hexnewton.rl.training import guarded_update
 
     torch.manual_seed(2)
     runners = three_decentralized_learners()
@@ -291,11 +291,11 @@ def test_a_non_finite_update_is_discarded_and_the_other_learners_update_as_alone
 def test_discarded_updates_warn_and_three_in_a_row_stop_the_run(tmp_path, capsys):
     import numpy as np
 
-    from hexnewton.batched_update import DISCARDED
     from hexnewton.config import load_config
-    from hexnewton.env import STAT_NAMES
     from hexnewton.errors import TrainingDiverged
-    from hexnewton.training import DISCARD_STOP_ITERATIONS, build_training
+    from hexnewton.rl.batched_update import DISCARDED
+    from hexnewton.rl.training import DISCARD_STOP_ITERATIONS, build_training
+    from hexnewton.sim.env import STAT_NAMES
 
     runner, _ = build_training(load_config(["device=cpu", "num_envs=4", "ppo.num_steps_per_env=4"]), tmp_path)
     runner._open_logs()

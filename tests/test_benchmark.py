@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import REPO, load_script
 
 
@@ -44,7 +43,7 @@ def update_and_learners_records(tmp_path_factory) -> dict[str, list[dict]]:
 
 def test_profile_categories_follow_the_kernels_warp_module():
     bench = load_script("benchmark")
-    modules = {"evaluate_step_kernel": "hexnewton.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
+    modules = {"evaluate_step_kernel": "hexnewton.sim.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
                "_kinematics_branch": "mujoco_warp._src.smooth", "eval_articulation_fk": "newton._src.sim.articulation",
                "_primitive_narrowphase": "mujoco_warp._src.collision_primitive",
                "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel": "newton._src.geometry.narrow_phase"}
@@ -87,7 +86,7 @@ def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
     """On a height field a sim record says what Newton's pipeline found in the last physics step, per env: robots
     that have landed touch the ground (15 control steps: they land after about 5)."""
     from hexnewton.config import load_config
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     bench = load_script("benchmark")
     cfg = load_config(["task=hexapod_rough", "device=cpu", "num_envs=2", "env.solver.leg_contacts=newton"])

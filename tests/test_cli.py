@@ -9,10 +9,9 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from conftest import load_script, run_script
 
 from hexnewton.errors import ConfigError
-
-from conftest import load_script, run_script
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +134,7 @@ def test_fast_task_is_the_papers_budget_in_40_iterations_and_trains():
     import torch
 
     from hexnewton.config import iterations_for, load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     cfg = load_config(["task=hexapod_flat_fast"])
     assert (cfg.num_envs, cfg.ppo.num_steps_per_env, iterations_for(cfg)) == (4096, 32, 40)

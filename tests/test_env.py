@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-
 from conftest import make_env, step_with_random_actions
-from hexnewton import kernels
+
 from hexnewton.config import SolverCfg
-from hexnewton.env import REWARD_TERMS, HexapodEnv
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ObservationLayout, leg_input_indices
 from hexnewton.robot import LEG_NAMES, NEIGHBOUR_RING
+from hexnewton.sim import kernels
+from hexnewton.sim.env import REWARD_TERMS, HexapodEnv
 
 LIMIT_TOL = 0.02  # [rad] soft MuJoCo limits may be exceeded by a little under load
 
@@ -273,7 +273,7 @@ def test_newton_contacts_beyond_capacity_are_reported():
 def test_a_lone_world_gets_a_contact_pool_of_its_own():
     """Many worlds share one contact pool; a single world (play.py) gets MIN_CONTACT_POOL by default, which holds its
     peak under random targets on the roughest map (41 contacts, on the CPU), where 40 of its own overflow."""
-    from hexnewton.env import MIN_CONTACT_POOL
+    from hexnewton.sim.env import MIN_CONTACT_POOL
 
     for nconmax, overflows in ((None, False), (40, True)):
         env = make_env(num_envs=1, terrain="rough_015", action_mode="position",
@@ -287,7 +287,11 @@ def test_height_field_cells_tested_per_world_stay_within_the_budget():
     """NEWTON_TRIANGLE_PAIRS_PER_WORLD sizes the pipeline's triangle-pair buffer for thousands of worlds, and a sorted
     pipeline keeps SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD at least; the cells tested per world under violent
     motion on the roughest evaluation map stay below the smaller budget (so below half the larger)."""
-    from hexnewton.env import NEWTON_MIN_TRIANGLE_PAIRS, NEWTON_TRIANGLE_PAIRS_PER_WORLD, SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD
+    from hexnewton.sim.env import (
+        NEWTON_MIN_TRIANGLE_PAIRS,
+        NEWTON_TRIANGLE_PAIRS_PER_WORLD,
+        SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD,
+    )
 
     env = make_env(num_envs=16, terrain="rough_015", action_mode="position", solver=SolverCfg(leg_contacts="newton"))
     narrow = env.collision_pipeline.narrow_phase
@@ -304,7 +308,7 @@ def test_height_field_cells_tested_per_world_stay_within_the_budget():
 def test_height_field_cells_beyond_the_buffer_are_reported(monkeypatch, capsys):
     """A triangle-pair buffer too small for the height-field cells under the feet drops contacts; the env records
     it and says so once, naming the buffer (Newton itself only prints a line from a kernel)."""
-    import hexnewton.env as env_module
+    import hexnewton.sim.env as env_module
 
     monkeypatch.setattr(env_module, "NEWTON_MIN_TRIANGLE_PAIRS", 0)
     monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 2)

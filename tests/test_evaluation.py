@@ -1,13 +1,13 @@
-"""hexnewton.evaluation.run_episodes: per-env results of the first episode."""
+"""hexnewton.evaluation.episodes.run_episodes: per-env results of the first episode."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
-
 from conftest import make_env
-from hexnewton.evaluation import run_episodes
+
+from hexnewton.evaluation.episodes import run_episodes
 
 
 class EndingSoon:
@@ -44,8 +44,8 @@ def test_checking_for_the_end_less_often_runs_longer_but_gives_the_same_results(
 def test_evaluation_starts_are_a_sample_and_the_same_for_every_controller():
     """Two controllers' groups of 3 episodes, as the study evaluates them in one simulator."""
     from hexnewton.config import EnvCfg
-    from hexnewton.env import HexapodEnv
-    from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE, EVAL_SEED
+    from hexnewton.evaluation.episodes import EVAL_INIT_JOINT_NOISE, EVAL_SEED
+    from hexnewton.sim.env import HexapodEnv
 
     env = HexapodEnv(EnvCfg(init_joint_noise=EVAL_INIT_JOINT_NOISE), 6, device="cpu", seed=[EVAL_SEED] * 2, group_size=3)
     env.reset()
@@ -63,9 +63,9 @@ def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_al
     from tensordict import TensorDict
 
     from hexnewton.config import PolicyCfg
-    from hexnewton.evaluation import GroupPolicy
+    from hexnewton.evaluation.episodes import GroupPolicy
     from hexnewton.layout import ObservationLayout
-    from hexnewton.policies import model_spec
+    from hexnewton.rl.policies import model_spec
 
     dim, group = ObservationLayout().dim, 4
 
@@ -99,10 +99,10 @@ def test_sampled_actions_are_each_controllers_gaussian_with_noise_of_its_own():
     from tensordict import TensorDict
 
     from hexnewton.config import PolicyCfg
-    from hexnewton.evaluation import GroupPolicy
+    from hexnewton.evaluation.episodes import GroupPolicy
     from hexnewton.layout import ObservationLayout
-    from hexnewton.policies import model_spec
-    from hexnewton.training import action_std
+    from hexnewton.rl.policies import model_spec
+    from hexnewton.rl.training import action_std
 
     dim, group = ObservationLayout().dim, 2000
 
@@ -138,7 +138,7 @@ def test_a_checkpoint_trained_in_another_checkout_evaluates_from_any_directory(t
 
     from conftest import REPO, run_script
 
-    from hexnewton.checkpoints import atomic_torch_save, read_checkpoint
+    from hexnewton.rl.checkpoints import atomic_torch_save, read_checkpoint
 
     data = read_checkpoint(REPO / "results" / "study" / "train" / "flat" / "centralized_s0" / "model_157.pt")
     old_home = "/home/someone/old-clone"

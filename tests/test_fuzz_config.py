@@ -5,6 +5,7 @@ accepted option value its type and minimum."""
 import json
 import math
 
+from conftest import script_options
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
@@ -12,8 +13,6 @@ from omegaconf import OmegaConf
 from hexnewton.cli import parse_options
 from hexnewton.config import CONFIG_KEYS, RANGES, Config, flatten, load_config
 from hexnewton.errors import ConfigError
-
-from conftest import script_options
 
 SCRIPTS = ["train.py", "play.py", "evaluate.py", "study.py", "report.py", "plot_run.py", "export_study.py",
            "terrain_stats.py", "crash_test.py", "benchmark.py"]

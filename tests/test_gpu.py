@@ -9,7 +9,7 @@ pytestmark = pytest.mark.gpu
 
 
 def _env(use_graph: bool):
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     cfg = EnvCfg(solver=SolverCfg(use_cuda_graph=use_graph, deterministic=False), init_joint_noise=0.05)
     return HexapodEnv(cfg, 64, device="cuda", seed=3)
@@ -32,7 +32,7 @@ def test_graph_capture_matches_eager_stepping():
 
 def test_one_training_iteration_on_cuda():
     from hexnewton.config import load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     runner, _ = build_training(load_config(["device=cuda", "num_envs=256", "max_iterations=1"]), log_dir=None)
     runner.learn(1)
@@ -41,8 +41,8 @@ def test_one_training_iteration_on_cuda():
 
 def test_deterministic_switch_builds_or_names_itself():
     """newton 1.8 / MuJoCo Warp 3.17 kernels do not compile under Warp's deterministic mode (seen on an H100)."""
-    from hexnewton.env import HexapodEnv
     from hexnewton.errors import ConfigError
+    from hexnewton.sim.env import HexapodEnv
 
     try:
         env = HexapodEnv(EnvCfg(solver=SolverCfg(deterministic=True)), 16, device="cuda", seed=0)
@@ -61,9 +61,10 @@ def test_captured_update_matches_eager_update(arch):
     changes only the order of sums."""
     import copy
 
-    from hexnewton.batched_update import BatchedUpdate
     from test_batched_update import collect_each, params_of, reload_optimizer_state
     from test_policies import DummyHexEnv, runner_for
+
+    from hexnewton.rl.batched_update import BatchedUpdate
 
     torch.manual_seed(0)
     captured = runner_for(arch, "ippo", DummyHexEnv(num_envs=256, device="cuda"), device="cuda", num_learning_epochs=3,
@@ -95,7 +96,7 @@ def test_captured_update_matches_eager_update(arch):
 def test_training_with_cuda_graph_update(setting):
     """The captured update trains, both when asked for and by default on CUDA (ppo.cuda_graph_update=null)."""
     from hexnewton.config import load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     cfg = load_config(["device=cuda", "num_envs=256", *setting])
     runner, _ = build_training(cfg, log_dir=None)
@@ -115,9 +116,10 @@ def test_concurrent_replays_of_two_batches_update_as_one_after_the_other():
 
 
 def concurrent_and_sequential_updates_agree(device: str) -> None:
-    from hexnewton.batched_update import BatchedUpdate
     from test_batched_update import collect_each
     from test_policies import DummyHexEnv, runner_for
+
+    from hexnewton.rl.batched_update import BatchedUpdate
 
     torch.manual_seed(0)
     runners = [runner_for(arch, "ippo", DummyHexEnv(num_envs=256, device=device), device=device, num_learning_epochs=2,

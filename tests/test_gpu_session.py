@@ -60,7 +60,7 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     checkpoints, no events); its full checkpoints stay behind, those of other runs still come."""
     import torch
 
-    from hexnewton.checkpoints import CHECKPOINT_FORMAT
+    from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT
 
     hx, out, home = tmp_path / "hx", tmp_path / "out", tmp_path / "home"
     run = hx / "study" / "train" / "flat" / "decentralized_s0"
@@ -95,8 +95,8 @@ def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
     study_partial.tgz, as it would go into git: the controllers with their final checkpoint and the evaluations."""
     import torch
 
-    from hexnewton.checkpoints import CHECKPOINT_FORMAT
     from hexnewton.config import iterations_for, load_config, to_yaml
+    from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT
 
     cfg = load_config(["task=hexapod_flat"])
     final = iterations_for(cfg)

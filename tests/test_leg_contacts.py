@@ -9,11 +9,11 @@ import torch
 import warp as wp
 from scipy.spatial.transform import Rotation
 
-from hexnewton import kernels
-from hexnewton import leg_contact_kernels as lk
 from hexnewton.config import load_config
-from hexnewton.env import HexapodEnv
 from hexnewton.errors import ConfigError
+from hexnewton.sim import kernels
+from hexnewton.sim import leg_contact_kernels as lk
+from hexnewton.sim.env import HexapodEnv
 
 
 @wp.kernel
@@ -108,7 +108,7 @@ def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
 def test_a_rough_trained_controller_walks_on_closed_form_leg_contacts():
     """The study's decentralized_s0 trained on rough_010 (Newton's contacts) walks 80 steps from the evaluation's starts
     on the closed-form contacts without falling, forwards (with shapes left out of MuJoCo's model it flipped)."""
-    from hexnewton.evaluation import evaluation_config, load_policy, run_episodes
+    from hexnewton.evaluation.episodes import evaluation_config, load_policy, run_episodes
 
     checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/rough_010/decentralized_s0/model_157.pt"
     cfg = evaluation_config(checkpoint, "rough_010", 4, "cpu", overrides={"env.solver.leg_contacts": "closed_form"})
@@ -122,7 +122,7 @@ def test_on_a_flat_height_field_the_legs_contacts_are_the_planes():
     """A height field 1 micrometre high, walked by a flat-trained controller: every closed-form contact pushes straight
     up and none reports a leg sunk deeper than 2 cm (a capsule whose axis dipped under the surface used to get contacts
     from its neighbouring triangles' edges, 80-110 mm deep and sideways, and walked 10 % less far)."""
-    from hexnewton.evaluation import evaluation_config, load_policy
+    from hexnewton.evaluation.episodes import evaluation_config, load_policy
 
     checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/flat/decentralized_s0/model_157.pt"
     cfg = evaluation_config(checkpoint, "rough_010", 2, "cpu", overrides={"env.solver.leg_contacts": "closed_form",

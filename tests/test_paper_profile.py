@@ -16,7 +16,7 @@ SMALL_MAP = {"max_height": 0.05, "roughness": 0.5, "size": 4.0, "resolution": 65
 
 def paper_env(num_envs: int, seed=0, group_size=None, terrain: TerrainCfg | None = None, **overrides):
     """A CPU env of hexapod_rough_paper's env settings on a 4 m map (or ``terrain``)."""
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     cfg = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env)
     cfg.terrain = terrain or TerrainCfg(name="diamond_square", params=dict(SMALL_MAP), seed=1, friction=1.0)
@@ -53,7 +53,7 @@ def test_dropped_robots_start_every_episode_where_they_came_to_rest():
 def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_limit():
     """off_terrain=no_progress: past the edge the robot falls onto the catch plane, no guard fires, its reward is 0
     for the rest of the episode, which ends at its step limit, counted as off the terrain; the other env walks on."""
-    from hexnewton.env import CATCH_PLANE_DEPTH, END_REASONS
+    from hexnewton.sim.env import CATCH_PLANE_DEPTH, END_REASONS
 
     env = paper_env(2, episode_length=40, settle_time=0.5)
     pose, velocity = env.root_state()
@@ -74,7 +74,7 @@ def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_
     assert env.pop_guard_count() == 0
     assert [END_REASONS[int(code)] for code in env.final_episode_buf[:, 3]] == ["off_terrain", "time_out"]
     stats = env.pop_episode_stats()[0]
-    from hexnewton.env import STAT_NAMES
+    from hexnewton.sim.env import STAT_NAMES
 
     row = dict(zip(STAT_NAMES, stats))
     assert (row["episodes"], row["off_terrain"], row["time_out"]) == (2, 1, 1)
@@ -91,7 +91,7 @@ def test_a_truncating_map_still_ends_the_episode_near_the_edge():
 
 def test_the_ground_has_the_friction_its_terrain_asks_for():
     """MuJoCo takes the larger of two shapes' friction: the robot's is 1, the ground's decides."""
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     for friction in (1.0, 10.0):
         env = HexapodEnv(EnvCfg(terrain=TerrainCfg(name="flat", friction=friction)), 1, device="cpu")
@@ -110,7 +110,7 @@ def test_spawn_points_off_the_map_and_unknown_modes_are_refused():
 
 
 def _spawn(x: float):
-    from hexnewton.env import HexapodEnv
+    from hexnewton.sim.env import HexapodEnv
 
     cfg = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env)
     cfg.terrain = TerrainCfg(name="diamond_square", params=dict(SMALL_MAP), seed=1)
@@ -155,7 +155,7 @@ def test_a_task_that_extends_a_missing_or_itself_is_refused(tmp_path, monkeypatc
 
 
 def test_adam_epsilon_reaches_the_optimizer():
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     runner, _ = build_training(
         load_config(["num_envs=2", "ppo.num_steps_per_env=4", "ppo.adam_eps=1e-5"]), log_dir=None
@@ -166,8 +166,8 @@ def test_adam_epsilon_reaches_the_optimizer():
 def test_every_setting_the_two_profiles_differ_in_belongs_to_one_factor():
     """The ablation can only switch what a factor names: no difference between the paper and the scaled tasks may
     fall outside the factors, and swapping every training factor gives the scaled task's settings."""
-    from hexnewton.evaluation import EVAL_INIT_JOINT_NOISE
-    from hexnewton.profiles import FACTORS, PROFILES, config_for, differing_keys, factor_of
+    from hexnewton.evaluation.episodes import EVAL_INIT_JOINT_NOISE
+    from hexnewton.study.profiles import FACTORS, PROFILES, config_for, differing_keys, factor_of
 
     differing = differing_keys()
     assert differing["flat"] and differing["rough"]

@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from hexnewton.config import PolicyCfg, PPOCfg
 from hexnewton.errors import ConfigError
 from hexnewton.layout import NEIGHBOUR_GRAPHS, ObservationLayout, leg_input_indices
-from hexnewton.policies import LegMLPModel, model_spec
+from hexnewton.rl.policies import LegMLPModel, model_spec
 from hexnewton.robot import LEG_NAMES
 
 LAYOUT = ObservationLayout()
@@ -117,7 +117,7 @@ class DummyHexEnv(VecEnv):
 
 
 def runner_for(arch, mode, env, leg_matmul="batched", device="cpu", **ppo_overrides):
-    from hexnewton.training import rsl_rl_config
+    from hexnewton.rl.training import rsl_rl_config
 
     policy = OmegaConf.merge(OmegaConf.structured(PolicyCfg), {"leg_matmul": leg_matmul})
     cfg = OmegaConf.create({"arch": arch, "graph": "local", "mode": mode, "save_interval": 100, "run_name": None,
@@ -173,7 +173,8 @@ def test_exported_models_match_torch():
         expected = policy(obs).detach()
         jit = torch.jit.script(policy.as_jit())
         assert torch.allclose(jit(obs["policy"]), expected, atol=1e-5)
-        import tempfile, pathlib
+        import pathlib
+        import tempfile
 
         with tempfile.TemporaryDirectory() as tmp:
             runner.export_policy_to_onnx(tmp, "policy.onnx")
@@ -185,7 +186,7 @@ def test_exported_models_match_torch():
 
 
 def test_sync_free_gaussian_draws_the_same_distribution_without_gradients():
-    from hexnewton.policies import SyncFreeGaussian
+    from hexnewton.rl.policies import SyncFreeGaussian
 
     torch.manual_seed(0)
     dist = SyncFreeGaussian(18, init_std=0.3)
@@ -202,7 +203,7 @@ def test_sync_free_gaussian_draws_the_same_distribution_without_gradients():
 @pytest.mark.parametrize("graph", ["local", "single_neighbour", "centralized"])
 def test_per_leg_matmul_is_the_same_network_as_the_batched_one(graph):
     from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
-    from hexnewton.policies import LegMLP
+    from hexnewton.rl.policies import LegMLP
 
     indices = leg_input_indices(ObservationLayout(ACTOR_TERMS), graph)
     torch.manual_seed(0)
@@ -219,8 +220,8 @@ def test_per_leg_matmul_is_the_same_network_as_the_batched_one(graph):
 
 
 def test_auto_leg_matmul_takes_per_leg_gemms_from_the_row_threshold_on(monkeypatch):
-    from hexnewton import policies
     from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
+    from hexnewton.rl import policies
 
     monkeypatch.setattr(policies, "PER_LEG_MIN_ROWS", 16)
     indices = leg_input_indices(ObservationLayout(ACTOR_TERMS), "local")
@@ -247,7 +248,7 @@ def test_unknown_leg_matmul_is_refused():
 
 def test_matmul_precision_is_applied_and_checked():
     from hexnewton.config import load_config
-    from hexnewton.training import build_training
+    from hexnewton.rl.training import build_training
 
     with pytest.raises(ConfigError, match="policy.matmul_precision 'fp16'.*highest.*high.*medium"):
         load_config(["policy.matmul_precision=fp16"])

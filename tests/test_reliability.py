@@ -11,13 +11,13 @@ from pathlib import Path
 import pytest
 import torch
 import warp as wp
+from conftest import REPO, make_env
 from rsl_rl.utils import check_nan
 
-from conftest import REPO, make_env
 from hexnewton.config import load_config
 from hexnewton.errors import ConfigError
-from hexnewton.checkpoints import atomic_torch_save, newest_valid_checkpoint, read_checkpoint
-from hexnewton.training import build_training
+from hexnewton.rl.checkpoints import atomic_torch_save, newest_valid_checkpoint, read_checkpoint
+from hexnewton.rl.training import build_training
 
 
 def test_nan_in_one_env_resets_only_that_env():
@@ -144,8 +144,8 @@ def test_a_crafted_checkpoint_is_refused_without_running_its_code(tmp_path):
 
     from conftest import REPO
 
-    from hexnewton.checkpoints import CHECKPOINT_FORMAT, read_checkpoint
     from hexnewton.errors import ConfigError
+    from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT, read_checkpoint
 
     marker = tmp_path / "code_ran"
     crafted = tmp_path / "model_1.pt"

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import load_script
-from hexnewton.checkpoints import atomic_torch_save, read_checkpoint
+
 from hexnewton.config import from_yaml_text, load_config
-from hexnewton.env import STAT_NAMES
 from hexnewton.errors import ConfigError, TrainingDiverged
+from hexnewton.rl.checkpoints import atomic_torch_save, read_checkpoint
+from hexnewton.rl.training import build_training
 from hexnewton.run_dirs import RunLock, remove_stale_temporaries
-from hexnewton.training import build_training
+from hexnewton.sim.env import STAT_NAMES
 
 SMALL = ["task=hexapod_rough", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "save_interval=1"]
 

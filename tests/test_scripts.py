@@ -10,12 +10,11 @@ import sys
 
 import pytest
 import torch
+from conftest import REPO, load_script, run_script, script_options
 
 from hexnewton.cli import Option, parse_options
 from hexnewton.config import CONFIG_KEYS, config_help, config_names, load_config
 from hexnewton.errors import ConfigError
-
-from conftest import REPO, load_script, run_script, script_options
 
 USER_SCRIPTS = ["train.py", "play.py", "evaluate.py", "study.py", "report.py", "plot_run.py", "export_study.py",
                 "terrain_stats.py", "crash_test.py", "benchmark.py", "lock_dependencies.py"]
@@ -24,7 +23,7 @@ CHECKPOINT = REPO / "results" / "hexapod_flat_h200" / "decentralized" / "model_1
 
 USER_TERRAIN = '''
 import numpy as np
-from hexnewton.terrains import Terrain, edge_spawn_box, register_terrain
+from hexnewton.sim.terrains import Terrain, edge_spawn_box, register_terrain
 
 
 @register_terrain("test_ramp")
@@ -145,7 +144,7 @@ def test_evaluate_runs_a_terrain_registered_in_the_users_module_file(user_terrai
 def test_play_on_the_users_terrain_writes_a_gait_diagram_and_an_onnx_file_of_any_batch(user_terrain, tmp_path):
     import numpy as np
 
-    from hexnewton.export import run_onnx
+    from hexnewton.evaluation.export import run_onnx
 
     root, module, checkpoint = user_terrain
     result = run_script("play.py", f"checkpoint={checkpoint}", "terrain=test_ramp", f"env.terrain.module={module}",

@@ -5,8 +5,8 @@ import torch
 
 from hexnewton.config import load_config
 from hexnewton.errors import ConfigError
-from hexnewton.multi import build_learners, simulator_to
-from hexnewton.training import Simulator, train_simulators
+from hexnewton.rl.multi import build_learners, simulator_to
+from hexnewton.rl.training import Simulator, train_simulators
 
 
 def _simulator(arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2,

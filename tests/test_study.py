@@ -1,6 +1,7 @@
 """Many learners on one simulator, and the study pipeline end to end at tiny sizes."""
 
 import csv
+import importlib
 import json
 import shutil
 
@@ -9,11 +10,10 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from conftest import load_script
 from hexnewton.config import load_config
 from hexnewton.errors import ConfigError
-from hexnewton.multi import build_learners, train_together
-from hexnewton.training import build_training
+from hexnewton.rl.multi import build_learners, train_together
+from hexnewton.rl.training import build_training
 
 
 def _cfg(seed, arch="decentralized"):
@@ -44,14 +44,14 @@ def _study_args(tmp_path):
 
 
 def _study(tmp_path, capsys):
-    assert load_script("study").main(_study_args(tmp_path)) == 0
+    assert importlib.import_module("hexnewton.study.protocol").main(_study_args(tmp_path)) == 0
     return capsys.readouterr().out
 
 
 def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeypatch):
     """A call killed during training (a device machine taken back) has written its training time so far, so the
     sum over calls counts the iterations the next call resumes from."""
-    study = load_script("study")
+    study = importlib.import_module("hexnewton.study.protocol")
     real_train_simulators = study.train_simulators
 
     def killed_after_one_iteration(sims, batched_updates=False, on_iteration=None):
@@ -90,7 +90,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert (tmp_path / "train" / "rough_010" / "decentralized_s1" / "model_2.pt").is_file()
     # learners checkpoint every STUDY_SAVE_INTERVAL iterations (not the tasks' 50), so a cut-off call loses little
     saved = OmegaConf.load(tmp_path / "train" / "flat" / "centralized_s0" / "config.yaml")
-    assert saved.save_interval == load_script("study").STUDY_SAVE_INTERVAL < 50
+    assert saved.save_interval == importlib.import_module("hexnewton.study.protocol").STUDY_SAVE_INTERVAL < 50
     # interrupted study: one evaluation missing, one corrupt -> only those are redone, no controller retrained
     (tmp_path / "eval" / "centralized_flat_s0_on_flat.csv").unlink()
     (tmp_path / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text("episode,return\n0,not-a-number\n")
@@ -110,7 +110,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert first["call_wall_s"] >= first["train_s"] + first["eval_s"]
     assert second["call_wall_s"] >= second["eval_s"]
 
-    report = load_script("report")
+    report = importlib.import_module("hexnewton.study.report")
     doc = tmp_path / "REPRODUCTION.md"
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
@@ -131,7 +131,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     for name in ("table2.csv", "violins.png", "learning_curves_flat.png", "stats.json"):
         assert (tmp_path / name).is_file(), name
     # exported for git: small files and actor-only checkpoints, from which the same report follows
-    export = load_script("export_study")
+    export = importlib.import_module("hexnewton.study.export")
     kept = tmp_path / "kept"
     assert export.main([f"src={tmp_path}", f"dst={kept}"]) == 0
     run = kept / "train" / "rough_010" / "decentralized_s1"
@@ -160,7 +160,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
 
 
 def test_a_study_made_in_several_calls_keeps_the_settings_of_each():
-    study = load_script("study")
+    study = importlib.import_module("hexnewton.study.protocol")
     first = {"seeds": [0, 1], "archs": ["centralized"], "train_terrains": ["flat", "rough_010"],
              "eval_terrains": ["flat"], "episodes": 100, "overrides": []}
     second = {**first, "archs": ["decentralized"], "seeds": [1, 2], "episodes": 50}
@@ -187,13 +187,13 @@ def test_study_spreads_learners_over_processes(tmp_path):
 
 
 def test_violin_label_names_the_episodes_evaluated():
-    report = load_script("report")
+    report = importlib.import_module("hexnewton.study.report")
     assert report.score_label([{"episodes": "10"}, {"episodes": "10"}]) == "controller score (mean return, 10 episodes)"
     assert report.score_label([{"episodes": "100"}, {"episodes": "2"}]).endswith("(mean return, 2-100 episodes)")
 
 
 def test_violins_show_every_condition_the_study_evaluated():
-    report = load_script("report")
+    report = importlib.import_module("hexnewton.study.report")
     summary = [{"eval_terrain": ev, "train_terrain": tr} for tr in ("rough_010", "flat")
                for ev in ("rough_015", "flat", "rough_005", "rough_010")]
     grid = report.violin_grid(summary)
@@ -206,7 +206,7 @@ def test_violins_show_every_condition_the_study_evaluated():
 
 
 def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
-    report = load_script("report")
+    report = importlib.import_module("hexnewton.study.report")
 
     def row(arch, seed, falls, off, distance, **extra):
         return {"arch": arch, "seed": seed, "eval_terrain": "rough_010", "train_terrain": "flat", "episodes": "10",
@@ -223,7 +223,7 @@ def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
 
 
 def test_discussion_counts_the_papers_relations_in_our_table():
-    report = load_script("report")
+    report = importlib.import_module("hexnewton.study.report")
     def row(ev, tr, d, c, p, d_std=10.0, c_std=20.0):
         return {"eval_terrain": ev, "train_terrain": tr, "decentralized_mean": d, "decentralized_std": d_std,
                 "centralized_mean": c, "centralized_std": c_std, "welch_p": p}
@@ -240,7 +240,7 @@ def test_discussion_counts_the_papers_relations_in_our_table():
 
 
 def test_the_report_names_the_contacts_the_study_used():
-    report = load_script("report")
+    report = importlib.import_module("hexnewton.study.report")
     newton = report.contacts_used("auto", "newton")
     assert "Newton's collision pipeline on the height fields" in newton and "`env.solver.leg_contacts=newton`" in newton
     closed = report.contacts_used("auto", "closed_form")
@@ -258,7 +258,7 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     """A tiny study in the paper profile trains the original's set-up and evaluates with sampled actions; a call with
     other fixed settings is refused before it touches the study; an evaluation-only variant evaluates the same
     controllers (train_from), and one that would train them otherwise is refused."""
-    study = load_script("study")
+    study = importlib.import_module("hexnewton.study.protocol")
     paper = tmp_path / "paper"
     assert study.main(_paper_args(paper)) == 0
     settings = json.loads((paper / "study.json").read_text())["settings"]
@@ -284,7 +284,7 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert (settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (False, 0.05)
     assert (deterministic / "eval" / "centralized_flat_s0_on_rough_010.csv").is_file()
     doc = tmp_path / "REPRODUCTION.md"
-    assert load_script("report").main([f"study={paper}", f"beside={deterministic}", f"doc={doc}"]) == 0
+    assert importlib.import_module("hexnewton.study.report").main([f"study={paper}", f"beside={deterministic}", f"doc={doc}"]) == 0
     lines = doc.read_text().splitlines()
     header = next(line for line in lines if line.startswith("| evaluated on | trained on | decentralized"))
     assert header.endswith("paper profile, evaluation as in the scaled one: Welch p |")
@@ -312,14 +312,14 @@ def _fake_study(path, swap, decentralized, centralized, profile="paper"):
 def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     """report.py ablation=: one row per study and condition, the difference with a bootstrap interval that holds it
     and the Welch p; a forest plot per evaluation terrain and the markdown table."""
-    from hexnewton.stats import difference_of_means
+    from hexnewton.study.stats import difference_of_means
 
     baseline, ablation = tmp_path / "study_paper", tmp_path / "ablation"
     _fake_study(baseline, [], [650, 660, 640, 700, 655, 645, 670, 690], [540, 560, 520, 600, 555, 530, 575, 545])
     _fake_study(ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600],
                 [602, 612, 588, 618, 604, 598, 610, 606])
     doc = tmp_path / "ABLATION.md"
-    assert load_script("report").main([f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]) == 0
+    assert importlib.import_module("hexnewton.study.report").main([f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]) == 0
     with open(ablation / "ablation.csv") as f:
         rows = list(csv.DictReader(f))
     assert [(r["label"], r["eval_terrain"]) for r in rows] == [
@@ -336,13 +336,13 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     same = difference_of_means(np.arange(10.0), np.arange(10.0))
     assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="is not a directory"):
-        load_script("report").main([f"ablation={tmp_path / 'none'}", f"baseline={baseline}", f"doc={doc}"])
+        importlib.import_module("hexnewton.study.report").main([f"ablation={tmp_path / 'none'}", f"baseline={baseline}", f"doc={doc}"])
 
 
 def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
     """variants= makes one study per variant under out/<variant>, their learners trained at once; a variant's
     controller is the one its own study (swap=) trains, and a repeated call has nothing left to do."""
-    study = load_script("study")
+    study = importlib.import_module("hexnewton.study.protocol")
     small = ["device=cpu", "seeds=1", "archs=decentralized", "total_env_steps=128", "num_envs=4",
              "ppo.num_steps_per_env=16", "episodes=1", "env.episode_length=12", "train_terrains=flat",
              "eval_terrains=flat", "batched_updates=true"]

@@ -6,12 +6,12 @@ import warnings
 import numpy as np
 import pytest
 import torch
-
 from conftest import REPO, make_env, step_with_random_actions
-from hexnewton.env import END_REASONS, STAT_NAMES
-from hexnewton.evaluation import EVAL_SEED, evaluation_config, load_policy, run_episodes
+
 from hexnewton.errors import ConfigError
-from hexnewton.terrains import diamond_square, make_terrain, terrain_names
+from hexnewton.evaluation.episodes import EVAL_SEED, evaluation_config, load_policy, run_episodes
+from hexnewton.sim.env import END_REASONS, STAT_NAMES
+from hexnewton.sim.terrains import diamond_square, make_terrain, terrain_names
 
 
 def test_diamond_square_size_range_and_determinism():
@@ -44,7 +44,7 @@ def test_bad_terrain_parameters():
 
 
 def test_height_field_with_nan_is_rejected():
-    from hexnewton.terrains import Terrain, register_terrain
+    from hexnewton.sim.terrains import Terrain, register_terrain
 
     @register_terrain("_nan_test")
     def nan_terrain(seed: int = 0) -> Terrain:
@@ -211,7 +211,7 @@ def _walk(terrain: str, overrides: dict, steps: int = 150) -> dict:
 def test_a_flat_height_field_is_walked_like_the_plane():
     """A height field 1 mm high is ground like the plane: a controller that walks on the plane walks as far on it,
     without falling. (With MuJoCo Warp 3.17's own height-field contacts, env.solver.contacts=mujoco, the same
-    controller walked 1.3 m in these 150 steps against 4.1 m on the plane: hexnewton.env.contact_pipeline.)"""
+    controller walked 1.3 m in these 150 steps against 4.1 m on the plane: hexnewton.sim.env.contact_pipeline.)"""
     plane = _walk("flat", {})
     field = _walk("rough_010", {"env.terrain.params.max_height": 0.001})
     assert list(field["end_reason"]) == ["time_out"] * 4, f"episodes ended early on a flat height field: {field}"
@@ -247,7 +247,11 @@ def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
     """Newton 1.8 sorts at most 2**20 - 1 triangle pairs; more worlds than that holds at
     SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD each are refused before building."""
     from hexnewton.config import SolverCfg
-    from hexnewton.env import SORTED_CONTACTS_MAX_ENVS, SORTED_CONTACTS_MAX_TRIANGLE_PAIRS, SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD
+    from hexnewton.sim.env import (
+        SORTED_CONTACTS_MAX_ENVS,
+        SORTED_CONTACTS_MAX_TRIANGLE_PAIRS,
+        SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD,
+    )
 
     assert SORTED_CONTACTS_MAX_ENVS * SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD <= SORTED_CONTACTS_MAX_TRIANGLE_PAIRS
     with pytest.raises(ConfigError, match=rf"sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs.*sorted_contacts=false"):
@@ -257,7 +261,7 @@ def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
 def test_a_sorted_pipeline_holds_no_more_triangle_pairs_than_newton_sorts(monkeypatch):
     """Where NEWTON_TRIANGLE_PAIRS_PER_WORLD for every world would pass Newton's sorting limit, a sorted pipeline is
     built with the limit (the worlds share it) instead of failing in Newton; an unsorted one keeps the full budget."""
-    import hexnewton.env as env_module
+    import hexnewton.sim.env as env_module
     from hexnewton.config import SolverCfg
 
     monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 1 << 19)  # 2 worlds: 2**20, one too many
@@ -271,8 +275,8 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
     scripts/evaluate.py one alone: on a height field a controller's episodes must not depend on which others share
     it. evaluation_config sorts Newton's contacts (up to SORTED_CONTACTS_MAX_ENVS envs) for that; unsorted they
     differed."""
-    from hexnewton.env import SORTED_CONTACTS_MAX_ENVS
-    from hexnewton.evaluation import evaluate_side_by_side
+    from hexnewton.evaluation.episodes import evaluate_side_by_side
+    from hexnewton.sim.env import SORTED_CONTACTS_MAX_ENVS
 
     episodes, steps = 2, 40
     other = REPO / "results" / "study" / "train" / "flat" / "decentralized_s1" / "model_157.pt"
@@ -371,7 +375,7 @@ def test_bumpy_maps_are_uneven_at_the_robots_scale_and_the_papers_are_not():
     """The paper-like maps vary by a few millimetres under a 0.4 m footprint (rough_010: median slope 0.39 deg, 3.2 mm);
     the bumpy ones by centimetres, on a finer grid."""
     from hexnewton.config import eval_terrain
-    from hexnewton.terrains import surface_statistics
+    from hexnewton.sim.terrains import surface_statistics
 
     def stats(name):
         cfg = eval_terrain(name)

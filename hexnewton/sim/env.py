@@ -20,15 +20,21 @@ from omegaconf import DictConfig, OmegaConf
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from hexnewton import kernels
 from hexnewton.config import EnvCfg, check_height_field_colliders, check_leg_contacts, validate_env
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
-from hexnewton.leg_contacts import LegHeightFieldContacts, take_leg_shapes
 from hexnewton.robot import (
-    JOINT_NAMES, LEG_NAMES, LINK_NAMES, NEIGHBOUR_RING, joint_command_signs, resolve_urdf, validate_urdf,
+    JOINT_NAMES,
+    LEG_NAMES,
+    LINK_NAMES,
+    NEIGHBOUR_RING,
+    joint_command_signs,
+    resolve_urdf,
+    validate_urdf,
 )
-from hexnewton.terrains import Terrain, make_terrain
+from hexnewton.sim import kernels
+from hexnewton.sim.leg_contacts import LegHeightFieldContacts, take_leg_shapes
+from hexnewton.sim.terrains import Terrain, make_terrain
 
 # no per-module "load on device" lines (warp >= 1.19 has log levels; older versions a quiet flag)
 if hasattr(wp, "LOG_WARNING"):
@@ -87,7 +93,7 @@ REWARD_TERMS: tuple[str, ...] = (
     "upright",  # z of the body's up axis minus 1 (0 when level)
     "alive",  # 1 per step
 )
-"""Named reward terms, in the order of the kernel's columns (hexnewton.kernels.TERM_*)."""
+"""Named reward terms, in the order of the kernel's columns (hexnewton.sim.kernels.TERM_*)."""
 
 END_REASONS: dict[int, str] = {
     1: "self_collision", 2: "body_contact", 3: "flip", 4: "time_out", 5: "guarded_reset", 6: "off_terrain",
@@ -98,7 +104,7 @@ STAT_NAMES: tuple[str, ...] = (
     "episodes", "return", "length", "distance", "self_collision", "body_contact", "flip", "time_out", "guard",
     "off_terrain",
 ) + tuple(f"term_{name}" for name in REWARD_TERMS)
-"""Columns of the per-group episode statistics (hexnewton.kernels.STAT_*)."""
+"""Columns of the per-group episode statistics (hexnewton.sim.kernels.STAT_*)."""
 
 assert len(REWARD_TERMS) == kernels.NUM_REWARD_TERMS and len(STAT_NAMES) == kernels.NUM_STATS
 
@@ -166,7 +172,7 @@ def keep_height_field_colliders(robot: newton.ModelBuilder, which: str) -> None:
     """``which`` (``env.solver.height_field_colliders``): ``all`` keeps every collision shape of the URDF;
     ``feet_and_body`` turns off the leg capsules' collisions (femur and tibia), so that only the foot spheres and the
     body box touch a height field. The robot collides with nothing else in Newton's pipeline (self-collision is off and
-    each robot has its own world); the legs' self-collisions are found by ``hexnewton.kernels.self_collision``."""
+    each robot has its own world); the legs' self-collisions are found by ``hexnewton.sim.kernels.self_collision``."""
     check_height_field_colliders(which)
     if which == "all":
         return
@@ -648,7 +654,7 @@ class HexapodEnv(VecEnv):
                 narrow = self.collision_pipeline.narrow_phase
                 advice = ("use fewer envs in one simulator or env.solver.sorted_contacts=false (then "
                           f"{NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world)" if self.cfg.solver.sorted_contacts else
-                          "raise hexnewton.env.NEWTON_TRIANGLE_PAIRS_PER_WORLD")
+                          "raise hexnewton.sim.env.NEWTON_TRIANGLE_PAIRS_PER_WORLD")
                 print(f"WARNING: Newton's collision pipeline tested more height-field cells than its buffer holds "
                       f"({narrow.max_triangle_pairs} triangle pairs for {self.num_envs} worlds) and dropped some contacts: "
                       f"the physics of this run is not the intended one; {advice}.", flush=True)

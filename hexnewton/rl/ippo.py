@@ -1,6 +1,6 @@
 """Independent PPO for the decentralized controller: six learners on one shared reward (the paper).
 
-Each leg has its own value estimate (from its own observation, :class:`~hexnewton.policies.LegMLPModel`
+Each leg has its own value estimate (from its own observation, :class:`~hexnewton.rl.policies.LegMLPModel`
 with one output per leg), its own advantages, its own probability ratio and clipping, and its own
 gradient-norm clip. Adam is element-wise, so one optimizer over the stacked weights updates every leg
 independently. The only coupling left is the adaptive learning rate, which follows the largest of the
@@ -15,7 +15,7 @@ from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from hexnewton.errors import ConfigError
-from hexnewton.policies import NUM_LEGS, LegMLPModel
+from hexnewton.rl.policies import NUM_LEGS, LegMLPModel
 
 
 def gae_returns(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor, gamma: float,
@@ -66,7 +66,7 @@ class PerLegRolloutStorage(RolloutStorage):
 
 
 class IPPO(PPO):
-    """PPO with per-leg critics, advantages, ratios and clipping. Plugged in as ``hexnewton.ippo:IPPO``."""
+    """PPO with per-leg critics, advantages, ratios and clipping. Plugged in as ``hexnewton.rl.ippo:IPPO``."""
 
     actor: LegMLPModel
     critic: LegMLPModel

@@ -13,9 +13,9 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
-from hexnewton.env import HexapodEnv
 from hexnewton.errors import ConfigError
-from hexnewton.training import EnvSlice, HexRunner, Simulator, seed_everything, train_simulators
+from hexnewton.rl.training import EnvSlice, HexRunner, Simulator, seed_everything, train_simulators
+from hexnewton.sim.env import HexapodEnv
 
 SHARED_KEYS = ("env", "num_envs", "device", "ppo.num_steps_per_env", "policy.matmul_precision")  # the last is process-wide
 
@@ -57,5 +57,5 @@ def train_together(env: HexapodEnv, runners: list[HexRunner], total_iterations: 
 
 def simulator_to(env: HexapodEnv, runners: list[HexRunner], total_iterations: int, rng_seed: int | None = None) -> Simulator:
     """The simulator and its learners, each to be trained up to ``total_iterations`` from where its checkpoint left
-    it (:func:`hexnewton.training.train_simulators`)."""
+    it (:func:`hexnewton.rl.training.train_simulators`)."""
     return Simulator(env, runners, [max(0, total_iterations - r.current_learning_iteration) for r in runners], rng_seed)

@@ -29,15 +29,19 @@ from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from tensorboard.compat.proto.summary_pb2 import Summary
 
-from hexnewton.batched_rollout import learner_groups
-from hexnewton.batched_update import DISCARDED, BatchedUpdate, batching_problem
-from hexnewton.checkpoints import (
-    CHECKPOINT_FORMAT, atomic_torch_save, checkpoints_in, non_finite_parameters, read_checkpoint,
-)
 from hexnewton.config import to_yaml
-from hexnewton.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
 from hexnewton.errors import ConfigError, TrainingDiverged
-from hexnewton.policies import model_spec
+from hexnewton.rl.batched_rollout import learner_groups
+from hexnewton.rl.batched_update import DISCARDED, BatchedUpdate, batching_problem
+from hexnewton.rl.checkpoints import (
+    CHECKPOINT_FORMAT,
+    atomic_torch_save,
+    checkpoints_in,
+    non_finite_parameters,
+    read_checkpoint,
+)
+from hexnewton.rl.policies import model_spec
+from hexnewton.sim.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
 
 
 def rsl_rl_config(cfg: DictConfig) -> dict:
@@ -49,7 +53,7 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     ppo.pop("cuda_graph_update", None)
     ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
-    algorithm = {"class_name": "hexnewton.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
+    algorithm = {"class_name": "hexnewton.rl.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
     return copy.deepcopy({
         "num_steps_per_env": num_steps,
         "save_interval": cfg.save_interval,
@@ -323,7 +327,7 @@ class EnvSlice(VecEnv):
         return self.parent.get_observations()[self.lo:self.hi]
 
     def step(self, actions):
-        raise RuntimeError("a learner's EnvSlice is stepped through its shared simulator (hexnewton.training.train_learners)")
+        raise RuntimeError("a learner's EnvSlice is stepped through its shared simulator (hexnewton.rl.training.train_learners)")
 
 
 def action_std(actor) -> torch.Tensor:
@@ -472,8 +476,8 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
 
     ``iterations`` (one number, or one per learner) counts further iterations; a learner that has done its
     share stops acting (its envs get zero actions) and stops updating. With ``batched_updates`` neighbouring
-    learners of one architecture act as one group (:mod:`hexnewton.batched_rollout`) and are updated together in
-    one vmapped computation (:mod:`hexnewton.batched_update`) instead of one after another. ``on_iteration(n)``
+    learners of one architecture act as one group (:mod:`hexnewton.rl.batched_rollout`) and are updated together in
+    one vmapped computation (:mod:`hexnewton.rl.batched_update`) instead of one after another. ``on_iteration(n)``
     is called after each iteration, with the number of iterations done in this call.
     """
     train_simulators([Simulator(env, runners, iterations)], batched_updates, on_iteration)
@@ -610,7 +614,7 @@ def _end_rollout(runners: list["HexRunner"], plan: list, obs) -> None:
 
 def wants_graph_update(runner: "HexRunner") -> bool:
     """``ppo.cuda_graph_update`` resolved for this learner: null (the default) means on CUDA whenever its update can
-    be batched (see :func:`hexnewton.batched_update.batching_problem`), rsl-rl's own update otherwise."""
+    be batched (see :func:`hexnewton.rl.batched_update.batching_problem`), rsl-rl's own update otherwise."""
     value = runner.run_cfg.ppo.get("cuda_graph_update")
     if value is None:
         return str(runner.device).startswith("cuda") and batching_problem([runner.alg]) is None
@@ -620,7 +624,7 @@ def wants_graph_update(runner: "HexRunner") -> bool:
 def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> tuple[dict, list]:
     """Start the PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per
     learner with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through
-    :class:`hexnewton.batched_update.BatchedUpdate`, launched and not yet collected; rsl-rl's own update runs now.
+    :class:`hexnewton.rl.batched_update.BatchedUpdate`, launched and not yet collected; rsl-rl's own update runs now.
     A batch's update object (its buffers, a captured graph) is kept on its first learner's runner for the next
     iteration. Returns the losses done so far and the launched batches, for :func:`_collect_updates`."""
     losses, batches = {}, {}

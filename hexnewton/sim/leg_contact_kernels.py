@@ -5,7 +5,7 @@ The height field is Newton's (:class:`newton.Heightfield`): ``heights[row, col]`
 against the triangles under its bounding box by the closest point on each triangle to its centre; a capsule by the
 closest points of its axis segment and each triangle. A point under the ground takes its depth and normal from the
 triangle under it (not from a neighbouring triangle whose extended plane it may lie under). Contacts are written in
-:class:`newton.Contacts`' convention for a robot shape against the ground (see ``hexnewton.leg_contacts``), into
+:class:`newton.Contacts`' convention for a robot shape against the ground (see ``hexnewton.sim.leg_contacts``), into
 fixed slots, so their order never depends on thread timing.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from hexnewton import kernels
+from hexnewton.sim import kernels
 
 SLOTS_PER_SHAPE = 2
 """Contact slots per leg shape: one for a sphere, up to two for a capsule (its closest point on each half)."""

@@ -16,18 +16,24 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from hexnewton.batched_rollout import stacked_params, vmapped_forward
-from hexnewton.batched_update import model_inputs
-from hexnewton.checkpoints import read_checkpoint
 from hexnewton.config import (
-    EVAL_INIT_JOINT_NOISE, EVAL_SEED, TerrainCfg, eval_terrain, evaluation_terrain_names, from_yaml_text,
+    EVAL_INIT_JOINT_NOISE,
+    EVAL_SEED,
+    TerrainCfg,
+    eval_terrain,
+    evaluation_terrain_names,
+    from_yaml_text,
 )
-from hexnewton.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
 from hexnewton.errors import ConfigError
+from hexnewton.rl.batched_rollout import stacked_params, vmapped_forward
+from hexnewton.rl.batched_update import model_inputs
+from hexnewton.rl.checkpoints import read_checkpoint
+from hexnewton.rl.training import HexRunner, action_std, seed_everything
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.run_dirs import atomic_write_text
-from hexnewton.terrains import import_terrain_module, terrain_names
-from hexnewton.training import HexRunner, action_std, seed_everything
+from hexnewton.sim.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
+from hexnewton.sim.terrains import import_terrain_module, terrain_names
+
 
 def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None) -> DictConfig:
     """The run config stored in a checkpoint, with ``overrides`` (dotted keys) applied; the evaluation
@@ -88,7 +94,7 @@ def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Mo
     """The actor of a checkpoint as an rsl-rl model in eval mode (no environment needed)."""
     from rsl_rl.utils import resolve_callable
 
-    from hexnewton.training import rsl_rl_config
+    from hexnewton.rl.training import rsl_rl_config
 
     data = read_checkpoint(checkpoint)
     cfg = from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))

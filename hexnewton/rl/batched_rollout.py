@@ -21,10 +21,10 @@ import torch
 from tensordict import TensorDict
 from torch.func import functional_call, vmap
 
-from hexnewton.batched_update import check_batchable, gaussian_log_prob, model_inputs
 from hexnewton.errors import ConfigError
-from hexnewton.ippo import IPPO, gae_returns
-from hexnewton.policies import NUM_LEGS
+from hexnewton.rl.batched_update import check_batchable, gaussian_log_prob, model_inputs
+from hexnewton.rl.ippo import IPPO, gae_returns
+from hexnewton.rl.policies import NUM_LEGS
 
 
 def vmapped_forward(module: torch.nn.Module):
@@ -38,7 +38,7 @@ def stacked_params(modules: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
 
 
 class LearnerGroup:
-    """K learners (rsl-rl PPO or :class:`~hexnewton.ippo.IPPO` of one architecture) acting on K neighbouring
+    """K learners (rsl-rl PPO or :class:`~hexnewton.rl.ippo.IPPO` of one architecture) acting on K neighbouring
     env groups of ``num_envs`` envs each: rows ``[lo, lo + K * num_envs)`` of the simulator."""
 
     def __init__(self, algs: list, lo: int, num_envs: int):

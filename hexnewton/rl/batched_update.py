@@ -8,7 +8,7 @@ learner draws its own minibatch permutation, per-learner losses and gradients co
 per-learner learning rate updates everything. Afterwards the parameters and optimizer states are written back,
 so every learner's rsl-rl objects (acting, checkpoints, logging) stay what they were.
 
-The maths follows rsl-rl's ``PPO.update`` and :class:`hexnewton.ippo.IPPO`; ``tests/test_batched_update.py``
+The maths follows rsl-rl's ``PPO.update`` and :class:`hexnewton.rl.ippo.IPPO`; ``tests/test_batched_update.py``
 checks that a full-batch update matches them.
 """
 
@@ -21,8 +21,8 @@ import torch
 from torch.func import functional_call, grad, vmap
 
 from hexnewton.errors import ConfigError
-from hexnewton.ippo import IPPO
-from hexnewton.policies import NUM_LEGS
+from hexnewton.rl.ippo import IPPO
+from hexnewton.rl.policies import NUM_LEGS
 
 DISCARDED = "discarded"
 """Key of an update's losses, present (True) when the update came out non-finite and was discarded: the learner kept

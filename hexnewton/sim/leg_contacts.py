@@ -3,7 +3,7 @@
 Newton's collision pipeline tests every robot shape against each height-field triangle under its bounding box with a
 generic convex test (GJK/MPR); on rough ground that is most of a training iteration's GPU time (docs/PERFORMANCE.md,
 "Newton's height-field contacts on an H200"). The legs' shapes are spheres and capsules, whose distance to a triangle has a closed form
-(``hexnewton.leg_contact_kernels``). With ``closed_form`` those shapes leave Newton's pipeline, which keeps the boxes
+(``hexnewton.sim.leg_contact_kernels``). With ``closed_form`` those shapes leave Newton's pipeline, which keeps the boxes
 (body and coxa links), and one thread per leg shape writes its contacts into the same :class:`newton.Contacts` after
 the pipeline has run, in the pipeline's convention, for SolverMuJoCo to take as it takes Newton's.
 """
@@ -14,8 +14,8 @@ import newton
 import numpy as np
 import warp as wp
 
-from hexnewton import leg_contact_kernels as lk
 from hexnewton.errors import ConfigError
+from hexnewton.sim import leg_contact_kernels as lk
 
 KIND_OF_GEO = {int(newton.GeoType.SPHERE): lk.SPHERE, int(newton.GeoType.CAPSULE): lk.CAPSULE}
 

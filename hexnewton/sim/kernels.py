@@ -1,6 +1,6 @@
 """Warp kernels of the hexapod environment, batched over all envs (one thread per env).
 
-Orchestration lives in :mod:`hexnewton.env`; this module holds only device code. Units: metres,
+Orchestration lives in :mod:`hexnewton.sim.env`; this module holds only device code. Units: metres,
 seconds, radians, newton-metres. Body poses are Newton transforms (position, quaternion xyzw),
 body twists are (linear velocity of the COM, angular velocity), both in the world frame.
 """
@@ -14,7 +14,7 @@ ACTION_TORQUE = wp.constant(0)
 ACTION_POSITION = wp.constant(1)
 
 # Reward terms, in the column order of the episode-term buffers. The Python side
-# (hexnewton.env.REWARD_TERMS) lists the same names in the same order.
+# (hexnewton.sim.env.REWARD_TERMS) lists the same names in the same order.
 TERM_FORWARD_VELOCITY = wp.constant(0)
 TERM_LATERAL_VELOCITY = wp.constant(1)
 TERM_ACTION_RATE = wp.constant(2)
@@ -23,7 +23,7 @@ TERM_UPRIGHT = wp.constant(4)
 TERM_ALIVE = wp.constant(5)
 NUM_REWARD_TERMS = 6
 
-# Columns of the per-group episode statistics buffer (hexnewton.env.STAT_NAMES lists them).
+# Columns of the per-group episode statistics buffer (hexnewton.sim.env.STAT_NAMES lists them).
 STAT_EPISODES = wp.constant(0)
 STAT_RETURN = wp.constant(1)
 STAT_LENGTH = wp.constant(2)

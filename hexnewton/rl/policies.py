@@ -224,7 +224,7 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
         "activation": policy_cfg.activation,
         "obs_normalization": bool(policy_cfg.obs_normalization),
     }
-    distribution = {"class_name": "hexnewton.policies:SyncFreeGaussian", "init_std": float(policy_cfg.init_std)}
+    distribution = {"class_name": "hexnewton.rl.policies:SyncFreeGaussian", "init_std": float(policy_cfg.init_std)}
     if arch == "centralized":
         actor = {"class_name": "rsl_rl.models:MLPModel", **common, "distribution_cfg": distribution}
         critic = {"class_name": "rsl_rl.models:MLPModel", **common}
@@ -232,9 +232,9 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
     if arch != "decentralized":
         raise ConfigError(f"unknown arch '{arch}'; accepted: ['centralized', 'decentralized']")
     legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "auto"))}
-    actor = {"class_name": "hexnewton.policies:LegMLPModel", **common, "distribution_cfg": distribution, **legs, "outputs_per_leg": 3}
+    actor = {"class_name": "hexnewton.rl.policies:LegMLPModel", **common, "distribution_cfg": distribution, **legs, "outputs_per_leg": 3}
     if mode == "ippo":
-        critic = {"class_name": "hexnewton.policies:LegMLPModel", **common, **legs, "outputs_per_leg": 1}
+        critic = {"class_name": "hexnewton.rl.policies:LegMLPModel", **common, **legs, "outputs_per_leg": 1}
         return actor, critic, {"actor": ["policy"], "critic": ["policy"]}
     if mode == "ctde":
         critic = {"class_name": "rsl_rl.models:MLPModel", **common}
