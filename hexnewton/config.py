@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from hexnewton.errors import ConfigError
+from hexnewton.plugins import import_plugins, resolve_plugin, task_folders
 from hexnewton.robot import DEFAULT_URDF_NAME, REPO_ROOT
 from hexnewton.run_dirs import PLAIN_NAME, check_plain_name
 
@@ -179,13 +180,16 @@ class Config:
     log_root: str = "logs"
     save_interval: int = 50  # iterations between checkpoints
     resume: str | None = None  # a run directory or checkpoint to continue
+    plugins: list[str] = field(default_factory=list)  # a user's modules, .py files or folders, imported first
     env: EnvCfg = field(default_factory=EnvCfg)
     policy: PolicyCfg = field(default_factory=PolicyCfg)
     ppo: PPOCfg = field(default_factory=PPOCfg)
 
 
-def task_names() -> list[str]:
-    return sorted(p.stem for p in TASKS_DIR.glob("*.yaml") if p.stem != EVAL_TERRAINS_FILE.stem)
+def task_names(folders: list[Path] | None = None) -> list[str]:
+    """The tasks of tasks/ and of the plugin ``folders``."""
+    files = [p for d in [TASKS_DIR, *(folders or [])] for p in d.glob("*.yaml")]
+    return sorted({p.stem for p in files if p.resolve() != EVAL_TERRAINS_FILE.resolve()})
 
 
 def read_task_file(path: Path) -> DictConfig:
@@ -206,18 +210,22 @@ def yaml_mapping(text: str, source: str) -> DictConfig:
     return tree
 
 
-def task_chain(task: str) -> list[Path]:
+def task_chain(task: str, folders: list[Path] | None = None) -> list[Path]:
     """The task files that make ``task``, base first: a task file may start from another one (``extends: <task>``)
-    and override some of its keys."""
+    and override some of its keys. A task is ``tasks/<task>.yaml``, else ``<task>.yaml`` in one of ``folders`` (the
+    plugin folders)."""
     chain: list[Path] = []
     name: str | None = task
+    folders = folders or []
     while name is not None:
         if not PLAIN_NAME.fullmatch(str(name)) or ".." in str(name):
-            raise ConfigError(f"task '{name}' is not a task name (a file of tasks/ without .yaml); tasks: {task_names()}")
-        path = TASKS_DIR / f"{name}.yaml"
+            raise ConfigError(f"task '{name}' is not a task name (a file of tasks/ without .yaml); tasks: "
+                              f"{task_names(folders)}")
+        path = next((d / f"{name}.yaml" for d in [TASKS_DIR, *folders] if (d / f"{name}.yaml").is_file()),
+                    TASKS_DIR / f"{name}.yaml")
         if not path.is_file():
             where = f" (extended by {chain[0].stem})" if chain else ""
-            raise ConfigError(f"unknown task '{name}'{where}; tasks: {task_names()}")
+            raise ConfigError(f"unknown task '{name}'{where}; tasks: {task_names(folders)}")
         if path in chain:
             raise ConfigError(f"task '{task}' extends itself through {[p.stem for p in chain]}")
         chain.insert(0, path)
@@ -284,11 +292,15 @@ def load_config(overrides: list[str] | None = None, task: str | None = None, bas
                 task_file: str | Path | None = None) -> DictConfig:
     """Defaults <- ``tasks/<task>.yaml`` (or a task file of the user's own, ``task_file``, or a saved run config
     ``base``) <- overrides; read-only, validated."""
-    cli = parse_overrides(overrides or [])
+    overrides, plugins = split_plugins(overrides or [])
+    cli = parse_overrides(overrides)
     schema = OmegaConf.structured(Config)
     if base is not None:
         cfg = _merge(schema, OmegaConf.load(base), str(base))
+        plugins = [*cfg.plugins, *(p for p in plugins if p not in cfg.plugins)]
+        import_plugins(plugins)
     else:
+        import_plugins(plugins)
         if task_file is not None:
             own = read_task_file(Path(task_file))
             if "task" in cli:
@@ -298,7 +310,7 @@ def load_config(overrides: list[str] | None = None, task: str | None = None, bas
             chain = [*(task_chain(own["extends"]) if own.get("extends") else []), Path(task_file)]
         else:
             task = cli.get("task") or task or Config.task
-            chain = task_chain(task)
+            chain = task_chain(task, task_folders(plugins))
         cfg = schema
         for path in chain:
             text = read_task_file(path)
@@ -306,15 +318,30 @@ def load_config(overrides: list[str] | None = None, task: str | None = None, bas
             cfg = _merge(cfg, text, f"task file {path.name}")
         cfg.task = task
     cfg = _merge(cfg, cli, "the command line")
+    cfg.plugins = plugins
     cfg.device = resolve_device(cfg.device)
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
 
 
+def split_plugins(overrides: list[str]) -> tuple[list[str], list[str]]:
+    """The overrides without ``plugins=a,b,...`` (any number of them), and the plugins they name, resolved (absolute
+    paths for files and folders: :func:`hexnewton.plugins.resolve_plugin`)."""
+    rest, plugins = [], []
+    for item in overrides:
+        if item.startswith("plugins="):
+            names = [p.strip() for p in item.split("=", 1)[1].strip("[]").split(",") if p.strip()]
+            plugins += [resolve_plugin(p) for p in names if resolve_plugin(p) not in plugins]
+        else:
+            rest.append(item)
+    return rest, plugins
+
+
 def config_from_dict(tree: dict, overrides: list[str] | None = None, source: str = "a composed config") -> DictConfig:
     """Defaults <- ``tree`` (a whole or partial config as nested dicts) <- overrides; read-only, validated."""
     cfg = _merge(OmegaConf.structured(Config), tree, source)
+    import_plugins(list(cfg.plugins))
     cfg = _merge(cfg, parse_overrides(overrides or []), "the command line")
     cfg.device = resolve_device(cfg.device)
     validate(cfg)
@@ -447,6 +474,7 @@ def from_yaml_text(text: str, source: str) -> DictConfig:
     """A resolved run config (as saved in a checkpoint), re-validated against the schema; text that is not a YAML
     mapping of config keys is a ConfigError naming ``source``."""
     cfg = _merge(OmegaConf.structured(Config), yaml_mapping(text, source), source)
+    import_plugins(list(cfg.plugins))  # what the run was trained with: its terrains, say
     cfg.device = resolve_device(cfg.device)
     OmegaConf.set_readonly(cfg, True)
     return cfg

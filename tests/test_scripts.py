@@ -11,6 +11,7 @@ import sys
 import pytest
 import torch
 from conftest import REPO, load_script, run_script, script_options
+from omegaconf import OmegaConf
 
 from hexnewton.cli import Option, parse_options
 from hexnewton.config import CONFIG_KEYS, config_help, config_names, load_config
@@ -212,3 +213,31 @@ def test_train_takes_a_task_file(tmp_path, capsys):
                                       f"log_root={tmp_path / 'logs'}"]) == 0
     run = tmp_path / "logs" / "my_walk" / "mine"
     assert (run / "model_1.pt").is_file() and "task: my_walk" in (run / "config.yaml").read_text()
+
+
+def test_plugins_from_a_folder_outside_the_checkout_train_and_evaluate_from_anywhere(tmp_path):
+    """plugins=<folder> imports the folder's .py files (a terrain of the user's) and makes its .yaml files tasks;
+    train.py run from that directory trains on it, the run's config keeps the plugin's absolute path, and evaluate
+    of the checkpoint from another directory finds the terrain again without being told."""
+    mine = tmp_path / "project" / "mine"
+    mine.mkdir(parents=True)
+    (mine / "my_terrains.py").write_text(USER_TERRAIN)
+    (mine / "hexapod_ramp.yaml").write_text("extends: hexapod_flat\nenv:\n  terrain:\n    name: test_ramp\n")
+    result = run_script("train.py", "plugins=mine", "task=hexapod_ramp", "device=cpu", "num_envs=4",
+                        "max_iterations=1", "ppo.num_steps_per_env=4", "run_name=r", "log_root=logs",
+                        cwd=tmp_path / "project")
+    assert result.returncode == 0, result.stderr[-1500:]
+    run = tmp_path / "project" / "logs" / "hexapod_ramp" / "r"
+    saved = OmegaConf.load(run / "config.yaml")
+    assert saved.plugins == [str(mine)] and saved.env.terrain.name == "test_ramp"
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    result = run_script("evaluate.py", f"checkpoint={run / 'model_1.pt'}", "terrain=test_ramp", "episodes=1",
+                        "env.episode_length=3", "device=cpu", cwd=elsewhere)
+    assert result.returncode == 0, result.stderr[-1500:]
+    assert (run / "eval" / "model_1_test_ramp.csv").is_file()
+
+    refused = run_script("train.py", "plugins=not_here.py", "device=cpu", cwd=elsewhere, timeout=120)
+    assert refused.returncode == 2 and refused.stderr.strip().splitlines()[-1] == (
+        "error: plugins=not_here.py: no such file or folder (a path is relative to the working directory)")

@@ -23,8 +23,10 @@ from hexnewton.config import (
     eval_terrain,
     evaluation_terrain_names,
     from_yaml_text,
+    split_plugins,
 )
 from hexnewton.errors import ConfigError
+from hexnewton.plugins import import_plugins
 from hexnewton.rl.batched_rollout import stacked_params, vmapped_forward
 from hexnewton.rl.batched_update import model_inputs
 from hexnewton.rl.checkpoints import read_checkpoint
@@ -41,6 +43,11 @@ def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None
     data = read_checkpoint(checkpoint)
     cfg = OmegaConf.create(OmegaConf.to_container(from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))))
     overrides = dict(overrides or {})
+    if "plugins" in overrides:  # beside those the run was trained with (already imported with its config)
+        given = overrides.pop("plugins")
+        _, named = split_plugins([f"plugins={','.join(given) if isinstance(given, list) else given}"])
+        import_plugins(named)
+        cfg.plugins = [*cfg.plugins, *(p for p in named if p not in cfg.plugins)]
     terrain = overrides.pop("terrain", None)
     if terrain is not None:
         cfg.env.terrain = terrain_config(terrain, overrides.get("env.terrain.module"))
@@ -61,7 +68,7 @@ def terrain_config(name: str, module: str | None = None) -> DictConfig:
     if name not in terrain_names():
         raise ConfigError(f"unknown terrain '{name}'; evaluation terrains: {', '.join(evaluation_terrain_names())}; "
                           f"registered terrains: {', '.join(terrain_names())} (a terrain of your own: "
-                          "env.terrain.module=<module or .py file that registers it>)")
+                          "plugins=<module, .py file or folder that registers it>)")
     return OmegaConf.merge(OmegaConf.structured(TerrainCfg), {"name": name, "module": module})
 
 
