@@ -34,7 +34,7 @@ class TerrainCfg:
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0  # the terrain's own seed: the same map for every run that names it
     friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (robot: 1)
-    module: str | None = None  # a module (dotted name) or .py file that registers `name`: a terrain of your own
+    module: str | None = None  # a module (dotted name) or .py file that registers `name`: a terrain of your own (plugins= does the same for any script)
 
 
 @dataclass

@@ -46,7 +46,7 @@ def remove_stale_temporaries(folder: Path) -> list[Path]:
 
 
 class RunLock:
-    """Hold ``folder``'s lock for as long as this object lives (or until :meth:`release`): a second process asking
+    """Hold ``folder``'s lock for as long as this object lives (or until :meth:`unlock`): a second process asking
     for it is refused with the owner's pid. The lock is the OS's (``flock``), so a killed owner frees it."""
 
     def __init__(self, folder: Path, what: str = "run directory"):
@@ -65,14 +65,14 @@ class RunLock:
         os.ftruncate(self.fd, 0)
         os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
 
-    def release(self) -> None:
+    def unlock(self) -> None:
         if getattr(self, "fd", None) is not None:
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None
 
     def __del__(self):
-        self.release()
+        self.unlock()
 
 
 def truncate_progress(run_dir: Path, iterations: int) -> None:

@@ -509,7 +509,7 @@ def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
 
 
 def device_time_by_category(prof, modules: dict[str, str], top: int = 15) -> dict:
-    """Device time [ms] and count per category over the profiler's device-side records (kernels, copies,
+    """GPU-side time [ms] and count per category over the profiler's device-side records (kernels, copies,
     memsets: each counted once, not again through the CPU op that launched it), and the ``top`` kernels."""
     from torch.autograd import DeviceType
 

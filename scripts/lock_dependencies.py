@@ -1,13 +1,13 @@
 """The dependency lock: ``requirements.lock`` pins every package the README's commands and ``.ci/run`` install.
 
-    python scripts/lock_dependencies.py            # write requirements.lock anew: the newest releases that the ranges
+    python scripts/lock_dependencies.py            # write requirements.lock anew: the newest versions that the ranges
                                                    # in pyproject.toml allow, resolved in a fresh virtual environment
-    python scripts/lock_dependencies.py check=true # run the tests (-m "not slow") against the newest releases allowed,
+    python scripts/lock_dependencies.py check=true # run the tests (-m "not slow") against the newest versions allowed,
                                                    # without the lock, and say which versions differ from it
 
 pyproject.toml keeps the supported ranges; the lock is what a fresh install gets (``pip install -c
 requirements.lock -e .``), so the suite passes tomorrow as it does today. ``check=true`` shows drift before users meet
-it: a new release that breaks a test fails there first, and the lock is refreshed once it passes.
+it: a new version that breaks a test fails there first, and the lock is refreshed once it passes.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
 OPTIONS = [
-    Option("check", bool, False, 'run the tests (-m "not slow") against the newest allowed releases; the lock is not '
+    Option("check", bool, False, 'run the tests (-m "not slow") against the newest allowed versions; the lock is not '
            "written"),
     Option("keep", str, None, "build the environment in this folder (a new one) and keep it, instead of a temporary one"),
 ]
@@ -82,7 +82,7 @@ def lock_text(pins: dict[str, str]) -> str:
         "# Every package a fresh install of hexnewton gets, pinned: the README's commands and .ci/run install with\n"
         "# `pip install -c requirements.lock ...`. pyproject.toml holds the supported ranges.\n"
         f"# Resolved on {today} with Python {platform.python_version()} ({sys.platform}, {platform.machine()}) by\n"
-        "# `python scripts/lock_dependencies.py` (run it again to refresh; `check=true` tests the newest releases\n"
+        "# `python scripts/lock_dependencies.py` (run it again to refresh; `check=true` tests the newest versions\n"
         "# first).\n"
     )
     return header + "".join(f"{name}=={pins[name]}\n" for name in sorted(pins, key=str.lower))
@@ -109,12 +109,12 @@ def main(argv: list[str]) -> int:
         changed = differences(read_lock(), newest) if had_lock else []
         if args["check"]:
             code = subprocess.run([str(python), "-m", "pytest", "-q", "-m", "not slow"], cwd=REPO).returncode
-            print("newest allowed releases against requirements.lock:")
+            print("newest allowed versions against requirements.lock:")
             print("\n".join(changed) or "  the same versions")
             print(
-                "tests passed with the newest releases"
+                "tests passed with the newest versions"
                 if code == 0
-                else f"tests FAILED with the newest releases (pytest exit {code})"
+                else f"tests FAILED with the newest versions (pytest exit {code})"
             )
             return 0 if code == 0 else 1
         LOCK.write_text(lock_text(newest))

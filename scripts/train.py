@@ -145,7 +145,7 @@ def main(argv: list[str]) -> int:
     try:
         runner, env = build_training(cfg, run_dir)
     except BaseException:  # a refused config leaves no directory behind
-        lock.release()
+        lock.unlock()
         if created is not None and all(p.name == LOCK_NAME for p in created.rglob("*") if p.is_file()):
             shutil.rmtree(created)
         raise
@@ -172,7 +172,7 @@ def main(argv: list[str]) -> int:
         print(f"interrupted; saved {run_dir / f'model_{runner.current_learning_iteration}.pt'}", file=sys.stderr)
         return 130
     print(f"done: {run_dir / f'model_{runner.current_learning_iteration}.pt'}")
-    lock.release()
+    lock.unlock()
     return 0
 
 

@@ -17,7 +17,7 @@ def test_the_lock_pins_every_declared_dependency_within_its_range():
     for requirement in declared:
         name = canonicalize_name(requirement.name)
         assert name in pins, f"{requirement.name} is not in requirements.lock: run python scripts/lock_dependencies.py"
-        assert requirement.specifier.contains(pins[name], prereleases=True), (
+        assert requirement.specifier.contains(pins[name], True), (
             f"requirements.lock pins {requirement.name}=={pins[name]}, "
             f"outside pyproject.toml's '{requirement.specifier}'"
         )

@@ -58,7 +58,7 @@ def test_a_run_directory_belongs_to_one_run(tmp_path):
     held = RunLock(run_dir)  # another process training in it: the OS lock refuses a second one
     with pytest.raises(ConfigError, match=r"in use by another process \(pid \d+\)"):
         train.main([f"resume={run_dir}", "max_iterations=2"])
-    held.release()
+    held.unlock()
     (run_dir / ".model_7.pt.tmp-999999999").write_bytes(b"")  # a killed write's temporary file
     assert train.main([f"resume={run_dir}", "max_iterations=2"]) == 0
     assert not (run_dir / ".model_7.pt.tmp-999999999").exists()
@@ -68,8 +68,8 @@ def test_lock_and_stale_temporaries(tmp_path):
     lock = RunLock(tmp_path)
     with pytest.raises(ConfigError, match="in use"):
         RunLock(tmp_path)
-    lock.release()
-    RunLock(tmp_path).release()  # free again
+    lock.unlock()
+    RunLock(tmp_path).unlock()  # free again
     mine = tmp_path / ".progress.csv.tmp-1"  # pid 1 is alive: not stale
     gone = tmp_path / ".config.yaml.tmp-999999999"
     mine.write_text("x")

@@ -124,7 +124,7 @@ def test_evaluate_runs_a_terrain_registered_in_the_users_module_file(user_terrai
     evaluate = load_script("evaluate")
     # in this process (no 13 s of imports each): a terrain nobody registered says how to bring one; then the
     # generator checks its parameters (this imports the module here, so it comes second)
-    with pytest.raises(ConfigError, match="unknown terrain 'test_ramp'.*env.terrain.module="):
+    with pytest.raises(ConfigError, match="unknown terrain 'test_ramp'.*plugins="):
         evaluate.main([f"checkpoint={checkpoint}", "terrain=test_ramp", "episodes=2", f"out={root / 'unknown.csv'}"])
     with pytest.raises(ConfigError, match=r"has no parameters \['steepness'\]; accepted: \['slope'"):
         evaluate.main([f"checkpoint={checkpoint}", "terrain=test_ramp", f"env.terrain.module={module}",

@@ -36,7 +36,7 @@ def read_checkpoint(path: str | Path) -> dict:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
         lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-        unsafe = [line.split(". Please")[0] for line in lines if "GLOBAL" in line]
+        unsafe = [line.split(" was not an allowed global")[0] for line in lines if "GLOBAL" in line]
         if not unsafe:  # not a pickle at all
             detail = next((line for line in lines if line.startswith("Unsupported")), lines[0] if lines else "")
             raise ConfigError(f"checkpoint '{path}' cannot be read ({detail[:160]}); it is corrupt or not a torch "

@@ -130,7 +130,7 @@ def make_terrain(name: str, params: dict | None = None, seed: int = 0, module: s
     parameters are checked against the generator's signature."""
     import_terrain_module(module)
     if name not in _REGISTRY:
-        hint = "" if module else " (a terrain of your own: env.terrain.module=<module or .py file that registers it>)"
+        hint = "" if module else " (a terrain of your own: plugins=<module, .py file or folder that registers it>)"
         raise ConfigError(f"unknown terrain '{name}'; registered terrains: {terrain_names()}{hint}")
     fn = _REGISTRY[name]
     params = dict(params or {})

@@ -1,15 +1,15 @@
-"""Here, on the CPU machine, before a GPU lease: make what the GPU calls carry (scripts/gpu_session.sh's header),
+"""Here, on the CPU machine, before using a GPU host: make what the GPU commands carry (tools/offline_gpu/README.md),
 skipping what is already current.
 
-    python scripts/gpu_prepare.py              # 12-19 min the first time (18.5 on a fresh checkout), ~50 s when current
-    python scripts/gpu_prepare.py force=true   # pack the site again even so
+    python tools/offline_gpu/prepare.py              # 12-19 min the first time (18.5 on a fresh checkout), ~50 s when current
+    python tools/offline_gpu/prepare.py force=true   # pack the site again even so
 
-1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``../shared/gpu/pack-wheels.sh`` (the wheels of the
-   versions installed here), then ``scripts/gpu_pack_site.sh``. Skipped when ``.gpu/versions.json`` says they were
-   packed from the versions installed now by the ``gpu_pack_site.sh`` of now.
-2. The CUDA kernel cache ``.gpu/warp_cache`` (``scripts/gpu_precompile.py``; seconds when Warp's cache here holds
+1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``tools/offline_gpu/pack_wheels.sh`` (the wheels of the
+   versions installed here), then ``tools/offline_gpu/build_site.sh``. Skipped when ``.gpu/versions.json`` says they were
+   packed from the versions installed now by the ``build_site.sh`` of now.
+2. The CUDA kernel cache ``.gpu/warp_cache`` (``tools/offline_gpu/precompile.py``; seconds when Warp's cache here holds
    the kernels already), with the binaries of the cache a GPU brought back if ``.gpu/warp_cache_from_gpu/`` holds
-   one (a ``gpu_session.sh wait``'s ``warp_cache.tgz.part-*``: what the GPU compiled that the CPU cannot).
+   one (a ``phases.sh wait``'s ``warp_cache.tgz.part-*``: what the GPU compiled that the CPU cannot).
 3. What each call carries: the site tarball cut into ``.gpu/call1 .. callN``, each small enough to travel beside the
    working tree (which every call carries, and which grows with committed results), the last call with ``.gpu/x3``
    and ``.gpu/warp_cache``; the plan is printed, call by call.
@@ -33,7 +33,8 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+TOOLS = Path(__file__).resolve().parent
+REPO = TOOLS.parent.parent
 sys.path.insert(0, str(REPO))
 
 from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
@@ -42,9 +43,9 @@ from hexnewton.errors import ConfigError  # noqa: E402
 OPTIONS = [
     Option("force", bool, False, "pack everything again, even the parts that are current"),
     Option("resume", str, None, "a folder of an earlier wait's files (hx_small.tgz, hx_ckpt.tgz.part-*) to carry "
-           "too, spread over the calls' free room, for `gpu_session.sh restore /tmp/wh` in the last call"),
+           "too, spread over the calls' free room, for `phases.sh restore /tmp/wh` in the last call"),
 ]
-# what the site parts hold: pack-wheels.sh's packages (x1, x2) and gpu_pack_site.sh's pure-Python ones (x3: these,
+# what the site parts hold: pack-wheels.sh's packages (x1, x2) and build_site.sh's pure-Python ones (x3: these,
 # with what omegaconf requires at run time as its installed metadata says, pure_python_distributions())
 WHEEL_DISTRIBUTIONS = ("newton", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib", "tensordict")
 PURE_PYTHON_ROOTS = ("omegaconf", "PyYAML", "imageio")
@@ -82,7 +83,7 @@ def packed_distributions() -> list[str]:
 
 def pack_pure_python(out: str | Path) -> None:
     """A gzipped tar of the installed files of pure_python_distributions() (their modules and dist-info), laid out
-    as in site-packages: what gpu_install.sh unpacks into the GPU machine's site."""
+    as in site-packages: what install.sh unpacks into the GPU machine's site."""
     import tarfile
 
     out = Path(out)
@@ -96,7 +97,7 @@ def pack_pure_python(out: str | Path) -> None:
                 path = Path(dist.locate_file(file))
                 if path.is_file():
                     tar.add(path, arcname=str(file))
-# what pack-wheels.sh, gpu_pack_site.sh and gpu_precompile.py write into .gpu/ (their parts and work files)
+# what pack_wheels.sh, build_site.sh and precompile.py write into .gpu/ (their parts and work files)
 GENERATED = re.compile(r"(p\d+|x\d+|call\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
 
 
@@ -108,8 +109,8 @@ def packing_stamp() -> dict[str, str]:
             stamp[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             stamp[name] = "not installed"
-    recipe = (REPO / "scripts" / "gpu_pack_site.sh").read_bytes()
-    stamp["gpu_pack_site.sh sha256"] = hashlib.sha256(recipe).hexdigest()
+    recipe = (TOOLS / "build_site.sh").read_bytes()
+    stamp["build_site.sh sha256"] = hashlib.sha256(recipe).hexdigest()
     return stamp
 
 
@@ -153,7 +154,7 @@ def run_step(command: list[str], what: str) -> None:
 
 
 def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
-    """pack-wheels.sh and gpu_pack_site.sh, with the entries they would delete moved aside and back."""
+    """pack-wheels.sh and build_site.sh, with the entries they would delete moved aside and back."""
     aside = gpu_dir.parent / ".gpu_kept"
     if aside.exists():
         raise ConfigError(f"{aside} exists, left by an interrupted run: move what it holds back into {gpu_dir} "
@@ -165,8 +166,8 @@ def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
             shutil.move(str(entry), aside / entry.name)
         print(f"moved aside while packing (pack-wheels.sh empties {gpu_dir.name}/): {', '.join(p.name for p in kept)}")
     try:
-        run_step(["bash", str(REPO.parent / "shared" / "gpu" / "pack-wheels.sh")], "wheels")
-        run_step(["bash", "scripts/gpu_pack_site.sh"], "site parts")
+        run_step(["bash", str(TOOLS / "pack_wheels.sh")], "wheels")
+        run_step(["bash", "tools/offline_gpu/build_site.sh"], "site parts")
         (gpu_dir / "versions.json").write_text(json.dumps(stamp, indent=1) + "\n")
     finally:  # back even when a step failed (a killed run leaves them in .gpu_kept/, refused above next time)
         gpu_dir.mkdir(exist_ok=True)
@@ -235,17 +236,17 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
 
 
 RESUME_FILES = ("hx_small.tgz", "hx_small.tgz.part-*", "hx_ckpt.tgz", "hx_ckpt.tgz.part-*")
-"""What `gpu_session.sh wait` brings back for `restore` on a fresh machine."""
+"""What `phases.sh wait` brings back for `restore` on a fresh machine."""
 
 
 def add_resume_files(gpu_dir: Path, plan: list[list[str]], tree: int, resume: Path) -> list[list[str]]:
     """Copy an earlier wait's files (RESUME_FILES in ``resume``) into the calls of ``plan`` where they fit beside the
     working tree (largest first, into the first call with room), and into calls of their own after them where they
-    do not. Every call copies its folder into /tmp/wh, where `gpu_session.sh restore /tmp/wh` finds them. Returns the
+    do not. Every call copies its folder into /tmp/wh, where `phases.sh restore /tmp/wh` finds them. Returns the
     plan with those calls added."""
     files = sorted((f for pattern in RESUME_FILES for f in resume.glob(pattern)), key=lambda f: -f.stat().st_size)
     if not any(f.name.startswith("hx_small.tgz") for f in files):
-        raise ConfigError(f"resume={resume}: no hx_small.tgz there (a `gpu_session.sh wait`'s files)")
+        raise ConfigError(f"resume={resume}: no hx_small.tgz there (a `phases.sh wait`'s files)")
     room = CALL_LIMIT - CALL_MARGIN - tree
     carried = [sum(folder_bytes(gpu_dir.parent / path) for path in carry) for carry in plan]
     plan = [list(carry) for carry in plan]
@@ -273,13 +274,13 @@ def call_commands(plan: list[list[str]], installs: int, resumed: bool) -> list[s
     for n in range(1, len(plan) + 1):
         parts = [f"{'mkdir -p /tmp/wh && ' if n == 1 else ''}cp .gpu/call{n}/* /tmp/wh/"]
         if n == installs:
-            parts.append("source scripts/gpu_install.sh")
+            parts.append("source tools/offline_gpu/install.sh")
         if n == len(plan) and resumed:
             if n != installs:
-                parts.append("source scripts/gpu_install.sh")
-            parts.append("bash scripts/gpu_session.sh restore /tmp/wh")
+                parts.append("source tools/offline_gpu/install.sh")
+            parts.append("bash tools/offline_gpu/phases.sh restore /tmp/wh")
         if n == len(plan):
-            parts.append("bash scripts/gpu_session.sh start <phases> && bash scripts/gpu_session.sh wait 520")
+            parts.append("bash tools/offline_gpu/phases.sh start <phases> && bash tools/offline_gpu/phases.sh wait 520")
         commands.append(" && ".join(parts))
     return commands
 
@@ -300,7 +301,7 @@ def main(argv: list[str]) -> int:
     else:
         print(f"packing the site parts ({reason})")
         pack_site(gpu_dir, stamp)
-    run_step([sys.executable, "scripts/gpu_precompile.py"], "kernel cache")
+    run_step([sys.executable, "tools/offline_gpu/precompile.py"], "kernel cache")
     tree = tree_bytes()
     plan = split_for_calls(gpu_dir, tree)
     installs = len(plan)
@@ -310,7 +311,7 @@ def main(argv: list[str]) -> int:
     for n, (carry, command) in enumerate(zip(plan, call_commands(plan, installs, bool(own["resume"]))), 1):
         mib = sum(folder_bytes(REPO / path) for path in carry) / 2**20
         print(f"  call {n}: carry {json.dumps(carry)} ({mib:.1f} MiB): {command}")
-    print("  then: bash scripts/gpu_session.sh wait 560, call after call")
+    print("  then: bash tools/offline_gpu/phases.sh wait 560, call after call")
     return 0
 
 

@@ -1,24 +1,24 @@
 #!/usr/bin/env bash
 # The GPU runs behind the committed results, as phases that run in the background on the device machine
 # (a process in its own session outlives the call that started it), so one phase may span several calls.
-# Before the GPU calls, on this (CPU) machine: `python scripts/gpu_prepare.py` (the site, the CUDA kernel cache
+# Before the GPU calls, on this (CPU) machine: `python tools/offline_gpu/prepare.py` (the site, the CUDA kernel cache
 # .gpu/warp_cache, and what each call carries; 12-19 min, ~1 min when .gpu/ holds parts of the installed versions). It
 # prints the calls: every call carries the working tree too (18.4 MiB on 2026-12-22), so the site is cut into
 # .gpu/call1 .. callN to fit beside it, the last call also with .gpu/x3 and .gpu/warp_cache. Calls one after another
 # (within 30 s): `mkdir -p /tmp/wh && cp .gpu/call1/* /tmp/wh/`, `cp .gpu/call2/* /tmp/wh/`, ..., and in the last one
-# `cp .gpu/callN/* /tmp/wh/ && source scripts/gpu_install.sh && bash scripts/gpu_session.sh start <phases> &&
-# bash scripts/gpu_session.sh wait 540`; later calls `wait` again. The kernel cache a `wait` brings back
-# (warp_cache.tgz.part-*, 11 MB) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/, and gpu_prepare.py
+# `cp .gpu/callN/* /tmp/wh/ && source tools/offline_gpu/install.sh && bash tools/offline_gpu/phases.sh start <phases> &&
+# bash tools/offline_gpu/phases.sh wait 540`; later calls `wait` again. The kernel cache a `wait` brings back
+# (warp_cache.tgz.part-*, 11 MB) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/, and prepare.py
 # packs its binaries into .gpu/warp_cache with the CPU-built ones (a fresh H100's first rough process: 189 s without
 # them, 47 s with them). An earlier machine's files for `restore` (a `wait`'s hx_small.tgz and hx_ckpt.tgz.part-*, kept
-# in a folder of .gpu/): `python scripts/gpu_prepare.py resume=<that folder>` spreads them over the calls' free room
+# in a folder of .gpu/): `python tools/offline_gpu/prepare.py resume=<that folder>` spreads them over the calls' free room
 # (calls of their own where there is none) and prints each call's command, the last one with `restore /tmp/wh`.
-# Run from the repository root on the GPU machine after `source scripts/gpu_install.sh`:
+# Run from the repository root on the GPU machine after `source tools/offline_gpu/install.sh`:
 #
-#   bash scripts/gpu_session.sh start check study bench soak   # these phases one after another, in the background
-#   bash scripts/gpu_session.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
-#   bash scripts/gpu_session.sh stop                     # end the running phases now (then `wait 1` packs what they left)
-#   bash scripts/gpu_session.sh restore DIR              # on a fresh machine: unpack an earlier wait's files into $HX
+#   bash tools/offline_gpu/phases.sh start check study bench soak   # these phases one after another, in the background
+#   bash tools/offline_gpu/phases.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
+#   bash tools/offline_gpu/phases.sh stop                     # end the running phases now (then `wait 1` packs what they left)
+#   bash tools/offline_gpu/phases.sh restore DIR              # on a fresh machine: unpack an earlier wait's files into $HX
 #
 # Phases:
 #   check  the CUDA tests (every test marked gpu), first, to read in its log (later phases run either way: a broken
@@ -60,10 +60,10 @@
 # PACK_SKIP=hx_ckpt,warp_cache (say) leaves archives out.
 set -u
 HX=${HX:-/tmp/hx}
-# A call that did not `source scripts/gpu_install.sh` (a later call's `wait`, whose export_study.py imports omegaconf)
+# A call that did not `source tools/offline_gpu/install.sh` (a later call's `wait`, whose export_study.py imports omegaconf)
 # still finds the packages an earlier call installed: a study once came back unexported for want of it
 if [ -d "${HX_SITE:-/tmp/site}" ] && [[ ":${PYTHONPATH:-}:" != *":${HX_SITE:-/tmp/site}:"* ]]; then
-  source scripts/gpu_install.sh
+  source tools/offline_gpu/install.sh
 fi
 mkdir -p "$HX/logs" "$HX/bench"
 
@@ -389,7 +389,7 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
   # profiler traces (their categorised sums are in the records of hx_small.tgz)
   (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf "$stage/hx_traces.tgz" --null -T -)
   # Warp's kernel cache (CUDA binaries for this card's architecture): keep it in .gpu/warp_cache_from_gpu/ here;
-  # gpu_prepare.py packs its binaries into .gpu/warp_cache (saves the first compile)
+  # prepare.py packs its binaries into .gpu/warp_cache (saves the first compile)
   if [ -d "$HOME/.cache/warp" ]; then tar czf "$stage/warp_cache.tgz" -C "$HOME/.cache" warp; fi
   for archive in study_export.tgz hx_small.tgz hx_ckpt.tgz study_partial.tgz hx_traces.tgz warp_cache.tgz; do
     case ",${PACK_SKIP:-}," in
@@ -429,7 +429,7 @@ case "${1:-}" in
   restore)  # DIR: what one earlier `wait` brought back (hx_small.tgz and hx_ckpt.tgz, whole or in parts), unpacked
     # into $HX, so that `start study` on a fresh machine resumes where the last pack left it (after a machine was
     # taken back)
-    dir=${2:?usage: bash scripts/gpu_session.sh restore DIR (the files of an earlier wait: hx_small.tgz, hx_ckpt.tgz.part-*)}
+    dir=${2:?usage: bash tools/offline_gpu/phases.sh restore DIR (the files of an earlier wait: hx_small.tgz, hx_ckpt.tgz.part-*)}
     unpack "$dir" hx_small.tgz || { echo "restore: no hx_small.tgz (or its parts) in $dir" >&2; exit 2; }
     unpack "$dir" hx_ckpt.tgz || true
     rm -f "$HX/driver.pid"  # a process id of the other machine
@@ -457,7 +457,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash scripts/gpu_session.sh start PHASE... | wait SECONDS | stop | restore DIR   (phases: $(phases))" >&2
+    echo "usage: bash tools/offline_gpu/phases.sh start PHASE... | wait SECONDS | stop | restore DIR   (phases: $(phases))" >&2
     exit 2
     ;;
 esac

@@ -1,5 +1,6 @@
-"""scripts/gpu_session.sh packs a GPU session's results into the few files the device tool brings back."""
+"""The offline GPU tools (tools/offline_gpu): `python -m pytest tools/offline_gpu/tests`, not on the default test path."""
 
+import importlib.util
 import io
 import json
 import os
@@ -11,9 +12,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, load_script
 
 from hexnewton.errors import ConfigError
+
+TOOLS = Path(__file__).resolve().parent.parent
+REPO = TOOLS.parent.parent
+
+
+def load_tool(name: str):
+    """Import ``tools/offline_gpu/<name>.py`` as a module, to test its functions."""
+    spec = importlib.util.spec_from_file_location(f"offline_gpu_{name}", TOOLS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _archive(out: Path, name: str) -> bytes:
@@ -41,7 +52,7 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     (home / ".cache" / "warp" / "kernel.o").write_bytes(os.urandom(1000))
 
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
 
@@ -77,7 +88,7 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     home.mkdir()
 
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     exported = _names((out / "study_export.tgz").read_bytes())
@@ -115,7 +126,7 @@ def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
     (hx / "study" / "study.json").write_text("{}")
 
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert not (out / "study_export.tgz").exists()
@@ -131,7 +142,7 @@ PRECOMPILE_PROBE = """
 import sys, warp as wp
 sys.path.insert(0, {repo!r})
 import importlib.util
-spec = importlib.util.spec_from_file_location("gpu_precompile", {repo!r} + "/scripts/gpu_precompile.py")
+spec = importlib.util.spec_from_file_location("gpu_precompile", {repo!r} + "/tools/offline_gpu/precompile.py")
 pre = importlib.util.module_from_spec(spec); spec.loader.exec_module(pre)
 compiled, failed = pre.compile_cuda_beside_cpu_loads(90)
 
@@ -150,7 +161,7 @@ print(sorted((b, now) for _, b, now in compiled))
 
 
 def test_precompile_writes_the_cuda_binaries_a_gpu_launch_looks_up(tmp_path):
-    """scripts/gpu_precompile.py: each CPU module load also compiles that module for sm_90 under the name and
+    """tools/offline_gpu/precompile.py: each CPU module load also compiles that module for sm_90 under the name and
     block size a CUDA launch would use (default 256, an explicit block_dim kept), and packs binaries + metadata only."""
     cache, out = tmp_path / "cache", tmp_path / "out"
     env = dict(os.environ, WARP_CACHE_PATH=str(cache))
@@ -180,10 +191,10 @@ def _tgz(files: dict[str, bytes]) -> bytes:
 
 
 def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(tmp_path):
-    """gpu_precompile.py packs the CPU-built CUDA binaries with the binaries and metadata of the same Warp version in a
+    """precompile.py packs the CPU-built CUDA binaries with the binaries and metadata of the same Warp version in a
     kernel cache a GPU brought back (not its sources, LTO inputs or other versions; the CPU-built entry kept where
-    both have one); scripts/gpu_install.sh unpacks the pack into Warp's cache folder, once per machine."""
-    pre = load_script("gpu_precompile")
+    both have one); tools/offline_gpu/install.sh unpacks the pack into Warp's cache folder, once per machine."""
+    pre = load_tool("precompile")
     cache = tmp_path / "cache" / "1.19.0"
     (cache / "wp_a_1").mkdir(parents=True)
     (cache / "wp_a_1" / "wp_a_1.sm90.cubin").write_bytes(b"cpu-built a")
@@ -203,7 +214,7 @@ def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(t
                                 "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin", "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o"]
     assert pre.gpu_built_binaries(tmp_path / "nothing", "1.19.0") == {}
 
-    work = tmp_path / "checkout"  # gpu_install.sh reads .gpu/ from the directory it is sourced in
+    work = tmp_path / "checkout"  # install.sh reads .gpu/ from the directory it is sourced in
     (work / ".gpu" / "warp_cache").mkdir(parents=True)
     (work / ".gpu" / "warp_cache" / "warp_cache.tgz.part-00").write_bytes(b"a pack of an older form")
     assert pre.pack_cuda_binaries(cache, 90, work / ".gpu" / "warp_cache", 1 << 20, from_gpu) == 3
@@ -213,7 +224,7 @@ def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(t
     (site / "omegaconf").mkdir(parents=True)
     home.mkdir()
     env = dict(os.environ, HOME=str(home), HX_SITE=str(site))
-    install = f"source {REPO / 'scripts' / 'gpu_install.sh'}"
+    install = f"source {TOOLS / 'install.sh'}"
     result = subprocess.run(["bash", "-c", install], env=env, cwd=work, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     unpacked = {p.relative_to(home / ".cache").as_posix(): p.read_bytes()
@@ -233,7 +244,7 @@ def _stand_in_python3(bin_dir: Path, body: str) -> None:
 
 
 def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_path):
-    """A call that only runs `wait` (no `source scripts/gpu_install.sh`) still exports a finished study with the
+    """A call that only runs `wait` (no `source tools/offline_gpu/install.sh`) still exports a finished study with the
     installed packages on PYTHONPATH: an export failed at `import omegaconf` without them."""
     hx, out, home, site, bin_dir = (tmp_path / name for name in ("hx", "out", "home", "site", "bin"))
     (site / "omegaconf").mkdir(parents=True)  # an installed site, its pure-Python dependencies unpacked
@@ -244,7 +255,7 @@ def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_p
     _stand_in_python3(bin_dir, f'echo "$PYTHONPATH $*" >> {calls}\nexit 1')  # records, then fails: no export made
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.update(HX=str(hx), OUT=str(out), HOME=str(home), HX_SITE=str(site), PATH=f"{bin_dir}:{os.environ['PATH']}")
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "wait", "1"], env=env, cwd=REPO,
+    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     export = [line.split() for line in calls.read_text().splitlines() if "scripts/export_study.py" in line]
@@ -254,7 +265,7 @@ def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_p
 def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     hx = tmp_path / "hx"
     env = dict(os.environ, HX=str(hx))
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "start", "sweep", "grpah_fast"],
+    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "start", "sweep", "grpah_fast"],
                             env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "unknown phase 'grpah_fast'" in result.stderr
@@ -263,12 +274,12 @@ def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
 
 
 def _run_phase(tmp_path, phase: str, **extra_env) -> tuple[Path, list[list[str]]]:
-    """`gpu_session.sh run PHASE` with a stand-in python3 that only records its arguments: $HX and the command
+    """`phases.sh run PHASE` with a stand-in python3 that only records its arguments: $HX and the command
     lines the phase ran (none if it stopped first)."""
     hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
     _stand_in_python3(bin_dir, f'echo "$*" >> {calls}')
     env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
-    result = subprocess.run(["bash", str(REPO / "scripts" / "gpu_session.sh"), "run", phase], env=env, cwd=REPO,
+    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "run", phase], env=env, cwd=REPO,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr  # `run` itself; the phase's status is in phases.txt
     return hx, [line.split() for line in calls.read_text().splitlines()] if calls.exists() else []
@@ -319,7 +330,7 @@ def test_stop_ends_the_running_phases_and_records_it(tmp_path):
     hx = tmp_path / "hx"
     (hx / "logs").mkdir(parents=True)
     env = dict(os.environ, HX=str(hx))
-    script = str(REPO / "scripts" / "gpu_session.sh")
+    script = str(TOOLS / "phases.sh")
     driver = subprocess.Popen(["bash", "-c", "sleep 300 & wait"], start_new_session=True)  # as `start` runs it: setsid
     (hx / "driver.pid").write_text(f"{driver.pid}\n")
     result = subprocess.run(["bash", script, "stop"], env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -342,7 +353,7 @@ def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
     (hx / "study" / "study.json").write_text('{"calls": []}')
     (hx / "driver.pid").write_text("12345\n")
     home.mkdir()
-    script = str(REPO / "scripts" / "gpu_session.sh")
+    script = str(TOOLS / "phases.sh")
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
     assert subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, timeout=60).returncode == 0
 
@@ -361,9 +372,9 @@ def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
 
 
 def test_prepare_packs_again_only_when_the_parts_are_missing_or_of_other_versions(tmp_path):
-    prepare = load_script("gpu_prepare")
+    prepare = load_tool("prepare")
     stamp = prepare.packing_stamp()
-    assert stamp["newton"] != "not installed" and len(stamp["gpu_pack_site.sh sha256"]) == 64
+    assert stamp["newton"] != "not installed" and len(stamp["build_site.sh sha256"]) == 64
     gpu = tmp_path / ".gpu"
     assert "no site part x1, x2, x3" in prepare.why_pack_again(gpu, stamp)
     for part in prepare.SITE_PARTS:
@@ -377,7 +388,7 @@ def test_prepare_packs_again_only_when_the_parts_are_missing_or_of_other_version
 
 
 def test_prepare_refuses_before_packing_when_a_packed_distribution_is_not_installed(monkeypatch):
-    prepare = load_script("gpu_prepare")
+    prepare = load_tool("prepare")
     stamp = dict(prepare.packing_stamp(), omegaconf="not installed")
     monkeypatch.setattr(prepare, "packing_stamp", lambda: stamp)
     monkeypatch.setattr(prepare, "pack_site", lambda *a: pytest.fail("packed although omegaconf is missing"))
@@ -390,7 +401,7 @@ def test_prepare_refuses_before_packing_when_a_packed_distribution_is_not_instal
 def test_pure_python_part_carries_what_the_installed_omegaconf_requires(tmp_path, monkeypatch):
     """The x3 part follows omegaconf's own metadata: 2.3 needs antlr4-python3-runtime, 2.4 does not; extras and
     the names' spellings do not add entries; the tarball holds each carried distribution's modules and dist-info."""
-    prepare = load_script("gpu_prepare")
+    prepare = load_tool("prepare")
     real = prepare.importlib.metadata.requires
 
     def requires(name):
@@ -415,7 +426,7 @@ def test_pure_python_part_carries_what_the_installed_omegaconf_requires(tmp_path
 
 def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
     """pack-wheels.sh starts with `rm -rf .gpu`: files brought back from a GPU survive the packing."""
-    prepare = load_script("gpu_prepare")
+    prepare = load_tool("prepare")
     gpu = tmp_path / ".gpu"
     (gpu / "x1").mkdir(parents=True)
     (gpu / "resume" / "rough_010").mkdir(parents=True)
@@ -457,7 +468,7 @@ def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
 def test_the_site_is_cut_into_calls_that_fit_beside_the_working_tree(tmp_path, monkeypatch):
     """Each call carries the working tree besides its paths: the site tarball's pieces, put together again, are the
     tarball, and no call (the last with the pure-Python part and the kernel cache) is over the limit."""
-    prepare = load_script("gpu_prepare")
+    prepare = load_tool("prepare")
     monkeypatch.setattr(prepare, "CALL_LIMIT", 1000)
     monkeypatch.setattr(prepare, "CALL_MARGIN", 10)
     gpu = tmp_path / ".gpu"
@@ -484,9 +495,9 @@ def test_the_site_is_cut_into_calls_that_fit_beside_the_working_tree(tmp_path, m
 
 
 def test_an_earlier_waits_files_are_spread_over_the_calls_and_restored_in_the_last(tmp_path, monkeypatch):
-    """gpu_prepare.py resume=DIR: hx_small.tgz and the checkpoint parts go where the calls have room (a call of their
+    """prepare.py resume=DIR: hx_small.tgz and the checkpoint parts go where the calls have room (a call of their
     own where none has), no call is over the limit, and the last call's command restores them from /tmp/wh."""
-    prepare = load_script("gpu_prepare")
+    prepare = load_tool("prepare")
     monkeypatch.setattr(prepare, "CALL_LIMIT", 1000)
     monkeypatch.setattr(prepare, "CALL_MARGIN", 10)
     gpu = tmp_path / ".gpu"
@@ -507,7 +518,7 @@ def test_an_earlier_waits_files_are_spread_over_the_calls_and_restored_in_the_la
     assert placed == {name: (resume / name).read_bytes() for name in wanted}
     commands = prepare.call_commands(plan, installs, resumed=True)
     assert commands[0].startswith("mkdir -p /tmp/wh && cp .gpu/call1/* /tmp/wh/")
-    assert "source scripts/gpu_install.sh" in commands[installs - 1]
+    assert "source tools/offline_gpu/install.sh" in commands[installs - 1]
     assert "restore /tmp/wh" in commands[-1] and "restore" not in " ".join(commands[:-1])
     with pytest.raises(ConfigError, match="no hx_small.tgz"):
         prepare.add_resume_files(gpu, plan, 300, tmp_path)
@@ -526,7 +537,7 @@ def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_nam
     (run / "model_9.pt").write_bytes(os.urandom(30 * 2**20))  # hx_ckpt.tgz about 30 MiB
     (home / ".cache" / "warp").mkdir(parents=True)
     (home / ".cache" / "warp" / "kernel.o").write_bytes(os.urandom(20 * 2**20))  # beyond the 64 MiB: left out
-    script = str(REPO / "scripts" / "gpu_session.sh")
+    script = str(TOOLS / "phases.sh")
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
     result = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True,
                             timeout=120)

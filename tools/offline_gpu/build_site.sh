@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# Here, once per version change: turn the wheels of ../shared/gpu/pack-wheels.sh (.gpu/p1 .. .gpu/pN) into a site
+# Here, once per version change: turn the wheels of tools/offline_gpu/pack_wheels.sh (.gpu/p1 .. .gpu/pN) into a site
 # directory installed for the GPU machine's Python 3.12 and xz-compressed, split into parts of 46 MiB:
 # .gpu/x1, .gpu/x2 (two calls, against the wheels' five), and .gpu/x3 (1.4 MiB of pure-Python dependencies, below).
 # What the GPU runs never imports is left out (tests, examples, MuJoCo's experimental studio and Filament renderer,
 # C headers: 88 MB of 532), and xz's dictionary is larger than its preset's (warp.so alone is 291 MB with long-range
 # repeats): 88 MiB instead of 123.
-# scripts/gpu_install.sh on the GPU machine unpacks them. Takes ~7 min on 2 cores (xz with this dictionary is one
+# tools/offline_gpu/install.sh on the GPU machine unpacks them. Takes ~7 min on 2 cores (xz with this dictionary is one
 # thread).
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -28,7 +28,7 @@ done
 # the pure-Python dependencies the wheels lack and the GPU machine does not have (its Python 3.12 has torch, numpy,
 # scipy, matplotlib, tensorboard, onnx): omegaconf and what it requires, PyYAML (its pure-Python fallback there),
 # imageio, as installed here (gpu_prepare.pure_python_distributions); .gpu/x3, sent with the second call and unpacked
-# by scripts/gpu_install.sh
+# by tools/offline_gpu/install.sh
 python3 -c 'import sys; sys.path.insert(0, "scripts"); from gpu_prepare import pack_pure_python; pack_pure_python(sys.argv[1])' \
   .gpu/x3/pydeps.tgz
 ls -la .gpu/x*/

@@ -1,8 +1,8 @@
 """Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
 does not spend its time compiling them (the first build on a fresh machine took 115 s on an H200).
 
-    python scripts/gpu_precompile.py                 # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
-    python scripts/gpu_precompile.py arch=90 envs=2 out=.gpu/warp_cache from_gpu=.gpu/warp_cache_from_gpu
+    python tools/offline_gpu/precompile.py                 # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
+    python tools/offline_gpu/precompile.py arch=90 envs=2 out=.gpu/warp_cache from_gpu=.gpu/warp_cache_from_gpu
 
 Warp names every compiled module by a hash of its kernels and options; that hash does not depend on the
 device, so a CUDA binary compiled here with Warp's NVRTC (no GPU or driver needed) is what the GPU machine
@@ -10,13 +10,13 @@ looks up in its kernel cache. This script steps the environment on the CPU (flat
 with sorted contacts: the kinds of terrain contact the GPU runs build) and, each time Warp loads a module for the CPU, also
 compiles it for ``sm_<arch>`` (90: H100 and H200) with the block size the same launch would have on CUDA
 (Warp's CPU launches use one thread per block). The CUDA binaries and their metadata are packed in 15 MiB
-parts in the form ``scripts/gpu_install.sh`` unpacks.
+parts in the form ``tools/offline_gpu/install.sh`` unpacks.
 
 Not everything can be had here: MuJoCo Warp picks some kernels and block sizes by device (CPU fallbacks with one
 thread per block, its broadphase's block size from the world count, graph-conditional solver loops only on CUDA),
 and MathDx's tile Cholesky kernels do not compile without a GPU. Those the GPU compiles, as before: a cache entry
 is found by its hash, so it can be missing but not wrong. Once a GPU machine has compiled them, its cache comes back
-with ``scripts/gpu_session.sh wait`` (``warp_cache.tgz.part-*``); kept in ``.gpu/warp_cache_from_gpu/`` (``from_gpu``),
+with ``tools/offline_gpu/phases.sh wait`` (``warp_cache.tgz.part-*``); kept in ``.gpu/warp_cache_from_gpu/`` (``from_gpu``),
 its binaries and metadata of this Warp version (CUDA ``.cubin``, the GPU host's CPU ``.o``) are packed too. On a fresh
 H100 the first 30 x 1024-env rough-ground process took 189 s with the CPU-built cache alone (18 modules
 compiled there), 54 s with the GPU-built one and 42 s with everything compiled already (the same machine's second).
@@ -32,7 +32,7 @@ import tarfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 
@@ -111,7 +111,7 @@ def step_environments(envs: int, steps: int) -> None:
 
 def gpu_built_binaries(parts_dir: Path, version: str) -> dict[str, bytes]:
     """The binaries and metadata (``.cubin``, ``.o``, ``.meta``) of Warp ``version`` in a kernel cache brought back
-    from a GPU machine (``parts_dir``: a ``gpu_session.sh wait``'s ``warp_cache.tgz``, whole or as ``.part-*``), by
+    from a GPU machine (``parts_dir``: a ``phases.sh wait``'s ``warp_cache.tgz``, whole or as ``.part-*``), by
     name in the pack (``warp/<version>/<module>/<file>``); {} when ``parts_dir`` holds none. Sources and MathDx's LTO
     inputs are left out: a module whose binary is cached is not compiled again."""
     parts = sorted(parts_dir.glob("warp_cache.tgz")) or sorted(parts_dir.glob("warp_cache.tgz.part-*"))
