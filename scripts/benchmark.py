@@ -1,7 +1,7 @@
 """Throughput benchmark: simulation alone (random actions) and full PPO training, per env count.
 
     python scripts/benchmark.py mode=sim device=cuda num_envs=1024,4096,16384,65536 \
-        out=benchmarks/results/sim.json
+        out=benchmarks/results/cpu/sim.json
     python scripts/benchmark.py mode=train arch=centralized,decentralized device=cuda ...
     python scripts/benchmark.py mode=sweep device=cuda num_envs=16384 steps=100 iterations=3  # sim, then
         # both architectures' training, on one simulator: one build, and each train record's fraction of that sim
@@ -13,8 +13,8 @@
     python scripts/benchmark.py mode=legs device=cuda num_envs=131072  # ways to multiply the six leg networks
     python scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=2  # where the time goes
     python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3
-    python scripts/benchmark.py plot=benchmarks/results/sim_h100.json,benchmarks/results/train_h100.json \
-        out=benchmarks/results/throughput_h100.png  # env-steps/s vs envs from saved records
+    python scripts/benchmark.py plot=benchmarks/results/h100/throughput_sim.json,benchmarks/results/h100/throughput_train.json \
+        out=benchmarks/results/h100/throughput.png  # env-steps/s vs envs from saved records
 
 Each record is appended to the JSON file as soon as it is measured, so an interrupted run keeps what it
 had. Kernel compilation and graph capture (``compile_s``) are timed apart from the steady state.

@@ -69,7 +69,7 @@ class LegMLP(nn.Module):
     leg and layer (the same function and parameters); ``auto`` (the default) takes ``per_leg`` for batches of at
     least ``PER_LEG_MIN_ROWS`` rows and ``batched`` below. Measured with ``scripts/benchmark.py mode=legs``: on
     an H100, forward + backward at the update's minibatch of 131072 rows took 3.8 ms per-leg against 15.5 ms
-    batched, whose ``baddbmm`` cuBLAS runs in small FP32 tiles (``benchmarks/results/legs_h100.json``); on the
+    batched, whose ``baddbmm`` cuBLAS runs in small FP32 tiles (``benchmarks/results/h100/leg_layers.json``); on the
     2-core CPU per-leg was faster at 32768 rows and slower at 4096. At rollout sizes the six GEMMs' 5x more
     operations cost host time (0.6 vs 0.3 ms per learner and step on the CPU with 12 learners of 2 envs), which
     matters when many small learners share a simulator.

@@ -1,0 +1,336 @@
+"""One PPO update for many learners at once (``torch.func.vmap`` over stacked parameters).
+
+With dozens of small learners on one simulator the PPO updates, not the physics, become the cost. Learners of
+the same architecture, training mode and PPO settings differ only in their parameters and data, so their
+updates can run as one batched computation: parameters and Adam moments are stacked along a learner axis, each
+learner draws its own minibatch permutation, per-learner losses and gradients come from one vmapped
+``torch.func.grad`` call, gradients are clipped per learner (per leg for ``ippo``) and one Adam step with a
+per-learner learning rate updates everything. Afterwards the parameters and optimizer states are written back,
+so every learner's rsl-rl objects (acting, checkpoints, logging) stay what they were.
+
+The maths follows rsl-rl's ``PPO.update`` and :class:`hexnewton.ippo.IPPO`; ``tests/test_batched_update.py``
+checks that a full-batch update matches them.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+from torch.func import functional_call, grad, vmap
+
+from hexnewton.errors import ConfigError
+from hexnewton.ippo import IPPO
+from hexnewton.policies import NUM_LEGS
+
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def batching_problem(algs) -> str | None:
+    """Why ``algs`` cannot go through one vmapped update (one architecture, training mode and PPO setting, no
+    observation normalisation, scalar std, no RND / symmetry / multi-GPU), or None if they can."""
+    first = algs[0]
+    kinds = {(type(a), type(a.actor), type(a.critic)) for a in algs}
+    if len(kinds) != 1:
+        return "batched updates need learners of one architecture and training mode"
+    for a in algs:
+        if a.actor.obs_normalization or a.critic.obs_normalization:
+            return "batched updates do not support policy.obs_normalization=true"
+        if a.actor.distribution.std_type != "scalar":
+            return "batched updates support the scalar Gaussian std only"
+        if a.rnd is not None or a.symmetry is not None or a.is_multi_gpu:
+            return "batched updates do not support RND, symmetry or multi-GPU learners"
+        for key in ("num_learning_epochs", "num_mini_batches", "clip_param", "value_loss_coef", "entropy_coef",
+                    "max_grad_norm", "use_clipped_value_loss", "schedule", "desired_kl", "normalize_advantage_per_mini_batch"):
+            if getattr(a, key) != getattr(first, key):
+                return f"batched updates need one PPO setting '{key}' for all learners"
+    return None
+
+
+def check_batchable(algs) -> None:
+    """Raise ConfigError (saying why) unless ``algs`` can be batched."""
+    problem = batching_problem(algs)
+    if problem is not None:
+        raise ConfigError(problem)
+
+
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Element-wise log-density of ``actions`` under N(mean, std), as torch's ``Normal.log_prob``."""
+    return -((actions - mean) ** 2) / (2 * std**2) - torch.log(std) - LOG_SQRT_2PI
+
+
+def model_inputs(model, observations) -> torch.Tensor:
+    """The input of ``model``'s MLP: its observation groups side by side (no normalisation: not batchable)."""
+    return torch.cat([observations[g] for g in model.obs_groups], dim=-1)
+
+
+def _stack(tensors: list[torch.Tensor]) -> torch.Tensor:
+    return torch.stack([t.detach() for t in tensors])
+
+
+def batched_update(algs: list) -> list[dict[str, float]]:
+    """Run ``update()`` of every algorithm in ``algs`` (rsl-rl PPO or IPPO) as one batched computation, once."""
+    return BatchedUpdate(algs)()
+
+
+class BatchedUpdate:
+    """The PPO update of ``algs`` as one batched computation, kept from one iteration to the next.
+
+    Parameters, Adam moments and rollout data live in stacked buffers that this object owns; each call copies
+    the learners' rollouts in, runs the epochs of minibatches and writes parameters and optimizer state back.
+    With ``cuda_graph=True`` on a CUDA device the part after the rollout copy (state in, every epoch and
+    minibatch, state out) is captured as one CUDA graph at the end of the first call and replayed from then on,
+    so the host launches one graph instead of ~200 kernels per minibatch; the first call's update itself runs
+    eagerly (it creates the optimizer state the graph reads). The graph is captured again whenever a parameter or
+    optimizer-state tensor it reads was replaced (a checkpoint load, say). The random minibatch permutations are
+    drawn before each call from torch's default generator, outside any graph. Elsewhere every call runs eagerly.
+    """
+
+    def __init__(self, algs: list, cuda_graph: bool = False):
+        check_batchable(algs)
+        self.algs = algs
+        first = algs[0]
+        self.ippo = isinstance(first, IPPO)
+        self.K = len(algs)
+        self.device = torch.device(first.device)
+        self.cuda_graph = cuda_graph and self.device.type == "cuda"
+        self.updates_per_call = first.num_learning_epochs * first.num_mini_batches
+        self.actor_names = [n for n, _ in first.actor.mlp.named_parameters()]
+        self.critic_names = [n for n, _ in first.critic.mlp.named_parameters()]
+        self.live = {
+            **{f"actor.{n}": [dict(a.actor.mlp.named_parameters())[n] for a in algs] for n in self.actor_names},
+            **{f"critic.{n}": [dict(a.critic.mlp.named_parameters())[n] for a in algs] for n in self.critic_names},
+            "std": [a.actor.distribution.std_param for a in algs],
+        }
+        self.params = {key: _stack(plist) for key, plist in self.live.items()}
+        self.moments = {key: [torch.zeros_like(p), torch.zeros_like(p), torch.zeros(self.K, device=self.device)]
+                        for key, p in self.params.items()}
+        self.lr = torch.zeros(self.K, device=self.device)
+        self.sums = torch.zeros(self.K, 3, device=self.device)
+        self.data: dict[str, torch.Tensor] | None = None
+        self.orders: torch.Tensor | None = None  # (epochs, K, samples) sample order per epoch and learner
+        self.grads_of = vmap(grad(self._loss, has_aux=True))
+        self.graph = None
+        self.graph_reads: list[int] = []
+
+    # --- one call -------------------------------------------------------------------------------------------
+    def __call__(self) -> list[dict[str, float]]:
+        self._copy_rollouts()
+        host_steps = {key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
+                      for key, plist in self.live.items()}  # CPU tensors in torch's Adam: no device read
+        for key, steps in host_steps.items():
+            self.moments[key][2].copy_(torch.tensor(steps))
+        self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
+        self._draw_minibatch_orders()
+        if not self.cuda_graph:
+            self._state_in_update_state_out()
+        elif not self.graph_reads:
+            # first call: eagerly, on a side stream as before a capture (it creates the optimizer state the graph
+            # reads), then the capture for the next calls, so that its cost falls into the first iteration with the
+            # kernels' compilation (nothing runs during a capture)
+            self._run_on_side_stream(self._state_in_update_state_out)
+            self.graph_reads = self._graph_reads()
+            self.graph = self._capture_or_none(self._state_in_update_state_out)
+        else:
+            reads = self._graph_reads()
+            if reads != self.graph_reads:
+                self.graph = self._capture_or_none(self._state_in_update_state_out)
+                self.graph_reads = reads
+            if self.graph is None:  # the capture failed: this update eagerly, later ones by the first branch
+                self._state_in_update_state_out()
+            else:
+                self.graph.replay()
+        # one read from the device per call: learning rates and loss sums
+        host = torch.cat([self.lr, (self.sums / self.updates_per_call).flatten()]).tolist()
+        results = []
+        scale = NUM_LEGS if self.ippo else 1
+        for k, alg in enumerate(self.algs):
+            alg.learning_rate = host[k]
+            for group in alg.optimizer.param_groups:
+                group["lr"] = alg.learning_rate
+            for key, plist in self.live.items():
+                alg.optimizer.state[plist[k]]["step"] = torch.tensor(host_steps[key][k] + self.updates_per_call)
+            alg.storage.clear()
+            surrogate, value, entropy = host[self.K + 3 * k: self.K + 3 * k + 3]
+            results.append({"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale})
+        return results
+
+    def _capture_or_none(self, fn) -> torch.cuda.CUDAGraph | None:
+        """``_capture(fn)``, or None after a warning if the capture fails (nothing ran during it, so the state is as
+        before); the update then stays eager for the rest of this object's life, a slower but equal update."""
+        try:
+            return self._capture(fn)
+        except RuntimeError as error:
+            warnings.warn(f"the PPO update could not be captured as a CUDA graph ({error}); continuing with the eager "
+                          "update (ppo.cuda_graph_update=false gives the same without trying)", RuntimeWarning,
+                          stacklevel=3)
+            self.cuda_graph = False
+            return None
+
+    @staticmethod
+    def _capture(fn) -> torch.cuda.CUDAGraph:
+        """A CUDA graph of what ``fn`` launches (nothing runs until ``replay``)."""
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            fn()
+        return graph
+
+    def _run_on_side_stream(self, fn) -> None:
+        side = torch.cuda.Stream(self.device)
+        side.wait_stream(torch.cuda.current_stream(self.device))
+        with torch.cuda.stream(side):
+            fn()
+        torch.cuda.current_stream(self.device).wait_stream(side)
+
+    def _graph_reads(self) -> list[int]:
+        """Addresses of the learners' tensors a captured graph reads and writes (parameters, Adam moments)."""
+        addresses = []
+        for key, plist in self.live.items():
+            for alg, p in zip(self.algs, plist):
+                state = alg.optimizer.state.get(p, {})
+                addresses += [p.data_ptr()] + [state[m].data_ptr() if m in state else 0 for m in ("exp_avg", "exp_avg_sq")]
+        return addresses
+
+    # --- rollout data in ------------------------------------------------------------------------------------
+    def _copy_rollouts(self) -> None:
+        """Copy every learner's rollout (T, N, ...) into the stacked buffers (K, T*N, ...), eagerly: rsl-rl
+        replaces some storage tensors (the advantages) in every iteration, so a graph must not read them."""
+        sources = {
+            "actor_obs": lambda a: model_inputs(a.actor, a.storage.observations),
+            "critic_obs": lambda a: model_inputs(a.critic, a.storage.observations),
+            "actions": lambda a: a.storage.actions,
+            "old_log_prob": lambda a: a.storage.actions_log_prob,
+            "advantages": lambda a: a.storage.advantages,
+            "returns": lambda a: a.storage.returns,
+            "old_values": lambda a: a.storage.values,
+            "old_mean": lambda a: a.storage.distribution_params[0],
+            "old_std": lambda a: a.storage.distribution_params[1],
+        }
+        if self.data is None:
+            self.data = {key: _stack([get(a).flatten(0, 1) for a in self.algs]) for key, get in sources.items()}
+            return
+        for key, get in sources.items():
+            for k, alg in enumerate(self.algs):
+                self.data[key][k].copy_(get(alg).flatten(0, 1))
+
+    def _draw_minibatch_orders(self) -> None:
+        """Each learner's sample order for every epoch, drawn eagerly into a buffer the update reads: sorting is
+        kept out of a captured graph (CUB's segmented sorts may synchronise with the host, which capture forbids)."""
+        first = self.algs[0]
+        shape = (first.num_learning_epochs, self.K, self.data["actions"].shape[1])
+        orders = torch.argsort(torch.rand(shape, device=self.device), dim=2)
+        if self.orders is None:
+            self.orders = orders
+        else:
+            self.orders.copy_(orders)
+
+    # --- the update (what a graph captures) -----------------------------------------------------------------
+    def _state_in_update_state_out(self) -> None:
+        with torch.no_grad():
+            for key, plist in self.live.items():
+                m1, m2, _ = self.moments[key]
+                for k, (alg, p) in enumerate(zip(self.algs, plist)):
+                    self.params[key][k].copy_(p)
+                    state = alg.optimizer.state.get(p, {})
+                    if "exp_avg" in state:
+                        m1[k].copy_(state["exp_avg"])
+                        m2[k].copy_(state["exp_avg_sq"])
+                    else:
+                        m1[k].zero_()
+                        m2[k].zero_()
+        self._epochs()
+        with torch.no_grad():
+            for key, plist in self.live.items():
+                m1, m2, _ = self.moments[key]
+                for k, (alg, p) in enumerate(zip(self.algs, plist)):
+                    p.copy_(self.params[key][k])
+                    state = alg.optimizer.state.setdefault(p, {})
+                    if "exp_avg" in state:
+                        state["exp_avg"].copy_(m1[k])
+                        state["exp_avg_sq"].copy_(m2[k])
+                    else:  # first update: created here, outside any capture (see __call__)
+                        state["exp_avg"], state["exp_avg_sq"] = m1[k].clone(), m2[k].clone()
+
+    def _epochs(self) -> None:
+        first, K, data = self.algs[0], self.K, self.data
+        samples = data["actions"].shape[1]
+        mini = samples // first.num_mini_batches
+        learner = torch.arange(K, device=self.device)[:, None]
+        units = NUM_LEGS if self.ippo else 1
+        self.sums.zero_()
+        for epoch in range(first.num_learning_epochs):
+            order = self.orders[epoch]
+            for i in range(first.num_mini_batches):
+                idx = order[:, i * mini:(i + 1) * mini]
+                batch = {key: value[learner, idx] for key, value in data.items()}
+                grads, (surrogate, value, entropy, kl) = self.grads_of(self.params, batch)
+                if first.desired_kl is not None and first.schedule == "adaptive":
+                    with torch.no_grad():
+                        lr = torch.where(kl > first.desired_kl * 2.0, torch.clamp(self.lr / 1.5, min=1e-5), self.lr)
+                        lr = torch.where((kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr)
+                        self.lr.copy_(lr)
+                _clip(grads, "actor.", units, first.max_grad_norm, K, extra=["std"])
+                _clip(grads, "critic.", units, first.max_grad_norm, K)
+                betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
+                _adam(self.params, grads, self.moments, self.lr, betas, eps)
+                self.sums += torch.stack([surrogate, value, entropy], 1).detach()
+
+    def _loss(self, p, batch):
+        first = self.algs[0]
+        clip, vcoef, ecoef = first.clip_param, first.value_loss_coef, first.entropy_coef
+        std_lo, std_hi = first.actor.distribution.std_range
+        mean = functional_call(first.actor.mlp, {n: p[f"actor.{n}"] for n in self.actor_names}, (batch["actor_obs"],))
+        values = functional_call(first.critic.mlp, {n: p[f"critic.{n}"] for n in self.critic_names}, (batch["critic_obs"],))
+        std = p["std"].clamp(std_lo, std_hi)
+        log_prob = gaussian_log_prob(batch["actions"], mean, std)
+        entropy = (0.5 + LOG_SQRT_2PI + torch.log(std)).expand_as(mean)
+        old_mean, old_std = batch["old_mean"], batch["old_std"]
+        kl = torch.log(std / old_std) + (old_std**2 + (old_mean - mean) ** 2) / (2 * std**2) - 0.5
+        if self.ippo:
+            unit = lambda t: t.view(t.shape[0], NUM_LEGS, -1).sum(-1)  # noqa: E731
+            log_prob, entropy, kl = unit(log_prob), unit(entropy), unit(kl)
+            advantages, old_log_prob = batch["advantages"], batch["old_log_prob"]
+        else:
+            log_prob, entropy, kl = log_prob.sum(-1), entropy.sum(-1), kl.sum(-1)
+            advantages, old_log_prob = batch["advantages"].squeeze(-1), batch["old_log_prob"].squeeze(-1)
+        if first.normalize_advantage_per_mini_batch:
+            advantages = (advantages - advantages.mean(0)) / (advantages.std(0) + 1e-8)
+        ratio = torch.exp(log_prob - old_log_prob)
+        surrogate = torch.max(-advantages * ratio, -advantages * ratio.clamp(1.0 - clip, 1.0 + clip)).mean(0).sum()
+        if first.use_clipped_value_loss:
+            clipped = batch["old_values"] + (values - batch["old_values"]).clamp(-clip, clip)
+            value = torch.max((values - batch["returns"]).pow(2), (clipped - batch["returns"]).pow(2)).mean(0).sum()
+        else:
+            value = (batch["returns"] - values).pow(2).mean(0).sum()
+        entropy_term = entropy.mean(0).sum()
+        loss = surrogate + vcoef * value - ecoef * entropy_term
+        kl_mean = kl.mean(0)
+        return loss, (surrogate, value, entropy_term, kl_mean.max() if self.ippo else kl_mean)
+
+
+def _clip(grads: dict, prefix: str, units: int, max_norm: float, K: int, extra: tuple | list = ()) -> None:
+    """Clip gradient norms per learner and, for ``units`` > 1 (legs), per unit of each learner."""
+    keys = [k for k in grads if k.startswith(prefix)] + list(extra)
+    views = [grads[k].view(K, units, -1) for k in keys]
+    norm = torch.sqrt(sum(v.pow(2).sum(-1) for v in views))  # (K, units)
+    scale = (max_norm / (norm + 1e-6)).clamp(max=1.0)
+    for v in views:
+        v.mul_(scale.unsqueeze(-1))
+
+
+def _adam(params: dict, grads: dict, moments: dict, lr: torch.Tensor, betas, eps: float) -> None:
+    """Adam (as torch.optim.Adam, no weight decay) with a learning rate per learner (axis 0)."""
+    b1, b2 = betas
+    with torch.no_grad():
+        for key, p in params.items():
+            m1, m2, step = moments[key]
+            g = grads[key]
+            step += 1
+            m1.mul_(b1).add_(g, alpha=1 - b1)
+            m2.mul_(b2).addcmul_(g, g, value=1 - b2)
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            bias1 = (1 - b1 ** step).view(shape)
+            bias2 = (1 - b2 ** step).view(shape)
+            denom = (m2 / bias2).sqrt_().add_(eps)
+            p.sub_(lr.view(shape) / bias1 * m1 / denom)
