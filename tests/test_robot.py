@@ -190,3 +190,34 @@ def test_run_configs_name_the_robot_by_a_path_that_holds_in_any_clone(tmp_path, 
         validate_urdf(tmp_path / "robots" / "phantomx" / "no_such_robot.urdf")
     with pytest.raises(ConfigError, match="does not exist"):
         validate_urdf("/nowhere/at/all.urdf")
+
+
+@pytest.mark.parametrize("name", ["phantomx.urdf", "phantomx_reference.urdf"])
+def test_the_urdf_loads_in_mujocos_compiler_with_the_same_shapes_masses_and_inertias(name):
+    """The URDFs are portable: MuJoCo's compiler (which reads a capsule's ``length``, where Newton reads ``height``)
+    builds every collision shape at the size Newton does, and every link it keeps as a body (the root is fused into
+    MuJoCo's world) with the URDF's mass and principal moments of inertia."""
+    import mujoco
+
+    path = DEFAULT_URDF.parent / name
+    model = mujoco.MjModel.from_xml_path(str(path))
+    root = ET.parse(path).getroot()
+    capsules = root.findall(".//collision/geometry/capsule")
+    assert capsules and all(c.get("length") == c.get("height") for c in capsules)
+    assert model.ngeom == len(root.findall(".//collision"))
+    mj_capsules = sorted((round(float(model.geom_size[g][0]), 6), round(float(model.geom_size[g][1]), 6))
+                         for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE)
+    assert mj_capsules == sorted((round(float(c.get("radius")), 6), round(float(c.get("height")) / 2, 6))
+                                 for c in capsules)
+    for link in root.findall("link"):
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, link.get("name"))
+        if body < 0:  # the root link, fused into the world
+            continue
+        assert float(model.body_mass[body]) == pytest.approx(float(link.find("inertial/mass").get("value")), rel=1e-6)
+        i = link.find("inertial/inertia").attrib
+        tensor = np.array([[float(i["ixx"]), float(i["ixy"]), float(i["ixz"])],
+                           [float(i["ixy"]), float(i["iyy"]), float(i["iyz"])],
+                           [float(i["ixz"]), float(i["iyz"]), float(i["izz"])]])
+        assert np.sort(model.body_inertia[body]) == pytest.approx(np.sort(np.linalg.eigvalsh(tensor)), rel=1e-5)
+    kept = sum(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, link.get("name")) >= 0 for link in root.findall("link"))
+    assert kept == len(root.findall("link")) - 1

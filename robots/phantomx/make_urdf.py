@@ -166,7 +166,7 @@ def leg(name: str, spec: RobotSpec) -> str:
     out += (
         f'    <collision>\n      <origin xyz="{fx / 2:.6g} 0 {fz / 2:.6g}" '
         f'rpy="0 {math.pi / 2 + femur_pitch:.6g} 0"/>\n'
-        f'      <geometry><capsule radius="{FEMUR_RADIUS}" height="{femur_len:.6g}"/></geometry>\n    </collision>\n'
+        f'      <geometry>{capsule(FEMUR_RADIUS, femur_len)}</geometry>\n    </collision>\n'
     )
     out += "  </link>\n"
     # tibia link: vertical capsule down from the tibia axis, sphere foot at the tip
@@ -175,7 +175,7 @@ def leg(name: str, spec: RobotSpec) -> str:
                     rod_inertia(spec.tibia_mass, TIBIA_LENGTH, TIBIA_RADIUS, "z"))
     out += (
         f'    <collision name="{name}_tibia">\n      <origin xyz="0 0 {-tibia_rod / 2:.6g}" rpy="0 0 0"/>\n'
-        f'      <geometry><capsule radius="{TIBIA_RADIUS}" height="{tibia_rod:.6g}"/></geometry>\n    </collision>\n'
+        f'      <geometry>{capsule(TIBIA_RADIUS, tibia_rod)}</geometry>\n    </collision>\n'
         f'    <collision name="{name}_foot">\n      <origin xyz="0 0 {-tibia_rod:.6g}" rpy="0 0 0"/>\n'
         f'      <geometry><sphere radius="{FOOT_RADIUS}"/></geometry>\n    </collision>\n'
     )
@@ -193,6 +193,12 @@ def leg(name: str, spec: RobotSpec) -> str:
         spec.limits["tibia"], spec.joint_damping,
     )
     return out
+
+
+def capsule(radius: float, length: float) -> str:
+    """A URDF capsule of ``radius`` [m] and cylinder ``length`` [m] between its caps' centres, readable by every
+    common URDF consumer: ``length`` is what MuJoCo's compiler and urdfdom read, ``height`` what Newton reads."""
+    return f'<capsule radius="{radius}" length="{length:.6g}" height="{length:.6g}"/>'
 
 
 def make_urdf(spec: RobotSpec = DESIGN) -> str:

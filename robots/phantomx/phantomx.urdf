@@ -33,7 +33,7 @@
     </inertial>
     <collision>
       <origin xyz="0.03225 0 -0.00725" rpy="0 1.79193 0"/>
-      <geometry><capsule radius="0.012" height="0.0661098"/></geometry>
+      <geometry><capsule radius="0.012" length="0.0661098" height="0.0661098"/></geometry>
     </collision>
   </link>
   <link name="lf_tibia_link">
@@ -44,7 +44,7 @@
     </inertial>
     <collision name="lf_tibia">
       <origin xyz="0 0 -0.059" rpy="0 0 0"/>
-      <geometry><capsule radius="0.009" height="0.118"/></geometry>
+      <geometry><capsule radius="0.009" length="0.118" height="0.118"/></geometry>
     </collision>
     <collision name="lf_foot">
       <origin xyz="0 0 -0.118" rpy="0 0 0"/>
@@ -95,7 +95,7 @@
     </inertial>
     <collision>
       <origin xyz="0.03225 0 -0.00725" rpy="0 1.79193 0"/>
-      <geometry><capsule radius="0.012" height="0.0661098"/></geometry>
+      <geometry><capsule radius="0.012" length="0.0661098" height="0.0661098"/></geometry>
     </collision>
   </link>
   <link name="lm_tibia_link">
@@ -106,7 +106,7 @@
     </inertial>
     <collision name="lm_tibia">
       <origin xyz="0 0 -0.059" rpy="0 0 0"/>
-      <geometry><capsule radius="0.009" height="0.118"/></geometry>
+      <geometry><capsule radius="0.009" length="0.118" height="0.118"/></geometry>
     </collision>
     <collision name="lm_foot">
       <origin xyz="0 0 -0.118" rpy="0 0 0"/>
@@ -157,7 +157,7 @@
     </inertial>
     <collision>
       <origin xyz="0.03225 0 -0.00725" rpy="0 1.79193 0"/>
-      <geometry><capsule radius="0.012" height="0.0661098"/></geometry>
+      <geometry><capsule radius="0.012" length="0.0661098" height="0.0661098"/></geometry>
     </collision>
   </link>
   <link name="lr_tibia_link">
@@ -168,7 +168,7 @@
     </inertial>
     <collision name="lr_tibia">
       <origin xyz="0 0 -0.059" rpy="0 0 0"/>
-      <geometry><capsule radius="0.009" height="0.118"/></geometry>
+      <geometry><capsule radius="0.009" length="0.118" height="0.118"/></geometry>
     </collision>
     <collision name="lr_foot">
       <origin xyz="0 0 -0.118" rpy="0 0 0"/>
@@ -219,7 +219,7 @@
     </inertial>
     <collision>
       <origin xyz="0.03225 0 -0.00725" rpy="0 1.79193 0"/>
-      <geometry><capsule radius="0.012" height="0.0661098"/></geometry>
+      <geometry><capsule radius="0.012" length="0.0661098" height="0.0661098"/></geometry>
     </collision>
   </link>
   <link name="rf_tibia_link">
@@ -230,7 +230,7 @@
     </inertial>
     <collision name="rf_tibia">
       <origin xyz="0 0 -0.059" rpy="0 0 0"/>
-      <geometry><capsule radius="0.009" height="0.118"/></geometry>
+      <geometry><capsule radius="0.009" length="0.118" height="0.118"/></geometry>
     </collision>
     <collision name="rf_foot">
       <origin xyz="0 0 -0.118" rpy="0 0 0"/>
@@ -281,7 +281,7 @@
     </inertial>
     <collision>
       <origin xyz="0.03225 0 -0.00725" rpy="0 1.79193 0"/>
-      <geometry><capsule radius="0.012" height="0.0661098"/></geometry>
+      <geometry><capsule radius="0.012" length="0.0661098" height="0.0661098"/></geometry>
     </collision>
   </link>
   <link name="rm_tibia_link">
@@ -292,7 +292,7 @@
     </inertial>
     <collision name="rm_tibia">
       <origin xyz="0 0 -0.059" rpy="0 0 0"/>
-      <geometry><capsule radius="0.009" height="0.118"/></geometry>
+      <geometry><capsule radius="0.009" length="0.118" height="0.118"/></geometry>
     </collision>
     <collision name="rm_foot">
       <origin xyz="0 0 -0.118" rpy="0 0 0"/>
@@ -343,7 +343,7 @@
     </inertial>
     <collision>
       <origin xyz="0.03225 0 -0.00725" rpy="0 1.79193 0"/>
-      <geometry><capsule radius="0.012" height="0.0661098"/></geometry>
+      <geometry><capsule radius="0.012" length="0.0661098" height="0.0661098"/></geometry>
     </collision>
   </link>
   <link name="rr_tibia_link">
@@ -354,7 +354,7 @@
     </inertial>
     <collision name="rr_tibia">
       <origin xyz="0 0 -0.059" rpy="0 0 0"/>
-      <geometry><capsule radius="0.009" height="0.118"/></geometry>
+      <geometry><capsule radius="0.009" length="0.118" height="0.118"/></geometry>
     </collision>
     <collision name="rr_foot">
       <origin xyz="0 0 -0.118" rpy="0 0 0"/>
