@@ -47,23 +47,26 @@ class Option:
             try:
                 value = int(text) if self.kind is int else float(text)
             except ValueError:
-                raise ConfigError(f"{self.name} must be {'an integer' if self.kind is int else 'a number'}, "
-                                  f"not {text!r}") from None
+                raise ConfigError(
+                    f"{self.name} must be {'an integer' if self.kind is int else 'a number'}, not {text!r}"
+                ) from None
             if not math.isfinite(value):
                 raise ConfigError(f"{self.name} must be a finite number, not {text!r}")
             if self.minimum is not None and (value <= self.minimum if self.above else value < self.minimum):
                 raise ConfigError(f"{self.name} must be {'>' if self.above else '>='} {self.minimum:g}, not {value:g}")
             return value
         if self.choices is not None:
-            for item in (text.split(",") if self.listed else [text]):
+            for item in text.split(",") if self.listed else [text]:
                 if item not in self.choices:
-                    raise ConfigError(f"{self.name}: unknown {item!r}{_nearest(item, self.choices)}; accepted: "
-                                      f"{', '.join(self.choices)}")
+                    raise ConfigError(
+                        f"{self.name}: unknown {item!r}{_nearest(item, self.choices)}; accepted: "
+                        f"{', '.join(self.choices)}"
+                    )
         return text
 
 
 def _nearest(word: str, names) -> str:
-    """" (did you mean 'x'?)" for the names closest to ``word``, whole or by their last dotted part, or ""."""
+    """ " (did you mean 'x'?)" for the names closest to ``word``, whole or by their last dotted part, or ""."""
     names = list(dict.fromkeys(names))
     close = difflib.get_close_matches(word, names, n=2, cutoff=0.6)
     if not close:
@@ -90,8 +93,9 @@ def parse_options(argv: list[str], options: list[Option], config_keys: tuple[str
         else:
             extra = " and config overrides such as env.terrain.friction=2" if config_keys else ""
             known = [*by_name, *config_keys, *(_config_names() if config_keys else [])]
-            raise ConfigError(f"unknown argument {key!r}{_nearest(key, known)}; accepted: "
-                              f"{', '.join(by_name)}{extra} (see --help)")
+            raise ConfigError(
+                f"unknown argument {key!r}{_nearest(key, known)}; accepted: {', '.join(by_name)}{extra} (see --help)"
+            )
     for o in options:
         if o.required and values[o.name] is None:
             raise ConfigError(f"{o.name}=... is required ({o.help})")
@@ -109,19 +113,30 @@ def options_help(options: list[Option]) -> str:
     lines = ["options (name=value):"]
     width = max(len(o.name) for o in options) + 2
     for o in options:
-        kind = "true|false" if o.kind is bool else ("|".join(o.choices) if o.choices and not o.listed and
-                                                      len(o.choices) <= 4 else o.kind.__name__)
+        kind = (
+            "true|false"
+            if o.kind is bool
+            else ("|".join(o.choices) if o.choices and not o.listed and len(o.choices) <= 4 else o.kind.__name__)
+        )
         if o.listed:
             kind = f"{kind},..." if not o.choices else f"comma-separated of {', '.join(o.choices)}"
         shown = ",".join(str(v) for v in o.default) if isinstance(o.default, (list, tuple)) else o.default
-        default = "required" if o.required else ("unset" if o.default is None else 'default ""' if o.default == "" else
-                                                 f"default {str(shown).lower() if o.kind is bool else shown}")
+        default = (
+            "required"
+            if o.required
+            else (
+                "unset"
+                if o.default is None
+                else 'default ""'
+                if o.default == ""
+                else f"default {str(shown).lower() if o.kind is bool else shown}"
+            )
+        )
         lines.append(f"  {o.name:<{width}}{kind} ({default}): {o.help}")
     return "\n".join(lines)
 
 
-def help_if_asked(module_name: str, doc: str | None, options: list[Option] | None = None,
-                  config: bool = False) -> None:
+def help_if_asked(module_name: str, doc: str | None, options: list[Option] | None = None, config: bool = False) -> None:
     """Print the script's usage (``doc``, its ``options`` and, with ``config``, every config key) and exit, if its
     command line asks for ``--help`` / ``-h``: called at the top of a script, before its heavy imports, so help comes
     at once. Does nothing in a script imported as a module (``module_name`` not ``__main__``)."""

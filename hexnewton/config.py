@@ -34,7 +34,8 @@ class TerrainCfg:
     params: dict[str, Any] = field(default_factory=dict)
     seed: int = 0  # the terrain's own seed: the same map for every run that names it
     friction: float = 1.0  # Coulomb friction of the ground; a contact takes the larger of the two shapes' (robot: 1)
-    module: str | None = None  # a module (dotted name) or .py file that registers `name`: a terrain of your own (plugins= does the same for any script)
+    # a module (dotted name) or .py file that registers `name`: a terrain of your own (plugins= does it for any script)
+    module: str | None = None
 
 
 @dataclass
@@ -46,12 +47,16 @@ class SolverCfg:
     deterministic: bool = False  # MuJoCo Warp's deterministic mode (CUDA), for run-to-run reproducibility
     nconmax: int | None = None  # contacts per world; None: from the robot's shapes; pool >= MIN_CONTACT_POOL
     njmax: int | None = None  # constraint rows per world; None: sized from nconmax
-    use_cuda_graph: bool = True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
+    use_cuda_graph: bool = (
+        True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
+    )
     contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.sim.env.contact_pipeline)
     sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
     # 8191 envs on a height field (hexnewton.sim.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
-    contact_gap: float = 0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
+    contact_gap: float = (
+        0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
+    )
     # report a contact once they are closer than the sum of their gaps, 2 x contact_gap (0.005 finds 37 % fewer contacts
     # than 0.01, the robots moving bit for bit alike: README, "Contacts on height fields")
     reduce_contacts: bool = True  # Newton's pipeline merges a shape's contacts with a height field's cells into a few
@@ -59,9 +64,9 @@ class SolverCfg:
     height_field_colliders: str = "all"  # all | feet_and_body: which robot shapes Newton's pipeline collides with the
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
     leg_contacts: str = "closed_form"  # closed_form | newton: who finds the legs' (spheres', capsules') contacts with a
-    # height field: this project's closed-form kernel (hexnewton.sim.leg_contacts: a rough_010 iteration of 30 x 1024 envs
-    # 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes' contacts are Newton's either
-    # way); LEG_CONTACTS
+    # height field: this project's closed-form kernel (hexnewton.sim.leg_contacts: a rough_010 iteration of 30 x 1024
+    # envs 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes' contacts are Newton's
+    # either way); LEG_CONTACTS
 
 
 RESET_MODES = ("stand", "drop")
@@ -87,7 +92,9 @@ def check_leg_contacts(which: str) -> None:
 def check_height_field_colliders(which: str) -> None:
     """Refuse an ``env.solver.height_field_colliders`` that is not one of HEIGHT_FIELD_COLLIDERS, naming those."""
     if which not in HEIGHT_FIELD_COLLIDERS:
-        raise ConfigError(f"unknown env.solver.height_field_colliders '{which}'; accepted: {list(HEIGHT_FIELD_COLLIDERS)}")
+        raise ConfigError(
+            f"unknown env.solver.height_field_colliders '{which}'; accepted: {list(HEIGHT_FIELD_COLLIDERS)}"
+        )
 
 
 @dataclass
@@ -134,8 +141,11 @@ class PolicyCfg:
     activation: str = "tanh"
     init_std: float = 0.5
     obs_normalization: bool = False
-    leg_matmul: str = "auto"  # decentralized: auto (by batch size) | per_leg (six GEMMs per layer) | batched (one baddbmm); same networks
-    matmul_precision: str = "highest"  # torch.set_float32_matmul_precision: highest (FP32) | high (TF32 on GPUs) | medium
+    # decentralized: auto (by batch size) | per_leg (six GEMMs per layer) | batched (one baddbmm); the same networks
+    leg_matmul: str = "auto"
+    matmul_precision: str = (
+        "highest"  # torch.set_float32_matmul_precision: highest (FP32) | high (TF32 on GPUs) | medium
+    )
 
 
 @dataclass
@@ -219,10 +229,13 @@ def task_chain(task: str, folders: list[Path] | None = None) -> list[Path]:
     folders = folders or []
     while name is not None:
         if not PLAIN_NAME.fullmatch(str(name)) or ".." in str(name):
-            raise ConfigError(f"task '{name}' is not a task name (a file of tasks/ without .yaml); tasks: "
-                              f"{task_names(folders)}")
-        path = next((d / f"{name}.yaml" for d in [TASKS_DIR, *folders] if (d / f"{name}.yaml").is_file()),
-                    TASKS_DIR / f"{name}.yaml")
+            raise ConfigError(
+                f"task '{name}' is not a task name (a file of tasks/ without .yaml); tasks: {task_names(folders)}"
+            )
+        path = next(
+            (d / f"{name}.yaml" for d in [TASKS_DIR, *folders] if (d / f"{name}.yaml").is_file()),
+            TASKS_DIR / f"{name}.yaml",
+        )
         if not path.is_file():
             where = f" (extended by {chain[0].stem})" if chain else ""
             raise ConfigError(f"unknown task '{name}'{where}; tasks: {task_names(folders)}")
@@ -288,8 +301,12 @@ def dotted_overrides(overrides: list[str]) -> dict:
     return {key: OmegaConf.select(parsed, key) for key in keys}
 
 
-def load_config(overrides: list[str] | None = None, task: str | None = None, base: str | Path | None = None,
-                task_file: str | Path | None = None) -> DictConfig:
+def load_config(
+    overrides: list[str] | None = None,
+    task: str | None = None,
+    base: str | Path | None = None,
+    task_file: str | Path | None = None,
+) -> DictConfig:
     """Defaults <- ``tasks/<task>.yaml`` (or a task file of the user's own, ``task_file``, or a saved run config
     ``base``) <- overrides; read-only, validated."""
     overrides, plugins = split_plugins(overrides or [])
@@ -361,17 +378,23 @@ def resolve_device(device: str) -> str:
 def validate_env(env: EnvCfg | DictConfig) -> None:
     """Checks of an env config's values that its types alone do not catch (the config loader and HexapodEnv, which
     may be given an EnvCfg directly, both call it)."""
-    choices = {"action_mode": ("torque", "position"), "segment_frame": ("body", "world"), "reset_mode": RESET_MODES,
-               "off_terrain": OFF_TERRAIN_MODES}
+    choices = {
+        "action_mode": ("torque", "position"),
+        "segment_frame": ("body", "world"),
+        "reset_mode": RESET_MODES,
+        "off_terrain": OFF_TERRAIN_MODES,
+    }
     for key, accepted in choices.items():
         if getattr(env, key) not in accepted:
             raise ConfigError(f"unknown env.{key} '{getattr(env, key)}'; accepted: {list(accepted)}")
     if not (env.decimation > 0 and env.physics_dt > 0):
-        raise ConfigError(f"env.decimation and env.physics_dt must be positive, got {env.decimation} and "
-                          f"{env.physics_dt}")
+        raise ConfigError(
+            f"env.decimation and env.physics_dt must be positive, got {env.decimation} and {env.physics_dt}"
+        )
     if env.reset_mode == "drop" and not (env.drop_height > 0 and env.settle_time >= 0):
-        raise ConfigError(f"env.drop_height [m] must be > 0 and env.settle_time [s] >= 0, got {env.drop_height} and "
-                          f"{env.settle_time}")
+        raise ConfigError(
+            f"env.drop_height [m] must be > 0 and env.settle_time [s] >= 0, got {env.drop_height} and {env.settle_time}"
+        )
     if not env.terrain.friction > 0:
         raise ConfigError(f"env.terrain.friction must be a positive friction coefficient, got {env.terrain.friction}")
     if env.solver.contacts not in CONTACT_PIPELINES:
@@ -391,7 +414,9 @@ def validate(cfg: DictConfig) -> None:
     from hexnewton.layout import NEIGHBOUR_GRAPHS
 
     if cfg.policy.matmul_precision not in MATMUL_PRECISIONS:
-        raise ConfigError(f"unknown policy.matmul_precision '{cfg.policy.matmul_precision}'; accepted: {list(MATMUL_PRECISIONS)}")
+        raise ConfigError(
+            f"unknown policy.matmul_precision '{cfg.policy.matmul_precision}'; accepted: {list(MATMUL_PRECISIONS)}"
+        )
     if cfg.policy.leg_matmul not in LEG_MATMULS:
         raise ConfigError(f"unknown policy.leg_matmul '{cfg.policy.leg_matmul}'; accepted: {list(LEG_MATMULS)}")
     if cfg.graph not in NEIGHBOUR_GRAPHS:
@@ -529,8 +554,9 @@ def config_help() -> str:
                 last = None
         return found
 
-    lines = ["config keys (key=value; a task file sets many of them; the whole resolved config goes to "
-             "<run>/config.yaml):"]
+    lines = [
+        "config keys (key=value; a task file sets many of them; the whole resolved config goes to <run>/config.yaml):"
+    ]
 
     def walk(cls, prefix: str) -> None:
         notes = comments(cls)

@@ -84,6 +84,7 @@ class ObservationLayout:
 
 # --- neighbour graphs -----------------------------------------------------------------------------------
 
+
 def _same_side_chain(leg: str) -> tuple[str, ...]:
     side = [name for name in LEG_NAMES if name[0] == leg[0]]
     i = side.index(leg)
@@ -96,7 +97,9 @@ NEIGHBOUR_GRAPHS: dict[str, dict[str, tuple[str, ...]]] = {
     # own leg only
     "fully_decentral": {leg: () for leg in LEG_NAMES},
     # one neighbour: the leg in front on the same side; front legs see each other
-    "single_neighbour": {leg: (NEIGHBOUR_RING[leg][0] if leg[1] != "f" else NEIGHBOUR_RING[leg][1],) for leg in LEG_NAMES},
+    "single_neighbour": {
+        leg: (NEIGHBOUR_RING[leg][0] if leg[1] != "f" else NEIGHBOUR_RING[leg][1],) for leg in LEG_NAMES
+    },
     # each side of the body a chain front-middle-rear, no information across the body
     "two_sides": {leg: _same_side_chain(leg) for leg in LEG_NAMES},
     # every leg sees every other leg (the complete graph)

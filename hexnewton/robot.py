@@ -69,13 +69,16 @@ def resolve_urdf(path: str | Path) -> Path:
         return path
     parts = path.parts
     if ROBOTS_DIR in parts[:-1]:
-        inside = Path(*parts[len(parts) - 1 - parts[::-1].index(ROBOTS_DIR):])
+        inside = Path(*parts[len(parts) - 1 - parts[::-1].index(ROBOTS_DIR) :])
         here = REPO_ROOT / inside
         if here.is_file():
             if str(path) not in _REPLACED_URDFS:
                 _REPLACED_URDFS.add(str(path))
-                print(f"note: URDF '{path}' does not exist on this machine (a run made in another checkout); "
-                      f"using this checkout's '{inside.as_posix()}'", flush=True)
+                print(
+                    f"note: URDF '{path}' does not exist on this machine (a run made in another checkout); "
+                    f"using this checkout's '{inside.as_posix()}'",
+                    flush=True,
+                )
             return here
     return path
 

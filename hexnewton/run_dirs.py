@@ -20,8 +20,10 @@ LOCK_NAME = ".run.lock"
 def check_plain_name(value: str, what: str) -> str:
     """``value`` if it names a file or folder inside its root, else a ConfigError saying what is accepted."""
     if not PLAIN_NAME.fullmatch(str(value)) or ".." in str(value):
-        raise ConfigError(f"{what} '{value}' is not a plain name (letters, digits and . _ + -, no '/' or '..'): "
-                          "it must stay inside its folder")
+        raise ConfigError(
+            f"{what} '{value}' is not a plain name (letters, digits and . _ + -, no '/' or '..'): "
+            "it must stay inside its folder"
+        )
     return str(value)
 
 
@@ -60,8 +62,10 @@ class RunLock:
             owner = os.pread(self.fd, 64, 0).decode(errors="replace").strip() or "unknown"
             os.close(self.fd)
             self.fd = None
-            raise ConfigError(f"{what} '{self.folder}' is in use by another process (pid {owner}); wait for it to "
-                              "end or pick another name") from None
+            raise ConfigError(
+                f"{what} '{self.folder}' is in use by another process (pid {owner}); wait for it to "
+                "end or pick another name"
+            ) from None
         os.ftruncate(self.fd, 0)
         os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
 

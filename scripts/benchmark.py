@@ -5,7 +5,7 @@
     python scripts/benchmark.py mode=train arch=centralized,decentralized device=cuda ...
     python scripts/benchmark.py mode=sweep device=cuda num_envs=16384 steps=100 iterations=3  # sim, then
         # both architectures' training, on one simulator: one build, and each train record's fraction of that sim
-    python scripts/benchmark.py mode=update device=cuda num_envs=4096 repeats=5 ppo.num_mini_batches=16  # the update alone
+    python scripts/benchmark.py mode=update device=cuda num_envs=4096 repeats=5 ppo.num_mini_batches=16  # update
     python scripts/benchmark.py mode=learners device=cuda learners=30 num_envs=1024 iterations=2  # one simulator
     python scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
         num_envs=16 ppo.num_steps_per_env=64  # the study's layout: one simulator per task and architecture, at once
@@ -13,8 +13,8 @@
     python scripts/benchmark.py mode=legs device=cuda num_envs=131072  # ways to multiply the six leg networks
     python scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=2  # where the time goes
     python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3
-    python scripts/benchmark.py plot=benchmarks/results/h100/throughput_sim.json,benchmarks/results/h100/throughput_train.json \
-        out=benchmarks/results/h100/throughput.png  # env-steps/s vs envs from saved records
+    python scripts/benchmark.py out=benchmarks/results/h100/throughput.png \
+        plot=benchmarks/results/h100/throughput_sim.json,benchmarks/results/h100/throughput_train.json  # from records
 
 Each record is appended to the JSON file as soon as it is measured, so an interrupted run keeps what it
 had. Kernel compilation and graph capture (``compile_s``) are timed apart from the steady state.
@@ -43,17 +43,28 @@ OPTIONS = [
     Option("num_envs", int, [64], "env counts, one record each (legs: the minibatch size)", minimum=1, listed=True),
     Option("steps", int, 200, "control steps per sim record", minimum=1),
     Option("iterations", int, 5, "PPO iterations per train record", minimum=1),
-    Option("arch", str, "centralized,decentralized", "architectures", choices=("centralized", "decentralized"),
-           listed=True),
+    Option(
+        "arch", str, "centralized,decentralized", "architectures", choices=("centralized", "decentralized"), listed=True
+    ),
     Option("task", str, "hexapod_flat", "the task measured"),
     Option("tasks", str, None, "study mode: the training tasks trained at once, comma-separated (default: task)"),
     Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
     Option("repeats", int, 3, "runs per setting in determinism mode, updates per variant in update mode", minimum=1),
     Option("out", str, "logs/benchmark.json", "the JSON file the records are appended to (plot: the PNG)"),
-    Option("from_trace", str, None, "instead of measuring: GPU kernel time by category from saved profile traces "
-           "(*.trace.json[.gz]), comma-separated"),
-    Option("plot", str, None, "instead of measuring: env-steps/s vs envs of the sim/train records in these JSON "
-           "files, comma-separated, plotted to out (PNG)"),
+    Option(
+        "from_trace",
+        str,
+        None,
+        "instead of measuring: GPU kernel time by category from saved profile traces "
+        "(*.trace.json[.gz]), comma-separated",
+    ),
+    Option(
+        "plot",
+        str,
+        None,
+        "instead of measuring: env-steps/s vs envs of the sim/train records in these JSON "
+        "files, comma-separated, plotted to out (PNG)",
+    ),
 ]
 help_if_asked(__name__, __doc__, OPTIONS, config=True)
 
@@ -120,16 +131,25 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
         contacts = int((env.newton_contacts.rigid_contact_shape0.numpy()[:written] >= 0).sum()) / num_envs
         cell_pairs = int(env.collision_pipeline.narrow_phase.triangle_pairs_count.numpy()[0]) / num_envs
     return {
-        "mode": "sim", "num_envs": num_envs, "substeps": cfg.env.decimation, "physics_dt": cfg.env.physics_dt,
-        "action_mode": cfg.env.action_mode, "terrain": cfg.env.terrain.name, "steps": steps,
+        "mode": "sim",
+        "num_envs": num_envs,
+        "substeps": cfg.env.decimation,
+        "physics_dt": cfg.env.physics_dt,
+        "action_mode": cfg.env.action_mode,
+        "terrain": cfg.env.terrain.name,
+        "steps": steps,
         "env_steps_per_s": num_envs * steps / elapsed,
         "physics_steps_per_s": num_envs * steps * cfg.env.decimation / elapsed,
-        "compile_s": compile_s, "cuda_graph": env.graph is not None,
-        "episodes_ended": float(stats[0]), "guarded_resets": guarded,
+        "compile_s": compile_s,
+        "cuda_graph": env.graph is not None,
+        "episodes_ended": float(stats[0]),
+        "guarded_resets": guarded,
         "contacts_overflowed": env.contacts_overflowed(),
         "newton_contacts_per_env_last_step": contacts,
         "height_field_cell_pairs_per_env_last_step": cell_pairs,
-        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
+        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs
+        if device.startswith("cuda")
+        else None,
     }
 
 
@@ -158,25 +178,35 @@ def measure_train(runner, cfg, iterations: int, device: str, built_from: float, 
     steps = iterations * cfg.ppo.num_steps_per_env * num_envs
     measured = {key: (runner.timing[key] - warm_up[key]) / iterations for key in ("collect", "update")}
     return {
-        "mode": "train", "arch": cfg.arch, "train_mode": cfg.mode, "num_envs": num_envs,
-        "substeps": cfg.env.decimation, "num_steps_per_env": cfg.ppo.num_steps_per_env,
+        "mode": "train",
+        "arch": cfg.arch,
+        "train_mode": cfg.mode,
+        "num_envs": num_envs,
+        "substeps": cfg.env.decimation,
+        "num_steps_per_env": cfg.ppo.num_steps_per_env,
         "cuda_graph_update": wants_graph_update(runner),  # the update as one CUDA graph (the default on CUDA)
-        "iterations": iterations, "env_steps_per_s": steps / elapsed,
-        "physics_steps_per_s": steps * cfg.env.decimation / elapsed, "compile_s": compile_s,
+        "iterations": iterations,
+        "env_steps_per_s": steps / elapsed,
+        "physics_steps_per_s": steps * cfg.env.decimation / elapsed,
+        "compile_s": compile_s,
         # collect_s / update_s: totals including the warm-up iteration (as in the records of sessions 1-2);
         # the *_per_iteration fields are means over the measured iterations only, as in mode=learners
-        "collect_s": runner.timing["collect"], "update_s": runner.timing["update"],
-        "collect_s_per_iteration": measured["collect"], "update_s_per_iteration": measured["update"],
-        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs if device.startswith("cuda") else None,
+        "collect_s": runner.timing["collect"],
+        "update_s": runner.timing["update"],
+        "collect_s_per_iteration": measured["collect"],
+        "update_s_per_iteration": measured["update"],
+        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs
+        if device.startswith("cuda")
+        else None,
     }
 
 
 def bench_one_simulator(cfg, archs: list[str], steps: int, iterations: int, device: str, arch_cfg) -> list[dict]:
     """The simulation alone and then full training of each architecture on one simulator (one build, the same
-    worlds, reset between runs): a sim record and one train record per architecture, each train record with
-    its fraction of that simulator's own env-steps/s. One process and one build per env count instead of one per
-    record; a second simulator in one process is what this avoids (a second architecture's run in one process was seen slower on an H100). Memory: each
-    train record counts the simulator and its own runner (the runner before it is freed first)."""
+    worlds, reset between runs): a sim record and one train record per architecture, each train record with its fraction
+    of that simulator's own env-steps/s. One process and one build per env count instead of one per record; a second
+    simulator in one process is what this avoids (a second architecture's run in one process was seen slower on an
+    H100). Memory: each train record counts the simulator and its own runner (the runner before it is freed first)."""
     import gc
 
     from hexnewton.rl.training import HexRunner, seed_everything
@@ -194,8 +224,14 @@ def bench_one_simulator(cfg, archs: list[str], steps: int, iterations: int, devi
         start = time.perf_counter()
         runner = HexRunner(env, train_cfg, None)
         record = measure_train(runner, train_cfg, iterations, device, start, baseline)
-        records.append({**record, "shared_simulator": True, "sim_alone_env_steps_per_s": sim["env_steps_per_s"],
-                        "fraction_of_sim_alone": record["env_steps_per_s"] / sim["env_steps_per_s"]})
+        records.append(
+            {
+                **record,
+                "shared_simulator": True,
+                "sim_alone_env_steps_per_s": sim["env_steps_per_s"],
+                "fraction_of_sim_alone": record["env_steps_per_s"] / sim["env_steps_per_s"],
+            }
+        )
         del runner
         gc.collect()
         if device.startswith("cuda"):
@@ -228,10 +264,21 @@ def bench_update(cfg, repeats: int, device: str) -> list[dict]:
             update()
         synchronize(device)
         seconds = (time.perf_counter() - start) / repeats
-        records.append({"mode": "update", "arch": cfg.arch, "train_mode": cfg.mode, "num_envs": cfg.num_envs,
-                        "num_mini_batches": cfg.ppo.num_mini_batches, "num_learning_epochs": cfg.ppo.num_learning_epochs,
-                        "samples_per_minibatch": cfg.num_envs * cfg.ppo.num_steps_per_env // cfg.ppo.num_mini_batches,
-                        "variant": name, "repeats": repeats, "s_per_update": seconds, "ms_per_minibatch": 1e3 * seconds / minibatches})
+        records.append(
+            {
+                "mode": "update",
+                "arch": cfg.arch,
+                "train_mode": cfg.mode,
+                "num_envs": cfg.num_envs,
+                "num_mini_batches": cfg.ppo.num_mini_batches,
+                "num_learning_epochs": cfg.ppo.num_learning_epochs,
+                "samples_per_minibatch": cfg.num_envs * cfg.ppo.num_steps_per_env // cfg.ppo.num_mini_batches,
+                "variant": name,
+                "repeats": repeats,
+                "s_per_update": seconds,
+                "ms_per_minibatch": 1e3 * seconds / minibatches,
+            }
+        )
     del env
     return records
 
@@ -245,8 +292,10 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
     from hexnewton.rl.multi import build_learners
     from hexnewton.rl.training import train_learners
 
-    cfgs = [OmegaConf.merge(cfg, {"arch": "centralized" if k < learners // 2 else "decentralized", "seed": k})
-            for k in range(learners)]
+    cfgs = [
+        OmegaConf.merge(cfg, {"arch": "centralized" if k < learners // 2 else "decentralized", "seed": k})
+        for k in range(learners)
+    ]
     env, runners = build_learners(cfgs, [None] * learners)
     train_learners(runners, env, 1, batched_updates=True)  # warm-up: compile and capture
     for runner in runners:
@@ -261,10 +310,18 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
     synchronize(device)
     sim_s = time.perf_counter() - start
     steps = env.num_envs * cfg.ppo.num_steps_per_env
-    return {"mode": "learners", "learners": learners, "num_envs_per_learner": num_envs, "worlds": env.num_envs,
-            "iterations": iterations, "collect_s_per_iteration": collect_s, "update_s_per_iteration": update_s,
-            "sim_alone_s_per_iteration": sim_s, "env_steps_per_s": steps / (collect_s + update_s),
-            "sim_alone_env_steps_per_s": steps / sim_s}
+    return {
+        "mode": "learners",
+        "learners": learners,
+        "num_envs_per_learner": num_envs,
+        "worlds": env.num_envs,
+        "iterations": iterations,
+        "collect_s_per_iteration": collect_s,
+        "update_s_per_iteration": update_s,
+        "sim_alone_s_per_iteration": sim_s,
+        "env_steps_per_s": steps / (collect_s + update_s),
+        "sim_alone_env_steps_per_s": steps / sim_s,
+    }
 
 
 def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> dict:
@@ -295,10 +352,18 @@ def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> di
     collect_s, update_s = first.timing["collect"] / iterations, first.timing["update"] / iterations
     worlds = sum(sim.env.num_envs for sim in sims)
     steps = worlds * first.cfg["num_steps_per_env"]
-    return {"mode": "study", "tasks": list(cfgs_by_task), "simulators": len(sims), "learners": learners * len(cfgs_by_task),
-            "num_envs_per_learner": first.env.num_envs, "worlds": worlds, "iterations": iterations,
-            "collect_s_per_iteration": collect_s, "update_s_per_iteration": update_s,
-            "env_steps_per_s": steps / (collect_s + update_s)}
+    return {
+        "mode": "study",
+        "tasks": list(cfgs_by_task),
+        "simulators": len(sims),
+        "learners": learners * len(cfgs_by_task),
+        "num_envs_per_learner": first.env.num_envs,
+        "worlds": worlds,
+        "iterations": iterations,
+        "collect_s_per_iteration": collect_s,
+        "update_s_per_iteration": update_s,
+        "env_steps_per_s": steps / (collect_s + update_s),
+    }
 
 
 def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
@@ -317,8 +382,14 @@ def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
             actions = actor(obs, stochastic_output=True)
             actor.get_output_log_prob(actions).sum().backward()
         synchronize(device)
-        records.append({"mode": "policy", "arch": arch, "num_envs": num_envs,
-                        "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats})
+        records.append(
+            {
+                "mode": "policy",
+                "arch": arch,
+                "num_envs": num_envs,
+                "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
+            }
+        )
     return records
 
 
@@ -346,7 +417,9 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
         return per_leg_net(obs)
 
     def block_diagonal():
-        h = (obs.t()[net.index] * net.input_mask.unsqueeze(-1)).permute(2, 0, 1).reshape(batch, -1)  # (batch, legs*width)
+        h = (
+            (obs.t()[net.index] * net.input_mask.unsqueeze(-1)).permute(2, 0, 1).reshape(batch, -1)
+        )  # (batch, legs*width)
         for k, layer in enumerate(layers):
             weight = torch.block_diag(*layer.weight.unbind(0))  # (legs*fan_in, legs*fan_out)
             h = torch.addmm(layer.bias.reshape(-1), h, weight)
@@ -362,8 +435,12 @@ def leg_layer_variants(cfg, batch: int, device: str) -> dict:
             torch.set_float32_matmul_precision(previous)
 
     reference = stacked().detach()
-    variants = {"batched: baddbmm (policy.leg_matmul=batched)": stacked, "per_leg: six addmm (policy.leg_matmul=per_leg)": per_leg, "block-diagonal addmm": block_diagonal,
-                "batched, TF32 (policy.matmul_precision=high)": tf32}
+    variants = {
+        "batched: baddbmm (policy.leg_matmul=batched)": stacked,
+        "per_leg: six addmm (policy.leg_matmul=per_leg)": per_leg,
+        "block-diagonal addmm": block_diagonal,
+        "batched, TF32 (policy.matmul_precision=high)": tf32,
+    }
     errors = {name: float((fn().detach() - reference).abs().max()) for name, fn in variants.items()}
     return {"variants": variants, "max_abs_error": errors, "legs": legs}
 
@@ -380,8 +457,15 @@ def bench_leg_layers(cfg, batch: int, repeats: int, device: str) -> list[dict]:
         for _ in range(repeats):
             fn().square().sum().backward()
         synchronize(device)
-        records.append({"mode": "legs", "variant": name, "batch": batch, "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
-                        "max_abs_error_vs_baddbmm": setup["max_abs_error"][name]})
+        records.append(
+            {
+                "mode": "legs",
+                "variant": name,
+                "batch": batch,
+                "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
+                "max_abs_error_vs_baddbmm": setup["max_abs_error"][name],
+            }
+        )
     return records
 
 
@@ -397,22 +481,33 @@ def bench_determinism(cfg, repeats: int, iterations: int):
     from hexnewton.rl.training import build_training
 
     for deterministic in (False, True):
-        record = {"mode": "determinism", "deterministic": deterministic, "arch": cfg.arch, "num_envs": cfg.num_envs,
-                  "iterations": iterations}
+        record = {
+            "mode": "determinism",
+            "deterministic": deterministic,
+            "arch": cfg.arch,
+            "num_envs": cfg.num_envs,
+            "iterations": iterations,
+        }
         returns, digests = [], []
         try:
             for _ in range(repeats):
                 run_cfg = OmegaConf.merge(cfg, {"env": {"solver": {"deterministic": deterministic}}})
                 runner, _ = build_training(run_cfg, log_dir=None)
                 runner.learn(iterations)
-                returns.append(next((h["mean_return"] for h in reversed(runner.history) if "mean_return" in h), float("nan")))
+                returns.append(
+                    next((h["mean_return"] for h in reversed(runner.history) if "mean_return" in h), float("nan"))
+                )
                 blob = b"".join(v.detach().cpu().numpy().tobytes() for v in runner.alg.actor.state_dict().values())
                 digests.append(hashlib.sha256(blob).hexdigest()[:16])
         except ConfigError as err:
             yield {**record, "error": str(err)}
             continue
-        yield {**record, "final_mean_returns": returns, "return_spread": float(max(returns) - min(returns)),
-               "identical_parameters": len(set(digests)) == 1}
+        yield {
+            **record,
+            "final_mean_returns": returns,
+            "return_spread": float(max(returns) - min(returns)),
+            "identical_parameters": len(set(digests)) == 1,
+        }
 
 
 WARP_KERNEL_SUFFIX = re.compile(r"(_[0-9a-f]{8})?_cuda_kernel_(forward|backward)$")
@@ -455,7 +550,9 @@ def kernel_category(name: str, modules: dict[str, str]) -> str:
         return "hexnewton kernels (obs/reward/termination/reset)"
     if module.startswith(("newton._src.geometry", "newton._src.sim.collide", "newton._src.utils.heightfield")):
         return "physics: collision (Newton's pipeline)"
-    if "collision" in module or any(k in lowered for k in ("broadphase", "narrowphase", "ccd", "hfield", "sap_", "primitive")):
+    if "collision" in module or any(
+        k in lowered for k in ("broadphase", "narrowphase", "ccd", "hfield", "sap_", "primitive")
+    ):
         return "physics: collision (MuJoCo Warp)"
     if module == "mujoco_warp._src.solver":
         return "physics: constraint solver (MuJoCo Warp)"
@@ -498,14 +595,21 @@ def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
     with open(trace, "rb") as src, gzip.open(f"{trace}.gz", "wb") as dst:
         shutil.copyfileobj(src, dst)
     trace.unlink()
-    return {"mode": "profile", "arch": cfg.arch, "num_envs": cfg.num_envs, "iterations": iterations,
-            "device_time_ms_by_category": whole["ms"], "launches_by_category": whole["count"],
-            "top_kernels": whole["top"],
-            "rollout_device_time_ms_by_category": rollout["ms"],
-            # whole iterations: rollout (should be 0) plus rsl-rl's per-minibatch loss/KL reads in the update
-            "device_to_host_copies_per_iteration": whole["count"].get("copy device->host", 0) / iterations,
-            "rollout_device_to_host_copies_per_step": rollout["count"].get("copy device->host", 0) / cfg.ppo.num_steps_per_env,
-            "trace": f"{trace.name}.gz"}
+    return {
+        "mode": "profile",
+        "arch": cfg.arch,
+        "num_envs": cfg.num_envs,
+        "iterations": iterations,
+        "device_time_ms_by_category": whole["ms"],
+        "launches_by_category": whole["count"],
+        "top_kernels": whole["top"],
+        "rollout_device_time_ms_by_category": rollout["ms"],
+        # whole iterations: rollout (should be 0) plus rsl-rl's per-minibatch loss/KL reads in the update
+        "device_to_host_copies_per_iteration": whole["count"].get("copy device->host", 0) / iterations,
+        "rollout_device_to_host_copies_per_step": rollout["count"].get("copy device->host", 0)
+        / cfg.ppo.num_steps_per_env,
+        "trace": f"{trace.name}.gz",
+    }
 
 
 def device_time_by_category(prof, modules: dict[str, str], top: int = 15) -> dict:
@@ -513,8 +617,11 @@ def device_time_by_category(prof, modules: dict[str, str], top: int = 15) -> dic
     memsets: each counted once, not again through the CPU op that launched it), and the ``top`` kernels."""
     from torch.autograd import DeviceType
 
-    return summarize_device_records(((e.name, e.time_range.elapsed_us() / 1e3) for e in prof.events()
-                                     if e.device_type == DeviceType.CUDA), modules, top)
+    return summarize_device_records(
+        ((e.name, e.time_range.elapsed_us() / 1e3) for e in prof.events() if e.device_type == DeviceType.CUDA),
+        modules,
+        top,
+    )
 
 
 def summarize_device_records(records, modules: dict[str, str], top: int = 15) -> dict:
@@ -528,8 +635,11 @@ def summarize_device_records(records, modules: dict[str, str], top: int = 15) ->
         count[category] = count.get(category, 0) + 1
         per_kernel[name] = per_kernel.get(name, 0.0) + duration_ms
     ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1])[:top]
-    return {"ms": dict(sorted(ms.items(), key=lambda kv: -kv[1])), "count": count,
-            "top": [{"kernel": name[:120], "category": kernel_category(name, modules), "ms": t} for name, t in ranked]}
+    return {
+        "ms": dict(sorted(ms.items(), key=lambda kv: -kv[1])),
+        "count": count,
+        "top": [{"kernel": name[:120], "category": kernel_category(name, modules), "ms": t} for name, t in ranked],
+    }
 
 
 def categorize_trace(trace: Path, task: str) -> dict:
@@ -545,10 +655,18 @@ def categorize_trace(trace: Path, task: str) -> dict:
         data = json.load(f)
     events = data["traceEvents"]
     device = next((d.get("name") for d in data.get("deviceProperties", [])), "unknown (not in the trace)")
-    device_records = ((e["name"], e["dur"] / 1e3) for e in events if e.get("cat") in ("kernel", "gpu_memcpy", "gpu_memset"))
+    device_records = (
+        (e["name"], e["dur"] / 1e3) for e in events if e.get("cat") in ("kernel", "gpu_memcpy", "gpu_memset")
+    )
     summary = summarize_device_records(device_records, warp_kernel_modules())
-    return {"mode": "profile_trace", "device": device, "trace": trace.name, "device_time_ms_by_category": summary["ms"],
-            "launches_by_category": summary["count"], "top_kernels": summary["top"]}
+    return {
+        "mode": "profile_trace",
+        "device": device,
+        "trace": trace.name,
+        "device_time_ms_by_category": summary["ms"],
+        "launches_by_category": summary["count"],
+        "top_kernels": summary["top"],
+    }
 
 
 def plot_records(files: list[Path], out: Path) -> None:
@@ -610,7 +728,11 @@ def main(argv: list[str]) -> int:
                     save(record)
             elif mode == "profile":
                 for arch in args.arch:
-                    save(bench_profile(load_config([*base, f"arch={arch}"], task=args.task), args.iterations, args.device, out))
+                    save(
+                        bench_profile(
+                            load_config([*base, f"arch={arch}"], task=args.task), args.iterations, args.device, out
+                        )
+                    )
             elif mode == "determinism":
                 for record in bench_determinism(cfg, args.repeats, args.iterations):
                     save(record)
@@ -619,7 +741,9 @@ def main(argv: list[str]) -> int:
                     save(record)
             elif mode == "update":
                 for arch in args.arch:
-                    for record in bench_update(load_config([*base, f"arch={arch}"], task=args.task), args.repeats, args.device):
+                    for record in bench_update(
+                        load_config([*base, f"arch={arch}"], task=args.task), args.repeats, args.device
+                    ):
                         save(record)
             elif mode == "learners":
                 save(bench_learners(cfg, args.learners, num_envs, args.iterations, args.device))

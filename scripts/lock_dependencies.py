@@ -26,9 +26,15 @@ from hexnewton.cli import Option, parse_options, run_cli  # noqa: E402
 from hexnewton.errors import ConfigError  # noqa: E402
 
 OPTIONS = [
-    Option("check", bool, False, 'run the tests (-m "not slow") against the newest allowed versions; the lock is not '
-           "written"),
-    Option("keep", str, None, "build the environment in this folder (a new one) and keep it, instead of a temporary one"),
+    Option(
+        "check",
+        bool,
+        False,
+        'run the tests (-m "not slow") against the newest allowed versions; the lock is not written',
+    ),
+    Option(
+        "keep", str, None, "build the environment in this folder (a new one) and keep it, instead of a temporary one"
+    ),
 ]
 REPO = Path(__file__).resolve().parent.parent
 LOCK = REPO / "requirements.lock"

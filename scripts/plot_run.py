@@ -1,6 +1,6 @@
 """Plot columns of a run's progress.csv against env steps, one panel each.
 
-    python scripts/plot_run.py run=logs/hexapod_rough/<run> columns=gpu_memory_mb,guarded_resets,mean_return out=soak.png
+python scripts/plot_run.py run=logs/hexapod_rough/<run> columns=gpu_memory_mb,guarded_resets,mean_return out=soak.png
 """
 
 from __future__ import annotations
@@ -15,8 +15,12 @@ from hexnewton.errors import ConfigError  # noqa: E402
 
 OPTIONS = [
     Option("run", str, None, "a run directory or its progress.csv", required=True),
-    Option("columns", str, "mean_return,steps_per_s,gpu_memory_mb,guarded_resets", "progress.csv columns, one panel "
-           "each, comma-separated"),
+    Option(
+        "columns",
+        str,
+        "mean_return,steps_per_s,gpu_memory_mb,guarded_resets",
+        "progress.csv columns, one panel each, comma-separated",
+    ),
     Option("out", str, None, "the PNG to write (unset: progress.png beside progress.csv)"),
     Option("title", str, "", "the figure's title"),
 ]

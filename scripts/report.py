@@ -5,9 +5,9 @@
     python scripts/report.py ablation=results/ablation baseline=results/study_paper doc=docs/ABLATION.md
 
 Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and config.yaml and
-<study>/study.json; a missing or unreadable file is an error that names it. Writes <study>/table2.csv, <study>/stats.json,
-<study>/learning_curves.png, <study>/violins.png and the markdown report (doc=, by default <study>/REPORT.md, or
-<ablation>/REPORT.md: the committed docs only when named).
+<study>/study.json; a missing or unreadable file is an error that names it. Writes <study>/table2.csv,
+<study>/stats.json, <study>/learning_curves.png, <study>/violins.png and the markdown report (doc=, by default
+<study>/REPORT.md, or <ablation>/REPORT.md: the committed docs only when named).
 """
 
 import sys

@@ -6,16 +6,18 @@ on bumpy_2cm and bumpy_4cm, uneven at the robot's scale: docs/TERRAINS.md), ever
     python scripts/study.py device=cuda profile=paper out=results/study_paper          # the original's set-up
     python scripts/study.py device=cuda profile=paper swap=ppo train_terrains=flat seeds=8 out=results/ablation/ppo
     python scripts/study.py device=cuda profile=paper variants=ppo,episode,robot,friction,map train_terrains=flat \
-        seeds=8 out=results/ablation                     # five variants trained at once, each in results/ablation/<variant>
-    python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 out=/tmp/smoke
+        seeds=8 out=results/ablation          # five variants trained at once, each in results/ablation/<variant>
+    python scripts/study.py device=cpu seeds=2 total_env_steps=4096 num_envs=8 episodes=2 env.episode_length=50 \
+        out=/tmp/smoke
 
-Profiles (hexnewton.study.profiles): ``scaled`` (tasks hexapod_flat / hexapod_rough, many envs per learner, deterministic
-evaluation from starts moved by up to eval_joint_noise=0.05 rad per joint) and ``paper`` (hexapod_flat_paper /
-hexapod_rough_paper: the original's PPO regime, robot, terminations, drop reset, friction, untiled map, stochastic
-evaluation). ``swap=`` takes the named factors (ppo, episode, robot, friction, map, evaluation) from the other
-profile: the factor ablation; ``variants=`` (factors joined by '+', variants by ',') makes one study per variant in
-out/<variant>, all their learners trained at once (each as its own study would train it). ``train_from=DIR`` evaluates the controllers another study trained (a variant that only
-changes the evaluation), refusing them if they were trained otherwise than this variant would train them.
+Profiles (hexnewton.study.profiles): ``scaled`` (tasks hexapod_flat / hexapod_rough, many envs per learner,
+deterministic evaluation from starts moved by up to eval_joint_noise=0.05 rad per joint) and ``paper``
+(hexapod_flat_paper / hexapod_rough_paper: the original's PPO regime, robot, terminations, drop reset, friction, untiled
+map, stochastic evaluation). ``swap=`` takes the named factors (ppo, episode, robot, friction, map, evaluation) from the
+other profile: the factor ablation; ``variants=`` (factors joined by '+', variants by ',') makes one study per variant
+in out/<variant>, all their learners trained at once (each as its own study would train it). ``train_from=DIR``
+evaluates the controllers another study trained (a variant that only changes the evaluation), refusing them if they were
+trained otherwise than this variant would train them.
 
 The learners of one training terrain and architecture share one simulator (hexnewton.rl.multi), and every terrain's
 and architecture's simulator trains at once (on CUDA each on its own stream, so that their small steps overlap on the

@@ -25,8 +25,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import Option, help_if_asked, parse_options, run_cli  # noqa: E402
 
 OPTIONS = [
-    Option("task_file", str, None, "a task file of your own (YAML of config keys; may start from a task of tasks/ "
-           "with extends: <task>) instead of task=; its task: key, else its file name, names the run's folder"),
+    Option(
+        "task_file",
+        str,
+        None,
+        "a task file of your own (YAML of config keys; may start from a task of tasks/ "
+        "with extends: <task>) instead of task=; its task: key, else its file name, names the run's folder",
+    ),
     Option("verbose", bool, False, "print rsl-rl's model summary when the learner is built"),
 ]
 help_if_asked(__name__, __doc__, OPTIONS, config=True)
@@ -61,14 +66,20 @@ def distributed_overrides(argv: list[str], task_file: str | None = None) -> tupl
         return argv, 0, 1
     rank, local = int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
     # NVLink multicast stays off on shared machines (it can take the host's GPUs out of service)
-    for key, value in (("NCCL_NVLS_ENABLE", "0"), ("TORCH_SYMM_MEM_DISABLE_MULTICAST", "1"), ("NVSHMEM_DISABLE_NVLS", "1")):
+    for key, value in (
+        ("NCCL_NVLS_ENABLE", "0"),
+        ("TORCH_SYMM_MEM_DISABLE_MULTICAST", "1"),
+        ("NVSHMEM_DISABLE_NVLS", "1"),
+    ):
         os.environ.setdefault(key, value)
     base = load_config(argv, task_file=task_file)
     if not str(base.device).startswith("cuda"):
         raise ConfigError("torchrun training needs device=cuda (one GPU per rank)")
     extra = [f"device=cuda:{local}", f"seed={base.seed + rank}"]
     if base.run_name is None and not base.resume:
-        extra.append(f"run_name={base.arch}_{base.mode}_s{base.seed}_{os.environ.get('TORCHELASTIC_RUN_ID', 'torchrun')}")
+        extra.append(
+            f"run_name={base.arch}_{base.mode}_s{base.seed}_{os.environ.get('TORCHELASTIC_RUN_ID', 'torchrun')}"
+        )
     return [*argv, *extra], rank, world
 
 
@@ -86,13 +97,18 @@ def resumed_config(checkpoint: Path, overrides: list[str]):
     try:
         on_disk = from_yaml_text(saved.read_text(), str(saved)) if saved.is_file() else None
         differ = None if on_disk is None else changed_keys(OmegaConf.to_container(on_disk), OmegaConf.to_container(cfg))
-        problem = f"'{saved}' is missing" if on_disk is None else (
-            f"'{saved}' differs from the checkpoint's config in {', '.join(differ[:5])}" if differ else None)
+        problem = (
+            f"'{saved}' is missing"
+            if on_disk is None
+            else (f"'{saved}' differs from the checkpoint's config in {', '.join(differ[:5])}" if differ else None)
+        )
     except (ConfigError, OSError, UnicodeDecodeError, ValueError) as err:
         problem = f"'{saved}' cannot be read ({str(err).splitlines()[0][:120]})"
     if problem:
-        print(f"note: {problem}; resuming with the config stored in {checkpoint.name} (config.yaml is written anew)",
-              file=sys.stderr)
+        print(
+            f"note: {problem}; resuming with the config stored in {checkpoint.name} (config.yaml is written anew)",
+            file=sys.stderr,
+        )
     return config_from_dict(OmegaConf.to_container(cfg), overrides, f"the config stored in {checkpoint}")
 
 
@@ -121,9 +137,12 @@ def main(argv: list[str]) -> int:
 
     training.PRINT_MODELS = own["verbose"]
     if cfg.device == "cpu" and cfg.num_envs > CPU_ENVS_NOTE and not any(a.startswith("device=") for a in argv):
-        print(f"note: no CUDA device here, so this trains on the CPU with the task's {cfg.num_envs} envs, sized for a "
-              f"GPU: hours; for a short run give num_envs=16 max_iterations=8 (the ETA follows the first iteration)",
-              file=sys.stderr, flush=True)
+        print(
+            f"note: no CUDA device here, so this trains on the CPU with the task's {cfg.num_envs} envs, sized for a "
+            f"GPU: hours; for a short run give num_envs=16 max_iterations=8 (the ETA follows the first iteration)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     checkpoint, created = None, None
     if cfg.resume:
@@ -135,8 +154,9 @@ def main(argv: list[str]) -> int:
         run_name = cfg.run_name or f"{cfg.arch}_{cfg.mode}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = Path(cfg.log_root) / cfg.task / run_name
         if run_dir.exists() and any(p.name != LOCK_NAME for p in run_dir.iterdir()):
-            raise ConfigError(f"run directory '{run_dir}' already exists; pick another run_name or continue it "
-                              f"with resume={run_dir}")
+            raise ConfigError(
+                f"run directory '{run_dir}' already exists; pick another run_name or continue it with resume={run_dir}"
+            )
         missing = [p for p in [run_dir, *run_dir.parents] if not p.exists()]
         created = missing[-1] if missing else None  # the topmost folder this run makes
         lock = RunLock(run_dir)
@@ -159,9 +179,13 @@ def main(argv: list[str]) -> int:
         runner.learn(max(remaining, 0))
         return 0
     atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
-    print(f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | mode {cfg.mode} | {cfg.num_envs} envs on {env.device} "
-          f"| {total} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs * world:,} steps | logs {run_dir}"
-          + (f" | {world} GPUs" if world > 1 else ""), flush=True)
+    print(
+        f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | mode {cfg.mode} | {cfg.num_envs} envs on "
+        f"{env.device} "
+        f"| {total} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs * world:,} steps | logs {run_dir}"
+        + (f" | {world} GPUs" if world > 1 else ""),
+        flush=True,
+    )
     if remaining <= 0:
         print(f"nothing to do: {runner.current_learning_iteration} of {total} iterations are done")
         return 0

@@ -25,8 +25,11 @@ def load_script(name: str):
     return module
 
 
-LIBRARY_MAINS = {"study": "hexnewton.study.protocol", "report": "hexnewton.study.report",
-                 "export_study": "hexnewton.study.export"}
+LIBRARY_MAINS = {
+    "study": "hexnewton.study.protocol",
+    "report": "hexnewton.study.report",
+    "export_study": "hexnewton.study.export",
+}
 """Scripts whose work is a library module's ``main(argv)``: the script only answers --help and calls it."""
 
 
@@ -50,8 +53,14 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-def make_env(num_envs: int = 4, seed: int | list[int] = 0, terrain: str | None = None, terrain_override: dict | None = None,
-             group_size: int | None = None, **env_overrides):
+def make_env(
+    num_envs: int = 4,
+    seed: int | list[int] = 0,
+    terrain: str | None = None,
+    terrain_override: dict | None = None,
+    group_size: int | None = None,
+    **env_overrides,
+):
     """A CPU env; ``terrain`` names an evaluation terrain, ``terrain_override`` gives name/params directly; ``seed``
     and ``group_size`` as for :class:`HexapodEnv`."""
     from omegaconf import OmegaConf
@@ -88,8 +97,14 @@ def torque_env():
 def run_script(script: str, *args: str, cwd: Path, timeout: int = 300) -> subprocess.CompletedProcess:
     """Run ``scripts/<script>`` with key=value args; returns the finished process (never raises on exit code)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.run([sys.executable, str(REPO / "scripts" / script), *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, str(REPO / "scripts" / script), *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def script_options(script: str) -> list:
@@ -101,8 +116,11 @@ def script_options(script: str) -> list:
     if name in LIBRARY_MAINS:
         from hexnewton.study import options
 
-        return {"study": options.STUDY_OPTIONS, "report": options.REPORT_OPTIONS,
-                "export_study": options.EXPORT_OPTIONS}[name]
+        return {
+            "study": options.STUDY_OPTIONS,
+            "report": options.REPORT_OPTIONS,
+            "export_study": options.EXPORT_OPTIONS,
+        }[name]
 
     source = (REPO / "scripts" / script).read_text()
     start = source.index("OPTIONS = [")
@@ -118,5 +136,5 @@ def script_options(script: str) -> list:
                 names[node.targets[0].id] = ast.literal_eval(node.value)
             except ValueError:
                 pass
-    exec(source[start:end + 1], names)  # noqa: S102 - the list literal alone, of this repository's own script
+    exec(source[start : end + 1], names)  # noqa: S102 - the list literal alone, of this repository's own script
     return names["OPTIONS"]

@@ -38,23 +38,29 @@ def refused_in_process(tmp_path, *args) -> str:
     return message
 
 
-@pytest.mark.parametrize("args,needles", [
-    (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat", "hexapod_rough"]),
-    (["num_env=8"], ["unknown argument 'num_env'", "did you mean 'num_envs'"]),
-    (["env.decimaton=4"], ["env.decimaton", "env.decimation"]),
-    (["num_envs=lots"], ["num_envs"]),
-    (["num_envs=-4"], ["num_envs must be a positive"]),
-    (["arch=modular"], ["unknown arch 'modular'", "centralized", "decentralized"]),
-    (["graph=ring"], ["unknown neighbour graph 'ring'", "local"]),
-    (["env.action_mode=velocity"], ["env.action_mode", "torque", "position"]),
-    (["env.solver.contacts=physx"], ["unknown env.solver.contacts 'physx'", "auto", "mujoco", "newton"]),
-    (["env.solver.height_field_colliders=legs"], ["unknown env.solver.height_field_colliders 'legs'", "all", "feet_and_body"]),
-    (["env.solver.contact_gap=0"], ["env.solver.contact_gap must be a positive distance in metres, got 0"]),
-    (["device=cuda"], ["no CUDA GPU"]),
-    (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),
-    (["task=hexapod_rough", "env.terrain.params.max_height=-0.1"], ["max_height must be > 0"]),
-    (["nonsense"], ["not key=value"]),
-])
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat", "hexapod_rough"]),
+        (["num_env=8"], ["unknown argument 'num_env'", "did you mean 'num_envs'"]),
+        (["env.decimaton=4"], ["env.decimaton", "env.decimation"]),
+        (["num_envs=lots"], ["num_envs"]),
+        (["num_envs=-4"], ["num_envs must be a positive"]),
+        (["arch=modular"], ["unknown arch 'modular'", "centralized", "decentralized"]),
+        (["graph=ring"], ["unknown neighbour graph 'ring'", "local"]),
+        (["env.action_mode=velocity"], ["env.action_mode", "torque", "position"]),
+        (["env.solver.contacts=physx"], ["unknown env.solver.contacts 'physx'", "auto", "mujoco", "newton"]),
+        (
+            ["env.solver.height_field_colliders=legs"],
+            ["unknown env.solver.height_field_colliders 'legs'", "all", "feet_and_body"],
+        ),
+        (["env.solver.contact_gap=0"], ["env.solver.contact_gap must be a positive distance in metres, got 0"]),
+        (["device=cuda"], ["no CUDA GPU"]),
+        (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),
+        (["task=hexapod_rough", "env.terrain.params.max_height=-0.1"], ["max_height must be > 0"]),
+        (["nonsense"], ["not key=value"]),
+    ],
+)
 def test_train_refuses_bad_input(tmp_path, args, needles):
     if args == ["device=cuda"] and torch.cuda.is_available():
         pytest.skip("this machine has a GPU")
@@ -64,10 +70,13 @@ def test_train_refuses_bad_input(tmp_path, args, needles):
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").rglob("*")), "a refused run left files"
 
 
-@pytest.mark.parametrize("args,needles", [
-    (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat"]),
-    (["num_env=8"], ["num_envs"]),
-])
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (["task=hexapod_moon"], ["unknown task 'hexapod_moon'", "hexapod_flat"]),
+        (["num_env=8"], ["num_envs"]),
+    ],
+)
 def test_command_line_exits_non_zero_with_one_line(tmp_path, args, needles):
     assert_refused(train(tmp_path, *args), *needles)
     assert not (tmp_path / "logs").exists()
@@ -103,8 +112,19 @@ def test_height_field_with_nan(tmp_path):
 def checkpoint(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad_ckpt")
     # in this process: a subprocess would spend ~13 s importing Newton and Warp (the command line is test_cli's)
-    assert TRAIN.main(["device=cpu", "num_envs=4", "max_iterations=1", "ppo.num_steps_per_env=4", "run_name=ok",
-                       f"log_root={root}"]) == 0
+    assert (
+        TRAIN.main(
+            [
+                "device=cpu",
+                "num_envs=4",
+                "max_iterations=1",
+                "ppo.num_steps_per_env=4",
+                "run_name=ok",
+                f"log_root={root}",
+            ]
+        )
+        == 0
+    )
     return root / "hexapod_flat" / "ok" / "model_1.pt"
 
 
@@ -127,8 +147,16 @@ def test_missing_and_foreign_checkpoints(tmp_path, script):
     assert "checkpoint=" in refused()
 
 
-@pytest.mark.parametrize("script,flag", [("play", "usd"), ("play", "gif"), ("play", "stochastic"),
-                                         ("evaluate", "stochastic"), ("study", "batched_updates")])
+@pytest.mark.parametrize(
+    "script,flag",
+    [
+        ("play", "usd"),
+        ("play", "gif"),
+        ("play", "stochastic"),
+        ("evaluate", "stochastic"),
+        ("study", "batched_updates"),
+    ],
+)
 def test_true_false_flags_refuse_other_words(tmp_path, script, flag):
     """A flag such as ``stochastic=maybe`` is refused by name, before any work, instead of silently meaning false
     (true/false, yes/no, on/off and 1/0 are the words, as in the config)."""
@@ -163,7 +191,9 @@ def test_deterministic_mode_that_cannot_compile_is_named(monkeypatch):
     from hexnewton.sim.env import HexapodEnv
 
     def refuse(self, *args, **kwargs):
-        raise wp.WarpDeterminismError('Error while parsing function "k":\n    a[i] += b[i]\n;Deterministic mode cannot compile this kernel.')
+        raise wp.WarpDeterminismError(
+            'Error while parsing function "k":\n    a[i] += b[i]\n;Deterministic mode cannot compile this kernel.'
+        )
 
     monkeypatch.setattr(newton.solvers.SolverMuJoCo, "__init__", refuse)
     with pytest.raises(ConfigError) as info:
@@ -189,7 +219,9 @@ def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(che
     obs = TensorDict({"policy": torch.randn(5, ObservationLayout(ACTOR_TERMS).dim)}, batch_size=[5])
     with torch.no_grad():
         assert torch.equal(load_actor(slim, obs, "cpu")(obs), load_actor(checkpoint, obs, "cpu")(obs))
-    assert load_script("evaluate").main([f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10"]) == 0
+    assert (
+        load_script("evaluate").main([f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10"]) == 0
+    )
     assert (run / "eval" / "model_1_flat.csv").is_file()
     with pytest.raises(ConfigError, match="holds only the actor"):
         TRAIN.main([f"resume={run}", "max_iterations=2"])
@@ -199,7 +231,9 @@ def test_torchrun_ranks_get_their_own_gpu_seed_and_shared_run_name(monkeypatch):
     """What torchrun's environment turns into per rank (the multi-GPU run itself needs GPUs and NCCL)."""
     import os
 
-    environ = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "NCCL_NVLS_ENABLE", "NVSHMEM_DISABLE_NVLS")}
+    environ = {
+        k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "NCCL_NVLS_ENABLE", "NVSHMEM_DISABLE_NVLS")
+    }
     monkeypatch.setattr(os, "environ", environ)  # the NCCL settings it writes stay in this test
     assert TRAIN.distributed_overrides(["device=cuda"]) == (["device=cuda"], 0, 1)
     environ.update(WORLD_SIZE="4", RANK="3", LOCAL_RANK="1", TORCHELASTIC_RUN_ID="job7")

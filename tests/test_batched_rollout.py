@@ -14,16 +14,36 @@ STEPS = 6
 
 def _learners(specs, device="cpu"):
     """Learners (arch, mode, seed) on one simulator of 3 envs each; short episodes so time-outs happen."""
-    cfgs = [load_config([f"device={device}", "num_envs=3", f"ppo.num_steps_per_env={STEPS}", f"seed={seed}", f"arch={arch}", f"mode={mode}",
-                         "env.episode_length=4", "env.init_joint_noise=0.05"]) for arch, mode, seed in specs]
+    cfgs = [
+        load_config(
+            [
+                f"device={device}",
+                "num_envs=3",
+                f"ppo.num_steps_per_env={STEPS}",
+                f"seed={seed}",
+                f"arch={arch}",
+                f"mode={mode}",
+                "env.episode_length=4",
+                "env.init_joint_noise=0.05",
+            ]
+        )
+        for arch, mode, seed in specs
+    ]
     env, runners = build_learners(cfgs, [None] * len(cfgs))
     bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(len(runners))]
     return env, runners, bounds
 
 
 def test_groups_are_runs_of_neighbours_of_one_kind():
-    env, runners, bounds = _learners([("centralized", "ippo", 0), ("centralized", "ippo", 1), ("decentralized", "ippo", 2),
-                                      ("decentralized", "ctde", 3), ("decentralized", "ctde", 4)])
+    env, runners, bounds = _learners(
+        [
+            ("centralized", "ippo", 0),
+            ("centralized", "ippo", 1),
+            ("decentralized", "ippo", 2),
+            ("decentralized", "ctde", 3),
+            ("decentralized", "ctde", 4),
+        ]
+    )
     groups = learner_groups([r.alg for r in runners], bounds)
     assert [members for members, _ in groups] == [[0, 1], [2], [3, 4]]
     assert [group is None for _, group in groups] == [False, True, False]
@@ -32,8 +52,15 @@ def test_groups_are_runs_of_neighbours_of_one_kind():
 
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
 def test_group_records_what_each_learner_would(device):
-    env, runners, bounds = _learners([("centralized", "ippo", 0), ("centralized", "ippo", 1),
-                                      ("decentralized", "ippo", 2), ("decentralized", "ippo", 3)], device)
+    env, runners, bounds = _learners(
+        [
+            ("centralized", "ippo", 0),
+            ("centralized", "ippo", 1),
+            ("decentralized", "ippo", 2),
+            ("decentralized", "ippo", 3),
+        ],
+        device,
+    )
     groups = [g for _, g in learner_groups([r.alg for r in runners], bounds)]
     assert all(g is not None for g in groups) and len(groups) == 2
     obs = env.get_observations()
@@ -42,15 +69,15 @@ def test_group_records_what_each_learner_would(device):
         for g in groups:
             g.refresh()
         for _ in range(STEPS):
-            actions = torch.cat([g.act(obs[g.lo:g.hi]) for g in groups])
+            actions = torch.cat([g.act(obs[g.lo : g.hi]) for g in groups])
             obs, rewards, dones, extras = env.step(actions)
             for g in groups:
-                g.process_env_step(rewards[g.lo:g.hi], dones[g.lo:g.hi], extras["time_outs"][g.lo:g.hi])
+                g.process_env_step(rewards[g.lo : g.hi], dones[g.lo : g.hi], extras["time_outs"][g.lo : g.hi])
             rewards_seen.append(rewards.clone())
             time_outs_seen.append(extras["time_outs"].clone())
             dones_seen.append(dones.clone())
         for g in groups:
-            g.compute_returns(obs[g.lo:g.hi])
+            g.compute_returns(obs[g.lo : g.hi])
     assert any(t.any() for t in time_outs_seen), "the test needs a time-out to check the bootstrapping"
 
     for k, runner in enumerate(runners):
@@ -66,8 +93,14 @@ def test_group_records_what_each_learner_would(device):
                 values = alg.critic(step_obs)
                 assert torch.allclose(st.values[t], values, atol=1e-5)
                 alg.actor(step_obs, stochastic_output=True)  # sets the distribution for the log-probability
-                assert torch.allclose(st.distribution_params[1][t], alg.actor.output_distribution_params[1].expand_as(mean))
-                log_prob = alg.actor.get_output_log_prob_per_leg(st.actions[t]) if per_leg else alg.actor.get_output_log_prob(st.actions[t])
+                assert torch.allclose(
+                    st.distribution_params[1][t], alg.actor.output_distribution_params[1].expand_as(mean)
+                )
+                log_prob = (
+                    alg.actor.get_output_log_prob_per_leg(st.actions[t])
+                    if per_leg
+                    else alg.actor.get_output_log_prob(st.actions[t])
+                )
                 assert torch.allclose(st.actions_log_prob[t], log_prob.view_as(st.actions_log_prob[t]), atol=1e-4)
                 reward = rewards_seen[t][lo:hi].view(-1, 1) + alg.gamma * values * time_outs_seen[t][lo:hi].view(-1, 1)
                 assert torch.allclose(st.rewards[t], reward.expand_as(st.rewards[t]), atol=1e-5)
@@ -80,8 +113,14 @@ def test_group_records_what_each_learner_would(device):
 
 
 def test_batched_training_with_learners_that_stop_early():
-    env, runners, bounds = _learners([("centralized", "ippo", 0), ("centralized", "ippo", 1),
-                                      ("decentralized", "ippo", 2), ("decentralized", "ippo", 3)])
+    env, runners, bounds = _learners(
+        [
+            ("centralized", "ippo", 0),
+            ("centralized", "ippo", 1),
+            ("decentralized", "ippo", 2),
+            ("decentralized", "ippo", 3),
+        ]
+    )
     before = [[p.detach().clone() for p in r.alg.actor.parameters()] for r in runners]
     train_learners(runners, env, [2, 1, 2, 2], batched_updates=True)  # learner 1 stops after its first iteration
     assert [r.current_learning_iteration for r in runners] == [2, 1, 2, 2]

@@ -46,8 +46,15 @@ def adam_moments(runner):
     return [state[m].clone() for state in runner.alg.optimizer.state.values() for m in ("exp_avg", "exp_avg_sq")]
 
 
-@pytest.mark.parametrize("arch,mode,leg_matmul", [("centralized", "ippo", "batched"), ("decentralized", "ippo", "batched"),
-                                                 ("decentralized", "ctde", "batched"), ("decentralized", "ippo", "per_leg")])
+@pytest.mark.parametrize(
+    "arch,mode,leg_matmul",
+    [
+        ("centralized", "ippo", "batched"),
+        ("decentralized", "ippo", "batched"),
+        ("decentralized", "ctde", "batched"),
+        ("decentralized", "ippo", "per_leg"),
+    ],
+)
 @pytest.mark.parametrize("schedule", ["fixed", "adaptive"])
 def test_full_batch_update_matches_rsl_rl(arch, mode, leg_matmul, schedule):
     torch.manual_seed(0)
@@ -91,8 +98,10 @@ def test_learners_do_not_influence_each_other():
     assert not all(torch.allclose(a, b) for a, b in zip(params_of(runners[0]), params_of(runners[2])))
 
 
-@pytest.mark.parametrize("arch,switch", [("centralized", "vmapped_update"), ("decentralized", "vmapped_update"),
-                                         ("decentralized", "cuda_graph_update")])
+@pytest.mark.parametrize(
+    "arch,switch",
+    [("centralized", "vmapped_update"), ("decentralized", "vmapped_update"), ("decentralized", "cuda_graph_update")],
+)
 def test_one_learner_trains_through_the_vmapped_update(arch, switch, monkeypatch):
     from hexnewton.config import load_config
     from hexnewton.rl.training import build_training
@@ -110,13 +119,16 @@ def test_one_learner_trains_through_the_vmapped_update(arch, switch, monkeypatch
     assert all(math.isfinite(record[f"loss_{k}"]) for k in ("value", "surrogate", "entropy"))
 
 
-@pytest.mark.parametrize("device,setting,obs_normalization,wanted", [
-    ("cuda", None, False, True),  # the default on CUDA: captured
-    ("cuda", None, True, False),  # ... unless the update cannot be batched: rsl-rl's
-    ("cuda", False, False, False),
-    ("cpu", None, False, False),  # the default on the CPU: rsl-rl's
-    ("cpu", True, False, True),  # asked for: eager on the CPU
-])
+@pytest.mark.parametrize(
+    "device,setting,obs_normalization,wanted",
+    [
+        ("cuda", None, False, True),  # the default on CUDA: captured
+        ("cuda", None, True, False),  # ... unless the update cannot be batched: rsl-rl's
+        ("cuda", False, False, False),
+        ("cpu", None, False, False),  # the default on the CPU: rsl-rl's
+        ("cpu", True, False, True),  # asked for: eager on the CPU
+    ],
+)
 def test_cuda_graph_update_default_resolves_by_device_and_batchability(device, setting, obs_normalization, wanted):
     from types import SimpleNamespace
 
@@ -126,7 +138,9 @@ def test_cuda_graph_update_default_resolves_by_device_and_batchability(device, s
 
     runner = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=4))
     runner.alg.actor.obs_normalization = obs_normalization
-    stand_in = SimpleNamespace(run_cfg=OmegaConf.create({"ppo": {"cuda_graph_update": setting}}), device=device, alg=runner.alg)
+    stand_in = SimpleNamespace(
+        run_cfg=OmegaConf.create({"ppo": {"cuda_graph_update": setting}}), device=device, alg=runner.alg
+    )
     assert wants_graph_update(stand_in) is wanted
 
 
@@ -137,7 +151,9 @@ def test_default_cpu_training_uses_rsl_rls_update(monkeypatch):
     cfg = load_config(["num_envs=4", "ppo.num_steps_per_env=8"])
     assert cfg.ppo.cuda_graph_update is None
     runner, _ = build_training(cfg, log_dir=None)
-    monkeypatch.setattr(BatchedUpdate, "__call__", lambda self: pytest.fail("the vmapped update ran on the CPU by default"))
+    monkeypatch.setattr(
+        BatchedUpdate, "__call__", lambda self: pytest.fail("the vmapped update ran on the CPU by default")
+    )
     runner.learn(1)
     assert runner.current_learning_iteration == 1
 
@@ -208,13 +224,15 @@ def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state
     """The CUDA-graph path's control flow, on the CPU with a stand-in graph whose replay runs what was captured:
     the first call runs eagerly and then captures, later calls replay, and replacing the optimizer's tensors
     (a checkpoint load) makes it capture again; throughout it ends where the eager update does."""
+
     class StandInGraph:
         def __init__(self, fn):
             self.replay = fn
 
     captures = []
     runner, twin, graphed, eager = graphed_and_eager_twins(
-        monkeypatch, "decentralized", lambda fn: captures.append(fn) or StandInGraph(fn))
+        monkeypatch, "decentralized", lambda fn: captures.append(fn) or StandInGraph(fn)
+    )
     for it in range(5):
         if it == 3:
             reload_optimizer_state([runner, twin])
@@ -232,6 +250,7 @@ def test_graph_bookkeeping_eager_first_then_capture_once_and_again_after_a_state
 def test_failed_graph_capture_warns_and_continues_eagerly(monkeypatch):
     """A capture that raises (as CUDA does for an operation a graph cannot hold) leaves the update eager: a warning
     that names the setting, and the same parameters, moments and losses as the eager update, call after call."""
+
     def failing_capture(fn):
         raise RuntimeError("operation not permitted when stream is capturing")
 

@@ -13,8 +13,12 @@ from conftest import REPO, load_script
 def _measure(out_dir, *args: str) -> list[dict]:
     """Run benchmark.py with ``args`` (modes, sizes, overrides) into a fresh file in ``out_dir``; its records."""
     out = out_dir / "records.json"
-    result = subprocess.run([sys.executable, str(REPO / "scripts" / "benchmark.py"), *args, f"out={out}"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "benchmark.py"), *args, f"out={out}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     return json.loads(out.read_text())
 
@@ -26,8 +30,15 @@ def _measure(out_dir, *args: str) -> list[dict]:
 def simulation_and_training_records(tmp_path_factory) -> dict[str, list[dict]]:
     """``mode=sim,sweep,train`` for both architectures: 3 envs, 5 control steps, 2 measured PPO iterations."""
     out_dir = tmp_path_factory.mktemp("sim_train")
-    records = _measure(out_dir, "mode=sim,sweep,train", "num_envs=3", "steps=5", "iterations=2", "device=cpu",
-                       "ppo.num_steps_per_env=4")
+    records = _measure(
+        out_dir,
+        "mode=sim,sweep,train",
+        "num_envs=3",
+        "steps=5",
+        "iterations=2",
+        "device=cpu",
+        "ppo.num_steps_per_env=4",
+    )
     assert [r["mode"] for r in records] == ["sim", "sim", "train", "train", "train", "train"]
     return {"sim": records[:1], "sweep": records[1:4], "train": records[4:], "file": [out_dir / "records.json"]}
 
@@ -35,26 +46,42 @@ def simulation_and_training_records(tmp_path_factory) -> dict[str, list[dict]]:
 @pytest.fixture(scope="module")
 def update_and_learners_records(tmp_path_factory) -> dict[str, list[dict]]:
     """``mode=update,learners``: the decentralized update alone, and two learners sharing one simulator."""
-    records = _measure(tmp_path_factory.mktemp("update_learners"), "mode=update,learners", "arch=decentralized",
-                       "num_envs=2", "repeats=1", "learners=2", "iterations=1", "device=cpu",
-                       "ppo.num_steps_per_env=4", "ppo.num_mini_batches=2")
+    records = _measure(
+        tmp_path_factory.mktemp("update_learners"),
+        "mode=update,learners",
+        "arch=decentralized",
+        "num_envs=2",
+        "repeats=1",
+        "learners=2",
+        "iterations=1",
+        "device=cpu",
+        "ppo.num_steps_per_env=4",
+        "ppo.num_mini_batches=2",
+    )
     return {mode: [r for r in records if r["mode"] == mode] for mode in ("update", "learners")}
+
+
+NARROW_PHASE = "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel"
+"""A Warp kernel that Newton's collision pipeline builds in a factory function."""
 
 
 def test_profile_categories_follow_the_kernels_warp_module():
     bench = load_script("benchmark")
-    modules = {"evaluate_step_kernel": "hexnewton.sim.kernels", "_solve_init_efc": "mujoco_warp._src.solver",
-               "_kinematics_branch": "mujoco_warp._src.smooth", "eval_articulation_fk": "newton._src.sim.articulation",
-               "_primitive_narrowphase": "mujoco_warp._src.collision_primitive",
-               "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel": "newton._src.geometry.narrow_phase"}
+    modules = {
+        "evaluate_step_kernel": "hexnewton.sim.kernels",
+        "_solve_init_efc": "mujoco_warp._src.solver",
+        "_kinematics_branch": "mujoco_warp._src.smooth",
+        "eval_articulation_fk": "newton._src.sim.articulation",
+        "_primitive_narrowphase": "mujoco_warp._src.collision_primitive",
+        NARROW_PHASE: "newton._src.geometry.narrow_phase",
+    }
     expected = {
         "evaluate_step_kernel_1a2b3c4d_cuda_kernel_forward": "hexnewton kernels (obs/reward/termination/reset)",
         "_solve_init_efc_00ff00ff_cuda_kernel_forward": "physics: constraint solver (MuJoCo Warp)",
         "_kinematics_branch_deadbeef_cuda_kernel_forward": "physics: dynamics (MuJoCo Warp)",
         "_primitive_narrowphase_12345678_cuda_kernel_forward": "physics: collision (MuJoCo Warp)",
         "eval_articulation_fk_abcdef01_cuda_kernel_forward": "Newton (state conversion, kinematics)",
-        "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel_0a1b2c3d_cuda_kernel_forward":
-            "physics: collision (Newton's pipeline)",
+        f"{NARROW_PHASE}_0a1b2c3d_cuda_kernel_forward": "physics: collision (Newton's pipeline)",
         "ampere_sgemm_64x32_sliced1x4_tn": "torch (policy, PPO update)",
         "Memcpy DtoH (Device -> Pinned)": "copy device->host",
         "Memset (Device)": "copy/memset on device",
@@ -75,8 +102,16 @@ def test_a_kernel_in_a_module_of_its_own_is_counted_with_its_python_module():
 @pytest.mark.slow
 def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_and_training_records):
     (record,) = simulation_and_training_records["sim"]
-    assert record["mode"] == "sim" and record["num_envs"] == 3 and record["steps"] == 5 and "shared_simulator" not in record
-    assert record["env_steps_per_s"] > 0 and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
+    assert (
+        record["mode"] == "sim"
+        and record["num_envs"] == 3
+        and record["steps"] == 5
+        and "shared_simulator" not in record
+    )
+    assert (
+        record["env_steps_per_s"] > 0
+        and record["physics_steps_per_s"] == record["env_steps_per_s"] * record["substeps"]
+    )
     assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
     assert record["newton_contacts_per_env_last_step"] is None  # the plane: MuJoCo Warp's contacts
 
@@ -92,7 +127,10 @@ def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
     cfg = load_config(["task=hexapod_rough", "device=cpu", "num_envs=2", "env.solver.leg_contacts=newton"])
     env = HexapodEnv(cfg.env, 2, device="cpu", seed=0)
     record = bench.measure_sim(env, cfg, 15, "cpu", 0.0, 0)
-    contacts, cell_pairs = record["newton_contacts_per_env_last_step"], record["height_field_cell_pairs_per_env_last_step"]
+    contacts, cell_pairs = (
+        record["newton_contacts_per_env_last_step"],
+        record["height_field_cell_pairs_per_env_last_step"],
+    )
     assert contacts > 0 and cell_pairs > 0, record
 
 
@@ -112,12 +150,17 @@ def test_leg_layer_variants_compute_the_same_networks():
 def test_learners_record_times_collection_updates_and_the_simulation_alone(update_and_learners_records):
     (record,) = update_and_learners_records["learners"]
     assert record["mode"] == "learners" and record["worlds"] == 4 and record["learners"] == 2
-    assert min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"]) > 0
+    assert (
+        min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"])
+        > 0
+    )
 
 
 def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(simulation_and_training_records):
     records = simulation_and_training_records["train"]
-    assert [r["arch"] for r in records] == ["centralized", "decentralized"] and not any("shared_simulator" in r for r in records)
+    assert [r["arch"] for r in records] == ["centralized", "decentralized"] and not any(
+        "shared_simulator" in r for r in records
+    )
     for record in records:
         assert record["mode"] == "train" and record["num_envs"] == 3 and record["iterations"] == 2
         assert record["cuda_graph_update"] is False  # the CPU's default: rsl-rl's update
@@ -130,25 +173,44 @@ def test_update_records_time_each_way_of_updating_on_one_rollout(update_and_lear
     records = update_and_learners_records["update"]
     assert [r["variant"] for r in records] == ["rsl_rl", "vmapped"]  # the CUDA graph only on CUDA
     for r in records:
-        assert r["mode"] == "update" and r["arch"] == "decentralized" and r["samples_per_minibatch"] == 4 and r["ms_per_minibatch"] > 0
+        assert (
+            r["mode"] == "update"
+            and r["arch"] == "decentralized"
+            and r["samples_per_minibatch"] == 4
+            and r["ms_per_minibatch"] > 0
+        )
         assert r["s_per_update"] * 1e3 == pytest.approx(r["ms_per_minibatch"] * 5 * 2)
 
 
 def test_plot_draws_saved_sim_and_train_records_and_names_a_bad_file(tmp_path):
     records = [{"device": "cpu", "mode": "sim", "num_envs": n, "env_steps_per_s": 10.0 * n} for n in (4, 16)]
-    records += [{"device": "cpu", "mode": "train", "arch": "centralized", "num_envs": 16, "env_steps_per_s": 90.0},
-                {"device": "cpu", "mode": "legs", "variant": "x", "fwd_bwd_ms": 1.0}]
+    records += [
+        {"device": "cpu", "mode": "train", "arch": "centralized", "num_envs": 16, "env_steps_per_s": 90.0},
+        {"device": "cpu", "mode": "legs", "variant": "x", "fwd_bwd_ms": 1.0},
+    ]
     (tmp_path / "r.json").write_text(json.dumps(records))
     script = [sys.executable, str(REPO / "scripts" / "benchmark.py")]
-    ok = subprocess.run([*script, f"plot={tmp_path / 'r.json'}", f"out={tmp_path / 't.png'}"], capture_output=True, text=True, timeout=120)
+    ok = subprocess.run(
+        [*script, f"plot={tmp_path / 'r.json'}", f"out={tmp_path / 't.png'}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert ok.returncode == 0, ok.stderr[-2000:]
     assert "3 records" in ok.stdout and (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
     (tmp_path / "bad.json").write_text("{not json")
-    bad = subprocess.run([*script, f"plot={tmp_path / 'bad.json'}", f"out={tmp_path / 'u.png'}"], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [*script, f"plot={tmp_path / 'bad.json'}", f"out={tmp_path / 'u.png'}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode != 0 and "bad.json" in bad.stderr and not (tmp_path / "u.png").exists()
 
 
-def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(simulation_and_training_records, tmp_path):
+def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(
+    simulation_and_training_records, tmp_path
+):
     sim, *train = simulation_and_training_records["sweep"]
     assert sim["mode"] == "sim" and sim["num_envs"] == 3 and sim["shared_simulator"]
     assert [r["arch"] for r in train] == ["centralized", "decentralized"] and all(r["mode"] == "train" for r in train)

@@ -1,6 +1,7 @@
 """The researcher's entry points, end to end on the CPU at tiny sizes: train, resume, play, evaluate. Training and
 playing run as real commands (subprocesses); resuming and evaluating call the same scripts' ``main`` in this process,
-since each subprocess spends ~13 s importing Newton and Warp (resuming as a command: test_reliability's SIGKILL test)."""
+since each subprocess spends ~13 s importing Newton and Warp (resuming as a command: test_reliability's SIGKILL
+test)."""
 
 import csv
 import json
@@ -17,8 +18,16 @@ from hexnewton.errors import ConfigError
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
-    result = run_script("train.py", "task=hexapod_flat", "device=cpu", "num_envs=16", "max_iterations=3", "run_name=cli",
-                        f"log_root={root}", cwd=root)
+    result = run_script(
+        "train.py",
+        "task=hexapod_flat",
+        "device=cpu",
+        "num_envs=16",
+        "max_iterations=3",
+        "run_name=cli",
+        f"log_root={root}",
+        cwd=root,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     return root, root / "hexapod_flat" / "cli", result.stdout
 
@@ -98,21 +107,43 @@ def test_play_writes_rollouts_gif_usd_and_exports(trained, tmp_path):
 def test_evaluate_writes_per_episode_csv(trained, capsys):
     _, run, _ = trained
     # an override of an untyped field (terrain params) is parsed as a number, not passed on as text
-    assert load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=4",
-                                         "env.episode_length=30", "env.terrain.params.max_height=0.025"]) == 0
+    assert (
+        load_script("evaluate").main(
+            [
+                f"checkpoint={run / 'model_3.pt'}",
+                "terrain=rough_005",
+                "episodes=4",
+                "env.episode_length=30",
+                "env.terrain.params.max_height=0.025",
+            ]
+        )
+        == 0
+    )
     rows = list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))
     assert len(rows) == 4
     assert {"return", "length", "distance", "mean_velocity", "end_reason"} <= set(rows[0])
     assert all(0 < int(r["length"]) <= 30 for r in rows)
     assert "rough_005: return" in capsys.readouterr().out
     # evaluated again under the same default name: refused before the work unless replace=true, which says it
-    with pytest.raises(ConfigError, match="already holds an evaluation of 4 episodes; give another out= or replace=true"):
+    with pytest.raises(
+        ConfigError, match="already holds an evaluation of 4 episodes; give another out= or replace=true"
+    ):
         load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2"])
     for bad in (run / "eval", run / "eval" / "model_3_rough_005.json"):  # a folder, or a file that is not a .csv
         with pytest.raises(ConfigError, match="must name a .csv file"):
             load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", f"out={bad}"])
-    assert load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2",
-                                         "env.episode_length=10", "replace=true"]) == 0
+    assert (
+        load_script("evaluate").main(
+            [
+                f"checkpoint={run / 'model_3.pt'}",
+                "terrain=rough_005",
+                "episodes=2",
+                "env.episode_length=10",
+                "replace=true",
+            ]
+        )
+        == 0
+    )
     assert "replaced an earlier evaluation there, of 4 episodes" in capsys.readouterr().out
     assert len(list(csv.DictReader(open(run / "eval" / "model_3_rough_005.csv")))) == 2
 
@@ -120,10 +151,14 @@ def test_evaluate_writes_per_episode_csv(trained, capsys):
 def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_path):
     _, run_dir, _ = trained
     out = tmp_path / "progress.png"
-    result = run_script("plot_run.py", f"run={run_dir}", "columns=mean_return,collect_s,update_s", f"out={out}", cwd=tmp_path)
+    result = run_script(
+        "plot_run.py", f"run={run_dir}", "columns=mean_return,collect_s,update_s", f"out={out}", cwd=tmp_path
+    )
     assert result.returncode == 0, result.stderr[-1500:]
     assert out.stat().st_size > 5000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    result = run_script("plot_run.py", f"run={run_dir}", "columns=mean_return,no_such_column", f"out={tmp_path / 'x.png'}", cwd=tmp_path)
+    result = run_script(
+        "plot_run.py", f"run={run_dir}", "columns=mean_return,no_such_column", f"out={tmp_path / 'x.png'}", cwd=tmp_path
+    )
     assert result.returncode == 2 and "no_such_column" in result.stderr and "mean_return" in result.stderr
     assert not (tmp_path / "x.png").exists()
 

@@ -54,7 +54,9 @@ def test_observation_layout_when_level_and_contacts(position_env):
     env.reset()
     obs = env.get_observations()["policy"]
     sl = env.layout.slices
-    assert torch.allclose(obs[:, sl["orientation"]], torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(env.num_envs, 6), atol=1e-5)
+    assert torch.allclose(
+        obs[:, sl["orientation"]], torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(env.num_envs, 6), atol=1e-5
+    )
     # lift robot 0 by 10 cm: its contacts go to 0, the others stay 1
     pose, _ = env.root_state()
     pose[0, 2] += 0.10
@@ -159,7 +161,9 @@ def test_termination_resets_only_that_env():
     assert env.final_episode_buf[1, 3].item() == 3.0  # flip
     # the reset env is standing level again at the spawn height
     assert abs(env.body_poses()[1, 0, 2].item() - (env.stand_height + 0.005)) < 1e-4
-    assert torch.allclose(env.get_observations()["policy"][1, env.layout.slices["orientation"]], torch.tensor([1.0, 0, 0, 0, 1, 0]))
+    assert torch.allclose(
+        env.get_observations()["policy"][1, env.layout.slices["orientation"]], torch.tensor([1.0, 0, 0, 0, 1, 0])
+    )
 
 
 @wp.kernel
@@ -225,9 +229,16 @@ def test_bad_env_arguments():
 def test_captured_cpu_step_matches_eager_stepping_bit_for_bit(terrain):
     """On the CPU the control step is recorded once and replayed (Warp's APIC capture): the same numbers as eager,
     on the plane (MuJoCo Warp's contacts) and on a height field (Newton's collision pipeline inside the recording)."""
+
     def env(capture):
-        return make_env(8, seed=3, terrain=terrain, solver=SolverCfg(use_cuda_graph=capture), init_joint_noise=0.05,
-                        episode_length=15)
+        return make_env(
+            8,
+            seed=3,
+            terrain=terrain,
+            solver=SolverCfg(use_cuda_graph=capture),
+            init_joint_noise=0.05,
+            episode_length=15,
+        )
 
     captured, eager = env(True), env(False)
     assert captured.contact_pipeline == ("mujoco" if terrain is None else "newton")
@@ -276,8 +287,12 @@ def test_a_lone_world_gets_a_contact_pool_of_its_own():
     from hexnewton.sim.env import MIN_CONTACT_POOL
 
     for nconmax, overflows in ((None, False), (40, True)):
-        env = make_env(num_envs=1, terrain="rough_015", action_mode="position",
-                       solver=SolverCfg(nconmax=nconmax, leg_contacts="newton"))
+        env = make_env(
+            num_envs=1,
+            terrain="rough_015",
+            action_mode="position",
+            solver=SolverCfg(nconmax=nconmax, leg_contacts="newton"),
+        )
         assert env.solver.mjw_data.naconmax == (nconmax or MIN_CONTACT_POOL)
         step_with_random_actions(env, 200, torch.Generator().manual_seed(0))
         assert env.contacts_overflowed() == overflows

@@ -47,7 +47,9 @@ def test_evaluation_starts_are_a_sample_and_the_same_for_every_controller():
     from hexnewton.evaluation.episodes import EVAL_INIT_JOINT_NOISE, EVAL_SEED
     from hexnewton.sim.env import HexapodEnv
 
-    env = HexapodEnv(EnvCfg(init_joint_noise=EVAL_INIT_JOINT_NOISE), 6, device="cpu", seed=[EVAL_SEED] * 2, group_size=3)
+    env = HexapodEnv(
+        EnvCfg(init_joint_noise=EVAL_INIT_JOINT_NOISE), 6, device="cpu", seed=[EVAL_SEED] * 2, group_size=3
+    )
     env.reset()
     q = env.joint_positions()
     assert torch.equal(q[:3], q[3:]), "episode i of every controller starts from the same pose"
@@ -73,23 +75,35 @@ def test_group_policy_stacks_controllers_of_one_architecture_and_acts_as_each_al
         torch.manual_seed(seed)
         spec = dict(model_spec(arch, "local", "ippo", PolicyCfg())[0])
         template = TensorDict({"policy": torch.randn(2, dim)}, batch_size=[2])
-        model = resolve_callable(spec.pop("class_name"))(template, {"actor": ["policy"]}, "actor", 18,
-                                                         **{**spec, "obs_normalization": obs_normalization})
+        model = resolve_callable(spec.pop("class_name"))(
+            template, {"actor": ["policy"]}, "actor", 18, **{**spec, "obs_normalization": obs_normalization}
+        )
         if obs_normalization:  # a normaliser that has seen data, so it changes the input
             model.obs_normalizer.update(torch.randn(64, dim) * 3 + 1)
         return model.eval()
 
-    actors = [actor("centralized", 0), actor("centralized", 1), actor("centralized", 2, obs_normalization=True),
-              actor("centralized", 3), actor("decentralized", 4), actor("decentralized", 5)]
+    actors = [
+        actor("centralized", 0),
+        actor("centralized", 1),
+        actor("centralized", 2, obs_normalization=True),
+        actor("centralized", 3),
+        actor("decentralized", 4),
+        actor("decentralized", 5),
+    ]
     policy = GroupPolicy(actors, group)
-    assert [(lo, hi, params is not None) for lo, hi, params in policy.runs] == [(0, 2, True), (2, 3, False), (3, 4, True), (4, 6, True)]
+    assert [(lo, hi, params is not None) for lo, hi, params in policy.runs] == [
+        (0, 2, True),
+        (2, 3, False),
+        (3, 4, True),
+        (4, 6, True),
+    ]
     obs = TensorDict({"policy": torch.randn(len(actors) * group, dim)}, batch_size=[len(actors) * group])
     with torch.inference_mode():
         actions = policy(obs)
-        alone = torch.cat([a(obs[k * group:(k + 1) * group]) for k, a in enumerate(actors)])
+        alone = torch.cat([a(obs[k * group : (k + 1) * group]) for k, a in enumerate(actors)])
     assert actions.shape == (len(actors) * group, 18)
     torch.testing.assert_close(actions, alone, rtol=1e-5, atol=1e-6)
-    assert not torch.allclose(actions[:group], actions[group:2 * group])  # the controllers differ
+    assert not torch.allclose(actions[:group], actions[group : 2 * group])  # the controllers differ
 
 
 def test_sampled_actions_are_each_controllers_gaussian_with_noise_of_its_own():
@@ -121,7 +135,7 @@ def test_sampled_actions_are_each_controllers_gaussian_with_noise_of_its_own():
         means = GroupPolicy([first, second], group)(obs)
     torch.testing.assert_close(both[group:], alone, rtol=1e-5, atol=1e-6)
     for k, model in enumerate((first, second)):
-        draws, mean = both[k * group:(k + 1) * group], means[k * group]
+        draws, mean = both[k * group : (k + 1) * group], means[k * group]
         assert (draws.mean(0) - mean).abs().max() < 4 * action_std(model).max() / group**0.5
         torch.testing.assert_close(draws.std(0), action_std(model).expand(18), rtol=0.08, atol=0)
     noise_first = (both[:group] - means[:group]) / action_std(first)
@@ -144,8 +158,10 @@ def test_a_checkpoint_trained_in_another_checkout_evaluates_from_any_directory(t
     old_home = "/home/someone/old-clone"
     text = data["infos"]["config_yaml"]
     assert "urdf: " in text
-    lines = [f"  urdf: {old_home}/robots/phantomx/phantomx.urdf" if line.strip().startswith("urdf:") else line
-             for line in text.splitlines()]
+    lines = [
+        f"  urdf: {old_home}/robots/phantomx/phantomx.urdf" if line.strip().startswith("urdf:") else line
+        for line in text.splitlines()
+    ]
     data["infos"]["config_yaml"] = "\n".join(lines) + "\n"
     checkpoint = tmp_path / "elsewhere" / "model_157.pt"
     checkpoint.parent.mkdir()

@@ -14,13 +14,26 @@ from hexnewton.cli import parse_options
 from hexnewton.config import CONFIG_KEYS, RANGES, Config, flatten, load_config
 from hexnewton.errors import ConfigError
 
-SCRIPTS = ["train.py", "play.py", "evaluate.py", "study.py", "report.py", "plot_run.py", "export_study.py",
-           "terrain_stats.py", "crash_test.py", "benchmark.py"]
+SCRIPTS = [
+    "train.py",
+    "play.py",
+    "evaluate.py",
+    "study.py",
+    "report.py",
+    "plot_run.py",
+    "export_study.py",
+    "terrain_stats.py",
+    "crash_test.py",
+    "benchmark.py",
+]
 SCRIPT_OPTIONS = [(script, option) for script in SCRIPTS for option in script_options(script)]
 
 KEYS = sorted(flatten(OmegaConf.to_container(OmegaConf.structured(Config))))
 VALUES = st.one_of(
-    st.floats(allow_nan=True, allow_infinity=True), st.integers(-(2**70), 2**70), st.booleans(), st.none(),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(2**70), 2**70),
+    st.booleans(),
+    st.none(),
     st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12),
     st.lists(st.floats(allow_nan=False, width=32), max_size=3),
 )

@@ -67,8 +67,9 @@ def test_captured_update_matches_eager_update(arch):
     from hexnewton.rl.batched_update import BatchedUpdate
 
     torch.manual_seed(0)
-    captured = runner_for(arch, "ippo", DummyHexEnv(num_envs=256, device="cuda"), device="cuda", num_learning_epochs=3,
-                          num_mini_batches=1)
+    captured = runner_for(
+        arch, "ippo", DummyHexEnv(num_envs=256, device="cuda"), device="cuda", num_learning_epochs=3, num_mini_batches=1
+    )
     eager = copy.deepcopy(captured)
     graph_update, eager_update = BatchedUpdate([captured.alg], cuda_graph=True), BatchedUpdate([eager.alg])
     graphs, initial = [], params_of(eager)
@@ -122,23 +123,43 @@ def concurrent_and_sequential_updates_agree(device: str) -> None:
     from hexnewton.rl.batched_update import BatchedUpdate
 
     torch.manual_seed(0)
-    runners = [runner_for(arch, "ippo", DummyHexEnv(num_envs=256, device=device), device=device, num_learning_epochs=2,
-                          num_mini_batches=4) for arch in ("centralized", "centralized", "decentralized", "decentralized")]
-    batches = [BatchedUpdate([r.alg for r in runners[:2]], cuda_graph=True),
-               BatchedUpdate([r.alg for r in runners[2:]], cuda_graph=True)]
+    runners = [
+        runner_for(
+            arch,
+            "ippo",
+            DummyHexEnv(num_envs=256, device=device),
+            device=device,
+            num_learning_epochs=2,
+            num_mini_batches=4,
+        )
+        for arch in ("centralized", "centralized", "decentralized", "decentralized")
+    ]
+    batches = [
+        BatchedUpdate([r.alg for r in runners[:2]], cuda_graph=True),
+        BatchedUpdate([r.alg for r in runners[2:]], cuda_graph=True),
+    ]
     collect_each(runners, seed=0)
     for update in batches:  # the first call: eager, then (on CUDA) the capture
         update()
     collect_each(runners, seed=1)
 
     def live():
-        return [t for r in runners for t in [*r.alg.actor.parameters(), *r.alg.critic.parameters(),
-                                             *(s[m] for s in r.alg.optimizer.state.values()
-                                               for m in ("exp_avg", "exp_avg_sq"))]]
+        return [
+            t
+            for r in runners
+            for t in [
+                *r.alg.actor.parameters(),
+                *r.alg.critic.parameters(),
+                *(s[m] for s in r.alg.optimizer.state.values() for m in ("exp_avg", "exp_avg_sq")),
+            ]
+        ]
 
     def snapshot():
-        return ([t.detach().clone() for t in live()], [r.alg.learning_rate for r in runners],
-                [[s["step"].clone() for s in r.alg.optimizer.state.values()] for r in runners])
+        return (
+            [t.detach().clone() for t in live()],
+            [r.alg.learning_rate for r in runners],
+            [[s["step"].clone() for s in r.alg.optimizer.state.values()] for r in runners],
+        )
 
     def restore(state):
         tensors, rates, steps = state

@@ -40,8 +40,12 @@ def import_graph() -> dict[str, set[str]]:
 def test_every_module_imports_only_its_own_layer_or_lower():
     graph = import_graph()
     assert {"hexnewton.config", "hexnewton.sim.env", "hexnewton.rl.training", "hexnewton.study.stats"} <= set(graph)
-    upward = [f"{m} ({LAYERS[layer(m)]}) imports {d} ({LAYERS[layer(d)]})"
-              for m, deps in sorted(graph.items()) for d in sorted(deps) if layer(d) > layer(m)]
+    upward = [
+        f"{m} ({LAYERS[layer(m)]}) imports {d} ({LAYERS[layer(d)]})"
+        for m, deps in sorted(graph.items())
+        for d in sorted(deps)
+        if layer(d) > layer(m)
+    ]
     assert upward == []
 
 
@@ -51,7 +55,7 @@ def test_the_import_graph_has_no_cycle():
 
     def visit(module: str) -> None:
         if module in on_path:
-            raise AssertionError("import cycle: " + " -> ".join(on_path[on_path.index(module):] + [module]))
+            raise AssertionError("import cycle: " + " -> ".join(on_path[on_path.index(module) :] + [module]))
         if module in done:
             return
         on_path.append(module)

@@ -17,8 +17,13 @@ from hexnewton.sim.env import HexapodEnv
 
 
 @wp.kernel
-def _closest_points_kernel(points: wp.array[wp.vec3], tris: wp.array2d[wp.vec3], segs: wp.array2d[wp.vec3],
-                           on_triangle: wp.array[wp.vec3], segment_params: wp.array[wp.vec2]):
+def _closest_points_kernel(
+    points: wp.array[wp.vec3],
+    tris: wp.array2d[wp.vec3],
+    segs: wp.array2d[wp.vec3],
+    on_triangle: wp.array[wp.vec3],
+    segment_params: wp.array[wp.vec2],
+):
     i = wp.tid()
     on_triangle[i] = lk.closest_point_on_triangle(points[i], tris[i, 0], tris[i, 1], tris[i, 2])
     segment_params[i] = kernels.closest_segment_parameters(segs[i, 0], segs[i, 1], segs[i, 2], segs[i, 3])
@@ -32,8 +37,17 @@ def test_closest_points_are_no_farther_than_any_sampled_point():
     segs = rng.normal(size=(n, 4, 3)).astype(np.float32)
     on_triangle = wp.zeros(n, dtype=wp.vec3)
     params = wp.zeros(n, dtype=wp.vec2)
-    wp.launch(_closest_points_kernel, dim=n, inputs=[wp.array(points, dtype=wp.vec3), wp.array(tris, dtype=wp.vec3),
-                                                      wp.array(segs, dtype=wp.vec3), on_triangle, params])
+    wp.launch(
+        _closest_points_kernel,
+        dim=n,
+        inputs=[
+            wp.array(points, dtype=wp.vec3),
+            wp.array(tris, dtype=wp.vec3),
+            wp.array(segs, dtype=wp.vec3),
+            on_triangle,
+            params,
+        ],
+    )
     q, st = on_triangle.numpy(), params.numpy()
     # barycentric samples of each triangle, parameter grids of each segment pair
     u, v = np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41))
@@ -63,8 +77,11 @@ def _deepest_per_shape(env) -> dict[int, tuple[float, np.ndarray]]:
         pose = body_q[shape_body[shape]]
         core = Rotation.from_quat(pose[3:]).apply(c.rigid_contact_point1.numpy()[i]) + pose[:3]
         normal = c.rigid_contact_normal.numpy()[i]
-        separation = float(np.dot(core - c.rigid_contact_point0.numpy()[i], normal)
-                           - c.rigid_contact_margin0.numpy()[i] - c.rigid_contact_margin1.numpy()[i])
+        separation = float(
+            np.dot(core - c.rigid_contact_point0.numpy()[i], normal)
+            - c.rigid_contact_margin0.numpy()[i]
+            - c.rigid_contact_margin1.numpy()[i]
+        )
         if shape not in deepest or separation < deepest[shape][0]:
             deepest[shape] = (separation, normal)
     return deepest
@@ -125,8 +142,13 @@ def test_on_a_flat_height_field_the_legs_contacts_are_the_planes():
     from hexnewton.evaluation.episodes import evaluation_config, load_policy
 
     checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/flat/decentralized_s0/model_157.pt"
-    cfg = evaluation_config(checkpoint, "rough_010", 2, "cpu", overrides={"env.solver.leg_contacts": "closed_form",
-                                                                           "env.terrain.params.max_height": 1e-6})
+    cfg = evaluation_config(
+        checkpoint,
+        "rough_010",
+        2,
+        "cpu",
+        overrides={"env.solver.leg_contacts": "closed_form", "env.terrain.params.max_height": 1e-6},
+    )
     env, _, policy = load_policy(checkpoint, cfg)
     obs, seen = env.reset(), 0
     for _ in range(60):

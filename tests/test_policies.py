@@ -101,8 +101,11 @@ class DummyHexEnv(VecEnv):
         self.obs = torch.randn(num_envs, LAYOUT.dim, generator=self.gen).to(device)
 
     def get_observations(self):
-        return TensorDict({"policy": self.obs.clone(), "privileged": self.obs[:, :7].clone()}, batch_size=[self.num_envs],
-                          device=self.device)
+        return TensorDict(
+            {"policy": self.obs.clone(), "privileged": self.obs[:, :7].clone()},
+            batch_size=[self.num_envs],
+            device=self.device,
+        )
 
     def step(self, actions):
         self.episode_length_buf += 1
@@ -120,8 +123,17 @@ def runner_for(arch, mode, env, leg_matmul="batched", device="cpu", **ppo_overri
     from hexnewton.rl.training import rsl_rl_config
 
     policy = OmegaConf.merge(OmegaConf.structured(PolicyCfg), {"leg_matmul": leg_matmul})
-    cfg = OmegaConf.create({"arch": arch, "graph": "local", "mode": mode, "save_interval": 100, "run_name": None,
-                            "policy": policy, "ppo": OmegaConf.merge(OmegaConf.structured(PPOCfg), {"num_steps_per_env": 8, **ppo_overrides})})
+    cfg = OmegaConf.create(
+        {
+            "arch": arch,
+            "graph": "local",
+            "mode": mode,
+            "save_interval": 100,
+            "run_name": None,
+            "policy": policy,
+            "ppo": OmegaConf.merge(OmegaConf.structured(PPOCfg), {"num_steps_per_env": 8, **ppo_overrides}),
+        }
+    )
     return OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device=device)
 
 

@@ -30,7 +30,11 @@ def test_nan_in_one_env_resets_only_that_env():
         obs_ref, rew_ref, _, _ = reference.step(actions)
         obs, rew, dones, extras = guarded.step(actions)
         check_nan(obs, rew, dones)  # rsl-rl's own NaN check never fires
-        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["privileged"]).all() and torch.isfinite(rew).all()
+        assert (
+            torch.isfinite(obs["policy"]).all()
+            and torch.isfinite(obs["privileged"]).all()
+            and torch.isfinite(rew).all()
+        )
         # the other envs' trajectories are bit-identical to a run without the NaN
         assert torch.equal(obs["policy"][[0, 2]], obs_ref["policy"][[0, 2]])
         assert torch.equal(rew[[0, 2]], rew_ref[[0, 2]])
@@ -86,11 +90,23 @@ def test_corrupt_checkpoints_are_named_and_skipped(tmp_path):
 
 @pytest.mark.slow
 def test_sigkill_while_checkpointing_then_resume(tmp_path):
-    args = ["task=hexapod_flat", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "max_iterations=400",
-            "save_interval=1", "run_name=killed", f"log_root={tmp_path}"]
+    args = [
+        "task=hexapod_flat",
+        "device=cpu",
+        "num_envs=4",
+        "ppo.num_steps_per_env=4",
+        "max_iterations=400",
+        "save_interval=1",
+        "run_name=killed",
+        f"log_root={tmp_path}",
+    ]
     run_dir = tmp_path / "hexapod_flat" / "killed"
-    proc = subprocess.Popen([sys.executable, str(REPO / "scripts" / "train.py"), *args], cwd=tmp_path,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO / "scripts" / "train.py"), *args],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.time() + 240
         while time.time() < deadline and len(list(run_dir.glob("model_*.pt"))) < 4:
@@ -103,8 +119,13 @@ def test_sigkill_while_checkpointing_then_resume(tmp_path):
     for path in checkpoints:
         read_checkpoint(path)  # every file that carries the name is complete
     last = int(checkpoints[-1].stem.split("_")[1])
-    resumed = subprocess.run([sys.executable, str(REPO / "scripts" / "train.py"), f"resume={run_dir}", f"max_iterations={last + 2}"],
-                             cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "train.py"), f"resume={run_dir}", f"max_iterations={last + 2}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert f"at iteration {last + 1}" in resumed.stdout
     assert f"it {last + 1:5d}/{last + 2}" in resumed.stdout
@@ -153,8 +174,9 @@ def test_a_crafted_checkpoint_is_refused_without_running_its_code(tmp_path):
     with pytest.raises(ConfigError, match="holds objects other than tensors and plain data"):
         read_checkpoint(crafted)
     assert not marker.exists()
-    tracked = subprocess.run(["git", "ls-files", "*model_*.pt"], cwd=REPO, capture_output=True, text=True,
-                             check=True).stdout.split()
+    tracked = subprocess.run(
+        ["git", "ls-files", "*model_*.pt"], cwd=REPO, capture_output=True, text=True, check=True
+    ).stdout.split()
     committed = [REPO / f for f in tracked if re.fullmatch(r"model_\d+\.pt", Path(f).name)]  # not the exports
     assert len(committed) >= 60
     for path in committed:

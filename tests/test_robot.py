@@ -12,8 +12,12 @@ from hexnewton.robot import DEFAULT_URDF, JOINT_NAMES, LEG_NAMES, validate_urdf
 
 # REFERENCE.md: coxa joint positions in the body frame [m]
 REFERENCE_COXA = {
-    "lf": (0.1248, 0.06164, 0.0011), "lm": (0.0, 0.1034, 0.0011), "lr": (-0.1248, 0.06164, 0.0011),
-    "rf": (0.1248, -0.06164, 0.0011), "rm": (0.0, -0.1034, 0.0011), "rr": (-0.1248, -0.06164, 0.0011),
+    "lf": (0.1248, 0.06164, 0.0011),
+    "lm": (0.0, 0.1034, 0.0011),
+    "lr": (-0.1248, 0.06164, 0.0011),
+    "rf": (0.1248, -0.06164, 0.0011),
+    "rm": (0.0, -0.1034, 0.0011),
+    "rr": (-0.1248, -0.06164, 0.0011),
 }
 
 
@@ -86,8 +90,9 @@ def _original_left_front_leg(thigh: float, tibia: float):
 def _left_front_leg(femur: float, tibia: float):
     """The same for this model's joint conventions (femur axis -y, tibia axis -y, zero: femur horizontal, tibia
     vertical)."""
-    joint = np.array([0.054, 0.0]) + np.array([0.0645 * math.cos(femur) + 0.0145 * math.sin(femur),
-                                               0.0645 * math.sin(femur) - 0.0145 * math.cos(femur)])
+    joint = np.array([0.054, 0.0]) + np.array(
+        [0.0645 * math.cos(femur) + 0.0145 * math.sin(femur), 0.0645 * math.sin(femur) - 0.0145 * math.cos(femur)]
+    )
     return joint, np.array([math.sin(femur + tibia), -math.cos(femur + tibia)])
 
 
@@ -141,8 +146,12 @@ def test_total_mass_in_range_and_inertias_physical(urdf):
 
 
 def test_six_sphere_feet(urdf):
-    feet = [link.get("name") for link in urdf.findall("link")
-            for col in link.findall("collision") if col.find("geometry").find("sphere") is not None]
+    feet = [
+        link.get("name")
+        for link in urdf.findall("link")
+        for col in link.findall("collision")
+        if col.find("geometry").find("sphere") is not None
+    ]
     assert sorted(feet) == sorted(f"{leg}_tibia_link" for leg in LEG_NAMES)
 
 
@@ -205,19 +214,29 @@ def test_the_urdf_loads_in_mujocos_compiler_with_the_same_shapes_masses_and_iner
     capsules = root.findall(".//collision/geometry/capsule")
     assert capsules and all(c.get("length") == c.get("height") for c in capsules)
     assert model.ngeom == len(root.findall(".//collision"))
-    mj_capsules = sorted((round(float(model.geom_size[g][0]), 6), round(float(model.geom_size[g][1]), 6))
-                         for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE)
-    assert mj_capsules == sorted((round(float(c.get("radius")), 6), round(float(c.get("height")) / 2, 6))
-                                 for c in capsules)
+    mj_capsules = sorted(
+        (round(float(model.geom_size[g][0]), 6), round(float(model.geom_size[g][1]), 6))
+        for g in range(model.ngeom)
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    )
+    assert mj_capsules == sorted(
+        (round(float(c.get("radius")), 6), round(float(c.get("height")) / 2, 6)) for c in capsules
+    )
     for link in root.findall("link"):
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, link.get("name"))
         if body < 0:  # the root link, fused into the world
             continue
         assert float(model.body_mass[body]) == pytest.approx(float(link.find("inertial/mass").get("value")), rel=1e-6)
         i = link.find("inertial/inertia").attrib
-        tensor = np.array([[float(i["ixx"]), float(i["ixy"]), float(i["ixz"])],
-                           [float(i["ixy"]), float(i["iyy"]), float(i["iyz"])],
-                           [float(i["ixz"]), float(i["iyz"]), float(i["izz"])]])
+        tensor = np.array(
+            [
+                [float(i["ixx"]), float(i["ixy"]), float(i["ixz"])],
+                [float(i["ixy"]), float(i["iyy"]), float(i["iyz"])],
+                [float(i["ixz"]), float(i["iyz"]), float(i["izz"])],
+            ]
+        )
         assert np.sort(model.body_inertia[body]) == pytest.approx(np.sort(np.linalg.eigvalsh(tensor)), rel=1e-5)
-    kept = sum(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, link.get("name")) >= 0 for link in root.findall("link"))
+    kept = sum(
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, link.get("name")) >= 0 for link in root.findall("link")
+    )
     assert kept == len(root.findall("link")) - 1

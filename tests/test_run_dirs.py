@@ -31,9 +31,11 @@ def test_resume_takes_the_checkpoints_config_over_a_damaged_config_yaml(tmp_path
     train, run_dir = _trained_run(tmp_path)
     stored = from_yaml_text(read_checkpoint(run_dir / "model_2.pt")["infos"]["config_yaml"], "checkpoint")
     text = (run_dir / "config.yaml").read_text()
-    damages = {"": "differs from the checkpoint's config",  # an empty file reads as the schema's defaults
-               "\n".join(text.splitlines()[: len(text.splitlines()) // 2]) + "\n": "differs from the checkpoint's config",
-               "\x00\x01 binary": "cannot be read"}
+    damages = {
+        "": "differs from the checkpoint's config",  # an empty file reads as the schema's defaults
+        "\n".join(text.splitlines()[: len(text.splitlines()) // 2]) + "\n": "differs from the checkpoint's config",
+        "\x00\x01 binary": "cannot be read",
+    }
     for iteration, (damaged, said) in enumerate(damages.items(), start=3):
         (run_dir / "config.yaml").write_text(damaged)
         capsys.readouterr()
@@ -77,15 +79,25 @@ def test_lock_and_stale_temporaries(tmp_path):
     assert remove_stale_temporaries(tmp_path) == [gone] and mine.exists() and not gone.exists()
 
 
-@pytest.mark.parametrize("override, said", [
-    ("run_name=../../x", "not a plain name"), ("run_name=/tmp/x", "not a plain name"),
-    ("task=../tasks/hexapod_flat", "not a task name"), ("ppo.gamma=nan", "ppo.gamma must lie in (0, 1]"),
-    ("seed=-1", "seed must lie in [0,"), ("ppo.num_mini_batches=0", "ppo.num_mini_batches must lie in (0,"),
-    ("ppo.num_steps_per_env=0", "ppo.num_steps_per_env"), ("save_interval=0", "save_interval"),
-    ("env.armature=-1", "env.armature must lie in [0,"), ("total_env_steps=-1", "total_env_steps"),
-    ("env.episode_length=0", "env.episode_length"), ("env.physics_dt=nan", "env.physics_dt"),
-    ("env.init_joint_noise=nan", "env.init_joint_noise"), ("ppo.learning_rate=inf", "ppo.learning_rate"),
-])
+@pytest.mark.parametrize(
+    "override, said",
+    [
+        ("run_name=../../x", "not a plain name"),
+        ("run_name=/tmp/x", "not a plain name"),
+        ("task=../tasks/hexapod_flat", "not a task name"),
+        ("ppo.gamma=nan", "ppo.gamma must lie in (0, 1]"),
+        ("seed=-1", "seed must lie in [0,"),
+        ("ppo.num_mini_batches=0", "ppo.num_mini_batches must lie in (0,"),
+        ("ppo.num_steps_per_env=0", "ppo.num_steps_per_env"),
+        ("save_interval=0", "save_interval"),
+        ("env.armature=-1", "env.armature must lie in [0,"),
+        ("total_env_steps=-1", "total_env_steps"),
+        ("env.episode_length=0", "env.episode_length"),
+        ("env.physics_dt=nan", "env.physics_dt"),
+        ("env.init_joint_noise=nan", "env.init_joint_noise"),
+        ("ppo.learning_rate=inf", "ppo.learning_rate"),
+    ],
+)
 def test_values_outside_their_range_are_refused(override, said):
     with pytest.raises(ConfigError) as info:
         load_config([override])
@@ -96,7 +108,9 @@ def test_a_diverged_learner_saves_nothing(tmp_path):
     runner, _ = build_training(load_config(SMALL), tmp_path)
     runner._open_logs()
     stats = np.zeros(len(STAT_NAMES))
-    with pytest.raises(TrainingDiverged, match="diverged in iteration 1: non-finite value loss; nothing of it was saved"):
+    with pytest.raises(
+        TrainingDiverged, match="diverged in iteration 1: non-finite value loss; nothing of it was saved"
+    ):
         runner.finish_iteration(0, 5, stats, 0.1, 0.1, {"value": math.nan, "surrogate": 0.0}, 0.2, 1)
     assert not list(tmp_path.glob("model_*.pt")) and not (tmp_path / "progress.csv").exists()
     with torch.no_grad():

@@ -17,8 +17,19 @@ from hexnewton.cli import Option, parse_options
 from hexnewton.config import CONFIG_KEYS, config_help, config_names, load_config
 from hexnewton.errors import ConfigError
 
-USER_SCRIPTS = ["train.py", "play.py", "evaluate.py", "study.py", "report.py", "plot_run.py", "export_study.py",
-                "terrain_stats.py", "crash_test.py", "benchmark.py", "lock_dependencies.py"]
+USER_SCRIPTS = [
+    "train.py",
+    "play.py",
+    "evaluate.py",
+    "study.py",
+    "report.py",
+    "plot_run.py",
+    "export_study.py",
+    "terrain_stats.py",
+    "crash_test.py",
+    "benchmark.py",
+    "lock_dependencies.py",
+]
 HEAVY = ("torch", "warp", "newton", "rsl_rl", "mujoco_warp")
 CHECKPOINT = REPO / "results" / "hexapod_flat_h200" / "decentralized" / "model_157.pt"
 
@@ -38,13 +49,15 @@ def ramp(seed: int = 0, slope: float = 0.02, size: float = 20.0, resolution: int
 
 @pytest.mark.parametrize("script", USER_SCRIPTS)
 def test_help_lists_every_option_without_importing_torch_warp_or_newton(script, tmp_path):
-    probe = ("import runpy, sys\n"
-             f"sys.argv = [{script!r}, '--help']\n"
-             "try:\n"
-             f"    runpy.run_path({str(REPO / 'scripts' / script)!r}, run_name='__main__')\n"
-             "except SystemExit as stop:\n"
-             "    assert stop.code == 0, stop.code\n"
-             f"print('HEAVY', sorted(m for m in {HEAVY!r} if m in sys.modules))\n")
+    probe = (
+        "import runpy, sys\n"
+        f"sys.argv = [{script!r}, '--help']\n"
+        "try:\n"
+        f"    runpy.run_path({str(REPO / 'scripts' / script)!r}, run_name='__main__')\n"
+        "except SystemExit as stop:\n"
+        "    assert stop.code == 0, stop.code\n"
+        f"print('HEAVY', sorted(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
     result = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-1500:]
     assert "HEAVY []" in result.stdout, result.stdout[-300:]
@@ -54,21 +67,24 @@ def test_help_lists_every_option_without_importing_torch_warp_or_newton(script, 
     assert not list(tmp_path.iterdir()), "--help writes nothing"
 
 
-@pytest.mark.parametrize("script, args, message", [
-    ("evaluate.py", ["checkpoint=x.pt", "episode=2"], "unknown argument 'episode' (did you mean 'episodes'?)"),
-    ("evaluate.py", ["checkpoint=x.pt", "seed=1.5"], "seed must be an integer, not '1.5'"),
-    ("evaluate.py", ["episodes=4"], "checkpoint=... is required"),
-    ("play.py", ["checkpoint=x.pt", "steps=abc"], "steps must be an integer, not 'abc'"),
-    ("play.py", ["checkpoint=x.pt", "episodes=0"], "episodes must be >= 1, not 0"),
-    ("play.py", ["checkpoint=x.pt", "gif=maybe"], "gif must be true or false, not 'maybe'"),
-    ("study.py", ["archs=central", "device=cpu"], "archs: unknown 'central' (did you mean 'centralized'"),
-    ("study.py", ["profile=papr", "device=cpu"], "profile: unknown 'papr' (did you mean 'paper'?)"),
-    ("train.py", ["seedd=1"], "unknown argument 'seedd' (did you mean 'seed'?)"),
-    ("train.py", ["episode=3"], "(did you mean 'env.episode_length'?)"),
-    ("report.py", ["studdy=x"], "unknown argument 'studdy' (did you mean 'study'?)"),
-    ("benchmark.py", ["mode=simm"], "mode: unknown 'simm' (did you mean 'sim'?)"),
-    ("benchmark.py", ["num_envs=16,x"], "num_envs must be an integer, not 'x'"),
-])
+@pytest.mark.parametrize(
+    "script, args, message",
+    [
+        ("evaluate.py", ["checkpoint=x.pt", "episode=2"], "unknown argument 'episode' (did you mean 'episodes'?)"),
+        ("evaluate.py", ["checkpoint=x.pt", "seed=1.5"], "seed must be an integer, not '1.5'"),
+        ("evaluate.py", ["episodes=4"], "checkpoint=... is required"),
+        ("play.py", ["checkpoint=x.pt", "steps=abc"], "steps must be an integer, not 'abc'"),
+        ("play.py", ["checkpoint=x.pt", "episodes=0"], "episodes must be >= 1, not 0"),
+        ("play.py", ["checkpoint=x.pt", "gif=maybe"], "gif must be true or false, not 'maybe'"),
+        ("study.py", ["archs=central", "device=cpu"], "archs: unknown 'central' (did you mean 'centralized'"),
+        ("study.py", ["profile=papr", "device=cpu"], "profile: unknown 'papr' (did you mean 'paper'?)"),
+        ("train.py", ["seedd=1"], "unknown argument 'seedd' (did you mean 'seed'?)"),
+        ("train.py", ["episode=3"], "(did you mean 'env.episode_length'?)"),
+        ("report.py", ["studdy=x"], "unknown argument 'studdy' (did you mean 'study'?)"),
+        ("benchmark.py", ["mode=simm"], "mode: unknown 'simm' (did you mean 'sim'?)"),
+        ("benchmark.py", ["num_envs=16,x"], "num_envs must be an integer, not 'x'"),
+    ],
+)
 def test_bad_arguments_are_refused_in_one_line_naming_the_nearest(script, args, message, tmp_path):
     result = run_script(script, *args, cwd=tmp_path, timeout=120)
     assert result.returncode == 2, (result.stdout[-500:], result.stderr[-1500:])
@@ -78,15 +94,25 @@ def test_bad_arguments_are_refused_in_one_line_naming_the_nearest(script, args, 
 
 
 def test_options_parse_typed_values_and_hand_config_overrides_on():
-    options = [Option("episodes", int, 100, "n", minimum=1), Option("noise", float, 0.05, "rad", minimum=0),
-               Option("stochastic", bool, False, "b"), Option("archs", str, "a,b", "l", choices=("a", "b"), listed=True),
-               Option("out", str, None, "o")]
-    values, rest = parse_options(["episodes=7", "stochastic=yes", "noise=0", "env.terrain.friction=2", "archs=b"],
-                                 options, CONFIG_KEYS)
+    options = [
+        Option("episodes", int, 100, "n", minimum=1),
+        Option("noise", float, 0.05, "rad", minimum=0),
+        Option("stochastic", bool, False, "b"),
+        Option("archs", str, "a,b", "l", choices=("a", "b"), listed=True),
+        Option("out", str, None, "o"),
+    ]
+    values, rest = parse_options(
+        ["episodes=7", "stochastic=yes", "noise=0", "env.terrain.friction=2", "archs=b"], options, CONFIG_KEYS
+    )
     assert values == {"episodes": 7, "noise": 0.0, "stochastic": True, "archs": "b", "out": None}
     assert rest == ["env.terrain.friction=2"]
-    for bad, message in (("noise=nan", "finite"), ("noise=-1", ">= 0"), ("archs=a,c", "unknown 'c'"),
-                         ("episodes", "not key=value"), ("env.x=1", "unknown argument 'env.x'")):
+    for bad, message in (
+        ("noise=nan", "finite"),
+        ("noise=-1", ">= 0"),
+        ("archs=a,c", "unknown 'c'"),
+        ("episodes", "not key=value"),
+        ("env.x=1", "unknown argument 'env.x'"),
+    ):
         with pytest.raises(ConfigError, match=message):
             parse_options([bad], options, CONFIG_KEYS if bad != "env.x=1" else ())
 
@@ -127,13 +153,30 @@ def test_evaluate_runs_a_terrain_registered_in_the_users_module_file(user_terrai
     with pytest.raises(ConfigError, match="unknown terrain 'test_ramp'.*plugins="):
         evaluate.main([f"checkpoint={checkpoint}", "terrain=test_ramp", "episodes=2", f"out={root / 'unknown.csv'}"])
     with pytest.raises(ConfigError, match=r"has no parameters \['steepness'\]; accepted: \['slope'"):
-        evaluate.main([f"checkpoint={checkpoint}", "terrain=test_ramp", f"env.terrain.module={module}",
-                       "env.terrain.params.steepness=1", "episodes=2", f"out={root / 'bad.csv'}"])
+        evaluate.main(
+            [
+                f"checkpoint={checkpoint}",
+                "terrain=test_ramp",
+                f"env.terrain.module={module}",
+                "env.terrain.params.steepness=1",
+                "episodes=2",
+                f"out={root / 'bad.csv'}",
+            ]
+        )
     assert not (root / "bad.csv").exists() and not (root / "unknown.csv").exists()
     out = root / "ramp.csv"  # and as a user runs it
-    result = run_script("evaluate.py", f"checkpoint={checkpoint}", "terrain=test_ramp", f"env.terrain.module={module}",
-                        "env.terrain.params.slope=0.05", "episodes=3", "env.episode_length=25", f"out={out}",
-                        "device=cpu", cwd=root)
+    result = run_script(
+        "evaluate.py",
+        f"checkpoint={checkpoint}",
+        "terrain=test_ramp",
+        f"env.terrain.module={module}",
+        "env.terrain.params.slope=0.05",
+        "episodes=3",
+        "env.episode_length=25",
+        f"out={out}",
+        "device=cpu",
+        cwd=root,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     rows = list(csv.DictReader(open(out)))
     assert len(rows) == 3 and all(0 < int(r["length"]) <= 25 for r in rows)
@@ -148,8 +191,18 @@ def test_play_on_the_users_terrain_writes_a_gait_diagram_and_an_onnx_file_of_any
     from hexnewton.evaluation.export import run_onnx
 
     root, module, checkpoint = user_terrain
-    result = run_script("play.py", f"checkpoint={checkpoint}", "terrain=test_ramp", f"env.terrain.module={module}",
-                        "episodes=2", "steps=16", "usd=false", "gif=false", "device=cpu", cwd=root)
+    result = run_script(
+        "play.py",
+        f"checkpoint={checkpoint}",
+        "terrain=test_ramp",
+        f"env.terrain.module={module}",
+        "episodes=2",
+        "steps=16",
+        "usd=false",
+        "gif=false",
+        "device=cpu",
+        cwd=root,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "Actor Model" not in result.stdout, "rsl-rl's model summary only with verbose=true"
     run = checkpoint.parent
@@ -173,12 +226,22 @@ def test_play_on_the_users_terrain_writes_a_gait_diagram_and_an_onnx_file_of_any
 def test_play_and_evaluate_on_a_committed_checkpoint_change_nothing_in_results(tmp_path, monkeypatch):
     run = CHECKPOINT.parent
     before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
-    played = run_script("play.py", f"checkpoint={CHECKPOINT}", "episodes=1", "steps=4", "usd=false", "gif=false",
-                        "device=cpu", cwd=tmp_path)
+    played = run_script(
+        "play.py",
+        f"checkpoint={CHECKPOINT}",
+        "episodes=1",
+        "steps=4",
+        "usd=false",
+        "gif=false",
+        "device=cpu",
+        cwd=tmp_path,
+    )
     assert played.returncode == 0, played.stderr[-2000:]
     monkeypatch.chdir(tmp_path)  # evaluate in this process (its imports are here already), from the same folder
-    assert load_script("evaluate").main([f"checkpoint={CHECKPOINT}", "episodes=2", "env.episode_length=5",
-                                         "device=cpu"]) == 0
+    assert (
+        load_script("evaluate").main([f"checkpoint={CHECKPOINT}", "episodes=2", "env.episode_length=5", "device=cpu"])
+        == 0
+    )
     assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
     moved = tmp_path / "logs" / "from_results" / run.relative_to(REPO / "results")
     assert (moved / "rollouts" / "model_157_flat.npz").is_file()
@@ -198,8 +261,11 @@ def test_a_task_file_of_ones_own_extends_a_task_and_names_the_run(tmp_path):
     assert (load_config([], task_file=named).task, load_config([], task_file=named).seed) == ("stairs_walk", 3)
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
     (tmp_path / "escape.yaml").write_text("task: ../x\n")
-    for path, said in ((tmp_path / "none.yaml", "no such file"), (tmp_path / "list.yaml", "not a mapping"),
-                       (tmp_path / "escape.yaml", "../x")):
+    for path, said in (
+        (tmp_path / "none.yaml", "no such file"),
+        (tmp_path / "list.yaml", "not a mapping"),
+        (tmp_path / "escape.yaml", "../x"),
+    ):
         with pytest.raises(ConfigError, match=said):
             load_config([], task_file=path)
     with pytest.raises(ConfigError, match="give task= or task_file=, not both"):
@@ -209,8 +275,12 @@ def test_a_task_file_of_ones_own_extends_a_task_and_names_the_run(tmp_path):
 def test_train_takes_a_task_file(tmp_path, capsys):
     mine = tmp_path / "my_walk.yaml"
     mine.write_text("extends: hexapod_flat\nnum_envs: 4\nppo:\n  num_steps_per_env: 4\n")
-    assert load_script("train").main([f"task_file={mine}", "device=cpu", "max_iterations=1", "run_name=mine",
-                                      f"log_root={tmp_path / 'logs'}"]) == 0
+    assert (
+        load_script("train").main(
+            [f"task_file={mine}", "device=cpu", "max_iterations=1", "run_name=mine", f"log_root={tmp_path / 'logs'}"]
+        )
+        == 0
+    )
     run = tmp_path / "logs" / "my_walk" / "mine"
     assert (run / "model_1.pt").is_file() and "task: my_walk" in (run / "config.yaml").read_text()
 
@@ -223,9 +293,18 @@ def test_plugins_from_a_folder_outside_the_checkout_train_and_evaluate_from_anyw
     mine.mkdir(parents=True)
     (mine / "my_terrains.py").write_text(USER_TERRAIN)
     (mine / "hexapod_ramp.yaml").write_text("extends: hexapod_flat\nenv:\n  terrain:\n    name: test_ramp\n")
-    result = run_script("train.py", "plugins=mine", "task=hexapod_ramp", "device=cpu", "num_envs=4",
-                        "max_iterations=1", "ppo.num_steps_per_env=4", "run_name=r", "log_root=logs",
-                        cwd=tmp_path / "project")
+    result = run_script(
+        "train.py",
+        "plugins=mine",
+        "task=hexapod_ramp",
+        "device=cpu",
+        "num_envs=4",
+        "max_iterations=1",
+        "ppo.num_steps_per_env=4",
+        "run_name=r",
+        "log_root=logs",
+        cwd=tmp_path / "project",
+    )
     assert result.returncode == 0, result.stderr[-1500:]
     run = tmp_path / "project" / "logs" / "hexapod_ramp" / "r"
     saved = OmegaConf.load(run / "config.yaml")
@@ -233,11 +312,19 @@ def test_plugins_from_a_folder_outside_the_checkout_train_and_evaluate_from_anyw
 
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    result = run_script("evaluate.py", f"checkpoint={run / 'model_1.pt'}", "terrain=test_ramp", "episodes=1",
-                        "env.episode_length=3", "device=cpu", cwd=elsewhere)
+    result = run_script(
+        "evaluate.py",
+        f"checkpoint={run / 'model_1.pt'}",
+        "terrain=test_ramp",
+        "episodes=1",
+        "env.episode_length=3",
+        "device=cpu",
+        cwd=elsewhere,
+    )
     assert result.returncode == 0, result.stderr[-1500:]
     assert (run / "eval" / "model_1_test_ramp.csv").is_file()
 
     refused = run_script("train.py", "plugins=not_here.py", "device=cpu", cwd=elsewhere, timeout=120)
     assert refused.returncode == 2 and refused.stderr.strip().splitlines()[-1] == (
-        "error: plugins=not_here.py: no such file or folder (a path is relative to the working directory)")
+        "error: plugins=not_here.py: no such file or folder (a path is relative to the working directory)"
+    )

@@ -9,11 +9,24 @@ from hexnewton.rl.multi import build_learners, simulator_to
 from hexnewton.rl.training import Simulator, train_simulators
 
 
-def _simulator(arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2,
-               steps: int = 6) -> Simulator:
-    cfgs = [load_config([f"device={device}", "num_envs=3", f"ppo.num_steps_per_env={steps}", f"seed={seed}", f"arch={arch}",
-                         "env.episode_length=4", "env.init_joint_noise=0.05"], task=task)
-            for seed in seeds]
+def _simulator(
+    arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2, steps: int = 6
+) -> Simulator:
+    cfgs = [
+        load_config(
+            [
+                f"device={device}",
+                "num_envs=3",
+                f"ppo.num_steps_per_env={steps}",
+                f"seed={seed}",
+                f"arch={arch}",
+                "env.episode_length=4",
+                "env.init_joint_noise=0.05",
+            ],
+            task=task,
+        )
+        for seed in seeds
+    ]
     env, runners = build_learners(cfgs, [None] * len(cfgs))
     return simulator_to(env, runners, iterations, rng_seed)
 
@@ -64,8 +77,10 @@ def test_simulators_on_their_own_cuda_streams_record_the_rollouts_of_each_alone(
 
 def test_simulators_with_rollouts_of_other_lengths_train_together_as_alone():
     """Variants of a study may collect rollouts of other lengths (their PPO regime): each simulator steps its own."""
-    together = [_simulator("centralized", "hexapod_flat", [0, 1], "cpu", 11, steps=4),
-                _simulator("centralized", "hexapod_flat", [0, 1], "cpu", 12, steps=8)]
+    together = [
+        _simulator("centralized", "hexapod_flat", [0, 1], "cpu", 11, steps=4),
+        _simulator("centralized", "hexapod_flat", [0, 1], "cpu", 12, steps=8),
+    ]
     train_simulators(together, batched_updates=True)
     for sim, (seed, steps) in zip(together, ((11, 4), (12, 8))):
         alone = _simulator("centralized", "hexapod_flat", [0, 1], "cpu", seed, steps=steps)
@@ -92,8 +107,10 @@ def test_many_learners_print_one_progress_line_per_simulator(capsys):
     """Learners trained together print no line each: a simulator prints one for all of them (their iteration, the
     mean and range of their returns, ETA), at its last iteration at least (a run of one learner keeps its own line:
     test_cli)."""
-    sims = [_simulator("centralized", "hexapod_flat", [0, 1, 2], "cpu", 21, iterations=2),
-            _simulator("decentralized", "hexapod_flat", [0, 1], "cpu", 22, iterations=2)]
+    sims = [
+        _simulator("centralized", "hexapod_flat", [0, 1, 2], "cpu", 21, iterations=2),
+        _simulator("decentralized", "hexapod_flat", [0, 1], "cpu", 22, iterations=2),
+    ]
     train_simulators(sims, batched_updates=True)
     lines = capsys.readouterr().out.strip().splitlines()
     progress = [line for line in lines if " it " in line]

@@ -17,7 +17,9 @@ from hexnewton.rl.training import build_training
 
 
 def _cfg(seed, arch="decentralized"):
-    return load_config(["num_envs=4", "ppo.num_steps_per_env=4", f"seed={seed}", f"arch={arch}", "env.init_joint_noise=0.05"])
+    return load_config(
+        ["num_envs=4", "ppo.num_steps_per_env=4", f"seed={seed}", f"arch={arch}", "env.init_joint_noise=0.05"]
+    )
 
 
 def test_learner_beside_others_sees_what_it_sees_alone():
@@ -38,9 +40,19 @@ def test_learner_beside_others_sees_what_it_sees_alone():
 
 
 def _study_args(tmp_path):
-    return ["device=cpu", "seeds=2", "total_env_steps=256", "num_envs=4", "ppo.num_steps_per_env=32", "episodes=2",
-            "env.episode_length=20", "eval_terrains=flat,rough_010", "batched_updates=true", f"out={tmp_path}",
-            "ppo.cuda_graph_update=true"]  # eager on the CPU: the study's GPU setting, end to end
+    return [
+        "device=cpu",
+        "seeds=2",
+        "total_env_steps=256",
+        "num_envs=4",
+        "ppo.num_steps_per_env=32",
+        "episodes=2",
+        "env.episode_length=20",
+        "eval_terrains=flat,rough_010",
+        "batched_updates=true",
+        f"out={tmp_path}",
+        "ppo.cuda_graph_update=true",
+    ]  # eager on the CPU: the study's GPU setting, end to end
 
 
 def _study(tmp_path, capsys):
@@ -69,9 +81,14 @@ def test_interrupted_study_keeps_the_time_its_checkpoints_hold(tmp_path, monkeyp
         study.main(args)
     assert not (tmp_path / "summary.csv").exists()
     (interrupted,) = json.loads((tmp_path / "study.json").read_text())["calls"]
-    assert set(interrupted) == {"device", "versions", "settings", "train_s", "call_wall_s"} and interrupted["train_s"] > 0
+    assert (
+        set(interrupted) == {"device", "versions", "settings", "train_s", "call_wall_s"} and interrupted["train_s"] > 0
+    )
     assert interrupted["settings"]["train_terrains"] == ["flat"]
-    assert interrupted["versions"]["torch"] == torch.__version__ and set(interrupted["versions"]) >= {"newton", "warp-lang"}
+    assert interrupted["versions"]["torch"] == torch.__version__ and set(interrupted["versions"]) >= {
+        "newton",
+        "warp-lang",
+    }
     assert (tmp_path / "train" / "flat" / "centralized_s0" / "model_1.pt").is_file()
     monkeypatch.setattr(study, "train_simulators", real_train_simulators)
     assert study.main(args) == 0
@@ -100,11 +117,15 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert "[eval flat] 1 controllers" in out and "[eval rough_010] 1 controllers" in out
     first, second = json.loads((tmp_path / "study.json").read_text())["calls"]
     assert {"device", "versions", "settings", "train_s", "eval_s", "call_wall_s"} == set(first) and first["train_s"] > 0
-    assert {"device", "versions", "settings", "eval_s", "call_wall_s"} == set(second)  # nothing left to train in the second call
+    assert {"device", "versions", "settings", "eval_s", "call_wall_s"} == set(
+        second
+    )  # nothing left to train in the second call
     # a third call has nothing to do: it writes summary.csv again and records no call
     (tmp_path / "summary.csv").unlink()
     out = _study(tmp_path, capsys)
-    assert "[eval flat] all evaluations present" in out and len(list(csv.DictReader(open(tmp_path / "summary.csv")))) == len(rows)
+    assert "[eval flat] all evaluations present" in out and len(
+        list(csv.DictReader(open(tmp_path / "summary.csv")))
+    ) == len(rows)
     assert len(json.loads((tmp_path / "study.json").read_text())["calls"]) == 2
     # a call's wall-clock time holds its phases and its start-up
     assert first["call_wall_s"] >= first["train_s"] + first["eval_s"]
@@ -115,12 +136,17 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
-    episodes = sum(int(r["episodes"]) for r in rows if r["arch"] == "centralized" and r["eval_terrain"] == "rough_010"
-                   and r["train_terrain"] == "flat")
+    episodes = sum(
+        int(r["episodes"])
+        for r in rows
+        if r["arch"] == "centralized" and r["eval_terrain"] == "rough_010" and r["train_terrain"] == "flat"
+    )
     assert f"| rough_010 | flat | centralized | {episodes} |" in text, "the episode-ends table counts every episode"
     total = first["call_wall_s"] + second["call_wall_s"]
     assert f"Wall-clock time of the study: {total:.0f} s over 2 call(s)" in text
-    assert f"| 1 | cpu | training (every terrain and architecture at once) | {first['train_s']:.1f} |" in text, "the time per phase"
+    assert f"| 1 | cpu | training (every terrain and architecture at once) | {first['train_s']:.1f} |" in text, (
+        "the time per phase"
+    )
     assert f"| 2 | cpu | whole call (start-up included) | {second['call_wall_s']:.1f} |" in text
     assert "one captured CUDA graph per iteration" in text
     # the contacts the controllers' configs name (the default, env.solver.leg_contacts=closed_form)
@@ -161,8 +187,14 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
 
 def test_a_study_made_in_several_calls_keeps_the_settings_of_each():
     study = importlib.import_module("hexnewton.study.protocol")
-    first = {"seeds": [0, 1], "archs": ["centralized"], "train_terrains": ["flat", "rough_010"],
-             "eval_terrains": ["flat"], "episodes": 100, "overrides": []}
+    first = {
+        "seeds": [0, 1],
+        "archs": ["centralized"],
+        "train_terrains": ["flat", "rough_010"],
+        "eval_terrains": ["flat"],
+        "episodes": 100,
+        "overrides": [],
+    }
     second = {**first, "archs": ["decentralized"], "seeds": [1, 2], "episodes": 50}
     merged = study.study_settings(first, second)
     assert merged["archs"] == ["centralized", "decentralized"] and merged["seeds"] == [0, 1, 2]
@@ -175,14 +207,28 @@ def test_study_spreads_learners_over_processes(tmp_path):
     """gpus=N runs one training process per device (here: two CPU processes), then evaluates everything."""
     from conftest import run_script
 
-    result = run_script("study.py", "device=cpu", "gpus=2", "seeds=2", "total_env_steps=128", "num_envs=4",
-                        "ppo.num_steps_per_env=32", "episodes=2", "env.episode_length=10", "train_terrains=flat",
-                        "eval_terrains=flat", f"out={tmp_path}", cwd=tmp_path)
+    result = run_script(
+        "study.py",
+        "device=cpu",
+        "gpus=2",
+        "seeds=2",
+        "total_env_steps=128",
+        "num_envs=4",
+        "ppo.num_steps_per_env=32",
+        "episodes=2",
+        "env.episode_length=10",
+        "train_terrains=flat",
+        "eval_terrains=flat",
+        f"out={tmp_path}",
+        cwd=tmp_path,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     for arch in ("centralized", "decentralized"):  # each process trained its half: one learner of each architecture
         assert result.stdout.count(f"[train flat] 1 {arch} learners") == 2
     rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
-    assert sorted(r["controller"] for r in rows) == sorted(f"{a}_flat_s{s}" for a in ("centralized", "decentralized") for s in (0, 1))
+    assert sorted(r["controller"] for r in rows) == sorted(
+        f"{a}_flat_s{s}" for a in ("centralized", "decentralized") for s in (0, 1)
+    )
     assert json.loads((tmp_path / "study.json").read_text())["device"].startswith("2 x")
 
 
@@ -194,8 +240,11 @@ def test_violin_label_names_the_episodes_evaluated():
 
 def test_violins_show_every_condition_the_study_evaluated():
     report = importlib.import_module("hexnewton.study.report")
-    summary = [{"eval_terrain": ev, "train_terrain": tr} for tr in ("rough_010", "flat")
-               for ev in ("rough_015", "flat", "rough_005", "rough_010")]
+    summary = [
+        {"eval_terrain": ev, "train_terrain": tr}
+        for tr in ("rough_010", "flat")
+        for ev in ("rough_015", "flat", "rough_005", "rough_010")
+    ]
     grid = report.violin_grid(summary)
     assert len(grid) == 2 and all(len(row) == 4 for row in grid)
     assert grid[0][0] == ("flat", "flat") and grid[1][2] == ("rough_010", "rough_010")
@@ -209,12 +258,27 @@ def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
     report = importlib.import_module("hexnewton.study.report")
 
     def row(arch, seed, falls, off, distance, **extra):
-        return {"arch": arch, "seed": seed, "eval_terrain": "rough_010", "train_terrain": "flat", "episodes": "10",
-                "falls": str(falls), "self_collisions": "0", "time_outs": str(10 - falls - off), "off_terrain": str(off),
-                "mean_distance": str(distance), **extra}
+        return {
+            "arch": arch,
+            "seed": seed,
+            "eval_terrain": "rough_010",
+            "train_terrain": "flat",
+            "episodes": "10",
+            "falls": str(falls),
+            "self_collisions": "0",
+            "time_outs": str(10 - falls - off),
+            "off_terrain": str(off),
+            "mean_distance": str(distance),
+            **extra,
+        }
 
-    ends = report.episode_ends([row("decentralized", 0, 3, 1, 12.0), row("decentralized", 1, 5, 0, 8.0),
-                                row("centralized", 0, 7, 2, 4.0, off_terrain="")])
+    ends = report.episode_ends(
+        [
+            row("decentralized", 0, 3, 1, 12.0),
+            row("decentralized", 1, 5, 0, 8.0),
+            row("centralized", 0, 7, 2, 4.0, off_terrain=""),
+        ]
+    )
     by_arch = {r["arch"]: r for r in ends}
     assert by_arch["decentralized"]["episodes"] == 20 and by_arch["decentralized"]["falls"] == 8
     assert by_arch["decentralized"]["off_terrain"] == 1 and by_arch["decentralized"]["time_outs"] == 11
@@ -224,9 +288,18 @@ def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
 
 def test_discussion_counts_the_papers_relations_in_our_table():
     report = importlib.import_module("hexnewton.study.report")
+
     def row(ev, tr, d, c, p, d_std=10.0, c_std=20.0):
-        return {"eval_terrain": ev, "train_terrain": tr, "decentralized_mean": d, "decentralized_std": d_std,
-                "centralized_mean": c, "centralized_std": c_std, "welch_p": p}
+        return {
+            "eval_terrain": ev,
+            "train_terrain": tr,
+            "decentralized_mean": d,
+            "decentralized_std": d_std,
+            "centralized_mean": c,
+            "centralized_std": c_std,
+            "welch_p": p,
+        }
+
     table = [row("flat", "flat", 600.0, 500.0, 0.01), row("rough_010", "flat", 300.0, 400.0, 0.2, d_std=30.0)]
     lines = report.discussion(table, {"flat": {"fraction": 0.5}})
     text = "\n".join(lines)
@@ -234,8 +307,10 @@ def test_discussion_counts_the_papers_relations_in_our_table():
     assert "the decentralized mean in 1 of 2 conditions here; in the paper in 2 of 2" in text
     assert "smaller std in 1 of 2 conditions" in text
     # 300 / 600 and 400 / 500; the paper's flat-trained controllers lose 39 % each
-    assert "trained on flat (mean score on rough_010 against flat): decentralized -50%, centralized -20%; the paper: " \
-           "decentralized -39%, centralized -39%" in text
+    assert (
+        "trained on flat (mean score on rough_010 against flat): decentralized -50%, centralized -20%; the paper: "
+        "decentralized -39%, centralized -39%" in text
+    )
     assert "at 50% of training here, at 44% in the paper" in text
 
 
@@ -249,9 +324,23 @@ def test_the_report_names_the_contacts_the_study_used():
 
 
 def _paper_args(out, *extra):
-    return ["device=cpu", "profile=paper", "seeds=1", "max_iterations=2", "num_envs=2", "ppo.num_steps_per_env=8",
-            "ppo.num_mini_batches=2", "ppo.num_learning_epochs=1", "episodes=2", "env.episode_length=20",
-            "env.settle_time=0.2", "train_terrains=flat", "eval_terrains=flat,rough_010", f"out={out}", *extra]
+    return [
+        "device=cpu",
+        "profile=paper",
+        "seeds=1",
+        "max_iterations=2",
+        "num_envs=2",
+        "ppo.num_steps_per_env=8",
+        "ppo.num_mini_batches=2",
+        "ppo.num_learning_epochs=1",
+        "episodes=2",
+        "env.episode_length=20",
+        "env.settle_time=0.2",
+        "train_terrains=flat",
+        "eval_terrains=flat,rough_010",
+        f"out={out}",
+        *extra,
+    ]
 
 
 def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_path, capsys):
@@ -263,15 +352,20 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert study.main(_paper_args(paper)) == 0
     settings = json.loads((paper / "study.json").read_text())["settings"]
     assert (settings["profile"], settings["swap"], settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (
-        "paper", [], True, 0.0)
+        "paper",
+        [],
+        True,
+        0.0,
+    )
     run = OmegaConf.load(paper / "train" / "flat" / "centralized_s0" / "config.yaml")
     assert run.env.urdf.endswith("phantomx_reference.urdf") and run.env.reset_mode == "drop"
     assert run.ppo.adam_eps == 1e-5
     assert run.env.terrain.friction == 10.0 and not run.env.terminate_on_body_contact
     with open(paper / "summary.csv") as f:
         rows = list(csv.DictReader(f))
-    assert {(r["arch"], r["eval_terrain"]) for r in rows} == {(a, t) for a in ("centralized", "decentralized")
-                                                              for t in ("flat", "rough_010")}
+    assert {(r["arch"], r["eval_terrain"]) for r in rows} == {
+        (a, t) for a in ("centralized", "decentralized") for t in ("flat", "rough_010")
+    }
     summary = (paper / "summary.csv").read_text()
     with pytest.raises(ConfigError, match=r"made with swap=\[\]; this call asks for swap=\['ppo'\]"):
         study.main(_paper_args(paper, "swap=ppo"))
@@ -284,7 +378,12 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert (settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (False, 0.05)
     assert (deterministic / "eval" / "centralized_flat_s0_on_rough_010.csv").is_file()
     doc = tmp_path / "REPRODUCTION.md"
-    assert importlib.import_module("hexnewton.study.report").main([f"study={paper}", f"beside={deterministic}", f"doc={doc}"]) == 0
+    assert (
+        importlib.import_module("hexnewton.study.report").main(
+            [f"study={paper}", f"beside={deterministic}", f"doc={doc}"]
+        )
+        == 0
+    )
     lines = doc.read_text().splitlines()
     header = next(line for line in lines if line.startswith("| evaluated on | trained on | decentralized"))
     assert header.endswith("paper profile, evaluation as in the scaled one: Welch p |")
@@ -305,8 +404,16 @@ def _fake_study(path, swap, decentralized, centralized, profile="paper"):
         for arch, values in (("decentralized", decentralized), ("centralized", centralized)):
             for seed, value in enumerate(values):
                 for ev, shift in (("flat", 0.0), ("rough_010", -100.0)):
-                    w.writerow({"controller": f"{arch}_flat_s{seed}", "arch": arch, "train_terrain": "flat",
-                                "seed": seed, "eval_terrain": ev, "mean_return": value + shift})
+                    w.writerow(
+                        {
+                            "controller": f"{arch}_flat_s{seed}",
+                            "arch": arch,
+                            "train_terrain": "flat",
+                            "seed": seed,
+                            "eval_terrain": ev,
+                            "mean_return": value + shift,
+                        }
+                    )
 
 
 def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
@@ -316,15 +423,24 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
 
     baseline, ablation = tmp_path / "study_paper", tmp_path / "ablation"
     _fake_study(baseline, [], [650, 660, 640, 700, 655, 645, 670, 690], [540, 560, 520, 600, 555, 530, 575, 545])
-    _fake_study(ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600],
-                [602, 612, 588, 618, 604, 598, 610, 606])
+    _fake_study(
+        ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600], [602, 612, 588, 618, 604, 598, 610, 606]
+    )
     doc = tmp_path / "ABLATION.md"
-    assert importlib.import_module("hexnewton.study.report").main([f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]) == 0
+    assert (
+        importlib.import_module("hexnewton.study.report").main(
+            [f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]
+        )
+        == 0
+    )
     with open(ablation / "ablation.csv") as f:
         rows = list(csv.DictReader(f))
     assert [(r["label"], r["eval_terrain"]) for r in rows] == [
-        ("paper profile", "flat"), ("paper profile", "rough_010"),
-        ("paper profile, ppo as in the scaled one", "flat"), ("paper profile, ppo as in the scaled one", "rough_010")]
+        ("paper profile", "flat"),
+        ("paper profile", "rough_010"),
+        ("paper profile, ppo as in the scaled one", "flat"),
+        ("paper profile, ppo as in the scaled one", "rough_010"),
+    ]
     first, ppo = rows[0], rows[2]
     assert float(first["difference"]) == pytest.approx(663.75 - 553.125)
     assert float(first["low"]) < float(first["difference"]) < float(first["high"])
@@ -336,16 +452,28 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     same = difference_of_means(np.arange(10.0), np.arange(10.0))
     assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="is not a directory"):
-        importlib.import_module("hexnewton.study.report").main([f"ablation={tmp_path / 'none'}", f"baseline={baseline}", f"doc={doc}"])
+        importlib.import_module("hexnewton.study.report").main(
+            [f"ablation={tmp_path / 'none'}", f"baseline={baseline}", f"doc={doc}"]
+        )
 
 
 def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
     """variants= makes one study per variant under out/<variant>, their learners trained at once; a variant's
     controller is the one its own study (swap=) trains, and a repeated call has nothing left to do."""
     study = importlib.import_module("hexnewton.study.protocol")
-    small = ["device=cpu", "seeds=1", "archs=decentralized", "total_env_steps=128", "num_envs=4",
-             "ppo.num_steps_per_env=16", "episodes=1", "env.episode_length=12", "train_terrains=flat",
-             "eval_terrains=flat", "batched_updates=true"]
+    small = [
+        "device=cpu",
+        "seeds=1",
+        "archs=decentralized",
+        "total_env_steps=128",
+        "num_envs=4",
+        "ppo.num_steps_per_env=16",
+        "episodes=1",
+        "env.episode_length=12",
+        "train_terrains=flat",
+        "eval_terrains=flat",
+        "batched_updates=true",
+    ]
     assert study.main([*small, "variants=robot,episode+friction", f"out={tmp_path / 'ablation'}"]) == 0
     assert study.main([*small, "swap=robot", f"out={tmp_path / 'alone'}"]) == 0
     out = capsys.readouterr().out
@@ -357,13 +485,17 @@ def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
         (calls[variant],) = meta["calls"]
         assert len(list(csv.DictReader(open(tmp_path / "ablation" / variant / "summary.csv")))) == 1
     assert calls["robot"]["train_s"] == calls["episode+friction"]["train_s"] > 0, "one training for both"
-    together = torch.load(tmp_path / "ablation" / "robot" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
-                          weights_only=True)["actor_state_dict"]
-    alone = torch.load(tmp_path / "alone" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
-                       weights_only=True)["actor_state_dict"]
+    together = torch.load(
+        tmp_path / "ablation" / "robot" / "train" / "flat" / "decentralized_s0" / "model_2.pt", weights_only=True
+    )["actor_state_dict"]
+    alone = torch.load(tmp_path / "alone" / "train" / "flat" / "decentralized_s0" / "model_2.pt", weights_only=True)[
+        "actor_state_dict"
+    ]
     assert together.keys() == alone.keys() and all(torch.equal(together[k], alone[k]) for k in alone)
-    other = torch.load(tmp_path / "ablation" / "episode+friction" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
-                       weights_only=True)["actor_state_dict"]
+    other = torch.load(
+        tmp_path / "ablation" / "episode+friction" / "train" / "flat" / "decentralized_s0" / "model_2.pt",
+        weights_only=True,
+    )["actor_state_dict"]
     assert not all(torch.equal(other[k], alone[k]) for k in alone), "another variant learned something else"
     assert study.main([*small, "variants=robot,episode+friction", f"out={tmp_path / 'ablation'}"]) == 0
     assert "all 1 controllers finished" in capsys.readouterr().out

@@ -58,7 +58,9 @@ def test_height_field_with_nan_is_rejected():
 
 def test_too_coarse_terrain_is_rejected():
     with pytest.raises(ConfigError, match="cell size"):
-        make_env(1, terrain=None, terrain_override={"name": "diamond_square", "params": {"resolution": 5, "size": 20.0}})
+        make_env(
+            1, terrain=None, terrain_override={"name": "diamond_square", "params": {"resolution": 5, "size": 20.0}}
+        )
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +123,9 @@ def test_readme_terrain_example_builds_and_steps():
     assert "stairs" in terrain_names()
     terrain = make_terrain("stairs", {"step_height": 0.04})
     assert terrain.heights.max() > 0.03
-    env = make_env(2, terrain=None, terrain_override={"name": "stairs", "params": {"step_height": 0.04}}, action_mode="position")
+    env = make_env(
+        2, terrain=None, terrain_override={"name": "stairs", "params": {"step_height": 0.04}}, action_mode="position"
+    )
     for _ in range(5):
         obs, reward, _, _ = env.step(torch.zeros(2, env.num_actions))
     assert torch.all(torch.isfinite(obs["policy"])) and torch.all(torch.isfinite(reward))
@@ -223,8 +227,14 @@ def _rough_poses_of_first_group(groups: int, sorted_contacts: bool, steps: int =
     simulator of ``groups`` x 2 envs whose groups start alike (as the study evaluates controllers side by side)."""
     from hexnewton.config import SolverCfg
 
-    env = make_env(2 * groups, seed=[EVAL_SEED] * groups, group_size=2, terrain="rough_010", init_joint_noise=0.05,
-                   solver=SolverCfg(sorted_contacts=sorted_contacts, leg_contacts="newton"))
+    env = make_env(
+        2 * groups,
+        seed=[EVAL_SEED] * groups,
+        group_size=2,
+        terrain="rough_010",
+        init_joint_noise=0.05,
+        solver=SolverCfg(sorted_contacts=sorted_contacts, leg_contacts="newton"),
+    )
     assert env.contact_pipeline == "newton"
     env.reset()
     gen = torch.Generator().manual_seed(0)
@@ -254,7 +264,9 @@ def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
     )
 
     assert SORTED_CONTACTS_MAX_ENVS * SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD <= SORTED_CONTACTS_MAX_TRIANGLE_PAIRS
-    with pytest.raises(ConfigError, match=rf"sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs.*sorted_contacts=false"):
+    with pytest.raises(
+        ConfigError, match=rf"sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs.*sorted_contacts=false"
+    ):
         make_env(SORTED_CONTACTS_MAX_ENVS + 1, terrain="rough_010", solver=SolverCfg(sorted_contacts=True))
 
 
@@ -280,8 +292,12 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
 
     episodes, steps = 2, 40
     other = REPO / "results" / "study" / "train" / "flat" / "decentralized_s1" / "model_157.pt"
-    assert all(evaluation_config(FLAT_CONTROLLER, "rough_010", n * episodes, "cpu").env.solver.sorted_contacts for n in (1, 2))
-    assert not evaluation_config(FLAT_CONTROLLER, "rough_010", SORTED_CONTACTS_MAX_ENVS + 1, "cpu").env.solver.sorted_contacts
+    assert all(
+        evaluation_config(FLAT_CONTROLLER, "rough_010", n * episodes, "cpu").env.solver.sorted_contacts for n in (1, 2)
+    )
+    assert not evaluation_config(
+        FLAT_CONTROLLER, "rough_010", SORTED_CONTACTS_MAX_ENVS + 1, "cpu"
+    ).env.solver.sorted_contacts
     (alone,) = evaluate_side_by_side([FLAT_CONTROLLER], "rough_010", episodes, "cpu", max_steps=steps)
     _, beside_another = evaluate_side_by_side([other, FLAT_CONTROLLER], "rough_010", episodes, "cpu", max_steps=steps)
     # and as scripts/evaluate.py runs one controller
@@ -317,10 +333,12 @@ def test_a_smaller_contact_gap_reports_fewer_contacts_and_moves_the_robots_alike
     sorted contacts that remain move the robots bit for bit alike."""
     from hexnewton.config import SolverCfg
 
-    wide, reported_wide, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.01,
-                                                                     leg_contacts="newton"))
-    narrow, reported_narrow, _ = _rough_walk_with_contacts(SolverCfg(sorted_contacts=True, contact_gap=0.005,
-                                                                         leg_contacts="newton"))
+    wide, reported_wide, _ = _rough_walk_with_contacts(
+        SolverCfg(sorted_contacts=True, contact_gap=0.01, leg_contacts="newton")
+    )
+    narrow, reported_narrow, _ = _rough_walk_with_contacts(
+        SolverCfg(sorted_contacts=True, contact_gap=0.005, leg_contacts="newton")
+    )
     assert 0 < reported_narrow < reported_wide
     poses_wide, poses_narrow = wide.body_poses(), narrow.body_poses()
     assert torch.equal(poses_wide, poses_narrow), (poses_wide - poses_narrow).abs().max()

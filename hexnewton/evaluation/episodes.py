@@ -53,7 +53,10 @@ def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None
         cfg.env.terrain = terrain_config(terrain, overrides.get("env.terrain.module"))
     for key, value in overrides.items():
         # a terrain's parameters are the generator's to check (make_terrain), not the schema's
-        if not key.startswith("env.terrain.params.") and OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
+        if (
+            not key.startswith("env.terrain.params.")
+            and OmegaConf.select(cfg, key, default="__missing__") == "__missing__"
+        ):
             raise ConfigError(f"unknown config key '{key}'")
         OmegaConf.update(cfg, key, value, merge=False)
     return from_yaml_text(OmegaConf.to_yaml(cfg), str(checkpoint))
@@ -66,24 +69,39 @@ def terrain_config(name: str, module: str | None = None) -> DictConfig:
         return eval_terrain(name)
     import_terrain_module(module)
     if name not in terrain_names():
-        raise ConfigError(f"unknown terrain '{name}'; evaluation terrains: {', '.join(evaluation_terrain_names())}; "
-                          f"registered terrains: {', '.join(terrain_names())} (a terrain of your own: "
-                          "plugins=<module, .py file or folder that registers it>)")
+        raise ConfigError(
+            f"unknown terrain '{name}'; evaluation terrains: {', '.join(evaluation_terrain_names())}; "
+            f"registered terrains: {', '.join(terrain_names())} (a terrain of your own: "
+            "plugins=<module, .py file or folder that registers it>)"
+        )
     return OmegaConf.merge(OmegaConf.structured(TerrainCfg), {"name": name, "module": module})
 
 
-def evaluation_config(checkpoint: str | Path, terrain: str, num_envs: int, device: str,
-                      joint_noise: float = EVAL_INIT_JOINT_NOISE, overrides: dict | None = None) -> DictConfig:
+def evaluation_config(
+    checkpoint: str | Path,
+    terrain: str,
+    num_envs: int,
+    device: str,
+    joint_noise: float = EVAL_INIT_JOINT_NOISE,
+    overrides: dict | None = None,
+) -> DictConfig:
     """The checkpoint's config set up for evaluation episodes: ``num_envs`` of them on ``terrain``, each starting
     from the default pose perturbed by up to ``joint_noise`` [rad] per joint.
 
     Newton's contacts are sorted where Newton can sort them (up to SORTED_CONTACTS_MAX_ENVS envs), so that on a
     height field a controller's episodes are the same whichever other controllers share the simulator: evaluated
     alone, beside others, or in a resumed study. ``overrides`` may say otherwise."""
-    return config_from_checkpoint(checkpoint, {"terrain": terrain, "num_envs": num_envs, "device": device,
-                                               "env.init_joint_noise": float(joint_noise),
-                                               "env.solver.sorted_contacts": num_envs <= SORTED_CONTACTS_MAX_ENVS,
-                                               **(overrides or {})})
+    return config_from_checkpoint(
+        checkpoint,
+        {
+            "terrain": terrain,
+            "num_envs": num_envs,
+            "device": device,
+            "env.init_joint_noise": float(joint_noise),
+            "env.solver.sorted_contacts": num_envs <= SORTED_CONTACTS_MAX_ENVS,
+            **(overrides or {}),
+        },
+    )
 
 
 def load_policy(checkpoint: str | Path, cfg: DictConfig) -> tuple[HexapodEnv, HexRunner, GroupPolicy]:
@@ -107,7 +125,9 @@ def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Mo
     cfg = from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))
     spec = rsl_rl_config(cfg)
     actor_cfg = dict(spec["actor"])
-    actor = resolve_callable(actor_cfg.pop("class_name"))(obs_template, spec["obs_groups"], "actor", len(JOINT_NAMES), **actor_cfg)
+    actor = resolve_callable(actor_cfg.pop("class_name"))(
+        obs_template, spec["obs_groups"], "actor", len(JOINT_NAMES), **actor_cfg
+    )
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(device).eval()
 
@@ -135,8 +155,14 @@ class GroupPolicy:
             else:
                 runs.append([k])
         # (first actor, end, stacked MLP parameters or None: each actor on its own)
-        self.runs = [(run[0], run[-1] + 1, stacked_params([actors[k].mlp for k in run]) if _stackable(actors[run[0]], actors[run[0]]) else None)
-                     for run in runs]
+        self.runs = [
+            (
+                run[0],
+                run[-1] + 1,
+                stacked_params([actors[k].mlp for k in run]) if _stackable(actors[run[0]], actors[run[0]]) else None,
+            )
+            for run in runs
+        ]
         self.forwards = {lo: vmapped_forward(actors[lo].mlp) for lo, _, params in self.runs if params is not None}
 
     def __call__(self, obs, stochastic_output: bool = False):
@@ -146,8 +172,12 @@ class GroupPolicy:
         parts = []
         for lo, hi, params in self.runs:
             if params is None:
-                parts.extend(self.actors[k](obs[k * self.group_size:(k + 1) * self.group_size], stochastic_output=stochastic_output)
-                             for k in range(lo, hi))
+                parts.extend(
+                    self.actors[k](
+                        obs[k * self.group_size : (k + 1) * self.group_size], stochastic_output=stochastic_output
+                    )
+                    for k in range(lo, hi)
+                )
                 continue
             first, rows = self.actors[lo], slice(lo * self.group_size, hi * self.group_size)
             inputs = model_inputs(first, obs[rows]).view(hi - lo, self.group_size, -1)
@@ -163,32 +193,50 @@ class GroupPolicy:
         if self.generators is None:
             self.generators = [torch.Generator(device=mean.device).manual_seed(self.noise_seed) for _ in self.actors]
         shape = (self.group_size, mean.shape[-1])
-        noise = [torch.randn(shape, generator=self.generators[k], device=mean.device) * action_std(self.actors[k])
-                 for k in range(lo, hi)]
+        noise = [
+            torch.randn(shape, generator=self.generators[k], device=mean.device) * action_std(self.actors[k])
+            for k in range(lo, hi)
+        ]
         return torch.cat(noise)
 
 
 def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
     """Whether the deterministic actions of ``a`` and ``b`` can come from one vmapped MLP."""
-    return (type(a) is type(b) and not a.obs_normalization and not b.obs_normalization
-            and list(a.obs_groups) == list(b.obs_groups)
-            and [(n, p.shape) for n, p in a.mlp.named_parameters()] == [(n, p.shape) for n, p in b.mlp.named_parameters()])
+    return (
+        type(a) is type(b)
+        and not a.obs_normalization
+        and not b.obs_normalization
+        and list(a.obs_groups) == list(b.obs_groups)
+        and [(n, p.shape) for n, p in a.mlp.named_parameters()] == [(n, p.shape) for n, p in b.mlp.named_parameters()]
+    )
 
 
-def evaluate_side_by_side(checkpoints: list[str | Path], terrain: str, episodes: int, device: str,
-                          joint_noise: float = EVAL_INIT_JOINT_NOISE, max_steps: int | None = None,
-                          stochastic: bool = False, overrides: dict | None = None) -> list[dict[str, np.ndarray]]:
+def evaluate_side_by_side(
+    checkpoints: list[str | Path],
+    terrain: str,
+    episodes: int,
+    device: str,
+    joint_noise: float = EVAL_INIT_JOINT_NOISE,
+    max_steps: int | None = None,
+    stochastic: bool = False,
+    overrides: dict | None = None,
+) -> list[dict[str, np.ndarray]]:
     """``episodes`` episodes of each controller on ``terrain``, all in one simulator (one group of envs per
     controller, each group from the same EVAL_SEED starts): the study's evaluation. ``stochastic``: actions drawn from
     each policy's Gaussian (the original's evaluation), else its mean. ``overrides`` (dotted keys) change the
     evaluation config further (the ground of a study profile, say). Per checkpoint its episodes' results, as
     :func:`run_episodes` gives them."""
     cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise, overrides)
-    env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(checkpoints), group_size=episodes)
+    env = HexapodEnv(
+        cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(checkpoints), group_size=episodes
+    )
     template = env.get_observations()[:episodes]
     actors = [load_actor(c, template, str(env.device)) for c in checkpoints]
     results, _ = run_episodes(env, GroupPolicy(actors, episodes), max_steps=max_steps, stochastic=stochastic)
-    return [{key: value[k * episodes:(k + 1) * episodes] for key, value in results.items()} for k in range(len(checkpoints))]
+    return [
+        {key: value[k * episodes : (k + 1) * episodes] for key, value in results.items()}
+        for k in range(len(checkpoints))
+    ]
 
 
 @dataclass
@@ -208,8 +256,17 @@ class Rollout:
         return {name: np.stack(values) for name, values in self.__dict__.items()}
 
 
-def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: bool = False, on_step=None,
-                 max_steps: int | None = None, progress_every: int = 256, check_every: int = 16) -> tuple[dict[str, np.ndarray], Rollout]:
+def run_episodes(
+    env: HexapodEnv,
+    policy,
+    *,
+    stochastic: bool = False,
+    record: bool = False,
+    on_step=None,
+    max_steps: int | None = None,
+    progress_every: int = 256,
+    check_every: int = 16,
+) -> tuple[dict[str, np.ndarray], Rollout]:
     """Run every env until its first episode ends (or ``max_steps``); return per-env episode results.
 
     Results: ``return``, ``length`` (steps), ``distance`` [m] along +x, ``mean_velocity`` [m/s],
@@ -252,8 +309,12 @@ def run_episodes(env: HexapodEnv, policy, *, stochastic: bool = False, record: b
                 break
             if progress_every and (step + 1) % progress_every == 0:
                 elapsed = time.perf_counter() - started
-                print(f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished, {elapsed:.0f} s so far, "
-                      f"at most {elapsed / (step + 1) * (steps - step - 1):.0f} s left at this pace", flush=True)
+                print(
+                    f"  step {step + 1}/{steps}: {int(finished.sum())} of {n} episodes finished, {elapsed:.0f} s so "
+                    "far, "
+                    f"at most {elapsed / (step + 1) * (steps - step - 1):.0f} s left at this pace",
+                    flush=True,
+                )
     open_envs = ~finished
     if bool(open_envs.any()):
         # still walking when max_steps ran out: report what they have so far
@@ -303,6 +364,14 @@ def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
     writer = csv.writer(text)
     writer.writerow(EPISODE_COLUMNS)
     for i in range(len(results["return"])):
-        writer.writerow([i, f"{results['return'][i]:.6f}", int(results["length"][i]), f"{results['distance'][i]:.6f}",
-                         f"{results['mean_velocity'][i]:.6f}", results["end_reason"][i]])
+        writer.writerow(
+            [
+                i,
+                f"{results['return'][i]:.6f}",
+                int(results["length"][i]),
+                f"{results['distance'][i]:.6f}",
+                f"{results['mean_velocity'][i]:.6f}",
+                results["end_reason"][i],
+            ]
+        )
     atomic_write_text(path, text.getvalue())

@@ -39,8 +39,10 @@ def export_policy(policy, folder: Path, stem: str) -> tuple[Path, Path, float]:
         got = run_onnx(tmp_onnx, obs.numpy())
         difference = float(np.max(np.abs(got - expected)))
         if got.shape != expected.shape or not difference <= CHECK_TOLERANCE:
-            raise ConfigError(f"the ONNX export of {stem} differs from its TorchScript export by {difference:.3g} on a "
-                              f"batch of {CHECK_BATCH} (shapes {got.shape} / {expected.shape}); nothing was written")
+            raise ConfigError(
+                f"the ONNX export of {stem} differs from its TorchScript export by {difference:.3g} on a "
+                f"batch of {CHECK_BATCH} (shapes {got.shape} / {expected.shape}); nothing was written"
+            )
         os.replace(tmp_jit, jit_path)
         os.replace(tmp_onnx, onnx_path)
     return jit_path, onnx_path, difference
@@ -56,9 +58,17 @@ def write_onnx(onnx_model: torch.nn.Module, path: Path) -> None:
         # the leg layers pick one of two equal computations by batch size; the trace keeps one, right for any batch
         # (export_policy checks it on a batch)
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        torch.onnx.export(onnx_model, onnx_model.get_dummy_inputs(), str(path), export_params=True, opset_version=18,
-                          input_names=names_in, output_names=names_out,
-                          dynamic_axes={name: {0: "batch"} for name in [*names_in, *names_out]}, dynamo=False)
+        torch.onnx.export(
+            onnx_model,
+            onnx_model.get_dummy_inputs(),
+            str(path),
+            export_params=True,
+            opset_version=18,
+            input_names=names_in,
+            output_names=names_out,
+            dynamic_axes={name: {0: "batch"} for name in [*names_in, *names_out]},
+            dynamo=False,
+        )
     model = onnx.load(str(path))  # reads external data beside it, if any
     onnx.save_model(model, str(path), save_as_external_data=False)
     Path(f"{path}.data").unlink(missing_ok=True)

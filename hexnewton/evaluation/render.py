@@ -55,13 +55,23 @@ def render_gif(
         poses = body_poses[t]
         centre = poses[0, :3]
         if terrain_height is not None:
-            gx, gy = np.meshgrid(np.linspace(centre[0] - 0.5, centre[0] + 0.5, 11), np.linspace(centre[1] - 0.5, centre[1] + 0.5, 11))
+            gx, gy = np.meshgrid(
+                np.linspace(centre[0] - 0.5, centre[0] + 0.5, 11), np.linspace(centre[1] - 0.5, centre[1] + 0.5, 11)
+            )
             ax.plot_wireframe(gx, gy, terrain_height(gx, gy), color="0.75", linewidth=0.5)
         outline = body_outline(poses[0], half_extents)
         ax.plot(outline[:, 0], outline[:, 1], outline[:, 2], color="tab:blue", linewidth=2)
         for leg, line in enumerate(leg_polylines(poses, segment_body, foot_offset)):
             touching = foot_contacts is not None and foot_contacts[t, leg] > 0.5
-            ax.plot(line[:, 0], line[:, 1], line[:, 2], color="tab:red" if touching else "tab:orange", linewidth=2, marker="o", markersize=2)
+            ax.plot(
+                line[:, 0],
+                line[:, 1],
+                line[:, 2],
+                color="tab:red" if touching else "tab:orange",
+                linewidth=2,
+                marker="o",
+                markersize=2,
+            )
         ax.set_xlim(centre[0] - 0.35, centre[0] + 0.35)
         ax.set_ylim(centre[1] - 0.35, centre[1] + 0.35)
         ax.set_zlim(centre[2] - 0.25, centre[2] + 0.2)

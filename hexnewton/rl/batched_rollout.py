@@ -60,8 +60,11 @@ class LearnerGroup:
         st = storages[0]
         T = st.num_transitions_per_env
         device = st.device
-        obs = TensorDict({key: torch.stack([s.observations[key] for s in storages]) for key in st.observations.keys()},
-                         batch_size=[self.K, T, self.N], device=device)
+        obs = TensorDict(
+            {key: torch.stack([s.observations[key] for s in storages]) for key in st.observations.keys()},
+            batch_size=[self.K, T, self.N],
+            device=device,
+        )
         self.storage = {"observations": obs}
         for name in ("actions", "rewards", "dones", "values", "actions_log_prob", "returns", "advantages"):
             self.storage[name] = torch.stack([getattr(s, name) for s in storages])
@@ -126,8 +129,15 @@ class LearnerGroup:
         """GAE returns and advantages of every learner (rsl-rl's ``compute_returns``, per leg for IPPO)."""
         first, st = self.algs[0], self.storage
         time_major = lambda t: t.transpose(0, 1)  # noqa: E731  (K, T, ...) -> (T, K, ...), a view
-        gae_returns(time_major(st["rewards"]), time_major(st["values"]), time_major(st["dones"]), self.values(obs),
-                    first.gamma, first.lam, out=time_major(st["returns"]))
+        gae_returns(
+            time_major(st["rewards"]),
+            time_major(st["values"]),
+            time_major(st["dones"]),
+            self.values(obs),
+            first.gamma,
+            first.lam,
+            out=time_major(st["returns"]),
+        )
         advantages = st["returns"] - st["values"]
         if not first.normalize_advantage_per_mini_batch:
             # per learner over all its samples and per value column: one column (rsl-rl), one per leg (IPPO)

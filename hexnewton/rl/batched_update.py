@@ -45,8 +45,18 @@ def batching_problem(algs) -> str | None:
             return "batched updates support the scalar Gaussian std only"
         if a.rnd is not None or a.symmetry is not None or a.is_multi_gpu:
             return "batched updates do not support RND, symmetry or multi-GPU learners"
-        for key in ("num_learning_epochs", "num_mini_batches", "clip_param", "value_loss_coef", "entropy_coef",
-                    "max_grad_norm", "use_clipped_value_loss", "schedule", "desired_kl", "normalize_advantage_per_mini_batch"):
+        for key in (
+            "num_learning_epochs",
+            "num_mini_batches",
+            "clip_param",
+            "value_loss_coef",
+            "entropy_coef",
+            "max_grad_norm",
+            "use_clipped_value_loss",
+            "schedule",
+            "desired_kl",
+            "normalize_advantage_per_mini_batch",
+        ):
             if getattr(a, key) != getattr(first, key):
                 return f"batched updates need one PPO setting '{key}' for all learners"
     return None
@@ -114,7 +124,7 @@ class BatchedUpdate:
         self.units = NUM_LEGS if self.ippo else 1
         self.unit_shapes = {key: self._unit_shape(plist[0]) for key, plist in self.live.items()}
         sizes = [math.prod(shape) // self.units for shape in self.unit_shapes.values()]
-        self.columns = {key: (sum(sizes[:i]), sum(sizes[:i + 1])) for i, key in enumerate(self.live)}
+        self.columns = {key: (sum(sizes[:i]), sum(sizes[: i + 1])) for i, key in enumerate(self.live)}
         self.actor_columns = self.columns["std"][1]  # actor parameters and std come first
         width = sum(sizes)
         self.flat = torch.zeros(self.K, self.units, width, device=self.device)
@@ -159,12 +169,16 @@ class BatchedUpdate:
         launched on this update's own CUDA stream, so that the updates of several batches (one per architecture)
         launched one after another run at the same time; :meth:`collect` waits for it."""
         self._copy_rollouts()
-        host_steps = {key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
-                      for key, plist in self.live.items()}  # CPU tensors in torch's Adam: no device read
+        host_steps = {
+            key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
+            for key, plist in self.live.items()
+        }  # CPU tensors in torch's Adam: no device read
         steps = next(iter(host_steps.values()))
         if any(other != steps for other in host_steps.values()):
-            raise ConfigError("a learner's parameters have taken different numbers of Adam steps; the batched update "
-                              "takes one count per learner")
+            raise ConfigError(
+                "a learner's parameters have taken different numbers of Adam steps; the batched update "
+                "takes one count per learner"
+            )
         self.step.copy_(torch.tensor(steps))
         self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
         self._draw_minibatch_orders()
@@ -211,10 +225,11 @@ class BatchedUpdate:
                 group["lr"] = alg.learning_rate
             kept = host[4 * self.K + k] > 0.5
             for key, plist in self.live.items():
-                alg.optimizer.state[plist[k]]["step"] = torch.tensor(host_steps[key][k] + (self.updates_per_call if kept
-                                                                                             else 0))
+                alg.optimizer.state[plist[k]]["step"] = torch.tensor(
+                    host_steps[key][k] + (self.updates_per_call if kept else 0)
+                )
             alg.storage.clear()
-            surrogate, value, entropy = host[self.K + 3 * k: self.K + 3 * k + 3]
+            surrogate, value, entropy = host[self.K + 3 * k : self.K + 3 * k + 3]
             losses = {"value": value / scale, "surrogate": surrogate / scale, "entropy": entropy / scale}
             results.append(losses if kept else {**losses, DISCARDED: True})
         return results
@@ -225,9 +240,12 @@ class BatchedUpdate:
         try:
             return self._capture(fn)
         except RuntimeError as error:
-            warnings.warn(f"the PPO update could not be captured as a CUDA graph ({error}); continuing with the eager "
-                          "update (ppo.cuda_graph_update=false gives the same without trying)", RuntimeWarning,
-                          stacklevel=3)
+            warnings.warn(
+                f"the PPO update could not be captured as a CUDA graph ({error}); continuing with the eager "
+                "update (ppo.cuda_graph_update=false gives the same without trying)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
             self.cuda_graph = False
             return None
 
@@ -252,7 +270,9 @@ class BatchedUpdate:
         for key, plist in self.live.items():
             for alg, p in zip(self.algs, plist):
                 state = alg.optimizer.state.get(p, {})
-                addresses += [p.data_ptr()] + [state[m].data_ptr() if m in state else 0 for m in ("exp_avg", "exp_avg_sq")]
+                addresses += [p.data_ptr()] + [
+                    state[m].data_ptr() if m in state else 0 for m in ("exp_avg", "exp_avg_sq")
+                ]
         return addresses
 
     # --- rollout data in ------------------------------------------------------------------------------------
@@ -324,8 +344,10 @@ class BatchedUpdate:
         """A learner whose parameters, Adam moments or losses came out of the update non-finite gets its state from
         before the update back (on the device, no read): the update is discarded, not applied; ``kept`` says which
         were kept. Where every value is finite, nothing changes, bit for bit."""
-        finite = torch.stack([torch.isfinite(t).flatten(1).all(1) for t in (self.flat, self.flat_m1, self.flat_m2)]
-                             + [torch.isfinite(self.sums).all(1)]).all(0)
+        finite = torch.stack(
+            [torch.isfinite(t).flatten(1).all(1) for t in (self.flat, self.flat_m1, self.flat_m2)]
+            + [torch.isfinite(self.sums).all(1)]
+        ).all(0)
         self.kept.copy_(finite)
         for saved, now in zip(self.before, (self.flat, self.flat_m1, self.flat_m2, self.step, self.lr)):
             now.copy_(torch.where(finite.view((-1,) + (1,) * (now.dim() - 1)), now, saved))
@@ -339,17 +361,19 @@ class BatchedUpdate:
         for epoch in range(first.num_learning_epochs):
             order = self.orders[epoch]
             for i in range(first.num_mini_batches):
-                idx = order[:, i * mini:(i + 1) * mini]
+                idx = order[:, i * mini : (i + 1) * mini]
                 batch = {key: value[learner, idx] for key, value in data.items()}
                 grads, (surrogate, value, entropy, kl) = self.grads_of(self.params, batch)
                 if first.desired_kl is not None and first.schedule == "adaptive":
                     with torch.no_grad():
                         lr = torch.where(kl > first.desired_kl * 2.0, torch.clamp(self.lr / 1.5, min=1e-5), self.lr)
-                        lr = torch.where((kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr)
+                        lr = torch.where(
+                            (kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr
+                        )
                         self.lr.copy_(lr)
                 flat_grad = torch.cat([grads[key].reshape(K, self.units, -1) for key in self.live], dim=2)
-                _clip(flat_grad[:, :, :self.actor_columns], first.max_grad_norm)
-                _clip(flat_grad[:, :, self.actor_columns:], first.max_grad_norm)
+                _clip(flat_grad[:, :, : self.actor_columns], first.max_grad_norm)
+                _clip(flat_grad[:, :, self.actor_columns :], first.max_grad_norm)
                 betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
                 _adam(self.flat, flat_grad, self.flat_m1, self.flat_m2, self.step, self.lr, betas, eps)
                 self.sums += torch.stack([surrogate, value, entropy], 1).detach()
@@ -359,7 +383,9 @@ class BatchedUpdate:
         clip, vcoef, ecoef = first.clip_param, first.value_loss_coef, first.entropy_coef
         std_lo, std_hi = first.actor.distribution.std_range
         mean = functional_call(first.actor.mlp, {n: p[f"actor.{n}"] for n in self.actor_names}, (batch["actor_obs"],))
-        values = functional_call(first.critic.mlp, {n: p[f"critic.{n}"] for n in self.critic_names}, (batch["critic_obs"],))
+        values = functional_call(
+            first.critic.mlp, {n: p[f"critic.{n}"] for n in self.critic_names}, (batch["critic_obs"],)
+        )
         std = p["std"].reshape(-1).clamp(std_lo, std_hi)  # (legs, 3) in the flat layout of ippo
         log_prob = gaussian_log_prob(batch["actions"], mean, std)
         entropy = (0.5 + LOG_SQRT_2PI + torch.log(std)).expand_as(mean)
@@ -393,8 +419,16 @@ def _clip(grad: torch.Tensor, max_norm: float) -> None:
     grad.mul_((max_norm / (norm + 1e-6)).clamp(max=1.0).unsqueeze(-1))
 
 
-def _adam(param: torch.Tensor, grad: torch.Tensor, m1: torch.Tensor, m2: torch.Tensor, step: torch.Tensor,
-          lr: torch.Tensor, betas, eps: float) -> None:
+def _adam(
+    param: torch.Tensor,
+    grad: torch.Tensor,
+    m1: torch.Tensor,
+    m2: torch.Tensor,
+    step: torch.Tensor,
+    lr: torch.Tensor,
+    betas,
+    eps: float,
+) -> None:
     """Adam (as torch.optim.Adam, no weight decay) on (K, ...) buffers with a step count and a learning rate per
     learner (axis 0)."""
     b1, b2 = betas
@@ -403,7 +437,7 @@ def _adam(param: torch.Tensor, grad: torch.Tensor, m1: torch.Tensor, m2: torch.T
         m1.mul_(b1).add_(grad, alpha=1 - b1)
         m2.mul_(b2).addcmul_(grad, grad, value=1 - b2)
         shape = (-1,) + (1,) * (param.dim() - 1)
-        bias1 = (1 - b1 ** step).view(shape)
-        bias2 = (1 - b2 ** step).view(shape)
+        bias1 = (1 - b1**step).view(shape)
+        bias2 = (1 - b2**step).view(shape)
         denom = (m2 / bias2).sqrt_().add_(eps)
         param.sub_(lr.view(shape) / bias1 * m1 / denom)

@@ -39,19 +39,28 @@ def read_checkpoint(path: str | Path) -> dict:
         unsafe = [line.split(" was not an allowed global")[0] for line in lines if "GLOBAL" in line]
         if not unsafe:  # not a pickle at all
             detail = next((line for line in lines if line.startswith("Unsupported")), lines[0] if lines else "")
-            raise ConfigError(f"checkpoint '{path}' cannot be read ({detail[:160]}); it is corrupt or not a torch "
-                              "file") from None
-        raise ConfigError(f"checkpoint '{path}' holds objects other than tensors and plain data, which hexnewton "
-                          f"checkpoints never do; refused without running them ({unsafe[0][:160]})") from None
+            raise ConfigError(
+                f"checkpoint '{path}' cannot be read ({detail[:160]}); it is corrupt or not a torch file"
+            ) from None
+        raise ConfigError(
+            f"checkpoint '{path}' holds objects other than tensors and plain data, which hexnewton "
+            f"checkpoints never do; refused without running them ({unsafe[0][:160]})"
+        ) from None
     except Exception as err:  # noqa: BLE001 - any other failure to read means "not a checkpoint"
-        raise ConfigError(f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err}); it is corrupt or not a torch file") from None
+        raise ConfigError(
+            f"checkpoint '{path}' cannot be read ({type(err).__name__}: {err}); it is corrupt or not a torch file"
+        ) from None
     infos = data.get("infos") if isinstance(data, dict) else None
     if not isinstance(infos, dict) or infos.get("format") != CHECKPOINT_FORMAT:
-        raise ConfigError(f"'{path}' is not a hexnewton checkpoint (no '{CHECKPOINT_FORMAT}' record); train one with scripts/train.py")
+        raise ConfigError(
+            f"'{path}' is not a hexnewton checkpoint (no '{CHECKPOINT_FORMAT}' record); train one with scripts/train.py"
+        )
     bad = non_finite_parameters(data)
     if bad:
-        raise ConfigError(f"checkpoint '{path}' holds non-finite parameters ({', '.join(bad[:3])}"
-                          f"{', ...' if len(bad) > 3 else ''}): its training diverged; use an earlier checkpoint")
+        raise ConfigError(
+            f"checkpoint '{path}' holds non-finite parameters ({', '.join(bad[:3])}"
+            f"{', ...' if len(bad) > 3 else ''}): its training diverged; use an earlier checkpoint"
+        )
     return data
 
 
@@ -69,7 +78,11 @@ def save_actor_only(checkpoint: str | Path, out: str | Path) -> None:
     """A copy of ``checkpoint`` with the actor alone (no critic, no optimizer state): enough to play, evaluate and
     export the controller, a fifth of the size; training cannot resume from it."""
     data = read_checkpoint(checkpoint)
-    slim = {"actor_state_dict": data["actor_state_dict"], "iter": data["iter"], "infos": {**data["infos"], "actor_only": True}}
+    slim = {
+        "actor_state_dict": data["actor_state_dict"],
+        "iter": data["iter"],
+        "infos": {**data["infos"], "actor_only": True},
+    }
     atomic_torch_save(slim, Path(out))
 
 
@@ -96,4 +109,6 @@ def newest_valid_checkpoint(target: str | Path) -> Path:
             return path
         except ConfigError as err:
             problems.append(str(err))
-    raise ConfigError(f"run directory '{target}' holds no valid checkpoint" + (f" ({'; '.join(problems)})" if problems else ""))
+    raise ConfigError(
+        f"run directory '{target}' holds no valid checkpoint" + (f" ({'; '.join(problems)})" if problems else "")
+    )

@@ -18,8 +18,15 @@ from hexnewton.errors import ConfigError
 from hexnewton.rl.policies import NUM_LEGS, LegMLPModel
 
 
-def gae_returns(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor, gamma: float,
-                lam: float, out: torch.Tensor) -> None:
+def gae_returns(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    dones: torch.Tensor,
+    last_values: torch.Tensor,
+    gamma: float,
+    lam: float,
+    out: torch.Tensor,
+) -> None:
     """Generalised advantage estimation (rsl-rl's recursion): ``out[t]`` = advantage + value of step ``t``.
 
     Time is the leading axis of ``rewards``, ``values``, ``dones`` (T, ...) and ``out``; ``last_values`` are the
@@ -38,7 +45,9 @@ def gae_returns(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor
 class PerLegRolloutStorage(RolloutStorage):
     """Rollout storage whose rewards, values, log-probs, returns and advantages have one column per leg."""
 
-    def __init__(self, num_envs: int, num_transitions_per_env: int, obs: TensorDict, actions_shape, device: str, num_legs: int):
+    def __init__(
+        self, num_envs: int, num_transitions_per_env: int, obs: TensorDict, actions_shape, device: str, num_legs: int
+    ):
         super().__init__("rl", num_envs, num_transitions_per_env, obs, actions_shape, device)
         shape = (num_transitions_per_env, num_envs, num_legs)
         self.rewards = torch.zeros(shape, device=device)
@@ -58,7 +67,8 @@ class PerLegRolloutStorage(RolloutStorage):
         self.actions_log_prob[self.step].copy_(transition.actions_log_prob)
         if self.distribution_params is None:
             self.distribution_params = tuple(
-                torch.zeros(self.num_transitions_per_env, *p.shape, device=self.device) for p in transition.distribution_params
+                torch.zeros(self.num_transitions_per_env, *p.shape, device=self.device)
+                for p in transition.distribution_params
             )
         for i, p in enumerate(transition.distribution_params):
             self.distribution_params[i][self.step].copy_(p)
@@ -73,12 +83,19 @@ class IPPO(PPO):
 
     def __init__(self, actor, critic, storage: RolloutStorage, **kwargs):
         if not isinstance(actor, LegMLPModel) or not isinstance(critic, LegMLPModel):
-            raise ConfigError("mode 'ippo' needs leg actors and per-leg critics (arch=decentralized); use mode=ctde otherwise")
+            raise ConfigError(
+                "mode 'ippo' needs leg actors and per-leg critics (arch=decentralized); use mode=ctde otherwise"
+            )
         if critic.mlp.outputs_per_leg != 1:
             raise ConfigError("mode 'ippo' needs a critic with one value per leg (outputs_per_leg=1)")
         super().__init__(actor, critic, storage, **kwargs)
         self.storage = PerLegRolloutStorage(
-            storage.num_envs, storage.num_transitions_per_env, storage.observations[0], storage.actions_shape, storage.device, NUM_LEGS
+            storage.num_envs,
+            storage.num_transitions_per_env,
+            storage.observations[0],
+            storage.actions_shape,
+            storage.device,
+            NUM_LEGS,
         )
 
     def act(self, obs: TensorDict) -> torch.Tensor:
@@ -142,7 +159,9 @@ class IPPO(PPO):
             # per-leg clipped surrogate; each leg's loss is its own mean, summed so that every leg
             # receives exactly the gradient a lone PPO learner would
             ratio = torch.exp(log_prob - batch.old_actions_log_prob)
-            surrogate = torch.max(-advantages * ratio, -advantages * ratio.clamp(1.0 - self.clip_param, 1.0 + self.clip_param))
+            surrogate = torch.max(
+                -advantages * ratio, -advantages * ratio.clamp(1.0 - self.clip_param, 1.0 + self.clip_param)
+            )
             surrogate_loss = surrogate.mean(0).sum()
             if self.use_clipped_value_loss:
                 clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)

@@ -75,8 +75,14 @@ class LegMLP(nn.Module):
     matters when many small learners share a simulator.
     """
 
-    def __init__(self, input_indices: list[list[int]], outputs_per_leg: int, hidden_dims: list[int], activation: str,
-                 matmul: str = "auto"):
+    def __init__(
+        self,
+        input_indices: list[list[int]],
+        outputs_per_leg: int,
+        hidden_dims: list[int],
+        activation: str,
+        matmul: str = "auto",
+    ):
         super().__init__()
         if matmul not in LEG_MATMULS:
             raise ConfigError(f"unknown leg matmul '{matmul}'; accepted: {list(LEG_MATMULS)}")
@@ -168,13 +174,16 @@ class LegMLPModel(MLPModel):
         self.layout = ObservationLayout(ACTOR_TERMS)
         if self.obs_groups[0] != "policy" or self.obs_dim < self.layout.dim:
             raise ConfigError(
-                f"graph '{graph}' reads the {self.layout.dim}-d hexapod observation layout from group 'policy', but the "
+                f"graph '{graph}' reads the {self.layout.dim}-d hexapod observation layout from group 'policy', but "
+                "the "
                 f"'{obs_set}' set is {self.obs_groups} with {self.obs_dim} inputs"
             )
         self.graph = graph
         self.input_indices = leg_input_indices(self.layout, graph)
         if distribution_cfg is not None and output_dim != NUM_LEGS * outputs_per_leg:
-            raise ConfigError(f"the actor must have {NUM_LEGS} x {outputs_per_leg} outputs, the environment wants {output_dim}")
+            raise ConfigError(
+                f"the actor must have {NUM_LEGS} x {outputs_per_leg} outputs, the environment wants {output_dim}"
+            )
         self.obs_normalization = obs_normalization
         self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
         if distribution_cfg is not None:
@@ -194,10 +203,14 @@ class LegMLPModel(MLPModel):
         entropy = self.distribution._distribution.entropy()
         return entropy.view(entropy.shape[0], NUM_LEGS, -1).sum(-1)
 
-    def get_kl_divergence_per_leg(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    def get_kl_divergence_per_leg(
+        self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]
+    ) -> torch.Tensor:
         old_mean, old_std = old_params
         new_mean, new_std = new_params
-        kl = torch.distributions.kl_divergence(torch.distributions.Normal(old_mean, old_std), torch.distributions.Normal(new_mean, new_std))
+        kl = torch.distributions.kl_divergence(
+            torch.distributions.Normal(old_mean, old_std), torch.distributions.Normal(new_mean, new_std)
+        )
         return kl.view(kl.shape[0], NUM_LEGS, -1).sum(-1)
 
     def per_leg_parameters(self) -> list[tuple[torch.Tensor, int]]:
@@ -232,7 +245,13 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
     if arch != "decentralized":
         raise ConfigError(f"unknown arch '{arch}'; accepted: ['centralized', 'decentralized']")
     legs = {"graph": graph, "leg_matmul": str(getattr(policy_cfg, "leg_matmul", "auto"))}
-    actor = {"class_name": "hexnewton.rl.policies:LegMLPModel", **common, "distribution_cfg": distribution, **legs, "outputs_per_leg": 3}
+    actor = {
+        "class_name": "hexnewton.rl.policies:LegMLPModel",
+        **common,
+        "distribution_cfg": distribution,
+        **legs,
+        "outputs_per_leg": 3,
+    }
     if mode == "ippo":
         critic = {"class_name": "hexnewton.rl.policies:LegMLPModel", **common, **legs, "outputs_per_leg": 1}
         return actor, critic, {"actor": ["policy"], "critic": ["policy"]}

@@ -54,23 +54,28 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
     algorithm = {"class_name": "hexnewton.rl.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
-    return copy.deepcopy({
-        "num_steps_per_env": num_steps,
-        "save_interval": cfg.save_interval,
-        "obs_groups": obs_groups,
-        "algorithm": algorithm,
-        "actor": actor,
-        "critic": critic,
-        "run_name": cfg.run_name,
-        "check_for_nan": False,  # the environment's non-finite guard resets such envs itself
-    })
+    return copy.deepcopy(
+        {
+            "num_steps_per_env": num_steps,
+            "save_interval": cfg.save_interval,
+            "obs_groups": obs_groups,
+            "algorithm": algorithm,
+            "actor": actor,
+            "critic": critic,
+            "run_name": cfg.run_name,
+            "check_for_nan": False,  # the environment's non-finite guard resets such envs itself
+        }
+    )
 
 
 def checkpoint_identity(cfg: DictConfig) -> dict:
     """What a checkpoint must match to be loaded into a model built from ``cfg``."""
-    return {"arch": cfg.arch, "graph": cfg.graph if cfg.arch == "decentralized" else None,
-            "mode": cfg.mode if cfg.arch == "decentralized" else None,
-            "hidden_dims": list(cfg.policy.hidden_dims)}
+    return {
+        "arch": cfg.arch,
+        "graph": cfg.graph if cfg.arch == "decentralized" else None,
+        "mode": cfg.mode if cfg.arch == "decentralized" else None,
+        "hidden_dims": list(cfg.policy.hidden_dims),
+    }
 
 
 GUARD_WARN_FRACTION = 0.1
@@ -121,9 +126,11 @@ class HexRunner(OnPolicyRunner):
         data = self.alg.save()
         bad = non_finite_parameters(data)
         if bad:
-            raise TrainingDiverged(f"{self.run_cfg.run_name or 'the run'} has non-finite parameters "
-                                   f"({', '.join(bad[:3])}) at iteration {self.current_learning_iteration}; "
-                                   f"{path} was not written")
+            raise TrainingDiverged(
+                f"{self.run_cfg.run_name or 'the run'} has non-finite parameters "
+                f"({', '.join(bad[:3])}) at iteration {self.current_learning_iteration}; "
+                f"{path} was not written"
+            )
         data["iter"] = self.current_learning_iteration
         data["infos"] = {
             "format": CHECKPOINT_FORMAT,
@@ -136,16 +143,22 @@ class HexRunner(OnPolicyRunner):
         }
         atomic_torch_save(data, Path(path))
 
-    def load(self, path: str | Path, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
+    def load(
+        self, path: str | Path, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
+    ) -> dict:
         data = read_checkpoint(path)
         infos = data["infos"]
         mine = checkpoint_identity(self.run_cfg)
         theirs = {key: infos.get(key) for key in mine}
         if theirs != mine:
-            raise ConfigError(f"checkpoint '{path}' holds a {describe(theirs)} controller, but this run builds a {describe(mine)} one")
+            raise ConfigError(
+                f"checkpoint '{path}' holds a {describe(theirs)} controller, but this run builds a {describe(mine)} one"
+            )
         wants_training_state = load_cfg is None or load_cfg.get("critic", True) or load_cfg.get("optimizer", True)
         if infos.get("actor_only") and wants_training_state:
-            raise ConfigError(f"checkpoint '{path}' holds only the actor (saved for evaluation); it cannot resume training")
+            raise ConfigError(
+                f"checkpoint '{path}' holds only the actor (saved for evaluation); it cannot resume training"
+            )
         # tensors were read to the CPU; load_state_dict copies them onto the models' and optimizer's device
         self.alg.load(data, load_cfg, strict)
         if load_cfg is None or load_cfg.get("iteration", True):
@@ -159,8 +172,17 @@ class HexRunner(OnPolicyRunner):
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         train_learners([self], self.env, num_learning_iterations)
 
-    def finish_iteration(self, it: int, total_it: int, stats_row: np.ndarray, collect_s: float, update_s: float,
-                         losses: dict, elapsed: float, done_its: int) -> None:
+    def finish_iteration(
+        self,
+        it: int,
+        total_it: int,
+        stats_row: np.ndarray,
+        collect_s: float,
+        update_s: float,
+        losses: dict,
+        elapsed: float,
+        done_its: int,
+    ) -> None:
         """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint. An update discarded for
         non-finite values (``DISCARDED`` in ``losses``) is said and counted; DISCARD_STOP_ITERATIONS of them in a row
         stop the run (:class:`~hexnewton.errors.TrainingDiverged`) before anything of the last is logged or saved, as
@@ -171,26 +193,35 @@ class HexRunner(OnPolicyRunner):
         name = self.run_cfg.run_name or "the run"
         self._discarded_in_a_row = getattr(self, "_discarded_in_a_row", 0) + 1 if discarded else 0
         if self._discarded_in_a_row >= DISCARD_STOP_ITERATIONS:
-            raise TrainingDiverged(f"{name}: the updates of {DISCARD_STOP_ITERATIONS} iterations in a row (up to "
-                                   f"iteration {it + 1}) came out non-finite ({', '.join(bad) or 'parameters'}) and "
-                                   "were discarded; the learner's parameters are those from before them; lower "
-                                   "ppo.learning_rate or check the config")
+            raise TrainingDiverged(
+                f"{name}: the updates of {DISCARD_STOP_ITERATIONS} iterations in a row (up to "
+                f"iteration {it + 1}) came out non-finite ({', '.join(bad) or 'parameters'}) and "
+                "were discarded; the learner's parameters are those from before them; lower "
+                "ppo.learning_rate or check the config"
+            )
         if discarded:
-            print(f"warning: {name}: the update of iteration {it + 1} came out non-finite "
-                  f"({', '.join(bad) or 'parameters'}) and was discarded (the learner keeps its parameters from before "
-                  f"it); {self._discarded_in_a_row} of {DISCARD_STOP_ITERATIONS} in a row stop the run",
-                  file=sys.stderr, flush=True)
+            print(
+                f"warning: {name}: the update of iteration {it + 1} came out non-finite "
+                f"({', '.join(bad) or 'parameters'}) and was discarded (the learner keeps its parameters from before "
+                f"it); {self._discarded_in_a_row} of {DISCARD_STOP_ITERATIONS} in a row stop the run",
+                file=sys.stderr,
+                flush=True,
+            )
         elif bad:
             newest = checkpoints_in(self.log_dir)[:1] if self.log_dir is not None and self.log_dir.is_dir() else []
-            raise TrainingDiverged(f"{name} diverged in iteration {it + 1}: non-finite "
-                                   f"{', '.join(bad)} loss; nothing of it was saved (newest checkpoint: "
-                                   f"{newest[0] if newest else 'none'}); lower ppo.learning_rate or check the config")
+            raise TrainingDiverged(
+                f"{name} diverged in iteration {it + 1}: non-finite "
+                f"{', '.join(bad)} loss; nothing of it was saved (newest checkpoint: "
+                f"{newest[0] if newest else 'none'}); lower ppo.learning_rate or check the config"
+            )
         self._check_guard(it, float(stats_row[STAT_NAMES.index("guard")]))
         self.current_learning_iteration = it + 1
         self.total_env_steps += self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size
         self.timing["collect"] += collect_s
         self.timing["update"] += update_s
-        record = self._log(it, total_it, stats_row, collect_s + update_s, collect_s, update_s, losses, elapsed, done_its)
+        record = self._log(
+            it, total_it, stats_row, collect_s + update_s, collect_s, update_s, losses, elapsed, done_its
+        )
         self.history.append(record)
         if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
             self.save(self.log_dir / f"model_{it + 1}.pt")
@@ -203,15 +234,20 @@ class HexRunner(OnPolicyRunner):
         name = self.run_cfg.run_name or "the run"
         if fraction > GUARD_WARN_FRACTION and not getattr(self, "_guard_warned", False):
             self._guard_warned = True
-            print(f"warning: {name}: {fraction:.0%} of iteration {it + 1}'s env steps were reset by the guard "
-                  "(non-finite or too fast states); check env.physics_dt, env.torque_limit, env.max_lin_speed",
-                  file=sys.stderr, flush=True)
+            print(
+                f"warning: {name}: {fraction:.0%} of iteration {it + 1}'s env steps were reset by the guard "
+                "(non-finite or too fast states); check env.physics_dt, env.torque_limit, env.max_lin_speed",
+                file=sys.stderr,
+                flush=True,
+            )
         self._guarded_in_a_row = getattr(self, "_guarded_in_a_row", 0) + 1 if fraction > GUARD_STOP_FRACTION else 0
         if self._guarded_in_a_row >= GUARD_STOP_ITERATIONS:
-            raise TrainingDiverged(f"{name}: more than {GUARD_STOP_FRACTION:.0%} of the env steps were reset by the "
-                                   f"guard in {GUARD_STOP_ITERATIONS} iterations in a row (up to iteration {it + 1}): "
-                                   "the simulation is unstable; check env.physics_dt, env.torque_limit, "
-                                   "env.max_lin_speed")
+            raise TrainingDiverged(
+                f"{name}: more than {GUARD_STOP_FRACTION:.0%} of the env steps were reset by the "
+                f"guard in {GUARD_STOP_ITERATIONS} iterations in a row (up to iteration {it + 1}): "
+                "the simulation is unstable; check env.physics_dt, env.torque_limit, "
+                "env.max_lin_speed"
+            )
 
     def finish_training(self) -> None:
         if self.log_dir is not None and not self._is_secondary_rank():
@@ -234,8 +270,18 @@ class HexRunner(OnPolicyRunner):
         self.writer = SummaryWriter(log_dir=str(self.log_dir), flush_secs=10, max_queue=1000, purge_step=purge)
         self.progress_path = self.log_dir / "progress.csv"
 
-    def _log(self, it: int, total_it: int, stats: np.ndarray, iter_s: float, collect_s: float, update_s: float,
-             losses: dict, elapsed: float, done_its: int) -> dict:
+    def _log(
+        self,
+        it: int,
+        total_it: int,
+        stats: np.ndarray,
+        iter_s: float,
+        collect_s: float,
+        update_s: float,
+        losses: dict,
+        elapsed: float,
+        done_its: int,
+    ) -> dict:
         if self.is_distributed:
             t = torch.tensor(stats, device=self.device)
             torch.distributed.all_reduce(t)
@@ -244,18 +290,28 @@ class HexRunner(OnPolicyRunner):
         guarded = int(s["guard"])
         episodes = s["episodes"]
         steps_per_s = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size / max(iter_s, 1e-9)
-        record = {"iteration": it + 1, "env_steps": self.total_env_steps, "episodes": episodes,
-                  "steps_per_s": steps_per_s, "collect_s": collect_s, "update_s": update_s, "guarded_resets": guarded, **{f"loss_{k}": v for k, v in losses.items()}}
+        record = {
+            "iteration": it + 1,
+            "env_steps": self.total_env_steps,
+            "episodes": episodes,
+            "steps_per_s": steps_per_s,
+            "collect_s": collect_s,
+            "update_s": update_s,
+            "guarded_resets": guarded,
+            **{f"loss_{k}": v for k, v in losses.items()},
+        }
         if self.device.startswith("cuda"):
             free, total = torch.cuda.mem_get_info(torch.device(self.device))
             record["gpu_memory_mb"] = (total - free) / 2**20  # whole device, Warp's buffers included
         if episodes > 0:
             length = s["length"] / episodes
-            record.update({
-                "mean_return": s["return"] / episodes,
-                "mean_episode_length": length,
-                "mean_forward_velocity": s["distance"] / max(s["length"] - s["guard"], 1.0) / self.env.control_dt,
-            })
+            record.update(
+                {
+                    "mean_return": s["return"] / episodes,
+                    "mean_episode_length": length,
+                    "mean_forward_velocity": s["distance"] / max(s["length"] - s["guard"], 1.0) / self.env.control_dt,
+                }
+            )
             for reason in ("self_collision", "body_contact", "flip", "time_out", "off_terrain"):
                 record[f"end_{reason}"] = s[reason] / episodes
             for name in REWARD_TERMS:
@@ -266,11 +322,18 @@ class HexRunner(OnPolicyRunner):
         for key, value in record.items():
             if key in ("iteration",):
                 continue
-            tag = {"mean_return": "Train/mean_reward", "mean_episode_length": "Train/mean_episode_length",
-                   "mean_forward_velocity": "Metrics/forward_velocity_mps", "steps_per_s": "Perf/env_steps_per_s",
-                   "guarded_resets": "Metrics/guarded_resets", "env_steps": "Perf/total_env_steps",
-                   "gpu_memory_mb": "Perf/gpu_memory_mb", "collect_s": "Perf/collection_time_s", "update_s": "Perf/learning_time_s",
-                   "episodes": "Train/episodes"}.get(key)
+            tag = {
+                "mean_return": "Train/mean_reward",
+                "mean_episode_length": "Train/mean_episode_length",
+                "mean_forward_velocity": "Metrics/forward_velocity_mps",
+                "steps_per_s": "Perf/env_steps_per_s",
+                "guarded_resets": "Metrics/guarded_resets",
+                "env_steps": "Perf/total_env_steps",
+                "gpu_memory_mb": "Perf/gpu_memory_mb",
+                "collect_s": "Perf/collection_time_s",
+                "update_s": "Perf/learning_time_s",
+                "episodes": "Train/episodes",
+            }.get(key)
             if tag is None:
                 group, _, name = key.partition("_")
                 tag = {"loss": "Loss/", "term": "Episode_Reward/", "end": "Episode_Termination/"}[group] + name
@@ -288,13 +351,30 @@ class HexRunner(OnPolicyRunner):
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
         vel = f"{record['mean_forward_velocity']:+.3f}" if "mean_forward_velocity" in record else "   n/a"
         name = f"[{self.run_cfg.run_name}] " if isinstance(self.env, EnvSlice) else ""
-        print(f"{name}it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
-              f"{steps_per_s:>9,.0f} steps/s | collect {collect_s:5.2f}s update {update_s:5.2f}s | ETA {eta}", flush=True)
+        print(
+            f"{name}it {it + 1:5d}/{total_it} | steps {self.total_env_steps:>11,} | return {ret} | v {vel} m/s | "
+            f"{steps_per_s:>9,.0f} steps/s | collect {collect_s:5.2f}s update {update_s:5.2f}s | ETA {eta}",
+            flush=True,
+        )
         return record
 
     def _write_progress(self, record: dict) -> None:
-        columns = ["iteration", "env_steps", "episodes", "mean_return", "mean_episode_length", "mean_forward_velocity",
-                   "steps_per_s", "collect_s", "update_s", "guarded_resets", "gpu_memory_mb", "loss_value", "loss_surrogate", "loss_entropy"]
+        columns = [
+            "iteration",
+            "env_steps",
+            "episodes",
+            "mean_return",
+            "mean_episode_length",
+            "mean_forward_velocity",
+            "steps_per_s",
+            "collect_s",
+            "update_s",
+            "guarded_resets",
+            "gpu_memory_mb",
+            "loss_value",
+            "loss_surrogate",
+            "loss_entropy",
+        ]
         new = not self.progress_path.exists()
         if not new and getattr(self, "_progress_columns", None) is None:  # keep the header of a file an earlier
             with open(self.progress_path, newline="") as f:  # version of the run started (read once)
@@ -321,13 +401,15 @@ class EnvSlice(VecEnv):
         self.num_envs, self.num_actions = env.group_size, env.num_actions
         self.max_episode_length, self.device, self.cfg = env.max_episode_length, env.device, env.cfg
         self.control_dt = env.control_dt
-        self.episode_length_buf = env.episode_length_buf[self.lo:self.hi]
+        self.episode_length_buf = env.episode_length_buf[self.lo : self.hi]
 
     def get_observations(self):
-        return self.parent.get_observations()[self.lo:self.hi]
+        return self.parent.get_observations()[self.lo : self.hi]
 
     def step(self, actions):
-        raise RuntimeError("a learner's EnvSlice is stepped through its shared simulator (hexnewton.rl.training.train_learners)")
+        raise RuntimeError(
+            "a learner's EnvSlice is stepped through its shared simulator (hexnewton.rl.training.train_learners)"
+        )
 
 
 def action_std(actor) -> torch.Tensor:
@@ -402,8 +484,11 @@ class _Trainee:
         self.bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(len(runners))]
         self.starts = [r.current_learning_iteration for r in runners]
         self.totals = [start + n for start, n in zip(self.starts, self.remaining)]
-        self.acting = (learner_groups([r.alg for r in runners], self.bounds) if batched_updates
-                       else [([k], None) for k in range(len(runners))])
+        self.acting = (
+            learner_groups([r.alg for r in runners], self.bounds)
+            if batched_updates
+            else [([k], None) for k in range(len(runners))]
+        )
         self.cuda = torch.device(env.device).type == "cuda"
         self.stream = torch.cuda.Stream(env.device) if self.cuda else None
         self.wp_stream = wp.stream_from_torch(self.stream) if self.cuda else None
@@ -446,18 +531,27 @@ class _Trainee:
         running = env.episode_length_buf == self.start_length + self.num_steps
         frozen = int((still & running).sum())
         fraction = frozen / env.num_envs
-        name = f"the {len(self.runners)} learners of one simulator" if len(self.runners) > 1 else (
-            self.runners[0].run_cfg.run_name or "the run")
+        name = (
+            f"the {len(self.runners)} learners of one simulator"
+            if len(self.runners) > 1
+            else (self.runners[0].run_cfg.run_name or "the run")
+        )
         if frozen and not self.frozen_warned:
             self.frozen_warned = True
-            print(f"warning: {name}: {frozen} of {env.num_envs} worlds did not move at all over iteration {it + 1}'s "
-                  f"rollout: their simulation has stopped (check env.physics_dt, env.torque_limit and the solver "
-                  "settings)", file=sys.stderr, flush=True)
+            print(
+                f"warning: {name}: {frozen} of {env.num_envs} worlds did not move at all over iteration {it + 1}'s "
+                f"rollout: their simulation has stopped (check env.physics_dt, env.torque_limit and the solver "
+                "settings)",
+                file=sys.stderr,
+                flush=True,
+            )
         self.frozen_in_a_row = self.frozen_in_a_row + 1 if fraction > FROZEN_STOP_FRACTION else 0
         if self.frozen_in_a_row >= FROZEN_STOP_ITERATIONS:
-            raise TrainingDiverged(f"{name}: more than {FROZEN_STOP_FRACTION:.0%} of the worlds were frozen (no motion "
-                                   f"at all over a rollout) in {FROZEN_STOP_ITERATIONS} iterations in a row (up to "
-                                   f"iteration {it + 1}); check env.physics_dt, env.torque_limit and the solver settings")
+            raise TrainingDiverged(
+                f"{name}: more than {FROZEN_STOP_FRACTION:.0%} of the worlds were frozen (no motion "
+                f"at all over a rollout) in {FROZEN_STOP_ITERATIONS} iterations in a row (up to "
+                f"iteration {it + 1}); check env.physics_dt, env.torque_limit and the solver settings"
+            )
 
     @contextlib.contextmanager
     def turn(self):
@@ -470,8 +564,13 @@ class _Trainee:
                     yield
 
 
-def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int | list[int], batched_updates: bool = False,
-                   on_iteration: Callable[[int], None] | None = None) -> None:
+def train_learners(
+    runners: list["HexRunner"],
+    env: HexapodEnv,
+    iterations: int | list[int],
+    batched_updates: bool = False,
+    on_iteration: Callable[[int], None] | None = None,
+) -> None:
     """PPO for one or several learners on one simulator: learner k acts on, and learns from, group k.
 
     ``iterations`` (one number, or one per learner) counts further iterations; a learner that has done its
@@ -483,15 +582,18 @@ def train_learners(runners: list["HexRunner"], env: HexapodEnv, iterations: int 
     train_simulators([Simulator(env, runners, iterations)], batched_updates, on_iteration)
 
 
-def train_simulators(sims: list[Simulator], batched_updates: bool = False,
-                     on_iteration: Callable[[int], None] | None = None) -> None:
+def train_simulators(
+    sims: list[Simulator], batched_updates: bool = False, on_iteration: Callable[[int], None] | None = None
+) -> None:
     """:func:`train_learners` for several simulators at once (e.g. one per training terrain and architecture):
     each iteration, every simulator's rollout advances one control step after another's, and on CUDA each runs on
     its own stream, so that the simulators' small, latency-bound steps overlap on the GPU; then every update is
     launched before any is collected (captured updates of several batches run at the same time). A learner's
     result does not depend on which simulators it is trained beside (given each simulator's ``rng_seed``)."""
     if sum(s.rng_seed is None for s in sims) > 1:
-        raise ConfigError("simulators trained together need an rng_seed each (at most one may use the process's stream)")
+        raise ConfigError(
+            "simulators trained together need an rng_seed each (at most one may use the process's stream)"
+        )
     trainees = [_Trainee(sim, batched_updates) for sim in sims]
     for t in trainees:
         for runner in t.runners:
@@ -522,8 +624,16 @@ def train_simulators(sims: list[Simulator], batched_updates: bool = False,
             stats = t.env.pop_episode_stats()
             t.env.warn_if_overflowed()
             for k in t.active(it):
-                t.runners[k].finish_iteration(t.starts[k] + it, t.totals[k], stats[k], t1 - t0, t2 - t1, lost[k],
-                                              time.perf_counter() - wall_start, it + 1)
+                t.runners[k].finish_iteration(
+                    t.starts[k] + it,
+                    t.totals[k],
+                    stats[k],
+                    t1 - t0,
+                    t2 - t1,
+                    lost[k],
+                    time.perf_counter() - wall_start,
+                    it + 1,
+                )
         if many and (time.perf_counter() - last_summary >= SUMMARY_EVERY_S or it + 1 == iterations):
             last_summary = time.perf_counter()
             for t, _ in going:
@@ -544,14 +654,19 @@ def _summary_line(t: "_Trainee", elapsed: float, done_its: int) -> str:
     place = first.log_dir.parent.name if first.log_dir is not None else first.run_cfg.task  # a study: the terrain
     where = f"{place}/{first.run_cfg.arch}"
     returns = [r["mean_return"] for r in records if "mean_return" in r]
-    ret = (f"return {np.mean(returns):7.2f} (min {min(returns):.1f}, max {max(returns):.1f})" if returns
-           else "return     n/a")
+    ret = (
+        f"return {np.mean(returns):7.2f} (min {min(returns):.1f}, max {max(returns):.1f})"
+        if returns
+        else "return     n/a"
+    )
     last = max(t.totals)
     newest = max(r.current_learning_iteration for r in t.runners)
     eta = datetime.timedelta(seconds=int(elapsed / max(done_its, 1) * max(last - newest, 0)))
     rec = records[-1] if records else {}
-    return (f"[{where}, {len(t.runners)} learners] it {newest:5d}/{last} | {ret} | collect {rec.get('collect_s', 0):5.2f}s "
-            f"update {rec.get('update_s', 0):5.2f}s | ETA {eta}")
+    return (
+        f"[{where}, {len(t.runners)} learners] it {newest:5d}/{last} | {ret} | collect {rec.get('collect_s', 0):5.2f}s "
+        f"update {rec.get('update_s', 0):5.2f}s | ETA {eta}"
+    )
 
 
 def _collect_all(going: list) -> None:
@@ -653,11 +768,18 @@ def guarded_update(alg) -> dict:
     """rsl-rl's PPO update of one learner, discarded when its losses or parameters come out non-finite: the learner
     then gets its parameters, Adam state and learning rate from before the update back, and its losses say
     ``DISCARDED``. Where all is finite, the update is rsl-rl's, bit for bit."""
-    before = (copy.deepcopy(alg.actor.state_dict()), copy.deepcopy(alg.critic.state_dict()),
-              copy.deepcopy(alg.optimizer.state_dict()), alg.learning_rate)
+    before = (
+        copy.deepcopy(alg.actor.state_dict()),
+        copy.deepcopy(alg.critic.state_dict()),
+        copy.deepcopy(alg.optimizer.state_dict()),
+        alg.learning_rate,
+    )
     losses = alg.update()
-    finite = all(math.isfinite(v) for v in losses.values()) and bool(torch.stack(  # one read from the device
-        [torch.isfinite(p).all() for p in [*alg.actor.parameters(), *alg.critic.parameters()]]).all())
+    finite = all(math.isfinite(v) for v in losses.values()) and bool(
+        torch.stack(  # one read from the device
+            [torch.isfinite(p).all() for p in [*alg.actor.parameters(), *alg.critic.parameters()]]
+        ).all()
+    )
     if finite:
         return losses
     alg.actor.load_state_dict(before[0])
@@ -679,7 +801,8 @@ def _collect_updates(losses: dict, launched: list) -> dict[int, dict]:
 
 def describe(identity: dict) -> str:
     if identity.get("arch") == "decentralized":
-        return f"decentralized (graph={identity.get('graph')}, mode={identity.get('mode')}, hidden={identity.get('hidden_dims')})"
+        graph, mode, hidden = identity.get("graph"), identity.get("mode"), identity.get("hidden_dims")
+        return f"decentralized (graph={graph}, mode={mode}, hidden={hidden})"
     return f"{identity.get('arch')} (hidden={identity.get('hidden_dims')})"
 
 

@@ -44,8 +44,14 @@ else:
 
 _Overflow = mujoco_warp.OverflowType
 CAPACITY_OVERFLOW_BITS = int(
-    _Overflow.NEFC | _Overflow.NJMAX_NNZ | _Overflow.BROADPHASE | _Overflow.NARROWPHASE | _Overflow.CCD
-    | _Overflow.HFIELD | _Overflow.NVMAX | _Overflow.EPA_HORIZON
+    _Overflow.NEFC
+    | _Overflow.NJMAX_NNZ
+    | _Overflow.BROADPHASE
+    | _Overflow.NARROWPHASE
+    | _Overflow.CCD
+    | _Overflow.HFIELD
+    | _Overflow.NVMAX
+    | _Overflow.EPA_HORIZON
 )
 """MuJoCo Warp overflow flags that mean dropped contacts or constraints (not solver iteration limits)."""
 SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
@@ -96,12 +102,25 @@ REWARD_TERMS: tuple[str, ...] = (
 """Named reward terms, in the order of the kernel's columns (hexnewton.sim.kernels.TERM_*)."""
 
 END_REASONS: dict[int, str] = {
-    1: "self_collision", 2: "body_contact", 3: "flip", 4: "time_out", 5: "guarded_reset", 6: "off_terrain",
+    1: "self_collision",
+    2: "body_contact",
+    3: "flip",
+    4: "time_out",
+    5: "guarded_reset",
+    6: "off_terrain",
 }
 """Codes of ``HexapodEnv.final_episode_buf[:, 3]``."""
 
 STAT_NAMES: tuple[str, ...] = (
-    "episodes", "return", "length", "distance", "self_collision", "body_contact", "flip", "time_out", "guard",
+    "episodes",
+    "return",
+    "length",
+    "distance",
+    "self_collision",
+    "body_contact",
+    "flip",
+    "time_out",
+    "guard",
     "off_terrain",
 ) + tuple(f"term_{name}" for name in REWARD_TERMS)
 """Columns of the per-group episode statistics (hexnewton.sim.kernels.STAT_*)."""
@@ -116,7 +135,9 @@ def resolve_device(device: str) -> str:
             raise ConfigError(f"device '{device}' was asked for but no CUDA GPU is available here; use device=cpu")
         index = int(device.split(":")[1]) if ":" in device else 0
         if index >= wp.get_cuda_device_count():
-            raise ConfigError(f"device '{device}' does not exist; this machine has cuda:0..cuda:{wp.get_cuda_device_count() - 1}")
+            raise ConfigError(
+                f"device '{device}' does not exist; this machine has cuda:0..cuda:{wp.get_cuda_device_count() - 1}"
+            )
         return f"cuda:{index}"
     if device != "cpu":
         raise ConfigError(f"unknown device '{device}'; accepted: cpu, cuda, cuda:N")
@@ -150,7 +171,9 @@ def build_robot_builder(env_cfg: EnvCfg, height: float = 0.3, contact_gap: float
     if contact_gap is not None:
         builder.rigid_gap = contact_gap
     builder.add_urdf(
-        str(urdf), xform=wp.transform((0.0, 0.0, height), wp.quat_identity()), floating=True,
+        str(urdf),
+        xform=wp.transform((0.0, 0.0, height), wp.quat_identity()),
+        floating=True,
         enable_self_collisions=False,
     )
     labels = [label.split("/")[-1] for label in builder.joint_label]
@@ -182,8 +205,9 @@ def keep_height_field_colliders(robot: newton.ModelBuilder, which: str) -> None:
             robot.shape_flags[shape] &= ~collide
 
 
-def add_terrain(scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float | None = None,
-                friction: float = 1.0) -> None:
+def add_terrain(
+    scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float | None = None, friction: float = 1.0
+) -> None:
     """The ground: a plane, or the terrain's height field (the scene's last shape), of the given friction."""
     cfg = newton.ModelBuilder.ShapeConfig(mu=friction, gap=contact_gap)
     if terrain.is_plane:
@@ -192,8 +216,13 @@ def add_terrain(scene: newton.ModelBuilder, terrain: Terrain, contact_gap: float
     rows, cols = terrain.heights.shape
     lo, hi = float(terrain.heights.min()), float(terrain.heights.max())
     field = newton.Heightfield(
-        data=terrain.heights, nrow=rows, ncol=cols, hx=terrain.size_x / 2, hy=terrain.size_y / 2,
-        min_z=lo, max_z=hi if hi > lo else lo + 1e-3,
+        data=terrain.heights,
+        nrow=rows,
+        ncol=cols,
+        hx=terrain.size_x / 2,
+        hy=terrain.size_y / 2,
+        min_z=lo,
+        max_z=hi if hi > lo else lo + 1e-3,
     )
     scene.add_shape_heightfield(heightfield=field, cfg=cfg)
 
@@ -210,7 +239,14 @@ class HexapodEnv(VecEnv):
             its own seed and its own episode statistics).
     """
 
-    def __init__(self, cfg: EnvCfg | DictConfig, num_envs: int, device: str = "cpu", seed: int | list[int] = 0, group_size: int | None = None):
+    def __init__(
+        self,
+        cfg: EnvCfg | DictConfig,
+        num_envs: int,
+        device: str = "cpu",
+        seed: int | list[int] = 0,
+        group_size: int | None = None,
+    ):
         if not isinstance(num_envs, int) or num_envs <= 0:
             raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
         if isinstance(cfg, DictConfig):
@@ -236,17 +272,21 @@ class HexapodEnv(VecEnv):
         self.layout = ObservationLayout(ACTOR_TERMS)
         self.privileged_layout = ObservationLayout(PRIVILEGED_TERMS)
 
-        self.terrain = make_terrain(cfg.terrain.name, cfg.terrain.params, seed=cfg.terrain.seed, module=cfg.terrain.module)
+        self.terrain = make_terrain(
+            cfg.terrain.name, cfg.terrain.params, seed=cfg.terrain.seed, module=cfg.terrain.module
+        )
         if self.terrain.cell_size > MAX_TERRAIN_CELL:
             raise ConfigError(
-                f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than {MAX_TERRAIN_CELL} m: "
+                f"terrain '{cfg.terrain.name}' has a cell size of {self.terrain.cell_size:.3f} m, coarser than "
+                f"{MAX_TERRAIN_CELL} m: "
                 "the robot's feet (about 0.2 m apart) would stand on one facet; raise the terrain's resolution"
             )
         self.spawn_box = self._spawn_box()
         self.contact_pipeline = contact_pipeline(cfg.solver.contacts, self.terrain)
         if cfg.solver.sorted_contacts and self.contact_pipeline == "newton" and num_envs > SORTED_CONTACTS_MAX_ENVS:
             raise ConfigError(
-                f"env.solver.sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs on a height field (Newton sorts at "
+                f"env.solver.sorted_contacts=true takes at most {SORTED_CONTACTS_MAX_ENVS} envs on a height field "
+                "(Newton sorts at "
                 f"most {SORTED_CONTACTS_MAX_TRIANGLE_PAIRS} triangle pairs, and each world needs "
                 f"{SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD}); got num_envs={num_envs}: use fewer envs or "
                 "env.solver.sorted_contacts=false"
@@ -277,15 +317,19 @@ class HexapodEnv(VecEnv):
         x, y = (float(v) for v in point)
         t = self.terrain
         if not t.is_plane and not (abs(x) <= t.size_x / 2 - 0.5 and abs(y) <= t.size_y / 2 - 0.5):
-            raise ConfigError(f"env.spawn_point {[x, y]} is not on the terrain: its height map spans "
-                              f"|x| <= {t.size_x / 2} m, |y| <= {t.size_y / 2} m; a spawn point lies at least 0.5 m "
-                              "inside its edge")
+            raise ConfigError(
+                f"env.spawn_point {[x, y]} is not on the terrain: its height map spans "
+                f"|x| <= {t.size_x / 2} m, |y| <= {t.size_y / 2} m; a spawn point lies at least 0.5 m "
+                "inside its edge"
+            )
         return wp.vec4(x, x, y, y)
 
     def _build_model(self) -> None:
         cfg = self.cfg
         terrain_top = 0.0 if self.terrain.is_plane else float(self.terrain.heights.max())
-        gap = cfg.solver.contact_gap if self.contact_pipeline == "newton" else None  # MuJoCo Warp's contacts: as built before
+        gap = (
+            cfg.solver.contact_gap if self.contact_pipeline == "newton" else None
+        )  # MuJoCo Warp's contacts: as built before
         robot = build_robot_builder(cfg, height=terrain_top + 0.3, contact_gap=gap)
         leg_shapes = None
         if self.contact_pipeline == "newton":
@@ -308,7 +352,8 @@ class HexapodEnv(VecEnv):
         # rows; on height fields Newton's pipeline (16 envs on rough_010, random position targets, CPU) found up
         # to 38 per world within 2 x env.solver.contact_gap (0.01 m each then), and none overflowed in the preview of
         # 300 walking envs. Oversized buffers cost time in every step (kernels loop over them): the earlier 4 x shapes /
-        # 6 x contacts sizing ran the 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never silent (warn_if_overflowed).
+        # 6 x contacts sizing ran the 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never
+        # silent (warn_if_overflowed).
         # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
         # constraint rows stay sized from the per-world figure.
         nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
@@ -324,7 +369,9 @@ class HexapodEnv(VecEnv):
             ls_iterations=cfg.solver.ls_iterations,
             nconmax=nconmax,
             njmax=njmax,
-            deterministic=wp.DeterministicMode.RUN_TO_RUN if cfg.solver.deterministic and self.wp_device != "cpu" else None,
+            deterministic=wp.DeterministicMode.RUN_TO_RUN
+            if cfg.solver.deterministic and self.wp_device != "cpu"
+            else None,
         )
         # hitting the solver's iteration limit in a step is normal under random actions; don't print it
         opt = self.solver.mjw_model.opt
@@ -344,8 +391,15 @@ class HexapodEnv(VecEnv):
             self.newton_contacts = self.collision_pipeline.contacts()
         self.leg_contacts = None
         if leg_shapes is not None:
-            self.leg_contacts = LegHeightFieldContacts(self.model, self.num_envs, robot.shape_count, *leg_shapes,
-                                                       self.terrain.heights, self.terrain.size_x, self.terrain.size_y)
+            self.leg_contacts = LegHeightFieldContacts(
+                self.model,
+                self.num_envs,
+                robot.shape_count,
+                *leg_shapes,
+                self.terrain.heights,
+                self.terrain.size_x,
+                self.terrain.size_y,
+            )
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -371,7 +425,10 @@ class HexapodEnv(VecEnv):
         femur_caps = shapes(int(segment_body[0, 1]), int(newton.GeoType.CAPSULE))
         box = shapes(base, int(newton.GeoType.BOX))
         if not (foot and tibia_caps and femur_caps and box):
-            raise ConfigError(f"URDF '{self.cfg.urdf}' needs a sphere foot and a capsule on each tibia, a capsule on each femur and a box on the base")
+            raise ConfigError(
+                f"URDF '{self.cfg.urdf}' needs a sphere foot and a capsule on each tibia, a capsule on each femur "
+                "and a box on the base"
+            )
         foot_xform = robot.shape_transform[foot[0]]
         self._np_geometry = {
             "segment_body": segment_body,
@@ -383,9 +440,13 @@ class HexapodEnv(VecEnv):
         default_q = np.clip(np.zeros(len(JOINT_NAMES), dtype=np.float32), lower, upper)
         # standing height: the base above the lowest foot bottom in the default pose
         fk_state = self._default_pose_body_q(robot, joint_ids, default_q)
-        foot_z = [_transform_point(fk_state[segment_body[leg, 2]], self._np_geometry["foot_offset"])[2] for leg in range(6)]
+        foot_z = [
+            _transform_point(fk_state[segment_body[leg, 2]], self._np_geometry["foot_offset"])[2] for leg in range(6)
+        ]
         stand_height = float(fk_state[base][2] - (min(foot_z) - self._np_geometry["foot_radius"]))
-        pairs = sorted({tuple(sorted((LEG_NAMES.index(a), LEG_NAMES.index(b)))) for a, ns in NEIGHBOUR_RING.items() for b in ns})
+        pairs = sorted(
+            {tuple(sorted((LEG_NAMES.index(a), LEG_NAMES.index(b)))) for a, ns in NEIGHBOUR_RING.items() for b in ns}
+        )
 
         geo = kernels.RobotGeometry()
         geo.bodies_per_world = robot.body_count
@@ -498,31 +559,64 @@ class HexapodEnv(VecEnv):
                 self.collision_pipeline.collide(self.state_0, found)
                 if self.leg_contacts is not None:
                     self.leg_contacts.write(self.state_0, found)
-                wp.launch(kernels.record_count_overflow_kernel, dim=1,
-                          inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen, 0])
+                wp.launch(
+                    kernels.record_count_overflow_kernel,
+                    dim=1,
+                    inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen, 0],
+                )
                 narrow = self.collision_pipeline.narrow_phase
-                wp.launch(kernels.record_count_overflow_kernel, dim=1,
-                          inputs=[narrow.triangle_pairs_count, narrow.max_triangle_pairs, self.overflow_seen, 1])
+                wp.launch(
+                    kernels.record_count_overflow_kernel,
+                    dim=1,
+                    inputs=[narrow.triangle_pairs_count, narrow.max_triangle_pairs, self.overflow_seen, 1],
+                )
             self.solver.step(self.state_0, self.state_1, self.control, self.newton_contacts, self.cfg.physics_dt)
             if i == self.cfg.decimation - 1 and self.cfg.decimation % 2 == 1:
                 self.state_0.assign(self.state_1)  # keep state_0 the same buffer for the captured graph
             else:
                 self.state_0, self.state_1 = self.state_1, self.state_0
         overflow = self.solver.mjw_data.overflow
-        wp.launch(kernels.record_overflow_kernel, dim=overflow.shape[0], inputs=[overflow, CAPACITY_OVERFLOW_BITS, self.overflow_seen])
+        wp.launch(
+            kernels.record_overflow_kernel,
+            dim=overflow.shape[0],
+            inputs=[overflow, CAPACITY_OVERFLOW_BITS, self.overflow_seen],
+        )
 
     def _reset_done(self, base_height: float | None = None) -> None:
         """Reset the envs whose done flag is set (in-kernel mask; no host round-trip): to their rest state after the
         drop once it is known, else standing (or ``base_height`` [m] above the ground)."""
         s = self.state_0
         height = self.stand_height + 0.005 if base_height is None else base_height
-        self._launch(kernels.reset_envs_kernel, [
-            self.done_wp, self.geometry, self.terrain_sampler, self.spawn_box, float(height),
-            float(self.cfg.init_joint_noise), int(self.restore_rest), self.rest_q, self.rest_qd,
-            self.env_seed, int(self.group_size), self.reset_count, s.joint_q, s.joint_qd, self.last_action, self.previous_action,
-            self.control.joint_f, self.control.joint_target_q, self.episode_length_wp, self.episode_terms,
-            self.episode_return, self.spawn_x, self.left_terrain, self.world_mask, self.articulation_mask,
-        ])
+        self._launch(
+            kernels.reset_envs_kernel,
+            [
+                self.done_wp,
+                self.geometry,
+                self.terrain_sampler,
+                self.spawn_box,
+                float(height),
+                float(self.cfg.init_joint_noise),
+                int(self.restore_rest),
+                self.rest_q,
+                self.rest_qd,
+                self.env_seed,
+                int(self.group_size),
+                self.reset_count,
+                s.joint_q,
+                s.joint_qd,
+                self.last_action,
+                self.previous_action,
+                self.control.joint_f,
+                self.control.joint_target_q,
+                self.episode_length_wp,
+                self.episode_terms,
+                self.episode_return,
+                self.spawn_x,
+                self.left_terrain,
+                self.world_mask,
+                self.articulation_mask,
+            ],
+        )
         self.solver.reset(s, world_mask=self.world_mask, flags=int(newton.StateFlags.NONE))
         newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.articulation_mask)
 
@@ -542,34 +636,83 @@ class HexapodEnv(VecEnv):
 
     def _observe(self) -> None:
         sl = self.layout.slices
-        self._launch(kernels.compute_observations_kernel, [
-            self.state_0.body_q, self.state_0.body_qd, self.last_action, self.geometry, self.terrain_sampler,
-            int(self.cfg.segment_frame == "world"), float(self.cfg.contact_margin),
-            sl["segment_positions"].start, sl["foot_contacts"].start, sl["orientation"].start, sl["last_action"].start,
-            self.actor_obs, self.privileged_obs, self.foot_contact,
-        ])
+        self._launch(
+            kernels.compute_observations_kernel,
+            [
+                self.state_0.body_q,
+                self.state_0.body_qd,
+                self.last_action,
+                self.geometry,
+                self.terrain_sampler,
+                int(self.cfg.segment_frame == "world"),
+                float(self.cfg.contact_margin),
+                sl["segment_positions"].start,
+                sl["foot_contacts"].start,
+                sl["orientation"].start,
+                sl["last_action"].start,
+                self.actor_obs,
+                self.privileged_obs,
+                self.foot_contact,
+            ],
+        )
 
     def _step_device(self) -> None:
         """Everything one control step does on the device (captured as a graph on CUDA)."""
         s = self.state_0
-        wp.launch(kernels.copy_actions_kernel, dim=(self.num_envs, self.num_actions), inputs=[self.last_action, self.previous_action])
-        self._launch(kernels.apply_actions_kernel, [
-            self.actions_wp, self.geometry, int(self.cfg.action_mode == "position"), float(self.cfg.action_clip),
-            float(self.cfg.torque_limit), float(self.cfg.position_scale), self.last_action,
-            self.control.joint_f, self.control.joint_target_q,
-        ])
+        wp.launch(
+            kernels.copy_actions_kernel,
+            dim=(self.num_envs, self.num_actions),
+            inputs=[self.last_action, self.previous_action],
+        )
+        self._launch(
+            kernels.apply_actions_kernel,
+            [
+                self.actions_wp,
+                self.geometry,
+                int(self.cfg.action_mode == "position"),
+                float(self.cfg.action_clip),
+                float(self.cfg.torque_limit),
+                float(self.cfg.position_scale),
+                self.last_action,
+                self.control.joint_f,
+                self.control.joint_target_q,
+            ],
+        )
         self._physics()
         s = self.state_0
         self.any_guarded.zero_()
         self.any_done.zero_()
-        self._launch(kernels.evaluate_step_kernel, [
-            s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.last_action, self.previous_action, self.control.joint_f,
-            self.geometry, self.terrain_sampler, self.termination_cfg, self.reward_weights, float(self.cfg.torque_limit),
-            int(self.group_size), self.episode_length_wp, self.episode_terms, self.episode_return, self.spawn_x,
-            self.left_terrain, self.reward_wp, self.done_wp, self.time_out_wp, self.stats, self.final_episode,
-            self.guard_mask,
-            self.any_guarded, self.any_done,
-        ])
+        self._launch(
+            kernels.evaluate_step_kernel,
+            [
+                s.body_q,
+                s.body_qd,
+                s.joint_q,
+                s.joint_qd,
+                self.last_action,
+                self.previous_action,
+                self.control.joint_f,
+                self.geometry,
+                self.terrain_sampler,
+                self.termination_cfg,
+                self.reward_weights,
+                float(self.cfg.torque_limit),
+                int(self.group_size),
+                self.episode_length_wp,
+                self.episode_terms,
+                self.episode_return,
+                self.spawn_x,
+                self.left_terrain,
+                self.reward_wp,
+                self.done_wp,
+                self.time_out_wp,
+                self.stats,
+                self.final_episode,
+                self.guard_mask,
+                self.any_guarded,
+                self.any_done,
+            ],
+        )
         # only in a step where some world was guarded / some env is done (in the recording: conditional nodes)
         wp.capture_if(self.any_guarded, on_true=self._clear_guarded_worlds)
         wp.capture_if(self.any_done, on_true=self._reset_done)
@@ -609,7 +752,9 @@ class HexapodEnv(VecEnv):
         return self.get_observations()
 
     def get_observations(self) -> TensorDict:
-        return TensorDict({"policy": self.obs_buf, "privileged": self.privileged_buf}, batch_size=[self.num_envs], device=self.device)
+        return TensorDict(
+            {"policy": self.obs_buf, "privileged": self.privileged_buf}, batch_size=[self.num_envs], device=self.device
+        )
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self.actions.copy_(actions)
@@ -646,18 +791,29 @@ class HexapodEnv(VecEnv):
             self._overflow_warned = True
             d = self.solver.mjw_data
             if seen[0]:
-                print(f"WARNING: the simulation ran out of contact or constraint capacity ({self.contact_pipeline} contacts, {d.naconmax} for "
-                      f"{self.num_envs} worlds, {d.njmax} constraint rows per world) and dropped some: the physics of "
-                      f"this run is not the intended one. Raise env.solver.nconmax (contacts per world) or "
-                      f"env.solver.njmax.", flush=True)
+                print(
+                    f"WARNING: the simulation ran out of contact or constraint capacity ({self.contact_pipeline} "
+                    f"contacts, {d.naconmax} for "
+                    f"{self.num_envs} worlds, {d.njmax} constraint rows per world) and dropped some: the physics of "
+                    f"this run is not the intended one. Raise env.solver.nconmax (contacts per world) or "
+                    f"env.solver.njmax.",
+                    flush=True,
+                )
             if seen[1]:
                 narrow = self.collision_pipeline.narrow_phase
-                advice = ("use fewer envs in one simulator or env.solver.sorted_contacts=false (then "
-                          f"{NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world)" if self.cfg.solver.sorted_contacts else
-                          "raise hexnewton.sim.env.NEWTON_TRIANGLE_PAIRS_PER_WORLD")
-                print(f"WARNING: Newton's collision pipeline tested more height-field cells than its buffer holds "
-                      f"({narrow.max_triangle_pairs} triangle pairs for {self.num_envs} worlds) and dropped some contacts: "
-                      f"the physics of this run is not the intended one; {advice}.", flush=True)
+                advice = (
+                    "use fewer envs in one simulator or env.solver.sorted_contacts=false (then "
+                    f"{NEWTON_TRIANGLE_PAIRS_PER_WORLD} per world)"
+                    if self.cfg.solver.sorted_contacts
+                    else "raise hexnewton.sim.env.NEWTON_TRIANGLE_PAIRS_PER_WORLD"
+                )
+                print(
+                    f"WARNING: Newton's collision pipeline tested more height-field cells than its buffer holds "
+                    f"({narrow.max_triangle_pairs} triangle pairs for {self.num_envs} worlds) and dropped some "
+                    "contacts: "
+                    f"the physics of this run is not the intended one; {advice}.",
+                    flush=True,
+                )
         return True
 
     def pop_guard_count(self) -> int:
@@ -665,7 +821,12 @@ class HexapodEnv(VecEnv):
         (every guarded reset ends an episode); clears only that column."""
         column = self.stats.numpy()[:, kernels.STAT_GUARD]
         count = int(column.sum())
-        wp.launch(kernels.zero_stat_column_kernel, dim=self.num_groups, inputs=[self.stats, int(kernels.STAT_GUARD)], device=self.wp_device)
+        wp.launch(
+            kernels.zero_stat_column_kernel,
+            dim=self.num_groups,
+            inputs=[self.stats, int(kernels.STAT_GUARD)],
+            device=self.wp_device,
+        )
         return count
 
     # --- helpers for tests, play and evaluation -------------------------------------------------------
@@ -706,7 +867,12 @@ class HexapodEnv(VecEnv):
         """(num_envs, 6, 3) foot sphere centres [m, world]."""
         poses = self.state_0.body_q.numpy().reshape(self.num_envs, -1, 7)
         seg = self._np_geometry["segment_body"]
-        return np.stack([[_transform_point(poses[e, seg[leg, 2]], self._np_geometry["foot_offset"]) for leg in range(6)] for e in range(self.num_envs)])
+        return np.stack(
+            [
+                [_transform_point(poses[e, seg[leg, 2]], self._np_geometry["foot_offset"]) for leg in range(6)]
+                for e in range(self.num_envs)
+            ]
+        )
 
     def terrain_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Terrain height [m] under points, by the same bilinear rule the kernels use (:meth:`Terrain.height_at`)."""

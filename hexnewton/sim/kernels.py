@@ -243,7 +243,9 @@ def apply_actions_kernel(
         last_action[env, j] = a
         command = geo.command_sign[j] * a
         if action_mode == ACTION_TORQUE:
-            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = wp.clamp(command * torque_limit, -torque_limit, torque_limit)
+            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = wp.clamp(
+                command * torque_limit, -torque_limit, torque_limit
+            )
         else:
             target = wp.clamp(geo.default_q[j] + position_scale * command, geo.joint_lower[j], geo.joint_upper[j])
             joint_target_q[env * geo.coords_per_world + geo.joint_coord[j]] = target

@@ -56,8 +56,9 @@ def closest_point_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) ->
 
 
 @wp.func
-def triangle_vertex(heights: wp.array2d[float], row: int, col: int, x0: float, y0: float, dx: float,
-                    dy: float) -> wp.vec3:
+def triangle_vertex(
+    heights: wp.array2d[float], row: int, col: int, x0: float, y0: float, dx: float, dy: float
+) -> wp.vec3:
     """The height field's grid point ``(row, col)`` [m]."""
     return wp.vec3(x0 + float(col) * dx, y0 + float(row) * dy, heights[row, col])
 

@@ -1,9 +1,10 @@
 """Closed-form contacts of the legs with a height field (``env.solver.leg_contacts=closed_form``).
 
 Newton's collision pipeline tests every robot shape against each height-field triangle under its bounding box with a
-generic convex test (GJK/MPR); on rough ground that is most of a training iteration's GPU time (docs/PERFORMANCE.md,
-"Newton's height-field contacts on an H200"). The legs' shapes are spheres and capsules, whose distance to a triangle has a closed form
-(``hexnewton.sim.leg_contact_kernels``). With ``closed_form`` those shapes leave Newton's pipeline, which keeps the boxes
+generic convex test (GJK/MPR); on rough ground that is most of a training iteration's GPU time (docs/CONTACTS.md).
+The legs' shapes are spheres and capsules, whose distance to a triangle has a closed form
+(``hexnewton.sim.leg_contact_kernels``). With ``closed_form`` those shapes leave Newton's pipeline, which keeps the
+boxes
 (body and coxa links), and one thread per leg shape writes its contacts into the same :class:`newton.Contacts` after
 the pipeline has run, in the pipeline's convention, for SolverMuJoCo to take as it takes Newton's.
 """
@@ -47,15 +48,25 @@ class LegHeightFieldContacts:
         size_x, size_y: its extent [m], centred on the origin.
     """
 
-    def __init__(self, model: newton.Model, worlds: int, shapes_per_robot: int, robot_shapes: list[int],
-                 robot_kinds: list[int], heights: np.ndarray, size_x: float, size_y: float):
+    def __init__(
+        self,
+        model: newton.Model,
+        worlds: int,
+        shapes_per_robot: int,
+        robot_shapes: list[int],
+        robot_kinds: list[int],
+        heights: np.ndarray,
+        size_x: float,
+        size_y: float,
+    ):
         self.ground_shape = model.shape_count - 1  # after the robots' shapes (and a catch plane, if any)
         last_is_height_field = int(model.shape_type.numpy()[-1]) == int(newton.GeoType.HFIELD)
         if self.ground_shape < worlds * shapes_per_robot or not last_is_height_field:
             raise ConfigError("env.solver.leg_contacts=closed_form needs the height field as the model's last shape")
         if not np.allclose(model.shape_transform.numpy()[-1], [0, 0, 0, 0, 0, 0, 1]):
-            raise ConfigError("env.solver.leg_contacts=closed_form takes a height field centred on the origin, "
-                              "unrotated")
+            raise ConfigError(
+                "env.solver.leg_contacts=closed_form takes a height field centred on the origin, unrotated"
+            )
         device = model.device
         offsets = np.arange(worlds)[:, None] * shapes_per_robot
         shapes = (offsets + np.asarray(robot_shapes)[None]).ravel().astype(np.int32)
@@ -72,17 +83,40 @@ class LegHeightFieldContacts:
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
         m = self.model
-        wp.launch(lk.reserve_contact_slots_kernel, dim=1,
-                  inputs=[contacts.rigid_contact_count, self.slots, self.first_slot], device=m.device)
+        wp.launch(
+            lk.reserve_contact_slots_kernel,
+            dim=1,
+            inputs=[contacts.rigid_contact_count, self.slots, self.first_slot],
+            device=m.device,
+        )
         wp.launch(
             lk.leg_height_field_contacts_kernel,
             dim=self.leg_shapes.shape[0],
-            inputs=[state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin,
-                    self.leg_shapes, self.leg_kinds, self.ground_shape, self.contact_range, self.heights,
-                    self.hx, self.hy, self.first_slot,
-                    contacts.rigid_contact_shape0, contacts.rigid_contact_shape1, contacts.rigid_contact_point0,
-                    contacts.rigid_contact_point1, contacts.rigid_contact_offset0, contacts.rigid_contact_offset1,
-                    contacts.rigid_contact_normal, contacts.rigid_contact_margin0, contacts.rigid_contact_margin1,
-                    contacts.rigid_contact_tids, contacts.rigid_contact_max],
+            inputs=[
+                state.body_q,
+                m.shape_body,
+                m.shape_transform,
+                m.shape_scale,
+                m.shape_margin,
+                self.leg_shapes,
+                self.leg_kinds,
+                self.ground_shape,
+                self.contact_range,
+                self.heights,
+                self.hx,
+                self.hy,
+                self.first_slot,
+                contacts.rigid_contact_shape0,
+                contacts.rigid_contact_shape1,
+                contacts.rigid_contact_point0,
+                contacts.rigid_contact_point1,
+                contacts.rigid_contact_offset0,
+                contacts.rigid_contact_offset1,
+                contacts.rigid_contact_normal,
+                contacts.rigid_contact_margin0,
+                contacts.rigid_contact_margin1,
+                contacts.rigid_contact_tids,
+                contacts.rigid_contact_max,
+            ],
             device=m.device,
         )

@@ -1,9 +1,10 @@
 """Terrains: a registry of generators, each a function from parameters (+ seed) to a :class:`Terrain`.
 
-A new terrain is one function decorated with :func:`register_terrain`; tasks name it in their config
-(``terrain.name``, ``terrain.params``, and ``terrain.module``: the module or ``.py`` file that registers a terrain of
-your own, imported before the terrain is built, so training, play and evaluation all find it). All robots share one terrain: every robot lives in its own
-simulated world, so robots spawned at the same place never touch each other.
+A new terrain is one function decorated with :func:`register_terrain`; tasks name it in their config (``terrain.name``,
+``terrain.params``, and ``terrain.module``: the module or ``.py`` file that registers a terrain of your own, imported
+before the terrain is built, so training, play and evaluation all find it; ``plugins=`` does the same for any script).
+All robots share one terrain: every robot lives in its own simulated world, so robots spawned at the same place never
+touch each other.
 """
 
 from __future__ import annotations
@@ -60,7 +61,9 @@ class Terrain:
         r0 = np.minimum(np.floor(v).astype(int), rows - 2)
         fu, fv = u - c0, v - r0
         h = self.heights
-        return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * ((1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1])
+        return (1 - fv) * ((1 - fu) * h[r0, c0] + fu * h[r0, c0 + 1]) + fv * (
+            (1 - fu) * h[r0 + 1, c0] + fu * h[r0 + 1, c0 + 1]
+        )
 
 
 def surface_statistics(terrain: Terrain, window: float = 0.4) -> dict[str, float]:
@@ -77,9 +80,12 @@ def surface_statistics(terrain: Terrain, window: float = 0.4) -> dict[str, float
     slope = np.degrees(np.arctan(np.hypot(gx, gy)))
     size = int(round(window / cell)) + 1
     relief = ndimage.maximum_filter(h, size=size) - ndimage.minimum_filter(h, size=size)
-    return {"cell_m": cell, "median_slope_deg": float(np.median(slope)),
-            "p90_slope_deg": float(np.percentile(slope, 90)),
-            "median_relief_m": float(np.median(relief))}
+    return {
+        "cell_m": cell,
+        "median_slope_deg": float(np.median(slope)),
+        "p90_slope_deg": float(np.percentile(slope, 90)),
+        "median_relief_m": float(np.median(relief)),
+    }
 
 
 TerrainFn = Callable[..., Terrain]
@@ -150,11 +156,15 @@ def validate_heights(terrain: Terrain, name: str) -> None:
         raise ConfigError(f"terrain '{name}': heights must be a 2-d grid of at least 2 x 2, got shape {heights.shape}")
     if not np.all(np.isfinite(heights)):
         bad = int(np.size(heights) - np.count_nonzero(np.isfinite(heights)))
-        raise ConfigError(f"terrain '{name}': height field contains {bad} non-finite values (NaN/inf); heights must be finite [m]")
+        raise ConfigError(
+            f"terrain '{name}': height field contains {bad} non-finite values (NaN/inf); heights must be finite [m]"
+        )
     if terrain.size_x <= 0 or terrain.size_y <= 0:
         raise ConfigError(f"terrain '{name}': size must be positive [m], got {terrain.size_x} x {terrain.size_y}")
     x0, x1, y0, y1 = terrain.spawn_box
-    if not (-terrain.size_x / 2 <= x0 <= x1 <= terrain.size_x / 2 and -terrain.size_y / 2 <= y0 <= y1 <= terrain.size_y / 2):
+    if not (
+        -terrain.size_x / 2 <= x0 <= x1 <= terrain.size_x / 2 and -terrain.size_y / 2 <= y0 <= y1 <= terrain.size_y / 2
+    ):
         raise ConfigError(f"terrain '{name}': spawn box {terrain.spawn_box} does not lie inside the terrain")
 
 
@@ -218,7 +228,9 @@ def diamond_square_heights(levels: int, roughness: float, rng: np.random.Generat
     while step > 1:
         half = step // 2
         # diamond step: centre of each square = mean of its corners + noise
-        corners = h[0:-1:step, 0:-1:step] + h[0:-1:step, step::step] + h[step::step, 0:-1:step] + h[step::step, step::step]
+        corners = (
+            h[0:-1:step, 0:-1:step] + h[0:-1:step, step::step] + h[step::step, 0:-1:step] + h[step::step, step::step]
+        )
         h[half::step, half::step] = corners / 4 + rng.uniform(-scale, scale, corners.shape)
         # square step: edge midpoints = mean of their (up to four) neighbours + noise
         for row_start, col_start in ((0, half), (half, 0)):
@@ -272,7 +284,9 @@ def diamond_square(
     levels = int(round(np.log2(max(resolution - 1, 1))))
     if resolution < 3 or 2**levels + 1 != resolution:
         accepted = [2**k + 1 for k in range(2, 12)]
-        raise ConfigError(f"terrain 'diamond_square': resolution must be 2**k + 1 grid points, got {resolution}; accepted: {accepted}")
+        raise ConfigError(
+            f"terrain 'diamond_square': resolution must be 2**k + 1 grid points, got {resolution}; accepted: {accepted}"
+        )
     if not (isinstance(tiles_x, int) and tiles_x >= 1):
         raise ConfigError(f"terrain 'diamond_square': tiles_x must be a whole number >= 1, got {tiles_x!r}")
     if not (isinstance(tiles_y, int) and tiles_y >= 1 and tiles_y % 2 == 1):

@@ -61,6 +61,8 @@ def main(argv: list[str]) -> int:
     args, _ = parse_options(argv, EXPORT_OPTIONS)
     src, dst = Path(args["src"]), Path(args["dst"])
     counts = export_study(src, dst, args["finished_only"])
-    print(f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
-          f"from {src} to {dst}")
+    print(
+        f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
+        f"from {src} to {dst}"
+    )
     return 0

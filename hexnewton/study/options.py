@@ -4,26 +4,54 @@ that ``--help`` is answered without importing torch, Warp or Newton."""
 from hexnewton.cli import Option
 
 STUDY_OPTIONS = [
-    Option("seeds", int, 15, "controllers per architecture and training terrain (seeds first_seed, first_seed+1, ...)",
-           minimum=1),
+    Option(
+        "seeds",
+        int,
+        15,
+        "controllers per architecture and training terrain (seeds first_seed, first_seed+1, ...)",
+        minimum=1,
+    ),
     Option("first_seed", int, 0, "the first seed", minimum=0),
-    Option("archs", str, "centralized,decentralized", "architectures, comma-separated",
-           choices=("centralized", "decentralized"), listed=True),
+    Option(
+        "archs",
+        str,
+        "centralized,decentralized",
+        "architectures, comma-separated",
+        choices=("centralized", "decentralized"),
+        listed=True,
+    ),
     Option("train_terrains", str, "flat,rough_010", "training terrains, comma-separated (flat, rough_010)"),
     Option("eval_terrains", str, None, "evaluation terrains, comma-separated (unset: the profile's)"),
     Option("episodes", int, 100, "evaluation episodes per controller and terrain", minimum=1),
-    Option("device", str, "auto", "auto (cuda; on a machine without one, an error: give device=cpu to run here), "
-           "cpu, cuda or cuda:N"),
+    Option(
+        "device",
+        str,
+        "auto",
+        "auto (cuda; on a machine without one, an error: give device=cpu to run here), cpu, cuda or cuda:N",
+    ),
     Option("out", str, "logs/study", "the study directory (resumed if it exists)"),
     Option("profile", str, "scaled", "scaled or paper (hexnewton.study.profiles)", choices=("scaled", "paper")),
-    Option("swap", str, "", "factors taken from the other profile, comma-separated (ppo, episode, robot, friction, "
-           "map, evaluation)"),
-    Option("variants", str, "", "one study per variant in out/<variant>, trained at once: factors joined by '+', "
-           "variants by ','"),
+    Option(
+        "swap",
+        str,
+        "",
+        "factors taken from the other profile, comma-separated (ppo, episode, robot, friction, map, evaluation)",
+    ),
+    Option(
+        "variants",
+        str,
+        "",
+        "one study per variant in out/<variant>, trained at once: factors joined by '+', variants by ','",
+    ),
     Option("train_from", str, None, "evaluate the controllers of this study directory instead of training"),
     Option("batched_updates", bool, False, "the PPO updates of a simulator's learners as one vmapped computation"),
-    Option("eval_joint_noise", float, None, "[rad] evaluation starts moved by up to this much per joint (unset: "
-           "the profile's)", minimum=0),
+    Option(
+        "eval_joint_noise",
+        float,
+        None,
+        "[rad] evaluation starts moved by up to this much per joint (unset: the profile's)",
+        minimum=0,
+    ),
     Option("gpus", int, 1, "processes, one per GPU, that share the training", minimum=1),
     Option("shard", str, None, "k/N: train the k-th of N shares only (set by gpus=N for its workers)"),
 ]

@@ -21,7 +21,9 @@ def read_progress(path: str | Path) -> dict[str, np.ndarray]:
     return {key: np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows]) for key in rows[0]}
 
 
-def plot_learning_curves(runs: dict[str, list[Path]], out: str | Path, *, column: str = "mean_return", title: str = "") -> None:
+def plot_learning_curves(
+    runs: dict[str, list[Path]], out: str | Path, *, column: str = "mean_return", title: str = ""
+) -> None:
     """Mean ± std over seeds of ``column`` against env steps, one line per label in ``runs``."""
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for label, paths in runs.items():
@@ -38,7 +40,12 @@ def plot_learning_curves(runs: dict[str, list[Path]], out: str | Path, *, column
             std = np.nanstd(values, axis=0)
             ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
     ax.set_xlabel("env steps")
-    ax.set_ylabel({"mean_return": "mean episode return (sum of v_x per step)", "mean_forward_velocity": "forward velocity [m/s]"}.get(column, column))
+    ax.set_ylabel(
+        {
+            "mean_return": "mean episode return (sum of v_x per step)",
+            "mean_forward_velocity": "forward velocity [m/s]",
+        }.get(column, column)
+    )
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
@@ -74,7 +81,9 @@ def plot_progress_columns(progress: str | Path, columns: list[str], out: str | P
     missing = [c for c in columns if c not in data]
     if missing:
         raise KeyError(f"{progress} has no column(s) {missing}; it has {sorted(data)}")
-    fig, axes = plt.subplots(len(columns), 1, figsize=(6.5, 1.9 * len(columns) + 0.6), dpi=120, sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        len(columns), 1, figsize=(6.5, 1.9 * len(columns) + 0.6), dpi=120, sharex=True, squeeze=False
+    )
     for ax, column in zip(axes[:, 0], columns):
         ax.plot(data["env_steps"], data[column], lw=1.2)
         ax.set_ylabel(column, fontsize=8)
@@ -92,10 +101,22 @@ def plot_forest(rows: list[dict], out: str | Path, *, title: str = "", xlabel: s
     fig, ax = plt.subplots(figsize=(7, 0.55 * len(rows) + 1.4), dpi=120)
     y = np.arange(len(rows))[::-1]
     for yi, row in zip(y, rows):
-        ax.errorbar(row["difference"], yi, xerr=[[row["difference"] - row["low"]], [row["high"] - row["difference"]]],
-                    fmt="o", color="C0" if yi != y[0] else "C3", capsize=3)
-        ax.annotate(f"p = {row['welch_p']:.2g}", (row["high"], yi), xytext=(6, 0), textcoords="offset points",
-                    va="center", fontsize=8)
+        ax.errorbar(
+            row["difference"],
+            yi,
+            xerr=[[row["difference"] - row["low"]], [row["high"] - row["difference"]]],
+            fmt="o",
+            color="C0" if yi != y[0] else "C3",
+            capsize=3,
+        )
+        ax.annotate(
+            f"p = {row['welch_p']:.2g}",
+            (row["high"], yi),
+            xytext=(6, 0),
+            textcoords="offset points",
+            va="center",
+            fontsize=8,
+        )
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_yticks(y, [row["label"] for row in rows])
     ax.set_xlabel(xlabel)
@@ -106,20 +127,35 @@ def plot_forest(rows: list[dict], out: str | Path, *, title: str = "", xlabel: s
     plt.close(fig)
 
 
-def plot_gait(foot_contacts: np.ndarray, control_dt: float, leg_names: list[str], out: str | Path, *,
-              title: str = "") -> None:
+def plot_gait(
+    foot_contacts: np.ndarray, control_dt: float, leg_names: list[str], out: str | Path, *, title: str = ""
+) -> None:
     """The gait diagram of one robot: a row per leg in ``leg_names``' order (top to bottom), dark where that foot
     touches the ground; ``foot_contacts`` is (steps, legs) of booleans, one row per control step of ``control_dt``
     [s]. The duty factor (fraction of time in contact) is written beside each row."""
     contacts = np.asarray(foot_contacts, dtype=bool)
     steps, legs = contacts.shape
     fig, ax = plt.subplots(figsize=(8, 0.35 * legs + 1.2), dpi=120)
-    ax.imshow(~contacts.T, aspect="auto", cmap="gray", vmin=0, vmax=1, interpolation="nearest",
-              extent=(0.0, steps * control_dt, legs - 0.5, -0.5))
+    ax.imshow(
+        ~contacts.T,
+        aspect="auto",
+        cmap="gray",
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+        extent=(0.0, steps * control_dt, legs - 0.5, -0.5),
+    )
     ax.set_yticks(range(legs), leg_names)
     for leg in range(legs):
-        ax.annotate(f"{contacts[:, leg].mean():.0%}", (1.0, leg), xycoords=("axes fraction", "data"), xytext=(4, 0),
-                    textcoords="offset points", va="center", fontsize=8)
+        ax.annotate(
+            f"{contacts[:, leg].mean():.0%}",
+            (1.0, leg),
+            xycoords=("axes fraction", "data"),
+            xytext=(4, 0),
+            textcoords="offset points",
+            va="center",
+            fontsize=8,
+        )
     ax.set_xlabel("time [s]")
     ax.set_title(title or "gait: foot contacts (dark) per leg; duty factor on the right", fontsize=10)
     fig.tight_layout()

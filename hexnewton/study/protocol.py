@@ -48,16 +48,29 @@ def save_interval(args: dict, overrides: list[str], terrain: str) -> int:
 
 def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, seed: int, interval: int):
     """The training config of one controller of the study's variant (its profile with its swapped factors)."""
-    return profiles.config_for(args["profile"], terrain, args["swap"],
-                               [f"arch={arch}", f"seed={seed}", f"device={args['device']}", f"run_name={arch}_s{seed}",
-                                f"save_interval={interval}", *overrides])
+    return profiles.config_for(
+        args["profile"],
+        terrain,
+        args["swap"],
+        [
+            f"arch={arch}",
+            f"seed={seed}",
+            f"device={args['device']}",
+            f"run_name={arch}_s{seed}",
+            f"save_interval={interval}",
+            *overrides,
+        ],
+    )
 
 
 def same_training(a, b) -> bool:
     """Whether two run configs train the same controller (the device and where its files go aside)."""
-    keep = lambda cfg: {k: v for k, v in from_yaml_text(to_yaml(cfg), "a run config").items()  # noqa: E731
-                        if k not in ("device", "log_root", "resume", "save_interval")}
-    return keep(a) == keep(b)
+
+    def kept(cfg) -> dict:
+        resolved = from_yaml_text(to_yaml(cfg), "a run config")
+        return {k: v for k, v in resolved.items() if k not in ("device", "log_root", "resume", "save_interval")}
+
+    return kept(a) == kept(b)
 
 
 def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "") -> tuple[list[dict], list]:
@@ -68,8 +81,11 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
     printed (a variant's name)."""
     controllers, sims = [], []
     source = Path(args["train_from"]) if args.get("train_from") else out
-    mine = [(a, sd) for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"])
-            if i % args["shards"] == args["shard"]]
+    mine = [
+        (a, sd)
+        for i, (a, sd) in enumerate((a, sd) for a in args["archs"] for sd in args["seeds"])
+        if i % args["shards"] == args["shard"]
+    ]
     name = f"[{label}] " if label else ""
     for terrain in args["train_terrains"]:
         interval = save_interval(args, overrides, terrain)
@@ -79,15 +95,19 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
             run_dir = source / "train" / terrain / f"{arch}_s{seed}"
             total = iterations_for(cfg)
             final = run_dir / f"model_{total}.pt"
-            controllers.append({"arch": arch, "train_terrain": terrain, "seed": seed, "checkpoint": final, "iterations": total})
+            controllers.append(
+                {"arch": arch, "train_terrain": terrain, "seed": seed, "checkpoint": final, "iterations": total}
+            )
             if args.get("train_from"):
                 saved = run_dir / "config.yaml"
                 if not final.is_file() or not saved.is_file():
                     raise ConfigError(f"train_from={source}: {final} is missing; train that study first")
                 if not same_training(from_yaml_text(saved.read_text(), str(saved)), cfg):
-                    raise ConfigError(f"train_from={source}: {run_dir} was trained with other settings than this "
-                                      f"variant (profile={args['profile']} swap={','.join(args['swap']) or '-'}) "
-                                      "trains")
+                    raise ConfigError(
+                        f"train_from={source}: {run_dir} was trained with other settings than this "
+                        f"variant (profile={args['profile']} swap={','.join(args['swap']) or '-'}) "
+                        "trains"
+                    )
                 continue
             if not final.is_file():
                 todo.setdefault(arch, []).append((cfg, run_dir))
@@ -95,8 +115,11 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
             print(f"{name}[train {terrain}] all {len(mine)} controllers finished", flush=True)
         for arch, learners in todo.items():
             cfgs, dirs = [c for c, _ in learners], [d for _, d in learners]
-            print(f"{name}[train {terrain}] {len(cfgs)} {arch} learners x {cfgs[0].num_envs} envs in one simulator, "
-                  f"{iterations_for(cfgs[0])} iterations each", flush=True)
+            print(
+                f"{name}[train {terrain}] {len(cfgs)} {arch} learners x {cfgs[0].num_envs} envs in one simulator, "
+                f"{iterations_for(cfgs[0])} iterations each",
+                flush=True,
+            )
             env, runners = build_learners(cfgs, dirs)
             for runner, run_dir, cfg in zip(runners, dirs, cfgs):
                 run_dir.mkdir(parents=True, exist_ok=True)
@@ -105,7 +128,8 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
                     runner.load(newest_valid_checkpoint(run_dir))
                     truncate_progress(run_dir, runner.current_learning_iteration)
                     print(f"  resuming {run_dir} at iteration {runner.current_learning_iteration + 1}", flush=True)
-            # a random stream of its own, the same for this variant, terrain, architecture and set of seeds in every call
+            # a random stream of its own, the same for this variant, terrain, architecture and set of seeds in every
+            # call
             key = f"{terrain}/{arch}/{[int(c.seed) for c in cfgs]}"
             rng_seed = zlib.crc32((f"{'+'.join(args['swap'])}/{key}" if args["swap"] else key).encode())
             sims.append(simulator_to(env, runners, iterations_for(cfgs[0]), rng_seed))
@@ -159,12 +183,20 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
             continue
         evaluated = True
         how = "sampled" if args["stochastic_evaluation"] else "mean"
-        print(f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator ({how} actions)",
-              flush=True)
+        print(
+            f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator ({how} actions)",
+            flush=True,
+        )
         ground = profiles.evaluation_terrain(args["profile"], terrain, args["swap"])
-        parts = evaluate_side_by_side([c["checkpoint"] for c in todo], terrain, episodes, args["device"],
-                                      args["eval_joint_noise"], stochastic=args["stochastic_evaluation"],
-                                      overrides=ground)
+        parts = evaluate_side_by_side(
+            [c["checkpoint"] for c in todo],
+            terrain,
+            episodes,
+            args["device"],
+            args["eval_joint_noise"],
+            stochastic=args["stochastic_evaluation"],
+            overrides=ground,
+        )
         for c, part in zip(todo, parts):
             write_episode_csv(eval_path(out, c, terrain), part)
     return evaluated
@@ -180,8 +212,10 @@ def check_same_study(earlier: dict | None, current: dict, out: Path) -> None:
     if differ:
         was = " ".join(f"{k}={before[k]}" for k in differ)
         now = " ".join(f"{k}={current[k]}" for k in differ)
-        raise ConfigError(f"{out} holds a study made with {was}; this call asks for {now}: give it another out= or "
-                          "the study's own settings")
+        raise ConfigError(
+            f"{out} holds a study made with {was}; this call asks for {now}: give it another out= or "
+            "the study's own settings"
+        )
 
 
 def study_settings(earlier: dict | None, current: dict) -> dict:
@@ -206,12 +240,32 @@ def write_summary(args: dict, controllers: list[dict], out: Path) -> None:
             path = eval_path(out, c, terrain)
             data = read_eval_csv(path)
             if data is None:
-                raise ConfigError(f"evaluation result {path} is missing or corrupt; rerun scripts/study.py with the same arguments")
-            r = {k: np.array([row[k] for row in data["rows"]]) for k in ("return", "length", "distance", "mean_velocity", "end_reason")}
-            s = summarize({"return": r["return"].astype(float), "length": r["length"].astype(float), "distance": r["distance"].astype(float),
-                           "mean_velocity": r["mean_velocity"].astype(float), "end_reason": r["end_reason"]})
-            rows.append({"controller": controller_name(c["arch"], c["train_terrain"], c["seed"]), "arch": c["arch"],
-                         "train_terrain": c["train_terrain"], "seed": c["seed"], "eval_terrain": terrain, **s})
+                raise ConfigError(
+                    f"evaluation result {path} is missing or corrupt; rerun scripts/study.py with the same arguments"
+                )
+            r = {
+                k: np.array([row[k] for row in data["rows"]])
+                for k in ("return", "length", "distance", "mean_velocity", "end_reason")
+            }
+            s = summarize(
+                {
+                    "return": r["return"].astype(float),
+                    "length": r["length"].astype(float),
+                    "distance": r["distance"].astype(float),
+                    "mean_velocity": r["mean_velocity"].astype(float),
+                    "end_reason": r["end_reason"],
+                }
+            )
+            rows.append(
+                {
+                    "controller": controller_name(c["arch"], c["train_terrain"], c["seed"]),
+                    "arch": c["arch"],
+                    "train_terrain": c["train_terrain"],
+                    "seed": c["seed"],
+                    "eval_terrain": terrain,
+                    **s,
+                }
+            )
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         w.writeheader()
@@ -226,7 +280,11 @@ def train_on_gpus(argv: list[str], gpus: int, device: str) -> None:
     for rank in range(gpus):
         rank_device = f"cuda:{rank}" if device.startswith("cuda") else "cpu"
         args = [a for a in argv if not a.startswith(("gpus=", "device=", "shard="))]
-        procs.append(subprocess.Popen([sys.executable, str(STUDY_SCRIPT), *args, f"device={rank_device}", f"shard={rank}/{gpus}"]))
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, str(STUDY_SCRIPT), *args, f"device={rank_device}", f"shard={rank}/{gpus}"]
+            )
+        )
     failed = [rank for rank, p in enumerate(procs) if p.wait() != 0]
     if failed:
         raise ConfigError(f"training shards {failed} of {gpus} failed (see their output above); rerun to resume")
@@ -241,14 +299,26 @@ def study_args(own: dict, swap: list[str]) -> dict:
     profiles.check_swapped(swap)
     evaluation = profiles.evaluation_settings(profile, swap)
     noise = own["eval_joint_noise"] if own["eval_joint_noise"] is not None else evaluation.evaluation_joint_noise
-    args = {"seeds": list(range(first, first + own["seeds"])), "archs": own["archs"].split(","),
-            "train_terrains": own["train_terrains"].split(","),
-            "eval_terrains": (own["eval_terrains"].split(",") if own["eval_terrains"] is not None
-                              else list(profiles.PROFILES[profile].evaluation_terrains)),
-            "episodes": own["episodes"], "eval_joint_noise": noise, "device": own["device"],
-            "batched_updates": own["batched_updates"],
-            "shard": shard, "shards": shards, "profile": profile, "swap": swap,
-            "stochastic_evaluation": evaluation.stochastic_evaluation, "train_from": own["train_from"]}
+    args = {
+        "seeds": list(range(first, first + own["seeds"])),
+        "archs": own["archs"].split(","),
+        "train_terrains": own["train_terrains"].split(","),
+        "eval_terrains": (
+            own["eval_terrains"].split(",")
+            if own["eval_terrains"] is not None
+            else list(profiles.PROFILES[profile].evaluation_terrains)
+        ),
+        "episodes": own["episodes"],
+        "eval_joint_noise": noise,
+        "device": own["device"],
+        "batched_updates": own["batched_updates"],
+        "shard": shard,
+        "shards": shards,
+        "profile": profile,
+        "swap": swap,
+        "stochastic_evaluation": evaluation.stochastic_evaluation,
+        "train_from": own["train_from"],
+    }
     for terrain in args["train_terrains"]:  # before any work
         profiles.check_train_terrain(terrain)
     return args
@@ -271,8 +341,9 @@ def study_device(device: str, given: bool) -> str:
     if device == "auto" or device.startswith("cuda"):
         if not torch.cuda.is_available():
             named = f"device={device}" if given else "the study (device=auto)"
-            raise ConfigError(f"{named} needs CUDA, but torch sees no CUDA device here; give device=cpu (small sizes: "
-                              "see --help)")
+            raise ConfigError(
+                f"{named} needs CUDA, but torch sees no CUDA device here; give device=cpu (small sizes: see --help)"
+            )
         return "cuda" if device == "auto" else device
     if device != "cpu":
         raise ConfigError(f"unknown device '{device}'; accepted: auto, cpu, cuda, cuda:N")
@@ -285,12 +356,16 @@ def variant_list(own: dict) -> list[list[str]]:
     if not own["variants"]:
         return [[f for f in own["swap"].split(",") if f]]
     if own["swap"] or own["train_from"] or own["gpus"] > 1:
-        raise ConfigError("variants= trains several variants at once, each in out/<variant>; it takes no swap=, "
-                          "train_from= or gpus= (run those as studies of their own)")
+        raise ConfigError(
+            "variants= trains several variants at once, each in out/<variant>; it takes no swap=, "
+            "train_from= or gpus= (run those as studies of their own)"
+        )
     variants = [[f for f in v.split("+") if f] for v in own["variants"].split(",") if v]
     if any(not v for v in variants) or len({"+".join(v) for v in variants}) != len(variants):
-        raise ConfigError(f"variants={own['variants']}: each variant names one or more factors joined by '+', "
-                          f"each variant once; factors: {', '.join(profiles.FACTORS)}")
+        raise ConfigError(
+            f"variants={own['variants']}: each variant names one or more factors joined by '+', "
+            f"each variant once; factors: {', '.join(profiles.FACTORS)}"
+        )
     return variants
 
 
@@ -301,15 +376,24 @@ class CallRecord:
     over calls. Variants trained together record the same training time, that of all of them."""
 
     def __init__(self, out: Path, earlier: dict, settings: dict, device: str, call_started: float):
-        self.out, self.earlier, self.settings, self.device, self.call_started = out, earlier, settings, device, call_started
+        self.out, self.earlier, self.settings, self.device, self.call_started = (
+            out,
+            earlier,
+            settings,
+            device,
+            call_started,
+        )
         self.this_call = {"device": device, "versions": package_versions(), "settings": settings}
 
     def __call__(self, key: str, seconds: float) -> None:
         self.this_call[key] = seconds
         self.this_call["call_wall_s"] = time.perf_counter() - self.call_started
         self.out.mkdir(parents=True, exist_ok=True)
-        meta = {"device": self.device, "settings": study_settings(self.earlier.get("settings"), self.settings),
-                "calls": self.earlier.get("calls", []) + [self.this_call]}
+        meta = {
+            "device": self.device,
+            "settings": study_settings(self.earlier.get("settings"), self.settings),
+            "calls": self.earlier.get("calls", []) + [self.this_call],
+        }
         atomic_write_text(self.out / "study.json", json.dumps(meta, indent=1))  # a kill leaves the last one whole
 
     def phases(self) -> str:
@@ -325,8 +409,9 @@ def main(argv: list[str], started: float | None = None) -> int:
     own["device"] = study_device(own["device"], any(a.startswith("device=") for a in argv))
     variants = variant_list(own)
     named = bool(own["variants"])
-    studies = [(study_args(own, swap), Path(own["out"]) / "+".join(swap) if named else Path(own["out"]))
-               for swap in variants]  # every variant's settings checked before any work
+    studies = [
+        (study_args(own, swap), Path(own["out"]) / "+".join(swap) if named else Path(own["out"])) for swap in variants
+    ]  # every variant's settings checked before any work
     if own["shard"]:  # a worker of train_on_gpus: train its share of the learners, nothing else
         args, out = studies[0]
         train_phase(args, overrides, out)
@@ -352,8 +437,9 @@ def main(argv: list[str], started: float | None = None) -> int:
         t = time.perf_counter()
         train_on_gpus(argv, gpus, own["device"])
         records[0]("train_s", time.perf_counter() - t)
-    prepared = [prepare_training(args, overrides, out, label="+".join(args["swap"]) if named else "")
-                for args, out in studies]
+    prepared = [
+        prepare_training(args, overrides, out, label="+".join(args["swap"]) if named else "") for args, out in studies
+    ]
     training = [record for record, (_, sims) in zip(records, prepared) if sims]
 
     def progress(seconds: float) -> None:

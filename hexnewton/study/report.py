@@ -22,11 +22,23 @@ PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean,
     ("rough_010", "rough_010"): (424.30, 40.09, 382.42, 51.23, 0.023),
 }
 PAPER_TOP10_P, PAPER_EFFECT, PAPER_REACHED = 0.041, 1.02, (2187, 5000)
-PHASE_NAMES = {"eval_s": "evaluation", "train_s": "training (every terrain and architecture at once)",
-               "train_flat_s": "training on flat", "train_rough_010_s": "training on rough_010"}
+PHASE_NAMES = {
+    "eval_s": "evaluation",
+    "train_s": "training (every terrain and architecture at once)",
+    "train_flat_s": "training on flat",
+    "train_rough_010_s": "training on rough_010",
+}
 # REFERENCE.md, baselines ppo2: 1 env, 1024 steps per update, 32 minibatches, 10 epochs, lr 1e-4 constant, 5000 updates
-PAPER_PPO = {"envs": 1, "steps_per_env": 1024, "batch": 1024, "minibatches": 32, "minibatch": 32, "epochs": 10,
-             "learning_rate": "1e-4 constant", "updates": 5000}
+PAPER_PPO = {
+    "envs": 1,
+    "steps_per_env": 1024,
+    "batch": 1024,
+    "minibatches": 32,
+    "minibatch": 32,
+    "epochs": 10,
+    "learning_rate": "1e-4 constant",
+    "updates": 5000,
+}
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -50,10 +62,16 @@ def check_both_architectures(study: Path, summary: list[dict]) -> None:
     summary.csv needs controllers of both architectures, and every training terrain both architectures' learning
     curves (a study made one architecture per call is reported once the last call is done)."""
     for tr, ev in sorted({(r["train_terrain"], r["eval_terrain"]) for r in summary}):
-        missing = [a for a in ARCHS if not any(r["arch"] == a and r["train_terrain"] == tr and r["eval_terrain"] == ev for r in summary)]
+        missing = [
+            a
+            for a in ARCHS
+            if not any(r["arch"] == a and r["train_terrain"] == tr and r["eval_terrain"] == ev for r in summary)
+        ]
         if missing:
-            raise ConfigError(f"{study / 'summary.csv'} has no {' or '.join(missing)} controllers trained on {tr} and "
-                              f"evaluated on {ev}; the report compares both architectures (run scripts/study.py for the missing ones)")
+            raise ConfigError(
+                f"{study / 'summary.csv'} has no {' or '.join(missing)} controllers trained on {tr} and "
+                f"evaluated on {ev}; the report compares both architectures (run scripts/study.py for the missing ones)"
+            )
     for tr in sorted({r["train_terrain"] for r in summary}):
         for arch in ARCHS:
             if not list((study / "train" / tr).glob(f"{arch}_s*/progress.csv")):
@@ -61,12 +79,21 @@ def check_both_architectures(study: Path, summary: list[dict]) -> None:
 
 
 def scores(summary: list[dict], arch: str, eval_terrain: str, train_terrain: str) -> np.ndarray:
-    return np.array([float(r["mean_return"]) for r in summary
-                     if r["arch"] == arch and r["eval_terrain"] == eval_terrain and r["train_terrain"] == train_terrain])
+    return np.array(
+        [
+            float(r["mean_return"])
+            for r in summary
+            if r["arch"] == arch and r["eval_terrain"] == eval_terrain and r["train_terrain"] == train_terrain
+        ]
+    )
 
 
-END_COLUMNS = (("falls", "falls"), ("self_collisions", "self-collisions"), ("off_terrain", "off the terrain"),
-               ("time_outs", "time-outs"))
+END_COLUMNS = (
+    ("falls", "falls"),
+    ("self_collisions", "self-collisions"),
+    ("off_terrain", "off the terrain"),
+    ("time_outs", "time-outs"),
+)
 """summary.csv columns that count how evaluation episodes ended, and their headings in the report."""
 
 
@@ -86,7 +113,9 @@ def episode_ends(summary: list[dict]) -> list[dict]:
     return rows
 
 
-def learning_curves(study: Path, train_terrain: str) -> dict[str, tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+def learning_curves(
+    study: Path, train_terrain: str
+) -> dict[str, tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
     """Per architecture: how many seeds trained on ``train_terrain``, and their mean curve (env steps, mean, std)."""
     paths = {a: sorted((study / "train" / train_terrain).glob(f"{a}_s*/progress.csv")) for a in ARCHS}
     return {a: (len(ps), mean_curve([read_csv(p) for p in ps])) for a, ps in paths.items()}
@@ -106,8 +135,13 @@ def plot_curves(train_terrain: str, curves: dict, marker: dict | None, out: Path
     if marker and marker.get("env_steps") is not None:
         ax.axvline(marker["env_steps"], color="k", ls="--", lw=1)
         ax.axhline(marker["centralized_final"], color="0.5", ls=":", lw=1)
-        ax.annotate(f"decentralized reaches centralized final\nat {marker['env_steps']:,.0f} steps ({marker['fraction']:.0%})",
-                    (marker["env_steps"], marker["centralized_final"]), fontsize=7, xytext=(5, -30), textcoords="offset points")
+        ax.annotate(
+            f"decentralized reaches centralized final\nat {marker['env_steps']:,.0f} steps ({marker['fraction']:.0%})",
+            (marker["env_steps"], marker["centralized_final"]),
+            fontsize=7,
+            xytext=(5, -30),
+            textcoords="offset points",
+        )
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean episode return")
     ax.set_title(f"learning curves, trained on {train_terrain} (mean ± std over seeds)")
@@ -191,12 +225,23 @@ def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
             cfg = from_yaml_text(path.read_text(), str(path))
             ppo = cfg.ppo
             batch = cfg.num_envs * ppo.num_steps_per_env
-            rows.append({"train_terrain": tr, "arch": arch, "envs": cfg.num_envs, "steps_per_env": ppo.num_steps_per_env,
-                         "batch": batch, "minibatches": ppo.num_mini_batches, "minibatch": batch // ppo.num_mini_batches,
-                         "epochs": ppo.num_learning_epochs,
-                         "learning_rate": f"{ppo.learning_rate:g} {ppo.schedule}" + (f" (KL {ppo.desired_kl:g})" if ppo.schedule == "adaptive" else ""),
-                         "updates": iterations_for(cfg), "contacts": cfg.env.solver.contacts,
-                         "leg_contacts": cfg.env.solver.leg_contacts})
+            rows.append(
+                {
+                    "train_terrain": tr,
+                    "arch": arch,
+                    "envs": cfg.num_envs,
+                    "steps_per_env": ppo.num_steps_per_env,
+                    "batch": batch,
+                    "minibatches": ppo.num_mini_batches,
+                    "minibatch": batch // ppo.num_mini_batches,
+                    "epochs": ppo.num_learning_epochs,
+                    "learning_rate": f"{ppo.learning_rate:g} {ppo.schedule}"
+                    + (f" (KL {ppo.desired_kl:g})" if ppo.schedule == "adaptive" else ""),
+                    "updates": iterations_for(cfg),
+                    "contacts": cfg.env.solver.contacts,
+                    "leg_contacts": cfg.env.solver.leg_contacts,
+                }
+            )
     return rows
 
 
@@ -225,10 +270,18 @@ def ablation_rows(studies: list[Path]) -> list[dict]:
             d, c = scores(summary, "decentralized", ev, tr), scores(summary, "centralized", ev, tr)
             if len(d) == 0 or len(c) == 0:
                 continue
-            rows.append({"study": str(study), "label": variant_label(settings),
-                         "swap": "+".join(settings.get("swap", [])),
-                         "eval_terrain": ev, "train_terrain": tr, "decentralized_mean": float(np.mean(d)),
-                         "centralized_mean": float(np.mean(c)), **difference_of_means(d, c)})
+            rows.append(
+                {
+                    "study": str(study),
+                    "label": variant_label(settings),
+                    "swap": "+".join(settings.get("swap", [])),
+                    "eval_terrain": ev,
+                    "train_terrain": tr,
+                    "decentralized_mean": float(np.mean(d)),
+                    "centralized_mean": float(np.mean(c)),
+                    **difference_of_means(d, c),
+                }
+            )
     return rows
 
 
@@ -241,8 +294,9 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
 
     if not ablation.is_dir():
         raise ConfigError(f"ablation={ablation} is not a directory of studies (scripts/study.py out=<it>/<factor>)")
-    variants = sorted(d for d in ablation.iterdir()
-                      if (d / "study.json").is_file() and d.resolve() != baseline.resolve())
+    variants = sorted(
+        d for d in ablation.iterdir() if (d / "study.json").is_file() and d.resolve() != baseline.resolve()
+    )
     rows = ablation_rows([baseline, *variants])
     if not rows:
         raise ConfigError(f"no study under {baseline} or {ablation} evaluated controllers trained on flat")
@@ -255,23 +309,34 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
         mine = [r for r in rows if (r["eval_terrain"], r["train_terrain"]) == (ev, tr)]
         if mine:
             figures.append(f"forest_{ev}.png")
-            plot_forest(mine, ablation / figures[-1], title=f"trained on {tr}, evaluated on {ev}",
-                        xlabel="decentralized − centralized mean score (95 % bootstrap interval)")
+            plot_forest(
+                mine,
+                ablation / figures[-1],
+                title=f"trained on {tr}, evaluated on {ev}",
+                xlabel="decentralized − centralized mean score (95 % bootstrap interval)",
+            )
     rel = Path(os.path.relpath(ablation, doc.parent))
-    lines = ["# Which factor decides: the ablation of the paper profile", "",
-             f"*Generated by `scripts/report.py ablation={ablation} baseline={baseline}`; edit the generator, not this "
-             "file.*", "",
-             "Each row is a study of controllers trained on flat ground: the paper profile, or the paper profile with "
-             "one factor (hexnewton.study.profiles.FACTORS) set as in the scaled profile. The difference is the "
-             "decentralized minus the centralized mean score, with a 95 % bootstrap interval (each architecture's "
-             "controllers resampled on their own, percentile method) and the two-tailed Welch p.", "",
-             "| evaluated on | study | controllers per architecture | decentralized | centralized | difference "
-             "| 95 % interval | Welch p |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Which factor decides: the ablation of the paper profile",
+        "",
+        f"*Generated by `scripts/report.py ablation={ablation} baseline={baseline}`; edit the generator, not this "
+        "file.*",
+        "",
+        "Each row is a study of controllers trained on flat ground: the paper profile, or the paper profile with "
+        "one factor (hexnewton.study.profiles.FACTORS) set as in the scaled profile. The difference is the "
+        "decentralized minus the centralized mean score, with a 95 % bootstrap interval (each architecture's "
+        "controllers resampled on their own, percentile method) and the two-tailed Welch p.",
+        "",
+        "| evaluated on | study | controllers per architecture | decentralized | centralized | difference "
+        "| 95 % interval | Welch p |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['eval_terrain']} | {r['label']} | {r['n_decentralized']} / {r['n_centralized']} "
-                     f"| {r['decentralized_mean']:.1f} | {r['centralized_mean']:.1f} | {r['difference']:+.1f} "
-                     f"| [{r['low']:+.1f}, {r['high']:+.1f}] | {r['welch_p']:.3g} |")
+        lines.append(
+            f"| {r['eval_terrain']} | {r['label']} | {r['n_decentralized']} / {r['n_centralized']} "
+            f"| {r['decentralized_mean']:.1f} | {r['centralized_mean']:.1f} | {r['difference']:+.1f} "
+            f"| [{r['low']:+.1f}, {r['high']:+.1f}] | {r['welch_p']:.3g} |"
+        )
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures] + [""]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines))
@@ -319,11 +384,16 @@ def main(argv: list[str]) -> int:
         figures.append(f"learning_curves_{tr}.png")
     plot_violins(summary, study / "violins.png")
     figures.append("violins.png")
-    (study / "stats.json").write_text(json.dumps({"table2": table, "learning_curve_markers": markers}, indent=1, default=float))
+    (study / "stats.json").write_text(
+        json.dumps({"table2": table, "learning_curve_markers": markers}, indent=1, default=float)
+    )
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains),
-                                   episode_ends(summary), beside))
+    doc.write_text(
+        render_markdown(
+            study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains), episode_ends(summary), beside
+        )
+    )
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
 
@@ -335,115 +405,196 @@ def fmt(mean: float, std: float) -> str:
 def discussion(table: list[dict], markers: dict, alpha: float = 0.05) -> list[str]:
     """The relations the paper reports, ours beside its: significant differences, which architecture scores higher and
     spreads less, what uneven ground costs, and how fast the decentralized curve catches up."""
-    papers = [(row, PAPER[(row["eval_terrain"], row["train_terrain"])]) for row in table
-              if (row["eval_terrain"], row["train_terrain"]) in PAPER]
+    papers = [
+        (row, PAPER[(row["eval_terrain"], row["train_terrain"])])
+        for row in table
+        if (row["eval_terrain"], row["train_terrain"]) in PAPER
+    ]
     ours_sig = [f"{r['eval_terrain']}/{r['train_terrain']}" for r in table if r["welch_p"] <= alpha]
     paper_sig = [f"{r['eval_terrain']}/{r['train_terrain']}" for r, p in papers if p[4] <= alpha]
     higher = sum(r["decentralized_mean"] > r["centralized_mean"] for r in table)
     narrower = sum(r["decentralized_std"] < r["centralized_std"] for r in table)
-    lines = [f"- Significance (Welch p ≤ {alpha}, evaluated on / trained on): here {len(ours_sig)} of {len(table)} conditions "
-             f"({', '.join(ours_sig) or 'none'}); the paper {len(paper_sig)} of {len(papers)} ({', '.join(paper_sig) or 'none'}).",
-             f"- Which scores higher: the decentralized mean in {higher} of {len(table)} conditions here; in the paper in "
-             f"{sum(p[0] > p[2] for _, p in papers)} of {len(papers)}.",
-             f"- Spread over seeds: the decentralized scores have the smaller std in {narrower} of {len(table)} conditions "
-             f"here; in the paper in {sum(p[1] < p[3] for _, p in papers)} of {len(papers)}."]
+    lines = [
+        f"- Significance (Welch p ≤ {alpha}, evaluated on / trained on): here {len(ours_sig)} of {len(table)} "
+        "conditions "
+        f"({', '.join(ours_sig) or 'none'}); the paper {len(paper_sig)} of {len(papers)} "
+        f"({', '.join(paper_sig) or 'none'}).",
+        f"- Which scores higher: the decentralized mean in {higher} of {len(table)} conditions here; in the paper in "
+        f"{sum(p[0] > p[2] for _, p in papers)} of {len(papers)}.",
+        f"- Spread over seeds: the decentralized scores have the smaller std in {narrower} of {len(table)} conditions "
+        f"here; in the paper in {sum(p[1] < p[3] for _, p in papers)} of {len(papers)}.",
+    ]
     by_condition = {(r["eval_terrain"], r["train_terrain"]): r for r in table}
     for trained in sorted({tr for _, tr in by_condition}):
         flat, rough = by_condition.get(("flat", trained)), by_condition.get(("rough_010", trained))
         paper_flat, paper_rough = PAPER.get(("flat", trained)), PAPER.get(("rough_010", trained))
         if flat is None or rough is None:
             continue
-        ours = ", ".join(f"{arch} {rough[f'{arch}_mean'] / flat[f'{arch}_mean'] - 1:+.0%}"
-                         for arch in ("decentralized", "centralized"))
-        paper = ("" if paper_flat is None or paper_rough is None else
-                 f"; the paper: decentralized {paper_rough[0] / paper_flat[0] - 1:+.0%}, centralized "
-                 f"{paper_rough[2] / paper_flat[2] - 1:+.0%}")
-        lines.append(f"- What the 0.10 m height map costs controllers trained on {trained} (mean score on rough_010 against "
-                     f"flat): {ours}{paper}.")
+        ours = ", ".join(
+            f"{arch} {rough[f'{arch}_mean'] / flat[f'{arch}_mean'] - 1:+.0%}"
+            for arch in ("decentralized", "centralized")
+        )
+        paper = (
+            ""
+            if paper_flat is None or paper_rough is None
+            else f"; the paper: decentralized {paper_rough[0] / paper_flat[0] - 1:+.0%}, centralized "
+            f"{paper_rough[2] / paper_flat[2] - 1:+.0%}"
+        )
+        lines.append(
+            f"- What the 0.10 m height map costs controllers trained on {trained} (mean score on rough_010 against "
+            f"flat): {ours}{paper}."
+        )
     for trained, m in markers.items():
         if m and m.get("fraction") is not None:
-            lines.append(f"- Learning speed, trained on {trained}: the decentralized mean reaches the centralized final mean at "
-                         f"{m['fraction']:.0%} of training here, at {PAPER_REACHED[0] / PAPER_REACHED[1]:.0%} in the paper.")
+            lines.append(
+                f"- Learning speed, trained on {trained}: the decentralized mean reaches the centralized final mean at "
+                f"{m['fraction']:.0%} of training here, at {PAPER_REACHED[0] / PAPER_REACHED[1]:.0%} in the paper."
+            )
     return lines
 
 
-def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], markers: dict, figures: list[str],
-                    setup: list[dict], ends: list[dict], beside: tuple[str, dict] | None = None) -> str:
+def render_markdown(
+    study: Path,
+    doc: Path,
+    meta: dict,
+    table: list[dict],
+    markers: dict,
+    figures: list[str],
+    setup: list[dict],
+    ends: list[dict],
+    beside: tuple[str, dict] | None = None,
+) -> str:
     import os
 
     rel = Path(os.path.relpath(study, doc.parent))
     calls = meta.get("calls", [])
-    seconds = [{k: v for k, v in call.items() if k.endswith("_s") and k != "call_wall_s" and isinstance(v, (int, float))}
-               for call in calls]
-    # a call's wall-clock time with its imports and start-up (call_wall_s, in study.json files written since it was added), else its phases' sum
+    seconds = [
+        {k: v for k, v in call.items() if k.endswith("_s") and k != "call_wall_s" and isinstance(v, (int, float))}
+        for call in calls
+    ]
+    # a call's wall-clock time with its imports and start-up (call_wall_s, in the study.json files that have it), else
+    # its phases' sum
     total = sum(call.get("call_wall_s", sum(phases.values())) for call, phases in zip(calls, seconds))
     train = sum(v for call in seconds for k, v in call.items() if k.startswith("train"))
     evaluation = sum(call.get("eval_s", 0) for call in seconds)
     devices = sorted({call.get("device", meta.get("device")) for call in calls}) or [meta.get("device")]
-    lines = ["# Reproduction of Schilling et al. (2020)", "",
-             "*Generated by `scripts/report.py` from the result files in "
-             f"`{study}`; edit the generator, not this file.*", "",
-             f"Device: {', '.join(map(str, devices))}. Wall-clock time of the study: {total:.0f} s over {len(calls)} call(s) "
-             f"(whole calls, start-up included; of it train {train:.0f} s, evaluation {evaluation:.0f} s). "
-             f"Settings: `{json.dumps(meta.get('settings'))}`.", "",
-             "## Time per phase", "",
-             "| call | device | phase | wall-clock [s] |", "|---|---|---|---|"]
+    lines = [
+        "# Reproduction of Schilling et al. (2020)",
+        "",
+        f"*Generated by `scripts/report.py` from the result files in `{study}`; edit the generator, not this file.*",
+        "",
+        f"Device: {', '.join(map(str, devices))}. Wall-clock time of the study: {total:.0f} s over {len(calls)} "
+        "call(s) "
+        f"(whole calls, start-up included; of it train {train:.0f} s, evaluation {evaluation:.0f} s). "
+        f"Settings: `{json.dumps(meta.get('settings'))}`.",
+        "",
+        "## Time per phase",
+        "",
+        "| call | device | phase | wall-clock [s] |",
+        "|---|---|---|---|",
+    ]
     for i, (call, phases) in enumerate(zip(calls, seconds), start=1):
         device = call.get("device", meta.get("device"))
         lines += [f"| {i} | {device} | {PHASE_NAMES.get(k, k)} | {v:.1f} |" for k, v in phases.items()]
         if "call_wall_s" in call:
             lines.append(f"| {i} | {device} | whole call (start-up included) | {call['call_wall_s']:.1f} |")
     same_regime = all(row["batch"] == PAPER_PPO["batch"] and row["updates"] == PAPER_PPO["updates"] for row in setup)
-    lines += ["",
-             "## PPO set-up against the paper's", "",
-             ("The paper's regime: 1024 samples per update and 5000 updates (from several envs instead of one)."
-              if same_regime
-              else "Same sample budget per controller; the batch per update is larger (many envs instead of one), so "
-                   "there are fewer, larger updates."), "",
-             "| controllers | envs | steps per env and update | batch | minibatches | minibatch | epochs | learning rate | updates |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## PPO set-up against the paper's",
+        "",
+        (
+            "The paper's regime: 1024 samples per update and 5000 updates (from several envs instead of one)."
+            if same_regime
+            else "Same sample budget per controller; the batch per update is larger (many envs instead of one), so "
+            "there are fewer, larger updates."
+        ),
+        "",
+        "| controllers | envs | steps per env and update | batch | minibatches | minibatch | epochs | learning rate "
+        "| updates |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     keys = ("envs", "steps_per_env", "batch", "minibatches", "minibatch", "epochs", "learning_rate", "updates")
     for row in setup:
-        lines.append(f"| {row['arch']}, trained on {row['train_terrain']} | " + " | ".join(str(row[k]) for k in keys) + " |")
+        lines.append(
+            f"| {row['arch']}, trained on {row['train_terrain']} | " + " | ".join(str(row[k]) for k in keys) + " |"
+        )
     lines.append("| the paper (baselines ppo2) | " + " | ".join(str(PAPER_PPO[k]) for k in keys) + " |")
     if (meta.get("settings") or {}).get("batched_updates"):
-        lines += ["", "Learners of one architecture acted and were updated as one batched computation (`batched_updates=true`): "
-                  "the same PPO per learner, with each learner's action noise drawn from its group's random stream."]
+        lines += [
+            "",
+            "Learners of one architecture acted and were updated as one batched computation (`batched_updates=true`): "
+            "the same PPO per learner, with each learner's action noise drawn from its group's random stream.",
+        ]
     if "ppo.cuda_graph_update=true" in ((meta.get("settings") or {}).get("overrides") or []):
-        lines += ["", "The batched update ran as one captured CUDA graph per iteration (`ppo.cuda_graph_update=true`): the "
-                  "same computation, launched at once instead of kernel by kernel."]
-    lines += ["",
-             "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)", "",
-             "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p "
-             "| paper: decentralized | paper: centralized | paper p |"
-             + (f" {beside[0]}: decentralized | {beside[0]}: centralized | {beside[0]}: Welch p |" if beside else ""),
-             "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if beside else "")]
+        lines += [
+            "",
+            "The batched update ran as one captured CUDA graph per iteration (`ppo.cuda_graph_update=true`): the "
+            "same computation, launched at once instead of kernel by kernel.",
+        ]
+    lines += [
+        "",
+        "## Table II: mean ± std of the controllers' scores (mean return over the evaluation episodes)",
+        "",
+        "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p "
+        "| paper: decentralized | paper: centralized | paper p |"
+        + (f" {beside[0]}: decentralized | {beside[0]}: centralized | {beside[0]}: Welch p |" if beside else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if beside else ""),
+    ]
     for row in table:
         paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
         p_cols = f"{fmt(paper[0], paper[1])} | {fmt(paper[2], paper[3])} | {paper[4]:.3f}" if paper else "– | – | –"
         other = beside[1].get((row["eval_terrain"], row["train_terrain"])) if beside else None
-        b_cols = "" if not beside else (" – | – | – |" if other is None else
-                                        f" {fmt(other['decentralized_mean'], other['decentralized_std'])} | "
-                                        f"{fmt(other['centralized_mean'], other['centralized_std'])} | "
-                                        f"{other['welch_p']:.3g} |")
-        lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {fmt(row['decentralized_mean'], row['decentralized_std'])} "
-                     f"| {fmt(row['centralized_mean'], row['centralized_std'])} | {row['welch_p']:.3g} | {row['cohens_d']:.2f} "
-                     f"| {row['top10_ranksum_p']:.3g} | {p_cols} |{b_cols}")
-    lines += ["", "## How the evaluation episodes ended", "",
-              "Counts over all controllers of a kind; an episode that reaches the time limit is a time-out, one whose robot "
-              "comes within 0.5 m of the height map's edge is off the terrain (both are truncations, not failures).", "",
-              "| evaluated on | trained on | controllers | episodes | " + " | ".join(h for _, h in END_COLUMNS)
-              + " | mean distance [m] |", "|---|---|---|---|" + "---|" * len(END_COLUMNS) + "---|"]
+        b_cols = (
+            ""
+            if not beside
+            else (
+                " – | – | – |"
+                if other is None
+                else f" {fmt(other['decentralized_mean'], other['decentralized_std'])} | "
+                f"{fmt(other['centralized_mean'], other['centralized_std'])} | "
+                f"{other['welch_p']:.3g} |"
+            )
+        )
+        lines.append(
+            f"| {row['eval_terrain']} | {row['train_terrain']} | "
+            f"{fmt(row['decentralized_mean'], row['decentralized_std'])} "
+            f"| {fmt(row['centralized_mean'], row['centralized_std'])} | {row['welch_p']:.3g} | {row['cohens_d']:.2f} "
+            f"| {row['top10_ranksum_p']:.3g} | {p_cols} |{b_cols}"
+        )
+    lines += [
+        "",
+        "## How the evaluation episodes ended",
+        "",
+        "Counts over all controllers of a kind; an episode that reaches the time limit is a time-out, one whose robot "
+        "comes within 0.5 m of the height map's edge is off the terrain (both are truncations, not failures).",
+        "",
+        "| evaluated on | trained on | controllers | episodes | "
+        + " | ".join(h for _, h in END_COLUMNS)
+        + " | mean distance [m] |",
+        "|---|---|---|---|" + "---|" * len(END_COLUMNS) + "---|",
+    ]
     for row in ends:
         counts = " | ".join("–" if row[k] is None else str(row[k]) for k, _ in END_COLUMNS)
-        lines.append(f"| {row['eval_terrain']} | {row['train_terrain']} | {row['arch']} | {row['episodes']} | {counts} "
-                     f"| {row['mean_distance']:.1f} |")
-    lines += ["", f"Paper: top-10 rank-sum p = {PAPER_TOP10_P} and effect size {PAPER_EFFECT} on flat/flat.", "", "## Learning speed", ""]
+        lines.append(
+            f"| {row['eval_terrain']} | {row['train_terrain']} | {row['arch']} | {row['episodes']} | {counts} "
+            f"| {row['mean_distance']:.1f} |"
+        )
+    lines += [
+        "",
+        f"Paper: top-10 rank-sum p = {PAPER_TOP10_P} and effect size {PAPER_EFFECT} on flat/flat.",
+        "",
+        "## Learning speed",
+        "",
+    ]
     for tr, m in markers.items():
         if m and m.get("env_steps") is not None:
-            lines.append(f"- trained on {tr}: the decentralized mean reaches the centralized final mean ({m['centralized_final']:.1f}) "
-                         f"at {m['env_steps']:,.0f} env steps ({m['fraction']:.0%} of training); the paper: epoch "
-                         f"{PAPER_REACHED[0]} of {PAPER_REACHED[1]} ({PAPER_REACHED[0] / PAPER_REACHED[1]:.0%}).")
+            lines.append(
+                f"- trained on {tr}: the decentralized mean reaches the centralized final mean "
+                f"({m['centralized_final']:.1f}) "
+                f"at {m['env_steps']:,.0f} env steps ({m['fraction']:.0%} of training); the paper: epoch "
+                f"{PAPER_REACHED[0]} of {PAPER_REACHED[1]} ({PAPER_REACHED[0] / PAPER_REACHED[1]:.0%})."
+            )
         else:
             lines.append(f"- trained on {tr}: the decentralized mean curve does not reach the centralized final mean.")
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures]
@@ -452,13 +603,19 @@ def render_markdown(study: Path, doc: Path, meta: dict, table: list[dict], marke
         paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
         better = row["decentralized_mean"] > row["centralized_mean"]
         agree = paper is None or better == (paper[0] > paper[2])
-        lines.append(f"- eval {row['eval_terrain']} / train {row['train_terrain']}: decentralized is "
-                     f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = {row['welch_p']:.3g})"
-                     + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}."))
+        lines.append(
+            f"- eval {row['eval_terrain']} / train {row['train_terrain']}: decentralized is "
+            f"{'higher' if better else 'lower'} ({row['decentralized_mean'] - row['centralized_mean']:+.1f}, p = "
+            f"{row['welch_p']:.3g})"
+            + ("" if paper is None else f"; the paper's direction {'agrees' if agree else 'differs'}.")
+        )
     contacts = "; ".join(dict.fromkeys(contacts_used(row["contacts"], row["leg_contacts"]) for row in setup))
-    lines += ["", "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
-              f"`robots/phantomx`, {contacts}, batched PPO) and are not expected to match; the relations "
-              "are what is compared."]
+    lines += [
+        "",
+        "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
+        f"`robots/phantomx`, {contacts}, batched PPO) and are not expected to match; the relations "
+        "are what is compared.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -468,8 +625,12 @@ def contacts_used(contacts: str, leg_contacts: str) -> str:
     if contacts != "auto":
         return f"contacts found by {contacts} on every terrain (`env.solver.contacts={contacts}`)"
     if leg_contacts == "closed_form":
-        return ("MuJoCo Warp's contacts on the plane; on the height fields this project's closed-form leg contacts and "
-                "Newton's collision pipeline for the boxes (`env.solver.contacts=auto`, "
-                "`env.solver.leg_contacts=closed_form`)")
-    return ("MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields "
-            "(`env.solver.contacts=auto`, `env.solver.leg_contacts=newton`)")
+        return (
+            "MuJoCo Warp's contacts on the plane; on the height fields this project's closed-form leg contacts and "
+            "Newton's collision pipeline for the boxes (`env.solver.contacts=auto`, "
+            "`env.solver.leg_contacts=closed_form`)"
+        )
+    return (
+        "MuJoCo Warp's contacts on the plane, Newton's collision pipeline on the height fields "
+        "(`env.solver.contacts=auto`, `env.solver.leg_contacts=newton`)"
+    )

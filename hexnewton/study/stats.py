@@ -18,16 +18,23 @@ def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
 def compare_architectures(decentralized: np.ndarray, centralized: np.ndarray, top: int = 10) -> dict:
     """Mean ± std, two-tailed Welch t-test, Cohen's d and the rank-sum test on each side's ``top`` best."""
     d, c = np.asarray(decentralized, float), np.asarray(centralized, float)
-    result = {"n_decentralized": len(d), "n_centralized": len(c),
-              "decentralized_mean": float(np.mean(d)) if len(d) else float("nan"),
-              "decentralized_std": float(np.std(d, ddof=1)) if len(d) > 1 else float("nan"),
-              "centralized_mean": float(np.mean(c)) if len(c) else float("nan"),
-              "centralized_std": float(np.std(c, ddof=1)) if len(c) > 1 else float("nan"),
-              "welch_p": float("nan"), "cohens_d": cohens_d(d, c), "top10_ranksum_p": float("nan")}
+    result = {
+        "n_decentralized": len(d),
+        "n_centralized": len(c),
+        "decentralized_mean": float(np.mean(d)) if len(d) else float("nan"),
+        "decentralized_std": float(np.std(d, ddof=1)) if len(d) > 1 else float("nan"),
+        "centralized_mean": float(np.mean(c)) if len(c) else float("nan"),
+        "centralized_std": float(np.std(c, ddof=1)) if len(c) > 1 else float("nan"),
+        "welch_p": float("nan"),
+        "cohens_d": cohens_d(d, c),
+        "top10_ranksum_p": float("nan"),
+    }
     if len(d) > 1 and len(c) > 1:
         result["welch_p"] = float(stats.ttest_ind(d, c, equal_var=False).pvalue)
         k = min(top, len(d), len(c))
-        result["top10_ranksum_p"] = float(stats.mannwhitneyu(np.sort(d)[-k:], np.sort(c)[-k:], alternative="two-sided").pvalue)
+        result["top10_ranksum_p"] = float(
+            stats.mannwhitneyu(np.sort(d)[-k:], np.sort(c)[-k:], alternative="two-sided").pvalue
+        )
     return result
 
 
@@ -35,7 +42,9 @@ def mean_curve(runs: list[list[dict]], column: str = "mean_return") -> tuple[np.
     """Mean and std over runs of ``column`` against env steps (runs cut to the shortest)."""
     n = min(len(r) for r in runs)
     steps = np.array([float(row["env_steps"]) for row in runs[0][:n]])
-    values = np.array([[float(row[column]) if row[column] not in ("", None) else np.nan for row in r[:n]] for r in runs])
+    values = np.array(
+        [[float(row[column]) if row[column] not in ("", None) else np.nan for row in r[:n]] for r in runs]
+    )
     # an iteration in which no episode ended has no return: carry the previous value forward
     for v in values:
         for i in range(1, n):
@@ -59,17 +68,35 @@ def learning_curve_marker(decentralized, centralized, final_fraction: float = 0.
     return {"centralized_final": final, "env_steps": step, "fraction": step / float(steps_d[-1])}
 
 
-def difference_of_means(decentralized: np.ndarray, centralized: np.ndarray, confidence: float = 0.95,
-                        resamples: int = 10_000, seed: int = 0) -> dict:
+def difference_of_means(
+    decentralized: np.ndarray, centralized: np.ndarray, confidence: float = 0.95, resamples: int = 10_000, seed: int = 0
+) -> dict:
     """Decentralized minus centralized mean score, its bootstrap interval (each group resampled on its own,
     percentile method, scipy.stats.bootstrap) and the two-tailed Welch p."""
     d, c = np.asarray(decentralized, float), np.asarray(centralized, float)
-    out = {"n_decentralized": len(d), "n_centralized": len(c), "difference": float(np.mean(d) - np.mean(c)),
-           "low": float("nan"), "high": float("nan"), "welch_p": float("nan"), "confidence": confidence}
+    out = {
+        "n_decentralized": len(d),
+        "n_centralized": len(c),
+        "difference": float(np.mean(d) - np.mean(c)),
+        "low": float("nan"),
+        "high": float("nan"),
+        "welch_p": float("nan"),
+        "confidence": confidence,
+    }
     if len(d) > 1 and len(c) > 1:
-        interval = stats.bootstrap((d, c), lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis),
-                                   paired=False, vectorized=True, confidence_level=confidence, n_resamples=resamples,
-                                   method="percentile", random_state=np.random.default_rng(seed)).confidence_interval
-        out.update(low=float(interval.low), high=float(interval.high),
-                   welch_p=float(stats.ttest_ind(d, c, equal_var=False).pvalue))
+        interval = stats.bootstrap(
+            (d, c),
+            lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis),
+            paired=False,
+            vectorized=True,
+            confidence_level=confidence,
+            n_resamples=resamples,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        ).confidence_interval
+        out.update(
+            low=float(interval.low),
+            high=float(interval.high),
+            welch_p=float(stats.ttest_ind(d, c, equal_var=False).pvalue),
+        )
     return out

@@ -92,8 +92,11 @@ def reference_limits() -> dict:
     the reading under which its range [-2.0, -1.5] puts the foot below and outside the femur joint (along its y axis the
     foot would end above the body or under the coxa)."""
     (c_lo, c_hi), (f_lo, f_hi), (t_lo, t_hi) = (ORIGINAL_LIMITS[k] for k in ("coxa", "femur", "tibia"))
-    return {"coxa": (c_lo, c_hi), "femur": (-f_hi, -f_lo),
-            "tibia": (round(t_lo + math.pi / 2, 6), round(t_hi + math.pi / 2, 6))}
+    return {
+        "coxa": (c_lo, c_hi),
+        "femur": (-f_hi, -f_lo),
+        "tibia": (round(t_lo + math.pi / 2, 6), round(t_hi + math.pi / 2, 6)),
+    }
 
 
 REFERENCE = RobotSpec(
@@ -105,8 +108,10 @@ REFERENCE = RobotSpec(
     tibia_mass=REFERENCE_LINK_MASS,
     limits=reference_limits(),
     joint_damping=0.0,
-    comment=("the original study's robot: 8.78 kg, its femur/tibia ranges (1.0 / 0.5 rad) mapped into this model's "
-             "conventions, no joint damping; inertias are those of this model's shapes for those masses"),
+    comment=(
+        "the original study's robot: 8.78 kg, its femur/tibia ranges (1.0 / 0.5 rad) mapped into this model's "
+        "conventions, no joint damping; inertias are those of this model's shapes for those masses"
+    ),
 )
 ROBOTS = (DESIGN, REFERENCE)
 
@@ -166,31 +171,51 @@ def leg(name: str, spec: RobotSpec) -> str:
     out += (
         f'    <collision>\n      <origin xyz="{fx / 2:.6g} 0 {fz / 2:.6g}" '
         f'rpy="0 {math.pi / 2 + femur_pitch:.6g} 0"/>\n'
-        f'      <geometry>{capsule(FEMUR_RADIUS, femur_len)}</geometry>\n    </collision>\n'
+        f"      <geometry>{capsule(FEMUR_RADIUS, femur_len)}</geometry>\n    </collision>\n"
     )
     out += "  </link>\n"
     # tibia link: vertical capsule down from the tibia axis, sphere foot at the tip
     out += f'  <link name="{name}_tibia_link">\n'
-    out += inertial(spec.tibia_mass, (0, 0, -TIBIA_LENGTH / 2),
-                    rod_inertia(spec.tibia_mass, TIBIA_LENGTH, TIBIA_RADIUS, "z"))
+    out += inertial(
+        spec.tibia_mass, (0, 0, -TIBIA_LENGTH / 2), rod_inertia(spec.tibia_mass, TIBIA_LENGTH, TIBIA_RADIUS, "z")
+    )
     out += (
         f'    <collision name="{name}_tibia">\n      <origin xyz="0 0 {-tibia_rod / 2:.6g}" rpy="0 0 0"/>\n'
-        f'      <geometry>{capsule(TIBIA_RADIUS, tibia_rod)}</geometry>\n    </collision>\n'
+        f"      <geometry>{capsule(TIBIA_RADIUS, tibia_rod)}</geometry>\n    </collision>\n"
         f'    <collision name="{name}_foot">\n      <origin xyz="0 0 {-tibia_rod:.6g}" rpy="0 0 0"/>\n'
         f'      <geometry><sphere radius="{FOOT_RADIUS}"/></geometry>\n    </collision>\n'
     )
     out += "  </link>\n"
     yaw_rad = math.radians(yaw)
-    out += joint(f"{name}_coxa", "base_link", f"{name}_coxa_link", (x, y, z), (0, 0, yaw_rad), (0, 0, 1),
-                 spec.limits["coxa"],
-                 spec.joint_damping)
     out += joint(
-        f"{name}_femur", f"{name}_coxa_link", f"{name}_femur_link", (COXA_LENGTH, 0, 0), (0, 0, 0), (0, -1, 0),
-        spec.limits["femur"], spec.joint_damping,
+        f"{name}_coxa",
+        "base_link",
+        f"{name}_coxa_link",
+        (x, y, z),
+        (0, 0, yaw_rad),
+        (0, 0, 1),
+        spec.limits["coxa"],
+        spec.joint_damping,
     )
     out += joint(
-        f"{name}_tibia", f"{name}_femur_link", f"{name}_tibia_link", (fx, 0, fz), (0, 0, 0), (0, -1, 0),
-        spec.limits["tibia"], spec.joint_damping,
+        f"{name}_femur",
+        f"{name}_coxa_link",
+        f"{name}_femur_link",
+        (COXA_LENGTH, 0, 0),
+        (0, 0, 0),
+        (0, -1, 0),
+        spec.limits["femur"],
+        spec.joint_damping,
+    )
+    out += joint(
+        f"{name}_tibia",
+        f"{name}_femur_link",
+        f"{name}_tibia_link",
+        (fx, 0, fz),
+        (0, 0, 0),
+        (0, -1, 0),
+        spec.limits["tibia"],
+        spec.joint_damping,
     )
     return out
 

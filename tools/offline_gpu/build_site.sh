@@ -27,8 +27,8 @@ for f in "$work"/site.tar.xz.part-*; do
 done
 # the pure-Python dependencies the wheels lack and the GPU machine does not have (its Python 3.12 has torch, numpy,
 # scipy, matplotlib, tensorboard, onnx): omegaconf and what it requires, PyYAML (its pure-Python fallback there),
-# imageio, as installed here (gpu_prepare.pure_python_distributions); .gpu/x3, sent with the second call and unpacked
+# imageio, as installed here (prepare.pure_python_distributions); .gpu/x3, sent with the second call and unpacked
 # by tools/offline_gpu/install.sh
-python3 -c 'import sys; sys.path.insert(0, "scripts"); from gpu_prepare import pack_pure_python; pack_pure_python(sys.argv[1])' \
+python3 -c 'import sys; sys.path.insert(0, "tools/offline_gpu"); from prepare import pack_pure_python; pack_pure_python(sys.argv[1])' \
   .gpu/x3/pydeps.tgz
 ls -la .gpu/x*/

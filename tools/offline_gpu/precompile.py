@@ -1,26 +1,26 @@
 """Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
 does not spend its time compiling them (the first build on a fresh machine took 115 s on an H200).
 
-    python tools/offline_gpu/precompile.py                 # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
+    python tools/offline_gpu/precompile.py          # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
     python tools/offline_gpu/precompile.py arch=90 envs=2 out=.gpu/warp_cache from_gpu=.gpu/warp_cache_from_gpu
 
 Warp names every compiled module by a hash of its kernels and options; that hash does not depend on the
 device, so a CUDA binary compiled here with Warp's NVRTC (no GPU or driver needed) is what the GPU machine
 looks up in its kernel cache. This script steps the environment on the CPU (flat ground, a height field, and one
-with sorted contacts: the kinds of terrain contact the GPU runs build) and, each time Warp loads a module for the CPU, also
-compiles it for ``sm_<arch>`` (90: H100 and H200) with the block size the same launch would have on CUDA
+with sorted contacts: the kinds of terrain contact the GPU runs build) and, each time Warp loads a module for the
+CPU, also compiles it for ``sm_<arch>`` (90: H100 and H200) with the block size the same launch would have on CUDA
 (Warp's CPU launches use one thread per block). The CUDA binaries and their metadata are packed in 15 MiB
 parts in the form ``tools/offline_gpu/install.sh`` unpacks.
 
-Not everything can be had here: MuJoCo Warp picks some kernels and block sizes by device (CPU fallbacks with one
-thread per block, its broadphase's block size from the world count, graph-conditional solver loops only on CUDA),
-and MathDx's tile Cholesky kernels do not compile without a GPU. Those the GPU compiles, as before: a cache entry
-is found by its hash, so it can be missing but not wrong. Once a GPU machine has compiled them, its cache comes back
-with ``tools/offline_gpu/phases.sh wait`` (``warp_cache.tgz.part-*``); kept in ``.gpu/warp_cache_from_gpu/`` (``from_gpu``),
-its binaries and metadata of this Warp version (CUDA ``.cubin``, the GPU host's CPU ``.o``) are packed too. On a fresh
-H100 the first 30 x 1024-env rough-ground process took 189 s with the CPU-built cache alone (18 modules
-compiled there), 54 s with the GPU-built one and 42 s with everything compiled already (the same machine's second).
-xz packs the union of both (1.8 MB for the study's tasks) smaller than gzip packed the CPU-built part alone (2.7 MB).
+Not everything can be had here: MuJoCo Warp picks some kernels and block sizes by device (CPU fallbacks with one thread
+per block, its broadphase's block size from the world count, graph-conditional solver loops only on CUDA), and MathDx's
+tile Cholesky kernels do not compile without a GPU. Those the GPU compiles, as before: a cache entry is found by its
+hash, so it can be missing but not wrong. Once a GPU machine has compiled them, its cache comes back with
+``tools/offline_gpu/phases.sh wait`` (``warp_cache.tgz``); kept in ``.gpu/warp_cache_from_gpu/`` (``from_gpu``), its
+binaries and metadata of this Warp version (CUDA ``.cubin``, the GPU host's CPU ``.o``) are packed too. On a fresh H100
+the first 30 x 1024-env rough-ground process took 189 s with the CPU-built cache alone (18 modules compiled there), 54 s
+with the GPU-built one and 42 s with everything compiled already (the same machine's second). xz packs the union of both
+(1.8 MB for the study's tasks) smaller than gzip packed the CPU-built part alone (2.7 MB).
 """
 
 from __future__ import annotations
@@ -99,9 +99,15 @@ def step_environments(envs: int, steps: int) -> None:
     from hexnewton.config import load_config
     from hexnewton.sim.env import HexapodEnv
 
-    for overrides in (["task=hexapod_flat"], ["task=hexapod_rough"], ["task=hexapod_rough", "env.solver.sorted_contacts=true"],
-                      ["task=hexapod_rough", "env.solver.leg_contacts=newton"], ["task=hexapod_flat_paper"],
-                      ["task=hexapod_rough_paper"], ["task=hexapod_rough_paper", "env.solver.sorted_contacts=true"]):
+    for overrides in (
+        ["task=hexapod_flat"],
+        ["task=hexapod_rough"],
+        ["task=hexapod_rough", "env.solver.sorted_contacts=true"],
+        ["task=hexapod_rough", "env.solver.leg_contacts=newton"],
+        ["task=hexapod_flat_paper"],
+        ["task=hexapod_rough_paper"],
+        ["task=hexapod_rough_paper", "env.solver.sorted_contacts=true"],
+    ):
         cfg = load_config([*overrides, "device=cpu"])
         env = HexapodEnv(cfg.env, envs, device="cpu", seed=0)
         for _ in range(steps):
@@ -121,20 +127,30 @@ def gpu_built_binaries(parts_dir: Path, version: str) -> dict[str, bytes]:
     with tarfile.open(fileobj=io.BytesIO(b"".join(p.read_bytes() for p in parts)), mode="r:gz") as tar:
         for member in tar.getmembers():
             path = Path(member.name)
-            if (member.isfile() and len(path.parts) == 4 and path.parts[:2] == ("warp", version)
-                    and path.parts[2] != "lto" and path.suffix in (".cubin", ".o", ".meta")):
+            if (
+                member.isfile()
+                and len(path.parts) == 4
+                and path.parts[:2] == ("warp", version)
+                and path.parts[2] != "lto"
+                and path.suffix in (".cubin", ".o", ".meta")
+            ):
                 found[path.as_posix()] = tar.extractfile(member).read()
     return found
 
 
-def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int,
-                       from_gpu: dict[str, bytes] | None = None) -> int:
+def pack_cuda_binaries(
+    cache_dir: Path, arch: int, out: Path, part_bytes: int, from_gpu: dict[str, bytes] | None = None
+) -> int:
     """Tar the module directories that hold ``sm_<arch>`` binaries (binaries and metadata, no sources) as
     ``warp/<version>/...``, with the entries of ``from_gpu`` (``gpu_built_binaries``) that these lack, xz-compressed,
     and split it into parts; returns the number of modules packed."""
     modules = sorted({p.parent for p in cache_dir.glob(f"*/*.sm{arch}*.cubin")})
-    entries = {f"warp/{cache_dir.name}/{directory.name}/{f.name}": f.read_bytes()
-               for directory in modules for f in sorted(directory.iterdir()) if f.suffix in (".cubin", ".meta")}
+    entries = {
+        f"warp/{cache_dir.name}/{directory.name}/{f.name}": f.read_bytes()
+        for directory in modules
+        for f in sorted(directory.iterdir())
+        if f.suffix in (".cubin", ".meta")
+    }
     for name, data in (from_gpu or {}).items():
         entries.setdefault(name, data)
     buffer = io.BytesIO()
@@ -148,7 +164,7 @@ def pack_cuda_binaries(cache_dir: Path, arch: int, out: Path, part_bytes: int,
         old.unlink()
     data = buffer.getvalue()
     for i in range(0, len(data), part_bytes):
-        (out / f"warp_cache.txz.part-{i // part_bytes:02d}").write_bytes(data[i:i + part_bytes])
+        (out / f"warp_cache.txz.part-{i // part_bytes:02d}").write_bytes(data[i : i + part_bytes])
     return len({name.rsplit("/", 1)[0] for name in entries})
 
 
@@ -170,10 +186,12 @@ def main(argv: list[str]) -> int:
     if own["verbose"]:
         for name, block_dim, now in compiled:
             print(f"  {name} block_dim={block_dim}: {'compiled' if now else 'cached'}")
-    print(f"{len(compiled)} module variants for sm_{arch} ({fresh} compiled now, {len(compiled) - fresh} found in the "
-          f"cache); {count} modules packed ({size / 2**20:.1f} MiB, {len(from_gpu)} files from {own['from_gpu']}) "
-          f"into {own['out']} in "
-          f"{time.perf_counter() - started:.0f} s")
+    print(
+        f"{len(compiled)} module variants for sm_{arch} ({fresh} compiled now, {len(compiled) - fresh} found in the "
+        f"cache); {count} modules packed ({size / 2**20:.1f} MiB, {len(from_gpu)} files from {own['from_gpu']}) "
+        f"into {own['out']} in "
+        f"{time.perf_counter() - started:.0f} s"
+    )
     return 0
 
 

@@ -1,12 +1,12 @@
 """Here, on the CPU machine, before using a GPU host: make what the GPU commands carry (tools/offline_gpu/README.md),
 skipping what is already current.
 
-    python tools/offline_gpu/prepare.py              # 12-19 min the first time (18.5 on a fresh checkout), ~50 s when current
+    python tools/offline_gpu/prepare.py              # 12-19 min the first time, ~50 s when current
     python tools/offline_gpu/prepare.py force=true   # pack the site again even so
 
 1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``tools/offline_gpu/pack_wheels.sh`` (the wheels of the
-   versions installed here), then ``tools/offline_gpu/build_site.sh``. Skipped when ``.gpu/versions.json`` says they were
-   packed from the versions installed now by the ``build_site.sh`` of now.
+   versions installed here), then ``tools/offline_gpu/build_site.sh``. Skipped when ``.gpu/versions.json`` says
+   they were packed from the versions installed now by the ``build_site.sh`` of now.
 2. The CUDA kernel cache ``.gpu/warp_cache`` (``tools/offline_gpu/precompile.py``; seconds when Warp's cache here holds
    the kernels already), with the binaries of the cache a GPU brought back if ``.gpu/warp_cache_from_gpu/`` holds
    one (a ``phases.sh wait``'s ``warp_cache.tgz.part-*``: what the GPU compiled that the CPU cannot).
@@ -42,8 +42,13 @@ from hexnewton.errors import ConfigError  # noqa: E402
 
 OPTIONS = [
     Option("force", bool, False, "pack everything again, even the parts that are current"),
-    Option("resume", str, None, "a folder of an earlier wait's files (hx_small.tgz, hx_ckpt.tgz.part-*) to carry "
-           "too, spread over the calls' free room, for `phases.sh restore /tmp/wh` in the last call"),
+    Option(
+        "resume",
+        str,
+        None,
+        "a folder of an earlier wait's files (hx_small.tgz, hx_ckpt.tgz.part-*) to carry "
+        "too, spread over the calls' free room, for `phases.sh restore /tmp/wh` in the last call",
+    ),
 ]
 # what the site parts hold: pack-wheels.sh's packages (x1, x2) and build_site.sh's pure-Python ones (x3: these,
 # with what omegaconf requires at run time as its installed metadata says, pure_python_distributions())
@@ -97,6 +102,8 @@ def pack_pure_python(out: str | Path) -> None:
                 path = Path(dist.locate_file(file))
                 if path.is_file():
                     tar.add(path, arcname=str(file))
+
+
 # what pack_wheels.sh, build_site.sh and precompile.py write into .gpu/ (their parts and work files)
 GENERATED = re.compile(r"(p\d+|x\d+|call\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
 
@@ -131,8 +138,9 @@ def why_pack_again(gpu_dir: Path, stamp: dict[str, str]) -> str | None:
         packed = json.loads(stamp_file.read_text())
     except json.JSONDecodeError as err:
         return f"{stamp_file} is not JSON ({err})"
-    changed = [f"{key} {packed.get(key, 'absent')} -> {value}" for key, value in stamp.items()
-               if packed.get(key) != value]
+    changed = [
+        f"{key} {packed.get(key, 'absent')} -> {value}" for key, value in stamp.items() if packed.get(key) != value
+    ]
     return f"packed from other versions: {'; '.join(changed)}" if changed else None
 
 
@@ -157,8 +165,10 @@ def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
     """pack-wheels.sh and build_site.sh, with the entries they would delete moved aside and back."""
     aside = gpu_dir.parent / ".gpu_kept"
     if aside.exists():
-        raise ConfigError(f"{aside} exists, left by an interrupted run: move what it holds back into {gpu_dir} "
-                          "(or elsewhere) and delete it, then run this again")
+        raise ConfigError(
+            f"{aside} exists, left by an interrupted run: move what it holds back into {gpu_dir} "
+            "(or elsewhere) and delete it, then run this again"
+        )
     kept = kept_entries(gpu_dir)
     if kept:
         aside.mkdir()
@@ -188,8 +198,12 @@ LAST_CALL_EXTRAS = ("x3", "warp_cache")
 
 def tree_bytes(repo: Path = REPO) -> int:
     """The size of what every device call carries anyway: the files git tracks or would track (not ignored)."""
-    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=repo,
-                            check=True, capture_output=True).stdout.split(b"\0")
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=repo,
+        check=True,
+        capture_output=True,
+    ).stdout.split(b"\0")
     return sum((repo / name.decode()).stat().st_size for name in listed if name and (repo / name.decode()).is_file())
 
 
@@ -206,8 +220,10 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
     extras = sum(folder_bytes(gpu_dir / name) for name in LAST_CALL_EXTRAS)
     room = CALL_LIMIT - CALL_MARGIN - tree
     if room - extras <= 0:
-        raise ConfigError(f"the working tree ({tree / 2**20:.1f} MiB) leaves no room in a {CALL_LIMIT / 2**20:.0f} MiB "
-                          f"device call for the site and the kernel cache ({extras / 2**20:.1f} MiB)")
+        raise ConfigError(
+            f"the working tree ({tree / 2**20:.1f} MiB) leaves no room in a {CALL_LIMIT / 2**20:.0f} MiB "
+            f"device call for the site and the kernel cache ({extras / 2**20:.1f} MiB)"
+        )
     calls = 1
     while math.ceil(total / calls) > room or math.ceil(total / calls) + extras > room:
         calls += 1
@@ -292,12 +308,16 @@ def main(argv: list[str]) -> int:
     stamp = packing_stamp()
     missing = missing_distributions(stamp)
     if missing:  # a fresh checkout lacking omegaconf once failed after 9.6 min of packing
-        raise ConfigError(f"{', '.join(missing)} not installed here, and the site parts carry them; "
-                          f'install the project first: pip install -e ".[dev]"')
+        raise ConfigError(
+            f"{', '.join(missing)} not installed here, and the site parts carry them; "
+            f'install the project first: pip install -e ".[dev]"'
+        )
     reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
     if reason is None:
-        print(f"site parts {', '.join(SITE_PARTS)} are current (newton {stamp['newton']}, warp-lang "
-              f"{stamp['warp-lang']}, {gpu_dir / 'versions.json'}): not packed again")
+        print(
+            f"site parts {', '.join(SITE_PARTS)} are current (newton {stamp['newton']}, warp-lang "
+            f"{stamp['warp-lang']}, {gpu_dir / 'versions.json'}): not packed again"
+        )
     else:
         print(f"packing the site parts ({reason})")
         pack_site(gpu_dir, stamp)

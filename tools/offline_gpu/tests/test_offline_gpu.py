@@ -1,4 +1,5 @@
-"""The offline GPU tools (tools/offline_gpu): `python -m pytest tools/offline_gpu/tests`, not on the default test path."""
+"""The offline GPU tools (tools/offline_gpu): `python -m pytest tools/offline_gpu/tests`, not on the default test
+path."""
 
 import importlib.util
 import io
@@ -52,8 +53,9 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     (home / ".cache" / "warp" / "kernel.o").write_bytes(os.urandom(1000))
 
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
 
     small = _names((out / "hx_small.tgz").read_bytes())
@@ -76,8 +78,13 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     hx, out, home = tmp_path / "hx", tmp_path / "out", tmp_path / "home"
     run = hx / "study" / "train" / "flat" / "decentralized_s0"
     run.mkdir(parents=True)
-    full = {"actor_state_dict": {"w": torch.ones(3)}, "critic_state_dict": {"w": torch.ones(3)},
-            "optimizer_state_dict": {}, "iter": 157, "infos": {"format": CHECKPOINT_FORMAT}}
+    full = {
+        "actor_state_dict": {"w": torch.ones(3)},
+        "critic_state_dict": {"w": torch.ones(3)},
+        "optimizer_state_dict": {},
+        "iter": 157,
+        "infos": {"format": CHECKPOINT_FORMAT},
+    }
     torch.save(full, run / "model_157.pt")
     (run / "progress.csv").write_text("iteration\n1\n")
     (run / "events.out.tfevents.1").write_bytes(b"x")
@@ -88,12 +95,17 @@ def test_pack_sends_a_finished_study_as_for_git_and_other_runs_full(tmp_path):
     home.mkdir()
 
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     exported = _names((out / "study_export.tgz").read_bytes())
-    assert exported == {"study/study.json", "study/summary.csv", "study/train/flat/decentralized_s0/model_157.pt",
-                        "study/train/flat/decentralized_s0/progress.csv"}
+    assert exported == {
+        "study/study.json",
+        "study/summary.csv",
+        "study/train/flat/decentralized_s0/model_157.pt",
+        "study/train/flat/decentralized_s0/progress.csv",
+    }
     with tarfile.open(out / "study_export.tgz") as tar:
         slim = torch.load(tar.extractfile("study/train/flat/decentralized_s0/model_157.pt"), weights_only=False)
     assert slim["infos"]["actor_only"] and "optimizer_state_dict" not in slim
@@ -118,24 +130,37 @@ def test_pack_sends_the_finished_parts_of_an_unfinished_study_for_git(tmp_path):
         run.mkdir(parents=True)
         (run / "config.yaml").write_text(to_yaml(cfg))
         (run / "progress.csv").write_text("iteration\n1\n")
-        full = {"actor_state_dict": {"w": torch.ones(3)}, "critic_state_dict": {"w": torch.ones(3)},
-                "optimizer_state_dict": {}, "iter": iteration, "infos": {"format": CHECKPOINT_FORMAT}}
+        full = {
+            "actor_state_dict": {"w": torch.ones(3)},
+            "critic_state_dict": {"w": torch.ones(3)},
+            "optimizer_state_dict": {},
+            "iter": iteration,
+            "infos": {"format": CHECKPOINT_FORMAT},
+        }
         torch.save(full, run / f"model_{iteration}.pt")
     (hx / "study" / "eval").mkdir()
     (hx / "study" / "eval" / "centralized_flat_s0_on_flat.csv").write_text("return\n1.0\n")
     (hx / "study" / "study.json").write_text("{}")
 
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     assert not (out / "study_export.tgz").exists()
     base = "study/train/rough_010/centralized_s0/"
     assert _names((out / "study_partial.tgz").read_bytes()) == {
-        "study/study.json", "study/eval/centralized_flat_s0_on_flat.csv",
-        base + "config.yaml", base + "progress.csv", base + f"model_{final}.pt"}
+        "study/study.json",
+        "study/eval/centralized_flat_s0_on_flat.csv",
+        base + "config.yaml",
+        base + "progress.csv",
+        base + f"model_{final}.pt",
+    }
     checkpoints = _archive(out, "hx_ckpt.tgz")
-    assert _names(checkpoints) == {base + f"model_{final}.pt", f"study/train/rough_010/centralized_s1/model_{final - 7}.pt"}
+    assert _names(checkpoints) == {
+        base + f"model_{final}.pt",
+        f"study/train/rough_010/centralized_s1/model_{final - 7}.pt",
+    }
 
 
 PRECOMPILE_PROBE = """
@@ -167,8 +192,7 @@ def test_precompile_writes_the_cuda_binaries_a_gpu_launch_looks_up(tmp_path):
     env = dict(os.environ, WARP_CACHE_PATH=str(cache))
     probe = tmp_path / "probe.py"  # a file: Warp reads kernel sources from their file
     probe.write_text(PRECOMPILE_PROBE.format(repo=str(REPO), out=str(out)))
-    result = subprocess.run([sys.executable, str(probe)], env=env,
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run([sys.executable, str(probe)], env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     counts, variants = result.stdout.strip().splitlines()[-2:]
     assert counts == "2 0 2"  # two CUDA variants of the test's module (block sizes 256 and 64), both packed
@@ -202,16 +226,25 @@ def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(t
     (cache / "wp_a_1" / "wp_a_1.cu").write_bytes(b"source")
     back = tmp_path / "from_gpu"
     back.mkdir()
-    gpu = {"warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin": b"gpu-built a", "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin": b"b",
-           "warp/1.19.0/wp_b_2/wp_b_2.meta": b"{}", "warp/1.19.0/wp_b_2/wp_b_2.cu": b"source",
-           "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o": b"c", "warp/1.19.0/lto/x.lto": b"lto",
-           "warp/1.18.0/wp_d_4/wp_d_4.sm90.cubin": b"old version"}
+    gpu = {
+        "warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin": b"gpu-built a",
+        "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin": b"b",
+        "warp/1.19.0/wp_b_2/wp_b_2.meta": b"{}",
+        "warp/1.19.0/wp_b_2/wp_b_2.cu": b"source",
+        "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o": b"c",
+        "warp/1.19.0/lto/x.lto": b"lto",
+        "warp/1.18.0/wp_d_4/wp_d_4.sm90.cubin": b"old version",
+    }
     data = _tgz(gpu)
     (back / "warp_cache.tgz.part-aa").write_bytes(data[:100])  # split as `wait` splits it
     (back / "warp_cache.tgz.part-ab").write_bytes(data[100:])
     from_gpu = pre.gpu_built_binaries(back, "1.19.0")
-    assert sorted(from_gpu) == ["warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin", "warp/1.19.0/wp_b_2/wp_b_2.meta",
-                                "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin", "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o"]
+    assert sorted(from_gpu) == [
+        "warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin",
+        "warp/1.19.0/wp_b_2/wp_b_2.meta",
+        "warp/1.19.0/wp_b_2/wp_b_2.sm90.cubin",
+        "warp/1.19.0/wp_c_3/wp_c_3.cpu1234.o",
+    ]
     assert pre.gpu_built_binaries(tmp_path / "nothing", "1.19.0") == {}
 
     work = tmp_path / "checkout"  # install.sh reads .gpu/ from the directory it is sourced in
@@ -227,10 +260,16 @@ def test_the_carried_cache_adds_what_a_gpu_compiled_and_gpu_install_unpacks_it(t
     install = f"source {TOOLS / 'install.sh'}"
     result = subprocess.run(["bash", "-c", install], env=env, cwd=work, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
-    unpacked = {p.relative_to(home / ".cache").as_posix(): p.read_bytes()
-                for p in (home / ".cache" / "warp").rglob("*") if p.is_file()}
-    assert unpacked == {"warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin": b"cpu-built a", "warp/1.19.0/wp_a_1/wp_a_1.meta": b"{}",
-                        **{name: gpu[name] for name in from_gpu if "wp_a_1" not in name}}
+    unpacked = {
+        p.relative_to(home / ".cache").as_posix(): p.read_bytes()
+        for p in (home / ".cache" / "warp").rglob("*")
+        if p.is_file()
+    }
+    assert unpacked == {
+        "warp/1.19.0/wp_a_1/wp_a_1.sm90.cubin": b"cpu-built a",
+        "warp/1.19.0/wp_a_1/wp_a_1.meta": b"{}",
+        **{name: gpu[name] for name in from_gpu if "wp_a_1" not in name},
+    }
     (home / ".cache" / "warp" / "1.19.0" / "wp_a_1" / "wp_a_1.meta").unlink()
     subprocess.run(["bash", "-c", install], env=env, cwd=work, check=True, timeout=60)
     assert not (home / ".cache" / "warp" / "1.19.0" / "wp_a_1" / "wp_a_1.meta").exists()  # once per machine
@@ -255,8 +294,9 @@ def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_p
     _stand_in_python3(bin_dir, f'echo "$PYTHONPATH $*" >> {calls}\nexit 1')  # records, then fails: no export made
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.update(HX=str(hx), OUT=str(out), HOME=str(home), HX_SITE=str(site), PATH=f"{bin_dir}:{os.environ['PATH']}")
-    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO,
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     export = [line.split() for line in calls.read_text().splitlines() if "scripts/export_study.py" in line]
     assert export and export[0][0].split(":")[:2] == [str(site), str(REPO)]
@@ -265,8 +305,14 @@ def test_wait_in_a_later_call_finds_the_packages_an_earlier_call_installed(tmp_p
 def test_start_refuses_a_misspelt_phase_before_starting_anything(tmp_path):
     hx = tmp_path / "hx"
     env = dict(os.environ, HX=str(hx))
-    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "start", "sweep", "grpah_fast"],
-                            env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "start", "sweep", "grpah_fast"],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2
     assert "unknown phase 'grpah_fast'" in result.stderr
     assert "graph_fast" in result.stderr.split("phases:")[1].split()  # the accepted names are listed
@@ -279,8 +325,9 @@ def _run_phase(tmp_path, phase: str, **extra_env) -> tuple[Path, list[list[str]]
     hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
     _stand_in_python3(bin_dir, f'echo "$*" >> {calls}')
     env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}", **extra_env)
-    result = subprocess.run(["bash", str(TOOLS / "phases.sh"), "run", phase], env=env, cwd=REPO,
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "run", phase], env=env, cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr  # `run` itself; the phase's status is in phases.txt
     return hx, [line.split() for line in calls.read_text().splitlines()] if calls.exists() else []
 
@@ -295,11 +342,17 @@ def _target_runs(tmp_path, **extra_env) -> list[list[str]]:
 def test_target_runs_every_variant_or_only_those_target_variants_names(tmp_path):
     every = _target_runs(tmp_path / "every")
     assert len(every) == 4 and all(run[:3] == ["scripts/benchmark.py", "mode=learners", "device=cuda"] for run in every)
-    assert every[0][-2:] == ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"]  # the closed-form contacts first
-    named = _target_runs(tmp_path / "named",
-                         TARGET_VARIANTS="task=hexapod_rough env.solver.leg_contacts=closed_form;task=hexapod_flat")
-    assert [run[run.index("ppo.cuda_graph_update=true") + 1:] for run in named] == [
-        ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"], ["task=hexapod_flat"]]
+    assert every[0][-2:] == [
+        "task=hexapod_rough",
+        "env.solver.leg_contacts=closed_form",
+    ]  # the closed-form contacts first
+    named = _target_runs(
+        tmp_path / "named", TARGET_VARIANTS="task=hexapod_rough env.solver.leg_contacts=closed_form;task=hexapod_flat"
+    )
+    assert [run[run.index("ppo.cuda_graph_update=true") + 1 :] for run in named] == [
+        ["task=hexapod_rough", "env.solver.leg_contacts=closed_form"],
+        ["task=hexapod_flat"],
+    ]
 
 
 def test_study_resumes_the_committed_study_or_the_one_study_from_names(tmp_path):
@@ -311,7 +364,9 @@ def test_study_resumes_the_committed_study_or_the_one_study_from_names(tmp_path)
     (half / "eval").mkdir(parents=True)
     (half / "eval" / "decentralized_rough_010_s0_on_flat.csv").write_text("return\n1.0\n")
     hx, calls = _run_phase(tmp_path / "named", "study", STUDY_FROM=str(half))
-    assert sorted(p.name for p in (hx / "study").rglob("*") if p.is_file()) == ["decentralized_rough_010_s0_on_flat.csv"]
+    assert sorted(p.name for p in (hx / "study").rglob("*") if p.is_file()) == [
+        "decentralized_rough_010_s0_on_flat.csv"
+    ]
     assert len(calls) == 1
 
     hx, calls = _run_phase(tmp_path / "fresh", "study", STUDY_FROM=str(half), STUDY_FRESH="1")
@@ -355,19 +410,29 @@ def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
     home.mkdir()
     script = str(TOOLS / "phases.sh")
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    assert subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, timeout=60).returncode == 0
+    assert (
+        subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, timeout=60).returncode
+        == 0
+    )
 
     env["HX"] = str(fresh)
-    result = subprocess.run(["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True,
-                            timeout=60)
+    result = subprocess.run(
+        ["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     restored = fresh / "study" / "train" / "flat" / "centralized_s0"
     assert sorted(p.name for p in restored.iterdir()) == ["model_100.pt", "progress.csv"]
     assert (restored / "model_100.pt").read_bytes() == b"new"
     assert (fresh / "study" / "study.json").read_text() == '{"calls": []}'
     assert not (fresh / "driver.pid").exists()
-    missing = subprocess.run(["bash", script, "restore", str(tmp_path / "nothing")], env=env, cwd=REPO,
-                             capture_output=True, text=True, timeout=60)
+    missing = subprocess.run(
+        ["bash", script, "restore", str(tmp_path / "nothing")],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert missing.returncode == 2 and "no hx_small.tgz" in missing.stderr
 
 
@@ -539,8 +604,9 @@ def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_nam
     (home / ".cache" / "warp" / "kernel.o").write_bytes(os.urandom(20 * 2**20))  # beyond the 64 MiB: left out
     script = str(TOOLS / "phases.sh")
     env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
-    result = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run(
+        ["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     sent = sorted(p.name for p in out.iterdir())
     assert "hx_small.tgz.part-aa" in sent and "hx_small.tgz.part-ab" in sent and "hx_small.tgz" not in sent
@@ -550,16 +616,18 @@ def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_nam
     assert "warp_cache.tgz" in result.stderr and "not sent back" in result.stderr
 
     env["HX"] = str(fresh)
-    result = subprocess.run(["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True,
-                            timeout=60)
+    result = subprocess.run(
+        ["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     assert (fresh / "logs" / "study.log").read_bytes() == big
     assert (fresh / "study" / "train" / "flat" / "centralized_s0" / "model_9.pt").stat().st_size == 30 * 2**20
 
     skipped = tmp_path / "skipped"
     env.update(HX=str(hx), OUT=str(skipped), PACK_SKIP="hx_ckpt,warp_cache")
-    result = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run(
+        ["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     assert not any(p.name.startswith(("hx_ckpt", "warp_cache")) for p in skipped.iterdir())
     assert any(p.name.startswith("hx_small") for p in skipped.iterdir())

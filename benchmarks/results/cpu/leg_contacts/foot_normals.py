@@ -7,17 +7,19 @@ and body colliding (env.solver.height_field_colliders=feet_and_body); every 10th
 touching foot and the tilt of their normals from vertical; then the tilt of every triangle of the map.
 """
 
+import newton
 import numpy as np
 import warp as wp
+from hexnewton.terrains import make_terrain
 
-import newton
 from hexnewton.config import load_config
 from hexnewton.evaluation import evaluation_config, load_policy, run_episodes
-from hexnewton.terrains import make_terrain
 
 wp.config.quiet = True
 checkpoint = "results/study/train/rough_010/centralized_s0/model_157.pt"
-cfg = evaluation_config(checkpoint, "rough_010", 8, "cpu", overrides={"env.solver.height_field_colliders": "feet_and_body"})
+cfg = evaluation_config(
+    checkpoint, "rough_010", 8, "cpu", overrides={"env.solver.height_field_colliders": "feet_and_body"}
+)
 env, _, policy = load_policy(checkpoint, cfg)
 sphere = int(newton.GeoType.SPHERE)
 per_foot, tilt, steps = [], [], [0]
@@ -37,12 +39,20 @@ def count(_env):
 
 run_episodes(env, policy, max_steps=200, on_step=count, progress_every=10**9)
 per_foot, tilt = np.array(per_foot), np.array(tilt)
-print(f"Newton's contacts per touching foot: mean {per_foot.mean():.2f}, how many feet had 1, 2, ... : {np.bincount(per_foot)[1:]}")
-print(f"their normals' tilt from vertical [deg], percentiles 50/75/90/99: {np.percentile(tilt, [50, 75, 90, 99]).round(1)}, "
-      f"share above 10 deg: {(tilt > 10).mean():.2f}")
+print(
+    f"Newton's contacts per touching foot: mean {per_foot.mean():.2f}, how many feet had 1, 2, ... : "
+    f"{np.bincount(per_foot)[1:]}"
+)
+print(
+    "their normals' tilt from vertical [deg], percentiles 50/75/90/99: "
+    f"{np.percentile(tilt, [50, 75, 90, 99]).round(1)}, "
+    f"share above 10 deg: {(tilt > 10).mean():.2f}"
+)
 terrain_cfg = load_config(["task=hexapod_rough"]).env.terrain
 terrain = make_terrain(terrain_cfg.name, dict(terrain_cfg.params), 0)
 h, d = terrain.heights, terrain.cell_size
 slope = np.hypot((h[:-1, 1:] - h[:-1, :-1]) / d, (h[1:, 1:] - h[:-1, 1:]) / d)
-print(f"the map's triangles (00-10-11): tilt [deg] percentiles 50/90/99/max: "
-      f"{np.percentile(np.degrees(np.arctan(slope)), [50, 90, 99, 100]).round(1)}")
+print(
+    f"the map's triangles (00-10-11): tilt [deg] percentiles 50/90/99/max: "
+    f"{np.percentile(np.degrees(np.arctan(slope)), [50, 90, 99, 100]).round(1)}"
+)

@@ -5,6 +5,7 @@
 16 envs from the evaluation's starts; from control step 50 to 200, every 5th step, the last physics step's triangle
 pairs (Newton's narrow phase: one GJK/MPR test each) and contacts, counted per shape kind and averaged per env.
 """
+
 import collections
 import sys
 from pathlib import Path
@@ -19,9 +20,15 @@ cfg = evaluation_config(checkpoint, terrain, 16, "cpu", overrides=dict(o.split("
 env, _runner, policy = load_policy(checkpoint, cfg)
 model = env.model
 body_labels = [label.split("/")[-1] for label in model.body_label]
-kind_names = {int(newton.GeoType.SPHERE): "sphere", int(newton.GeoType.CAPSULE): "capsule", int(newton.GeoType.BOX): "box"}
-kinds = [("ground" if b < 0 else body_labels[b].split("_", 1)[-1] + " " + kind_names.get(int(t), str(int(t))))
-         for b, t in zip(model.shape_body.numpy(), model.shape_type.numpy())]
+kind_names = {
+    int(newton.GeoType.SPHERE): "sphere",
+    int(newton.GeoType.CAPSULE): "capsule",
+    int(newton.GeoType.BOX): "box",
+}
+kinds = [
+    ("ground" if b < 0 else body_labels[b].split("_", 1)[-1] + " " + kind_names.get(int(t), str(int(t))))
+    for b, t in zip(model.shape_body.numpy(), model.shape_type.numpy())
+]
 pairs, contacts, samples, step = collections.Counter(), collections.Counter(), 0, 0
 
 
