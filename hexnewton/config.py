@@ -50,10 +50,10 @@ class SolverCfg:
     use_cuda_graph: bool = (
         True  # capture the control step once and replay it: a CUDA graph, on the CPU Warp's recorded launches
     )
-    contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.sim.env.contact_pipeline)
+    contacts: str = "auto"  # auto | mujoco | newton: who finds the contacts (hexnewton.sim.scene.contact_pipeline)
     sorted_contacts: bool = False  # Newton's contacts sorted after the narrow phase: an episode on a height field is
     # then the same whatever number of worlds shares the simulator, and on CUDA whatever the thread order; for at most
-    # 8191 envs on a height field (hexnewton.sim.env.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
+    # 8191 envs on a height field (hexnewton.sim.scene.SORTED_CONTACTS_MAX_ENVS); evaluations turn it on where it fits
     contact_gap: float = (
         0.005  # [m] each shape's gap in Newton's pipeline (height fields): a robot shape and the ground
     )

@@ -29,6 +29,9 @@ LIBRARY_MAINS = {
     "study": "hexnewton.study.protocol",
     "report": "hexnewton.study.report",
     "export_study": "hexnewton.study.export",
+    "train": "hexnewton.rl.train",
+    "play": "hexnewton.evaluation.play",
+    "evaluate": "hexnewton.evaluation.evaluate",
 }
 """Scripts whose work is a library module's ``main(argv)``: the script only answers --help and calls it."""
 
@@ -114,12 +117,17 @@ def script_options(script: str) -> list:
 
     name = script.removesuffix(".py")
     if name in LIBRARY_MAINS:
-        from hexnewton.study import options
+        from hexnewton.evaluation import options as evaluation_options
+        from hexnewton.rl import options as rl_options
+        from hexnewton.study import options as study_options
 
         return {
-            "study": options.STUDY_OPTIONS,
-            "report": options.REPORT_OPTIONS,
-            "export_study": options.EXPORT_OPTIONS,
+            "study": study_options.STUDY_OPTIONS,
+            "report": study_options.REPORT_OPTIONS,
+            "export_study": study_options.EXPORT_OPTIONS,
+            "train": rl_options.TRAIN_OPTIONS,
+            "play": evaluation_options.PLAY_OPTIONS,
+            "evaluate": evaluation_options.EVALUATE_OPTIONS,
         }[name]
 
     source = (REPO / "scripts" / script).read_text()

@@ -1,10 +1,11 @@
 """Bad input: each case exits non-zero with one clear line naming what is accepted, and writes no run."""
 
+import importlib
 import xml.etree.ElementTree as ET
 
 import pytest
 import torch
-from conftest import load_script, run_script, script_main
+from conftest import run_script, script_main
 
 from hexnewton.errors import ConfigError
 from hexnewton.robot import DEFAULT_URDF
@@ -18,7 +19,7 @@ def assert_refused(result, *needles):
         assert needle in message, message
 
 
-TRAIN = load_script("train")
+TRAIN = importlib.import_module("hexnewton.rl.train")
 
 
 def train_args(tmp_path, *args):
@@ -169,7 +170,9 @@ def test_true_false_flags_refuse_other_words(tmp_path, script, flag):
 
 def test_checkpoint_played_as_the_other_architecture(checkpoint, tmp_path):
     with pytest.raises(ConfigError) as info:
-        load_script("play").main([f"checkpoint={checkpoint}", "arch=centralized", "steps=2"])
+        importlib.import_module("hexnewton.evaluation.play").main(
+            [f"checkpoint={checkpoint}", "arch=centralized", "steps=2"]
+        )
     assert "decentralized" in str(info.value) and "centralized" in str(info.value)
     assert not (checkpoint.parent / "rollouts").exists()
 
@@ -220,7 +223,10 @@ def test_actor_only_checkpoint_evaluates_like_the_full_one_but_cannot_resume(che
     with torch.no_grad():
         assert torch.equal(load_actor(slim, obs, "cpu")(obs), load_actor(checkpoint, obs, "cpu")(obs))
     assert (
-        load_script("evaluate").main([f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10"]) == 0
+        importlib.import_module("hexnewton.evaluation.evaluate").main(
+            [f"checkpoint={slim}", "episodes=2", "device=cpu", "env.episode_length=10"]
+        )
+        == 0
     )
     assert (run / "eval" / "model_1_flat.csv").is_file()
     with pytest.raises(ConfigError, match="holds only the actor"):

@@ -314,7 +314,7 @@ def test_discarded_updates_warn_and_three_in_a_row_stop_the_run(tmp_path, capsys
     from hexnewton.errors import TrainingDiverged
     from hexnewton.rl.batched_update import DISCARDED
     from hexnewton.rl.training import DISCARD_STOP_ITERATIONS, build_training
-    from hexnewton.sim.env import STAT_NAMES
+    from hexnewton.sim.kernels import STAT_NAMES
 
     runner, _ = build_training(load_config(["device=cpu", "num_envs=4", "ppo.num_steps_per_env=4"]), tmp_path)
     runner._open_logs()

@@ -4,13 +4,14 @@ since each subprocess spends ~13 s importing Newton and Warp (resuming as a comm
 test)."""
 
 import csv
+import importlib
 import json
 import shutil
 
 import numpy as np
 import pytest
 import torch
-from conftest import load_script, run_script
+from conftest import run_script
 
 from hexnewton.errors import ConfigError
 
@@ -60,7 +61,7 @@ def test_resume_continues_at_the_next_iteration(trained, tmp_path, capsys):
     root, run, _ = trained
     copy = tmp_path / "hexapod_flat" / "cli"
     shutil.copytree(run, copy)
-    assert load_script("train").main([f"resume={copy}", "max_iterations=4"]) == 0
+    assert importlib.import_module("hexnewton.rl.train").main([f"resume={copy}", "max_iterations=4"]) == 0
     stdout = capsys.readouterr().out
     assert "at iteration 4" in stdout and "it     4/4" in stdout
     assert (copy / "model_4.pt").is_file()
@@ -108,7 +109,7 @@ def test_evaluate_writes_per_episode_csv(trained, capsys):
     _, run, _ = trained
     # an override of an untyped field (terrain params) is parsed as a number, not passed on as text
     assert (
-        load_script("evaluate").main(
+        importlib.import_module("hexnewton.evaluation.evaluate").main(
             [
                 f"checkpoint={run / 'model_3.pt'}",
                 "terrain=rough_005",
@@ -128,12 +129,16 @@ def test_evaluate_writes_per_episode_csv(trained, capsys):
     with pytest.raises(
         ConfigError, match="already holds an evaluation of 4 episodes; give another out= or replace=true"
     ):
-        load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2"])
+        importlib.import_module("hexnewton.evaluation.evaluate").main(
+            [f"checkpoint={run / 'model_3.pt'}", "terrain=rough_005", "episodes=2"]
+        )
     for bad in (run / "eval", run / "eval" / "model_3_rough_005.json"):  # a folder, or a file that is not a .csv
         with pytest.raises(ConfigError, match="must name a .csv file"):
-            load_script("evaluate").main([f"checkpoint={run / 'model_3.pt'}", f"out={bad}"])
+            importlib.import_module("hexnewton.evaluation.evaluate").main(
+                [f"checkpoint={run / 'model_3.pt'}", f"out={bad}"]
+            )
     assert (
-        load_script("evaluate").main(
+        importlib.import_module("hexnewton.evaluation.evaluate").main(
             [
                 f"checkpoint={run / 'model_3.pt'}",
                 "terrain=rough_005",

@@ -11,7 +11,8 @@ from hexnewton.errors import ConfigError
 from hexnewton.layout import ObservationLayout, leg_input_indices
 from hexnewton.robot import LEG_NAMES, NEIGHBOUR_RING
 from hexnewton.sim import kernels
-from hexnewton.sim.env import REWARD_TERMS, HexapodEnv
+from hexnewton.sim.env import HexapodEnv
+from hexnewton.sim.kernels import REWARD_TERMS
 
 LIMIT_TOL = 0.02  # [rad] soft MuJoCo limits may be exceeded by a little under load
 
@@ -284,7 +285,7 @@ def test_newton_contacts_beyond_capacity_are_reported():
 def test_a_lone_world_gets_a_contact_pool_of_its_own():
     """Many worlds share one contact pool; a single world (play.py) gets MIN_CONTACT_POOL by default, which holds its
     peak under random targets on the roughest map (41 contacts, on the CPU), where 40 of its own overflow."""
-    from hexnewton.sim.env import MIN_CONTACT_POOL
+    from hexnewton.sim.scene import MIN_CONTACT_POOL
 
     for nconmax, overflows in ((None, False), (40, True)):
         env = make_env(
@@ -302,7 +303,7 @@ def test_height_field_cells_tested_per_world_stay_within_the_budget():
     """NEWTON_TRIANGLE_PAIRS_PER_WORLD sizes the pipeline's triangle-pair buffer for thousands of worlds, and a sorted
     pipeline keeps SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD at least; the cells tested per world under violent
     motion on the roughest evaluation map stay below the smaller budget (so below half the larger)."""
-    from hexnewton.sim.env import (
+    from hexnewton.sim.scene import (
         NEWTON_MIN_TRIANGLE_PAIRS,
         NEWTON_TRIANGLE_PAIRS_PER_WORLD,
         SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD,

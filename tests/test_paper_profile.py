@@ -53,7 +53,8 @@ def test_dropped_robots_start_every_episode_where_they_came_to_rest():
 def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_limit():
     """off_terrain=no_progress: past the edge the robot falls onto the catch plane, no guard fires, its reward is 0
     for the rest of the episode, which ends at its step limit, counted as off the terrain; the other env walks on."""
-    from hexnewton.sim.env import CATCH_PLANE_DEPTH, END_REASONS
+    from hexnewton.sim.env import END_REASONS
+    from hexnewton.sim.scene import CATCH_PLANE_DEPTH
 
     env = paper_env(2, episode_length=40, settle_time=0.5)
     pose, velocity = env.root_state()
@@ -74,7 +75,7 @@ def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_
     assert env.pop_guard_count() == 0
     assert [END_REASONS[int(code)] for code in env.final_episode_buf[:, 3]] == ["off_terrain", "time_out"]
     stats = env.pop_episode_stats()[0]
-    from hexnewton.sim.env import STAT_NAMES
+    from hexnewton.sim.kernels import STAT_NAMES
 
     row = dict(zip(STAT_NAMES, stats))
     assert (row["episodes"], row["off_terrain"], row["time_out"]) == (2, 1, 1)

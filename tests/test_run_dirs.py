@@ -2,26 +2,26 @@
 directory, names that stay inside their roots, values in their ranges, and no saved state of a diverged run."""
 
 import csv
+import importlib
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import load_script
 
 from hexnewton.config import from_yaml_text, load_config
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.checkpoints import atomic_torch_save, read_checkpoint
 from hexnewton.rl.training import build_training
 from hexnewton.run_dirs import RunLock, remove_stale_temporaries
-from hexnewton.sim.env import STAT_NAMES
+from hexnewton.sim.kernels import STAT_NAMES
 
 SMALL = ["task=hexapod_rough", "device=cpu", "num_envs=4", "ppo.num_steps_per_env=4", "save_interval=1"]
 
 
 def _trained_run(tmp_path, iterations=2):
-    train = load_script("train")
+    train = importlib.import_module("hexnewton.rl.train")
     assert train.main([*SMALL, f"max_iterations={iterations}", "run_name=r", f"log_root={tmp_path}"]) == 0
     return train, tmp_path / "hexapod_rough" / "r"
 
@@ -135,7 +135,7 @@ def test_a_checkpoint_with_non_finite_weights_is_refused(tmp_path):
 def test_a_resume_with_other_envs_trains_what_is_left_of_the_budget_and_tensorboard_shows_each_step_once(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    train = load_script("train")
+    train = importlib.import_module("hexnewton.rl.train")
     assert train.main([*SMALL, "total_env_steps=48", "run_name=r", f"log_root={tmp_path}"]) == 0  # 3 x 16 steps
     run_dir = tmp_path / "hexapod_rough" / "r"
     (run_dir / "model_3.pt").unlink()  # killed after logging iteration 3, before its checkpoint
@@ -150,7 +150,7 @@ def test_a_resume_with_other_envs_trains_what_is_left_of_the_budget_and_tensorbo
 
 
 def test_iterations_left_counts_the_steps_already_taken():
-    train = load_script("train")
+    train = importlib.import_module("hexnewton.rl.train")
     cfg = load_config(["num_envs=8", "ppo.num_steps_per_env=4", "total_env_steps=2048"])
     assert train.iterations_left(cfg, 10, 1280) == 24  # (2048 - 1280) / 32
     assert train.iterations_left(cfg, 10, 2048) == 0

@@ -3,6 +3,7 @@ naming the nearest valid names, --help without heavy imports, device=auto; and p
 user's own, registered in a module file, run as a user runs them (subprocesses)."""
 
 import csv
+import importlib
 import json
 import shutil
 import subprocess
@@ -10,7 +11,7 @@ import sys
 
 import pytest
 import torch
-from conftest import REPO, load_script, run_script, script_options
+from conftest import REPO, run_script, script_options
 from omegaconf import OmegaConf
 
 from hexnewton.cli import Option, parse_options
@@ -147,7 +148,7 @@ def user_terrain(tmp_path_factory):
 @pytest.mark.slow
 def test_evaluate_runs_a_terrain_registered_in_the_users_module_file(user_terrain):
     root, module, checkpoint = user_terrain
-    evaluate = load_script("evaluate")
+    evaluate = importlib.import_module("hexnewton.evaluation.evaluate")
     # in this process (no 13 s of imports each): a terrain nobody registered says how to bring one; then the
     # generator checks its parameters (this imports the module here, so it comes second)
     with pytest.raises(ConfigError, match="unknown terrain 'test_ramp'.*plugins="):
@@ -239,7 +240,9 @@ def test_play_and_evaluate_on_a_committed_checkpoint_change_nothing_in_results(t
     assert played.returncode == 0, played.stderr[-2000:]
     monkeypatch.chdir(tmp_path)  # evaluate in this process (its imports are here already), from the same folder
     assert (
-        load_script("evaluate").main([f"checkpoint={CHECKPOINT}", "episodes=2", "env.episode_length=5", "device=cpu"])
+        importlib.import_module("hexnewton.evaluation.evaluate").main(
+            [f"checkpoint={CHECKPOINT}", "episodes=2", "env.episode_length=5", "device=cpu"]
+        )
         == 0
     )
     assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
@@ -276,7 +279,7 @@ def test_train_takes_a_task_file(tmp_path, capsys):
     mine = tmp_path / "my_walk.yaml"
     mine.write_text("extends: hexapod_flat\nnum_envs: 4\nppo:\n  num_steps_per_env: 4\n")
     assert (
-        load_script("train").main(
+        importlib.import_module("hexnewton.rl.train").main(
             [f"task_file={mine}", "device=cpu", "max_iterations=1", "run_name=mine", f"log_root={tmp_path / 'logs'}"]
         )
         == 0

@@ -10,7 +10,8 @@ from conftest import REPO, make_env, step_with_random_actions
 
 from hexnewton.errors import ConfigError
 from hexnewton.evaluation.episodes import EVAL_SEED, evaluation_config, load_policy, run_episodes
-from hexnewton.sim.env import END_REASONS, STAT_NAMES
+from hexnewton.sim.env import END_REASONS
+from hexnewton.sim.kernels import STAT_NAMES
 from hexnewton.sim.terrains import diamond_square, make_terrain, terrain_names
 
 
@@ -215,7 +216,7 @@ def _walk(terrain: str, overrides: dict, steps: int = 150) -> dict:
 def test_a_flat_height_field_is_walked_like_the_plane():
     """A height field 1 mm high is ground like the plane: a controller that walks on the plane walks as far on it,
     without falling. (With MuJoCo Warp 3.17's own height-field contacts, env.solver.contacts=mujoco, the same
-    controller walked 1.3 m in these 150 steps against 4.1 m on the plane: hexnewton.sim.env.contact_pipeline.)"""
+    controller walked 1.3 m in these 150 steps against 4.1 m on the plane: hexnewton.sim.scene.contact_pipeline.)"""
     plane = _walk("flat", {})
     field = _walk("rough_010", {"env.terrain.params.max_height": 0.001})
     assert list(field["end_reason"]) == ["time_out"] * 4, f"episodes ended early on a flat height field: {field}"
@@ -257,7 +258,7 @@ def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
     """Newton 1.8 sorts at most 2**20 - 1 triangle pairs; more worlds than that holds at
     SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD each are refused before building."""
     from hexnewton.config import SolverCfg
-    from hexnewton.sim.env import (
+    from hexnewton.sim.scene import (
         SORTED_CONTACTS_MAX_ENVS,
         SORTED_CONTACTS_MAX_TRIANGLE_PAIRS,
         SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD,
@@ -288,7 +289,7 @@ def test_a_controllers_rough_evaluation_is_the_same_alone_and_beside_another():
     it. evaluation_config sorts Newton's contacts (up to SORTED_CONTACTS_MAX_ENVS envs) for that; unsorted they
     differed."""
     from hexnewton.evaluation.episodes import evaluate_side_by_side
-    from hexnewton.sim.env import SORTED_CONTACTS_MAX_ENVS
+    from hexnewton.sim.scene import SORTED_CONTACTS_MAX_ENVS
 
     episodes, steps = 2, 40
     other = REPO / "results" / "study" / "train" / "flat" / "decentralized_s1" / "model_157.pt"

@@ -33,7 +33,8 @@ from hexnewton.rl.checkpoints import read_checkpoint
 from hexnewton.rl.training import HexRunner, action_std, seed_everything
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.run_dirs import atomic_write_text
-from hexnewton.sim.env import END_REASONS, SORTED_CONTACTS_MAX_ENVS, HexapodEnv
+from hexnewton.sim.env import END_REASONS, HexapodEnv
+from hexnewton.sim.scene import SORTED_CONTACTS_MAX_ENVS
 from hexnewton.sim.terrains import import_terrain_module, terrain_names
 
 

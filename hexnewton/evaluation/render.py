@@ -1,4 +1,5 @@
-"""Headless rendering of a recorded rollout: an animated GIF of the robot as a stick figure (matplotlib)."""
+"""Headless rendering of a recorded rollout: an animated GIF of the robot as a stick figure, and its gait diagram
+(matplotlib)."""
 
 from __future__ import annotations
 
@@ -86,3 +87,39 @@ def render_gif(
     plt.close(fig)
     imageio.mimsave(path, frames, duration=1000.0 * every * control_dt, loop=0)  # [ms] per frame: real time
     return len(frames)
+
+
+def plot_gait(
+    foot_contacts: np.ndarray, control_dt: float, leg_names: list[str], out: str | Path, *, title: str = ""
+) -> None:
+    """The gait diagram of one robot: a row per leg in ``leg_names``' order (top to bottom), dark where that foot
+    touches the ground; ``foot_contacts`` is (steps, legs) of booleans, one row per control step of ``control_dt``
+    [s]. The duty factor (fraction of time in contact) is written beside each row."""
+    contacts = np.asarray(foot_contacts, dtype=bool)
+    steps, legs = contacts.shape
+    fig, ax = plt.subplots(figsize=(8, 0.35 * legs + 1.2), dpi=120)
+    ax.imshow(
+        ~contacts.T,
+        aspect="auto",
+        cmap="gray",
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+        extent=(0.0, steps * control_dt, legs - 0.5, -0.5),
+    )
+    ax.set_yticks(range(legs), leg_names)
+    for leg in range(legs):
+        ax.annotate(
+            f"{contacts[:, leg].mean():.0%}",
+            (1.0, leg),
+            xycoords=("axes fraction", "data"),
+            xytext=(4, 0),
+            textcoords="offset points",
+            va="center",
+            fontsize=8,
+        )
+    ax.set_xlabel("time [s]")
+    ax.set_title(title or "gait: foot contacts (dark) per leg; duty factor on the right", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)

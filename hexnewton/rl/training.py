@@ -41,7 +41,8 @@ from hexnewton.rl.checkpoints import (
     read_checkpoint,
 )
 from hexnewton.rl.policies import model_spec
-from hexnewton.sim.env import REWARD_TERMS, STAT_NAMES, HexapodEnv
+from hexnewton.sim.env import HexapodEnv
+from hexnewton.sim.kernels import REWARD_TERMS, STAT_NAMES
 
 
 def rsl_rl_config(cfg: DictConfig) -> dict:

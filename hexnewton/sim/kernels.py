@@ -13,17 +13,19 @@ import warp as wp
 ACTION_TORQUE = wp.constant(0)
 ACTION_POSITION = wp.constant(1)
 
-# Reward terms, in the column order of the episode-term buffers. The Python side
-# (hexnewton.sim.env.REWARD_TERMS) lists the same names in the same order.
-TERM_FORWARD_VELOCITY = wp.constant(0)
-TERM_LATERAL_VELOCITY = wp.constant(1)
-TERM_ACTION_RATE = wp.constant(2)
-TERM_TORQUE = wp.constant(3)
-TERM_UPRIGHT = wp.constant(4)
-TERM_ALIVE = wp.constant(5)
-NUM_REWARD_TERMS = 6
+REWARD_TERMS: tuple[str, ...] = (
+    "forward_velocity",  # body COM velocity along world x [m/s] (the paper's reward)
+    "lateral_velocity",  # -|v_y| [m/s]
+    "action_rate",  # -sum of squared action changes
+    "torque",  # -sum of squared normalised joint torques (torque mode)
+    "upright",  # z of the body's up axis minus 1 (0 when level)
+    "alive",  # 1 per step
+)
+"""Named reward terms, in the order of the ``terms`` vector ``evaluate_step_kernel`` computes (a new term: its name
+here and its value there); a task weights them with ``env.rewards: {name: weight}``."""
+NUM_REWARD_TERMS = len(REWARD_TERMS)
 
-# Columns of the per-group episode statistics buffer (hexnewton.sim.env.STAT_NAMES lists them).
+# Columns of the per-group episode statistics buffer, named by STAT_NAMES
 STAT_EPISODES = wp.constant(0)
 STAT_RETURN = wp.constant(1)
 STAT_LENGTH = wp.constant(2)
@@ -34,8 +36,21 @@ STAT_FLIP = wp.constant(6)
 STAT_TIME_OUT = wp.constant(7)
 STAT_GUARD = wp.constant(8)
 STAT_OFF_TERRAIN = wp.constant(9)
-STAT_TERMS = wp.constant(10)  # first of NUM_REWARD_TERMS columns
-NUM_STATS = 10 + NUM_REWARD_TERMS
+STAT_TERMS = wp.constant(10)  # first of NUM_REWARD_TERMS columns, one per reward term
+STAT_NAMES: tuple[str, ...] = (
+    "episodes",
+    "return",
+    "length",
+    "distance",
+    "self_collision",
+    "body_contact",
+    "flip",
+    "time_out",
+    "guard",
+    "off_terrain",
+) + tuple(f"term_{name}" for name in REWARD_TERMS)
+"""Names of the per-group episode statistics' columns, in the order of the STAT_* constants above."""
+NUM_STATS = len(STAT_NAMES)
 
 LEGS = 6
 JOINTS = 18
