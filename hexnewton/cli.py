@@ -136,11 +136,9 @@ def options_help(options: list[Option]) -> str:
     return "\n".join(lines)
 
 
-def help_if_asked(module_name: str, doc: str | None, options: list[Option] | None = None, config: bool = False) -> None:
-    """Print the script's usage (``doc``, its ``options`` and, with ``config``, every config key) and exit, if its
-    command line asks for ``--help`` / ``-h``: called at the top of a script, before its heavy imports, so help comes
-    at once. Does nothing in a script imported as a module (``module_name`` not ``__main__``)."""
-    if module_name != "__main__" or not any(arg in ("--help", "-h") for arg in sys.argv[1:]):
+def _help_if_asked(doc: str | None, options: list[Option] | None, config: bool) -> None:
+    """Print the usage and exit if the command line asks for ``--help`` / ``-h``."""
+    if not any(arg in ("--help", "-h") for arg in sys.argv[1:]):
         return
     parts = [(doc or "").strip() or f"usage: {sys.argv[0]} key=value ..."]
     if options:
@@ -153,10 +151,40 @@ def help_if_asked(module_name: str, doc: str | None, options: list[Option] | Non
     sys.exit(0)
 
 
+def help_if_asked(
+    module_name: str,
+    doc: str | None,
+    options: list[Option] | None = None,
+    config: bool = False,
+    overrides: bool | None = None,
+) -> None:
+    """Called at the top of a script, before its heavy imports: print the script's usage (``doc``, its ``options``
+    and, with ``config``, every config key) and exit if its command line asks for ``--help`` / ``-h``; else check the
+    command line against ``options`` (and the config keys, if the script takes config ``overrides``; by default when
+    ``config``) and exit with its one-line error (code 2) if it is wrong, so a misspelt option is said at once, not
+    after seconds of imports. Does nothing in a script imported as a module (``module_name`` not ``__main__``)."""
+    if module_name != "__main__":
+        return
+    _help_if_asked(doc, options, config)
+    if options is None:
+        return
+    takes_overrides = config if overrides is None else overrides
+    config_keys: tuple[str, ...] = ()
+    if takes_overrides:
+        from hexnewton.config import CONFIG_KEYS
+
+        config_keys = CONFIG_KEYS
+    try:
+        parse_options(sys.argv[1:], options, config_keys)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
 def run_cli(main: Callable[[list[str]], int | None], options: list[Option] | None = None, config: bool = False) -> None:
     """Call ``main(argv)``; a :class:`ConfigError` becomes ``error: ...`` on stderr and exit code 2. ``--help`` or
     ``-h`` prints the script's usage instead (:func:`help_if_asked`)."""
-    help_if_asked("__main__", sys.modules["__main__"].__doc__, options, config)
+    _help_if_asked(sys.modules["__main__"].__doc__, options, config)
     try:
         code = main(sys.argv[1:])
     except ConfigError as err:

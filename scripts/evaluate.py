@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import help_if_asked, run_cli  # noqa: E402
 from hexnewton.evaluation.options import EVALUATE_OPTIONS  # noqa: E402
 
-help_if_asked(__name__, __doc__, EVALUATE_OPTIONS)
+help_if_asked(__name__, __doc__, EVALUATE_OPTIONS, overrides=True)
 
 from hexnewton.evaluation import evaluate  # noqa: E402
 

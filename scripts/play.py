@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from hexnewton.cli import help_if_asked, run_cli  # noqa: E402
 from hexnewton.evaluation.options import PLAY_OPTIONS  # noqa: E402
 
-help_if_asked(__name__, __doc__, PLAY_OPTIONS)
+help_if_asked(__name__, __doc__, PLAY_OPTIONS, overrides=True)
 
 from hexnewton.evaluation import play  # noqa: E402
 

@@ -324,10 +324,10 @@ def test_height_field_cells_tested_per_world_stay_within_the_budget():
 def test_height_field_cells_beyond_the_buffer_are_reported(monkeypatch, capsys):
     """A triangle-pair buffer too small for the height-field cells under the feet drops contacts; the env records
     it and says so once, naming the buffer (Newton itself only prints a line from a kernel)."""
-    import hexnewton.sim.env as env_module
+    import hexnewton.sim.scene as scene_module
 
-    monkeypatch.setattr(env_module, "NEWTON_MIN_TRIANGLE_PAIRS", 0)
-    monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 2)
+    monkeypatch.setattr(scene_module, "NEWTON_MIN_TRIANGLE_PAIRS", 0)
+    monkeypatch.setattr(scene_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 2)
     env = make_env(num_envs=4, terrain="rough_015", action_mode="position", solver=SolverCfg(leg_contacts="newton"))
     assert env.collision_pipeline.narrow_phase.max_triangle_pairs == 8
     step_with_random_actions(env, 5, torch.Generator().manual_seed(0))

@@ -327,7 +327,8 @@ def test_plugins_from_a_folder_outside_the_checkout_train_and_evaluate_from_anyw
     assert result.returncode == 0, result.stderr[-1500:]
     assert (run / "eval" / "model_1_test_ramp.csv").is_file()
 
-    refused = run_script("train.py", "plugins=not_here.py", "device=cpu", cwd=elsewhere, timeout=120)
-    assert refused.returncode == 2 and refused.stderr.strip().splitlines()[-1] == (
-        "error: plugins=not_here.py: no such file or folder (a path is relative to the working directory)"
+    with pytest.raises(ConfigError) as refused:
+        importlib.import_module("hexnewton.rl.train").main(["plugins=not_here.py", "device=cpu"])
+    assert str(refused.value) == (
+        "plugins=not_here.py: no such file or folder (a path is relative to the working directory)"
     )

@@ -274,11 +274,11 @@ def test_sorted_contacts_beyond_what_newton_can_sort_are_refused_by_name():
 def test_a_sorted_pipeline_holds_no_more_triangle_pairs_than_newton_sorts(monkeypatch):
     """Where NEWTON_TRIANGLE_PAIRS_PER_WORLD for every world would pass Newton's sorting limit, a sorted pipeline is
     built with the limit (the worlds share it) instead of failing in Newton; an unsorted one keeps the full budget."""
-    import hexnewton.sim.env as env_module
+    import hexnewton.sim.scene as scene_module
     from hexnewton.config import SolverCfg
 
-    monkeypatch.setattr(env_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 1 << 19)  # 2 worlds: 2**20, one too many
-    for sorted_contacts, held in ((True, env_module.SORTED_CONTACTS_MAX_TRIANGLE_PAIRS), (False, 1 << 20)):
+    monkeypatch.setattr(scene_module, "NEWTON_TRIANGLE_PAIRS_PER_WORLD", 1 << 19)  # 2 worlds: 2**20, one too many
+    for sorted_contacts, held in ((True, scene_module.SORTED_CONTACTS_MAX_TRIANGLE_PAIRS), (False, 1 << 20)):
         env = make_env(2, terrain="rough_010", solver=SolverCfg(sorted_contacts=sorted_contacts))
         assert env.collision_pipeline.narrow_phase.max_triangle_pairs == held
 
