@@ -10,7 +10,7 @@
 # bash tools/offline_gpu/phases.sh wait 540`; later calls `wait` again. The kernel cache a `wait` brings back
 # (warp_cache.tgz.part-*, 11 MB) does not fit a call as it is: keep it in .gpu/warp_cache_from_gpu/, and prepare.py
 # packs its binaries into .gpu/warp_cache with the CPU-built ones (a fresh H100's first rough process: 189 s without
-# them, 47 s with them). An earlier machine's files for `restore` (a `wait`'s hx_small.tgz and hx_ckpt.tgz.part-*, kept
+# them, 47 s with them). An earlier machine's files for `restore` (a `wait`'s hx_small.txz and hx_ckpt.tgz, kept
 # in a folder of .gpu/): `python tools/offline_gpu/prepare.py resume=<that folder>` spreads them over the calls' free room
 # (calls of their own where there is none) and prints each call's command, the last one with `restore /tmp/wh`.
 # Run from the repository root on the GPU machine after `source tools/offline_gpu/install.sh`:
@@ -54,7 +54,7 @@
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
-# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.tgz (all but
+# study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.txz (all but
 # checkpoints and traces), hx_ckpt.tgz (newest checkpoints), study_partial.tgz (an unfinished study's finished parts),
 # hx_traces.tgz (profiler traces), warp_cache.tgz (Warp's kernel cache). What does not fit is named on stderr;
 # PACK_SKIP=hx_ckpt,warp_cache (say) leaves archives out.
@@ -381,17 +381,19 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
     # an unfinished one: also its finished parts as they go into git (final controllers, evaluation files)
     tar czf "$stage/study_partial.tgz" -C /tmp/study_export study
   fi
-  tar czf "$stage/hx_small.tgz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' --exclude='*trace.json.gz' .
+  # xz on all cores: a study's progress.csv files (35 MB for 60 learners at 5000 updates) pack 2.2x smaller than gzip
+  XZ_OPT="-T0 -6" tar cJf "$stage/hx_small.txz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' \
+    --exclude='*trace.json.gz' .
   # the newest checkpoint of every run directory (of the study only while it is unfinished)
   (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
      ls -v "$d"/model_*.pt | tail -1
    done | tar czf "$stage/hx_ckpt.tgz" -T -)
-  # profiler traces (their categorised sums are in the records of hx_small.tgz)
+  # profiler traces (their categorised sums are in the records of hx_small.txz)
   (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf "$stage/hx_traces.tgz" --null -T -)
   # Warp's kernel cache (CUDA binaries for this card's architecture): keep it in .gpu/warp_cache_from_gpu/ here;
   # prepare.py packs its binaries into .gpu/warp_cache (saves the first compile)
   if [ -d "$HOME/.cache/warp" ]; then tar czf "$stage/warp_cache.tgz" -C "$HOME/.cache" warp; fi
-  for archive in study_export.tgz hx_small.tgz hx_ckpt.tgz study_partial.tgz hx_traces.tgz warp_cache.tgz; do
+  for archive in study_export.tgz hx_small.txz hx_ckpt.tgz study_partial.tgz hx_traces.tgz warp_cache.tgz; do
     case ",${PACK_SKIP:-}," in
       *",${archive%.tgz},"*) echo "${archive} not sent back (PACK_SKIP)" ;;
       *) send "$archive" ;;
@@ -400,9 +402,11 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
   ls -la "$out"
 }
 
-unpack() {  # DIR NAME: the archive NAME of an earlier wait in DIR, whole or in parts, unpacked into $HX
-  if [ -f "$1/$2" ]; then tar xzf "$1/$2" -C "$HX"
-  elif compgen -G "$1/$2.part-*" >/dev/null; then cat "$1/$2".part-* | tar xzf - -C "$HX"
+unpack() {  # DIR NAME: the archive NAME (.tgz or .txz) of an earlier wait in DIR, whole or in parts, unpacked into $HX
+  local how=z
+  [[ "$2" == *.txz ]] && how=J
+  if [ -f "$1/$2" ]; then tar "x${how}f" "$1/$2" -C "$HX"
+  elif compgen -G "$1/$2.part-*" >/dev/null; then cat "$1/$2".part-* | tar "x${how}f" - -C "$HX"
   else return 1
   fi
 }
@@ -426,11 +430,12 @@ case "${1:-}" in
     shift
     run_phases "$@"
     ;;
-  restore)  # DIR: what one earlier `wait` brought back (hx_small.tgz and hx_ckpt.tgz, whole or in parts), unpacked
+  restore)  # DIR: what one earlier `wait` brought back (hx_small.txz and hx_ckpt.tgz, whole or in parts), unpacked
     # into $HX, so that `start study` on a fresh machine resumes where the last pack left it (after a machine was
     # taken back)
-    dir=${2:?usage: bash tools/offline_gpu/phases.sh restore DIR (the files of an earlier wait: hx_small.tgz, hx_ckpt.tgz.part-*)}
-    unpack "$dir" hx_small.tgz || { echo "restore: no hx_small.tgz (or its parts) in $dir" >&2; exit 2; }
+    dir=${2:?usage: bash tools/offline_gpu/phases.sh restore DIR (the files of an earlier wait: hx_small.txz, hx_ckpt.tgz or their parts)}
+    unpack "$dir" hx_small.txz || unpack "$dir" hx_small.tgz ||
+      { echo "restore: no hx_small.txz or hx_small.tgz (or their parts) in $dir" >&2; exit 2; }
     unpack "$dir" hx_ckpt.tgz || true
     rm -f "$HX/driver.pid"  # a process id of the other machine
     echo "restored into $HX: $(find "$HX" -name 'model_*.pt' | wc -l) checkpoints"

@@ -46,7 +46,7 @@ OPTIONS = [
         "resume",
         str,
         None,
-        "a folder of an earlier wait's files (hx_small.tgz, hx_ckpt.tgz.part-*) to carry "
+        "a folder of an earlier wait's files (hx_small.txz, hx_ckpt.tgz, or their parts) to carry "
         "too, spread over the calls' free room, for `phases.sh restore /tmp/wh` in the last call",
     ),
 ]
@@ -251,7 +251,7 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
     return plan
 
 
-RESUME_FILES = ("hx_small.tgz", "hx_small.tgz.part-*", "hx_ckpt.tgz", "hx_ckpt.tgz.part-*")
+RESUME_FILES = ("hx_small.t?z", "hx_small.t?z.part-*", "hx_ckpt.tgz", "hx_ckpt.tgz.part-*")
 """What `phases.sh wait` brings back for `restore` on a fresh machine."""
 
 
@@ -261,8 +261,8 @@ def add_resume_files(gpu_dir: Path, plan: list[list[str]], tree: int, resume: Pa
     do not. Every call copies its folder into /tmp/wh, where `phases.sh restore /tmp/wh` finds them. Returns the
     plan with those calls added."""
     files = sorted((f for pattern in RESUME_FILES for f in resume.glob(pattern)), key=lambda f: -f.stat().st_size)
-    if not any(f.name.startswith("hx_small.tgz") for f in files):
-        raise ConfigError(f"resume={resume}: no hx_small.tgz there (a `phases.sh wait`'s files)")
+    if not any(f.name.startswith("hx_small.") for f in files):
+        raise ConfigError(f"resume={resume}: no hx_small.txz or .tgz there (a `phases.sh wait`'s files)")
     room = CALL_LIMIT - CALL_MARGIN - tree
     carried = [sum(folder_bytes(gpu_dir.parent / path) for path in carry) for carry in plan]
     plan = [list(carry) for carry in plan]

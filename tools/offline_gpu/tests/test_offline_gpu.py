@@ -58,7 +58,7 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     )
     assert result.returncode == 0, result.stderr
 
-    small = _names((out / "hx_small.tgz").read_bytes())
+    small = _names((out / "hx_small.txz").read_bytes())
     assert {"study/train/flat/centralized_s0/progress.csv", "logs/study.log"} <= small
     assert not any(n.endswith((".pt", ".gz")) or "tfevents" in n for n in small)
     assert _names((out / "hx_traces.tgz").read_bytes()) == {"bench/profile_centralized_trace.json.gz"}
@@ -433,7 +433,7 @@ def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
         text=True,
         timeout=60,
     )
-    assert missing.returncode == 2 and "no hx_small.tgz" in missing.stderr
+    assert missing.returncode == 2 and "no hx_small.txz or hx_small.tgz" in missing.stderr
 
 
 def test_prepare_packs_again_only_when_the_parts_are_missing_or_of_other_versions(tmp_path):
@@ -585,7 +585,7 @@ def test_an_earlier_waits_files_are_spread_over_the_calls_and_restored_in_the_la
     assert commands[0].startswith("mkdir -p /tmp/wh && cp .gpu/call1/* /tmp/wh/")
     assert "source tools/offline_gpu/install.sh" in commands[installs - 1]
     assert "restore /tmp/wh" in commands[-1] and "restore" not in " ".join(commands[:-1])
-    with pytest.raises(ConfigError, match="no hx_small.tgz"):
+    with pytest.raises(ConfigError, match="no hx_small.txz or .tgz"):
         prepare.add_resume_files(gpu, plan, 300, tmp_path)
 
 
@@ -597,7 +597,7 @@ def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_nam
     run.mkdir(parents=True)
     (run / "progress.csv").write_text("iteration\n1\n")
     (hx / "logs").mkdir()
-    big = os.urandom(20 * 2**20)  # incompressible: hx_small.tgz is about 20 MiB
+    big = os.urandom(20 * 2**20)  # incompressible: hx_small.txz is about 20 MiB
     (hx / "logs" / "study.log").write_bytes(big)
     (run / "model_9.pt").write_bytes(os.urandom(30 * 2**20))  # hx_ckpt.tgz about 30 MiB
     (home / ".cache" / "warp").mkdir(parents=True)
@@ -609,7 +609,7 @@ def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_nam
     )
     assert result.returncode == 0, result.stderr
     sent = sorted(p.name for p in out.iterdir())
-    assert "hx_small.tgz.part-aa" in sent and "hx_small.tgz.part-ab" in sent and "hx_small.tgz" not in sent
+    assert "hx_small.txz.part-aa" in sent and "hx_small.txz.part-ab" in sent and "hx_small.txz" not in sent
     assert all(p.stat().st_size <= 16 * 2**20 for p in out.iterdir())
     assert sum(p.stat().st_size for p in out.iterdir()) <= 64 * 2**20 and len(sent) <= 8
     assert not any(name.startswith("warp_cache") for name in sent)
