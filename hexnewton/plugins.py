@@ -41,12 +41,14 @@ def import_plugins(plugins: list[str], option: str = "plugins") -> None:
         path = Path(plugin)
         if path.is_dir():
             for file in sorted(path.glob("*.py")):
-                _import_one(str(file.resolve()), option)
+                import_plugin(str(file.resolve()), option)
         else:
-            _import_one(plugin, option)
+            import_plugin(plugin, option)
 
 
-def _import_one(plugin: str, option: str) -> None:
+def import_plugin(plugin: str, option: str = "plugins") -> None:
+    """Import one module (a dotted name on the Python path) or ``.py`` file (relative to the working directory) once
+    per process; ``option`` names the setting it came from in the one-line error of one that cannot be imported."""
     path = Path(plugin).resolve() if plugin.endswith(".py") else None
     key = f"hexnewton_plugins.{path.stem}_{hashlib.sha1(str(path).encode()).hexdigest()[:8]}" if path else plugin
     if key in sys.modules:

@@ -14,6 +14,21 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 
+USER_SCRIPTS = [
+    "train.py",
+    "play.py",
+    "evaluate.py",
+    "study.py",
+    "report.py",
+    "plot_run.py",
+    "export_study.py",
+    "terrain_stats.py",
+    "crash_test.py",
+    "benchmark.py",
+    "lock_dependencies.py",
+]
+"""The scripts a user runs, each with --help and typed options."""
+
 
 def load_script(name: str):
     """Import ``scripts/<name>.py`` as a module (the scripts are not a package), to test its functions."""

@@ -5,7 +5,7 @@ accepted option value its type and minimum."""
 import json
 import math
 
-from conftest import script_options
+from conftest import USER_SCRIPTS, script_options
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
@@ -14,18 +14,7 @@ from hexnewton.cli import parse_options
 from hexnewton.config import CONFIG_KEYS, RANGES, Config, flatten, load_config
 from hexnewton.errors import ConfigError
 
-SCRIPTS = [
-    "train.py",
-    "play.py",
-    "evaluate.py",
-    "study.py",
-    "report.py",
-    "plot_run.py",
-    "export_study.py",
-    "terrain_stats.py",
-    "crash_test.py",
-    "benchmark.py",
-]
+SCRIPTS = [s for s in USER_SCRIPTS if s != "lock_dependencies.py"]  # its check=true would run the test suite
 SCRIPT_OPTIONS = [(script, option) for script in SCRIPTS for option in script_options(script)]
 
 KEYS = sorted(flatten(OmegaConf.to_container(OmegaConf.structured(Config))))

@@ -11,26 +11,13 @@ import sys
 
 import pytest
 import torch
-from conftest import REPO, run_script, script_options
+from conftest import REPO, USER_SCRIPTS, run_script, script_options
 from omegaconf import OmegaConf
 
 from hexnewton.cli import Option, parse_options
 from hexnewton.config import CONFIG_KEYS, config_help, config_names, load_config
 from hexnewton.errors import ConfigError
 
-USER_SCRIPTS = [
-    "train.py",
-    "play.py",
-    "evaluate.py",
-    "study.py",
-    "report.py",
-    "plot_run.py",
-    "export_study.py",
-    "terrain_stats.py",
-    "crash_test.py",
-    "benchmark.py",
-    "lock_dependencies.py",
-]
 HEAVY = ("torch", "warp", "newton", "rsl_rl", "mujoco_warp")
 CHECKPOINT = REPO / "results" / "hexapod_flat_h200" / "decentralized" / "model_157.pt"
 

@@ -9,17 +9,14 @@ touch each other.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import inspect
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from hexnewton.errors import ConfigError
+from hexnewton.plugins import import_plugin
 
 
 @dataclass(frozen=True)
@@ -108,27 +105,9 @@ def terrain_names() -> list[str]:
 
 def import_terrain_module(module: str | None) -> None:
     """Import ``module``, which registers terrains of its own: a dotted module name on the Python path, or the path of
-    a ``.py`` file (relative to the working directory). None: nothing to import."""
-    if not module:
-        return
-    path = Path(module).resolve() if module.endswith(".py") else None
-    key = f"hexnewton_user_terrains.{path.stem}_{abs(hash(str(path)))}" if path else module
-    if key in sys.modules:
-        return
-    if path is not None and not path.is_file():
-        raise ConfigError(f"env.terrain.module={module}: no such file (a path is relative to the working directory)")
-    try:
-        if path is None:
-            importlib.import_module(module)
-        else:
-            spec = importlib.util.spec_from_file_location(key, path)
-            loaded = importlib.util.module_from_spec(spec)
-            sys.modules[key] = loaded
-            spec.loader.exec_module(loaded)
-    except Exception as err:  # noqa: BLE001 - whatever the user's module raises: said in one line
-        sys.modules.pop(key, None)
-        first = str(err).splitlines()[0][:160] if str(err) else ""
-        raise ConfigError(f"env.terrain.module={module} cannot be imported ({type(err).__name__}: {first})") from None
+    a ``.py`` file (relative to the working directory), as ``plugins=`` imports it. None: nothing to import."""
+    if module:
+        import_plugin(module, option="env.terrain.module")
 
 
 def make_terrain(name: str, params: dict | None = None, seed: int = 0, module: str | None = None) -> Terrain:
