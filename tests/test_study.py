@@ -136,6 +136,7 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert report.main([f"study={tmp_path}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "Table II" in text and "657.11" in text
+    assert "Its learning curves end at" not in text  # every progress row is there
     episodes = sum(
         int(r["episodes"])
         for r in rows
@@ -166,6 +167,18 @@ def test_study_smoke_resume_and_report(tmp_path, capsys):
     assert not list(kept.rglob("events.out.tfevents*"))
     assert report.main([f"study={kept}", f"doc={kept / 'REPRODUCTION.md'}"]) == 0
     assert "657.11" in (kept / "REPRODUCTION.md").read_text()
+    # progress rows lost after the last checkpoint (a machine taken back): the report says where the curves end, and
+    # the learning speed's fraction stays one of the whole training
+    for trained in (kept / "train" / "flat").glob("*_s*"):
+        rows_kept = (trained / "progress.csv").read_text().splitlines()[:-1]
+        (trained / "progress.csv").write_text("\n".join(rows_kept) + "\n")
+    assert report.main([f"study={kept}", f"doc={kept / 'REPRODUCTION.md'}"]) == 0
+    stats = json.loads((kept / "stats.json").read_text())["learning_curve_markers"]["flat"]
+    assert stats["curve_end"] < stats["budget"]
+    assert (
+        f"Its learning curves end at {stats['curve_end']:,.0f} of the {stats['budget']:,.0f} env steps"
+        in (kept / "REPRODUCTION.md").read_text()
+    )
     with pytest.raises(ConfigError, match="no study.json"):
         export.main([f"src={run}", f"dst={kept}"])
     # one architecture so far (a study made one per call): refused before any file is written

@@ -208,6 +208,18 @@ def architecture_table(summary: list[dict]) -> list[dict]:
     return table
 
 
+def training_budget(study: Path, train_terrain: str) -> float:
+    """Env steps per controller that the study's training on ``train_terrain`` asked for (its first controller's
+    config: iterations x envs x steps per env)."""
+    from hexnewton.config import from_yaml_text, iterations_for
+
+    runs = sorted((study / "train" / train_terrain).glob("*_s*/config.yaml"))
+    if not runs:
+        raise ConfigError(f"no controller of {study / 'train' / train_terrain} has a config.yaml")
+    cfg = from_yaml_text(runs[0].read_text(), str(runs[0]))
+    return float(iterations_for(cfg) * cfg.num_envs * cfg.ppo.num_steps_per_env)
+
+
 def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
     """PPO sizes and contact settings of the study's controllers (from the first controller of each architecture and
     training terrain)."""
@@ -379,7 +391,9 @@ def main(argv: list[str]) -> int:
     markers, figures = {}, []
     for tr in train_terrains:
         curves = learning_curves(study, tr)
-        markers[tr] = learning_curve_marker(curves["decentralized"][1], curves["centralized"][1])
+        budget = training_budget(study, tr)
+        markers[tr] = learning_curve_marker(curves["decentralized"][1], curves["centralized"][1], budget=budget)
+        markers[tr]["budget"] = budget
         plot_curves(tr, curves, markers[tr], study / f"learning_curves_{tr}.png")
         figures.append(f"learning_curves_{tr}.png")
     plot_violins(summary, study / "violins.png")
@@ -597,6 +611,12 @@ def render_markdown(
             )
         else:
             lines.append(f"- trained on {tr}: the decentralized mean curve does not reach the centralized final mean.")
+        if m and m.get("budget") and m["curve_end"] < 0.999 * m["budget"]:
+            lines.append(
+                f"  Its learning curves end at {m['curve_end']:,.0f} of the {m['budget']:,.0f} env steps each "
+                "controller trained: the progress rows after that are missing, so the centralized final mean is that "
+                "of the curves' end."
+            )
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures]
     lines += ["", "## Where we agree and differ", ""] + discussion(table, markers) + [""]
     for row in table:

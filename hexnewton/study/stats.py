@@ -54,18 +54,23 @@ def mean_curve(runs: list[list[dict]], column: str = "mean_return") -> tuple[np.
     return steps, values.mean(0), values.std(0)
 
 
-def learning_curve_marker(decentralized, centralized, final_fraction: float = 0.05) -> dict:
+def learning_curve_marker(
+    decentralized, centralized, final_fraction: float = 0.05, budget: float | None = None
+) -> dict:
     """Where the decentralized mean curve first reaches the centralized final mean (the mean of the last
-    ``final_fraction`` of the centralized curve)."""
+    ``final_fraction`` of the centralized curve), as env steps and as a fraction of training: of ``budget`` [env
+    steps per controller] if given, else of the curve's last step. ``curve_end`` is that last step, which is short of
+    the budget where progress rows are missing."""
     steps_d, mean_d, _ = decentralized
     _, mean_c, _ = centralized
     tail = max(1, int(len(mean_c) * final_fraction))
     final = float(np.mean(mean_c[-tail:]))
+    end = float(steps_d[-1])
     reached = np.nonzero(mean_d >= final)[0]
     if len(reached) == 0:
-        return {"centralized_final": final, "env_steps": None, "fraction": None}
+        return {"centralized_final": final, "env_steps": None, "fraction": None, "curve_end": end}
     step = float(steps_d[reached[0]])
-    return {"centralized_final": final, "env_steps": step, "fraction": step / float(steps_d[-1])}
+    return {"centralized_final": final, "env_steps": step, "fraction": step / (budget or end), "curve_end": end}
 
 
 def difference_of_means(

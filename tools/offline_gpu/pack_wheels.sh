@@ -8,6 +8,7 @@ set -euo pipefail
 root=$(git rev-parse --show-toplevel)
 cd "$root"
 grep -qx '/.gpu/' .git/info/exclude 2>/dev/null || echo '/.gpu/' >> .git/info/exclude
+grep -qx '/.gpu_kept/' .git/info/exclude 2>/dev/null || echo '/.gpu_kept/' >> .git/info/exclude  # prepare.py's folder aside
 
 # what the host lacks: the physics, kernels and PPO packages and their small dependencies, pinned as locked
 wanted="newton warp-lang mujoco mujoco-warp rsl-rl-lib tensordict glfw pyopengl websockets gitpython gitdb smmap pyvers"
