@@ -47,6 +47,9 @@ LIBRARY_MAINS = {
     "train": "hexnewton.rl.train",
     "play": "hexnewton.evaluation.play",
     "evaluate": "hexnewton.evaluation.evaluate",
+    "benchmark": "hexnewton.study.benchmark",
+    "crash_test": "hexnewton.rl.crash_test",
+    "lock_dependencies": "hexnewton.lock",
 }
 """Scripts whose work is a library module's ``main(argv)``: the script only answers --help and calls it."""
 
@@ -132,6 +135,7 @@ def script_options(script: str) -> list:
 
     name = script.removesuffix(".py")
     if name in LIBRARY_MAINS:
+        from hexnewton import lock
         from hexnewton.evaluation import options as evaluation_options
         from hexnewton.rl import options as rl_options
         from hexnewton.study import options as study_options
@@ -143,6 +147,9 @@ def script_options(script: str) -> list:
             "train": rl_options.TRAIN_OPTIONS,
             "play": evaluation_options.PLAY_OPTIONS,
             "evaluate": evaluation_options.EVALUATE_OPTIONS,
+            "benchmark": study_options.BENCHMARK_OPTIONS,
+            "crash_test": rl_options.CRASH_TEST_OPTIONS,
+            "lock_dependencies": lock.LOCK_OPTIONS,
         }[name]
 
     source = (REPO / "scripts" / script).read_text()

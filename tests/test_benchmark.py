@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
 
 import pytest
-from conftest import REPO, load_script
+from conftest import REPO
 
 
 def _measure(out_dir, *args: str) -> list[dict]:
@@ -66,7 +67,7 @@ NARROW_PHASE = "create_narrow_phase_primitive_kernel__locals__narrow_phase_primi
 
 
 def test_profile_categories_follow_the_kernels_warp_module():
-    bench = load_script("benchmark")
+    bench = importlib.import_module("hexnewton.study.benchmark")
     modules = {
         "evaluate_step_kernel": "hexnewton.sim.kernels",
         "_solve_init_efc": "mujoco_warp._src.solver",
@@ -93,7 +94,7 @@ def test_a_kernel_in_a_module_of_its_own_is_counted_with_its_python_module():
     """Newton's height-field contact kernel (module="unique") was counted as 'other Warp kernels' in an H200 profile."""
     from newton._src.geometry import contact_reduction_global
 
-    bench = load_script("benchmark")
+    bench = importlib.import_module("hexnewton.study.benchmark")
     kernel = contact_reduction_global.mesh_triangle_contacts_to_reducer_kernel
     name = f"{kernel.key}_8d80547d_cuda_kernel_forward"
     assert bench.kernel_category(name, bench.warp_kernel_modules()) == "physics: collision (Newton's pipeline)"
@@ -123,7 +124,7 @@ def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
     from hexnewton.config import load_config
     from hexnewton.sim.env import HexapodEnv
 
-    bench = load_script("benchmark")
+    bench = importlib.import_module("hexnewton.study.benchmark")
     cfg = load_config(["task=hexapod_rough", "device=cpu", "num_envs=2", "env.solver.leg_contacts=newton"])
     env = HexapodEnv(cfg.env, 2, device="cpu", seed=0)
     record = bench.measure_sim(env, cfg, 15, "cpu", 0.0, 0)
@@ -137,7 +138,7 @@ def test_a_height_field_sim_record_counts_newtons_contacts_and_cell_pairs():
 def test_leg_layer_variants_compute_the_same_networks():
     from hexnewton.config import load_config
 
-    bench = load_script("benchmark")
+    bench = importlib.import_module("hexnewton.study.benchmark")
     cfg = load_config(["device=cpu"])
     setup = bench.leg_layer_variants(cfg, 64, "cpu")
     assert setup["legs"] == 6 and len(setup["variants"]) == 4
@@ -219,6 +220,6 @@ def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(
         assert record["fraction_of_sim_alone"] == pytest.approx(record["env_steps_per_s"] / sim["env_steps_per_s"])
         assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
     # the plot takes sweep records like sim and train ones
-    bench = load_script("benchmark")
+    bench = importlib.import_module("hexnewton.study.benchmark")
     bench.plot_records(simulation_and_training_records["file"], tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0

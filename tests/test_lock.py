@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import importlib
 import tomllib
 
-from conftest import REPO, load_script
+from conftest import REPO
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
 
 def test_the_lock_pins_every_declared_dependency_within_its_range():
-    lock = load_script("lock_dependencies")
+    lock = importlib.import_module("hexnewton.lock")
     pins = {canonicalize_name(name): version for name, version in lock.read_lock().items()}
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     declared = [Requirement(r) for r in project["dependencies"] + project["optional-dependencies"]["dev"]]
@@ -24,7 +25,7 @@ def test_the_lock_pins_every_declared_dependency_within_its_range():
 
 
 def test_lock_text_reads_back_and_drops_local_version_labels(tmp_path, monkeypatch):
-    lock = load_script("lock_dependencies")
+    lock = importlib.import_module("hexnewton.lock")
 
     class Freeze:
         stdout = "torch==2.13.0+cpu\nnumpy==2.4.6\n-e /somewhere/hexnewton\nweird @ file:///x.whl\n"

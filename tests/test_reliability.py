@@ -1,5 +1,6 @@
 """Reliability: the non-finite guard, atomic checkpoints, resuming after SIGKILL, CPU determinism."""
 
+import importlib
 import json
 import re
 import signal
@@ -186,10 +187,12 @@ def test_a_crafted_checkpoint_is_refused_without_running_its_code(tmp_path):
 @pytest.mark.slow
 def test_crash_test_kills_training_and_evaluation_and_checks_every_resume(tmp_path):
     """scripts/crash_test.py at two kills (one in training, one in evaluation): its record counts what it checked."""
-    from conftest import load_script
 
     out = tmp_path / "crash.json"
-    assert load_script("crash_test").main(["kills=2", "eval_every=2", "max_wait=1", f"out={out}"]) == 0
+    assert (
+        importlib.import_module("hexnewton.rl.crash_test").main(["kills=2", "eval_every=2", "max_wait=1", f"out={out}"])
+        == 0
+    )
     record = json.loads(out.read_text())
     assert record["kills"] == 2 and record["kills_in_training"] == 1 and record["kills_in_evaluation"] == 1
     assert record["unreadable_checkpoints"] == 0 and record["partial_evaluation_files"] == 0

@@ -13,3 +13,11 @@ TRAIN_OPTIONS = [
     ),
     Option("verbose", bool, False, "print rsl-rl's model summary when the learner is built"),
 ]
+
+CRASH_TEST_OPTIONS = [
+    Option("kills", int, 50, "SIGKILLs, each at a random moment", minimum=1),
+    Option("eval_every", int, 5, "every this many kills, one lands in an evaluation instead of a training", minimum=1),
+    Option("seed", int, 0, "seed of the random moments", minimum=0),
+    Option("out", str, "logs/crash_test.json", "the JSON record to write"),
+    Option("max_wait", float, 6.0, "[s] the latest moment of a kill after the start", minimum=0, above=True),
+]

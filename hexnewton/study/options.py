@@ -69,3 +69,35 @@ EXPORT_OPTIONS = [
     Option("dst", str, None, "the directory to export into (for git)", required=True),
     Option("finished_only", bool, False, "export only the controllers that finished training"),
 ]
+
+MODES = ("sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile")
+
+BENCHMARK_OPTIONS = [
+    Option("mode", str, "sim", "what to measure, comma-separated (see above)", choices=MODES, listed=True),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("num_envs", int, [64], "env counts, one record each (legs: the minibatch size)", minimum=1, listed=True),
+    Option("steps", int, 200, "control steps per sim record", minimum=1),
+    Option("iterations", int, 5, "PPO iterations per train record", minimum=1),
+    Option(
+        "arch", str, "centralized,decentralized", "architectures", choices=("centralized", "decentralized"), listed=True
+    ),
+    Option("task", str, "hexapod_flat", "the task measured"),
+    Option("tasks", str, None, "study mode: the training tasks trained at once, comma-separated (default: task)"),
+    Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
+    Option("repeats", int, 3, "runs per setting in determinism mode, updates per variant in update mode", minimum=1),
+    Option("out", str, "logs/benchmark.json", "the JSON file the records are appended to (plot: the PNG)"),
+    Option(
+        "from_trace",
+        str,
+        None,
+        "instead of measuring: GPU kernel time by category from saved profile traces "
+        "(*.trace.json[.gz]), comma-separated",
+    ),
+    Option(
+        "plot",
+        str,
+        None,
+        "instead of measuring: env-steps/s vs envs of the sim/train records in these JSON "
+        "files, comma-separated, plotted to out (PNG)",
+    ),
+]

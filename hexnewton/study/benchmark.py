@@ -1,0 +1,708 @@
+"""The benchmarks behind docs/PERFORMANCE.md: simulation, training, many learners, the study's layout, the PPO
+update, the policy, leg layers, determinism and profiles, each a JSON record (``scripts/benchmark.py`` is its
+command line)."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import platform
+import re
+import shutil
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import torch
+
+from hexnewton.cli import package_versions, parse_options
+from hexnewton.config import CONFIG_KEYS, load_config, resolve_device
+from hexnewton.errors import ConfigError
+from hexnewton.study.options import BENCHMARK_OPTIONS
+
+
+def device_name(device: str) -> str:
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(torch.device(device))
+    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
+def synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def device_memory_used(device: str) -> int:
+    """Bytes in use on the whole GPU (Warp's and torch's allocations alike); 0 on the CPU."""
+    if not device.startswith("cuda"):
+        return 0
+    torch.cuda.synchronize()
+    free, total = torch.cuda.mem_get_info(torch.device(device))
+    return total - free
+
+
+def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
+    import warp as wp
+
+    from hexnewton.sim.env import HexapodEnv
+
+    baseline = device_memory_used(device)
+    start = time.perf_counter()
+    env = HexapodEnv(cfg.env, num_envs, device=device, seed=0)
+    record = measure_sim(env, cfg, steps, device, start, baseline)
+    del env
+    wp.synchronize()
+    return record
+
+
+def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: int) -> dict:
+    """Simulation alone on ``env`` (random actions); ``built_from`` (perf_counter) and ``baseline`` (device
+    memory) were read before the environment was built, so compile and memory include the build."""
+    num_envs = env.num_envs
+    actions = torch.zeros(num_envs, env.num_actions, device=env.device)
+    env.step(actions)
+    synchronize(device)
+    compile_s = time.perf_counter() - built_from
+    generator = torch.Generator(device=env.device).manual_seed(0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        actions.uniform_(-1.0, 1.0, generator=generator)
+        env.step(actions)
+    synchronize(device)
+    elapsed = time.perf_counter() - start
+    guarded = env.pop_guard_count()
+    stats = env.pop_episode_stats().sum(0)
+    contacts = cell_pairs = None  # Newton's pipeline on a height field: what its last physics step found, per env
+    if env.collision_pipeline is not None:
+        written = int(env.newton_contacts.rigid_contact_count.numpy()[0])  # closed-form leg contacts leave empty slots
+        contacts = int((env.newton_contacts.rigid_contact_shape0.numpy()[:written] >= 0).sum()) / num_envs
+        cell_pairs = int(env.collision_pipeline.narrow_phase.triangle_pairs_count.numpy()[0]) / num_envs
+    return {
+        "mode": "sim",
+        "num_envs": num_envs,
+        "substeps": cfg.env.decimation,
+        "physics_dt": cfg.env.physics_dt,
+        "action_mode": cfg.env.action_mode,
+        "terrain": cfg.env.terrain.name,
+        "steps": steps,
+        "env_steps_per_s": num_envs * steps / elapsed,
+        "physics_steps_per_s": num_envs * steps * cfg.env.decimation / elapsed,
+        "compile_s": compile_s,
+        "cuda_graph": env.graph is not None,
+        "episodes_ended": float(stats[0]),
+        "guarded_resets": guarded,
+        "contacts_overflowed": env.contacts_overflowed(),
+        "newton_contacts_per_env_last_step": contacts,
+        "height_field_cell_pairs_per_env_last_step": cell_pairs,
+        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs
+        if device.startswith("cuda")
+        else None,
+    }
+
+
+def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
+    from hexnewton.rl.training import build_training
+
+    baseline = device_memory_used(device)
+    start = time.perf_counter()
+    runner, env = build_training(cfg, log_dir=None)
+    return measure_train(runner, cfg, iterations, device, start, baseline)
+
+
+def measure_train(runner, cfg, iterations: int, device: str, built_from: float, baseline: int) -> dict:
+    """Full PPO training with ``runner``: one warm-up iteration (compile, capture), then ``iterations`` timed."""
+    from hexnewton.rl.training import wants_graph_update
+
+    runner.learn(1)  # compile + first iteration
+    synchronize(device)
+    compile_s = time.perf_counter() - built_from
+    warm_up = dict(runner.timing)
+    start = time.perf_counter()
+    runner.learn(iterations)
+    synchronize(device)
+    elapsed = time.perf_counter() - start
+    num_envs = runner.env.num_envs
+    steps = iterations * cfg.ppo.num_steps_per_env * num_envs
+    measured = {key: (runner.timing[key] - warm_up[key]) / iterations for key in ("collect", "update")}
+    return {
+        "mode": "train",
+        "arch": cfg.arch,
+        "train_mode": cfg.mode,
+        "num_envs": num_envs,
+        "substeps": cfg.env.decimation,
+        "num_steps_per_env": cfg.ppo.num_steps_per_env,
+        "cuda_graph_update": wants_graph_update(runner),  # the update as one CUDA graph (the default on CUDA)
+        "iterations": iterations,
+        "env_steps_per_s": steps / elapsed,
+        "physics_steps_per_s": steps * cfg.env.decimation / elapsed,
+        "compile_s": compile_s,
+        # collect_s / update_s: totals including the warm-up iteration (as in the records of sessions 1-2);
+        # the *_per_iteration fields are means over the measured iterations only, as in mode=learners
+        "collect_s": runner.timing["collect"],
+        "update_s": runner.timing["update"],
+        "collect_s_per_iteration": measured["collect"],
+        "update_s_per_iteration": measured["update"],
+        "gpu_memory_bytes_per_env": (device_memory_used(device) - baseline) / num_envs
+        if device.startswith("cuda")
+        else None,
+    }
+
+
+def bench_one_simulator(cfg, archs: list[str], steps: int, iterations: int, device: str, arch_cfg) -> list[dict]:
+    """The simulation alone and then full training of each architecture on one simulator (one build, the same
+    worlds, reset between runs): a sim record and one train record per architecture, each train record with its fraction
+    of that simulator's own env-steps/s. One process and one build per env count instead of one per record; a second
+    simulator in one process is what this avoids (a second architecture's run in one process was seen slower on an
+    H100). Memory: each train record counts the simulator and its own runner (the runner before it is freed first)."""
+    import gc
+
+    from hexnewton.rl.training import HexRunner, seed_everything
+    from hexnewton.sim.env import HexapodEnv
+
+    baseline = device_memory_used(device)
+    start = time.perf_counter()
+    env = HexapodEnv(cfg.env, cfg.num_envs, device=device, seed=0)
+    sim = measure_sim(env, cfg, steps, device, start, baseline)
+    records = [{**sim, "shared_simulator": True}]
+    for arch in archs:
+        train_cfg = arch_cfg(arch)
+        env.reset()
+        seed_everything(train_cfg.seed)
+        start = time.perf_counter()
+        runner = HexRunner(env, train_cfg, None)
+        record = measure_train(runner, train_cfg, iterations, device, start, baseline)
+        records.append(
+            {
+                **record,
+                "shared_simulator": True,
+                "sim_alone_env_steps_per_s": sim["env_steps_per_s"],
+                "fraction_of_sim_alone": record["env_steps_per_s"] / sim["env_steps_per_s"],
+            }
+        )
+        del runner
+        gc.collect()
+        if device.startswith("cuda"):
+            torch.cuda.empty_cache()
+    return records
+
+
+def bench_update(cfg, repeats: int, device: str) -> list[dict]:
+    """The PPO update alone, three ways, on one rollout of ``cfg``'s training: rsl-rl's (or IPPO's) ``update``,
+    the vmapped update run eagerly, and the same captured as a CUDA graph (``ppo.cuda_graph_update``; on CUDA
+    only). Storage keeps its data after an update (``clear`` only rewinds), so every repeat updates on the same
+    rollout; parameters move on, which does not change the work."""
+    from hexnewton.rl.batched_update import BatchedUpdate
+    from hexnewton.rl.training import build_training
+
+    runner, env = build_training(cfg, log_dir=None)
+    runner.learn(1)  # one real rollout (and the kernels' compilation)
+    alg = runner.alg
+    variants = {"rsl_rl": alg.update, "vmapped": BatchedUpdate([alg])}
+    if device.startswith("cuda"):
+        variants["cuda_graph"] = BatchedUpdate([alg], cuda_graph=True)
+    minibatches = cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
+    records = []
+    for name, update in variants.items():
+        for _ in range(2):  # warm-up; for the graph: the eager first call, then the capture
+            update()
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            update()
+        synchronize(device)
+        seconds = (time.perf_counter() - start) / repeats
+        records.append(
+            {
+                "mode": "update",
+                "arch": cfg.arch,
+                "train_mode": cfg.mode,
+                "num_envs": cfg.num_envs,
+                "num_mini_batches": cfg.ppo.num_mini_batches,
+                "num_learning_epochs": cfg.ppo.num_learning_epochs,
+                "samples_per_minibatch": cfg.num_envs * cfg.ppo.num_steps_per_env // cfg.ppo.num_mini_batches,
+                "variant": name,
+                "repeats": repeats,
+                "s_per_update": seconds,
+                "ms_per_minibatch": 1e3 * seconds / minibatches,
+            }
+        )
+    del env
+    return records
+
+
+def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: str) -> dict:
+    """K learners (half centralized, half decentralized) of ``num_envs`` envs each on one simulator, as the study
+    runs them: seconds per iteration of collection and of batched updates, and of the simulation alone for the
+    same worlds (so collection minus simulation is the learners' own cost)."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.rl.multi import build_learners
+    from hexnewton.rl.training import train_learners
+
+    cfgs = [
+        OmegaConf.merge(cfg, {"arch": "centralized" if k < learners // 2 else "decentralized", "seed": k})
+        for k in range(learners)
+    ]
+    env, runners = build_learners(cfgs, [None] * learners)
+    train_learners(runners, env, 1, batched_updates=True)  # warm-up: compile and capture
+    for runner in runners:
+        runner.timing = {"collect": 0.0, "update": 0.0}
+    train_learners(runners, env, iterations, batched_updates=True)
+    collect_s, update_s = runners[0].timing["collect"] / iterations, runners[0].timing["update"] / iterations
+    actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    synchronize(device)
+    start = time.perf_counter()
+    for _ in range(cfg.ppo.num_steps_per_env):
+        env.step(actions)
+    synchronize(device)
+    sim_s = time.perf_counter() - start
+    steps = env.num_envs * cfg.ppo.num_steps_per_env
+    return {
+        "mode": "learners",
+        "learners": learners,
+        "num_envs_per_learner": num_envs,
+        "worlds": env.num_envs,
+        "iterations": iterations,
+        "collect_s_per_iteration": collect_s,
+        "update_s_per_iteration": update_s,
+        "sim_alone_s_per_iteration": sim_s,
+        "env_steps_per_s": steps / (collect_s + update_s),
+        "sim_alone_env_steps_per_s": steps / sim_s,
+    }
+
+
+def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> dict:
+    """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
+    learners, all trained at once (hexnewton.rl.training.train_simulators: on CUDA each simulator on its own stream,
+    the updates of all launched together): seconds per iteration of collection and of the updates, for every
+    simulator's learners at once."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.rl.multi import build_learners, simulator_to
+    from hexnewton.rl.training import train_simulators
+
+    sims = []
+    for index, (task, cfg) in enumerate(cfgs_by_task.items()):
+        for arch_index, arch in enumerate(("centralized", "decentralized")):
+            cfgs = [OmegaConf.merge(cfg, {"arch": arch, "seed": k}) for k in range(learners // 2)]
+            env, runners = build_learners(cfgs, [None] * len(cfgs))
+            sims.append(simulator_to(env, runners, 0, rng_seed=2 * index + arch_index))
+    for sim in sims:
+        sim.iterations = [1] * len(sim.runners)
+    train_simulators(sims, batched_updates=True)  # warm-up: compile and capture
+    for sim in sims:
+        sim.iterations = [iterations] * len(sim.runners)
+        for runner in sim.runners:
+            runner.timing = {"collect": 0.0, "update": 0.0}
+    train_simulators(sims, batched_updates=True)
+    first = sims[0].runners[0]
+    collect_s, update_s = first.timing["collect"] / iterations, first.timing["update"] / iterations
+    worlds = sum(sim.env.num_envs for sim in sims)
+    steps = worlds * first.cfg["num_steps_per_env"]
+    return {
+        "mode": "study",
+        "tasks": list(cfgs_by_task),
+        "simulators": len(sims),
+        "learners": learners * len(cfgs_by_task),
+        "num_envs_per_learner": first.env.num_envs,
+        "worlds": worlds,
+        "iterations": iterations,
+        "collect_s_per_iteration": collect_s,
+        "update_s_per_iteration": update_s,
+        "env_steps_per_s": steps / (collect_s + update_s),
+    }
+
+
+def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
+    """Forward + backward of the actor on a batch of ``num_envs`` observations, per architecture."""
+    from hexnewton.rl.policies import build_actor_for_benchmark
+
+    records = []
+    for arch in ("centralized", "decentralized"):
+        actor, obs = build_actor_for_benchmark(arch, num_envs, device, cfg)
+        for _ in range(5):
+            actor(obs, stochastic_output=True)
+            actor.get_output_log_prob(actor.distribution.sample()).sum().backward()
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            actions = actor(obs, stochastic_output=True)
+            actor.get_output_log_prob(actions).sum().backward()
+        synchronize(device)
+        records.append(
+            {
+                "mode": "policy",
+                "arch": arch,
+                "num_envs": num_envs,
+                "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
+            }
+        )
+    return records
+
+
+def leg_layer_variants(cfg, batch: int, device: str) -> dict:
+    """Forward + backward functions of the six leg networks (one PPO minibatch of ``batch`` observations) written
+    four ways, to choose how ``LegMLP`` should multiply: its own batched ``baddbmm``, six plain GEMMs (one per
+    leg), one block-diagonal GEMM per layer, and ``baddbmm`` with TF32 tensor cores."""
+    from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
+    from hexnewton.rl.policies import LegMLP
+
+    layout = ObservationLayout(ACTOR_TERMS)
+    indices = leg_input_indices(layout, cfg.graph)
+    net = LegMLP(indices, 3, list(cfg.policy.hidden_dims), cfg.policy.activation, matmul="batched").to(device)
+    obs = torch.randn(batch, layout.dim, device=device)
+    layers = [*net.hidden, net.output]
+    legs = len(indices)
+
+    def stacked():
+        return net(obs)
+
+    per_leg_net = LegMLP(indices, 3, list(cfg.policy.hidden_dims), cfg.policy.activation, matmul="per_leg").to(device)
+    per_leg_net.load_state_dict(net.state_dict())
+
+    def per_leg():
+        return per_leg_net(obs)
+
+    def block_diagonal():
+        h = (
+            (obs.t()[net.index] * net.input_mask.unsqueeze(-1)).permute(2, 0, 1).reshape(batch, -1)
+        )  # (batch, legs*width)
+        for k, layer in enumerate(layers):
+            weight = torch.block_diag(*layer.weight.unbind(0))  # (legs*fan_in, legs*fan_out)
+            h = torch.addmm(layer.bias.reshape(-1), h, weight)
+            h = net.activation(h) if k < len(layers) - 1 else h
+        return h
+
+    def tf32():
+        previous = torch.get_float32_matmul_precision()
+        torch.set_float32_matmul_precision("high")  # TF32 tensor cores on GPUs
+        try:
+            return net(obs)
+        finally:
+            torch.set_float32_matmul_precision(previous)
+
+    reference = stacked().detach()
+    variants = {
+        "batched: baddbmm (policy.leg_matmul=batched)": stacked,
+        "per_leg: six addmm (policy.leg_matmul=per_leg)": per_leg,
+        "block-diagonal addmm": block_diagonal,
+        "batched, TF32 (policy.matmul_precision=high)": tf32,
+    }
+    errors = {name: float((fn().detach() - reference).abs().max()) for name, fn in variants.items()}
+    return {"variants": variants, "max_abs_error": errors, "legs": legs}
+
+
+def bench_leg_layers(cfg, batch: int, repeats: int, device: str) -> list[dict]:
+    """Time forward + backward (gradients of the weights, as in the PPO update) of each leg-layer variant."""
+    setup = leg_layer_variants(cfg, batch, device)
+    records = []
+    for name, fn in setup["variants"].items():
+        for _ in range(3):
+            fn().square().sum().backward()
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn().square().sum().backward()
+        synchronize(device)
+        records.append(
+            {
+                "mode": "legs",
+                "variant": name,
+                "batch": batch,
+                "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
+                "max_abs_error_vs_baddbmm": setup["max_abs_error"][name],
+            }
+        )
+    return records
+
+
+def bench_determinism(cfg, repeats: int, iterations: int):
+    """Train the same seed ``repeats`` times with MuJoCo Warp's deterministic mode off and on; yields, per mode,
+    the spread of the final mean return and whether the actor parameters came out identical (or why the mode
+    could not run)."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    from hexnewton.errors import ConfigError
+    from hexnewton.rl.training import build_training
+
+    for deterministic in (False, True):
+        record = {
+            "mode": "determinism",
+            "deterministic": deterministic,
+            "arch": cfg.arch,
+            "num_envs": cfg.num_envs,
+            "iterations": iterations,
+        }
+        returns, digests = [], []
+        try:
+            for _ in range(repeats):
+                run_cfg = OmegaConf.merge(cfg, {"env": {"solver": {"deterministic": deterministic}}})
+                runner, _ = build_training(run_cfg, log_dir=None)
+                runner.learn(iterations)
+                returns.append(
+                    next((h["mean_return"] for h in reversed(runner.history) if "mean_return" in h), float("nan"))
+                )
+                blob = b"".join(v.detach().cpu().numpy().tobytes() for v in runner.alg.actor.state_dict().values())
+                digests.append(hashlib.sha256(blob).hexdigest()[:16])
+        except ConfigError as err:
+            yield {**record, "error": str(err)}
+            continue
+        yield {
+            **record,
+            "final_mean_returns": returns,
+            "return_spread": float(max(returns) - min(returns)),
+            "identical_parameters": len(set(digests)) == 1,
+        }
+
+
+WARP_KERNEL_SUFFIX = re.compile(r"(_[0-9a-f]{8})?_cuda_kernel_(forward|backward)$")
+
+
+def warp_kernel_modules() -> dict[str, str]:
+    """Python module of every Warp kernel, and of every function that builds kernels (MuJoCo Warp's factories
+    make closures whose CUDA name is ``<factory>__locals__<kernel>_<hash>_cuda_kernel_forward``), by name."""
+    import inspect
+
+    from warp._src import context
+
+    owners = {}
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(("mujoco_warp.", "newton.", "hexnewton.")):
+            continue
+        for attr, value in list(vars(module).items()):
+            if inspect.isfunction(value) and value.__module__ == name:
+                owners.setdefault(attr, name)
+    # every kernel by the Python module that defines it: kernels declared with module="unique" (MuJoCo Warp's
+    # generated ones, Newton's height-field contact kernel) live in Warp modules named after themselves
+    for module in list(context.user_modules.values()):
+        for key, kernel in list(module.kernels.items()):
+            owners[key] = getattr(getattr(kernel, "func", None), "__module__", None) or module.name
+    return owners
+
+
+def kernel_category(name: str, modules: dict[str, str]) -> str:
+    """Which part of the step a profiled kernel or copy belongs to, from its name and its Warp module."""
+    lowered = name.lower()
+    if "memcpy" in lowered and ("dtoh" in lowered or "device -> host" in lowered or "devicetohost" in lowered):
+        return "copy device->host"
+    if "memcpy" in lowered or "memset" in lowered:
+        return "copy/memset on device"
+    if not WARP_KERNEL_SUFFIX.search(name):
+        return "torch (policy, PPO update)"
+    key = WARP_KERNEL_SUFFIX.sub("", name)
+    module = modules.get(key) or modules.get(key.split("__locals__")[0], "")
+    if module.startswith("hexnewton"):
+        return "hexnewton kernels (obs/reward/termination/reset)"
+    if module.startswith(("newton._src.geometry", "newton._src.sim.collide", "newton._src.utils.heightfield")):
+        return "physics: collision (Newton's pipeline)"
+    if "collision" in module or any(
+        k in lowered for k in ("broadphase", "narrowphase", "ccd", "hfield", "sap_", "primitive")
+    ):
+        return "physics: collision (MuJoCo Warp)"
+    if module == "mujoco_warp._src.solver":
+        return "physics: constraint solver (MuJoCo Warp)"
+    if module == "mujoco_warp._src.constraint":
+        return "physics: constraint rows (MuJoCo Warp)"
+    if module.startswith("mujoco_warp"):
+        return "physics: dynamics (MuJoCo Warp)"
+    if module.startswith("newton"):
+        return "Newton (state conversion, kinematics)"
+    return "other Warp kernels"
+
+
+def bench_profile(cfg, iterations: int, device: str, out: Path) -> dict:
+    """Profile full training iterations with torch.profiler (CUPTI sees Warp's kernels too): GPU time per
+    category, and the number of device-to-host copies per control step."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from hexnewton.rl.training import build_training
+
+    runner, env = build_training(cfg, log_dir=None)
+    runner.learn(1)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
+    # the rollout alone: policy inference, env step, storage (what must make no host round-trip)
+    obs = env.get_observations()
+    with profile(activities=activities) as rollout_prof, torch.inference_mode():
+        for _ in range(cfg.ppo.num_steps_per_env):
+            actions = runner.alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            runner.alg.process_env_step(obs, rewards, dones, extras)
+        synchronize(device)
+    runner.alg.storage.clear()
+    modules = warp_kernel_modules()
+    with profile(activities=activities) as prof:
+        runner.learn(iterations)
+        synchronize(device)
+    rollout = device_time_by_category(rollout_prof, modules)
+    whole = device_time_by_category(prof, modules)
+    trace = out.with_name(f"{out.stem}_{cfg.arch}_trace.json")
+    prof.export_chrome_trace(str(trace))
+    with open(trace, "rb") as src, gzip.open(f"{trace}.gz", "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    trace.unlink()
+    return {
+        "mode": "profile",
+        "arch": cfg.arch,
+        "num_envs": cfg.num_envs,
+        "iterations": iterations,
+        "device_time_ms_by_category": whole["ms"],
+        "launches_by_category": whole["count"],
+        "top_kernels": whole["top"],
+        "rollout_device_time_ms_by_category": rollout["ms"],
+        # whole iterations: rollout (should be 0) plus rsl-rl's per-minibatch loss/KL reads in the update
+        "device_to_host_copies_per_iteration": whole["count"].get("copy device->host", 0) / iterations,
+        "rollout_device_to_host_copies_per_step": rollout["count"].get("copy device->host", 0)
+        / cfg.ppo.num_steps_per_env,
+        "trace": f"{trace.name}.gz",
+    }
+
+
+def device_time_by_category(prof, modules: dict[str, str], top: int = 15) -> dict:
+    """GPU-side time [ms] and count per category over the profiler's device-side records (kernels, copies,
+    memsets: each counted once, not again through the CPU op that launched it), and the ``top`` kernels."""
+    from torch.autograd import DeviceType
+
+    return summarize_device_records(
+        ((e.name, e.time_range.elapsed_us() / 1e3) for e in prof.events() if e.device_type == DeviceType.CUDA),
+        modules,
+        top,
+    )
+
+
+def summarize_device_records(records, modules: dict[str, str], top: int = 15) -> dict:
+    """``records``: (kernel or copy name, duration [ms]) pairs -> ms and count per category, and the ``top`` kernels."""
+    ms: dict[str, float] = {}
+    count: dict[str, int] = {}
+    per_kernel: dict[str, float] = {}
+    for name, duration_ms in records:
+        category = kernel_category(name, modules)
+        ms[category] = ms.get(category, 0.0) + duration_ms
+        count[category] = count.get(category, 0) + 1
+        per_kernel[name] = per_kernel.get(name, 0.0) + duration_ms
+    ranked = sorted(per_kernel.items(), key=lambda kv: -kv[1])[:top]
+    return {
+        "ms": dict(sorted(ms.items(), key=lambda kv: -kv[1])),
+        "count": count,
+        "top": [{"kernel": name[:120], "category": kernel_category(name, modules), "ms": t} for name, t in ranked],
+    }
+
+
+def categorize_trace(trace: Path, task: str) -> dict:
+    """GPU kernel time by category from a saved Chrome trace (``from_trace=``), with this machine's kernel modules
+    (build one small env first so that every Warp module is loaded)."""
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["device=cpu"], task=task)
+    env = HexapodEnv(cfg.env, 1, device="cpu", seed=0)
+    env.step(torch.zeros(1, env.num_actions))
+    opener = gzip.open if trace.suffix == ".gz" else open
+    with opener(trace, "rt") as f:
+        data = json.load(f)
+    events = data["traceEvents"]
+    device = next((d.get("name") for d in data.get("deviceProperties", [])), "unknown (not in the trace)")
+    device_records = (
+        (e["name"], e["dur"] / 1e3) for e in events if e.get("cat") in ("kernel", "gpu_memcpy", "gpu_memset")
+    )
+    summary = summarize_device_records(device_records, warp_kernel_modules())
+    return {
+        "mode": "profile_trace",
+        "device": device,
+        "trace": trace.name,
+        "device_time_ms_by_category": summary["ms"],
+        "launches_by_category": summary["count"],
+        "top_kernels": summary["top"],
+    }
+
+
+def plot_records(files: list[Path], out: Path) -> None:
+    """The throughput figure (env-steps/s vs envs, simulation alone and training per architecture) from record files."""
+    from hexnewton.study.plots import plot_throughput
+
+    if out.suffix != ".png":
+        raise ConfigError(f"plot= writes a PNG; out={out} does not end in .png")
+    records = []
+    for path in files:
+        try:
+            records += [r for r in json.loads(path.read_text()) if r.get("mode") in ("sim", "train")]
+        except (OSError, json.JSONDecodeError) as err:
+            raise ConfigError(f"cannot read benchmark records {path}: {str(err).splitlines()[0][:160]}") from None
+    if not records:
+        raise ConfigError(f"no sim or train records in {', '.join(map(str, files))}")
+    devices = sorted({r["device"] for r in records})
+    plot_throughput(records, out, title=", ".join(devices))
+    print(f"wrote {out} ({len(records)} records)")
+
+
+def main(argv: list[str]) -> int:
+    own, overrides = parse_options(argv, BENCHMARK_OPTIONS, CONFIG_KEYS)
+    args = SimpleNamespace(**own, overrides=overrides)
+    args.mode, args.arch = args.mode.split(","), args.arch.split(",")
+    args.tasks = args.tasks.split(",") if args.tasks else None
+    args.from_trace = [Path(p) for p in args.from_trace.split(",")] if args.from_trace else []
+    args.plot = [Path(p) for p in args.plot.split(",")] if args.plot else []
+    args.device = resolve_device(args.device)
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if args.plot:
+        plot_records(args.plot, out)
+        return 0
+    records = json.loads(out.read_text()) if out.exists() else []
+    common = {"device": None, "versions": package_versions(), "overrides": args.overrides}
+
+    def save(record: dict) -> None:
+        record = {**common, **record}
+        records.append(record)
+        out.write_text(json.dumps(records, indent=1))
+        print(json.dumps({k: v for k, v in record.items() if k != "versions"}), flush=True)
+
+    if args.from_trace:
+        for trace in args.from_trace:
+            save(categorize_trace(trace, args.task))
+        return 0
+    for mode in args.mode:
+        for num_envs in args.num_envs:
+            base = [f"device={args.device}", f"num_envs={num_envs}", *args.overrides]
+            cfg = load_config(base, task=args.task)
+            common["device"] = device_name(args.device)
+            if mode == "sim":
+                save(bench_sim(cfg, num_envs, args.steps, args.device))
+            elif mode == "sweep":
+                arch_cfg = lambda arch: load_config([*base, f"arch={arch}"], task=args.task)  # noqa: E731
+                for record in bench_one_simulator(cfg, args.arch, args.steps, args.iterations, args.device, arch_cfg):
+                    save(record)
+            elif mode == "profile":
+                for arch in args.arch:
+                    save(
+                        bench_profile(
+                            load_config([*base, f"arch={arch}"], task=args.task), args.iterations, args.device, out
+                        )
+                    )
+            elif mode == "determinism":
+                for record in bench_determinism(cfg, args.repeats, args.iterations):
+                    save(record)
+            elif mode == "policy":
+                for record in bench_policy(cfg, num_envs, 20, args.device):
+                    save(record)
+            elif mode == "update":
+                for arch in args.arch:
+                    for record in bench_update(
+                        load_config([*base, f"arch={arch}"], task=args.task), args.repeats, args.device
+                    ):
+                        save(record)
+            elif mode == "learners":
+                save(bench_learners(cfg, args.learners, num_envs, args.iterations, args.device))
+            elif mode == "study":
+                cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
+                save(bench_study_layout(cfgs, args.learners, args.iterations))
+            elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
+                for record in bench_leg_layers(cfg, num_envs, 20, args.device):
+                    save(record)
+            else:
+                for arch in args.arch:
+                    cfg = load_config([*base, f"arch={arch}"], task=args.task)
+                    save(bench_train(cfg, num_envs, args.iterations, args.device))
+    return 0
