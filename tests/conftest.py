@@ -30,16 +30,6 @@ USER_SCRIPTS = [
 """The scripts a user runs, each with --help and typed options."""
 
 
-def load_script(name: str):
-    """Import ``scripts/<name>.py`` as a module (the scripts are not a package), to test its functions."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 LIBRARY_MAINS = {
     "study": "hexnewton.study.protocol",
     "report": "hexnewton.study.report",
@@ -55,10 +45,10 @@ LIBRARY_MAINS = {
 
 
 def script_main(name: str):
-    """The ``main(argv)`` that ``scripts/<name>.py`` runs: a library module's, else the script's own."""
+    """The library ``main(argv)`` that ``scripts/<name>.py`` runs."""
     import importlib
 
-    return importlib.import_module(LIBRARY_MAINS[name]).main if name in LIBRARY_MAINS else load_script(name).main
+    return importlib.import_module(LIBRARY_MAINS[name]).main
 
 
 def has_cuda() -> bool:

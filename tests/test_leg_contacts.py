@@ -137,8 +137,8 @@ def test_a_rough_trained_controller_walks_on_closed_form_leg_contacts():
 
 def test_on_a_flat_height_field_the_legs_contacts_are_the_planes():
     """A height field 1 micrometre high, walked by a flat-trained controller: every closed-form contact pushes straight
-    up and none reports a leg sunk deeper than 2 cm (a capsule whose axis dipped under the surface used to get contacts
-    from its neighbouring triangles' edges, 80-110 mm deep and sideways, and walked 10 % less far)."""
+    up and none reports a leg sunk deeper than 2 cm (a capsule whose axis dips under the surface must not take contacts
+    from its neighbouring triangles' edges: such contacts were 80-110 mm deep and sideways: 10 % less walk)."""
     from hexnewton.evaluation.episodes import evaluation_config, load_policy
 
     checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/flat/decentralized_s0/model_157.pt"

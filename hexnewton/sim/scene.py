@@ -175,10 +175,10 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     # 38 contact candidates per world on flat (every step; MuJoCo generates plane contacts within the broadphase
     # margin and makes constraints of few), <= 6.1 on height fields with MuJoCo Warp's contacts, <= 75 constraint
     # rows; on height fields Newton's pipeline (16 envs on rough_010, random position targets, CPU) found up
-    # to 38 per world within 2 x env.solver.contact_gap (0.01 m each then), and none overflowed in the preview of
-    # 300 walking envs. Oversized buffers cost time in every step (kernels loop over them): the earlier 4 x shapes /
-    # 6 x contacts sizing ran the 64-env CPU benchmark at 842 env-steps/s, this one at 1074-1123. Overflow is never
-    # silent (warn_if_overflowed).
+    # to 38 per world within 2 x env.solver.contact_gap (0.01 m each), and none overflowed among 300 walking envs.
+    # Oversized buffers cost time in every step (kernels loop over them): sized 4 x shapes contacts and 6 x contacts
+    # rows, the 64-env CPU benchmark ran at 842 env-steps/s, sized as here at 1074-1123 (this repository's 2-core CPU,
+    # 2026-12-12). Overflow is never silent (warn_if_overflowed).
     # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
     # constraint rows stay sized from the per-world figure.
     nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
