@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from hexnewton.errors import ConfigError
-from hexnewton.plugins import import_plugins, resolve_plugin, task_folders
+from hexnewton.plugins import import_plugins, plugin_names, task_folders, with_plugins
 from hexnewton.robot import DEFAULT_URDF_NAME, REPO_ROOT
 from hexnewton.run_dirs import PLAIN_NAME, check_plain_name
 
@@ -314,7 +314,7 @@ def load_config(
     schema = OmegaConf.structured(Config)
     if base is not None:
         cfg = _merge(schema, OmegaConf.load(base), str(base))
-        plugins = [*cfg.plugins, *(p for p in plugins if p not in cfg.plugins)]
+        plugins = with_plugins(list(cfg.plugins), plugins)
         import_plugins(plugins)
     else:
         import_plugins(plugins)
@@ -344,12 +344,11 @@ def load_config(
 
 def split_plugins(overrides: list[str]) -> tuple[list[str], list[str]]:
     """The overrides without ``plugins=a,b,...`` (any number of them), and the plugins they name, resolved (absolute
-    paths for files and folders: :func:`hexnewton.plugins.resolve_plugin`)."""
+    paths for files and folders: :func:`hexnewton.plugins.plugin_names`)."""
     rest, plugins = [], []
     for item in overrides:
         if item.startswith("plugins="):
-            names = [p.strip() for p in item.split("=", 1)[1].strip("[]").split(",") if p.strip()]
-            plugins += [resolve_plugin(p) for p in names if resolve_plugin(p) not in plugins]
+            plugins = with_plugins(plugins, plugin_names(item.split("=", 1)[1]))
         else:
             rest.append(item)
     return rest, plugins

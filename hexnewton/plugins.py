@@ -1,6 +1,6 @@
 """A user's own code, named on the command line: ``plugins=<module or .py file or folder>[,...]``.
 
-A plugin registers what it adds when it is imported (a terrain with ``hexnewton.sim.terrains.register``, say); a
+A plugin registers what it adds when it is imported (a terrain with ``hexnewton.sim.terrains.register_terrain``, say); a
 folder's ``*.py`` files are imported in name order and its ``*.yaml`` files are tasks that ``task=<file name>`` finds
 beside the repository's ``tasks/``. Plugins are imported before the config resolves and stored in it as absolute
 paths (or module names), so play and evaluate of a checkpoint trained with them import them again from any
@@ -27,6 +27,18 @@ def resolve_plugin(plugin: str) -> str:
             raise ConfigError(f"plugins={plugin}: no such file or folder (a path is relative to the working directory)")
         return str(path.resolve())
     return plugin
+
+
+def plugin_names(value) -> list[str]:
+    """The plugins a ``plugins=`` value names (``a,b`` or ``[a,b]`` as text, or a sequence such as a parsed YAML
+    list), each resolved (:func:`resolve_plugin`) and named once."""
+    items = value.strip("[]").split(",") if isinstance(value, str) else list(value)
+    return with_plugins([], [resolve_plugin(str(p).strip()) for p in items if str(p).strip()])
+
+
+def with_plugins(plugins: list[str], more: list[str]) -> list[str]:
+    """``plugins`` followed by those of ``more`` they do not hold yet, in order."""
+    return list(dict.fromkeys([*plugins, *more]))
 
 
 def task_folders(plugins: list[str]) -> list[Path]:

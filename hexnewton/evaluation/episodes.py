@@ -23,10 +23,9 @@ from hexnewton.config import (
     eval_terrain,
     evaluation_terrain_names,
     from_yaml_text,
-    split_plugins,
 )
 from hexnewton.errors import ConfigError
-from hexnewton.plugins import import_plugins
+from hexnewton.plugins import import_plugins, plugin_names, with_plugins
 from hexnewton.rl.batched_rollout import stacked_params, vmapped_forward
 from hexnewton.rl.batched_update import model_inputs
 from hexnewton.rl.checkpoints import read_checkpoint
@@ -45,10 +44,9 @@ def config_from_checkpoint(checkpoint: str | Path, overrides: dict | None = None
     cfg = OmegaConf.create(OmegaConf.to_container(from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))))
     overrides = dict(overrides or {})
     if "plugins" in overrides:  # beside those the run was trained with (already imported with its config)
-        given = overrides.pop("plugins")
-        _, named = split_plugins([f"plugins={','.join(given) if isinstance(given, list) else given}"])
+        named = plugin_names(overrides.pop("plugins"))
         import_plugins(named)
-        cfg.plugins = [*cfg.plugins, *(p for p in named if p not in cfg.plugins)]
+        cfg.plugins = with_plugins(list(cfg.plugins), named)
     terrain = overrides.pop("terrain", None)
     if terrain is not None:
         cfg.env.terrain = terrain_config(terrain, overrides.get("env.terrain.module"))

@@ -99,8 +99,6 @@ def iterations_left(cfg, done_iterations: int, done_env_steps: int, world: int =
 
 
 CPU_ENVS_NOTE = 64
-
-
 """A training on the CPU of more envs than this, with device left to auto, prints a note (the task files size runs
 for a GPU)."""
 

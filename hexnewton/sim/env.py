@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco_warp
 import newton
 import numpy as np
 import torch
@@ -33,6 +32,7 @@ from hexnewton.robot import (
 from hexnewton.sim import kernels
 from hexnewton.sim.kernels import REWARD_TERMS
 from hexnewton.sim.scene import (
+    CAPACITY_OVERFLOW_BITS,
     NEWTON_TRIANGLE_PAIRS_PER_WORLD,
     SORTED_CONTACTS_MAX_ENVS,
     SORTED_CONTACTS_MAX_TRIANGLE_PAIRS,
@@ -48,18 +48,6 @@ if hasattr(wp, "LOG_WARNING"):
 else:
     wp.config.quiet = True
 
-_Overflow = mujoco_warp.OverflowType
-CAPACITY_OVERFLOW_BITS = int(
-    _Overflow.NEFC
-    | _Overflow.NJMAX_NNZ
-    | _Overflow.BROADPHASE
-    | _Overflow.NARROWPHASE
-    | _Overflow.CCD
-    | _Overflow.HFIELD
-    | _Overflow.NVMAX
-    | _Overflow.EPA_HORIZON
-)
-"""MuJoCo Warp overflow flags that mean dropped contacts or constraints (not solver iteration limits)."""
 MAX_TERRAIN_CELL = 0.15
 """[m] Coarsest height-field spacing accepted: finer than the spacing of neighbouring feet."""
 

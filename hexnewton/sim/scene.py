@@ -17,7 +17,19 @@ from hexnewton.sim.leg_contacts import LegHeightFieldContacts, take_leg_shapes
 from hexnewton.sim.terrains import Terrain
 
 _Overflow = mujoco_warp.OverflowType
+CAPACITY_OVERFLOW_BITS = int(
+    _Overflow.NEFC
+    | _Overflow.NJMAX_NNZ
+    | _Overflow.BROADPHASE
+    | _Overflow.NARROWPHASE
+    | _Overflow.CCD
+    | _Overflow.HFIELD
+    | _Overflow.NVMAX
+    | _Overflow.EPA_HORIZON
+)
+"""MuJoCo Warp overflow flags that mean dropped contacts or constraints (not solver iteration limits)."""
 SOLVER_LIMIT_BITS = int(_Overflow.ITERATIONS | _Overflow.LS_ITERATIONS)
+"""MuJoCo Warp overflow flags of a step that hit the solver's iteration limits: normal, not warned about."""
 
 MIN_CONTACT_POOL = 256
 """Contacts the shared pool holds at least under the default sizing. Many worlds share one pool, so one world's peak

@@ -208,18 +208,6 @@ def architecture_table(summary: list[dict]) -> list[dict]:
     return table
 
 
-def training_budget(study: Path, train_terrain: str) -> float:
-    """Env steps per controller that the study's training on ``train_terrain`` asked for (its first controller's
-    config: iterations x envs x steps per env)."""
-    from hexnewton.config import from_yaml_text, iterations_for
-
-    runs = sorted((study / "train" / train_terrain).glob("*_s*/config.yaml"))
-    if not runs:
-        raise ConfigError(f"no controller of {study / 'train' / train_terrain} has a config.yaml")
-    cfg = from_yaml_text(runs[0].read_text(), str(runs[0]))
-    return float(iterations_for(cfg) * cfg.num_envs * cfg.ppo.num_steps_per_env)
-
-
 def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
     """PPO sizes and contact settings of the study's controllers (from the first controller of each architecture and
     training terrain)."""
@@ -388,12 +376,12 @@ def main(argv: list[str]) -> int:
         w = csv.DictWriter(f, fieldnames=list(table[0].keys()))
         w.writeheader()
         w.writerows(table)
+    setup = ppo_setup(study, train_terrains)
     markers, figures = {}, []
     for tr in train_terrains:
         curves = learning_curves(study, tr)
-        budget = training_budget(study, tr)
+        budget = next((float(r["batch"] * r["updates"]) for r in setup if r["train_terrain"] == tr), None)
         markers[tr] = learning_curve_marker(curves["decentralized"][1], curves["centralized"][1], budget=budget)
-        markers[tr]["budget"] = budget
         plot_curves(tr, curves, markers[tr], study / f"learning_curves_{tr}.png")
         figures.append(f"learning_curves_{tr}.png")
     plot_violins(summary, study / "violins.png")
@@ -403,11 +391,7 @@ def main(argv: list[str]) -> int:
     )
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(
-        render_markdown(
-            study, doc, meta, table, markers, figures, ppo_setup(study, train_terrains), episode_ends(summary), beside
-        )
-    )
+    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, setup, episode_ends(summary), beside))
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
 

@@ -60,7 +60,7 @@ def learning_curve_marker(
     """Where the decentralized mean curve first reaches the centralized final mean (the mean of the last
     ``final_fraction`` of the centralized curve), as env steps and as a fraction of training: of ``budget`` [env
     steps per controller] if given, else of the curve's last step. ``curve_end`` is that last step, which is short of
-    the budget where progress rows are missing."""
+    the budget where progress rows are missing; ``budget`` is kept beside it."""
     steps_d, mean_d, _ = decentralized
     _, mean_c, _ = centralized
     tail = max(1, int(len(mean_c) * final_fraction))
@@ -68,9 +68,10 @@ def learning_curve_marker(
     end = float(steps_d[-1])
     reached = np.nonzero(mean_d >= final)[0]
     if len(reached) == 0:
-        return {"centralized_final": final, "env_steps": None, "fraction": None, "curve_end": end}
+        return {"centralized_final": final, "env_steps": None, "fraction": None, "curve_end": end, "budget": budget}
     step = float(steps_d[reached[0]])
-    return {"centralized_final": final, "env_steps": step, "fraction": step / (budget or end), "curve_end": end}
+    fraction = step / (budget or end)
+    return {"centralized_final": final, "env_steps": step, "fraction": fraction, "curve_end": end, "budget": budget}
 
 
 def difference_of_means(
