@@ -391,13 +391,20 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert (settings["stochastic_evaluation"], settings["eval_joint_noise"]) == (False, 0.05)
     assert (deterministic / "eval" / "centralized_flat_s0_on_rough_010.csv").is_file()
     doc = tmp_path / "REPRODUCTION.md"
+    (paper / "NOTES.md").write_text("The third call's last 900 s of training are not in study.json.\n")
+    (deterministic / "violins.png").write_bytes(b"")  # the other study's figure, linked beside this one's
     assert (
         importlib.import_module("hexnewton.study.report").main(
             [f"study={paper}", f"beside={deterministic}", f"doc={doc}"]
         )
         == 0
     )
-    lines = doc.read_text().splitlines()
+    text = doc.read_text()
+    assert "## Notes on these result files\n\nThe third call's last 900 s of training are not in study.json." in text
+    assert "![paper profile, evaluation as in the scaled one: violins.png](paper_deterministic/violins.png)" in text
+    assert "Newton + MuJoCo Warp with `robots/phantomx/phantomx_reference.urdf`," in text
+    assert "one whose robot walked past the height map's edge (onto the catch plane" in text
+    lines = text.splitlines()
     header = next(line for line in lines if line.startswith("| evaluated on | trained on | decentralized"))
     assert header.endswith("paper profile, evaluation as in the scaled one: Welch p |")
     assert sum(line.startswith("| rough_010 | flat |") and line.count("|") == 14 for line in lines) == 1
@@ -519,3 +526,49 @@ def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
     with pytest.raises(ConfigError, match="unknown"):
         study.main([*small, "variants=robot,gait", f"out={tmp_path / 'x'}"])
     assert not (tmp_path / "x").exists(), "refused before anything was written"
+
+
+def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
+    """A long progress.csv exported for git keeps fewer rows and the same learning curve at the steps it keeps; the
+    seeds' mean curve is taken at the same env steps whichever rows each file kept."""
+    from hexnewton.study.export import thin_progress
+    from hexnewton.study.stats import mean_curve
+
+    rng = np.random.default_rng(3)
+    fields = ["iteration", "env_steps", "episodes", "mean_return", "collect_s"]
+    runs = []
+    for seed in range(3):
+        rows = []
+        for i in range(1, 3001):
+            ended = rng.random() < 0.05
+            rows.append(
+                {
+                    "iteration": str(i),
+                    "env_steps": str(1024 * i),
+                    "episodes": "3.0" if ended else "0.0",
+                    "mean_return": repr(float(rng.normal(i / 10, 5))) if ended else "",
+                    "collect_s": repr(float(rng.random())),
+                }
+            )
+        path = tmp_path / f"full_{seed}.csv"
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(rows)
+        runs.append(rows)
+    thinned = []
+    for seed in range(3):
+        kept = thin_progress(tmp_path / f"full_{seed}.csv", tmp_path / f"thin_{seed}.csv", max_rows=300)
+        rows = list(csv.DictReader(open(tmp_path / f"thin_{seed}.csv")))
+        assert len(rows) == kept < 3000 * 0.3, "rows with episodes and every 10th iteration"
+        assert rows[0]["iteration"] == "1" and rows[-1]["iteration"] == "3000"
+        assert sum(float(r["episodes"]) > 0 for r in rows) == sum(float(r["episodes"]) > 0 for r in runs[seed])
+        thinned.append(rows)
+    full_steps, full_mean, full_std = mean_curve(runs)
+    steps, mean, std = mean_curve(thinned)
+    at = np.searchsorted(full_steps, steps)
+    assert np.array_equal(full_steps[at], steps)
+    np.testing.assert_allclose(mean, full_mean[at], rtol=1e-5)
+    np.testing.assert_allclose(std, full_std[at], atol=1e-3)  # returns of ~300 to 6 significant digits
+    assert thin_progress(tmp_path / "full_0.csv", tmp_path / "every.csv", max_rows=0) == 3000
+    assert (tmp_path / "every.csv").read_text() == (tmp_path / "full_0.csv").read_text()

@@ -349,6 +349,7 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
         "self_collisions": int(np.sum(reasons == "self_collision")),
         "time_outs": int(np.sum(reasons == "time_out")),
         "off_terrain": int(np.sum(reasons == "off_terrain")),
+        "guarded_resets": int(np.sum(reasons == "guarded_reset")),
     }
 
 

@@ -1,8 +1,11 @@
 """A study's result files copied into a directory meant for git (such as results/study): small files only, each
-controller's newest checkpoint with the actor alone (``scripts/export_study.py`` is its command line)."""
+controller's newest checkpoint with the actor alone and its progress.csv cut to the rows its learning curve needs
+(``scripts/export_study.py`` is its command line)."""
 
 from __future__ import annotations
 
+import csv
+import math
 import shutil
 from pathlib import Path
 
@@ -15,6 +18,41 @@ from hexnewton.study.options import EXPORT_OPTIONS
 CONTROLLER_FILES = ("progress.csv", "config.yaml")
 
 
+def short_number(text: str) -> str:
+    """A progress cell as written to git: a decimal fraction to 6 significant digits, anything else (counts, env
+    steps, empty cells) as it is."""
+    if not any(c in text for c in ".eE") or text.lower() in ("nan", "inf", "-inf"):
+        return text
+    try:
+        return f"{float(text):.6g}"
+    except ValueError:
+        return text
+
+
+def thin_progress(src: Path, dst: Path, max_rows: int) -> int:
+    """Copy ``src`` (a progress.csv) to ``dst`` keeping, where it has more than ``max_rows`` rows, the first and last
+    rows, every row in which episodes ended (the learning curve's points) and every k-th iteration besides (timings,
+    losses), k such that those are at most ``max_rows``; fractions to 6 significant digits. ``max_rows`` 0 keeps every
+    row as it is. The rows kept."""
+    if max_rows == 0:
+        shutil.copy2(src, dst)
+        return sum(1 for _ in open(src)) - 1
+    with open(src, newline="") as f:
+        reader = csv.DictReader(f)
+        fields, rows = reader.fieldnames, list(reader)
+    every = max(1, math.ceil(len(rows) / max_rows))
+    kept = [
+        r
+        for i, r in enumerate(rows)
+        if i in (0, len(rows) - 1) or (i + 1) % every == 0 or float(r.get("episodes") or 0) > 0
+    ]
+    with open(dst, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows({k: short_number(v or "") for k, v in r.items()} for r in kept)
+    return len(kept)
+
+
 def is_finished(run: Path) -> bool:
     """Whether the controller trained in ``run`` has its final checkpoint (as many iterations as its config asks)."""
     config = run / "config.yaml"
@@ -23,9 +61,9 @@ def is_finished(run: Path) -> bool:
     return (run / f"model_{iterations_for(from_yaml_text(config.read_text(), str(config)))}.pt").is_file()
 
 
-def export_study(src: Path, dst: Path, finished_only: bool = False) -> dict[str, int]:
+def export_study(src: Path, dst: Path, finished_only: bool = False, progress_rows: int = 500) -> dict[str, int]:
     """Copy the small result files of the study in ``src`` to ``dst`` (with ``finished_only``: of its finished
-    controllers only); counts of what was copied."""
+    controllers only; progress files as ``thin_progress`` keeps them); counts of what was copied."""
     if not (src / "study.json").is_file():
         raise ConfigError(f"'{src}' is not a study directory: it has no study.json (scripts/study.py writes one)")
     counts = {"files": 0, "controllers": 0}
@@ -46,7 +84,10 @@ def export_study(src: Path, dst: Path, finished_only: bool = False) -> dict[str,
         target.mkdir(parents=True, exist_ok=True)
         for name in CONTROLLER_FILES:
             if (run / name).is_file():
-                shutil.copy2(run / name, target / name)
+                if name == "progress.csv":
+                    thin_progress(run / name, target / name, progress_rows)
+                else:
+                    shutil.copy2(run / name, target / name)
                 counts["files"] += 1
         newest = checkpoints_in(run)
         if newest:
@@ -60,7 +101,7 @@ def export_study(src: Path, dst: Path, finished_only: bool = False) -> dict[str,
 def main(argv: list[str]) -> int:
     args, _ = parse_options(argv, EXPORT_OPTIONS)
     src, dst = Path(args["src"]), Path(args["dst"])
-    counts = export_study(src, dst, args["finished_only"])
+    counts = export_study(src, dst, args["finished_only"], args["progress_rows"])
     print(
         f"exported {counts['controllers']} controllers (actor-only checkpoints) and {counts['files']} result files "
         f"from {src} to {dst}"

@@ -68,6 +68,14 @@ EXPORT_OPTIONS = [
     Option("src", str, None, "the study directory to export from", required=True),
     Option("dst", str, None, "the directory to export into (for git)", required=True),
     Option("finished_only", bool, False, "export only the controllers that finished training"),
+    Option(
+        "progress_rows",
+        int,
+        500,
+        "a longer progress.csv keeps its rows where episodes ended and every k-th other one, at most this many "
+        "(0: every row)",
+        minimum=0,
+    ),
 ]
 
 MODES = ("sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile")

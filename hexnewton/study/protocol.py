@@ -12,6 +12,7 @@ import zlib
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from hexnewton.cli import package_versions, parse_options
 from hexnewton.config import CONFIG_KEYS, from_yaml_text, iterations_for, to_yaml
@@ -64,10 +65,12 @@ def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, se
 
 
 def same_training(a, b) -> bool:
-    """Whether two run configs train the same controller (the device and where its files go aside)."""
+    """Whether two run configs train the same controller: the device, whether the PPO update was launched as one
+    captured CUDA graph (the same computation) and where its files go aside."""
 
     def kept(cfg) -> dict:
-        resolved = from_yaml_text(to_yaml(cfg), "a run config")
+        resolved = OmegaConf.to_container(from_yaml_text(to_yaml(cfg), "a run config"))
+        resolved["ppo"].pop("cuda_graph_update", None)
         return {k: v for k, v in resolved.items() if k not in ("device", "log_root", "resume", "save_interval")}
 
     return kept(a) == kept(b)
@@ -429,8 +432,9 @@ def main(argv: list[str], started: float | None = None) -> int:
         records.append(CallRecord(out, earlier, settings, device, call_started))
     for _, out in studies:  # a second call on the same study directory is refused while this one runs
         locks.append(RunLock(out, "study directory"))
-    # summary.csv says a study is finished (gpu_session.sh then sends it as for git, without the full checkpoints
-    # to resume from); a call that has work left, or new settings, makes it again at its end from the result files
+    # summary.csv says a study is finished (tools/offline_gpu/phases.sh then sends it as for git, without the full
+    # checkpoints to resume from); a call that has work left, or new settings, makes it again at its end from the
+    # result files
     for _, out in studies:
         (out / "summary.csv").unlink(missing_ok=True)
     if gpus > 1:

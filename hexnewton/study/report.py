@@ -93,6 +93,7 @@ END_COLUMNS = (
     ("self_collisions", "self-collisions"),
     ("off_terrain", "off the terrain"),
     ("time_outs", "time-outs"),
+    ("guarded_resets", "guarded resets"),
 )
 """summary.csv columns that count how evaluation episodes ended, and their headings in the report."""
 
@@ -240,6 +241,8 @@ def ppo_setup(study: Path, train_terrains: list[str]) -> list[dict]:
                     "updates": iterations_for(cfg),
                     "contacts": cfg.env.solver.contacts,
                     "leg_contacts": cfg.env.solver.leg_contacts,
+                    "urdf": cfg.env.urdf,
+                    "off_terrain": cfg.env.off_terrain,
                 }
             )
     return rows
@@ -371,7 +374,7 @@ def main(argv: list[str]) -> int:
             raise ConfigError(f"beside={other}: result file {other_meta} is missing")
         label = variant_label(json.loads(other_meta.read_text()).get("settings") or {})
         other_table = architecture_table(read_csv(other / "summary.csv"))
-        beside = (label, {(r["eval_terrain"], r["train_terrain"]): r for r in other_table})
+        beside = (label, {(r["eval_terrain"], r["train_terrain"]): r for r in other_table}, other)
     with open(study / "table2.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(table[0].keys()))
         w.writeheader()
@@ -460,8 +463,11 @@ def render_markdown(
     figures: list[str],
     setup: list[dict],
     ends: list[dict],
-    beside: tuple[str, dict] | None = None,
+    beside: tuple[str, dict, Path] | None = None,
 ) -> str:
+    """The markdown report; ``beside``: another study's label, Table II rows by (evaluated on, trained on) and
+    directory, whose columns and figures go beside this one's. The study directory's NOTES.md, where there is one
+    (what its result files lack, how to read them), comes after the settings, as it is."""
     import os
 
     rel = Path(os.path.relpath(study, doc.parent))
@@ -486,6 +492,10 @@ def render_markdown(
         f"(whole calls, start-up included; of it train {train:.0f} s, evaluation {evaluation:.0f} s). "
         f"Settings: `{json.dumps(meta.get('settings'))}`.",
         "",
+    ]
+    if (study / "NOTES.md").is_file():
+        lines += ["## Notes on these result files", "", (study / "NOTES.md").read_text().strip(), ""]
+    lines += [
         "## Time per phase",
         "",
         "| call | device | phase | wall-clock [s] |",
@@ -564,8 +574,16 @@ def render_markdown(
         "",
         "## How the evaluation episodes ended",
         "",
-        "Counts over all controllers of a kind; an episode that reaches the time limit is a time-out, one whose robot "
-        "comes within 0.5 m of the height map's edge is off the terrain (both are truncations, not failures).",
+        "Counts over all controllers of a kind; an episode that reaches the time limit is a time-out, "
+        + (
+            "one whose robot walked past the height map's edge (onto the catch plane, earning nothing from then on, "
+            "`env.off_terrain=no_progress`) is off the terrain"
+            if any(row["off_terrain"] == "no_progress" for row in setup)
+            else "one whose robot comes within 0.5 m of the height map's edge is off the terrain"
+        )
+        + " (both are truncations, not failures); a guarded reset is a step the simulator's guard caught (a state not "
+        "finite, or the body faster than `env.max_lin_speed` / `env.max_ang_speed`): its episode ends there with the "
+        "return it had, its distance unknown and counted as 0.",
         "",
         "| evaluated on | trained on | controllers | episodes | "
         + " | ".join(h for _, h in END_COLUMNS)
@@ -602,6 +620,19 @@ def render_markdown(
                 "of the curves' end."
             )
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures]
+    if beside:
+        other_rel = Path(os.path.relpath(beside[2], doc.parent))
+        other_figures = sorted(p.name for p in beside[2].glob("*.png"))
+        if other_figures:
+            whole = beside[2] / "REPORT.md"
+            lines += [
+                "",
+                f"The {beside[0]}'s (`{beside[2]}`"
+                + (f"; its whole report: [{whole}]({other_rel / 'REPORT.md'})" if whole.is_file() else "")
+                + "):",
+                "",
+            ]
+            lines += [f"![{beside[0]}: {f}]({other_rel / f})" for f in other_figures]
     lines += ["", "## Where we agree and differ", ""] + discussion(table, markers) + [""]
     for row in table:
         paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
@@ -616,9 +647,9 @@ def render_markdown(
     contacts = "; ".join(dict.fromkeys(contacts_used(row["contacts"], row["leg_contacts"]) for row in setup))
     lines += [
         "",
-        "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with the URDF of "
-        f"`robots/phantomx`, {contacts}, batched PPO) and are not expected to match; the relations "
-        "are what is compared.",
+        "Absolute returns depend on the simulator and robot model (here Newton + MuJoCo Warp with "
+        f"{' and '.join(f'`{u}`' for u in dict.fromkeys(row['urdf'] for row in setup))}, {contacts}, batched PPO) "
+        "and are not expected to match; the relations are what is compared.",
     ]
     return "\n".join(lines) + "\n"
 

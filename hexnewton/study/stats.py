@@ -39,18 +39,18 @@ def compare_architectures(decentralized: np.ndarray, centralized: np.ndarray, to
 
 
 def mean_curve(runs: list[list[dict]], column: str = "mean_return") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and std over runs of ``column`` against env steps (runs cut to the shortest)."""
-    n = min(len(r) for r in runs)
-    steps = np.array([float(row["env_steps"]) for row in runs[0][:n]])
-    values = np.array(
-        [[float(row[column]) if row[column] not in ("", None) else np.nan for row in r[:n]] for r in runs]
-    )
-    # an iteration in which no episode ended has no return: carry the previous value forward
-    for v in values:
-        for i in range(1, n):
-            if np.isnan(v[i]):
-                v[i] = v[i - 1]
-    values = np.nan_to_num(values, nan=0.0)
+    """Mean and std over runs of ``column`` against env steps, on the env steps any run has a row for up to the
+    shortest run's last (runs cut to the shortest). Each run's value at a step is its latest value at or before it:
+    an iteration in which no episode ended has no return and keeps the one before, so a progress file keeping only
+    some rows (as ``export_study`` writes them) gives the same curve at the steps it kept; 0 before a run's first."""
+    end = min(float(r[-1]["env_steps"]) for r in runs)
+    steps = np.unique([float(row["env_steps"]) for r in runs for row in r if float(row["env_steps"]) <= end])
+    values = np.empty((len(runs), len(steps)))
+    for v, run in zip(values, runs):
+        known = [row for row in run if row[column] not in ("", None)]
+        at = np.array([float(row["env_steps"]) for row in known])
+        latest = np.searchsorted(at, steps, side="right") - 1  # each step's last known row; -1 before the first
+        v[:] = np.array([float(row[column]) for row in known] + [0.0])[latest]
     return steps, values.mean(0), values.std(0)
 
 

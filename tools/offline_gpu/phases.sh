@@ -37,6 +37,7 @@
 #   paper_layout  the study's layout: a simulator per training terrain and architecture, all trained at once
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
+#   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -182,6 +183,12 @@ phase_paper_ablation() {  # the factor ablation on flat: one study per factor in
   # (8 seeds per architecture); resumable like the study
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
     variants=ppo,episode,robot,friction,map out="$HX/ablation" $(update_override)
+}
+
+phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study's flat controllers (results/study_paper)
+  # evaluated with the scaled profile's deterministic actions and joint noise, in $HX/ablation/evaluation; trains nothing
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat \
+    eval_terrains=flat,rough_010 swap=evaluation train_from=results/study_paper out="$HX/ablation/evaluation"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
