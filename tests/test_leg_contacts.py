@@ -164,3 +164,41 @@ def test_on_a_flat_height_field_the_legs_contacts_are_the_planes():
 def test_unknown_leg_contacts_is_refused():
     with pytest.raises(ConfigError, match=r"env.solver.leg_contacts 'gjk'; accepted: \['newton', 'closed_form'\]"):
         load_config(["task=hexapod_rough", "env.solver.leg_contacts=gjk"])
+
+
+def test_a_leg_just_past_the_maps_edge_and_below_its_height_is_not_inside_the_ground():
+    """Past a height map's edge there is no ground under the surface: a robot falling past the edge with a foot 1 cm
+    beyond it and 5 cm below the edge's height gets no contact pushing it up (it got one 6 cm deep, which threw robots
+    that walked off the paper profile's map metres into the air); beside the map's side wall a leg inside it is pushed
+    out sideways."""
+    small_map = "{max_height: 0.05, roughness: 0.5, size: 4.0, resolution: 65, tiles_x: 1, tiles_y: 1}"
+    settings = ["env.settle_time=0.2", f"env.terrain.params={small_map}", "env.spawn_point=[-1.5,0]"]
+    cfg = load_config(["task=hexapod_rough_paper", *settings])
+    env = HexapodEnv(cfg.env, 1, device="cpu", seed=0)
+    edge_x = 0.5 * env.terrain.size_x
+    pose, _ = env.root_state()
+    rear = int(np.argmin(env.foot_positions()[0, :, 0]))
+    pose[0, 0] += edge_x + 0.01 - env.foot_positions()[0, rear, 0]
+    env.refresh()
+    foot = env.foot_positions()[0, rear]
+    edge_height = float(env.terrain_height(np.array([edge_x - 1e-3]), np.array([foot[1]]))[0])
+    pose[0, 2] += edge_height - 0.05 - foot[2]
+    env.refresh()
+    assert env.foot_positions()[0, :, 0].min() == pytest.approx(edge_x + 0.01, abs=1e-4)
+
+    def leg_contacts_at(env):
+        env.collision_pipeline.collide(env.state_0, env.newton_contacts)
+        env.leg_contacts.write(env.state_0, env.newton_contacts)
+        return _deepest_per_shape(env)
+
+    assert all(separation > -1e-3 for separation, _ in leg_contacts_at(env).values())
+    # the map is a solid block: the same foot 1 cm inside its side wall and 5 cm below its surface goes out through
+    # the wall (along +x), and 10 cm inside, deeper from the wall than from the surface, up through the surface
+    pose[0, 0] -= 0.02
+    env.refresh()
+    contacts = leg_contacts_at(env).values()
+    assert any(normal[0] > 0.99 and separation < -0.005 for separation, normal in contacts)
+    assert not any(normal[2] > 0.5 and separation < -0.02 for separation, normal in contacts)
+    pose[0, 0] -= 0.09
+    env.refresh()
+    assert any(normal[2] > 0.9 and separation < -0.03 for separation, normal in leg_contacts_at(env).values())

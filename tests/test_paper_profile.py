@@ -81,6 +81,27 @@ def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_
     assert (row["episodes"], row["off_terrain"], row["time_out"]) == (2, 1, 1)
 
 
+def test_past_the_edge_a_tumbling_robot_runs_to_the_step_limit_where_on_the_map_the_guard_ends_it():
+    """The speed guard ends an episode whose body moves unphysically fast on the map; past a no-progress map's edge
+    (falling onto the catch plane, where nothing is earned) the same speed lets the episode run to its step limit."""
+    from hexnewton.sim.env import END_REASONS
+
+    env = paper_env(2, episode_length=10, settle_time=0.5)
+    pose, velocity = env.root_state()
+    pose[0, 0] = 2.3  # past the +x edge of the 4 m map, in the air above the catch plane
+    pose[:, 2] += 0.3
+    velocity[:, 1] = 2.0 * env.cfg.max_lin_speed  # both fly sideways twice as fast as the guard allows
+    env.refresh()
+    obs, reward, done, extras = env.step(torch.zeros(2, 18))
+    assert done.tolist() == [0, 1], "the robot on the map is guarded, the one past the edge walks on"
+    assert END_REASONS[int(env.final_episode_buf[1, 3])] == "guarded_reset"
+    for _ in range(9):
+        obs, reward, done, extras = env.step(torch.zeros(2, 18))
+    assert done[0] == 1 and END_REASONS[int(env.final_episode_buf[0, 3])] == "off_terrain"
+    assert int(env.final_episode_buf[0, 1]) == 10, "to the step limit"
+    assert torch.isfinite(env.final_episode_buf[0]).all()
+
+
 def test_a_truncating_map_still_ends_the_episode_near_the_edge():
     env = paper_env(1, episode_length=40, settle_time=0.2, off_terrain="truncate")
     pose, _ = env.root_state()

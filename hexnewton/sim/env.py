@@ -455,6 +455,7 @@ class HexapodEnv(VecEnv):
                 float(self.cfg.torque_limit),
                 float(self.cfg.position_scale),
                 self.last_action,
+                self.left_terrain,
                 self.control.joint_f,
                 self.control.joint_target_q,
             ],

@@ -246,14 +246,17 @@ def apply_actions_kernel(
     torque_limit: float,
     position_scale: float,
     last_action: wp.array2d[float],
+    left_terrain: wp.array[int],
     joint_f: wp.array[float],
     joint_target_q: wp.array[float],
 ):
-    """Clip the policy's actions, remember them, and write joint torques [N·m] or PD targets [rad]."""
+    """Clip the policy's actions, remember them, and write joint torques [N·m] or PD targets [rad]. A robot that
+    walked past a no-progress map's edge (``left_terrain``) is given action 0 from then on: no torque, or the
+    default pose's targets, so that it lies on the catch plane instead of tumbling over it."""
     env = wp.tid()
     for j in range(JOINTS):
         a = wp.clamp(actions[env, j], -action_clip, action_clip)
-        if not wp.isfinite(a):
+        if not wp.isfinite(a) or left_terrain[env] != 0:
             a = 0.0
         last_action[env, j] = a
         command = geo.command_sign[j] * a
@@ -304,7 +307,8 @@ def evaluate_step_kernel(
     end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain. Off the
     terrain: with ``off_terrain_no_progress`` 0 the root came within 0.5 m of a height map's edge and the episode
     ends there; with 1 the root went past the edge (``left_terrain[env]`` is set), the robot fell onto the catch plane
-    below, no step earns reward from then on, and the episode runs to its step limit. Time-outs and leaving the
+    below, no step earns reward from then on, and the episode runs to its step limit (no termination and no speed
+    guard from then on; a state that is not finite still ends it). Time-outs and leaving the
     terrain are both truncations: their ``time_out`` flag is set, so training bootstraps them.
     """
     env = wp.tid()
@@ -324,8 +328,15 @@ def evaluate_step_kernel(
     for leg in range(LEGS):
         for s in range(3):
             finite = finite and is_finite_transform(body_q[base + geo.segment_body[leg, s]])
+    # a robot past a no-progress map's edge earns nothing more: how it falls onto the catch plane (how fast it
+    # tumbles, what it hits) ends nothing; only the step limit or a state that is not finite ends its episode
+    if finite and term_cfg.off_terrain_no_progress != 0:
+        pos = wp.transform_get_translation(root)
+        if not on_terrain(terrain, pos[0], pos[1], 0.0):
+            left_terrain[env] = 1
+    walked_off = left_terrain[env] != 0
     guard = not finite
-    if finite:
+    if finite and not walked_off:
         guard = wp.length(lin) > term_cfg.max_lin_speed or wp.length(ang) > term_cfg.max_ang_speed
 
     # --- terminations ----------------------------------------------------------------------------------
@@ -336,16 +347,13 @@ def evaluate_step_kernel(
     off_terrain = False
     if not guard:
         pos = wp.transform_get_translation(root)
-        collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
-        touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
-        flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
+        if not walked_off:
+            collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
+            touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
+            flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
         timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length
-        if term_cfg.off_terrain_no_progress != 0:
-            if not on_terrain(terrain, pos[0], pos[1], 0.0):
-                left_terrain[env] = 1
-        else:
+        if term_cfg.off_terrain_no_progress == 0:
             off_terrain = not on_terrain(terrain, pos[0], pos[1], 0.5)
-    walked_off = left_terrain[env] != 0
 
     # --- reward terms (weighted); zero on a guarded step or, optionally, on the step of a collision ----
     r = float(0.0)

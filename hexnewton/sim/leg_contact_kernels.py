@@ -192,12 +192,27 @@ def leg_height_field_contacts_kernel(
                         q = e0 + (e1 - e0) * st[1]
                         p = a + (b - a) * s
                         under = ground_under(p, heights, hx, hy, dx, dy)
-                    # outside the ground the distance to this triangle's closest point; inside it (under the surface)
-                    # the depth below the triangle under p, whose plane is then the nearest surface (gentle slopes)
+                    # outside the ground the distance to this triangle's closest point; inside it (under the surface
+                    # within the map's extent) the depth below the triangle under p, whose plane is then the nearest
+                    # surface (gentle slopes). Beyond the edge nothing is under the surface: a leg falling past the
+                    # edge, below its height, only touches the edge itself
                     n = wp.vec3(under[0], under[1], under[2])
                     separation = under[3] - surfaces
-                    if under[3] < 0.0:
+                    # how far inside the map's side walls p is (negative: beyond them)
+                    wall_x = hx - wp.abs(p[0])
+                    wall_y = hy - wp.abs(p[1])
+                    if under[3] < 0.0 and wall_x >= 0.0 and wall_y >= 0.0:
                         q = p - n * under[3]
+                        if wp.min(wall_x, wall_y) < -under[3]:
+                            # nearer a side wall than the surface (a leg pushed into the map's side from beside it):
+                            # out through the wall, horizontally
+                            if wall_x <= wall_y:
+                                n = wp.vec3(wp.sign(p[0]), 0.0, 0.0)
+                                q = wp.vec3(wp.sign(p[0]) * hx, p[1], p[2])
+                            else:
+                                n = wp.vec3(0.0, wp.sign(p[1]), 0.0)
+                                q = wp.vec3(p[0], wp.sign(p[1]) * hy, p[2])
+                            separation = -wp.min(wall_x, wall_y) - surfaces
                     else:
                         gap = wp.length(p - q)
                         separation = gap - surfaces
