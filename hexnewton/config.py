@@ -98,6 +98,19 @@ def check_height_field_colliders(which: str) -> None:
 
 
 @dataclass
+class PerturbCfg:
+    """Perturbations of the robot's actuation, for measuring how controllers cope (all off by default). They act on
+    torques, so they need ``env.action_mode=torque``; legs are numbered 0-5 in ``hexnewton.robot.LEG_NAMES`` order."""
+
+    failed_leg: int = -1  # the leg whose joints get no torque (a limp leg) from failed_leg_after on; -1: none
+    failed_leg_after: float = 0.0  # [s] into each episode when that leg fails (0: from the start)
+    leg_torque_scale: list[float] = field(default_factory=lambda: [1.0] * 6)  # each leg's torque factor, 0-2
+    # (actuator weakness below 1)
+    action_delay: int = 0  # [control steps] between the policy's action and the torque it commands (0-2); an
+    # episode's first action_delay steps command none
+
+
+@dataclass
 class EnvCfg:
     urdf: str = DEFAULT_URDF_NAME  # a URDF file: absolute, or relative to the working directory or else the repository
     action_mode: str = "torque"  # torque (the paper) | position (PD targets around default_pose)
@@ -133,6 +146,7 @@ class EnvCfg:
     rewards: dict[str, float] = field(default_factory=lambda: {"forward_velocity": 1.0})
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
     solver: SolverCfg = field(default_factory=SolverCfg)
+    perturb: PerturbCfg = field(default_factory=PerturbCfg)
 
 
 @dataclass
@@ -402,6 +416,27 @@ def validate_env(env: EnvCfg | DictConfig) -> None:
     check_leg_contacts(env.solver.leg_contacts)
     if not env.solver.contact_gap > 0:
         raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {env.solver.contact_gap}")
+    check_perturbations(env)
+
+
+MAX_ACTION_DELAY = 2
+"""[control steps] The longest ``env.perturb.action_delay``."""
+
+
+def check_perturbations(env: EnvCfg | DictConfig) -> None:
+    p = env.perturb
+    if p.failed_leg not in range(-1, 6):
+        raise ConfigError(f"env.perturb.failed_leg must be a leg index 0-5 or -1 (none), got {p.failed_leg}")
+    if not 0 <= p.failed_leg_after < 1e9:
+        raise ConfigError(f"env.perturb.failed_leg_after must be >= 0 s, got {p.failed_leg_after}")
+    scale = list(p.leg_torque_scale)
+    if len(scale) != 6 or not all(0 <= float(v) <= 2 for v in scale):
+        raise ConfigError(f"env.perturb.leg_torque_scale must be 6 factors in [0, 2], one per leg, got {scale}")
+    if p.action_delay not in range(MAX_ACTION_DELAY + 1):
+        raise ConfigError(f"env.perturb.action_delay must be 0-{MAX_ACTION_DELAY} control steps, got {p.action_delay}")
+    perturbed = p.failed_leg >= 0 or any(float(v) != 1.0 for v in scale) or p.action_delay > 0
+    if perturbed and env.action_mode != "torque":
+        raise ConfigError("env.perturb acts on torques: it needs env.action_mode=torque, got env.action_mode=position")
 
 
 def validate(cfg: DictConfig) -> None:

@@ -26,6 +26,7 @@ USER_SCRIPTS = [
     "crash_test.py",
     "benchmark.py",
     "lock_dependencies.py",
+    "robustness.py",
 ]
 """The scripts a user runs, each with --help and typed options."""
 
@@ -40,6 +41,7 @@ LIBRARY_MAINS = {
     "benchmark": "hexnewton.study.benchmark",
     "crash_test": "hexnewton.rl.crash_test",
     "lock_dependencies": "hexnewton.lock",
+    "robustness": "hexnewton.study.robustness",
 }
 """Scripts whose work is a library module's ``main(argv)``: the script only answers --help and calls it."""
 
@@ -140,6 +142,7 @@ def script_options(script: str) -> list:
             "benchmark": study_options.BENCHMARK_OPTIONS,
             "crash_test": rl_options.CRASH_TEST_OPTIONS,
             "lock_dependencies": lock.LOCK_OPTIONS,
+            "robustness": study_options.ROBUSTNESS_OPTIONS,
         }[name]
 
     source = (REPO / "scripts" / script).read_text()

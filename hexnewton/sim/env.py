@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from hexnewton.config import EnvCfg, validate_env
+from hexnewton.config import MAX_ACTION_DELAY, EnvCfg, validate_env
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import (
@@ -304,6 +304,8 @@ class HexapodEnv(VecEnv):
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
         self.left_terrain = zeros(n, dtype=int)
+        self.leg_torque_scale = wp.array([float(v) for v in cfg.perturb.leg_torque_scale], dtype=float)
+        self.action_history = wp.zeros((n, max(1, MAX_ACTION_DELAY), self.num_actions), dtype=float)
         self.rest_q = wp.clone(self.state_0.joint_q)  # reset_mode=drop: each env's state after the drop
         self.rest_qd = wp.clone(self.state_0.joint_qd)
         self.restore_rest = 0  # 1 once _settle_after_drop has filled rest_q / rest_qd
@@ -456,6 +458,12 @@ class HexapodEnv(VecEnv):
                 float(self.cfg.position_scale),
                 self.last_action,
                 self.left_terrain,
+                self.episode_length_wp,
+                self.leg_torque_scale,
+                int(self.cfg.perturb.failed_leg),
+                math.ceil(self.cfg.perturb.failed_leg_after / self.control_dt - 1e-9),
+                int(self.cfg.perturb.action_delay),
+                self.action_history,
                 self.control.joint_f,
                 self.control.joint_target_q,
             ],

@@ -247,21 +247,45 @@ def apply_actions_kernel(
     position_scale: float,
     last_action: wp.array2d[float],
     left_terrain: wp.array[int],
+    episode_length: wp.array[int],
+    leg_torque_scale: wp.array[float],
+    failed_leg: int,
+    fail_step: int,
+    action_delay: int,
+    action_history: wp.array3d[float],
     joint_f: wp.array[float],
     joint_target_q: wp.array[float],
 ):
     """Clip the policy's actions, remember them, and write joint torques [N·m] or PD targets [rad]. A robot that
     walked past a no-progress map's edge (``left_terrain``) is given action 0 from then on: no torque, or the
-    default pose's targets, so that it lies on the catch plane instead of tumbling over it."""
+    default pose's targets, so that it lies on the catch plane instead of tumbling over it.
+
+    Perturbations (``env.perturb``, torque mode): the torque commanded is that of the action ``action_delay`` steps
+    before (``action_history[env, k]`` holds the action of k + 1 steps before; none in an episode's first
+    ``action_delay`` steps), times its leg's ``leg_torque_scale``, and 0 on ``failed_leg`` from the episode's step
+    ``fail_step`` on."""
     env = wp.tid()
+    step = episode_length[env]
     for j in range(JOINTS):
         a = wp.clamp(actions[env, j], -action_clip, action_clip)
         if not wp.isfinite(a) or left_terrain[env] != 0:
             a = 0.0
         last_action[env, j] = a
-        command = geo.command_sign[j] * a
+        applied = a
+        if action_delay > 0:
+            applied = action_history[env, action_delay - 1, j]
+            if step < action_delay:
+                applied = 0.0
+            for k in range(action_delay - 1, 0, -1):
+                action_history[env, k, j] = action_history[env, k - 1, j]
+            action_history[env, 0, j] = a
+        command = geo.command_sign[j] * applied
         if action_mode == ACTION_TORQUE:
-            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = wp.clamp(
+            leg = j // 3
+            strength = leg_torque_scale[leg]
+            if leg == failed_leg and step >= fail_step:
+                strength = 0.0
+            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = strength * wp.clamp(
                 command * torque_limit, -torque_limit, torque_limit
             )
         else:

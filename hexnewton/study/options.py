@@ -78,6 +78,26 @@ EXPORT_OPTIONS = [
     ),
 ]
 
+ROBUSTNESS_OPTIONS = [
+    Option("study", str, None, "the study whose controllers are evaluated (scripts/study.py's out=)"),
+    Option("out", str, None, "the grid's directory (resumed if it exists; unset: <study>/robustness)"),
+    Option(
+        "perturbations",
+        str,
+        "weakness,failed_leg,delay",
+        "the perturbations of the grid, comma-separated (hexnewton.study.robustness.PERTURBATIONS)",
+        choices=("weakness", "failed_leg", "delay"),
+        listed=True,
+    ),
+    Option("eval_terrain", str, "flat", "the terrain every level is evaluated on (the study profile's ground)"),
+    Option("train_terrains", str, None, "only controllers trained on these, comma-separated (unset: all)"),
+    Option("episodes", int, 100, "episodes per controller and level, from the same starts", minimum=1),
+    Option("steps", int, None, "control steps per episode at most (unset: the episode length)", minimum=1),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("report", str, None, "instead: write the report of this grid's directory"),
+    Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the grid's directory)"),
+]
+
 MODES = ("sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile")
 
 BENCHMARK_OPTIONS = [

@@ -1,0 +1,330 @@
+"""How a study's controllers cope with perturbations: every controller evaluated on a grid of perturbation levels
+(``env.perturb``), all controllers of a cell side by side in one simulator from the same starts, as the study's
+evaluation runs them; resumable; then statistics per level and architecture, figures and a markdown report
+(``scripts/robustness.py`` is the command line).
+
+    python scripts/robustness.py study=results/study out=results/robustness_scaled device=cuda
+    python scripts/robustness.py report=results/robustness_scaled doc=docs/ROBUSTNESS.md
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy import stats
+
+from hexnewton.cli import parse_options
+from hexnewton.errors import ConfigError
+from hexnewton.study import profiles
+from hexnewton.study.options import ROBUSTNESS_OPTIONS
+
+ARCHS = ("centralized", "decentralized")
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    levels: tuple  # the grid's levels, the unperturbed one first where there is one
+    unit: str  # what a level is, with its unit
+    overrides: Callable[[object], dict]  # the evaluation config's overrides at a level
+    description: str
+
+
+PERTURBATIONS: dict[str, Perturbation] = {
+    "weakness": Perturbation(
+        (1.0, 0.75, 0.5, 0.35),
+        "torque factor of every leg",
+        lambda scale: {"env.perturb.leg_torque_scale": [float(scale)] * 6},
+        "every leg's actuators weakened to a share of their torque (env.perturb.leg_torque_scale)",
+    ),
+    "failed_leg": Perturbation(
+        (0, 1, 2, 3, 4, 5),
+        "leg index (hexnewton.robot.LEG_NAMES)",
+        lambda leg: {"env.perturb.failed_leg": int(leg)},
+        "one leg limp (no torque) from the start of every episode (env.perturb.failed_leg)",
+    ),
+    "delay": Perturbation(
+        (0, 1, 2),
+        "control steps",
+        lambda steps: {"env.perturb.action_delay": int(steps)},
+        "each action applied this many control steps late (env.perturb.action_delay)",
+    ),
+}
+"""The perturbations a grid can hold, by name."""
+
+
+def study_controllers(study: Path, train_terrains: list[str] | None) -> list[dict]:
+    """The controllers of ``study`` (its train/<terrain>/<arch>_s<seed>/ folders), each with its newest checkpoint."""
+    from hexnewton.rl.checkpoints import checkpoints_in
+
+    controllers = []
+    for run in sorted(p for p in (study / "train").glob("*/*_s*") if p.is_dir()):
+        terrain, (arch, seed) = run.parent.name, run.name.rsplit("_s", 1)
+        if (train_terrains and terrain not in train_terrains) or arch not in ARCHS:
+            continue
+        newest = checkpoints_in(run)
+        if newest:
+            name = f"{arch}_{terrain}_s{seed}"
+            controllers.append(
+                {"name": name, "arch": arch, "train_terrain": terrain, "seed": int(seed), "checkpoint": newest[0]}
+            )
+    if not controllers:
+        raise ConfigError(f"no trained controllers under {study / 'train'} (run scripts/study.py first)")
+    return controllers
+
+
+def cell_path(out: Path, perturbation: str, level, controller: dict, terrain: str) -> Path:
+    return out / "eval" / f"{perturbation}_{level}" / f"{controller['name']}_on_{terrain}.csv"
+
+
+def run_grid(args: dict) -> Path:
+    """Evaluate every controller of ``args['study']`` at every level of the perturbations asked for, skipping the
+    cells whose result files are there; write the summary. The summary's path."""
+    from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize, write_episode_csv
+    from hexnewton.study.protocol import read_eval_csv
+
+    study, out = Path(args["study"]), Path(args["out"])
+    meta_path = study / "study.json"
+    if not meta_path.is_file():
+        raise ConfigError(f"'{study}' is not a study directory: it has no study.json (scripts/study.py writes one)")
+    settings = json.loads(meta_path.read_text()).get("settings") or {}
+    profile, swap = settings.get("profile", "scaled"), settings.get("swap", [])
+    how = profiles.evaluation_settings(profile, swap)
+    terrain = args["eval_terrain"]
+    ground = profiles.evaluation_terrain(profile, terrain, swap)
+    controllers = study_controllers(study, args["train_terrains"])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "robustness.json").write_text(
+        json.dumps({"study": str(study), "profile": profile, "swap": swap, **args}, indent=1, default=str)
+    )
+    rows = []
+    for name in args["perturbations"]:
+        perturbation = PERTURBATIONS[name]
+        for level in perturbation.levels:
+            todo = [c for c in controllers if read_eval_csv(cell_path(out, name, level, c, terrain)) is None]
+            if todo:
+                episodes = args["episodes"]
+                print(f"[{name} = {level}] {len(todo)} controllers x {episodes} episodes on {terrain}", flush=True)
+                parts = evaluate_side_by_side(
+                    [c["checkpoint"] for c in todo],
+                    terrain,
+                    args["episodes"],
+                    args["device"],
+                    how.evaluation_joint_noise,
+                    max_steps=args["steps"],
+                    stochastic=how.stochastic_evaluation,
+                    overrides={**ground, **perturbation.overrides(level)},
+                )
+                for c, part in zip(todo, parts):
+                    path = cell_path(out, name, level, c, terrain)
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    write_episode_csv(path, part)
+            for c in controllers:
+                data = read_eval_csv(cell_path(out, name, level, c, terrain))["rows"]
+                s = summarize(
+                    {
+                        key: np.array([float(r[key]) for r in data])
+                        for key in ("return", "length", "distance", "mean_velocity")
+                    }
+                    | {"end_reason": np.array([r["end_reason"] for r in data])}
+                )
+                rows.append(
+                    {
+                        "perturbation": name,
+                        "level": level,
+                        "controller": c["name"],
+                        "arch": c["arch"],
+                        "train_terrain": c["train_terrain"],
+                        "seed": c["seed"],
+                        "eval_terrain": terrain,
+                        **s,
+                    }
+                )
+    path = out / "summary.csv"
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"robustness grid: {len(rows)} cells -> {path}")
+    return path
+
+
+def mean_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float, float]:
+    """Mean and its t-interval over controllers."""
+    mean = float(np.mean(values))
+    if len(values) < 2 or np.std(values) == 0:
+        return mean, mean, mean
+    low, high = stats.t.interval(confidence, len(values) - 1, loc=mean, scale=stats.sem(values))
+    return mean, float(low), float(high)
+
+
+def level_table(summary: list[dict]) -> list[dict]:
+    """Per (perturbation, training terrain, level, architecture): controllers, mean score and its 95 % interval, the
+    share of episodes that fell, and the two-tailed Welch p of the architectures at that level."""
+    groups: dict[tuple, dict[str, list[dict]]] = {}
+    for r in summary:
+        groups.setdefault((r["perturbation"], r["train_terrain"], r["level"]), {}).setdefault(r["arch"], []).append(r)
+    table = []
+    for (name, terrain, level), by_arch in groups.items():
+        scores = {a: np.array([float(r["mean_return"]) for r in rs]) for a, rs in by_arch.items()}
+        p = float("nan")
+        if all(len(scores.get(a, [])) > 1 for a in ARCHS):
+            p = float(stats.ttest_ind(scores["decentralized"], scores["centralized"], equal_var=False).pvalue)
+        for arch, rs in sorted(by_arch.items()):
+            mean, low, high = mean_interval(scores[arch])
+            episodes = sum(int(r["episodes"]) for r in rs)
+            falls = sum(int(r["falls"]) for r in rs)
+            table.append(
+                {
+                    "perturbation": name,
+                    "train_terrain": terrain,
+                    "level": level,
+                    "arch": arch,
+                    "controllers": len(rs),
+                    "mean": mean,
+                    "low": low,
+                    "high": high,
+                    "fall_share": falls / episodes if episodes else float("nan"),
+                    "welch_p": p,
+                }
+            )
+    return table
+
+
+def level_label(perturbation: str, level) -> str:
+    """A level as the report shows it: a failed leg by its name, anything else as it is."""
+    from hexnewton.robot import LEG_NAMES
+
+    return LEG_NAMES[int(level)] if perturbation == "failed_leg" else str(level)
+
+
+def half_fall_level(rows: list[dict], levels: tuple) -> float | None:
+    """The level at which half the episodes fall, linearly between the grid's levels (None if never reached)."""
+    shares = [next((r["fall_share"] for r in rows if float(r["level"]) == float(lv)), None) for lv in levels]
+    for i, share in enumerate(shares):
+        if share is not None and share >= 0.5:
+            if i == 0 or shares[i - 1] is None:
+                return float(levels[i])
+            before = shares[i - 1]
+            return float(levels[i - 1]) + (0.5 - before) / (share - before) * (float(levels[i]) - float(levels[i - 1]))
+    return None
+
+
+def plot_levels(table: list[dict], out: Path) -> None:
+    """One panel per perturbation and training terrain: mean score ± 95 % interval against level, per architecture."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(r["perturbation"], r["train_terrain"]) for r in table})
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4), dpi=120, squeeze=False)
+    for ax, (name, terrain) in zip(axes[0], panels):
+        for arch in ARCHS:
+            rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
+            rows.sort(key=lambda r: PERTURBATIONS[name].levels.index(type(PERTURBATIONS[name].levels[0])(r["level"])))
+            x = np.arange(len(rows))
+            mean = np.array([r["mean"] for r in rows])
+            ax.plot(x, mean, marker="o", label=arch)
+            ax.fill_between(x, [r["low"] for r in rows], [r["high"] for r in rows], alpha=0.25)
+            ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7)
+        ax.set_title(f"{name}, trained on {terrain}", fontsize=9)
+        ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("controller score (mean return)")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def report(out: Path, doc: Path) -> None:
+    """levels.csv, robustness.png and the markdown report ``doc`` from ``out``'s summary.csv."""
+    import os
+
+    from hexnewton.study.report import read_csv
+
+    meta_path = out / "robustness.json"
+    if not meta_path.is_file():
+        raise ConfigError(f"'{out}' holds no robustness grid: it has no robustness.json (scripts/robustness.py)")
+    meta = json.loads(meta_path.read_text())
+    summary = read_csv(out / "summary.csv")
+    table = level_table(summary)
+    with open(out / "levels.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    plot_levels(table, out / "robustness.png")
+    rel = Path(os.path.relpath(out, doc.parent))
+    lines = [
+        "# Robustness of the study's controllers",
+        "",
+        f"*Generated by `scripts/robustness.py report={out}` from the result files there; edit the generator, not "
+        "this file.*",
+        "",
+        f"Controllers of `{meta['study']}` ({meta['profile']} profile), {meta['episodes']} episodes each per level on "
+        f"{meta['eval_terrain']}, all controllers of a level side by side from the same starts, evaluated as their "
+        "study evaluates. Score: a controller's mean return; mean over controllers with its 95 % t-interval; falls: "
+        "the share of episodes that ended by body contact or a flip; Welch p: decentralized against centralized at "
+        "that level.",
+        "",
+    ]
+    for name in dict.fromkeys(r["perturbation"] for r in table):
+        perturbation = PERTURBATIONS[name]
+        lines += [f"## {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
+        lines += [
+            "| trained on | level | architecture | controllers | score (95 % interval) | falls | Welch p |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        mine = [r for r in table if r["perturbation"] == name]
+        for r in mine:
+            lines.append(
+                f"| {r['train_terrain']} | {level_label(name, r['level'])} | {r['arch']} | {r['controllers']} "
+                f"| {r['mean']:.1f} ({r['low']:.1f} to {r['high']:.1f}) | {r['fall_share']:.0%} | {r['welch_p']:.3g} |"
+            )
+        lines.append("")
+        for terrain in sorted({r["train_terrain"] for r in mine}):
+            for arch in ARCHS:
+                rows = [r for r in mine if (r["train_terrain"], r["arch"]) == (terrain, arch)]
+                if not rows:
+                    continue
+                if name == "failed_leg":
+                    worst = min(rows, key=lambda r: r["mean"])
+                    lines.append(
+                        f"- {arch}, trained on {terrain}: losing {level_label(name, worst['level'])} costs most (score "
+                        f"{worst['mean']:.1f})."
+                    )
+                else:
+                    half = half_fall_level(rows, perturbation.levels)
+                    lines.append(
+                        f"- {arch}, trained on {terrain}: half the episodes fall at "
+                        + (f"{half:.3g} ({perturbation.unit})." if half is not None else "no level of the grid.")
+                    )
+        lines.append("")
+    lines += ["## Figure", "", f"![robustness]({rel / 'robustness.png'})", ""]
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text("\n".join(lines))
+    print(f"robustness report: {out / 'levels.csv'}, {out / 'robustness.png'}, {doc}")
+
+
+def main(argv: list[str]) -> int:
+    args, _ = parse_options(argv, ROBUSTNESS_OPTIONS)
+    if args["report"]:
+        out = Path(args["report"])
+        report(out, Path(args["doc"] or out / "REPORT.md"))
+        return 0
+    if not args["study"]:
+        raise ConfigError("study=<study directory> (or report=<robustness directory>) is required")
+    args["out"] = args["out"] or str(Path(args["study"]) / "robustness")
+    args["perturbations"] = args["perturbations"].split(",")
+    args["train_terrains"] = args["train_terrains"].split(",") if args["train_terrains"] else None
+    if args["device"] == "auto":
+        import torch
+
+        args["device"] = "cuda" if torch.cuda.is_available() else "cpu"
+    run_grid(args)
+    return 0

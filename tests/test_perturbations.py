@@ -1,0 +1,92 @@
+"""Perturbations of the actuation (env.perturb): a failed leg, weak legs, a delayed action; and their bad values."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hexnewton.config import load_config
+from hexnewton.errors import ConfigError
+
+
+def _env(*overrides, num_envs=2):
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", *overrides])
+    return HexapodEnv(cfg.env, num_envs, device="cpu", seed=0)
+
+
+def _torques(env) -> np.ndarray:
+    """(num_envs, 6 legs, 3 joints) the torques [N·m] the last step commanded, in action order."""
+    dof = env.geometry.joint_dof.numpy()
+    return env.control.joint_f.numpy().reshape(env.num_envs, -1)[:, dof].reshape(env.num_envs, 6, 3)
+
+
+def test_a_failed_leg_gets_no_torque_from_its_time_on_and_weak_legs_a_share():
+    env = _env(
+        "env.perturb.failed_leg=4",
+        "env.perturb.failed_leg_after=0.05",  # two control steps of 25 ms
+        "env.perturb.leg_torque_scale=[0.25,1,1,1,1,1]",
+    )
+    action = 0.2
+    full = action * env.cfg.torque_limit * np.array(env.geometry.command_sign.numpy()).reshape(6, 3)
+    strength = np.array([0.25, 1, 1, 1, 1, 1])
+    for step in range(4):
+        _, _, done, _ = env.step(torch.full((2, 18), action))
+        assert not done.any()
+        strength[4] = 0.0 if step >= 2 else 1.0
+        np.testing.assert_allclose(_torques(env), np.broadcast_to(strength[:, None] * full, (2, 6, 3)), rtol=1e-6)
+    env.reset()
+    env.step(torch.full((2, 18), action))
+    np.testing.assert_allclose(_torques(env)[:, 4], np.broadcast_to(full[4], (2, 3)), rtol=1e-6)  # a new episode
+
+
+@pytest.mark.parametrize("delay", [1, 2])
+def test_a_delayed_action_commands_the_torque_of_the_action_so_many_steps_before(delay):
+    env = _env(f"env.perturb.action_delay={delay}")
+    generator = torch.Generator().manual_seed(delay)
+    actions = [(torch.rand(2, 18, generator=generator) * 2 - 1) * 0.3 for _ in range(6)]
+    signs = np.array(env.geometry.command_sign.numpy()).reshape(6, 3)
+    for step, action in enumerate(actions):
+        env.step(action)
+        expected = np.zeros((2, 6, 3)) if step < delay else actions[step - delay].numpy().reshape(2, 6, 3)
+        np.testing.assert_allclose(_torques(env), expected * signs * env.cfg.torque_limit, rtol=1e-5, atol=1e-6)
+        # the observation's last action is the one the policy sent, not the one applied
+        np.testing.assert_allclose(env.last_action.numpy(), action.numpy(), rtol=1e-6)
+    env.reset()
+    env.step(actions[0])
+    assert np.abs(_torques(env)).max() == 0.0, "a new episode has no earlier action to apply"
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("env.perturb.failed_leg=6", "env.perturb.failed_leg must be a leg index 0-5 or -1"),
+        ("env.perturb.failed_leg_after=-1", "env.perturb.failed_leg_after must be >= 0 s"),
+        ("env.perturb.leg_torque_scale=[1,1,1]", "env.perturb.leg_torque_scale must be 6 factors in \\[0, 2\\]"),
+        ("env.perturb.leg_torque_scale=[1,1,1,1,1,-0.5]", "6 factors in \\[0, 2\\], one per leg"),
+        ("env.perturb.action_delay=3", "env.perturb.action_delay must be 0-2 control steps"),
+    ],
+)
+def test_perturbations_out_of_range_are_refused_with_what_is_accepted(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(["task=hexapod_flat", override])
+
+
+def test_perturbations_need_torque_actions():
+    with pytest.raises(ConfigError, match="env.perturb acts on torques: it needs env.action_mode=torque"):
+        load_config(["task=hexapod_flat", "env.action_mode=position", "env.perturb.failed_leg=0"])
+
+
+def test_a_checkpoint_trained_without_perturbations_is_evaluated_with_them():
+    from hexnewton.evaluation.episodes import config_from_checkpoint
+
+    checkpoint = Path(__file__).resolve().parents[1] / "results/study/train/flat/decentralized_s0/model_157.pt"
+    cfg = config_from_checkpoint(checkpoint, {"env.perturb.failed_leg": 1, "env.perturb.action_delay": 1})
+    assert (cfg.env.perturb.failed_leg, cfg.env.perturb.action_delay) == (1, 1)
+    from hexnewton.sim.env import HexapodEnv
+
+    wrong = config_from_checkpoint(checkpoint, {"env.perturb.failed_leg": 9})
+    with pytest.raises(ConfigError, match="env.perturb.failed_leg must be a leg index"):
+        HexapodEnv(wrong.env, 1, device="cpu")

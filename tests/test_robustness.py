@@ -1,0 +1,74 @@
+"""The robustness grid: a study's controllers under perturbation levels, resumable, and its report."""
+
+import csv
+import importlib
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexnewton.errors import ConfigError
+
+STUDY = Path(__file__).resolve().parents[1] / "results/study"
+
+
+def _small_study(root: Path) -> Path:
+    """Two controllers of the committed scaled study (one per architecture), as a study directory of their own."""
+    study = root / "study"
+    (study / "train" / "flat").mkdir(parents=True)
+    shutil.copy(STUDY / "study.json", study / "study.json")
+    for name in ("centralized_s0", "decentralized_s0", "decentralized_s1"):
+        shutil.copytree(STUDY / "train" / "flat" / name, study / "train" / "flat" / name)
+    return study
+
+
+def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_architectures(tmp_path, capsys):
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    study, out = _small_study(tmp_path), tmp_path / "grid"
+    args = [f"study={study}", f"out={out}", "perturbations=delay,failed_leg", "episodes=3", "steps=30", "device=cpu"]
+    assert robustness.main(args) == 0
+    with open(out / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * (3 + 6), "three controllers at every level of both perturbations"
+    # the unperturbed level is the study's own evaluation of the same controllers from the same starts
+    from hexnewton.evaluation.episodes import evaluate_side_by_side
+
+    checkpoints = [next((study / "train/flat" / n).glob("model_*.pt")) for n in ("centralized_s0", "decentralized_s0")]
+    plain = evaluate_side_by_side(checkpoints, "flat", 3, "cpu", 0.05, max_steps=30)
+    for name, result in zip(("centralized_flat_s0", "decentralized_flat_s0"), plain):
+        with open(out / "eval" / "delay_0" / f"{name}_on_flat.csv") as f:
+            returns = [float(r["return"]) for r in csv.DictReader(f)]
+        np.testing.assert_allclose(returns, result["return"], rtol=1e-5)
+
+    # a delay of two control steps changes what the controllers do
+    def scores(level: tuple[str, str]) -> dict[str, float]:
+        return {r["controller"]: float(r["mean_return"]) for r in rows if (r["perturbation"], r["level"]) == level}
+
+    delayed, undelayed = scores(("delay", "2")), scores(("delay", "0"))
+    assert all(abs(delayed[c] - undelayed[c]) > 1e-3 for c in delayed)
+    capsys.readouterr()
+    # resumed: every cell is there, nothing is evaluated again
+    before = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")}
+    assert robustness.main(args) == 0
+    assert "controllers x" not in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
+    # the report: a row per level and architecture, Welch p, the leg that matters most, a figure
+    doc = tmp_path / "ROBUSTNESS.md"
+    assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
+    text = doc.read_text()
+    assert "| flat | lf | centralized | 1 |" in text and "| flat | 2 | decentralized | 2 |" in text
+    assert "costs most" in text and (out / "robustness.png").stat().st_size > 1000
+    with open(out / "levels.csv") as f:
+        levels = list(csv.DictReader(f))
+    assert len(levels) == 2 * (3 + 6) and all(float(r["low"]) <= float(r["mean"]) <= float(r["high"]) for r in levels)
+
+
+def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    with pytest.raises(ConfigError, match="has no study.json"):
+        robustness.main([f"study={tmp_path}", "device=cpu"])
+    with pytest.raises(ConfigError, match="perturbations: unknown 'push'.*accepted: weakness, failed_leg, delay"):
+        robustness.main([f"study={STUDY}", "perturbations=delay,push"])
+    with pytest.raises(ConfigError, match="holds no robustness grid"):
+        robustness.main([f"report={tmp_path}"])
