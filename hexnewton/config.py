@@ -108,6 +108,9 @@ class PerturbCfg:
     # (actuator weakness below 1)
     action_delay: int = 0  # [control steps] between the policy's action and the torque it commands (0-2); an
     # episode's first action_delay steps command none
+    obs_noise: dict[str, float] = field(default_factory=dict)  # actor observation term -> std of the Gaussian noise
+    # added to each of its entries every step, in the term's units (segment_positions [m], foot_contacts, orientation,
+    # last_action: hexnewton.layout.ACTOR_TERMS)
 
 
 @dataclass
@@ -434,9 +437,20 @@ def check_perturbations(env: EnvCfg | DictConfig) -> None:
         raise ConfigError(f"env.perturb.leg_torque_scale must be 6 factors in [0, 2], one per leg, got {scale}")
     if p.action_delay not in range(MAX_ACTION_DELAY + 1):
         raise ConfigError(f"env.perturb.action_delay must be 0-{MAX_ACTION_DELAY} control steps, got {p.action_delay}")
-    perturbed = p.failed_leg >= 0 or any(float(v) != 1.0 for v in scale) or p.action_delay > 0
-    if perturbed and env.action_mode != "torque":
-        raise ConfigError("env.perturb acts on torques: it needs env.action_mode=torque, got env.action_mode=position")
+    actuation = p.failed_leg >= 0 or any(float(v) != 1.0 for v in scale) or p.action_delay > 0
+    if actuation and env.action_mode != "torque":
+        raise ConfigError(
+            "env.perturb's failed_leg, leg_torque_scale and action_delay act on torques: they need "
+            "env.action_mode=torque, got env.action_mode=position"
+        )
+    from hexnewton.layout import ACTOR_TERMS
+
+    terms = [t.name for t in ACTOR_TERMS]
+    for term, std in dict(p.obs_noise).items():
+        if term not in terms:
+            raise ConfigError(f"env.perturb.obs_noise: unknown observation term '{term}'; accepted: {', '.join(terms)}")
+        if not 0 <= float(std) < 1e3:
+            raise ConfigError(f"env.perturb.obs_noise.{term} must be a standard deviation >= 0, got {std}")
 
 
 def validate(cfg: DictConfig) -> None:

@@ -75,7 +75,7 @@ def test_perturbations_out_of_range_are_refused_with_what_is_accepted(override, 
 
 
 def test_perturbations_need_torque_actions():
-    with pytest.raises(ConfigError, match="env.perturb acts on torques: it needs env.action_mode=torque"):
+    with pytest.raises(ConfigError, match="act on torques: they need env.action_mode=torque"):
         load_config(["task=hexapod_flat", "env.action_mode=position", "env.perturb.failed_leg=0"])
 
 
@@ -90,3 +90,31 @@ def test_a_checkpoint_trained_without_perturbations_is_evaluated_with_them():
     wrong = config_from_checkpoint(checkpoint, {"env.perturb.failed_leg": 9})
     with pytest.raises(ConfigError, match="env.perturb.failed_leg must be a leg index"):
         HexapodEnv(wrong.env, 1, device="cpu")
+
+
+def test_observation_noise_has_its_std_on_its_term_alone_and_is_the_same_for_groups_of_one_seed():
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", "env.perturb.obs_noise={segment_positions: 0.01}"])
+    quiet_cfg = load_config(["task=hexapod_flat"])
+    noisy = HexapodEnv(cfg.env, 64, device="cpu", seed=[5, 5], group_size=32)
+    quiet = HexapodEnv(quiet_cfg.env, 64, device="cpu", seed=[5, 5], group_size=32)
+    diff = (noisy.get_observations()["policy"] - quiet.get_observations()["policy"]).numpy()
+    segments = noisy.layout.slices["segment_positions"]
+    assert np.std(diff[:, segments]) == pytest.approx(0.01, rel=0.05) and abs(np.mean(diff[:, segments])) < 1e-3
+    others = np.ones(diff.shape[1], dtype=bool)
+    others[segments] = False
+    assert np.all(diff[:, others] == 0.0)
+    np.testing.assert_array_equal(diff[:32], diff[32:])  # two groups of one seed: the same noise
+    assert np.abs(diff[0] - diff[1]).max() > 0, "each env of a group its own"
+    noisy.step(torch.zeros(64, 18))
+    quiet.step(torch.zeros(64, 18))
+    again = (noisy.get_observations()["policy"] - quiet.get_observations()["policy"]).numpy()
+    assert np.abs(again[:, segments] - diff[:, segments]).max() > 0, "new noise every step"
+
+
+def test_observation_noise_of_an_unknown_term_is_refused():
+    with pytest.raises(ConfigError, match="unknown observation term 'joint_angles'; accepted: segment_positions"):
+        load_config(["task=hexapod_flat", "env.perturb.obs_noise={joint_angles: 0.1}"])
+    with pytest.raises(ConfigError, match="env.perturb.obs_noise.orientation must be a standard deviation >= 0"):
+        load_config(["task=hexapod_flat", "env.perturb.obs_noise={orientation: -0.1}"])

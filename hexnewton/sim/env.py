@@ -306,6 +306,11 @@ class HexapodEnv(VecEnv):
         self.left_terrain = zeros(n, dtype=int)
         self.leg_torque_scale = wp.array([float(v) for v in cfg.perturb.leg_torque_scale], dtype=float)
         self.action_history = wp.zeros((n, max(1, MAX_ACTION_DELAY), self.num_actions), dtype=float)
+        std = np.zeros(self.layout.dim, dtype=np.float32)
+        for term, value in dict(cfg.perturb.obs_noise).items():
+            std[self.layout.slices[term]] = float(value)
+        self.obs_noise_std = wp.array(std, dtype=float)
+        self.noise_count = zeros(n, dtype=int)
         self.rest_q = wp.clone(self.state_0.joint_q)  # reset_mode=drop: each env's state after the drop
         self.rest_qd = wp.clone(self.state_0.joint_qd)
         self.restore_rest = 0  # 1 once _settle_after_drop has filled rest_q / rest_qd
@@ -433,6 +438,11 @@ class HexapodEnv(VecEnv):
                 sl["foot_contacts"].start,
                 sl["orientation"].start,
                 sl["last_action"].start,
+                self.obs_noise_std,
+                int(bool(self.cfg.perturb.obs_noise)),
+                self.env_seed,
+                int(self.group_size),
+                self.noise_count,
                 self.actor_obs,
                 self.privileged_obs,
                 self.foot_contact,

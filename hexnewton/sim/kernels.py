@@ -545,12 +545,20 @@ def compute_observations_kernel(
     contact_start: int,
     orientation_start: int,
     action_start: int,
+    obs_noise_std: wp.array[float],
+    noisy: int,
+    env_seed: wp.array[int],
+    group_size: int,
+    noise_count: wp.array[int],
     actor_obs: wp.array2d[float],
     privileged_obs: wp.array2d[float],
     foot_contact: wp.array2d[float],
 ):
     """The paper's observation (segment positions, foot contacts, 6-d orientation, last action) and the
-    critic's privileged extras (body-frame velocities, height above the terrain)."""
+    critic's privileged extras (body-frame velocities, height above the terrain). With ``noisy``, each actor
+    observation entry i gets Gaussian noise of std ``obs_noise_std[i]`` (``env.perturb.obs_noise``), drawn from the
+    env's seed, its index in its group and its own count of noisy observations (``noise_count``): the envs of
+    several controllers' groups of one seed get the same noise."""
     env = wp.tid()
     base = env * geo.bodies_per_world
     root = body_q[base]
@@ -578,6 +586,11 @@ def compute_observations_kernel(
         actor_obs[env, orientation_start + 3 + k] = col1[k]
     for j in range(JOINTS):
         actor_obs[env, action_start + j] = last_action[env, j]
+    if noisy != 0:
+        rng = wp.rand_init(env_seed[env] + (env % group_size) * 7919, noise_count[env])
+        for i in range(obs_noise_std.shape[0]):
+            actor_obs[env, i] = actor_obs[env, i] + obs_noise_std[i] * wp.randn(rng)
+        noise_count[env] = noise_count[env] + 1
     twist = body_qd[base]
     lin_b = wp.quat_rotate_inv(rot, wp.spatial_top(twist))
     ang_b = wp.quat_rotate_inv(rot, wp.spatial_bottom(twist))

@@ -84,9 +84,9 @@ ROBUSTNESS_OPTIONS = [
     Option(
         "perturbations",
         str,
-        "weakness,failed_leg,delay",
+        "weakness,failed_leg,delay,obs_noise",
         "the perturbations of the grid, comma-separated (hexnewton.study.robustness.PERTURBATIONS)",
-        choices=("weakness", "failed_leg", "delay"),
+        choices=("weakness", "failed_leg", "delay", "obs_noise"),
         listed=True,
     ),
     Option("eval_terrain", str, "flat", "the terrain every level is evaluated on (the study profile's ground)"),

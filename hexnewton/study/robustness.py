@@ -53,6 +53,12 @@ PERTURBATIONS: dict[str, Perturbation] = {
         lambda steps: {"env.perturb.action_delay": int(steps)},
         "each action applied this many control steps late (env.perturb.action_delay)",
     ),
+    "obs_noise": Perturbation(
+        (0.0, 0.01, 0.02, 0.04),
+        "std of the segment positions' noise [m]",
+        lambda std: {"env.perturb.obs_noise": {"segment_positions": float(std)}},
+        "Gaussian noise on the observed segment positions, new every step (env.perturb.obs_noise)",
+    ),
 }
 """The perturbations a grid can hold, by name."""
 
