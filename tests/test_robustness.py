@@ -73,3 +73,33 @@ def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
         robustness.main([f"study={STUDY}", "perturbations=delay,push"])
     with pytest.raises(ConfigError, match="holds no robustness grid"):
         robustness.main([f"report={tmp_path}"])
+
+
+def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_grids_levels():
+    from hexnewton.study.robustness import half_fall_level, level_table
+
+    def row(arch, seed, level, falls, guarded, score):
+        return {
+            "perturbation": "weakness",
+            "train_terrain": "flat",
+            "level": level,
+            "arch": arch,
+            "controller": f"{arch}_s{seed}",
+            "episodes": "10",
+            "falls": str(falls),
+            "guarded_resets": str(guarded),
+            "mean_return": str(score),
+        }
+
+    summary = [
+        row(a, s, lv, f, g, 100 - 10 * f)
+        for a in ("centralized", "decentralized")
+        for s in range(2)
+        for lv, f, g in (("1.0", 1, 1), ("0.5", 6, 2))
+    ]
+    table = level_table(summary)
+    first = next(r for r in table if (r["arch"], r["level"]) == ("centralized", "1.0"))
+    assert first["fall_share"] == pytest.approx(0.2) and first["controllers"] == 2
+    rows = [r for r in table if r["arch"] == "centralized"]
+    assert half_fall_level(rows, (1.0, 0.75, 0.5)) == pytest.approx(1.0 + (0.5 - 0.2) / (0.8 - 0.2) * (0.5 - 1.0))
+    assert half_fall_level([r for r in rows if r["level"] == "1.0"], (1.0, 0.75, 0.5)) is None

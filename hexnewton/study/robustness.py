@@ -183,7 +183,8 @@ def level_table(summary: list[dict]) -> list[dict]:
         for arch, rs in sorted(by_arch.items()):
             mean, low, high = mean_interval(scores[arch])
             episodes = sum(int(r["episodes"]) for r in rs)
-            falls = sum(int(r["falls"]) for r in rs)
+            # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
+            falls = sum(int(r["falls"]) + int(r.get("guarded_resets") or 0) for r in rs)
             table.append(
                 {
                     "perturbation": name,
@@ -209,14 +210,18 @@ def level_label(perturbation: str, level) -> str:
 
 
 def half_fall_level(rows: list[dict], levels: tuple) -> float | None:
-    """The level at which half the episodes fall, linearly between the grid's levels (None if never reached)."""
-    shares = [next((r["fall_share"] for r in rows if float(r["level"]) == float(lv)), None) for lv in levels]
-    for i, share in enumerate(shares):
-        if share is not None and share >= 0.5:
-            if i == 0 or shares[i - 1] is None:
-                return float(levels[i])
-            before = shares[i - 1]
-            return float(levels[i - 1]) + (0.5 - before) / (share - before) * (float(levels[i]) - float(levels[i - 1]))
+    """The level at which half the episodes fall, linearly between the grid's levels that ``rows`` hold (None if
+    never reached)."""
+    shares = [
+        (float(lv), next((r["fall_share"] for r in rows if float(r["level"]) == float(lv)), None)) for lv in levels
+    ]
+    known = [(lv, share) for lv, share in shares if share is not None]
+    for i, (level, share) in enumerate(known):
+        if share >= 0.5:
+            if i == 0:
+                return level
+            before_level, before = known[i - 1]
+            return before_level + (0.5 - before) / (share - before) * (level - before_level)
     return None
 
 
@@ -275,8 +280,9 @@ def report(out: Path, doc: Path) -> None:
         f"Controllers of `{meta['study']}` ({meta['profile']} profile), {meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']}, all controllers of a level side by side from the same starts, evaluated as their "
         "study evaluates. Score: a controller's mean return; mean over controllers with its 95 % t-interval; falls: "
-        "the share of episodes that ended by body contact or a flip; Welch p: decentralized against centralized at "
-        "that level.",
+        "the share of episodes that ended by body contact, a flip or a guarded reset (a state not finite or "
+        "unphysically fast; a profile whose episodes do not end on body contact or flips, such as the paper's, counts "
+        "only these); Welch p: decentralized against centralized at that level.",
         "",
     ]
     for name in dict.fromkeys(r["perturbation"] for r in table):
