@@ -178,7 +178,7 @@ def level_table(summary: list[dict]) -> list[dict]:
     for (name, terrain, level), by_arch in groups.items():
         scores = {a: np.array([float(r["mean_return"]) for r in rs]) for a, rs in by_arch.items()}
         p = float("nan")
-        if all(len(scores.get(a, [])) > 1 for a in ARCHS):
+        if all(len(scores.get(a, [])) > 1 and np.std(scores[a]) > 0 for a in ARCHS):  # else a t-test means nothing
             p = float(stats.ttest_ind(scores["decentralized"], scores["centralized"], equal_var=False).pvalue)
         for arch, rs in sorted(by_arch.items()):
             mean, low, high = mean_interval(scores[arch])
