@@ -108,6 +108,9 @@ class PerturbCfg:
     # (actuator weakness below 1)
     action_delay: int = 0  # [control steps] between the policy's action and the torque it commands (0-2); an
     # episode's first action_delay steps command none
+    push_impulse: float = 0.0  # [N·s] a horizontal push of the body, in a random direction, given over one control
+    # step every push_interval (0: none)
+    push_interval: float = 2.0  # [s] between an env's pushes; its first at a random time within the first interval
     obs_noise: dict[str, float] = field(default_factory=dict)  # actor observation term -> std of the Gaussian noise
     # added to each of its entries every step, in the term's units (segment_positions [m], foot_contacts, orientation,
     # last_action: hexnewton.layout.ACTOR_TERMS)
@@ -442,6 +445,11 @@ def check_perturbations(env: EnvCfg | DictConfig) -> None:
         raise ConfigError(
             "env.perturb's failed_leg, leg_torque_scale and action_delay act on torques: they need "
             "env.action_mode=torque, got env.action_mode=position"
+        )
+    if not (0 <= p.push_impulse < 1e4 and 0 < p.push_interval < 1e9):
+        raise ConfigError(
+            f"env.perturb.push_impulse must be >= 0 N·s and env.perturb.push_interval > 0 s, got {p.push_impulse} and "
+            f"{p.push_interval}"
         )
     from hexnewton.layout import ACTOR_TERMS
 

@@ -6,7 +6,8 @@
     python scripts/robustness.py report=results/robustness_scaled doc=docs/ROBUSTNESS.md
 
 Perturbations (env.perturb; torque actions): weakness (every leg's torque scaled by 1, 0.75, 0.5, 0.35), failed_leg
-(one leg limp from the start, each of legs 0-5), delay (actions applied 0, 1 or 2 control steps late), obs_noise
+(one leg limp from the start, each of legs 0-5), delay (actions applied 0, 1 or 2 control steps late), push (the
+body pushed horizontally by 0, 0.5, 1, 2 N·s in a random direction every 2 s), obs_noise
 (Gaussian noise of std 0, 0.01, 0.02, 0.04 m on the observed segment positions). Writes
 <out>/eval/<perturbation>_<level>/<controller>_on_<terrain>.csv (per episode), <out>/summary.csv (per controller and
 level) and <out>/robustness.json; report= writes <out>/levels.csv (mean score and 95 % interval per level and

@@ -67,6 +67,8 @@ def test_a_delayed_action_commands_the_torque_of_the_action_so_many_steps_before
         ("env.perturb.leg_torque_scale=[1,1,1]", "env.perturb.leg_torque_scale must be 6 factors in \\[0, 2\\]"),
         ("env.perturb.leg_torque_scale=[1,1,1,1,1,-0.5]", "6 factors in \\[0, 2\\], one per leg"),
         ("env.perturb.action_delay=3", "env.perturb.action_delay must be 0-2 control steps"),
+        ("env.perturb.push_impulse=-1", "env.perturb.push_impulse must be >= 0 N·s and env.perturb.push_interval > 0"),
+        ("env.perturb.push_interval=0", "env.perturb.push_interval > 0 s, got 0.0 and 0.0"),
     ],
 )
 def test_perturbations_out_of_range_are_refused_with_what_is_accepted(override, message):
@@ -118,3 +120,34 @@ def test_observation_noise_of_an_unknown_term_is_refused():
         load_config(["task=hexapod_flat", "env.perturb.obs_noise={joint_angles: 0.1}"])
     with pytest.raises(ConfigError, match="env.perturb.obs_noise.orientation must be a standard deviation >= 0"):
         load_config(["task=hexapod_flat", "env.perturb.obs_noise={orientation: -0.1}"])
+
+
+def test_a_push_changes_the_robots_momentum_by_its_impulse_horizontally_at_its_interval():
+    """In the air (nothing but gravity), the robot's momentum changes by m g dt downwards every control step and by
+    the push's 2 N·s horizontally every second step (push_interval 0.1 s at 40 ms steps), at a random phase and
+    direction per env; two groups of one seed are pushed alike."""
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", "env.perturb.push_impulse=2.0", "env.perturb.push_interval=0.1"])
+    env = HexapodEnv(cfg.env, 4, device="cpu", seed=[1, 1], group_size=2)
+    masses = env.model.body_mass.numpy().reshape(4, -1)
+    pose, _ = env.root_state()
+    pose[:, 2] += 1.0
+    env.refresh()
+
+    def momentum():
+        return (masses[..., None] * env.state_0.body_qd.numpy().reshape(4, -1, 6)[..., :3]).sum(1)
+
+    pushed = []
+    for _ in range(6):
+        before = momentum()
+        env.step(torch.zeros(4, 18))
+        change = momentum() - before
+        np.testing.assert_allclose(change[:, 2], -masses.sum(1) * 9.81 * env.control_dt, rtol=1e-3)
+        horizontal = np.linalg.norm(change[:, :2], axis=1)
+        assert np.all((np.abs(horizontal - 2.0) < 1e-3) | (horizontal < 1e-3)), horizontal
+        pushed.append(horizontal > 1.0)
+        np.testing.assert_allclose(change[:2], change[2:], atol=1e-6)  # the second group is pushed as the first
+    pushed = np.array(pushed)
+    assert np.all(pushed.sum(0) == 3), "every second step"
+    assert not np.array_equal(pushed[:, 0], pushed[:, 1]), "each env at its own phase"

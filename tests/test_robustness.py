@@ -68,9 +68,9 @@ def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
     robustness = importlib.import_module("hexnewton.study.robustness")
     with pytest.raises(ConfigError, match="has no study.json"):
         robustness.main([f"study={tmp_path}", "device=cpu"])
-    accepted = "accepted: weakness, failed_leg, delay, obs_noise"
-    with pytest.raises(ConfigError, match=f"perturbations: unknown 'push'.*{accepted}"):
-        robustness.main([f"study={STUDY}", "perturbations=delay,push"])
+    accepted = "accepted: weakness, failed_leg, delay, push, obs_noise"
+    with pytest.raises(ConfigError, match=f"perturbations: unknown 'wind'.*{accepted}"):
+        robustness.main([f"study={STUDY}", "perturbations=delay,wind"])
     with pytest.raises(ConfigError, match="holds no robustness grid"):
         robustness.main([f"report={tmp_path}"])
 

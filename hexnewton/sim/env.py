@@ -478,6 +478,21 @@ class HexapodEnv(VecEnv):
                 self.control.joint_target_q,
             ],
         )
+        if self.cfg.perturb.push_impulse > 0:
+            wp.launch(
+                kernels.push_kernel,
+                dim=self.num_envs,
+                inputs=[
+                    self.episode_length_wp,
+                    self.env_seed,
+                    int(self.group_size),
+                    self.geometry.bodies_per_world,
+                    max(1, round(self.cfg.perturb.push_interval / self.control_dt)),
+                    float(self.cfg.perturb.push_impulse / self.control_dt),
+                    self.state_0.body_f,
+                    self.state_1.body_f,
+                ],
+            )
         self._physics()
         s = self.state_0
         self.any_guarded.zero_()

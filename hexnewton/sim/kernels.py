@@ -294,6 +294,33 @@ def apply_actions_kernel(
 
 
 @wp.kernel
+def push_kernel(
+    episode_length: wp.array[int],
+    env_seed: wp.array[int],
+    group_size: int,
+    bodies_per_world: int,
+    interval_steps: int,
+    force: float,
+    body_f_0: wp.array[wp.spatial_vector],
+    body_f_1: wp.array[wp.spatial_vector],
+):
+    """``env.perturb.push_impulse``: the force [N] on each env's body for this control step (on both state buffers the
+    physics steps alternate between): ``force`` in a random horizontal direction once every ``interval_steps``
+    control steps, at a random phase per env (from its seed and index in its group, so the envs of several
+    controllers' groups of one seed are pushed alike), else none."""
+    env = wp.tid()
+    key = env_seed[env] + (env % group_size) * 7919
+    phase = int(wp.randf(wp.rand_init(key, 104729)) * float(interval_steps))
+    count = episode_length[env] + phase
+    f = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0))
+    if count % interval_steps == interval_steps - 1:
+        angle = 2.0 * wp.pi * wp.randf(wp.rand_init(key, 200003 + count // interval_steps))
+        f = wp.spatial_vector(wp.vec3(force * wp.cos(angle), force * wp.sin(angle), 0.0), wp.vec3(0.0))
+    body_f_0[env * bodies_per_world] = f
+    body_f_1[env * bodies_per_world] = f
+
+
+@wp.kernel
 def evaluate_step_kernel(
     body_q: wp.array[wp.transform],
     body_qd: wp.array[wp.spatial_vector],

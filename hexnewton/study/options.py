@@ -80,13 +80,13 @@ EXPORT_OPTIONS = [
 
 ROBUSTNESS_OPTIONS = [
     Option("study", str, None, "the study whose controllers are evaluated (scripts/study.py's out=)"),
-    Option("out", str, None, "the grid's directory (resumed if it exists; unset: <study>/robustness)"),
+    Option("out", str, None, "the grid's directory (resumed if it exists; unset: logs/robustness/<study's name>)"),
     Option(
         "perturbations",
         str,
-        "weakness,failed_leg,delay,obs_noise",
+        "weakness,failed_leg,delay,push,obs_noise",
         "the perturbations of the grid, comma-separated (hexnewton.study.robustness.PERTURBATIONS)",
-        choices=("weakness", "failed_leg", "delay", "obs_noise"),
+        choices=("weakness", "failed_leg", "delay", "push", "obs_noise"),
         listed=True,
     ),
     Option("eval_terrain", str, "flat", "the terrain every level is evaluated on (the study profile's ground)"),

@@ -53,6 +53,12 @@ PERTURBATIONS: dict[str, Perturbation] = {
         lambda steps: {"env.perturb.action_delay": int(steps)},
         "each action applied this many control steps late (env.perturb.action_delay)",
     ),
+    "push": Perturbation(
+        (0.0, 0.5, 1.0, 2.0),
+        "impulse [N·s], every 2 s",
+        lambda impulse: {"env.perturb.push_impulse": float(impulse)},
+        "a horizontal push of the body in a random direction every 2 s (env.perturb.push_impulse)",
+    ),
     "obs_noise": Perturbation(
         (0.0, 0.01, 0.02, 0.04),
         "std of the segment positions' noise [m]",
@@ -331,7 +337,8 @@ def main(argv: list[str]) -> int:
         return 0
     if not args["study"]:
         raise ConfigError("study=<study directory> (or report=<robustness directory>) is required")
-    args["out"] = args["out"] or str(Path(args["study"]) / "robustness")
+    # beside the study would write into a committed results/ directory: logs/ instead
+    args["out"] = args["out"] or str(Path("logs") / "robustness" / Path(args["study"]).resolve().name)
     args["perturbations"] = args["perturbations"].split(",")
     args["train_terrains"] = args["train_terrains"].split(",") if args["train_terrains"] else None
     if args["device"] == "auto":

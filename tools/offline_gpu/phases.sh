@@ -38,7 +38,7 @@
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
 #   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
-#   robustness  scripts/robustness.py's grid for results/study and results/study_paper (17 levels x 60 controllers each)
+#   robustness  scripts/robustness.py's grid for results/study and results/study_paper (21 levels x 60 controllers each)
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -192,7 +192,7 @@ phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study'
     eval_terrains=flat,rough_010 swap=evaluation train_from=results/study_paper out="$HX/ablation/evaluation"
 }
 
-phase_robustness() {  # the robustness grid (weakness, failed leg, delay, noise) of both committed studies' controllers on flat
+phase_robustness() {  # the robustness grid (weakness, failed leg, delay, push, noise) of both committed studies' controllers on flat
   python3 scripts/robustness.py study=results/study out="$HX/robustness_scaled" device=cuda
   python3 scripts/robustness.py study=results/study_paper out="$HX/robustness_paper" device=cuda
 }
