@@ -99,8 +99,9 @@ def check_height_field_colliders(which: str) -> None:
 
 @dataclass
 class PerturbCfg:
-    """Perturbations of the robot's actuation, for measuring how controllers cope (all off by default). They act on
-    torques, so they need ``env.action_mode=torque``; legs are numbered 0-5 in ``hexnewton.robot.LEG_NAMES`` order."""
+    """Perturbations of an episode, for measuring how controllers cope (all off by default). Those of the actuation
+    (failed_leg, leg_torque_scale, action_delay) act on torques, so they need ``env.action_mode=torque``; legs are
+    numbered 0-5 in ``hexnewton.robot.LEG_NAMES`` order."""
 
     failed_leg: int = -1  # the leg whose joints get no torque (a limp leg) from failed_leg_after on; -1: none
     failed_leg_after: float = 0.0  # [s] into each episode when that leg fails (0: from the start)

@@ -66,6 +66,9 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
 
 def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
     robustness = importlib.import_module("hexnewton.study.robustness")
+    from hexnewton.study.options import PERTURBATION_NAMES
+
+    assert tuple(robustness.PERTURBATIONS) == PERTURBATION_NAMES, "the command line names every perturbation"
     with pytest.raises(ConfigError, match="has no study.json"):
         robustness.main([f"study={tmp_path}", "device=cpu"])
     accepted = "accepted: weakness, failed_leg, delay, push, obs_noise"

@@ -356,6 +356,13 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
 EPISODE_COLUMNS = ("episode", "return", "length", "distance", "mean_velocity", "end_reason")
 
 
+def summarize_rows(rows: list[dict]) -> dict:
+    """:func:`summarize` of an episode CSV's rows (as :func:`write_episode_csv` writes them)."""
+    numeric = ("return", "length", "distance", "mean_velocity")
+    numbers = {key: np.array([float(r[key]) for r in rows]) for key in numeric}
+    return summarize({**numbers, "end_reason": np.array([r["end_reason"] for r in rows])})
+
+
 def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
     """Per-episode results (as :func:`run_episodes` returns them) to CSV, written atomically."""
     path = Path(path)

@@ -293,6 +293,13 @@ def apply_actions_kernel(
             joint_target_q[env * geo.coords_per_world + geo.joint_coord[j]] = target
 
 
+@wp.func
+def group_rng_key(env_seed: wp.array[int], env: int, group_size: int) -> int:
+    """The seed of an env's perturbation draws: its own seed and its index in its group, so the envs of several
+    controllers' groups of one seed draw alike."""
+    return env_seed[env] + (env % group_size) * 7919
+
+
 @wp.kernel
 def push_kernel(
     episode_length: wp.array[int],
@@ -309,7 +316,7 @@ def push_kernel(
     control steps, at a random phase per env (from its seed and index in its group, so the envs of several
     controllers' groups of one seed are pushed alike), else none."""
     env = wp.tid()
-    key = env_seed[env] + (env % group_size) * 7919
+    key = group_rng_key(env_seed, env, group_size)
     phase = int(wp.randf(wp.rand_init(key, 104729)) * float(interval_steps))
     count = episode_length[env] + phase
     f = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0))
@@ -381,8 +388,8 @@ def evaluate_step_kernel(
             finite = finite and is_finite_transform(body_q[base + geo.segment_body[leg, s]])
     # a robot past a no-progress map's edge earns nothing more: how it falls onto the catch plane (how fast it
     # tumbles, what it hits) ends nothing; only the step limit or a state that is not finite ends its episode
+    pos = wp.transform_get_translation(root)
     if finite and term_cfg.off_terrain_no_progress != 0:
-        pos = wp.transform_get_translation(root)
         if not on_terrain(terrain, pos[0], pos[1], 0.0):
             left_terrain[env] = 1
     walked_off = left_terrain[env] != 0
@@ -397,7 +404,6 @@ def evaluate_step_kernel(
     timed_out = False
     off_terrain = False
     if not guard:
-        pos = wp.transform_get_translation(root)
         if not walked_off:
             collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
             touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
@@ -614,7 +620,7 @@ def compute_observations_kernel(
     for j in range(JOINTS):
         actor_obs[env, action_start + j] = last_action[env, j]
     if noisy != 0:
-        rng = wp.rand_init(env_seed[env] + (env % group_size) * 7919, noise_count[env])
+        rng = wp.rand_init(group_rng_key(env_seed, env, group_size), noise_count[env])
         for i in range(obs_noise_std.shape[0]):
             actor_obs[env, i] = actor_obs[env, i] + obs_noise_std[i] * wp.randn(rng)
         noise_count[env] = noise_count[env] + 1

@@ -21,7 +21,7 @@ CONTROLLER_FILES = ("progress.csv", "config.yaml")
 def short_number(text: str) -> str:
     """A progress cell as written to git: a decimal fraction to 6 significant digits, anything else (counts, env
     steps, empty cells) as it is."""
-    if not any(c in text for c in ".eE") or text.lower() in ("nan", "inf", "-inf"):
+    if not any(c in text for c in ".eE"):
         return text
     try:
         return f"{float(text):.6g}"

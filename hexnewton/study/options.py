@@ -78,15 +78,19 @@ EXPORT_OPTIONS = [
     ),
 ]
 
+PERTURBATION_NAMES = ("weakness", "failed_leg", "delay", "push", "obs_noise")
+"""The robustness grid's perturbations (hexnewton.study.robustness.PERTURBATIONS), named here so that ``--help``
+needs no import of the grid."""
+
 ROBUSTNESS_OPTIONS = [
     Option("study", str, None, "the study whose controllers are evaluated (scripts/study.py's out=)"),
     Option("out", str, None, "the grid's directory (resumed if it exists; unset: logs/robustness/<study's name>)"),
     Option(
         "perturbations",
         str,
-        "weakness,failed_leg,delay,push,obs_noise",
+        ",".join(PERTURBATION_NAMES),
         "the perturbations of the grid, comma-separated (hexnewton.study.robustness.PERTURBATIONS)",
-        choices=("weakness", "failed_leg", "delay", "push", "obs_noise"),
+        choices=PERTURBATION_NAMES,
         listed=True,
     ),
     Option("eval_terrain", str, "flat", "the terrain every level is evaluated on (the study profile's ground)"),

@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from hexnewton.cli import package_versions, parse_options
 from hexnewton.config import CONFIG_KEYS, from_yaml_text, iterations_for, to_yaml
 from hexnewton.errors import ConfigError
-from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize, write_episode_csv
+from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
 from hexnewton.rl.checkpoints import checkpoints_in, newest_valid_checkpoint
 from hexnewton.rl.multi import build_learners, simulator_to
 from hexnewton.rl.training import train_simulators
@@ -235,8 +235,6 @@ def eval_path(out: Path, c: dict, terrain: str) -> Path:
 
 
 def write_summary(args: dict, controllers: list[dict], out: Path) -> None:
-    import numpy as np
-
     rows = []
     for c in controllers:
         for terrain in args["eval_terrains"]:
@@ -246,19 +244,7 @@ def write_summary(args: dict, controllers: list[dict], out: Path) -> None:
                 raise ConfigError(
                     f"evaluation result {path} is missing or corrupt; rerun scripts/study.py with the same arguments"
                 )
-            r = {
-                k: np.array([row[k] for row in data["rows"]])
-                for k in ("return", "length", "distance", "mean_velocity", "end_reason")
-            }
-            s = summarize(
-                {
-                    "return": r["return"].astype(float),
-                    "length": r["length"].astype(float),
-                    "distance": r["distance"].astype(float),
-                    "mean_velocity": r["mean_velocity"].astype(float),
-                    "end_reason": r["end_reason"],
-                }
-            )
+            s = summarize_rows(data["rows"])
             rows.append(
                 {
                     "controller": controller_name(c["arch"], c["train_terrain"], c["seed"]),

@@ -66,12 +66,13 @@ PERTURBATIONS: dict[str, Perturbation] = {
         "Gaussian noise on the observed segment positions, new every step (env.perturb.obs_noise)",
     ),
 }
-"""The perturbations a grid can hold, by name."""
+"""The perturbations a grid can hold, by name (in the order of ``PERTURBATION_NAMES``, the command line's)."""
 
 
 def study_controllers(study: Path, train_terrains: list[str] | None) -> list[dict]:
     """The controllers of ``study`` (its train/<terrain>/<arch>_s<seed>/ folders), each with its newest checkpoint."""
     from hexnewton.rl.checkpoints import checkpoints_in
+    from hexnewton.study.protocol import controller_name
 
     controllers = []
     for run in sorted(p for p in (study / "train").glob("*/*_s*") if p.is_dir()):
@@ -80,9 +81,14 @@ def study_controllers(study: Path, train_terrains: list[str] | None) -> list[dic
             continue
         newest = checkpoints_in(run)
         if newest:
-            name = f"{arch}_{terrain}_s{seed}"
             controllers.append(
-                {"name": name, "arch": arch, "train_terrain": terrain, "seed": int(seed), "checkpoint": newest[0]}
+                {
+                    "name": controller_name(arch, terrain, int(seed)),
+                    "arch": arch,
+                    "train_terrain": terrain,
+                    "seed": int(seed),
+                    "checkpoint": newest[0],
+                }
             )
     if not controllers:
         raise ConfigError(f"no trained controllers under {study / 'train'} (run scripts/study.py first)")
@@ -96,7 +102,7 @@ def cell_path(out: Path, perturbation: str, level, controller: dict, terrain: st
 def run_grid(args: dict) -> Path:
     """Evaluate every controller of ``args['study']`` at every level of the perturbations asked for, skipping the
     cells whose result files are there; write the summary. The summary's path."""
-    from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize, write_episode_csv
+    from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
     from hexnewton.study.protocol import read_eval_csv
 
     study, out = Path(args["study"]), Path(args["out"])
@@ -124,7 +130,7 @@ def run_grid(args: dict) -> Path:
                 parts = evaluate_side_by_side(
                     [c["checkpoint"] for c in todo],
                     terrain,
-                    args["episodes"],
+                    episodes,
                     args["device"],
                     how.evaluation_joint_noise,
                     max_steps=args["steps"],
@@ -136,14 +142,7 @@ def run_grid(args: dict) -> Path:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     write_episode_csv(path, part)
             for c in controllers:
-                data = read_eval_csv(cell_path(out, name, level, c, terrain))["rows"]
-                s = summarize(
-                    {
-                        key: np.array([float(r[key]) for r in data])
-                        for key in ("return", "length", "distance", "mean_velocity")
-                    }
-                    | {"end_reason": np.array([r["end_reason"] for r in data])}
-                )
+                s = summarize_rows(read_eval_csv(cell_path(out, name, level, c, terrain))["rows"])
                 rows.append(
                     {
                         "perturbation": name,
@@ -243,7 +242,8 @@ def plot_levels(table: list[dict], out: Path) -> None:
     for ax, (name, terrain) in zip(axes[0], panels):
         for arch in ARCHS:
             rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
-            rows.sort(key=lambda r: PERTURBATIONS[name].levels.index(type(PERTURBATIONS[name].levels[0])(r["level"])))
+            grid = [float(level) for level in PERTURBATIONS[name].levels]
+            rows.sort(key=lambda r: grid.index(float(r["level"])))
             x = np.arange(len(rows))
             mean = np.array([r["mean"] for r in rows])
             ax.plot(x, mean, marker="o", label=arch)
