@@ -101,10 +101,16 @@ def check_height_field_colliders(which: str) -> None:
 class PerturbCfg:
     """Perturbations of an episode, for measuring how controllers cope (all off by default). Those of the actuation
     (failed_leg, leg_torque_scale, action_delay) act on torques, so they need ``env.action_mode=torque``; legs are
-    numbered 0-5 in ``hexnewton.robot.LEG_NAMES`` order."""
+    numbered 0-5 in ``hexnewton.robot.LEG_NAMES`` order.
+
+    In training they randomize the domain: pushes and observation noise are random draws in every episode, the body
+    mass and the friction ranges are drawn per env (each env keeps its draw; with thousands of envs the range is
+    covered), e.g. ``env.perturb.friction=[0.2,1.5] env.perturb.body_mass_scale=[0.8,1.5]``."""
 
     failed_leg: int = -1  # the leg whose joints get no torque (a limp leg) from failed_leg_after on; -1: none
     failed_leg_after: float = 0.0  # [s] into each episode when that leg fails (0: from the start)
+    failed_leg_mode: str = "limp"  # limp: its joints get no torque | locked: its joints are held at the angles they
+    # had when it failed (the joint's range in MuJoCo collapsed to that angle, so its limit constraint holds it)
     leg_torque_scale: list[float] = field(default_factory=lambda: [1.0] * 6)  # each leg's torque factor, 0-2
     # (actuator weakness below 1)
     action_delay: int = 0  # [control steps] between the policy's action and the torque it commands (0-2); an
@@ -112,6 +118,10 @@ class PerturbCfg:
     push_impulse: float = 0.0  # [N·s] a horizontal push of the body, in a random direction, given over one control
     # step every push_interval (0: none)
     push_interval: float = 2.0  # [s] between an env's pushes; its first at a random time within the first interval
+    body_mass_scale: list[float] = field(default_factory=lambda: [1.0, 1.0])  # [low, high] factor of the body's
+    # (base link's) mass and inertia, drawn uniformly for each env when the simulator is built (a payload above 1)
+    friction: list[float] = field(default_factory=list)  # [low, high] friction coefficient of every contact of the
+    # robot, drawn uniformly for each env when the simulator is built, instead of env.terrain.friction ([]: that)
     obs_noise: dict[str, float] = field(default_factory=dict)  # actor observation term -> std of the Gaussian noise
     # added to each of its entries every step, in the term's units (segment_positions [m], foot_contacts, orientation,
     # last_action: hexnewton.layout.ACTOR_TERMS)
@@ -430,6 +440,19 @@ MAX_ACTION_DELAY = 2
 """[control steps] The longest ``env.perturb.action_delay``."""
 
 
+FAILED_LEG_MODES = ("limp", "locked")
+
+
+def check_range(key: str, values, low: float, high: float, what: str) -> None:
+    """``values`` must be [low, high] with ``low <= values[0] <= values[1] <= high``."""
+    values = [float(v) for v in values]
+    if len(values) != 2 or not low <= values[0] <= values[1] <= high:
+        raise ConfigError(
+            f"{key} must be [low, high] {what} with {low} <= low <= high <= {high} (the same twice for a fixed "
+            f"value), got {values}"
+        )
+
+
 def check_perturbations(env: EnvCfg | DictConfig) -> None:
     p = env.perturb
     if p.failed_leg not in range(-1, 6):
@@ -439,6 +462,13 @@ def check_perturbations(env: EnvCfg | DictConfig) -> None:
     scale = list(p.leg_torque_scale)
     if len(scale) != 6 or not all(0 <= float(v) <= 2 for v in scale):
         raise ConfigError(f"env.perturb.leg_torque_scale must be 6 factors in [0, 2], one per leg, got {scale}")
+    if p.failed_leg_mode not in FAILED_LEG_MODES:
+        raise ConfigError(
+            f"unknown env.perturb.failed_leg_mode '{p.failed_leg_mode}'; accepted: {', '.join(FAILED_LEG_MODES)}"
+        )
+    check_range("env.perturb.body_mass_scale", p.body_mass_scale, 0.1, 5.0, "mass factors")
+    if list(p.friction):
+        check_range("env.perturb.friction", p.friction, 0.01, 20.0, "friction coefficients")
     if p.action_delay not in range(MAX_ACTION_DELAY + 1):
         raise ConfigError(f"env.perturb.action_delay must be 0-{MAX_ACTION_DELAY} control steps, got {p.action_delay}")
     actuation = p.failed_leg >= 0 or any(float(v) != 1.0 for v in scale) or p.action_delay > 0

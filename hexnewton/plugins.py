@@ -65,8 +65,9 @@ def import_plugin(plugin: str, option: str = "plugins") -> None:
     key = f"hexnewton_plugins.{path.stem}_{hashlib.sha1(str(path).encode()).hexdigest()[:8]}" if path else plugin
     if key in sys.modules:
         return
+    shown = plugin if plugin.isprintable() else repr(plugin)  # a name with a line break, say, stays on one line
     if path is not None and not path.is_file():
-        raise ConfigError(f"{option}={plugin}: no such file (a path is relative to the working directory)")
+        raise ConfigError(f"{option}={shown}: no such file (a path is relative to the working directory)")
     try:
         if path is None:
             importlib.import_module(plugin)
@@ -78,4 +79,4 @@ def import_plugin(plugin: str, option: str = "plugins") -> None:
     except Exception as err:  # noqa: BLE001 - whatever the user's module raises: said in one line
         sys.modules.pop(key, None)
         first = str(err).splitlines()[0][:160] if str(err) else ""
-        raise ConfigError(f"{option}={plugin} cannot be imported ({type(err).__name__}: {first})") from None
+        raise ConfigError(f"{option}={shown} cannot be imported ({type(err).__name__}: {first})") from None

@@ -13,6 +13,8 @@
     python scripts/benchmark.py mode=legs device=cuda num_envs=131072  # ways to multiply the six leg networks
     python scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=2  # where the time goes
     python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3
+    python scripts/benchmark.py mode=perturbations device=cuda num_envs=16384  # the simulation with each
+        # perturbation on, and all at once, against all off
     python scripts/benchmark.py out=benchmarks/results/h100/throughput.png \
         plot=benchmarks/results/h100/throughput_sim.json,benchmarks/results/h100/throughput_train.json  # from records
 

@@ -24,3 +24,13 @@ bumpy_4cm:
   name: diamond_square
   params: {max_height: 0.12, roughness: 0.85, size: 20.0, resolution: 513, tiles_x: 3, tiles_y: 3}
   seed: 1001
+# Steps: square blocks 0.3 m wide of random height up to 4 cm, on a 2 cm grid (a block's edge a ramp over 2 cm).
+steps_4cm:
+  name: steps
+  params: {max_height: 0.04, step_size: 0.3, size: 20.0, grid: 0.02, tiles_x: 3, tiles_y: 3}
+  seed: 1001
+# A plane rising along +x by 10 degrees: the robot walks uphill.
+slope_10deg:
+  name: slope
+  params: {angle: 10.0, size: 20.0, resolution: 201, tiles_x: 3, tiles_y: 3}
+  seed: 1001

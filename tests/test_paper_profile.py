@@ -202,3 +202,21 @@ def test_every_setting_the_two_profiles_differ_in_belongs_to_one_factor():
         scaled = OmegaConf.to_container(load_config([f"task={task}"]))
         assert {k: v for k, v in every.items() if k != "task"} == {k: v for k, v in scaled.items() if k != "task"}
     assert PROFILES["scaled"].evaluation_joint_noise == EVAL_INIT_JOINT_NOISE
+
+
+def test_a_fall_is_recorded_where_the_paper_profile_does_not_end_the_episode_on_it():
+    """The paper's episodes end on self-collision or the step limit alone; a robot that collapses onto its body still
+    counts as fallen (the robustness grid's falls), and a standing one does not."""
+    from hexnewton.evaluation.episodes import run_episodes, summarize
+    from hexnewton.sim.env import HexapodEnv
+
+    def limp(task: str) -> dict:
+        env = HexapodEnv(load_config([f"task={task}"]).env, 2, device="cpu")
+        results, _ = run_episodes(env, lambda obs: torch.zeros(2, 18), max_steps=60)
+        return results
+
+    paper = limp("hexapod_flat_paper")  # the 8.78 kg robot on undamped joints sinks onto its body
+    assert list(paper["end_reason"]) == ["time_out", "time_out"] and list(paper["fell"]) == [1, 1]
+    assert summarize(paper)["falls"] == 2
+    scaled = limp("hexapod_flat")  # the damped 2.08 kg robot stands on zero torque for 2.4 s
+    assert list(scaled["fell"]) == [0, 0] and summarize(scaled)["falls"] == 0

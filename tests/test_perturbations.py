@@ -1,4 +1,5 @@
-"""Perturbations of the actuation (env.perturb): a failed leg, weak legs, a delayed action; and their bad values."""
+"""Perturbations (env.perturb): a failed leg (limp or locked), weak legs, a delayed action, the body mass, the contact
+friction, pushes and observation noise; and their bad values."""
 
 from pathlib import Path
 
@@ -69,6 +70,10 @@ def test_a_delayed_action_commands_the_torque_of_the_action_so_many_steps_before
         ("env.perturb.action_delay=3", "env.perturb.action_delay must be 0-2 control steps"),
         ("env.perturb.push_impulse=-1", "env.perturb.push_impulse must be >= 0 N·s and env.perturb.push_interval > 0"),
         ("env.perturb.push_interval=0", "env.perturb.push_interval > 0 s, got 0.0 and 0.0"),
+        ("env.perturb.failed_leg_mode=stuck", "unknown env.perturb.failed_leg_mode 'stuck'; accepted: limp, locked"),
+        ("env.perturb.friction=[-0.1,1]", "env.perturb.friction must be \\[low, high\\] friction coefficients"),
+        ("env.perturb.friction=[1.5,0.2]", "0.01 <= low <= high <= 20.0"),
+        ("env.perturb.body_mass_scale=[2]", "env.perturb.body_mass_scale must be \\[low, high\\] mass factors"),
     ],
 )
 def test_perturbations_out_of_range_are_refused_with_what_is_accepted(override, message):
@@ -151,3 +156,101 @@ def test_a_push_changes_the_robots_momentum_by_its_impulse_horizontally_at_its_i
     pushed = np.array(pushed)
     assert np.all(pushed.sum(0) == 3), "every second step"
     assert not np.array_equal(pushed[:, 0], pushed[:, 1]), "each env at its own phase"
+
+
+def test_a_locked_leg_keeps_its_joint_angles_from_its_failure_on_and_is_free_again_in_a_new_episode():
+    env = _env(
+        "env.perturb.failed_leg=0",
+        "env.perturb.failed_leg_mode=locked",
+        "env.perturb.failed_leg_after=0.2",  # five control steps of 40 ms
+        "env.terminate_on_body_contact=false",
+        "env.terminate_on_flip=false",
+        "env.terminate_on_self_collision=false",
+        num_envs=1,
+    )
+    leg0, leg1 = env.joint_coords[:3], env.joint_coords[3:6]
+
+    def angles(coords):
+        return env.state_0.joint_q.numpy()[coords].copy()
+
+    for _ in range(5):  # the leg is driven (and so moves) until it fails
+        env.step(torch.full((1, 18), 0.5))
+    at_failure, others = angles(leg0), angles(leg1)
+    for _ in range(8):  # then the opposite command moves the other legs, not the locked one
+        env.step(torch.full((1, 18), -0.5))
+    assert np.abs(angles(leg0) - at_failure).max() < 0.01, "a locked joint moves by less than 10 mrad"
+    assert np.abs(angles(leg1) - others).max() > 0.2
+    env.reset()
+    free = angles(leg0)
+    for _ in range(3):
+        env.step(torch.full((1, 18), 0.5))
+    assert np.abs(angles(leg0) - free).max() > 0.1, "before its failure time the leg moves again"
+
+
+def test_a_limp_leg_sags_where_a_locked_one_holds():
+    sag = {}
+    for mode in ("limp", "locked"):
+        env = _env("env.perturb.failed_leg=1", f"env.perturb.failed_leg_mode={mode}", num_envs=1)
+        start = env.state_0.joint_q.numpy()[env.joint_coords[3:6]].copy()
+        for _ in range(6):
+            env.step(torch.zeros(1, 18))
+        sag[mode] = np.abs(env.state_0.joint_q.numpy()[env.joint_coords[3:6]] - start).max()
+    assert sag["locked"] < 0.01 < sag["limp"]
+
+
+def test_every_contact_of_a_robot_has_its_envs_drawn_friction():
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", "env.perturb.friction=[0.2,1.5]"])
+    env = HexapodEnv(cfg.env, 4, device="cpu", seed=[0, 1, 2, 0], group_size=1)
+    assert np.all((env.friction >= 0.2) & (env.friction <= 1.5))
+    assert env.friction[0] == env.friction[3] != env.friction[1], "groups of one seed draw alike, others not"
+    for _ in range(3):
+        env.step(torch.zeros(4, 18))
+    data = env.solver.mjw_data
+    count = int(data.nacon.numpy()[0])
+    friction, world = data.contact.friction.numpy()[:count, 0], data.contact.worldid.numpy()[:count]
+    for w in range(4):
+        assert np.any(world == w), "every robot touches the ground"
+        np.testing.assert_allclose(friction[world == w], env.friction[w], rtol=1e-6)
+
+
+def test_a_heavier_body_sinks_faster_against_the_limp_joints_damping_and_the_default_is_unchanged():
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", "env.perturb.body_mass_scale=[0.5,3]"])
+    env = HexapodEnv(cfg.env, 4, device="cpu", seed=[0, 1, 2, 3], group_size=1)
+    plain = HexapodEnv(load_config(["task=hexapod_flat"]).env, 1, device="cpu")
+    base_mass = plain.solver.mjw_model.body_mass.numpy()[0]
+    masses = env.solver.mjw_model.body_mass.numpy()
+    np.testing.assert_allclose(masses[:, 1], base_mass[1] * env.body_mass_scale, rtol=1e-5)  # the base link
+    np.testing.assert_allclose(masses[:, 2:], np.broadcast_to(base_mass[2:], masses[:, 2:].shape))  # legs unchanged
+    assert np.all(plain.body_mass_scale == 1.0)
+
+    def heights(e):
+        return e.state_0.joint_q.numpy().reshape(e.num_envs, -1)[:, 2].copy()
+
+    start = heights(env)
+    for _ in range(3):
+        env.step(torch.zeros(4, 18))
+    drop = start - heights(env)
+    order = np.argsort(env.body_mass_scale)
+    assert np.all(np.diff(drop[order]) > 0), (env.body_mass_scale, drop)
+
+
+def test_a_controller_trained_on_a_randomized_domain_is_evaluated_on_the_plain_one_unless_asked(tmp_path):
+    from hexnewton.evaluation.episodes import evaluation_config
+    from hexnewton.rl.checkpoints import read_checkpoint
+
+    source = Path(__file__).resolve().parents[1] / "results/study/train/flat/decentralized_s0/model_157.pt"
+    data = read_checkpoint(source)
+    data["infos"]["config_yaml"] = data["infos"]["config_yaml"].replace(
+        "\nenv:\n", "\nenv:\n  perturb:\n    friction: [0.2, 1.5]\n    push_impulse: 0.5\n", 1
+    )
+    assert "friction: [0.2, 1.5]" in data["infos"]["config_yaml"], "the training config randomizes friction"
+    checkpoint = tmp_path / "model_157.pt"
+    torch.save(data, checkpoint)
+    plain = evaluation_config(checkpoint, "flat", 4, "cpu")
+    assert list(plain.env.perturb.friction) == [] and plain.env.perturb.push_impulse == 0.0
+    asked = evaluation_config(checkpoint, "flat", 4, "cpu", overrides={"env.perturb.friction": [0.5, 0.5]})
+    assert list(asked.env.perturb.friction) == [0.5, 0.5] and asked.env.perturb.push_impulse == 0.0

@@ -58,10 +58,49 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "| flat | lf | centralized | 1 |" in text and "| flat | 2 | decentralized | 2 |" in text
-    assert "costs most" in text and (out / "robustness.png").stat().st_size > 1000
+    assert "the leg that costs most is" in text and (out / "robustness.png").stat().st_size > 1000
     with open(out / "levels.csv") as f:
         levels = list(csv.DictReader(f))
     assert len(levels) == 2 * (3 + 6) and all(float(r["low"]) <= float(r["mean"]) <= float(r["high"]) for r in levels)
+
+
+def test_the_ground_is_a_perturbation_whose_levels_are_evaluation_terrains_and_mass_and_friction_change_scores(
+    tmp_path, monkeypatch
+):
+    import dataclasses
+
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    for name, levels in (("ground", ("flat", "rough_005")), ("mass", (1.0, 3.0)), ("friction", (1.5, 0.2))):
+        shorter = dataclasses.replace(robustness.PERTURBATIONS[name], levels=levels)  # two levels each, to be quick
+        monkeypatch.setitem(robustness.PERTURBATIONS, name, shorter)
+    study, out = _small_study(tmp_path), tmp_path / "grid"
+    args = [
+        f"study={study}",
+        f"out={out}",
+        "perturbations=ground,mass,friction",
+        "episodes=2",
+        "steps=25",
+        "device=cpu",
+    ]
+    assert robustness.main(args) == 0
+    with open(out / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    ground = [r for r in rows if r["perturbation"] == "ground"]
+    assert {r["eval_terrain"] for r in ground} == {"flat", "rough_005"}
+    assert (out / "eval" / "ground_rough_005" / "centralized_flat_s0_on_rough_005.csv").is_file()
+
+    def score(perturbation: str, level: str) -> float:
+        return next(
+            float(r["mean_return"])
+            for r in rows
+            if (r["perturbation"], r["level"], r["controller"]) == (perturbation, level, "decentralized_flat_s0")
+        )
+
+    assert score("mass", "3.0") != pytest.approx(score("mass", "1.0"), abs=1e-3)
+    assert score("friction", "0.2") != pytest.approx(score("friction", "1.5"), abs=1e-3)
+    doc = tmp_path / "ROBUSTNESS.md"
+    assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
+    assert "the ground that costs most is" in doc.read_text()
 
 
 def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
@@ -71,7 +110,7 @@ def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
     assert tuple(robustness.PERTURBATIONS) == PERTURBATION_NAMES, "the command line names every perturbation"
     with pytest.raises(ConfigError, match="has no study.json"):
         robustness.main([f"study={tmp_path}", "device=cpu"])
-    accepted = "accepted: weakness, failed_leg, delay, push, obs_noise"
+    accepted = "accepted: weakness, failed_leg, locked_leg, delay, push, obs_noise, mass, friction, ground"
     with pytest.raises(ConfigError, match=f"perturbations: unknown 'wind'.*{accepted}"):
         robustness.main([f"study={STUDY}", "perturbations=delay,wind"])
     with pytest.raises(ConfigError, match="holds no robustness grid"):

@@ -79,16 +79,16 @@ def _feet_above_ground(env) -> np.ndarray:
     return feet[..., 2] - env._np_geometry["foot_radius"] - env.terrain_height(feet[..., 0], feet[..., 1])
 
 
-def _assert_robots_stand(env) -> None:
+def _assert_robots_stand(env, feet: int = 4) -> None:
     """Robots holding the default pose for 2 s on a height map: none ends, no foot sinks into the ground, each has
-    at least four feet on it and its base more than 5 cm above the ground under it."""
+    at least ``feet`` feet on it and its base more than 5 cm above the ground under it."""
     env.reset()
     zero = torch.zeros(env.num_envs, env.num_actions)
     for _ in range(50):  # 2 s
         _, _, dones, _ = env.step(zero)
         assert not dones.any()
     assert np.all(_feet_above_ground(env) > -0.01), "feet penetrate the height field"
-    assert np.all(env.foot_contact.numpy().sum(1) >= 4), "a standing hexapod has most feet on the ground"
+    assert np.all(env.foot_contact.numpy().sum(1) >= feet), "a standing hexapod has most feet on the ground"
     base = env.body_poses()[:, 0, :3].numpy()
     assert np.all(base[:, 2] > env.terrain_height(base[:, 0], base[:, 1]) + 0.05), base
 
@@ -411,3 +411,34 @@ def test_bumpy_maps_are_uneven_at_the_robots_scale_and_the_papers_are_not():
 
 def test_robots_rest_on_the_bumpy_map():
     _assert_robots_stand(make_env(4, terrain="bumpy_2cm", action_mode="position"))
+
+
+def test_steps_are_level_blocks_of_random_height_within_the_maximum():
+    t = make_terrain("steps", {"max_height": 0.04, "step_size": 0.3, "size": 6.0, "grid": 0.02}, seed=3)
+    h = t.heights.astype(np.float64)
+    assert h.shape == (301, 301) and 0.0 <= h.min() and h.max() <= 0.04 and t.cell_size == pytest.approx(0.02)
+    # within a block (15 grid points of 0.02 m) the ground is level; from block to block it steps
+    assert np.all(h[:15, :15] == h[0, 0]) and np.all(h[15:30, :15] == h[15, 0])
+    columns = h[0, ::15][:20]
+    assert np.count_nonzero(np.diff(columns)) >= 18 and np.abs(np.diff(columns)).max() > 0.01
+    with pytest.raises(ConfigError, match="0 < grid < step_size"):
+        make_terrain("steps", {"grid": 0.5, "step_size": 0.3})
+
+
+def test_a_slope_rises_along_x_by_its_angle_everywhere_and_goes_on_across_its_copies():
+    t = make_terrain("slope", {"angle": 10.0, "size": 4.0, "resolution": 41, "tiles_x": 3, "tiles_y": 3})
+    x = np.linspace(-5.9, 5.9, 50)
+    for y in (-5.0, 0.0, 3.3):
+        rise = np.diff(t.height_at(x, np.full_like(x, y))) / np.diff(x)
+        np.testing.assert_allclose(rise, np.tan(np.radians(10.0)), rtol=1e-4)
+    assert t.size_x == 12.0 and t.size_y == 12.0 and t.spawn_box[0] <= -5.0  # spawned at the bottom, facing uphill
+    with pytest.raises(ConfigError, match="angle must be within \\[-30, 30\\] degrees"):
+        make_terrain("slope", {"angle": 45.0})
+
+
+def test_robots_rest_on_steps_and_on_the_slope():
+    steps = {"name": "steps", "params": {"max_height": 0.04, "size": 6.0, "grid": 0.02}, "seed": 1}
+    # the default pose is rigid: on blocks of different heights it may rest on a tripod of three feet
+    _assert_robots_stand(make_env(4, terrain_override=steps, action_mode="position"), feet=3)
+    slope = {"name": "slope", "params": {"angle": 10.0, "size": 6.0, "resolution": 61}}
+    _assert_robots_stand(make_env(4, terrain_override=slope, action_mode="position"))

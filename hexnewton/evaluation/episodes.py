@@ -9,7 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from hexnewton.config import (
     EVAL_INIT_JOINT_NOISE,
     EVAL_SEED,
+    PerturbCfg,
     TerrainCfg,
     eval_terrain,
     evaluation_terrain_names,
@@ -89,10 +90,12 @@ def evaluation_config(
 
     Newton's contacts are sorted where Newton can sort them (up to SORTED_CONTACTS_MAX_ENVS envs), so that on a
     height field a controller's episodes are the same whichever other controllers share the simulator: evaluated
-    alone, beside others, or in a resumed study. ``overrides`` may say otherwise."""
+    alone, beside others, or in a resumed study. Perturbations are off (a controller trained with a randomized
+    domain, ``env.perturb``, is evaluated on the plain one). ``overrides`` may say otherwise."""
     return config_from_checkpoint(
         checkpoint,
         {
+            "env.perturb": asdict(PerturbCfg()),
             "terrain": terrain,
             "num_envs": num_envs,
             "device": device,
@@ -269,7 +272,8 @@ def run_episodes(
     """Run every env until its first episode ends (or ``max_steps``); return per-env episode results.
 
     Results: ``return``, ``length`` (steps), ``distance`` [m] along +x, ``mean_velocity`` [m/s],
-    ``end_reason`` (name). Episodes still running at ``max_steps`` are reported as time-outs so far.
+    ``end_reason`` (name), ``fell`` (1 if the body touched the ground or flipped, whether or not that ended it).
+    Episodes still running at ``max_steps`` are reported as time-outs so far.
 
     Whether all episodes have ended is read to the host (a synchronisation) only every ``check_every`` steps
     without ``record``/``on_step``, so the GPU is not left idle while the host launches the next step; the steps
@@ -278,7 +282,7 @@ def run_episodes(
     obs = env.reset()
     n = env.num_envs
     finished = torch.zeros(n, dtype=torch.bool, device=env.device)
-    results = torch.zeros(n, 4, device=env.device)
+    results = torch.zeros(n, 5, device=env.device)
     running_return = torch.zeros(n, device=env.device)
     rollout = Rollout()
     steps = max_steps or env.max_episode_length
@@ -324,6 +328,7 @@ def run_episodes(
         results[open_envs, 1] = env.episode_length_buf[open_envs].float()
         results[open_envs, 2] = (base_x - spawn_x)[open_envs]
         results[open_envs, 3] = 4.0
+        results[open_envs, 4] = env.fell_buf[open_envs].float()
     env.warn_if_overflowed()
     r = results.cpu().numpy()
     length = r[:, 1]
@@ -333,6 +338,7 @@ def run_episodes(
         "distance": r[:, 2],
         "mean_velocity": r[:, 2] / np.maximum(length, 1) / env.control_dt,
         "end_reason": np.array([END_REASONS.get(int(code), "unknown") for code in r[:, 3]]),
+        "fell": r[:, 4].astype(int),
     }, rollout
 
 
@@ -345,7 +351,11 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
         "mean_forward_velocity": float(np.mean(results["mean_velocity"])),
         "mean_distance": float(np.mean(results["distance"])),
         "mean_length": float(np.mean(results["length"])),
-        "falls": int(np.sum((reasons == "body_contact") | (reasons == "flip"))),
+        # a fall: the body touched the ground or flipped, whether or not that ended the episode, unless the episode
+        # ended in a guarded reset (counted there); files written before the fall record: one that ended by either
+        "falls": int(np.sum((results["fell"] != 0) & (reasons != "guarded_reset")))
+        if "fell" in results
+        else int(np.sum((reasons == "body_contact") | (reasons == "flip"))),
         "self_collisions": int(np.sum(reasons == "self_collision")),
         "time_outs": int(np.sum(reasons == "time_out")),
         "off_terrain": int(np.sum(reasons == "off_terrain")),
@@ -353,13 +363,15 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
     }
 
 
-EPISODE_COLUMNS = ("episode", "return", "length", "distance", "mean_velocity", "end_reason")
+EPISODE_COLUMNS = ("episode", "return", "length", "distance", "mean_velocity", "end_reason", "fell")
 
 
 def summarize_rows(rows: list[dict]) -> dict:
     """:func:`summarize` of an episode CSV's rows (as :func:`write_episode_csv` writes them)."""
     numeric = ("return", "length", "distance", "mean_velocity")
     numbers = {key: np.array([float(r[key]) for r in rows]) for key in numeric}
+    if rows and rows[0].get("fell") not in (None, ""):
+        numbers["fell"] = np.array([int(r["fell"]) for r in rows])
     return summarize({**numbers, "end_reason": np.array([r["end_reason"] for r in rows])})
 
 
@@ -379,6 +391,7 @@ def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
                 f"{results['distance'][i]:.6f}",
                 f"{results['mean_velocity'][i]:.6f}",
                 results["end_reason"][i],
+                int(results["fell"][i]) if "fell" in results else "",
             ]
         )
     atomic_write_text(path, text.getvalue())

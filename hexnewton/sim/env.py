@@ -59,7 +59,7 @@ END_REASONS: dict[int, str] = {
     5: "guarded_reset",
     6: "off_terrain",
 }
-"""Codes of ``HexapodEnv.final_episode_buf[:, 3]``."""
+"""Codes of ``HexapodEnv.final_episode_buf[:, 3]`` (column 4: 1 if the body touched the ground or flipped)."""
 
 
 def resolve_device(device: str) -> str:
@@ -181,15 +181,74 @@ class HexapodEnv(VecEnv):
         self.collision_pipeline, self.newton_contacts = scene.collision_pipeline, scene.newton_contacts
         self.leg_contacts = scene.leg_contacts
         robot = scene.robot
+        self._draw_body_mass_and_friction(robot)
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
         self.geometry = self._robot_geometry(robot)
 
+    def per_env_draws(self, low_high, stream: int) -> np.ndarray:
+        """One value per env drawn uniformly from ``low_high`` ([low, high]), from each group's seed and ``stream``,
+        so that the envs of groups of one seed draw alike (controllers evaluated side by side meet the same
+        conditions)."""
+        low, high = (float(v) for v in low_high)
+        draws = [
+            np.random.default_rng((int(seed), stream)).uniform(low, high, self.group_size) for seed in self.group_seeds
+        ]
+        return np.concatenate(draws).astype(np.float32)
+
+    def _draw_body_mass_and_friction(self, robot: newton.ModelBuilder) -> None:
+        """``env.perturb.body_mass_scale`` and ``friction``: each env's body mass factor and contact friction, written
+        into the model (once; the solver is told). MuJoCo takes the larger of two touching geoms' friction
+        coefficients, so with a drawn friction the ground's is set to 0 and every robot shape of world w gets
+        world w's: every contact of that robot, with the ground or with itself, then has it."""
+        p, model, n = self.cfg.perturb, self.model, self.num_envs
+        self.body_mass_scale = self.per_env_draws(p.body_mass_scale, stream=1)
+        self.friction = self.per_env_draws(p.friction, stream=2) if list(p.friction) else None
+        flags = 0
+        if np.any(self.body_mass_scale != 1.0):
+            base = [label.split("/")[-1] for label in robot.body_label].index("base_link")
+            bodies = np.arange(n) * robot.body_count + base
+            if not np.array_equal(model.body_world.numpy()[bodies], np.arange(n)):
+                raise RuntimeError("env.perturb.body_mass_scale expects the worlds' bodies one world after another")
+            scale = self.body_mass_scale.astype(np.float64)
+            for name, power in (("body_mass", 1), ("body_inertia", 1), ("body_inv_mass", -1), ("body_inv_inertia", -1)):
+                values = getattr(model, name).numpy()
+                values[bodies] *= (scale**power).reshape((n,) + (1,) * (values.ndim - 1))
+                getattr(model, name).assign(values)
+            flags |= newton.ModelFlags.BODY_INERTIAL_PROPERTIES
+        if self.friction is not None:
+            mu, world = model.shape_material_mu.numpy(), model.shape_world.numpy()
+            robot_shapes = world >= 0
+            mu[robot_shapes] = self.friction[world[robot_shapes]]
+            mu[~robot_shapes] = 0.0
+            model.shape_material_mu.assign(mu)
+            flags |= newton.ModelFlags.SHAPE_PROPERTIES
+        if flags:
+            self.solver.notify_model_changed(flags)
+
+    def _locked_leg_joints(self) -> dict | None:
+        """For ``env.perturb.failed_leg_mode=locked``: the failed leg's joints in an env's coordinates and in MuJoCo's
+        model, and their own ranges [rad]; None unless a leg is locked."""
+        p = self.cfg.perturb
+        if p.failed_leg < 0 or p.failed_leg_mode != "locked":
+            return None
+        joints = range(3 * p.failed_leg, 3 * p.failed_leg + 3)
+        newton_to_mjc = {int(j): k for k, j in enumerate(self.solver.mjc_jnt_to_newton_jnt.numpy()[0])}
+        mjc = [newton_to_mjc[self.joint_ids[j]] for j in joints]
+        free = self.solver.mjw_model.jnt_range.numpy()[0][mjc]
+        return {
+            "coords": wp.array([self.joint_coords[j] for j in joints], dtype=int),
+            "mjc_joints": wp.array(mjc, dtype=int),
+            "free_range": wp.array(free, dtype=wp.vec2),
+        }
+
     def _robot_geometry(self, robot: newton.ModelBuilder) -> kernels.RobotGeometry:
         joint_labels = [label.split("/")[-1] for label in robot.joint_label]
         body_labels = [label.split("/")[-1] for label in robot.body_label]
         joint_ids = [joint_labels.index(name) for name in JOINT_NAMES]
+        self.joint_ids = joint_ids  # the joints of JOINT_NAMES in one world's joints
+        self.joint_coords = [robot.joint_q_start[j] for j in joint_ids]  # their coordinates in one world's
         segment_body = np.array([body_labels.index(link) for link in LINK_NAMES], dtype=np.int32).reshape(6, 3)
         # collision shapes: foot = the sphere on each tibia link, capsules of femur and tibia, body box
         shape_type = np.asarray(robot.shape_type)
@@ -234,7 +293,7 @@ class HexapodEnv(VecEnv):
         geo.coords_per_world = robot.joint_coord_count
         geo.dofs_per_world = robot.joint_dof_count
         geo.segment_body = wp.array(segment_body, dtype=int)
-        geo.joint_coord = wp.array([robot.joint_q_start[j] for j in joint_ids], dtype=int)
+        geo.joint_coord = wp.array(self.joint_coords, dtype=int)
         geo.joint_dof = wp.array([robot.joint_qd_start[j] for j in joint_ids], dtype=int)
         geo.command_sign = wp.array(joint_command_signs(), dtype=float)
         geo.joint_lower = wp.array(lower, dtype=float)
@@ -304,7 +363,10 @@ class HexapodEnv(VecEnv):
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
         self.left_terrain = zeros(n, dtype=int)
+        self.fell = zeros(n, dtype=int)  # 1 once the body touched the ground or flipped in this episode
         self.leg_torque_scale = wp.array([float(v) for v in cfg.perturb.leg_torque_scale], dtype=float)
+        self.fail_step = math.ceil(cfg.perturb.failed_leg_after / self.control_dt - 1e-9)
+        self.locked_leg = self._locked_leg_joints()
         self.action_history = wp.zeros((n, max(1, MAX_ACTION_DELAY), self.num_actions), dtype=float)
         std = np.zeros(self.layout.dim, dtype=np.float32)
         for term, value in dict(cfg.perturb.obs_noise).items():
@@ -317,7 +379,7 @@ class HexapodEnv(VecEnv):
         self.reset_count = zeros(n, dtype=int)
         self.overflow_seen = zeros(2, dtype=int)  # [contacts or constraint rows, height-field cells (triangle pairs)]
         self._overflow_warned = False
-        self.final_episode = zeros(n, 4)
+        self.final_episode = zeros(n, 5)  # return, length, distance, end reason, fell
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)
@@ -335,6 +397,7 @@ class HexapodEnv(VecEnv):
         self.time_out_buf = wp.to_torch(self.time_out_wp)
         self.episode_length_buf = wp.to_torch(self.episode_length_wp)
         self.final_episode_buf = wp.to_torch(self.final_episode)
+        self.fell_buf = wp.to_torch(self.fell)
 
     # --- the step -------------------------------------------------------------------------------------
     def _launch(self, kernel, inputs) -> None:
@@ -401,6 +464,7 @@ class HexapodEnv(VecEnv):
                 self.episode_return,
                 self.spawn_x,
                 self.left_terrain,
+                self.fell,
                 self.world_mask,
                 self.articulation_mask,
             ],
@@ -471,13 +535,28 @@ class HexapodEnv(VecEnv):
                 self.episode_length_wp,
                 self.leg_torque_scale,
                 int(self.cfg.perturb.failed_leg),
-                math.ceil(self.cfg.perturb.failed_leg_after / self.control_dt - 1e-9),
+                self.fail_step,
                 int(self.cfg.perturb.action_delay),
                 self.action_history,
                 self.control.joint_f,
                 self.control.joint_target_q,
             ],
         )
+        if self.locked_leg is not None:
+            wp.launch(
+                kernels.lock_leg_kernel,
+                dim=(self.num_envs, 3),
+                inputs=[
+                    self.episode_length_wp,
+                    self.fail_step,
+                    self.locked_leg["coords"],
+                    self.geometry.coords_per_world,
+                    self.locked_leg["mjc_joints"],
+                    self.locked_leg["free_range"],
+                    self.state_0.joint_q,
+                    self.solver.mjw_model.jnt_range,
+                ],
+            )
         if self.cfg.perturb.push_impulse > 0:
             wp.launch(
                 kernels.push_kernel,
@@ -518,6 +597,7 @@ class HexapodEnv(VecEnv):
                 self.episode_return,
                 self.spawn_x,
                 self.left_terrain,
+                self.fell,
                 self.reward_wp,
                 self.done_wp,
                 self.time_out_wp,

@@ -284,13 +284,37 @@ def apply_actions_kernel(
             leg = j // 3
             strength = leg_torque_scale[leg]
             if leg == failed_leg and step >= fail_step:
-                strength = 0.0
+                strength = 0.0  # limp, or locked by lock_leg_kernel
             joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = strength * wp.clamp(
                 command * torque_limit, -torque_limit, torque_limit
             )
         else:
             target = wp.clamp(geo.default_q[j] + position_scale * command, geo.joint_lower[j], geo.joint_upper[j])
             joint_target_q[env * geo.coords_per_world + geo.joint_coord[j]] = target
+
+
+@wp.kernel
+def lock_leg_kernel(
+    episode_length: wp.array[int],
+    fail_step: int,
+    joint_coord: wp.array[int],
+    coords_per_world: int,
+    mjc_joint: wp.array[int],
+    free_range: wp.array[wp.vec2],
+    joint_q: wp.array[float],
+    jnt_range: wp.array2d[wp.vec2],
+):
+    """``env.perturb.failed_leg_mode=locked``: each of the failed leg's joints ``k`` (``joint_coord[k]`` in an env's
+    coordinates, ``mjc_joint[k]`` in MuJoCo's model) gets, at the episode's step ``fail_step``, a range collapsed to
+    its angle [rad] then, so that MuJoCo's joint-limit constraint holds it there; before that step (and so after
+    every reset) its own range ``free_range[k]``."""
+    env, k = wp.tid()
+    step = episode_length[env]
+    if step < fail_step:
+        jnt_range[env, mjc_joint[k]] = free_range[k]
+    elif step == fail_step:
+        q = joint_q[env * coords_per_world + joint_coord[k]]
+        jnt_range[env, mjc_joint[k]] = wp.vec2(q, q)
 
 
 @wp.func
@@ -347,6 +371,7 @@ def evaluate_step_kernel(
     episode_return: wp.array[float],
     spawn_x: wp.array[float],
     left_terrain: wp.array[int],
+    fell: wp.array[int],
     reward: wp.array[float],
     done: wp.array[int],
     time_out: wp.array[int],
@@ -361,7 +386,10 @@ def evaluate_step_kernel(
     ``any_guarded[0]`` and ``any_done[0]`` (zeroed before the launch) become 1 if some env was guarded, or is
     done, in this step.
 
-    ``final_episode[env]`` receives (return, length, distance [m], end reason) of the episode that ends;
+    ``fell[env]`` becomes 1 once the body touches the ground or tilts past a flip in the episode, whether or not that
+    ends it (the paper's profile ends episodes on neither).
+
+    ``final_episode[env]`` receives (return, length, distance [m], end reason, fell) of the episode that ends;
     end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain. Off the
     terrain: with ``off_terrain_no_progress`` 0 the root came within 0.5 m of a height map's edge and the episode
     ends there; with 1 the root went past the edge (``left_terrain[env]`` is set), the robot fell onto the catch plane
@@ -408,6 +436,8 @@ def evaluate_step_kernel(
             collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
             touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
             flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
+            if body_touches_ground(root, geo, terrain, term_cfg.contact_margin) or up[2] < term_cfg.min_up_z:
+                fell[env] = 1
         timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length
         if term_cfg.off_terrain_no_progress == 0:
             off_terrain = not on_terrain(terrain, pos[0], pos[1], 0.5)
@@ -459,6 +489,7 @@ def evaluate_step_kernel(
         final_episode[env, 1] = float(episode_length[env])
         final_episode[env, 2] = distance
         final_episode[env, 3] = reason
+        final_episode[env, 4] = float(fell[env])
         g = env // group_size
         wp.atomic_add(stats, g, STAT_EPISODES, 1.0)
         wp.atomic_add(stats, g, STAT_RETURN, episode_return[env])
@@ -501,6 +532,7 @@ def reset_envs_kernel(
     episode_return: wp.array[float],
     spawn_x: wp.array[float],
     left_terrain: wp.array[int],
+    fell: wp.array[int],
     world_mask: wp.array[wp.bool],
     articulation_mask: wp.array[wp.bool],
 ):
@@ -524,6 +556,7 @@ def reset_envs_kernel(
     episode_length[env] = 0
     episode_return[env] = 0.0
     left_terrain[env] = 0
+    fell[env] = 0
     for k in range(episode_terms.shape[1]):
         episode_terms[env, k] = 0.0
     for k in range(geo.dofs_per_world):

@@ -279,3 +279,80 @@ def diamond_square(
         size_y=tiles_y * size,
         spawn_box=edge_spawn_box(length, width=size),
     )
+
+
+def check_layout(name: str, size: float, tiles_x, tiles_y) -> None:
+    """A map's side [m] and its copies along x and y (as :func:`diamond_square` takes them)."""
+    if not size > 0:
+        raise ConfigError(f"terrain '{name}': size must be > 0 [m], got {size}")
+    if not (isinstance(tiles_x, int) and tiles_x >= 1):
+        raise ConfigError(f"terrain '{name}': tiles_x must be a whole number >= 1, got {tiles_x!r}")
+    if not (isinstance(tiles_y, int) and tiles_y >= 1 and tiles_y % 2 == 1):
+        raise ConfigError(f"terrain '{name}': tiles_y must be an odd whole number >= 1, got {tiles_y!r}")
+
+
+@register_terrain("steps")
+def steps(
+    seed: int = 0,
+    max_height: float = 0.04,
+    step_size: float = 0.3,
+    size: float = 20.0,
+    grid: float = 0.02,
+    tiles_x: int = 1,
+    tiles_y: int = 1,
+) -> Terrain:
+    """Square blocks of random height: ground of steps, uneven at the robot's scale.
+
+    Args:
+        max_height: highest block [m]; each block's height is uniform in [0, max_height].
+        step_size: side of a block [m] (the robot's feet stand about 0.2 m apart).
+        size: side of the square map [m].
+        grid: spacing of the height field's points [m]; a block's edge is a ramp over one spacing.
+        tiles_x, tiles_y: mirrored copies along x and y, as in :func:`diamond_square`.
+    """
+    check_layout("steps", size, tiles_x, tiles_y)
+    if not max_height > 0 or not 0 < grid < step_size:
+        raise ConfigError(
+            f"terrain 'steps': max_height must be > 0 [m] and 0 < grid < step_size [m], got {max_height}, {grid}, "
+            f"{step_size}"
+        )
+    points = int(round(size / grid)) + 1
+    blocks = int(np.ceil(size / step_size))
+    block_heights = np.random.default_rng(seed).uniform(0.0, max_height, (blocks, blocks))
+    index = np.minimum((np.arange(points) * (size / (points - 1)) / step_size).astype(int), blocks - 1)
+    heights = mirror_tile_y(mirror_tile_x(block_heights[np.ix_(index, index)], tiles_x), tiles_y)
+    length = tiles_x * size
+    return Terrain(
+        heights=heights.astype(np.float32),
+        size_x=length,
+        size_y=tiles_y * size,
+        spawn_box=edge_spawn_box(length, width=size),
+    )
+
+
+@register_terrain("slope")
+def slope(
+    seed: int = 0, angle: float = 10.0, size: float = 20.0, resolution: int = 201, tiles_x: int = 1, tiles_y: int = 1
+) -> Terrain:
+    """A plane rising along +x (the robot walks uphill) by ``angle`` [deg]; ``angle < 0`` descends.
+
+    Args:
+        size: side of one map [m]; ``tiles_x`` maps long along x (the slope goes on, not mirrored) and ``tiles_y``
+            wide, as :func:`diamond_square`'s copies lay them out.
+        resolution: grid points along a map's side (the surface is a plane: its spacing only has to stay below the
+            environment's largest cell).
+    """
+    check_layout("slope", size, tiles_x, tiles_y)
+    if not -30.0 <= angle <= 30.0:
+        raise ConfigError(f"terrain 'slope': angle must be within [-30, 30] degrees, got {angle}")
+    if resolution < 3:
+        raise ConfigError(f"terrain 'slope': resolution must be >= 3 grid points, got {resolution}")
+    length, width = tiles_x * size, tiles_y * size
+    cols = tiles_x * (resolution - 1) + 1
+    rows = tiles_y * (resolution - 1) + 1
+    x = np.linspace(0.0, length, cols)
+    heights = np.tile(x * np.tan(np.radians(angle)), (rows, 1))
+    heights -= heights.min()
+    return Terrain(
+        heights=heights.astype(np.float32), size_x=length, size_y=width, spawn_box=edge_spawn_box(length, width=size)
+    )

@@ -101,6 +101,36 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
     }
 
 
+PERTURBATIONS_MEASURED = {
+    "off": [],
+    "push": ["env.perturb.push_impulse=1.0"],
+    "locked_leg": ["env.perturb.failed_leg=0", "env.perturb.failed_leg_mode=locked"],
+    "weakness_and_delay": ["env.perturb.leg_torque_scale=[0.5,1,1,1,1,1]", "env.perturb.action_delay=2"],
+    "obs_noise": ["env.perturb.obs_noise.segment_positions=0.01", "env.perturb.obs_noise.orientation=0.01"],
+    "mass_and_friction": ["env.perturb.body_mass_scale=[1,2]", "env.perturb.friction=[0.2,1.5]"],
+}
+"""``mode=perturbations``: what each record turns on (config overrides); then all of them at once."""
+
+
+def bench_perturbations(base: list[str], task: str, num_envs: int, steps: int, device: str) -> list[dict]:
+    """The simulation alone (:func:`bench_sim`) with the perturbations off, each set of them on, and all on; each
+    record with its cost per control step relative to all off (``cost_vs_off``: 0.05 is 5 % slower)."""
+    variants = {**PERTURBATIONS_MEASURED, "all": [o for group in PERTURBATIONS_MEASURED.values() for o in group]}
+    records, off = [], None
+    for name, overrides in variants.items():
+        record = bench_sim(load_config([*base, *overrides], task=task), num_envs, steps, device)
+        off = off or record["env_steps_per_s"]
+        records.append(
+            {
+                **record,
+                "mode": "perturbations",
+                "perturbations": name,
+                "cost_vs_off": off / record["env_steps_per_s"] - 1,
+            }
+        )
+    return records
+
+
 def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
     from hexnewton.rl.training import build_training
 
@@ -698,6 +728,9 @@ def main(argv: list[str]) -> int:
             elif mode == "study":
                 cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
                 save(bench_study_layout(cfgs, args.learners, args.iterations))
+            elif mode == "perturbations":
+                for record in bench_perturbations(base, args.task, num_envs, args.steps, args.device):
+                    save(record)
             elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
                 for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)

@@ -78,7 +78,17 @@ EXPORT_OPTIONS = [
     ),
 ]
 
-PERTURBATION_NAMES = ("weakness", "failed_leg", "delay", "push", "obs_noise")
+PERTURBATION_NAMES = (
+    "weakness",
+    "failed_leg",
+    "locked_leg",
+    "delay",
+    "push",
+    "obs_noise",
+    "mass",
+    "friction",
+    "ground",
+)
 """The robustness grid's perturbations (hexnewton.study.robustness.PERTURBATIONS), named here so that ``--help``
 needs no import of the grid."""
 
@@ -102,7 +112,19 @@ ROBUSTNESS_OPTIONS = [
     Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the grid's directory)"),
 ]
 
-MODES = ("sim", "train", "sweep", "update", "learners", "study", "policy", "legs", "determinism", "profile")
+MODES = (
+    "sim",
+    "train",
+    "sweep",
+    "update",
+    "learners",
+    "study",
+    "policy",
+    "legs",
+    "determinism",
+    "profile",
+    "perturbations",
+)
 
 BENCHMARK_OPTIONS = [
     Option("mode", str, "sim", "what to measure, comma-separated (see above)", choices=MODES, listed=True),

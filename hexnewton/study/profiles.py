@@ -70,6 +70,8 @@ TERRAIN_KINDS = {
     "rough_015": "rough",
     "bumpy_2cm": "rough",
     "bumpy_4cm": "rough",
+    "steps_4cm": "rough",
+    "slope_10deg": "rough",
 }
 """The study's evaluation conditions and the kind of ground of each."""
 

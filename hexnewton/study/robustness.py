@@ -32,6 +32,7 @@ class Perturbation:
     unit: str  # what a level is, with its unit
     overrides: Callable[[object], dict]  # the evaluation config's overrides at a level
     description: str
+    ground: bool = False  # the levels are evaluation terrains (hexnewton.study.profiles.TERRAIN_KINDS), not values
 
 
 PERTURBATIONS: dict[str, Perturbation] = {
@@ -46,6 +47,12 @@ PERTURBATIONS: dict[str, Perturbation] = {
         "leg index (hexnewton.robot.LEG_NAMES)",
         lambda leg: {"env.perturb.failed_leg": int(leg)},
         "one leg limp (no torque) from the start of every episode (env.perturb.failed_leg)",
+    ),
+    "locked_leg": Perturbation(
+        (0, 1, 2, 3, 4, 5),
+        "leg index (hexnewton.robot.LEG_NAMES)",
+        lambda leg: {"env.perturb.failed_leg": int(leg), "env.perturb.failed_leg_mode": "locked"},
+        "one leg's joints locked at their starting angles in every episode (env.perturb.failed_leg_mode=locked)",
     ),
     "delay": Perturbation(
         (0, 1, 2),
@@ -64,6 +71,26 @@ PERTURBATIONS: dict[str, Perturbation] = {
         "std of the segment positions' noise [m]",
         lambda std: {"env.perturb.obs_noise": {"segment_positions": float(std)}},
         "Gaussian noise on the observed segment positions, new every step (env.perturb.obs_noise)",
+    ),
+    "mass": Perturbation(
+        (1.0, 1.5, 2.0, 3.0),
+        "factor of the body's mass and inertia",
+        lambda scale: {"env.perturb.body_mass_scale": [float(scale)] * 2},
+        "a payload: the body (base link) heavier by this factor, legs unchanged (env.perturb.body_mass_scale)",
+    ),
+    "friction": Perturbation(
+        (1.5, 1.0, 0.5, 0.2),
+        "friction coefficient of every contact",
+        lambda mu: {"env.perturb.friction": [float(mu)] * 2},
+        "the friction coefficient of every contact of the robot (env.perturb.friction)",
+    ),
+    "ground": Perturbation(
+        ("flat", "bumpy_2cm", "bumpy_4cm", "steps_4cm", "slope_10deg"),
+        "evaluation terrain (tasks/eval_terrains.yaml; slopes and relief in docs/TERRAINS.md)",
+        lambda terrain: {},
+        "ground uneven at the robot's scale (bumps, steps) and a slope, laid out as the study's own evaluation lays "
+        "its maps (tiling, friction, edge)",
+        ground=True,
     ),
 }
 """The perturbations a grid can hold, by name (in the order of ``PERTURBATION_NAMES``, the command line's)."""
@@ -112,8 +139,6 @@ def run_grid(args: dict) -> Path:
     settings = json.loads(meta_path.read_text()).get("settings") or {}
     profile, swap = settings.get("profile", "scaled"), settings.get("swap", [])
     how = profiles.evaluation_settings(profile, swap)
-    terrain = args["eval_terrain"]
-    ground = profiles.evaluation_terrain(profile, terrain, swap)
     controllers = study_controllers(study, args["train_terrains"])
     out.mkdir(parents=True, exist_ok=True)
     (out / "robustness.json").write_text(
@@ -123,6 +148,8 @@ def run_grid(args: dict) -> Path:
     for name in args["perturbations"]:
         perturbation = PERTURBATIONS[name]
         for level in perturbation.levels:
+            terrain = level if perturbation.ground else args["eval_terrain"]
+            ground = profiles.evaluation_terrain(profile, terrain, swap)
             todo = [c for c in controllers if read_eval_csv(cell_path(out, name, level, c, terrain)) is None]
             if todo:
                 episodes = args["episodes"]
@@ -208,10 +235,14 @@ def level_table(summary: list[dict]) -> list[dict]:
 
 
 def level_label(perturbation: str, level) -> str:
-    """A level as the report shows it: a failed leg by its name, anything else as it is."""
+    """A level as the report shows it: a failed or locked leg by its name, anything else as it is."""
     from hexnewton.robot import LEG_NAMES
 
-    return LEG_NAMES[int(level)] if perturbation == "failed_leg" else str(level)
+    return LEG_NAMES[int(level)] if perturbation in CATEGORICAL_LEGS else str(level)
+
+
+CATEGORICAL_LEGS = ("failed_leg", "locked_leg")
+"""Perturbations whose levels are legs: the report names the leg that matters most, not a half-fall level."""
 
 
 def half_fall_level(rows: list[dict], levels: tuple) -> float | None:
@@ -242,8 +273,8 @@ def plot_levels(table: list[dict], out: Path) -> None:
     for ax, (name, terrain) in zip(axes[0], panels):
         for arch in ARCHS:
             rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
-            grid = [float(level) for level in PERTURBATIONS[name].levels]
-            rows.sort(key=lambda r: grid.index(float(r["level"])))
+            grid = [str(level) for level in PERTURBATIONS[name].levels]
+            rows.sort(key=lambda r: grid.index(str(r["level"])))
             x = np.arange(len(rows))
             mean = np.array([r["mean"] for r in rows])
             ax.plot(x, mean, marker="o", label=arch)
@@ -284,11 +315,12 @@ def report(out: Path, doc: Path) -> None:
         "this file.*",
         "",
         f"Controllers of `{meta['study']}` ({meta['profile']} profile), {meta['episodes']} episodes each per level on "
-        f"{meta['eval_terrain']}, all controllers of a level side by side from the same starts, evaluated as their "
-        "study evaluates. Score: a controller's mean return; mean over controllers with its 95 % t-interval; falls: "
-        "the share of episodes that ended by body contact, a flip or a guarded reset (a state not finite or "
-        "unphysically fast; a profile whose episodes do not end on body contact or flips, such as the paper's, counts "
-        "only these); Welch p: decentralized against centralized at that level.",
+        f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
+        "side from the same starts, evaluated as their study evaluates. Score: a controller's mean return; mean over "
+        "controllers with its 95 % t-interval; falls: the share of episodes in which the body touched the ground or "
+        "flipped, whether or not that ended the episode (the paper's profile ends episodes on neither), or that ended "
+        "in a guarded reset (a state not finite or unphysically fast); Welch p: decentralized against centralized at "
+        "that level.",
         "",
     ]
     for name in dict.fromkeys(r["perturbation"] for r in table):
@@ -310,11 +342,12 @@ def report(out: Path, doc: Path) -> None:
                 rows = [r for r in mine if (r["train_terrain"], r["arch"]) == (terrain, arch)]
                 if not rows:
                     continue
-                if name == "failed_leg":
+                if name in CATEGORICAL_LEGS or perturbation.ground:
                     worst = min(rows, key=lambda r: r["mean"])
+                    what = "ground" if perturbation.ground else "leg"
                     lines.append(
-                        f"- {arch}, trained on {terrain}: losing {level_label(name, worst['level'])} costs most (score "
-                        f"{worst['mean']:.1f})."
+                        f"- {arch}, trained on {terrain}: the {what} that costs most is "
+                        f"{level_label(name, worst['level'])} (score {worst['mean']:.1f})."
                     )
                 else:
                     half = half_fall_level(rows, perturbation.levels)

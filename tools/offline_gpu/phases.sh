@@ -16,6 +16,7 @@
 # Run from the repository root on the GPU machine after `source tools/offline_gpu/install.sh`:
 #
 #   bash tools/offline_gpu/phases.sh start check study bench soak   # these phases one after another, in the background
+#   bash tools/offline_gpu/phases.sh start paper_ablation+robustness paper_fragment  # a+b: the two at the same time
 #   bash tools/offline_gpu/phases.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
 #   bash tools/offline_gpu/phases.sh stop                     # end the running phases now (then `wait 1` packs what they left)
 #   bash tools/offline_gpu/phases.sh restore DIR              # on a fresh machine: unpack an earlier wait's files into $HX
@@ -38,7 +39,8 @@
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
 #   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
-#   robustness  scripts/robustness.py's grid for results/study and results/study_paper (21 levels x 60 controllers each)
+#   robustness  scripts/robustness.py's grid for results/study and results/study_paper (39 levels x 60 controllers each)
+#   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -192,9 +194,18 @@ phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study'
     eval_terrains=flat,rough_010 swap=evaluation train_from=results/study_paper out="$HX/ablation/evaluation"
 }
 
-phase_robustness() {  # the robustness grid (weakness, failed leg, delay, push, noise) of both committed studies' controllers on flat
+phase_robustness() {  # the robustness grid (every perturbation of scripts/robustness.py) of both committed studies'
+  # controllers on flat (the ground perturbation on its terrains); resumable
   python3 scripts/robustness.py study=results/study out="$HX/robustness_scaled" device=cuda
   python3 scripts/robustness.py study=results/study_paper out="$HX/robustness_paper" device=cuda
+}
+
+phase_perturbation_cost() {  # what the perturbations cost: the simulation at 16384 envs with each on against all off,
+  # and one profiled training iteration with all off (the share of hexnewton's kernels in it)
+  python3 scripts/benchmark.py mode=perturbations device=cuda num_envs=16384 steps=100 \
+    out="$HX/bench/perturbation_cost.json"
+  python3 scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=1 arch=decentralized \
+    out="$HX/bench/profile_16384_envs.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
@@ -345,12 +356,18 @@ phase_soak() {
   fi
 }
 
-run_phases() {
-  for phase in "$@"; do
-    echo "$(date +%s) start $phase" >>"$HX/logs/phases.txt"
-    "phase_$phase" >"$HX/logs/$phase.log" 2>&1
-    local rc=$?  # read before the line below: its $(date) would reset $? to date's own status
-    echo "$(date +%s) end $phase rc=$rc" >>"$HX/logs/phases.txt"
+run_phase() {  # PHASE: run it into its log, its start and end (with its status) in phases.txt
+  echo "$(date +%s) start $1" >>"$HX/logs/phases.txt"
+  "phase_$1" >"$HX/logs/$1.log" 2>&1
+  local rc=$?  # read before the line below: its $(date) would reset $? to date's own status
+  echo "$(date +%s) end $1 rc=$rc" >>"$HX/logs/phases.txt"
+}
+
+run_phases() {  # one after another; the phases of a+b at the same time (the next starts when both have ended)
+  for spec in "$@"; do
+    IFS=+ read -r -a together <<<"$spec"
+    for phase in "${together[@]}"; do run_phase "$phase" & done
+    wait
   done
 }
 
@@ -429,10 +446,10 @@ phases() { declare -F | sed -n 's/^declare -f phase_//p' | tr '\n' ' '; }  # eve
 case "${1:-}" in
   start)
     shift
-    for phase in "$@"; do  # a misspelt phase is refused here, not found minutes later in its log
+    for phase in ${*//+/ }; do  # a misspelt phase is refused here, not found minutes later in its log
       declare -F "phase_$phase" >/dev/null || { echo "unknown phase '$phase'; phases: $(phases)" >&2; exit 2; }
     done
-    for phase in "$@"; do  # so that `wait` shows no line of an earlier start's run of these phases
+    for phase in ${*//+/ }; do  # so that `wait` shows no line of an earlier start's run of these phases
       rm -f "$HX/logs/$phase.log"
     done
     setsid nohup bash "$0" run "$@" >"$HX/logs/driver.log" 2>&1 </dev/null &

@@ -373,6 +373,28 @@ def test_study_resumes_the_committed_study_or_the_one_study_from_names(tmp_path)
     assert not (hx / "study").exists() and len(calls) == 1  # study.py makes it from nothing
 
 
+def test_phases_joined_by_a_plus_run_at_the_same_time_and_the_next_after_both(tmp_path):
+    hx, bin_dir = tmp_path / "hx", tmp_path / "bin"
+    _stand_in_python3(bin_dir, "sleep 1")
+    env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}")
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "run", "paper_layout+paper_evaluation", "paper_ablation"],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+    events = [line.split()[1:3] for line in (hx / "logs" / "phases.txt").read_text().splitlines()]
+    assert sorted(events[:2]) == [["start", "paper_evaluation"], ["start", "paper_layout"]]  # both before either ends
+    assert sorted(e[1] for e in events[2:4]) == ["paper_evaluation", "paper_layout"] and events[4] == [
+        "start",
+        "paper_ablation",
+    ]
+    assert (hx / "logs" / "paper_layout.log").exists() and (hx / "logs" / "paper_evaluation.log").exists()
+
+
 def test_study_from_a_missing_directory_says_so_and_runs_nothing(tmp_path):
     hx, calls = _run_phase(tmp_path, "study", STUDY_FROM=str(tmp_path / "no_such_study"))
     assert "end study rc=2" in (hx / "logs" / "phases.txt").read_text()
