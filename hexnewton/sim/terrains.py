@@ -228,6 +228,29 @@ def diamond_square_heights(levels: int, roughness: float, rng: np.random.Generat
     return h
 
 
+def check_layout(name: str, size: float, tiles_x, tiles_y) -> None:
+    """A map's side [m] and its copies along x and y (as :func:`diamond_square` takes them)."""
+    if not size > 0:
+        raise ConfigError(f"terrain '{name}': size must be > 0 [m], got {size}")
+    if not (isinstance(tiles_x, int) and tiles_x >= 1):
+        raise ConfigError(f"terrain '{name}': tiles_x must be a whole number >= 1, got {tiles_x!r}")
+    if not (isinstance(tiles_y, int) and tiles_y >= 1 and tiles_y % 2 == 1):
+        raise ConfigError(f"terrain '{name}': tiles_y must be an odd whole number >= 1, got {tiles_y!r}")
+
+
+def tiled_map(heights: np.ndarray, size: float, tiles_x: int, tiles_y: int) -> Terrain:
+    """One square map's heights [m] (``size`` [m] a side) in mirrored copies along x and y, robots spawned near its
+    -x edge across the middle copy's half width."""
+    heights = mirror_tile_y(mirror_tile_x(heights, tiles_x), tiles_y)
+    length = tiles_x * size
+    return Terrain(
+        heights=heights.astype(np.float32),
+        size_x=length,
+        size_y=tiles_y * size,
+        spawn_box=edge_spawn_box(length, width=size),
+    )
+
+
 @register_terrain("diamond_square")
 def diamond_square(
     seed: int = 0,
@@ -258,37 +281,15 @@ def diamond_square(
         raise ConfigError(f"terrain 'diamond_square': max_height must be > 0 [m], got {max_height}")
     if not 0 < roughness <= 1:
         raise ConfigError(f"terrain 'diamond_square': roughness must be in (0, 1], got {roughness}")
-    if not size > 0:
-        raise ConfigError(f"terrain 'diamond_square': size must be > 0 [m], got {size}")
+    check_layout("diamond_square", size, tiles_x, tiles_y)
     levels = int(round(np.log2(max(resolution - 1, 1))))
     if resolution < 3 or 2**levels + 1 != resolution:
         accepted = [2**k + 1 for k in range(2, 12)]
         raise ConfigError(
             f"terrain 'diamond_square': resolution must be 2**k + 1 grid points, got {resolution}; accepted: {accepted}"
         )
-    if not (isinstance(tiles_x, int) and tiles_x >= 1):
-        raise ConfigError(f"terrain 'diamond_square': tiles_x must be a whole number >= 1, got {tiles_x!r}")
-    if not (isinstance(tiles_y, int) and tiles_y >= 1 and tiles_y % 2 == 1):
-        raise ConfigError(f"terrain 'diamond_square': tiles_y must be an odd whole number >= 1, got {tiles_y!r}")
     raw = diamond_square_heights(levels, roughness, np.random.default_rng(seed))
-    heights = mirror_tile_y(mirror_tile_x((raw - raw.min()) / (raw.max() - raw.min()) * max_height, tiles_x), tiles_y)
-    length = tiles_x * size
-    return Terrain(
-        heights=heights.astype(np.float32),
-        size_x=length,
-        size_y=tiles_y * size,
-        spawn_box=edge_spawn_box(length, width=size),
-    )
-
-
-def check_layout(name: str, size: float, tiles_x, tiles_y) -> None:
-    """A map's side [m] and its copies along x and y (as :func:`diamond_square` takes them)."""
-    if not size > 0:
-        raise ConfigError(f"terrain '{name}': size must be > 0 [m], got {size}")
-    if not (isinstance(tiles_x, int) and tiles_x >= 1):
-        raise ConfigError(f"terrain '{name}': tiles_x must be a whole number >= 1, got {tiles_x!r}")
-    if not (isinstance(tiles_y, int) and tiles_y >= 1 and tiles_y % 2 == 1):
-        raise ConfigError(f"terrain '{name}': tiles_y must be an odd whole number >= 1, got {tiles_y!r}")
+    return tiled_map((raw - raw.min()) / (raw.max() - raw.min()) * max_height, size, tiles_x, tiles_y)
 
 
 @register_terrain("steps")
@@ -320,14 +321,7 @@ def steps(
     blocks = int(np.ceil(size / step_size))
     block_heights = np.random.default_rng(seed).uniform(0.0, max_height, (blocks, blocks))
     index = np.minimum((np.arange(points) * (size / (points - 1)) / step_size).astype(int), blocks - 1)
-    heights = mirror_tile_y(mirror_tile_x(block_heights[np.ix_(index, index)], tiles_x), tiles_y)
-    length = tiles_x * size
-    return Terrain(
-        heights=heights.astype(np.float32),
-        size_x=length,
-        size_y=tiles_y * size,
-        spawn_box=edge_spawn_box(length, width=size),
-    )
+    return tiled_map(block_heights[np.ix_(index, index)], size, tiles_x, tiles_y)
 
 
 @register_terrain("slope")

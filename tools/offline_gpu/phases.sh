@@ -39,7 +39,7 @@
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
 #   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
-#   robustness  scripts/robustness.py's grid for results/study and results/study_paper (39 levels x 60 controllers each)
+#   robustness  scripts/robustness.py's grid for results/study and results/study_paper (40 levels x 60 controllers each)
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
