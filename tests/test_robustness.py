@@ -103,6 +103,31 @@ def test_the_ground_is_a_perturbation_whose_levels_are_evaluation_terrains_and_m
     assert "the ground that costs most is" in doc.read_text()
 
 
+def test_a_grid_of_several_studies_compares_the_neighbour_graphs_each_study_trained(tmp_path):
+    from hexnewton.rl.train import main as train
+
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    logs = tmp_path / "logs"
+    assert train(["task=hexapod_flat", "device=cpu", "num_envs=8", "max_iterations=1", "graph=two_sides",
+                  f"log_root={logs}", "run_name=decentralized_s0"]) == 0  # fmt: skip
+    graphs = tmp_path / "graphs"
+    (graphs / "train" / "flat").mkdir(parents=True)
+    shutil.copy(STUDY / "study.json", graphs / "study.json")
+    shutil.copytree(logs / "hexapod_flat" / "decentralized_s0", graphs / "train" / "flat" / "decentralized_s0")
+    study, out = _small_study(tmp_path), tmp_path / "grid"
+    args = [f"study={study},{graphs}", f"out={out}", "perturbations=delay", "episodes=2", "steps=20", "device=cpu"]
+    assert robustness.main(args) == 0
+    with open(out / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["arch"] for r in rows} == {"centralized", "decentralized", "two_sides"}
+    assert (out / "eval" / "delay_1" / "two_sides_flat_s0_on_flat.csv").is_file()
+    doc = tmp_path / "ROBUSTNESS.md"
+    assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
+    assert "| flat | 0 | two_sides | 1 |" in doc.read_text()
+    with pytest.raises(ConfigError, match="are in more than one of the studies"):
+        robustness.main([f"study={study},{study}", f"out={tmp_path / 'twice'}", "perturbations=delay", "device=cpu"])
+
+
 def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
     robustness = importlib.import_module("hexnewton.study.robustness")
     from hexnewton.study.options import PERTURBATION_NAMES

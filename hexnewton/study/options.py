@@ -93,8 +93,16 @@ PERTURBATION_NAMES = (
 needs no import of the grid."""
 
 ROBUSTNESS_OPTIONS = [
-    Option("study", str, None, "the study whose controllers are evaluated (scripts/study.py's out=)"),
-    Option("out", str, None, "the grid's directory (resumed if it exists; unset: logs/robustness/<study's name>)"),
+    Option(
+        "study",
+        str,
+        None,
+        "the study whose controllers are evaluated (scripts/study.py's out=), or several, comma-separated (of one "
+        "profile: those of other neighbour graphs beside it)",
+    ),
+    Option(
+        "out", str, None, "the grid's directory (resumed if it exists; unset: logs/robustness/<first study's name>)"
+    ),
     Option(
         "perturbations",
         str,

@@ -96,8 +96,17 @@ PERTURBATIONS: dict[str, Perturbation] = {
 """The perturbations a grid can hold, by name (in the order of ``PERTURBATION_NAMES``, the command line's)."""
 
 
+def controller_kind(arch: str, graph: str) -> str:
+    """What the grid compares: ``centralized``, ``decentralized`` (the paper's neighbour ring, graph ``local``), or the
+    decentralized controller's other neighbour graph by name (``fully_decentral``, ``single_neighbour``,
+    ``two_sides``: hexnewton.layout.NEIGHBOUR_GRAPHS)."""
+    return arch if arch == "centralized" or graph == "local" else graph
+
+
 def study_controllers(study: Path, train_terrains: list[str] | None) -> list[dict]:
-    """The controllers of ``study`` (its train/<terrain>/<arch>_s<seed>/ folders), each with its newest checkpoint."""
+    """The controllers of ``study`` (its train/<terrain>/<arch>_s<seed>/ folders), each with its newest checkpoint
+    and its kind (:func:`controller_kind`, from the checkpoint's neighbour graph)."""
+    from hexnewton.evaluation.episodes import config_from_checkpoint
     from hexnewton.rl.checkpoints import checkpoints_in
     from hexnewton.study.protocol import controller_name
 
@@ -108,10 +117,11 @@ def study_controllers(study: Path, train_terrains: list[str] | None) -> list[dic
             continue
         newest = checkpoints_in(run)
         if newest:
+            kind = controller_kind(arch, str(config_from_checkpoint(newest[0]).graph))
             controllers.append(
                 {
-                    "name": controller_name(arch, terrain, int(seed)),
-                    "arch": arch,
+                    "name": controller_name(kind, terrain, int(seed)),
+                    "arch": kind,
                     "train_terrain": terrain,
                     "seed": int(seed),
                     "checkpoint": newest[0],
@@ -120,6 +130,30 @@ def study_controllers(study: Path, train_terrains: list[str] | None) -> list[dic
     if not controllers:
         raise ConfigError(f"no trained controllers under {study / 'train'} (run scripts/study.py first)")
     return controllers
+
+
+def grid_controllers(studies: list[Path], train_terrains: list[str] | None) -> tuple[list[dict], str, list]:
+    """The controllers of every study, and the profile and swapped factors they share (their evaluation's); studies
+    of other profiles, or two controllers of one kind, training terrain and seed, are refused."""
+    controllers, evaluation = [], None
+    for study in studies:
+        meta_path = study / "study.json"
+        if not meta_path.is_file():
+            raise ConfigError(f"'{study}' is not a study directory: it has no study.json (scripts/study.py writes one)")
+        settings = json.loads(meta_path.read_text()).get("settings") or {}
+        this = (settings.get("profile", "scaled"), list(settings.get("swap", [])))
+        if evaluation is not None and this != evaluation:
+            raise ConfigError(
+                f"the studies of one grid share their profile and swapped factors: '{studies[0]}' has {evaluation}, "
+                f"'{study}' {this}"
+            )
+        evaluation = this
+        controllers += study_controllers(study, train_terrains)
+    names = [c["name"] for c in controllers]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f"controllers {twice} are in more than one of the studies {[str(s) for s in studies]}")
+    return controllers, *evaluation
 
 
 def cell_path(out: Path, perturbation: str, level, controller: dict, terrain: str) -> Path:
@@ -132,18 +166,11 @@ def run_grid(args: dict) -> Path:
     from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
     from hexnewton.study.protocol import read_eval_csv
 
-    study, out = Path(args["study"]), Path(args["out"])
-    meta_path = study / "study.json"
-    if not meta_path.is_file():
-        raise ConfigError(f"'{study}' is not a study directory: it has no study.json (scripts/study.py writes one)")
-    settings = json.loads(meta_path.read_text()).get("settings") or {}
-    profile, swap = settings.get("profile", "scaled"), settings.get("swap", [])
+    studies, out = [Path(s) for s in args["study"].split(",")], Path(args["out"])
+    controllers, profile, swap = grid_controllers(studies, args["train_terrains"])
     how = profiles.evaluation_settings(profile, swap)
-    controllers = study_controllers(study, args["train_terrains"])
     out.mkdir(parents=True, exist_ok=True)
-    (out / "robustness.json").write_text(
-        json.dumps({"study": str(study), "profile": profile, "swap": swap, **args}, indent=1, default=str)
-    )
+    (out / "robustness.json").write_text(json.dumps({"profile": profile, "swap": swap, **args}, indent=1, default=str))
     rows = []
     for name in args["perturbations"]:
         perturbation = PERTURBATIONS[name]
@@ -200,19 +227,28 @@ def mean_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, 
     return mean, float(low), float(high)
 
 
+def welch_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-tailed Welch p of two sets of scores; NaN where either has fewer than two or does not vary (a t-test
+    means nothing there)."""
+    if len(a) > 1 and len(b) > 1 and np.std(a) > 0 and np.std(b) > 0:
+        return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    return float("nan")
+
+
 def level_table(summary: list[dict]) -> list[dict]:
-    """Per (perturbation, training terrain, level, architecture): controllers, mean score and its 95 % interval, the
-    share of episodes that fell, and the two-tailed Welch p of the architectures at that level."""
+    """Per (perturbation, training terrain, level, controller kind): controllers, mean score and its 95 % interval,
+    the share of episodes that fell, and the two-tailed Welch p against the centralized controllers at that level
+    (theirs: the decentralized controllers' against them, the paper's comparison)."""
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in summary:
         groups.setdefault((r["perturbation"], r["train_terrain"], r["level"]), {}).setdefault(r["arch"], []).append(r)
     table = []
     for (name, terrain, level), by_arch in groups.items():
         scores = {a: np.array([float(r["mean_return"]) for r in rs]) for a, rs in by_arch.items()}
-        p = float("nan")
-        if all(len(scores.get(a, [])) > 1 and np.std(scores[a]) > 0 for a in ARCHS):  # else a t-test means nothing
-            p = float(stats.ttest_ind(scores["decentralized"], scores["centralized"], equal_var=False).pvalue)
+        reference = scores.get("centralized", np.array([]))
         for arch, rs in sorted(by_arch.items()):
+            other = scores.get("decentralized", np.array([])) if arch == "centralized" else scores[arch]
+            p = welch_p(other, reference)
             mean, low, high = mean_interval(scores[arch])
             episodes = sum(int(r["episodes"]) for r in rs)
             # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
@@ -261,6 +297,12 @@ def half_fall_level(rows: list[dict], levels: tuple) -> float | None:
     return None
 
 
+def kinds_in(table: list[dict]) -> list[str]:
+    """The controller kinds of a level table: the two architectures first, then the other neighbour graphs."""
+    present = {r["arch"] for r in table}
+    return [a for a in ARCHS if a in present] + sorted(present - set(ARCHS))
+
+
 def plot_levels(table: list[dict], out: Path) -> None:
     """One panel per perturbation and training terrain: mean score ± 95 % interval against level, per architecture."""
     import matplotlib
@@ -271,8 +313,10 @@ def plot_levels(table: list[dict], out: Path) -> None:
     panels = sorted({(r["perturbation"], r["train_terrain"]) for r in table})
     fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4), dpi=120, squeeze=False)
     for ax, (name, terrain) in zip(axes[0], panels):
-        for arch in ARCHS:
+        for arch in kinds_in(table):
             rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
+            if not rows:
+                continue
             grid = [str(level) for level in PERTURBATIONS[name].levels]
             rows.sort(key=lambda r: grid.index(str(r["level"])))
             x = np.arange(len(rows))
@@ -308,26 +352,29 @@ def report(out: Path, doc: Path) -> None:
         writer.writerows(table)
     plot_levels(table, out / "robustness.png")
     rel = Path(os.path.relpath(out, doc.parent))
+    studies = ", ".join(f"`{study}`" for study in str(meta["study"]).split(","))
     lines = [
         "# Robustness of the study's controllers",
         "",
         f"*Generated by `scripts/robustness.py report={out}` from the result files there; edit the generator, not "
         "this file.*",
         "",
-        f"Controllers of `{meta['study']}` ({meta['profile']} profile), {meta['episodes']} episodes each per level on "
+        f"Controllers of {studies} ({meta['profile']} profile), {meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
         "side from the same starts, evaluated as their study evaluates. Score: a controller's mean return; mean over "
         "controllers with its 95 % t-interval; falls: the share of episodes in which the body touched the ground or "
         "flipped, whether or not that ended the episode (the paper's profile ends episodes on neither), or that ended "
-        "in a guarded reset (a state not finite or unphysically fast); Welch p: decentralized against centralized at "
-        "that level.",
+        "in a guarded reset (a state not finite or unphysically fast); Welch p: each kind of controller against the "
+        "centralized ones at that level (the centralized row: the decentralized against them). Kinds: centralized, "
+        "decentralized (the paper's neighbour ring) and, where a study trained them, the decentralized controllers "
+        "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS).",
         "",
     ]
     for name in dict.fromkeys(r["perturbation"] for r in table):
         perturbation = PERTURBATIONS[name]
         lines += [f"## {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
         lines += [
-            "| trained on | level | architecture | controllers | score (95 % interval) | falls | Welch p |",
+            "| trained on | level | kind | controllers | score (95 % interval) | falls | Welch p |",
             "|---|---|---|---|---|---|---|",
         ]
         mine = [r for r in table if r["perturbation"] == name]
@@ -338,7 +385,7 @@ def report(out: Path, doc: Path) -> None:
             )
         lines.append("")
         for terrain in sorted({r["train_terrain"] for r in mine}):
-            for arch in ARCHS:
+            for arch in kinds_in(mine):
                 rows = [r for r in mine if (r["train_terrain"], r["arch"]) == (terrain, arch)]
                 if not rows:
                     continue
@@ -371,7 +418,7 @@ def main(argv: list[str]) -> int:
     if not args["study"]:
         raise ConfigError("study=<study directory> (or report=<robustness directory>) is required")
     # beside the study would write into a committed results/ directory: logs/ instead
-    args["out"] = args["out"] or str(Path("logs") / "robustness" / Path(args["study"]).resolve().name)
+    args["out"] = args["out"] or str(Path("logs") / "robustness" / Path(args["study"].split(",")[0]).resolve().name)
     args["perturbations"] = args["perturbations"].split(",")
     args["train_terrains"] = args["train_terrains"].split(",") if args["train_terrains"] else None
     if args["device"] == "auto":

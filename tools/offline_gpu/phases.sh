@@ -41,6 +41,7 @@
 #   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
 #   robustness  scripts/robustness.py's grid for results/study and results/study_paper (40 levels x 60 controllers each)
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
+#   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -198,6 +199,17 @@ phase_robustness() {  # the robustness grid (every perturbation of scripts/robus
   # controllers on flat (the ground perturbation on its terrains); resumable
   python3 scripts/robustness.py study=results/study out="$HX/robustness_scaled" device=cuda
   python3 scripts/robustness.py study=results/study_paper out="$HX/robustness_paper" device=cuda
+}
+
+phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized controllers of the other graphs on flat
+  # (15 seeds each, one study per graph in $HX/graphs/<graph>), then the robustness grid of results/study's flat
+  # controllers beside them; resumable
+  for graph in fully_decentral single_neighbour two_sides; do
+    python3 scripts/study.py device=cuda archs=decentralized train_terrains=flat graph="$graph" \
+      env.solver.leg_contacts=closed_form out="$HX/graphs/$graph"
+  done
+  python3 scripts/robustness.py study=results/study,"$HX/graphs/fully_decentral,$HX/graphs/single_neighbour,$HX/graphs/two_sides" \
+    train_terrains=flat out="$HX/robustness_graphs" device=cuda
 }
 
 phase_perturbation_cost() {  # what the perturbations cost: the simulation at 16384 envs with each on against all off,
