@@ -410,7 +410,12 @@ def test_bumpy_maps_are_uneven_at_the_robots_scale_and_the_papers_are_not():
 
 
 def test_robots_rest_on_the_bumpy_map():
-    _assert_robots_stand(make_env(4, terrain="bumpy_2cm", action_mode="position"))
+    """On one copy of bumpy_2cm (the robots spawn on the same ground as on the tiled evaluation map, in less time)."""
+    from hexnewton.config import eval_terrain
+
+    bumpy = eval_terrain("bumpy_2cm")
+    one_copy = {"name": bumpy.name, "params": {**dict(bumpy.params), "tiles_x": 1, "tiles_y": 1}, "seed": bumpy.seed}
+    _assert_robots_stand(make_env(4, terrain_override=one_copy, action_mode="position"))
 
 
 def test_steps_are_level_blocks_of_random_height_within_the_maximum():
