@@ -167,7 +167,7 @@ def measure_train(runner, cfg, iterations: int, device: str, built_from: float, 
         "env_steps_per_s": steps / elapsed,
         "physics_steps_per_s": steps * cfg.env.decimation / elapsed,
         "compile_s": compile_s,
-        # collect_s / update_s: totals including the warm-up iteration (as in the records of sessions 1-2);
+        # collect_s / update_s: totals including the warm-up iteration (as in the earliest records, of 2026-12-12);
         # the *_per_iteration fields are means over the measured iterations only, as in mode=learners
         "collect_s": runner.timing["collect"],
         "update_s": runner.timing["update"],

@@ -1,4 +1,4 @@
-"""Here, on the CPU: compile the CUDA kernels a GPU session will load, ahead of time, so its first run on the GPU
+"""Here, on the CPU: compile the CUDA kernels a GPU host will load, ahead of time, so its first run on the GPU
 does not spend its time compiling them (the first build on a fresh machine took 115 s on an H200).
 
     python tools/offline_gpu/precompile.py          # -> .gpu/warp_cache/warp_cache.txz.part-* (carried to the GPU)
