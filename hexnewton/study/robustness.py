@@ -304,31 +304,42 @@ def kinds_in(table: list[dict]) -> list[str]:
 
 
 def plot_levels(table: list[dict], out: Path) -> None:
-    """One panel per perturbation and training terrain: mean score ± 95 % interval against level, per architecture."""
+    """A column per perturbation and, per training terrain, two rows: the mean score ± 95 % interval and the share of
+    episodes that fell, against level, a line per kind of controller."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(r["perturbation"], r["train_terrain"]) for r in table})
-    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4), dpi=120, squeeze=False)
-    for ax, (name, terrain) in zip(axes[0], panels):
-        for arch in kinds_in(table):
-            rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
-            if not rows:
-                continue
-            grid = [str(level) for level in PERTURBATIONS[name].levels]
-            rows.sort(key=lambda r: grid.index(str(r["level"])))
-            x = np.arange(len(rows))
-            mean = np.array([r["mean"] for r in rows])
-            ax.plot(x, mean, marker="o", label=arch)
-            ax.fill_between(x, [r["low"] for r in rows], [r["high"] for r in rows], alpha=0.25)
-            ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7)
-        ax.set_title(f"{name}, trained on {terrain}", fontsize=9)
-        ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("controller score (mean return)")
-    axes[0][0].legend(fontsize=8)
+    names = list(dict.fromkeys(r["perturbation"] for r in table))
+    terrains = sorted({r["train_terrain"] for r in table})
+    fig, axes = plt.subplots(
+        2 * len(terrains), len(names), figsize=(3.3 * len(names), 5.2 * len(terrains)), dpi=110, squeeze=False
+    )
+    for column, name in enumerate(names):
+        grid = [str(level) for level in PERTURBATIONS[name].levels]
+        for row, terrain in enumerate(terrains):
+            score_ax, fall_ax = axes[2 * row][column], axes[2 * row + 1][column]
+            for arch in kinds_in(table):
+                rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
+                if not rows:
+                    continue
+                rows.sort(key=lambda r: grid.index(str(r["level"])))
+                x = np.arange(len(rows))
+                score_ax.plot(x, [r["mean"] for r in rows], marker="o", label=arch)
+                score_ax.fill_between(x, [r["low"] for r in rows], [r["high"] for r in rows], alpha=0.25)
+                fall_ax.plot(x, [100 * r["fall_share"] for r in rows], marker="o", label=arch)
+                for ax in (score_ax, fall_ax):
+                    ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7)
+            score_ax.set_title(f"{name}, trained on {terrain}", fontsize=9)
+            fall_ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=7)
+            fall_ax.set_ylim(-3, 103)
+            for ax in (score_ax, fall_ax):
+                ax.grid(alpha=0.3)
+            if column == 0:
+                score_ax.set_ylabel("score (mean return)", fontsize=8)
+                fall_ax.set_ylabel("episodes that fell [%]", fontsize=8)
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
