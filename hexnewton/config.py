@@ -107,7 +107,7 @@ class PerturbCfg:
     mass and the friction ranges are drawn per env (each env keeps its draw; with thousands of envs the range is
     covered), e.g. ``env.perturb.friction=[0.2,1.5] env.perturb.body_mass_scale=[0.8,1.5]``."""
 
-    failed_leg: int = -1  # the leg whose joints get no torque (a limp leg) from failed_leg_after on; -1: none
+    failed_leg: int = -1  # the leg that fails (failed_leg_mode) from failed_leg_after on; -1: none
     failed_leg_after: float = 0.0  # [s] into each episode when that leg fails (0: from the start)
     failed_leg_mode: str = "limp"  # limp: its joints get no torque | locked: its joints are held at the angles they
     # had when it failed (the joint's range in MuJoCo collapsed to that angle, so its limit constraint holds it)

@@ -434,9 +434,11 @@ def evaluate_step_kernel(
     if not guard:
         if not walked_off:
             collided = term_cfg.self_collision != 0 and self_collision(body_q, geo, base)
-            touched = term_cfg.body_contact != 0 and body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
-            flipped = term_cfg.flip != 0 and up[2] < term_cfg.min_up_z
-            if body_touches_ground(root, geo, terrain, term_cfg.contact_margin) or up[2] < term_cfg.min_up_z:
+            on_ground = body_touches_ground(root, geo, terrain, term_cfg.contact_margin)
+            tilted = up[2] < term_cfg.min_up_z
+            touched = term_cfg.body_contact != 0 and on_ground
+            flipped = term_cfg.flip != 0 and tilted
+            if on_ground or tilted:
                 fell[env] = 1
         timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length
         if term_cfg.off_terrain_no_progress == 0:
