@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from scipy import stats
 
 from hexnewton.cli import parse_options
 from hexnewton.errors import ConfigError
 from hexnewton.study import profiles
 from hexnewton.study.options import ROBUSTNESS_OPTIONS
+from hexnewton.study.stats import mean_interval, welch_p
 
 ARCHS = ("centralized", "decentralized")
 
@@ -177,7 +177,9 @@ def run_grid(args: dict) -> Path:
         for level in perturbation.levels:
             terrain = level if perturbation.ground else args["eval_terrain"]
             ground = profiles.evaluation_terrain(profile, terrain, swap)
-            todo = [c for c in controllers if read_eval_csv(cell_path(out, name, level, c, terrain)) is None]
+            paths = {c["name"]: cell_path(out, name, level, c, terrain) for c in controllers}
+            cells = {c["name"]: read_eval_csv(paths[c["name"]]) for c in controllers}
+            todo = [c for c in controllers if cells[c["name"]] is None]
             if todo:
                 episodes = args["episodes"]
                 print(f"[{name} = {level}] {len(todo)} controllers x {episodes} episodes on {terrain}", flush=True)
@@ -192,11 +194,11 @@ def run_grid(args: dict) -> Path:
                     overrides={**ground, **perturbation.overrides(level)},
                 )
                 for c, part in zip(todo, parts):
-                    path = cell_path(out, name, level, c, terrain)
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    write_episode_csv(path, part)
+                    paths[c["name"]].parent.mkdir(parents=True, exist_ok=True)
+                    write_episode_csv(paths[c["name"]], part)
+                    cells[c["name"]] = read_eval_csv(paths[c["name"]])  # the summary is of the files, as written
             for c in controllers:
-                s = summarize_rows(read_eval_csv(cell_path(out, name, level, c, terrain))["rows"])
+                s = summarize_rows(cells[c["name"]]["rows"])
                 rows.append(
                     {
                         "perturbation": name,
@@ -216,23 +218,6 @@ def run_grid(args: dict) -> Path:
         writer.writerows(rows)
     print(f"robustness grid: {len(rows)} cells -> {path}")
     return path
-
-
-def mean_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float, float]:
-    """Mean and its t-interval over controllers."""
-    mean = float(np.mean(values))
-    if len(values) < 2 or np.std(values) == 0:
-        return mean, mean, mean
-    low, high = stats.t.interval(confidence, len(values) - 1, loc=mean, scale=stats.sem(values))
-    return mean, float(low), float(high)
-
-
-def welch_p(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-tailed Welch p of two sets of scores; NaN where either has fewer than two or does not vary (a t-test
-    means nothing there)."""
-    if len(a) > 1 and len(b) > 1 and np.std(a) > 0 and np.std(b) > 0:
-        return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-    return float("nan")
 
 
 def level_table(summary: list[dict]) -> list[dict]:

@@ -15,6 +15,23 @@ def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.mean(a) - np.mean(b)) / pooled) if pooled > 0 else float("nan")
 
 
+def mean_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float, float]:
+    """Mean and its t-interval over controllers."""
+    mean = float(np.mean(values))
+    if len(values) < 2 or np.std(values) == 0:
+        return mean, mean, mean
+    low, high = stats.t.interval(confidence, len(values) - 1, loc=mean, scale=stats.sem(values))
+    return mean, float(low), float(high)
+
+
+def welch_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-tailed Welch p of two sets of scores; NaN where either has fewer than two or does not vary (a t-test
+    means nothing there)."""
+    if len(a) > 1 and len(b) > 1 and np.std(a) > 0 and np.std(b) > 0:
+        return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    return float("nan")
+
+
 def compare_architectures(decentralized: np.ndarray, centralized: np.ndarray, top: int = 10) -> dict:
     """Mean ± std, two-tailed Welch t-test, Cohen's d and the rank-sum test on each side's ``top`` best."""
     d, c = np.asarray(decentralized, float), np.asarray(centralized, float)
