@@ -433,7 +433,7 @@ def validate_env(env: EnvCfg | DictConfig) -> None:
     check_leg_contacts(env.solver.leg_contacts)
     if not env.solver.contact_gap > 0:
         raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {env.solver.contact_gap}")
-    check_perturbations(env)
+    check_perturbations(env.perturb, env.action_mode)
 
 
 MAX_ACTION_DELAY = 2
@@ -453,8 +453,8 @@ def check_range(key: str, values, low: float, high: float, what: str) -> None:
         )
 
 
-def check_perturbations(env: EnvCfg | DictConfig) -> None:
-    p = env.perturb
+def check_perturbations(p: PerturbCfg | DictConfig, action_mode: str) -> None:
+    """Refuse an ``env.perturb`` setting out of range, or one acting on torques with position actions."""
     if p.failed_leg not in range(-1, 6):
         raise ConfigError(f"env.perturb.failed_leg must be a leg index 0-5 or -1 (none), got {p.failed_leg}")
     if not 0 <= p.failed_leg_after < 1e9:
@@ -472,7 +472,7 @@ def check_perturbations(env: EnvCfg | DictConfig) -> None:
     if p.action_delay not in range(MAX_ACTION_DELAY + 1):
         raise ConfigError(f"env.perturb.action_delay must be 0-{MAX_ACTION_DELAY} control steps, got {p.action_delay}")
     actuation = p.failed_leg >= 0 or any(float(v) != 1.0 for v in scale) or p.action_delay > 0
-    if actuation and env.action_mode != "torque":
+    if actuation and action_mode != "torque":
         raise ConfigError(
             "env.perturb's failed_leg, leg_torque_scale and action_delay act on torques: they need "
             "env.action_mode=torque, got env.action_mode=position"

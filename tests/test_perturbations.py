@@ -254,3 +254,55 @@ def test_a_controller_trained_on_a_randomized_domain_is_evaluated_on_the_plain_o
     assert list(plain.env.perturb.friction) == [] and plain.env.perturb.push_impulse == 0.0
     asked = evaluation_config(checkpoint, "flat", 4, "cpu", overrides={"env.perturb.friction": [0.5, 0.5]})
     assert list(asked.env.perturb.friction) == [0.5, 0.5] and asked.env.perturb.push_impulse == 0.0
+
+
+GROUP_SETTINGS = [
+    {"failed_leg": 2, "push_impulse": 1.0, "push_interval": 0.1},
+    {"failed_leg": 4, "failed_leg_mode": "locked", "action_delay": 1},
+    {"body_mass_scale": [2.0, 2.0], "friction": [0.5, 0.5]},
+    {"obs_noise": {"segment_positions": 0.02}, "leg_torque_scale": [0.5, 1, 1, 1, 1, 0.5]},
+]
+
+
+def test_groups_of_one_simulator_each_meet_their_own_perturbation_as_a_simulator_of_their_own_would():
+    """The levels of a robustness grid side by side: each group's trajectory is the one it has alone."""
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", "env.init_joint_noise=0.05"])
+    size, steps = 2, 12
+    generator = torch.Generator().manual_seed(3)
+    actions = [(torch.rand(size, 18, generator=generator) * 2 - 1) * 0.6 for _ in range(steps)]
+
+    def rollout(env) -> list[np.ndarray]:
+        poses = []
+        for action in actions:
+            obs, *_ = env.step(action.repeat(env.num_groups, 1))
+            poses.append(np.concatenate([env.body_poses().numpy()[:, 0].reshape(env.num_envs, -1), obs["policy"]], 1))
+        return poses
+
+    together = HexapodEnv(cfg.env, size * 4, device="cpu", seed=[7] * 4, group_size=size, group_perturb=GROUP_SETTINGS)
+    shared = rollout(together)
+    for k, setting in enumerate(GROUP_SETTINGS):
+        alone = rollout(HexapodEnv(cfg.env, size, device="cpu", seed=7, group_perturb=[setting]))
+        for step, (a, b) in enumerate(zip(alone, shared)):
+            np.testing.assert_allclose(b[k * size : (k + 1) * size], a, atol=1e-5, err_msg=f"group {k}, step {step}")
+    # and they do differ from one another: the perturbations act
+    unperturbed = rollout(HexapodEnv(cfg.env, size, device="cpu", seed=7))
+    for k in range(4):
+        assert np.abs(shared[-1][k * size : (k + 1) * size] - unperturbed[-1]).max() > 1e-3, f"group {k}"
+
+
+@pytest.mark.parametrize(
+    "group_perturb, message",
+    [
+        ([{"failed_leg": 1}], "2 perturbation settings given for 1 groups|1 perturbation settings given for 2 groups"),
+        ([{"failed_leg": 1}, {"leg": 3}], "unknown env.perturb keys \\['leg'\\]; accepted: failed_leg"),
+        ([{"failed_leg": 1}, {"failed_leg": 6}], "env.perturb.failed_leg must be a leg index 0-5"),
+    ],
+)
+def test_a_group_setting_that_is_not_a_perturbation_is_refused_with_what_is_accepted(group_perturb, message):
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat"])
+    with pytest.raises(ConfigError, match=message):
+        HexapodEnv(cfg.env, 2, device="cpu", group_size=1, group_perturb=group_perturb)

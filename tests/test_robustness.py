@@ -31,15 +31,18 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     with open(out / "summary.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 3 * (3 + 6), "three controllers at every level of both perturbations"
-    # the unperturbed level is the study's own evaluation of the same controllers from the same starts
+    # a perturbation's levels share one simulator; the unperturbed level is the study's own evaluation of the same
+    # controllers from the same starts, and a perturbed one what it is in a simulator of its own
     from hexnewton.evaluation.episodes import evaluate_side_by_side
 
+    assert "[delay = 0, 1, 2] 9 (level, controller) pairs x 3 episodes on flat (27 envs" in capsys.readouterr().out
     checkpoints = [next((study / "train/flat" / n).glob("model_*.pt")) for n in ("centralized_s0", "decentralized_s0")]
-    plain = evaluate_side_by_side(checkpoints, "flat", 3, "cpu", 0.05, max_steps=30)
-    for name, result in zip(("centralized_flat_s0", "decentralized_flat_s0"), plain):
-        with open(out / "eval" / "delay_0" / f"{name}_on_flat.csv") as f:
-            returns = [float(r["return"]) for r in csv.DictReader(f)]
-        np.testing.assert_allclose(returns, result["return"], rtol=1e-5)
+    for level, extra in (("delay_0", {}), ("failed_leg_2", {"env.perturb.failed_leg": 2})):
+        alone = evaluate_side_by_side(checkpoints, "flat", 3, "cpu", 0.05, max_steps=30, overrides=extra)
+        for name, result in zip(("centralized_flat_s0", "decentralized_flat_s0"), alone):
+            with open(out / "eval" / level / f"{name}_on_flat.csv") as f:
+                returns = [float(r["return"]) for r in csv.DictReader(f)]
+            np.testing.assert_allclose(returns, result["return"], rtol=1e-5, err_msg=level)
 
     # a delay of two control steps changes what the controllers do
     def scores(level: tuple[str, str]) -> dict[str, float]:
@@ -51,7 +54,7 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     # resumed: every cell is there, nothing is evaluated again
     before = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")}
     assert robustness.main(args) == 0
-    assert "controllers x" not in capsys.readouterr().out
+    assert "pairs x" not in capsys.readouterr().out
     assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
     # the report: a row per level and architecture, Welch p, the leg that matters most, a figure
     doc = tmp_path / "ROBUSTNESS.md"

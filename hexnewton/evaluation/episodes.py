@@ -222,23 +222,49 @@ def evaluate_side_by_side(
     max_steps: int | None = None,
     stochastic: bool = False,
     overrides: dict | None = None,
+    group_overrides: list[dict] | None = None,
 ) -> list[dict[str, np.ndarray]]:
     """``episodes`` episodes of each controller on ``terrain``, all in one simulator (one group of envs per
     controller, each group from the same EVAL_SEED starts): the study's evaluation. ``stochastic``: actions drawn from
     each policy's Gaussian (the original's evaluation), else its mean. ``overrides`` (dotted keys) change the
-    evaluation config further (the ground of a study profile, say). Per checkpoint its episodes' results, as
-    :func:`run_episodes` gives them."""
+    evaluation config further (the ground of a study profile, say); ``group_overrides``, one per checkpoint (a
+    checkpoint may come more than once), the perturbations of its group alone (``env.perturb.*`` keys: the levels of a
+    robustness grid side by side). Per checkpoint its episodes' results, as :func:`run_episodes` gives them."""
     cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise, overrides)
+    group_perturb = None
+    if group_overrides is not None:
+        if len(group_overrides) != len(checkpoints):
+            raise ValueError(f"{len(group_overrides)} group overrides for {len(checkpoints)} checkpoints")
+        group_perturb = [perturb_fields(o) for o in group_overrides]
     env = HexapodEnv(
-        cfg.env, cfg.num_envs, device=str(cfg.device), seed=[EVAL_SEED] * len(checkpoints), group_size=episodes
+        cfg.env,
+        cfg.num_envs,
+        device=str(cfg.device),
+        seed=[EVAL_SEED] * len(checkpoints),
+        group_size=episodes,
+        group_perturb=group_perturb,
     )
     template = env.get_observations()[:episodes]
-    actors = [load_actor(c, template, str(env.device)) for c in checkpoints]
+    loaded: dict[str, torch.nn.Module] = {}  # a checkpoint that comes several times is loaded once
+    for c in checkpoints:
+        if str(c) not in loaded:
+            loaded[str(c)] = load_actor(c, template, str(env.device))
+    actors = [loaded[str(c)] for c in checkpoints]
     results, _ = run_episodes(env, GroupPolicy(actors, episodes), max_steps=max_steps, stochastic=stochastic)
     return [
         {key: value[k * episodes : (k + 1) * episodes] for key, value in results.items()}
         for k in range(len(checkpoints))
     ]
+
+
+def perturb_fields(overrides: dict) -> dict:
+    """``env.perturb.<field>`` keys -> ``<field>``; any other key is refused (only perturbations differ between the
+    groups of one simulator)."""
+    prefix = "env.perturb."
+    other = sorted(k for k in overrides if not k.startswith(prefix))
+    if other:
+        raise ConfigError(f"the groups of one simulator differ only in env.perturb.* settings, got {other}")
+    return {k[len(prefix) :]: v for k, v in overrides.items()}
 
 
 @dataclass

@@ -29,7 +29,7 @@ from hexnewton.robot import (
     NEIGHBOUR_RING,
     joint_command_signs,
 )
-from hexnewton.sim import kernels
+from hexnewton.sim import kernels, perturbations
 from hexnewton.sim.kernels import REWARD_TERMS
 from hexnewton.sim.scene import (
     CAPACITY_OVERFLOW_BITS,
@@ -88,6 +88,9 @@ class HexapodEnv(VecEnv):
         seed: seeds the reset perturbations and spawn positions; a list gives one seed per group.
         group_size: envs per group (several learners sharing one simulator each own a group of envs, with
             its own seed and its own episode statistics).
+        group_perturb: one setting of ``env.perturb`` per group (``PerturbCfg`` field -> value, changing
+            ``cfg.perturb``), so that the groups of one simulator meet perturbations of their own (the levels of a
+            robustness grid, side by side); None: ``cfg.perturb`` for every group.
     """
 
     def __init__(
@@ -97,6 +100,7 @@ class HexapodEnv(VecEnv):
         device: str = "cpu",
         seed: int | list[int] = 0,
         group_size: int | None = None,
+        group_perturb: list[dict] | None = None,
     ):
         if not isinstance(num_envs, int) or num_envs <= 0:
             raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -119,6 +123,7 @@ class HexapodEnv(VecEnv):
         self.group_seeds = list(seed) if isinstance(seed, (list, tuple)) else [int(seed)] * self.num_groups
         if len(self.group_seeds) != self.num_groups:
             raise ConfigError(f"{len(self.group_seeds)} seeds given for {self.num_groups} groups of envs")
+        self.group_perturb = perturbations.group_settings(cfg.perturb, group_perturb, self.num_groups, cfg.action_mode)
         self.control_dt = cfg.physics_dt * cfg.decimation
         self.layout = ObservationLayout(ACTOR_TERMS)
         self.privileged_layout = ObservationLayout(PRIVILEGED_TERMS)
@@ -187,13 +192,13 @@ class HexapodEnv(VecEnv):
         self.control = self.model.control()
         self.geometry = self._robot_geometry(robot)
 
-    def per_env_draws(self, low_high, stream: int) -> np.ndarray:
-        """One value per env drawn uniformly from ``low_high`` ([low, high]), from each group's seed and ``stream``,
-        so that the envs of groups of one seed draw alike (controllers evaluated side by side meet the same
-        conditions)."""
-        low, high = (float(v) for v in low_high)
+    def per_env_draws(self, ranges: list, stream: int) -> np.ndarray:
+        """One value per env drawn uniformly from its group's entry of ``ranges`` ([low, high] per group), from the
+        group's seed and ``stream``, so that the envs of groups of one seed and range draw alike (controllers
+        evaluated side by side meet the same conditions)."""
         draws = [
-            np.random.default_rng((int(seed), stream)).uniform(low, high, self.group_size) for seed in self.group_seeds
+            np.random.default_rng((int(seed), stream)).uniform(float(low), float(high), self.group_size)
+            for seed, (low, high) in zip(self.group_seeds, ranges)
         ]
         return np.concatenate(draws).astype(np.float32)
 
@@ -201,11 +206,25 @@ class HexapodEnv(VecEnv):
         """``env.perturb.body_mass_scale`` and ``friction``: each env's body mass factor and contact friction, written
         into the model (once; the solver is told). MuJoCo takes the larger of two touching geoms' friction
         coefficients, so with a drawn friction the ground's is set to 0 and every robot shape of world w gets
-        world w's: every contact of that robot, with the ground or with itself, then has it."""
-        p, model, n = self.cfg.perturb, self.model, self.num_envs
-        self.body_mass_scale = self.per_env_draws(p.body_mass_scale, stream=1)
-        self.friction = self.per_env_draws(p.friction, stream=2) if list(p.friction) else None
-        flags = 0
+        world w's: every contact of that robot, with the ground or with itself, then has it (in the worlds of groups
+        without a drawn friction: the larger of its own and the ground's, what MuJoCo would have taken)."""
+        settings, model, n = self.group_perturb, self.model, self.num_envs
+        self.body_mass_scale = self.per_env_draws([p.body_mass_scale for p in settings], stream=1)
+        drawn = [bool(list(p.friction)) for p in settings]
+        self.friction = None
+        if any(drawn):
+            mu, world = model.shape_material_mu.numpy(), model.shape_world.numpy()
+            robot_shapes = world >= 0
+            ground = float(mu[~robot_shapes].max()) if np.any(~robot_shapes) else 0.0
+            # a group without a drawn friction: [0, 0], replaced below per shape by max(own, ground)
+            self.friction = self.per_env_draws([p.friction if list(p.friction) else [0, 0] for p in settings], 2)
+            env_drawn = np.repeat(np.array(drawn), self.group_size)
+            shape_drawn = env_drawn[world[robot_shapes]]
+            own = np.maximum(mu[robot_shapes], ground)
+            mu[robot_shapes] = np.where(shape_drawn, self.friction[world[robot_shapes]], own)
+            mu[~robot_shapes] = 0.0
+            model.shape_material_mu.assign(mu)
+        flags = newton.ModelFlags.SHAPE_PROPERTIES if self.friction is not None else 0
         if np.any(self.body_mass_scale != 1.0):
             base = [label.split("/")[-1] for label in robot.body_label].index("base_link")
             bodies = np.arange(n) * robot.body_count + base
@@ -217,31 +236,15 @@ class HexapodEnv(VecEnv):
                 values[bodies] *= (scale**power).reshape((n,) + (1,) * (values.ndim - 1))
                 getattr(model, name).assign(values)
             flags |= newton.ModelFlags.BODY_INERTIAL_PROPERTIES
-        if self.friction is not None:
-            mu, world = model.shape_material_mu.numpy(), model.shape_world.numpy()
-            robot_shapes = world >= 0
-            mu[robot_shapes] = self.friction[world[robot_shapes]]
-            mu[~robot_shapes] = 0.0
-            model.shape_material_mu.assign(mu)
-            flags |= newton.ModelFlags.SHAPE_PROPERTIES
         if flags:
             self.solver.notify_model_changed(flags)
 
-    def _locked_leg_joints(self) -> dict | None:
-        """For ``env.perturb.failed_leg_mode=locked``: the failed leg's joints in an env's coordinates and in MuJoCo's
-        model, and their own ranges [rad]; None unless a leg is locked."""
-        p = self.cfg.perturb
-        if p.failed_leg < 0 or p.failed_leg_mode != "locked":
-            return None
-        joints = range(3 * p.failed_leg, 3 * p.failed_leg + 3)
+    def _mujoco_joints(self) -> tuple[wp.array, wp.array]:
+        """The joints of JOINT_NAMES in MuJoCo's model, and their own ranges [rad] (a locked leg's are collapsed)."""
         newton_to_mjc = {int(j): k for k, j in enumerate(self.solver.mjc_jnt_to_newton_jnt.numpy()[0])}
-        mjc = [newton_to_mjc[self.joint_ids[j]] for j in joints]
+        mjc = [newton_to_mjc[j] for j in self.joint_ids]
         free = self.solver.mjw_model.jnt_range.numpy()[0][mjc]
-        return {
-            "coords": wp.array([self.joint_coords[j] for j in joints], dtype=int),
-            "mjc_joints": wp.array(mjc, dtype=int),
-            "free_range": wp.array(free, dtype=wp.vec2),
-        }
+        return wp.array(mjc, dtype=int), wp.array(free, dtype=wp.vec2)
 
     def _robot_geometry(self, robot: newton.ModelBuilder) -> kernels.RobotGeometry:
         joint_labels = [label.split("/")[-1] for label in robot.joint_label]
@@ -364,14 +367,13 @@ class HexapodEnv(VecEnv):
         self.spawn_x = zeros(n)
         self.left_terrain = zeros(n, dtype=int)
         self.fell = zeros(n, dtype=int)  # 1 once the body touched the ground or flipped in this episode
-        self.leg_torque_scale = wp.array([float(v) for v in cfg.perturb.leg_torque_scale], dtype=float)
-        self.fail_step = math.ceil(cfg.perturb.failed_leg_after / self.control_dt - 1e-9)
-        self.locked_leg = self._locked_leg_joints()
+        self.perturb = perturbations.build(
+            self.group_perturb, self.group_size, self.layout.slices, self.layout.dim, self.control_dt
+        )
+        self.noisy = int(perturbations.any_noise(self.group_perturb))
+        self.pushed = perturbations.any_push(self.group_perturb)
+        self.locked_joints = self._mujoco_joints() if perturbations.any_locked(self.group_perturb) else None
         self.action_history = wp.zeros((n, max(1, MAX_ACTION_DELAY), self.num_actions), dtype=float)
-        std = np.zeros(self.layout.dim, dtype=np.float32)
-        for term, value in dict(cfg.perturb.obs_noise).items():
-            std[self.layout.slices[term]] = float(value)
-        self.obs_noise_std = wp.array(std, dtype=float)
         self.noise_count = zeros(n, dtype=int)
         self.rest_q = wp.clone(self.state_0.joint_q)  # reset_mode=drop: each env's state after the drop
         self.rest_qd = wp.clone(self.state_0.joint_qd)
@@ -502,8 +504,8 @@ class HexapodEnv(VecEnv):
                 sl["foot_contacts"].start,
                 sl["orientation"].start,
                 sl["last_action"].start,
-                self.obs_noise_std,
-                int(bool(self.cfg.perturb.obs_noise)),
+                self.perturb,
+                self.noisy,
                 self.env_seed,
                 int(self.group_size),
                 self.noise_count,
@@ -533,31 +535,26 @@ class HexapodEnv(VecEnv):
                 self.last_action,
                 self.left_terrain,
                 self.episode_length_wp,
-                self.leg_torque_scale,
-                int(self.cfg.perturb.failed_leg),
-                self.fail_step,
-                int(self.cfg.perturb.action_delay),
+                self.perturb,
                 self.action_history,
                 self.control.joint_f,
                 self.control.joint_target_q,
             ],
         )
-        if self.locked_leg is not None:
+        if self.locked_joints is not None:
             wp.launch(
                 kernels.lock_leg_kernel,
                 dim=(self.num_envs, 3),
                 inputs=[
                     self.episode_length_wp,
-                    self.fail_step,
-                    self.locked_leg["coords"],
-                    self.geometry.coords_per_world,
-                    self.locked_leg["mjc_joints"],
-                    self.locked_leg["free_range"],
+                    self.perturb,
+                    self.geometry,
+                    *self.locked_joints,
                     self.state_0.joint_q,
                     self.solver.mjw_model.jnt_range,
                 ],
             )
-        if self.cfg.perturb.push_impulse > 0:
+        if self.pushed:
             wp.launch(
                 kernels.push_kernel,
                 dim=self.num_envs,
@@ -566,8 +563,7 @@ class HexapodEnv(VecEnv):
                     self.env_seed,
                     int(self.group_size),
                     self.geometry.bodies_per_world,
-                    max(1, round(self.cfg.perturb.push_interval / self.control_dt)),
-                    float(self.cfg.perturb.push_impulse / self.control_dt),
+                    self.perturb,
                     self.state_0.body_f,
                     self.state_1.body_f,
                 ],

@@ -89,6 +89,23 @@ class RobotGeometry:
 
 
 @wp.struct
+class Perturbations:
+    """Each group of envs' perturbations (``env.perturb``; hexnewton.sim.perturbations builds them from one setting
+    per group, so the controllers or perturbation levels that share a simulator can each have their own). Indexed by
+    group: env // group_size."""
+
+    group_size: int
+    leg_torque_scale: wp.array2d[float]  # [group, leg] torque factor
+    failed_leg: wp.array[int]  # [group] the leg that fails, -1: none
+    fail_step: wp.array[int]  # [group] the episode's control step from which it has failed
+    locked: wp.array[int]  # [group] 1: the failed leg's joints are locked at their angles then, 0: it is limp
+    action_delay: wp.array[int]  # [group] control steps
+    push_force: wp.array[float]  # [group] [N] on the body over one control step (impulse / control step); 0: none
+    push_interval: wp.array[int]  # [group] control steps between an env's pushes
+    obs_noise_std: wp.array2d[float]  # [group, actor observation entry] std of the Gaussian noise added
+
+
+@wp.struct
 class TerminationConfig:
     max_episode_length: int
     self_collision: int
@@ -248,10 +265,7 @@ def apply_actions_kernel(
     last_action: wp.array2d[float],
     left_terrain: wp.array[int],
     episode_length: wp.array[int],
-    leg_torque_scale: wp.array[float],
-    failed_leg: int,
-    fail_step: int,
-    action_delay: int,
+    perturb: Perturbations,
     action_history: wp.array3d[float],
     joint_f: wp.array[float],
     joint_target_q: wp.array[float],
@@ -260,12 +274,14 @@ def apply_actions_kernel(
     walked past a no-progress map's edge (``left_terrain``) is given action 0 from then on: no torque, or the
     default pose's targets, so that it lies on the catch plane instead of tumbling over it.
 
-    Perturbations (``env.perturb``, torque mode): the torque commanded is that of the action ``action_delay`` steps
-    before (``action_history[env, k]`` holds the action of k + 1 steps before; none in an episode's first
-    ``action_delay`` steps), times its leg's ``leg_torque_scale``, and 0 on ``failed_leg`` from the episode's step
-    ``fail_step`` on."""
+    Perturbations (``perturb``, of the env's group; torque mode): the torque commanded is that of the action
+    ``action_delay`` steps before (``action_history[env, k]`` holds the action of k + 1 steps before; none in an
+    episode's first ``action_delay`` steps), times its leg's ``leg_torque_scale``, and 0 on ``failed_leg`` from the
+    episode's step ``fail_step`` on."""
     env = wp.tid()
     step = episode_length[env]
+    group = env // perturb.group_size
+    action_delay = perturb.action_delay[group]
     for j in range(JOINTS):
         a = wp.clamp(actions[env, j], -action_clip, action_clip)
         if not wp.isfinite(a) or left_terrain[env] != 0:
@@ -282,8 +298,8 @@ def apply_actions_kernel(
         command = geo.command_sign[j] * applied
         if action_mode == ACTION_TORQUE:
             leg = j // 3
-            strength = leg_torque_scale[leg]
-            if leg == failed_leg and step >= fail_step:
+            strength = perturb.leg_torque_scale[group, leg]
+            if leg == perturb.failed_leg[group] and step >= perturb.fail_step[group]:
                 strength = 0.0  # limp, or locked by lock_leg_kernel
             joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = strength * wp.clamp(
                 command * torque_limit, -torque_limit, torque_limit
@@ -296,25 +312,30 @@ def apply_actions_kernel(
 @wp.kernel
 def lock_leg_kernel(
     episode_length: wp.array[int],
-    fail_step: int,
-    joint_coord: wp.array[int],
-    coords_per_world: int,
+    perturb: Perturbations,
+    geo: RobotGeometry,
     mjc_joint: wp.array[int],
     free_range: wp.array[wp.vec2],
     joint_q: wp.array[float],
     jnt_range: wp.array2d[wp.vec2],
 ):
-    """``env.perturb.failed_leg_mode=locked``: each of the failed leg's joints ``k`` (``joint_coord[k]`` in an env's
-    coordinates, ``mjc_joint[k]`` in MuJoCo's model) gets, at the episode's step ``fail_step``, a range collapsed to
-    its angle [rad] then, so that MuJoCo's joint-limit constraint holds it there; before that step (and so after
-    every reset) its own range ``free_range[k]``."""
+    """``env.perturb.failed_leg_mode=locked``: in the envs of groups with a locked leg, each of its joints (joint j in
+    action order: ``geo.joint_coord[j]`` in an env's coordinates, ``mjc_joint[j]`` in MuJoCo's model) gets, at the
+    episode's step ``fail_step``, a range collapsed to its angle [rad] then, so that MuJoCo's joint-limit constraint
+    holds it there; before that step (and so after every reset) its own range ``free_range[j]``."""
     env, k = wp.tid()
+    group = env // perturb.group_size
+    leg = perturb.failed_leg[group]
+    if perturb.locked[group] == 0 or leg < 0:
+        return
+    j = 3 * leg + k
     step = episode_length[env]
+    fail_step = perturb.fail_step[group]
     if step < fail_step:
-        jnt_range[env, mjc_joint[k]] = free_range[k]
+        jnt_range[env, mjc_joint[j]] = free_range[j]
     elif step == fail_step:
-        q = joint_q[env * coords_per_world + joint_coord[k]]
-        jnt_range[env, mjc_joint[k]] = wp.vec2(q, q)
+        q = joint_q[env * geo.coords_per_world + geo.joint_coord[j]]
+        jnt_range[env, mjc_joint[j]] = wp.vec2(q, q)
 
 
 @wp.func
@@ -330,21 +351,23 @@ def push_kernel(
     env_seed: wp.array[int],
     group_size: int,
     bodies_per_world: int,
-    interval_steps: int,
-    force: float,
+    perturb: Perturbations,
     body_f_0: wp.array[wp.spatial_vector],
     body_f_1: wp.array[wp.spatial_vector],
 ):
     """``env.perturb.push_impulse``: the force [N] on each env's body for this control step (on both state buffers the
-    physics steps alternate between): ``force`` in a random horizontal direction once every ``interval_steps``
-    control steps, at a random phase per env (from its seed and index in its group, so the envs of several
-    controllers' groups of one seed are pushed alike), else none."""
+    physics steps alternate between): its group's ``push_force`` in a random horizontal direction once every
+    ``push_interval`` control steps, at a random phase per env (from its seed and index in its group, so the envs of
+    several controllers' groups of one seed are pushed alike), else none."""
     env = wp.tid()
+    group = env // perturb.group_size
+    interval_steps = perturb.push_interval[group]
+    force = perturb.push_force[group]
     key = group_rng_key(env_seed, env, group_size)
     phase = int(wp.randf(wp.rand_init(key, 104729)) * float(interval_steps))
     count = episode_length[env] + phase
     f = wp.spatial_vector(wp.vec3(0.0), wp.vec3(0.0))
-    if count % interval_steps == interval_steps - 1:
+    if force > 0.0 and count % interval_steps == interval_steps - 1:
         angle = 2.0 * wp.pi * wp.randf(wp.rand_init(key, 200003 + count // interval_steps))
         f = wp.spatial_vector(wp.vec3(force * wp.cos(angle), force * wp.sin(angle), 0.0), wp.vec3(0.0))
     body_f_0[env * bodies_per_world] = f
@@ -613,7 +636,7 @@ def compute_observations_kernel(
     contact_start: int,
     orientation_start: int,
     action_start: int,
-    obs_noise_std: wp.array[float],
+    perturb: Perturbations,
     noisy: int,
     env_seed: wp.array[int],
     group_size: int,
@@ -624,7 +647,8 @@ def compute_observations_kernel(
 ):
     """The paper's observation (segment positions, foot contacts, 6-d orientation, last action) and the
     critic's privileged extras (body-frame velocities, height above the terrain). With ``noisy``, each actor
-    observation entry i gets Gaussian noise of std ``obs_noise_std[i]`` (``env.perturb.obs_noise``), drawn from the
+    observation entry i gets Gaussian noise of its group's std ``perturb.obs_noise_std[group, i]``
+    (``env.perturb.obs_noise``), drawn from the
     env's seed, its index in its group and its own count of noisy observations (``noise_count``): the envs of
     several controllers' groups of one seed get the same noise."""
     env = wp.tid()
@@ -656,8 +680,9 @@ def compute_observations_kernel(
         actor_obs[env, action_start + j] = last_action[env, j]
     if noisy != 0:
         rng = wp.rand_init(group_rng_key(env_seed, env, group_size), noise_count[env])
-        for i in range(obs_noise_std.shape[0]):
-            actor_obs[env, i] = actor_obs[env, i] + obs_noise_std[i] * wp.randn(rng)
+        group = env // perturb.group_size
+        for i in range(perturb.obs_noise_std.shape[1]):
+            actor_obs[env, i] = actor_obs[env, i] + perturb.obs_noise_std[group, i] * wp.randn(rng)
         noise_count[env] = noise_count[env] + 1
     twist = body_qd[base]
     lin_b = wp.quat_rotate_inv(rot, wp.spatial_top(twist))

@@ -115,6 +115,14 @@ ROBUSTNESS_OPTIONS = [
     Option("train_terrains", str, None, "only controllers trained on these, comma-separated (unset: all)"),
     Option("episodes", int, 100, "episodes per controller and level, from the same starts", minimum=1),
     Option("steps", int, None, "control steps per episode at most (unset: the episode length)", minimum=1),
+    Option(
+        "envs_per_simulator",
+        int,
+        30720,
+        "the most envs of one simulator: a perturbation's levels are evaluated side by side up to this many (on a "
+        "height field at most 8191, the most whose contacts are sorted)",
+        minimum=1,
+    ),
     Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
     Option("report", str, None, "instead: write the report of this grid's directory"),
     Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the grid's directory)"),

@@ -160,9 +160,29 @@ def cell_path(out: Path, perturbation: str, level, controller: dict, terrain: st
     return out / "eval" / f"{perturbation}_{level}" / f"{controller['name']}_on_{terrain}.csv"
 
 
+def level_packs(levels: list, controllers: int, episodes: int, limit: int) -> list[list]:
+    """The levels in consecutive packs that each fill one simulator of at most ``limit`` envs (``controllers`` x
+    ``episodes`` envs per level; a level that alone needs more is a pack of its own)."""
+    per_level = max(1, limit // max(1, controllers * episodes))
+    return [levels[i : i + per_level] for i in range(0, len(levels), per_level)]
+
+
+def simulator_limit(args: dict, ground: dict) -> int:
+    """The most envs of one simulator of the grid: ``envs_per_simulator``, on a height field at most as many as Newton
+    sorts the contacts of (so that a controller's episodes do not depend on what shares its simulator)."""
+    from hexnewton.sim.scene import SORTED_CONTACTS_MAX_ENVS
+    from hexnewton.sim.terrains import make_terrain
+
+    terrain = ground["env.terrain"]
+    plane = make_terrain(terrain["name"], terrain.get("params") or {}, seed=terrain.get("seed", 0)).is_plane
+    return args["envs_per_simulator"] if plane else min(args["envs_per_simulator"], SORTED_CONTACTS_MAX_ENVS)
+
+
 def run_grid(args: dict) -> Path:
     """Evaluate every controller of ``args['study']`` at every level of the perturbations asked for, skipping the
-    cells whose result files are there; write the summary. The summary's path."""
+    cells whose result files are there; write the summary. The levels of a perturbation share a simulator, side by
+    side (each controller's group of envs at each level its own perturbation), up to ``envs_per_simulator`` envs; the
+    ground's levels are terrains, one simulator each. The summary's path."""
     from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
     from hexnewton.study.protocol import read_eval_csv
 
@@ -171,34 +191,50 @@ def run_grid(args: dict) -> Path:
     how = profiles.evaluation_settings(profile, swap)
     out.mkdir(parents=True, exist_ok=True)
     (out / "robustness.json").write_text(json.dumps({"profile": profile, "swap": swap, **args}, indent=1, default=str))
-    rows = []
+    rows, episodes = [], args["episodes"]
     for name in args["perturbations"]:
         perturbation = PERTURBATIONS[name]
+        terrain_of = {level: level if perturbation.ground else args["eval_terrain"] for level in perturbation.levels}
+        paths = {
+            (level, c["name"]): cell_path(out, name, level, c, terrain_of[level])
+            for level in perturbation.levels
+            for c in controllers
+        }
+        cells = {key: read_eval_csv(path) for key, path in paths.items()}
+        todo = {lv: [c for c in controllers if cells[(lv, c["name"])] is None] for lv in perturbation.levels}
+        levels = [lv for lv in perturbation.levels if todo[lv]]
+        if perturbation.ground:
+            packs = [[level] for level in levels]
+        else:
+            ground = profiles.evaluation_terrain(profile, args["eval_terrain"], swap)
+            packs = level_packs(levels, len(controllers), episodes, simulator_limit(args, ground))
+        for pack in packs:
+            terrain = terrain_of[pack[0]]
+            groups = [(level, c) for level in pack for c in todo[level]]
+            print(
+                f"[{name} = {', '.join(str(lv) for lv in pack)}] {len(groups)} (level, controller) pairs x "
+                f"{episodes} episodes on {terrain} ({len(groups) * episodes} envs in one simulator)",
+                flush=True,
+            )
+            parts = evaluate_side_by_side(
+                [c["checkpoint"] for _, c in groups],
+                terrain,
+                episodes,
+                args["device"],
+                how.evaluation_joint_noise,
+                max_steps=args["steps"],
+                stochastic=how.stochastic_evaluation,
+                overrides=profiles.evaluation_terrain(profile, terrain, swap),
+                group_overrides=[perturbation.overrides(level) for level, _ in groups],
+            )
+            for (level, c), part in zip(groups, parts):
+                path = paths[(level, c["name"])]
+                path.parent.mkdir(parents=True, exist_ok=True)
+                write_episode_csv(path, part)
+                cells[(level, c["name"])] = read_eval_csv(path)  # the summary is of the files, as written
         for level in perturbation.levels:
-            terrain = level if perturbation.ground else args["eval_terrain"]
-            ground = profiles.evaluation_terrain(profile, terrain, swap)
-            paths = {c["name"]: cell_path(out, name, level, c, terrain) for c in controllers}
-            cells = {c["name"]: read_eval_csv(paths[c["name"]]) for c in controllers}
-            todo = [c for c in controllers if cells[c["name"]] is None]
-            if todo:
-                episodes = args["episodes"]
-                print(f"[{name} = {level}] {len(todo)} controllers x {episodes} episodes on {terrain}", flush=True)
-                parts = evaluate_side_by_side(
-                    [c["checkpoint"] for c in todo],
-                    terrain,
-                    episodes,
-                    args["device"],
-                    how.evaluation_joint_noise,
-                    max_steps=args["steps"],
-                    stochastic=how.stochastic_evaluation,
-                    overrides={**ground, **perturbation.overrides(level)},
-                )
-                for c, part in zip(todo, parts):
-                    paths[c["name"]].parent.mkdir(parents=True, exist_ok=True)
-                    write_episode_csv(paths[c["name"]], part)
-                    cells[c["name"]] = read_eval_csv(paths[c["name"]])  # the summary is of the files, as written
             for c in controllers:
-                s = summarize_rows(cells[c["name"]]["rows"])
+                s = summarize_rows(cells[(level, c["name"])]["rows"])
                 rows.append(
                     {
                         "perturbation": name,
@@ -207,7 +243,7 @@ def run_grid(args: dict) -> Path:
                         "arch": c["arch"],
                         "train_terrain": c["train_terrain"],
                         "seed": c["seed"],
-                        "eval_terrain": terrain,
+                        "eval_terrain": terrain_of[level],
                         **s,
                     }
                 )
