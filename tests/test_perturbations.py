@@ -257,10 +257,10 @@ def test_a_controller_trained_on_a_randomized_domain_is_evaluated_on_the_plain_o
 
 
 GROUP_SETTINGS = [
-    {"failed_leg": 2, "push_impulse": 1.0, "push_interval": 0.1},
+    {"push_impulse": 1.0, "push_interval": 0.1},
     {"failed_leg": 4, "failed_leg_mode": "locked", "action_delay": 1},
     {"body_mass_scale": [2.0, 2.0], "friction": [0.5, 0.5]},
-    {"obs_noise": {"segment_positions": 0.02}, "leg_torque_scale": [0.5, 1, 1, 1, 1, 0.5]},
+    {"obs_noise": {"segment_positions": 0.02}, "leg_torque_scale": [0.5, 1, 1, 1, 1, 0.5], "failed_leg": 2},
 ]
 
 

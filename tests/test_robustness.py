@@ -65,6 +65,9 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     with open(out / "levels.csv") as f:
         levels = list(csv.DictReader(f))
     assert len(levels) == 2 * (3 + 6) and all(float(r["low"]) <= float(r["mean"]) <= float(r["high"]) for r in levels)
+    assert all(0 <= float(r["falls_welch_p"]) <= 1 or r["falls_welch_p"] == "nan" for r in levels)
+    # the findings: each kind against the centralized controllers over all its levels, corrected for many tests
+    assert "- **decentralized vs centralized, score**: not tested (a Welch test needs two controllers" in text
 
 
 def test_the_ground_is_a_perturbation_whose_levels_are_evaluation_terrains_and_mass_and_friction_change_scores(
@@ -173,3 +176,31 @@ def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_gri
     rows = [r for r in table if r["arch"] == "centralized"]
     assert half_fall_level(rows, (1.0, 0.75, 0.5)) == pytest.approx(1.0 + (0.5 - 0.2) / (0.8 - 0.2) * (0.5 - 1.0))
     assert half_fall_level([r for r in rows if r["level"] == "1.0"], (1.0, 0.75, 0.5)) is None
+
+
+def test_the_findings_keep_the_levels_that_survive_the_false_discovery_correction_with_their_direction():
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    spread = np.linspace(-5, 5, 8)  # both kinds' controllers score alike, but at 0.35
+    summary = []
+    for level in (1.0, 0.75, 0.5, 0.35):
+        for arch in ("centralized", "decentralized"):
+            for seed in range(8):
+                score = 100 + spread[seed] - (60 if (level, arch) == (0.35, "decentralized") else 0)
+                falls = 2 if arch == "decentralized" else 9  # fewer falls at every level
+                summary.append(
+                    {
+                        "perturbation": "weakness",
+                        "train_terrain": "flat",
+                        "level": level,
+                        "arch": arch,
+                        "mean_return": score,
+                        "falls": falls + seed % 2,
+                        "episodes": 10,
+                        "guarded_resets": 0,
+                    }
+                )
+    lines = robustness.findings(robustness.level_table(summary))
+    text = "\n".join(lines)
+    assert "score**: 1 of 4 levels differ" in text
+    assert "weakness = 0.35, trained on flat: decentralized lower (score" in text
+    assert "falls**: 4 of 4 levels differ" in text and text.count("decentralized fewer (falls 25% vs 95%") == 4

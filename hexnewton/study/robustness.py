@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import dataclass
+from datetime import date
 from pathlib import Path
 from typing import Callable
 
@@ -160,6 +161,15 @@ def cell_path(out: Path, perturbation: str, level, controller: dict, terrain: st
     return out / "eval" / f"{perturbation}_{level}" / f"{controller['name']}_on_{terrain}.csv"
 
 
+def card_name(device: str) -> str:
+    """The GPU's name for a cuda device, else ``cpu``."""
+    if device.startswith("cuda"):
+        import torch
+
+        return torch.cuda.get_device_name(torch.device(device))
+    return "cpu"
+
+
 def level_packs(levels: list, controllers: int, episodes: int, limit: int) -> list[list]:
     """The levels in consecutive packs that each fill one simulator of at most ``limit`` envs (``controllers`` x
     ``episodes`` envs per level; a level that alone needs more is a pack of its own)."""
@@ -190,7 +200,8 @@ def run_grid(args: dict) -> Path:
     controllers, profile, swap = grid_controllers(studies, args["train_terrains"])
     how = profiles.evaluation_settings(profile, swap)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "robustness.json").write_text(json.dumps({"profile": profile, "swap": swap, **args}, indent=1, default=str))
+    meta = {"profile": profile, "swap": swap, **args, "card": card_name(args["device"]), "date": str(date.today())}
+    (out / "robustness.json").write_text(json.dumps(meta, indent=1, default=str))
     rows, episodes = [], args["episodes"]
     for name in args["perturbations"]:
         perturbation = PERTURBATIONS[name]
@@ -258,22 +269,29 @@ def run_grid(args: dict) -> Path:
 
 def level_table(summary: list[dict]) -> list[dict]:
     """Per (perturbation, training terrain, level, controller kind): controllers, mean score and its 95 % interval,
-    the share of episodes that fell, and the two-tailed Welch p against the centralized controllers at that level
-    (theirs: the decentralized controllers' against them, the paper's comparison)."""
+    the share of episodes that fell, and the two-tailed Welch p against the centralized controllers at that level, of
+    the scores and of the controllers' shares of falls (theirs: the decentralized controllers' against them, the
+    paper's comparison)."""
+
+    def fall_shares(rs: list[dict]) -> np.ndarray:
+        # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
+        return np.array([(int(r["falls"]) + int(r.get("guarded_resets") or 0)) / int(r["episodes"]) for r in rs])
+
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in summary:
         groups.setdefault((r["perturbation"], r["train_terrain"], r["level"]), {}).setdefault(r["arch"], []).append(r)
     table = []
     for (name, terrain, level), by_arch in groups.items():
         scores = {a: np.array([float(r["mean_return"]) for r in rs]) for a, rs in by_arch.items()}
-        reference = scores.get("centralized", np.array([]))
+        falls = {a: fall_shares(rs) for a, rs in by_arch.items()}
+        empty = np.array([])
         for arch, rs in sorted(by_arch.items()):
-            other = scores.get("decentralized", np.array([])) if arch == "centralized" else scores[arch]
-            p = welch_p(other, reference)
+            other = "decentralized" if arch == "centralized" else arch
+            p = welch_p(scores.get(other, empty), scores.get("centralized", empty))
+            falls_p = welch_p(falls.get(other, empty), falls.get("centralized", empty))
             mean, low, high = mean_interval(scores[arch])
             episodes = sum(int(r["episodes"]) for r in rs)
-            # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
-            falls = sum(int(r["falls"]) + int(r.get("guarded_resets") or 0) for r in rs)
+            fell = sum(int(r["falls"]) + int(r.get("guarded_resets") or 0) for r in rs)
             table.append(
                 {
                     "perturbation": name,
@@ -284,11 +302,67 @@ def level_table(summary: list[dict]) -> list[dict]:
                     "mean": mean,
                     "low": low,
                     "high": high,
-                    "fall_share": falls / episodes if episodes else float("nan"),
+                    "fall_share": fell / episodes if episodes else float("nan"),
                     "welch_p": p,
+                    "falls_welch_p": falls_p,
                 }
             )
     return table
+
+
+def findings(table: list[dict], alpha: float = 0.05) -> list[str]:
+    """Where each kind of controller differs from the centralized ones, in score and in falls, as markdown lines:
+    the levels whose Welch p is below ``alpha`` after the Benjamini-Hochberg correction over all of that kind's
+    levels (``scipy.stats.false_discovery_control``), by perturbation, with the direction; and how many tests there
+    were."""
+    from scipy.stats import false_discovery_control
+
+    lines = []
+    for kind in [k for k in kinds_in(table) if k != "centralized"]:
+        mine = [r for r in table if r["arch"] == kind]
+        reference = {
+            (r["perturbation"], r["train_terrain"], str(r["level"])): r for r in table if r["arch"] == "centralized"
+        }
+        pairs = [
+            (r, reference[(r["perturbation"], r["train_terrain"], str(r["level"]))])
+            for r in mine
+            if (r["perturbation"], r["train_terrain"], str(r["level"])) in reference
+        ]
+        for measure, key, better in (("score", "welch_p", "higher"), ("falls", "falls_welch_p", "fewer")):
+            tested = [(r, c) for r, c in pairs if np.isfinite(float(r[key]))]
+            if not tested:
+                lines.append(
+                    f"- **{kind} vs centralized, {measure}**: not tested (a Welch test needs two controllers of each "
+                    "kind at a level, with scores that vary)"
+                )
+                continue
+            adjusted = false_discovery_control([float(r[key]) for r, _ in tested])
+            found = [(r, c, q) for (r, c), q in zip(tested, adjusted) if q < alpha]
+            raw = [(r, c) for r, c in tested if float(r[key]) < alpha]
+            ahead = sum(
+                r["mean"] > c["mean"] if measure == "score" else r["fall_share"] < c["fall_share"] for r, c in raw
+            )
+            worse = {"higher": "lower", "fewer": "more"}[better]
+            lines.append(
+                f"- **{kind} vs centralized, {measure}**: {len(found)} of {len(tested)} levels differ at a "
+                f"false-discovery rate of {alpha:.0%} (Benjamini-Hochberg over the {len(tested)}; uncorrected p < "
+                f"{alpha:g} at {len(raw)}, about {alpha * len(tested):.0f} expected by chance: {kind} {better} at "
+                f"{ahead}, {worse} at {len(raw) - ahead})"
+                + (":" if found else "; at no level is the difference beyond what chance gives.")
+            )
+            for r, c, q in found:
+                if measure == "score":
+                    ahead = r["mean"] > c["mean"]
+                    what = f"score {r['mean']:.1f} vs {c['mean']:.1f}"
+                else:
+                    ahead = r["fall_share"] < c["fall_share"]
+                    what = f"falls {r['fall_share']:.0%} vs {c['fall_share']:.0%}"
+                word = better if ahead else {"higher": "lower", "fewer": "more"}[better]
+                lines.append(
+                    f"  - {r['perturbation']} = {level_label(r['perturbation'], r['level'])}, trained on "
+                    f"{r['train_terrain']}: {kind} {word} ({what}, adjusted p {q:.2g})"
+                )
+    return lines
 
 
 def level_label(perturbation: str, level) -> str:
@@ -391,7 +465,8 @@ def report(out: Path, doc: Path) -> None:
         f"*Generated by `scripts/robustness.py report={out}` from the result files there; edit the generator, not "
         "this file.*",
         "",
-        f"Controllers of {studies} ({meta['profile']} profile), {meta['episodes']} episodes each per level on "
+        f"Controllers of {studies} ({meta['profile']} profile), evaluated on {meta.get('card', 'an unrecorded device')}"
+        f" ({meta.get('date', 'date not recorded')}), {meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
         "side from the same starts, evaluated as their study evaluates. Score: a controller's mean return; mean over "
         "controllers with its 95 % t-interval; falls: the share of episodes in which the body touched the ground or "
@@ -402,18 +477,28 @@ def report(out: Path, doc: Path) -> None:
         "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS).",
         "",
     ]
+    lines += ["## Where decentralization helps, hurts or makes no difference", ""]
+    lines += findings(table)
+    lines += [
+        "",
+        "A level's Welch p compares the controllers' mean scores (or their shares of episodes that fell) between the "
+        "two kinds at that level; the many levels are many tests, so the list above keeps those that survive the "
+        "Benjamini-Hochberg correction over all levels of the kind. The tables below give every level.",
+        "",
+    ]
     for name in dict.fromkeys(r["perturbation"] for r in table):
         perturbation = PERTURBATIONS[name]
         lines += [f"## {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
         lines += [
-            "| trained on | level | kind | controllers | score (95 % interval) | falls | Welch p |",
-            "|---|---|---|---|---|---|---|",
+            "| trained on | level | kind | controllers | score (95 % interval) | falls | Welch p | falls' Welch p |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         mine = [r for r in table if r["perturbation"] == name]
         for r in mine:
             lines.append(
                 f"| {r['train_terrain']} | {level_label(name, r['level'])} | {r['arch']} | {r['controllers']} "
-                f"| {r['mean']:.1f} ({r['low']:.1f} to {r['high']:.1f}) | {r['fall_share']:.0%} | {r['welch_p']:.3g} |"
+                f"| {r['mean']:.1f} ({r['low']:.1f} to {r['high']:.1f}) | {r['fall_share']:.0%} | {r['welch_p']:.3g} "
+                f"| {r['falls_welch_p']:.3g} |"
             )
         lines.append("")
         for terrain in sorted({r["train_terrain"] for r in mine}):
