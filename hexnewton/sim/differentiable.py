@@ -9,13 +9,19 @@ substeps (``substep``). Ground: a plane.
 
 Gradients. Newton's Featherstone solver keeps its mass matrix and its factorisation (``H``, ``L``) in buffers of the
 solver that every substep overwrites, so a ``wp.Tape`` over several substeps replays each substep's adjoint with the
-last substep's matrices: over 20 substeps of 2 ms the tape's directional derivatives were 7-48 % from central finite
-differences, over one substep within 0.1 % (measured on the CPU, Newton 1.8, the robot in the air). Here every substep
+last substep's matrices: the tape's directional derivatives were 1-26 % from central finite differences over 4
+substeps of 10 ms and 7-48 % over 160 of 0.5 ms, within 0.1 % over one substep (measured on the CPU, Newton 1.8,
+the robot in the air). Here every substep
 is therefore taped and reversed on its own, recomputed from its starting state in the backward pass (the forward
-pass runs twice, its states are kept for one control step only). Featherstone's step also writes the starting state's
-body poses again (forward kinematics from its joint coordinates); the part of their adjoint that this rewrite has
-already carried to the joint coordinates is cleared before the contacts' part is added, so that nothing is counted
-twice.
+pass runs twice, its states are kept for one control step only).
+
+Checked against central finite differences on the CPU (``tests/test_differentiable.py``): in the air, over two
+control steps of 8 substeps, 0.1-0.4 % apart (the test allows 2 %). On the ground they agree over one control step
+at 1 ms substeps (within 2-4 % for the actions of one seed) but not in general: over three control steps, or at
+0.5 ms substeps, the gradient and the finite differences were 20-80 % apart, and the finite differences themselves
+moved with the substep (Newton's collision kernels have no adjoint, so each substep's contact points are constants
+of its tape; a contact that appears or moves between substeps is not seen by the gradient). Until that is
+understood, gradients through ground contact over more than one control step are not to be trusted.
 """
 
 from __future__ import annotations
@@ -143,15 +149,13 @@ class DifferentiableHexapod:
             outputs=[self.control.joint_f],
         )
 
-    def _substep(self, i: int, tape: wp.Tape | None) -> None:
+    def _substep(self, i: int) -> None:
         """Substep i from states[i] to states[i + 1]; its first also finds states[0]'s body poses."""
         s, nxt = self.states[i], self.states[i + 1]
         if i == 0:
             newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
         s.clear_forces()
         self.pipeline.collide(s, self.contacts)
-        if tape is not None:  # in the reverse pass: after the solver's own rewrite of s.body_q has been reversed
-            tape.record_func(backward=s.body_q.grad.zero_, arrays=[s.body_q])
         self.solver.step(s, nxt, self.control, self.contacts, self.cfg.substep)
 
     def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -159,7 +163,7 @@ class DifferentiableHexapod:
             self._load(joint_q, joint_qd, actions)
             self._torques()
             for i in range(self.substeps):
-                self._substep(i, None)
+                self._substep(i)
         last = self.states[-1]
         n = self.num_envs
         return (
@@ -176,7 +180,7 @@ class DifferentiableHexapod:
             self._load(joint_q, joint_qd, actions)
             self._torques()
             for i in range(self.substeps):
-                self._substep(i, None)
+                self._substep(i)
             last = self.states[-1]
             last.joint_q.grad.assign(wp.from_torch(grad_q.detach().reshape(-1).contiguous()))
             last.joint_qd.grad.assign(wp.from_torch(grad_qd.detach().reshape(-1).contiguous()))
@@ -186,7 +190,7 @@ class DifferentiableHexapod:
                 s = self.states[i]
                 tape = wp.Tape()
                 with tape:
-                    self._substep(i, tape)
+                    self._substep(i)
                 tape.backward()
                 kept = {name: wp.clone(getattr(s, name).grad) for name in ("joint_q", "joint_qd", "body_q", "body_qd")}
                 joint_f_grad += wp.to_torch(self.control.joint_f.grad)
