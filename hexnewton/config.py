@@ -105,7 +105,8 @@ class PerturbCfg:
 
     In training they randomize the domain: pushes and observation noise are random draws in every episode, the body
     mass and the friction ranges are drawn per env (each env keeps its draw; with thousands of envs the range is
-    covered), e.g. ``env.perturb.friction=[0.2,1.5] env.perturb.body_mass_scale=[0.8,1.5]``."""
+    covered), the friction anew in every episode with ``friction_redraw=episode``, e.g.
+    ``env.perturb.friction=[0.2,1.5] env.perturb.friction_redraw=episode env.perturb.body_mass_scale=[0.8,1.5]``."""
 
     failed_leg: int = -1  # the leg that fails (failed_leg_mode) from failed_leg_after on; -1: none
     failed_leg_after: float = 0.0  # [s] into each episode when that leg fails (0: from the start)
@@ -122,6 +123,8 @@ class PerturbCfg:
     # (base link's) mass and inertia, drawn uniformly for each env when the simulator is built (a payload above 1)
     friction: list[float] = field(default_factory=list)  # [low, high] friction coefficient of every contact of the
     # robot, drawn uniformly for each env when the simulator is built, instead of env.terrain.friction ([]: that)
+    friction_redraw: str = "env"  # env: each env keeps its draw of friction | episode: drawn anew at every reset, so
+    # that each episode meets its own friction (domain randomization per episode)
     obs_noise: dict[str, float] = field(default_factory=dict)  # actor observation term -> std of the Gaussian noise
     # added to each of its entries every step, in the term's units (segment_positions [m], foot_contacts, orientation,
     # last_action: hexnewton.layout.ACTOR_TERMS)
@@ -441,6 +444,7 @@ MAX_ACTION_DELAY = 2
 
 
 FAILED_LEG_MODES = ("limp", "locked")
+FRICTION_REDRAWS = ("env", "episode")
 
 
 def check_range(key: str, values, low: float, high: float, what: str) -> None:
@@ -469,6 +473,12 @@ def check_perturbations(p: PerturbCfg | DictConfig, action_mode: str) -> None:
     check_range("env.perturb.body_mass_scale", p.body_mass_scale, 0.1, 5.0, "mass factors")
     if list(p.friction):
         check_range("env.perturb.friction", p.friction, 0.01, 20.0, "friction coefficients")
+    if p.friction_redraw not in FRICTION_REDRAWS:
+        raise ConfigError(
+            f"unknown env.perturb.friction_redraw '{p.friction_redraw}'; accepted: {', '.join(FRICTION_REDRAWS)}"
+        )
+    if p.friction_redraw == "episode" and not list(p.friction):
+        raise ConfigError("env.perturb.friction_redraw=episode draws from env.perturb.friction: give it as [low, high]")
     if p.action_delay not in range(MAX_ACTION_DELAY + 1):
         raise ConfigError(f"env.perturb.action_delay must be 0-{MAX_ACTION_DELAY} control steps, got {p.action_delay}")
     actuation = p.failed_leg >= 0 or any(float(v) != 1.0 for v in scale) or p.action_delay > 0

@@ -306,3 +306,32 @@ def test_a_group_setting_that_is_not_a_perturbation_is_refused_with_what_is_acce
     cfg = load_config(["task=hexapod_flat"])
     with pytest.raises(ConfigError, match=message):
         HexapodEnv(cfg.env, 2, device="cpu", group_size=1, group_perturb=group_perturb)
+
+
+def test_friction_drawn_anew_every_episode_stays_in_its_range_and_alike_for_groups_of_one_seed():
+    from hexnewton.sim.env import HexapodEnv
+
+    def frictions(env) -> np.ndarray:
+        """(envs, robot geoms) the friction coefficient MuJoCo uses for each of the robot's geoms."""
+        geoms = env._robot_geoms().numpy()
+        return env.solver.mjw_model.geom_friction.numpy()[:, geoms, 0]
+
+    draws = {}
+    for redraw in ("env", "episode"):
+        overrides = ["env.perturb.friction=[0.2,1.5]", f"env.perturb.friction_redraw={redraw}", "env.episode_length=2"]
+        cfg = load_config(["task=hexapod_flat", *overrides])
+        env = HexapodEnv(cfg.env, 8, device="cpu", seed=[3, 3], group_size=4)
+        episodes = []
+        for _ in range(3):
+            mu = frictions(env)
+            assert np.all((mu >= 0.2) & (mu <= 1.5)) and np.allclose(mu, mu[:, :1]), "one value per env, in range"
+            np.testing.assert_array_equal(mu[:4], mu[4:])  # the second group of seed 3 draws as the first
+            episodes.append(mu[:, 0].copy())
+            for _ in range(2):  # an episode of two control steps, then the env resets
+                env.step(torch.zeros(8, 18))
+        draws[redraw] = np.array(episodes)
+    assert np.all(draws["env"] == draws["env"][0]), "friction_redraw=env: each env keeps its draw"
+    assert np.all(draws["episode"][1:] != draws["episode"][:-1]), "friction_redraw=episode: a new draw every episode"
+    assert len(np.unique(draws["episode"][0][:4])) == 4, "each env of a group its own"
+    with pytest.raises(ConfigError, match="friction_redraw=episode draws from env.perturb.friction"):
+        HexapodEnv(load_config(["task=hexapod_flat", "env.perturb.friction_redraw=episode"]).env, 2, device="cpu")

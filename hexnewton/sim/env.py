@@ -239,6 +239,12 @@ class HexapodEnv(VecEnv):
         if flags:
             self.solver.notify_model_changed(flags)
 
+    def _robot_geoms(self) -> wp.array:
+        """The robot's geoms in MuJoCo's model (those of world 0's row; every world's are laid out alike)."""
+        shapes = self.solver.mjc_geom_to_newton_shape.numpy()[0]
+        world = self.model.shape_world.numpy()
+        return wp.array([g for g, shape in enumerate(shapes) if shape >= 0 and world[shape] >= 0], dtype=int)
+
     def _mujoco_joints(self) -> tuple[wp.array, wp.array]:
         """The joints of JOINT_NAMES in MuJoCo's model, and their own ranges [rad] (a locked leg's are collapsed)."""
         newton_to_mjc = {int(j): k for k, j in enumerate(self.solver.mjc_jnt_to_newton_jnt.numpy()[0])}
@@ -373,6 +379,7 @@ class HexapodEnv(VecEnv):
         self.noisy = int(perturbations.any_noise(self.group_perturb))
         self.pushed = perturbations.any_push(self.group_perturb)
         self.locked_joints = self._mujoco_joints() if perturbations.any_locked(self.group_perturb) else None
+        self.robot_geoms = self._robot_geoms() if perturbations.any_friction_redraw(self.group_perturb) else None
         self.action_history = wp.zeros((n, max(1, MAX_ACTION_DELAY), self.num_actions), dtype=float)
         self.noise_count = zeros(n, dtype=int)
         self.rest_q = wp.clone(self.state_0.joint_q)  # reset_mode=drop: each env's state after the drop
@@ -440,6 +447,20 @@ class HexapodEnv(VecEnv):
         drop once it is known, else standing (or ``base_height`` [m] above the ground)."""
         s = self.state_0
         height = self.stand_height + 0.005 if base_height is None else base_height
+        if self.robot_geoms is not None:  # before the reset kernel counts this reset
+            wp.launch(
+                kernels.redraw_friction_kernel,
+                dim=(self.num_envs, self.robot_geoms.shape[0]),
+                inputs=[
+                    self.done_wp,
+                    self.perturb,
+                    self.env_seed,
+                    int(self.group_size),
+                    self.reset_count,
+                    self.robot_geoms,
+                    self.solver.mjw_model.geom_friction,
+                ],
+            )
         self._launch(
             kernels.reset_envs_kernel,
             [

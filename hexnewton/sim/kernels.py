@@ -103,6 +103,8 @@ class Perturbations:
     push_force: wp.array[float]  # [group] [N] on the body over one control step (impulse / control step); 0: none
     push_interval: wp.array[int]  # [group] control steps between an env's pushes
     obs_noise_std: wp.array2d[float]  # [group, actor observation entry] std of the Gaussian noise added
+    friction_range: wp.array2d[float]  # [group, 2] [low, high] friction coefficient drawn at every reset
+    friction_each_episode: wp.array[int]  # [group] 1: friction drawn anew at every reset (friction_redraw=episode)
 
 
 @wp.struct
@@ -372,6 +374,32 @@ def push_kernel(
         f = wp.spatial_vector(wp.vec3(force * wp.cos(angle), force * wp.sin(angle), 0.0), wp.vec3(0.0))
     body_f_0[env * bodies_per_world] = f
     body_f_1[env * bodies_per_world] = f
+
+
+@wp.kernel
+def redraw_friction_kernel(
+    done: wp.array[int],
+    perturb: Perturbations,
+    env_seed: wp.array[int],
+    group_size: int,
+    reset_count: wp.array[int],
+    robot_geoms: wp.array[int],
+    geom_friction: wp.array2d[wp.vec3],
+):
+    """``env.perturb.friction_redraw=episode``: an env that is reset gets a friction coefficient drawn uniformly from
+    its group's ``friction_range``, on every one of its robot's MuJoCo geoms (``robot_geoms``; the ground's is 0, and
+    MuJoCo takes the larger of two), from its seed, index in its group and count of resets: the envs of several
+    controllers' groups of one seed draw alike."""
+    env, k = wp.tid()
+    group = env // perturb.group_size
+    if done[env] == 0 or perturb.friction_each_episode[group] == 0:
+        return
+    rng = wp.rand_init(group_rng_key(env_seed, env, group_size), 300007 + reset_count[env])
+    low = perturb.friction_range[group, 0]
+    mu = low + (perturb.friction_range[group, 1] - low) * wp.randf(rng)
+    g = robot_geoms[k]
+    f = geom_friction[env, g]
+    geom_friction[env, g] = wp.vec3(mu, f[1], f[2])
 
 
 @wp.kernel

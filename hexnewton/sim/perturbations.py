@@ -58,7 +58,14 @@ def build(settings: list[PerturbCfg], group_size: int, obs_slices: dict, obs_dim
     out.push_force = wp.array([float(p.push_impulse) / control_dt for p in settings], dtype=float)
     out.push_interval = wp.array([max(1, round(p.push_interval / control_dt)) for p in settings], dtype=int)
     out.obs_noise_std = wp.array(noise, dtype=float)
+    ranges = [[float(v) for v in p.friction] if list(p.friction) else [-1.0, -1.0] for p in settings]
+    out.friction_range = wp.array(np.array(ranges, dtype=np.float32), dtype=float)
+    out.friction_each_episode = wp.array([int(p.friction_redraw == "episode") for p in settings], dtype=int)
     return out
+
+
+def any_friction_redraw(settings: list[PerturbCfg]) -> bool:
+    return any(p.friction_redraw == "episode" for p in settings)
 
 
 def any_noise(settings: list[PerturbCfg]) -> bool:
