@@ -16,12 +16,14 @@ is therefore taped and reversed on its own, recomputed from its starting state i
 pass runs twice, its states are kept for one control step only).
 
 Checked against central finite differences on the CPU (``tests/test_differentiable.py``): in the air, over two
-control steps of 8 substeps, 0.1-0.4 % apart (the test allows 2 %). On the ground they agree over one control step
-at 1 ms substeps (within 2-4 % for the actions of one seed) but not in general: over three control steps, or at
-0.5 ms substeps, the gradient and the finite differences were 20-80 % apart, and the finite differences themselves
-moved with the substep (Newton's collision kernels have no adjoint, so each substep's contact points are constants
-of its tape; a contact that appears or moves between substeps is not seen by the gradient). Until that is
-understood, gradients through ground contact over more than one control step are not to be trusted.
+control steps of 8 substeps, 0.1-0.4 % apart (the test allows 2 %). On the ground (one robot standing, random
+actions of one seed, d(base x + base z)/d(actions)): over one control step at 1 ms substeps 1-2 % apart; at 0.5 ms
+substeps the finite differences grew as 1/eps along one direction (0.0015 at eps 0.03, 0.028 at eps 0.001, the
+gradient 0.00063 at both substeps): there the rollout itself jumps, by about 5e-5 m, where a contact appears or
+changes between substeps (Newton's collision kernels have no adjoint: each substep's contact points are constants of
+its tape), and no derivative describes the jump. Over three control steps at 1 ms, with finite differences steady
+across eps, the gradient was 19-41 % off, which is not understood yet: gradients through ground contact over more than
+one control step are not to be trusted.
 """
 
 from __future__ import annotations
