@@ -160,12 +160,16 @@ class DifferentiableHexapod:
         self.pipeline.collide(s, self.contacts)
         self.solver.step(s, nxt, self.control, self.contacts, self.cfg.substep)
 
+    def _rollout(self, joint_q, joint_qd, actions) -> None:
+        """The control step's substeps from (joint_q, joint_qd) under ``actions``, untaped: states[0 .. substeps]."""
+        self._load(joint_q, joint_qd, actions)
+        self._torques()
+        for i in range(self.substeps):
+            self._substep(i)
+
     def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         with wp.ScopedDevice(self.device):
-            self._load(joint_q, joint_qd, actions)
-            self._torques()
-            for i in range(self.substeps):
-                self._substep(i)
+            self._rollout(joint_q, joint_qd, actions)
         last = self.states[-1]
         n = self.num_envs
         return (
@@ -179,10 +183,7 @@ class DifferentiableHexapod:
         each reversed on a tape of its own, last first."""
         n = self.num_envs
         with wp.ScopedDevice(self.device):
-            self._load(joint_q, joint_qd, actions)
-            self._torques()
-            for i in range(self.substeps):
-                self._substep(i)
+            self._rollout(joint_q, joint_qd, actions)
             last = self.states[-1]
             last.joint_q.grad.assign(wp.from_torch(grad_q.detach().reshape(-1).contiguous()))
             last.joint_qd.grad.assign(wp.from_torch(grad_qd.detach().reshape(-1).contiguous()))
