@@ -15,6 +15,8 @@
     python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3
     python scripts/benchmark.py mode=perturbations device=cuda num_envs=16384  # the simulation with each
         # perturbation on, and all at once, against all off
+    python scripts/benchmark.py mode=robustness device=cuda study=results/study \
+        perturbations=weakness,push,obs_noise,mass,friction,ground  # the robustness grid, from nothing evaluated
     python scripts/benchmark.py out=benchmarks/results/h100/throughput.png \
         plot=benchmarks/results/h100/throughput_sim.json,benchmarks/results/h100/throughput_train.json  # from records
 

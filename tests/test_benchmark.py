@@ -223,3 +223,23 @@ def test_sweep_measures_the_simulation_and_both_architectures_on_one_simulator(
     bench = importlib.import_module("hexnewton.study.benchmark")
     bench.plot_records(simulation_and_training_records["file"], tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def test_the_robustness_record_times_a_grid_from_nothing_evaluated_and_counts_its_episodes(tmp_path):
+    import shutil
+
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    committed = REPO / "results/study"
+    study = tmp_path / "study"
+    (study / "train/flat").mkdir(parents=True)
+    shutil.copy(committed / "study.json", study / "study.json")
+    for name in ("centralized_s0", "decentralized_s0"):
+        shutil.copytree(committed / "train/flat" / name, study / "train/flat" / name)
+    out = tmp_path / "bench.json"
+    argv = [f"study={study}", "mode=robustness", "perturbations=delay", "episodes=2", "grid_steps=10", "device=cpu"]
+    assert benchmark.main([*argv, f"out={out}"]) == 0
+    (record,) = json.loads(out.read_text())
+    assert (record["levels"], record["controllers"], record["episodes"]) == (3, 2, 3 * 2 * 2)
+    assert record["device"].startswith("cpu") and record["seconds"] > 0
+    assert record["episodes_per_s"] == pytest.approx(record["episodes"] / record["seconds"])
+    assert not (study / "eval").exists() and not (tmp_path / "logs").exists(), "nothing is written beside the study"

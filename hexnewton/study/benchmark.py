@@ -131,6 +131,39 @@ def bench_perturbations(base: list[str], task: str, num_envs: int, steps: int, d
     return records
 
 
+def bench_robustness(study: str, perturbations: str | None, episodes: int, steps: int | None, device: str) -> dict:
+    """The robustness grid of a study's controllers (``scripts/robustness.py``) from nothing evaluated, in a
+    temporary directory: its wall time, kernel compilation included, and its size."""
+    import csv
+    import tempfile
+
+    from hexnewton.study import robustness
+
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = [f"study={study}", f"out={tmp}", f"episodes={episodes}", f"device={device}"]
+        argv += [f"perturbations={perturbations}"] if perturbations else []
+        argv += [f"steps={steps}"] if steps else []
+        args = robustness.grid_args(argv)
+        started = time.perf_counter()
+        summary = robustness.run_grid(args)
+        seconds = time.perf_counter() - started
+        with open(summary) as f:
+            rows = list(csv.DictReader(f))
+    levels = {(r["perturbation"], r["level"]) for r in rows}
+    return {
+        "mode": "robustness",
+        "study": study,
+        "perturbations": args["perturbations"],
+        "levels": len(levels),
+        "controllers": len({r["controller"] for r in rows}),
+        "episodes_per_cell": episodes,
+        "episodes": sum(int(r["episodes"]) for r in rows),
+        "envs_per_simulator": args["envs_per_simulator"],
+        "seconds": seconds,
+        "episodes_per_s": sum(int(r["episodes"]) for r in rows) / seconds,
+    }
+
+
 def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
     from hexnewton.rl.training import build_training
 
@@ -731,6 +764,9 @@ def main(argv: list[str]) -> int:
             elif mode == "perturbations":
                 for record in bench_perturbations(base, args.task, num_envs, args.steps, args.device):
                     save(record)
+            elif mode == "robustness":  # the grid's own simulators: num_envs and the task do not apply
+                save(bench_robustness(args.study, args.perturbations, args.episodes, args.grid_steps, args.device))
+                break
             elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
                 for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)

@@ -140,6 +140,7 @@ MODES = (
     "determinism",
     "profile",
     "perturbations",
+    "robustness",
 )
 
 BENCHMARK_OPTIONS = [
@@ -155,6 +156,17 @@ BENCHMARK_OPTIONS = [
     Option("tasks", str, None, "study mode: the training tasks trained at once, comma-separated (default: task)"),
     Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
     Option("repeats", int, 3, "runs per setting in determinism mode, updates per variant in update mode", minimum=1),
+    Option("study", str, "results/study", "robustness mode: the study whose controllers the grid evaluates"),
+    Option(
+        "perturbations",
+        str,
+        None,
+        "robustness mode: the grid's perturbations, comma-separated (unset: all of scripts/robustness.py)",
+    ),
+    Option("episodes", int, 100, "robustness mode: episodes per controller and level", minimum=1),
+    Option(
+        "grid_steps", int, None, "robustness mode: control steps per episode at most (unset: its length)", minimum=1
+    ),
     Option("out", str, "logs/benchmark.json", "the JSON file the records are appended to (plot: the PNG)"),
     Option(
         "from_trace",

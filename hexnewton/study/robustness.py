@@ -526,12 +526,9 @@ def report(out: Path, doc: Path) -> None:
     print(f"robustness report: {out / 'levels.csv'}, {out / 'robustness.png'}, {doc}")
 
 
-def main(argv: list[str]) -> int:
+def grid_args(argv: list[str]) -> dict:
+    """The command line's options for :func:`run_grid`: lists split, the device and the output directory resolved."""
     args, _ = parse_options(argv, ROBUSTNESS_OPTIONS)
-    if args["report"]:
-        out = Path(args["report"])
-        report(out, Path(args["doc"] or out / "REPORT.md"))
-        return 0
     if not args["study"]:
         raise ConfigError("study=<study directory> (or report=<robustness directory>) is required")
     # beside the study would write into a committed results/ directory: logs/ instead
@@ -542,5 +539,14 @@ def main(argv: list[str]) -> int:
         import torch
 
         args["device"] = "cuda" if torch.cuda.is_available() else "cpu"
-    run_grid(args)
+    return args
+
+
+def main(argv: list[str]) -> int:
+    args, _ = parse_options(argv, ROBUSTNESS_OPTIONS)
+    if args["report"]:
+        out = Path(args["report"])
+        report(out, Path(args["doc"] or out / "REPORT.md"))
+        return 0
+    run_grid(grid_args(argv))
     return 0

@@ -41,6 +41,7 @@
 #   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
 #   robustness  scripts/robustness.py's grid for results/study and results/study_paper (40 levels x 60 controllers each)
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
+#   robustness_bench  the robustness grid of results/study timed alone (benchmark.py mode=robustness), first on the card
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
@@ -210,6 +211,11 @@ phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized con
   done
   python3 scripts/robustness.py study=results/study,"$HX/graphs/fully_decentral,$HX/graphs/single_neighbour,$HX/graphs/two_sides" \
     train_terrains=flat out="$HX/robustness_graphs" device=cuda
+}
+
+phase_robustness_bench() {  # the robustness grid's speed alone on the card: results/study's 60 controllers, every
+  # perturbation (40 levels x 100 episodes), from nothing evaluated (scripts/benchmark.py mode=robustness)
+  python3 scripts/benchmark.py mode=robustness device=cuda study=results/study out="$HX/bench/robustness_grid.json"
 }
 
 phase_perturbation_cost() {  # what the perturbations cost: the simulation at 16384 envs with each on against all off,
