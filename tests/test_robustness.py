@@ -204,3 +204,17 @@ def test_the_findings_keep_the_levels_that_survive_the_false_discovery_correctio
     assert "score**: 1 of 4 levels differ" in text
     assert "weakness = 0.35, trained on flat: decentralized lower (score" in text
     assert "falls**: 4 of 4 levels differ" in text and text.count("decentralized fewer (falls 25% vs 95%") == 4
+
+
+def test_levels_fill_simulators_up_to_the_limit_which_a_height_field_caps_at_what_newton_sorts():
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    from hexnewton.sim.scene import SORTED_CONTACTS_MAX_ENVS
+    from hexnewton.study import profiles
+
+    # 60 controllers x 100 episodes: 6000 envs a level, five levels to a simulator of 30720
+    assert robustness.level_packs([0, 1, 2, 3, 4, 5], 60, 100, 30720) == [[0, 1, 2, 3, 4], [5]]
+    assert robustness.level_packs([0, 1, 2], 60, 100, 5000) == [[0], [1], [2]], "a level too big is a pack of its own"
+    args = {"envs_per_simulator": 30720}
+    assert robustness.simulator_limit(args, profiles.evaluation_terrain("scaled", "flat")) == 30720
+    rough = profiles.evaluation_terrain("scaled", "rough_010")
+    assert robustness.simulator_limit(args, rough) == SORTED_CONTACTS_MAX_ENVS == 8191
