@@ -231,11 +231,8 @@ def evaluate_side_by_side(
     checkpoint may come more than once), the perturbations of its group alone (``env.perturb.*`` keys: the levels of a
     robustness grid side by side). Per checkpoint its episodes' results, as :func:`run_episodes` gives them."""
     cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise, overrides)
-    group_perturb = None
-    if group_overrides is not None:
-        if len(group_overrides) != len(checkpoints):
-            raise ValueError(f"{len(group_overrides)} group overrides for {len(checkpoints)} checkpoints")
-        group_perturb = [perturb_fields(o) for o in group_overrides]
+    # one per checkpoint's group: HexapodEnv refuses any other count
+    group_perturb = [perturb_fields(o) for o in group_overrides] if group_overrides is not None else None
     env = HexapodEnv(
         cfg.env,
         cfg.num_envs,

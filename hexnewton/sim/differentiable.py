@@ -37,6 +37,7 @@ import warp as wp
 from hexnewton.config import EnvCfg
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES, joint_command_signs
+from hexnewton.sim.kernels import commanded_torque
 from hexnewton.sim.scene import build_robot_builder
 
 
@@ -66,10 +67,10 @@ def torques_kernel(
     joint_f: wp.array[float],
 ):
     """Joint torques [N·m] of the actions, as ``HexapodEnv``'s torque mode writes them: clipped, signed (left coxa
-    mirrored), times ``torque_limit``."""
+    mirrored), times ``torque_limit`` and clipped to it (``kernels.commanded_torque``)."""
     env, j = wp.tid()
     a = wp.clamp(actions[env, j], -action_clip, action_clip)
-    joint_f[env * dofs_per_world + joint_dof[j]] = command_sign[j] * a * torque_limit
+    joint_f[env * dofs_per_world + joint_dof[j]] = commanded_torque(command_sign[j] * a, torque_limit)
 
 
 class DifferentiableHexapod:

@@ -256,6 +256,12 @@ def is_finite_transform(x: wp.transform) -> bool:
     return wp.isfinite(p) and wp.isfinite(q)
 
 
+@wp.func
+def commanded_torque(command: float, torque_limit: float) -> float:
+    """[N·m] the torque of a signed command (action 1.0: ``torque_limit``), clipped to +/- ``torque_limit``."""
+    return wp.clamp(command * torque_limit, -torque_limit, torque_limit)
+
+
 @wp.kernel
 def apply_actions_kernel(
     actions: wp.array2d[float],
@@ -303,9 +309,7 @@ def apply_actions_kernel(
             strength = perturb.leg_torque_scale[group, leg]
             if leg == perturb.failed_leg[group] and step >= perturb.fail_step[group]:
                 strength = 0.0  # limp, or locked by lock_leg_kernel
-            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = strength * wp.clamp(
-                command * torque_limit, -torque_limit, torque_limit
-            )
+            joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] = strength * commanded_torque(command, torque_limit)
         else:
             target = wp.clamp(geo.default_q[j] + position_scale * command, geo.joint_lower[j], geo.joint_upper[j])
             joint_target_q[env * geo.coords_per_world + geo.joint_coord[j]] = target

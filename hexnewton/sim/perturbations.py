@@ -53,7 +53,7 @@ def build(settings: list[PerturbCfg], group_size: int, obs_slices: dict, obs_dim
     )
     out.failed_leg = wp.array([int(p.failed_leg) for p in settings], dtype=int)
     out.fail_step = wp.array([math.ceil(p.failed_leg_after / control_dt - 1e-9) for p in settings], dtype=int)
-    out.locked = wp.array([int(p.failed_leg >= 0 and p.failed_leg_mode == "locked") for p in settings], dtype=int)
+    out.locked = wp.array([int(is_locked(p)) for p in settings], dtype=int)
     out.action_delay = wp.array([int(p.action_delay) for p in settings], dtype=int)
     out.push_force = wp.array([float(p.push_impulse) / control_dt for p in settings], dtype=float)
     out.push_interval = wp.array([max(1, round(p.push_interval / control_dt)) for p in settings], dtype=int)
@@ -76,5 +76,10 @@ def any_push(settings: list[PerturbCfg]) -> bool:
     return any(p.push_impulse > 0 for p in settings)
 
 
+def is_locked(p: PerturbCfg) -> bool:
+    """Whether the setting locks a leg's joints (rather than letting it go limp, or failing none)."""
+    return p.failed_leg >= 0 and p.failed_leg_mode == "locked"
+
+
 def any_locked(settings: list[PerturbCfg]) -> bool:
-    return any(p.failed_leg >= 0 and p.failed_leg_mode == "locked" for p in settings)
+    return any(is_locked(p) for p in settings)

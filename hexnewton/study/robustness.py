@@ -273,9 +273,9 @@ def level_table(summary: list[dict]) -> list[dict]:
     the scores and of the controllers' shares of falls (theirs: the decentralized controllers' against them, the
     paper's comparison)."""
 
-    def fall_shares(rs: list[dict]) -> np.ndarray:
+    def fell(r: dict) -> int:
         # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
-        return np.array([(int(r["falls"]) + int(r.get("guarded_resets") or 0)) / int(r["episodes"]) for r in rs])
+        return int(r["falls"]) + int(r.get("guarded_resets") or 0)
 
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in summary:
@@ -283,7 +283,7 @@ def level_table(summary: list[dict]) -> list[dict]:
     table = []
     for (name, terrain, level), by_arch in groups.items():
         scores = {a: np.array([float(r["mean_return"]) for r in rs]) for a, rs in by_arch.items()}
-        falls = {a: fall_shares(rs) for a, rs in by_arch.items()}
+        falls = {a: np.array([fell(r) / int(r["episodes"]) for r in rs]) for a, rs in by_arch.items()}
         empty = np.array([])
         for arch, rs in sorted(by_arch.items()):
             other = "decentralized" if arch == "centralized" else arch
@@ -291,7 +291,7 @@ def level_table(summary: list[dict]) -> list[dict]:
             falls_p = welch_p(falls.get(other, empty), falls.get("centralized", empty))
             mean, low, high = mean_interval(scores[arch])
             episodes = sum(int(r["episodes"]) for r in rs)
-            fell = sum(int(r["falls"]) + int(r.get("guarded_resets") or 0) for r in rs)
+            falls_total = sum(fell(r) for r in rs)
             table.append(
                 {
                     "perturbation": name,
@@ -302,7 +302,7 @@ def level_table(summary: list[dict]) -> list[dict]:
                     "mean": mean,
                     "low": low,
                     "high": high,
-                    "fall_share": fell / episodes if episodes else float("nan"),
+                    "fall_share": falls_total / episodes if episodes else float("nan"),
                     "welch_p": p,
                     "falls_welch_p": falls_p,
                 }
@@ -317,18 +317,21 @@ def findings(table: list[dict], alpha: float = 0.05) -> list[str]:
     were."""
     from scipy.stats import false_discovery_control
 
+    def cell(r: dict) -> tuple:
+        return r["perturbation"], r["train_terrain"], str(r["level"])
+
+    def leads(measure: str, r: dict, c: dict) -> bool:
+        """Whether kind row ``r`` does better than the centralized row ``c``: a higher score, or fewer falls."""
+        return r["mean"] > c["mean"] if measure == "score" else r["fall_share"] < c["fall_share"]
+
+    reference = {cell(r): r for r in table if r["arch"] == "centralized"}
     lines = []
     for kind in [k for k in kinds_in(table) if k != "centralized"]:
-        mine = [r for r in table if r["arch"] == kind]
-        reference = {
-            (r["perturbation"], r["train_terrain"], str(r["level"])): r for r in table if r["arch"] == "centralized"
-        }
-        pairs = [
-            (r, reference[(r["perturbation"], r["train_terrain"], str(r["level"]))])
-            for r in mine
-            if (r["perturbation"], r["train_terrain"], str(r["level"])) in reference
-        ]
-        for measure, key, better in (("score", "welch_p", "higher"), ("falls", "falls_welch_p", "fewer")):
+        pairs = [(r, reference[cell(r)]) for r in table if r["arch"] == kind and cell(r) in reference]
+        for measure, key, better, worse in (
+            ("score", "welch_p", "higher", "lower"),
+            ("falls", "falls_welch_p", "fewer", "more"),
+        ):
             tested = [(r, c) for r, c in pairs if np.isfinite(float(r[key]))]
             if not tested:
                 lines.append(
@@ -339,10 +342,7 @@ def findings(table: list[dict], alpha: float = 0.05) -> list[str]:
             adjusted = false_discovery_control([float(r[key]) for r, _ in tested])
             found = [(r, c, q) for (r, c), q in zip(tested, adjusted) if q < alpha]
             raw = [(r, c) for r, c in tested if float(r[key]) < alpha]
-            ahead = sum(
-                r["mean"] > c["mean"] if measure == "score" else r["fall_share"] < c["fall_share"] for r, c in raw
-            )
-            worse = {"higher": "lower", "fewer": "more"}[better]
+            ahead = sum(leads(measure, r, c) for r, c in raw)
             lines.append(
                 f"- **{kind} vs centralized, {measure}**: {len(found)} of {len(tested)} levels differ at a "
                 f"false-discovery rate of {alpha:.0%} (Benjamini-Hochberg over the {len(tested)}; uncorrected p < "
@@ -352,15 +352,13 @@ def findings(table: list[dict], alpha: float = 0.05) -> list[str]:
             )
             for r, c, q in found:
                 if measure == "score":
-                    ahead = r["mean"] > c["mean"]
                     what = f"score {r['mean']:.1f} vs {c['mean']:.1f}"
                 else:
-                    ahead = r["fall_share"] < c["fall_share"]
                     what = f"falls {r['fall_share']:.0%} vs {c['fall_share']:.0%}"
-                word = better if ahead else {"higher": "lower", "fewer": "more"}[better]
                 lines.append(
                     f"  - {r['perturbation']} = {level_label(r['perturbation'], r['level'])}, trained on "
-                    f"{r['train_terrain']}: {kind} {word} ({what}, adjusted p {q:.2g})"
+                    f"{r['train_terrain']}: {kind} {better if leads(measure, r, c) else worse} ({what}, adjusted p "
+                    f"{q:.2g})"
                 )
     return lines
 
