@@ -61,7 +61,7 @@
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.txz (all but
-# checkpoints and traces), hx_ckpt.tgz (newest checkpoints), study_partial.tgz (an unfinished study's finished parts),
+# checkpoints and traces; on a restored machine hx_new.txz: only what changed since `restore`), hx_ckpt.tgz (newest checkpoints), study_partial.tgz (an unfinished study's finished parts),
 # hx_traces.tgz (profiler traces), warp_cache.tgz (Warp's kernel cache). What does not fit is named on stderr;
 # PACK_SKIP=hx_ckpt,warp_cache (say) leaves archives out.
 set -u
@@ -429,9 +429,18 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
     # an unfinished one: also its finished parts as they go into git (final controllers, evaluation files)
     tar czf "$stage/study_partial.tgz" -C /tmp/study_export study
   fi
-  # xz on all cores: a study's progress.csv files (35 MB for 60 learners at 5000 updates) pack 2.2x smaller than gzip
-  XZ_OPT="-T0 -6" tar cJf "$stage/hx_small.txz" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' \
-    --exclude='*trace.json.gz' .
+  # xz on all cores: a study's progress.csv files (35 MB for 60 learners at 5000 updates) pack 2.2x smaller than gzip.
+  # On a restored machine only what changed since `restore` (hx_new.txz): the rest is where the restored files came
+  # from, and a whole hx_small.txz once crowded the checkpoints out of the 64 MiB (prepare.py resume= merges the two)
+  local small=hx_small.txz
+  if [ -f "$HX/.restored" ]; then
+    small=hx_new.txz
+    (cd "$HX" && find . -type f -newer .restored ! -name '*.pt' ! -name 'events.out.tfevents*' \
+       ! -name '*trace.json.gz' ! -name driver.pid -print0 | XZ_OPT="-T0 -6" tar cJf "$stage/$small" --null -T -)
+  else
+    XZ_OPT="-T0 -6" tar cJf "$stage/$small" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' \
+      --exclude='*trace.json.gz' .
+  fi
   # the newest checkpoint of every run directory (of the study only while it is unfinished)
   (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
      ls -v "$d"/model_*.pt | tail -1
@@ -441,7 +450,7 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
   # Warp's kernel cache (CUDA binaries for this card's architecture): keep it in .gpu/warp_cache_from_gpu/ here;
   # prepare.py packs its binaries into .gpu/warp_cache (saves the first compile)
   if [ -d "$HOME/.cache/warp" ]; then tar czf "$stage/warp_cache.tgz" -C "$HOME/.cache" warp; fi
-  for archive in study_export.tgz hx_small.txz hx_ckpt.tgz study_partial.tgz hx_traces.tgz warp_cache.tgz; do
+  for archive in study_export.tgz $small hx_ckpt.tgz study_partial.tgz hx_traces.tgz warp_cache.tgz; do
     case ",${PACK_SKIP:-}," in
       *",${archive%.tgz},"*) echo "${archive} not sent back (PACK_SKIP)" ;;
       *) send "$archive" ;;
@@ -484,8 +493,10 @@ case "${1:-}" in
     dir=${2:?usage: bash tools/offline_gpu/phases.sh restore DIR (the files of an earlier wait: hx_small.txz, hx_ckpt.tgz or their parts)}
     unpack "$dir" hx_small.txz || unpack "$dir" hx_small.tgz ||
       { echo "restore: no hx_small.txz or hx_small.tgz (or their parts) in $dir" >&2; exit 2; }
+    unpack "$dir" hx_new.txz || true  # what changed after an earlier restore, if prepare.py did not merge it
     unpack "$dir" hx_ckpt.tgz || true
     rm -f "$HX/driver.pid"  # a process id of the other machine
+    touch "$HX/.restored"   # `wait` then packs only what changes after this (hx_new.txz)
     echo "restored into $HX: $(find "$HX" -name 'model_*.pt' | wc -l) checkpoints"
     ;;
   stop)  # end the running phases now: the driver and all it started (its own process group, from setsid)

@@ -26,6 +26,7 @@ import hashlib
 import importlib.metadata
 import json
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -253,6 +254,45 @@ def split_for_calls(gpu_dir: Path, tree: int) -> list[list[str]]:
 
 RESUME_FILES = ("hx_small.t?z", "hx_small.t?z.part-*", "hx_ckpt.tgz", "hx_ckpt.tgz.part-*")
 """What `phases.sh wait` brings back for `restore` on a fresh machine."""
+PART_BYTES = 15 * 2**20
+"""The size of an archive's parts, as `phases.sh wait` cuts them (the device tool brings back 16 MiB a file)."""
+
+
+def merge_new_into_small(resume: Path) -> bool:
+    """Fold ``hx_new.txz`` (what a restored machine's `wait` packs: the files changed since `restore`) into the
+    folder's ``hx_small`` archive, so that the folder again holds one whole state for the next `restore`; both may
+    be in parts. Returns whether there was anything to fold."""
+    new = sorted(resume.glob("hx_new.txz*"))
+    if not new:
+        return False
+    small = sorted(resume.glob("hx_small.t?z*"))
+    if not small:
+        raise ConfigError(f"resume={resume}: hx_new.txz is there without the hx_small archive it updates")
+    staging = resume / ".merge"
+    shutil.rmtree(staging, ignore_errors=True)
+    (staging / "hx").mkdir(parents=True)
+    for archive in (small, new):  # the older state first, then what changed on top of it
+        data = b"".join(f.read_bytes() for f in archive)
+        how = "xzf" if ".tgz" in archive[0].name else "xJf"
+        subprocess.run(["tar", how, "-", "-C", str(staging / "hx")], input=data, check=True)
+    merged = staging / "hx_small.txz"
+    subprocess.run(
+        ["tar", "cJf", str(merged), "-C", str(staging / "hx"), "."],
+        check=True,
+        env=dict(os.environ, XZ_OPT="-T0 -6"),
+    )
+    for f in small + new:
+        f.unlink()
+    data = merged.read_bytes()
+    if len(data) <= PART_BYTES:
+        (resume / "hx_small.txz").write_bytes(data)
+    else:
+        for n, start in enumerate(range(0, len(data), PART_BYTES)):
+            suffix = chr(ord("a") + n // 26) + chr(ord("a") + n % 26)
+            (resume / f"hx_small.txz.part-{suffix}").write_bytes(data[start : start + PART_BYTES])
+    shutil.rmtree(staging)
+    print(f"merged hx_new.txz into {resume}/hx_small.txz ({len(data) / 2**20:.1f} MiB)")
+    return True
 
 
 def add_resume_files(gpu_dir: Path, plan: list[list[str]], tree: int, resume: Path) -> list[list[str]]:
@@ -326,6 +366,7 @@ def main(argv: list[str]) -> int:
     plan = split_for_calls(gpu_dir, tree)
     installs = len(plan)
     if own["resume"]:
+        merge_new_into_small(Path(own["resume"]))
         plan = add_resume_files(gpu_dir, plan, tree, Path(own["resume"]))
     print(f"ready to carry beside the working tree ({tree / 2**20:.1f} MiB), one call after another (within 30 s):")
     for n, (carry, command) in enumerate(zip(plan, call_commands(plan, installs, bool(own["resume"]))), 1):

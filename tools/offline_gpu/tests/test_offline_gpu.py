@@ -611,6 +611,53 @@ def test_an_earlier_waits_files_are_spread_over_the_calls_and_restored_in_the_la
         prepare.add_resume_files(gpu, plan, 300, tmp_path)
 
 
+def test_a_restored_machine_sends_only_what_changed_and_prepare_merges_it_into_the_state(tmp_path):
+    """After `restore`, `wait` packs only the files changed since (hx_new.txz: a whole hx_small.txz once crowded the
+    checkpoints out of the 64 MiB); prepare.py folds it into the folder's hx_small archive, and a restore of the
+    merged folder gives the machine's whole state: unchanged, changed and new files alike."""
+    hx, out, home, fresh, later = (tmp_path / name for name in ("hx", "out", "home", "fresh", "later"))
+    run = hx / "ablation" / "train" / "flat" / "centralized_s0"
+    run.mkdir(parents=True)
+    (run / "progress.csv").write_text("iteration\n1\n")
+    (hx / "study").mkdir()
+    (hx / "study" / "summary.txt").write_text("finished\n")
+    home.mkdir()
+    script = str(TOOLS / "phases.sh")
+    env = dict(os.environ, HX=str(hx), OUT=str(out), HOME=str(home))
+    first = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, timeout=60)
+    assert first.returncode == 0
+    assert (out / "hx_small.txz").exists() and not (out / "hx_new.txz").exists()
+
+    env.update(HX=str(fresh), OUT=str(later))
+    result = subprocess.run(["bash", script, "restore", str(out)], env=env, cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    restored = fresh / "ablation" / "train" / "flat" / "centralized_s0"
+    (restored / "progress.csv").write_text("iteration\n1\n2\n")
+    (fresh / "ablation" / "evaluation.csv").write_text("score\n3.5\n")
+    result = subprocess.run(["bash", script, "wait", "1"], env=env, cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert not (later / "hx_small.txz").exists()
+    assert _names(_archive(later, "hx_new.txz")) == {
+        "ablation/train/flat/centralized_s0/progress.csv",
+        "ablation/evaluation.csv",
+    }
+
+    resume = tmp_path / "resume"
+    resume.mkdir()
+    shutil.copy2(out / "hx_small.txz", resume)
+    shutil.copy2(later / "hx_new.txz", resume)
+    assert load_tool("prepare").merge_new_into_small(resume) is True
+    assert sorted(p.name for p in resume.iterdir()) == ["hx_small.txz"]
+    merged = tmp_path / "merged"
+    env["HX"] = str(merged)
+    result = subprocess.run(["bash", script, "restore", str(resume)], env=env, cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert (merged / "study" / "summary.txt").read_text() == "finished\n"
+    assert (merged / "ablation" / "train" / "flat" / "centralized_s0" / "progress.csv").read_text().endswith("2\n")
+    assert (merged / "ablation" / "evaluation.csv").read_text() == "score\n3.5\n"
+    assert load_tool("prepare").merge_new_into_small(resume) is False  # nothing left to fold
+
+
 def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_name(tmp_path):
     """An archive over 15 MiB comes back in parts that `restore` joins again; archives are sent in order of need
     while the 8 files and 64 MiB that come back leave room, and one that does not fit is named, not sent."""
