@@ -46,3 +46,87 @@ def test_the_gradient_of_a_rollout_in_the_air_matches_central_finite_differences
 def test_a_substep_that_does_not_divide_the_control_step_is_refused():
     with pytest.raises(ConfigError, match="does not divide the control step 0.04 s into whole substeps"):
         _robot(1, substep=0.003)
+
+
+def test_the_actor_observes_the_differentiable_robot_as_the_environment_observes_its_own():
+    """At the reset pose both robots give the same actor observation, by the same kernel (segment positions in the
+    body frame, foot contacts, orientation, last action)."""
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = load_config(["task=hexapod_flat", "env.init_joint_noise=0", "num_envs=2"])
+    env = HexapodEnv(cfg.env, 2, device="cpu", seed=0)
+    robot = _robot(2, start_height=None)
+    q, _ = robot.initial_state()
+    observed = robot.observe(robot.body_poses(q), torch.zeros(2, 18))
+    expected = env.get_observations()["policy"]
+    assert observed.shape == expected.shape
+    torch.testing.assert_close(observed, expected, atol=1e-6, rtol=0)
+    contacts = robot.layout.slices["foot_contacts"]
+    assert (observed[:, contacts] == 1).all()  # standing: every foot on the ground
+
+
+def test_the_gradient_through_ground_contact_of_one_substep_matches_finite_differences_in_the_joint_angles():
+    """One 5 ms substep with the robot's feet pressing into the ground: d(joint rates)/d(joint angles). The
+    contact forces' torque arms move with the joint angles; Featherstone's own tape got these wrong (it re-reads
+    the wrenches it overwrote), which DifferentiableHexapod's backward pass repairs."""
+    cfg = load_config(["task=hexapod_flat", "env.decimation=1"]).env
+    from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod
+
+    robot = DifferentiableHexapod(cfg, 1, cfg=DifferentiableCfg(substep=0.005, start_height=0.135))
+    q0, qd0 = robot.initial_state()
+    generator = torch.Generator().manual_seed(0)
+    actions = (torch.rand(1, 18, generator=generator) * 2 - 1) * 0.5
+    weights = torch.randn(qd0.shape, generator=generator)
+
+    def objective(q: torch.Tensor) -> torch.Tensor:
+        return (robot.step(q, qd0, actions)[1] * weights).sum()
+
+    leaf = q0.clone().requires_grad_(True)
+    objective(leaf).backward()
+    assert robot.contacts.rigid_contact_count.numpy()[0] > 0
+    for _ in range(3):
+        direction = torch.zeros(q0.shape)
+        direction[:, 7:] = torch.randn(1, 18, generator=generator)  # the joint angles only
+        eps = 1e-3
+        with torch.no_grad():
+            central = (objective(q0 + eps * direction) - objective(q0 - eps * direction)) / (2 * eps)
+        np.testing.assert_allclose(float((leaf.grad * direction).sum()), float(central), rtol=0.02)
+
+
+def test_a_policys_parameters_receive_the_gradient_of_its_progress_through_a_touchdown():
+    """A small torch policy drives two robots dropped 3 cm onto the ground for two control steps (80 ms; the feet
+    land in the second): d(forward progress)/d(policy parameters) against central finite differences, along random
+    directions in parameter space, with the default soft contact (damping and friction)."""
+    from hexnewton.sim.differentiable import rollout_progress
+
+    robot = _robot(2, substep=0.001, start_height=0.17)
+    torch.manual_seed(0)
+    policy = torch.nn.Sequential(
+        torch.nn.Linear(robot.layout.dim, 16), torch.nn.Tanh(), torch.nn.Linear(16, 18), torch.nn.Tanh()
+    )
+    q0, qd0 = robot.initial_state()
+    params = list(policy.parameters())
+
+    def objective() -> torch.Tensor:
+        return rollout_progress(robot, policy, q0, qd0, 2)[0].sum()
+
+    objective().backward()
+    grads = [p.grad.clone() for p in params]
+    assert robot.contacts.rigid_contact_count.numpy()[0] > 0
+    generator = torch.Generator().manual_seed(3)
+    for _ in range(3):
+        directions = [torch.randn(p.shape, generator=generator) for p in params]
+        norm = torch.sqrt(sum((d * d).sum() for d in directions))
+        directions = [d / norm for d in directions]
+        eps = 0.02
+        with torch.no_grad():
+            for p, d in zip(params, directions):
+                p += eps * d
+            plus = float(objective())
+            for p, d in zip(params, directions):
+                p -= 2 * eps * d
+            minus = float(objective())
+            for p, d in zip(params, directions):
+                p += eps * d
+        analytic = float(sum((g * d).sum() for g, d in zip(grads, directions)))
+        np.testing.assert_allclose(analytic, (plus - minus) / (2 * eps), rtol=0.02)

@@ -12,7 +12,7 @@ import imageio.v2 as imageio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hexnewton.sim.env import rotate_vectors  # noqa: E402
+from hexnewton.sim.geometry import rotate_vectors  # noqa: E402
 
 
 def leg_polylines(poses: np.ndarray, segment_body: np.ndarray, foot_offset: np.ndarray) -> np.ndarray:

@@ -9,35 +9,42 @@ substeps (``substep``). Ground: a plane.
 
 Gradients. Newton's Featherstone solver keeps its mass matrix and its factorisation (``H``, ``L``) in buffers of the
 solver that every substep overwrites, so a ``wp.Tape`` over several substeps replays each substep's adjoint with the
-last substep's matrices: the tape's directional derivatives were 1-26 % from central finite differences over 4
-substeps of 10 ms and 7-48 % over 160 of 0.5 ms, within 0.1 % over one substep (measured on the CPU, Newton 1.8,
-the robot in the air). Here every substep
-is therefore taped and reversed on its own, recomputed from its starting state in the backward pass (the forward
-pass runs twice, its states are kept for one control step only).
+last substep's matrices (1-26 % from central finite differences over 4 substeps of 10 ms, within 0.1 % over one;
+the CPU, Newton 1.8, in the air). Every substep is therefore taped and reversed on its own, recomputed from its
+starting state in the backward pass (the forward pass runs twice; its states are kept for one control step only).
+And its ``eval_rigid_tau`` reads the external wrenches (here the contact forces) from ``body_f_ext`` and overwrites
+them there with their solve-frame form, which its adjoint then re-reads: the gradients of the contact forces' torque
+arms came out wrong (d(joint rates)/d(joint angles) over one 5 ms substep on the ground: +39.7 against -6.2 by
+finite differences). The backward pass puts the wrenches back before reversing each substep
+(:func:`public_wrench_kernel`).
 
 Checked against central finite differences on the CPU (``tests/test_differentiable.py``): in the air, over two
-control steps of 8 substeps, 0.1-0.4 % apart (the test allows 2 %). On the ground (one robot standing, random
-actions of one seed, d(base x + base z)/d(actions)): over one control step at 1 ms substeps 1-2 % apart; at 0.5 ms
-substeps the finite differences grew as 1/eps along one direction (0.0015 at eps 0.03, 0.028 at eps 0.001, the
-gradient 0.00063 at both substeps): there the rollout itself jumps, by about 5e-5 m, where a contact appears or
-changes between substeps (Newton's collision kernels have no adjoint: each substep's contact points are constants of
-its tape), and no derivative describes the jump. Over three control steps at 1 ms, with finite differences steady
-across eps, the gradient was 19-41 % off, which is not understood yet: gradients through ground contact over more than
-one control step are not to be trusted.
+control steps of 8 substeps, 0.1-0.4 % apart; one substep on the ground, d(joint rates)/d(joint angles), within 2 %;
+a small torch policy's parameters over two control steps of a robot dropped onto the ground (the feet land in the
+second), damping and friction on, within 0.2 % (the test allows 2 %). Measured beside the tests, same machine:
+eight closed-loop control steps (0.32 s) from that drop, 0.0-2.9 %; the frictionless, undamped drop over 120 ms,
+0.2-0.9 %. Finite differences themselves need care here: the rollout is float32, and at steps below about 0.01 in
+the actions their noise reaches the derivative's size over 100 substeps; and where the random actions make feet
+slip and stick, or contacts start and end, the rollout is not smooth at the step's scale (finite differences then
+vary by 10-30 % between steps of 0.005 and 0.04, and the gradient agrees with those of the smallest steps).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import newton
 import torch
 import warp as wp
 
-from hexnewton.config import EnvCfg
+from hexnewton.config import EnvCfg, PerturbCfg
 from hexnewton.errors import ConfigError
+from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import JOINT_NAMES, joint_command_signs
-from hexnewton.sim.kernels import commanded_torque
+from hexnewton.sim import perturbations
+from hexnewton.sim.geometry import robot_index, terrain_sampler
+from hexnewton.sim.kernels import commanded_torque, compute_observations_kernel
 from hexnewton.sim.scene import build_robot_builder
 
 
@@ -53,7 +60,8 @@ class DifferentiableCfg:
     # 1000, made the tape's gradient of the base's position non-finite within about 8 control steps of a robot
     # standing on the ground (0.5 ms substeps, CPU); at 100 it stayed bounded over 32
     mu: float = 1.0  # Coulomb friction coefficient of every contact
-    start_height: float = 0.15  # [m] of the base above the ground at the start, in the default pose
+    start_height: float | None = None  # [m] of the base above the ground at the start, in the default pose; None:
+    # standing, as HexapodEnv resets (its stand height + 5 mm)
 
 
 @wp.kernel
@@ -71,6 +79,24 @@ def torques_kernel(
     env, j = wp.tid()
     a = wp.clamp(actions[env, j], -action_clip, action_clip)
     joint_f[env * dofs_per_world + joint_dof[j]] = commanded_torque(command_sign[j] * a, torque_limit)
+
+
+@wp.kernel
+def public_wrench_kernel(
+    body_q_com: wp.array[wp.transform],
+    body_solve_origin: wp.array[wp.vec3],
+    body_f_ext: wp.array[wp.spatial_vector],
+):
+    """Put back, before a substep's tape is reversed, the external wrenches (contact forces [N] and torques [N·m]
+    about each body's centre of mass, world frame) that Featherstone's ``eval_rigid_tau`` reads from ``body_f_ext``
+    and then overwrites there with their solve-frame form: its adjoint re-reads the array, and found the overwritten
+    values (the gradients of a wrench's torque arm were then wrong: a constant 5 N on each tibia, in the air, gave
+    d(velocities)/d(joint angles) of the wrong sign)."""
+    b = wp.tid()
+    f = body_f_ext[b]
+    force = -wp.spatial_top(f)
+    arm = wp.transform_get_translation(body_q_com[b]) - body_solve_origin[b]
+    body_f_ext[b] = wp.spatial_vector(force, -wp.spatial_bottom(f) - wp.cross(arm, force))
 
 
 class DifferentiableHexapod:
@@ -94,16 +120,17 @@ class DifferentiableHexapod:
             )
         self.num_envs, self.device, self.control_dt = num_envs, device, control_dt
         self.action_clip, self.torque_limit = float(env_cfg.action_clip), float(env_cfg.torque_limit)
-        robot = build_robot_builder(env_cfg, height=cfg.start_height)
+        with wp.ScopedDevice(device):
+            self.index = robot_index(build_robot_builder(env_cfg), env_cfg.urdf)
+        height = self.index.stand_height + 0.005 if cfg.start_height is None else cfg.start_height
+        robot = build_robot_builder(env_cfg, height=height)
         robot.shape_material_ke = [cfg.contact_ke] * robot.shape_count
         robot.shape_material_kd = [cfg.contact_kd] * robot.shape_count
         robot.shape_material_kf = [cfg.contact_kf] * robot.shape_count
         robot.shape_material_mu = [cfg.mu] * robot.shape_count
-        labels = [label.split("/")[-1] for label in robot.joint_label]
-        joint_ids = [labels.index(name) for name in JOINT_NAMES]
         self.coords_per_world, self.dofs_per_world = robot.joint_coord_count, robot.joint_dof_count
-        self.joint_coords = [robot.joint_q_start[j] for j in joint_ids]  # in one world's joint_q
-        self.joint_dofs = [robot.joint_qd_start[j] for j in joint_ids]  # in one world's joint_qd
+        self.bodies_per_world = robot.body_count
+        self.joint_coords, self.joint_dofs = self.index.joint_coords, self.index.joint_dofs
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(robot, num_envs)
@@ -119,11 +146,44 @@ class DifferentiableHexapod:
             self.joint_dof = wp.array(self.joint_dofs, dtype=int)
             self.command_sign = wp.array(joint_command_signs(), dtype=float)
             self.actions = wp.zeros((num_envs, len(JOINT_NAMES)), dtype=float, requires_grad=True)
+            self._observation_buffers(env_cfg)
+
+    def _observation_buffers(self, env_cfg: EnvCfg) -> None:
+        """What HexapodEnv's observation kernel reads and writes, for the plane and no perturbation."""
+        n = self.num_envs
+        self.layout = ObservationLayout(ACTOR_TERMS)
+        self.segment_world_frame = int(env_cfg.segment_frame == "world")
+        self.contact_margin = float(env_cfg.contact_margin)
+        self.terrain = terrain_sampler(None)
+        self.perturb = perturbations.build([PerturbCfg()], n, self.layout.slices, self.layout.dim, self.control_dt)
+        self.obs_body_q = wp.zeros(n * self.bodies_per_world, dtype=wp.transform, requires_grad=True)
+        self.obs_body_qd = wp.zeros(n * self.bodies_per_world, dtype=wp.spatial_vector)  # the critic's extras only
+        self.obs_last_action = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
+        self.actor_obs = wp.zeros((n, self.layout.dim), dtype=float, requires_grad=True)
+        self.privileged_obs = wp.zeros((n, ObservationLayout(PRIVILEGED_TERMS).dim), dtype=float)
+        self.foot_contact = wp.zeros((n, 6), dtype=float)
+        self.env_seed = wp.zeros(n, dtype=int)
+        self.noise_count = wp.zeros(n, dtype=int)
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Every env standing in the default pose, ``start_height`` above the ground, at rest."""
         q = wp.to_torch(self.model.joint_q).detach().clone().view(self.num_envs, -1)
         return q, torch.zeros(self.num_envs, self.dofs_per_world, device=q.device)
+
+    def body_poses(self, joint_q: torch.Tensor) -> torch.Tensor:
+        """(num_envs, bodies, 7) body poses of ``joint_q`` (forward kinematics; not differentiable: for a rollout's
+        start)."""
+        with wp.ScopedDevice(self.device):
+            s = self.states[0]
+            s.joint_q.assign(wp.from_torch(joint_q.detach().reshape(-1).contiguous()))
+            newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
+            return wp.to_torch(s.body_q).clone().view(self.num_envs, -1, 7)
+
+    def observe(self, body_q: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
+        """(num_envs, obs dim) the actor's observation, by HexapodEnv's observation kernel (segment positions, foot
+        contacts, orientation, last action; ObservationLayout(ACTOR_TERMS)), differentiable in ``body_q``
+        (num_envs x bodies x 7) and ``last_action`` (the foot contacts, 0 or 1, carry no gradient)."""
+        return Observation.apply(self, body_q, last_action)
 
     def step(self, joint_q: torch.Tensor, joint_qd: torch.Tensor, actions: torch.Tensor):
         """One control step from (joint_q, joint_qd) under ``actions`` (num_envs x 18, in [-1, 1]): the next
@@ -195,6 +255,13 @@ class DifferentiableHexapod:
                 tape = wp.Tape()
                 with tape:
                     self._substep(i)
+                aux = self.states[i + 1]  # where Featherstone keeps substep i's intermediate arrays
+                wp.launch(
+                    public_wrench_kernel,
+                    dim=self.model.body_count,
+                    inputs=[aux.body_q_com, aux.body_solve_origin],
+                    outputs=[aux.body_f_ext],
+                )
                 tape.backward()
                 kept = {name: wp.clone(getattr(s, name).grad) for name in ("joint_q", "joint_qd", "body_q", "body_qd")}
                 joint_f_grad += wp.to_torch(self.control.joint_f.grad)
@@ -216,6 +283,66 @@ class DifferentiableHexapod:
                     getattr(s, name).grad.zero_()
         return grad_q_in, grad_qd_in, grad_actions
 
+    def _observe(self, body_q: torch.Tensor, last_action: torch.Tensor) -> None:
+        self.obs_body_q.assign(wp.from_torch(body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
+        self.obs_last_action.assign(wp.from_torch(last_action.detach().contiguous().float()))
+        sl = self.layout.slices
+        wp.launch(
+            compute_observations_kernel,
+            dim=self.num_envs,
+            inputs=[
+                self.obs_body_q,
+                self.obs_body_qd,
+                self.obs_last_action,
+                self.index.geometry,
+                self.terrain,
+                self.segment_world_frame,
+                self.contact_margin,
+                sl["segment_positions"].start,
+                sl["foot_contacts"].start,
+                sl["orientation"].start,
+                sl["last_action"].start,
+                self.perturb,
+                0,  # no observation noise
+                self.env_seed,
+                self.num_envs,
+                self.noise_count,
+            ],
+            outputs=[self.actor_obs, self.privileged_obs, self.foot_contact],
+        )
+
+    def observation_forward(self, body_q: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
+        with wp.ScopedDevice(self.device):
+            self._observe(body_q, last_action)
+        return wp.to_torch(self.actor_obs).clone()
+
+    def observation_backward(self, body_q, last_action, grad_obs) -> tuple[torch.Tensor, torch.Tensor]:
+        with wp.ScopedDevice(self.device):
+            tape = wp.Tape()
+            with tape:
+                self._observe(body_q, last_action)
+            self.actor_obs.grad.assign(wp.from_torch(grad_obs.detach().contiguous().float()))
+            tape.backward()
+            grad_body_q = wp.to_torch(self.obs_body_q.grad).clone().view(body_q.shape)
+            grad_action = wp.to_torch(self.obs_last_action.grad).clone()
+            tape.zero()
+        return grad_body_q, grad_action
+
+
+class Observation(torch.autograd.Function):
+    """HexapodEnv's actor observation of a :class:`DifferentiableHexapod`'s body poses, as a torch function."""
+
+    @staticmethod
+    def forward(ctx, sim: DifferentiableHexapod, body_q, last_action):
+        ctx.sim = sim
+        ctx.save_for_backward(body_q, last_action)
+        return sim.observation_forward(body_q, last_action)
+
+    @staticmethod
+    def backward(ctx, grad_obs):
+        body_q, last_action = ctx.saved_tensors
+        return None, *ctx.sim.observation_backward(body_q, last_action, grad_obs)
+
 
 class ControlStep(torch.autograd.Function):
     """One control step of a :class:`DifferentiableHexapod` as a torch function of (joint_q, joint_qd, actions)."""
@@ -235,3 +362,25 @@ class ControlStep(torch.autograd.Function):
 def base_progress(joint_q_before: torch.Tensor, joint_q_after: torch.Tensor) -> torch.Tensor:
     """[m] how far each env's base moved along +x (the paper's reward is its speed)."""
     return joint_q_after[:, 0] - joint_q_before[:, 0]
+
+
+def rollout_progress(
+    sim: DifferentiableHexapod,
+    policy: Callable[[torch.Tensor], torch.Tensor],
+    joint_q: torch.Tensor,
+    joint_qd: torch.Tensor,
+    horizon: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``horizon`` control steps of ``policy`` (actor observation -> actions in [-1, 1], a torch function) from
+    (joint_q, joint_qd), the observation and the actions as HexapodEnv makes them (the last action starts at 0):
+    each env's forward progress of the base [m] (the paper's velocity reward times the control step, summed),
+    differentiable in the policy's parameters; and the last (joint_q, joint_qd)."""
+    body_q = sim.body_poses(joint_q)
+    last_action = torch.zeros(sim.num_envs, len(JOINT_NAMES), device=joint_q.device)
+    progress = torch.zeros(sim.num_envs, device=joint_q.device)
+    for _ in range(horizon):
+        actions = policy(sim.observe(body_q, last_action))
+        q_next, joint_qd, body_q = sim.step(joint_q, joint_qd, actions)
+        progress = progress + base_progress(joint_q, q_next)
+        joint_q, last_action = q_next, actions
+    return progress, joint_q, joint_qd

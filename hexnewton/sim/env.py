@@ -25,11 +25,9 @@ from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import (
     JOINT_NAMES,
     LEG_NAMES,
-    LINK_NAMES,
-    NEIGHBOUR_RING,
-    joint_command_signs,
 )
 from hexnewton.sim import kernels, perturbations
+from hexnewton.sim.geometry import robot_index, terrain_sampler, transform_point
 from hexnewton.sim.kernels import REWARD_TERMS
 from hexnewton.sim.scene import (
     CAPACITY_OVERFLOW_BITS,
@@ -253,94 +251,20 @@ class HexapodEnv(VecEnv):
         return wp.array(mjc, dtype=int), wp.array(free, dtype=wp.vec2)
 
     def _robot_geometry(self, robot: newton.ModelBuilder) -> kernels.RobotGeometry:
-        joint_labels = [label.split("/")[-1] for label in robot.joint_label]
-        body_labels = [label.split("/")[-1] for label in robot.body_label]
-        joint_ids = [joint_labels.index(name) for name in JOINT_NAMES]
-        self.joint_ids = joint_ids  # the joints of JOINT_NAMES in one world's joints
-        self.joint_coords = [robot.joint_q_start[j] for j in joint_ids]  # their coordinates in one world's
-        segment_body = np.array([body_labels.index(link) for link in LINK_NAMES], dtype=np.int32).reshape(6, 3)
-        # collision shapes: foot = the sphere on each tibia link, capsules of femur and tibia, body box
-        shape_type = np.asarray(robot.shape_type)
-        shape_body = np.asarray(robot.shape_body)
-        shape_scale = np.asarray(robot.shape_scale, dtype=np.float64)
-        base = body_labels.index("base_link")
-
-        def shapes(body: int, kind: int) -> list[int]:
-            return [s for s in range(robot.shape_count) if shape_body[s] == body and shape_type[s] == kind]
-
-        tibia = int(segment_body[0, 2])
-        foot = shapes(tibia, int(newton.GeoType.SPHERE))
-        tibia_caps = shapes(tibia, int(newton.GeoType.CAPSULE))
-        femur_caps = shapes(int(segment_body[0, 1]), int(newton.GeoType.CAPSULE))
-        box = shapes(base, int(newton.GeoType.BOX))
-        if not (foot and tibia_caps and femur_caps and box):
-            raise ConfigError(
-                f"URDF '{self.cfg.urdf}' needs a sphere foot and a capsule on each tibia, a capsule on each femur "
-                "and a box on the base"
-            )
-        foot_xform = robot.shape_transform[foot[0]]
+        index = robot_index(robot, self.cfg.urdf)
+        self.joint_ids, self.joint_coords = index.joint_ids, index.joint_coords
         self._np_geometry = {
-            "segment_body": segment_body,
-            "foot_offset": np.array(foot_xform[:3], dtype=np.float64),
-            "foot_radius": float(shape_scale[foot[0]][0]),
+            "segment_body": index.segment_body,
+            "foot_offset": index.foot_offset,
+            "foot_radius": index.foot_radius,
         }
-        lower = np.array([robot.joint_limit_lower[robot.joint_qd_start[j]] for j in joint_ids], dtype=np.float32)
-        upper = np.array([robot.joint_limit_upper[robot.joint_qd_start[j]] for j in joint_ids], dtype=np.float32)
-        default_q = np.clip(np.zeros(len(JOINT_NAMES), dtype=np.float32), lower, upper)
-        # standing height: the base above the lowest foot bottom in the default pose
-        fk_state = self._default_pose_body_q(robot, joint_ids, default_q)
-        foot_z = [
-            _transform_point(fk_state[segment_body[leg, 2]], self._np_geometry["foot_offset"])[2] for leg in range(6)
-        ]
-        stand_height = float(fk_state[base][2] - (min(foot_z) - self._np_geometry["foot_radius"]))
-        pairs = sorted(
-            {tuple(sorted((LEG_NAMES.index(a), LEG_NAMES.index(b)))) for a, ns in NEIGHBOUR_RING.items() for b in ns}
-        )
-
-        geo = kernels.RobotGeometry()
-        geo.bodies_per_world = robot.body_count
-        geo.coords_per_world = robot.joint_coord_count
-        geo.dofs_per_world = robot.joint_dof_count
-        geo.segment_body = wp.array(segment_body, dtype=int)
-        geo.joint_coord = wp.array(self.joint_coords, dtype=int)
-        geo.joint_dof = wp.array([robot.joint_qd_start[j] for j in joint_ids], dtype=int)
-        geo.command_sign = wp.array(joint_command_signs(), dtype=float)
-        geo.joint_lower = wp.array(lower, dtype=float)
-        geo.joint_upper = wp.array(upper, dtype=float)
-        geo.default_q = wp.array(default_q, dtype=float)
-        geo.leg_pairs = wp.array(np.array(pairs, dtype=np.int32), dtype=int)
-        geo.foot_offset = wp.vec3(*self._np_geometry["foot_offset"])
-        geo.foot_radius = self._np_geometry["foot_radius"]
-        geo.femur_radius = float(shape_scale[femur_caps[0]][0])
-        geo.tibia_radius = float(shape_scale[tibia_caps[0]][0])
-        geo.body_half_extents = wp.vec3(*[float(v) for v in shape_scale[box[0]][:3]])
-        self.joint_lower, self.joint_upper, self.default_q = lower, upper, default_q
-        self.stand_height = stand_height
-        return geo
-
-    @staticmethod
-    def _default_pose_body_q(robot: newton.ModelBuilder, joint_ids: list[int], default_q: np.ndarray) -> np.ndarray:
-        model = robot.finalize(device="cpu")
-        q = model.joint_q.numpy()
-        q[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-        for j, value in zip(joint_ids, default_q):
-            q[robot.joint_q_start[j]] = value
-        state = model.state()
-        newton.eval_fk(model, wp.array(q, dtype=float, device="cpu"), model.joint_qd, state)
-        return state.body_q.numpy()
-
-    def _terrain_sampler(self) -> kernels.TerrainSampler:
-        sampler = kernels.TerrainSampler()
-        t = self.terrain
-        sampler.heights = wp.array(t.heights if t.heights is not None else np.zeros((2, 2), np.float32), dtype=float)
-        sampler.size_x = float(t.size_x or 1.0)
-        sampler.size_y = float(t.size_y or 1.0)
-        sampler.is_plane = int(t.is_plane)
-        return sampler
+        self.joint_lower, self.joint_upper, self.default_q = index.joint_lower, index.joint_upper, index.default_q
+        self.stand_height = index.stand_height
+        return index.geometry
 
     def _build_buffers(self) -> None:
         n, cfg = self.num_envs, self.cfg
-        self.terrain_sampler = self._terrain_sampler()
+        self.terrain_sampler = terrain_sampler(self.terrain)
         tc = kernels.TerminationConfig()
         tc.max_episode_length = cfg.episode_length
         tc.self_collision = int(cfg.terminate_on_self_collision)
@@ -781,7 +705,7 @@ class HexapodEnv(VecEnv):
         seg = self._np_geometry["segment_body"]
         return np.stack(
             [
-                [_transform_point(poses[e, seg[leg, 2]], self._np_geometry["foot_offset"]) for leg in range(6)]
+                [transform_point(poses[e, seg[leg, 2]], self._np_geometry["foot_offset"]) for leg in range(6)]
                 for e in range(self.num_envs)
             ]
         )
@@ -808,15 +732,3 @@ def per_world_float_rows(data, num_worlds: int) -> list[wp.array]:
             width = a.size * wp.types.type_size_in_bytes(a.dtype) // 4 // num_worlds
             views.append(wp.array(ptr=a.ptr, dtype=wp.float32, shape=(num_worlds, width), device=a.device, copy=False))
     return views
-
-
-def rotate_vectors(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v`` (..., 3) by quaternions (..., 4) in Newton's xyzw order (NumPy, host side)."""
-    quat, v = np.asarray(quat, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    u, w = quat[..., :3], quat[..., 3:4]
-    return v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
-
-
-def _transform_point(pose: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """Apply a Newton pose (x, y, z, qx, qy, qz, qw) to a point."""
-    return np.asarray(pose[:3], dtype=np.float64) + rotate_vectors(pose[3:7], point)

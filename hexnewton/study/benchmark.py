@@ -164,6 +164,108 @@ def bench_robustness(study: str, perturbations: str | None, episodes: int, steps
     }
 
 
+def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
+    """The differentiable robot (``hexnewton.sim.differentiable``) standing on the ground under random torques:
+    ``horizon`` control steps forward alone, then forward and backward (the gradient of the base's progress with
+    respect to every action), and the memory the backward pass keeps per env and control step."""
+    from hexnewton.sim.differentiable import DifferentiableHexapod, base_progress
+
+    sim = DifferentiableHexapod(cfg.env, num_envs, device=device)
+    q0, qd0 = sim.initial_state()
+    generator = torch.Generator(device=q0.device).manual_seed(0)
+    actions = (torch.rand(horizon, num_envs, 18, generator=generator, device=q0.device) * 2 - 1) * 0.5
+
+    def rollout(a: torch.Tensor) -> torch.Tensor:
+        q, qd = q0, qd0
+        for t in range(horizon):
+            q, qd, _ = sim.step(q, qd, a[t])
+        return base_progress(q0, q).sum()
+
+    def timed(fn) -> float:
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        fn()
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        return time.perf_counter() - start
+
+    leaf = actions.clone().requires_grad_(True)
+    compile_s = timed(lambda: rollout(leaf).backward())  # kernels compiled, both ways
+    with torch.no_grad():
+        forward_s = timed(lambda: rollout(actions))
+    before = device_memory_used(device)
+    peak = {}
+
+    def forward_and_backward() -> None:
+        loss = rollout(leaf)
+        peak["bytes"] = device_memory_used(device) - before  # what the graph keeps until backward
+        loss.backward()
+
+    leaf.grad = None
+    both_s = timed(forward_and_backward)
+    env_steps = num_envs * horizon
+    return {
+        "mode": "differentiable",
+        "num_envs": num_envs,
+        "horizon": horizon,
+        "substeps_per_control_step": sim.substeps,
+        "compile_s": compile_s,
+        "forward_s": forward_s,
+        "forward_backward_s": both_s,
+        "backward_over_forward": both_s / forward_s,
+        "forward_env_steps_per_s": env_steps / forward_s,
+        "forward_backward_env_steps_per_s": env_steps / both_s,
+        "graph_bytes_per_env_step": peak["bytes"] / env_steps if device.startswith("cuda") else None,
+        "gradient_finite": bool(torch.isfinite(leaf.grad).all()),
+    }
+
+
+def bench_walking_gap(checkpoint: str, steps: int, device: str) -> dict:
+    """A trained controller's deterministic walk on flat ground, ``steps`` control steps from standing, in the
+    MuJoCo Warp environment and on the differentiable robot: how far each base went [m] along +x."""
+    from tensordict import TensorDict
+
+    from hexnewton.evaluation.episodes import config_from_checkpoint, load_actor
+    from hexnewton.sim.differentiable import DifferentiableHexapod, rollout_progress
+    from hexnewton.sim.env import HexapodEnv
+
+    cfg = config_from_checkpoint(
+        checkpoint, {"terrain": "flat", "env.init_joint_noise": 0.0, "num_envs": 1, "device": device}
+    )
+    env = HexapodEnv(cfg.env, 1, device=device, seed=0)
+    obs = env.get_observations()
+    actor = load_actor(checkpoint, obs, device)
+    x0 = float(env.state_0.body_q.numpy()[0][0])  # the base's pose comes first
+    ended = None
+    with torch.no_grad():
+        for t in range(steps):
+            obs, _, dones, _ = env.step(actor(obs))
+            if bool(dones[0]) and ended is None:
+                ended = t + 1
+                break
+    x1 = float(env.state_0.body_q.numpy()[0][0]) if ended is None else float("nan")
+    sim = DifferentiableHexapod(cfg.env, 1, device=device)
+    q0, qd0 = sim.initial_state()
+
+    def policy(o: torch.Tensor) -> torch.Tensor:
+        return actor(TensorDict({"policy": o}, batch_size=[o.shape[0]]))
+
+    with torch.no_grad():
+        progress, q, _ = rollout_progress(sim, policy, q0, qd0, steps)
+    return {
+        "mode": "differentiable_walk",
+        "controller": str(checkpoint),
+        "steps": steps,
+        "seconds": steps * sim.control_dt,
+        "mujoco_warp_m": x1 - x0,
+        "mujoco_warp_episode_ended_at": ended,
+        "differentiable_m": float(progress[0]),
+        "differentiable_final_height_m": float(q[0, 2]),
+        "substep_s": sim.cfg.substep,
+    }
+
+
 def bench_train(cfg, num_envs: int, iterations: int, device: str) -> dict:
     from hexnewton.rl.training import build_training
 
@@ -767,6 +869,10 @@ def main(argv: list[str]) -> int:
             elif mode == "robustness":  # the grid's own simulators: num_envs and the task do not apply
                 save(bench_robustness(args.study, args.perturbations, args.episodes, args.grid_steps, args.device))
                 break
+            elif mode == "differentiable":
+                save(bench_differentiable(cfg, num_envs, args.horizon, args.device))
+                if args.controller and num_envs == args.num_envs[-1]:
+                    save(bench_walking_gap(args.controller, args.steps, args.device))
             elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)
                 for record in bench_leg_layers(cfg, num_envs, 20, args.device):
                     save(record)

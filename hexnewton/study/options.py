@@ -141,6 +141,7 @@ MODES = (
     "profile",
     "perturbations",
     "robustness",
+    "differentiable",
 )
 
 BENCHMARK_OPTIONS = [
@@ -164,6 +165,14 @@ BENCHMARK_OPTIONS = [
         "robustness mode: the grid's perturbations, comma-separated (unset: all of scripts/robustness.py)",
     ),
     Option("episodes", int, 100, "robustness mode: episodes per controller and level", minimum=1),
+    Option("horizon", int, 32, "differentiable mode: control steps of the rollout differentiated", minimum=1),
+    Option(
+        "controller",
+        str,
+        None,
+        "differentiable mode: a trained controller's checkpoint, walked `steps` control steps on flat ground by "
+        "MuJoCo Warp and by the differentiable robot (the gap between the two)",
+    ),
     Option(
         "grid_steps", int, None, "robustness mode: control steps per episode at most (unset: its length)", minimum=1
     ),
