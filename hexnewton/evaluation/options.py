@@ -46,3 +46,26 @@ EVALUATE_OPTIONS = [
     Option("replace", bool, False, "replace an earlier evaluation at out (once the new one is complete)"),
     Option("verbose", bool, False, "print rsl-rl's model summary while loading"),
 ]
+
+COUPLING_OPTIONS = [
+    Option(
+        "controllers",
+        str,
+        None,
+        "trained controllers' checkpoints (model_<N>.pt), comma-separated: one matrix each",
+        required=True,
+        listed=True,
+    ),
+    Option(
+        "states",
+        int,
+        4,
+        "states from the controller's own episodes the matrix is averaged over (one per env)",
+        minimum=1,
+    ),
+    Option("warmup", int, 50, "control steps walked in MuJoCo Warp before the first state is taken", minimum=0),
+    Option("every", int, 25, "control steps between two states of one episode", minimum=1),
+    Option("horizon", int, 8, "control steps of the differentiable rollout from each state", minimum=1),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("out", str, "logs/coupling", "the directory coupling.json and coupling.png are written to"),
+]

@@ -52,8 +52,10 @@ from hexnewton.sim.scene import build_robot_builder
 class DifferentiableCfg:
     """The soft contact and the substeps of the differentiable robot (``hexnewton.sim.differentiable``)."""
 
-    substep: float = 0.0005  # [s] Featherstone substep; the control step (env.physics_dt x env.decimation) is cut
-    # into round(control step / substep) of them
+    substep: float = 0.00025  # [s] Featherstone substep; the control step (env.physics_dt x env.decimation) is cut
+    # into round(control step / substep) of them. At 0.5 ms the backward pass diverged within six control steps
+    # from states of a walking controller (gradient norms to 1e18, with contact_kf and contact_kd 30 or 100 alike);
+    # at 0.25 ms it stayed below 0.13 over sixteen (the CPU, a study controller's states on flat ground)
     contact_ke: float = 2.5e3  # [N/m] normal stiffness of a shape's contact with the ground (Newton's default)
     contact_kd: float = 100.0  # [N·s/m] normal damping (Newton's default)
     contact_kf: float = 100.0  # [N·s/m] friction force per slip speed below the Coulomb limit. Newton's default,

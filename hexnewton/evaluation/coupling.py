@@ -1,0 +1,210 @@
+"""How strongly the legs are coupled: for a trained controller, the 6 x 7 matrix of how each leg's actions move each
+leg's stroke (and the body's progress) over a short horizon, by gradients through the differentiable robot
+(:mod:`hexnewton.sim.differentiable`), averaged over states from the controller's own episodes.
+
+Entry (i, j) is the root-mean-square, over the states, of the norm of d(stroke_j)/d(actions of leg i) [m per unit
+action]: leg i's three actions at every control step of the horizon, each disturbed by an additive term whose
+gradient is taken at zero. A leg's stroke is how far its foot moved backward relative to the base, along the base's
+x axis, over the horizon [m] (a planted foot's stroke is what it pushes the body forward by); column 6 is the base's
+forward progress [m]. ``closed_loop``: the controller sees the disturbed robot and acts on it (the coupling through
+the body and through the controller's inputs); otherwise its actions are those of the undisturbed rollout (the
+coupling through the body alone).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hexnewton.errors import ConfigError
+from hexnewton.robot import JOINT_NAMES, LEG_NAMES
+from hexnewton.sim.differentiable import DifferentiableHexapod
+
+OUTPUTS = (*LEG_NAMES, "body")
+"""The matrix's columns: the six legs' strokes, then the base's forward progress."""
+
+
+def leg_of_joint() -> list[int]:
+    """The leg (index into LEG_NAMES) of each of JOINT_NAMES' 18 joints."""
+    return [LEG_NAMES.index(name.split("_")[0]) for name in JOINT_NAMES]
+
+
+def strokes(sim: DifferentiableHexapod, body_q: torch.Tensor) -> torch.Tensor:
+    """(envs, 6) each foot's position along the base's x axis [m], relative to the base (differentiable)."""
+    base = body_q[:, 0]
+    tibia = body_q[:, torch.as_tensor(sim.index.segment_body[:, 2])]
+    foot = _apply(tibia, torch.as_tensor(sim.index.foot_offset, dtype=body_q.dtype))
+    heading = _rotate(base[:, 3:7], torch.tensor([1.0, 0.0, 0.0], dtype=body_q.dtype))
+    return ((foot - base[:, None, :3]) * heading[:, None, :]).sum(-1)
+
+
+def coupling_matrix(
+    sim: DifferentiableHexapod,
+    policy: Callable[[torch.Tensor], torch.Tensor],
+    joint_q: torch.Tensor,
+    joint_qd: torch.Tensor,
+    horizon: int,
+    closed_loop: bool = True,
+) -> np.ndarray:
+    """(6, 7) the coupling of ``policy`` from the states (joint_q, joint_qd), one per env of ``sim`` (see the
+    module's docstring)."""
+    n = sim.num_envs
+    disturbance = torch.zeros(horizon, n, len(JOINT_NAMES), requires_grad=True, device=joint_q.device)
+    body_q = sim.body_poses(joint_q)
+    start_stroke, start_x = strokes(sim, body_q), joint_q[:, 0]
+    last_action = torch.zeros(n, len(JOINT_NAMES), device=joint_q.device)
+    q, qd = joint_q, joint_qd
+    for t in range(horizon):
+        obs = sim.observe(body_q, last_action)
+        actions = policy(obs) if closed_loop else policy(obs).detach()
+        actions = actions + disturbance[t]
+        q, qd, body_q = sim.step(q, qd, actions)
+        last_action = actions
+    outputs = torch.cat([start_stroke - strokes(sim, body_q), (q[:, 0] - start_x)[:, None]], dim=1)  # (n, 7)
+    legs = torch.as_tensor(leg_of_joint(), device=joint_q.device)
+    matrix = np.zeros((6, len(OUTPUTS)))
+    for j in range(len(OUTPUTS)):
+        (grad,) = torch.autograd.grad(outputs[:, j].sum(), disturbance, retain_graph=j < len(OUTPUTS) - 1)
+        for i in range(6):
+            per_state = grad[:, :, legs == i].pow(2).sum(dim=(0, 2)).sqrt()  # (n,): norm over steps and joints
+            matrix[i, j] = float(per_state.pow(2).mean().sqrt())
+    return matrix
+
+
+def cross_leg_share(matrix: np.ndarray) -> float:
+    """The share of the legs' strokes' response that is to other legs' actions: the off-diagonal sum of the 6 x 6
+    leg block over its whole sum (0: each leg moves only its own stroke; 5/6: no leg is special)."""
+    legs = np.asarray(matrix)[:, :6]
+    return float((legs.sum() - np.trace(legs)) / legs.sum())
+
+
+def _rotate(quat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate ``v`` by unit quaternions (..., 4) in Newton's (x, y, z, w) order."""
+    u, w = quat[..., :3], quat[..., 3:4]
+    v = v.expand_as(u)
+    return v + 2.0 * w * torch.cross(u, v, dim=-1) + 2.0 * torch.cross(u, torch.cross(u, v, dim=-1), dim=-1)
+
+
+def _apply(pose: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """Apply Newton poses (..., 7) to a point (3,)."""
+    return pose[..., :3] + _rotate(pose[..., 3:7], point)
+
+
+def episode_states(checkpoint: str, states: int, warmup: int, every: int, device: str):
+    """(joint_q, joint_qd) of ``states`` states of the controller's deterministic episodes on flat ground in the MuJoCo
+    Warp environment, and its actor and config: ``states`` envs from the evaluation's starts (every joint moved by
+    up to EVAL_INIT_JOINT_NOISE), env k's state taken after ``warmup + k * every`` control steps, so that they fall
+    at different phases of the gait; an env whose episode ends before gives none."""
+    from hexnewton.config import EVAL_INIT_JOINT_NOISE
+    from hexnewton.evaluation.episodes import config_from_checkpoint, load_actor
+    from hexnewton.sim.env import HexapodEnv
+
+    overrides = {"terrain": "flat", "num_envs": states, "device": device, "env.init_joint_noise": EVAL_INIT_JOINT_NOISE}
+    cfg = config_from_checkpoint(checkpoint, overrides)
+    env = HexapodEnv(cfg.env, states, device=device, seed=0)
+    obs = env.get_observations()
+    actor = load_actor(checkpoint, obs, device)
+    alive = torch.ones(states, dtype=torch.bool)
+    taken: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+    with torch.no_grad():
+        for step in range(1, warmup + every * (states - 1) + 1):
+            obs, _, dones, _ = env.step(actor(obs))
+            alive &= ~dones.bool().cpu()
+            k, late = divmod(step - warmup, every)
+            if step >= warmup and late == 0 and alive[k]:
+                q = torch.as_tensor(env.state_0.joint_q.numpy()).view(states, -1)[k]
+                qd = torch.as_tensor(env.state_0.joint_qd.numpy()).view(states, -1)[k]
+                taken[k] = (q, qd)
+    if not taken:
+        raise RuntimeError(f"{checkpoint}: no episode lasted {warmup} control steps to take a state from")
+    q = torch.stack([taken[k][0] for k in sorted(taken)])
+    qd = torch.stack([taken[k][1] for k in sorted(taken)])
+    return q.to(device), qd.to(device), actor, cfg
+
+
+def main(argv: list[str]) -> int:
+    import datetime
+    import json
+    from pathlib import Path
+
+    from tensordict import TensorDict
+
+    from hexnewton.cli import parse_options
+    from hexnewton.config import resolve_device
+    from hexnewton.evaluation.options import COUPLING_OPTIONS
+    from hexnewton.study.benchmark import device_name
+
+    args, _ = parse_options(argv, COUPLING_OPTIONS)
+    device = resolve_device(args["device"])
+    out = Path(args["out"])
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoints = [c for c in args["controllers"].split(",") if c]
+    missing = [c for c in checkpoints if not Path(c).is_file()]
+    if missing:
+        raise ConfigError(f"controllers: no checkpoint file {', '.join(missing)}")
+    records = []
+    for checkpoint in checkpoints:
+        q, qd, actor, cfg = episode_states(checkpoint, args["states"], args["warmup"], args["every"], device)
+        sim = DifferentiableHexapod(cfg.env, len(q), device=device)
+
+        def policy(obs: torch.Tensor) -> torch.Tensor:
+            return actor(TensorDict({"policy": obs}, batch_size=[obs.shape[0]]))
+
+        record = {"controller": str(checkpoint), "arch": str(cfg.arch), "states": len(q), "horizon": args["horizon"]}
+        for closed in (True, False):
+            matrix = coupling_matrix(sim, policy, q, qd, args["horizon"], closed_loop=closed)
+            kind = "closed_loop" if closed else "through_the_body"
+            record[kind] = matrix.round(6).tolist()
+            record[f"{kind}_cross_leg_share"] = round(cross_leg_share(matrix), 4)
+            print(f"{checkpoint} ({cfg.arch}, {'closed loop' if closed else 'through the body'}):", flush=True)
+            print(format_matrix(matrix), flush=True)
+        records.append(record)
+    summary = {
+        "rows": "the leg whose actions are disturbed",
+        "columns": list(OUTPUTS),
+        "units": "m per unit action (RMS over states of the gradient's norm over the horizon's steps and the leg's "
+        "3 joints)",
+        "device": device_name(device),
+        "date": datetime.date.today().isoformat(),
+        "controllers": records,
+    }
+    (out / "coupling.json").write_text(json.dumps(summary, indent=1))
+    plot(records, out / "coupling.png")
+    print(f"wrote {out / 'coupling.json'} and {out / 'coupling.png'}")
+    return 0
+
+
+def format_matrix(matrix: np.ndarray) -> str:
+    lines = ["        " + " ".join(f"{name:>8}" for name in OUTPUTS)]
+    for i, row in enumerate(matrix):
+        lines.append(f"{LEG_NAMES[i]:>6}  " + " ".join(f"{v:8.4f}" for v in row))
+    return "\n".join(lines)
+
+
+def plot(records: list[dict], path) -> None:
+    """One heat map per controller and kind of coupling (rows: the leg disturbed; columns: what moved)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = ("closed_loop", "through_the_body")
+    fig, axes = plt.subplots(len(records), 2, figsize=(9, 3.6 * len(records)), squeeze=False)
+    top = max(max(max(row) for row in r[k]) for r in records for k in kinds) or 1.0
+    for r, record in enumerate(records):
+        for c, kind in enumerate(kinds):
+            ax = axes[r, c]
+            image = ax.imshow(np.array(record[kind]), cmap="viridis", vmin=0.0, vmax=top)
+            ax.set_xticks(range(len(OUTPUTS)), OUTPUTS)
+            ax.set_yticks(range(6), LEG_NAMES)
+            ax.set_xlabel("stroke of (m), or the body's progress")
+            ax.set_ylabel("leg disturbed")
+            name = Path(record["controller"]).parent.name
+            ax.set_title(f"{name}: {kind.replace('_', ' ')}", fontsize=9)
+            fig.colorbar(image, ax=ax, shrink=0.8, label="m per unit action")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
