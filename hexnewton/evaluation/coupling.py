@@ -200,7 +200,7 @@ def plot(records: list[dict], path) -> None:
             image = ax.imshow(np.array(record[kind]), cmap="viridis", vmin=0.0, vmax=top)
             ax.set_xticks(range(len(OUTPUTS)), OUTPUTS)
             ax.set_yticks(range(6), LEG_NAMES)
-            ax.set_xlabel("stroke of (m), or the body's progress")
+            ax.set_xlabel("the leg whose stroke moved, or the body's progress")
             ax.set_ylabel("leg disturbed")
             name = Path(record["controller"]).parent.name
             ax.set_title(f"{name}: {kind.replace('_', ' ')}", fontsize=9)
