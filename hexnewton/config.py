@@ -408,6 +408,18 @@ def resolve_device(device: str) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def device_name(device: str) -> str:
+    """What results record as the machine of ``device``: the GPU's name for a cuda device, else the CPU's kind and
+    torch's thread count."""
+    import platform
+
+    import torch
+
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(torch.device(device))
+    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
 def validate_env(env: EnvCfg | DictConfig) -> None:
     """Checks of an env config's values that its types alone do not catch (the config loader and HexapodEnv, which
     may be given an EnvCfg directly, both call it)."""

@@ -133,9 +133,8 @@ def main(argv: list[str]) -> int:
     from tensordict import TensorDict
 
     from hexnewton.cli import parse_options
-    from hexnewton.config import resolve_device
+    from hexnewton.config import device_name, resolve_device
     from hexnewton.evaluation.options import COUPLING_OPTIONS
-    from hexnewton.study.benchmark import device_name
 
     args, _ = parse_options(argv, COUPLING_OPTIONS)
     device = resolve_device(args["device"])

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import platform
 import re
 import shutil
 import sys
@@ -17,15 +16,9 @@ from types import SimpleNamespace
 import torch
 
 from hexnewton.cli import package_versions, parse_options
-from hexnewton.config import CONFIG_KEYS, load_config, resolve_device
+from hexnewton.config import CONFIG_KEYS, device_name, load_config, resolve_device
 from hexnewton.errors import ConfigError
 from hexnewton.study.options import BENCHMARK_OPTIONS
-
-
-def device_name(device: str) -> str:
-    if device.startswith("cuda"):
-        return torch.cuda.get_device_name(torch.device(device))
-    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
 
 
 def synchronize(device: str) -> None:
