@@ -27,11 +27,6 @@ OUTPUTS = (*LEG_NAMES, "body")
 """The matrix's columns: the six legs' strokes, then the base's forward progress."""
 
 
-def leg_of_joint() -> list[int]:
-    """The leg (index into LEG_NAMES) of each of JOINT_NAMES' 18 joints."""
-    return [LEG_NAMES.index(name.split("_")[0]) for name in JOINT_NAMES]
-
-
 def strokes(sim: DifferentiableHexapod, body_q: torch.Tensor) -> torch.Tensor:
     """(envs, 6) each foot's position along the base's x axis [m], relative to the base (differentiable)."""
     base = body_q[:, 0]
@@ -64,13 +59,12 @@ def coupling_matrix(
         q, qd, body_q = sim.step(q, qd, actions)
         last_action = actions
     outputs = torch.cat([start_stroke - strokes(sim, body_q), (q[:, 0] - start_x)[:, None]], dim=1)  # (n, 7)
-    legs = torch.as_tensor(leg_of_joint(), device=joint_q.device)
-    matrix = np.zeros((6, len(OUTPUTS)))
+    matrix = np.zeros((len(LEG_NAMES), len(OUTPUTS)))
     for j in range(len(OUTPUTS)):
         (grad,) = torch.autograd.grad(outputs[:, j].sum(), disturbance, retain_graph=j < len(OUTPUTS) - 1)
-        for i in range(6):
-            per_state = grad[:, :, legs == i].pow(2).sum(dim=(0, 2)).sqrt()  # (n,): norm over steps and joints
-            matrix[i, j] = float(per_state.pow(2).mean().sqrt())
+        # JOINT_NAMES go leg by leg: (steps, envs, legs, joints of a leg); each state's norm over steps and joints
+        per_state = grad.view(horizon, n, len(LEG_NAMES), -1).pow(2).sum(dim=(0, 3)).sqrt()
+        matrix[:, j] = per_state.pow(2).mean(dim=0).sqrt().cpu().numpy()
     return matrix
 
 

@@ -174,29 +174,27 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
             q, qd, _ = sim.step(q, qd, a[t])
         return base_progress(q0, q).sum()
 
-    def timed(fn) -> float:
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
+    def timed(fn):
+        """(seconds, what ``fn`` returned), the device's queue drained before and after."""
+        synchronize(device)
         start = time.perf_counter()
-        fn()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        return time.perf_counter() - start
+        value = fn()
+        synchronize(device)
+        return time.perf_counter() - start, value
+
+    def forward_and_backward() -> int:
+        loss = rollout(leaf)
+        kept = device_memory_used(device) - before  # what the graph keeps until backward
+        loss.backward()
+        return kept
 
     leaf = actions.clone().requires_grad_(True)
-    compile_s = timed(lambda: rollout(leaf).backward())  # kernels compiled, both ways
+    compile_s, _ = timed(lambda: rollout(leaf).backward())  # kernels compiled, both ways
     with torch.no_grad():
-        forward_s = timed(lambda: rollout(actions))
+        forward_s, _ = timed(lambda: rollout(actions))
     before = device_memory_used(device)
-    peak = {}
-
-    def forward_and_backward() -> None:
-        loss = rollout(leaf)
-        peak["bytes"] = device_memory_used(device) - before  # what the graph keeps until backward
-        loss.backward()
-
     leaf.grad = None
-    both_s = timed(forward_and_backward)
+    both_s, graph_bytes = timed(forward_and_backward)
     env_steps = num_envs * horizon
     return {
         "mode": "differentiable",
@@ -209,7 +207,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
         "backward_over_forward": both_s / forward_s,
         "forward_env_steps_per_s": env_steps / forward_s,
         "forward_backward_env_steps_per_s": env_steps / both_s,
-        "graph_bytes_per_env_step": peak["bytes"] / env_steps if device.startswith("cuda") else None,
+        "graph_bytes_per_env_step": graph_bytes / env_steps if device.startswith("cuda") else None,
         "gradient_finite": bool(torch.isfinite(leaf.grad).all()),
     }
 
@@ -234,7 +232,7 @@ def bench_walking_gap(checkpoint: str, steps: int, device: str) -> dict:
     with torch.no_grad():
         for t in range(steps):
             obs, _, dones, _ = env.step(actor(obs))
-            if bool(dones[0]) and ended is None:
+            if bool(dones[0]):
                 ended = t + 1
                 break
     x1 = float(env.state_0.body_q.numpy()[0][0]) if ended is None else float("nan")
