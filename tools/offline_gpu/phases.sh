@@ -42,6 +42,7 @@
 #   robustness  scripts/robustness.py's grid for results/study and results/study_paper (40 levels x 60 controllers each)
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
 #   robustness_bench  the robustness grid of results/study timed alone (benchmark.py mode=robustness), first on the card
+#   differentiable  the differentiable robot on the card (benchmark.py mode=differentiable) and 8 controllers' coupling
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
@@ -61,8 +62,8 @@
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.txz (all but
-# checkpoints and traces; on a restored machine hx_new.txz: only what changed since `restore`), hx_ckpt.tgz (newest checkpoints), study_partial.tgz (an unfinished study's finished parts),
-# hx_traces.tgz (profiler traces), warp_cache.tgz (Warp's kernel cache). What does not fit is named on stderr;
+# checkpoints and traces; on a restored machine hx_new.txz: only what changed since `restore`), hx_ckpt.tgz (newest
+# checkpoints), study_partial.tgz (an unfinished study's finished parts), hx_traces.tgz (profiler traces), warp_cache.tgz (Warp's kernel cache). What does not fit is named on stderr;
 # PACK_SKIP=hx_ckpt,warp_cache (say) leaves archives out.
 set -u
 HX=${HX:-/tmp/hx}
@@ -442,15 +443,10 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
   # xz on all cores: a study's progress.csv files (35 MB for 60 learners at 5000 updates) pack 2.2x smaller than gzip.
   # On a restored machine only what changed since `restore` (hx_new.txz): the rest is where the restored files came
   # from, and a whole hx_small.txz once crowded the checkpoints out of the 64 MiB (prepare.py resume= merges the two)
-  local small=hx_small.txz
-  if [ -f "$HX/.restored" ]; then
-    small=hx_new.txz
-    (cd "$HX" && find . -type f -newer .restored ! -name '*.pt' ! -name 'events.out.tfevents*' \
-       ! -name '*trace.json.gz' ! -name driver.pid -print0 | XZ_OPT="-T0 -6" tar cJf "$stage/$small" --null -T -)
-  else
-    XZ_OPT="-T0 -6" tar cJf "$stage/$small" -C "$HX" --exclude='*.pt' --exclude='events.out.tfevents*' \
-      --exclude='*trace.json.gz' .
-  fi
+  local small=hx_small.txz newer=()
+  if [ -f "$HX/.restored" ]; then small=hx_new.txz newer=(-newer .restored); fi
+  (cd "$HX" && find . -type f "${newer[@]}" ! -name '*.pt' ! -name 'events.out.tfevents*' ! -name '*trace.json.gz' \
+     ! -name driver.pid -print0 | XZ_OPT="-T0 -6" tar cJf "$stage/$small" --null -T -)
   # the newest checkpoint of every run directory (of the study only while it is unfinished)
   (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
      ls -v "$d"/model_*.pt | tail -1
