@@ -29,10 +29,11 @@ OUTPUTS = (*LEG_NAMES, "body")
 
 def strokes(sim: DifferentiableHexapod, body_q: torch.Tensor) -> torch.Tensor:
     """(envs, 6) each foot's position along the base's x axis [m], relative to the base (differentiable)."""
+    like = {"dtype": body_q.dtype, "device": body_q.device}
     base = body_q[:, 0]
-    tibia = body_q[:, torch.as_tensor(sim.index.segment_body[:, 2])]
-    foot = _apply(tibia, torch.as_tensor(sim.index.foot_offset, dtype=body_q.dtype))
-    heading = _rotate(base[:, 3:7], torch.tensor([1.0, 0.0, 0.0], dtype=body_q.dtype))
+    tibia = body_q[:, torch.as_tensor(sim.index.segment_body[:, 2], device=body_q.device)]
+    foot = _apply(tibia, torch.as_tensor(sim.index.foot_offset, **like))
+    heading = _rotate(base[:, 3:7], torch.tensor([1.0, 0.0, 0.0], **like))
     return ((foot - base[:, None, :3]) * heading[:, None, :]).sum(-1)
 
 
@@ -122,7 +123,6 @@ def episode_states(checkpoint: str, states: int, warmup: int, every: int, device
 def main(argv: list[str]) -> int:
     import datetime
     import json
-    from pathlib import Path
 
     from tensordict import TensorDict
 
@@ -132,12 +132,12 @@ def main(argv: list[str]) -> int:
 
     args, _ = parse_options(argv, COUPLING_OPTIONS)
     device = resolve_device(args["device"])
-    out = Path(args["out"])
-    out.mkdir(parents=True, exist_ok=True)
     checkpoints = [c for c in args["controllers"].split(",") if c]
     missing = [c for c in checkpoints if not Path(c).is_file()]
     if missing:
         raise ConfigError(f"controllers: no checkpoint file {', '.join(missing)}")
+    out = Path(args["out"])
+    out.mkdir(parents=True, exist_ok=True)
     records = []
     for checkpoint in checkpoints:
         q, qd, actor, cfg = episode_states(checkpoint, args["states"], args["warmup"], args["every"], device)
