@@ -210,8 +210,33 @@ class PPOCfg:
 
 
 @dataclass
+class SHACCfg:
+    """Short-horizon actor-critic (``algorithm=shac``, :mod:`hexnewton.rl.shac`): the actor's gradient flows through
+    ``horizon`` control steps of the differentiable robot, a critic values the rest. Defaults: those of the SHAC
+    authors' locomotion configs (DiffRL: Cheetah, Ant), apart from the substep, which is the robot's own."""
+
+    horizon: int = 32  # control steps the actor's gradient flows through, per iteration
+    gamma: float = 0.99
+    lam: float = 0.95  # TD(lambda) of the critic's targets
+    actor_learning_rate: float = 2.0e-3
+    critic_learning_rate: float = 2.0e-3
+    schedule: str = "linear"  # linear (both rates fall to 0 over the run) | fixed
+    adam_betas: list[float] = field(default_factory=lambda: [0.7, 0.95])
+    max_grad_norm: float = 1.0  # the actor's and the critic's gradients clipped to this norm
+    critic_iterations: int = 16  # passes over an iteration's samples
+    critic_mini_batches: int = 4
+    target_critic_alpha: float = 0.2  # target critic <- alpha * target + (1 - alpha) * critic, after each iteration
+    fall_height: float = 0.03  # [m] the base below this ends the episode (no value beyond it)
+    substep: float = 0.00025  # [s] the differentiable robot's Featherstone substep (DifferentiableCfg.substep)
+    memory_fraction: float = 0.8  # a run whose autograd graph (measured per env and control step, times envs and
+    # horizon) would need more than this share of the device's free memory is refused before it starts
+
+
+@dataclass
 class Config:
     task: str = "hexapod_flat"
+    algorithm: str = "ppo"  # ppo (rsl-rl's PPO; IPPO for the decentralized arch) | shac (analytic gradients through
+    # the differentiable robot, hexnewton.rl.shac)
     arch: str = "decentralized"  # centralized | decentralized
     graph: str = "local"  # neighbour graph of the decentralized controller
     mode: str = "ippo"  # ippo (six learners, the paper) | ctde (leg actors, one central critic)
@@ -228,6 +253,7 @@ class Config:
     env: EnvCfg = field(default_factory=EnvCfg)
     policy: PolicyCfg = field(default_factory=PolicyCfg)
     ppo: PPOCfg = field(default_factory=PPOCfg)
+    shac: SHACCfg = field(default_factory=SHACCfg)
 
 
 def task_names(folders: list[Path] | None = None) -> list[str]:
@@ -516,7 +542,7 @@ def check_perturbations(p: PerturbCfg | DictConfig, action_mode: str) -> None:
 
 def validate(cfg: DictConfig) -> None:
     """Checks of values that the schema's types alone do not catch."""
-    choices = {"arch": ("centralized", "decentralized"), "mode": ("ctde", "ippo")}
+    choices = {"algorithm": ("ppo", "shac"), "arch": ("centralized", "decentralized"), "mode": ("ctde", "ippo")}
     for key, accepted in choices.items():
         if cfg[key] not in accepted:
             raise ConfigError(f"unknown {key} '{cfg[key]}'; accepted: {list(accepted)}")
@@ -533,6 +559,11 @@ def validate(cfg: DictConfig) -> None:
     validate_env(cfg.env)
     if not cfg.ppo.adam_eps > 0:
         raise ConfigError(f"ppo.adam_eps must be positive, got {cfg.ppo.adam_eps}")
+    if cfg.shac.schedule not in ("linear", "fixed"):
+        raise ConfigError(f"unknown shac.schedule '{cfg.shac.schedule}'; accepted: ['fixed', 'linear']")
+    betas = list(cfg.shac.adam_betas)
+    if len(betas) != 2 or not all(0 <= b < 1 for b in betas):
+        raise ConfigError(f"shac.adam_betas must be two numbers in [0, 1), got {betas}")
     if cfg.num_envs <= 0:
         raise ConfigError(f"num_envs must be a positive number of environments, got {cfg.num_envs}")
     if cfg.max_iterations is not None and cfg.max_iterations <= 0:
@@ -567,6 +598,18 @@ RANGES = (  # (key, low, high, low included): values whose type alone accepts no
     ("ppo.value_loss_coef", 0, 1e6, True),
     ("ppo.entropy_coef", 0, 1e3, True),
     ("ppo.desired_kl", 0, 1e3, False),
+    ("shac.horizon", 0, 1e5, False),
+    ("shac.gamma", 0, 1, False),
+    ("shac.lam", 0, 1, True),
+    ("shac.actor_learning_rate", 0, 1, False),
+    ("shac.critic_learning_rate", 0, 1, False),
+    ("shac.max_grad_norm", 0, 1e6, False),
+    ("shac.critic_iterations", 0, 1e4, False),
+    ("shac.critic_mini_batches", 0, 1e7, False),
+    ("shac.target_critic_alpha", 0, 1, True),
+    ("shac.fall_height", 0, 1, True),
+    ("shac.substep", 0, 0.01, False),
+    ("shac.memory_fraction", 0, 1, False),
     ("env.physics_dt", 0, 0.1, False),
     ("env.episode_length", 0, 1e9, False),
     ("env.armature", 0, 1e3, True),
@@ -632,11 +675,18 @@ def changed_keys(a: dict, b: dict) -> list[str]:
     return sorted(k for k in set(fa) | set(fb) if fa.get(k, "absent") != fb.get(k, "absent"))
 
 
+def steps_per_iteration(cfg: DictConfig, world_size: int = 1) -> int:
+    """Env steps one training iteration takes: PPO's rollout or SHAC's horizon, for every env of every rank."""
+    steps = cfg.shac.horizon if cfg.algorithm == "shac" else cfg.ppo.num_steps_per_env
+    return int(cfg.num_envs * steps * world_size)
+
+
 def iterations_for(cfg: DictConfig, world_size: int = 1) -> int:
-    """PPO iterations: ``max_iterations``, else the env-step budget over the steps all ranks collect per iteration."""
+    """Training iterations: ``max_iterations``, else the env-step budget over the steps all ranks take per
+    iteration."""
     if cfg.max_iterations is not None:
         return int(cfg.max_iterations)
-    return max(1, math.ceil(cfg.total_env_steps / (cfg.num_envs * cfg.ppo.num_steps_per_env * world_size)))
+    return max(1, math.ceil(cfg.total_env_steps / steps_per_iteration(cfg, world_size)))
 
 
 def config_names() -> list[str]:

@@ -21,6 +21,7 @@ from hexnewton.config import (
     from_yaml_text,
     iterations_for,
     load_config,
+    steps_per_iteration,
     to_yaml,
 )
 from hexnewton.errors import ConfigError
@@ -52,6 +53,8 @@ def distributed_overrides(argv: list[str], task_file: str | None = None) -> tupl
     base = load_config(argv, task_file=task_file)
     if not str(base.device).startswith("cuda"):
         raise ConfigError("torchrun training needs device=cuda (one GPU per rank)")
+    if base.algorithm == "shac":
+        raise ConfigError("algorithm=shac trains on one device: run scripts/train.py without torchrun")
     extra = [f"device=cuda:{local}", f"seed={base.seed + rank}"]
     if base.run_name is None and not base.resume:
         extra.append(
@@ -94,7 +97,7 @@ def iterations_left(cfg, done_iterations: int, done_env_steps: int, world: int =
     taken (a resume with another num_envs trains what is left of the budget, not its iterations)."""
     if cfg.max_iterations is not None:
         return iterations_for(cfg, world) - done_iterations
-    per_iteration = cfg.num_envs * cfg.ppo.num_steps_per_env * world
+    per_iteration = steps_per_iteration(cfg, world)
     return max(0, math.ceil((cfg.total_env_steps - done_env_steps) / per_iteration))
 
 
@@ -128,7 +131,8 @@ def main(argv: list[str]) -> int:
         lock = RunLock(run_dir)
         cfg = resumed_config(checkpoint, [a for a in argv if not a.startswith("resume=")])
     else:
-        run_name = cfg.run_name or f"{cfg.arch}_{cfg.mode}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        trainer = "shac" if cfg.algorithm == "shac" else cfg.mode
+        run_name = cfg.run_name or f"{cfg.arch}_{trainer}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = Path(cfg.log_root) / cfg.task / run_name
         if run_dir.exists() and any(p.name != LOCK_NAME for p in run_dir.iterdir()):
             raise ConfigError(
@@ -157,9 +161,11 @@ def main(argv: list[str]) -> int:
         return 0
     atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
     print(
-        f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | mode {cfg.mode} | {cfg.num_envs} envs on "
+        f"task {cfg.task} | arch {cfg.arch} | graph {cfg.graph} | "
+        + ("algorithm shac" if cfg.algorithm == "shac" else f"mode {cfg.mode}")
+        + f" | {cfg.num_envs} envs on "
         f"{env.device} "
-        f"| {total} iterations x {cfg.ppo.num_steps_per_env * cfg.num_envs * world:,} steps | logs {run_dir}"
+        f"| {total} iterations x {steps_per_iteration(cfg, world):,} steps | logs {run_dir}"
         + (f" | {world} GPUs" if world > 1 else ""),
         flush=True,
     )

@@ -149,6 +149,9 @@ class DifferentiableHexapod:
             self.command_sign = wp.array(joint_command_signs(), dtype=float)
             self.actions = wp.zeros((num_envs, len(JOINT_NAMES)), dtype=float, requires_grad=True)
             self._observation_buffers(env_cfg)
+        self.nonfinite_envs = torch.zeros(num_envs, dtype=torch.bool, device=wp.device_to_torch(device))
+        """Envs whose gradients came out non-finite in a backward pass since :meth:`take_nonfinite_envs` (their rows
+        were zeroed: they contribute nothing to the parameters' gradients)."""
 
     def _observation_buffers(self, env_cfg: EnvCfg) -> None:
         """What HexapodEnv's observation kernel reads and writes, for the plane and no perturbation."""
@@ -285,6 +288,23 @@ class DifferentiableHexapod:
                     getattr(s, name).grad.zero_()
         return grad_q_in, grad_qd_in, grad_actions
 
+    def finite_rows(self, grads: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+        """``grads`` (each num_envs x ...) with the rows of every env that is non-finite in any of them set to 0, and
+        those envs marked in ``nonfinite_envs``: one env whose state diverged does not spoil the others' gradient."""
+        bad = torch.zeros_like(self.nonfinite_envs)
+        for g in grads:
+            bad |= ~torch.isfinite(g.reshape(self.num_envs, -1)).all(dim=1)
+        if not bool(bad.any()):
+            return grads
+        self.nonfinite_envs |= bad
+        return tuple(torch.where(bad.view(-1, *[1] * (g.dim() - 1)), torch.zeros_like(g), g) for g in grads)
+
+    def take_nonfinite_envs(self) -> list[int]:
+        """The envs marked in ``nonfinite_envs`` (ascending), and the marks cleared."""
+        envs = torch.nonzero(self.nonfinite_envs).flatten().tolist()
+        self.nonfinite_envs.zero_()
+        return envs
+
     def _observe(self, body_q: torch.Tensor, last_action: torch.Tensor) -> None:
         self.obs_body_q.assign(wp.from_torch(body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
         self.obs_last_action.assign(wp.from_torch(last_action.detach().contiguous().float()))
@@ -343,7 +363,7 @@ class Observation(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_obs):
         body_q, last_action = ctx.saved_tensors
-        return None, *ctx.sim.observation_backward(body_q, last_action, grad_obs)
+        return None, *ctx.sim.finite_rows(ctx.sim.observation_backward(body_q, last_action, grad_obs))
 
 
 class ControlStep(torch.autograd.Function):
@@ -358,7 +378,7 @@ class ControlStep(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_q, grad_qd, grad_body_q):
         joint_q, joint_qd, actions = ctx.saved_tensors
-        return None, *ctx.sim.backward(joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q)
+        return None, *ctx.sim.finite_rows(ctx.sim.backward(joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q))
 
 
 def base_progress(joint_q_before: torch.Tensor, joint_q_after: torch.Tensor) -> torch.Tensor:
