@@ -168,6 +168,33 @@ def test_plot_run_draws_progress_columns_and_names_a_missing_one(trained, tmp_pa
     assert not (tmp_path / "x.png").exists()
 
 
+def test_plot_run_overlays_runs_against_training_time(trained, tmp_path):
+    """A PPO run beside another trainer's progress.csv (SHAC's columns, episodes not yet finished: empty cells),
+    against the summed collection and update times."""
+    from hexnewton.study.plots import read_progress, wall_clock
+
+    _, run_dir, _ = trained
+    other = tmp_path / "shac_run" / "progress.csv"
+    other.parent.mkdir()
+    other.write_text(
+        "iteration,env_steps,mean_return,mean_step_reward,collect_s,update_s\n1,64,,0.01,1.0,0.5\n2,128,3.5,0.02,2.0,0.5\n"
+    )
+    assert wall_clock(read_progress(other)).tolist() == [1.5, 4.0]
+    out = tmp_path / "both.png"
+    result = run_script(
+        "plot_run.py",
+        f"run={run_dir},{other.parent}",
+        "columns=mean_return",
+        "x=wall_clock",
+        f"out={out}",
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr[-1500:]
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    result = run_script("plot_run.py", f"run={run_dir}", "x=time", cwd=tmp_path)
+    assert result.returncode == 2 and "env_steps" in result.stderr and "wall_clock" in result.stderr
+
+
 def test_fast_task_is_the_papers_budget_in_40_iterations_and_trains():
     """tasks/hexapod_flat_fast.yaml (the < 20 s run): 5.12 M env steps as 40 iterations of 4096 envs x 32
     steps; at a tiny size its settings train on the CPU (the captured update runs eagerly there)."""

@@ -466,9 +466,15 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     assert float(first["low"]) < float(first["difference"]) < float(first["high"])
     assert float(first["low"]) > 0 and float(first["welch_p"]) < 1e-4
     assert float(ppo["low"]) < 0 < float(ppo["high"]) and float(ppo["welch_p"]) > 0.5
+    # the ppo variant takes the paper profile's clear advantage away: a shift whose interval excludes 0
+    assert first["shift"] == "" and float(ppo["shift"]) == pytest.approx((604.375 - 604.75) - (663.75 - 553.125))
+    assert float(ppo["shift_low"]) < float(ppo["shift"]) < float(ppo["shift_high"]) < 0
+    assert float(ppo["shift_p"]) < 1e-4
     assert (ablation / "forest_flat.png").stat().st_size > 5000 and (ablation / "forest_rough_010.png").is_file()
     text = doc.read_text()
     assert "| flat | paper profile | 8 / 8 |" in text and "forest_flat.png" in text
+    assert "paper profile, ppo as in the scaled one: the decentralized controllers score 0.4 lower" in text
+    assert "moves by -111.0 (beyond what resampling the controllers explains)" in text
     same = difference_of_means(np.arange(10.0), np.arange(10.0))
     assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="is not a directory"):

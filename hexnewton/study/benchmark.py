@@ -160,7 +160,9 @@ def bench_robustness(study: str, perturbations: str | None, episodes: int, steps
 def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
     """The differentiable robot (``hexnewton.sim.differentiable``) standing on the ground under random torques:
     ``horizon`` control steps forward alone, then forward and backward (the gradient of the base's progress with
-    respect to every action), and the memory the backward pass keeps per env and control step."""
+    respect to every action), and the memory the backward pass keeps per env and control step: on CUDA the device's
+    memory in use while the graph is held, on any device the bytes of the tensors torch saves for it."""
+    from hexnewton.rl.shac import saved_bytes
     from hexnewton.sim.differentiable import DifferentiableHexapod, base_progress
 
     sim = DifferentiableHexapod(cfg.env, num_envs, device=device)
@@ -196,6 +198,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
     leaf.grad = None
     both_s, graph_bytes = timed(forward_and_backward)
     env_steps = num_envs * horizon
+    _, saved = saved_bytes(lambda: rollout(leaf))  # the tensors torch keeps for the backward pass, on any device
     return {
         "mode": "differentiable",
         "num_envs": num_envs,
@@ -208,6 +211,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
         "forward_env_steps_per_s": env_steps / forward_s,
         "forward_backward_env_steps_per_s": env_steps / both_s,
         "graph_bytes_per_env_step": graph_bytes / env_steps if device.startswith("cuda") else None,
+        "autograd_saved_bytes_per_env_step": saved / env_steps,
         "gradient_finite": bool(torch.isfinite(leaf.grad).all()),
     }
 

@@ -75,20 +75,42 @@ def plot_throughput(records: list[dict], out: str | Path, title: str = "") -> No
     plt.close(fig)
 
 
-def plot_progress_columns(progress: str | Path, columns: list[str], out: str | Path, title: str = "") -> None:
-    """One panel per ``progress.csv`` column against env steps (e.g. a soak run's GPU memory and guarded resets)."""
-    data = read_progress(progress)
-    missing = [c for c in columns if c not in data]
-    if missing:
-        raise KeyError(f"{progress} has no column(s) {missing}; it has {sorted(data)}")
+def wall_clock(data: dict[str, np.ndarray]) -> np.ndarray:
+    """[s] a run's training time at each progress row: its iterations' collection and update times summed (what
+    PPO's and SHAC's progress.csv both record; start-up and checkpoints left out)."""
+    return np.cumsum(np.nan_to_num(data["collect_s"]) + np.nan_to_num(data["update_s"]))
+
+
+def plot_progress_columns(
+    progress: str | Path | list,
+    columns: list[str],
+    out: str | Path,
+    title: str = "",
+    x: str = "env_steps",
+    labels: list[str] | None = None,
+) -> None:
+    """One panel per ``progress.csv`` column (e.g. a soak run's GPU memory and guarded resets), one line per run of
+    ``progress`` (a path or a list of them), against env steps or (``x="wall_clock"``) training time [s]."""
+    paths = [progress] if isinstance(progress, (str, Path)) else list(progress)
+    runs = [read_progress(path) for path in paths]
+    for path, data in zip(paths, runs):
+        missing = [c for c in columns if c not in data]
+        if missing:
+            raise KeyError(f"{path} has no column(s) {missing}; it has {sorted(data)}")
     fig, axes = plt.subplots(
         len(columns), 1, figsize=(6.5, 1.9 * len(columns) + 0.6), dpi=120, sharex=True, squeeze=False
     )
+    for i, data in enumerate(runs):
+        along = wall_clock(data) if x == "wall_clock" else data["env_steps"]
+        for ax, column in zip(axes[:, 0], columns):
+            label = labels[i] if labels else None
+            ax.plot(along, data[column], lw=1.2, label=label, marker="." if len(along) < 30 else None)
     for ax, column in zip(axes[:, 0], columns):
-        ax.plot(data["env_steps"], data[column], lw=1.2)
         ax.set_ylabel(column, fontsize=8)
         ax.grid(alpha=0.3)
-    axes[-1, 0].set_xlabel("env steps")
+    if labels and len(runs) > 1:
+        axes[0, 0].legend(fontsize=7)
+    axes[-1, 0].set_xlabel("training time [s]" if x == "wall_clock" else "env steps")
     axes[0, 0].set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(out)

@@ -13,7 +13,13 @@ import numpy as np
 from hexnewton.cli import parse_options
 from hexnewton.errors import ConfigError
 from hexnewton.study.options import REPORT_OPTIONS
-from hexnewton.study.stats import compare_architectures, difference_of_means, learning_curve_marker, mean_curve
+from hexnewton.study.stats import (
+    compare_architectures,
+    difference_of_means,
+    learning_curve_marker,
+    mean_curve,
+    shift_of_difference,
+)
 
 PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean, std, centralized mean, std, Welch p)
     ("flat", "flat"): (657.11, 68.07, 546.70, 131.23, 0.011),
@@ -261,8 +267,9 @@ def variant_label(settings: dict) -> str:
 
 def ablation_rows(studies: list[Path]) -> list[dict]:
     """Per study (the paper profile first, then its variants) and condition of ABLATION_CONDITIONS that it
-    evaluated: the decentralized-minus-centralized difference with its bootstrap 95 % interval and Welch p."""
-    rows = []
+    evaluated: the decentralized-minus-centralized difference with its bootstrap 95 % interval and Welch p, and for
+    a variant how far it moves that difference from the first study's (``shift``, with its interval and p)."""
+    rows, reference = [], {}
     for study in studies:
         meta_path = study / "study.json"
         if not meta_path.is_file():
@@ -273,6 +280,9 @@ def ablation_rows(studies: list[Path]) -> list[dict]:
             d, c = scores(summary, "decentralized", ev, tr), scores(summary, "centralized", ev, tr)
             if len(d) == 0 or len(c) == 0:
                 continue
+            if study == studies[0]:
+                reference[ev, tr] = (d, c)
+            shift = shift_of_difference(d, c, *reference[ev, tr]) if (ev, tr) in reference else {}
             rows.append(
                 {
                     "study": str(study),
@@ -283,9 +293,31 @@ def ablation_rows(studies: list[Path]) -> list[dict]:
                     "decentralized_mean": float(np.mean(d)),
                     "centralized_mean": float(np.mean(c)),
                     **difference_of_means(d, c),
+                    **(shift if study != studies[0] else {}),
                 }
             )
     return rows
+
+
+def ablation_reading(rows: list[dict]) -> list[str]:
+    """One line per evaluation terrain and study: the difference's sign and whether its interval excludes 0, and for a
+    variant whether its shift's interval does (the table's facts in words; no judgement beyond the intervals)."""
+    lines = []
+    for r in rows:
+        clear = r["low"] > 0 or r["high"] < 0
+        sign = "higher" if r["difference"] > 0 else "lower"
+        text = (
+            f"- on {r['eval_terrain']}, {r['label']}: the decentralized controllers score {abs(r['difference']):.1f} "
+            f"{sign} than the centralized ({'the interval excludes 0' if clear else 'the interval includes 0'})"
+        )
+        if "shift" in r:
+            moved = r["shift_low"] > 0 or r["shift_high"] < 0
+            text += (
+                f"; against the paper profile the difference moves by {r['shift']:+.1f} "
+                f"({'beyond' if moved else 'within'} what resampling the controllers explains)"
+            )
+        lines.append(text + ".")
+    return lines
 
 
 def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
@@ -304,7 +336,7 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
     if not rows:
         raise ConfigError(f"no study under {baseline} or {ablation} evaluated controllers trained on flat")
     with open(ablation / "ablation.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
         w.writeheader()
         w.writerows(rows)
     figures = []
@@ -328,18 +360,26 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
         "Each row is a study of controllers trained on flat ground: the paper profile, or the paper profile with "
         "one factor (hexnewton.study.profiles.FACTORS) set as in the scaled profile. The difference is the "
         "decentralized minus the centralized mean score, with a 95 % bootstrap interval (each architecture's "
-        "controllers resampled on their own, percentile method) and the two-tailed Welch p.",
+        "controllers resampled on their own, percentile method) and the two-tailed Welch p. The shift is how far "
+        "a variant moves that difference from the paper profile's (the four groups resampled each on its own; p of "
+        "a normal approximation with Welch standard errors).",
         "",
         "| evaluated on | study | controllers per architecture | decentralized | centralized | difference "
-        "| 95 % interval | Welch p |",
-        "|---|---|---|---|---|---|---|---|",
+        "| 95 % interval | Welch p | shift from the paper profile | 95 % interval | p |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        shift = (
+            f"| {r['shift']:+.1f} | [{r['shift_low']:+.1f}, {r['shift_high']:+.1f}] | {r['shift_p']:.3g} |"
+            if "shift" in r
+            else "| | | |"
+        )
         lines.append(
             f"| {r['eval_terrain']} | {r['label']} | {r['n_decentralized']} / {r['n_centralized']} "
             f"| {r['decentralized_mean']:.1f} | {r['centralized_mean']:.1f} | {r['difference']:+.1f} "
-            f"| [{r['low']:+.1f}, {r['high']:+.1f}] | {r['welch_p']:.3g} |"
+            f"| [{r['low']:+.1f}, {r['high']:+.1f}] | {r['welch_p']:.3g} {shift}"
         )
+    lines += ["", "## What the table says", ""] + ablation_reading(rows)
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures] + [""]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines))

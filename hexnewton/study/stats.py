@@ -123,3 +123,44 @@ def difference_of_means(
             welch_p=float(stats.ttest_ind(d, c, equal_var=False).pvalue),
         )
     return out
+
+
+def shift_of_difference(
+    decentralized: np.ndarray,
+    centralized: np.ndarray,
+    reference_decentralized: np.ndarray,
+    reference_centralized: np.ndarray,
+    confidence: float = 0.95,
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> dict:
+    """How far a variant moves the decentralized-minus-centralized difference from a reference study's: (variant's
+    difference) - (reference's), with a bootstrap interval (the four groups of controllers resampled each on its
+    own, percentile method) and the two-tailed p of a normal approximation with the groups' Welch standard errors."""
+    groups = [
+        np.asarray(g, float) for g in (decentralized, centralized, reference_decentralized, reference_centralized)
+    ]
+    d, c, rd, rc = groups
+    out = {
+        "shift": float((d.mean() - c.mean()) - (rd.mean() - rc.mean())),
+        "shift_low": float("nan"),
+        "shift_high": float("nan"),
+        "shift_p": float("nan"),
+    }
+    if all(len(g) > 1 for g in groups):
+        interval = stats.bootstrap(
+            groups,
+            lambda a, b, x, y, axis: (
+                (np.mean(a, axis=axis) - np.mean(b, axis=axis)) - (np.mean(x, axis=axis) - np.mean(y, axis=axis))
+            ),
+            paired=False,
+            vectorized=True,
+            confidence_level=confidence,
+            n_resamples=resamples,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        ).confidence_interval
+        se = float(np.sqrt(sum(g.var(ddof=1) / len(g) for g in groups)))
+        p = float(2 * stats.norm.sf(abs(out["shift"]) / se)) if se > 0 else float("nan")
+        out.update(shift_low=float(interval.low), shift_high=float(interval.high), shift_p=p)
+    return out

@@ -43,6 +43,7 @@
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
 #   robustness_bench  the robustness grid of results/study timed alone (benchmark.py mode=robustness), first on the card
 #   differentiable  the differentiable robot on the card (benchmark.py mode=differentiable) and 8 controllers' coupling
+#   shac   SHAC against PPO on flat, both architectures (scripts/train.py algorithm=shac beside a PPO run alone), evaluated
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
@@ -235,6 +236,35 @@ phase_differentiable() {  # gradients through the physics on the card: forward a
   local controllers
   controllers=$(ls results/study/train/flat/{centralized,decentralized}_s[0-3]/model_157.pt | paste -sd,)
   python3 scripts/coupling.py controllers="$controllers" states=16 horizon=8 device=cuda out="$HX/coupling"
+}
+
+train_or_resume() {  # DIR ARGS...: scripts/train.py into DIR (log_root/task/run_name), or resumed there when it holds
+  # a checkpoint (a phase that spans several calls or machines)
+  local dir=$1
+  shift
+  if ls "$dir"/model_*.pt >/dev/null 2>&1; then
+    python3 scripts/train.py resume="$dir" "$@"
+  else
+    python3 scripts/train.py log_root="$(dirname "$(dirname "$dir")")" run_name="$(basename "$dir")" "$@"
+  fi
+}
+
+phase_shac() {  # SHAC against PPO on flat: per architecture one PPO controller trained alone (hexapod_flat's 1024 envs x
+  # 32 steps, 157 iterations), then both architectures' SHAC runs at once (1024 envs, horizon 32, SHAC_ITERATIONS
+  # iterations, checkpoints every 10), each evaluated in the MuJoCo Warp environment; resumable
+  local root="$HX/shac/hexapod_flat" arch
+  for arch in centralized decentralized; do
+    train_or_resume "$root/ppo_$arch" task=hexapod_flat arch=$arch device=cuda save_interval=50
+  done
+  for arch in centralized decentralized; do
+    train_or_resume "$root/shac_$arch" task=hexapod_flat algorithm=shac arch=$arch num_envs=1024 device=cuda \
+      max_iterations="${SHAC_ITERATIONS:-60}" save_interval=10 &
+  done
+  wait
+  for run in "$root"/{ppo,shac}_{centralized,decentralized}; do
+    python3 scripts/evaluate.py checkpoint="$(ls -v "$run"/model_*.pt | tail -1)" terrain=flat episodes=100 device=cuda \
+      out="$run/eval_flat.csv" replace=true
+  done
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
