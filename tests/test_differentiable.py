@@ -26,7 +26,7 @@ def test_the_gradient_of_a_rollout_in_the_air_matches_central_finite_differences
     def objective(a: torch.Tensor) -> torch.Tensor:
         q, qd, total = q0, qd0, 0.0
         for t in range(a.shape[0]):
-            q_next, qd, body_q = robot.step(q, qd, a[t])
+            q_next, qd, body_q, _ = robot.step(q, qd, a[t])
             total = total + base_progress(q, q_next) + 0.3 * q_next[:, 1] + 0.2 * body_q[:, 5, 2]
             q = q_next
         return total.sum()
@@ -130,3 +130,36 @@ def test_a_policys_parameters_receive_the_gradient_of_its_progress_through_a_tou
                 p += eps * d
         analytic = float(sum((g * d).sum() for g, d in zip(grads, directions)))
         np.testing.assert_allclose(analytic, (plus - minus) / (2 * eps), rtol=0.02)
+
+
+def test_the_differentiable_robot_rewards_a_step_as_the_environment_does_and_its_gradient_matches_finite_differences():
+    """Every reward term weighted: after two control steps of the MuJoCo Warp environment, the differentiable robot's
+    reward of the environment's own body poses, twists and actions equals the environment's (one reward kernel
+    function for both); and its gradient in the twists and actions matches central finite differences."""
+    from hexnewton.sim.env import HexapodEnv
+
+    weights = {"lateral_velocity": 0.5, "action_rate": 0.1, "torque": 0.2, "upright": 0.3, "alive": 0.05}
+    terms = [f"env.rewards.{name}={w}" for name, w in weights.items()]
+    cfg = load_config(["task=hexapod_flat", "env.init_joint_noise=0", "num_envs=2", *terms])
+    env = HexapodEnv(cfg.env, 2, device="cpu", seed=0)
+    generator = torch.Generator().manual_seed(1)
+    first, second = ((torch.rand(2, 18, generator=generator) * 2 - 1) * 0.8 for _ in range(2))
+    env.step(first)
+    _, reward, done, _ = env.step(second)
+    assert not done.any()
+    from hexnewton.sim.differentiable import DifferentiableHexapod
+
+    robot = DifferentiableHexapod(cfg.env, 2)
+    body_q = torch.as_tensor(env.state_0.body_q.numpy()).view(2, -1, 7)
+    body_qd = torch.as_tensor(env.state_0.body_qd.numpy()).view(2, -1, 6)
+    torch.testing.assert_close(robot.reward(body_q, body_qd, second, first), reward, atol=1e-5, rtol=1e-5)
+    inputs = [body_qd.clone().requires_grad_(True), second.clone().requires_grad_(True)]
+    robot.reward(body_q, inputs[0], inputs[1], first).sum().backward()
+    for _ in range(3):
+        directions = [torch.randn(x.shape, generator=generator) for x in inputs]
+        eps = 1e-3
+        with torch.no_grad():
+            plus = robot.reward(body_q, *(x + eps * d for x, d in zip(inputs, directions)), first).sum()
+            minus = robot.reward(body_q, *(x - eps * d for x, d in zip(inputs, directions)), first).sum()
+        analytic = sum(float((x.grad * d).sum()) for x, d in zip(inputs, directions))
+        np.testing.assert_allclose(analytic, float(plus - minus) / (2 * eps), rtol=0.02)

@@ -57,7 +57,7 @@ def coupling_matrix(
         obs = sim.observe(body_q, last_action)
         actions = policy(obs) if closed_loop else policy(obs).detach()
         actions = actions + disturbance[t]
-        q, qd, body_q = sim.step(q, qd, actions)
+        q, qd, body_q, _ = sim.step(q, qd, actions)
         last_action = actions
     outputs = torch.cat([start_stroke - strokes(sim, body_q), (q[:, 0] - start_x)[:, None]], dim=1)  # (n, 7)
     matrix = np.zeros((len(LEG_NAMES), len(OUTPUTS)))

@@ -14,8 +14,8 @@ of the horizon's rewards (detached) in ``critic_iterations`` passes of ``critic_
 the target critic follows it (``target_critic_alpha``). Envs run on across iterations; one whose episode ends is
 reset standing, as HexapodEnv resets (``env.init_joint_noise`` applied), and its discount starts again.
 
-The reward is the paper's: the base's forward velocity [m/s], here averaged over the control step (its progress
-over the step / the step's duration; HexapodEnv's reward kernel reads it at the step's end). Episodes end at
+The reward is the task's (``env.rewards``; the paper's: the body's forward velocity [m/s] at the step's end), by
+HexapodEnv's own reward terms (:meth:`DifferentiableHexapod.reward`). Episodes end at
 ``env.episode_length`` steps (bootstrapped), a flip beyond ``env.max_tilt``, the base below ``shac.fall_height``, or
 a non-finite state (not bootstrapped); the MuJoCo Warp environment's self-collision and body-contact terminations
 have no counterpart here (the differentiable robot's shapes collide with the ground only).
@@ -209,10 +209,11 @@ class SHACTrainer:
         obs = self.sim.observe(body_q, last)
         for t in range(horizon):
             actions = self.act(obs)
-            q_next, qd_next, body_next = self.sim.step(q, qd, actions)
+            q_next, qd_next, body_next, twist_next = self.sim.step(q, qd, actions)
             progress = base_progress(q, q_next)
             finite = torch.isfinite(q_next).all(dim=1) & torch.isfinite(qd_next).all(dim=1)
-            reward = torch.where(finite, progress / self.control_dt, torch.zeros_like(progress))
+            step_reward = self.sim.reward(torch.nan_to_num(body_next), torch.nan_to_num(twist_next), actions, last)
+            reward = torch.where(finite, step_reward, torch.zeros_like(step_reward))
             obs_next = self.sim.observe(torch.nan_to_num(body_next), actions)
             self.episode_step += 1
             pose = torch.nan_to_num(q_next[:, :7], nan=0.0, posinf=0.0, neginf=0.0)
@@ -342,8 +343,10 @@ class SHACTrainer:
 
         def one_step():
             obs = self.sim.observe(self.body_q, self.last_action)
-            q, qd, body = self.sim.step(self.joint_q, self.joint_qd, self.act(obs))
-            return base_progress(self.joint_q, q).sum() + self.target_critic(self.critic_input(obs, qd)).sum()
+            actions = self.act(obs)
+            q, qd, body, twist = self.sim.step(self.joint_q, self.joint_qd, actions)
+            reward = self.sim.reward(body, twist, actions, self.last_action)
+            return reward.sum() + self.target_critic(self.critic_input(obs, qd)).sum()
 
         rng = self.noise.get_state()  # the probe leaves the run's action noise as it found it
         _, graph = saved_bytes(one_step, exclude=(self.actor, self.critic, self.target_critic))
@@ -464,7 +467,7 @@ class SHACTrainer:
         ret = f"{record['mean_return']:8.2f}" if "mean_return" in record else "     n/a"
         print(
             f"it {it:5d}/{self.total_iterations} | steps {self.total_env_steps:>11,} | return {ret} | "
-            f"step reward {record['mean_step_reward']:+.3f} m/s | {record['steps_per_s']:>7,.0f} steps/s | "
+            f"reward/step {record['mean_step_reward']:+.3f} | {record['steps_per_s']:>7,.0f} steps/s | "
             f"rollout {record['collect_s']:5.2f}s backward+critic {record['update_s']:5.2f}s | ETA {eta}",
             flush=True,
         )

@@ -44,7 +44,14 @@ from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import JOINT_NAMES, joint_command_signs
 from hexnewton.sim import perturbations
 from hexnewton.sim.geometry import robot_index, terrain_sampler
-from hexnewton.sim.kernels import commanded_torque, compute_observations_kernel
+from hexnewton.sim.kernels import (
+    NUM_REWARD_TERMS,
+    REWARD_TERMS,
+    RobotGeometry,
+    commanded_torque,
+    compute_observations_kernel,
+    reward_terms,
+)
 from hexnewton.sim.scene import build_robot_builder
 
 
@@ -99,6 +106,31 @@ def public_wrench_kernel(
     force = -wp.spatial_top(f)
     arm = wp.transform_get_translation(body_q_com[b]) - body_solve_origin[b]
     body_f_ext[b] = wp.spatial_vector(force, -wp.spatial_bottom(f) - wp.cross(arm, force))
+
+
+@wp.kernel
+def reward_kernel(
+    body_q: wp.array[wp.transform],
+    body_qd: wp.array[wp.spatial_vector],
+    last_action: wp.array2d[float],
+    previous_action: wp.array2d[float],
+    joint_f: wp.array[float],
+    geo: RobotGeometry,
+    weights: wp.array[float],
+    torque_limit: float,
+    reward: wp.array[float],
+):
+    """Each env's reward after a control step: the task's weighted reward terms, by HexapodEnv's own
+    ``kernels.reward_terms`` (the body's COM velocity and up axis, the action change, the commanded torques)."""
+    env = wp.tid()
+    base = env * geo.bodies_per_world
+    lin = wp.spatial_top(body_qd[base])
+    up = wp.quat_rotate(wp.transform_get_rotation(body_q[base]), wp.vec3(0.0, 0.0, 1.0))
+    terms = reward_terms(lin, up, last_action, previous_action, joint_f, geo, env, torque_limit)
+    r = float(0.0)
+    for k in range(NUM_REWARD_TERMS):
+        r += weights[k] * terms[k]
+    reward[env] = r
 
 
 class DifferentiableHexapod:
@@ -164,6 +196,17 @@ class DifferentiableHexapod:
         self.obs_body_q = wp.zeros(n * self.bodies_per_world, dtype=wp.transform, requires_grad=True)
         self.obs_body_qd = wp.zeros(n * self.bodies_per_world, dtype=wp.spatial_vector)  # the critic's extras only
         self.obs_last_action = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
+        unknown = [name for name in env_cfg.rewards if name not in REWARD_TERMS]
+        if unknown:
+            raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(REWARD_TERMS)}")
+        self.reward_weights = wp.array([float(env_cfg.rewards.get(k, 0.0)) for k in REWARD_TERMS], dtype=float)
+        bodies = n * self.bodies_per_world
+        self.reward_body_q = wp.zeros(bodies, dtype=wp.transform, requires_grad=True)
+        self.reward_body_qd = wp.zeros(bodies, dtype=wp.spatial_vector, requires_grad=True)
+        self.reward_actions = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
+        self.reward_previous = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
+        self.reward_joint_f = wp.zeros(n * self.dofs_per_world, dtype=float, requires_grad=True)
+        self.rewards = wp.zeros(n, dtype=float, requires_grad=True)
         self.actor_obs = wp.zeros((n, self.layout.dim), dtype=float, requires_grad=True)
         self.privileged_obs = wp.zeros((n, ObservationLayout(PRIVILEGED_TERMS).dim), dtype=float)
         self.foot_contact = wp.zeros((n, 6), dtype=float)
@@ -192,7 +235,8 @@ class DifferentiableHexapod:
 
     def step(self, joint_q: torch.Tensor, joint_qd: torch.Tensor, actions: torch.Tensor):
         """One control step from (joint_q, joint_qd) under ``actions`` (num_envs x 18, in [-1, 1]): the next
-        (joint_q, joint_qd) and the body poses (num_envs x bodies x 7: position [m], quaternion), differentiable."""
+        (joint_q, joint_qd), the body poses (num_envs x bodies x 7: position [m], quaternion) and the bodies' twists
+        (num_envs x bodies x 6: COM velocity [m/s], angular velocity [rad/s], world frame), differentiable."""
         return ControlStep.apply(self, joint_q, joint_qd, actions)
 
     # --- what ControlStep runs ----------------------------------------------------------------------------
@@ -233,7 +277,7 @@ class DifferentiableHexapod:
         for i in range(self.substeps):
             self._substep(i)
 
-    def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, ...]:
         with wp.ScopedDevice(self.device):
             self._rollout(joint_q, joint_qd, actions)
         last = self.states[-1]
@@ -242,9 +286,10 @@ class DifferentiableHexapod:
             wp.to_torch(last.joint_q).clone().view(n, -1),
             wp.to_torch(last.joint_qd).clone().view(n, -1),
             wp.to_torch(last.body_q).clone().view(n, -1, 7),
+            wp.to_torch(last.body_qd).clone().view(n, -1, 6),
         )
 
-    def backward(self, joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q):
+    def backward(self, joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd):
         """The adjoints of (joint_q, joint_qd, actions) given those of the outputs: the substeps recomputed, then
         each reversed on a tape of its own, last first."""
         n = self.num_envs
@@ -254,6 +299,9 @@ class DifferentiableHexapod:
             last.joint_q.grad.assign(wp.from_torch(grad_q.detach().reshape(-1).contiguous()))
             last.joint_qd.grad.assign(wp.from_torch(grad_qd.detach().reshape(-1).contiguous()))
             last.body_q.grad.assign(wp.from_torch(grad_body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
+            last.body_qd.grad.assign(
+                wp.from_torch(grad_body_qd.detach().reshape(-1, 6).contiguous(), dtype=wp.spatial_vector)
+            )
             joint_f_grad = torch.zeros(self.control.joint_f.shape[0], device=grad_q.device)
             for i in reversed(range(self.substeps)):
                 s = self.states[i]
@@ -287,6 +335,69 @@ class DifferentiableHexapod:
                 for name in ("joint_q", "joint_qd", "body_q", "body_qd"):
                     getattr(s, name).grad.zero_()
         return grad_q_in, grad_qd_in, grad_actions
+
+    def reward(
+        self, body_q: torch.Tensor, body_qd: torch.Tensor, actions: torch.Tensor, previous_actions: torch.Tensor
+    ) -> torch.Tensor:
+        """(num_envs,) the task's reward (``env.rewards``, HexapodEnv's reward terms) after a control step: from the
+        step's body poses and twists (:meth:`step`'s outputs), its actions and the previous step's, differentiable in
+        all four. HexapodEnv's zero reward on a guarded or collided step has no counterpart here."""
+        return Reward.apply(self, body_q, body_qd, actions, previous_actions)
+
+    def _reward(self, body_q, body_qd, actions, previous_actions) -> None:
+        self.reward_body_q.assign(wp.from_torch(body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
+        self.reward_body_qd.assign(wp.from_torch(body_qd.detach().reshape(-1, 6).contiguous(), dtype=wp.spatial_vector))
+        self.reward_actions.assign(wp.from_torch(actions.detach().contiguous().float()))
+        self.reward_previous.assign(wp.from_torch(previous_actions.detach().contiguous().float()))
+        wp.launch(
+            torques_kernel,
+            dim=self.reward_actions.shape,
+            inputs=[
+                self.reward_actions,
+                self.joint_dof,
+                self.command_sign,
+                self.dofs_per_world,
+                self.action_clip,
+                self.torque_limit,
+            ],
+            outputs=[self.reward_joint_f],
+        )
+        wp.launch(
+            reward_kernel,
+            dim=self.num_envs,
+            inputs=[
+                self.reward_body_q,
+                self.reward_body_qd,
+                self.reward_actions,
+                self.reward_previous,
+                self.reward_joint_f,
+                self.index.geometry,
+                self.reward_weights,
+                self.torque_limit,
+            ],
+            outputs=[self.rewards],
+        )
+
+    def reward_forward(self, body_q, body_qd, actions, previous_actions) -> torch.Tensor:
+        with wp.ScopedDevice(self.device):
+            self._reward(body_q, body_qd, actions, previous_actions)
+        return wp.to_torch(self.rewards).clone()
+
+    def reward_backward(self, body_q, body_qd, actions, previous_actions, grad_reward) -> tuple[torch.Tensor, ...]:
+        with wp.ScopedDevice(self.device):
+            tape = wp.Tape()
+            with tape:
+                self._reward(body_q, body_qd, actions, previous_actions)
+            self.rewards.grad.assign(wp.from_torch(grad_reward.detach().contiguous().float()))
+            tape.backward()
+            grads = (
+                wp.to_torch(self.reward_body_q.grad).clone().view(body_q.shape),
+                wp.to_torch(self.reward_body_qd.grad).clone().view(body_qd.shape),
+                wp.to_torch(self.reward_actions.grad).clone(),
+                wp.to_torch(self.reward_previous.grad).clone(),
+            )
+            tape.zero()
+        return grads
 
     def finite_rows(self, grads: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
         """``grads`` (each num_envs x ...) with the rows of every env that is non-finite in any of them set to 0, and
@@ -366,6 +477,20 @@ class Observation(torch.autograd.Function):
         return None, *ctx.sim.finite_rows(ctx.sim.observation_backward(body_q, last_action, grad_obs))
 
 
+class Reward(torch.autograd.Function):
+    """The task's reward of a :class:`DifferentiableHexapod`'s control step, as a torch function."""
+
+    @staticmethod
+    def forward(ctx, sim: DifferentiableHexapod, body_q, body_qd, actions, previous_actions):
+        ctx.sim = sim
+        ctx.save_for_backward(body_q, body_qd, actions, previous_actions)
+        return sim.reward_forward(body_q, body_qd, actions, previous_actions)
+
+    @staticmethod
+    def backward(ctx, grad_reward):
+        return None, *ctx.sim.finite_rows(ctx.sim.reward_backward(*ctx.saved_tensors, grad_reward))
+
+
 class ControlStep(torch.autograd.Function):
     """One control step of a :class:`DifferentiableHexapod` as a torch function of (joint_q, joint_qd, actions)."""
 
@@ -376,9 +501,10 @@ class ControlStep(torch.autograd.Function):
         return sim.forward(joint_q, joint_qd, actions)
 
     @staticmethod
-    def backward(ctx, grad_q, grad_qd, grad_body_q):
+    def backward(ctx, grad_q, grad_qd, grad_body_q, grad_body_qd):
         joint_q, joint_qd, actions = ctx.saved_tensors
-        return None, *ctx.sim.finite_rows(ctx.sim.backward(joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q))
+        grads = ctx.sim.backward(joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd)
+        return None, *ctx.sim.finite_rows(grads)
 
 
 def base_progress(joint_q_before: torch.Tensor, joint_q_after: torch.Tensor) -> torch.Tensor:
@@ -402,7 +528,7 @@ def rollout_progress(
     progress = torch.zeros(sim.num_envs, device=joint_q.device)
     for _ in range(horizon):
         actions = policy(sim.observe(body_q, last_action))
-        q_next, joint_qd, body_q = sim.step(joint_q, joint_qd, actions)
+        q_next, joint_qd, body_q, _ = sim.step(joint_q, joint_qd, actions)
         progress = progress + base_progress(joint_q, q_next)
         joint_q, last_action = q_next, actions
     return progress, joint_q, joint_qd

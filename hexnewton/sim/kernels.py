@@ -406,6 +406,30 @@ def redraw_friction_kernel(
     geom_friction[env, g] = wp.vec3(mu, f[1], f[2])
 
 
+@wp.func
+def reward_terms(
+    lin: wp.vec3,
+    up: wp.vec3,
+    last_action: wp.array2d[float],
+    previous_action: wp.array2d[float],
+    joint_f: wp.array[float],
+    geo: RobotGeometry,
+    env: int,
+    torque_limit: float,
+):
+    """The unweighted reward terms of REWARD_TERMS for env ``env`` after a control step: ``lin`` the body's COM
+    velocity [m/s] and ``up`` its up axis, both in the world frame; the step's and the previous step's actions; the
+    commanded joint torques [N·m] (``joint_f``). Differentiable (the differentiable robot's reward calls it too)."""
+    action_rate = float(0.0)
+    torque = float(0.0)
+    for j in range(JOINTS):
+        da = last_action[env, j] - previous_action[env, j]
+        action_rate += da * da
+        tau = joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] / torque_limit
+        torque += tau * tau
+    return wp.vector(lin[0], -wp.abs(lin[1]), -action_rate, -torque, up[2] - 1.0, 1.0, length=NUM_REWARD_TERMS)
+
+
 @wp.kernel
 def evaluate_step_kernel(
     body_q: wp.array[wp.transform],
@@ -502,14 +526,7 @@ def evaluate_step_kernel(
     # --- reward terms (weighted); zero on a guarded step or, optionally, on the step of a collision ----
     r = float(0.0)
     if not guard and not walked_off and not (collided and term_cfg.zero_reward_on_collision != 0):
-        action_rate = float(0.0)
-        torque = float(0.0)
-        for j in range(JOINTS):
-            da = last_action[env, j] - previous_action[env, j]
-            action_rate += da * da
-            tau = joint_f[env * geo.dofs_per_world + geo.joint_dof[j]] / torque_limit
-            torque += tau * tau
-        terms = wp.vector(lin[0], -wp.abs(lin[1]), -action_rate, -torque, up[2] - 1.0, 1.0, length=NUM_REWARD_TERMS)
+        terms = reward_terms(lin, up, last_action, previous_action, joint_f, geo, env, torque_limit)
         for k in range(NUM_REWARD_TERMS):
             w = reward_weights[k]
             if w != 0.0:

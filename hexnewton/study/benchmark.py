@@ -173,7 +173,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
     def rollout(a: torch.Tensor) -> torch.Tensor:
         q, qd = q0, qd0
         for t in range(horizon):
-            q, qd, _ = sim.step(q, qd, a[t])
+            q, qd, _, _ = sim.step(q, qd, a[t])
         return base_progress(q0, q).sum()
 
     def timed(fn):
