@@ -76,6 +76,41 @@ def cross_leg_share(matrix: np.ndarray) -> float:
     return float((legs.sum() - np.trace(legs)) / legs.sum())
 
 
+def controller_measures(record: dict) -> dict[str, float]:
+    """A controller's matrices in four numbers per kind of coupling: the cross-leg share, a leg's response to its
+    own actions (the leg block's mean diagonal) and the body's progress per leg (the last column's mean)."""
+    out = {}
+    for kind in ("closed_loop", "through_the_body"):
+        matrix = np.asarray(record[kind])
+        legs = matrix[:, : len(LEG_NAMES)]
+        out[f"{kind}_cross_leg_share"] = cross_leg_share(matrix)
+        out[f"{kind}_own_stroke"] = float(np.mean(np.diag(legs)))
+        out[f"{kind}_body_progress"] = float(np.mean(matrix[:, -1]))
+    return out
+
+
+def by_architecture(records: list[dict]) -> dict:
+    """Per measure of :func:`controller_measures`: each architecture's mean over its controllers with a 95 %
+    t-interval, and the decentralized-minus-centralized difference with its bootstrap interval and Welch p."""
+    from hexnewton.study.stats import difference_of_means, mean_interval
+
+    measures = [controller_measures(r) for r in records]
+    archs = sorted({r["arch"] for r in records})
+    summary = {}
+    for name in measures[0] if measures else []:
+        values = {a: np.array([m[name] for m, r in zip(measures, records) if r["arch"] == a]) for a in archs}
+        entry = {}
+        for arch, v in values.items():
+            mean, low, high = mean_interval(v)
+            entry[arch] = {"controllers": len(v), "mean": mean, "low": low, "high": high}
+        if {"centralized", "decentralized"} <= values.keys():
+            entry["decentralized_minus_centralized"] = difference_of_means(
+                values["decentralized"], values["centralized"]
+            )
+        summary[name] = entry
+    return summary
+
+
 def _rotate(quat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Rotate ``v`` by unit quaternions (..., 4) in Newton's (x, y, z, w) order."""
     u, w = quat[..., :3], quat[..., 3:4]
@@ -139,7 +174,19 @@ def main(argv: list[str]) -> int:
     out = Path(args["out"])
     out.mkdir(parents=True, exist_ok=True)
     records = []
+    done = out / "controllers"  # one file per controller as it is measured: a rerun measures only the others
+    done.mkdir(exist_ok=True)
     for checkpoint in checkpoints:
+        kept = (
+            done / f"{Path(checkpoint).parent.parent.name}_{Path(checkpoint).parent.name}_{Path(checkpoint).stem}.json"
+        )
+        settings = {k: args[k] for k in ("states", "warmup", "every", "horizon")}
+        if kept.is_file():
+            record = json.loads(kept.read_text())
+            if record.get("settings") == settings:
+                print(f"{checkpoint}: measured before ({kept})", flush=True)
+                records.append(record)
+                continue
         q, qd, actor, cfg = episode_states(checkpoint, args["states"], args["warmup"], args["every"], device)
         sim = DifferentiableHexapod(cfg.env, len(q), device=device)
 
@@ -154,7 +201,23 @@ def main(argv: list[str]) -> int:
             record[f"{kind}_cross_leg_share"] = round(cross_leg_share(matrix), 4)
             print(f"{checkpoint} ({cfg.arch}, {'closed loop' if closed else 'through the body'}):", flush=True)
             print(format_matrix(matrix), flush=True)
+        record["settings"] = settings
+        kept.write_text(json.dumps(record))
         records.append(record)
+    architectures = by_architecture(records)
+    for name, entry in architectures.items():
+        parts = [
+            f"{a} {e['mean']:.4f} [{e['low']:.4f}, {e['high']:.4f}] (n={e['controllers']})"
+            for a, e in entry.items()
+            if a != "decentralized_minus_centralized"
+        ]
+        diff = entry.get("decentralized_minus_centralized")
+        if diff:
+            parts.append(
+                f"difference {diff['difference']:+.4f} [{diff['low']:+.4f}, {diff['high']:+.4f}], "
+                f"Welch p {diff['welch_p']:.3g}"
+            )
+        print(f"{name}: " + "; ".join(parts), flush=True)
     summary = {
         "rows": "the leg whose actions are disturbed",
         "columns": list(OUTPUTS),
@@ -163,6 +226,7 @@ def main(argv: list[str]) -> int:
         "device": device_name(device),
         "date": datetime.date.today().isoformat(),
         "controllers": records,
+        "architectures": architectures,
     }
     (out / "coupling.json").write_text(json.dumps(summary, indent=1))
     plot(records, out / "coupling.png")
@@ -178,25 +242,33 @@ def format_matrix(matrix: np.ndarray) -> str:
 
 
 def plot(records: list[dict], path) -> None:
-    """One heat map per controller and kind of coupling (rows: the leg disturbed; columns: what moved)."""
+    """Heat maps (rows: the leg disturbed; columns: what moved), one per kind of coupling and controller; for more
+    than four controllers, one per kind and architecture, of its controllers' mean matrix."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     kinds = ("closed_loop", "through_the_body")
-    fig, axes = plt.subplots(len(records), 2, figsize=(9, 3.6 * len(records)), squeeze=False)
-    top = max(max(max(row) for row in r[k]) for r in records for k in kinds) or 1.0
-    for r, record in enumerate(records):
+    if len(records) > 4:
+        panels = []
+        for arch in sorted({r["arch"] for r in records}):
+            mine = [r for r in records if r["arch"] == arch]
+            mean = {k: np.mean([np.asarray(r[k]) for r in mine], axis=0).tolist() for k in kinds}
+            panels.append({**mean, "title": f"{arch}, mean of {len(mine)} controllers"})
+    else:
+        panels = [{**r, "title": Path(r["controller"]).parent.name} for r in records]
+    fig, axes = plt.subplots(len(panels), 2, figsize=(9, 3.6 * len(panels)), squeeze=False)
+    top = max(max(max(row) for row in p[k]) for p in panels for k in kinds) or 1.0
+    for r, panel in enumerate(panels):
         for c, kind in enumerate(kinds):
             ax = axes[r, c]
-            image = ax.imshow(np.array(record[kind]), cmap="viridis", vmin=0.0, vmax=top)
+            image = ax.imshow(np.array(panel[kind]), cmap="viridis", vmin=0.0, vmax=top)
             ax.set_xticks(range(len(OUTPUTS)), OUTPUTS)
             ax.set_yticks(range(6), LEG_NAMES)
             ax.set_xlabel("the leg whose stroke moved, or the body's progress")
             ax.set_ylabel("leg disturbed")
-            name = Path(record["controller"]).parent.name
-            ax.set_title(f"{name}: {kind.replace('_', ' ')}", fontsize=9)
+            ax.set_title(f"{panel['title']}: {kind.replace('_', ' ')}", fontsize=9)
             fig.colorbar(image, ax=ax, shrink=0.8, label="m per unit action")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
