@@ -447,6 +447,7 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
         ablation / "ppo", ["ppo"], [600, 610, 590, 620, 605, 595, 615, 600], [602, 612, 588, 618, 604, 598, 610, 606]
     )
     doc = tmp_path / "ABLATION.md"
+    (ablation / "NOTES.md").write_text("Trained on the H100.\n")
     assert (
         importlib.import_module("hexnewton.study.report").main(
             [f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]
@@ -475,6 +476,7 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     assert "| flat | paper profile | 8 / 8 |" in text and "forest_flat.png" in text
     assert "paper profile, ppo as in the scaled one: the decentralized controllers score 0.4 lower" in text
     assert "moves by -111.0 (beyond what resampling the controllers explains)" in text
+    assert text.index("## Notes on these result files\n\nTrained on the H100.") < text.index("## Figures")
     same = difference_of_means(np.arange(10.0), np.arange(10.0))
     assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="is not a directory"):

@@ -322,7 +322,8 @@ def ablation_reading(rows: list[dict]) -> list[str]:
 
 def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
     """The factor ablation: ``baseline`` (the paper-profile study) and every study directory in ``ablation``; writes
-    <ablation>/ablation.csv, <ablation>/forest_<eval terrain>.png and ``doc``."""
+    <ablation>/ablation.csv, <ablation>/forest_<eval terrain>.png and ``doc`` (with <ablation>/NOTES.md, where there
+    is one, at its end)."""
     import os
 
     from hexnewton.study.plots import plot_forest
@@ -380,6 +381,8 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
             f"| [{r['low']:+.1f}, {r['high']:+.1f}] | {r['welch_p']:.3g} {shift}"
         )
     lines += ["", "## What the table says", ""] + ablation_reading(rows)
+    if (ablation / "NOTES.md").is_file():
+        lines += ["", "## Notes on these result files", "", (ablation / "NOTES.md").read_text().strip()]
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures] + [""]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines))
