@@ -116,6 +116,8 @@ def test_a_horizon_too_long_for_memory_is_refused_with_the_estimate(monkeypatch)
 def test_what_shac_cannot_train_on_is_refused_in_one_line():
     with pytest.raises(ConfigError, match="algorithm=shac does not support env.terrain.name=rough"):
         _trainer("env.terrain.name=rough")
+    with pytest.raises(ConfigError, match=r"does not support env.perturb.\* \(the differentiable robot has no"):
+        _trainer("env.perturb.push_impulse=1.0")
     with pytest.raises(ConfigError, match=r"unknown algorithm 'sac'; accepted: \['ppo', 'shac'\]"):
         load_config([*FAST, "algorithm=sac"])
     with pytest.raises(ConfigError, match=r"shac.gamma must lie in \(0, 1\], got 1.5"):

@@ -40,12 +40,12 @@ import time
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from rsl_rl.modules import MLP
 from rsl_rl.utils import resolve_callable
 from tensordict import TensorDict
 
-from hexnewton.config import to_yaml
+from hexnewton.config import PerturbCfg, to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT, atomic_torch_save, non_finite_parameters, read_checkpoint
 from hexnewton.robot import JOINT_NAMES
@@ -84,6 +84,8 @@ def check_supported(cfg: DictConfig) -> None:
         problems.append(f"env.action_mode={cfg.env.action_mode} (it takes torques: torque)")
     if cfg.policy.obs_normalization:
         problems.append("policy.obs_normalization=true (SHAC's actor sees the raw observation: false)")
+    if OmegaConf.to_container(cfg.env.perturb) != OmegaConf.to_container(OmegaConf.structured(PerturbCfg)):
+        problems.append("env.perturb.* (the differentiable robot has no perturbations: their defaults)")
     if cfg.arch == "decentralized" and cfg.mode != "ippo":
         problems.append(f"mode={cfg.mode} (SHAC has one critic for every architecture: ippo, the default)")
     if problems:
