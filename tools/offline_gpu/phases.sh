@@ -38,6 +38,7 @@
 #   paper_layout  the study's layout: a simulator per training terrain and architecture, all trained at once
 #   paper_study  the paper-profile study in $HX/study (resumable; from results/study_paper when committed)
 #   paper_ablation  the factor ablation on flat, one study per factor in $HX/ablation/<factor>, trained at once
+#   paper_ablation_maps  the ablation's committed controllers (results/ablation) evaluated on flat and the 0.10 m map
 #   paper_evaluation  the ablation's evaluation factor: results/study_paper's flat controllers, deterministic actions
 #   robustness  scripts/robustness.py's grid for results/study and results/study_paper (40 levels x 60 controllers each)
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
@@ -190,6 +191,16 @@ phase_paper_ablation() {  # the factor ablation on flat: one study per factor in
   # (8 seeds per architecture); resumable like the study
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
     variants=ppo,episode,robot,friction,map out="$HX/ablation" $(update_override)
+}
+
+phase_paper_ablation_maps() {  # the ablation's committed controllers (results/ablation) evaluated on flat and on the
+  # 0.10 m map (untiled; tiled for the map factor), where the flat-only evaluation left the map out; trains nothing
+  local factor
+  for factor in episode robot friction map; do
+    [ -d "$HX/ablation/$factor" ] || { mkdir -p "$HX/ablation" && cp -r "results/ablation/$factor" "$HX/ablation/"; }
+  done
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
+    variants=episode,robot,friction,map eval_terrains=flat,rough_010 out="$HX/ablation" $(update_override)
 }
 
 phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study's flat controllers (results/study_paper)
