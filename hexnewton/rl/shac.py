@@ -48,16 +48,12 @@ from tensordict import TensorDict
 from hexnewton.config import PerturbCfg, to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT, atomic_torch_save, non_finite_parameters, read_checkpoint
+from hexnewton.rl.training import PROGRESS_EPISODE_COLUMNS, checkpoint_identity, describe, rsl_rl_config
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod, base_progress
 
 PROGRESS_COLUMNS = (
-    "iteration",
-    "env_steps",
-    "episodes",
-    "mean_return",
-    "mean_episode_length",
-    "mean_forward_velocity",
+    *PROGRESS_EPISODE_COLUMNS,
     "mean_step_reward",
     "steps_per_s",
     "collect_s",
@@ -136,8 +132,6 @@ class SHACTrainer:
     ``load``, ``current_learning_iteration``, ``total_env_steps``)."""
 
     def __init__(self, cfg: DictConfig, log_dir: str | Path | None) -> None:
-        from hexnewton.rl.training import rsl_rl_config  # the actor PPO trains, so checkpoints load alike
-
         check_supported(cfg)
         self.run_cfg, self.cfg = cfg, cfg.shac
         self.device = str(cfg.device)
@@ -146,7 +140,7 @@ class SHACTrainer:
         self.control_dt = self.sim.control_dt
         obs_dim = self.sim.layout.dim
         template = TensorDict({"policy": torch.zeros(n, obs_dim, device=self.device)}, batch_size=[n])
-        spec = rsl_rl_config(cfg)
+        spec = rsl_rl_config(cfg)  # the actor PPO trains, so a SHAC checkpoint loads like a PPO one
         actor_cfg = dict(spec["actor"])
         actor_cls = resolve_callable(actor_cfg.pop("class_name"))
         self.actor = actor_cls(template, spec["obs_groups"], "actor", len(JOINT_NAMES), **actor_cfg).to(self.device)
@@ -475,8 +469,6 @@ class SHACTrainer:
         )
 
     def save(self, path: str | Path) -> None:
-        from hexnewton.rl.training import checkpoint_identity
-
         data = {
             "actor_state_dict": self.actor.state_dict(),
             "critic_state_dict": self.critic.state_dict(),
@@ -504,8 +496,6 @@ class SHACTrainer:
 
     def load(self, path: str | Path) -> None:
         """Continue from a SHAC checkpoint: networks, optimizers, iteration and env steps (the envs start anew)."""
-        from hexnewton.rl.training import checkpoint_identity, describe
-
         data = read_checkpoint(path)
         infos = data["infos"]
         if infos.get("algorithm") != "shac" or "target_critic_state_dict" not in data:

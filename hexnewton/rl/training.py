@@ -104,6 +104,18 @@ PRINT_MODELS = False
 the scripts' ``verbose=true`` turns it on."""
 
 
+PROGRESS_EPISODE_COLUMNS = (
+    "iteration",
+    "env_steps",
+    "episodes",
+    "mean_return",
+    "mean_episode_length",
+    "mean_forward_velocity",
+)
+"""progress.csv's first columns, those of every trainer: the iteration, the env steps so far, and the episodes that
+ended in the iteration with their mean return, length and forward velocity [m/s]."""
+
+
 class HexRunner(OnPolicyRunner):
     """rsl-rl's on-policy runner with atomic checkpoints and once-per-iteration logging."""
 
@@ -361,12 +373,7 @@ class HexRunner(OnPolicyRunner):
 
     def _write_progress(self, record: dict) -> None:
         columns = [
-            "iteration",
-            "env_steps",
-            "episodes",
-            "mean_return",
-            "mean_episode_length",
-            "mean_forward_velocity",
+            *PROGRESS_EPISODE_COLUMNS,
             "steps_per_s",
             "collect_s",
             "update_s",

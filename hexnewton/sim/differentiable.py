@@ -246,19 +246,21 @@ class DifferentiableHexapod:
         s.joint_qd.assign(wp.from_torch(joint_qd.detach().reshape(-1).contiguous()))
         self.actions.assign(wp.from_torch(actions.detach().contiguous().float()))
 
-    def _torques(self) -> None:
+    def _torques(self, actions: wp.array | None = None, joint_f: wp.array | None = None) -> None:
+        """The commanded joint torques of ``actions`` (default: the control step's) into ``joint_f`` (its control)."""
+        actions = self.actions if actions is None else actions
         wp.launch(
             torques_kernel,
-            dim=self.actions.shape,
+            dim=actions.shape,
             inputs=[
-                self.actions,
+                actions,
                 self.joint_dof,
                 self.command_sign,
                 self.dofs_per_world,
                 self.action_clip,
                 self.torque_limit,
             ],
-            outputs=[self.control.joint_f],
+            outputs=[self.control.joint_f if joint_f is None else joint_f],
         )
 
     def _substep(self, i: int) -> None:
@@ -349,19 +351,7 @@ class DifferentiableHexapod:
         self.reward_body_qd.assign(wp.from_torch(body_qd.detach().reshape(-1, 6).contiguous(), dtype=wp.spatial_vector))
         self.reward_actions.assign(wp.from_torch(actions.detach().contiguous().float()))
         self.reward_previous.assign(wp.from_torch(previous_actions.detach().contiguous().float()))
-        wp.launch(
-            torques_kernel,
-            dim=self.reward_actions.shape,
-            inputs=[
-                self.reward_actions,
-                self.joint_dof,
-                self.command_sign,
-                self.dofs_per_world,
-                self.action_clip,
-                self.torque_limit,
-            ],
-            outputs=[self.reward_joint_f],
-        )
+        self._torques(self.reward_actions, self.reward_joint_f)
         wp.launch(
             reward_kernel,
             dim=self.num_envs,

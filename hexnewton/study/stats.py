@@ -91,6 +91,21 @@ def learning_curve_marker(
     return {"centralized_final": final, "env_steps": step, "fraction": fraction, "curve_end": end, "budget": budget}
 
 
+def bootstrap_interval(groups, statistic, confidence: float, resamples: int, seed: int):
+    """The percentile bootstrap interval of ``statistic`` (vectorised, one argument per group), each group resampled
+    on its own (scipy.stats.bootstrap)."""
+    return stats.bootstrap(
+        tuple(groups),
+        statistic,
+        paired=False,
+        vectorized=True,
+        confidence_level=confidence,
+        n_resamples=resamples,
+        method="percentile",
+        random_state=np.random.default_rng(seed),
+    ).confidence_interval
+
+
 def difference_of_means(
     decentralized: np.ndarray, centralized: np.ndarray, confidence: float = 0.95, resamples: int = 10_000, seed: int = 0
 ) -> dict:
@@ -107,16 +122,9 @@ def difference_of_means(
         "confidence": confidence,
     }
     if len(d) > 1 and len(c) > 1:
-        interval = stats.bootstrap(
-            (d, c),
-            lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis),
-            paired=False,
-            vectorized=True,
-            confidence_level=confidence,
-            n_resamples=resamples,
-            method="percentile",
-            random_state=np.random.default_rng(seed),
-        ).confidence_interval
+        interval = bootstrap_interval(
+            (d, c), lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis), confidence, resamples, seed
+        )
         out.update(
             low=float(interval.low),
             high=float(interval.high),
@@ -148,18 +156,11 @@ def shift_of_difference(
         "shift_p": float("nan"),
     }
     if all(len(g) > 1 for g in groups):
-        interval = stats.bootstrap(
-            groups,
-            lambda a, b, x, y, axis: (
-                (np.mean(a, axis=axis) - np.mean(b, axis=axis)) - (np.mean(x, axis=axis) - np.mean(y, axis=axis))
-            ),
-            paired=False,
-            vectorized=True,
-            confidence_level=confidence,
-            n_resamples=resamples,
-            method="percentile",
-            random_state=np.random.default_rng(seed),
-        ).confidence_interval
+
+        def statistic(a, b, x, y, axis):
+            return (np.mean(a, axis=axis) - np.mean(b, axis=axis)) - (np.mean(x, axis=axis) - np.mean(y, axis=axis))
+
+        interval = bootstrap_interval(groups, statistic, confidence, resamples, seed)
         se = float(np.sqrt(sum(g.var(ddof=1) / len(g) for g in groups)))
         p = float(2 * stats.norm.sf(abs(out["shift"]) / se)) if se > 0 else float("nan")
         out.update(shift_low=float(interval.low), shift_high=float(interval.high), shift_p=p)
