@@ -205,8 +205,9 @@ def test_every_setting_the_two_profiles_differ_in_belongs_to_one_factor():
 
 
 def test_a_fall_is_recorded_where_the_paper_profile_does_not_end_the_episode_on_it():
-    """The paper's episodes end on self-collision or the step limit alone; a robot that collapses onto its body still
-    counts as fallen (the robustness grid's falls), and a standing one does not."""
+    """The paper's episodes end on self-collision or the step limit alone; a robot whose body comes down onto the
+    ground still counts as fallen (the robustness grid's falls), one that stands does not, and one that never stood
+    up (the drop's rest pose, the body lying on the ground, under zero torques) has not fallen."""
     from hexnewton.evaluation.episodes import run_episodes, summarize
     from hexnewton.sim.env import HexapodEnv
 
@@ -215,8 +216,15 @@ def test_a_fall_is_recorded_where_the_paper_profile_does_not_end_the_episode_on_
         results, _ = run_episodes(env, lambda obs: torch.zeros(2, 18), max_steps=60)
         return results
 
-    paper = limp("hexapod_flat_paper")  # the 8.78 kg robot on undamped joints sinks onto its body
-    assert list(paper["end_reason"]) == ["time_out", "time_out"] and list(paper["fell"]) == [1, 1]
-    assert summarize(paper)["falls"] == 2
+    lying = limp("hexapod_flat_paper")  # the drop's rest pose: the 8.78 kg robot's body is on the ground throughout
+    assert list(lying["end_reason"]) == ["time_out", "time_out"] and list(lying["fell"]) == [0, 0]
+    assert summarize(lying)["falls"] == 0
+    env = HexapodEnv(load_config(["task=hexapod_flat_paper"]).env, 2, device="cpu")
+    pose, _ = env.root_state()
+    pose[0, 2] += 0.1  # env 0 10 cm above its rest pose, clear of the ground: it lands on its body
+    env.refresh()
+    for _ in range(20):
+        env.step(torch.zeros(2, 18))
+    assert env.fell_buf.tolist() == [1, 0]
     scaled = limp("hexapod_flat")  # the damped 2.08 kg robot stands on zero torque for 2.4 s
     assert list(scaled["fell"]) == [0, 0] and summarize(scaled)["falls"] == 0

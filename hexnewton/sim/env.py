@@ -296,7 +296,8 @@ class HexapodEnv(VecEnv):
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
         self.left_terrain = zeros(n, dtype=int)
-        self.fell = zeros(n, dtype=int)  # 1 once the body touched the ground or flipped in this episode
+        self.fell = zeros(n, dtype=int)  # 1 once the body flipped, or touched the ground after being clear of it
+        self.body_up = zeros(n, dtype=int)  # 1 once the body was clear of the ground in this episode
         self.perturb = perturbations.build(
             self.group_perturb, self.group_size, self.layout.slices, self.layout.dim, self.control_dt
         )
@@ -412,6 +413,7 @@ class HexapodEnv(VecEnv):
                 self.spawn_x,
                 self.left_terrain,
                 self.fell,
+                self.body_up,
                 self.world_mask,
                 self.articulation_mask,
             ],
@@ -539,6 +541,7 @@ class HexapodEnv(VecEnv):
                 self.spawn_x,
                 self.left_terrain,
                 self.fell,
+                self.body_up,
                 self.reward_wp,
                 self.done_wp,
                 self.time_out_wp,

@@ -451,6 +451,7 @@ def evaluate_step_kernel(
     spawn_x: wp.array[float],
     left_terrain: wp.array[int],
     fell: wp.array[int],
+    body_up: wp.array[int],
     reward: wp.array[float],
     done: wp.array[int],
     time_out: wp.array[int],
@@ -465,8 +466,10 @@ def evaluate_step_kernel(
     ``any_guarded[0]`` and ``any_done[0]`` (zeroed before the launch) become 1 if some env was guarded, or is
     done, in this step.
 
-    ``fell[env]`` becomes 1 once the body touches the ground or tilts past a flip in the episode, whether or not that
-    ends it (the paper's profile ends episodes on neither).
+    ``fell[env]`` becomes 1 once the body tilts past a flip, or touches the ground after it was clear of it in the
+    episode (``body_up[env]``: an episode that starts from a drop's rest pose, the body lying on the ground, counts a
+    fall only once the robot has stood up), whether or not that ends the episode (the paper's profile ends episodes
+    on neither).
 
     ``final_episode[env]`` receives (return, length, distance [m], end reason, fell) of the episode that ends;
     end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain. Off the
@@ -517,8 +520,10 @@ def evaluate_step_kernel(
             tilted = up[2] < term_cfg.min_up_z
             touched = term_cfg.body_contact != 0 and on_ground
             flipped = term_cfg.flip != 0 and tilted
-            if on_ground or tilted:
+            if tilted or (on_ground and body_up[env] != 0):
                 fell[env] = 1
+            if not on_ground:
+                body_up[env] = 1
         timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length
         if term_cfg.off_terrain_no_progress == 0:
             off_terrain = not on_terrain(terrain, pos[0], pos[1], 0.5)
@@ -607,6 +612,7 @@ def reset_envs_kernel(
     spawn_x: wp.array[float],
     left_terrain: wp.array[int],
     fell: wp.array[int],
+    body_up: wp.array[int],
     world_mask: wp.array[wp.bool],
     articulation_mask: wp.array[wp.bool],
 ):
@@ -631,6 +637,7 @@ def reset_envs_kernel(
     episode_return[env] = 0.0
     left_terrain[env] = 0
     fell[env] = 0
+    body_up[env] = 0
     for k in range(episode_terms.shape[1]):
         episode_terms[env, k] = 0.0
     for k in range(geo.dofs_per_world):
