@@ -448,6 +448,8 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     )
     doc = tmp_path / "ABLATION.md"
     (ablation / "NOTES.md").write_text("Trained on the H100.\n")
+    (ablation / "robot").mkdir()  # trained, not evaluated: named, not in the table
+    (ablation / "robot" / "study.json").write_text(json.dumps({"settings": {"profile": "paper", "swap": ["robot"]}}))
     assert (
         importlib.import_module("hexnewton.study.report").main(
             [f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]
@@ -474,6 +476,7 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     assert (ablation / "forest_flat.png").stat().st_size > 5000 and (ablation / "forest_rough_010.png").is_file()
     text = doc.read_text()
     assert "| flat | paper profile | 8 / 8 |" in text and "forest_flat.png" in text
+    assert "Not in the table: `robot`, whose controllers have no evaluation yet" in text
     assert "paper profile, ppo as in the scaled one: the decentralized controllers score 0.4 lower" in text
     assert "moves by -111.0 (beyond what resampling the controllers explains)" in text
     assert text.index("## Notes on these result files\n\nTrained on the H100.") < text.index("## Figures")
@@ -580,3 +583,13 @@ def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
     np.testing.assert_allclose(std, full_std[at], atol=1e-3)  # returns of ~300 to 6 significant digits
     assert thin_progress(tmp_path / "full_0.csv", tmp_path / "every.csv", max_rows=0) == 3000
     assert (tmp_path / "every.csv").read_text() == (tmp_path / "full_0.csv").read_text()
+    # episodes ending in every iteration (terminations on): every 10th row alone, the first and last kept
+    busy = tmp_path / "busy.csv"
+    with open(busy, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows({**r, "episodes": "3.0", "mean_return": "1.0"} for r in runs[0])
+    kept = thin_progress(busy, tmp_path / "busy_thin.csv", max_rows=300)
+    rows = list(csv.DictReader(open(tmp_path / "busy_thin.csv")))
+    assert kept == len(rows) <= 302 and rows[0]["iteration"] == "1" and rows[-1]["iteration"] == "3000"
+    assert [r["iteration"] for r in rows[1:4]] == ["10", "20", "30"]

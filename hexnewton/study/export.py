@@ -32,7 +32,8 @@ def short_number(text: str) -> str:
 def thin_progress(src: Path, dst: Path, max_rows: int) -> int:
     """Copy ``src`` (a progress.csv) to ``dst`` keeping, where it has more than ``max_rows`` rows, the first and last
     rows, every row in which episodes ended (the learning curve's points) and every k-th iteration besides (timings,
-    losses), k such that those are at most ``max_rows``; fractions to 6 significant digits. ``max_rows`` 0 keeps every
+    losses), k such that those are at most ``max_rows``; where episodes ended in more than ``max_rows`` rows, every
+    k-th row alone (at most ``max_rows`` + 2 in all). Fractions to 6 significant digits. ``max_rows`` 0 keeps every
     row as it is. The rows kept."""
     if max_rows == 0:
         shutil.copy2(src, dst)
@@ -41,10 +42,12 @@ def thin_progress(src: Path, dst: Path, max_rows: int) -> int:
         reader = csv.DictReader(f)
         fields, rows = reader.fieldnames, list(reader)
     every = max(1, math.ceil(len(rows) / max_rows))
+    # a run whose episodes end in most iterations (terminations on) keeps every k-th row alike, curve points included
+    curve_points = sum(1 for r in rows if float(r.get("episodes") or 0) > 0) <= max_rows
     kept = [
         r
         for i, r in enumerate(rows)
-        if i in (0, len(rows) - 1) or (i + 1) % every == 0 or float(r.get("episodes") or 0) > 0
+        if i in (0, len(rows) - 1) or (i + 1) % every == 0 or (curve_points and float(r.get("episodes") or 0) > 0)
     ]
     with open(dst, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)

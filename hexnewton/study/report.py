@@ -333,7 +333,8 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
     variants = sorted(
         d for d in ablation.iterdir() if (d / "study.json").is_file() and d.resolve() != baseline.resolve()
     )
-    rows = ablation_rows([baseline, *variants])
+    pending = [d for d in variants if not (d / "summary.csv").is_file()]  # trained, not yet evaluated
+    rows = ablation_rows([baseline, *[d for d in variants if d not in pending]])
     if not rows:
         raise ConfigError(f"no study under {baseline} or {ablation} evaluated controllers trained on flat")
     with open(ablation / "ablation.csv", "w", newline="") as f:
@@ -349,7 +350,7 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
                 mine,
                 ablation / figures[-1],
                 title=f"trained on {tr}, evaluated on {ev}",
-                xlabel="decentralized − centralized mean score (95 % bootstrap interval)",
+                xlabel="decentralized − centralized mean score\n(95 % bootstrap interval)",
             )
     rel = Path(os.path.relpath(ablation, doc.parent))
     lines = [
@@ -380,6 +381,9 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
             f"| {r['decentralized_mean']:.1f} | {r['centralized_mean']:.1f} | {r['difference']:+.1f} "
             f"| [{r['low']:+.1f}, {r['high']:+.1f}] | {r['welch_p']:.3g} {shift}"
         )
+    if pending:
+        names = ", ".join(f"`{d.name}`" for d in pending)
+        lines += ["", f"Not in the table: {names}, whose controllers have no evaluation yet (no summary.csv)."]
     lines += ["", "## What the table says", ""] + ablation_reading(rows)
     if (ablation / "NOTES.md").is_file():
         lines += ["", "## Notes on these result files", "", (ablation / "NOTES.md").read_text().strip()]
