@@ -1,6 +1,6 @@
-"""The package's layers: core (config, robot, layout, cli, errors, run_dirs) < sim < rl < evaluation < study. A module
-imports only from its own layer or those below it (imports inside functions too), and no modules import each other
-in a cycle."""
+"""The package's layers: core (config, robot, layout, cli, errors, run_dirs, stats) < sim < rl < evaluation < study.
+A module imports only from its own layer or those below it (imports inside functions too), and no modules import
+each other in a cycle."""
 
 import ast
 from pathlib import Path
@@ -39,7 +39,7 @@ def import_graph() -> dict[str, set[str]]:
 
 def test_every_module_imports_only_its_own_layer_or_lower():
     graph = import_graph()
-    assert {"hexnewton.config", "hexnewton.sim.env", "hexnewton.rl.training", "hexnewton.study.stats"} <= set(graph)
+    assert {"hexnewton.config", "hexnewton.sim.env", "hexnewton.rl.training", "hexnewton.stats"} <= set(graph)
     upward = [
         f"{m} ({LAYERS[layer(m)]}) imports {d} ({LAYERS[layer(d)]})"
         for m, deps in sorted(graph.items())

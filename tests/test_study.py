@@ -439,7 +439,7 @@ def _fake_study(path, swap, decentralized, centralized, profile="paper"):
 def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     """report.py ablation=: one row per study and condition, the difference with a bootstrap interval that holds it
     and the Welch p; a forest plot per evaluation terrain and the markdown table."""
-    from hexnewton.study.stats import difference_of_means
+    from hexnewton.stats import difference_of_means
 
     baseline, ablation = tmp_path / "study_paper", tmp_path / "ablation"
     _fake_study(baseline, [], [650, 660, 640, 700, 655, 645, 670, 690], [540, 560, 520, 600, 555, 530, 575, 545])
@@ -542,8 +542,8 @@ def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
 def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
     """A long progress.csv exported for git keeps fewer rows and the same learning curve at the steps it keeps; the
     seeds' mean curve is taken at the same env steps whichever rows each file kept."""
+    from hexnewton.stats import mean_curve
     from hexnewton.study.export import thin_progress
-    from hexnewton.study.stats import mean_curve
 
     rng = np.random.default_rng(3)
     fields = ["iteration", "env_steps", "episodes", "mean_return", "collect_s"]

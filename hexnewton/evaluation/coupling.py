@@ -92,7 +92,7 @@ def controller_measures(record: dict) -> dict[str, float]:
 def by_architecture(records: list[dict]) -> dict:
     """Per measure of :func:`controller_measures`: each architecture's mean over its controllers with a 95 %
     t-interval, and the decentralized-minus-centralized difference with its bootstrap interval and Welch p."""
-    from hexnewton.study.stats import difference_of_means, mean_interval
+    from hexnewton.stats import difference_of_means, mean_interval
 
     measures = [controller_measures(r) for r in records]
     archs = sorted({r["arch"] for r in records})

@@ -113,7 +113,8 @@ def main(argv: list[str]) -> int:
     # imported once the config has been read, so a bad override is refused in 2-3 s (importing torch) and not after
     # the ~13 s that importing Newton, Warp and rsl-rl takes (both measured on the CPU)
     from hexnewton.rl import training
-    from hexnewton.rl.training import build_training
+    from hexnewton.rl.shac import SHACTrainer
+    from hexnewton.rl.training import build_training, seed_everything
 
     training.PRINT_MODELS = own["verbose"]
     if cfg.device == "cpu" and cfg.num_envs > CPU_ENVS_NOTE and not any(a.startswith("device=") for a in argv):
@@ -144,7 +145,11 @@ def main(argv: list[str]) -> int:
     for stale in remove_stale_temporaries(run_dir):
         print(f"note: removed {stale}, left by a write that was killed", file=sys.stderr)
     try:
-        runner, env = build_training(cfg, run_dir)
+        if cfg.algorithm == "shac":  # its own (differentiable) robots: the runner and the env in one
+            seed_everything(cfg.seed)
+            runner = env = SHACTrainer(cfg, run_dir)
+        else:
+            runner, env = build_training(cfg, run_dir)
     except BaseException:  # a refused config leaves no directory behind
         lock.unlock()
         if created is not None and all(p.name == LOCK_NAME for p in created.rglob("*") if p.is_file()):

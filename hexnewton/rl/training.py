@@ -820,14 +820,8 @@ def seed_everything(seed: int) -> None:
 
 
 def build_training(cfg: DictConfig, log_dir: str | Path | None) -> tuple[HexRunner, HexapodEnv]:
-    """Environment + runner for ``cfg``; nothing is written until ``learn`` runs. ``algorithm=shac``: the SHAC
-    trainer, which holds its own (differentiable) robots, as both."""
+    """Environment + runner for ``cfg``; nothing is written until ``learn`` runs."""
     seed_everything(cfg.seed)
-    if cfg.algorithm == "shac":
-        from hexnewton.rl.shac import SHACTrainer
-
-        trainer = SHACTrainer(cfg, log_dir)
-        return trainer, trainer
     env = HexapodEnv(cfg.env, cfg.num_envs, device=str(cfg.device), seed=cfg.seed)
     runner = HexRunner(env, cfg, log_dir)
     return runner, env

@@ -12,14 +12,14 @@ import numpy as np
 
 from hexnewton.cli import parse_options
 from hexnewton.errors import ConfigError
-from hexnewton.study.options import REPORT_OPTIONS
-from hexnewton.study.stats import (
+from hexnewton.stats import (
     compare_architectures,
     difference_of_means,
     learning_curve_marker,
     mean_curve,
     shift_of_difference,
 )
+from hexnewton.study.options import REPORT_OPTIONS
 
 PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean, std, centralized mean, std, Welch p)
     ("flat", "flat"): (657.11, 68.07, 546.70, 131.23, 0.011),

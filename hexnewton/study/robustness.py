@@ -20,9 +20,9 @@ import numpy as np
 
 from hexnewton.cli import parse_options
 from hexnewton.errors import ConfigError
+from hexnewton.stats import mean_interval, welch_p
 from hexnewton.study import profiles
 from hexnewton.study.options import ROBUSTNESS_OPTIONS
-from hexnewton.study.stats import mean_interval, welch_p
 
 ARCHS = ("centralized", "decentralized")
 

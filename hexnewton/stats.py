@@ -1,4 +1,5 @@
-"""Statistics of the study (scipy): architecture comparisons and learning-curve markers."""
+"""Statistics (scipy) of the study and of the measurements the evaluation layer makes: architecture comparisons,
+bootstrap intervals and learning-curve markers."""
 
 from __future__ import annotations
 
