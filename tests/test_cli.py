@@ -180,6 +180,9 @@ def test_plot_run_overlays_runs_against_training_time(trained, tmp_path):
         "iteration,env_steps,mean_return,mean_step_reward,collect_s,update_s\n1,64,,0.01,1.0,0.5\n2,128,3.5,0.02,2.0,0.5\n"
     )
     assert wall_clock(read_progress(other)).tolist() == [1.5, 4.0]
+    thinned = tmp_path / "thinned.csv"  # rows 2-9 left out: row 10 stands for iterations 2 to 10
+    thinned.write_text("iteration,env_steps,collect_s,update_s\n1,64,1.0,0.5\n10,640,2.0,0.5\n")
+    assert wall_clock(read_progress(thinned)).tolist() == [1.5, 1.5 + 9 * 2.5]
     out = tmp_path / "both.png"
     result = run_script(
         "plot_run.py",

@@ -77,8 +77,12 @@ def plot_throughput(records: list[dict], out: str | Path, title: str = "") -> No
 
 def wall_clock(data: dict[str, np.ndarray]) -> np.ndarray:
     """[s] a run's training time at each progress row: its iterations' collection and update times summed (what
-    PPO's and SHAC's progress.csv both record; start-up and checkpoints left out)."""
-    return np.cumsum(np.nan_to_num(data["collect_s"]) + np.nan_to_num(data["update_s"]))
+    PPO's and SHAC's progress.csv both record; start-up and checkpoints left out). A row stands for the iterations
+    since the row before it, so a file thinned for git (``export_study.py``) counts the ones it left out at its
+    kept rows' times."""
+    per_iteration = np.nan_to_num(data["collect_s"]) + np.nan_to_num(data["update_s"])
+    iterations = np.diff(data["iteration"], prepend=0.0) if "iteration" in data else np.ones_like(per_iteration)
+    return np.cumsum(per_iteration * iterations)
 
 
 def plot_progress_columns(
