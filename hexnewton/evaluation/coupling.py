@@ -22,6 +22,7 @@ import torch
 from hexnewton.errors import ConfigError
 from hexnewton.robot import JOINT_NAMES, LEG_NAMES
 from hexnewton.sim.differentiable import DifferentiableHexapod
+from hexnewton.sim.geometry import rotate_vectors, transform_point
 
 OUTPUTS = (*LEG_NAMES, "body")
 """The matrix's columns: the six legs' strokes, then the base's forward progress."""
@@ -32,8 +33,8 @@ def strokes(sim: DifferentiableHexapod, body_q: torch.Tensor) -> torch.Tensor:
     like = {"dtype": body_q.dtype, "device": body_q.device}
     base = body_q[:, 0]
     tibia = body_q[:, torch.as_tensor(sim.index.segment_body[:, 2], device=body_q.device)]
-    foot = _apply(tibia, torch.as_tensor(sim.index.foot_offset, **like))
-    heading = _rotate(base[:, 3:7], torch.tensor([1.0, 0.0, 0.0], **like))
+    foot = transform_point(tibia, torch.as_tensor(sim.index.foot_offset, **like))
+    heading = rotate_vectors(base[:, 3:7], torch.tensor([1.0, 0.0, 0.0], **like))
     return ((foot - base[:, None, :3]) * heading[:, None, :]).sum(-1)
 
 
@@ -111,18 +112,6 @@ def by_architecture(records: list[dict]) -> dict:
     return summary
 
 
-def _rotate(quat: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate ``v`` by unit quaternions (..., 4) in Newton's (x, y, z, w) order."""
-    u, w = quat[..., :3], quat[..., 3:4]
-    v = v.expand_as(u)
-    return v + 2.0 * w * torch.cross(u, v, dim=-1) + 2.0 * torch.cross(u, torch.cross(u, v, dim=-1), dim=-1)
-
-
-def _apply(pose: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
-    """Apply Newton poses (..., 7) to a point (3,)."""
-    return pose[..., :3] + _rotate(pose[..., 3:7], point)
-
-
 def episode_states(checkpoint: str, states: int, warmup: int, every: int, device: str):
     """(joint_q, joint_qd) of ``states`` states of the controller's deterministic episodes on flat ground in the MuJoCo
     Warp environment, and its actor and config: ``states`` envs from the evaluation's starts (every joint moved by
@@ -164,6 +153,7 @@ def main(argv: list[str]) -> int:
     from hexnewton.cli import parse_options
     from hexnewton.config import device_name, resolve_device
     from hexnewton.evaluation.options import COUPLING_OPTIONS
+    from hexnewton.run_dirs import atomic_write_text
 
     args, _ = parse_options(argv, COUPLING_OPTIONS)
     device = resolve_device(args["device"])
@@ -202,7 +192,7 @@ def main(argv: list[str]) -> int:
             print(f"{checkpoint} ({cfg.arch}, {'closed loop' if closed else 'through the body'}):", flush=True)
             print(format_matrix(matrix), flush=True)
         record["settings"] = settings
-        kept.write_text(json.dumps(record))
+        atomic_write_text(kept, json.dumps(record))  # a killed run leaves no half file
         records.append(record)
     architectures = by_architecture(records)
     for name, entry in architectures.items():
@@ -228,7 +218,7 @@ def main(argv: list[str]) -> int:
         "controllers": records,
         "architectures": architectures,
     }
-    (out / "coupling.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_text(out / "coupling.json", json.dumps(summary, indent=1))
     plot(records, out / "coupling.png")
     print(f"wrote {out / 'coupling.json'} and {out / 'coupling.png'}")
     return 0

@@ -36,6 +36,7 @@ import copy
 import csv
 import datetime
 import math
+import os
 import time
 from pathlib import Path
 
@@ -51,6 +52,7 @@ from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT, atomic_torch_save, non_f
 from hexnewton.rl.training import PROGRESS_EPISODE_COLUMNS, checkpoint_identity, describe, rsl_rl_config
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod, base_progress
+from hexnewton.sim.geometry import rotate_vectors
 
 PROGRESS_COLUMNS = (
     *PROGRESS_EPISODE_COLUMNS,
@@ -98,8 +100,6 @@ def available_memory(device: str) -> int:
                 return int(line.split()[1]) * 1024
     except OSError:
         pass
-    import os
-
     return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
@@ -122,9 +122,8 @@ def saved_bytes(fn, exclude: tuple[torch.nn.Module, ...] = ()) -> tuple[object, 
 
 def tilt(quat: torch.Tensor) -> torch.Tensor:
     """[rad] angle between the base's z axis and the world's, for quaternions (x, y, z, w)."""
-    x, y = quat[:, 0], quat[:, 1]
-    z_axis_up = 1.0 - 2.0 * (x * x + y * y)  # world z component of the body's z axis
-    return torch.acos(z_axis_up.clamp(-1.0, 1.0))
+    up = rotate_vectors(quat, (0.0, 0.0, 1.0))
+    return torch.acos(up[:, 2].clamp(-1.0, 1.0))
 
 
 class SHACTrainer:
@@ -166,7 +165,6 @@ class SHACTrainer:
         self.episode_step = torch.zeros(n, dtype=torch.long, device=self.device)
         self.episode_return = torch.zeros(n, device=self.device)
         self.episode_distance = torch.zeros(n, device=self.device)
-        self.bytes_per_env_step = None
 
     # --- state ------------------------------------------------------------------------------------------------
     def _reset_states(self, count: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -357,7 +355,6 @@ class SHACTrainer:
                 f"{self.cfg.memory_fraction:g} of the {free / 2**30:.2f} GiB free on {self.device}: lower shac.horizon "
                 f"or num_envs"
             )
-        self.bytes_per_env_step = per_env_step
         return per_env_step
 
     # --- the runner interface ---------------------------------------------------------------------------------

@@ -43,10 +43,9 @@ from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, PRIVILEGED_TERMS, ObservationLayout
 from hexnewton.robot import JOINT_NAMES, joint_command_signs
 from hexnewton.sim import perturbations
-from hexnewton.sim.geometry import robot_index, terrain_sampler
+from hexnewton.sim.geometry import reward_weights, robot_index, terrain_sampler
 from hexnewton.sim.kernels import (
     NUM_REWARD_TERMS,
-    REWARD_TERMS,
     RobotGeometry,
     commanded_torque,
     compute_observations_kernel,
@@ -71,6 +70,14 @@ class DifferentiableCfg:
     mu: float = 1.0  # Coulomb friction coefficient of every contact
     start_height: float | None = None  # [m] of the base above the ground at the start, in the default pose; None:
     # standing, as HexapodEnv resets (its stand height + 5 mm)
+
+
+def _assign(dst: wp.array, src: torch.Tensor) -> None:
+    """Copy the values of ``src`` (float32, detached) into ``dst``, in its shape and dtype: (n, 7) floats into n
+    transforms, (n, 6) into n spatial vectors, (n, k) into an (n * k) array of floats."""
+    components = wp.types.type_size_in_bytes(dst.dtype) // 4  # every dtype here is made of float32s
+    shape = (*dst.shape, components) if components > 1 else dst.shape
+    dst.assign(wp.from_torch(src.detach().float().reshape(shape).contiguous(), dtype=dst.dtype))
 
 
 @wp.kernel
@@ -181,6 +188,7 @@ class DifferentiableHexapod:
             self.command_sign = wp.array(joint_command_signs(), dtype=float)
             self.actions = wp.zeros((num_envs, len(JOINT_NAMES)), dtype=float, requires_grad=True)
             self._observation_buffers(env_cfg)
+            self._reward_buffers(env_cfg)
         self.nonfinite_envs = torch.zeros(num_envs, dtype=torch.bool, device=wp.device_to_torch(device))
         """Envs whose gradients came out non-finite in a backward pass since :meth:`take_nonfinite_envs` (their rows
         were zeroed: they contribute nothing to the parameters' gradients)."""
@@ -196,22 +204,22 @@ class DifferentiableHexapod:
         self.obs_body_q = wp.zeros(n * self.bodies_per_world, dtype=wp.transform, requires_grad=True)
         self.obs_body_qd = wp.zeros(n * self.bodies_per_world, dtype=wp.spatial_vector)  # the critic's extras only
         self.obs_last_action = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
-        unknown = [name for name in env_cfg.rewards if name not in REWARD_TERMS]
-        if unknown:
-            raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(REWARD_TERMS)}")
-        self.reward_weights = wp.array([float(env_cfg.rewards.get(k, 0.0)) for k in REWARD_TERMS], dtype=float)
-        bodies = n * self.bodies_per_world
-        self.reward_body_q = wp.zeros(bodies, dtype=wp.transform, requires_grad=True)
-        self.reward_body_qd = wp.zeros(bodies, dtype=wp.spatial_vector, requires_grad=True)
-        self.reward_actions = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
-        self.reward_previous = wp.zeros((n, len(JOINT_NAMES)), dtype=float, requires_grad=True)
-        self.reward_joint_f = wp.zeros(n * self.dofs_per_world, dtype=float, requires_grad=True)
-        self.rewards = wp.zeros(n, dtype=float, requires_grad=True)
         self.actor_obs = wp.zeros((n, self.layout.dim), dtype=float, requires_grad=True)
         self.privileged_obs = wp.zeros((n, ObservationLayout(PRIVILEGED_TERMS).dim), dtype=float)
         self.foot_contact = wp.zeros((n, 6), dtype=float)
         self.env_seed = wp.zeros(n, dtype=int)
         self.noise_count = wp.zeros(n, dtype=int)
+
+    def _reward_buffers(self, env_cfg: EnvCfg) -> None:
+        """What the reward kernel reads and writes: the task's weights, a step's body poses, twists and actions."""
+        n, bodies, actions = self.num_envs, self.num_envs * self.bodies_per_world, (self.num_envs, len(JOINT_NAMES))
+        self.reward_weights = wp.array(reward_weights(env_cfg.rewards), dtype=float)
+        self.reward_body_q = wp.zeros(bodies, dtype=wp.transform, requires_grad=True)
+        self.reward_body_qd = wp.zeros(bodies, dtype=wp.spatial_vector, requires_grad=True)
+        self.reward_actions = wp.zeros(actions, dtype=float, requires_grad=True)
+        self.reward_previous = wp.zeros(actions, dtype=float, requires_grad=True)
+        self.reward_joint_f = wp.zeros(n * self.dofs_per_world, dtype=float, requires_grad=True)
+        self.rewards = wp.zeros(n, dtype=float, requires_grad=True)
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Every env standing in the default pose, ``start_height`` above the ground, at rest."""
@@ -223,7 +231,7 @@ class DifferentiableHexapod:
         start)."""
         with wp.ScopedDevice(self.device):
             s = self.states[0]
-            s.joint_q.assign(wp.from_torch(joint_q.detach().reshape(-1).contiguous()))
+            _assign(s.joint_q, joint_q)
             newton.eval_fk(self.model, s.joint_q, s.joint_qd, s)
             return wp.to_torch(s.body_q).clone().view(self.num_envs, -1, 7)
 
@@ -242,9 +250,9 @@ class DifferentiableHexapod:
     # --- what ControlStep runs ----------------------------------------------------------------------------
     def _load(self, joint_q: torch.Tensor, joint_qd: torch.Tensor, actions: torch.Tensor) -> None:
         s = self.states[0]
-        s.joint_q.assign(wp.from_torch(joint_q.detach().reshape(-1).contiguous()))
-        s.joint_qd.assign(wp.from_torch(joint_qd.detach().reshape(-1).contiguous()))
-        self.actions.assign(wp.from_torch(actions.detach().contiguous().float()))
+        _assign(s.joint_q, joint_q)
+        _assign(s.joint_qd, joint_qd)
+        _assign(self.actions, actions)
 
     def _torques(self, actions: wp.array | None = None, joint_f: wp.array | None = None) -> None:
         """The commanded joint torques of ``actions`` (default: the control step's) into ``joint_f`` (its control)."""
@@ -298,12 +306,10 @@ class DifferentiableHexapod:
         with wp.ScopedDevice(self.device):
             self._rollout(joint_q, joint_qd, actions)
             last = self.states[-1]
-            last.joint_q.grad.assign(wp.from_torch(grad_q.detach().reshape(-1).contiguous()))
-            last.joint_qd.grad.assign(wp.from_torch(grad_qd.detach().reshape(-1).contiguous()))
-            last.body_q.grad.assign(wp.from_torch(grad_body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
-            last.body_qd.grad.assign(
-                wp.from_torch(grad_body_qd.detach().reshape(-1, 6).contiguous(), dtype=wp.spatial_vector)
-            )
+            _assign(last.joint_q.grad, grad_q)
+            _assign(last.joint_qd.grad, grad_qd)
+            _assign(last.body_q.grad, grad_body_q)
+            _assign(last.body_qd.grad, grad_body_qd)
             joint_f_grad = torch.zeros(self.control.joint_f.shape[0], device=grad_q.device)
             for i in reversed(range(self.substeps)):
                 s = self.states[i]
@@ -329,7 +335,7 @@ class DifferentiableHexapod:
             tape = wp.Tape()
             with tape:
                 self._torques()
-            self.control.joint_f.grad.assign(wp.from_torch(joint_f_grad))
+            _assign(self.control.joint_f.grad, joint_f_grad)
             tape.backward()
             grad_actions = wp.to_torch(self.actions.grad).clone()
             tape.zero()
@@ -347,10 +353,10 @@ class DifferentiableHexapod:
         return Reward.apply(self, body_q, body_qd, actions, previous_actions)
 
     def _reward(self, body_q, body_qd, actions, previous_actions) -> None:
-        self.reward_body_q.assign(wp.from_torch(body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
-        self.reward_body_qd.assign(wp.from_torch(body_qd.detach().reshape(-1, 6).contiguous(), dtype=wp.spatial_vector))
-        self.reward_actions.assign(wp.from_torch(actions.detach().contiguous().float()))
-        self.reward_previous.assign(wp.from_torch(previous_actions.detach().contiguous().float()))
+        _assign(self.reward_body_q, body_q)
+        _assign(self.reward_body_qd, body_qd)
+        _assign(self.reward_actions, actions)
+        _assign(self.reward_previous, previous_actions)
         self._torques(self.reward_actions, self.reward_joint_f)
         wp.launch(
             reward_kernel,
@@ -378,7 +384,7 @@ class DifferentiableHexapod:
             tape = wp.Tape()
             with tape:
                 self._reward(body_q, body_qd, actions, previous_actions)
-            self.rewards.grad.assign(wp.from_torch(grad_reward.detach().contiguous().float()))
+            _assign(self.rewards.grad, grad_reward)
             tape.backward()
             grads = (
                 wp.to_torch(self.reward_body_q.grad).clone().view(body_q.shape),
@@ -407,8 +413,8 @@ class DifferentiableHexapod:
         return envs
 
     def _observe(self, body_q: torch.Tensor, last_action: torch.Tensor) -> None:
-        self.obs_body_q.assign(wp.from_torch(body_q.detach().reshape(-1, 7).contiguous(), dtype=wp.transform))
-        self.obs_last_action.assign(wp.from_torch(last_action.detach().contiguous().float()))
+        _assign(self.obs_body_q, body_q)
+        _assign(self.obs_last_action, last_action)
         sl = self.layout.slices
         wp.launch(
             compute_observations_kernel,
@@ -444,7 +450,7 @@ class DifferentiableHexapod:
             tape = wp.Tape()
             with tape:
                 self._observe(body_q, last_action)
-            self.actor_obs.grad.assign(wp.from_torch(grad_obs.detach().contiguous().float()))
+            _assign(self.actor_obs.grad, grad_obs)
             tape.backward()
             grad_body_q = wp.to_torch(self.obs_body_q.grad).clone().view(body_q.shape)
             grad_action = wp.to_torch(self.obs_last_action.grad).clone()

@@ -27,8 +27,7 @@ from hexnewton.robot import (
     LEG_NAMES,
 )
 from hexnewton.sim import kernels, perturbations
-from hexnewton.sim.geometry import robot_index, terrain_sampler, transform_point
-from hexnewton.sim.kernels import REWARD_TERMS
+from hexnewton.sim.geometry import reward_weights, robot_index, terrain_sampler, transform_point
 from hexnewton.sim.scene import (
     CAPACITY_OVERFLOW_BITS,
     NEWTON_TRIANGLE_PAIRS_PER_WORLD,
@@ -105,9 +104,7 @@ class HexapodEnv(VecEnv):
         if isinstance(cfg, DictConfig):
             cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EnvCfg), cfg))
         validate_env(cfg)
-        unknown = [name for name in cfg.rewards if name not in REWARD_TERMS]
-        if unknown:
-            raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(REWARD_TERMS)}")
+        self._reward_weights = reward_weights(cfg.rewards)  # refuses an unknown term before anything is built
         self.cfg = cfg
         self.num_envs = num_envs
         self.num_actions = len(JOINT_NAMES)
@@ -277,7 +274,7 @@ class HexapodEnv(VecEnv):
         tc.zero_reward_on_collision = int(cfg.zero_reward_on_collision)
         tc.off_terrain_no_progress = int(cfg.off_terrain == "no_progress")
         self.termination_cfg = tc
-        self.reward_weights = wp.array([float(cfg.rewards.get(name, 0.0)) for name in REWARD_TERMS], dtype=float)
+        self.reward_weights = wp.array(self._reward_weights, dtype=float)
 
         def zeros(*shape, dtype=float):
             return wp.zeros(shape, dtype=dtype)

@@ -1,6 +1,7 @@
 """Where the robot's parts are in one world of a model built by ``hexnewton.sim.scene.build_robot_builder``, and the
-kernels' view of them (:class:`hexnewton.sim.kernels.RobotGeometry`, :class:`hexnewton.sim.kernels.TerrainSampler`):
-shared by the MuJoCo Warp environment and the differentiable robot, so both observe the robot alike."""
+kernels' view of them (:class:`hexnewton.sim.kernels.RobotGeometry`, :class:`hexnewton.sim.kernels.TerrainSampler`,
+the reward terms' weights): shared by the MuJoCo Warp environment and the differentiable robot, so both observe and
+reward the robot alike."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from dataclasses import dataclass
 
 import newton
 import numpy as np
+import torch
 import warp as wp
 
 from hexnewton.errors import ConfigError
@@ -117,6 +119,15 @@ def terrain_sampler(terrain: Terrain | None = None) -> kernels.TerrainSampler:
     return sampler
 
 
+def reward_weights(rewards: dict[str, float]) -> list[float]:
+    """A task's ``env.rewards`` ({term: weight}) as the weight of every term of ``kernels.REWARD_TERMS``, in order (0
+    for a term it leaves out); an unknown term is refused, naming the accepted ones."""
+    unknown = [name for name in rewards if name not in kernels.REWARD_TERMS]
+    if unknown:
+        raise ConfigError(f"unknown reward terms {unknown}; accepted: {list(kernels.REWARD_TERMS)}")
+    return [float(rewards.get(name, 0.0)) for name in kernels.REWARD_TERMS]
+
+
 def default_pose_body_q(robot: newton.ModelBuilder, joint_ids: list[int], default_q: np.ndarray) -> np.ndarray:
     """(bodies, 7) body poses of one robot at the origin in the default pose (CPU forward kinematics)."""
     model = robot.finalize(device="cpu")
@@ -129,13 +140,19 @@ def default_pose_body_q(robot: newton.ModelBuilder, joint_ids: list[int], defaul
     return state.body_q.numpy()
 
 
-def rotate_vectors(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v`` (..., 3) by unit quaternions ``quat`` (..., 4) in Newton's (x, y, z, w) order."""
+def rotate_vectors(quat, v):
+    """Rotate vectors ``v`` (..., 3) by unit quaternions ``quat`` (..., 4) in Newton's (x, y, z, w) order: numpy arrays
+    (in float64), or torch tensors (differentiable, in their dtype; ``v`` broadcast against ``quat``)."""
+    if isinstance(quat, torch.Tensor):
+        u, w = quat[..., :3], quat[..., 3:4]
+        v = torch.as_tensor(v, dtype=quat.dtype, device=quat.device).expand_as(u)
+        return v + 2.0 * w * torch.cross(u, v, dim=-1) + 2.0 * torch.cross(u, torch.cross(u, v, dim=-1), dim=-1)
     quat, v = np.asarray(quat, dtype=np.float64), np.asarray(v, dtype=np.float64)
     u, w = quat[..., :3], quat[..., 3:4]
     return v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
 
 
-def transform_point(pose: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """Apply a Newton pose (x, y, z, qx, qy, qz, qw) to a point."""
-    return np.asarray(pose[:3], dtype=np.float64) + rotate_vectors(pose[3:7], point)
+def transform_point(pose, point):
+    """Apply Newton poses (..., 7: x, y, z, qx, qy, qz, qw) to a point (3,): numpy or torch, as rotate_vectors."""
+    position = pose[..., :3] if isinstance(pose, torch.Tensor) else np.asarray(pose[..., :3], dtype=np.float64)
+    return position + rotate_vectors(pose[..., 3:7], point)

@@ -190,15 +190,19 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
         loss.backward()
         return kept
 
+    def counted_forward_and_backward() -> int:
+        loss, saved = saved_bytes(lambda: rollout(leaf))  # the tensors torch keeps for the backward pass
+        loss.backward()
+        return saved
+
     leaf = actions.clone().requires_grad_(True)
-    compile_s, _ = timed(lambda: rollout(leaf).backward())  # kernels compiled, both ways
+    compile_s, saved = timed(counted_forward_and_backward)  # kernels compiled, both ways; untimed otherwise
     with torch.no_grad():
         forward_s, _ = timed(lambda: rollout(actions))
     before = device_memory_used(device)
     leaf.grad = None
     both_s, graph_bytes = timed(forward_and_backward)
     env_steps = num_envs * horizon
-    _, saved = saved_bytes(lambda: rollout(leaf))  # the tensors torch keeps for the backward pass, on any device
     return {
         "mode": "differentiable",
         "num_envs": num_envs,
