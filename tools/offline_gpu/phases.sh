@@ -210,9 +210,14 @@ phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study'
 }
 
 phase_robustness() {  # the robustness grid (every perturbation of scripts/robustness.py) of both committed studies'
-  # controllers on flat (the ground perturbation on its terrains); resumable
-  python3 scripts/robustness.py study=results/study out="$HX/robustness_scaled" device=cuda
-  python3 scripts/robustness.py study=results/study_paper out="$HX/robustness_paper" device=cuda
+  # controllers on flat (the ground perturbation on its terrains), a study's grid left out where its summary is
+  # committed (results/robustness_<profile>/summary.csv); resumable
+  local profile study
+  for profile in scaled paper; do
+    study=results/study && [ "$profile" = paper ] && study=results/study_paper
+    [ -f "results/robustness_$profile/summary.csv" ] && continue
+    python3 scripts/robustness.py study="$study" out="$HX/robustness_$profile" device=cuda
+  done
 }
 
 phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized controllers of the other graphs on flat
