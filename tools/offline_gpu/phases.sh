@@ -244,11 +244,19 @@ phase_perturbation_cost() {  # what the perturbations cost: the simulation at 16
     out="$HX/bench/profile_16384_envs.json"
 }
 
-phase_differentiable() {  # gradients through the physics on the card: forward against forward + backward of 32
-  # control steps at 64 and 1024 envs (the graph's memory per env and step), a controller's walk beside MuJoCo Warp's,
-  # and the leg coupling of the scaled study's 30 flat controllers (one file per controller as it is measured: resumable)
+phase_differentiable() {  # gradients through the physics on the card: the benchmark, then the leg coupling
+  phase_differentiable_bench
+  phase_coupling
+}
+
+phase_differentiable_bench() {  # forward against forward + backward of 32 control steps at 64 and 1024 envs (the
+  # graph's memory per env and step) and a controller's walk beside MuJoCo Warp's; a timing: run it alone on the card
   python3 scripts/benchmark.py mode=differentiable device=cuda num_envs=64,1024 horizon=32 steps=100 \
     controller=results/study/train/flat/centralized_s0/model_157.pt out="$HX/bench/differentiable.json"
+}
+
+phase_coupling() {  # the leg coupling of the scaled study's 30 flat controllers (one file per controller as it is
+  # measured: resumable)
   local controllers
   controllers=$(ls results/study/train/flat/{centralized,decentralized}_s*/model_157.pt | paste -sd,)
   python3 scripts/coupling.py controllers="$controllers" states=16 horizon=8 device=cuda out="$HX/coupling"
