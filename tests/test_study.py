@@ -593,3 +593,8 @@ def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "busy_thin.csv")))
     assert kept == len(rows) <= 302 and rows[0]["iteration"] == "1" and rows[-1]["iteration"] == "3000"
     assert [r["iteration"] for r in rows[1:4]] == ["10", "20", "30"]
+    # exporting an exported study again (a GPU host working on committed results) keeps what the first export kept
+    for thin in (tmp_path / "thin_0.csv", tmp_path / "busy_thin.csv"):
+        again = tmp_path / f"again_{thin.name}"
+        assert thin_progress(thin, again, max_rows=300) == len(list(csv.DictReader(open(thin))))
+        assert again.read_text() == thin.read_text()

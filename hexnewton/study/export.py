@@ -33,7 +33,8 @@ def thin_progress(src: Path, dst: Path, max_rows: int) -> int:
     """Copy ``src`` (a progress.csv) to ``dst`` keeping, where it has more than ``max_rows`` rows, the first and last
     rows, every row in which episodes ended (the learning curve's points) and every k-th iteration besides (timings,
     losses), k such that those are at most ``max_rows``; where episodes ended in more than ``max_rows`` rows, every
-    k-th row alone (at most ``max_rows`` + 2 in all). Fractions to 6 significant digits. ``max_rows`` 0 keeps every
+    k-th row alone (at most ``max_rows`` + 2 in all). A file thinned already (its iterations not consecutive) is
+    copied as it is. Fractions to 6 significant digits. ``max_rows`` 0 keeps every
     row as it is. The rows kept."""
     if max_rows == 0:
         shutil.copy2(src, dst)
@@ -41,6 +42,9 @@ def thin_progress(src: Path, dst: Path, max_rows: int) -> int:
     with open(src, newline="") as f:
         reader = csv.DictReader(f)
         fields, rows = reader.fieldnames, list(reader)
+    if rows and "iteration" in fields and int(rows[-1]["iteration"]) - int(rows[0]["iteration"]) + 1 > len(rows):
+        shutil.copy2(src, dst)  # thinned already (iterations missing): an exported study exported again keeps it
+        return len(rows)
     every = max(1, math.ceil(len(rows) / max_rows))
     # a run whose episodes end in most iterations (terminations on) keeps every k-th row alike, curve points included
     curve_points = sum(1 for r in rows if float(r.get("episodes") or 0) > 0) <= max_rows
