@@ -36,8 +36,9 @@ class Option:
 
     def parse(self, text: str) -> object:
         """The value ``text`` gives this option, or a ConfigError saying what is accepted. A ``listed`` option of
-        numbers gives the list of them; of texts, the text as given (each item checked against ``choices``)."""
-        if self.listed and self.kind in (int, float):
+        numbers or truth values gives the list of them; of texts, the text as given (each item checked against
+        ``choices``)."""
+        if self.listed and self.kind in (int, float, bool):
             return [replace(self, listed=False).parse(item) for item in text.split(",")]
         if self.kind is bool:
             if text.lower() in TRUE_WORDS or text.lower() in FALSE_WORDS:

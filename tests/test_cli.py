@@ -228,3 +228,13 @@ def test_study_on_a_machine_without_cuda_says_so(tmp_path):
     result = run_script("study.py", "seeds=1", f"out={tmp_path / 's'}", cwd=tmp_path)
     assert result.returncode == 2 and "torch sees no CUDA device here; give device=cpu" in result.stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_a_listed_option_of_truth_values_gives_one_per_item_and_refuses_other_words():
+    from hexnewton.cli import Option
+
+    option = Option("recorded", bool, [True], "both ways", listed=True)
+    assert option.parse("true,false") == [True, False]
+    assert option.parse("false") == [False]
+    with pytest.raises(ConfigError, match="recorded must be true or false, not 'maybe'"):
+        option.parse("true,maybe")

@@ -163,3 +163,31 @@ def test_the_differentiable_robot_rewards_a_step_as_the_environment_does_and_its
             minus = robot.reward(body_q, *(x - eps * d for x, d in zip(inputs, directions)), first).sum()
         analytic = sum(float((x.grad * d).sum()) for x, d in zip(inputs, directions))
         np.testing.assert_allclose(analytic, float(plus - minus) / (2 * eps), rtol=0.02)
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
+def test_recorded_control_steps_give_the_states_and_gradients_of_launching_each_kernel(device):
+    """Three control steps on the ground under random torques, each step's forward and backward pass replayed from
+    one recording (after its first run) or launched kernel by kernel: the same states and the same gradients."""
+    from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod
+
+    env_cfg = load_config(["task=hexapod_flat"]).env
+    results = {}
+    for use_graph in (True, False):
+        cfg = DifferentiableCfg(substep=0.001, use_graph=use_graph)
+        sim = DifferentiableHexapod(env_cfg, 3, device=device, cfg=cfg)
+        q0, qd0 = sim.initial_state()
+        torch.manual_seed(1)
+        actions = (0.3 * torch.randn(3, 3, 18, device=q0.device)).requires_grad_(True)
+        q, qd = q0, qd0
+        for k in range(3):
+            q, qd, body_q, _ = sim.step(q, qd, actions[k])
+        loss = (q[:, 0] + 0.3 * q[:, 2] + body_q[:, 1:, 2].sum(dim=1)).sum() + 0.01 * qd.square().sum()
+        loss.backward()
+        results[use_graph] = (q.detach(), actions.grad.clone())
+        assert set(sim.graphs) == ({"forward", "backward"} if use_graph else set()), "replays from recordings"
+        assert sim.passes_run == {"forward": 3, "backward": 3}
+    (q_rec, g_rec), (q_each, g_each) = results[True], results[False]
+    assert torch.isfinite(q_each).all() and torch.isfinite(g_each).all() and g_each.abs().max() > 1e-3
+    torch.testing.assert_close(q_rec, q_each, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(g_rec, g_each, rtol=1e-4, atol=1e-6 * float(g_each.abs().max()))

@@ -31,6 +31,7 @@ vary by 10-30 % between steps of 0.005 and 0.04, and the gradient agrees with th
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -53,6 +54,8 @@ from hexnewton.sim.kernels import (
 )
 from hexnewton.sim.scene import build_robot_builder
 
+STATE_ARRAYS = ("joint_q", "joint_qd", "body_q", "body_qd")  # the state arrays whose adjoints a step hands on
+
 
 @dataclass
 class DifferentiableCfg:
@@ -70,6 +73,16 @@ class DifferentiableCfg:
     mu: float = 1.0  # Coulomb friction coefficient of every contact
     start_height: float | None = None  # [m] of the base above the ground at the start, in the default pose; None:
     # standing, as HexapodEnv resets (its stand height + 5 mm)
+    use_graph: bool = True  # record a control step's forward and backward launches once and replay them (a CUDA
+    # graph on CUDA, Warp's launch recording on the CPU): a control step is about 13,000 kernel launches forward
+    # and backward (160 substeps), each costing Python time when launched one by one
+
+
+@wp.kernel
+def accumulate_kernel(src: wp.array[float], total: wp.array[float]):
+    """``total`` += ``src``, element by element."""
+    i = wp.tid()
+    total[i] = total[i] + src[i]
 
 
 def _assign(dst: wp.array, src: torch.Tensor) -> None:
@@ -187,8 +200,17 @@ class DifferentiableHexapod:
             self.joint_dof = wp.array(self.joint_dofs, dtype=int)
             self.command_sign = wp.array(joint_command_signs(), dtype=float)
             self.actions = wp.zeros((num_envs, len(JOINT_NAMES)), dtype=float, requires_grad=True)
+            first = self.states[0]
+            # what the backward pass keeps across a substep's tape.zero(), and the adjoints it hands back
+            self.kept_grads = {name: wp.zeros_like(getattr(first, name)) for name in STATE_ARRAYS}
+            self.joint_f_grad_sum = wp.zeros_like(self.control.joint_f)
+            self.grad_joint_q_in = wp.zeros_like(first.joint_q)
+            self.grad_joint_qd_in = wp.zeros_like(first.joint_qd)
+            self.grad_actions_in = wp.zeros_like(self.actions)
             self._observation_buffers(env_cfg)
             self._reward_buffers(env_cfg)
+        self.graphs: dict[str, object] = {}  # "forward", "backward": the recorded passes (cfg.use_graph)
+        self.passes_run = {"forward": 0, "backward": 0}
         self.nonfinite_envs = torch.zeros(num_envs, dtype=torch.bool, device=wp.device_to_torch(device))
         """Envs whose gradients came out non-finite in a backward pass since :meth:`take_nonfinite_envs` (their rows
         were zeroed: they contribute nothing to the parameters' gradients)."""
@@ -280,16 +302,80 @@ class DifferentiableHexapod:
         self.pipeline.collide(s, self.contacts)
         self.solver.step(s, nxt, self.control, self.contacts, self.cfg.substep)
 
-    def _rollout(self, joint_q, joint_qd, actions) -> None:
-        """The control step's substeps from (joint_q, joint_qd) under ``actions``, untaped: states[0 .. substeps]."""
-        self._load(joint_q, joint_qd, actions)
+    def _forward_pass(self) -> None:
+        """The control step's substeps from states[0] (loaded) under ``actions``, untaped: states[0 .. substeps]."""
         self._torques()
         for i in range(self.substeps):
             self._substep(i)
 
+    def _backward_pass(self) -> None:
+        """With states[0] and the actions loaded and the last state's adjoints set: the substeps recomputed, then
+        each reversed on a tape of its own, last first; the adjoints of states[0] and the actions left in
+        ``grad_*_in``, every other adjoint zeroed. Only launches and copies between fixed arrays: recordable."""
+        self._forward_pass()
+        self.joint_f_grad_sum.zero_()
+        for i in reversed(range(self.substeps)):
+            s = self.states[i]
+            tape = wp.Tape()
+            with tape:
+                self._substep(i)
+            aux = self.states[i + 1]  # where Featherstone keeps substep i's intermediate arrays
+            wp.launch(
+                public_wrench_kernel,
+                dim=self.model.body_count,
+                inputs=[aux.body_q_com, aux.body_solve_origin],
+                outputs=[aux.body_f_ext],
+            )
+            tape.backward()
+            for name, kept in self.kept_grads.items():
+                wp.copy(kept, getattr(s, name).grad)
+            wp.launch(
+                accumulate_kernel,
+                dim=self.joint_f_grad_sum.shape,
+                inputs=[self.control.joint_f.grad],
+                outputs=[self.joint_f_grad_sum],
+            )
+            tape.zero()  # the solver's and the contacts' buffers are shared by all substeps
+            for name, kept in self.kept_grads.items():
+                wp.copy(getattr(s, name).grad, kept)
+        first = self.states[0]
+        wp.copy(self.grad_joint_q_in, first.joint_q.grad)
+        wp.copy(self.grad_joint_qd_in, first.joint_qd.grad)
+        tape = wp.Tape()
+        with tape:
+            self._torques()
+        wp.copy(self.control.joint_f.grad, self.joint_f_grad_sum)
+        tape.backward()
+        wp.copy(self.grad_actions_in, self.actions.grad)
+        tape.zero()
+        for s in self.states:
+            for name in STATE_ARRAYS:
+                getattr(s, name).grad.zero_()
+
+    def _run(self, name: str, launches: Callable[[], None]) -> None:
+        """Run a pass: its first run launch by launch (it also loads the kernels and the solver's lazy buffers),
+        later ones as one recorded graph (``cfg.use_graph``), recorded on the second."""
+        if not self.cfg.use_graph or self.passes_run[name] == 0:
+            launches()
+        else:
+            if name not in self.graphs:
+                try:
+                    with wp.ScopedCapture(device=self.device) as capture:
+                        launches()
+                except Exception as error:  # a launch that cannot be recorded: on launch by launch, said once
+                    warnings.warn(f"the differentiable robot's {name} pass runs unrecorded: {error}", stacklevel=2)
+                    self.cfg.use_graph = False
+                    launches()
+                    self.passes_run[name] += 1
+                    return
+                self.graphs[name] = capture.graph
+            wp.capture_launch(self.graphs[name])
+        self.passes_run[name] += 1
+
     def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, ...]:
         with wp.ScopedDevice(self.device):
-            self._rollout(joint_q, joint_qd, actions)
+            self._load(joint_q, joint_qd, actions)
+            self._run("forward", self._forward_pass)
         last = self.states[-1]
         n = self.num_envs
         return (
@@ -300,49 +386,21 @@ class DifferentiableHexapod:
         )
 
     def backward(self, joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd):
-        """The adjoints of (joint_q, joint_qd, actions) given those of the outputs: the substeps recomputed, then
-        each reversed on a tape of its own, last first."""
+        """The adjoints of (joint_q, joint_qd, actions) given those of the outputs (:meth:`_backward_pass`)."""
         n = self.num_envs
         with wp.ScopedDevice(self.device):
-            self._rollout(joint_q, joint_qd, actions)
+            self._load(joint_q, joint_qd, actions)
             last = self.states[-1]
             _assign(last.joint_q.grad, grad_q)
             _assign(last.joint_qd.grad, grad_qd)
             _assign(last.body_q.grad, grad_body_q)
             _assign(last.body_qd.grad, grad_body_qd)
-            joint_f_grad = torch.zeros(self.control.joint_f.shape[0], device=grad_q.device)
-            for i in reversed(range(self.substeps)):
-                s = self.states[i]
-                tape = wp.Tape()
-                with tape:
-                    self._substep(i)
-                aux = self.states[i + 1]  # where Featherstone keeps substep i's intermediate arrays
-                wp.launch(
-                    public_wrench_kernel,
-                    dim=self.model.body_count,
-                    inputs=[aux.body_q_com, aux.body_solve_origin],
-                    outputs=[aux.body_f_ext],
-                )
-                tape.backward()
-                kept = {name: wp.clone(getattr(s, name).grad) for name in ("joint_q", "joint_qd", "body_q", "body_qd")}
-                joint_f_grad += wp.to_torch(self.control.joint_f.grad)
-                tape.zero()  # the solver's and the contacts' buffers are shared by all substeps
-                for name, grad in kept.items():
-                    getattr(s, name).grad.assign(grad)
-            first = self.states[0]
-            grad_q_in = wp.to_torch(first.joint_q.grad).clone().view(n, -1)
-            grad_qd_in = wp.to_torch(first.joint_qd.grad).clone().view(n, -1)
-            tape = wp.Tape()
-            with tape:
-                self._torques()
-            _assign(self.control.joint_f.grad, joint_f_grad)
-            tape.backward()
-            grad_actions = wp.to_torch(self.actions.grad).clone()
-            tape.zero()
-            for s in self.states:
-                for name in ("joint_q", "joint_qd", "body_q", "body_qd"):
-                    getattr(s, name).grad.zero_()
-        return grad_q_in, grad_qd_in, grad_actions
+            self._run("backward", self._backward_pass)
+            return (
+                wp.to_torch(self.grad_joint_q_in).clone().view(n, -1),
+                wp.to_torch(self.grad_joint_qd_in).clone().view(n, -1),
+                wp.to_torch(self.grad_actions_in).clone(),
+            )
 
     def reward(
         self, body_q: torch.Tensor, body_qd: torch.Tensor, actions: torch.Tensor, previous_actions: torch.Tensor

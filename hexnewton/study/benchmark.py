@@ -157,15 +157,17 @@ def bench_robustness(study: str, perturbations: str | None, episodes: int, steps
     }
 
 
-def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
+def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded: bool = True) -> dict:
     """The differentiable robot (``hexnewton.sim.differentiable``) standing on the ground under random torques:
     ``horizon`` control steps forward alone, then forward and backward (the gradient of the base's progress with
     respect to every action), and the memory the backward pass keeps per env and control step: on CUDA the device's
-    memory in use while the graph is held, on any device the bytes of the tensors torch saves for it."""
+    memory in use while the graph is held, on any device the bytes of the tensors torch saves for it. ``recorded``:
+    each control step's passes replayed from one recording (``DifferentiableCfg.use_graph``), else launched kernel
+    by kernel."""
     from hexnewton.rl.shac import saved_bytes
-    from hexnewton.sim.differentiable import DifferentiableHexapod, base_progress
+    from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod, base_progress
 
-    sim = DifferentiableHexapod(cfg.env, num_envs, device=device)
+    sim = DifferentiableHexapod(cfg.env, num_envs, device=device, cfg=DifferentiableCfg(use_graph=recorded))
     q0, qd0 = sim.initial_state()
     generator = torch.Generator(device=q0.device).manual_seed(0)
     actions = (torch.rand(horizon, num_envs, 18, generator=generator, device=q0.device) * 2 - 1) * 0.5
@@ -208,6 +210,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str) -> dict:
         "num_envs": num_envs,
         "horizon": horizon,
         "substeps_per_control_step": sim.substeps,
+        "recorded": sim.cfg.use_graph,  # false also where recording was asked for and failed (a warning says why)
         "compile_s": compile_s,
         "forward_s": forward_s,
         "forward_backward_s": both_s,
@@ -869,7 +872,8 @@ def main(argv: list[str]) -> int:
                 save(bench_robustness(args.study, args.perturbations, args.episodes, args.grid_steps, args.device))
                 break
             elif mode == "differentiable":
-                save(bench_differentiable(cfg, num_envs, args.horizon, args.device))
+                for recorded in args.recorded:
+                    save(bench_differentiable(cfg, num_envs, args.horizon, args.device, recorded))
                 if args.controller and num_envs == args.num_envs[-1]:
                     save(bench_walking_gap(args.controller, args.steps, args.device))
             elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)

@@ -167,6 +167,14 @@ BENCHMARK_OPTIONS = [
     Option("episodes", int, 100, "robustness mode: episodes per controller and level", minimum=1),
     Option("horizon", int, 32, "differentiable mode: control steps of the rollout differentiated", minimum=1),
     Option(
+        "recorded",
+        bool,
+        [True],
+        "differentiable mode: each control step's passes replayed from one recording (true), launched kernel by "
+        "kernel (false), or both (true,false): one record each",
+        listed=True,
+    ),
+    Option(
         "controller",
         str,
         None,

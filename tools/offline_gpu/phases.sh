@@ -249,8 +249,11 @@ phase_differentiable() {  # gradients through the physics on the card: the bench
   phase_coupling
 }
 
-phase_differentiable_bench() {  # forward against forward + backward of 32 control steps at 64 and 1024 envs (the
-  # graph's memory per env and step) and a controller's walk beside MuJoCo Warp's; a timing: run it alone on the card
+phase_differentiable_bench() {  # 4 control steps at 1024 envs replayed from recordings against launched kernel by
+  # kernel; then forward against forward + backward of 32 control steps at 64 and 1024 envs (the graph's memory per
+  # env and step) and a controller's walk beside MuJoCo Warp's; a timing: run it alone on the card
+  python3 scripts/benchmark.py mode=differentiable device=cuda num_envs=1024 horizon=4 recorded=true,false \
+    out="$HX/bench/differentiable_recorded.json"
   python3 scripts/benchmark.py mode=differentiable device=cuda num_envs=64,1024 horizon=32 steps=100 \
     controller=results/study/train/flat/centralized_s0/model_157.pt out="$HX/bench/differentiable.json"
 }

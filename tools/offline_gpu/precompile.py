@@ -115,6 +115,28 @@ def step_environments(envs: int, steps: int) -> None:
         del env
 
 
+def step_differentiable(envs: int) -> None:
+    """The differentiable robot (Featherstone, Newton's collision pipeline, the tapes' adjoints) as SHAC, the
+    coupling and the differentiable benchmark use it: two control steps forward and backward through its
+    observation and reward (the substep does not change the kernels)."""
+    import torch
+
+    from hexnewton.config import load_config
+    from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod
+
+    cfg = load_config(["task=hexapod_flat", "device=cpu"])
+    sim = DifferentiableHexapod(cfg.env, envs, device="cpu", cfg=DifferentiableCfg(substep=cfg.env.physics_dt))
+    q, qd = sim.initial_state()
+    body_q, last = sim.body_poses(q), torch.zeros(envs, 18)
+    total = torch.zeros(envs)
+    for _ in range(2):
+        actions = torch.tanh(sim.observe(body_q, last)[:, :18] + torch.randn(envs, 18)).requires_grad_(True)
+        q, qd, body_q, body_qd = sim.step(q, qd, actions)
+        total = total + sim.reward(body_q, body_qd, actions, last)
+        last = actions
+    total.sum().backward()
+
+
 def gpu_built_binaries(parts_dir: Path, version: str) -> dict[str, bytes]:
     """The binaries and metadata (``.cubin``, ``.o``, ``.meta``) of Warp ``version`` in a kernel cache brought back
     from a GPU machine (``parts_dir``: a ``phases.sh wait``'s ``warp_cache.tgz``, whole or as ``.part-*``), by
@@ -174,6 +196,7 @@ def main(argv: list[str]) -> int:
     started = time.perf_counter()
     compiled, failed = compile_cuda_beside_cpu_loads(arch)
     step_environments(own["envs"], own["steps"])
+    step_differentiable(own["envs"])
     import warp as wp
 
     cache_dir = Path(wp.config.kernel_cache_dir)
