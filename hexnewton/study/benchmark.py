@@ -205,6 +205,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
     leaf.grad = None
     both_s, graph_bytes = timed(forward_and_backward)
     env_steps = num_envs * horizon
+    kernels = kernel_times(lambda: forward_and_backward_of_one_step(sim, q0, qd0, actions[0]), device)
     return {
         "mode": "differentiable",
         "num_envs": num_envs,
@@ -220,6 +221,45 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
         "graph_bytes_per_env_step": graph_bytes / env_steps if device.startswith("cuda") else None,
         "autograd_saved_bytes_per_env_step": saved / env_steps,
         "gradient_finite": bool(torch.isfinite(leaf.grad).all()),
+        **kernels,
+    }
+
+
+def forward_and_backward_of_one_step(sim, q0: torch.Tensor, qd0: torch.Tensor, actions: torch.Tensor) -> None:
+    """One control step of the differentiable robot forward and backward (the base's x as the loss)."""
+    leaf = actions.clone().requires_grad_(True)
+    q, _, _, _ = sim.step(q0, qd0, leaf)
+    q[:, 0].sum().backward()
+
+
+def kernel_times(fn, device: str, top: int = 8) -> dict:
+    """On CUDA: ``fn`` once under Warp's activity timing, the wall-clock seconds against the seconds the GPU spent
+    in kernels (much less: the launches are the cost; about equal: the kernels are) and the ``top`` kernels by their
+    time (a recorded graph counts as one activity). Elsewhere nothing."""
+    if not device.startswith("cuda"):
+        return {}
+    import warp as wp
+
+    synchronize(device)
+    try:
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_GRAPH)
+        start = time.perf_counter()
+        fn()
+        results = wp.timing_end()
+        wall = time.perf_counter() - start
+    except RuntimeError as error:  # the timing is an addition to the record: its failure is noted, not raised
+        return {"one_step_timing_error": str(error)}
+    totals: dict[str, list[float]] = {}
+    for r in results:
+        entry = totals.setdefault(r.name, [0, 0.0])
+        entry[0] += 1
+        entry[1] += r.elapsed / 1000.0  # ms -> s
+    ranked = sorted(totals.items(), key=lambda item: -item[1][1])[:top]
+    return {
+        "one_step_wall_s": wall,
+        "one_step_gpu_kernel_s": sum(t for _, t in totals.values()),
+        "one_step_launches": sum(n for n, _ in totals.values()),
+        "one_step_top_kernels": [{"name": name, "launches": n, "s": t} for name, (n, t) in ranked],
     }
 
 
