@@ -191,3 +191,25 @@ def test_recorded_control_steps_give_the_states_and_gradients_of_launching_each_
     assert torch.isfinite(q_each).all() and torch.isfinite(g_each).all() and g_each.abs().max() > 1e-3
     torch.testing.assert_close(q_rec, q_each, rtol=1e-6, atol=1e-7)
     torch.testing.assert_close(g_rec, g_each, rtol=1e-4, atol=1e-6 * float(g_each.abs().max()))
+
+
+def test_the_tile_inertia_gives_the_states_and_gradients_of_the_dense_one():
+    """Featherstone's joint-space inertia and its factor by Warp's tile operations (the default) or by its dense
+    per-robot loops: two control steps on the ground under random torques, the same states and gradients."""
+    from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod
+
+    env_cfg = load_config(["task=hexapod_flat"]).env
+    results = {}
+    for tile in (True, False):
+        sim = DifferentiableHexapod(env_cfg, 2, cfg=DifferentiableCfg(substep=0.001, tile_gemm=tile))
+        q, qd = sim.initial_state()
+        torch.manual_seed(2)
+        actions = (0.3 * torch.randn(2, 2, 18)).requires_grad_(True)
+        for k in range(2):
+            q, qd, _, _ = sim.step(q, qd, actions[k])
+        (q[:, 0] + 0.3 * q[:, 2] + 0.01 * qd.square().sum(dim=1)).sum().backward()
+        results[tile] = (q.detach(), actions.grad.clone())
+    (q_tile, g_tile), (q_dense, g_dense) = results[True], results[False]
+    assert torch.isfinite(g_dense).all() and g_dense.abs().max() > 1e-3
+    torch.testing.assert_close(q_tile, q_dense, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(g_tile, g_dense, rtol=1e-3, atol=1e-4 * float(g_dense.abs().max()))
