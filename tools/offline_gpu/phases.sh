@@ -278,14 +278,15 @@ train_or_resume() {  # DIR ARGS...: scripts/train.py into DIR (log_root/task/run
 
 phase_shac() {  # SHAC against PPO on flat: per architecture one PPO controller trained alone (hexapod_flat's 1024 envs x
   # 32 steps, 157 iterations), then both architectures' SHAC runs at once (1024 envs, horizon 32, SHAC_ITERATIONS
-  # iterations, checkpoints every 10), each evaluated in the MuJoCo Warp environment; resumable
+  # iterations, default 157: the same 5.1 M env steps; checkpoints every 10), each evaluated in the MuJoCo Warp
+  # environment; resumable
   local root="$HX/shac/hexapod_flat" arch
   for arch in centralized decentralized; do
     train_or_resume "$root/ppo_$arch" task=hexapod_flat arch=$arch device=cuda save_interval=50
   done
   for arch in centralized decentralized; do
     train_or_resume "$root/shac_$arch" task=hexapod_flat algorithm=shac arch=$arch num_envs=1024 device=cuda \
-      max_iterations="${SHAC_ITERATIONS:-60}" save_interval=10 &
+      max_iterations="${SHAC_ITERATIONS:-157}" save_interval=10 &
   done
   wait
   for run in "$root"/{ppo,shac}_{centralized,decentralized}; do
