@@ -259,7 +259,9 @@ phase_differentiable_bench() {  # 4 control steps at 1024 envs replayed from rec
 }
 
 phase_coupling() {  # the leg coupling of the scaled study's 30 flat controllers (one file per controller as it is
-  # measured: resumable)
+  # measured: resumable; those committed in results/coupling/controllers are not measured again)
+  mkdir -p "$HX/coupling/controllers"
+  cp -n results/coupling/controllers/*.json "$HX/coupling/controllers/" 2>/dev/null
   local controllers
   controllers=$(ls results/study/train/flat/{centralized,decentralized}_s*/model_157.pt | paste -sd,)
   python3 scripts/coupling.py controllers="$controllers" states=16 horizon=8 device=cuda out="$HX/coupling"
