@@ -83,13 +83,6 @@ class DifferentiableCfg:
     # and backward (160 substeps), each costing Python time when launched one by one
 
 
-@wp.kernel
-def accumulate_kernel(src: wp.array[float], total: wp.array[float]):
-    """``total`` += ``src``, element by element."""
-    i = wp.tid()
-    total[i] = total[i] + src[i]
-
-
 def _assign(dst: wp.array, src: torch.Tensor) -> None:
     """Copy the values of ``src`` (float32, detached) into ``dst``, in its shape and dtype: (n, 7) floats into n
     transforms, (n, 6) into n spatial vectors, (n, k) into an (n * k) array of floats."""
@@ -336,12 +329,7 @@ class DifferentiableHexapod:
             tape.backward()
             for name, kept in self.kept_grads.items():
                 wp.copy(kept, getattr(s, name).grad)
-            wp.launch(
-                accumulate_kernel,
-                dim=self.joint_f_grad_sum.shape,
-                inputs=[self.control.joint_f.grad],
-                outputs=[self.joint_f_grad_sum],
-            )
+            wp.map(wp.add, self.joint_f_grad_sum, self.control.joint_f.grad, out=self.joint_f_grad_sum)
             tape.zero()  # the solver's and the contacts' buffers are shared by all substeps
             for name, kept in self.kept_grads.items():
                 wp.copy(getattr(s, name).grad, kept)
@@ -362,21 +350,18 @@ class DifferentiableHexapod:
     def _run(self, name: str, launches: Callable[[], None]) -> None:
         """Run a pass: its first run launch by launch (it also loads the kernels and the solver's lazy buffers),
         later ones as one recorded graph (``cfg.use_graph``), recorded on the second."""
-        if not self.cfg.use_graph or self.passes_run[name] == 0:
-            launches()
-        else:
-            if name not in self.graphs:
-                try:
-                    with wp.ScopedCapture(device=self.device) as capture:
-                        launches()
-                except Exception as error:  # a launch that cannot be recorded: on launch by launch, said once
-                    warnings.warn(f"the differentiable robot's {name} pass runs unrecorded: {error}", stacklevel=2)
-                    self.cfg.use_graph = False
-                    launches()
-                    self.passes_run[name] += 1
-                    return
+        if self.cfg.use_graph and self.passes_run[name] > 0 and name not in self.graphs:
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    launches()  # recorded, not run
                 self.graphs[name] = capture.graph
+            except Exception as error:  # a launch that cannot be recorded: on launch by launch, said once
+                warnings.warn(f"the differentiable robot's {name} pass runs unrecorded: {error}", stacklevel=2)
+                self.cfg.use_graph = False
+        if self.cfg.use_graph and name in self.graphs:
             wp.capture_launch(self.graphs[name])
+        else:
+            launches()
         self.passes_run[name] += 1
 
     def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, ...]:

@@ -172,9 +172,9 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
     generator = torch.Generator(device=q0.device).manual_seed(0)
     actions = (torch.rand(horizon, num_envs, 18, generator=generator, device=q0.device) * 2 - 1) * 0.5
 
-    def rollout(a: torch.Tensor) -> torch.Tensor:
+    def rollout(a: torch.Tensor, steps: int = horizon) -> torch.Tensor:
         q, qd = q0, qd0
-        for t in range(horizon):
+        for t in range(steps):
             q, qd, _, _ = sim.step(q, qd, a[t])
         return base_progress(q0, q).sum()
 
@@ -205,7 +205,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
     leaf.grad = None
     both_s, graph_bytes = timed(forward_and_backward)
     env_steps = num_envs * horizon
-    kernels = kernel_times(lambda: forward_and_backward_of_one_step(sim, q0, qd0, actions[0]), device)
+    kernels = kernel_times(lambda: rollout(actions[:1].clone().requires_grad_(True), steps=1).backward(), device)
     return {
         "mode": "differentiable",
         "num_envs": num_envs,
@@ -223,13 +223,6 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
         "gradient_finite": bool(torch.isfinite(leaf.grad).all()),
         **kernels,
     }
-
-
-def forward_and_backward_of_one_step(sim, q0: torch.Tensor, qd0: torch.Tensor, actions: torch.Tensor) -> None:
-    """One control step of the differentiable robot forward and backward (the base's x as the loss)."""
-    leaf = actions.clone().requires_grad_(True)
-    q, _, _, _ = sim.step(q0, qd0, leaf)
-    q[:, 0].sum().backward()
 
 
 def kernel_times(fn, device: str, top: int = 8) -> dict:
