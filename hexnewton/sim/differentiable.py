@@ -75,9 +75,9 @@ class DifferentiableCfg:
     # standing, as HexapodEnv resets (its stand height + 5 mm)
     tile_gemm: bool = True  # Featherstone's joint-space inertia (J^T M J) and its Cholesky factor by Warp's tile
     # operations, as Newton's SolverFeatherstone(use_tile_gemm=True) offers; off, one thread per robot multiplies the
-    # dense 114 x 114 body inertia by the 114 x 24 Jacobian, which took most of a control step (CPU, 3 envs, 40
-    # substeps: 0.47 s forward and 2.97 s backward against 0.02 and 0.24 s; states within 2e-7, gradients 4e-6
-    # relative) and on a GPU runs as a single thread per robot
+    # dense 114 x 114 body inertia by the 114 x 24 Jacobian, which took most of the time (CPU, 3 envs, 3 control
+    # steps of 40 substeps: 0.47 s forward and 2.97 s backward against 0.02 and 0.24 s; states within 2e-7,
+    # gradients 4e-6 relative) and on a GPU runs as a single thread per robot
     use_graph: bool = True  # record a control step's forward and backward launches once and replay them (a CUDA
     # graph on CUDA, Warp's launch recording on the CPU): a control step is about 13,000 kernel launches forward
     # and backward (160 substeps), each costing Python time when launched one by one
