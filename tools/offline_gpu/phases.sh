@@ -46,6 +46,7 @@
 #   differentiable  the differentiable robot on the card (benchmark.py mode=differentiable) and 8 controllers' coupling
 #   shac   SHAC against PPO on flat, both architectures (scripts/train.py algorithm=shac beside a PPO run alone), evaluated
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
+#   paper_sim  the paper profile's simulation alone at 1920 worlds, the solver's iterations 10 / 6 / 4, and a profile
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -295,6 +296,20 @@ phase_shac() {  # SHAC against PPO on flat: per architecture one PPO controller 
     python3 scripts/evaluate.py checkpoint="$(ls -v "$run"/model_*.pt | tail -1)" terrain=flat episodes=100 device=cuda \
       out="$run/eval_flat.csv" replace=true
   done
+}
+
+phase_paper_sim() {  # where the paper profile's collection goes: the simulation alone at the study's 1920 worlds per
+  # simulator on the untiled 0.10 m map with the solver's 10 iterations and with fewer (MuJoCo Warp stops a substep's
+  # iterations once every world has converged, so the slowest world sets the count), on flat at 10; then one
+  # profiled training iteration on the map (kernels by name)
+  local b="$HX/bench" iterations
+  for iterations in 10 6 4; do
+    python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_rough_paper num_envs=1920 steps=50 \
+      env.solver.iterations=$iterations out="$b/paper_sim.json"
+  done
+  python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat_paper num_envs=1920 steps=50 out="$b/paper_sim.json"
+  python3 scripts/benchmark.py mode=profile device=cuda task=hexapod_rough_paper num_envs=1920 iterations=1 \
+    arch=centralized out="$b/paper_profile_rough.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
