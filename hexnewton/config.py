@@ -67,6 +67,10 @@ class SolverCfg:
     # height field: this project's closed-form kernel (hexnewton.sim.leg_contacts: a rough_010 iteration of 30 x 1024
     # envs 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes' contacts are Newton's
     # either way); LEG_CONTACTS
+    box_contacts: str = "closed_form"  # closed_form | newton: who finds the boxes' (the body's) contacts with a
+    # height field (and with the catch plane beyond its edge): this project's corners-and-grid-points kernel
+    # (hexnewton.sim.box_contact_kernels) or Newton's pipeline, whose contacts of the box took 230 of a paper-profile
+    # map iteration's 499 ms of GPU time on an H100 (docs/PERFORMANCE.md); LEG_CONTACTS
 
 
 RESET_MODES = ("stand", "drop")
@@ -80,13 +84,14 @@ only the foot spheres and the body box (the femur and tibia capsules pass throug
 
 
 LEG_CONTACTS = ("newton", "closed_form")
-"""Accepted ``env.solver.leg_contacts``: who finds the leg shapes' contacts with a height field."""
+"""Accepted ``env.solver.leg_contacts`` and ``env.solver.box_contacts``: who finds those shapes' contacts with a height
+field."""
 
 
-def check_leg_contacts(which: str) -> None:
-    """Refuse an ``env.solver.leg_contacts`` that is not one of LEG_CONTACTS, naming those."""
+def check_leg_contacts(which: str, setting: str = "leg_contacts") -> None:
+    """Refuse an ``env.solver.leg_contacts`` (or ``box_contacts``) that is not one of LEG_CONTACTS, naming those."""
     if which not in LEG_CONTACTS:
-        raise ConfigError(f"unknown env.solver.leg_contacts '{which}'; accepted: {list(LEG_CONTACTS)}")
+        raise ConfigError(f"unknown env.solver.{setting} '{which}'; accepted: {list(LEG_CONTACTS)}")
 
 
 def check_height_field_colliders(which: str) -> None:
@@ -228,6 +233,9 @@ class SHACCfg:
     target_critic_alpha: float = 0.2  # target critic <- alpha * target + (1 - alpha) * critic, after each iteration
     fall_height: float = 0.03  # [m] the base below this ends the episode (no value beyond it)
     substep: float = 0.00025  # [s] the differentiable robot's Featherstone substep (DifferentiableCfg.substep)
+    keep_substep_states: bool = True  # the backward pass tapes each substep from the state its forward pass kept
+    # (about 190 KiB per env and control step at 0.25 ms substeps) instead of recomputing the control step first
+    # (one forward run more, about 3-6 KiB); DifferentiableCfg.keep_substep_states
     memory_fraction: float = 0.8  # a run whose autograd graph (measured per env and control step, times envs and
     # horizon) would need more than this share of the device's free memory is refused before it starts
 
@@ -472,6 +480,7 @@ def validate_env(env: EnvCfg | DictConfig) -> None:
         raise ConfigError(f"unknown env.solver.contacts '{env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
     check_height_field_colliders(env.solver.height_field_colliders)
     check_leg_contacts(env.solver.leg_contacts)
+    check_leg_contacts(env.solver.box_contacts, "box_contacts")
     if not env.solver.contact_gap > 0:
         raise ConfigError(f"env.solver.contact_gap must be a positive distance in metres, got {env.solver.contact_gap}")
     check_perturbations(env.perturb, env.action_mode)

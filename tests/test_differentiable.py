@@ -185,8 +185,8 @@ def test_recorded_control_steps_give_the_states_and_gradients_of_launching_each_
         loss = (q[:, 0] + 0.3 * q[:, 2] + body_q[:, 1:, 2].sum(dim=1)).sum() + 0.01 * qd.square().sum()
         loss.backward()
         results[use_graph] = (q.detach(), actions.grad.clone())
-        assert set(sim.graphs) == ({"forward", "backward"} if use_graph else set()), "replays from recordings"
-        assert sim.passes_run == {"forward": 3, "backward": 3}
+        assert set(sim.graphs) == ({"forward_keep", "backward"} if use_graph else set()), "replays from recordings"
+        assert sim.passes_run == {"forward": 0, "forward_keep": 3, "backward": 3}
     (q_rec, g_rec), (q_each, g_each) = results[True], results[False]
     assert torch.isfinite(q_each).all() and torch.isfinite(g_each).all() and g_each.abs().max() > 1e-3
     torch.testing.assert_close(q_rec, q_each, rtol=1e-6, atol=1e-7)
@@ -213,3 +213,30 @@ def test_the_tile_inertia_gives_the_states_and_gradients_of_the_dense_one():
     assert torch.isfinite(g_dense).all() and g_dense.abs().max() > 1e-3
     torch.testing.assert_close(q_tile, q_dense, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(g_tile, g_dense, rtol=1e-3, atol=1e-4 * float(g_dense.abs().max()))
+
+
+def test_kept_substep_states_give_the_gradients_of_recomputing_the_substeps():
+    """The backward pass tapes each substep from the starting state its forward pass kept, or from the control step's
+    substeps recomputed: three control steps on the ground under random torques, the same gradients; and a rollout
+    without gradients keeps nothing."""
+    from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod
+
+    env_cfg = load_config(["task=hexapod_flat"]).env
+    results = {}
+    for keep in (True, False):
+        sim = DifferentiableHexapod(env_cfg, 2, cfg=DifferentiableCfg(substep=0.001, keep_substep_states=keep))
+        q, qd = sim.initial_state()
+        torch.manual_seed(3)
+        actions = (0.3 * torch.randn(3, 2, 18)).requires_grad_(True)
+        for k in range(3):
+            q, qd, body_q, _ = sim.step(q, qd, actions[k])
+        (q[:, 0] + 0.3 * q[:, 2] + body_q[:, 1:, 2].sum(dim=1) + 0.01 * qd.square().sum(dim=1)).sum().backward()
+        results[keep] = (q.detach(), actions.grad.clone())
+        assert sim.passes_run["forward_keep"] == (3 if keep else 0)
+        with torch.no_grad():
+            sim.step(q, qd, actions[0])
+        assert sim.passes_run["forward"] == (1 if keep else 4), "a step without gradients keeps no states"
+    (q_kept, g_kept), (q_again, g_again) = results[True], results[False]
+    assert torch.isfinite(g_again).all() and g_again.abs().max() > 1e-3
+    torch.testing.assert_close(q_kept, q_again, rtol=0, atol=0)
+    torch.testing.assert_close(g_kept, g_again, rtol=1e-5, atol=1e-6 * float(g_again.abs().max()))

@@ -202,3 +202,60 @@ def test_a_leg_just_past_the_maps_edge_and_below_its_height_is_not_inside_the_gr
     pose[0, 0] -= 0.09
     env.refresh()
     assert any(normal[2] > 0.9 and separation < -0.03 for separation, normal in leg_contacts_at(env).values())
+
+
+def _tilted_and_lowered(body_q: np.ndarray, bodies: int, rotations: Rotation, drop: np.ndarray) -> np.ndarray:
+    """Every world's robot turned by its rotation about its base and moved down by ``drop`` [m]."""
+    out = body_q.copy()
+    for world, rotation in enumerate(rotations):
+        rows = slice(world * bodies, (world + 1) * bodies)
+        base = body_q[world * bodies, :3]
+        out[rows, :3] = rotation.apply(body_q[rows, :3] - base) + base - [0.0, 0.0, drop[world]]
+        out[rows, 3:] = (rotation * Rotation.from_quat(body_q[rows, 3:])).as_quat()
+    return out
+
+
+def test_closed_form_box_contacts_match_newtons_deepest_contact_of_the_body():
+    """The body's box, tilted up to 30 degrees and lowered onto the 0.10 m map step by step: wherever Newton's
+    pipeline finds it within 40 mm of the ground, the corners-and-grid-points kernel finds the same deepest
+    separation within 0.5 mm and normal within 3 degrees; and where Newton's finds no contact, the kernel finds none
+    within its contact range (it does find deeper ones, which Newton's prisms stop seeing)."""
+    overrides = ["task=hexapod_rough", "env.action_mode=position"]
+    worlds = 6
+    newton_cfg = load_config(overrides + ["env.solver.box_contacts=newton"])
+    newton_env = HexapodEnv(newton_cfg.env, num_envs=worlds, device="cpu", seed=0)
+    own_cfg = load_config(overrides + ["env.solver.box_contacts=closed_form"])
+    own_env = HexapodEnv(own_cfg.env, num_envs=worlds, device="cpu", seed=0)
+    boxes = own_env.box_contacts.shapes.numpy()
+    assert len(boxes) == worlds and np.all(own_env.model.shape_collision_group.numpy()[boxes] == 0)
+    assert np.all(own_env.solver.newton_shape_to_mjc_geom.numpy()[boxes] >= 0)
+    bodies = newton_env.model.body_count // worlds
+    rng = np.random.default_rng(1)
+    start = newton_env.state_0.body_q.numpy().copy()  # (a view of the simulator's array on the CPU)
+    contacts = own_env.box_contacts
+    heights = contacts.heights.numpy()
+    cols = np.rint((start[::bodies, 0] + contacts.hx) / (2 * contacts.hx) * (heights.shape[1] - 1)).astype(int)
+    rows = np.rint((start[::bodies, 1] + contacts.hy) / (2 * contacts.hy) * (heights.shape[0] - 1)).astype(int)
+    ground = heights[rows, cols]  # [m] the map under each base
+    # [m] how far down each base goes to bring the box's underside to the ground there (untilted)
+    to_ground = start[::bodies, 2] - float(own_env.model.shape_scale.numpy()[boxes[0]][2]) - ground
+    compared = 0
+    for trial in range(3):
+        rotations = Rotation.from_rotvec(rng.normal(size=(worlds, 3)) * np.radians(12.0))
+        for drop in np.arange(-0.02, 0.04, 0.004):
+            body_q = _tilted_and_lowered(start, bodies, rotations, to_ground + drop)
+            for env in (newton_env, own_env):
+                env.state_0.body_q.assign(body_q)
+                env.collision_pipeline.collide(env.state_0, env.newton_contacts)
+            own_env.leg_contacts.write(own_env.state_0, own_env.newton_contacts)
+            own_env.box_contacts.write(own_env.state_0, own_env.newton_contacts)
+            theirs, ours = _deepest_per_shape(newton_env), _deepest_per_shape(own_env)
+            for box in map(int, boxes):
+                if box in theirs and theirs[box][0] > -0.04:
+                    assert box in ours
+                    assert ours[box][0] == pytest.approx(theirs[box][0], abs=5e-4)
+                    assert np.dot(ours[box][1], theirs[box][1]) > np.cos(np.radians(3.0))
+                    compared += 1
+                elif box not in theirs:
+                    assert box not in ours or ours[box][0] < -0.04
+    assert compared > 40, "the lowered boxes touch the map"

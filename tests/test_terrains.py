@@ -223,18 +223,22 @@ def test_a_flat_height_field_is_walked_like_the_plane():
     assert field["distance"].mean() > 0.8 * plane["distance"].mean(), (field["distance"], plane["distance"])
 
 
-def _rough_poses_of_first_group(groups: int, sorted_contacts: bool, steps: int = 6) -> torch.Tensor:
+def _rough_poses_of_first_group(
+    groups: int, sorted_contacts: bool, steps: int = 6, closed_form: bool = False
+) -> torch.Tensor:
     """Base poses of the first 2 envs after ``steps`` control steps of the same random torques on rough_010, in a
-    simulator of ``groups`` x 2 envs whose groups start alike (as the study evaluates controllers side by side)."""
+    simulator of ``groups`` x 2 envs whose groups start alike (as the study evaluates controllers side by side); the
+    legs' contacts by Newton's pipeline, or (``closed_form``) the legs' and the boxes' in closed form."""
     from hexnewton.config import SolverCfg
 
+    which = "closed_form" if closed_form else "newton"
     env = make_env(
         2 * groups,
         seed=[EVAL_SEED] * groups,
         group_size=2,
         terrain="rough_010",
         init_joint_noise=0.05,
-        solver=SolverCfg(sorted_contacts=sorted_contacts, leg_contacts="newton"),
+        solver=SolverCfg(sorted_contacts=sorted_contacts, leg_contacts=which, box_contacts=which),
     )
     assert env.contact_pipeline == "newton"
     env.reset()
@@ -251,6 +255,15 @@ def test_an_episode_on_a_height_field_does_not_depend_on_how_many_worlds_share_t
     the same controllers on rough_010 gave different episodes that way."""
     alone = _rough_poses_of_first_group(1, sorted_contacts=True)
     beside_others = _rough_poses_of_first_group(3, sorted_contacts=True)
+    assert torch.equal(alone, beside_others), (alone - beside_others).abs().max()
+
+
+def test_with_every_robot_contact_in_closed_form_an_episode_does_not_depend_on_the_worlds_unsorted():
+    """The legs' and the boxes' contacts in closed form, each in a fixed slot: Newton's pipeline finds none of the
+    robot's, and the first group's robots move bit for bit alike beside 0 or 2 other groups without sorting (with
+    the legs' contacts by Newton's pipeline, unsorted, they do not)."""
+    alone = _rough_poses_of_first_group(1, sorted_contacts=False, steps=20, closed_form=True)
+    beside_others = _rough_poses_of_first_group(3, sorted_contacts=False, steps=20, closed_form=True)
     assert torch.equal(alone, beside_others), (alone - beside_others).abs().max()
 
 

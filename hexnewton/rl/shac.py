@@ -135,7 +135,12 @@ class SHACTrainer:
         self.run_cfg, self.cfg = cfg, cfg.shac
         self.device = str(cfg.device)
         self.num_envs = n = int(cfg.num_envs)
-        self.sim = DifferentiableHexapod(cfg.env, n, self.device, DifferentiableCfg(substep=float(cfg.shac.substep)))
+        self.sim = DifferentiableHexapod(
+            cfg.env,
+            n,
+            self.device,
+            DifferentiableCfg(substep=float(cfg.shac.substep), keep_substep_states=bool(cfg.shac.keep_substep_states)),
+        )
         self.control_dt = self.sim.control_dt
         obs_dim = self.sim.layout.dim
         template = TensorDict({"policy": torch.zeros(n, obs_dim, device=self.device)}, batch_size=[n])

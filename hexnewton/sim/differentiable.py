@@ -11,7 +11,8 @@ Gradients. Newton's Featherstone solver keeps its mass matrix and its factorisat
 solver that every substep overwrites, so a ``wp.Tape`` over several substeps replays each substep's adjoint with the
 last substep's matrices (1-26 % from central finite differences over 4 substeps of 10 ms, within 0.1 % over one;
 the CPU, Newton 1.8, in the air). Every substep is therefore taped and reversed on its own, recomputed from its
-starting state in the backward pass (the forward pass runs twice; its states are kept for one control step only).
+starting state, which the forward pass kept (``keep_substep_states``; off, the backward pass recomputes the control
+step's substeps first, a third forward run instead of two).
 And its ``eval_rigid_tau`` reads the external wrenches (here the contact forces) from ``body_f_ext`` and overwrites
 them there with their solve-frame form, which its adjoint then re-reads: the gradients of the contact forces' torque
 arms came out wrong (d(joint rates)/d(joint angles) over one 5 ms substep on the ground: +39.7 against -6.2 by
@@ -78,6 +79,11 @@ class DifferentiableCfg:
     # dense 114 x 114 body inertia by the 114 x 24 Jacobian, which took most of the time (CPU, 3 envs, 3 control
     # steps of 40 substeps: 0.47 s forward and 2.97 s backward against 0.02 and 0.24 s; states within 2e-7,
     # gradients 4e-6 relative) and on a GPU runs as a single thread per robot
+    keep_substep_states: bool = True  # the forward pass of a control step that a gradient will flow through keeps
+    # every substep's starting state (joint coordinates and rates, body poses and twists: about 190 KiB per env and
+    # control step at 160 substeps, saved with the autograd graph), from which the backward pass tapes each substep;
+    # off, the backward pass first recomputes the control step's substeps from its start (about 3 KiB per env and
+    # control step, one forward run more)
     use_graph: bool = True  # record a control step's forward and backward launches once and replay them (a CUDA
     # graph on CUDA, Warp's launch recording on the CPU): a control step is about 13,000 kernel launches forward
     # and backward (160 substeps), each costing Python time when launched one by one
@@ -203,6 +209,12 @@ class DifferentiableHexapod:
             first = self.states[0]
             # what the backward pass keeps across a substep's tape.zero(), and the adjoints it hands back
             self.kept_grads = {name: wp.zeros_like(getattr(first, name)) for name in STATE_ARRAYS}
+            # substeps 1 .. substeps - 1's starting states, one after the other, as the forward pass kept them
+            kept = max(self.substeps - 1, 0) if cfg.keep_substep_states else 0
+            self.kept_states = {
+                name: wp.zeros(kept * len(getattr(first, name)), dtype=getattr(first, name).dtype)
+                for name in STATE_ARRAYS
+            }
             self.joint_f_grad_sum = wp.zeros_like(self.control.joint_f)
             self.grad_joint_q_in = wp.zeros_like(first.joint_q)
             self.grad_joint_qd_in = wp.zeros_like(first.joint_qd)
@@ -210,7 +222,7 @@ class DifferentiableHexapod:
             self._observation_buffers(env_cfg)
             self._reward_buffers(env_cfg)
         self.graphs: dict[str, object] = {}  # "forward", "backward": the recorded passes (cfg.use_graph)
-        self.passes_run = {"forward": 0, "backward": 0}
+        self.passes_run = {"forward": 0, "forward_keep": 0, "backward": 0}
         self.nonfinite_envs = torch.zeros(num_envs, dtype=torch.bool, device=wp.device_to_torch(device))
         """Envs whose gradients came out non-finite in a backward pass since :meth:`take_nonfinite_envs` (their rows
         were zeroed: they contribute nothing to the parameters' gradients)."""
@@ -267,7 +279,8 @@ class DifferentiableHexapod:
         """One control step from (joint_q, joint_qd) under ``actions`` (num_envs x 18, in [-1, 1]): the next
         (joint_q, joint_qd), the body poses (num_envs x bodies x 7: position [m], quaternion) and the bodies' twists
         (num_envs x bodies x 6: COM velocity [m/s], angular velocity [rad/s], world frame), differentiable."""
-        return ControlStep.apply(self, joint_q, joint_qd, actions)
+        keep = torch.is_grad_enabled() and any(t.requires_grad for t in (joint_q, joint_qd, actions))
+        return ControlStep.apply(self, joint_q, joint_qd, actions, keep)
 
     # --- what ControlStep runs ----------------------------------------------------------------------------
     def _load(self, joint_q: torch.Tensor, joint_qd: torch.Tensor, actions: torch.Tensor) -> None:
@@ -302,20 +315,48 @@ class DifferentiableHexapod:
         self.pipeline.collide(s, self.contacts)
         self.solver.step(s, nxt, self.control, self.contacts, self.cfg.substep)
 
-    def _forward_pass(self) -> None:
-        """The control step's substeps from states[0] (loaded) under ``actions``, untaped: states[0 .. substeps]."""
+    def _forward_pass(self, keep: bool = False) -> None:
+        """The control step's substeps from states[0] (loaded) under ``actions``, untaped: states[0 .. substeps];
+        ``keep``: each later substep's starting state copied into ``kept_states``."""
         self._torques()
         for i in range(self.substeps):
             self._substep(i)
+            if keep and i + 1 < self.substeps:
+                self._copy_state(i + 1, to_kept=True)
+
+    def _copy_state(self, i: int, to_kept: bool) -> None:
+        """states[i]'s STATE_ARRAYS into their slot of ``kept_states`` (``to_kept``), or back from there."""
+        for name, store in self.kept_states.items():
+            state = getattr(self.states[i], name)
+            n = len(state)
+            if to_kept:
+                wp.copy(store, state, dest_offset=(i - 1) * n, count=n)
+            else:
+                wp.copy(state, store, src_offset=(i - 1) * n, count=n)
+
+    def _kept_tensors(self) -> list[torch.Tensor]:
+        """``kept_states`` as torch tensors of their own (the autograd graph keeps them until the backward pass)."""
+        return [wp.to_torch(store).clone() for store in self.kept_states.values()]
+
+    def _restore_kept(self, kept: list[torch.Tensor]) -> None:
+        for store, tensor in zip(self.kept_states.values(), kept, strict=True):
+            wp.to_torch(store).copy_(tensor)
 
     def _backward_pass(self) -> None:
-        """With states[0] and the actions loaded and the last state's adjoints set: the substeps recomputed, then
-        each reversed on a tape of its own, last first; the adjoints of states[0] and the actions left in
-        ``grad_*_in``, every other adjoint zeroed. Only launches and copies between fixed arrays: recordable."""
-        self._forward_pass()
+        """With states[0] and the actions loaded and the last state's adjoints set: each substep reversed on a tape of
+        its own, last first, from its starting state (restored from ``kept_states``, or the substeps recomputed
+        first); the adjoints of states[0] and the actions left in ``grad_*_in``, every other adjoint zeroed. Only
+        launches and copies between fixed arrays: recordable."""
+        keep = self.cfg.keep_substep_states
+        if keep:
+            self._torques()
+        else:
+            self._forward_pass()
         self.joint_f_grad_sum.zero_()
         for i in reversed(range(self.substeps)):
             s = self.states[i]
+            if keep and i > 0:
+                self._copy_state(i, to_kept=False)
             tape = wp.Tape()
             with tape:
                 self._substep(i)
@@ -364,10 +405,17 @@ class DifferentiableHexapod:
             launches()
         self.passes_run[name] += 1
 
-    def forward(self, joint_q, joint_qd, actions) -> tuple[torch.Tensor, ...]:
+    def forward(self, joint_q, joint_qd, actions, keep: bool = False) -> tuple[tuple[torch.Tensor, ...], list]:
+        """The control step's last state (joint_q, joint_qd, body_q, body_qd) and, with ``keep`` (a gradient will
+        flow back through it) and ``cfg.keep_substep_states``, the substeps' starting states for :meth:`backward`."""
+        keep = keep and self.cfg.keep_substep_states
         with wp.ScopedDevice(self.device):
             self._load(joint_q, joint_qd, actions)
-            self._run("forward", self._forward_pass)
+            if keep:
+                self._run("forward_keep", lambda: self._forward_pass(keep=True))
+            else:
+                self._run("forward", self._forward_pass)
+            kept = self._kept_tensors() if keep else []
         last = self.states[-1]
         n = self.num_envs
         return (
@@ -375,13 +423,18 @@ class DifferentiableHexapod:
             wp.to_torch(last.joint_qd).clone().view(n, -1),
             wp.to_torch(last.body_q).clone().view(n, -1, 7),
             wp.to_torch(last.body_qd).clone().view(n, -1, 6),
-        )
+        ), kept
 
-    def backward(self, joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd):
-        """The adjoints of (joint_q, joint_qd, actions) given those of the outputs (:meth:`_backward_pass`)."""
+    def backward(self, joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd, kept=()):
+        """The adjoints of (joint_q, joint_qd, actions) given those of the outputs (:meth:`_backward_pass`); ``kept``:
+        what :meth:`forward` kept for this control step (needed with ``cfg.keep_substep_states``)."""
         n = self.num_envs
+        if self.cfg.keep_substep_states and self.substeps > 1 and not kept:
+            raise ValueError("the backward pass needs the substep states its forward pass kept (forward(keep=True))")
         with wp.ScopedDevice(self.device):
             self._load(joint_q, joint_qd, actions)
+            if self.cfg.keep_substep_states:
+                self._restore_kept(list(kept))
             last = self.states[-1]
             _assign(last.joint_q.grad, grad_q)
             _assign(last.joint_qd.grad, grad_qd)
@@ -541,16 +594,17 @@ class ControlStep(torch.autograd.Function):
     """One control step of a :class:`DifferentiableHexapod` as a torch function of (joint_q, joint_qd, actions)."""
 
     @staticmethod
-    def forward(ctx, sim: DifferentiableHexapod, joint_q, joint_qd, actions):
+    def forward(ctx, sim: DifferentiableHexapod, joint_q, joint_qd, actions, keep: bool):
         ctx.sim = sim
-        ctx.save_for_backward(joint_q, joint_qd, actions)
-        return sim.forward(joint_q, joint_qd, actions)
+        outputs, kept = sim.forward(joint_q, joint_qd, actions, keep=keep)
+        ctx.save_for_backward(joint_q, joint_qd, actions, *kept)
+        return outputs
 
     @staticmethod
     def backward(ctx, grad_q, grad_qd, grad_body_q, grad_body_qd):
-        joint_q, joint_qd, actions = ctx.saved_tensors
-        grads = ctx.sim.backward(joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd)
-        return None, *ctx.sim.finite_rows(grads)
+        joint_q, joint_qd, actions, *kept = ctx.saved_tensors
+        grads = ctx.sim.backward(joint_q, joint_qd, actions, grad_q, grad_qd, grad_body_q, grad_body_qd, kept)
+        return None, *ctx.sim.finite_rows(grads), None
 
 
 def base_progress(joint_q_before: torch.Tensor, joint_q_after: torch.Tensor) -> torch.Tensor:

@@ -180,6 +180,7 @@ class HexapodEnv(VecEnv):
         self.model, self.solver = scene.model, scene.solver
         self.collision_pipeline, self.newton_contacts = scene.collision_pipeline, scene.newton_contacts
         self.leg_contacts = scene.leg_contacts
+        self.box_contacts = scene.box_contacts
         robot = scene.robot
         self._draw_body_mass_and_friction(robot)
         self.state_0 = self.model.state()
@@ -341,17 +342,20 @@ class HexapodEnv(VecEnv):
                 self.collision_pipeline.collide(self.state_0, found)
                 if self.leg_contacts is not None:
                     self.leg_contacts.write(self.state_0, found)
+                if self.box_contacts is not None:
+                    self.box_contacts.write(self.state_0, found)
                 wp.launch(
                     kernels.record_count_overflow_kernel,
                     dim=1,
                     inputs=[found.rigid_contact_count, found.rigid_contact_max, self.overflow_seen, 0],
                 )
                 narrow = self.collision_pipeline.narrow_phase
-                wp.launch(
-                    kernels.record_count_overflow_kernel,
-                    dim=1,
-                    inputs=[narrow.triangle_pairs_count, narrow.max_triangle_pairs, self.overflow_seen, 1],
-                )
+                if narrow.triangle_pairs_count is not None:  # None where no shape meets the height field in it
+                    wp.launch(
+                        kernels.record_count_overflow_kernel,
+                        dim=1,
+                        inputs=[narrow.triangle_pairs_count, narrow.max_triangle_pairs, self.overflow_seen, 1],
+                    )
             self.solver.step(self.state_0, self.state_1, self.control, self.newton_contacts, self.cfg.physics_dt)
             if i == self.cfg.decimation - 1 and self.cfg.decimation % 2 == 1:
                 self.state_0.assign(self.state_1)  # keep state_0 the same buffer for the captured graph

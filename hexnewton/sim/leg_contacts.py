@@ -1,12 +1,13 @@
-"""Closed-form contacts of the legs with a height field (``env.solver.leg_contacts=closed_form``).
+"""Closed-form contacts of the robot with a height field (``env.solver.leg_contacts=closed_form``,
+``env.solver.box_contacts=closed_form``).
 
 Newton's collision pipeline tests every robot shape against each height-field triangle under its bounding box with a
 generic convex test (GJK/MPR); on rough ground that is most of a training iteration's GPU time (docs/CONTACTS.md).
 The legs' shapes are spheres and capsules, whose distance to a triangle has a closed form
-(``hexnewton.sim.leg_contact_kernels``). With ``closed_form`` those shapes leave Newton's pipeline, which keeps the
-boxes
-(body and coxa links), and one thread per leg shape writes its contacts into the same :class:`newton.Contacts` after
-the pipeline has run, in the pipeline's convention, for SolverMuJoCo to take as it takes Newton's.
+(``hexnewton.sim.leg_contact_kernels``); a box's corners and the grid points inside it give its contacts
+(``hexnewton.sim.box_contact_kernels``). Shapes found in closed form leave Newton's pipeline, and one thread per shape
+writes its contacts into the same :class:`newton.Contacts` after the pipeline has run, in the pipeline's convention,
+for SolverMuJoCo to take as it takes Newton's.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import warp as wp
 
 from hexnewton.errors import ConfigError
+from hexnewton.sim import box_contact_kernels as bk
 from hexnewton.sim import leg_contact_kernels as lk
 
 KIND_OF_GEO = {int(newton.GeoType.SPHERE): lk.SPHERE, int(newton.GeoType.CAPSULE): lk.CAPSULE}
@@ -37,15 +39,29 @@ def take_leg_shapes(robot: newton.ModelBuilder) -> tuple[list[int], list[int]]:
     return shapes, kinds
 
 
-class LegHeightFieldContacts:
-    """Writes the leg shapes' height-field contacts of every world after Newton's pipeline has written the rest.
+def take_box_shapes(robot: newton.ModelBuilder) -> list[int]:
+    """Take the robot's colliding boxes out of Newton's pipeline (as :func:`take_leg_shapes` takes the legs' shapes);
+    returns their shape indices in the robot."""
+    collide = int(newton.ShapeFlags.COLLIDE_SHAPES)
+    shapes = []
+    for shape, geo in enumerate(robot.shape_type):
+        if int(geo) == int(newton.GeoType.BOX) and robot.shape_flags[shape] & collide:
+            robot.shape_collision_group[shape] = 0
+            shapes.append(shape)
+    return shapes
+
+
+class ClosedFormGroundContacts:
+    """Some robot shapes' height-field contacts, in every world, written after Newton's pipeline has written the
+    rest, into ``slots_per_shape`` fixed slots per shape.
 
     Args:
         model: the finalized model: ``worlds`` copies of a robot of ``shapes_per_robot`` shapes, then other static
             shapes (a catch plane), then the height field.
-        robot_shapes, robot_kinds: what :func:`take_leg_shapes` returned for one robot.
+        robot_shapes: the shapes' indices in one robot.
         heights: the height field's elevations [m], ``(rows, cols)``; columns along x, rows along y.
         size_x, size_y: its extent [m], centred on the origin.
+        setting: the setting that asked for them (for errors).
     """
 
     def __init__(
@@ -54,41 +70,61 @@ class LegHeightFieldContacts:
         worlds: int,
         shapes_per_robot: int,
         robot_shapes: list[int],
-        robot_kinds: list[int],
         heights: np.ndarray,
         size_x: float,
         size_y: float,
+        slots_per_shape: int,
+        setting: str,
     ):
         self.ground_shape = model.shape_count - 1  # after the robots' shapes (and a catch plane, if any)
-        last_is_height_field = int(model.shape_type.numpy()[-1]) == int(newton.GeoType.HFIELD)
-        if self.ground_shape < worlds * shapes_per_robot or not last_is_height_field:
-            raise ConfigError("env.solver.leg_contacts=closed_form needs the height field as the model's last shape")
+        types = model.shape_type.numpy()
+        if self.ground_shape < worlds * shapes_per_robot or int(types[-1]) != int(newton.GeoType.HFIELD):
+            raise ConfigError(f"{setting}=closed_form needs the height field as the model's last shape")
         if not np.allclose(model.shape_transform.numpy()[-1], [0, 0, 0, 0, 0, 0, 1]):
-            raise ConfigError(
-                "env.solver.leg_contacts=closed_form takes a height field centred on the origin, unrotated"
-            )
+            raise ConfigError(f"{setting}=closed_form takes a height field centred on the origin, unrotated")
+        catch = self.ground_shape - 1
+        has_catch = catch >= worlds * shapes_per_robot and int(types[catch]) == int(newton.GeoType.PLANE)
+        self.catch_shape = catch if has_catch else -1
+        self.catch_height = float(model.shape_transform.numpy()[catch][2]) if has_catch else 0.0
         device = model.device
         offsets = np.arange(worlds)[:, None] * shapes_per_robot
-        shapes = (offsets + np.asarray(robot_shapes)[None]).ravel().astype(np.int32)
-        self.leg_shapes = wp.array(shapes, dtype=int, device=device)
-        self.leg_kinds = wp.array(np.tile(np.asarray(robot_kinds, dtype=np.int32), worlds), dtype=int, device=device)
+        shapes = (offsets + np.asarray(robot_shapes, dtype=np.int32)[None]).ravel().astype(np.int32)
+        self.shapes = wp.array(shapes, dtype=int, device=device)
         self.heights = wp.array(np.ascontiguousarray(heights, dtype=np.float32), dtype=float, device=device)
         self.hx, self.hy = size_x / 2, size_y / 2
-        self.slots = lk.SLOTS_PER_SHAPE * self.leg_shapes.shape[0]
+        self.slots = slots_per_shape * len(shapes)
         self.first_slot = wp.zeros(1, dtype=int, device=device)
         self.model = model
         gaps = model.shape_gap.numpy()  # Newton's rule: a contact once the surfaces are closer than the sum of the gaps
-        self.contact_range = float(gaps[self.leg_shapes.numpy()].max() + gaps[self.ground_shape])
+        self.contact_range = float(gaps[shapes].max() + gaps[self.ground_shape]) if len(shapes) else 0.0
 
-    def write(self, state: newton.State, contacts: newton.Contacts) -> None:
-        """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
-        m = self.model
+    def reserve(self, contacts: newton.Contacts) -> None:
+        """Reserve this step's slots after the contacts already in ``contacts``."""
         wp.launch(
             lk.reserve_contact_slots_kernel,
             dim=1,
             inputs=[contacts.rigid_contact_count, self.slots, self.first_slot],
-            device=m.device,
+            device=self.model.device,
         )
+
+
+class LegHeightFieldContacts(ClosedFormGroundContacts):
+    """The leg shapes' height-field contacts (``robot_kinds``: what :func:`take_leg_shapes` returned beside the
+    shapes); the other arguments those of :class:`ClosedFormGroundContacts`."""
+
+    def __init__(self, model, worlds, shapes_per_robot, robot_shapes, robot_kinds, heights, size_x, size_y):
+        super().__init__(
+            model, worlds, shapes_per_robot, robot_shapes, heights, size_x, size_y, lk.SLOTS_PER_SHAPE,
+            "env.solver.leg_contacts",
+        )  # fmt: skip
+        self.leg_shapes = self.shapes
+        kinds = np.tile(np.asarray(robot_kinds, dtype=np.int32), worlds)
+        self.leg_kinds = wp.array(kinds, dtype=int, device=model.device)
+
+    def write(self, state: newton.State, contacts: newton.Contacts) -> None:
+        """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
+        m = self.model
+        self.reserve(contacts)
         wp.launch(
             lk.leg_height_field_contacts_kernel,
             dim=self.leg_shapes.shape[0],
@@ -101,6 +137,54 @@ class LegHeightFieldContacts:
                 self.leg_shapes,
                 self.leg_kinds,
                 self.ground_shape,
+                self.contact_range,
+                self.heights,
+                self.hx,
+                self.hy,
+                self.first_slot,
+                contacts.rigid_contact_shape0,
+                contacts.rigid_contact_shape1,
+                contacts.rigid_contact_point0,
+                contacts.rigid_contact_point1,
+                contacts.rigid_contact_offset0,
+                contacts.rigid_contact_offset1,
+                contacts.rigid_contact_normal,
+                contacts.rigid_contact_margin0,
+                contacts.rigid_contact_margin1,
+                contacts.rigid_contact_tids,
+                contacts.rigid_contact_max,
+            ],
+            device=m.device,
+        )
+
+
+class BoxHeightFieldContacts(ClosedFormGroundContacts):
+    """The boxes' (the body's) height-field contacts (``hexnewton.sim.box_contact_kernels``), and the catch plane's
+    beyond the map's edge; the arguments those of :class:`ClosedFormGroundContacts`."""
+
+    def __init__(self, model, worlds, shapes_per_robot, robot_shapes, heights, size_x, size_y):
+        super().__init__(
+            model, worlds, shapes_per_robot, robot_shapes, heights, size_x, size_y, bk.SLOTS_PER_BOX,
+            "env.solver.box_contacts",
+        )  # fmt: skip
+
+    def write(self, state: newton.State, contacts: newton.Contacts) -> None:
+        """Append this step's box contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
+        m = self.model
+        self.reserve(contacts)
+        wp.launch(
+            bk.box_height_field_contacts_kernel,
+            dim=self.shapes.shape[0],
+            inputs=[
+                state.body_q,
+                m.shape_body,
+                m.shape_transform,
+                m.shape_scale,
+                m.shape_margin,
+                self.shapes,
+                self.ground_shape,
+                self.catch_shape,
+                self.catch_height,
                 self.contact_range,
                 self.heights,
                 self.hx,

@@ -13,7 +13,14 @@ import warp as wp
 
 from hexnewton.config import EnvCfg, check_height_field_colliders, check_leg_contacts
 from hexnewton.robot import JOINT_NAMES, resolve_urdf, validate_urdf
-from hexnewton.sim.leg_contacts import LegHeightFieldContacts, take_leg_shapes
+from hexnewton.sim import box_contact_kernels as bk
+from hexnewton.sim import leg_contact_kernels as lk
+from hexnewton.sim.leg_contacts import (
+    BoxHeightFieldContacts,
+    LegHeightFieldContacts,
+    take_box_shapes,
+    take_leg_shapes,
+)
 from hexnewton.sim.terrains import Terrain
 
 _Overflow = mujoco_warp.OverflowType
@@ -150,14 +157,15 @@ def add_terrain(
 @dataclass
 class Scene:
     """What :func:`build_scene` builds: the finalized model, its solver, Newton's collision pipeline and contacts
-    (None where MuJoCo Warp finds the contacts), the closed-form leg contacts (None unless they are used), and the
-    builder of one robot (its shapes and labels, in the order of every world's)."""
+    (None where MuJoCo Warp finds the contacts), the closed-form leg and box contacts (None unless they are used), and
+    the builder of one robot (its shapes and labels, in the order of every world's)."""
 
     model: newton.Model
     solver: newton.solvers.SolverMuJoCo
     collision_pipeline: newton.CollisionPipeline | None
     newton_contacts: newton.Contacts | None
     leg_contacts: LegHeightFieldContacts | None
+    box_contacts: BoxHeightFieldContacts | None
     robot: newton.ModelBuilder
 
 
@@ -168,12 +176,19 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     # each shape's contact gap for Newton's pipeline; MuJoCo Warp's contacts keep the builder's default
     gap = cfg.solver.contact_gap if pipeline == "newton" else None
     robot = build_robot_builder(cfg, height=terrain_top + 0.3, contact_gap=gap)
-    leg_shapes = None
+    leg_shapes, box_shapes = None, None
     if pipeline == "newton":
         keep_height_field_colliders(robot, cfg.solver.height_field_colliders)
         check_leg_contacts(cfg.solver.leg_contacts)
+        check_leg_contacts(cfg.solver.box_contacts, "box_contacts")
         if cfg.solver.leg_contacts == "closed_form":
             leg_shapes = take_leg_shapes(robot)
+        if cfg.solver.box_contacts == "closed_form":
+            box_shapes = take_box_shapes(robot)
+    # contact slots each world reserves for the closed-form contacts, every step
+    reserved = (lk.SLOTS_PER_SHAPE * len(leg_shapes[0]) if leg_shapes else 0) + (
+        bk.SLOTS_PER_BOX * len(box_shapes) if box_shapes else 0
+    )
     scene = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
     scene.replicate(robot, num_envs)
@@ -193,8 +208,13 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     # 2026-12-12). Overflow is never silent (warn_if_overflowed).
     # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
     # constraint rows stay sized from the per-world figure.
+    # The closed-form box contacts reserve more slots than the shapes' share: the pool grows by the difference, the
+    # constraint rows stay sized from the shapes' share.
     nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
-    nconmax = cfg.solver.nconmax or max(nconmax_per_world, math.ceil(MIN_CONTACT_POOL / num_envs))
+    pool_per_world = max(nconmax_per_world, reserved + 2 * (robot.shape_count - len(box_shapes or [])))
+    nconmax = cfg.solver.nconmax or max(
+        pool_per_world if box_shapes else nconmax_per_world, math.ceil(MIN_CONTACT_POOL / num_envs)
+    )
     njmax = cfg.solver.njmax or 4 * nconmax_per_world + 2 * len(JOINT_NAMES)
     solver = newton.solvers.SolverMuJoCo(
         model,
@@ -235,4 +255,9 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
             terrain.size_x,
             terrain.size_y,
         )
-    return Scene(model, solver, collision_pipeline, newton_contacts, leg_contacts, robot)
+    box_contacts = None
+    if box_shapes:
+        box_contacts = BoxHeightFieldContacts(
+            model, num_envs, robot.shape_count, box_shapes, terrain.heights, terrain.size_x, terrain.size_y
+        )
+    return Scene(model, solver, collision_pipeline, newton_contacts, leg_contacts, box_contacts, robot)

@@ -70,7 +70,8 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
     if env.collision_pipeline is not None:
         written = int(env.newton_contacts.rigid_contact_count.numpy()[0])  # closed-form leg contacts leave empty slots
         contacts = int((env.newton_contacts.rigid_contact_shape0.numpy()[:written] >= 0).sum()) / num_envs
-        cell_pairs = int(env.collision_pipeline.narrow_phase.triangle_pairs_count.numpy()[0]) / num_envs
+        pairs = env.collision_pipeline.narrow_phase.triangle_pairs_count  # None: no shape meets the map in it
+        cell_pairs = (int(pairs.numpy()[0]) if pairs is not None else 0) / num_envs
     return {
         "mode": "sim",
         "num_envs": num_envs,
@@ -157,17 +158,21 @@ def bench_robustness(study: str, perturbations: str | None, episodes: int, steps
     }
 
 
-def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded: bool = True) -> dict:
+def bench_differentiable(
+    cfg, num_envs: int, horizon: int, device: str, recorded: bool = True, keep_states: bool = True
+) -> dict:
     """The differentiable robot (``hexnewton.sim.differentiable``) standing on the ground under random torques:
     ``horizon`` control steps forward alone, then forward and backward (the gradient of the base's progress with
     respect to every action), and the memory the backward pass keeps per env and control step: on CUDA the device's
     memory in use while the graph is held, on any device the bytes of the tensors torch saves for it. ``recorded``:
     each control step's passes replayed from one recording (``DifferentiableCfg.use_graph``), else launched kernel
-    by kernel."""
+    by kernel; ``keep_states``: ``DifferentiableCfg.keep_substep_states``."""
     from hexnewton.rl.shac import saved_bytes
     from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod, base_progress
 
-    sim = DifferentiableHexapod(cfg.env, num_envs, device=device, cfg=DifferentiableCfg(use_graph=recorded))
+    sim = DifferentiableHexapod(
+        cfg.env, num_envs, device=device, cfg=DifferentiableCfg(use_graph=recorded, keep_substep_states=keep_states)
+    )
     q0, qd0 = sim.initial_state()
     generator = torch.Generator(device=q0.device).manual_seed(0)
     actions = (torch.rand(horizon, num_envs, 18, generator=generator, device=q0.device) * 2 - 1) * 0.5
@@ -200,6 +205,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
     leaf = actions.clone().requires_grad_(True)
     compile_s, saved = timed(counted_forward_and_backward)  # kernels compiled, both ways; untimed otherwise
     with torch.no_grad():
+        rollout(actions, steps=min(horizon, 2))  # the forward pass without kept states: its first run and recording
         forward_s, _ = timed(lambda: rollout(actions))
     before = device_memory_used(device)
     leaf.grad = None
@@ -212,6 +218,7 @@ def bench_differentiable(cfg, num_envs: int, horizon: int, device: str, recorded
         "horizon": horizon,
         "substeps_per_control_step": sim.substeps,
         "recorded": sim.cfg.use_graph,  # false also where recording was asked for and failed (a warning says why)
+        "keep_substep_states": keep_states,
         "compile_s": compile_s,
         "forward_s": forward_s,
         "forward_backward_s": both_s,
@@ -906,7 +913,8 @@ def main(argv: list[str]) -> int:
                 break
             elif mode == "differentiable":
                 for recorded in args.recorded:
-                    save(bench_differentiable(cfg, num_envs, args.horizon, args.device, recorded))
+                    for keep in args.keep_states:
+                        save(bench_differentiable(cfg, num_envs, args.horizon, args.device, recorded, keep))
                 if args.controller and num_envs == args.num_envs[-1]:
                     save(bench_walking_gap(args.controller, args.steps, args.device))
             elif mode == "legs":  # num_envs is the minibatch size here (131072 = 16384 envs x 32 steps / 4)

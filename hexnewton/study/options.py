@@ -175,6 +175,14 @@ BENCHMARK_OPTIONS = [
         listed=True,
     ),
     Option(
+        "keep_states",
+        bool,
+        [True],
+        "differentiable mode: the backward pass tapes each substep from the state its forward pass kept (true) or "
+        "recomputes the control step's substeps first (false), or both (true,false): one record each",
+        listed=True,
+    ),
+    Option(
         "controller",
         str,
         None,

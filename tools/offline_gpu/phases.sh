@@ -43,10 +43,13 @@
 #   robustness  scripts/robustness.py's grid for results/study and results/study_paper (40 levels x 60 controllers each)
 #   perturbation_cost  the simulation at 16384 envs with each perturbation on against all off, and a profile
 #   robustness_bench  the robustness grid of results/study timed alone (benchmark.py mode=robustness), first on the card
+#   robustness_target  the same for the target's grid alone: six perturbations of at least 4 levels each
 #   differentiable  the differentiable robot on the card (benchmark.py mode=differentiable) and 8 controllers' coupling
 #   shac   SHAC against PPO on flat, both architectures (scripts/train.py algorithm=shac beside a PPO run alone), evaluated
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_sim  the paper profile's simulation alone at 1920 worlds, the solver's iterations 10 / 6 / 4, and a profile
+#   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
+#          simulation alone, a profile and the study's layout
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -237,6 +240,12 @@ phase_robustness_bench() {  # the robustness grid's speed alone on the card: res
   python3 scripts/benchmark.py mode=robustness device=cuda study=results/study out="$HX/bench/robustness_grid.json"
 }
 
+phase_robustness_target() {  # the robustness target's grid alone on the card: results/study's 60 controllers, six
+  # perturbations of at least 4 levels each (about 150,000 episodes), from nothing evaluated
+  python3 scripts/benchmark.py mode=robustness device=cuda study=results/study \
+    perturbations=weakness,push,obs_noise,mass,friction,failed_leg out="$HX/bench/robustness_grid_target.json"
+}
+
 phase_perturbation_cost() {  # what the perturbations cost: the simulation at 16384 envs with each on against all off,
   # and one profiled training iteration with all off (the share of hexnewton's kernels in it)
   python3 scripts/benchmark.py mode=perturbations device=cuda num_envs=16384 steps=100 \
@@ -256,7 +265,8 @@ phase_differentiable_bench() {  # 4 control steps at 1024 envs replayed from rec
   python3 scripts/benchmark.py mode=differentiable device=cuda num_envs=1024 horizon=4 recorded=true,false \
     out="$HX/bench/differentiable_recorded.json"
   python3 scripts/benchmark.py mode=differentiable device=cuda num_envs=64,1024 horizon=32 steps=100 \
-    controller=results/study/train/flat/centralized_s0/model_157.pt out="$HX/bench/differentiable.json"
+    keep_states=true,false controller=results/study/train/flat/centralized_s0/model_157.pt \
+    out="$HX/bench/differentiable.json"
 }
 
 phase_coupling() {  # the leg coupling of the scaled study's 30 flat controllers (one file per controller as it is
@@ -310,6 +320,21 @@ phase_paper_sim() {  # where the paper profile's collection goes: the simulation
   python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat_paper num_envs=1920 steps=50 out="$b/paper_sim.json"
   python3 scripts/benchmark.py mode=profile device=cuda task=hexapod_rough_paper num_envs=1920 iterations=1 \
     arch=centralized out="$b/paper_profile_rough.json"
+}
+
+phase_box_contacts() {  # the body box's contacts with the map by Newton's pipeline or in closed form: the paper
+  # profile's map simulation alone at 1920 worlds with each, a profiled training iteration with the closed form, and
+  # the study's layout (every terrain and architecture at once) with it
+  local b="$HX/bench" which
+  for which in newton closed_form; do
+    python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_rough_paper num_envs=1920 steps=50 \
+      env.solver.box_contacts=$which out="$b/paper_sim_box_contacts.json"
+  done
+  python3 scripts/benchmark.py mode=profile device=cuda task=hexapod_rough_paper num_envs=1920 iterations=1 \
+    arch=centralized env.solver.box_contacts=closed_form out="$b/paper_profile_rough_box_closed_form.json"
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    num_envs=64 iterations=3 ppo.num_steps_per_env=16 env.solver.box_contacts=closed_form \
+    out="$b/paper_study_layout_box_closed_form.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per

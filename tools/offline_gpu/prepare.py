@@ -191,8 +191,12 @@ def pack_site(gpu_dir: Path, stamp: dict[str, str]) -> None:
 CALL_LIMIT = 64 * 2**20
 """[bytes] What one device call carries: the working tree's tracked and untracked-not-ignored files with the named
 paths."""
-CALL_MARGIN = 2**20
-"""[bytes] Kept free in every call (files added to the tree after this script ran)."""
+CALL_MARGIN = 2 * 2**20
+"""[bytes] Kept free in every call (files added to the tree after this script ran, and the device tool's own
+accounting: it refused 62.7 MiB of file contents in 1,989 files, the tree with a call's site part and the extras, and
+took 59.9 MiB)."""
+TAR_BLOCK = 512
+"""[bytes] The working tree is counted as tar members: a 512-byte header per file, its contents padded to 512."""
 LAST_CALL_EXTRAS = ("x3", "warp_cache")
 """What the last call carries beside its share of the site: the pure-Python dependencies and the kernel cache."""
 
@@ -205,7 +209,8 @@ def tree_bytes(repo: Path = REPO) -> int:
         check=True,
         capture_output=True,
     ).stdout.split(b"\0")
-    return sum((repo / name.decode()).stat().st_size for name in listed if name and (repo / name.decode()).is_file())
+    sizes = [(repo / name.decode()).stat().st_size for name in listed if name and (repo / name.decode()).is_file()]
+    return sum(TAR_BLOCK + -(-size // TAR_BLOCK) * TAR_BLOCK for size in sizes)
 
 
 def folder_bytes(path: Path) -> int:

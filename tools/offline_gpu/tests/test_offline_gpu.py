@@ -700,3 +700,18 @@ def test_pack_splits_large_archives_and_leaves_out_what_passes_the_limits_by_nam
     assert result.returncode == 0, result.stderr
     assert not any(p.name.startswith(("hx_ckpt", "warp_cache")) for p in skipped.iterdir())
     assert any(p.name.startswith("hx_small") for p in skipped.iterdir())
+
+
+def test_the_working_tree_is_counted_as_tar_members_and_ignored_files_are_left_out(tmp_path):
+    """Each file the device call carries costs a 512-byte header and its contents padded to 512 bytes; files git
+    ignores do not travel and are not counted."""
+    import subprocess
+
+    prepare = load_tool("prepare")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / ".gitignore").write_bytes(b"big/\n")  # 6 bytes: one block and a header
+    for name, size in (("a", 1), ("b", 512), ("c", 513)):
+        (tmp_path / name).write_bytes(b"x" * size)
+    (tmp_path / "big").mkdir()
+    (tmp_path / "big" / "ignored").write_bytes(b"x" * 10_000)
+    assert prepare.tree_bytes(tmp_path) == 1024 + 1024 + 1024 + 1536
