@@ -193,6 +193,18 @@ def test_recorded_control_steps_give_the_states_and_gradients_of_launching_each_
     torch.testing.assert_close(g_rec, g_each, rtol=1e-4, atol=1e-6 * float(g_each.abs().max()))
 
 
+def _steps_and_gradients(sim, steps: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``steps`` control steps of ``sim`` (2 envs) on the ground under random torques: the last joint coordinates and
+    the actions' gradient of a loss of the positions, the bodies' heights and the rates."""
+    q, qd = sim.initial_state()
+    torch.manual_seed(seed)
+    actions = (0.3 * torch.randn(steps, 2, 18)).requires_grad_(True)
+    for k in range(steps):
+        q, qd, body_q, _ = sim.step(q, qd, actions[k])
+    (q[:, 0] + 0.3 * q[:, 2] + body_q[:, 1:, 2].sum(dim=1) + 0.01 * qd.square().sum(dim=1)).sum().backward()
+    return q.detach(), actions.grad.clone()
+
+
 def test_the_tile_inertia_gives_the_states_and_gradients_of_the_dense_one():
     """Featherstone's joint-space inertia and its factor by Warp's tile operations (the default) or by its dense
     per-robot loops: two control steps on the ground under random torques, the same states and gradients."""
@@ -202,13 +214,7 @@ def test_the_tile_inertia_gives_the_states_and_gradients_of_the_dense_one():
     results = {}
     for tile in (True, False):
         sim = DifferentiableHexapod(env_cfg, 2, cfg=DifferentiableCfg(substep=0.001, tile_gemm=tile))
-        q, qd = sim.initial_state()
-        torch.manual_seed(2)
-        actions = (0.3 * torch.randn(2, 2, 18)).requires_grad_(True)
-        for k in range(2):
-            q, qd, _, _ = sim.step(q, qd, actions[k])
-        (q[:, 0] + 0.3 * q[:, 2] + 0.01 * qd.square().sum(dim=1)).sum().backward()
-        results[tile] = (q.detach(), actions.grad.clone())
+        results[tile] = _steps_and_gradients(sim, 2, seed=2)
     (q_tile, g_tile), (q_dense, g_dense) = results[True], results[False]
     assert torch.isfinite(g_dense).all() and g_dense.abs().max() > 1e-3
     torch.testing.assert_close(q_tile, q_dense, rtol=1e-5, atol=1e-6)
@@ -225,16 +231,11 @@ def test_kept_substep_states_give_the_gradients_of_recomputing_the_substeps():
     results = {}
     for keep in (True, False):
         sim = DifferentiableHexapod(env_cfg, 2, cfg=DifferentiableCfg(substep=0.001, keep_substep_states=keep))
-        q, qd = sim.initial_state()
-        torch.manual_seed(3)
-        actions = (0.3 * torch.randn(3, 2, 18)).requires_grad_(True)
-        for k in range(3):
-            q, qd, body_q, _ = sim.step(q, qd, actions[k])
-        (q[:, 0] + 0.3 * q[:, 2] + body_q[:, 1:, 2].sum(dim=1) + 0.01 * qd.square().sum(dim=1)).sum().backward()
-        results[keep] = (q.detach(), actions.grad.clone())
+        results[keep] = _steps_and_gradients(sim, 3, seed=3)
         assert sim.passes_run["forward_keep"] == (3 if keep else 0)
+        q, qd = sim.initial_state()
         with torch.no_grad():
-            sim.step(q, qd, actions[0])
+            sim.step(q, qd, torch.zeros(2, 18))
         assert sim.passes_run["forward"] == (1 if keep else 4), "a step without gradients keeps no states"
     (q_kept, g_kept), (q_again, g_again) = results[True], results[False]
     assert torch.isfinite(g_again).all() and g_again.abs().max() > 1e-3

@@ -259,3 +259,38 @@ def test_closed_form_box_contacts_match_newtons_deepest_contact_of_the_body():
                 elif box not in theirs:
                     assert box not in ours or ours[box][0] < -0.04
     assert compared > 40, "the lowered boxes touch the map"
+
+
+def test_beyond_the_maps_edge_the_closed_form_box_meets_the_catch_plane_as_newtons_does():
+    """The paper profile's map has nothing beyond its edge but a catch plane below it: a robot moved 1 m past the
+    edge, tilted and lowered until its box reaches into the plane, gets its deepest box contact against the catch
+    plane as Newton's pipeline finds it (separation within 0.1 mm, normal straight up)."""
+    worlds = 3
+    newton_env = HexapodEnv(
+        load_config(["task=hexapod_rough_paper", "env.solver.box_contacts=newton"]).env, worlds, device="cpu", seed=0
+    )
+    own_env = HexapodEnv(load_config(["task=hexapod_rough_paper"]).env, worlds, device="cpu", seed=0)
+    contacts = own_env.box_contacts
+    assert contacts.catch_shape >= 0, "the paper map has a catch plane"
+    boxes = contacts.shapes.numpy()
+    bodies = newton_env.model.body_count // worlds
+    start = newton_env.state_0.body_q.numpy().copy()
+    start[:, 0] += contacts.hx + 1.0 - start[::bodies, 0].repeat(bodies)  # every base 1 m beyond the +x edge
+    half_z = float(own_env.model.shape_scale.numpy()[boxes[0]][2])
+    rotations = Rotation.from_rotvec(np.random.default_rng(2).normal(size=(worlds, 3)) * np.radians(8.0))
+    compared = 0
+    for below in (0.002, 0.006, 0.012):
+        drop = start[::bodies, 2] - half_z - contacts.catch_height + below
+        body_q = _tilted_and_lowered(start, bodies, rotations, drop)
+        for env in (newton_env, own_env):
+            env.state_0.body_q.assign(body_q)
+            env.collision_pipeline.collide(env.state_0, env.newton_contacts)
+        own_env.box_contacts.write(own_env.state_0, own_env.newton_contacts)
+        theirs, ours = _deepest_per_shape(newton_env), _deepest_per_shape(own_env)
+        for box in map(int, boxes):
+            assert box in theirs and box in ours
+            assert ours[box][0] == pytest.approx(theirs[box][0], abs=1e-4)
+            assert ours[box][0] < -below + 1e-3, "a tilted box reaches deeper than its centre"
+            np.testing.assert_allclose(ours[box][1], [0, 0, 1], atol=1e-6)
+            compared += 1
+    assert compared == 3 * worlds

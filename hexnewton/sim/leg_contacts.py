@@ -98,6 +98,38 @@ class ClosedFormGroundContacts:
         gaps = model.shape_gap.numpy()  # Newton's rule: a contact once the surfaces are closer than the sum of the gaps
         self.contact_range = float(gaps[shapes].max() + gaps[self.ground_shape]) if len(shapes) else 0.0
 
+    def launch(self, kernel, state: newton.State, contacts: newton.Contacts, *inputs) -> None:
+        """Reserve this step's slots and launch ``kernel``, a thread per shape, on (the bodies' poses, the shapes'
+        bodies, frames, sizes and margins, the shapes, ``inputs``, the height field and its half extents [m], then
+        the slots and ``contacts``' arrays)."""
+        m = self.model
+        self.reserve(contacts)
+        shapes = [state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes]
+        wp.launch(
+            kernel,
+            dim=self.shapes.shape[0],
+            inputs=[*shapes, *inputs, self.heights, self.hx, self.hy, *self.slot_outputs(contacts)],
+            device=m.device,
+        )
+
+    def slot_outputs(self, contacts: newton.Contacts) -> list:
+        """What a closed-form kernel writes its contacts through: the first reserved slot, ``contacts``' arrays and
+        its capacity."""
+        return [
+            self.first_slot,
+            contacts.rigid_contact_shape0,
+            contacts.rigid_contact_shape1,
+            contacts.rigid_contact_point0,
+            contacts.rigid_contact_point1,
+            contacts.rigid_contact_offset0,
+            contacts.rigid_contact_offset1,
+            contacts.rigid_contact_normal,
+            contacts.rigid_contact_margin0,
+            contacts.rigid_contact_margin1,
+            contacts.rigid_contact_tids,
+            contacts.rigid_contact_max,
+        ]
+
     def reserve(self, contacts: newton.Contacts) -> None:
         """Reserve this step's slots after the contacts already in ``contacts``."""
         wp.launch(
@@ -123,38 +155,8 @@ class LegHeightFieldContacts(ClosedFormGroundContacts):
 
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
-        m = self.model
-        self.reserve(contacts)
-        wp.launch(
-            lk.leg_height_field_contacts_kernel,
-            dim=self.leg_shapes.shape[0],
-            inputs=[
-                state.body_q,
-                m.shape_body,
-                m.shape_transform,
-                m.shape_scale,
-                m.shape_margin,
-                self.leg_shapes,
-                self.leg_kinds,
-                self.ground_shape,
-                self.contact_range,
-                self.heights,
-                self.hx,
-                self.hy,
-                self.first_slot,
-                contacts.rigid_contact_shape0,
-                contacts.rigid_contact_shape1,
-                contacts.rigid_contact_point0,
-                contacts.rigid_contact_point1,
-                contacts.rigid_contact_offset0,
-                contacts.rigid_contact_offset1,
-                contacts.rigid_contact_normal,
-                contacts.rigid_contact_margin0,
-                contacts.rigid_contact_margin1,
-                contacts.rigid_contact_tids,
-                contacts.rigid_contact_max,
-            ],
-            device=m.device,
+        self.launch(
+            lk.leg_height_field_contacts_kernel, state, contacts, self.leg_kinds, self.ground_shape, self.contact_range
         )
 
 
@@ -170,37 +172,7 @@ class BoxHeightFieldContacts(ClosedFormGroundContacts):
 
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's box contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
-        m = self.model
-        self.reserve(contacts)
-        wp.launch(
-            bk.box_height_field_contacts_kernel,
-            dim=self.shapes.shape[0],
-            inputs=[
-                state.body_q,
-                m.shape_body,
-                m.shape_transform,
-                m.shape_scale,
-                m.shape_margin,
-                self.shapes,
-                self.ground_shape,
-                self.catch_shape,
-                self.catch_height,
-                self.contact_range,
-                self.heights,
-                self.hx,
-                self.hy,
-                self.first_slot,
-                contacts.rigid_contact_shape0,
-                contacts.rigid_contact_shape1,
-                contacts.rigid_contact_point0,
-                contacts.rigid_contact_point1,
-                contacts.rigid_contact_offset0,
-                contacts.rigid_contact_offset1,
-                contacts.rigid_contact_normal,
-                contacts.rigid_contact_margin0,
-                contacts.rigid_contact_margin1,
-                contacts.rigid_contact_tids,
-                contacts.rigid_contact_max,
-            ],
-            device=m.device,
-        )
+        self.launch(
+            bk.box_height_field_contacts_kernel, state, contacts, self.ground_shape, self.catch_shape,
+            self.catch_height, self.contact_range,
+        )  # fmt: skip
