@@ -238,3 +238,39 @@ def test_a_listed_option_of_truth_values_gives_one_per_item_and_refuses_other_wo
     assert option.parse("false") == [False]
     with pytest.raises(ConfigError, match="recorded must be true or false, not 'maybe'"):
         option.parse("true,maybe")
+
+
+def test_checkpoint_curves_evaluate_each_checkpoint_once_beside_its_env_steps_and_training_time(
+    trained, tmp_path, capsys
+):
+    """scripts/checkpoint_curves.py: every model_<N>.pt of a run evaluated (evaluate.py's files), put beside the env
+    steps and the summed collect_s + update_s of progress.csv at that iteration, and drawn; a second call keeps the
+    evaluations it finds."""
+    from hexnewton.study import checkpoint_curves
+    from hexnewton.study.plots import read_progress
+
+    _, run, _ = trained
+    copy = tmp_path / "runs" / "cli"
+    shutil.copytree(run, copy)
+    shutil.copy(copy / "model_3.pt", copy / "model_1.pt")  # a second checkpoint (its weights do not matter here)
+    out = tmp_path / "curves"
+    argv = [f"runs={copy}", "episodes=2", "device=cpu", f"out={out}", "env.episode_length=8"]
+    assert checkpoint_curves.main(argv) == 0
+    rows = json.loads((out / "evaluations.json").read_text())["cli"]
+    progress = read_progress(copy / "progress.csv")
+    assert [r["iteration"] for r in rows] == [1, 3]
+    for row in rows:
+        at = int(np.flatnonzero(progress["iteration"] == row["iteration"])[0])
+        assert row["env_steps"] == int(progress["env_steps"][at])
+        expected = (progress["collect_s"][: at + 1] + progress["update_s"][: at + 1]).sum()
+        assert row["training_s"] == pytest.approx(expected)
+        summary = json.loads((out / "cli" / f"model_{row['iteration']}_flat.json").read_text())
+        assert row["mean_return"] == summary["mean_return"] and summary["episodes"] == 2
+    assert (out / "curves.png").stat().st_size > 10_000
+    kept = {p: p.stat().st_mtime_ns for p in (out / "cli").glob("*.json")}
+    capsys.readouterr()
+    assert checkpoint_curves.main(argv) == 0
+    assert "model_" not in capsys.readouterr().out.split("checkpoints ->")[0], "nothing evaluated again"
+    assert {p: p.stat().st_mtime_ns for p in kept} == kept
+    with pytest.raises(ConfigError, match="no model_<N>.pt"):
+        checkpoint_curves.main([f"runs={tmp_path}", f"out={out}"])

@@ -208,3 +208,13 @@ BENCHMARK_OPTIONS = [
         "files, comma-separated, plotted to out (PNG)",
     ),
 ]
+
+CHECKPOINT_CURVE_OPTIONS = [
+    Option("runs", str, None, "training run directories, comma-separated: one curve each", required=True, listed=True),
+    Option("terrain", str, "flat", "a named evaluation terrain or a registered terrain"),
+    Option("episodes", int, 16, "episodes per checkpoint, all run at once", minimum=1),
+    Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
+    Option("stochastic", bool, False, "actions drawn from the policy's Gaussian instead of its mean"),
+    Option("out", str, None, "the directory of the evaluations, evaluations.json and curves.png", required=True),
+    Option("title", str, "", "the figure's title"),
+]

@@ -54,6 +54,31 @@ def plot_learning_curves(
     plt.close(fig)
 
 
+def plot_checkpoint_curves(evaluations: dict[str, list[dict]], out: str | Path, *, title: str = "", terrain: str = ""):
+    """Each run's evaluated checkpoints (``hexnewton.study.checkpoint_curves``): mean return with its 95 %
+    interval against env steps (log scale) and against training time [s], one line per run."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), dpi=120, sharey=True)
+    for name, rows in evaluations.items():
+        rows = [r for r in rows if r["env_steps"] is not None]
+        if not rows:
+            continue
+        mean = np.array([r["mean_return"] for r in rows])
+        half = np.array([1.96 * r["std_return"] / np.sqrt(max(r["episodes"], 1)) for r in rows])
+        for ax, x in zip(axes, ("env_steps", "training_s")):
+            ax.errorbar([r[x] for r in rows], mean, yerr=half, marker=".", capsize=2, label=name)
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("env steps")
+    axes[1].set_xlabel("training time [s]")
+    axes[0].set_ylabel(f"evaluation return{', ' + terrain if terrain else ''} (mean, 95 %)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
 def plot_throughput(records: list[dict], out: str | Path, title: str = "") -> None:
     """env-steps/s against env count: simulation alone and full PPO training per architecture."""
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
