@@ -208,10 +208,12 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     # 2026-12-12). Overflow is never silent (warn_if_overflowed).
     # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
     # constraint rows stay sized from the per-world figure.
-    # The closed-form box contacts reserve more slots than the shapes' share: the pool grows by the difference, the
-    # constraint rows stay sized from the shapes' share.
+    # The closed-form box contacts reserve more slots than the shapes' share (the reference robot's 18 leg shapes and
+    # its box: 48 slots against 38): the pool grows to the reserved slots and twice the shapes left to Newton's
+    # pipeline, the constraint rows stay sized from the shapes' share.
     nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
-    pool_per_world = max(nconmax_per_world, reserved + 2 * (robot.shape_count - len(box_shapes or [])))
+    in_pipeline = robot.shape_count - (len(leg_shapes[0]) if leg_shapes else 0) - len(box_shapes or [])
+    pool_per_world = max(nconmax_per_world, reserved + 2 * in_pipeline)
     nconmax = cfg.solver.nconmax or max(
         pool_per_world if box_shapes else nconmax_per_world, math.ceil(MIN_CONTACT_POOL / num_envs)
     )
