@@ -65,8 +65,8 @@ class SolverCfg:
     # ground (HEIGHT_FIELD_COLLIDERS); MuJoCo Warp's contacts on the plane take every collision shape of the URDF
     leg_contacts: str = "closed_form"  # closed_form | newton: who finds the legs' (spheres', capsules') contacts with a
     # height field: this project's closed-form kernel (hexnewton.sim.leg_contacts: a rough_010 iteration of 30 x 1024
-    # envs 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes' contacts are Newton's
-    # either way); LEG_CONTACTS
+    # envs 1.98 s on an H100, against 12.3 s with Newton's) or Newton's pipeline (the boxes': box_contacts);
+    # LEG_CONTACTS
     box_contacts: str = "closed_form"  # closed_form | newton: who finds the boxes' (the body's) contacts with a
     # height field (and with the catch plane beyond its edge): this project's corners-and-grid-points kernel
     # (hexnewton.sim.box_contact_kernels) or Newton's pipeline, whose contacts of the box took 230 of a paper-profile
