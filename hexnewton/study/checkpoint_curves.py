@@ -5,7 +5,6 @@ MuJoCo Warp environment, whatever trained it (``scripts/checkpoint_curves.py`` i
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 from hexnewton.cli import parse_options
@@ -13,11 +12,8 @@ from hexnewton.config import CONFIG_KEYS
 from hexnewton.errors import ConfigError
 from hexnewton.study.options import CHECKPOINT_CURVE_OPTIONS
 
-
-def checkpoints(run: Path) -> list[tuple[int, Path]]:
-    """(iteration, path) of every ``model_<N>.pt`` in ``run``, by iteration."""
-    found = [(int(m.group(1)), p) for p in run.glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))]
-    return sorted(found)
+SUMMARY_KEYS = ("episodes", "mean_return", "std_return", "mean_forward_velocity", "mean_distance", "falls")
+"""What a curve's row takes of each checkpoint's evaluation summary."""
 
 
 def curve(run: Path, evaluated: dict[int, dict]) -> list[dict]:
@@ -28,6 +24,7 @@ def curve(run: Path, evaluated: dict[int, dict]) -> list[dict]:
     from hexnewton.study.plots import read_progress, wall_clock
 
     progress = read_progress(run / "progress.csv") if (run / "progress.csv").is_file() else {}
+    training_s = wall_clock(progress) if progress else None
     rows = []
     for iteration, summary in sorted(evaluated.items()):
         at = np.flatnonzero(progress["iteration"] <= iteration)[-1] if progress else None
@@ -35,10 +32,8 @@ def curve(run: Path, evaluated: dict[int, dict]) -> list[dict]:
             {
                 "iteration": iteration,
                 "env_steps": int(progress["env_steps"][at]) if at is not None else None,
-                "training_s": float(wall_clock(progress)[at]) if at is not None else None,
-                **{k: summary[k] for k in ("episodes", "mean_return", "std_return", "mean_forward_velocity")},
-                "mean_distance": summary["mean_distance"],
-                "falls": summary["falls"],
+                "training_s": float(training_s[at]) if at is not None else None,
+                **{k: summary[k] for k in SUMMARY_KEYS},
             }
         )
     return rows
@@ -46,9 +41,12 @@ def curve(run: Path, evaluated: dict[int, dict]) -> list[dict]:
 
 def main(argv: list[str]) -> int:
     args, overrides = parse_options(argv, CHECKPOINT_CURVE_OPTIONS, CONFIG_KEYS)
+    from hexnewton.rl.checkpoints import checkpoints_in
+
     runs = [Path(r) for r in args["runs"].split(",")]
-    for run in runs:
-        if not checkpoints(run):
+    saved = {run: checkpoints_in(run)[::-1] for run in runs}  # oldest first
+    for run, found in saved.items():
+        if not found:
             raise ConfigError(f"no model_<N>.pt in {run}: runs= takes training run directories")
     names = [run.name for run in runs]
     if len(set(names)) < len(names):
@@ -61,7 +59,8 @@ def main(argv: list[str]) -> int:
     evaluations = {}
     for run in runs:
         evaluated = {}
-        for iteration, checkpoint in checkpoints(run):
+        for checkpoint in saved[run]:
+            iteration = int(checkpoint.stem.split("_")[-1])
             csv = out / run.name / f"{checkpoint.stem}_{args['terrain']}.csv"
             if not csv.with_suffix(".json").is_file():  # evaluated before: kept (delete it to evaluate again)
                 print(f"{run.name}: {checkpoint.name}", flush=True)
