@@ -14,48 +14,12 @@ from __future__ import annotations
 
 import warp as wp
 
-from hexnewton.sim.leg_contact_kernels import ground_under, triangle_vertex
+from hexnewton.sim.leg_contact_kernels import ground_under, triangle_vertex, write_contact
 
 CORNER_SLOTS = 8
 VERTEX_SLOTS = 4
 SLOTS_PER_BOX = CORNER_SLOTS + VERTEX_SLOTS
 """Contact slots per box: one per corner, then the deepest grid points inside it."""
-
-
-@wp.func
-def write_contact(
-    slot: int,
-    ground: int,
-    shape: int,
-    q: wp.vec3,
-    p: wp.vec3,
-    n: wp.vec3,
-    X_bw: wp.transform,
-    ground_margin: float,
-    box_margin: float,
-    contact_shape0: wp.array[wp.int32],
-    contact_shape1: wp.array[wp.int32],
-    contact_point0: wp.array[wp.vec3],
-    contact_point1: wp.array[wp.vec3],
-    contact_offset0: wp.array[wp.vec3],
-    contact_offset1: wp.array[wp.vec3],
-    contact_normal_out: wp.array[wp.vec3],
-    contact_margin0: wp.array[wp.float32],
-    contact_margin1: wp.array[wp.float32],
-    contact_tids: wp.array[wp.int32],
-):
-    """A contact of the static shape ``ground`` (point ``q`` in the world) with the box ``shape`` (point ``p`` on its
-    core, the world frame), normal ``n`` from the ground to the box: Newton's convention for a static shape 0."""
-    contact_shape0[slot] = ground
-    contact_shape1[slot] = shape
-    contact_point0[slot] = q
-    contact_point1[slot] = wp.transform_point(X_bw, p)
-    contact_normal_out[slot] = n
-    contact_offset0[slot] = n * ground_margin
-    contact_offset1[slot] = wp.transform_vector(X_bw, -box_margin * n)
-    contact_margin0[slot] = ground_margin
-    contact_margin1[slot] = box_margin
-    contact_tids[slot] = 0
 
 
 @wp.kernel

@@ -83,6 +83,44 @@ def ground_under(p: wp.vec3, heights: wp.array2d[float], hx: float, hy: float, d
     return wp.vec4(n[0], n[1], n[2], wp.dot(p - v00, n))
 
 
+@wp.func
+def write_contact(
+    slot: int,
+    ground: int,
+    shape: int,
+    q: wp.vec3,
+    p: wp.vec3,
+    n: wp.vec3,
+    X_bw: wp.transform,
+    ground_margin: float,
+    thickness: float,
+    contact_shape0: wp.array[wp.int32],
+    contact_shape1: wp.array[wp.int32],
+    contact_point0: wp.array[wp.vec3],
+    contact_point1: wp.array[wp.vec3],
+    contact_offset0: wp.array[wp.vec3],
+    contact_offset1: wp.array[wp.vec3],
+    contact_normal_out: wp.array[wp.vec3],
+    contact_margin0: wp.array[wp.float32],
+    contact_margin1: wp.array[wp.float32],
+    contact_tids: wp.array[wp.int32],
+):
+    """A contact of the static shape ``ground`` (point ``q`` in the world) with the robot shape ``shape`` (point ``p``
+    on its core, the world frame; its surface ``thickness`` [m] beyond), normal ``n`` from the ground to the shape, in
+    Newton's convention for a static shape 0: point0 in the world, point1 the core point in the body frame
+    (``X_bw``: world to body), offsets along the normal by each side's thickness."""
+    contact_shape0[slot] = ground
+    contact_shape1[slot] = shape
+    contact_point0[slot] = q
+    contact_point1[slot] = wp.transform_point(X_bw, p)
+    contact_normal_out[slot] = n
+    contact_offset0[slot] = n * ground_margin
+    contact_offset1[slot] = wp.transform_vector(X_bw, -thickness * n)
+    contact_margin0[slot] = ground_margin
+    contact_margin1[slot] = thickness
+    contact_tids[slot] = 0
+
+
 @wp.kernel
 def leg_height_field_contacts_kernel(
     body_q: wp.array[wp.transform],
@@ -247,18 +285,11 @@ def leg_height_field_contacts_kernel(
             contact_shape0[slot] = -1
             contact_shape1[slot] = -1
             continue
-        # Newton's convention for a static shape 0 (the ground): point0 in the world, point1 the core point in the
-        # body frame, the normal from shape 0 to shape 1, offsets along it by each side's thickness
-        contact_shape0[slot] = ground_shape
-        contact_shape1[slot] = shape
-        contact_point0[slot] = q
-        contact_point1[slot] = wp.transform_point(X_bw, p)
-        contact_normal_out[slot] = n
-        contact_offset0[slot] = n * shape_margin[ground_shape]
-        contact_offset1[slot] = wp.transform_vector(X_bw, -thickness * n)
-        contact_margin0[slot] = shape_margin[ground_shape]
-        contact_margin1[slot] = thickness
-        contact_tids[slot] = 0
+        write_contact(
+            slot, ground_shape, shape, q, p, n, X_bw, shape_margin[ground_shape], thickness,
+            contact_shape0, contact_shape1, contact_point0, contact_point1, contact_offset0, contact_offset1,
+            contact_normal_out, contact_margin0, contact_margin1, contact_tids,
+        )  # fmt: skip
 
 
 @wp.kernel

@@ -23,32 +23,33 @@ from hexnewton.sim import leg_contact_kernels as lk
 KIND_OF_GEO = {int(newton.GeoType.SPHERE): lk.SPHERE, int(newton.GeoType.CAPSULE): lk.CAPSULE}
 
 
-def take_leg_shapes(robot: newton.ModelBuilder) -> tuple[list[int], list[int]]:
-    """Take the robot's colliding spheres and capsules out of Newton's pipeline; returns their shape indices in the
-    robot and their kinds (``leg_contact_kernels.SPHERE`` or ``CAPSULE``).
+def take_shapes(robot: newton.ModelBuilder, geo_types) -> list[int]:
+    """Take the robot's colliding shapes of ``geo_types`` (``newton.GeoType`` values) out of Newton's pipeline;
+    returns their shape indices in the robot.
 
     They keep their collision flag (SolverMuJoCo leaves shapes without it out of its MuJoCo model, and would drop
     their contacts) and get collision group 0, which Newton's broad phase pairs with nothing."""
     collide = int(newton.ShapeFlags.COLLIDE_SHAPES)
-    shapes, kinds = [], []
-    for shape, geo in enumerate(robot.shape_type):
-        if int(geo) in KIND_OF_GEO and robot.shape_flags[shape] & collide:
-            robot.shape_collision_group[shape] = 0
-            shapes.append(shape)
-            kinds.append(int(KIND_OF_GEO[int(geo)]))
-    return shapes, kinds
-
-
-def take_box_shapes(robot: newton.ModelBuilder) -> list[int]:
-    """Take the robot's colliding boxes out of Newton's pipeline (as :func:`take_leg_shapes` takes the legs' shapes);
-    returns their shape indices in the robot."""
-    collide = int(newton.ShapeFlags.COLLIDE_SHAPES)
+    wanted = {int(geo) for geo in geo_types}
     shapes = []
     for shape, geo in enumerate(robot.shape_type):
-        if int(geo) == int(newton.GeoType.BOX) and robot.shape_flags[shape] & collide:
+        if int(geo) in wanted and robot.shape_flags[shape] & collide:
             robot.shape_collision_group[shape] = 0
             shapes.append(shape)
     return shapes
+
+
+def take_leg_shapes(robot: newton.ModelBuilder) -> tuple[list[int], list[int]]:
+    """Take the robot's colliding spheres and capsules out of Newton's pipeline (:func:`take_shapes`); returns their
+    shape indices in the robot and their kinds (``leg_contact_kernels.SPHERE`` or ``CAPSULE``)."""
+    shapes = take_shapes(robot, KIND_OF_GEO)
+    return shapes, [int(KIND_OF_GEO[int(robot.shape_type[shape])]) for shape in shapes]
+
+
+def take_box_shapes(robot: newton.ModelBuilder) -> list[int]:
+    """Take the robot's colliding boxes out of Newton's pipeline (:func:`take_shapes`); returns their shape indices
+    in the robot."""
+    return take_shapes(robot, [newton.GeoType.BOX])
 
 
 class ClosedFormGroundContacts:

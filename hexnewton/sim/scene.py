@@ -185,10 +185,8 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
             leg_shapes = take_leg_shapes(robot)
         if cfg.solver.box_contacts == "closed_form":
             box_shapes = take_box_shapes(robot)
-    # contact slots each world reserves for the closed-form contacts, every step
-    reserved = (lk.SLOTS_PER_SHAPE * len(leg_shapes[0]) if leg_shapes else 0) + (
-        bk.SLOTS_PER_BOX * len(box_shapes) if box_shapes else 0
-    )
+    legs, boxes = len(leg_shapes[0]) if leg_shapes else 0, len(box_shapes or [])  # shapes found in closed form
+    reserved = lk.SLOTS_PER_SHAPE * legs + bk.SLOTS_PER_BOX * boxes  # contact slots a world reserves every step
     scene = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
     scene.replicate(robot, num_envs)
@@ -208,15 +206,12 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     # 2026-12-12). Overflow is never silent (warn_if_overflowed).
     # By default a few worlds get a bigger share each so that the pool never holds fewer than MIN_CONTACT_POOL;
     # constraint rows stay sized from the per-world figure.
-    # The closed-form box contacts reserve more slots than the shapes' share (the reference robot's 18 leg shapes and
-    # its box: 48 slots against 38): the pool grows to the reserved slots and twice the shapes left to Newton's
-    # pipeline, the constraint rows stay sized from the shapes' share.
+    # The pool holds the reserved slots and twice the shapes left to Newton's pipeline, at least the shapes' share:
+    # the closed-form box contacts reserve more than that share (the reference robot's 18 leg shapes and its box: 48
+    # slots against 38); the constraint rows stay sized from the shapes' share.
     nconmax_per_world = cfg.solver.nconmax or 2 * robot.shape_count
-    in_pipeline = robot.shape_count - (len(leg_shapes[0]) if leg_shapes else 0) - len(box_shapes or [])
-    pool_per_world = max(nconmax_per_world, reserved + 2 * in_pipeline)
-    nconmax = cfg.solver.nconmax or max(
-        pool_per_world if box_shapes else nconmax_per_world, math.ceil(MIN_CONTACT_POOL / num_envs)
-    )
+    pool_per_world = max(nconmax_per_world, reserved + 2 * (robot.shape_count - legs - boxes))
+    nconmax = cfg.solver.nconmax or max(pool_per_world, math.ceil(MIN_CONTACT_POOL / num_envs))
     njmax = cfg.solver.njmax or 4 * nconmax_per_world + 2 * len(JOINT_NAMES)
     solver = newton.solvers.SolverMuJoCo(
         model,
