@@ -46,10 +46,13 @@ def simulation_and_training_records(tmp_path_factory) -> dict[str, list[dict]]:
 
 @pytest.fixture(scope="module")
 def update_and_learners_records(tmp_path_factory) -> dict[str, list[dict]]:
-    """``mode=update,learners``: the decentralized update alone, and two learners sharing one simulator."""
+    """``mode=update,learners,study``: the decentralized update alone, two learners sharing one simulator, and the
+    study's layout (one simulator per architecture, one learner each) with a profiled iteration."""
+    out_dir = tmp_path_factory.mktemp("update_learners")
     records = _measure(
-        tmp_path_factory.mktemp("update_learners"),
-        "mode=update,learners",
+        out_dir,
+        "mode=update,learners,study",
+        "profile_layout=true",
         "arch=decentralized",
         "num_envs=2",
         "repeats=1",
@@ -59,7 +62,8 @@ def update_and_learners_records(tmp_path_factory) -> dict[str, list[dict]]:
         "ppo.num_steps_per_env=4",
         "ppo.num_mini_batches=2",
     )
-    return {mode: [r for r in records if r["mode"] == mode] for mode in ("update", "learners")}
+    by_mode = {mode: [r for r in records if r["mode"] == mode] for mode in ("update", "learners", "study")}
+    return {**by_mode, "dir": out_dir}
 
 
 NARROW_PHASE = "create_narrow_phase_primitive_kernel__locals__narrow_phase_primitive_kernel"
@@ -155,6 +159,50 @@ def test_learners_record_times_collection_updates_and_the_simulation_alone(updat
         min(record["collect_s_per_iteration"], record["update_s_per_iteration"], record["sim_alone_s_per_iteration"])
         > 0
     )
+
+
+def test_the_study_layout_record_says_what_its_profiled_iteration_did(update_and_learners_records):
+    import gzip
+
+    (record,) = update_and_learners_records["study"]
+    assert (record["simulators"], record["learners"], record["worlds"]) == (2, 2, 4)
+    trace = json.loads(gzip.open(update_and_learners_records["dir"] / record["trace"]).read())
+    names = {e.get("name") for e in trace["traceEvents"]}
+    assert {"hexnewton: collect rollouts", "hexnewton: updates"} <= names
+    for part in ("collection", "updates"):
+        occupancy = record[f"{part}_occupancy"]
+        assert occupancy["spans"] == 1 and occupancy["span_ms"] > 0
+        assert 0 <= occupancy["host_launch_ms"] <= occupancy["span_ms"]  # no GPU here: nothing is launched
+
+
+def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the_hosts_last_launch():
+    bench = importlib.import_module("hexnewton.study.benchmark")
+
+    def event(name, cat, ts, dur, stream=None):
+        return {"ph": "X", "name": name, "cat": cat, "ts": ts, "dur": dur, "args": {"stream": stream}}
+
+    span = "hexnewton: collect rollouts"
+    trace = {
+        "traceEvents": [
+            event(span, "user_annotation", 1000.0, 1000.0),
+            event("cudaLaunchKernel", "cuda_runtime", 1010.0, 5.0),
+            event("cuGraphLaunch", "cuda_driver", 1390.0, 10.0),  # the span's last launch ends at 1400
+            event("cudaStreamSynchronize", "cuda_runtime", 1400.0, 600.0),  # waiting, not launching
+            event("a", "kernel", 1020.0, 200.0, stream=7),
+            event("b", "kernel", 1100.0, 200.0, stream=7),  # overlaps a: stream 7 busy 1020-1300
+            event("c", "kernel", 1250.0, 250.0, stream=9),  # 1250-1500
+            event("d", "gpu_memcpy", 1900.0, 300.0, stream=9),  # cut at the span's end: 1900-2000
+            event("e", "kernel", 2500.0, 100.0, stream=9),  # after the span
+            event("cudaLaunchKernel", "cuda_runtime", 2400.0, 5.0),  # after the span
+        ]
+    }
+    occupancy = bench.stream_occupancy(trace, span)
+    assert occupancy["spans"] == 1
+    assert occupancy["span_ms"] == pytest.approx(1.0)
+    assert occupancy["stream_busy_ms"] == pytest.approx({"7": 0.28, "9": 0.35})
+    assert occupancy["gpu_busy_ms"] == pytest.approx(0.48 + 0.1)  # 1020-1500 and 1900-2000
+    assert occupancy["host_launch_ms"] == pytest.approx(0.4)
+    assert bench.stream_occupancy(trace, "no such span")["span_ms"] == 0
 
 
 def test_train_record_separates_the_warm_up_iteration_from_the_measured_ones(simulation_and_training_records):

@@ -28,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from tensorboard.compat.proto.summary_pb2 import Summary
+from torch.profiler import record_function
 
 from hexnewton.config import to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
@@ -78,6 +79,11 @@ def checkpoint_identity(cfg: DictConfig) -> dict:
         "hidden_dims": list(cfg.policy.hidden_dims),
     }
 
+
+# names of the host spans a profiler trace of train_simulators shows (torch.profiler.record_function): one iteration's
+# rollouts of every simulator, and its updates
+COLLECT_SPAN = "hexnewton: collect rollouts"
+UPDATE_SPAN = "hexnewton: updates"
 
 GUARD_WARN_FRACTION = 0.1
 """Fraction of an iteration's env steps reset by the guard above which a run warns (once)."""
@@ -618,15 +624,17 @@ def train_simulators(
     for it in range(iterations):
         going = [(t, t.plan(it)) for t in trainees if t.active(it)]
         t0 = time.perf_counter()
-        _collect_all(going)
+        with record_function(COLLECT_SPAN):
+            _collect_all(going)
         t1 = time.perf_counter()
         for t, _ in going:
             t.check_frozen(it)
         launched = []
-        for t, _ in going:
-            with t.turn():
-                launched.append(_launch_updates(t.runners, t.active(it), t.batched_updates))
-        losses = [_collect_updates(*pending) for pending in launched]
+        with record_function(UPDATE_SPAN):
+            for t, _ in going:
+                with t.turn():
+                    launched.append(_launch_updates(t.runners, t.active(it), t.batched_updates))
+            losses = [_collect_updates(*pending) for pending in launched]
         t2 = time.perf_counter()
         for (t, _), lost in zip(going, losses):
             stats = t.env.pop_episode_stats()

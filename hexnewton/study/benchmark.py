@@ -479,15 +479,17 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
     }
 
 
-def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> dict:
+def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int, trace_out: Path | None = None) -> dict:
     """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
     learners, all trained at once (hexnewton.rl.training.train_simulators: on CUDA each simulator on its own stream,
     the updates of all launched together): seconds per iteration of collection and of the updates, for every
-    simulator's learners at once."""
+    simulator's learners at once. With ``trace_out`` one more iteration runs under torch.profiler, its trace is
+    saved there (gzipped) and the record says what the GPU and the host did in its collection and its updates
+    (:func:`stream_occupancy`)."""
     from omegaconf import OmegaConf
 
     from hexnewton.rl.multi import build_learners, simulator_to
-    from hexnewton.rl.training import train_simulators
+    from hexnewton.rl.training import COLLECT_SPAN, UPDATE_SPAN, train_simulators
 
     sims = []
     for index, (task, cfg) in enumerate(cfgs_by_task.items()):
@@ -507,6 +509,9 @@ def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> di
     collect_s, update_s = first.timing["collect"] / iterations, first.timing["update"] / iterations
     worlds = sum(sim.env.num_envs for sim in sims)
     steps = worlds * first.cfg["num_steps_per_env"]
+    profiled = {}
+    if trace_out is not None:
+        profiled = profiled_layout_iteration(sims, trace_out, {"collection": COLLECT_SPAN, "updates": UPDATE_SPAN})
     return {
         "mode": "study",
         "tasks": list(cfgs_by_task),
@@ -518,6 +523,77 @@ def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int) -> di
         "collect_s_per_iteration": collect_s,
         "update_s_per_iteration": update_s,
         "env_steps_per_s": steps / (collect_s + update_s),
+        **profiled,
+    }
+
+
+def profiled_layout_iteration(sims: list, trace_out: Path, spans: dict[str, str]) -> dict:
+    """One more iteration of ``sims`` under torch.profiler: the trace gzipped to ``trace_out`` and, per entry of
+    ``spans`` (a name in the record: the span's name), :func:`stream_occupancy` of that span."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from hexnewton.rl.training import train_simulators
+
+    cuda = any(str(sim.env.device).startswith("cuda") for sim in sims)
+    for sim in sims:
+        sim.iterations = [1] * len(sim.runners)
+    with profile(activities=[ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])) as prof:
+        train_simulators(sims, batched_updates=True)
+    raw = trace_out.with_suffix("")  # export_chrome_trace writes plain JSON
+    prof.export_chrome_trace(str(raw))
+    trace = json.loads(raw.read_text())
+    with open(raw, "rb") as src, gzip.open(trace_out, "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    raw.unlink()
+    record = {f"{name}_occupancy": stream_occupancy(trace, span) for name, span in spans.items()}
+    return {**record, "trace": trace_out.name}
+
+
+GPU_ACTIVITY = ("kernel", "gpu_memcpy", "gpu_memset")
+# the host calls that issue GPU work: torch's (runtime API) and Warp's (driver API) kernel and graph launches, copies
+# and memsets
+LAUNCH_CALL = re.compile(r"(cuda|cu)(LaunchKernel|GraphLaunch|Memcpy\w*Async|Memset\w*Async)\w*")
+
+
+def merged_length(intervals: list[tuple[float, float]]) -> float:
+    """Length of the union of ``intervals`` ((start, end) pairs)."""
+    total, end = 0.0, float("-inf")
+    for a, b in sorted(intervals):
+        if b > end:
+            total += b - max(a, end)
+            end = b
+    return total
+
+
+def stream_occupancy(trace: dict, span: str) -> dict:
+    """What the GPU and the host did within the host spans named ``span`` (a ``torch.profiler.record_function``) of a
+    Chrome trace from torch.profiler, summed over the spans [ms]: the spans' length; the GPU's busy time (the union of
+    kernel, copy and memset intervals over all streams) and each stream's; and ``host_launch_ms``, from each span's
+    start to the end of its last launch call (a kernel, graph, copy or memset issued by the host). A span whose
+    ``host_launch_ms`` is close to its length is bound by the host's launching; one whose busy time is close to it,
+    by the GPU's work; one far from both, by waiting (dependencies, a stream's work that cannot overlap)."""
+    events = [e for e in trace.get("traceEvents", []) if e.get("ph") == "X"]
+    spans = [(e["ts"], e["ts"] + e["dur"]) for e in events if e.get("name") == span and e.get("cat") == "user_annotation"]
+    gpu = [(e["ts"], e["ts"] + e["dur"], e.get("args", {}).get("stream")) for e in events if e.get("cat") in GPU_ACTIVITY]
+    launches = [e["ts"] + e["dur"] for e in events if LAUNCH_CALL.fullmatch(e.get("name", ""))]
+    length = busy = host = 0.0
+    per_stream: dict[str, float] = {}
+    for lo, hi in spans:
+        inside = [(max(a, lo), min(b, hi), s) for a, b, s in gpu if b > lo and a < hi]
+        length += hi - lo
+        busy += merged_length([(a, b) for a, b, _ in inside])
+        for stream in {s for _, _, s in inside}:
+            key = str(stream)
+            per_stream[key] = per_stream.get(key, 0.0) + merged_length([(a, b) for a, b, s in inside if s == stream])
+        last = max((t for t in launches if lo <= t <= hi), default=lo)
+        host += last - lo
+    ms = 1e-3  # the trace's times are in microseconds
+    return {
+        "spans": len(spans),
+        "span_ms": length * ms,
+        "gpu_busy_ms": busy * ms,
+        "host_launch_ms": host * ms,
+        "stream_busy_ms": {k: v * ms for k, v in sorted(per_stream.items(), key=lambda kv: -kv[1])},
     }
 
 
@@ -904,7 +980,8 @@ def main(argv: list[str]) -> int:
                 save(bench_learners(cfg, args.learners, num_envs, args.iterations, args.device))
             elif mode == "study":
                 cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
-                save(bench_study_layout(cfgs, args.learners, args.iterations))
+                trace = out.with_name(f"{out.stem}_trace.json.gz") if args.profile_layout else None
+                save(bench_study_layout(cfgs, args.learners, args.iterations, trace))
             elif mode == "perturbations":
                 for record in bench_perturbations(base, args.task, num_envs, args.steps, args.device):
                     save(record)

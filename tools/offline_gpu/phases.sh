@@ -50,6 +50,7 @@
 #   paper_sim  the paper profile's simulation alone at 1920 worlds, the solver's iterations 10 / 6 / 4, and a profile
 #   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
 #          simulation alone, a profile and the study's layout
+#   layout_profile  the study's layout timed and one iteration profiled: what the GPU's streams and the host did
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -335,6 +336,12 @@ phase_box_contacts() {  # the body box's contacts with the map by Newton's pipel
   python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
     num_envs=64 iterations=3 ppo.num_steps_per_env=16 env.solver.box_contacts=closed_form \
     out="$b/paper_study_layout_box_closed_form.json"
+}
+
+phase_layout_profile() {  # what bounds the study layout's collection: the layout (4 simulators of 15 learners x 64
+  # envs x 16 steps) timed, then one iteration under the profiler (each stream's busy time, the host's launching)
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    num_envs=64 iterations=3 ppo.num_steps_per_env=16 profile_layout=true out="$HX/bench/paper_study_layout_profile.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
