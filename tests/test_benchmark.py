@@ -175,6 +175,17 @@ def test_the_study_layout_record_says_what_its_profiled_iteration_did(update_and
         assert 0 <= occupancy["host_launch_ms"] <= occupancy["span_ms"]  # no GPU here: nothing is launched
 
 
+def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_path):
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    out = tmp_path / "layout.json"
+    argv = ["mode=study", "layout=per_terrain", "learners=2", "num_envs=2", "iterations=1", "device=cpu"]
+    argv += ["ppo.num_steps_per_env=2", "ppo.num_mini_batches=1", "ppo.num_learning_epochs=1", f"out={out}"]
+    assert benchmark.main(argv) == 0
+    (record,) = json.loads(out.read_text())
+    assert (record["layout"], record["simulators"], record["learners"], record["worlds"]) == ("per_terrain", 1, 2, 4)
+    assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
+
+
 def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the_hosts_last_launch():
     bench = importlib.import_module("hexnewton.study.benchmark")
 

@@ -479,11 +479,14 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
     }
 
 
-def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int, trace_out: Path | None = None) -> dict:
+def bench_study_layout(
+    cfgs_by_task: dict, learners: int, iterations: int, trace_out: Path | None = None, layout: str = "per_terrain_and_arch"
+) -> dict:
     """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
-    learners, all trained at once (hexnewton.rl.training.train_simulators: on CUDA each simulator on its own stream,
-    the updates of all launched together): seconds per iteration of collection and of the updates, for every
-    simulator's learners at once. With ``trace_out`` one more iteration runs under torch.profiler, its trace is
+    learners (``layout="per_terrain"``: one simulator per task holding both architectures' learners), all trained at
+    once (hexnewton.rl.training.train_simulators: on CUDA each simulator on its own stream, the updates of all
+    launched together): seconds per iteration of collection and of the updates, for every simulator's learners at
+    once. With ``trace_out`` one more iteration runs under torch.profiler, its trace is
     saved there (gzipped) and the record says what the GPU and the host did in its collection and its updates
     (:func:`stream_occupancy`)."""
     from omegaconf import OmegaConf
@@ -491,12 +494,15 @@ def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int, trace
     from hexnewton.rl.multi import build_learners, simulator_to
     from hexnewton.rl.training import COLLECT_SPAN, UPDATE_SPAN, train_simulators
 
+    archs = ("centralized", "decentralized")
+    groups = []  # the learners' configs of each simulator
+    for cfg in cfgs_by_task.values():
+        per_arch = [[OmegaConf.merge(cfg, {"arch": arch, "seed": k}) for k in range(learners // 2)] for arch in archs]
+        groups.extend([per_arch[0] + per_arch[1]] if layout == "per_terrain" else per_arch)
     sims = []
-    for index, (task, cfg) in enumerate(cfgs_by_task.items()):
-        for arch_index, arch in enumerate(("centralized", "decentralized")):
-            cfgs = [OmegaConf.merge(cfg, {"arch": arch, "seed": k}) for k in range(learners // 2)]
-            env, runners = build_learners(cfgs, [None] * len(cfgs))
-            sims.append(simulator_to(env, runners, 0, rng_seed=2 * index + arch_index))
+    for index, cfgs in enumerate(groups):
+        env, runners = build_learners(cfgs, [None] * len(cfgs))
+        sims.append(simulator_to(env, runners, 0, rng_seed=index))
     for sim in sims:
         sim.iterations = [1] * len(sim.runners)
     train_simulators(sims, batched_updates=True)  # warm-up: compile and capture
@@ -514,6 +520,7 @@ def bench_study_layout(cfgs_by_task: dict, learners: int, iterations: int, trace
         profiled = profiled_layout_iteration(sims, trace_out, {"collection": COLLECT_SPAN, "updates": UPDATE_SPAN})
     return {
         "mode": "study",
+        "layout": layout,
         "tasks": list(cfgs_by_task),
         "simulators": len(sims),
         "learners": learners * len(cfgs_by_task),
@@ -981,7 +988,7 @@ def main(argv: list[str]) -> int:
             elif mode == "study":
                 cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
                 trace = out.with_name(f"{out.stem}_trace.json.gz") if args.profile_layout else None
-                save(bench_study_layout(cfgs, args.learners, args.iterations, trace))
+                save(bench_study_layout(cfgs, args.learners, args.iterations, trace, args.layout))
             elif mode == "perturbations":
                 for record in bench_perturbations(base, args.task, num_envs, args.steps, args.device):
                     save(record)

@@ -157,6 +157,14 @@ BENCHMARK_OPTIONS = [
     Option("tasks", str, None, "study mode: the training tasks trained at once, comma-separated (default: task)"),
     Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
     Option(
+        "layout",
+        str,
+        "per_terrain_and_arch",
+        "study mode: a simulator per training task and architecture (the study's), or per task with both "
+        "architectures' learners in it",
+        choices=("per_terrain_and_arch", "per_terrain"),
+    ),
+    Option(
         "profile_layout",
         bool,
         False,

@@ -45,12 +45,14 @@
 #   robustness_bench  the robustness grid of results/study timed alone (benchmark.py mode=robustness), first on the card
 #   robustness_target  the same for the target's grid alone: six perturbations of at least 4 levels each
 #   differentiable  the differentiable robot on the card (benchmark.py mode=differentiable) and 8 controllers' coupling
+#   differentiable_target  forward + backward of 32 control steps at 1024 envs, kept substep states on and off
 #   shac   SHAC against PPO on flat, both architectures (scripts/train.py algorithm=shac beside a PPO run alone), evaluated
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_sim  the paper profile's simulation alone at 1920 worlds, the solver's iterations 10 / 6 / 4, and a profile
 #   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
 #          simulation alone, a profile and the study's layout
-#   layout_profile  the study's layout timed and one iteration profiled: what the GPU's streams and the host did
+#   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
+#          then one simulator per terrain (both architectures), and 128 envs x 8 steps per learner
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -270,6 +272,12 @@ phase_differentiable_bench() {  # 4 control steps at 1024 envs replayed from rec
     out="$HX/bench/differentiable.json"
 }
 
+phase_differentiable_target() {  # the target's shape alone: forward against forward + backward of 32 control steps at
+  # 1024 envs, with and without the kept substep states (the baseline in the same run); a timing: alone on the card
+  python3 scripts/benchmark.py mode=differentiable device=cuda num_envs=1024 horizon=32 keep_states=true,false \
+    out="$HX/bench/differentiable_target.json"
+}
+
 phase_coupling() {  # the leg coupling of the scaled study's 30 flat controllers (one file per controller as it is
   # measured: resumable; those committed in results/coupling/controllers are not measured again)
   mkdir -p "$HX/coupling/controllers"
@@ -339,9 +347,15 @@ phase_box_contacts() {  # the body box's contacts with the map by Newton's pipel
 }
 
 phase_layout_profile() {  # what bounds the study layout's collection: the layout (4 simulators of 15 learners x 64
-  # envs x 16 steps) timed, then one iteration under the profiler (each stream's busy time, the host's launching)
-  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
-    num_envs=64 iterations=3 ppo.num_steps_per_env=16 profile_layout=true out="$HX/bench/paper_study_layout_profile.json"
+  # envs x 16 steps) timed, then one iteration under the profiler (each stream's busy time, the host's launching);
+  # then timed alone: one simulator per terrain with both architectures (2 x 30 learners), and 128 envs x 8 steps
+  local b="$HX/bench" both="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
+  python3 scripts/benchmark.py mode=study $both num_envs=64 ppo.num_steps_per_env=16 profile_layout=true \
+    out="$b/paper_study_layout_profile.json"
+  python3 scripts/benchmark.py mode=study $both num_envs=64 ppo.num_steps_per_env=16 layout=per_terrain \
+    out="$b/paper_study_layout_per_terrain.json"
+  python3 scripts/benchmark.py mode=study $both num_envs=128 ppo.num_steps_per_env=8 \
+    out="$b/paper_study_layout_128x8.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
