@@ -488,6 +488,18 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
         )
 
 
+def test_a_variant_is_named_by_its_swapped_factors_and_the_training_settings_it_overrode():
+    named = importlib.import_module("hexnewton.study.report").variant_label
+    label = lambda settings: named(settings, overrides=True)  # noqa: E731  (the ablation's rows)
+    assert label({"profile": "paper", "swap": [], "overrides": ["ppo.cuda_graph_update=true"]}) == "paper profile"
+    fragment = {"profile": "paper", "overrides": ["num_envs=16", "ppo.num_steps_per_env=64", "device=cuda"]}
+    assert label(fragment) == "paper profile with num_envs=16, ppo.num_steps_per_env=64"
+    both = {"profile": "paper", "swap": ["ppo", "robot"], "overrides": ["env.solver.iterations=4"]}
+    assert label(both) == "paper profile, ppo, robot as in the scaled one with env.solver.iterations=4"
+    assert label({}) == "scaled profile"
+    assert named(fragment) == "paper profile", "beside another study's table: profile and factors alone"
+
+
 def test_variants_train_at_once_each_as_its_own_study(tmp_path, capsys):
     """variants= makes one study per variant under out/<variant>, their learners trained at once; a variant's
     controller is the one its own study (swap=) trains, and a repeated call has nothing left to do."""

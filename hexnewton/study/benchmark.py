@@ -480,7 +480,11 @@ def bench_learners(cfg, learners: int, num_envs: int, iterations: int, device: s
 
 
 def bench_study_layout(
-    cfgs_by_task: dict, learners: int, iterations: int, trace_out: Path | None = None, layout: str = "per_terrain_and_arch"
+    cfgs_by_task: dict,
+    learners: int,
+    iterations: int,
+    trace_out: Path | None = None,
+    layout: str = "per_terrain_and_arch",
 ) -> dict:
     """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
     learners (``layout="per_terrain"``: one simulator per task holding both architectures' learners), all trained at
@@ -580,8 +584,12 @@ def stream_occupancy(trace: dict, span: str) -> dict:
     ``host_launch_ms`` is close to its length is bound by the host's launching; one whose busy time is close to it,
     by the GPU's work; one far from both, by waiting (dependencies, a stream's work that cannot overlap)."""
     events = [e for e in trace.get("traceEvents", []) if e.get("ph") == "X"]
-    spans = [(e["ts"], e["ts"] + e["dur"]) for e in events if e.get("name") == span and e.get("cat") == "user_annotation"]
-    gpu = [(e["ts"], e["ts"] + e["dur"], e.get("args", {}).get("stream")) for e in events if e.get("cat") in GPU_ACTIVITY]
+    spans = [
+        (e["ts"], e["ts"] + e["dur"]) for e in events if e.get("name") == span and e.get("cat") == "user_annotation"
+    ]
+    gpu = [
+        (e["ts"], e["ts"] + e["dur"], e.get("args", {}).get("stream")) for e in events if e.get("cat") in GPU_ACTIVITY
+    ]
     launches = [e["ts"] + e["dur"] for e in events if LAUNCH_CALL.fullmatch(e.get("name", ""))]
     length = busy = host = 0.0
     per_stream: dict[str, float] = {}

@@ -258,11 +258,22 @@ ABLATION_CONDITIONS = (("flat", "flat"), ("rough_010", "flat"))
 """(evaluated on, trained on) of the factor ablation's table: its controllers train on flat ground."""
 
 
-def variant_label(settings: dict) -> str:
+EXECUTION_ONLY = ("device", "ppo.cuda_graph_update", "ppo.vmapped_update")
+"""Overrides that change how a study ran, not what it trained (the same computation), left out of its label."""
+
+
+def variant_label(settings: dict, overrides: bool = False) -> str:
+    """A study's name in tables and plots: its profile, the factors it took from the other profile, and with
+    ``overrides`` the settings it overrode (the factor ablation's rows, e.g. the fragment length: ``num_envs=16,
+    ppo.num_steps_per_env=64``)."""
     profile, swap = settings.get("profile", "scaled"), settings.get("swap", [])
-    if not swap:
-        return f"{profile} profile"
-    return f"{profile} profile, {', '.join(swap)} as in the {'scaled' if profile == 'paper' else 'paper'} one"
+    label = f"{profile} profile"
+    if swap:
+        label += f", {', '.join(swap)} as in the {'scaled' if profile == 'paper' else 'paper'} one"
+    overridden = (
+        [o for o in settings.get("overrides") or [] if o.split("=", 1)[0] not in EXECUTION_ONLY] if overrides else []
+    )
+    return f"{label} with {', '.join(overridden)}" if overridden else label
 
 
 def ablation_rows(studies: list[Path]) -> list[dict]:
@@ -286,7 +297,7 @@ def ablation_rows(studies: list[Path]) -> list[dict]:
             rows.append(
                 {
                     "study": str(study),
-                    "label": variant_label(settings),
+                    "label": variant_label(settings, overrides=True),
                     "swap": "+".join(settings.get("swap", [])),
                     "eval_terrain": ev,
                     "train_terrain": tr,
