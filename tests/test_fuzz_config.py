@@ -65,9 +65,10 @@ def test_any_script_option_value_is_accepted_typed_or_refused_in_one_line(which,
         assert str(err) and "\n" not in str(err), (script, argument)
         return
     got = values[option.name]
-    numbers = option.listed and option.kind in (int, float)  # a list of them
-    assert rest == [] and all(isinstance(v, option.kind) for v in (got if numbers else [got])), (script, argument, got)
+    as_list = option.listed and option.kind in (int, float, bool)  # a list of them (a listed string stays one)
+    assert rest == [] and all(isinstance(v, option.kind) for v in (got if as_list else [got])), (script, argument, got)
+    assert not as_list or got, (script, argument, "a listed option parses to at least one value")
     if option.minimum is not None:
-        assert all(v > option.minimum if option.above else v >= option.minimum for v in (got if numbers else [got]))
+        assert all(v > option.minimum if option.above else v >= option.minimum for v in (got if as_list else [got]))
     if option.choices is not None:
         assert all(item in option.choices for item in (got.split(",") if option.listed else [got]))
