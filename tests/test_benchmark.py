@@ -213,6 +213,9 @@ def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the
     assert occupancy["stream_busy_ms"] == pytest.approx({"7": 0.28, "9": 0.35})
     assert occupancy["gpu_busy_ms"] == pytest.approx(0.48 + 0.1)  # 1020-1500 and 1900-2000
     assert occupancy["host_launch_ms"] == pytest.approx(0.4)
+    assert occupancy["gpu_activities"] == 4, "a, b, c and d's part within the span"
+    assert [(a["name"], a["count"]) for a in occupancy["top_activities"]] == [("c", 1), ("a", 1), ("b", 1), ("d", 1)]
+    assert occupancy["top_activities"][0]["ms"] == pytest.approx(0.25)
     assert bench.stream_occupancy(trace, "no such span")["span_ms"] == 0
 
 

@@ -566,6 +566,10 @@ GPU_ACTIVITY = ("kernel", "gpu_memcpy", "gpu_memset")
 LAUNCH_CALL = re.compile(r"(cuda|cu)(LaunchKernel|GraphLaunch|Memcpy\w*Async|Memset\w*Async)\w*")
 
 
+TOP_ACTIVITIES = 12
+"""How many of a span's GPU activities (kernels, copies, memsets by name) its occupancy lists, longest first."""
+
+
 def merged_length(intervals: list[tuple[float, float]]) -> float:
     """Length of the union of ``intervals`` ((start, end) pairs)."""
     total, end = 0.0, float("-inf")
@@ -582,33 +586,44 @@ def stream_occupancy(trace: dict, span: str) -> dict:
     kernel, copy and memset intervals over all streams) and each stream's; and ``host_launch_ms``, from each span's
     start to the end of its last launch call (a kernel, graph, copy or memset issued by the host). A span whose
     ``host_launch_ms`` is close to its length is bound by the host's launching; one whose busy time is close to it,
-    by the GPU's work; one far from both, by waiting (dependencies, a stream's work that cannot overlap)."""
+    by the GPU's work; one far from both, by waiting (dependencies, a stream's work that cannot overlap). Also the
+    number of GPU activities in the spans and the longest by name (``top_activities``: time, count)."""
     events = [e for e in trace.get("traceEvents", []) if e.get("ph") == "X"]
     spans = [
         (e["ts"], e["ts"] + e["dur"]) for e in events if e.get("name") == span and e.get("cat") == "user_annotation"
     ]
     gpu = [
-        (e["ts"], e["ts"] + e["dur"], e.get("args", {}).get("stream")) for e in events if e.get("cat") in GPU_ACTIVITY
+        (e["ts"], e["ts"] + e["dur"], e.get("args", {}).get("stream"), e.get("name", ""))
+        for e in events
+        if e.get("cat") in GPU_ACTIVITY
     ]
     launches = [e["ts"] + e["dur"] for e in events if LAUNCH_CALL.fullmatch(e.get("name", ""))]
     length = busy = host = 0.0
     per_stream: dict[str, float] = {}
+    per_name: dict[str, list] = {}  # name: [time, count]
     for lo, hi in spans:
-        inside = [(max(a, lo), min(b, hi), s) for a, b, s in gpu if b > lo and a < hi]
+        inside = [(max(a, lo), min(b, hi), s, name) for a, b, s, name in gpu if b > lo and a < hi]
         length += hi - lo
-        busy += merged_length([(a, b) for a, b, _ in inside])
-        for stream in {s for _, _, s in inside}:
-            key = str(stream)
-            per_stream[key] = per_stream.get(key, 0.0) + merged_length([(a, b) for a, b, s in inside if s == stream])
+        busy += merged_length([(a, b) for a, b, _, _ in inside])
+        for stream in {s for _, _, s, _ in inside}:
+            in_stream = [(a, b) for a, b, s, _ in inside if s == stream]
+            per_stream[str(stream)] = per_stream.get(str(stream), 0.0) + merged_length(in_stream)
+        for a, b, _, name in inside:
+            entry = per_name.setdefault(name[:120], [0.0, 0])
+            entry[0] += b - a
+            entry[1] += 1
         last = max((t for t in launches if lo <= t <= hi), default=lo)
         host += last - lo
     ms = 1e-3  # the trace's times are in microseconds
+    longest = sorted(per_name.items(), key=lambda kv: -kv[1][0])[:TOP_ACTIVITIES]
     return {
         "spans": len(spans),
         "span_ms": length * ms,
         "gpu_busy_ms": busy * ms,
         "host_launch_ms": host * ms,
         "stream_busy_ms": {k: v * ms for k, v in sorted(per_stream.items(), key=lambda kv: -kv[1])},
+        "gpu_activities": sum(count for _, count in per_name.values()),
+        "top_activities": [{"name": name, "ms": t * ms, "count": count} for name, (t, count) in longest],
     }
 
 
