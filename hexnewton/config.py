@@ -212,6 +212,9 @@ class PPOCfg:
     # vmapped_update; eager on the CPU. null (the default): on CUDA wherever the update can be batched (not with
     # obs_normalization, RND, symmetry or multi-GPU, which keep rsl-rl's update), never on the CPU; true: also on the
     # CPU (eagerly)
+    compile_update: bool = False  # compile the vmapped update's loss and gradients with torch.compile (Inductor;
+    # Triton kernels on CUDA): fewer, fused kernels per minibatch, the same update up to float rounding; the first
+    # update compiles (tens of seconds); where compiling fails, a warning and the uncompiled update
 
 
 @dataclass

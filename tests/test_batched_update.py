@@ -188,6 +188,65 @@ def test_update_object_kept_across_iterations_matches_fresh_updates():
         assert a.alg.learning_rate == b.alg.learning_rate
 
 
+def _two_learners_and_twins():
+    runners = []
+    for seed in range(2):
+        env = DummyHexEnv(num_envs=8, seed=seed)
+        torch.manual_seed(seed)
+        runners.append(runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=2))
+        torch.manual_seed(100 + seed)
+        collect(runners[-1], env)
+    return runners, copy.deepcopy(runners)
+
+
+@pytest.mark.slow
+def test_compiled_update_is_the_uncompiled_update_up_to_rounding():
+    """ppo.compile_update: the loss and its gradients compiled by torch.compile (Inductor's C++ kernels here) move
+    parameters, Adam moments and learning rates where the uncompiled update does, and it really compiles."""
+    import warnings
+
+    runners, twins = _two_learners_and_twins()
+    compiled = BatchedUpdate([r.alg for r in runners], compile_loss=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # a failed compile would warn and fall back
+        for it in range(2):
+            torch.manual_seed(7 + it)
+            got = compiled()
+            torch.manual_seed(7 + it)
+            want = BatchedUpdate([r.alg for r in twins])()
+            for k, (a, b) in enumerate(zip(runners, twins)):  # the same next rollout for a learner and its twin
+                torch.manual_seed(50 + k)
+                collect(a, a.env)
+                torch.manual_seed(50 + k)
+                collect(b, b.env)
+    for a, b in zip(runners, twins):
+        for x, y in zip(params_of(a) + adam_moments(a), params_of(b) + adam_moments(b)):
+            assert torch.allclose(x, y, rtol=1e-4, atol=1e-5), (x - y).abs().max()
+        assert a.alg.learning_rate == pytest.approx(b.alg.learning_rate)
+    for g, w in zip(got, want):
+        assert [g[name] for name in sorted(g)] == pytest.approx([w[name] for name in sorted(w)], rel=1e-4, abs=1e-6)
+
+
+def test_an_update_that_cannot_be_compiled_warns_and_runs_uncompiled(monkeypatch):
+    def no_compiler(fn, **kwargs):
+        def fails(*args):
+            raise RuntimeError("no compiler here\nsecond line")
+
+        return fails
+
+    monkeypatch.setattr(torch, "compile", no_compiler)
+    runners, twins = _two_learners_and_twins()
+    update = BatchedUpdate([r.alg for r in runners], compile_loss=True)
+    torch.manual_seed(7)
+    with pytest.warns(RuntimeWarning, match=r"could not be compiled \(RuntimeError: no compiler here\); continuing"):
+        update()
+    torch.manual_seed(7)
+    BatchedUpdate([r.alg for r in twins])()
+    for a, b in zip(runners, twins):
+        for x, y in zip(params_of(a), params_of(b)):
+            assert torch.equal(x, y)
+
+
 def test_checkpoint_after_vmapped_update_resumes(tmp_path):
     """The optimizer state written back by the vmapped update survives a checkpoint: a resumed run has the same
     parameters, moments and step counts and trains on."""

@@ -101,7 +101,7 @@ class BatchedUpdate:
     drawn before each call from torch's default generator, outside any graph. Elsewhere every call runs eagerly.
     """
 
-    def __init__(self, algs: list, cuda_graph: bool = False):
+    def __init__(self, algs: list, cuda_graph: bool = False, compile_loss: bool = False):
         check_batchable(algs)
         self.algs = algs
         first = algs[0]
@@ -143,6 +143,8 @@ class BatchedUpdate:
         self.data: dict[str, torch.Tensor] | None = None
         self.orders: torch.Tensor | None = None  # (epochs, K, samples) sample order per epoch and learner
         self.grads_of = vmap(grad(self._loss, has_aux=True))
+        if compile_loss:
+            self.grads_of = compiled_or_eager(self.grads_of)
         self.graph = None
         self.graph_reads: list[int] = []
         self.stream: torch.cuda.Stream | None = None  # where a replayed graph runs (CUDA)
@@ -411,6 +413,33 @@ class BatchedUpdate:
         loss = surrogate + vcoef * value - ecoef * entropy_term
         kl_mean = kl.mean(0)
         return loss, (surrogate, value, entropy_term, kl_mean.max() if self.ippo else kl_mean)
+
+
+def compiled_or_eager(fn):
+    """``fn`` compiled by torch.compile (``ppo.compile_update``): its first call compiles it; if that fails (no Triton,
+    an operation Inductor cannot lower), a warning says why and ``fn`` itself serves from then on."""
+    compiled = torch.compile(fn, dynamic=False)
+    chosen = None
+
+    def call(*args):
+        nonlocal chosen
+        if chosen is None:
+            try:
+                result = compiled(*args)
+            except Exception as error:  # compiling raises many kinds (BackendCompilerFailed, ImportError, ...)
+                warnings.warn(
+                    f"the PPO update could not be compiled ({type(error).__name__}: {str(error).splitlines()[0]}); "
+                    "continuing with the uncompiled update (ppo.compile_update=false gives the same without trying)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                chosen = fn
+                return fn(*args)
+            chosen = compiled
+            return result
+        return chosen(*args)
+
+    return call
 
 
 def _clip(grad: torch.Tensor, max_norm: float) -> None:

@@ -53,6 +53,7 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     num_steps = ppo.pop("num_steps_per_env")
     ppo.pop("vmapped_update", None)  # hexnewton's, not rsl-rl's
     ppo.pop("cuda_graph_update", None)
+    ppo.pop("compile_update", None)
     ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
     algorithm = {"class_name": "hexnewton.rl.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
@@ -774,7 +775,10 @@ def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updat
         update = owner.updates.get(tuple(members))
         if update is None:
             graph = all(wants_graph_update(runners[k]) for k in members)
-            update = owner.updates[tuple(members)] = BatchedUpdate([runners[k].alg for k in members], cuda_graph=graph)
+            compiled = all(runners[k].run_cfg.ppo.get("compile_update", False) for k in members)
+            update = owner.updates[tuple(members)] = BatchedUpdate(
+                [runners[k].alg for k in members], cuda_graph=graph, compile_loss=compiled
+            )
         update.launch()
         launched.append((members, update))
     return losses, launched

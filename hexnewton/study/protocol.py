@@ -66,11 +66,12 @@ def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, se
 
 def same_training(a, b) -> bool:
     """Whether two run configs train the same controller: the device, whether the PPO update was launched as one
-    captured CUDA graph (the same computation) and where its files go aside."""
+    captured CUDA graph or compiled (the same computation) and where its files go aside."""
 
     def kept(cfg) -> dict:
         resolved = OmegaConf.to_container(from_yaml_text(to_yaml(cfg), "a run config"))
         resolved["ppo"].pop("cuda_graph_update", None)
+        resolved["ppo"].pop("compile_update", None)
         return {k: v for k, v in resolved.items() if k not in ("device", "log_root", "resume", "save_interval")}
 
     return kept(a) == kept(b)

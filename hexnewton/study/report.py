@@ -258,7 +258,7 @@ ABLATION_CONDITIONS = (("flat", "flat"), ("rough_010", "flat"))
 """(evaluated on, trained on) of the factor ablation's table: its controllers train on flat ground."""
 
 
-EXECUTION_ONLY = ("device", "ppo.cuda_graph_update", "ppo.vmapped_update")
+EXECUTION_ONLY = ("device", "ppo.cuda_graph_update", "ppo.vmapped_update", "ppo.compile_update")
 """Overrides that change how a study ran, not what it trained (the same computation), left out of its label."""
 
 
