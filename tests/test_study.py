@@ -610,3 +610,17 @@ def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
         again = tmp_path / f"again_{thin.name}"
         assert thin_progress(thin, again, max_rows=300) == len(list(csv.DictReader(open(thin))))
         assert again.read_text() == thin.read_text()
+
+
+def test_how_an_update_ran_does_not_make_another_controller():
+    """A study resumed with the update captured or compiled (or on another device) trains the same controllers; a
+    changed training setting does not."""
+    from hexnewton.config import load_config
+    from hexnewton.study.protocol import same_training
+
+    base = load_config(["device=cpu"], task="hexapod_flat_paper")
+    ran_otherwise = load_config(
+        ["device=cuda", "ppo.cuda_graph_update=true", "ppo.compile_update=true"], task="hexapod_flat_paper"
+    )
+    assert same_training(base, ran_otherwise)
+    assert not same_training(base, load_config(["device=cpu", "ppo.learning_rate=3e-4"], task="hexapod_flat_paper"))
