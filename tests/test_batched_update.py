@@ -200,11 +200,15 @@ def _two_learners_and_twins():
 
 
 @pytest.mark.slow
-def test_compiled_update_is_the_uncompiled_update_up_to_rounding():
-    """ppo.compile_update: the loss and its gradients compiled by torch.compile (Inductor's C++ kernels here) move
-    parameters, Adam moments and learning rates where the uncompiled update does, and it really compiles."""
+def test_compiled_update_is_the_uncompiled_update_up_to_rounding(monkeypatch):
+    """ppo.compile_update: the loss and its gradients traced and compiled by torch.compile move parameters, Adam
+    moments and learning rates where the uncompiled update does, and it really compiles. Inductor's code generation is
+    left out here (backend aot_eager: Dynamo's trace and AOTAutograd's graph, run eagerly): on the CPU it costs about
+    25 s per process, and the GPU generates other code (Triton) anyway."""
+    import functools
     import warnings
 
+    monkeypatch.setattr(torch, "compile", functools.partial(torch.compile, backend="aot_eager"))
     runners, twins = _two_learners_and_twins()
     compiled = BatchedUpdate([r.alg for r in runners], compile_loss=True)
     with warnings.catch_warnings():
