@@ -217,6 +217,13 @@ class PPOCfg:
     # update compiles (tens of seconds); where compiling fails, a warning and the uncompiled update
 
 
+UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update")
+"""PPOCfg keys that change how hexnewton's update is launched, not what it computes: a run with other values trains
+the same controller."""
+UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
+"""PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
+
+
 @dataclass
 class SHACCfg:
     """Short-horizon actor-critic (``algorithm=shac``, :mod:`hexnewton.rl.shac`): the actor's gradient flows through

@@ -30,7 +30,7 @@ from rsl_rl.runners import OnPolicyRunner
 from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.profiler import record_function
 
-from hexnewton.config import to_yaml
+from hexnewton.config import UPDATE_KEYS, to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.batched_rollout import learner_groups
 from hexnewton.rl.batched_update import DISCARDED, BatchedUpdate, batching_problem
@@ -51,9 +51,8 @@ def rsl_rl_config(cfg: DictConfig) -> dict:
     actor, critic, obs_groups = model_spec(cfg.arch, cfg.graph, cfg.mode, cfg.policy)
     ppo = OmegaConf.to_container(cfg.ppo)
     num_steps = ppo.pop("num_steps_per_env")
-    ppo.pop("vmapped_update", None)  # hexnewton's, not rsl-rl's
-    ppo.pop("cuda_graph_update", None)
-    ppo.pop("compile_update", None)
+    for key in UPDATE_KEYS:  # hexnewton's, not rsl-rl's
+        ppo.pop(key, None)
     ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
     use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
     algorithm = {"class_name": "hexnewton.rl.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}

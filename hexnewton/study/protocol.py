@@ -15,7 +15,7 @@ import torch
 from omegaconf import OmegaConf
 
 from hexnewton.cli import package_versions, parse_options
-from hexnewton.config import CONFIG_KEYS, from_yaml_text, iterations_for, to_yaml
+from hexnewton.config import CONFIG_KEYS, UPDATE_LAUNCH_KEYS, from_yaml_text, iterations_for, to_yaml
 from hexnewton.errors import ConfigError
 from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
 from hexnewton.rl.checkpoints import checkpoints_in, newest_valid_checkpoint
@@ -70,8 +70,8 @@ def same_training(a, b) -> bool:
 
     def kept(cfg) -> dict:
         resolved = OmegaConf.to_container(from_yaml_text(to_yaml(cfg), "a run config"))
-        resolved["ppo"].pop("cuda_graph_update", None)
-        resolved["ppo"].pop("compile_update", None)
+        for key in UPDATE_LAUNCH_KEYS:
+            resolved["ppo"].pop(key, None)
         return {k: v for k, v in resolved.items() if k not in ("device", "log_root", "resume", "save_interval")}
 
     return kept(a) == kept(b)

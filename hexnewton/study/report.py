@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hexnewton.cli import parse_options
+from hexnewton.config import UPDATE_KEYS
 from hexnewton.errors import ConfigError
 from hexnewton.stats import (
     compare_architectures,
@@ -258,7 +259,7 @@ ABLATION_CONDITIONS = (("flat", "flat"), ("rough_010", "flat"))
 """(evaluated on, trained on) of the factor ablation's table: its controllers train on flat ground."""
 
 
-EXECUTION_ONLY = ("device", "ppo.cuda_graph_update", "ppo.vmapped_update", "ppo.compile_update")
+EXECUTION_ONLY = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS))
 """Overrides that change how a study ran, not what it trained (the same computation), left out of its label."""
 
 
