@@ -350,14 +350,14 @@ phase_layout_profile() {  # what bounds the study layout's collection: the layou
   # envs x 16 steps) timed, then one iteration under the profiler (each stream's busy time, the host's launching);
   # then timed alone: one simulator per terrain with both architectures (2 x 30 learners), 128 envs x 8 steps, and
   # the update compiled (ppo.compile_update=true, profiled too)
-  local b="$HX/bench" both="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
-  python3 scripts/benchmark.py mode=study $both num_envs=64 ppo.num_steps_per_env=16 profile_layout=true \
+  local b="$HX/bench" common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
+  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 profile_layout=true \
     out="$b/paper_study_layout_profile.json"
-  python3 scripts/benchmark.py mode=study $both num_envs=64 ppo.num_steps_per_env=16 layout=per_terrain \
+  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 layout=per_terrain \
     out="$b/paper_study_layout_per_terrain.json"
-  python3 scripts/benchmark.py mode=study $both num_envs=128 ppo.num_steps_per_env=8 \
+  python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 \
     out="$b/paper_study_layout_128x8.json"
-  python3 scripts/benchmark.py mode=study $both num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=true \
+  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=true \
     profile_layout=true out="$b/paper_study_layout_compiled_update.json"
 }
 
