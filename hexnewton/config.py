@@ -600,6 +600,12 @@ def validate(cfg: DictConfig) -> None:
         if not inside:
             bracket = "[" if closed_low else "("
             raise ConfigError(f"{key} must lie in {bracket}{low:g}, {high:g}], got {value}")
+    samples = cfg.num_envs * cfg.ppo.num_steps_per_env
+    if cfg.algorithm == "ppo" and samples < cfg.ppo.num_mini_batches:
+        raise ConfigError(
+            f"num_envs x ppo.num_steps_per_env ({cfg.num_envs} x {cfg.ppo.num_steps_per_env} = {samples} samples per "
+            f"update) must be at least ppo.num_mini_batches ({cfg.ppo.num_mini_batches}): a minibatch would be empty"
+        )
 
 
 RANGES = (  # (key, low, high, low included): values whose type alone accepts nonsense (NaN, a negative count)

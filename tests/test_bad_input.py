@@ -60,6 +60,10 @@ def refused_in_process(tmp_path, *args) -> str:
         (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),
         (["task=hexapod_rough", "env.terrain.params.max_height=-0.1"], ["max_height must be > 0"]),
         (["nonsense"], ["not key=value"]),
+        (
+            ["task=hexapod_flat_paper", "num_envs=1", "ppo.num_steps_per_env=8"],
+            ["1 x 8 = 8 samples per update", "at least ppo.num_mini_batches (32)"],
+        ),
     ],
 )
 def test_train_refuses_bad_input(tmp_path, args, needles):
