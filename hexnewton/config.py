@@ -212,9 +212,12 @@ class PPOCfg:
     # vmapped_update; eager on the CPU. null (the default): on CUDA wherever the update can be batched (not with
     # obs_normalization, RND, symmetry or multi-GPU, which keep rsl-rl's update), never on the CPU; true: also on the
     # CPU (eagerly)
-    compile_update: bool = False  # compile the vmapped update's loss and gradients with torch.compile (Inductor;
-    # Triton kernels on CUDA): fewer, fused kernels per minibatch, the same update up to float rounding; the first
-    # update compiles (tens of seconds); where compiling fails, a warning and the uncompiled update
+    compile_update: bool | None = None  # compile the vmapped update's loss and gradients with torch.compile
+    # (Inductor; Triton kernels on CUDA): fewer, fused kernels per minibatch, the same update up to float rounding;
+    # the first update compiles (about 1.5 s more on an H100); where compiling fails, a warning and the uncompiled
+    # update. null (the default): wherever the update is captured as a CUDA graph (see cuda_graph_update), never on
+    # the CPU (Inductor's C++ code generation takes tens of seconds per process there; its gain there is not
+    # measured); true: also on the CPU
 
 
 UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update")
@@ -605,6 +608,11 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(
             f"num_envs x ppo.num_steps_per_env ({cfg.num_envs} x {cfg.ppo.num_steps_per_env} = {samples} samples per "
             f"update) must be at least ppo.num_mini_batches ({cfg.ppo.num_mini_batches}): a minibatch would be empty"
+        )
+    if cfg.algorithm == "ppo" and cfg.ppo.normalize_advantage_per_mini_batch and samples < 2 * cfg.ppo.num_mini_batches:
+        raise ConfigError(
+            f"ppo.normalize_advantage_per_mini_batch=true needs at least 2 samples per minibatch, got {samples} samples "
+            f"per update (num_envs x ppo.num_steps_per_env) for {cfg.ppo.num_mini_batches} minibatches"
         )
 
 

@@ -64,6 +64,10 @@ def refused_in_process(tmp_path, *args) -> str:
             ["task=hexapod_flat_paper", "num_envs=1", "ppo.num_steps_per_env=8"],
             ["1 x 8 = 8 samples per update", "at least ppo.num_mini_batches (32)"],
         ),
+        (  # the paper profile normalizes advantages per minibatch: one sample has no spread
+            ["task=hexapod_flat_paper", "num_envs=2", "ppo.num_steps_per_env=16"],
+            ["needs at least 2 samples per minibatch, got 32 samples per update", "for 32 minibatches"],
+        ),
     ],
 )
 def test_train_refuses_bad_input(tmp_path, args, needles):

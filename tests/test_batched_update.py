@@ -390,3 +390,29 @@ def test_discarded_updates_warn_and_three_in_a_row_stop_the_run(tmp_path, capsys
         runner.finish_iteration(it, 9, stats, 0.1, 0.1, nan, 0.2, it + 1)
     with pytest.raises(TrainingDiverged, match=f"updates of {DISCARD_STOP_ITERATIONS} iterations in a row"):
         runner.finish_iteration(9, 9, stats, 0.1, 0.1, nan, 0.2, 10)
+
+
+@pytest.mark.parametrize(
+    "device,graph,compiled,want",
+    [
+        ("cpu", None, None, False),  # the default never compiles on the CPU
+        ("cpu", None, True, True),
+        ("cuda", None, None, True),  # the default compiles where the update is captured
+        ("cuda", False, None, False),
+        ("cuda", None, False, False),
+    ],
+)
+def test_where_the_update_is_compiled_by_default(device, graph, compiled, want):
+    """ppo.compile_update=null resolves per learner: on wherever the update is captured as a CUDA graph (CUDA and a
+    batchable update), off on the CPU; true or false as set. Resolved from the configuration alone, so this runs
+    without a GPU."""
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from hexnewton.rl.training import wants_compiled_update
+
+    alg = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=4)).alg
+    ppo = {"cuda_graph_update": graph, "compile_update": compiled}
+    runner = SimpleNamespace(device=device, alg=alg, run_cfg=OmegaConf.create({"ppo": ppo}))
+    assert wants_compiled_update(runner) is want

@@ -175,7 +175,7 @@ def test_the_study_layout_record_says_what_its_profiled_iteration_did(update_and
         assert 0 <= occupancy["host_launch_ms"] <= occupancy["span_ms"]  # no GPU here: nothing is launched
 
 
-def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_path):
+def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_path, capsys):
     benchmark = importlib.import_module("hexnewton.study.benchmark")
     out = tmp_path / "layout.json"
     argv = ["mode=study", "layout=per_terrain", "learners=2", "num_envs=2", "iterations=1", "device=cpu"]
@@ -184,6 +184,8 @@ def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_pat
     (record,) = json.loads(out.read_text())
     assert (record["layout"], record["simulators"], record["learners"], record["worlds"]) == ("per_terrain", 1, 2, 4)
     assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
+    assert (record["update_captured"], record["update_compiled"]) == (False, False)  # the CPU's defaults
+    assert "[hexapod_flat/centralized+decentralized, 2 learners] it" in capsys.readouterr().out  # its progress line
 
 
 def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the_hosts_last_launch():
@@ -205,6 +207,10 @@ def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the
             event("d", "gpu_memcpy", 1900.0, 300.0, stream=9),  # cut at the span's end: 1900-2000
             event("e", "kernel", 2500.0, 100.0, stream=9),  # after the span
             event("cudaLaunchKernel", "cuda_runtime", 2400.0, 5.0),  # after the span
+            event("aten::linear", "cpu_op", 1005.0, 20.0),
+            event("aten::addmm", "cpu_op", 1008.0, 15.0),  # inside linear: counted too
+            event("aten::linear", "cpu_op", 1300.0, 30.0),
+            event("aten::add", "cpu_op", 2100.0, 5.0),  # after the span
         ]
     }
     occupancy = bench.stream_occupancy(trace, span)
@@ -213,6 +219,10 @@ def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the
     assert occupancy["stream_busy_ms"] == pytest.approx({"7": 0.28, "9": 0.35})
     assert occupancy["gpu_busy_ms"] == pytest.approx(0.48 + 0.1)  # 1020-1500 and 1900-2000
     assert occupancy["host_launch_ms"] == pytest.approx(0.4)
+    assert occupancy["host_launch_calls"] == 2 and occupancy["host_in_launch_calls_ms"] == pytest.approx(0.015)
+    assert occupancy["host_ops"] == 3
+    assert [(o["name"], o["count"]) for o in occupancy["host_top_ops"]] == [("aten::linear", 2), ("aten::addmm", 1)]
+    assert occupancy["host_top_ops"][0]["ms"] == pytest.approx(0.05)
     assert occupancy["gpu_activities"] == 4, "a, b, c and d's part within the span"
     assert [(a["name"], a["count"]) for a in occupancy["top_activities"]] == [("c", 1), ("a", 1), ("b", 1), ("d", 1)]
     assert occupancy["top_activities"][0]["ms"] == pytest.approx(0.25)

@@ -53,13 +53,15 @@ def test_deterministic_switch_builds_or_names_itself():
         assert torch.isfinite(rewards).all()
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["uncompiled", "compiled"])
 @pytest.mark.parametrize("arch", ["centralized", "decentralized"])
-def test_captured_update_matches_eager_update(arch):
-    """ppo.cuda_graph_update: the update replayed from a CUDA graph moves parameters as the eager vmapped update
-    does on the same rollouts, is captured once (in the first call, after its eager update), and is captured again
-    after the optimizer state was replaced (a checkpoint load). One minibatch per epoch, so the random sample order
-    changes only the order of sums."""
+def test_captured_update_matches_eager_update(arch, compiled):
+    """ppo.cuda_graph_update (and ppo.compile_update: Triton's fused kernels in the graph): the update replayed from
+    a CUDA graph moves parameters as the eager, uncompiled vmapped update does on the same rollouts, is captured once
+    (in the first call, after its eager update), and is captured again after the optimizer state was replaced (a
+    checkpoint load). One minibatch per epoch, so the random sample order changes only the order of sums."""
     import copy
+    import warnings
 
     from test_batched_update import collect_each, params_of, reload_optimizer_state
     from test_policies import DummyHexEnv, runner_for
@@ -71,13 +73,17 @@ def test_captured_update_matches_eager_update(arch):
         arch, "ippo", DummyHexEnv(num_envs=256, device="cuda"), device="cuda", num_learning_epochs=3, num_mini_batches=1
     )
     eager = copy.deepcopy(captured)
-    graph_update, eager_update = BatchedUpdate([captured.alg], cuda_graph=True), BatchedUpdate([eager.alg])
+    graph_update = BatchedUpdate([captured.alg], cuda_graph=True, compile_loss=compiled)
+    eager_update = BatchedUpdate([eager.alg])
     graphs, initial = [], params_of(eager)
     for it in range(4):
         if it == 3:
             reload_optimizer_state([captured, eager])
         collect_each([captured, eager], seed=it)
-        got, want = graph_update(), eager_update()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # a failed compile or capture would warn and fall back
+            got = graph_update()
+        want = eager_update()
         graphs.append(graph_update.graph)
         assert len(got) == len(want) == 1  # one dict of losses per learner
         for key in want[0]:
@@ -95,7 +101,8 @@ def test_captured_update_matches_eager_update(arch):
 
 @pytest.mark.parametrize("setting", [["ppo.cuda_graph_update=true"], []], ids=["explicit", "default"])
 def test_training_with_cuda_graph_update(setting):
-    """The captured update trains, both when asked for and by default on CUDA (ppo.cuda_graph_update=null)."""
+    """The captured update trains, both when asked for and by default on CUDA (ppo.cuda_graph_update=null), and by
+    default compiled (ppo.compile_update=null)."""
     from hexnewton.config import load_config
     from hexnewton.rl.training import build_training
 
@@ -106,7 +113,8 @@ def test_training_with_cuda_graph_update(setting):
     after = list(runner.alg.actor.parameters())
     assert all(torch.isfinite(p).all() for p in after)
     assert not all(torch.equal(a, b) for a, b in zip(before, after))
-    assert next(iter(runner.updates.values())).graph is not None
+    update = next(iter(runner.updates.values()))
+    assert update.graph is not None and update.compile_loss
 
 
 def test_concurrent_replays_of_two_batches_update_as_one_after_the_other():

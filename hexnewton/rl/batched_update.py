@@ -143,6 +143,7 @@ class BatchedUpdate:
         self.data: dict[str, torch.Tensor] | None = None
         self.orders: torch.Tensor | None = None  # (epochs, K, samples) sample order per epoch and learner
         self.grads_of = vmap(grad(self._loss, has_aux=True))
+        self.compile_loss = compile_loss
         if compile_loss:
             self.grads_of = compiled_or_eager(self.grads_of)
         self.graph = None

@@ -668,7 +668,8 @@ def _summary_line(t: "_Trainee", elapsed: float, done_its: int) -> str:
     records = [r.history[-1] for r in t.runners if r.history]
     first = t.runners[0]
     place = first.log_dir.parent.name if first.log_dir is not None else first.run_cfg.task  # a study: the terrain
-    where = f"{place}/{first.run_cfg.arch}"
+    archs = dict.fromkeys(r.run_cfg.arch for r in t.runners)  # a simulator may hold both architectures
+    where = f"{place}/{'+'.join(archs)}"
     returns = [r["mean_return"] for r in records if "mean_return" in r]
     ret = (
         f"return {np.mean(returns):7.2f} (min {min(returns):.1f}, max {max(returns):.1f})"
@@ -752,6 +753,15 @@ def wants_graph_update(runner: "HexRunner") -> bool:
     return bool(value)
 
 
+def wants_compiled_update(runner: "HexRunner") -> bool:
+    """``ppo.compile_update`` resolved for this learner: null (the default) means wherever its update is captured as a
+    CUDA graph on CUDA (:func:`wants_graph_update`), never on the CPU."""
+    value = runner.run_cfg.ppo.get("compile_update")
+    if value is None:
+        return str(runner.device).startswith("cuda") and wants_graph_update(runner)
+    return bool(value)
+
+
 def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> tuple[dict, list]:
     """Start the PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per
     learner with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through
@@ -774,7 +784,7 @@ def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updat
         update = owner.updates.get(tuple(members))
         if update is None:
             graph = all(wants_graph_update(runners[k]) for k in members)
-            compiled = all(runners[k].run_cfg.ppo.get("compile_update", False) for k in members)
+            compiled = all(wants_compiled_update(runners[k]) for k in members)
             update = owner.updates[tuple(members)] = BatchedUpdate(
                 [runners[k].alg for k in members], cuda_graph=graph, compile_loss=compiled
             )

@@ -490,7 +490,8 @@ def bench_study_layout(
     learners (``layout="per_terrain"``: one simulator per task holding both architectures' learners), all trained at
     once (hexnewton.rl.training.train_simulators: on CUDA each simulator on its own stream, the updates of all
     launched together): seconds per iteration of collection and of the updates, for every simulator's learners at
-    once. With ``trace_out`` one more iteration runs under torch.profiler, its trace is
+    once, and whether the updates were captured as CUDA graphs and compiled. With ``trace_out`` one more iteration
+    runs under torch.profiler, its trace is
     saved there (gzipped) and the record says what the GPU and the host did in its collection and its updates
     (:func:`stream_occupancy`)."""
     from omegaconf import OmegaConf
@@ -519,6 +520,7 @@ def bench_study_layout(
     collect_s, update_s = first.timing["collect"] / iterations, first.timing["update"] / iterations
     worlds = sum(sim.env.num_envs for sim in sims)
     steps = worlds * first.cfg["num_steps_per_env"]
+    updates = [update for sim in sims for runner in sim.runners for update in runner.updates.values()]
     profiled = {}
     if trace_out is not None:
         profiled = profiled_layout_iteration(sims, trace_out, {"collection": COLLECT_SPAN, "updates": UPDATE_SPAN})
@@ -534,6 +536,10 @@ def bench_study_layout(
         "collect_s_per_iteration": collect_s,
         "update_s_per_iteration": update_s,
         "env_steps_per_s": steps / (collect_s + update_s),
+        # how the updates ran, as resolved from ppo.cuda_graph_update / ppo.compile_update (a compile that fails
+        # warns in the log and runs uncompiled)
+        "update_captured": all(update.graph is not None for update in updates),
+        "update_compiled": all(update.compile_loss for update in updates),
         **profiled,
     }
 
@@ -587,7 +593,10 @@ def stream_occupancy(trace: dict, span: str) -> dict:
     start to the end of its last launch call (a kernel, graph, copy or memset issued by the host). A span whose
     ``host_launch_ms`` is close to its length is bound by the host's launching; one whose busy time is close to it,
     by the GPU's work; one far from both, by waiting (dependencies, a stream's work that cannot overlap). Also the
-    number of GPU activities in the spans and the longest by name (``top_activities``: time, count)."""
+    number of GPU activities in the spans and the longest by name (``top_activities``: time, count); on the host, the
+    launch calls' number and summed time (``host_launch_calls``, ``host_in_launch_calls_ms``), the number of torch
+    operations (``host_ops``, nested ones counted too) and the longest by name (``host_top_ops``: time including the
+    operations they call, count)."""
     events = [e for e in trace.get("traceEvents", []) if e.get("ph") == "X"]
     spans = [
         (e["ts"], e["ts"] + e["dur"]) for e in events if e.get("name") == span and e.get("cat") == "user_annotation"
@@ -597,8 +606,12 @@ def stream_occupancy(trace: dict, span: str) -> dict:
         for e in events
         if e.get("cat") in GPU_ACTIVITY
     ]
-    launches = [e["ts"] + e["dur"] for e in events if LAUNCH_CALL.fullmatch(e.get("name", ""))]
-    length = busy = host = 0.0
+    launch_calls = [(e["ts"], e["ts"] + e["dur"]) for e in events if LAUNCH_CALL.fullmatch(e.get("name", ""))]
+    launches = [end for _, end in launch_calls]
+    ops = [(e["ts"], e["ts"] + e["dur"], e.get("name", "")) for e in events if e.get("cat") == "cpu_op"]
+    length = busy = host = in_launches = 0.0
+    calls = 0
+    per_op: dict[str, list] = {}  # name: [time, count]
     per_stream: dict[str, float] = {}
     per_name: dict[str, list] = {}  # name: [time, count]
     for lo, hi in spans:
@@ -614,13 +627,26 @@ def stream_occupancy(trace: dict, span: str) -> dict:
             entry[1] += 1
         last = max((t for t in launches if lo <= t <= hi), default=lo)
         host += last - lo
+        inside_calls = [(a, b) for a, b in launch_calls if lo <= a and b <= hi]
+        calls += len(inside_calls)
+        in_launches += sum(b - a for a, b in inside_calls)
+        for a, b, name in ops:
+            if lo <= a and b <= hi:
+                entry = per_op.setdefault(name[:120], [0.0, 0])
+                entry[0] += b - a
+                entry[1] += 1
     ms = 1e-3  # the trace's times are in microseconds
     longest = sorted(per_name.items(), key=lambda kv: -kv[1][0])[:TOP_ACTIVITIES]
+    longest_ops = sorted(per_op.items(), key=lambda kv: -kv[1][0])[:TOP_ACTIVITIES]
     return {
         "spans": len(spans),
         "span_ms": length * ms,
         "gpu_busy_ms": busy * ms,
         "host_launch_ms": host * ms,
+        "host_launch_calls": calls,
+        "host_in_launch_calls_ms": in_launches * ms,
+        "host_ops": sum(count for _, count in per_op.values()),
+        "host_top_ops": [{"name": name, "ms": t * ms, "count": count} for name, (t, count) in longest_ops],
         "stream_busy_ms": {k: v * ms for k, v in sorted(per_stream.items(), key=lambda kv: -kv[1])},
         "gpu_activities": sum(count for _, count in per_name.values()),
         "top_activities": [{"name": name, "ms": t * ms, "count": count} for name, (t, count) in longest],

@@ -52,7 +52,7 @@
 #   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
 #          simulation alone, a profile and the study's layout
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
-#          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both, the update compiled
+#          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both, the update uncompiled
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -349,7 +349,7 @@ phase_box_contacts() {  # the body box's contacts with the map by Newton's pipel
 phase_layout_profile() {  # what bounds the study layout's collection: the layout (4 simulators of 15 learners x 64
   # envs x 16 steps) timed, then one iteration under the profiler (each stream's busy time, the host's launching);
   # then timed alone: one simulator per terrain with both architectures (2 x 30 learners), 128 envs x 8 steps, the
-  # two together, and the update compiled (ppo.compile_update=true, profiled too)
+  # two together, and the update uncompiled (ppo.compile_update=false, profiled too; compiled is CUDA's default)
   local b="$HX/bench" common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
   python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 profile_layout=true \
     out="$b/paper_study_layout_profile.json"
@@ -359,8 +359,8 @@ phase_layout_profile() {  # what bounds the study layout's collection: the layou
     out="$b/paper_study_layout_128x8.json"
   python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 layout=per_terrain \
     out="$b/paper_study_layout_per_terrain_128x8.json"
-  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=true \
-    profile_layout=true out="$b/paper_study_layout_compiled_update.json"
+  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=false \
+    profile_layout=true out="$b/paper_study_layout_uncompiled_update.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
