@@ -611,8 +611,9 @@ def validate(cfg: DictConfig) -> None:
         )
     if cfg.algorithm == "ppo" and cfg.ppo.normalize_advantage_per_mini_batch and samples < 2 * cfg.ppo.num_mini_batches:
         raise ConfigError(
-            f"ppo.normalize_advantage_per_mini_batch=true needs at least 2 samples per minibatch, got {samples} samples "
-            f"per update (num_envs x ppo.num_steps_per_env) for {cfg.ppo.num_mini_batches} minibatches"
+            "ppo.normalize_advantage_per_mini_batch=true needs at least 2 samples per minibatch, got "
+            f"{samples} samples per update (num_envs x ppo.num_steps_per_env) "
+            f"for {cfg.ppo.num_mini_batches} minibatches"
         )
 
 
