@@ -66,7 +66,8 @@
 #   target training iterations of the study's 30 learners x 1024 envs on the 0.10 m map with the closed-form leg
 #          contacts, on flat, and on the map with every shape colliding and with feet and body alone: what the study's
 #          15 minutes need
-# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
+# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; COMPILE_UPDATE=0 keeps the studies'
+# captured update uncompiled; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
@@ -87,10 +88,12 @@ mkdir -p "$HX/logs" "$HX/bench"
 # skipped and the soak resumes from its newest checkpoint. STUDY_FROM=DIR resumes the study committed in DIR instead
 # (say the finished half of a new study, kept beside results/study); STUDY_FRESH=1 runs the whole study from nothing
 # (what the study's time target is about).
-update_override() {  # the override that says which PPO update the study and the sweep use, named so that their records
-  # say it: captured as a CUDA graph (the default on CUDA, whose `check` passed on an H200; a capture
-  # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update
+update_override() {  # the override that says which PPO update the studies and the sweep use, named so that their
+  # records say it: captured as a CUDA graph (the default on CUDA, whose `check` passed on an H200; a capture
+  # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update; COMPILE_UPDATE=0
+  # keeps the captured update uncompiled (compiled is CUDA's default)
   if [ "${GRAPH_UPDATE:-1}" = 0 ]; then echo ppo.cuda_graph_update=false; else echo ppo.cuda_graph_update=true; fi
+  if [ "${COMPILE_UPDATE:-1}" = 0 ]; then echo ppo.compile_update=false; fi
 }
 
 phase_study() {  # with the PPO update update_override names
@@ -232,7 +235,7 @@ phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized con
   # controllers beside them; resumable
   for graph in fully_decentral single_neighbour two_sides; do
     python3 scripts/study.py device=cuda archs=decentralized train_terrains=flat graph="$graph" \
-      env.solver.leg_contacts=closed_form out="$HX/graphs/$graph"
+      env.solver.leg_contacts=closed_form out="$HX/graphs/$graph" $(update_override)
   done
   python3 scripts/robustness.py study=results/study,"$HX/graphs/fully_decentral,$HX/graphs/single_neighbour,$HX/graphs/two_sides" \
     train_terrains=flat out="$HX/robustness_graphs" device=cuda
