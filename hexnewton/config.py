@@ -40,6 +40,8 @@ class TerrainCfg:
 
 @dataclass
 class SolverCfg:
+    solver: str = "newton"  # MuJoCo Warp's constraint solver: newton (a Hessian and its Cholesky factor per iteration)
+    # | cg (conjugate gradients: no Hessian, more iterations to converge); SOLVERS
     iterations: int = 10
     ls_iterations: int = 10
     integrator: str = "implicitfast"
@@ -77,6 +79,8 @@ RESET_MODES = ("stand", "drop")
 OFF_TERRAIN_MODES = ("truncate", "no_progress")
 CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 """Accepted ``env.solver.contacts``; ``auto`` is MuJoCo Warp's on a plane, Newton's on a height field."""
+SOLVERS = ("newton", "cg")
+"""Accepted ``env.solver.solver``: MuJoCo Warp's Newton or conjugate-gradient constraint solver."""
 
 HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
 """Accepted ``env.solver.height_field_colliders``: every collision shape of the URDF collides with a height field, or
@@ -489,6 +493,8 @@ def validate_env(env: EnvCfg | DictConfig) -> None:
         )
     if not env.terrain.friction > 0:
         raise ConfigError(f"env.terrain.friction must be a positive friction coefficient, got {env.terrain.friction}")
+    if env.solver.solver not in SOLVERS:
+        raise ConfigError(f"unknown env.solver.solver '{env.solver.solver}'; accepted: {list(SOLVERS)}")
     if env.solver.contacts not in CONTACT_PIPELINES:
         raise ConfigError(f"unknown env.solver.contacts '{env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
     check_height_field_colliders(env.solver.height_field_colliders)

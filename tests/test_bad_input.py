@@ -55,6 +55,7 @@ def refused_in_process(tmp_path, *args) -> str:
             ["env.solver.height_field_colliders=legs"],
             ["unknown env.solver.height_field_colliders 'legs'", "all", "feet_and_body"],
         ),
+        (["env.solver.solver=pgs"], ["unknown env.solver.solver 'pgs'", "newton", "cg"]),
         (["env.solver.contact_gap=0"], ["env.solver.contact_gap must be a positive distance in metres, got 0"]),
         (["device=cuda"], ["no CUDA GPU"]),
         (["env.terrain.name=moon"], ["unknown terrain 'moon'", "diamond_square", "flat"]),

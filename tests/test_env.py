@@ -50,6 +50,25 @@ def test_zero_torque_sags_under_gravity(torque_env):
     assert torch.all(z > float(env.geometry.body_half_extents[2]))
 
 
+def test_conjugate_gradient_solver_stands_where_newtons_does():
+    """env.solver.solver=cg: MuJoCo Warp's conjugate-gradient solver is the one built, and a robot holding its
+    default pose in position mode for 2 s stands where Newton's solver holds it (same starts)."""
+    import mujoco_warp
+
+    heights = {}
+    for solver in ("newton", "cg"):
+        env = make_env(2, action_mode="position", solver=SolverCfg(solver=solver))
+        want = mujoco_warp.SolverType.CG if solver == "cg" else mujoco_warp.SolverType.NEWTON
+        assert int(env.solver.mjw_model.opt.solver) == int(want)
+        zero = torch.zeros(env.num_envs, env.num_actions)
+        for _ in range(50):
+            _, _, dones, _ = env.step(zero)
+            assert not dones.any()
+        heights[solver] = env.body_poses()[:, 0, 2].clone()
+    assert torch.all(heights["cg"] > 0.1), "body sank"
+    assert torch.allclose(heights["cg"], heights["newton"], atol=2e-3), heights
+
+
 def test_observation_layout_when_level_and_contacts(position_env):
     env = position_env
     env.reset()

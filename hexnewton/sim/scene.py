@@ -216,7 +216,7 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     solver = newton.solvers.SolverMuJoCo(
         model,
         use_mujoco_contacts=pipeline == "mujoco",
-        solver="newton",
+        solver=cfg.solver.solver,
         integrator=cfg.solver.integrator,
         cone=cfg.solver.cone,
         iterations=cfg.solver.iterations,

@@ -53,6 +53,7 @@
 #          simulation alone, a profile and the study's layout
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
 #          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both, the update uncompiled
+#   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -364,6 +365,23 @@ phase_layout_profile() {  # what bounds the study layout's collection: the layou
     out="$b/paper_study_layout_per_terrain_128x8.json"
   python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=false \
     profile_layout=true out="$b/paper_study_layout_uncompiled_update.json"
+}
+
+phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) against Newton's in the paper profile: the
+  # simulation alone at 1920 worlds on flat and the untiled map, then the study's layout at 64 x 16 and 128 x 8;
+  # timings, alone on the card
+  local b="$HX/bench" solver task
+  for solver in newton cg; do
+    for task in hexapod_flat_paper hexapod_rough_paper; do
+      python3 scripts/benchmark.py mode=sim device=cuda task=$task num_envs=1920 steps=50 \
+        env.solver.solver=$solver out="$b/paper_sim_solver.json"
+    done
+  done
+  local common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5 env.solver.solver=cg"
+  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 profile_layout=true \
+    out="$b/paper_study_layout_solver_cg.json"
+  python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 \
+    out="$b/paper_study_layout_solver_cg_128x8.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
