@@ -622,9 +622,7 @@ def stream_occupancy(trace: dict, span: str) -> dict:
             in_stream = [(a, b) for a, b, s, _ in inside if s == stream]
             per_stream[str(stream)] = per_stream.get(str(stream), 0.0) + merged_length(in_stream)
         for a, b, _, name in inside:
-            entry = per_name.setdefault(name[:120], [0.0, 0])
-            entry[0] += b - a
-            entry[1] += 1
+            _tally(per_name, name, b - a)
         last = max((t for t in launches if lo <= t <= hi), default=lo)
         host += last - lo
         inside_calls = [(a, b) for a, b in launch_calls if lo <= a and b <= hi]
@@ -632,12 +630,13 @@ def stream_occupancy(trace: dict, span: str) -> dict:
         in_launches += sum(b - a for a, b in inside_calls)
         for a, b, name in ops:
             if lo <= a and b <= hi:
-                entry = per_op.setdefault(name[:120], [0.0, 0])
-                entry[0] += b - a
-                entry[1] += 1
+                _tally(per_op, name, b - a)
     ms = 1e-3  # the trace's times are in microseconds
-    longest = sorted(per_name.items(), key=lambda kv: -kv[1][0])[:TOP_ACTIVITIES]
-    longest_ops = sorted(per_op.items(), key=lambda kv: -kv[1][0])[:TOP_ACTIVITIES]
+
+    def longest(table: dict[str, list]) -> list[dict]:
+        ranked = sorted(table.items(), key=lambda kv: -kv[1][0])[:TOP_ACTIVITIES]
+        return [{"name": name, "ms": t * ms, "count": count} for name, (t, count) in ranked]
+
     return {
         "spans": len(spans),
         "span_ms": length * ms,
@@ -646,11 +645,18 @@ def stream_occupancy(trace: dict, span: str) -> dict:
         "host_launch_calls": calls,
         "host_in_launch_calls_ms": in_launches * ms,
         "host_ops": sum(count for _, count in per_op.values()),
-        "host_top_ops": [{"name": name, "ms": t * ms, "count": count} for name, (t, count) in longest_ops],
+        "host_top_ops": longest(per_op),
         "stream_busy_ms": {k: v * ms for k, v in sorted(per_stream.items(), key=lambda kv: -kv[1])},
         "gpu_activities": sum(count for _, count in per_name.values()),
-        "top_activities": [{"name": name, "ms": t * ms, "count": count} for name, (t, count) in longest],
+        "top_activities": longest(per_name),
     }
+
+
+def _tally(table: dict[str, list], name: str, duration: float) -> None:
+    """Add one event of ``duration`` to ``table``'s [total time, count] under its name (cut to 120 characters)."""
+    entry = table.setdefault(name[:120], [0.0, 0])
+    entry[0] += duration
+    entry[1] += 1
 
 
 def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
