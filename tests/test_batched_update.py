@@ -218,11 +218,8 @@ def test_compiled_update_is_the_uncompiled_update_up_to_rounding(monkeypatch):
             got = compiled()
             torch.manual_seed(7 + it)
             want = BatchedUpdate([r.alg for r in twins])()
-            for k, (a, b) in enumerate(zip(runners, twins)):  # the same next rollout for a learner and its twin
-                torch.manual_seed(50 + k)
-                collect(a, a.env)
-                torch.manual_seed(50 + k)
-                collect(b, b.env)
+            for k, pair in enumerate(zip(runners, twins)):  # the same next rollout for a learner and its twin
+                collect_each(pair, seed=50 + k)
     for a, b in zip(runners, twins):
         for x, y in zip(params_of(a) + adam_moments(a), params_of(b) + adam_moments(b)):
             assert torch.allclose(x, y, rtol=1e-4, atol=1e-5), (x - y).abs().max()
