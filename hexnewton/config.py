@@ -218,7 +218,7 @@ class PPOCfg:
     # CPU (eagerly)
     compile_update: bool | None = None  # compile the vmapped update's loss and gradients with torch.compile
     # (Inductor; Triton kernels on CUDA): fewer, fused kernels per minibatch, the same update up to float rounding;
-    # the first update compiles (about 1.5 s more on an H100); where compiling fails, a warning and the uncompiled
+    # the first update compiles (under a second more on an H100); where compiling fails, a warning and the uncompiled
     # update. null (the default): wherever the update is captured as a CUDA graph (see cuda_graph_update), never on
     # the CPU (Inductor's C++ code generation takes tens of seconds per process there; its gain there is not
     # measured); true: also on the CPU
