@@ -216,12 +216,12 @@ class PPOCfg:
     # vmapped_update; eager on the CPU. null (the default): on CUDA wherever the update can be batched (not with
     # obs_normalization, RND, symmetry or multi-GPU, which keep rsl-rl's update), never on the CPU; true: also on the
     # CPU (eagerly)
-    compile_update: bool | None = None  # compile the vmapped update's loss and gradients with torch.compile
-    # (Inductor; Triton kernels on CUDA): fewer, fused kernels per minibatch, the same update up to float rounding;
-    # the first update compiles (under a second more on an H100); where compiling fails, a warning and the uncompiled
-    # update. null (the default): wherever the update is captured as a CUDA graph (see cuda_graph_update), never on
-    # the CPU (Inductor's C++ code generation takes tens of seconds per process there; its gain there is not
-    # measured); true: also on the CPU
+    compile_update: bool = False  # compile the vmapped update's loss and gradients with torch.compile (Inductor;
+    # Triton kernels on CUDA): fewer, fused kernels per minibatch (on an H100 the study layout's update took 0.219 s
+    # instead of 0.386 s); the first update compiles (under a second more on an H100, tens of seconds on the CPU);
+    # where compiling fails, a warning and the uncompiled update. Off by default: on an H200 the decentralized
+    # controller's compiled, captured update came out 3 % away from the uncompiled one (tests/test_gpu.py), so that
+    # combination (arch=decentralized on CUDA) is refused; the centralized one matched
 
 
 UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update")
@@ -229,6 +229,14 @@ UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update")
 the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
 """PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
+EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS))
+"""Override keys that change how a run executes, not what it trains (the same computation up to float rounding)."""
+
+
+def training_overrides(overrides: list[str]) -> list[str]:
+    """``key=value`` overrides without the execution-only ones (EXECUTION_ONLY_OVERRIDES): what decides what a study
+    trains, e.g. for resuming it or naming it."""
+    return [o for o in overrides if o.split("=", 1)[0].lstrip("+") not in EXECUTION_ONLY_OVERRIDES]
 
 
 @dataclass
@@ -582,6 +590,11 @@ def validate(cfg: DictConfig) -> None:
         )
     if cfg.policy.leg_matmul not in LEG_MATMULS:
         raise ConfigError(f"unknown policy.leg_matmul '{cfg.policy.leg_matmul}'; accepted: {list(LEG_MATMULS)}")
+    if cfg.ppo.compile_update and cfg.arch == "decentralized" and str(cfg.device).startswith("cuda"):
+        raise ConfigError(
+            "ppo.compile_update=true is refused for arch=decentralized on CUDA: its compiled update was measured 3 % "
+            "away from the uncompiled one there; accepted: ppo.compile_update=false (the default), or device=cpu"
+        )
     if cfg.graph not in NEIGHBOUR_GRAPHS:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
     validate_env(cfg.env)

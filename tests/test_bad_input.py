@@ -258,3 +258,15 @@ def test_torchrun_ranks_get_their_own_gpu_seed_and_shared_run_name(monkeypatch):
     assert environ["NCCL_NVLS_ENABLE"] == "0" and environ["NVSHMEM_DISABLE_NVLS"] == "1"
     with pytest.raises(ConfigError, match="needs device=cuda"):
         TRAIN.distributed_overrides(["device=cpu"])
+
+
+def test_compiled_update_of_the_decentralized_controller_on_cuda_is_refused():
+    """ppo.compile_update=true where it was measured wrong (the decentralized controller on CUDA) is refused when
+    the configuration is read; the centralized controller and the CPU accept it."""
+    from hexnewton.config import load_config
+
+    with pytest.raises(ConfigError, match="ppo.compile_update=true is refused for arch=decentralized on CUDA"):
+        load_config(["device=cuda", "arch=decentralized", "ppo.compile_update=true"])
+    assert load_config(["device=cuda", "arch=centralized", "ppo.compile_update=true"]).ppo.compile_update
+    assert load_config(["device=cpu", "arch=decentralized", "ppo.compile_update=true"]).ppo.compile_update
+    assert not load_config(["device=cuda", "arch=decentralized"]).ppo.compile_update

@@ -392,24 +392,23 @@ def test_discarded_updates_warn_and_three_in_a_row_stop_the_run(tmp_path, capsys
 @pytest.mark.parametrize(
     "device,graph,compiled,want",
     [
-        ("cpu", None, None, False),  # the default never compiles on the CPU
+        ("cpu", None, None, False),  # off unless set
+        ("cuda", None, None, False),  # also where the update is captured
         ("cpu", None, True, True),
-        ("cuda", None, None, True),  # the default compiles where the update is captured
-        ("cuda", False, None, False),
+        ("cuda", True, True, True),
         ("cuda", None, False, False),
     ],
 )
-def test_where_the_update_is_compiled_by_default(device, graph, compiled, want):
-    """ppo.compile_update=null resolves per learner: on wherever the update is captured as a CUDA graph (CUDA and a
-    batchable update), off on the CPU; true or false as set. Resolved from the configuration alone, so this runs
-    without a GPU."""
+def test_the_update_is_compiled_only_where_asked_for(device, graph, compiled, want):
+    """ppo.compile_update resolves per learner: off unless set to true, on the CPU and on CUDA (captured or not).
+    Resolved from the configuration alone, so this runs without a GPU."""
     from types import SimpleNamespace
 
     from omegaconf import OmegaConf
 
     from hexnewton.rl.training import wants_compiled_update
 
-    alg = runner_for("decentralized", "ippo", DummyHexEnv(num_envs=4)).alg
-    ppo = {"cuda_graph_update": graph, "compile_update": compiled}
+    alg = runner_for("centralized", "ctde", DummyHexEnv(num_envs=4)).alg
+    ppo = {"cuda_graph_update": graph, **({} if compiled is None else {"compile_update": compiled})}
     runner = SimpleNamespace(device=device, alg=alg, run_cfg=OmegaConf.create({"ppo": ppo}))
     assert wants_compiled_update(runner) is want

@@ -53,8 +53,22 @@ def test_deterministic_switch_builds_or_names_itself():
         assert torch.isfinite(rewards).all()
 
 
-@pytest.mark.parametrize("compiled", [False, True], ids=["uncompiled", "compiled"])
-@pytest.mark.parametrize("arch", ["centralized", "decentralized"])
+@pytest.mark.parametrize(
+    "arch,compiled",
+    [
+        ("centralized", False),
+        ("decentralized", False),
+        ("centralized", True),
+        pytest.param(  # why hexnewton.config refuses ppo.compile_update=true for this controller on CUDA
+            "decentralized",
+            True,
+            marks=pytest.mark.xfail(
+                strict=True, reason="on an H200 the value loss came out 0.940 against the eager update's 0.971"
+            ),
+        ),
+    ],
+    ids=["centralized-uncompiled", "decentralized-uncompiled", "centralized-compiled", "decentralized-compiled"],
+)
 def test_captured_update_matches_eager_update(arch, compiled):
     """ppo.cuda_graph_update (and ppo.compile_update: Triton's fused kernels in the graph): the update replayed from
     a CUDA graph moves parameters as the eager, uncompiled vmapped update does on the same rollouts, is captured once
@@ -101,8 +115,8 @@ def test_captured_update_matches_eager_update(arch, compiled):
 
 @pytest.mark.parametrize("setting", [["ppo.cuda_graph_update=true"], []], ids=["explicit", "default"])
 def test_training_with_cuda_graph_update(setting):
-    """The captured update trains, both when asked for and by default on CUDA (ppo.cuda_graph_update=null), and by
-    default compiled (ppo.compile_update=null)."""
+    """The captured update trains, both when asked for and by default on CUDA (ppo.cuda_graph_update=null), and
+    uncompiled unless ppo.compile_update=true."""
     from hexnewton.config import load_config
     from hexnewton.rl.training import build_training
 
@@ -114,7 +128,7 @@ def test_training_with_cuda_graph_update(setting):
     assert all(torch.isfinite(p).all() for p in after)
     assert not all(torch.equal(a, b) for a, b in zip(before, after))
     update = next(iter(runner.updates.values()))
-    assert update.graph is not None and update.compile_loss
+    assert update.graph is not None and not update.compile_loss
 
 
 def test_concurrent_replays_of_two_batches_update_as_one_after_the_other():

@@ -63,7 +63,10 @@ def test_simulators_on_their_own_cuda_streams_record_the_rollouts_of_each_alone(
     """On CUDA each simulator runs on a stream of its own. The physics is not bit-reproducible there (float atomics),
     so one iteration's rollouts are compared: the first step's actions exactly (the simulator's random stream, the
     initial weights), every step's observations and rewards to within what float order changes; a missing
-    synchronisation between the streams (actions read before they are written) would differ by far more."""
+    synchronisation between the streams (actions read before they are written) would differ by far more. The
+    rewards get a looser bound: their body-velocity terms follow the contact impulses, where float order shows most
+    (on an H200 up to 5.6e-3 apart while the observations stayed within 1e-3), and a rollout read before it was
+    written would be off by about the rewards' own size (0.1-0.3 per step)."""
     specs = [("centralized", "hexapod_flat", [0, 1], 11), ("decentralized", "hexapod_rough", [0, 1], 12)]
     together = [_simulator(*spec[:3], "cuda", spec[3], iterations=1) for spec in specs]
     train_simulators(together, batched_updates=True)
@@ -71,8 +74,8 @@ def test_simulators_on_their_own_cuda_streams_record_the_rollouts_of_each_alone(
         alone = _simulator(*spec[:3], "cuda", spec[3], iterations=1)
         train_simulators([alone], batched_updates=True)
         assert torch.equal(_rollout(sim, "actions")[:, 0], _rollout(alone, "actions")[:, 0])
-        for name in ("observations", "rewards"):
-            torch.testing.assert_close(_rollout(sim, name), _rollout(alone, name), rtol=1e-3, atol=1e-3)
+        torch.testing.assert_close(_rollout(sim, "observations"), _rollout(alone, "observations"), rtol=1e-3, atol=1e-3)
+        torch.testing.assert_close(_rollout(sim, "rewards"), _rollout(alone, "rewards"), rtol=1e-2, atol=1e-2)
 
 
 def test_simulators_with_rollouts_of_other_lengths_train_together_as_alone():

@@ -618,9 +618,25 @@ def test_how_an_update_ran_does_not_make_another_controller():
     from hexnewton.config import load_config
     from hexnewton.study.protocol import same_training
 
-    base = load_config(["device=cpu"], task="hexapod_flat_paper")
+    base = load_config(["device=cpu", "arch=centralized"], task="hexapod_flat_paper")
     ran_otherwise = load_config(
-        ["device=cuda", "ppo.cuda_graph_update=true", "ppo.compile_update=true"], task="hexapod_flat_paper"
+        ["device=cuda", "arch=centralized", "ppo.cuda_graph_update=true", "ppo.compile_update=true"],
+        task="hexapod_flat_paper",
     )
     assert same_training(base, ran_otherwise)
     assert not same_training(base, load_config(["device=cpu", "ppo.learning_rate=3e-4"], task="hexapod_flat_paper"))
+
+
+def test_a_study_resumes_with_its_update_launched_otherwise_but_not_with_other_training(tmp_path):
+    """A study started with some overrides resumes under the same ones plus or minus those that only change how the
+    update runs (captured, compiled, vmapped); an override that changes training, or a changed value, is refused."""
+    from hexnewton.study.protocol import check_same_study
+
+    fixed = {"profile": "paper", "swap": [], "episodes": 1, "eval_joint_noise": 0.0, "stochastic_evaluation": True}
+    earlier = {**fixed, "overrides": ["num_envs=16", "ppo.cuda_graph_update=true"]}
+    resumed = dict(earlier)
+    check_same_study(earlier, {**resumed, "overrides": ["num_envs=16", "ppo.compile_update=false"]}, tmp_path)
+    check_same_study(earlier, {**resumed, "overrides": ["num_envs=16"]}, tmp_path)
+    for other in (["num_envs=32"], ["num_envs=16", "ppo.learning_rate=3e-4"]):
+        with pytest.raises(ConfigError, match="holds a study made with overrides=.*give it another out="):
+            check_same_study(earlier, {**resumed, "overrides": other}, tmp_path)

@@ -754,12 +754,8 @@ def wants_graph_update(runner: "HexRunner") -> bool:
 
 
 def wants_compiled_update(runner: "HexRunner") -> bool:
-    """``ppo.compile_update`` resolved for this learner: null (the default) means wherever its update is captured as a
-    CUDA graph on CUDA (:func:`wants_graph_update`), never on the CPU."""
-    value = runner.run_cfg.ppo.get("compile_update")
-    if value is None:
-        return str(runner.device).startswith("cuda") and wants_graph_update(runner)
-    return bool(value)
+    """``ppo.compile_update`` of this learner (off unless set)."""
+    return bool(runner.run_cfg.ppo.get("compile_update", False))
 
 
 def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> tuple[dict, list]:

@@ -15,7 +15,14 @@ import torch
 from omegaconf import OmegaConf
 
 from hexnewton.cli import package_versions, parse_options
-from hexnewton.config import CONFIG_KEYS, UPDATE_LAUNCH_KEYS, from_yaml_text, iterations_for, to_yaml
+from hexnewton.config import (
+    CONFIG_KEYS,
+    UPDATE_LAUNCH_KEYS,
+    from_yaml_text,
+    iterations_for,
+    to_yaml,
+    training_overrides,
+)
 from hexnewton.errors import ConfigError
 from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
 from hexnewton.rl.checkpoints import checkpoints_in, newest_valid_checkpoint
@@ -208,11 +215,18 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
 
 def check_same_study(earlier: dict | None, current: dict, out: Path) -> None:
     """Refuse a call whose fixed settings differ from those the study in ``out`` was started with, naming both.
-    A study.json written before profiles existed was of the scaled profile, with nothing swapped."""
+    Overrides that only change how it runs (the device, how the PPO update is launched) may differ. A study.json
+    written before profiles existed was of the scaled profile, with nothing swapped."""
     if not earlier:
         return
     before = {"profile": "scaled", "swap": [], "stochastic_evaluation": False, **earlier}
-    differ = [k for k in FIXED_SETTINGS if k in before and before[k] != current[k]]
+
+    def same(key: str) -> bool:
+        if key == "overrides":
+            return training_overrides(before[key] or []) == training_overrides(current[key] or [])
+        return before[key] == current[key]
+
+    differ = [k for k in FIXED_SETTINGS if k in before and not same(k)]
     if differ:
         was = " ".join(f"{k}={before[k]}" for k in differ)
         now = " ".join(f"{k}={current[k]}" for k in differ)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hexnewton.cli import parse_options
-from hexnewton.config import UPDATE_KEYS
+from hexnewton.config import training_overrides
 from hexnewton.errors import ConfigError
 from hexnewton.stats import (
     compare_architectures,
@@ -259,10 +259,6 @@ ABLATION_CONDITIONS = (("flat", "flat"), ("rough_010", "flat"))
 """(evaluated on, trained on) of the factor ablation's table: its controllers train on flat ground."""
 
 
-EXECUTION_ONLY = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS))
-"""Overrides that change how a study ran, not what it trained (the same computation), left out of its label."""
-
-
 def variant_label(settings: dict, overrides: bool = False) -> str:
     """A study's name in tables and plots: its profile, the factors it took from the other profile, and with
     ``overrides`` the settings it overrode (the factor ablation's rows, e.g. the fragment length: ``num_envs=16,
@@ -271,9 +267,7 @@ def variant_label(settings: dict, overrides: bool = False) -> str:
     label = f"{profile} profile"
     if swap:
         label += f", {', '.join(swap)} as in the {'scaled' if profile == 'paper' else 'paper'} one"
-    overridden = (
-        [o for o in settings.get("overrides") or [] if o.split("=", 1)[0] not in EXECUTION_ONLY] if overrides else []
-    )
+    overridden = training_overrides(settings.get("overrides") or []) if overrides else []
     return f"{label} with {', '.join(overridden)}" if overridden else label
 
 

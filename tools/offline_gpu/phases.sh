@@ -52,7 +52,7 @@
 #   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
 #          simulation alone, a profile and the study's layout
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
-#          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both, the update uncompiled
+#          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both
 #   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
@@ -67,8 +67,7 @@
 #   target training iterations of the study's 30 learners x 1024 envs on the 0.10 m map with the closed-form leg
 #          contacts, on flat, and on the map with every shape colliding and with feet and body alone: what the study's
 #          15 minutes need
-# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; COMPILE_UPDATE=0 keeps the studies'
-# captured update uncompiled; GRAPH_UPDATE=0 puts the study and
+# STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
@@ -91,10 +90,8 @@ mkdir -p "$HX/logs" "$HX/bench"
 # (what the study's time target is about).
 update_override() {  # the override that says which PPO update the studies and the sweep use, named so that their
   # records say it: captured as a CUDA graph (the default on CUDA, whose `check` passed on an H200; a capture
-  # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update; COMPILE_UPDATE=0
-  # keeps the captured update uncompiled (compiled is CUDA's default)
+  # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update
   if [ "${GRAPH_UPDATE:-1}" = 0 ]; then echo ppo.cuda_graph_update=false; else echo ppo.cuda_graph_update=true; fi
-  if [ "${COMPILE_UPDATE:-1}" = 0 ]; then echo ppo.compile_update=false; fi
 }
 
 phase_study() {  # with the PPO update update_override names
@@ -352,8 +349,8 @@ phase_box_contacts() {  # the body box's contacts with the map by Newton's pipel
 
 phase_layout_profile() {  # what bounds the study layout's collection: the layout (4 simulators of 15 learners x 64
   # envs x 16 steps) timed, then one iteration under the profiler (each stream's busy time, the host's launching);
-  # then timed alone: one simulator per terrain with both architectures (2 x 30 learners), 128 envs x 8 steps, the
-  # two together, and the update uncompiled (ppo.compile_update=false, profiled too; compiled is CUDA's default)
+  # then timed alone: one simulator per terrain with both architectures (2 x 30 learners), 128 envs x 8 steps, and
+  # the two together
   local b="$HX/bench" common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
   python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 profile_layout=true \
     out="$b/paper_study_layout_profile.json"
@@ -363,8 +360,6 @@ phase_layout_profile() {  # what bounds the study layout's collection: the layou
     out="$b/paper_study_layout_128x8.json"
   python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 layout=per_terrain \
     out="$b/paper_study_layout_per_terrain_128x8.json"
-  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=false \
-    profile_layout=true out="$b/paper_study_layout_uncompiled_update.json"
 }
 
 phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) against Newton's in the paper profile: the
