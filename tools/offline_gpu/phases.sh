@@ -54,6 +54,8 @@
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
 #          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both
 #   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
+#   compiled_check  where the compiled PPO update leaves the uncompiled one on CUDA, per architecture: Inductor
+#          uncaptured, the trace alone captured, Inductor captured (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -377,6 +379,10 @@ phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) agai
     out="$b/paper_study_layout_solver_cg.json"
   python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 \
     out="$b/paper_study_layout_solver_cg_128x8.json"
+}
+
+phase_compiled_check() {  # where the compiled PPO update leaves the uncompiled one on CUDA (a few minutes)
+  python3 tools/offline_gpu/compiled_update_check.py out="$HX/bench/compiled_update_check.json"
 }
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
