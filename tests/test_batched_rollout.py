@@ -1,5 +1,7 @@
 """Learners acting as one group record what each learner's own act/process_env_step/compute_returns would."""
 
+import functools
+
 import pytest
 import torch
 
@@ -128,3 +130,27 @@ def test_batched_training_with_learners_that_stop_early():
         params = list(runner.alg.actor.parameters())
         assert all(torch.isfinite(p).all() for p in params)
         assert not all(torch.equal(a, b) for a, b in zip(params, start)), "every learner learned"
+
+
+@pytest.mark.parametrize("arch", ["centralized", "decentralized"])
+def test_stacked_forward_is_the_vmapped_functional_call(arch):
+    """The group's batched forward (plain batched matrix products over the learners) is what vmap of each network's
+    functional call gives, actor and critic, for learners with different parameters; a module of another kind goes
+    through vmap itself."""
+    from hexnewton.rl.batched_rollout import stacked_forward, stacked_params, vmapped_forward
+    from hexnewton.rl.batched_update import model_inputs
+
+    env, runners, _ = _learners([(arch, "ippo", seed) for seed in range(3)])
+    obs = env.get_observations()
+    for role in ("actor", "critic"):
+        modules = [getattr(r.alg, role).mlp for r in runners]
+        params = stacked_params(modules)
+        width = model_inputs(getattr(runners[0].alg, role), obs).shape[-1]
+        inputs = torch.randn(3, 5, width)
+        got = stacked_forward(modules[0])(params, inputs)
+        want = vmapped_forward(modules[0])(params, inputs)
+        assert got.shape == want.shape and got.shape[:2] == (3, 5)
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+        assert not torch.allclose(got[0], got[1]), "each learner's own parameters"
+    other = torch.nn.Sequential(torch.nn.Linear(4, 2), torch.nn.LayerNorm(2))  # LayerNorm has parameters
+    assert not isinstance(stacked_forward(other), functools.partial)

@@ -4,7 +4,7 @@ With dozens of small learners on one simulator, calling every learner's ``act``/
 another costs host time in every control step (on the H100, 0.345 s of the 2.21 s of one study iteration of
 30 learners x 1024 envs). Learners of one architecture and training mode whose env groups are neighbours act as
 one :class:`LearnerGroup`: their parameters are stacked (once per iteration, after the updates), one
-``torch.func.vmap`` of the actor and one of the critic give every learner's actions and values, and one write
+batched forward pass of the actor and one of the critic give every learner's actions and values, and one write
 per field records the step into their rollout storages, which are made views of one stacked tensor per field
 (learner ``k``'s storage is ``stacked[k]``), so everything else rsl-rl does with a storage is unchanged.
 
@@ -17,19 +17,63 @@ same actions.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from tensordict import TensorDict
+from torch import nn
 from torch.func import functional_call, vmap
 
 from hexnewton.errors import ConfigError
 from hexnewton.rl.batched_update import check_batchable, gaussian_log_prob, model_inputs
 from hexnewton.rl.ippo import IPPO, gae_returns
-from hexnewton.rl.policies import NUM_LEGS
+from hexnewton.rl.policies import NUM_LEGS, LegMLP
 
 
 def vmapped_forward(module: torch.nn.Module):
     """``f(stacked_params, x)``: ``module`` applied with learner k's parameters to ``x[k]``."""
     return vmap(lambda params, x: functional_call(module, params, (x,)))
+
+
+def stacked_forward(module: torch.nn.Module):
+    """``f(stacked_params, x)`` as :func:`vmapped_forward` gives it, written out as batched matrix products over the
+    learners for this project's two kinds of network (rsl-rl's MLP, the decentralized :class:`LegMLP`): the same
+    function in fewer host operations per call than vmap's functional call, which swaps every parameter into the
+    module and back (the rollout's acting is bound by the host's launches with many small learners). Any other module
+    goes through :func:`vmapped_forward`."""
+    if isinstance(module, LegMLP):
+        return functools.partial(_leg_mlp_forward, module)
+    if isinstance(module, nn.Sequential) and all(
+        isinstance(layer, nn.Linear) or next(layer.parameters(), None) is None for layer in module
+    ):
+        return functools.partial(_mlp_forward, module)
+    return vmapped_forward(module)
+
+
+def _mlp_forward(module: nn.Sequential, params: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """rsl-rl's MLP with learner k's parameters (stacked along the first axis) applied to ``x[k]``: (K, N, in)."""
+    for name, layer in module._modules.items():  # every layer: rsl-rl's MLP repeats one activation module
+        if isinstance(layer, nn.Linear):
+            x = torch.baddbmm(params[f"{name}.bias"].unsqueeze(1), x, params[f"{name}.weight"].transpose(1, 2))
+        else:  # an activation or a reshape of the last axis: elementwise over the learners
+            x = layer(x)
+    return x
+
+
+def _leg_mlp_forward(module: LegMLP, params: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """:class:`LegMLP` with learner k's parameters applied to ``x[k]``: (K, N, obs) -> (K, N, legs * outputs), every
+    learner's legs in one batched product per layer."""
+    K, N, legs = x.shape[0], x.shape[1], module.num_legs
+    h = x[:, :, module.index] * module.input_mask  # (K, N, legs, width); padded slots zeroed
+    h = h.permute(0, 2, 1, 3).reshape(K * legs, N, -1)
+    names = [f"hidden.{i}" for i in range(len(module.hidden))] + ["output"]
+    for name in names:
+        weight = params[f"{name}.weight"]  # (K, legs, fan_in, fan_out)
+        bias = params[f"{name}.bias"].reshape(K * legs, 1, -1)
+        h = torch.baddbmm(bias, h, weight.reshape(K * legs, *weight.shape[2:]))
+        if name != "output":
+            h = module.activation(h)
+    return h.view(K, legs, N, -1).transpose(1, 2).reshape(K, N, -1)  # leg-major, as LegMLP's output
 
 
 def stacked_params(modules: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
@@ -50,7 +94,7 @@ class LearnerGroup:
         self.algs, self.K, self.N = algs, len(algs), num_envs
         self.lo, self.hi = lo, lo + len(algs) * num_envs
         self.per_leg = isinstance(first, IPPO)
-        self.actor_forward, self.critic_forward = vmapped_forward(first.actor.mlp), vmapped_forward(first.critic.mlp)
+        self.actor_forward, self.critic_forward = stacked_forward(first.actor.mlp), stacked_forward(first.critic.mlp)
         self.std_range = first.actor.distribution.std_range
         self._stack_storage()
 
