@@ -10,6 +10,8 @@
     python scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
         num_envs=16 ppo.num_steps_per_env=64  # the study's layout: one simulator per task and architecture, at once
     python scripts/benchmark.py mode=policy device=cuda num_envs=16384  # actor fwd+bwd cost
+    python scripts/benchmark.py mode=act device=cuda task=hexapod_flat_paper learners=15 num_envs=64 repeats=200 \
+        # one learner group's act per control step: batched forward over the learners against vmap's
     python scripts/benchmark.py mode=legs device=cuda num_envs=131072  # ways to multiply the six leg networks
     python scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=2  # where the time goes
     python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3

@@ -188,6 +188,23 @@ def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_pat
     assert "[hexapod_flat/centralized+decentralized, 2 learners] it" in capsys.readouterr().out  # its progress line
 
 
+def test_the_act_records_time_a_learner_groups_act_both_ways(tmp_path, capsys):
+    """mode=act: per architecture the group's act with the batched forward and through vmap, each counted in torch
+    operations; vmap's functional call runs more of them (it swaps every parameter into the network)."""
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    out = tmp_path / "act.json"
+    argv = ["mode=act", "learners=3", "num_envs=2", "repeats=2", "device=cpu", "ppo.num_steps_per_env=2"]
+    assert benchmark.main([*argv, "ppo.num_mini_batches=1", f"out={out}"]) == 0
+    records = json.loads(out.read_text())
+    assert [(r["arch"], r["variant"]) for r in records] == [
+        (arch, variant) for arch in ("centralized", "decentralized") for variant in ("stacked", "vmapped")
+    ]
+    for stacked, vmapped in zip(records[::2], records[1::2]):
+        assert stacked["act_ms"] > 0 and vmapped["act_ms"] > 0
+        assert 0 < stacked["torch_ops"] < vmapped["torch_ops"]
+    capsys.readouterr()
+
+
 def test_stream_occupancy_unites_each_streams_work_within_the_span_and_finds_the_hosts_last_launch():
     bench = importlib.import_module("hexnewton.study.benchmark")
 

@@ -659,6 +659,61 @@ def _tally(table: dict[str, list], name: str, duration: float) -> None:
     entry[1] += 1
 
 
+def bench_group_act(cfg, learners: int, num_envs: int, repeats: int, device: str) -> list[dict]:
+    """One learner group's act (actions sampled and recorded) per control step, ``learners`` learners of one
+    architecture with ``num_envs`` envs each, as a study simulator runs them: its networks' forward passes as batched
+    matrix products over the learners (``stacked``, what training uses) and through vmap's functional call
+    (``vmapped``). Per variant: milliseconds per act (the host's time where the GPU keeps up: small learners are
+    bound by launching) and the torch operations of one act, top-level and nested."""
+    from omegaconf import OmegaConf
+    from torch.profiler import profile
+
+    from hexnewton.rl.batched_rollout import learner_groups, stacked_forward, vmapped_forward
+    from hexnewton.rl.multi import build_learners
+
+    cfgs = [OmegaConf.merge(cfg, {"seed": k}) for k in range(learners)]
+    env, runners = build_learners(cfgs, [None] * learners)
+    bounds = [(k * env.group_size, (k + 1) * env.group_size) for k in range(learners)]
+    [(_, group)] = learner_groups([r.alg for r in runners], bounds)
+    first = runners[0].alg
+    obs = env.get_observations()[group.lo : group.hi]
+    records = []
+    with torch.inference_mode():
+        group.refresh()
+        for variant, forward in (("stacked", stacked_forward), ("vmapped", vmapped_forward)):
+            group.actor_forward, group.critic_forward = forward(first.actor.mlp), forward(first.critic.mlp)
+
+            def act():
+                for alg in group.algs:  # every act records into the rollout's first step
+                    alg.storage.step = 0
+                group.act(obs)
+
+            for _ in range(10):
+                act()
+            synchronize(device)
+            start = time.perf_counter()
+            for _ in range(repeats):
+                act()
+            synchronize(device)
+            ms = 1e3 * (time.perf_counter() - start) / repeats
+            with profile() as prof:
+                act()
+            ops = [e for e in prof.events() if e.name.startswith("aten::")]
+            records.append(
+                {
+                    "mode": "act",
+                    "arch": cfg.arch,
+                    "variant": variant,
+                    "learners": learners,
+                    "num_envs_per_learner": num_envs,
+                    "act_ms": ms,
+                    "torch_ops_top_level": sum(e.cpu_parent is None for e in ops),
+                    "torch_ops": len(ops),
+                }
+            )
+    return records
+
+
 def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
     """Forward + backward of the actor on a batch of ``num_envs`` observations, per architecture."""
     from hexnewton.rl.policies import build_actor_for_benchmark
@@ -1029,6 +1084,11 @@ def main(argv: list[str]) -> int:
             elif mode == "determinism":
                 for record in bench_determinism(cfg, args.repeats, args.iterations):
                     save(record)
+            elif mode == "act":
+                for arch in args.arch:
+                    arch_cfg = load_config([*base, f"arch={arch}"], task=args.task)
+                    for record in bench_group_act(arch_cfg, args.learners, num_envs, args.repeats, args.device):
+                        save(record)
             elif mode == "policy":
                 for record in bench_policy(cfg, num_envs, 20, args.device):
                     save(record)

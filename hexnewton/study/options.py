@@ -135,6 +135,7 @@ MODES = (
     "update",
     "learners",
     "study",
+    "act",
     "policy",
     "legs",
     "determinism",
@@ -155,7 +156,9 @@ BENCHMARK_OPTIONS = [
     ),
     Option("task", str, "hexapod_flat", "the task measured"),
     Option("tasks", str, None, "study mode: the training tasks trained at once, comma-separated (default: task)"),
-    Option("learners", int, 30, "learners on one simulator in learners mode, per task in study mode", minimum=1),
+    Option(
+        "learners", int, 30, "learners on one simulator in learners and act modes, per task in study mode", minimum=1
+    ),
     Option(
         "layout",
         str,
@@ -171,7 +174,13 @@ BENCHMARK_OPTIONS = [
         "study mode: one more iteration under torch.profiler, its trace saved beside out, and what the GPU and the "
         "host did in its collection and updates (each stream's busy time, the host's launching) in the record",
     ),
-    Option("repeats", int, 3, "runs per setting in determinism mode, updates per variant in update mode", minimum=1),
+    Option(
+        "repeats",
+        int,
+        3,
+        "runs per setting in determinism mode, updates per variant in update mode, acts per variant in act mode",
+        minimum=1,
+    ),
     Option("study", str, "results/study", "robustness mode: the study whose controllers the grid evaluates"),
     Option(
         "perturbations",

@@ -54,6 +54,8 @@
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
 #          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both
 #   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
+#   group_act  a learner group's act per control step at the study's shape (15 learners x 64 envs), batched forward
+#          against vmap's, then the study's layout timed with it (Newton's solver, then CG; 64 x 16 and 128 x 8)
 #   compiled_check  where the compiled PPO update leaves the uncompiled one on CUDA, per architecture: Inductor
 #          uncaptured, the trace alone captured, Inductor captured (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
@@ -379,6 +381,21 @@ phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) agai
     out="$b/paper_study_layout_solver_cg.json"
   python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 \
     out="$b/paper_study_layout_solver_cg_128x8.json"
+}
+
+phase_group_act() {  # the rollout's acting on the host: a learner group's act at the study's shape, then the
+  # study's layout with it, timed alone (Newton's solver and CG, 64 x 16 and 128 x 8)
+  local b="$HX/bench" solver shape
+  python3 scripts/benchmark.py mode=act device=cuda task=hexapod_flat_paper learners=15 num_envs=64 repeats=200 \
+    out="$b/paper_group_act.json"
+  local common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
+  for solver in newton cg; do
+    for shape in "64 16" "128 8"; do
+      set -- $shape
+      python3 scripts/benchmark.py mode=study $common num_envs=$1 ppo.num_steps_per_env=$2 env.solver.solver=$solver \
+        out="$b/paper_study_layout_stacked_act_${solver}_$1x$2.json"
+    done
+  done
 }
 
 phase_compiled_check() {  # where the compiled PPO update leaves the uncompiled one on CUDA (a few minutes)
