@@ -26,6 +26,19 @@ def synchronize(device: str) -> None:
         torch.cuda.synchronize()
 
 
+def seconds_per_call(fn, repeats: int, device: str, warm_up: int) -> float:
+    """Wall-clock seconds per call of ``fn`` over ``repeats`` calls after ``warm_up`` untimed ones, the device's
+    queued work included."""
+    for _ in range(warm_up):
+        fn()
+    synchronize(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    synchronize(device)
+    return (time.perf_counter() - start) / repeats
+
+
 def device_memory_used(device: str) -> int:
     """Bytes in use on the whole GPU (Warp's and torch's allocations alike); 0 on the CPU."""
     if not device.startswith("cuda"):
@@ -411,14 +424,7 @@ def bench_update(cfg, repeats: int, device: str) -> list[dict]:
     minibatches = cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
     records = []
     for name, update in variants.items():
-        for _ in range(2):  # warm-up; for the graph: the eager first call, then the capture
-            update()
-        synchronize(device)
-        start = time.perf_counter()
-        for _ in range(repeats):
-            update()
-        synchronize(device)
-        seconds = (time.perf_counter() - start) / repeats
+        seconds = seconds_per_call(update, repeats, device, warm_up=2)  # for the graph: the eager call, the capture
         records.append(
             {
                 "mode": "update",
@@ -688,14 +694,7 @@ def bench_group_act(cfg, learners: int, num_envs: int, repeats: int, device: str
                     alg.storage.step = 0
                 group.act(obs)
 
-            for _ in range(10):
-                act()
-            synchronize(device)
-            start = time.perf_counter()
-            for _ in range(repeats):
-                act()
-            synchronize(device)
-            ms = 1e3 * (time.perf_counter() - start) / repeats
+            ms = 1e3 * seconds_per_call(act, repeats, device, warm_up=10)
             with profile() as prof:
                 act()
             ops = [e for e in prof.events() if e.name.startswith("aten::")]
@@ -721,23 +720,13 @@ def bench_policy(cfg, num_envs: int, repeats: int, device: str) -> list[dict]:
     records = []
     for arch in ("centralized", "decentralized"):
         actor, obs = build_actor_for_benchmark(arch, num_envs, device, cfg)
-        for _ in range(5):
-            actor(obs, stochastic_output=True)
-            actor.get_output_log_prob(actor.distribution.sample()).sum().backward()
-        synchronize(device)
-        start = time.perf_counter()
-        for _ in range(repeats):
+
+        def forward_backward():
             actions = actor(obs, stochastic_output=True)
             actor.get_output_log_prob(actions).sum().backward()
-        synchronize(device)
-        records.append(
-            {
-                "mode": "policy",
-                "arch": arch,
-                "num_envs": num_envs,
-                "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
-            }
-        )
+
+        ms = 1e3 * seconds_per_call(forward_backward, repeats, device, warm_up=5)
+        records.append({"mode": "policy", "arch": arch, "num_envs": num_envs, "fwd_bwd_ms": ms})
     return records
 
 
@@ -798,19 +787,13 @@ def bench_leg_layers(cfg, batch: int, repeats: int, device: str) -> list[dict]:
     setup = leg_layer_variants(cfg, batch, device)
     records = []
     for name, fn in setup["variants"].items():
-        for _ in range(3):
-            fn().square().sum().backward()
-        synchronize(device)
-        start = time.perf_counter()
-        for _ in range(repeats):
-            fn().square().sum().backward()
-        synchronize(device)
+        seconds = seconds_per_call(lambda fn=fn: fn().square().sum().backward(), repeats, device, warm_up=3)
         records.append(
             {
                 "mode": "legs",
                 "variant": name,
                 "batch": batch,
-                "fwd_bwd_ms": 1e3 * (time.perf_counter() - start) / repeats,
+                "fwd_bwd_ms": 1e3 * seconds,
                 "max_abs_error_vs_baddbmm": setup["max_abs_error"][name],
             }
         )
