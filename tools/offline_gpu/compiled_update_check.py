@@ -8,7 +8,9 @@ uncompiled twin get the same rollouts for 4 updates; the compiled one runs as
 - ``inductor_eager``: torch.compile with Inductor (Triton kernels), not captured;
 - ``aot_eager_captured``: Dynamo's trace and AOTAutograd's graph without Inductor's code generation, captured as a CUDA
   graph;
-- ``inductor_captured``: Inductor, captured (what ``ppo.compile_update=true`` with ``ppo.cuda_graph_update`` runs).
+- ``inductor_captured``: Inductor, captured (what ``ppo.compile_update=true`` with ``ppo.cuda_graph_update`` runs);
+- ``inductor_captured_contiguous_params``: the same with each parameter passed as a contiguous copy (the update's
+  parameters are strided views of one buffer; the decentralized controller's are not contiguous per learner).
 
 Per update it records the losses of both and the largest parameter difference relative to how far the twin's
 parameters moved, so that a mismatch can be put on Inductor's kernels, on the trace, or on the capture.
@@ -32,14 +34,15 @@ from test_policies import DummyHexEnv, runner_for  # noqa: E402
 
 from hexnewton.rl.batched_update import BatchedUpdate  # noqa: E402
 
-WAYS = {  # name: (torch.compile's backend, captured as a CUDA graph)
-    "inductor_eager": ("inductor", False),
-    "aot_eager_captured": ("aot_eager", True),
-    "inductor_captured": ("inductor", True),
+WAYS = {  # name: (torch.compile's backend, captured as a CUDA graph, parameters passed as contiguous copies)
+    "inductor_eager": ("inductor", False, False),
+    "aot_eager_captured": ("aot_eager", True, False),
+    "inductor_captured": ("inductor", True, False),
+    "inductor_captured_contiguous_params": ("inductor", True, True),
 }
 
 
-def compare(arch: str, backend: str, captured: bool, device: str, updates: int = 4) -> list[dict]:
+def compare(arch: str, backend: str, captured: bool, contiguous: bool, device: str, updates: int = 4) -> list[dict]:
     torch.manual_seed(0)
     runner = runner_for(
         arch, "ippo", DummyHexEnv(num_envs=256, device=device), device=device, num_learning_epochs=3, num_mini_batches=1
@@ -50,6 +53,9 @@ def compare(arch: str, backend: str, captured: bool, device: str, updates: int =
         update = BatchedUpdate([runner.alg], cuda_graph=captured, compile_loss=True)
     finally:
         torch.compile = compile_fn
+    if contiguous:
+        grads_of = update.grads_of
+        update.grads_of = lambda params, batch: grads_of({k: v.contiguous() for k, v in params.items()}, batch)
     reference = BatchedUpdate([twin.alg])
     initial, rows = params_of(twin), []
     for it in range(updates):
@@ -77,9 +83,9 @@ def main(argv: list[str]) -> int:
     name = torch.cuda.get_device_name() if device == "cuda" else "cpu"
     record = {"device": name, "torch": torch.__version__, "date": time.strftime("%Y-%m-%d")}
     for arch in ("centralized", "decentralized"):
-        for way, (backend, captured) in WAYS.items():
+        for way, (backend, captured, contiguous) in WAYS.items():
             try:
-                record[f"{arch}/{way}"] = compare(arch, backend, captured, device)
+                record[f"{arch}/{way}"] = compare(arch, backend, captured, contiguous, device)
             except Exception as error:  # a diagnosis: record what failed and go on with the next way
                 record[f"{arch}/{way}"] = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
             print(arch, way, json.dumps(record[f"{arch}/{way}"])[:400], flush=True)
