@@ -408,7 +408,6 @@ def test_the_update_is_compiled_only_where_asked_for(device, graph, compiled, wa
 
     from hexnewton.rl.training import wants_compiled_update
 
-    alg = runner_for("centralized", "ctde", DummyHexEnv(num_envs=4)).alg
     ppo = {"cuda_graph_update": graph, **({} if compiled is None else {"compile_update": compiled})}
-    runner = SimpleNamespace(device=device, alg=alg, run_cfg=OmegaConf.create({"ppo": ppo}))
+    runner = SimpleNamespace(device=device, run_cfg=OmegaConf.create({"ppo": ppo}))
     assert wants_compiled_update(runner) is want

@@ -13,7 +13,8 @@ uncompiled twin get the same rollouts for 4 updates; the compiled one runs as
   parameters are strided views of one buffer; the decentralized controller's are not contiguous per learner).
 
 Per update it records the losses of both and the largest parameter difference relative to how far the twin's
-parameters moved, so that a mismatch can be put on Inductor's kernels, on the trace, or on the capture.
+parameters moved, so that a mismatch can be put on Inductor's kernels, on the trace, on the capture or on the
+strided parameters.
 """
 
 import copy

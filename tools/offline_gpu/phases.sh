@@ -55,9 +55,10 @@
 #          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both
 #   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
 #   group_act  a learner group's act per control step at the study's shape (15 learners x 64 envs), batched forward
-#          against vmap's, then the study's layout timed with it (Newton's solver, then CG; 64 x 16 and 128 x 8)
+#          against vmap's, then the study's layout timed with it (64 x 16 and 128 x 8)
 #   compiled_check  where the compiled PPO update leaves the uncompiled one on CUDA, per architecture: Inductor
-#          uncaptured, the trace alone captured, Inductor captured (tools/offline_gpu/compiled_update_check.py)
+#          uncaptured, the trace alone captured, Inductor captured, and that with contiguous parameters
+#          (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
@@ -384,18 +385,14 @@ phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) agai
 }
 
 phase_group_act() {  # the rollout's acting on the host: a learner group's act at the study's shape, then the
-  # study's layout with it, timed alone (Newton's solver and CG, 64 x 16 and 128 x 8)
-  local b="$HX/bench" solver shape
+  # study's layout with it, timed alone (the profile's solver, 64 x 16 and 128 x 8)
+  local b="$HX/bench" common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
   python3 scripts/benchmark.py mode=act device=cuda task=hexapod_flat_paper learners=15 num_envs=64 repeats=200 \
     out="$b/paper_group_act.json"
-  local common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
-  for solver in newton cg; do
-    for shape in "64 16" "128 8"; do
-      set -- $shape
-      python3 scripts/benchmark.py mode=study $common num_envs=$1 ppo.num_steps_per_env=$2 env.solver.solver=$solver \
-        out="$b/paper_study_layout_stacked_act_${solver}_$1x$2.json"
-    done
-  done
+  python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 \
+    out="$b/paper_study_layout_stacked_act_64x16.json"
+  python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 \
+    out="$b/paper_study_layout_stacked_act_128x8.json"
 }
 
 phase_compiled_check() {  # where the compiled PPO update leaves the uncompiled one on CUDA (a few minutes)
