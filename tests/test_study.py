@@ -613,14 +613,20 @@ def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
 
 
 def test_how_an_update_ran_does_not_make_another_controller():
-    """A study resumed with the update captured or compiled (or on another device) trains the same controllers; a
-    changed training setting does not."""
+    """A study resumed with the update vmapped, captured or compiled (or on another device) trains the same
+    controllers; a changed training setting does not."""
     from hexnewton.config import load_config
     from hexnewton.study.protocol import same_training
 
     base = load_config(["device=cpu", "arch=centralized"], task="hexapod_flat_paper")
     ran_otherwise = load_config(
-        ["device=cuda", "arch=centralized", "ppo.cuda_graph_update=true", "ppo.compile_update=true"],
+        [
+            "device=cuda",
+            "arch=centralized",
+            "ppo.vmapped_update=true",
+            "ppo.cuda_graph_update=true",
+            "ppo.compile_update=true",
+        ],
         task="hexapod_flat_paper",
     )
     assert same_training(base, ran_otherwise)

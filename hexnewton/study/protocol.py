@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from hexnewton.cli import package_versions, parse_options
 from hexnewton.config import (
     CONFIG_KEYS,
-    UPDATE_LAUNCH_KEYS,
+    UPDATE_KEYS,
     from_yaml_text,
     iterations_for,
     to_yaml,
@@ -72,12 +72,13 @@ def learner_config(args: dict, overrides: list[str], terrain: str, arch: str, se
 
 
 def same_training(a, b) -> bool:
-    """Whether two run configs train the same controller: the device, whether the PPO update was launched as one
-    captured CUDA graph or compiled (the same computation) and where its files go aside."""
+    """Whether two run configs train the same controller: the execution-only settings (config.EXECUTION_ONLY_OVERRIDES:
+    the device, and whether the PPO update ran vmapped, captured as one CUDA graph or compiled, the same computation)
+    and where its files go aside."""
 
     def kept(cfg) -> dict:
         resolved = OmegaConf.to_container(from_yaml_text(to_yaml(cfg), "a run config"))
-        for key in UPDATE_LAUNCH_KEYS:
+        for key in UPDATE_KEYS:
             resolved["ppo"].pop(key, None)
         return {k: v for k, v in resolved.items() if k not in ("device", "log_root", "resume", "save_interval")}
 
