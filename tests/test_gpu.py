@@ -100,6 +100,9 @@ def test_captured_update_matches_eager_update(arch, compiled):
         want = eager_update()
         graphs.append(graph_update.graph)
         assert len(got) == len(want) == 1  # one dict of losses per learner
+        # first the KL-adaptive rate: where an epoch's KL lies near a threshold, rounding alone can multiply or
+        # divide one side's rate by 1.5, and then the losses differ by more than rounding
+        assert captured.alg.learning_rate == pytest.approx(eager.alg.learning_rate), (it, "learning rate")
         for key in want[0]:
             assert got[0][key] == pytest.approx(want[0][key], rel=1e-3, abs=1e-5), key
         # within 5 % of how far the eager update moved each tensor so far: cuBLAS may pick other kernels under

@@ -10,11 +10,15 @@ uncompiled twin get the same rollouts for 4 updates; the compiled one runs as
   graph;
 - ``inductor_captured``: Inductor, captured (what ``ppo.compile_update=true`` with ``ppo.cuda_graph_update`` runs);
 - ``inductor_captured_contiguous_params``: the same with each parameter passed as a contiguous copy (the update's
-  parameters are strided views of one buffer; the decentralized controller's are not contiguous per learner).
+  parameters are strided views of one buffer; the decentralized controller's are not contiguous per learner);
+- ``inductor_captured_fixed_schedule``: Inductor, captured, with a constant learning rate (ppo.schedule=fixed, as the
+  paper profile trains). The other ways use the KL-adaptive rate, which is multiplied or divided by 1.5 where an
+  epoch's KL crosses a threshold: a rounding difference near a threshold changes the rate itself, and the
+  decentralized controller's rate follows the largest of six legs' KLs.
 
-Per update it records the losses of both and the largest parameter difference relative to how far the twin's
-parameters moved, so that a mismatch can be put on Inductor's kernels, on the trace, on the capture or on the
-strided parameters.
+Per update it records the losses and learning rates of both and the largest parameter difference relative to how
+far the twin's parameters moved, so that a mismatch can be put on Inductor's kernels, on the trace, on the capture,
+on the strided parameters or on the adaptive rate's thresholds.
 """
 
 import copy
@@ -35,18 +39,27 @@ from test_policies import DummyHexEnv, runner_for  # noqa: E402
 
 from hexnewton.rl.batched_update import BatchedUpdate  # noqa: E402
 
-WAYS = {  # name: (torch.compile's backend, captured as a CUDA graph, parameters passed as contiguous copies)
-    "inductor_eager": ("inductor", False, False),
-    "aot_eager_captured": ("aot_eager", True, False),
-    "inductor_captured": ("inductor", True, False),
-    "inductor_captured_contiguous_params": ("inductor", True, True),
+WAYS = {  # name: (torch.compile's backend, captured as a CUDA graph, contiguous parameter copies, ppo.schedule)
+    "inductor_eager": ("inductor", False, False, "adaptive"),
+    "aot_eager_captured": ("aot_eager", True, False, "adaptive"),
+    "inductor_captured": ("inductor", True, False, "adaptive"),
+    "inductor_captured_contiguous_params": ("inductor", True, True, "adaptive"),
+    "inductor_captured_fixed_schedule": ("inductor", True, False, "fixed"),
 }
 
 
-def compare(arch: str, backend: str, captured: bool, contiguous: bool, device: str, updates: int = 4) -> list[dict]:
+def compare(
+    arch: str, backend: str, captured: bool, contiguous: bool, schedule: str, device: str, updates: int = 4
+) -> list[dict]:
     torch.manual_seed(0)
     runner = runner_for(
-        arch, "ippo", DummyHexEnv(num_envs=256, device=device), device=device, num_learning_epochs=3, num_mini_batches=1
+        arch,
+        "ippo",
+        DummyHexEnv(num_envs=256, device=device),
+        device=device,
+        num_learning_epochs=3,
+        num_mini_batches=1,
+        schedule=schedule,
     )
     twin = copy.deepcopy(runner)
     compile_fn, torch.compile = torch.compile, functools.partial(torch.compile, backend=backend)
@@ -71,6 +84,7 @@ def compare(arch: str, backend: str, captured: bool, contiguous: bool, device: s
             {
                 "update": it,
                 "losses": {k: [float(got[k]), float(want[k])] for k in want},
+                "learning_rate": [runner.alg.learning_rate, twin.alg.learning_rate],
                 "largest_parameter_difference": apart,
                 "twin_moved_at_most": moved,
             }
@@ -84,9 +98,9 @@ def main(argv: list[str]) -> int:
     name = torch.cuda.get_device_name() if device == "cuda" else "cpu"
     record = {"device": name, "torch": torch.__version__, "date": time.strftime("%Y-%m-%d")}
     for arch in ("centralized", "decentralized"):
-        for way, (backend, captured, contiguous) in WAYS.items():
+        for way, (backend, captured, contiguous, schedule) in WAYS.items():
             try:
-                record[f"{arch}/{way}"] = compare(arch, backend, captured, contiguous, device)
+                record[f"{arch}/{way}"] = compare(arch, backend, captured, contiguous, schedule, device)
             except Exception as error:  # a diagnosis: record what failed and go on with the next way
                 record[f"{arch}/{way}"] = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
             print(arch, way, json.dumps(record[f"{arch}/{way}"])[:400], flush=True)
