@@ -120,7 +120,7 @@ class DummyHexEnv(VecEnv):
 
 
 def runner_for(arch, mode, env, leg_matmul="batched", device="cpu", **ppo_overrides):
-    from hexnewton.rl.training import rsl_rl_config
+    from hexnewton.rl.policies import rsl_rl_config
 
     policy = OmegaConf.merge(OmegaConf.structured(PolicyCfg), {"leg_matmul": leg_matmul})
     cfg = OmegaConf.create(

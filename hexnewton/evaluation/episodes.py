@@ -121,7 +121,7 @@ def load_actor(checkpoint: str | Path, obs_template, device: str) -> torch.nn.Mo
     """The actor of a checkpoint as an rsl-rl model in eval mode (no environment needed)."""
     from rsl_rl.utils import resolve_callable
 
-    from hexnewton.rl.training import rsl_rl_config
+    from hexnewton.rl.policies import rsl_rl_config
 
     data = read_checkpoint(checkpoint)
     cfg = from_yaml_text(data["infos"]["config_yaml"], str(checkpoint))

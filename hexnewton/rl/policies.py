@@ -10,16 +10,18 @@ work unchanged.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
 import torch.nn as nn
+from omegaconf import DictConfig, OmegaConf
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import EmpiricalNormalization, GaussianDistribution
 from rsl_rl.utils import resolve_callable, resolve_nn_activation
 from tensordict import TensorDict
 
-from hexnewton.config import LEG_MATMULS
+from hexnewton.config import LEG_MATMULS, UPDATE_KEYS
 from hexnewton.errors import ConfigError
 from hexnewton.layout import ACTOR_TERMS, ObservationLayout, leg_input_indices
 from hexnewton.robot import LEG_NAMES
@@ -259,6 +261,31 @@ def model_spec(arch: str, graph: str, mode: str, policy_cfg) -> tuple[dict, dict
         critic = {"class_name": "rsl_rl.models:MLPModel", **common}
         return actor, critic, {"actor": ["policy"], "critic": ["policy", "privileged"]}
     raise ConfigError(f"unknown mode '{mode}'; accepted: ['ctde', 'ippo']")
+
+
+def rsl_rl_config(cfg: DictConfig) -> dict:
+    """The dict rsl-rl's runner and PPO expect (a fresh copy; rsl-rl pops keys from what it is given): model_spec's
+    models and PPOCfg without hexnewton's own keys. Needs no simulator."""
+    actor, critic, obs_groups = model_spec(cfg.arch, cfg.graph, cfg.mode, cfg.policy)
+    ppo = OmegaConf.to_container(cfg.ppo)
+    num_steps = ppo.pop("num_steps_per_env")
+    for key in UPDATE_KEYS:  # hexnewton's, not rsl-rl's
+        ppo.pop(key, None)
+    ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
+    use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
+    algorithm = {"class_name": "hexnewton.rl.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
+    return copy.deepcopy(
+        {
+            "num_steps_per_env": num_steps,
+            "save_interval": cfg.save_interval,
+            "obs_groups": obs_groups,
+            "algorithm": algorithm,
+            "actor": actor,
+            "critic": critic,
+            "run_name": cfg.run_name,
+            "check_for_nan": False,  # the environment's non-finite guard resets such envs itself
+        }
+    )
 
 
 def build_actor_for_benchmark(arch: str, batch: int, device: str, cfg) -> tuple[nn.Module, TensorDict]:

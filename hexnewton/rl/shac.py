@@ -49,7 +49,8 @@ from tensordict import TensorDict
 from hexnewton.config import PerturbCfg, to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.checkpoints import CHECKPOINT_FORMAT, atomic_torch_save, non_finite_parameters, read_checkpoint
-from hexnewton.rl.training import PROGRESS_EPISODE_COLUMNS, checkpoint_identity, describe, rsl_rl_config
+from hexnewton.rl.policies import rsl_rl_config
+from hexnewton.rl.training import PROGRESS_EPISODE_COLUMNS, checkpoint_identity, describe
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.sim.differentiable import DifferentiableCfg, DifferentiableHexapod, base_progress
 from hexnewton.sim.geometry import rotate_vectors

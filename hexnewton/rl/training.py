@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import torch
 import warp as wp
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.profiler import record_function
 
-from hexnewton.config import UPDATE_KEYS, to_yaml
+from hexnewton.config import to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.batched_rollout import learner_groups
 from hexnewton.rl.batched_update import DISCARDED, BatchedUpdate, batching_problem
@@ -41,33 +41,9 @@ from hexnewton.rl.checkpoints import (
     non_finite_parameters,
     read_checkpoint,
 )
-from hexnewton.rl.policies import model_spec
+from hexnewton.rl.policies import rsl_rl_config
 from hexnewton.sim.env import HexapodEnv
 from hexnewton.sim.kernels import REWARD_TERMS, STAT_NAMES
-
-
-def rsl_rl_config(cfg: DictConfig) -> dict:
-    """The dict rsl-rl's runner and PPO expect (a fresh copy; rsl-rl pops keys from what it is given)."""
-    actor, critic, obs_groups = model_spec(cfg.arch, cfg.graph, cfg.mode, cfg.policy)
-    ppo = OmegaConf.to_container(cfg.ppo)
-    num_steps = ppo.pop("num_steps_per_env")
-    for key in UPDATE_KEYS:  # hexnewton's, not rsl-rl's
-        ppo.pop(key, None)
-    ppo.pop("adam_eps", None)  # set on the optimizer by HexRunner
-    use_ippo = cfg.arch == "decentralized" and cfg.mode == "ippo"
-    algorithm = {"class_name": "hexnewton.rl.ippo:IPPO" if use_ippo else "rsl_rl.algorithms:PPO", **ppo}
-    return copy.deepcopy(
-        {
-            "num_steps_per_env": num_steps,
-            "save_interval": cfg.save_interval,
-            "obs_groups": obs_groups,
-            "algorithm": algorithm,
-            "actor": actor,
-            "critic": critic,
-            "run_name": cfg.run_name,
-            "check_for_nan": False,  # the environment's non-finite guard resets such envs itself
-        }
-    )
 
 
 def checkpoint_identity(cfg: DictConfig) -> dict:

@@ -1,6 +1,9 @@
 """On a CUDA machine: where the compiled PPO update leaves the uncompiled one, per architecture and way of running.
 
-    python tools/offline_gpu/compiled_update_check.py out=/tmp/hx/bench/compiled_update_check.json [device=cpu]
+    python tools/offline_gpu/compiled_update_check.py out=/tmp/hx/bench/compiled_update_check.json [device=cpu] \
+        [archs=decentralized,centralized] [ways=inductor_captured,...]
+
+It needs torch, rsl-rl and hexnewton's policies, not the simulator (no Warp or Newton).
 
 For each architecture, one learner of the GPU test's shape (256 dummy envs, 3 epochs x 1 minibatch) and an eager,
 uncompiled twin get the same rollouts for 4 updates; the compiled one runs as
@@ -95,17 +98,23 @@ def compare(
 def main(argv: list[str]) -> int:
     args = dict(a.split("=", 1) for a in argv)
     out, device = Path(args.get("out", "compiled_update_check.json")), args.get("device", "cuda")
+    archs = args.get("archs", "decentralized,centralized").split(",")
+    ways = args.get("ways", ",".join(WAYS)).split(",")
+    unknown = sorted(set(ways) - set(WAYS))
+    if unknown:
+        print(f"unknown ways {unknown}; accepted: {list(WAYS)}", file=sys.stderr)
+        return 2
     name = torch.cuda.get_device_name() if device == "cuda" else "cpu"
     record = {"device": name, "torch": torch.__version__, "date": time.strftime("%Y-%m-%d")}
-    for arch in ("centralized", "decentralized"):
-        for way, (backend, captured, contiguous, schedule) in WAYS.items():
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for arch in archs:
+        for way in ways:
             try:
-                record[f"{arch}/{way}"] = compare(arch, backend, captured, contiguous, schedule, device)
+                record[f"{arch}/{way}"] = compare(arch, *WAYS[way], device)
             except Exception as error:  # a diagnosis: record what failed and go on with the next way
                 record[f"{arch}/{way}"] = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
             print(arch, way, json.dumps(record[f"{arch}/{way}"])[:400], flush=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=1))
+            out.write_text(json.dumps(record, indent=1))  # after each way, so that a cut-off run keeps what it did
     return 0
 
 
