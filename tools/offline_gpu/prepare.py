@@ -13,6 +13,8 @@ skipping what is already current.
 3. What each call carries: the site tarball cut into ``.gpu/call1 .. callN``, each small enough to travel beside the
    working tree (which every call carries, and which grows with committed results), the last call with ``.gpu/x3``
    and ``.gpu/warp_cache``; the plan is printed, call by call.
+4. ``.gpu/policy_kit``: the pure-Python packages that run the policies and the PPO update without the simulator, for
+   one short call (POLICY_KIT_COMMAND) when there is no time for the site's calls.
 
 ``pack-wheels.sh`` empties ``.gpu/`` first (``rm -rf .gpu``): anything else kept there (files brought back from a
 GPU, resume checkpoints) is moved to ``.gpu_kept/`` for the packing and back after it. (A checkout once had
@@ -87,15 +89,15 @@ def packed_distributions() -> list[str]:
     return [*WHEEL_DISTRIBUTIONS, *pure_python_distributions()]
 
 
-def pack_pure_python(out: str | Path) -> None:
-    """A gzipped tar of the installed files of pure_python_distributions() (their modules and dist-info), laid out
-    as in site-packages: what install.sh unpacks into the GPU machine's site."""
+def pack_pure_python(out: str | Path, names: list[str] | None = None) -> None:
+    """A gzipped tar of the installed files of ``names`` (default pure_python_distributions(); their modules and
+    dist-info), laid out as in site-packages: what install.sh unpacks into the GPU machine's site."""
     import tarfile
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tarfile.open(out, "w:gz") as tar:
-        for name in pure_python_distributions():
+        for name in names or pure_python_distributions():
             dist = importlib.metadata.distribution(name)
             for file in dist.files or []:
                 if "__pycache__" in file.parts or file.parts[0] == ".." or file.suffix == ".pyc":
@@ -105,8 +107,33 @@ def pack_pure_python(out: str | Path) -> None:
                     tar.add(path, arcname=str(file))
 
 
-# what pack_wheels.sh, build_site.sh and precompile.py write into .gpu/ (their parts and work files)
-GENERATED = re.compile(r"(p\d+|x\d+|call\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json)")
+POLICY_KIT = ("rsl-rl-lib", "tensordict", "pyvers", "cloudpickle", "GitPython", "gitdb", "smmap")
+"""The pure-Python distributions that, with x3's, let a GPU machine run hexnewton's policies and PPO update without
+the simulator (no Warp, Newton or MuJoCo): tools/offline_gpu/compiled_update_check.py and the update's tests in
+tests/test_gpu.py, in one call of about 2 MiB instead of the site's ten."""
+
+
+def policy_kit_distributions() -> list[str]:
+    return [*POLICY_KIT, *pure_python_distributions()]
+
+
+def pack_policy_kit(gpu_dir: Path) -> Path:
+    """``.gpu/policy_kit/policy_site.tgz``: policy_kit_distributions() as site-packages, for the one-call command
+    that prepare prints."""
+    out = gpu_dir / "policy_kit" / "policy_site.tgz"
+    pack_pure_python(out, policy_kit_distributions())
+    return out
+
+
+POLICY_KIT_COMMAND = (
+    "mkdir -p /tmp/ps && tar xzf .gpu/policy_kit/policy_site.tgz -C /tmp/ps && export PYTHONPATH=/tmp/ps:$PWD && "
+    "python3 tools/offline_gpu/compiled_update_check.py out=$OUT/compiled_update_check.json && "
+    'python3 -m pytest -q -rxX tests/test_gpu.py -k "captured_update or concurrent_replays"'
+)
+"""What one call carrying .gpu/policy_kit runs on a GPU machine (the device tool's $OUT comes back)."""
+
+# what pack_wheels.sh, build_site.sh, precompile.py and pack_policy_kit write into .gpu/ (their parts and work files)
+GENERATED = re.compile(r"(p\d+|x\d+|call\d+|warp_cache|wheels|wheels\.tar|part\.\d+|versions\.json|policy_kit)")
 
 
 def packing_stamp() -> dict[str, str]:
@@ -367,6 +394,7 @@ def main(argv: list[str]) -> int:
         print(f"packing the site parts ({reason})")
         pack_site(gpu_dir, stamp)
     run_step([sys.executable, "tools/offline_gpu/precompile.py"], "kernel cache")
+    kit = pack_policy_kit(gpu_dir)
     tree = tree_bytes()
     plan = split_for_calls(gpu_dir, tree)
     installs = len(plan)
@@ -378,6 +406,10 @@ def main(argv: list[str]) -> int:
         mib = sum(folder_bytes(REPO / path) for path in carry) / 2**20
         print(f"  call {n}: carry {json.dumps(carry)} ({mib:.1f} MiB): {command}")
     print("  then: bash tools/offline_gpu/phases.sh wait 560, call after call")
+    print(
+        f"or, without the simulator (the PPO update's checks), one call: carry "
+        f'[".gpu/policy_kit"] ({kit.stat().st_size / 2**20:.1f} MiB): {POLICY_KIT_COMMAND}'
+    )
     return 0
 
 

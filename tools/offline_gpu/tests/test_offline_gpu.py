@@ -511,6 +511,28 @@ def test_pure_python_part_carries_what_the_installed_omegaconf_requires(tmp_path
     assert not any("__pycache__" in name for name in names)
 
 
+def test_the_policy_kit_builds_and_updates_a_learner_without_the_simulator(tmp_path):
+    """.gpu/policy_kit carries rsl-rl, tensordict and the pure-Python packages they and omegaconf need, and what its
+    one call runs (the compiled-update check and the update's GPU tests) imports no Warp, Newton or MuJoCo: a learner
+    is built and updated here with none of them loaded."""
+    prepare = load_tool("prepare")
+    tops = {name.split("/")[0] for name in _names(prepare.pack_policy_kit(tmp_path).read_bytes())}
+    assert {"rsl_rl", "tensordict", "cloudpickle", "git", "omegaconf", "yaml"} <= tops
+    probe = """
+import sys
+sys.path[:0] = ["tests", "tools/offline_gpu"]
+from compiled_update_check import compare
+rows = compare("decentralized", "aot_eager", False, False, "fixed", "cpu", updates=1)
+assert rows[0]["largest_parameter_difference"] <= 0.05 * rows[0]["twin_moved_at_most"] + 1e-6, rows
+loaded = sorted({m.split(".")[0] for m in sys.modules} & {"warp", "newton", "mujoco", "mujoco_warp"})
+print("simulator modules loaded:", loaded)
+assert not loaded
+"""
+    result = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "simulator modules loaded: []" in result.stdout
+
+
 def test_prepare_keeps_what_pack_wheels_would_delete(tmp_path, monkeypatch):
     """pack-wheels.sh starts with `rm -rf .gpu`: files brought back from a GPU survive the packing."""
     prepare = load_tool("prepare")
