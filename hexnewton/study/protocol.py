@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from hexnewton.cli import package_versions, parse_options
 from hexnewton.config import (
     CONFIG_KEYS,
-    UPDATE_KEYS,
+    EXECUTION_ONLY_OVERRIDES,
     from_yaml_text,
     iterations_for,
     to_yaml,
@@ -78,9 +78,13 @@ def same_training(a, b) -> bool:
 
     def kept(cfg) -> dict:
         resolved = OmegaConf.to_container(from_yaml_text(to_yaml(cfg), "a run config"))
-        for key in UPDATE_KEYS:
-            resolved["ppo"].pop(key, None)
-        return {k: v for k, v in resolved.items() if k not in ("device", "log_root", "resume", "save_interval")}
+        for key in (*EXECUTION_ONLY_OVERRIDES, "log_root", "resume", "save_interval"):
+            *parents, leaf = key.split(".")
+            node = resolved
+            for parent in parents:
+                node = node.get(parent, {})
+            node.pop(leaf, None)
+        return resolved
 
     return kept(a) == kept(b)
 

@@ -57,8 +57,8 @@
 #   group_act  a learner group's act per control step at the study's shape (15 learners x 64 envs), batched forward
 #          against vmap's, then the study's layout timed with it (64 x 16 and 128 x 8)
 #   compiled_check  where the compiled PPO update leaves the uncompiled one on CUDA, per architecture: Inductor
-#          uncaptured, the trace alone captured, Inductor captured, and that with contiguous parameters
-#          (tools/offline_gpu/compiled_update_check.py)
+#          uncaptured, the trace alone captured, Inductor captured, that with contiguous parameters, and that at a
+#          constant learning rate (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
