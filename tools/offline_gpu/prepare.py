@@ -52,6 +52,14 @@ OPTIONS = [
         "a folder of an earlier wait's files (hx_small.txz, hx_ckpt.tgz, or their parts) to carry "
         "too, spread over the calls' free room, for `phases.sh restore /tmp/wh` in the last call",
     ),
+    Option(
+        "leave_out",
+        str,
+        None,
+        "committed folders the GPU phases do not read (comma-separated, e.g. results/ablation), taken out of git's "
+        "index and ignored so that every call carries less (the files stay; restore_index=true puts them back)",
+    ),
+    Option("restore_index", bool, False, "only put back into git's index what an earlier leave_out= took out"),
 ]
 # what the site parts hold: pack-wheels.sh's packages (x1, x2) and build_site.sh's pure-Python ones (x3: these,
 # with what omegaconf requires at run time as its installed metadata says, pure_python_distributions())
@@ -240,6 +248,69 @@ def tree_bytes(repo: Path = REPO) -> int:
     return sum(TAR_BLOCK + -(-size // TAR_BLOCK) * TAR_BLOCK for size in sizes)
 
 
+LEFT_OUT_RECORD = ".gpu/left_out.json"
+"""What ``leave_out=`` took out of git's index, for ``restore_index=true``."""
+EXCLUDE_MARK = "# left out of the GPU calls by tools/offline_gpu/prepare.py leave_out= (restore_index=true removes)"
+
+
+def _git(repo: Path, *args: str) -> str:
+    return subprocess.run(["git", *args], cwd=repo, check=True, capture_output=True, text=True).stdout
+
+
+def _exclude_file(repo: Path) -> Path:
+    return repo / _git(repo, "rev-parse", "--git-path", "info/exclude").strip()
+
+
+def leave_out_of_tree(paths: list[str], repo: Path = REPO) -> None:
+    """Take ``paths`` (committed folders no GPU phase reads) out of git's index and ignore them in
+    ``.git/info/exclude``, so that the working tree every device call carries (the files git tracks or would track)
+    leaves them out; their files stay on disk and in the commits. ``restore_index`` puts them back. Refused while
+    anything else is staged (the restore resets these paths' index entries to the last commit) or for a path git
+    does not track."""
+    if (repo / LEFT_OUT_RECORD).exists():
+        raise ConfigError(f"{LEFT_OUT_RECORD} says folders are left out already: restore_index=true first")
+    if _git(repo, "diff", "--cached", "--name-only").strip():
+        raise ConfigError("leave_out: git's index holds staged changes; commit or unstage them first")
+    for path in paths:
+        if not _git(repo, "ls-files", "--", path).strip():
+            raise ConfigError(
+                f"leave_out: {path} holds no file git tracks (give committed folders, e.g. results/ablation)"
+            )
+    _git(repo, "rm", "-r", "-q", "--cached", "--", *paths)
+    exclude = _exclude_file(repo)
+    exclude.parent.mkdir(parents=True, exist_ok=True)
+    lines = exclude.read_text().splitlines() if exclude.exists() else []
+    lines += [EXCLUDE_MARK, *(f"/{path.strip('/')}/" for path in paths)]
+    exclude.write_text("\n".join(lines) + "\n")
+    record = repo / LEFT_OUT_RECORD
+    record.parent.mkdir(parents=True, exist_ok=True)
+    record.write_text(json.dumps(paths))
+    print(
+        f"left out of the calls' working tree (still on disk; put back with restore_index=true before committing: "
+        f"git status shows them deleted): {', '.join(paths)}"
+    )
+
+
+def restore_index(repo: Path = REPO) -> list[str]:
+    """Undo ``leave_out_of_tree``: the left-out folders back into git's index as committed, their lines out of
+    ``.git/info/exclude``. Returns the folders put back (none if nothing was left out)."""
+    record = repo / LEFT_OUT_RECORD
+    if not record.exists():
+        return []
+    paths = json.loads(record.read_text())
+    _git(repo, "reset", "-q", "--", *paths)
+    exclude = _exclude_file(repo)
+    if exclude.exists():
+        lines = exclude.read_text().splitlines()
+        if EXCLUDE_MARK in lines:
+            start = lines.index(EXCLUDE_MARK)
+            lines = lines[:start] + lines[start + 1 + len(paths) :]
+        exclude.write_text("".join(f"{line}\n" for line in lines))
+    record.unlink()
+    print(f"put back into git's index: {', '.join(paths)}")
+    return paths
+
+
 def folder_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else 0
 
@@ -375,6 +446,10 @@ def call_commands(plan: list[list[str]], installs: int, resumed: bool) -> list[s
 
 def main(argv: list[str]) -> int:
     own, _ = parse_options(argv, OPTIONS)
+    if own["restore_index"]:
+        if not restore_index():
+            print("nothing was left out: git's index is as it was")
+        return 0
     force = own["force"]
     gpu_dir = REPO / ".gpu"
     stamp = packing_stamp()
@@ -395,6 +470,8 @@ def main(argv: list[str]) -> int:
         pack_site(gpu_dir, stamp)
     run_step([sys.executable, "tools/offline_gpu/precompile.py"], "kernel cache")
     kit = pack_policy_kit(gpu_dir)
+    if own["leave_out"]:
+        leave_out_of_tree([path.strip("/") for path in own["leave_out"].split(",") if path.strip("/")])
     tree = tree_bytes()
     plan = split_for_calls(gpu_dir, tree)
     installs = len(plan)

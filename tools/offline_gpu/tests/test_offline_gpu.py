@@ -474,6 +474,57 @@ def test_prepare_packs_again_only_when_the_parts_are_missing_or_of_other_version
     assert prepare.why_pack_again(gpu, stamp) is None
 
 
+def _git_repo(root: Path) -> Path:
+    """A committed repository: results/ablation and results/study with a file each, and code."""
+    for name, text in {"results/ablation/a.csv": "1\n", "results/study/s.csv": "2\n", "code.py": "x = 1\n"}.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(text)
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q"], cwd=root, check=True)
+    subprocess.run(["git", "add", "."], cwd=root, check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "c"], cwd=root, check=True)
+    return root
+
+
+def _carried(repo: Path) -> set[str]:
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=repo, check=True, capture_output=True
+    ).stdout.decode()
+    return set(listed.split())
+
+
+def test_leave_out_shrinks_what_the_calls_carry_and_restore_puts_the_index_back(tmp_path):
+    """A left-out folder is neither tracked nor untracked-not-ignored (what a device call carries), its files stay
+    on disk, and restore_index leaves the repository as committed, the exclude file as it was."""
+    prepare = load_tool("prepare")
+    repo = _git_repo(tmp_path)
+    (repo / ".git" / "info").mkdir(exist_ok=True)
+    (repo / ".git" / "info" / "exclude").write_text("/.gpu/\n")
+    before = prepare.tree_bytes(repo)
+    prepare.leave_out_of_tree(["results/ablation"], repo)
+    assert _carried(repo) == {"results/study/s.csv", "code.py"}
+    assert prepare.tree_bytes(repo) < before and (repo / "results/ablation/a.csv").read_text() == "1\n"
+    with pytest.raises(ConfigError, match="left out already"):
+        prepare.leave_out_of_tree(["results/study"], repo)
+    assert prepare.restore_index(repo) == ["results/ablation"]
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True, text=True).stdout
+    assert status == "" and _carried(repo) == {"results/ablation/a.csv", "results/study/s.csv", "code.py"}
+    assert (repo / ".git" / "info" / "exclude").read_text() == "/.gpu/\n"
+    assert prepare.restore_index(repo) == []
+
+
+def test_leave_out_refuses_untracked_folders_and_a_staged_index(tmp_path):
+    prepare = load_tool("prepare")
+    repo = _git_repo(tmp_path)
+    with pytest.raises(ConfigError, match="results/nothing holds no file git tracks"):
+        prepare.leave_out_of_tree(["results/nothing"], repo)
+    (repo / "code.py").write_text("x = 2\n")
+    subprocess.run(["git", "add", "code.py"], cwd=repo, check=True)
+    with pytest.raises(ConfigError, match="staged changes"):
+        prepare.leave_out_of_tree(["results/ablation"], repo)
+    assert "results/ablation/a.csv" in _carried(repo)
+
+
 def test_prepare_refuses_before_packing_when_a_packed_distribution_is_not_installed(monkeypatch):
     prepare = load_tool("prepare")
     stamp = dict(prepare.packing_stamp(), omegaconf="not installed")
