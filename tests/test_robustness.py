@@ -134,6 +134,34 @@ def test_a_grid_of_several_studies_compares_the_neighbour_graphs_each_study_trai
         robustness.main([f"study={study},{study}", f"out={tmp_path / 'twice'}", "perturbations=delay", "device=cpu"])
 
 
+def test_a_resumed_grid_keeps_the_cards_that_evaluated_it_and_refuses_other_cell_settings(tmp_path):
+    """Resuming records a card only where it evaluated cells (the report names each), and a call whose episodes or
+    steps differ from the grid's is refused, naming both, before anything is evaluated."""
+    import json
+
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    study, out = _small_study(tmp_path), tmp_path / "grid"
+    base = [f"study={study}", f"out={out}", "episodes=2", "steps=5", "device=cpu"]
+    assert robustness.main([*base, "perturbations=delay"]) == 0
+    record = json.loads((out / "robustness.json").read_text())
+    assert [e["card"] for e in record["evaluations"]] == ["cpu"]
+    record["evaluations"] = [{"card": "NVIDIA H200", "date": "2026-12-23"}]  # as if a GPU had evaluated these cells
+    (out / "robustness.json").write_text(json.dumps(record))
+    assert robustness.main([*base, "perturbations=delay"]) == 0  # nothing to evaluate: no card added
+    assert json.loads((out / "robustness.json").read_text())["evaluations"] == record["evaluations"]
+    assert robustness.main([*base, "perturbations=delay,mass"]) == 0  # the mass levels evaluated here
+    cards = [e["card"] for e in json.loads((out / "robustness.json").read_text())["evaluations"]]
+    assert cards == ["NVIDIA H200", "cpu"]
+    doc = tmp_path / "REPORT.md"
+    assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
+    assert "evaluated on NVIDIA H200 (2026-12-23), cpu (" in doc.read_text()
+    before = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")}
+    with pytest.raises(ConfigError, match=r"made with episodes=2; this call asks for episodes=3: give it another out="):
+        robustness.main([f"study={study}", f"out={out}", "episodes=3", "steps=5", "device=cpu", "perturbations=push"])
+    assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
+    assert not (out / "eval" / "push_0.5").exists()
+
+
 def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
     robustness = importlib.import_module("hexnewton.study.robustness")
     from hexnewton.study.options import PERTURBATION_NAMES
@@ -176,6 +204,16 @@ def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_gri
     rows = [r for r in table if r["arch"] == "centralized"]
     assert half_fall_level(rows, (1.0, 0.75, 0.5)) == pytest.approx(1.0 + (0.5 - 0.2) / (0.8 - 0.2) * (0.5 - 1.0))
     assert half_fall_level([r for r in rows if r["level"] == "1.0"], (1.0, 0.75, 0.5)) is None
+    # a threshold between the levels is said as one; half falling already at the first level is not
+    from hexnewton.study.robustness import PERTURBATIONS, half_fall_sentence
+
+    weakness = PERTURBATIONS["weakness"]
+    assert half_fall_sentence(rows, weakness) == f"half the episodes fall at 0.75 ({weakness.unit})."
+    at_once = [dict(r, fall_share=1.0) if r["level"] == "1.0" else r for r in rows]
+    assert half_fall_sentence(at_once, weakness).startswith(
+        "half the episodes fall already at the grid's first level, 1.0 (100% of them), so the falls do not tell"
+    )
+    assert half_fall_sentence([r for r in rows if r["level"] == "1.0"], weakness).endswith("at no level of the grid.")
 
 
 def test_the_findings_keep_the_levels_that_survive_the_false_discovery_correction_with_their_direction():

@@ -188,6 +188,48 @@ def simulator_limit(args: dict, ground: dict) -> int:
     return args["envs_per_simulator"] if plane else min(args["envs_per_simulator"], SORTED_CONTACTS_MAX_ENVS)
 
 
+CELL_SETTINGS = ("profile", "swap", "study", "eval_terrain", "episodes", "steps")
+"""What a grid's result files depend on beside the controller and the level: a grid resumes only with these as it was
+started (the device, the perturbations asked for and how many envs share a simulator may change)."""
+
+
+def write_grid_record(out: Path, meta: dict) -> None:
+    (out / "robustness.json").write_text(json.dumps(meta, indent=1, default=str))
+
+
+def grid_record(out: Path, meta: dict) -> dict:
+    """The record ``robustness.json`` of the grid in ``out`` for this call's settings ``meta``, written: a new grid's,
+    or the existing one's with this call's options, refused if a setting of CELL_SETTINGS differs from the grid's.
+    ``evaluations`` lists the cards (and dates) that evaluated cells; a call that evaluates nothing adds none."""
+    path = out / "robustness.json"
+    old = json.loads(path.read_text()) if path.is_file() else None
+    if old is None:
+        evaluations = []
+    else:
+        as_written = lambda value: json.loads(json.dumps(value, default=str))  # noqa: E731  (lists, None, paths)
+        differ = [key for key in CELL_SETTINGS if as_written(old.get(key)) != as_written(meta.get(key))]
+        if differ:
+            theirs = ", ".join(f"{key}={old.get(key)}" for key in differ)
+            ours = ", ".join(f"{key}={meta.get(key)}" for key in differ)
+            raise ConfigError(
+                f"{out} holds a robustness grid made with {theirs}; this call asks for {ours}: give it another out= "
+                "or the grid's own settings"
+            )
+        # a grid recorded before the record listed its evaluations: one card and date
+        evaluations = old.get("evaluations") or ([{"card": old["card"], "date": old["date"]}] if "card" in old else [])
+    meta = {**meta, "evaluations": evaluations}
+    write_grid_record(out, meta)
+    return meta
+
+
+def evaluated_on(meta: dict) -> str:
+    """The cards and dates that evaluated a grid's cells, for its report."""
+    evaluations = meta.get("evaluations") or ([{"card": meta["card"], "date": meta["date"]}] if "card" in meta else [])
+    if not evaluations:
+        return "an unrecorded device"
+    return ", ".join(f"{e['card']} ({e['date']})" for e in evaluations)
+
+
 def run_grid(args: dict) -> Path:
     """Evaluate every controller of ``args['study']`` at every level of the perturbations asked for, skipping the
     cells whose result files are there; write the summary. The levels of a perturbation share a simulator, side by
@@ -200,8 +242,8 @@ def run_grid(args: dict) -> Path:
     controllers, profile, swap = grid_controllers(studies, args["train_terrains"])
     how = profiles.evaluation_settings(profile, swap)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"profile": profile, "swap": swap, **args, "card": card_name(args["device"]), "date": str(date.today())}
-    (out / "robustness.json").write_text(json.dumps(meta, indent=1, default=str))
+    meta = grid_record(out, {"profile": profile, "swap": swap, **args})
+    this_call = {"card": card_name(args["device"]), "date": str(date.today())}
     rows, episodes = [], args["episodes"]
     for name in args["perturbations"]:
         perturbation = PERTURBATIONS[name]
@@ -238,6 +280,9 @@ def run_grid(args: dict) -> Path:
                 overrides=profiles.evaluation_terrain(profile, terrain, swap),
                 group_overrides=[perturbation.overrides(level) for level, _ in groups],
             )
+            if this_call not in meta["evaluations"]:  # the grid's record names every card that evaluated cells
+                meta["evaluations"].append(this_call)
+                write_grid_record(out, meta)
             for (level, c), part in zip(groups, parts):
                 path = paths[(level, c["name"])]
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -390,6 +435,21 @@ def half_fall_level(rows: list[dict], levels: tuple) -> float | None:
     return None
 
 
+def half_fall_sentence(rows: list[dict], perturbation) -> str:
+    """Where half the episodes of one kind's ``rows`` fall, said so that a grid whose first level already sees half
+    of them fall (a profile whose gait lets the body touch the ground) is not read as a threshold."""
+    half = half_fall_level(rows, perturbation.levels)
+    if half is None:
+        return "half the episodes fall at no level of the grid."
+    first = next((r for lv in perturbation.levels for r in rows if float(r["level"]) == float(lv)), None)
+    if first is not None and first["fall_share"] >= 0.5:
+        return (
+            f"half the episodes fall already at the grid's first level, {first['level']} ({first['fall_share']:.0%} "
+            "of them), so the falls do not tell this perturbation's levels apart."
+        )
+    return f"half the episodes fall at {half:.3g} ({perturbation.unit})."
+
+
 def kinds_in(table: list[dict]) -> list[str]:
     """The controller kinds of a level table: the two architectures first, then the other neighbour graphs."""
     present = {r["arch"] for r in table}
@@ -463,8 +523,8 @@ def report(out: Path, doc: Path) -> None:
         f"*Generated by `scripts/robustness.py report={out}` from the result files there; edit the generator, not "
         "this file.*",
         "",
-        f"Controllers of {studies} ({meta['profile']} profile), evaluated on {meta.get('card', 'an unrecorded device')}"
-        f" ({meta.get('date', 'date not recorded')}), {meta['episodes']} episodes each per level on "
+        f"Controllers of {studies} ({meta['profile']} profile), evaluated on {evaluated_on(meta)}, "
+        f"{meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
         "side from the same starts, evaluated as their study evaluates. Score: a controller's mean return; mean over "
         "controllers with its 95 % t-interval; falls: the share of episodes in which the body touched the ground or "
@@ -512,11 +572,7 @@ def report(out: Path, doc: Path) -> None:
                         f"{level_label(name, worst['level'])} (score {worst['mean']:.1f})."
                     )
                 else:
-                    half = half_fall_level(rows, perturbation.levels)
-                    lines.append(
-                        f"- {arch}, trained on {terrain}: half the episodes fall at "
-                        + (f"{half:.3g} ({perturbation.unit})." if half is not None else "no level of the grid.")
-                    )
+                    lines.append(f"- {arch}, trained on {terrain}: {half_fall_sentence(rows, perturbation)}")
         lines.append("")
     lines += ["## Figure", "", f"![robustness]({rel / 'robustness.png'})", ""]
     doc.parent.mkdir(parents=True, exist_ok=True)
