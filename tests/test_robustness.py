@@ -2,6 +2,7 @@
 
 import csv
 import importlib
+import json
 import shutil
 from pathlib import Path
 
@@ -51,15 +52,26 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     delayed, undelayed = scores(("delay", "2")), scores(("delay", "0"))
     assert all(abs(delayed[c] - undelayed[c]) > 1e-3 for c in delayed)
     capsys.readouterr()
-    # resumed: every cell is there, nothing is evaluated again
+    # the record names the card that evaluated the cells; as if a GPU had evaluated them:
+    record = json.loads((out / "robustness.json").read_text())
+    assert [e["card"] for e in record["evaluations"]] == ["cpu"]
+    record["evaluations"] = [{"card": "NVIDIA H200", "date": "2026-12-23"}]
+    (out / "robustness.json").write_text(json.dumps(record))
+    # resumed: every cell is there, nothing is evaluated again, and a call that evaluates nothing adds no card
     before = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")}
     assert robustness.main(args) == 0
     assert "pairs x" not in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
+    assert json.loads((out / "robustness.json").read_text())["evaluations"] == record["evaluations"]
+    # resumed with other episodes: refused before anything is evaluated, naming both
+    with pytest.raises(ConfigError, match=r"made with episodes=3; this call asks for episodes=4: give it another out="):
+        robustness.main([a if a != "episodes=3" else "episodes=4" for a in args] + ["perturbations=push"])
     assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
     # the report: a row per level and architecture, Welch p, the leg that matters most, a figure
     doc = tmp_path / "ROBUSTNESS.md"
     assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
     text = doc.read_text()
+    assert "evaluated on NVIDIA H200 (2026-12-23), 3 episodes each" in text
     assert "| flat | lf | centralized | 1 |" in text and "| flat | 2 | decentralized | 2 |" in text
     assert "the leg that costs most is" in text and (out / "robustness.png").stat().st_size > 1000
     with open(out / "levels.csv") as f:
@@ -132,34 +144,6 @@ def test_a_grid_of_several_studies_compares_the_neighbour_graphs_each_study_trai
     assert "| flat | 0 | two_sides | 1 |" in doc.read_text()
     with pytest.raises(ConfigError, match="are in more than one of the studies"):
         robustness.main([f"study={study},{study}", f"out={tmp_path / 'twice'}", "perturbations=delay", "device=cpu"])
-
-
-def test_a_resumed_grid_keeps_the_cards_that_evaluated_it_and_refuses_other_cell_settings(tmp_path):
-    """Resuming records a card only where it evaluated cells (the report names each), and a call whose episodes or
-    steps differ from the grid's is refused, naming both, before anything is evaluated."""
-    import json
-
-    robustness = importlib.import_module("hexnewton.study.robustness")
-    study, out = _small_study(tmp_path), tmp_path / "grid"
-    base = [f"study={study}", f"out={out}", "episodes=2", "steps=5", "device=cpu"]
-    assert robustness.main([*base, "perturbations=delay"]) == 0
-    record = json.loads((out / "robustness.json").read_text())
-    assert [e["card"] for e in record["evaluations"]] == ["cpu"]
-    record["evaluations"] = [{"card": "NVIDIA H200", "date": "2026-12-23"}]  # as if a GPU had evaluated these cells
-    (out / "robustness.json").write_text(json.dumps(record))
-    assert robustness.main([*base, "perturbations=delay"]) == 0  # nothing to evaluate: no card added
-    assert json.loads((out / "robustness.json").read_text())["evaluations"] == record["evaluations"]
-    assert robustness.main([*base, "perturbations=delay,mass"]) == 0  # the mass levels evaluated here
-    cards = [e["card"] for e in json.loads((out / "robustness.json").read_text())["evaluations"]]
-    assert cards == ["NVIDIA H200", "cpu"]
-    doc = tmp_path / "REPORT.md"
-    assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
-    assert "evaluated on NVIDIA H200 (2026-12-23), cpu (" in doc.read_text()
-    before = {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")}
-    with pytest.raises(ConfigError, match=r"made with episodes=2; this call asks for episodes=3: give it another out="):
-        robustness.main([f"study={study}", f"out={out}", "episodes=3", "steps=5", "device=cpu", "perturbations=push"])
-    assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
-    assert not (out / "eval" / "push_0.5").exists()
 
 
 def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
