@@ -231,13 +231,18 @@ def check_same_study(earlier: dict | None, current: dict, out: Path) -> None:
             return training_overrides(before[key] or []) == training_overrides(current[key] or [])
         return before[key] == current[key]
 
-    differ = [k for k in FIXED_SETTINGS if k in before and not same(k)]
+    refuse_other_settings(out, "study", [k for k in FIXED_SETTINGS if k in before and not same(k)], before, current)
+
+
+def refuse_other_settings(out: Path, what: str, differ: list[str], before: dict, current: dict) -> None:
+    """Refuse to resume the ``what`` (a study, a robustness grid) in ``out`` where the settings ``differ`` from those
+    it was started with (``before``; this call's: ``current``), naming both."""
     if differ:
-        was = " ".join(f"{k}={before[k]}" for k in differ)
-        now = " ".join(f"{k}={current[k]}" for k in differ)
+        was = " ".join(f"{k}={before.get(k)}" for k in differ)
+        now = " ".join(f"{k}={current.get(k)}" for k in differ)
         raise ConfigError(
-            f"{out} holds a study made with {was}; this call asks for {now}: give it another out= or "
-            "the study's own settings"
+            f"{out} holds a {what} made with {was}; this call asks for {now}: give it another out= or "
+            f"the {what}'s own settings"
         )
 
 

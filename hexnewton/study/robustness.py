@@ -201,30 +201,28 @@ def grid_record(out: Path, meta: dict) -> dict:
     """The record ``robustness.json`` of the grid in ``out`` for this call's settings ``meta``, written: a new grid's,
     or the existing one's with this call's options, refused if a setting of CELL_SETTINGS differs from the grid's.
     ``evaluations`` lists the cards (and dates) that evaluated cells; a call that evaluates nothing adds none."""
+    from hexnewton.study.protocol import refuse_other_settings
+
     path = out / "robustness.json"
-    old = json.loads(path.read_text()) if path.is_file() else None
-    if old is None:
-        evaluations = []
-    else:
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    if old:
         as_written = lambda value: json.loads(json.dumps(value, default=str))  # noqa: E731  (lists, None, paths)
         differ = [key for key in CELL_SETTINGS if as_written(old.get(key)) != as_written(meta.get(key))]
-        if differ:
-            theirs = ", ".join(f"{key}={old.get(key)}" for key in differ)
-            ours = ", ".join(f"{key}={meta.get(key)}" for key in differ)
-            raise ConfigError(
-                f"{out} holds a robustness grid made with {theirs}; this call asks for {ours}: give it another out= "
-                "or the grid's own settings"
-            )
-        # a grid recorded before the record listed its evaluations: one card and date
-        evaluations = old.get("evaluations") or ([{"card": old["card"], "date": old["date"]}] if "card" in old else [])
-    meta = {**meta, "evaluations": evaluations}
+        refuse_other_settings(out, "robustness grid", differ, old, meta)
+    meta = {**meta, "evaluations": recorded_evaluations(old)}
     write_grid_record(out, meta)
     return meta
 
 
+def recorded_evaluations(meta: dict) -> list[dict]:
+    """The cards and dates a grid's record says evaluated its cells (a record written before it listed them: its one
+    card and date)."""
+    return meta.get("evaluations") or ([{"card": meta["card"], "date": meta["date"]}] if "card" in meta else [])
+
+
 def evaluated_on(meta: dict) -> str:
     """The cards and dates that evaluated a grid's cells, for its report."""
-    evaluations = meta.get("evaluations") or ([{"card": meta["card"], "date": meta["date"]}] if "card" in meta else [])
+    evaluations = recorded_evaluations(meta)
     if not evaluations:
         return "an unrecorded device"
     return ", ".join(f"{e['card']} ({e['date']})" for e in evaluations)
