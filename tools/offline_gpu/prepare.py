@@ -459,6 +459,8 @@ def main(argv: list[str]) -> int:
             f"{', '.join(missing)} not installed here, and the site parts carry them; "
             f'install the project first: pip install -e ".[dev]"'
         )
+    if own["leave_out"]:  # before the packing's minutes: a refusal here costs nothing
+        leave_out_of_tree([path.strip("/") for path in own["leave_out"].split(",") if path.strip("/")])
     reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
     if reason is None:
         print(
@@ -470,8 +472,6 @@ def main(argv: list[str]) -> int:
         pack_site(gpu_dir, stamp)
     run_step([sys.executable, "tools/offline_gpu/precompile.py"], "kernel cache")
     kit = pack_policy_kit(gpu_dir)
-    if own["leave_out"]:
-        leave_out_of_tree([path.strip("/") for path in own["leave_out"].split(",") if path.strip("/")])
     tree = tree_bytes()
     plan = split_for_calls(gpu_dir, tree)
     installs = len(plan)
