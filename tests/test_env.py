@@ -179,7 +179,8 @@ def test_termination_resets_only_that_env():
     _, _, dones, extras = env.step(torch.zeros(3, env.num_actions))
     assert dones.tolist() == [0, 1, 0] and not extras["time_outs"].any()
     assert env.final_episode_buf[1, 3].item() == 3.0  # flip
-    assert env.final_episode_buf[1, 4].item() == 1.0 and env.fell_buf.tolist() == [0, 0, 0]  # a fall, then cleared
+    assert env.final_episode_buf[1, 4].item() == kernels.FALL_FLIPPED  # the fall record: a flip
+    assert env.fell_buf.tolist() == [0, 0, 0]  # cleared by the reset
     # the reset env is standing level again at the spawn height
     assert abs(env.body_poses()[1, 0, 2].item() - (env.stand_height + 0.005)) < 1e-4
     assert torch.allclose(

@@ -210,6 +210,7 @@ def test_a_fall_is_recorded_where_the_paper_profile_does_not_end_the_episode_on_
     up (the drop's rest pose, the body lying on the ground, under zero torques) has not fallen."""
     from hexnewton.evaluation.episodes import run_episodes, summarize
     from hexnewton.sim.env import HexapodEnv
+    from hexnewton.sim.kernels import FALL_FLIPPED, FALL_TOUCHED
 
     def limp(task: str) -> dict:
         env = HexapodEnv(load_config([f"task={task}"]).env, 2, device="cpu")
@@ -218,13 +219,16 @@ def test_a_fall_is_recorded_where_the_paper_profile_does_not_end_the_episode_on_
 
     lying = limp("hexapod_flat_paper")  # the drop's rest pose: the 8.78 kg robot's body is on the ground throughout
     assert list(lying["end_reason"]) == ["time_out", "time_out"] and list(lying["fell"]) == [0, 0]
-    assert summarize(lying)["falls"] == 0
+    assert summarize(lying)["falls"] == 0 and summarize(lying)["flips"] == 0
     env = HexapodEnv(load_config(["task=hexapod_flat_paper"]).env, 2, device="cpu")
     pose, _ = env.root_state()
     pose[0, 2] += 0.1  # env 0 10 cm above its rest pose, clear of the ground: it lands on its body
+    pose[1, 2] += 0.3
+    pose[1, 3:7] = torch.tensor([1.0, 0.0, 0.0, 0.0])  # env 1 upside down: a flip, and the episode goes on
     env.refresh()
     for _ in range(20):
-        env.step(torch.zeros(2, 18))
-    assert env.fell_buf.tolist() == [1, 0]
+        _, _, dones, _ = env.step(torch.zeros(2, 18))
+        assert not dones.any()
+    assert env.fell_buf.tolist()[0] == FALL_TOUCHED and env.fell_buf.tolist()[1] & FALL_FLIPPED
     scaled = limp("hexapod_flat")  # the damped 2.08 kg robot stands on zero torque for 2.4 s
     assert list(scaled["fell"]) == [0, 0] and summarize(scaled)["falls"] == 0

@@ -160,8 +160,8 @@ def test_a_grid_needs_a_study_and_known_perturbations(tmp_path):
         robustness.main([f"report={tmp_path}"])
 
 
-def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_grids_levels():
-    from hexnewton.study.robustness import half_fall_level, level_table
+def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_grids_levels(tmp_path):
+    from hexnewton.study.robustness import cell_result, fall_measure, half_fall_level, level_table
 
     def row(arch, seed, level, falls, guarded, score):
         return {
@@ -172,6 +172,7 @@ def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_gri
             "controller": f"{arch}_s{seed}",
             "episodes": "10",
             "falls": str(falls),
+            "flips": str(falls // 2),
             "guarded_resets": str(guarded),
             "mean_return": str(score),
         }
@@ -188,6 +189,18 @@ def test_falls_count_guarded_resets_and_the_half_fall_level_lies_between_the_gri
     rows = [r for r in table if r["arch"] == "centralized"]
     assert half_fall_level(rows, (1.0, 0.75, 0.5)) == pytest.approx(1.0 + (0.5 - 0.2) / (0.8 - 0.2) * (0.5 - 1.0))
     assert half_fall_level([r for r in rows if r["level"] == "1.0"], (1.0, 0.75, 0.5)) is None
+    # where the body may touch the ground in the gait (the paper's episodes go on on it), a fall is a flip
+    assert [fall_measure(p, swap) for p, swap in (("scaled", []), ("paper", []), ("paper", ["episode"]))] == [
+        "falls",
+        "flips",
+        "falls",
+    ]
+    flips = next(r for r in level_table(summary, "flips") if (r["arch"], r["level"]) == ("centralized", "0.5"))
+    assert flips["fall_share"] == pytest.approx((3 + 2) / 10)
+    # a cell written before flips were recorded is evaluated again where the grid counts them, kept where not
+    old = tmp_path / "old.csv"
+    old.write_text("episode,return,length,distance,mean_velocity,end_reason,fell\n0,1.0,5,0.1,0.2,time_out,1\n")
+    assert cell_result(old, "flips") is None and cell_result(old, "falls")["return"] == [1.0]
     # a threshold between the levels is said as one; half falling already at the first level is not
     from hexnewton.study.robustness import PERTURBATIONS, half_fall_sentence
 

@@ -34,6 +34,7 @@ from hexnewton.rl.training import HexRunner, action_std, seed_everything
 from hexnewton.robot import JOINT_NAMES
 from hexnewton.run_dirs import atomic_write_text
 from hexnewton.sim.env import END_REASONS, HexapodEnv
+from hexnewton.sim.kernels import FALL_FLIPPED
 from hexnewton.sim.scene import SORTED_CONTACTS_MAX_ENVS
 from hexnewton.sim.terrains import import_terrain_module, terrain_names
 
@@ -295,7 +296,8 @@ def run_episodes(
     """Run every env until its first episode ends (or ``max_steps``); return per-env episode results.
 
     Results: ``return``, ``length`` (steps), ``distance`` [m] along +x, ``mean_velocity`` [m/s],
-    ``end_reason`` (name), ``fell`` (1 if the body touched the ground or flipped, whether or not that ended it).
+    ``end_reason`` (name), ``fell`` (1 if the body touched the ground or flipped, whether or not that ended it),
+    ``flipped`` (1 if the body flipped, whether or not that ended it).
     Episodes still running at ``max_steps`` are reported as time-outs so far.
 
     Whether all episodes have ended is read to the host (a synchronisation) only every ``check_every`` steps
@@ -355,13 +357,15 @@ def run_episodes(
     env.warn_if_overflowed()
     r = results.cpu().numpy()
     length = r[:, 1]
+    fall_bits = r[:, 4].astype(int)
     return {
         "return": r[:, 0],
         "length": length,
         "distance": r[:, 2],
         "mean_velocity": r[:, 2] / np.maximum(length, 1) / env.control_dt,
         "end_reason": np.array([END_REASONS.get(int(code), "unknown") for code in r[:, 3]]),
-        "fell": r[:, 4].astype(int),
+        "fell": (fall_bits != 0).astype(int),
+        "flipped": ((fall_bits & FALL_FLIPPED) != 0).astype(int),
     }, rollout
 
 
@@ -379,6 +383,10 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
         "falls": int(np.sum((results["fell"] != 0) & (reasons != "guarded_reset")))
         if "fell" in results
         else int(np.sum((reasons == "body_contact") | (reasons == "flip"))),
+        # a flip, whether or not it ended the episode (None in files written before flips were recorded)
+        "flips": int(np.sum((results["flipped"] != 0) & (reasons != "guarded_reset")))
+        if "flipped" in results
+        else None,
         "self_collisions": int(np.sum(reasons == "self_collision")),
         "time_outs": int(np.sum(reasons == "time_out")),
         "off_terrain": int(np.sum(reasons == "off_terrain")),
@@ -386,15 +394,16 @@ def summarize(results: dict[str, np.ndarray]) -> dict:
     }
 
 
-EPISODE_COLUMNS = ("episode", "return", "length", "distance", "mean_velocity", "end_reason", "fell")
+EPISODE_COLUMNS = ("episode", "return", "length", "distance", "mean_velocity", "end_reason", "fell", "flipped")
 
 
 def summarize_rows(rows: list[dict]) -> dict:
     """:func:`summarize` of an episode CSV's rows (as :func:`write_episode_csv` writes them)."""
     numeric = ("return", "length", "distance", "mean_velocity")
     numbers = {key: np.array([float(r[key]) for r in rows]) for key in numeric}
-    if rows and rows[0].get("fell") not in (None, ""):
-        numbers["fell"] = np.array([int(r["fell"]) for r in rows])
+    for key in ("fell", "flipped"):  # absent from files written before they were recorded
+        if rows and rows[0].get(key) not in (None, ""):
+            numbers[key] = np.array([int(r[key]) for r in rows])
     return summarize({**numbers, "end_reason": np.array([r["end_reason"] for r in rows])})
 
 
@@ -415,6 +424,7 @@ def write_episode_csv(path: str | Path, results: dict[str, np.ndarray]) -> None:
                 f"{results['mean_velocity'][i]:.6f}",
                 results["end_reason"][i],
                 int(results["fell"][i]) if "fell" in results else "",
+                int(results["flipped"][i]) if "flipped" in results else "",
             ]
         )
     atomic_write_text(path, text.getvalue())

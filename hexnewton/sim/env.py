@@ -294,7 +294,7 @@ class HexapodEnv(VecEnv):
         self.episode_return = zeros(n)
         self.spawn_x = zeros(n)
         self.left_terrain = zeros(n, dtype=int)
-        self.fell = zeros(n, dtype=int)  # 1 once the body flipped, or touched the ground after being clear of it
+        self.fell = zeros(n, dtype=int)  # fall bits (kernels.FALL_TOUCHED, FALL_FLIPPED) of the episode so far
         self.body_up = zeros(n, dtype=int)  # 1 once the body was clear of the ground in this episode
         self.perturb = perturbations.build(
             self.group_perturb, self.group_size, self.layout.slices, self.layout.dim, self.control_dt
@@ -311,7 +311,7 @@ class HexapodEnv(VecEnv):
         self.reset_count = zeros(n, dtype=int)
         self.overflow_seen = zeros(2, dtype=int)  # [contacts or constraint rows, height-field cells (triangle pairs)]
         self._overflow_warned = False
-        self.final_episode = zeros(n, 5)  # return, length, distance, end reason, fell
+        self.final_episode = zeros(n, 5)  # return, length, distance, end reason, fall bits
         self.stats = zeros(n // self.group_size, kernels.NUM_STATS)
         self.world_mask = zeros(n + 1, dtype=wp.bool)
         self.articulation_mask = zeros(n, dtype=wp.bool)

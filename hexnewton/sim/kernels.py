@@ -25,6 +25,11 @@ REWARD_TERMS: tuple[str, ...] = (
 here and its value there); a task weights them with ``env.rewards: {name: weight}``."""
 NUM_REWARD_TERMS = len(REWARD_TERMS)
 
+# Bits of an env's fall record (``fell``): the body touched the ground after it was clear of it, the body tilted past
+# a flip; either is recorded whether or not it ends the episode
+FALL_TOUCHED = wp.constant(1)
+FALL_FLIPPED = wp.constant(2)
+
 # Columns of the per-group episode statistics buffer, named by STAT_NAMES
 STAT_EPISODES = wp.constant(0)
 STAT_RETURN = wp.constant(1)
@@ -466,12 +471,12 @@ def evaluate_step_kernel(
     ``any_guarded[0]`` and ``any_done[0]`` (zeroed before the launch) become 1 if some env was guarded, or is
     done, in this step.
 
-    ``fell[env]`` becomes 1 once the body tilts past a flip, or touches the ground after it was clear of it in the
-    episode (``body_up[env]``: an episode that starts from a drop's rest pose, the body lying on the ground, counts a
-    fall only once the robot has stood up), whether or not that ends the episode (the paper's profile ends episodes
-    on neither).
+    ``fell[env]`` records the episode's falls as bits, whether or not they end the episode (the paper's profile ends
+    episodes on neither): FALL_FLIPPED once the body tilts past a flip, FALL_TOUCHED once the body touches the ground
+    after it was clear of it in the episode (``body_up[env]``: an episode that starts from a drop's rest pose, the
+    body lying on the ground, counts a touch only once the robot has stood up).
 
-    ``final_episode[env]`` receives (return, length, distance [m], end reason, fell) of the episode that ends;
+    ``final_episode[env]`` receives (return, length, distance [m], end reason, fall bits) of the episode that ends;
     end reasons: 1 self-collision, 2 body contact, 3 flip, 4 time-out, 5 guarded reset, 6 off the terrain. Off the
     terrain: with ``off_terrain_no_progress`` 0 the root came within 0.5 m of a height map's edge and the episode
     ends there; with 1 the root went past the edge (``left_terrain[env]`` is set), the robot fell onto the catch plane
@@ -520,8 +525,10 @@ def evaluate_step_kernel(
             tilted = up[2] < term_cfg.min_up_z
             touched = term_cfg.body_contact != 0 and on_ground
             flipped = term_cfg.flip != 0 and tilted
-            if tilted or (on_ground and body_up[env] != 0):
-                fell[env] = 1
+            if tilted:
+                fell[env] = fell[env] | FALL_FLIPPED
+            if on_ground and body_up[env] != 0:
+                fell[env] = fell[env] | FALL_TOUCHED
             if not on_ground:
                 body_up[env] = 1
         timed_out = episode_length[env] + 1 >= term_cfg.max_episode_length

@@ -119,6 +119,13 @@ def evaluation_settings(profile: str, swapped: list[str] | tuple[str, ...] = ())
     return PROFILES[other(profile) if "evaluation" in swapped else profile]
 
 
+def body_contact_is_a_fall(profile: str, swapped: list[str] | tuple[str, ...] = ()) -> bool:
+    """Whether a variant's falls count the body touching the ground: where its training ends episodes on body
+    contact (the scaled profile). The paper's episodes go on with the body on the ground, and its controllers' gaits
+    let the body touch it unperturbed, so there a fall is a flip."""
+    return bool(config_for(profile, "flat", swapped).env.terminate_on_body_contact)
+
+
 def evaluation_terrain(profile: str, condition: str, swapped: list[str] | tuple[str, ...] = ()) -> dict:
     """The ground of evaluation ``condition`` (a key of TERRAIN_KINDS) for a variant: the evaluation
     map of tasks/eval_terrains.yaml (its height and seed: ground no controller trained on) laid out as the variant's

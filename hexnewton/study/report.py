@@ -97,6 +97,7 @@ def scores(summary: list[dict], arch: str, eval_terrain: str, train_terrain: str
 
 END_COLUMNS = (
     ("falls", "falls"),
+    ("flips", "flips"),
     ("self_collisions", "self-collisions"),
     ("off_terrain", "off the terrain"),
     ("time_outs", "time-outs"),
@@ -634,9 +635,10 @@ def render_markdown(
             if any(row["off_terrain"] == "no_progress" for row in setup)
             else "one whose robot comes within 0.5 m of the height map's edge is off the terrain"
         )
-        + " (both are truncations, not failures); a guarded reset is a step the simulator's guard caught (a state not "
-        "finite, or the body faster than `env.max_lin_speed` / `env.max_ang_speed`): its episode ends there with the "
-        "return it had, its distance unknown and counted as 0.",
+        + " (both are truncations, not failures); a fall: the body touched the ground after it was clear of it, or "
+        "flipped, and a flip: the body flipped, each whether or not that ended the episode; a guarded reset is a step "
+        "the simulator's guard caught (a state not finite, or the body faster than `env.max_lin_speed` / "
+        "`env.max_ang_speed`): its episode ends there with the return it had, its distance unknown and counted as 0.",
         "",
         "| evaluated on | trained on | controllers | episodes | "
         + " | ".join(h for _, h in END_COLUMNS)

@@ -157,6 +157,31 @@ def grid_controllers(studies: list[Path], train_terrains: list[str] | None) -> t
     return controllers, *evaluation
 
 
+FALL_MEASURES = {
+    "falls": "the body touched the ground after it was clear of it, or flipped",
+    "flips": "the body flipped",
+}
+"""What a grid counts as a fall (a summary column of hexnewton.evaluation.episodes.summarize), and what it is."""
+
+
+def fall_measure(profile: str, swap: list[str]) -> str:
+    """The grid's fall (a key of FALL_MEASURES): ``flips`` where the variant's body may touch the ground in its gait
+    (hexnewton.study.profiles.body_contact_is_a_fall), else ``falls``."""
+    return "falls" if profiles.body_contact_is_a_fall(profile, swap) else "flips"
+
+
+def cell_result(path: Path, measure: str) -> dict | None:
+    """A cell's episodes as read_eval_csv reads them, or None where it must be evaluated: missing, corrupt, or
+    written before flips were recorded where the grid counts them."""
+    from hexnewton.study.protocol import read_eval_csv
+
+    cell = read_eval_csv(path)
+    if cell is not None and measure == "flips" and cell["rows"] and cell["rows"][0].get("flipped") in (None, ""):
+        print(f"  {path} records no flips (written before they were); evaluating again", flush=True)
+        return None
+    return cell
+
+
 def cell_path(out: Path, perturbation: str, level, controller: dict, terrain: str) -> Path:
     return out / "eval" / f"{perturbation}_{level}" / f"{controller['name']}_on_{terrain}.csv"
 
@@ -234,11 +259,11 @@ def run_grid(args: dict) -> Path:
     side (each controller's group of envs at each level its own perturbation), up to ``envs_per_simulator`` envs; the
     ground's levels are terrains, one simulator each. The summary's path."""
     from hexnewton.evaluation.episodes import evaluate_side_by_side, summarize_rows, write_episode_csv
-    from hexnewton.study.protocol import read_eval_csv
 
     studies, out = [Path(s) for s in args["study"].split(",")], Path(args["out"])
     controllers, profile, swap = grid_controllers(studies, args["train_terrains"])
     how = profiles.evaluation_settings(profile, swap)
+    measure = fall_measure(profile, swap)
     out.mkdir(parents=True, exist_ok=True)
     meta = grid_record(out, {"profile": profile, "swap": swap, **args})
     this_call = {"card": card_name(args["device"]), "date": str(date.today())}
@@ -251,7 +276,7 @@ def run_grid(args: dict) -> Path:
             for level in perturbation.levels
             for c in controllers
         }
-        cells = {key: read_eval_csv(path) for key, path in paths.items()}
+        cells = {key: cell_result(path, measure) for key, path in paths.items()}
         todo = {lv: [c for c in controllers if cells[(lv, c["name"])] is None] for lv in perturbation.levels}
         levels = [lv for lv in perturbation.levels if todo[lv]]
         if perturbation.ground:
@@ -285,7 +310,7 @@ def run_grid(args: dict) -> Path:
                 path = paths[(level, c["name"])]
                 path.parent.mkdir(parents=True, exist_ok=True)
                 write_episode_csv(path, part)
-                cells[(level, c["name"])] = read_eval_csv(path)  # the summary is of the files, as written
+                cells[(level, c["name"])] = cell_result(path, measure)  # the summary is of the files, as written
         for level in perturbation.levels:
             for c in controllers:
                 s = summarize_rows(cells[(level, c["name"])]["rows"])
@@ -310,15 +335,15 @@ def run_grid(args: dict) -> Path:
     return path
 
 
-def level_table(summary: list[dict]) -> list[dict]:
+def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
     """Per (perturbation, training terrain, level, controller kind): controllers, mean score and its 95 % interval,
-    the share of episodes that fell, and the two-tailed Welch p against the centralized controllers at that level, of
-    the scores and of the controllers' shares of falls (theirs: the decentralized controllers' against them, the
-    paper's comparison)."""
+    the share of episodes that fell (``measure``: a key of FALL_MEASURES), and the two-tailed Welch p against the
+    centralized controllers at that level, of the scores and of the controllers' shares of falls (theirs: the
+    decentralized controllers' against them, the paper's comparison)."""
 
     def fell(r: dict) -> int:
         # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
-        return int(r["falls"]) + int(r.get("guarded_resets") or 0)
+        return int(r[measure]) + int(r.get("guarded_resets") or 0)
 
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in summary:
@@ -507,7 +532,8 @@ def report(out: Path, doc: Path) -> None:
         raise ConfigError(f"'{out}' holds no robustness grid: it has no robustness.json (scripts/robustness.py)")
     meta = json.loads(meta_path.read_text())
     summary = read_csv(out / "summary.csv")
-    table = level_table(summary)
+    measure = fall_measure(meta["profile"], list(meta.get("swap") or []))
+    table = level_table(summary, measure)
     with open(out / "levels.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
@@ -525,9 +551,16 @@ def report(out: Path, doc: Path) -> None:
         f"{meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
         "side from the same starts, evaluated as their study evaluates. Score: a controller's mean return; mean over "
-        "controllers with its 95 % t-interval; falls: the share of episodes in which the body touched the ground or "
-        "flipped, whether or not that ended the episode (the paper's profile ends episodes on neither), or that ended "
-        "in a guarded reset (a state not finite or unphysically fast); Welch p: each kind of controller against the "
+        f"controllers with its 95 % t-interval; falls: the share of episodes in which {FALL_MEASURES[measure]}, "
+        "whether or not that ended the episode, or that ended in a guarded reset (a state not finite or unphysically "
+        "fast)"
+        + (
+            ""
+            if measure == "falls"
+            else " (this profile's episodes go on with the body on the ground, and its gaits let the body touch it "
+            "unperturbed, so a touch is no fall here)"
+        )
+        + "; Welch p: each kind of controller against the "
         "centralized ones at that level (the centralized row: the decentralized against them). Kinds: centralized, "
         "decentralized (the paper's neighbour ring) and, where a study trained them, the decentralized controllers "
         "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS).",
