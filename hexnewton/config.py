@@ -219,9 +219,11 @@ class PPOCfg:
     compile_update: bool = False  # compile the vmapped update's loss and gradients with torch.compile (Inductor;
     # Triton kernels on CUDA): fewer, fused kernels per minibatch (on an H100 the study layout's update took 0.219 s
     # instead of 0.386 s); the first update compiles (under a second more on an H100, tens of seconds on the CPU);
-    # where compiling fails, a warning and the uncompiled update. Off by default: on an H200 the decentralized
-    # controller's compiled, captured update came out 3 % away from the uncompiled one (tests/test_gpu.py), so that
-    # combination (arch=decentralized on CUDA) is refused; the centralized one matched
+    # where compiling fails, a warning and the uncompiled update. Off by default. With schedule=adaptive the
+    # decentralized controller's compiled update on CUDA is refused: its KL (the largest leg's) lands on the other
+    # side of the rate's threshold from the uncompiled one's within a few updates (on an H100 the rates part at the
+    # third), so the two train different controllers; at a fixed rate (the paper profile's) they agree to rounding
+    # (parameters 2e-6 apart after 4 updates), as the centralized controller's do under either schedule
 
 
 UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update")
@@ -590,10 +592,16 @@ def validate(cfg: DictConfig) -> None:
         )
     if cfg.policy.leg_matmul not in LEG_MATMULS:
         raise ConfigError(f"unknown policy.leg_matmul '{cfg.policy.leg_matmul}'; accepted: {list(LEG_MATMULS)}")
-    if cfg.ppo.compile_update and cfg.arch == "decentralized" and str(cfg.device).startswith("cuda"):
+    if (
+        cfg.ppo.compile_update
+        and cfg.arch == "decentralized"
+        and cfg.ppo.schedule == "adaptive"
+        and str(cfg.device).startswith("cuda")
+    ):
         raise ConfigError(
-            "ppo.compile_update=true is refused for arch=decentralized on CUDA: its compiled update was measured 3 % "
-            "away from the uncompiled one there; accepted: ppo.compile_update=false (the default), or device=cpu"
+            "ppo.compile_update=true is refused for arch=decentralized with ppo.schedule=adaptive on CUDA: its "
+            "rounding moves the KL-adaptive learning rate away from the uncompiled update's; accepted: "
+            "ppo.compile_update=false (the default), ppo.schedule=fixed (the paper profile's), or device=cpu"
         )
     if cfg.graph not in NEIGHBOUR_GRAPHS:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")

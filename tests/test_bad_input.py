@@ -260,13 +260,18 @@ def test_torchrun_ranks_get_their_own_gpu_seed_and_shared_run_name(monkeypatch):
         TRAIN.distributed_overrides(["device=cpu"])
 
 
-def test_compiled_update_of_the_decentralized_controller_on_cuda_is_refused():
-    """ppo.compile_update=true where it was measured wrong (the decentralized controller on CUDA) is refused when
-    the configuration is read; the centralized controller and the CPU accept it."""
+def test_compiled_update_of_the_decentralized_controller_on_cuda_is_refused_under_the_adaptive_rate():
+    """ppo.compile_update=true where it was measured to train another controller (the decentralized one on CUDA,
+    under the KL-adaptive rate) is refused when the configuration is read; a fixed rate (the paper profile's), the
+    centralized controller and the CPU accept it."""
     from hexnewton.config import load_config
 
-    with pytest.raises(ConfigError, match="ppo.compile_update=true is refused for arch=decentralized on CUDA"):
+    refused = "ppo.compile_update=true is refused for arch=decentralized with ppo.schedule=adaptive on CUDA"
+    with pytest.raises(ConfigError, match=refused):
         load_config(["device=cuda", "arch=decentralized", "ppo.compile_update=true"])
+    fixed = ["device=cuda", "arch=decentralized", "ppo.compile_update=true", "ppo.schedule=fixed"]
+    assert load_config(fixed).ppo.compile_update
+    assert load_config(["task=hexapod_flat_paper", "device=cuda", "ppo.compile_update=true"]).ppo.compile_update
     assert load_config(["device=cuda", "arch=centralized", "ppo.compile_update=true"]).ppo.compile_update
     assert load_config(["device=cpu", "arch=decentralized", "ppo.compile_update=true"]).ppo.compile_update
     assert not load_config(["device=cuda", "arch=decentralized"]).ppo.compile_update

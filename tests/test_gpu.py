@@ -54,22 +54,32 @@ def test_deterministic_switch_builds_or_names_itself():
 
 
 @pytest.mark.parametrize(
-    "arch,compiled",
+    "arch,compiled,schedule",
     [
-        ("centralized", False),
-        ("decentralized", False),
-        ("centralized", True),
-        pytest.param(  # why hexnewton.config refuses ppo.compile_update=true for this controller on CUDA
+        ("centralized", False, "adaptive"),
+        ("decentralized", False, "adaptive"),
+        ("centralized", True, "adaptive"),
+        pytest.param(  # why hexnewton.config refuses ppo.compile_update=true for this controller and rate on CUDA
             "decentralized",
             True,
+            "adaptive",
             marks=pytest.mark.xfail(
-                strict=True, reason="on an H200 the value loss came out 0.940 against the eager update's 0.971"
+                strict=True,
+                reason="the KL-adaptive rates part at the third update (on an H200 the value loss came out 0.940 "
+                "against the eager update's 0.971)",
             ),
         ),
+        ("decentralized", True, "fixed"),
     ],
-    ids=["centralized-uncompiled", "decentralized-uncompiled", "centralized-compiled", "decentralized-compiled"],
+    ids=[
+        "centralized-uncompiled",
+        "decentralized-uncompiled",
+        "centralized-compiled",
+        "decentralized-compiled",
+        "decentralized-compiled-fixed-rate",
+    ],
 )
-def test_captured_update_matches_eager_update(arch, compiled):
+def test_captured_update_matches_eager_update(arch, compiled, schedule):
     """ppo.cuda_graph_update (and ppo.compile_update: Triton's fused kernels in the graph): the update replayed from
     a CUDA graph moves parameters as the eager, uncompiled vmapped update does on the same rollouts, is captured once
     (in the first call, after its eager update), and is captured again after the optimizer state was replaced (a
@@ -83,8 +93,9 @@ def test_captured_update_matches_eager_update(arch, compiled):
     from hexnewton.rl.batched_update import BatchedUpdate
 
     torch.manual_seed(0)
+    env = DummyHexEnv(num_envs=256, device="cuda")
     captured = runner_for(
-        arch, "ippo", DummyHexEnv(num_envs=256, device="cuda"), device="cuda", num_learning_epochs=3, num_mini_batches=1
+        arch, "ippo", env, device="cuda", num_learning_epochs=3, num_mini_batches=1, schedule=schedule
     )
     eager = copy.deepcopy(captured)
     graph_update = BatchedUpdate([captured.alg], cuda_graph=True, compile_loss=compiled)
