@@ -223,20 +223,31 @@ phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study'
 }
 
 phase_robustness() {  # the robustness grid (every perturbation of scripts/robustness.py) of both committed studies'
-  # controllers on flat (the ground perturbation on its terrains), a study's grid left out where its summary is
-  # committed (results/robustness_<profile>/summary.csv); resumable
+  # controllers on flat (the ground perturbation on its terrains), a study's grid left out where its committed summary
+  # (results/robustness_<profile>/summary.csv) holds every perturbation; resumable
   local profile study
   for profile in scaled paper; do
     study=results/study && [ "$profile" = paper ] && study=results/study_paper
-    [ -f "results/robustness_$profile/summary.csv" ] && continue
+    grid_complete "results/robustness_$profile/summary.csv" && continue
     python3 scripts/robustness.py study="$study" out="$HX/robustness_$profile" device=cuda
   done
 }
 
+grid_complete() {  # SUMMARY: whether a robustness grid's summary.csv exists and holds every perturbation
+  [ -f "$1" ] && python3 -c "
+import csv, sys
+from hexnewton.study.robustness import PERTURBATIONS
+held = {row['perturbation'] for row in csv.DictReader(open(sys.argv[1]))}
+sys.exit(0 if held >= set(PERTURBATIONS) else 1)" "$1"
+}
+
 phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized controllers of the other graphs on flat
-  # (15 seeds each, one study per graph in $HX/graphs/<graph>), then the robustness grid of results/study's flat
-  # controllers beside them; resumable
+  # (15 seeds each, one study per graph in $HX/graphs/<graph>, from results/graphs/<graph> where committed), then the
+  # robustness grid of results/study's flat controllers beside them; resumable
   for graph in fully_decentral single_neighbour two_sides; do
+    if [ ! -d "$HX/graphs/$graph" ] && [ -d "results/graphs/$graph" ]; then
+      mkdir -p "$HX/graphs" && cp -r "results/graphs/$graph" "$HX/graphs/"
+    fi
     python3 scripts/study.py device=cuda archs=decentralized train_terrains=flat graph="$graph" \
       env.solver.leg_contacts=closed_form out="$HX/graphs/$graph" $(update_override)
   done
