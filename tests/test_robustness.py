@@ -72,6 +72,7 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     assert robustness.main([f"report={out}", f"doc={doc}"]) == 0
     text = doc.read_text()
     assert "evaluated on NVIDIA H200 (2026-12-23), 3 episodes each" in text
+    assert "Not evaluated yet: weakness, locked_leg, push, obs_noise, mass, friction, ground (" in text
     assert "| flat | lf | centralized | 1 |" in text and "| flat | 2 | decentralized | 2 |" in text
     assert "the leg that costs most is" in text and (out / "robustness.png").stat().st_size > 1000
     with open(out / "levels.csv") as f:

@@ -566,6 +566,13 @@ def report(out: Path, doc: Path) -> None:
         "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS).",
         "",
     ]
+    missing = [name for name in PERTURBATIONS if name not in {r["perturbation"] for r in table}]
+    if missing:
+        lines += [
+            f"Not evaluated yet: {', '.join(missing)} (`scripts/robustness.py` resumes the grid with the cells that "
+            "are there).",
+            "",
+        ]
     lines += ["## Where decentralization helps, hurts or makes no difference", ""]
     lines += findings(table)
     lines += [
