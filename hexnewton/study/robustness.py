@@ -479,9 +479,9 @@ def kinds_in(table: list[dict]) -> list[str]:
     return [a for a in ARCHS if a in present] + sorted(present - set(ARCHS))
 
 
-def plot_levels(table: list[dict], out: Path) -> None:
+def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
     """A column per perturbation and, per training terrain, two rows: the mean score ± 95 % interval and the share of
-    episodes that fell, against level, a line per kind of controller."""
+    episodes that fell (``measure``: a key of FALL_MEASURES), against level, a line per kind of controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -514,7 +514,7 @@ def plot_levels(table: list[dict], out: Path) -> None:
                 ax.grid(alpha=0.3)
             if column == 0:
                 score_ax.set_ylabel("score (mean return)", fontsize=8)
-                fall_ax.set_ylabel("episodes that fell [%]", fontsize=8)
+                fall_ax.set_ylabel(f"episodes that {'flipped' if measure == 'flips' else 'fell'} [%]", fontsize=8)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out)
@@ -538,7 +538,7 @@ def report(out: Path, doc: Path) -> None:
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
         writer.writerows(table)
-    plot_levels(table, out / "robustness.png")
+    plot_levels(table, out / "robustness.png", measure)
     rel = Path(os.path.relpath(out, doc.parent))
     studies = ", ".join(f"`{study}`" for study in str(meta["study"]).split(","))
     lines = [
