@@ -267,7 +267,7 @@ def test_violins_show_every_condition_the_study_evaluated():
     assert preview == [[("rough_005", "flat"), ("rough_015", "flat")]], "a preview's panels are the terrains it holds"
 
 
-def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
+def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded(tmp_path):
     report = importlib.import_module("hexnewton.study.report")
 
     def row(arch, seed, falls, off, distance, **extra):
@@ -297,6 +297,18 @@ def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded():
     assert by_arch["decentralized"]["off_terrain"] == 1 and by_arch["decentralized"]["time_outs"] == 11
     assert by_arch["decentralized"]["mean_distance"] == 10.0
     assert by_arch["centralized"]["off_terrain"] is None, "a count the summary lacks is not reported as 0"
+    # falls counted from how episodes ended, in a profile whose episodes go on after a fall, are not reported either
+    rows = [dict(row("decentralized", s, 3, 1, 12.0), controller=f"decentralized_flat_s{s}") for s in (0, 1)]
+    study = tmp_path / "study"
+    (study / "eval").mkdir(parents=True)
+    header = "episode,return,length,distance,mean_velocity,end_reason"
+    (study / "eval" / "decentralized_flat_s0_on_rough_010.csv").write_text(header + "\n")
+    (study / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text(header + ",fell,flipped\n")
+    unknown = report.falls_unrecorded(study, rows, {"profile": "paper"})
+    assert unknown == {("decentralized_flat_s0", "rough_010")}
+    assert report.falls_unrecorded(study, rows, {"profile": "scaled"}) == set(), "there a fall ended the episode"
+    assert report.episode_ends(rows, unknown)[0]["falls"] is None
+    assert report.episode_ends(rows[1:], unknown)[0]["falls"] == 3
 
 
 def test_discussion_counts_the_papers_relations_in_our_table():

@@ -106,9 +106,27 @@ END_COLUMNS = (
 """summary.csv columns that count how evaluation episodes ended, and their headings in the report."""
 
 
-def episode_ends(summary: list[dict]) -> list[dict]:
+def falls_unrecorded(study: Path, summary: list[dict], settings: dict) -> set[tuple[str, str]]:
+    """The (controller, evaluation terrain) pairs whose falls ``summary.csv`` counts from how the episodes ended alone
+    (evaluation files written before falls were recorded: no ``fell`` column), where that says nothing: a variant
+    whose episodes go on after the body touches the ground (hexnewton.study.profiles.body_contact_is_a_fall)."""
+    from hexnewton.study.profiles import body_contact_is_a_fall
+
+    if body_contact_is_a_fall(settings.get("profile", "scaled"), settings.get("swap", [])):
+        return set()
+    unrecorded = set()
+    for r in summary:
+        path = study / "eval" / f"{r['controller']}_on_{r['eval_terrain']}.csv"
+        with open(path) as f:
+            if "fell" not in f.readline().strip().split(","):
+                unrecorded.add((r["controller"], r["eval_terrain"]))
+    return unrecorded
+
+
+def episode_ends(summary: list[dict], falls_unknown: set[tuple[str, str]] = frozenset()) -> list[dict]:
     """Per (evaluated on, trained on, architecture): episodes, how they ended (counts summed over the controllers) and
-    the mean distance walked [m]. A count that summary.csv lacks (studies from before it was recorded) is None."""
+    the mean distance walked [m]. A count that summary.csv lacks (studies from before it was recorded) is None, and
+    so are the falls where a row's (controller, evaluation terrain) is in ``falls_unknown`` (falls_unrecorded)."""
     groups: dict[tuple, list[dict]] = {}
     for r in summary:
         groups.setdefault((r["eval_terrain"], r["train_terrain"], r["arch"]), []).append(r)
@@ -117,6 +135,8 @@ def episode_ends(summary: list[dict]) -> list[dict]:
         row = {"eval_terrain": ev, "train_terrain": tr, "arch": arch, "episodes": sum(int(r["episodes"]) for r in rs)}
         for key, _ in END_COLUMNS:
             row[key] = sum(int(r[key]) for r in rs) if all(r.get(key) not in (None, "") for r in rs) else None
+        if any((r.get("controller"), r["eval_terrain"]) in falls_unknown for r in rs):
+            row["falls"] = None
         row["mean_distance"] = float(np.mean([float(r["mean_distance"]) for r in rs]))
         rows.append(row)
     return rows
@@ -448,7 +468,8 @@ def main(argv: list[str]) -> int:
     )
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, setup, episode_ends(summary), beside))
+    ends = episode_ends(summary, falls_unrecorded(study, summary, meta.get("settings") or {}))
+    doc.write_text(render_markdown(study, doc, meta, table, markers, figures, setup, ends, beside))
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
 
@@ -638,7 +659,9 @@ def render_markdown(
         + " (both are truncations, not failures); a fall: the body touched the ground after it was clear of it, or "
         "flipped, and a flip: the body flipped, each whether or not that ended the episode; a guarded reset is a step "
         "the simulator's guard caught (a state not finite, or the body faster than `env.max_lin_speed` / "
-        "`env.max_ang_speed`): its episode ends there with the return it had, its distance unknown and counted as 0.",
+        "`env.max_ang_speed`): its episode ends there with the return it had, its distance unknown and counted as 0. "
+        "A dash: not recorded (evaluation files written before that count was; falls counted from how the episodes "
+        "ended alone, where the episodes go on after a fall).",
         "",
         "| evaluated on | trained on | controllers | episodes | "
         + " | ".join(h for _, h in END_COLUMNS)
