@@ -302,8 +302,10 @@ def test_episode_ends_sum_over_controllers_and_mark_counts_not_recorded(tmp_path
     study = tmp_path / "study"
     (study / "eval").mkdir(parents=True)
     header = "episode,return,length,distance,mean_velocity,end_reason"
-    (study / "eval" / "decentralized_flat_s0_on_rough_010.csv").write_text(header + "\n")
-    (study / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text(header + ",fell,flipped\n")
+    (study / "eval" / "decentralized_flat_s0_on_rough_010.csv").write_text(header + "\n0,1.0,5,0.1,0.2,time_out\n")
+    (study / "eval" / "decentralized_flat_s1_on_rough_010.csv").write_text(
+        header + ",fell,flipped\n0,1.0,5,0.1,0.2,time_out,1,0\n"
+    )
     unknown = report.falls_unrecorded(study, rows, {"profile": "paper"})
     assert unknown == {("decentralized_flat_s0", "rough_010")}
     assert report.falls_unrecorded(study, rows, {"profile": "scaled"}) == set(), "there a fall ended the episode"

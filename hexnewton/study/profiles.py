@@ -119,6 +119,14 @@ def evaluation_settings(profile: str, swapped: list[str] | tuple[str, ...] = ())
     return PROFILES[other(profile) if "evaluation" in swapped else profile]
 
 
+FALL_MEASURES = {
+    "falls": "the body touched the ground after it was clear of it, or flipped",
+    "flips": "the body flipped",
+}
+"""The two counts of fallen episodes (summary columns of hexnewton.evaluation.episodes.summarize), and what each
+counts; which of them a variant's falls are: :func:`body_contact_is_a_fall`."""
+
+
 def body_contact_is_a_fall(profile: str, swapped: list[str] | tuple[str, ...] = ()) -> bool:
     """Whether a variant's falls count the body touching the ground: where its training ends episodes on body
     contact (the scaled profile). The paper's episodes go on with the body on the ground, and its controllers' gaits

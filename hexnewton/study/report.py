@@ -21,6 +21,7 @@ from hexnewton.stats import (
     shift_of_difference,
 )
 from hexnewton.study.options import REPORT_OPTIONS
+from hexnewton.study.profiles import FALL_MEASURES, body_contact_is_a_fall
 
 PAPER = {  # REFERENCE.md: (eval terrain, train terrain) -> (decentralized mean, std, centralized mean, std, Welch p)
     ("flat", "flat"): (657.11, 68.07, 546.70, 131.23, 0.011),
@@ -107,20 +108,16 @@ END_COLUMNS = (
 
 
 def falls_unrecorded(study: Path, summary: list[dict], settings: dict) -> set[tuple[str, str]]:
-    """The (controller, evaluation terrain) pairs whose falls ``summary.csv`` counts from how the episodes ended alone
-    (evaluation files written before falls were recorded: no ``fell`` column), where that says nothing: a variant
-    whose episodes go on after the body touches the ground (hexnewton.study.profiles.body_contact_is_a_fall)."""
-    from hexnewton.study.profiles import body_contact_is_a_fall
-
-    if body_contact_is_a_fall(settings.get("profile", "scaled"), settings.get("swap", [])):
-        return set()
+    """Read every evaluation file the summary was made from (each must still be there), and return the (controller,
+    evaluation terrain) pairs whose falls ``summary.csv`` counts from how the episodes ended alone (files written
+    before falls were recorded: no ``fell`` column), where that says nothing: a variant whose episodes go on after the
+    body touches the ground (hexnewton.study.profiles.body_contact_is_a_fall)."""
     unrecorded = set()
     for r in summary:
-        path = study / "eval" / f"{r['controller']}_on_{r['eval_terrain']}.csv"
-        with open(path) as f:
-            if "fell" not in f.readline().strip().split(","):
-                unrecorded.add((r["controller"], r["eval_terrain"]))
-    return unrecorded
+        episodes = read_csv(study / "eval" / f"{r['controller']}_on_{r['eval_terrain']}.csv")
+        if "fell" not in episodes[0]:
+            unrecorded.add((r["controller"], r["eval_terrain"]))
+    return set() if body_contact_is_a_fall(settings.get("profile", "scaled"), settings.get("swap", [])) else unrecorded
 
 
 def episode_ends(summary: list[dict], falls_unknown: set[tuple[str, str]] = frozenset()) -> list[dict]:
@@ -435,8 +432,7 @@ def main(argv: list[str]) -> int:
     if not meta_path.is_file():
         raise ConfigError(f"result file {meta_path} is missing; run scripts/study.py first")
     meta = json.loads(meta_path.read_text())
-    for row in summary:  # every evaluation file the summary was made from must still be there
-        read_csv(study / "eval" / f"{row['controller']}_on_{row['eval_terrain']}.csv")
+    falls_unknown = falls_unrecorded(study, summary, meta.get("settings") or {})
     check_both_architectures(study, summary)
     eval_terrains, train_terrains = summary_terrains(summary)
     table = architecture_table(summary)
@@ -468,7 +464,7 @@ def main(argv: list[str]) -> int:
     )
     doc = Path(args["doc"])
     doc.parent.mkdir(parents=True, exist_ok=True)
-    ends = episode_ends(summary, falls_unrecorded(study, summary, meta.get("settings") or {}))
+    ends = episode_ends(summary, falls_unknown)
     doc.write_text(render_markdown(study, doc, meta, table, markers, figures, setup, ends, beside))
     print(f"report: {study / 'table2.csv'}, {', '.join(figures)}, {doc}")
     return 0
@@ -656,8 +652,8 @@ def render_markdown(
             if any(row["off_terrain"] == "no_progress" for row in setup)
             else "one whose robot comes within 0.5 m of the height map's edge is off the terrain"
         )
-        + " (both are truncations, not failures); a fall: the body touched the ground after it was clear of it, or "
-        "flipped, and a flip: the body flipped, each whether or not that ended the episode; a guarded reset is a step "
+        + f" (both are truncations, not failures); a fall: {FALL_MEASURES['falls']}, and a flip: "
+        f"{FALL_MEASURES['flips']}, each whether or not that ended the episode; a guarded reset is a step "
         "the simulator's guard caught (a state not finite, or the body faster than `env.max_lin_speed` / "
         "`env.max_ang_speed`): its episode ends there with the return it had, its distance unknown and counted as 0. "
         "A dash: not recorded (evaluation files written before that count was; falls counted from how the episodes "

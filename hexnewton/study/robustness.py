@@ -157,16 +157,9 @@ def grid_controllers(studies: list[Path], train_terrains: list[str] | None) -> t
     return controllers, *evaluation
 
 
-FALL_MEASURES = {
-    "falls": "the body touched the ground after it was clear of it, or flipped",
-    "flips": "the body flipped",
-}
-"""What a grid counts as a fall (a summary column of hexnewton.evaluation.episodes.summarize), and what it is."""
-
-
 def fall_measure(profile: str, swap: list[str]) -> str:
-    """The grid's fall (a key of FALL_MEASURES): ``flips`` where the variant's body may touch the ground in its gait
-    (hexnewton.study.profiles.body_contact_is_a_fall), else ``falls``."""
+    """The grid's fall (a key of profiles.FALL_MEASURES): ``flips`` where the variant's body may touch the ground in
+    its gait (hexnewton.study.profiles.body_contact_is_a_fall), else ``falls``."""
     return "falls" if profiles.body_contact_is_a_fall(profile, swap) else "flips"
 
 
@@ -337,8 +330,8 @@ def run_grid(args: dict) -> Path:
 
 def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
     """Per (perturbation, training terrain, level, controller kind): controllers, mean score and its 95 % interval,
-    the share of episodes that fell (``measure``: a key of FALL_MEASURES), and the two-tailed Welch p against the
-    centralized controllers at that level, of the scores and of the controllers' shares of falls (theirs: the
+    the share of episodes that fell (``measure``: a key of profiles.FALL_MEASURES), and the two-tailed Welch p against
+    the centralized controllers at that level, of the scores and of the controllers' shares of falls (theirs: the
     decentralized controllers' against them, the paper's comparison)."""
 
     def fell(r: dict) -> int:
@@ -481,7 +474,7 @@ def kinds_in(table: list[dict]) -> list[str]:
 
 def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
     """A column per perturbation and, per training terrain, two rows: the mean score ± 95 % interval and the share of
-    episodes that fell (``measure``: a key of FALL_MEASURES), against level, a line per kind of controller."""
+    episodes that fell (``measure``: a key of profiles.FALL_MEASURES), against level, a line per kind of controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -551,9 +544,9 @@ def report(out: Path, doc: Path) -> None:
         f"{meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
         "side from the same starts, evaluated as their study evaluates. Score: a controller's mean return; mean over "
-        f"controllers with its 95 % t-interval; falls: the share of episodes in which {FALL_MEASURES[measure]}, "
-        "whether or not that ended the episode, or that ended in a guarded reset (a state not finite or unphysically "
-        "fast)"
+        "controllers with its 95 % t-interval; falls: the share of episodes in which "
+        f"{profiles.FALL_MEASURES[measure]}, whether or not that ended the episode, or that ended in a guarded reset "
+        "(a state not finite or unphysically fast)"
         + (
             ""
             if measure == "falls"
