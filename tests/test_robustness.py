@@ -254,3 +254,54 @@ def test_levels_fill_simulators_up_to_the_limit_which_a_height_field_caps_at_wha
     assert robustness.simulator_limit(args, profiles.evaluation_terrain("scaled", "flat")) == 30720
     rough = profiles.evaluation_terrain("scaled", "rough_010")
     assert robustness.simulator_limit(args, rough) == SORTED_CONTACTS_MAX_ENVS == 8191
+
+
+def test_other_neighbour_graphs_are_compared_with_the_ring_and_several_grids_make_one_report(tmp_path):
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    spread = np.linspace(-5, 5, 6)
+    summary = []
+    for level in ("1.0", "0.5"):
+        for kind, offset in (("centralized", 0), ("decentralized", 0), ("two_sides", 40)):
+            for seed in range(6):  # two_sides scores 40 above the ring and the centralized controllers at 0.5
+                summary.append(
+                    {
+                        "perturbation": "weakness",
+                        "train_terrain": "flat",
+                        "level": level,
+                        "arch": kind,
+                        "controller": f"{kind}_s{seed}",
+                        "mean_return": 100 + spread[seed] + (offset if level == "0.5" else 0),
+                        "falls": seed % 3,
+                        "flips": 0,
+                        "episodes": 10,
+                        "guarded_resets": 0,
+                    }
+                )
+    table = robustness.level_table(summary)
+    assert all(np.isnan(r["ring_welch_p"]) for r in table if r["arch"] in ("centralized", "decentralized"))
+    assert next(r for r in table if (r["arch"], r["level"]) == ("two_sides", "0.5"))["ring_welch_p"] < 1e-6
+    ring = "\n".join(robustness.findings(table, reference="decentralized"))
+    assert "**two_sides vs the ring, score**: 1 of 2 levels differ" in ring and "decentralized vs" not in ring
+    assert "weakness = 0.5, trained on flat: two_sides higher (score 140.0 vs 100.0" in ring
+    # two grids, the second with the graph: one report, a part per grid, the ring's columns where a graph is
+    grids = []
+    for name, kinds in (
+        ("scaled", ("centralized", "decentralized")),
+        ("graphs", ("centralized", "decentralized", "two_sides")),
+    ):
+        out = tmp_path / name
+        out.mkdir()
+        rows = [r for r in summary if r["arch"] in kinds]
+        with open(out / "summary.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        record = {"profile": "scaled", "swap": [], "study": name, "episodes": 10, "eval_terrain": "flat"}
+        (out / "robustness.json").write_text(json.dumps(record | {"evaluations": [{"card": "cpu", "date": "x"}]}))
+        grids.append(out)
+    doc = tmp_path / "ROBUSTNESS.md"
+    robustness.main([f"report={grids[0]},{grids[1]}", f"doc={doc}"])
+    text = doc.read_text()
+    assert text.count("## The grid ") == 2 and text.count("### weakness:") == 2
+    assert text.count("| Welch p vs the ring |") == 1 and "Against the paper's neighbour ring:" in text
+    assert all((out / "levels.csv").is_file() and (out / "robustness.png").is_file() for out in grids)

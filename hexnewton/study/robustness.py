@@ -332,7 +332,9 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
     """Per (perturbation, training terrain, level, controller kind): controllers, mean score and its 95 % interval,
     the share of episodes that fell (``measure``: a key of profiles.FALL_MEASURES), and the two-tailed Welch p against
     the centralized controllers at that level, of the scores and of the controllers' shares of falls (theirs: the
-    decentralized controllers' against them, the paper's comparison)."""
+    decentralized controllers' against them, the paper's comparison); for another neighbour graph's controllers also
+    those against the paper's ring (``ring_welch_p``, ``ring_falls_welch_p``; not a number for the two
+    architectures)."""
 
     def fell(r: dict) -> int:
         # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
@@ -350,6 +352,9 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
             other = "decentralized" if arch == "centralized" else arch
             p = welch_p(scores.get(other, empty), scores.get("centralized", empty))
             falls_p = welch_p(falls.get(other, empty), falls.get("centralized", empty))
+            graph = arch not in ARCHS
+            ring_p = welch_p(scores[arch], scores.get("decentralized", empty)) if graph else float("nan")
+            ring_falls_p = welch_p(falls[arch], falls.get("decentralized", empty)) if graph else float("nan")
             mean, low, high = mean_interval(scores[arch])
             episodes = sum(int(r["episodes"]) for r in rs)
             falls_total = sum(fell(r) for r in rs)
@@ -366,37 +371,46 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
                     "fall_share": falls_total / episodes if episodes else float("nan"),
                     "welch_p": p,
                     "falls_welch_p": falls_p,
+                    "ring_welch_p": ring_p,
+                    "ring_falls_welch_p": ring_falls_p,
                 }
             )
     return table
 
 
-def findings(table: list[dict], alpha: float = 0.05) -> list[str]:
-    """Where each kind of controller differs from the centralized ones, in score and in falls, as markdown lines:
+def findings(table: list[dict], alpha: float = 0.05, reference: str = "centralized") -> list[str]:
+    """Where each kind of controller differs from the ``reference`` kind, in score and in falls, as markdown lines:
     the levels whose Welch p is below ``alpha`` after the Benjamini-Hochberg correction over all of that kind's
     levels (``scipy.stats.false_discovery_control``), by perturbation, with the direction; and how many tests there
-    were."""
+    were. ``reference``: ``centralized`` (every other kind against it) or ``decentralized`` (the other neighbour
+    graphs against the paper's ring)."""
     from scipy.stats import false_discovery_control
 
     def cell(r: dict) -> tuple:
         return r["perturbation"], r["train_terrain"], str(r["level"])
 
     def leads(measure: str, r: dict, c: dict) -> bool:
-        """Whether kind row ``r`` does better than the centralized row ``c``: a higher score, or fewer falls."""
+        """Whether kind row ``r`` does better than the reference row ``c``: a higher score, or fewer falls."""
         return r["mean"] > c["mean"] if measure == "score" else r["fall_share"] < c["fall_share"]
 
-    reference = {cell(r): r for r in table if r["arch"] == "centralized"}
+    score_key, falls_key = {
+        "centralized": ("welch_p", "falls_welch_p"),
+        "decentralized": ("ring_welch_p", "ring_falls_welch_p"),
+    }[reference]
+    name = "centralized" if reference == "centralized" else "the ring"
+    kinds = [k for k in kinds_in(table) if k != reference and (reference == "centralized" or k not in ARCHS)]
+    by_cell = {cell(r): r for r in table if r["arch"] == reference}
     lines = []
-    for kind in [k for k in kinds_in(table) if k != "centralized"]:
-        pairs = [(r, reference[cell(r)]) for r in table if r["arch"] == kind and cell(r) in reference]
+    for kind in kinds:
+        pairs = [(r, by_cell[cell(r)]) for r in table if r["arch"] == kind and cell(r) in by_cell]
         for measure, key, better, worse in (
-            ("score", "welch_p", "higher", "lower"),
-            ("falls", "falls_welch_p", "fewer", "more"),
+            ("score", score_key, "higher", "lower"),
+            ("falls", falls_key, "fewer", "more"),
         ):
             tested = [(r, c) for r, c in pairs if np.isfinite(float(r[key]))]
             if not tested:
                 lines.append(
-                    f"- **{kind} vs centralized, {measure}**: not tested (a Welch test needs two controllers of each "
+                    f"- **{kind} vs {name}, {measure}**: not tested (a Welch test needs two controllers of each "
                     "kind at a level, with scores that vary)"
                 )
                 continue
@@ -405,7 +419,7 @@ def findings(table: list[dict], alpha: float = 0.05) -> list[str]:
             raw = [(r, c) for r, c in tested if float(r[key]) < alpha]
             ahead = sum(leads(measure, r, c) for r, c in raw)
             lines.append(
-                f"- **{kind} vs centralized, {measure}**: {len(found)} of {len(tested)} levels differ at a "
+                f"- **{kind} vs {name}, {measure}**: {len(found)} of {len(tested)} levels differ at a "
                 f"false-discovery rate of {alpha:.0%} (Benjamini-Hochberg over the {len(tested)}; uncorrected p < "
                 f"{alpha:g} at {len(raw)}, about {alpha * len(tested):.0f} expected by chance: {kind} {better} at "
                 f"{ahead}, {worse} at {len(raw) - ahead})"
@@ -514,8 +528,32 @@ def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
     plt.close(fig)
 
 
-def report(out: Path, doc: Path) -> None:
-    """levels.csv, robustness.png and the markdown report ``doc`` from ``out``'s summary.csv."""
+def report(outs: list[Path], doc: Path) -> None:
+    """levels.csv and robustness.png in each grid directory of ``outs`` (from its summary.csv), and the markdown
+    report ``doc``: one part per grid, under a heading of its own where there are several."""
+    import os
+
+    if not isinstance(outs, list):
+        outs = [outs]
+    many = len(outs) > 1
+    lines = [
+        "# Robustness of the study's controllers",
+        "",
+        f"*Generated by `scripts/robustness.py report={','.join(str(out) for out in outs)}"
+        + (f" doc={Path(os.path.relpath(doc))}" if many else "")
+        + "` from the result files there; edit the generator, not this file.*",
+        "",
+    ]
+    for out in outs:
+        lines += grid_report(out, doc, "###" if many else "##")
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text("\n".join(lines))
+    print(f"robustness report: {doc}")
+
+
+def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
+    """One grid's part of the report (its sections at markdown level ``heading``, its title one level up where the
+    report holds several), with its levels.csv and robustness.png written into ``out``."""
     import os
 
     from hexnewton.study.report import read_csv
@@ -532,14 +570,12 @@ def report(out: Path, doc: Path) -> None:
         writer.writeheader()
         writer.writerows(table)
     plot_levels(table, out / "robustness.png", measure)
+    print(f"robustness grid: {out / 'levels.csv'}, {out / 'robustness.png'}")
     rel = Path(os.path.relpath(out, doc.parent))
     studies = ", ".join(f"`{study}`" for study in str(meta["study"]).split(","))
-    lines = [
-        "# Robustness of the study's controllers",
-        "",
-        f"*Generated by `scripts/robustness.py report={out}` from the result files there; edit the generator, not "
-        "this file.*",
-        "",
+    graphs = [kind for kind in kinds_in(table) if kind not in ARCHS]
+    lines = [f"{heading[1:]} The grid `{out}`", ""] if heading != "##" else []
+    lines += [
         f"Controllers of {studies} ({meta['profile']} profile), evaluated on {evaluated_on(meta)}, "
         f"{meta['episodes']} episodes each per level on "
         f"{meta['eval_terrain']} (the ground perturbation: on its own terrains), all controllers of a level side by "
@@ -556,7 +592,8 @@ def report(out: Path, doc: Path) -> None:
         + "; Welch p: each kind of controller against the "
         "centralized ones at that level (the centralized row: the decentralized against them). Kinds: centralized, "
         "decentralized (the paper's neighbour ring) and, where a study trained them, the decentralized controllers "
-        "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS).",
+        "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS)"
+        + ("; Welch p vs the ring: such a graph's controllers against the ring's." if graphs else "."),
         "",
     ]
     missing = [name for name in PERTURBATIONS if name not in {r["perturbation"] for r in table}]
@@ -566,8 +603,10 @@ def report(out: Path, doc: Path) -> None:
             "are there).",
             "",
         ]
-    lines += ["## Where decentralization helps, hurts or makes no difference", ""]
+    lines += [f"{heading} Where decentralization helps, hurts or makes no difference", ""]
     lines += findings(table)
+    if graphs:
+        lines += ["", "Against the paper's neighbour ring:", ""] + findings(table, reference="decentralized")
     lines += [
         "",
         "A level's Welch p compares the controllers' mean scores (or their shares of episodes that fell) between the "
@@ -577,10 +616,12 @@ def report(out: Path, doc: Path) -> None:
     ]
     for name in dict.fromkeys(r["perturbation"] for r in table):
         perturbation = PERTURBATIONS[name]
-        lines += [f"## {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
+        lines += [f"{heading} {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
+        ring = " Welch p vs the ring | falls' Welch p vs the ring |" if graphs else ""
         lines += [
-            "| trained on | level | kind | controllers | score (95 % interval) | falls | Welch p | falls' Welch p |",
-            "|---|---|---|---|---|---|---|---|",
+            "| trained on | level | kind | controllers | score (95 % interval) | falls | Welch p | falls' Welch p |"
+            + ring,
+            "|---|---|---|---|---|---|---|---|" + ("---|---|" if graphs else ""),
         ]
         mine = [r for r in table if r["perturbation"] == name]
         for r in mine:
@@ -588,6 +629,7 @@ def report(out: Path, doc: Path) -> None:
                 f"| {r['train_terrain']} | {level_label(name, r['level'])} | {r['arch']} | {r['controllers']} "
                 f"| {r['mean']:.1f} ({r['low']:.1f} to {r['high']:.1f}) | {r['fall_share']:.0%} | {r['welch_p']:.3g} "
                 f"| {r['falls_welch_p']:.3g} |"
+                + (f" {r['ring_welch_p']:.3g} | {r['ring_falls_welch_p']:.3g} |" if graphs else "")
             )
         lines.append("")
         for terrain in sorted({r["train_terrain"] for r in mine}):
@@ -605,10 +647,8 @@ def report(out: Path, doc: Path) -> None:
                 else:
                     lines.append(f"- {arch}, trained on {terrain}: {half_fall_sentence(rows, perturbation)}")
         lines.append("")
-    lines += ["## Figure", "", f"![robustness]({rel / 'robustness.png'})", ""]
-    doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text("\n".join(lines))
-    print(f"robustness report: {out / 'levels.csv'}, {out / 'robustness.png'}, {doc}")
+    lines += [f"{heading} Figure", "", f"![robustness]({rel / 'robustness.png'})", ""]
+    return lines
 
 
 def grid_args(argv: list[str]) -> dict:
@@ -630,8 +670,8 @@ def grid_args(argv: list[str]) -> dict:
 def main(argv: list[str]) -> int:
     args, _ = parse_options(argv, ROBUSTNESS_OPTIONS)
     if args["report"]:
-        out = Path(args["report"])
-        report(out, Path(args["doc"] or out / "REPORT.md"))
+        outs = [Path(out) for out in args["report"].split(",")]
+        report(outs, Path(args["doc"] or outs[0] / "REPORT.md"))
         return 0
     run_grid(grid_args(argv))
     return 0
