@@ -3,7 +3,7 @@
 
     python scripts/robustness.py study=results/study out=results/robustness_scaled device=cuda
     python scripts/robustness.py study=results/study perturbations=failed_leg episodes=20 device=cpu
-    python scripts/robustness.py report=results/robustness_scaled doc=docs/ROBUSTNESS.md
+    python scripts/robustness.py report=results/robustness_scaled,results/robustness_graphs doc=docs/ROBUSTNESS.md
 
 Perturbations (env.perturb; torque actions): weakness (every leg's torque scaled by 1, 0.75, 0.5, 0.35), failed_leg
 (one leg limp from the start, each of legs 0-5), locked_leg (one leg's joints locked at their starting angles), delay
@@ -14,7 +14,9 @@ direction every 2 s), obs_noise (Gaussian noise of std 0, 0.01, 0.02, 0.04 m on 
 envs (each level's groups of envs with their own perturbation; the ground's levels one terrain at a time). Writes
 <out>/eval/<perturbation>_<level>/<controller>_on_<terrain>.csv (per episode), <out>/summary.csv (per controller and
 level) and <out>/robustness.json; report= writes <out>/levels.csv (mean score and 95 % interval per level and
-architecture, falls, Welch p), <out>/robustness.png and the markdown report.
+architecture, falls, Welch p), <out>/robustness.png and the markdown report; several grids (report=<out>,<out>) make
+one report, a part per grid. Another neighbour graph's controllers are compared with the centralized ones and with
+the paper's ring.
 """
 
 import sys

@@ -124,8 +124,13 @@ ROBUSTNESS_OPTIONS = [
         minimum=1,
     ),
     Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
-    Option("report", str, None, "instead: write the report of this grid's directory"),
-    Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the grid's directory)"),
+    Option(
+        "report",
+        str,
+        None,
+        "instead: write the report of this grid's directory (or of several, comma-separated, as one)",
+    ),
+    Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the (first) grid's directory)"),
 ]
 
 MODES = (

@@ -574,7 +574,9 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
     rel = Path(os.path.relpath(out, doc.parent))
     studies = ", ".join(f"`{study}`" for study in str(meta["study"]).split(","))
     graphs = [kind for kind in kinds_in(table) if kind not in ARCHS]
-    lines = [f"{heading[1:]} The grid `{out}`", ""] if heading != "##" else []
+    controllers = len({(r["train_terrain"], r["controller"]) for r in summary})
+    title = f"{heading[1:]} The grid `{out}`: {controllers} controllers ({', '.join(kinds_in(table))})"
+    lines = [title, ""] if heading != "##" else []
     lines += [
         f"Controllers of {studies} ({meta['profile']} profile), evaluated on {evaluated_on(meta)}, "
         f"{meta['episodes']} episodes each per level on "

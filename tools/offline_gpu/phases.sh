@@ -243,7 +243,8 @@ sys.exit(0 if held >= set(PERTURBATIONS) else 1)" "$1"
 
 phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized controllers of the other graphs on flat
   # (15 seeds each, one study per graph in $HX/graphs/<graph>, from results/graphs/<graph> where committed), then the
-  # robustness grid of results/study's flat controllers beside them; resumable
+  # robustness grid of results/study's flat controllers beside them (left out where results/robustness_graphs holds
+  # every perturbation); resumable
   for graph in fully_decentral single_neighbour two_sides; do
     if [ ! -d "$HX/graphs/$graph" ] && [ -d "results/graphs/$graph" ]; then
       mkdir -p "$HX/graphs" && cp -r "results/graphs/$graph" "$HX/graphs/"
@@ -251,6 +252,7 @@ phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized con
     python3 scripts/study.py device=cuda archs=decentralized train_terrains=flat graph="$graph" \
       env.solver.leg_contacts=closed_form out="$HX/graphs/$graph" $(update_override)
   done
+  grid_complete results/robustness_graphs/summary.csv && return
   python3 scripts/robustness.py study=results/study,"$HX/graphs/fully_decentral,$HX/graphs/single_neighbour,$HX/graphs/two_sides" \
     train_terrains=flat out="$HX/robustness_graphs" device=cuda
 }
