@@ -224,11 +224,16 @@ class PPOCfg:
     # side of the rate's threshold from the uncompiled one's within a few updates (on an H100 the rates part at the
     # third), so the two train different controllers; at a fixed rate (the paper profile's) they agree to rounding
     # (parameters 2e-6 apart after 4 updates), as the centralized controller's do under either schedule
+    cuda_graph_rollout: bool = False  # capture each simulator's whole rollout (every control step: the learner
+    # groups' act, the simulation step, the rollout's writes) as one CUDA graph, replayed every iteration after the
+    # first: one launch per simulator and iteration instead of the host issuing every kernel (the paper profile's
+    # collection is bound by the host's launching). The same draws and transitions as the eager rollout. CUDA only,
+    # and only where every learner acts in a batched group (a study's batched_updates=true); off by default
 
 
-UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update")
-"""PPOCfg keys that change how hexnewton's update is launched, not what it computes: a run with other values trains
-the same controller."""
+UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout")
+"""PPOCfg keys that change how hexnewton's update or rollout is launched, not what it computes: a run with other
+values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
 """PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
 EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS))

@@ -14,8 +14,9 @@ from hexnewton.rl.training import train_learners
 STEPS = 6
 
 
-def _learners(specs, device="cpu"):
-    """Learners (arch, mode, seed) on one simulator of 3 envs each; short episodes so time-outs happen."""
+def _learners(specs, device="cpu", extra=()):
+    """Learners (arch, mode, seed) on one simulator of 3 envs each; short episodes so time-outs happen; ``extra``:
+    further overrides."""
     cfgs = [
         load_config(
             [
@@ -27,6 +28,7 @@ def _learners(specs, device="cpu"):
                 f"mode={mode}",
                 "env.episode_length=4",
                 "env.init_joint_noise=0.05",
+                *extra,
             ]
         )
         for arch, mode, seed in specs
@@ -112,6 +114,32 @@ def test_group_records_what_each_learner_would(device):
         assert torch.allclose(returns, st.returns, atol=1e-4)
         assert torch.allclose(advantages, st.advantages, atol=1e-4)
         assert advantages.abs().sum() > 0
+
+
+def test_a_group_refreshes_into_its_tensors_and_a_captured_rollout_needs_every_learner_in_a_group():
+    """What a captured rollout relies on: the group's stacked parameters stay the same tensors from one refresh to
+    the next and follow the learners' new values; ppo.cuda_graph_rollout is refused where a learner acts alone, and
+    on the CPU the rollout runs eagerly."""
+    from hexnewton.errors import ConfigError
+
+    env, runners, bounds = _learners(
+        [("centralized", "ippo", 0), ("centralized", "ippo", 1)], extra=["ppo.cuda_graph_rollout=true"]
+    )
+    [(_, group)] = learner_groups([r.alg for r in runners], bounds)
+    with torch.inference_mode():
+        group.refresh()
+    held, std = dict(group.actor_params), group.std
+    name, param = next(iter(runners[1].alg.actor.mlp.named_parameters()))
+    with torch.no_grad():
+        param.add_(1.0)  # as an update moves it
+    with torch.inference_mode():
+        group.refresh()
+    assert all(group.actor_params[n] is held[n] for n in held) and group.std is std
+    assert torch.equal(group.actor_params[name][1], param.detach())
+    with pytest.raises(ConfigError, match="ppo.cuda_graph_rollout=true needs every learner to act in a batched group"):
+        train_learners(runners, env, 1, batched_updates=False)
+    train_learners(runners, env, 1, batched_updates=True)
+    assert [r.current_learning_iteration for r in runners] == [1, 1]
 
 
 def test_batched_training_with_learners_that_stop_early():

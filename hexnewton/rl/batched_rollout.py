@@ -122,11 +122,19 @@ class LearnerGroup:
             s.distribution_params = (self.storage["mean"][k], self.storage["std"][k])
 
     def refresh(self) -> None:
-        """Stack the learners' current parameters (call after every update, before acting)."""
-        self.actor_params = stacked_params([a.actor.mlp for a in self.algs])
-        self.critic_params = stacked_params([a.critic.mlp for a in self.algs])
+        """Stack the learners' current parameters (call after every update, before acting), into the same tensors
+        every time (a captured rollout reads them where they are)."""
+        actor = stacked_params([a.actor.mlp for a in self.algs])
+        critic = stacked_params([a.critic.mlp for a in self.algs])
         std = torch.stack([a.actor.distribution.std_param.detach() for a in self.algs])
-        self.std = std.clamp(self.std_range[0], self.std_range[1])  # (K, actions)
+        std = std.clamp(self.std_range[0], self.std_range[1])  # (K, actions)
+        if not hasattr(self, "std"):
+            self.actor_params, self.critic_params, self.std = actor, critic, std
+            return
+        for mine, new in ((self.actor_params, actor), (self.critic_params, critic)):
+            for name, tensor in new.items():
+                mine[name].copy_(tensor)
+        self.std.copy_(std)
 
     def _inputs(self, model, obs: TensorDict) -> torch.Tensor:
         return model_inputs(model, obs).view(self.K, self.N, -1)
@@ -168,6 +176,12 @@ class LearnerGroup:
         st["dones"][:, step].copy_(dones.view(self.K, self.N, 1))
         for alg in self.algs:
             alg.storage.step += 1
+
+    def rewind(self, step: int = 0) -> None:
+        """Set every learner's rollout position to ``step`` (a captured rollout's Python side ran once, when it was
+        recorded: the replay fills the records without counting them)."""
+        for alg in self.algs:
+            alg.storage.step = step
 
     def compute_returns(self, obs: TensorDict) -> None:
         """GAE returns and advantages of every learner (rsl-rl's ``compute_returns``, per leg for IPPO)."""

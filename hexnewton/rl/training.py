@@ -422,6 +422,31 @@ def _set_rng_state(device, state: tuple) -> None:
         torch.cuda.set_rng_state(state[1], device)
 
 
+def cuda_generator(device) -> torch.Generator:
+    """torch's default generator of the CUDA device ``device`` (``cuda`` alone: the current one)."""
+    cuda = torch.device(device)
+    return torch.cuda.default_generators[cuda.index if cuda.index is not None else torch.cuda.current_device()]
+
+
+@contextlib.contextmanager
+def graph_random_state(state, device):
+    """Run with ``state`` (a CUDA generator state a captured graph owns, ``torch.Generator.clone_state``) in the
+    default CUDA generator's place, holding the seed and offset the generator had, which go back to the generator's
+    own state afterwards. A graph replay fills its generator state's seed and offset on its stream; simulators
+    replaying at once on their streams from one state would overwrite each other's, so each graph draws through a
+    state of its own, with the numbers the shared one would give."""
+    generator = cuda_generator(device)
+    held, own = torch.cuda.get_rng_state(device), generator.graphsafe_get_state()
+    generator.graphsafe_set_state(state)
+    torch.cuda.set_rng_state(held, device)
+    try:
+        yield
+    finally:
+        held = torch.cuda.get_rng_state(device)
+        generator.graphsafe_set_state(own)
+        torch.cuda.set_rng_state(held, device)
+
+
 @contextlib.contextmanager
 def own_random_stream(owner, device):
     """Run with ``owner.rng_state`` as torch's random state (the CPU's and ``device``'s), kept up to date there; the
@@ -482,6 +507,15 @@ class _Trainee:
         self.cuda = torch.device(env.device).type == "cuda"
         self.stream = torch.cuda.Stream(env.device) if self.cuda else None
         self.wp_stream = wp.stream_from_torch(self.stream) if self.cuda else None
+        self.graph_rollout = all(r.run_cfg.ppo.get("cuda_graph_rollout", False) for r in runners)
+        if self.graph_rollout and any(group is None for _, group in self.acting):
+            raise ConfigError(
+                "ppo.cuda_graph_rollout=true needs every learner to act in a batched group (batched_updates=true, "
+                "as a study trains; a learner with no neighbour of its architecture acts alone): set "
+                "ppo.cuda_graph_rollout=false"
+            )
+        self.rollout_graph = self.rollout_obs = self.rollout_rng = self.graph_plan = None
+        self.eager_rollouts = 0
         self.rng_state = None
         if sim.rng_seed is not None:
             saved = _rng_state(env.device)
@@ -542,6 +576,52 @@ class _Trainee:
                 f"at all over a rollout) in {FROZEN_STOP_ITERATIONS} iterations in a row (up to "
                 f"iteration {it + 1}); check env.physics_dt, env.torque_limit and the solver settings"
             )
+
+    def replays(self, plan: list) -> bool:
+        """Whether this rollout replays a captured graph (``ppo.cuda_graph_rollout`` on CUDA), capturing it first
+        where there is none yet for this plan. The first rollout runs eagerly (it loads the kernels and makes the
+        lazy buffers); a plan in which a learner acts alone (its group broken up as learners finish) runs eagerly."""
+        if not (self.graph_rollout and self.cuda) or any(isinstance(who, int) for _, who in plan):
+            return False
+        key = [(rows, id(who)) for rows, who in plan]
+        if self.rollout_graph is not None and key != self.graph_plan:
+            self.rollout_graph = None  # other groups act now: the graph recorded the old ones
+        if self.rollout_graph is None:
+            if self.eager_rollouts == 0:
+                return False
+            self._capture_rollout(plan)
+            self.graph_plan = key
+        return True
+
+    def _capture_rollout(self, plan: list) -> None:
+        """Record the whole rollout (``num_steps`` control steps of ``plan``) as one CUDA graph on this simulator's
+        stream: torch's capture, with Warp told of it so that the simulation step's conditional nodes go into the
+        same graph. Its input and output are ``rollout_obs``; the recording runs nothing."""
+        self.rollout_obs = self.obs.clone()
+        self.rollout_rng = cuda_generator(self.env.device).clone_state()
+        graph = torch.cuda.CUDAGraph()
+        with graph_random_state(self.rollout_rng, self.env.device):
+            with torch.cuda.graph(graph, stream=self.stream, capture_error_mode="thread_local"):
+                capture = wp.ScopedCapture(
+                    stream=self.wp_stream, external=True, capture_mode=wp.CaptureMode.THREAD_LOCAL
+                )
+                with capture:
+                    obs = self.rollout_obs
+                    for _ in range(self.num_steps):
+                        obs = _control_step(self.runners, self.env, plan, obs, self.actions)
+                    for key in obs.keys():
+                        self.rollout_obs[key].copy_(obs[key])
+        for _, group in plan:
+            group.rewind()  # the recording counted its steps; the replay makes them
+        self.rollout_graph = graph
+
+    def replay_rollout(self, plan: list) -> None:
+        """One rollout by the captured graph: the groups' records filled, ``obs`` its last observations."""
+        with graph_random_state(self.rollout_rng, self.env.device):
+            self.rollout_graph.replay()
+        for _, group in plan:
+            group.rewind(self.num_steps)
+        self.obs = self.rollout_obs
 
     @contextlib.contextmanager
     def turn(self):
@@ -672,8 +752,16 @@ def _collect_all(going: list) -> None:
             with t.turn():
                 t.note_rollout_start()
                 _begin_rollout(t.runners, plan)
-        for step in range(max((t.num_steps for t, _ in going), default=0)):
-            for t, plan in going:
+        eager = []
+        for t, plan in going:  # captured rollouts first: each one launch, and they overlap on their streams
+            with t.turn():
+                if t.replays(plan):
+                    t.replay_rollout(plan)
+                else:
+                    eager.append((t, plan))
+                    t.eager_rollouts += 1
+        for step in range(max((t.num_steps for t, _ in eager), default=0)):
+            for t, plan in eager:
                 if step < t.num_steps:  # simulators may collect rollouts of other lengths (a variant's PPO regime)
                     with t.turn():
                         t.obs = _control_step(t.runners, t.env, plan, t.obs, t.actions)

@@ -598,7 +598,11 @@ class HexapodEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self.actions.copy_(actions)
-        if self.graph is not None:
+        # within a capture of its own (a captured rollout) the step's kernels go into that graph: a graph cannot be
+        # launched on a stream that is being captured
+        if self.graph is not None and not (
+            self.wp_device.startswith("cuda") and torch.cuda.is_current_stream_capturing()
+        ):
             wp.capture_launch(self.graph)
         else:
             with wp.ScopedDevice(self.wp_device):

@@ -517,13 +517,17 @@ def bench_study_layout(
     for sim in sims:
         sim.iterations = [1] * len(sim.runners)
     train_simulators(sims, batched_updates=True)  # warm-up: compile and capture
+    # a captured rollout (ppo.cuda_graph_rollout) belongs to the call that trains: its first rollout runs eagerly
+    # and its second is captured, both left out of the timing
+    rollout_captured = all(r.run_cfg.ppo.get("cuda_graph_rollout", False) for sim in sims for r in sim.runners)
+    untimed = 2 if rollout_captured else 0
     for sim in sims:
-        sim.iterations = [iterations] * len(sim.runners)
-        for runner in sim.runners:
-            runner.timing = {"collect": 0.0, "update": 0.0}
+        sim.iterations = [iterations + untimed] * len(sim.runners)
     train_simulators(sims, batched_updates=True)
     first = sims[0].runners[0]
-    collect_s, update_s = first.timing["collect"] / iterations, first.timing["update"] / iterations
+    timed = first.history[-iterations:]
+    collect_s = sum(r["collect_s"] for r in timed) / iterations
+    update_s = sum(r["update_s"] for r in timed) / iterations
     worlds = sum(sim.env.num_envs for sim in sims)
     steps = worlds * first.cfg["num_steps_per_env"]
     updates = [update for sim in sims for runner in sim.runners for update in runner.updates.values()]
@@ -546,6 +550,7 @@ def bench_study_layout(
         # warns in the log and runs uncompiled)
         "update_captured": all(update.graph is not None for update in updates),
         "update_compiled": all(update.compile_loss for update in updates),
+        "rollout_captured": rollout_captured and str(first.env.device).startswith("cuda"),
         **profiled,
     }
 

@@ -60,6 +60,8 @@
 #          uncaptured, the trace alone captured, Inductor captured, that with contiguous parameters, and that at a
 #          constant learning rate (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
+#   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
+#          fragment check's layouts timed eager and captured
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
 #   graph  train records at 16384 envs and the fast runs with ppo.cuda_graph_update=true (the update as one CUDA graph)
 #   graph_fast  only the fast runs of `graph` (after a sweep, which holds the 16384-env records)
@@ -73,7 +75,8 @@
 #          contacts, on flat, and on the map with every shape colliding and with feet and body alone: what the study's
 #          15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
-# the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default).
+# the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default); ROLLOUT_GRAPH=1 puts
+# the paper-profile studies' rollouts on one captured CUDA graph per simulator (eager by default).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.txz (all but
@@ -97,6 +100,11 @@ update_override() {  # the override that says which PPO update the studies and t
   # records say it: captured as a CUDA graph (the default on CUDA, whose `check` passed on an H200; a capture
   # that fails warns and the update goes on eagerly), or with GRAPH_UPDATE=0 rsl-rl's eager update
   if [ "${GRAPH_UPDATE:-1}" = 0 ]; then echo ppo.cuda_graph_update=false; else echo ppo.cuda_graph_update=true; fi
+}
+
+rollout_override() {  # ROLLOUT_GRAPH=1: the paper-profile studies' rollouts captured as one CUDA graph per simulator
+  # (ppo.cuda_graph_rollout=true; the phase graph_rollout checks and times it), else eager (the default)
+  if [ "${ROLLOUT_GRAPH:-0}" = 1 ]; then echo ppo.cuda_graph_rollout=true; else echo ppo.cuda_graph_rollout=false; fi
 }
 
 phase_study() {  # with the PPO update update_override names
@@ -416,7 +424,23 @@ phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture 
   # update (the study: 64 x 16), to compare with the study's seeds 0-3; the update compiled (the paper profile's
   # fixed rate: the compiled update trains what the uncompiled one does, benchmarks/results/h100/compiled_update_check.json)
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=4 \
-    num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true out="$HX/fragment_16x64" $(update_override)
+    num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true out="$HX/fragment_16x64" $(update_override) \
+    $(rollout_override)
+}
+
+phase_graph_rollout() {  # the rollout captured as one CUDA graph per simulator (ppo.cuda_graph_rollout): its CUDA
+  # test, then timed eager and captured, alone on the card: the paper study's layout (4 simulators of 15 learners x 64
+  # envs x 16 steps) and the fragment check's (2 simulators of 4 learners x 16 envs x 64 steps), the update compiled
+  local b="$HX/bench" rollout
+  python3 -m pytest -q -rxX tests/test_gpu.py -k captured_rollout
+  for rollout in false true; do
+    python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+      iterations=5 num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=true ppo.cuda_graph_rollout=$rollout \
+      out="$b/paper_study_layout_rollout_captured_$rollout.json"
+    python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper learners=8 iterations=5 \
+      num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true ppo.cuda_graph_rollout=$rollout \
+      out="$b/paper_fragment_layout_rollout_captured_$rollout.json"
+  done
 }
 
 phase_paper_smoke() {  # the paper-profile study end to end, small: 2 seeds, 20 updates, 20 sampled episodes per terrain
