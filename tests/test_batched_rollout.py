@@ -142,6 +142,32 @@ def test_a_group_refreshes_into_its_tensors_and_a_captured_rollout_needs_every_l
     assert [r.current_learning_iteration for r in runners] == [1, 1]
 
 
+def test_a_rollout_is_captured_at_the_second_iteration_replayed_after_and_eager_once_a_group_breaks_up(monkeypatch):
+    """When a simulator's rollout replays a captured graph (the decision alone; the capture is CUDA's, so it is
+    stood in for here): never the first rollout, captured once at the second, replayed while the same groups act,
+    and eager once a learner of a group has stopped (it then acts alone)."""
+    from hexnewton.rl import training
+
+    env, runners, _ = _learners(
+        [("centralized", "ippo", s) for s in range(2)] + [("decentralized", "ippo", s) for s in range(2)],
+        extra=["ppo.cuda_graph_rollout=true"],
+    )
+    trainee = training._Trainee(training.Simulator(env, runners, [3, 1, 3, 3]), batched_updates=True)
+    trainee.cuda = True
+    captured = []
+
+    def capture(plan):
+        captured.append(plan)
+        trainee.rollout_graph = object()
+
+    monkeypatch.setattr(trainee, "_capture_rollout", capture)
+    assert not trainee.replays(trainee.plan(0)), "the first rollout runs eagerly"
+    trainee.eager_rollouts += 1
+    assert trainee.replays(trainee.plan(0)) and len(captured) == 1
+    assert trainee.replays(trainee.plan(0)) and len(captured) == 1, "the same groups: replayed, not captured again"
+    assert not trainee.replays(trainee.plan(1)), "learner 1 has stopped: learner 0 acts alone, eagerly"
+
+
 def test_batched_training_with_learners_that_stop_early():
     env, runners, bounds = _learners(
         [
