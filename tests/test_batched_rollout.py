@@ -142,10 +142,12 @@ def test_a_group_refreshes_into_its_tensors_and_a_captured_rollout_needs_every_l
     assert [r.current_learning_iteration for r in runners] == [1, 1]
 
 
-def test_a_rollout_is_captured_at_the_second_iteration_replayed_after_and_eager_once_a_group_breaks_up(monkeypatch):
+def test_a_rollout_is_captured_at_the_second_iteration_replayed_after_and_eager_once_a_group_breaks_up(
+    monkeypatch, capsys
+):
     """When a simulator's rollout replays a captured graph (the decision alone; the capture is CUDA's, so it is
     stood in for here): never the first rollout, captured once at the second, replayed while the same groups act,
-    and eager once a learner of a group has stopped (it then acts alone)."""
+    and eager once a learner of a group has stopped (it then acts alone) or a capture has failed."""
     from hexnewton.rl import training
 
     env, runners, _ = _learners(
@@ -166,6 +168,21 @@ def test_a_rollout_is_captured_at_the_second_iteration_replayed_after_and_eager_
     assert trainee.replays(trainee.plan(0)) and len(captured) == 1
     assert trainee.replays(trainee.plan(0)) and len(captured) == 1, "the same groups: replayed, not captured again"
     assert not trainee.replays(trainee.plan(1)), "learner 1 has stopped: learner 0 acts alone, eagerly"
+    # a capture that fails leaves the rollouts eager, the records' position where it was, and says so once
+
+    def refused(plan):
+        for _, group in plan:
+            group.algs[0].storage.step = 3  # part of a recording
+        raise RuntimeError("operation not permitted when stream is capturing\nmore")
+
+    trainee.rollout_graph = None
+    monkeypatch.setattr(trainee, "_capture_rollout", refused)
+    assert not trainee.replays(trainee.plan(0)) and not trainee.graph_rollout
+    assert all(r.alg.storage.step == 0 for r in runners)
+    assert "capturing the rollout as a CUDA graph failed (operation not permitted when stream is capturing)" in (
+        capsys.readouterr().err
+    )
+    assert not trainee.replays(trainee.plan(0))
 
 
 def test_batched_training_with_learners_that_stop_early():

@@ -589,7 +589,20 @@ class _Trainee:
         if self.rollout_graph is None:
             if self.eager_rollouts == 0:
                 return False
-            self._capture_rollout(plan)
+            try:
+                self._capture_rollout(plan)
+            except RuntimeError as err:  # a capture CUDA or Warp refuses: the rollouts go on eagerly
+                for _, group in plan:
+                    group.rewind()
+                self.graph_rollout = False
+                reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+                print(
+                    f"warning: capturing the rollout as a CUDA graph failed ({reason}); the rollouts run eagerly "
+                    "(ppo.cuda_graph_rollout=false gives the same without trying)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return False
             self.graph_plan = key
         return True
 
