@@ -261,8 +261,11 @@ phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized con
       env.solver.leg_contacts=closed_form out="$HX/graphs/$graph" $(update_override)
   done
   grid_complete results/robustness_graphs/summary.csv && return
-  python3 scripts/robustness.py study=results/study,"$HX/graphs/fully_decentral,$HX/graphs/single_neighbour,$HX/graphs/two_sides" \
-    train_terrains=flat out="$HX/robustness_graphs" device=cuda
+  local studies=results/study
+  for graph in fully_decentral single_neighbour two_sides; do  # the committed controllers, as the grid's record names
+    if [ -d "results/graphs/$graph" ]; then studies+=",results/graphs/$graph"; else studies+=",$HX/graphs/$graph"; fi
+  done
+  python3 scripts/robustness.py study="$studies" train_terrains=flat out="$HX/robustness_graphs" device=cuda
 }
 
 phase_robustness_bench() {  # the robustness grid's speed alone on the card: results/study's 60 controllers, every
