@@ -627,8 +627,8 @@ def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
 
 
 def test_how_an_update_ran_does_not_make_another_controller():
-    """A study resumed with the update vmapped, captured or compiled (or on another device) trains the same
-    controllers; a changed training setting does not."""
+    """A study resumed with the update vmapped, captured or compiled, or the rollout captured (or on another device),
+    trains the same controllers; a changed training setting does not."""
     from hexnewton.config import load_config
     from hexnewton.study.protocol import same_training
 
@@ -640,6 +640,7 @@ def test_how_an_update_ran_does_not_make_another_controller():
             "ppo.vmapped_update=true",
             "ppo.cuda_graph_update=true",
             "ppo.compile_update=true",
+            "ppo.cuda_graph_rollout=true",
         ],
         task="hexapod_flat_paper",
     )
@@ -649,13 +650,15 @@ def test_how_an_update_ran_does_not_make_another_controller():
 
 def test_a_study_resumes_with_its_update_launched_otherwise_but_not_with_other_training(tmp_path):
     """A study started with some overrides resumes under the same ones plus or minus those that only change how the
-    update runs (captured, compiled, vmapped); an override that changes training, or a changed value, is refused."""
+    update or the rollout runs (captured, compiled, vmapped); an override that changes training, or a changed value,
+    is refused."""
     from hexnewton.study.protocol import check_same_study
 
     fixed = {"profile": "paper", "swap": [], "episodes": 1, "eval_joint_noise": 0.0, "stochastic_evaluation": True}
     earlier = {**fixed, "overrides": ["num_envs=16", "ppo.cuda_graph_update=true"]}
     resumed = dict(earlier)
     check_same_study(earlier, {**resumed, "overrides": ["num_envs=16", "ppo.compile_update=false"]}, tmp_path)
+    check_same_study(earlier, {**resumed, "overrides": ["num_envs=16", "ppo.cuda_graph_rollout=true"]}, tmp_path)
     check_same_study(earlier, {**resumed, "overrides": ["num_envs=16"]}, tmp_path)
     for other in (["num_envs=32"], ["num_envs=16", "ppo.learning_rate=3e-4"]):
         with pytest.raises(ConfigError, match="holds a study made with overrides=.*give it another out="):
