@@ -613,17 +613,16 @@ class _Trainee:
         self.rollout_obs = self.obs.clone()
         self.rollout_rng = cuda_generator(self.env.device).clone_state()
         graph = torch.cuda.CUDAGraph()
-        with graph_random_state(self.rollout_rng, self.env.device):
-            with torch.cuda.graph(graph, stream=self.stream, capture_error_mode="thread_local"):
-                capture = wp.ScopedCapture(
-                    stream=self.wp_stream, external=True, capture_mode=wp.CaptureMode.THREAD_LOCAL
-                )
-                with capture:
-                    obs = self.rollout_obs
-                    for _ in range(self.num_steps):
-                        obs = _control_step(self.runners, self.env, plan, obs, self.actions)
-                    for key in obs.keys():
-                        self.rollout_obs[key].copy_(obs[key])
+        with (
+            graph_random_state(self.rollout_rng, self.env.device),
+            torch.cuda.graph(graph, stream=self.stream, capture_error_mode="thread_local"),
+            wp.ScopedCapture(stream=self.wp_stream, external=True, capture_mode=wp.CaptureMode.THREAD_LOCAL),
+        ):
+            obs = self.rollout_obs
+            for _ in range(self.num_steps):
+                obs = _control_step(self.runners, self.env, plan, obs, self.actions)
+            for key in obs.keys():
+                self.rollout_obs[key].copy_(obs[key])
         for _, group in plan:
             group.rewind()  # the recording counted its steps; the replay makes them
         self.rollout_graph = graph

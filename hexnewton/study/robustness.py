@@ -393,11 +393,10 @@ def findings(table: list[dict], alpha: float = 0.05, reference: str = "centraliz
         """Whether kind row ``r`` does better than the reference row ``c``: a higher score, or fewer falls."""
         return r["mean"] > c["mean"] if measure == "score" else r["fall_share"] < c["fall_share"]
 
-    score_key, falls_key = {
-        "centralized": ("welch_p", "falls_welch_p"),
-        "decentralized": ("ring_welch_p", "ring_falls_welch_p"),
+    name, score_key, falls_key = {
+        "centralized": ("centralized", "welch_p", "falls_welch_p"),
+        "decentralized": ("the ring", "ring_welch_p", "ring_falls_welch_p"),
     }[reference]
-    name = "centralized" if reference == "centralized" else "the ring"
     kinds = [k for k in kinds_in(table) if k != reference and (reference == "centralized" or k not in ARCHS)]
     by_cell = {cell(r): r for r in table if r["arch"] == reference}
     lines = []
@@ -533,8 +532,6 @@ def report(outs: list[Path], doc: Path) -> None:
     report ``doc``: one part per grid, under a heading of its own where there are several."""
     import os
 
-    if not isinstance(outs, list):
-        outs = [outs]
     many = len(outs) > 1
     lines = [
         "# Robustness of the study's controllers",
