@@ -67,6 +67,21 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     with pytest.raises(ConfigError, match=r"made with episodes=3; this call asks for episodes=4: give it another out="):
         robustness.main([a if a != "episodes=3" else "episodes=4" for a in args] + ["perturbations=push"])
     assert {p: p.stat().st_mtime_ns for p in (out / "eval").rglob("*.csv")} == before
+    # a call that asks for another perturbation adds it to the summary and keeps the rows the summary holds, even where
+    # their cells' files are gone (the summary and record carried to another machine), in the perturbations' order
+    carried = tmp_path / "carried"
+    carried.mkdir()
+    for name in ("summary.csv", "robustness.json"):
+        shutil.copy(out / name, carried / name)
+    other = [a for a in args if not a.startswith(("out=", "perturbations="))]
+    assert robustness.main(other + [f"out={carried}", "perturbations=push"]) == 0
+    with open(carried / "summary.csv") as f:
+        grown = list(csv.DictReader(f))
+    names = [r["perturbation"] for r in grown]
+    assert names == sorted(names, key=list(robustness.PERTURBATIONS).index) and "push" in names
+    with open(out / "summary.csv") as f:
+        assert [r for r in grown if r["perturbation"] != "push"] == list(csv.DictReader(f))
+    assert not (carried / "eval" / "delay_0").exists(), "the kept rows' cells were not evaluated again"
     # the report: a row per level and architecture, Welch p, the leg that matters most, a figure
     doc = tmp_path / "ROBUSTNESS.md"
     assert robustness.main([f"report={out}", f"doc={doc}"]) == 0

@@ -320,12 +320,24 @@ def run_grid(args: dict) -> Path:
                     }
                 )
     path = out / "summary.csv"
+    columns, rows = list(rows[0]), summary_with_other_perturbations(path, rows, args["perturbations"])
     with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=columns)
         writer.writeheader()
         writer.writerows(rows)
     print(f"robustness grid: {len(rows)} cells -> {path}")
     return path
+
+
+def summary_with_other_perturbations(path: Path, rows: list[dict], asked: list[str]) -> list[dict]:
+    """``rows`` (this call's cells, of the perturbations ``asked``) with the rows that the grid's summary at ``path``
+    already holds of the other perturbations, in the order of PERTURBATIONS: a call that asks for some perturbations
+    adds to the grid's summary and loses none of it (its record's settings are the grid's: ``grid_record``)."""
+    from hexnewton.study.report import read_csv
+
+    kept = [r for r in read_csv(path) if r["perturbation"] not in asked] if path.is_file() else []
+    order = {name: i for i, name in enumerate(PERTURBATIONS)}
+    return sorted(kept + rows, key=lambda r: order[r["perturbation"]])  # stable: each perturbation's rows in order
 
 
 def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:

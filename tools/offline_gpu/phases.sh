@@ -231,28 +231,40 @@ phase_paper_evaluation() {  # the ablation's evaluation factor: the paper study'
 }
 
 phase_robustness() {  # the robustness grid (every perturbation of scripts/robustness.py) of both committed studies'
-  # controllers on flat (the ground perturbation on its terrains), a study's grid left out where its committed summary
-  # (results/robustness_<profile>/summary.csv) holds every perturbation; resumable
+  # controllers on flat (the ground perturbation on its terrains), in $HX/robustness_<profile>: only the perturbations
+  # that the committed grid (results/robustness_<profile>) lacks, one call each so that the summary grows as each ends
   local profile study
   for profile in scaled paper; do
     study=results/study && [ "$profile" = paper ] && study=results/study_paper
-    grid_complete "results/robustness_$profile/summary.csv" && continue
-    python3 scripts/robustness.py study="$study" out="$HX/robustness_$profile" device=cuda
+    grow_grid "results/robustness_$profile" "$HX/robustness_$profile" study="$study"
   done
 }
 
-grid_complete() {  # SUMMARY: whether a robustness grid's summary.csv exists and holds every perturbation
-  [ -f "$1" ] && python3 -c "
-import csv, sys
+grow_grid() {  # COMMITTED OUT ARG...: scripts/robustness.py ARG... out=OUT for each perturbation that OUT's summary
+  # lacks, OUT started from the committed grid's summary and record (its cells' files are not committed: the summary
+  # keeps their rows); resumable
+  local committed=$1 out=$2 name
+  shift 2
+  if [ ! -f "$out/robustness.json" ] && [ -f "$committed/robustness.json" ]; then
+    mkdir -p "$out" && cp "$committed/robustness.json" "$committed/summary.csv" "$out/"
+  fi
+  for name in $(missing_perturbations "$out/summary.csv"); do
+    python3 scripts/robustness.py "$@" out="$out" perturbations="$name" device=cuda || return 1
+  done
+}
+
+missing_perturbations() {  # SUMMARY: the perturbations (of scripts/robustness.py) that a grid's summary.csv lacks
+  python3 -c "
+import csv, os, sys
 from hexnewton.study.robustness import PERTURBATIONS
-held = {row['perturbation'] for row in csv.DictReader(open(sys.argv[1]))}
-sys.exit(0 if held >= set(PERTURBATIONS) else 1)" "$1"
+held = {row['perturbation'] for row in csv.DictReader(open(sys.argv[1]))} if os.path.isfile(sys.argv[1]) else set()
+print(' '.join(name for name in PERTURBATIONS if name not in held))" "$1"
 }
 
 phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized controllers of the other graphs on flat
   # (15 seeds each, one study per graph in $HX/graphs/<graph>, from results/graphs/<graph> where committed), then the
-  # robustness grid of results/study's flat controllers beside them (left out where results/robustness_graphs holds
-  # every perturbation); resumable
+  # robustness grid of results/study's flat controllers beside them (the perturbations results/robustness_graphs
+  # lacks); resumable
   for graph in fully_decentral single_neighbour two_sides; do
     if [ ! -d "$HX/graphs/$graph" ] && [ -d "results/graphs/$graph" ]; then
       mkdir -p "$HX/graphs" && cp -r "results/graphs/$graph" "$HX/graphs/"
@@ -260,12 +272,11 @@ phase_graphs() {  # the neighbour graphs: the scaled profile's decentralized con
     python3 scripts/study.py device=cuda archs=decentralized train_terrains=flat graph="$graph" \
       env.solver.leg_contacts=closed_form out="$HX/graphs/$graph" $(update_override)
   done
-  grid_complete results/robustness_graphs/summary.csv && return
   local studies=results/study
   for graph in fully_decentral single_neighbour two_sides; do  # the committed controllers, as the grid's record names
     if [ -d "results/graphs/$graph" ]; then studies+=",results/graphs/$graph"; else studies+=",$HX/graphs/$graph"; fi
   done
-  python3 scripts/robustness.py study="$studies" train_terrains=flat out="$HX/robustness_graphs" device=cuda
+  grow_grid results/robustness_graphs "$HX/robustness_graphs" study="$studies" train_terrains=flat
 }
 
 phase_robustness_bench() {  # the robustness grid's speed alone on the card: results/study's 60 controllers, every
