@@ -188,6 +188,26 @@ def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_pat
     assert "[hexapod_flat/centralized+decentralized, 2 learners] it" in capsys.readouterr().out  # its progress line
 
 
+def test_a_study_layout_loads_only_the_configurations_of_its_tasks(tmp_path, monkeypatch):
+    """mode=study with tasks=: the overrides are checked against those tasks alone (an override the default task
+    refuses, such as the compiled update beside its KL-adaptive rate on CUDA, is the paper tasks' to accept)."""
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    loaded = []
+
+    def load_config(overrides, task):
+        loaded.append(task)
+        return {"task": task}
+
+    monkeypatch.setattr(benchmark, "load_config", load_config)
+    monkeypatch.setattr(
+        benchmark, "bench_study_layout", lambda cfgs, *rest: {"tasks": [c["task"] for c in cfgs.values()]}
+    )
+    argv = ["mode=study", "tasks=hexapod_flat_paper,hexapod_rough_paper", "device=cpu", f"out={tmp_path / 'b.json'}"]
+    assert benchmark.main(argv) == 0
+    assert set(loaded) == {"hexapod_flat_paper", "hexapod_rough_paper"}, loaded
+    assert json.loads((tmp_path / "b.json").read_text())[0]["tasks"] == ["hexapod_flat_paper", "hexapod_rough_paper"]
+
+
 def test_the_act_records_time_a_learner_groups_act_both_ways(tmp_path, capsys):
     """mode=act: per architecture the group's act with the batched forward and through vmap, each counted in torch
     operations; vmap's functional call runs more of them (it swaps every parameter into the network)."""

@@ -82,6 +82,7 @@ def test_a_grid_evaluates_every_level_resumes_and_its_report_compares_the_archit
     with open(out / "summary.csv") as f:
         assert [r for r in grown if r["perturbation"] != "push"] == list(csv.DictReader(f))
     assert not (carried / "eval" / "delay_0").exists(), "the kept rows' cells were not evaluated again"
+    assert json.loads((carried / "robustness.json").read_text())["perturbations"] == ["failed_leg", "delay", "push"]
     # the report: a row per level and architecture, Welch p, the leg that matters most, a figure
     doc = tmp_path / "ROBUSTNESS.md"
     assert robustness.main([f"report={out}", f"doc={doc}"]) == 0

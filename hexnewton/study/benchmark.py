@@ -1054,7 +1054,9 @@ def main(argv: list[str]) -> int:
     for mode in args.mode:
         for num_envs in args.num_envs:
             base = [f"device={args.device}", f"num_envs={num_envs}", *args.overrides]
-            cfg = load_config(base, task=args.task)
+            # the configuration of the task the mode runs (mode=study: the first of its tasks; the overrides are
+            # checked against the tasks that use them)
+            cfg = load_config(base, task=args.tasks[0] if mode == "study" and args.tasks else args.task)
             common["device"] = device_name(args.device)
             if mode == "sim":
                 save(bench_sim(cfg, num_envs, args.steps, args.device))

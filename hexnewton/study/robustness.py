@@ -218,7 +218,8 @@ def write_grid_record(out: Path, meta: dict) -> None:
 def grid_record(out: Path, meta: dict) -> dict:
     """The record ``robustness.json`` of the grid in ``out`` for this call's settings ``meta``, written: a new grid's,
     or the existing one's with this call's options, refused if a setting of CELL_SETTINGS differs from the grid's.
-    ``evaluations`` lists the cards (and dates) that evaluated cells; a call that evaluates nothing adds none."""
+    ``evaluations`` lists the cards (and dates) that evaluated cells; a call that evaluates nothing adds none;
+    ``perturbations`` those that the grid's calls asked for, this one's and the earlier ones'."""
     from hexnewton.study.protocol import refuse_other_settings
 
     path = out / "robustness.json"
@@ -227,7 +228,8 @@ def grid_record(out: Path, meta: dict) -> dict:
         as_written = lambda value: json.loads(json.dumps(value, default=str))  # noqa: E731  (lists, None, paths)
         differ = [key for key in CELL_SETTINGS if as_written(old.get(key)) != as_written(meta.get(key))]
         refuse_other_settings(out, "robustness grid", differ, old, meta)
-    meta = {**meta, "evaluations": recorded_evaluations(old)}
+    asked = set(old.get("perturbations", [])) | set(meta["perturbations"])
+    meta = {**meta, "evaluations": recorded_evaluations(old), "perturbations": [n for n in PERTURBATIONS if n in asked]}
     write_grid_record(out, meta)
     return meta
 
