@@ -525,8 +525,9 @@ def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
                 score_ax.plot(x, [r["mean"] for r in rows], marker="o", label=arch)
                 score_ax.fill_between(x, [r["low"] for r in rows], [r["high"] for r in rows], alpha=0.25)
                 fall_ax.plot(x, [100 * r["fall_share"] for r in rows], marker="o", label=arch)
-                for ax in (score_ax, fall_ax):
-                    ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7)
+                for ax in (score_ax, fall_ax):  # the ground's levels are terrain names: slanted, so they do not overlap
+                    slant = {"rotation": 25, "ha": "right"} if PERTURBATIONS[name].ground else {}
+                    ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7, **slant)
             score_ax.set_title(f"{name}, trained on {terrain}", fontsize=9)
             fall_ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=7)
             fall_ax.set_ylim(-3, 103)
