@@ -436,7 +436,11 @@ phase_compiled_check() {  # where the compiled PPO update leaves the uncompiled 
 
 phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
   # update (the study: 64 x 16), to compare with the study's seeds 0-3; the update compiled (the paper profile's
-  # fixed rate: the compiled update trains what the uncompiled one does, benchmarks/results/h100/compiled_update_check.json)
+  # fixed rate: the compiled update trains what the uncompiled one does, benchmarks/results/h100/compiled_update_check.json);
+  # resumed from results/fragment_16x64 where that is committed (a check still training, with its checkpoints)
+  if [ ! -d "$HX/fragment_16x64" ] && [ -d results/fragment_16x64 ]; then
+    mkdir -p "$HX" && cp -r results/fragment_16x64 "$HX/"
+  fi
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=4 \
     num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true out="$HX/fragment_16x64" $(update_override) \
     $(rollout_override)
