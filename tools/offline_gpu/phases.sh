@@ -448,13 +448,14 @@ phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture 
 
 phase_graph_rollout() {  # the rollout captured as one CUDA graph per simulator (ppo.cuda_graph_rollout): its CUDA
   # test, then timed eager and captured, alone on the card: the paper study's layout (4 simulators of 15 learners x 64
-  # envs x 16 steps) and the fragment check's (2 simulators of 4 learners x 16 envs x 64 steps), the update compiled
+  # envs x 16 steps; then one iteration under the profiler: whether the simulators' streams overlap) and the fragment
+  # check's (2 simulators of 4 learners x 16 envs x 64 steps), the update compiled
   local b="$HX/bench" rollout
   python3 -m pytest -q -rxX tests/test_gpu.py -k captured_rollout
   for rollout in false true; do
     python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
       iterations=5 num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=true ppo.cuda_graph_rollout=$rollout \
-      out="$b/paper_study_layout_rollout_captured_$rollout.json"
+      profile_layout=true out="$b/paper_study_layout_rollout_captured_$rollout.json"
     python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper learners=8 iterations=5 \
       num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true ppo.cuda_graph_rollout=$rollout \
       out="$b/paper_fragment_layout_rollout_captured_$rollout.json"
