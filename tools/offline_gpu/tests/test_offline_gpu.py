@@ -373,6 +373,42 @@ def test_study_resumes_the_committed_study_or_the_one_study_from_names(tmp_path)
     assert not (hx / "study").exists() and len(calls) == 1  # study.py makes it from nothing
 
 
+def test_robustness_grows_each_committed_grid_by_the_perturbations_its_summary_lacks(tmp_path):
+    """Phase `robustness`: a robustness.py call per perturbation that the committed grid's summary lacks (none for a
+    complete grid), into $HX started from the committed summary and record."""
+    import csv
+
+    from hexnewton.study.robustness import PERTURBATIONS
+
+    hx, bin_dir, calls = tmp_path / "hx", tmp_path / "bin", tmp_path / "calls.txt"
+    # python3 -c (the phase asking which perturbations are missing) runs; a script only records its arguments
+    _stand_in_python3(bin_dir, f'[ "$1" = -c ] && exec {sys.executable} "$@"\necho "$*" >> {calls}')
+    env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}")
+    result = subprocess.run(
+        ["bash", str(TOOLS / "phases.sh"), "run", "robustness"], env=env, cwd=REPO, capture_output=True, text=True
+    )
+    assert result.returncode == 0 and "end robustness rc=0" in (hx / "logs" / "phases.txt").read_text()
+    held = {}
+    for grid in ("scaled", "paper"):
+        with open(REPO / "results" / f"robustness_{grid}" / "summary.csv") as f:
+            held[grid] = {row["perturbation"] for row in csv.DictReader(f)}
+    assert held["scaled"] == set(PERTURBATIONS)  # complete: nothing is run for it
+    runs = [line.split() for line in calls.read_text().splitlines()] if calls.exists() else []
+    missing = [name for name in PERTURBATIONS if name not in held["paper"]]
+    assert runs == [
+        [
+            "scripts/robustness.py",
+            "study=results/study_paper",
+            f"out={hx / 'robustness_paper'}",
+            f"perturbations={n}",
+            "device=cuda",
+        ]
+        for n in missing
+    ]
+    committed = REPO / "results" / "robustness_paper" / "summary.csv"
+    assert (hx / "robustness_paper" / "summary.csv").read_bytes() == committed.read_bytes()
+
+
 def test_phases_joined_by_a_plus_run_at_the_same_time_and_the_next_after_both(tmp_path):
     hx, bin_dir = tmp_path / "hx", tmp_path / "bin"
     _stand_in_python3(bin_dir, "sleep 1")
