@@ -258,6 +258,45 @@ def test_the_findings_keep_the_levels_that_survive_the_false_discovery_correctio
     assert "falls**: 4 of 4 levels differ" in text and text.count("decentralized fewer (falls 25% vs 95%") == 4
 
 
+def test_the_share_kept_compares_what_a_perturbation_costs_apart_from_the_unperturbed_score():
+    """Decentralized controllers that walk worse unperturbed (60 against 100) but lose less to a weakening (a fifth
+    against a half) score lower at every level, and keep more of their own unperturbed score where weakened; a leg
+    failure (a perturbation with no unperturbed level) is measured against the same unperturbed cells."""
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    spread = np.linspace(0.97, 1.03, 8)
+    summary = []
+    for arch, base, weakened, failed in (("centralized", 100, 0.5, 0.3), ("decentralized", 60, 0.8, 0.3)):
+        for seed in range(8):
+            for perturbation, level, factor in (
+                ("weakness", 1.0, 1),
+                ("weakness", 0.5, weakened),
+                ("failed_leg", 2, failed),
+            ):
+                summary.append(
+                    {
+                        "perturbation": perturbation,
+                        "train_terrain": "flat",
+                        "level": level,
+                        "arch": arch,
+                        "controller": f"{arch}_flat_s{seed}",
+                        "mean_return": base * spread[seed] * factor * (1 + 0.01 * (seed % 3) * (level != 1.0)),
+                        "falls": 0,
+                        "episodes": 10,
+                        "guarded_resets": 0,
+                    }
+                )
+    table = {(r["perturbation"], r["level"], r["arch"]): r for r in robustness.level_table(summary)}
+    unperturbed = table[("weakness", 1.0, "decentralized")]
+    assert unperturbed["kept"] == pytest.approx(1.0) and np.isnan(unperturbed["kept_welch_p"])
+    assert table[("weakness", 0.5, "centralized")]["kept"] == pytest.approx(0.5, abs=0.01)
+    assert table[("weakness", 0.5, "decentralized")]["kept"] == pytest.approx(0.8, abs=0.01)
+    assert table[("failed_leg", 2, "decentralized")]["kept"] == pytest.approx(0.3, abs=0.01)
+    text = "\n".join(robustness.findings(list(table.values())))
+    assert "**decentralized vs centralized, score**: 3 of 3 levels differ" in text
+    assert "**decentralized vs centralized, share of the unperturbed score kept**: 1 of 2 levels differ" in text
+    assert "weakness = 0.5, trained on flat: decentralized more (keeps 81% vs 50%" in text
+
+
 def test_levels_fill_simulators_up_to_the_limit_which_a_height_field_caps_at_what_newton_sorts():
     robustness = importlib.import_module("hexnewton.study.robustness")
     from hexnewton.sim.scene import SORTED_CONTACTS_MAX_ENVS

@@ -34,6 +34,7 @@ class Perturbation:
     overrides: Callable[[object], dict]  # the evaluation config's overrides at a level
     description: str
     ground: bool = False  # the levels are evaluation terrains (hexnewton.study.profiles.TERRAIN_KINDS), not values
+    unperturbed_first: bool = True  # the first level is the unperturbed evaluation (no leg failed, the friction kept)
 
 
 PERTURBATIONS: dict[str, Perturbation] = {
@@ -48,12 +49,14 @@ PERTURBATIONS: dict[str, Perturbation] = {
         "leg index (hexnewton.robot.LEG_NAMES)",
         lambda leg: {"env.perturb.failed_leg": int(leg)},
         "one leg limp (no torque) from the start of every episode (env.perturb.failed_leg)",
+        unperturbed_first=False,
     ),
     "locked_leg": Perturbation(
         (0, 1, 2, 3, 4, 5),
         "leg index (hexnewton.robot.LEG_NAMES)",
         lambda leg: {"env.perturb.failed_leg": int(leg), "env.perturb.failed_leg_mode": "locked"},
         "one leg's joints locked at their starting angles in every episode (env.perturb.failed_leg_mode=locked)",
+        unperturbed_first=False,
     ),
     "delay": Perturbation(
         (0, 1, 2),
@@ -84,6 +87,7 @@ PERTURBATIONS: dict[str, Perturbation] = {
         "friction coefficient of every contact",
         lambda mu: {"env.perturb.friction": [float(mu)] * 2},
         "the friction coefficient of every contact of the robot (env.perturb.friction)",
+        unperturbed_first=False,
     ),
     "ground": Perturbation(
         ("flat", "bumpy_2cm", "bumpy_4cm", "steps_4cm", "slope_10deg"),
@@ -92,6 +96,7 @@ PERTURBATIONS: dict[str, Perturbation] = {
         "ground uneven at the robot's scale (bumps, steps) and a slope, laid out as the study's own evaluation lays "
         "its maps (tiling, friction, edge)",
         ground=True,
+        unperturbed_first=False,  # its first level, flat, is the unperturbed ground only where the grid's is flat
     ),
 }
 """The perturbations a grid can hold, by name (in the order of ``PERTURBATION_NAMES``, the command line's)."""
@@ -342,13 +347,34 @@ def summary_with_other_perturbations(path: Path, rows: list[dict], asked: list[s
     return sorted(kept + rows, key=lambda r: order[r["perturbation"]])  # stable: each perturbation's rows in order
 
 
+def unperturbed_scores(summary: list[dict]) -> dict[tuple, float]:
+    """Each controller's unperturbed score, by (training terrain, controller): its mean return over the grid's
+    unperturbed cells (the first level of each perturbation whose first level is the unperturbed evaluation:
+    weakness 1.0, delay 0, push 0, obs_noise 0, mass 1.0), all from the same starts."""
+    cells: dict[tuple, list[float]] = {}
+    for r in summary:
+        perturbation = PERTURBATIONS[r["perturbation"]]
+        if r.get("controller") and perturbation.unperturbed_first and str(r["level"]) == str(perturbation.levels[0]):
+            cells.setdefault((r["train_terrain"], r["controller"]), []).append(float(r["mean_return"]))
+    return {key: float(np.mean(scores)) for key, scores in cells.items()}
+
+
+def kept_share(r: dict, unperturbed: dict[tuple, float]) -> float:
+    """The share of its unperturbed score that a controller keeps in the summary row ``r`` (not a number where the
+    grid holds no unperturbed cell of it, or its unperturbed score is not positive)."""
+    base = unperturbed.get((r["train_terrain"], r.get("controller")), float("nan"))
+    return float(r["mean_return"]) / base if base > 0 else float("nan")
+
+
 def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
     """Per (perturbation, training terrain, level, controller kind): controllers, mean score and its 95 % interval,
     the share of episodes that fell (``measure``: a key of profiles.FALL_MEASURES), and the two-tailed Welch p against
     the centralized controllers at that level, of the scores and of the controllers' shares of falls (theirs: the
     decentralized controllers' against them, the paper's comparison); for another neighbour graph's controllers also
     those against the paper's ring (``ring_welch_p``, ``ring_falls_welch_p``; not a number for the two
-    architectures)."""
+    architectures). ``kept``: the mean over controllers of the share of its unperturbed score each keeps
+    (:func:`kept_share`), with its 95 % interval and Welch p (``kept_welch_p``, ``ring_kept_welch_p``; not a number at
+    the unperturbed level itself): what a perturbation costs each kind, apart from how well it walks unperturbed."""
 
     def fell(r: dict) -> int:
         # a state the simulator's guard caught (not finite, or unphysically fast) counts as a fall
@@ -357,19 +383,30 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
     groups: dict[tuple, dict[str, list[dict]]] = {}
     for r in summary:
         groups.setdefault((r["perturbation"], r["train_terrain"], r["level"]), {}).setdefault(r["arch"], []).append(r)
+    unperturbed = unperturbed_scores(summary)
     table = []
     for (name, terrain, level), by_arch in groups.items():
         scores = {a: np.array([float(r["mean_return"]) for r in rs]) for a, rs in by_arch.items()}
         falls = {a: np.array([fell(r) / int(r["episodes"]) for r in rs]) for a, rs in by_arch.items()}
+        kept = {a: np.array([kept_share(r, unperturbed) for r in rs]) for a, rs in by_arch.items()}
+        kept = {a: shares[np.isfinite(shares)] for a, shares in kept.items()}
+        at_unperturbed = PERTURBATIONS[name].unperturbed_first and str(level) == str(PERTURBATIONS[name].levels[0])
         empty = np.array([])
+
+        def versus(values: dict, arch: str, reference: str) -> float:
+            return welch_p(values.get(arch, empty), values.get(reference, empty))
+
         for arch, rs in sorted(by_arch.items()):
             other = "decentralized" if arch == "centralized" else arch
-            p = welch_p(scores.get(other, empty), scores.get("centralized", empty))
-            falls_p = welch_p(falls.get(other, empty), falls.get("centralized", empty))
             graph = arch not in ARCHS
-            ring_p = welch_p(scores[arch], scores.get("decentralized", empty)) if graph else float("nan")
-            ring_falls_p = welch_p(falls[arch], falls.get("decentralized", empty)) if graph else float("nan")
+            ring = {
+                f"ring_{key}": versus(values, arch, "decentralized") if graph else float("nan")
+                for key, values in (("welch_p", scores), ("falls_welch_p", falls), ("kept_welch_p", kept))
+            }
+            if at_unperturbed:  # every controller keeps all of its own unperturbed score: nothing to test
+                ring["ring_kept_welch_p"] = float("nan")
             mean, low, high = mean_interval(scores[arch])
+            kept_mean, kept_low, kept_high = mean_interval(kept[arch]) if len(kept[arch]) else (float("nan"),) * 3
             episodes = sum(int(r["episodes"]) for r in rs)
             falls_total = sum(fell(r) for r in rs)
             table.append(
@@ -383,10 +420,15 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
                     "low": low,
                     "high": high,
                     "fall_share": falls_total / episodes if episodes else float("nan"),
-                    "welch_p": p,
-                    "falls_welch_p": falls_p,
-                    "ring_welch_p": ring_p,
-                    "ring_falls_welch_p": ring_falls_p,
+                    "kept": kept_mean,
+                    "kept_low": kept_low,
+                    "kept_high": kept_high,
+                    "welch_p": versus(scores, other, "centralized"),
+                    "falls_welch_p": versus(falls, other, "centralized"),
+                    "kept_welch_p": float("nan") if at_unperturbed else versus(kept, other, "centralized"),
+                    "ring_welch_p": ring["ring_welch_p"],
+                    "ring_falls_welch_p": ring["ring_falls_welch_p"],
+                    "ring_kept_welch_p": ring["ring_kept_welch_p"],
                 }
             )
     return table
@@ -404,27 +446,36 @@ def findings(table: list[dict], alpha: float = 0.05, reference: str = "centraliz
         return r["perturbation"], r["train_terrain"], str(r["level"])
 
     def leads(measure: str, r: dict, c: dict) -> bool:
-        """Whether kind row ``r`` does better than the reference row ``c``: a higher score, or fewer falls."""
-        return r["mean"] > c["mean"] if measure == "score" else r["fall_share"] < c["fall_share"]
+        """Whether kind row ``r`` does better than the reference row ``c``: a higher score, fewer falls, or more of
+        its unperturbed score kept."""
+        if measure == "falls":
+            return r["fall_share"] < c["fall_share"]
+        return r["mean"] > c["mean"] if measure == "score" else r["kept"] > c["kept"]
 
-    name, score_key, falls_key = {
-        "centralized": ("centralized", "welch_p", "falls_welch_p"),
-        "decentralized": ("the ring", "ring_welch_p", "ring_falls_welch_p"),
-    }[reference]
+    def outcome(measure: str, r: dict) -> str:
+        if measure == "score":
+            return f"score {r['mean']:.1f}"
+        return f"falls {r['fall_share']:.0%}" if measure == "falls" else f"keeps {r['kept']:.0%}"
+
+    name, prefix = {"centralized": ("centralized", ""), "decentralized": ("the ring", "ring_")}[reference]
     kinds = [k for k in kinds_in(table) if k != reference and (reference == "centralized" or k not in ARCHS)]
     by_cell = {cell(r): r for r in table if r["arch"] == reference}
     lines = []
     for kind in kinds:
         pairs = [(r, by_cell[cell(r)]) for r in table if r["arch"] == kind and cell(r) in by_cell]
         for measure, key, better, worse in (
-            ("score", score_key, "higher", "lower"),
-            ("falls", falls_key, "fewer", "more"),
+            ("score", f"{prefix}welch_p", "higher", "lower"),
+            ("falls", f"{prefix}falls_welch_p", "fewer", "more"),
+            ("kept", f"{prefix}kept_welch_p", "more", "less"),
         ):
             tested = [(r, c) for r, c in pairs if np.isfinite(float(r[key]))]
+            label = "share of the unperturbed score kept" if measure == "kept" else measure
             if not tested:
                 lines.append(
-                    f"- **{kind} vs {name}, {measure}**: not tested (a Welch test needs two controllers of each "
-                    "kind at a level, with scores that vary)"
+                    f"- **{kind} vs {name}, {label}**: not tested (a Welch test needs two controllers of each kind "
+                    "at a level, with values that vary"
+                    + ("; and the grid's unperturbed cells of each controller" if measure == "kept" else "")
+                    + ")"
                 )
                 continue
             adjusted = false_discovery_control([float(r[key]) for r, _ in tested])
@@ -432,17 +483,14 @@ def findings(table: list[dict], alpha: float = 0.05, reference: str = "centraliz
             raw = [(r, c) for r, c in tested if float(r[key]) < alpha]
             ahead = sum(leads(measure, r, c) for r, c in raw)
             lines.append(
-                f"- **{kind} vs {name}, {measure}**: {len(found)} of {len(tested)} levels differ at a "
+                f"- **{kind} vs {name}, {label}**: {len(found)} of {len(tested)} levels differ at a "
                 f"false-discovery rate of {alpha:.0%} (Benjamini-Hochberg over the {len(tested)}; uncorrected p < "
                 f"{alpha:g} at {len(raw)}, about {alpha * len(tested):.0f} expected by chance: {kind} {better} at "
                 f"{ahead}, {worse} at {len(raw) - ahead})"
                 + (":" if found else "; at no level is the difference beyond what chance gives.")
             )
             for r, c, q in found:
-                if measure == "score":
-                    what = f"score {r['mean']:.1f} vs {c['mean']:.1f}"
-                else:
-                    what = f"falls {r['fall_share']:.0%} vs {c['fall_share']:.0%}"
+                what = f"{outcome(measure, r)} vs {outcome(measure, c).split(' ', 1)[1]}"
                 lines.append(
                     f"  - {r['perturbation']} = {level_label(r['perturbation'], r['level'])}, trained on "
                     f"{r['train_terrain']}: {kind} {better if leads(measure, r, c) else worse} ({what}, adjusted p "
@@ -603,7 +651,10 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
             else " (this profile's episodes go on with the body on the ground, and its gaits let the body touch it "
             "unperturbed, so a touch is no fall here)"
         )
-        + "; Welch p: each kind of controller against the "
+        + "; kept: the share of its own unperturbed score (its mean over the grid's unperturbed cells, the first "
+        "level of weakness, delay, push, obs_noise and mass) that a controller keeps at the level, mean over "
+        "controllers with its 95 % t-interval: what the perturbation costs, apart from how well each kind walks "
+        "unperturbed; Welch p: each kind of controller against the "
         "centralized ones at that level (the centralized row: the decentralized against them). Kinds: centralized, "
         "decentralized (the paper's neighbour ring) and, where a study trained them, the decentralized controllers "
         "of other neighbour graphs by name (hexnewton.layout.NEIGHBOUR_GRAPHS)"
@@ -623,27 +674,32 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
         lines += ["", "Against the paper's neighbour ring:", ""] + findings(table, reference="decentralized")
     lines += [
         "",
-        "A level's Welch p compares the controllers' mean scores (or their shares of episodes that fell) between the "
-        "two kinds at that level; the many levels are many tests, so the list above keeps those that survive the "
+        "A level's Welch p compares the controllers' mean scores (or their shares of episodes that fell, or of "
+        "their unperturbed scores kept) between the two kinds at that level; the many levels are many tests, so the "
+        "list above keeps those that survive the "
         "Benjamini-Hochberg correction over all levels of the kind. The tables below give every level.",
         "",
     ]
     for name in dict.fromkeys(r["perturbation"] for r in table):
         perturbation = PERTURBATIONS[name]
         lines += [f"{heading} {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
-        ring = " Welch p vs the ring | falls' Welch p vs the ring |" if graphs else ""
+        ring = " Welch p vs the ring | falls' Welch p vs the ring | kept's Welch p vs the ring |" if graphs else ""
         lines += [
-            "| trained on | level | kind | controllers | score (95 % interval) | falls | Welch p | falls' Welch p |"
-            + ring,
-            "|---|---|---|---|---|---|---|---|" + ("---|---|" if graphs else ""),
+            "| trained on | level | kind | controllers | score (95 % interval) | falls | kept (95 % interval) "
+            "| Welch p | falls' Welch p | kept's Welch p |" + ring,
+            "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if graphs else ""),
         ]
         mine = [r for r in table if r["perturbation"] == name]
         for r in mine:
             lines.append(
                 f"| {r['train_terrain']} | {level_label(name, r['level'])} | {r['arch']} | {r['controllers']} "
-                f"| {r['mean']:.1f} ({r['low']:.1f} to {r['high']:.1f}) | {r['fall_share']:.0%} | {r['welch_p']:.3g} "
-                f"| {r['falls_welch_p']:.3g} |"
-                + (f" {r['ring_welch_p']:.3g} | {r['ring_falls_welch_p']:.3g} |" if graphs else "")
+                f"| {r['mean']:.1f} ({r['low']:.1f} to {r['high']:.1f}) | {r['fall_share']:.0%} "
+                f"| {share_interval(r)} | {r['welch_p']:.3g} | {r['falls_welch_p']:.3g} | {r['kept_welch_p']:.3g} |"
+                + (
+                    f" {r['ring_welch_p']:.3g} | {r['ring_falls_welch_p']:.3g} | {r['ring_kept_welch_p']:.3g} |"
+                    if graphs
+                    else ""
+                )
             )
         lines.append("")
         for terrain in sorted({r["train_terrain"] for r in mine}):
@@ -663,6 +719,13 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
         lines.append("")
     lines += [f"{heading} Figure", "", f"![robustness]({rel / 'robustness.png'})", ""]
     return lines
+
+
+def share_interval(r: dict) -> str:
+    """A level table row's kept share with its interval, in per cent (a dash where the grid cannot tell it)."""
+    if not np.isfinite(r["kept"]):
+        return "-"
+    return f"{r['kept']:.0%} ({r['kept_low']:.0%} to {r['kept_high']:.0%})"
 
 
 def grid_args(argv: list[str]) -> dict:
