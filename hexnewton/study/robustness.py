@@ -548,8 +548,9 @@ def kinds_in(table: list[dict]) -> list[str]:
 
 
 def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
-    """A column per perturbation and, per training terrain, two rows: the mean score ± 95 % interval and the share of
-    episodes that fell (``measure``: a key of profiles.FALL_MEASURES), against level, a line per kind of controller."""
+    """A column per perturbation and, per training terrain, three rows: the mean score ± 95 % interval, the share of
+    episodes that fell (``measure``: a key of profiles.FALL_MEASURES) and the share of its unperturbed score kept ±
+    95 % interval, against level, a line per kind of controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -558,12 +559,12 @@ def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
     names = list(dict.fromkeys(r["perturbation"] for r in table))
     terrains = sorted({r["train_terrain"] for r in table})
     fig, axes = plt.subplots(
-        2 * len(terrains), len(names), figsize=(3.3 * len(names), 5.2 * len(terrains)), dpi=110, squeeze=False
+        3 * len(terrains), len(names), figsize=(3.3 * len(names), 7.8 * len(terrains)), dpi=110, squeeze=False
     )
     for column, name in enumerate(names):
         grid = [str(level) for level in PERTURBATIONS[name].levels]
         for row, terrain in enumerate(terrains):
-            score_ax, fall_ax = axes[2 * row][column], axes[2 * row + 1][column]
+            score_ax, fall_ax, kept_ax = (axes[3 * row + i][column] for i in range(3))
             for arch in kinds_in(table):
                 rows = [r for r in table if (r["perturbation"], r["train_terrain"], r["arch"]) == (name, terrain, arch)]
                 if not rows:
@@ -573,17 +574,22 @@ def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
                 score_ax.plot(x, [r["mean"] for r in rows], marker="o", label=arch)
                 score_ax.fill_between(x, [r["low"] for r in rows], [r["high"] for r in rows], alpha=0.25)
                 fall_ax.plot(x, [100 * r["fall_share"] for r in rows], marker="o", label=arch)
-                for ax in (score_ax, fall_ax):  # the ground's levels are terrain names: slanted, so they do not overlap
+                kept_ax.plot(x, [100 * r["kept"] for r in rows], marker="o", label=arch)
+                kept_ax.fill_between(
+                    x, [100 * r["kept_low"] for r in rows], [100 * r["kept_high"] for r in rows], alpha=0.25
+                )
+                for ax in (score_ax, fall_ax, kept_ax):  # the ground's levels are terrain names: slanted
                     slant = {"rotation": 25, "ha": "right"} if PERTURBATIONS[name].ground else {}
                     ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7, **slant)
             score_ax.set_title(f"{name}, trained on {terrain}", fontsize=9)
-            fall_ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=7)
+            kept_ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=7)
             fall_ax.set_ylim(-3, 103)
-            for ax in (score_ax, fall_ax):
+            for ax in (score_ax, fall_ax, kept_ax):
                 ax.grid(alpha=0.3)
             if column == 0:
                 score_ax.set_ylabel("score (mean return)", fontsize=8)
                 fall_ax.set_ylabel(f"episodes that {'flipped' if measure == 'flips' else 'fell'} [%]", fontsize=8)
+                kept_ax.set_ylabel("unperturbed score kept [%]", fontsize=8)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out)
