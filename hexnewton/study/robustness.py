@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import textwrap
 from dataclasses import dataclass
 from datetime import date
 from pathlib import Path
@@ -582,7 +583,7 @@ def plot_levels(table: list[dict], out: Path, measure: str = "falls") -> None:
                     slant = {"rotation": 25, "ha": "right"} if PERTURBATIONS[name].ground else {}
                     ax.set_xticks(x, [level_label(name, r["level"]) for r in rows], fontsize=7, **slant)
             score_ax.set_title(f"{name}, trained on {terrain}", fontsize=9)
-            kept_ax.set_xlabel(PERTURBATIONS[name].unit, fontsize=7)
+            kept_ax.set_xlabel(textwrap.fill(PERTURBATIONS[name].unit, 48), fontsize=7)  # within its panel
             fall_ax.set_ylim(-3, 103)
             for ax in (score_ax, fall_ax, kept_ax):
                 ax.grid(alpha=0.3)
