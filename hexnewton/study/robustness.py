@@ -348,14 +348,24 @@ def summary_with_other_perturbations(path: Path, rows: list[dict], asked: list[s
     return sorted(kept + rows, key=lambda r: order[r["perturbation"]])  # stable: each perturbation's rows in order
 
 
+def is_unperturbed(perturbation: str, level) -> bool:
+    """Whether ``level`` of ``perturbation`` is the unperturbed evaluation (its first level, where it has one:
+    ``Perturbation.unperturbed_first``)."""
+    known = PERTURBATIONS[perturbation]
+    return known.unperturbed_first and str(level) == str(known.levels[0])
+
+
+_FIRST_UNPERTURBED = [name for name, p in PERTURBATIONS.items() if p.unperturbed_first]
+UNPERTURBED_CELLS = f"the first level of {', '.join(_FIRST_UNPERTURBED[:-1])} and {_FIRST_UNPERTURBED[-1]}"
+"""The grid's unperturbed cells, as the report names them."""
+
+
 def unperturbed_scores(summary: list[dict]) -> dict[tuple, float]:
     """Each controller's unperturbed score, by (training terrain, controller): its mean return over the grid's
-    unperturbed cells (the first level of each perturbation whose first level is the unperturbed evaluation:
-    weakness 1.0, delay 0, push 0, obs_noise 0, mass 1.0), all from the same starts."""
+    unperturbed cells (:func:`is_unperturbed`), all from the same starts."""
     cells: dict[tuple, list[float]] = {}
     for r in summary:
-        perturbation = PERTURBATIONS[r["perturbation"]]
-        if r.get("controller") and perturbation.unperturbed_first and str(r["level"]) == str(perturbation.levels[0]):
+        if r.get("controller") and is_unperturbed(r["perturbation"], r["level"]):
             cells.setdefault((r["train_terrain"], r["controller"]), []).append(float(r["mean_return"]))
     return {key: float(np.mean(scores)) for key, scores in cells.items()}
 
@@ -391,7 +401,8 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
         falls = {a: np.array([fell(r) / int(r["episodes"]) for r in rs]) for a, rs in by_arch.items()}
         kept = {a: np.array([kept_share(r, unperturbed) for r in rs]) for a, rs in by_arch.items()}
         kept = {a: shares[np.isfinite(shares)] for a, shares in kept.items()}
-        at_unperturbed = PERTURBATIONS[name].unperturbed_first and str(level) == str(PERTURBATIONS[name].levels[0])
+        # at the unperturbed level every controller keeps all of its own unperturbed score: nothing to test
+        kept_tested = {} if is_unperturbed(name, level) else kept
         empty = np.array([])
 
         def versus(values: dict, arch: str, reference: str) -> float:
@@ -402,10 +413,8 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
             graph = arch not in ARCHS
             ring = {
                 f"ring_{key}": versus(values, arch, "decentralized") if graph else float("nan")
-                for key, values in (("welch_p", scores), ("falls_welch_p", falls), ("kept_welch_p", kept))
+                for key, values in (("welch_p", scores), ("falls_welch_p", falls), ("kept_welch_p", kept_tested))
             }
-            if at_unperturbed:  # every controller keeps all of its own unperturbed score: nothing to test
-                ring["ring_kept_welch_p"] = float("nan")
             mean, low, high = mean_interval(scores[arch])
             kept_mean, kept_low, kept_high = mean_interval(kept[arch]) if len(kept[arch]) else (float("nan"),) * 3
             episodes = sum(int(r["episodes"]) for r in rs)
@@ -426,63 +435,56 @@ def level_table(summary: list[dict], measure: str = "falls") -> list[dict]:
                     "kept_high": kept_high,
                     "welch_p": versus(scores, other, "centralized"),
                     "falls_welch_p": versus(falls, other, "centralized"),
-                    "kept_welch_p": float("nan") if at_unperturbed else versus(kept, other, "centralized"),
-                    "ring_welch_p": ring["ring_welch_p"],
-                    "ring_falls_welch_p": ring["ring_falls_welch_p"],
-                    "ring_kept_welch_p": ring["ring_kept_welch_p"],
+                    "kept_welch_p": versus(kept_tested, other, "centralized"),
+                    **ring,
                 }
             )
     return table
 
 
 def findings(table: list[dict], alpha: float = 0.05, reference: str = "centralized") -> list[str]:
-    """Where each kind of controller differs from the ``reference`` kind, in score and in falls, as markdown lines:
-    the levels whose Welch p is below ``alpha`` after the Benjamini-Hochberg correction over all of that kind's
-    levels (``scipy.stats.false_discovery_control``), by perturbation, with the direction; and how many tests there
-    were. ``reference``: ``centralized`` (every other kind against it) or ``decentralized`` (the other neighbour
-    graphs against the paper's ring)."""
+    """Where each kind of controller differs from the ``reference`` kind, in score, in falls and in the share of its
+    unperturbed score kept, as markdown lines: the levels whose Welch p is below ``alpha`` after the
+    Benjamini-Hochberg correction over all of that kind's levels (``scipy.stats.false_discovery_control``), by
+    perturbation, with the direction; and how many tests there were. ``reference``: ``centralized`` (every other kind
+    against it) or ``decentralized`` (the other neighbour graphs against the paper's ring)."""
     from scipy.stats import false_discovery_control
 
     def cell(r: dict) -> tuple:
         return r["perturbation"], r["train_terrain"], str(r["level"])
 
-    def leads(measure: str, r: dict, c: dict) -> bool:
-        """Whether kind row ``r`` does better than the reference row ``c``: a higher score, fewer falls, or more of
-        its unperturbed score kept."""
-        if measure == "falls":
-            return r["fall_share"] < c["fall_share"]
-        return r["mean"] > c["mean"] if measure == "score" else r["kept"] > c["kept"]
-
-    def outcome(measure: str, r: dict) -> str:
-        if measure == "score":
-            return f"score {r['mean']:.1f}"
-        return f"falls {r['fall_share']:.0%}" if measure == "falls" else f"keeps {r['kept']:.0%}"
-
+    # per measure: its label, the level table's value and p keys, how a value is said (a word and a format), the
+    # words for better and worse, and whether more is better
+    measures = (
+        ("score", "mean", "welch_p", "score", "{:.1f}", "higher", "lower", True),
+        ("falls", "fall_share", "falls_welch_p", "falls", "{:.0%}", "fewer", "more", False),
+        ("share of the unperturbed score kept", "kept", "kept_welch_p", "keeps", "{:.0%}", "more", "less", True),
+    )
     name, prefix = {"centralized": ("centralized", ""), "decentralized": ("the ring", "ring_")}[reference]
     kinds = [k for k in kinds_in(table) if k != reference and (reference == "centralized" or k not in ARCHS)]
     by_cell = {cell(r): r for r in table if r["arch"] == reference}
     lines = []
     for kind in kinds:
         pairs = [(r, by_cell[cell(r)]) for r in table if r["arch"] == kind and cell(r) in by_cell]
-        for measure, key, better, worse in (
-            ("score", f"{prefix}welch_p", "higher", "lower"),
-            ("falls", f"{prefix}falls_welch_p", "fewer", "more"),
-            ("kept", f"{prefix}kept_welch_p", "more", "less"),
-        ):
+        for label, value, p_key, word, number, better, worse, more_is_better in measures:
+            key = prefix + p_key
+
+            def leads(r: dict, c: dict) -> bool:  # whether kind row r does better than the reference row c
+                return r[value] > c[value] if more_is_better else r[value] < c[value]
+
             tested = [(r, c) for r, c in pairs if np.isfinite(float(r[key]))]
-            label = "share of the unperturbed score kept" if measure == "kept" else measure
             if not tested:
                 lines.append(
                     f"- **{kind} vs {name}, {label}**: not tested (a Welch test needs two controllers of each kind "
                     "at a level, with values that vary"
-                    + ("; and the grid's unperturbed cells of each controller" if measure == "kept" else "")
+                    + ("; and the grid's unperturbed cells of each controller" if value == "kept" else "")
                     + ")"
                 )
                 continue
             adjusted = false_discovery_control([float(r[key]) for r, _ in tested])
             found = [(r, c, q) for (r, c), q in zip(tested, adjusted) if q < alpha]
             raw = [(r, c) for r, c in tested if float(r[key]) < alpha]
-            ahead = sum(leads(measure, r, c) for r, c in raw)
+            ahead = sum(leads(r, c) for r, c in raw)
             lines.append(
                 f"- **{kind} vs {name}, {label}**: {len(found)} of {len(tested)} levels differ at a "
                 f"false-discovery rate of {alpha:.0%} (Benjamini-Hochberg over the {len(tested)}; uncorrected p < "
@@ -491,10 +493,10 @@ def findings(table: list[dict], alpha: float = 0.05, reference: str = "centraliz
                 + (":" if found else "; at no level is the difference beyond what chance gives.")
             )
             for r, c, q in found:
-                what = f"{outcome(measure, r)} vs {outcome(measure, c).split(' ', 1)[1]}"
+                what = f"{word} {number.format(r[value])} vs {number.format(c[value])}"
                 lines.append(
                     f"  - {r['perturbation']} = {level_label(r['perturbation'], r['level'])}, trained on "
-                    f"{r['train_terrain']}: {kind} {better if leads(measure, r, c) else worse} ({what}, adjusted p "
+                    f"{r['train_terrain']}: {kind} {better if leads(r, c) else worse} ({what}, adjusted p "
                     f"{q:.2g})"
                 )
     return lines
@@ -658,8 +660,8 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
             else " (this profile's episodes go on with the body on the ground, and its gaits let the body touch it "
             "unperturbed, so a touch is no fall here)"
         )
-        + "; kept: the share of its own unperturbed score (its mean over the grid's unperturbed cells, the first "
-        "level of weakness, delay, push, obs_noise and mass) that a controller keeps at the level, mean over "
+        + "; kept: the share of its own unperturbed score (its mean over the grid's unperturbed cells, "
+        f"{UNPERTURBED_CELLS}) that a controller keeps at the level, mean over "
         "controllers with its 95 % t-interval: what the perturbation costs, apart from how well each kind walks "
         "unperturbed; Welch p: each kind of controller against the "
         "centralized ones at that level (the centralized row: the decentralized against them). Kinds: centralized, "
