@@ -98,6 +98,39 @@ def test_learners_do_not_influence_each_other():
     assert not all(torch.allclose(a, b) for a, b in zip(params_of(runners[0]), params_of(runners[2])))
 
 
+def test_each_minibatch_is_its_learners_slice_of_the_epochs_sample_order():
+    """Minibatch i of an epoch gives learner k its samples order[k, i * mini : (i + 1) * mini] of every data key, one
+    contiguous block per learner, and each sample is used once per epoch: the data gathered once per epoch must
+    still hand out the permutation's slices in their order."""
+    torch.manual_seed(3)
+    runners = []
+    for seed in range(3):
+        env = DummyHexEnv(num_envs=6, seed=seed)  # 6 envs x 8 steps = 48 samples: 4 minibatches of 12
+        runners.append(runner_for("decentralized", "ippo", env, num_learning_epochs=2, num_mini_batches=4))
+        collect(runners[-1], env)
+    update = BatchedUpdate([r.alg for r in runners])
+    seen = []
+    grads_of = update.grads_of
+
+    def recording(params, batch):
+        seen.append({key: value.clone() for key, value in batch.items()})
+        return grads_of(params, batch)
+
+    update.grads_of = recording
+    update()
+    assert len(seen) == 2 * 4
+    for n, batch in enumerate(seen):
+        epoch, i = divmod(n, 4)
+        for key, value in update.data.items():
+            for k in range(3):
+                want = value[k, update.orders[epoch, k, i * 12 : (i + 1) * 12]]
+                assert torch.equal(batch[key][k], want), (key, epoch, i, k)
+    for epoch in range(2):  # every sample once per epoch, for every learner
+        for k in range(3):
+            used = torch.cat([seen[4 * epoch + i]["actions"][k] for i in range(4)])
+            assert sorted(map(tuple, used.tolist())) == sorted(map(tuple, update.data["actions"][k].tolist()))
+
+
 @pytest.mark.parametrize(
     "arch,switch",
     [("centralized", "vmapped_update"), ("decentralized", "vmapped_update"), ("decentralized", "cuda_graph_update")],

@@ -357,15 +357,18 @@ class BatchedUpdate:
 
     def _epochs(self) -> None:
         first, K, data = self.algs[0], self.K, self.data
-        samples = data["actions"].shape[1]
-        mini = samples // first.num_mini_batches
-        learner = torch.arange(K, device=self.device)[:, None]
+        minibatches = first.num_mini_batches
+        mini = data["actions"].shape[1] // minibatches
+        learner = torch.arange(K, device=self.device)[None, :, None]
         self.sums.zero_()
         for epoch in range(first.num_learning_epochs):
-            order = self.orders[epoch]
-            for i in range(first.num_mini_batches):
-                idx = order[:, i * mini : (i + 1) * mini]
-                batch = {key: value[learner, idx] for key, value in data.items()}
+            # minibatch i of learner k is its samples order[k, i * mini : (i + 1) * mini] (what is left over is not
+            # used): gathered once per epoch into (minibatches, K, mini, ...), so that each minibatch is a contiguous
+            # block of it, not a gather of its own (one kernel per data key and epoch instead of per minibatch)
+            order = self.orders[epoch, :, : minibatches * mini].reshape(K, minibatches, mini).transpose(0, 1)
+            shuffled = {key: value[learner, order] for key, value in data.items()}
+            for i in range(minibatches):
+                batch = {key: value[i] for key, value in shuffled.items()}
                 grads, (surrogate, value, entropy, kl) = self.grads_of(self.params, batch)
                 if first.desired_kl is not None and first.schedule == "adaptive":
                     with torch.no_grad():
