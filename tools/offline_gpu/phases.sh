@@ -19,6 +19,7 @@
 #   bash tools/offline_gpu/phases.sh start paper_ablation+robustness paper_fragment  # a+b: the two at the same time
 #   bash tools/offline_gpu/phases.sh wait 560                 # wait until they end or 560 s pass; pack results into $OUT
 #   bash tools/offline_gpu/phases.sh stop                     # end the running phases now (then `wait 1` packs what they left)
+#   bash tools/offline_gpu/phases.sh stop PHASE...            # end those phases alone (one of a+b, say); the rest go on
 #   bash tools/offline_gpu/phases.sh restore DIR              # on a fresh machine: unpack an earlier wait's files into $HX
 #
 # Phases:
@@ -604,11 +605,23 @@ phase_soak() {
   fi
 }
 
-run_phase() {  # PHASE: run it into its log, its start and end (with its status) in phases.txt
+run_phase() {  # PHASE: run it into its log, its start and end (with its status) in phases.txt; while it runs, the
+  # process id of its shell in logs/PHASE.pid (`stop PHASE` ends it alone)
   echo "$(date +%s) start $1" >>"$HX/logs/phases.txt"
-  "phase_$1" >"$HX/logs/$1.log" 2>&1
+  "phase_$1" >"$HX/logs/$1.log" 2>&1 &
+  local pid=$!
+  echo "$pid" >"$HX/logs/$1.pid"
+  wait "$pid"
   local rc=$?  # read before the line below: its $(date) would reset $? to date's own status
+  rm -f "$HX/logs/$1.pid"
   echo "$(date +%s) end $1 rc=$rc" >>"$HX/logs/phases.txt"
+}
+
+kill_tree() {  # PID: end a process and all it started (its children listed before it ends: they are then re-parented)
+  local child children
+  children=$(pgrep -P "$1")
+  kill "$1" 2>/dev/null
+  for child in $children; do kill_tree "$child"; done
 }
 
 run_phases() {  # one after another; the phases of a+b at the same time (the next starts when both have ended)
@@ -724,7 +737,24 @@ case "${1:-}" in
     touch "$HX/.restored"   # `wait` then packs only what changes after this (hx_new.txz)
     echo "restored into $HX: $(find "$HX" -name 'model_*.pt' | wc -l) checkpoints"
     ;;
-  stop)  # end the running phases now: the driver and all it started (its own process group, from setsid)
+  stop)  # PHASE...: end those running phases now, the others go on (phases after them in the same start, too);
+    # no PHASE: end them all, the driver and all it started (its own process group, from setsid)
+    if [ $# -gt 1 ]; then
+      shift
+      status=0
+      for phase in "$@"; do
+        pid=$(cat "$HX/logs/$phase.pid" 2>/dev/null)
+        if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then
+          kill_tree "$pid"
+          echo "$(date +%s) stopped $phase by request" >>"$HX/logs/phases.txt"
+          echo "stopped phase $phase"
+        else
+          echo "stop: phase '$phase' is not running" >&2
+          status=2
+        fi
+      done
+      exit $status
+    fi
     pid=$(cat "$HX/driver.pid" 2>/dev/null) || { echo "stop: no phases were started here" >&2; exit 2; }
     if kill -0 "$pid" 2>/dev/null && kill -- -"$pid" 2>/dev/null; then  # the driver itself decides: running or not
       echo "$(date +%s) stopped by request" >>"$HX/logs/phases.txt"
@@ -746,7 +776,7 @@ case "${1:-}" in
     pack
     ;;
   *)
-    echo "usage: bash tools/offline_gpu/phases.sh start PHASE... | wait SECONDS | stop | restore DIR   (phases: $(phases))" >&2
+    echo "usage: bash tools/offline_gpu/phases.sh start PHASE... | wait SECONDS | stop [PHASE...] | restore DIR   (phases: $(phases))" >&2
     exit 2
     ;;
 esac

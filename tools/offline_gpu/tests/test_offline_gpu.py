@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import tarfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -452,6 +453,53 @@ def test_stop_ends_the_running_phases_and_records_it(tmp_path):
     assert "stopped by request" in (hx / "logs" / "phases.txt").read_text()
     again = subprocess.run(["bash", script, "stop"], env=env, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert "is not running" in again.stderr
+
+
+def test_stop_with_a_phase_ends_that_phase_alone_and_the_others_go_on(tmp_path):
+    """`stop PHASE` ends one of two phases started side by side (its commands' processes with it, so that the card is
+    free for the other) and records it; the other keeps running until `stop` ends the rest."""
+    hx, bin_dir = tmp_path / "hx", tmp_path / "bin"
+    (hx / "logs").mkdir(parents=True)
+    _stand_in_python3(bin_dir, "sleep 300")  # each phase's first command runs until it is killed
+    env = dict(os.environ, HX=str(hx), PATH=f"{bin_dir}:{os.environ['PATH']}")
+
+    def phases(*args):
+        return subprocess.run(
+            ["bash", str(TOOLS / "phases.sh"), *args], env=env, cwd=REPO, capture_output=True, text=True, timeout=60
+        )
+
+    driver = subprocess.Popen(
+        ["bash", str(TOOLS / "phases.sh"), "run", "paper_layout+paper_evaluation"],
+        env=env,
+        cwd=REPO,
+        start_new_session=True,
+    )
+    (hx / "driver.pid").write_text(f"{driver.pid}\n")
+
+    def sleeps() -> int:  # the phases' commands still running
+        found = subprocess.run(["pgrep", "-c", "-s", str(driver.pid), "sleep"], capture_output=True, text=True)
+        return int(found.stdout or 0)
+
+    def within_30_s(condition) -> bool:
+        deadline = time.monotonic() + 30
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return condition()
+
+    try:
+        pids = [hx / "logs" / f"{phase}.pid" for phase in ("paper_layout", "paper_evaluation")]
+        assert within_30_s(lambda: all(p.exists() for p in pids) and sleeps() == 2)
+        result = phases("stop", "paper_layout")
+        assert result.returncode == 0, result.stderr
+        assert within_30_s(lambda: sleeps() == 1)  # the stopped phase's command is gone, not orphaned
+        log = (hx / "logs" / "phases.txt").read_text()
+        assert "stopped paper_layout by request" in log and "end paper_layout rc=" in log
+        assert "end paper_evaluation" not in log and driver.poll() is None  # the other phase runs on
+        again = phases("stop", "paper_layout")
+        assert again.returncode == 2 and "phase 'paper_layout' is not running" in again.stderr
+    finally:
+        phases("stop")
+    assert driver.wait(timeout=10) != 0 and within_30_s(lambda: sleeps() == 0)
 
 
 def test_restore_unpacks_what_wait_packed_for_a_fresh_machine(tmp_path):
