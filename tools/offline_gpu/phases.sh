@@ -420,6 +420,24 @@ phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) agai
     out="$b/paper_study_layout_solver_cg_128x8.json"
 }
 
+phase_solver_cg_converged() {  # the conjugate-gradient solver run to convergence (capped at 50 iterations, which it
+  # reaches in under 0.3 % of steps on the CPU; benchmarks/results/cpu/paper_solver_cg_converged.json) against Newton's
+  # (the profile's, capped at 10): the simulation alone at 1920 worlds on flat and the untiled map, then the study's
+  # layout at 64 x 16 with the update compiled, under each solver; timings, alone on the card
+  local b="$HX/bench" task
+  for task in hexapod_flat_paper hexapod_rough_paper; do
+    python3 scripts/benchmark.py mode=sim device=cuda task=$task num_envs=1920 steps=50 \
+      out="$b/paper_sim_solver_newton.json"
+    python3 scripts/benchmark.py mode=sim device=cuda task=$task num_envs=1920 steps=50 env.solver.solver=cg \
+      env.solver.iterations=50 out="$b/paper_sim_solver_cg_50.json"
+  done
+  local common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5 num_envs=64"
+  python3 scripts/benchmark.py mode=study $common ppo.num_steps_per_env=16 ppo.compile_update=true \
+    out="$b/paper_study_layout_newton.json"
+  python3 scripts/benchmark.py mode=study $common ppo.num_steps_per_env=16 ppo.compile_update=true \
+    env.solver.solver=cg env.solver.iterations=50 out="$b/paper_study_layout_cg_50.json"
+}
+
 phase_group_act() {  # the rollout's acting on the host: a learner group's act at the study's shape, then the
   # study's layout with it, timed alone (the profile's solver, 64 x 16 and 128 x 8)
   local b="$HX/bench" common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
