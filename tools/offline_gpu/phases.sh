@@ -438,6 +438,16 @@ phase_solver_cg_converged() {  # the conjugate-gradient solver run to convergenc
     env.solver.solver=cg env.solver.iterations=50 out="$b/paper_study_layout_cg_50.json"
 }
 
+phase_fragment_layout() {  # the fragment check's shape (4 learners per architecture x 16 envs x 64 steps, the update
+  # compiled) in a simulator per architecture (the study's layout) and in one simulator for both: whether its small,
+  # latency-bound steps go faster in one stream than in two; timings, alone on the card
+  local layout
+  for layout in per_terrain_and_arch per_terrain; do
+    python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper learners=8 iterations=5 num_envs=16 \
+      ppo.num_steps_per_env=64 ppo.compile_update=true layout=$layout out="$HX/bench/paper_fragment_layout_$layout.json"
+  done
+}
+
 phase_group_act() {  # the rollout's acting on the host: a learner group's act at the study's shape, then the
   # study's layout with it, timed alone (the profile's solver, 64 x 16 and 128 x 8)
   local b="$HX/bench" common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
