@@ -645,9 +645,18 @@ run_phase() {  # PHASE: run it into its log, its start and end (with its status)
   echo "$(date +%s) end $1 rc=$rc" >>"$HX/logs/phases.txt"
 }
 
+children_of() {  # PID: the ids of its child processes, read from /proc (a GPU host need not have procps' pgrep)
+  local stat line fields
+  for stat in /proc/[0-9]*/stat; do
+    read -r line 2>/dev/null <"$stat" || continue  # the process may have ended meanwhile
+    read -r -a fields <<<"${line##*) }"  # after the command's name, which may hold spaces: state, parent, ...
+    if [ "${fields[1]}" = "$1" ]; then stat=${stat#/proc/} && echo "${stat%/stat}"; fi
+  done
+}
+
 kill_tree() {  # PID: end a process and all it started (its children listed before it ends: they are then re-parented)
   local child children
-  children=$(pgrep -P "$1")
+  children=$(children_of "$1")
   kill "$1" 2>/dev/null
   for child in $children; do kill_tree "$child"; done
 }
