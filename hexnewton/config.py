@@ -226,8 +226,9 @@ class PPOCfg:
     # (parameters 2e-6 apart after 4 updates), as the centralized controller's do under either schedule
     cuda_graph_rollout: bool = False  # capture each simulator's whole rollout (every control step: the learner
     # groups' act, the simulation step, the rollout's writes) as one CUDA graph, replayed every iteration after the
-    # first: one launch per simulator and iteration instead of the host issuing every kernel (the paper profile's
-    # collection is bound by the host's launching). The same draws and transitions as the eager rollout; a capture
+    # first: one launch per simulator and iteration instead of the host issuing every kernel (under the profiler the
+    # paper profile's collection read as bound by the host's launching; captured, it collected more slowly on an
+    # H200: docs/PERFORMANCE.md). The same draws and transitions as the eager rollout; a capture
     # that fails warns and the rollouts run eagerly. CUDA only (eager on the CPU), and only where every learner acts
     # in a batched group (a study's batched_updates=true); off by default
 
