@@ -360,3 +360,19 @@ def test_other_neighbour_graphs_are_compared_with_the_ring_and_several_grids_mak
     assert text.count("## The grid ") == 2 and text.count("### weakness:") == 2
     assert text.count("| Welch p vs the ring |") == 1 and "Against the paper's neighbour ring:" in text
     assert all((out / "levels.csv").is_file() and (out / "robustness.png").is_file() for out in grids)
+
+
+def test_the_report_says_which_friction_each_ground_has_and_what_the_friction_levels_replace():
+    robustness = importlib.import_module("hexnewton.study.robustness")
+    grounds = ["flat", "bumpy_2cm", "steps_4cm"]
+    paper = {"profile": "paper", "swap": [], "eval_terrain": "flat"}
+    friction = " ".join(robustness.friction_note("friction", paper, ["1.5", "0.2"]))
+    assert "(flat, 10 in the paper profile)" in friction
+    ground = " ".join(robustness.friction_note("ground", paper, grounds))
+    assert "flat 10, bumpy_2cm 1, steps_4cm 1" in ground and "mix its relief with its friction" in ground
+    # the paper profile's friction factor swapped to the scaled setting: friction 1 everywhere, nothing mixed
+    swapped = " ".join(robustness.friction_note("ground", paper | {"swap": ["friction"]}, grounds))
+    assert "flat 1, bumpy_2cm 1, steps_4cm 1" in swapped and "mix" not in swapped
+    scaled = {"profile": "scaled", "swap": [], "eval_terrain": "flat"}
+    assert "(flat, 1 in the scaled profile)" in " ".join(robustness.friction_note("friction", scaled, ["1.5"]))
+    assert robustness.friction_note("weakness", paper, ["1.0"]) == []

@@ -620,6 +620,38 @@ def report(outs: list[Path], doc: Path) -> None:
     print(f"robustness report: {doc}")
 
 
+def friction_note(name: str, meta: dict, levels: list[str]) -> list[str]:
+    """The report's note on the ground's friction where a perturbation changes it: the friction levels replace the
+    evaluation ground's own coefficient, and each ground of the ground perturbation has the friction its kind of
+    training ground has in the grid's profile (the paper profile: 10 on flat, 1 on uneven ground)."""
+    perturbation = PERTURBATIONS[name]
+    if name != "friction" and not perturbation.ground:
+        return []
+    swap = list(meta.get("swap") or [])
+
+    def friction(terrain: str) -> float:
+        return profiles.evaluation_terrain(meta["profile"], terrain, swap)["env.terrain"]["friction"]
+
+    own = friction(meta["eval_terrain"])
+    if name == "friction":
+        return [
+            f"Each level replaces the friction of the evaluation ground ({meta['eval_terrain']}, {own:g} in the "
+            f"{meta['profile']} profile): a level below {own:g} lowers it, and a share kept above 100 % means faster "
+            "with less friction.",
+            "",
+        ]
+    grounds = {level: friction(level) for level in dict.fromkeys(levels)}
+    note = "Friction of each ground (that of its kind of training ground in this profile): " + ", ".join(
+        f"{level} {mu:g}" for level, mu in grounds.items()
+    )
+    if len(set(grounds.values())) > 1:
+        note += (
+            ". Where it differs from the evaluation ground's, a level's score and share kept mix its relief with its "
+            "friction; the friction perturbation's level of the same coefficient, on even ground, separates the two"
+        )
+    return [note + ".", ""]
+
+
 def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
     """One grid's part of the report (its sections at markdown level ``heading``, its title one level up where the
     report holds several), with its levels.csv and robustness.png written into ``out``."""
@@ -692,6 +724,7 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
     for name in dict.fromkeys(r["perturbation"] for r in table):
         perturbation = PERTURBATIONS[name]
         lines += [f"{heading} {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
+        lines += friction_note(name, meta, [r["level"] for r in table if r["perturbation"] == name])
         ring = " Welch p vs the ring | falls' Welch p vs the ring | kept's Welch p vs the ring |" if graphs else ""
         lines += [
             "| trained on | level | kind | controllers | score (95 % interval) | falls | kept (95 % interval) "
