@@ -3,6 +3,7 @@
 import csv
 import importlib
 import json
+import os
 import shutil
 
 import numpy as np
@@ -490,6 +491,7 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     assert (ablation / "forest_flat.png").stat().st_size > 5000 and (ablation / "forest_rough_010.png").is_file()
     text = doc.read_text()
     assert "| flat | paper profile | 8 / 8 |" in text and "forest_flat.png" in text
+    assert f"baseline={baseline} doc={os.path.relpath(doc)}`" in text.splitlines()[2]  # the command that wrote it
     assert "Not in the table: `robot`, whose controllers have no evaluation yet" in text
     assert "paper profile, ppo as in the scaled one: the decentralized controllers score 0.4 lower" in text
     assert "moves by -111.0 (beyond what resampling the controllers explains)" in text

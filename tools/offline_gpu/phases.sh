@@ -60,7 +60,7 @@
 #   compiled_check  where the compiled PPO update leaves the uncompiled one on CUDA, per architecture: Inductor
 #          uncaptured, the trace alone captured, Inductor captured, that with contiguous parameters, and that at a
 #          constant learning rate (tools/offline_gpu/compiled_update_check.py)
-#   paper_fragment  the fragment-length check: 4 seeds per architecture on flat at 16 envs x 64 steps per update
+#   paper_fragment  the fragment-length check: 8 seeds per architecture on flat at 16 envs x 64 steps per update
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
 #          fragment check's layouts timed eager and captured
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
@@ -463,14 +463,16 @@ phase_compiled_check() {  # where the compiled PPO update leaves the uncompiled 
   python3 tools/offline_gpu/compiled_update_check.py out="$HX/bench/compiled_update_check.json"
 }
 
-phase_paper_fragment() {  # the fragment-length check: 4 seeds per architecture on flat with 16 envs x 64 steps per
-  # update (the study: 64 x 16), to compare with the study's seeds 0-3; the update compiled (the paper profile's
+phase_paper_fragment() {  # the fragment-length check: 8 seeds per architecture on flat with 16 envs x 64 steps per
+  # update (the study: 64 x 16), as many as each factor of the ablation, its shift measured against the study's 15
+  # seeds as theirs (about an hour on an H200, some 20 % more than 4 seeds by the measured control steps of 64 and 960
+  # worlds, docs/ABLATION.md); the update compiled (the paper profile's
   # fixed rate: the compiled update trains what the uncompiled one does, benchmarks/results/h100/compiled_update_check.json);
   # resumed from results/fragment_16x64 where that is committed (a check still training, with its checkpoints)
   if [ ! -d "$HX/fragment_16x64" ] && [ -d results/fragment_16x64 ]; then
     mkdir -p "$HX" && cp -r results/fragment_16x64 "$HX/"
   fi
-  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=4 \
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
     num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true out="$HX/fragment_16x64" $(update_override) \
     $(rollout_override)
 }
