@@ -109,6 +109,7 @@ def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_
     (record,) = simulation_and_training_records["sim"]
     assert (
         record["mode"] == "sim"
+        and record["task"] == "hexapod_flat"  # the default task, named in every record
         and record["num_envs"] == 3
         and record["steps"] == 5
         and "shared_simulator" not in record

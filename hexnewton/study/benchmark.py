@@ -1039,7 +1039,8 @@ def main(argv: list[str]) -> int:
         plot_records(args.plot, out)
         return 0
     records = json.loads(out.read_text()) if out.exists() else []
-    common = {"device": None, "versions": package_versions(), "overrides": args.overrides}
+    task = ",".join(args.tasks) if args.tasks else args.task  # the task (study mode: the tasks) measured
+    common = {"device": None, "versions": package_versions(), "task": task, "overrides": args.overrides}
 
     def save(record: dict) -> None:
         record = {**common, **record}

@@ -50,6 +50,8 @@
 #   shac   SHAC against PPO on flat, both architectures (scripts/train.py algorithm=shac beside a PPO run alone), evaluated
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_sim  the paper profile's simulation alone at 1920 worlds, the solver's iterations 10 / 6 / 4, and a profile
+#   paper_sim_factors  the paper profile's simulation alone at 1920 worlds on flat with one physics factor at a time as
+#          in the scaled profile (the friction cone, the friction, the robot), then the scaled task: where its cost is
 #   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
 #          simulation alone, a profile and the study's layout
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
@@ -371,6 +373,19 @@ phase_paper_sim() {  # where the paper profile's collection goes: the simulation
   python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat_paper num_envs=1920 steps=50 out="$b/paper_sim.json"
   python3 scripts/benchmark.py mode=profile device=cuda task=hexapod_rough_paper num_envs=1920 iterations=1 \
     arch=centralized out="$b/paper_profile_rough.json"
+}
+
+phase_paper_sim_factors() {  # where the paper profile's simulation cost comes from (a few minutes): the simulation
+  # alone on flat at 1920 worlds (random torques), as is, then with the friction cone, the friction and the robot each
+  # as in the scaled profile, all three, and the scaled task; the same as benchmarks/results/cpu/paper_sim_factors.json
+  local b="$HX/bench" robot="env.urdf=robots/phantomx/phantomx.urdf env.armature=0.003" settings
+  for settings in "" "env.solver.cone=pyramidal" "env.terrain.friction=1.0" \
+    "env.terrain.friction=1.0 env.solver.cone=pyramidal" "$robot" "env.terrain.friction=1.0 env.solver.cone=pyramidal $robot"; do
+    # shellcheck disable=SC2086  # each entry is several key=value words, or none
+    python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat_paper num_envs=1920 steps=50 $settings \
+      out="$b/paper_sim_factors.json"
+  done
+  python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=1920 steps=50 out="$b/paper_sim_factors.json"
 }
 
 phase_box_contacts() {  # the body box's contacts with the map by Newton's pipeline or in closed form: the paper
