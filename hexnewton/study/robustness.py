@@ -644,7 +644,7 @@ def friction_note(name: str, meta: dict, levels: list[str]) -> list[str]:
     note = "Friction of each ground (that of its kind of training ground in this profile): " + ", ".join(
         f"{level} {mu:g}" for level, mu in grounds.items()
     )
-    if len(set(grounds.values())) > 1:
+    if any(mu != own for mu in grounds.values()):
         note += (
             ". Where it differs from the evaluation ground's, a level's score and share kept mix its relief with its "
             "friction; the friction perturbation's level of the same coefficient, on even ground, separates the two"
@@ -724,14 +724,14 @@ def grid_report(out: Path, doc: Path, heading: str) -> list[str]:
     for name in dict.fromkeys(r["perturbation"] for r in table):
         perturbation = PERTURBATIONS[name]
         lines += [f"{heading} {name}: {perturbation.description}", "", f"Level: {perturbation.unit}.", ""]
-        lines += friction_note(name, meta, [r["level"] for r in table if r["perturbation"] == name])
+        mine = [r for r in table if r["perturbation"] == name]
+        lines += friction_note(name, meta, [r["level"] for r in mine])
         ring = " Welch p vs the ring | falls' Welch p vs the ring | kept's Welch p vs the ring |" if graphs else ""
         lines += [
             "| trained on | level | kind | controllers | score (95 % interval) | falls | kept (95 % interval) "
             "| Welch p | falls' Welch p | kept's Welch p |" + ring,
             "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if graphs else ""),
         ]
-        mine = [r for r in table if r["perturbation"] == name]
         for r in mine:
             lines.append(
                 f"| {r['train_terrain']} | {level_label(name, r['level'])} | {r['arch']} | {r['controllers']} "
