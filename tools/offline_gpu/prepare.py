@@ -3,6 +3,7 @@ skipping what is already current.
 
     python tools/offline_gpu/prepare.py              # 12-19 min the first time, ~50 s when current
     python tools/offline_gpu/prepare.py force=true   # pack the site again even so
+    python tools/offline_gpu/prepare.py phases=paper_fragment   # leaving out the results that phase does not read
 
 1. The site parts ``.gpu/x1``, ``.gpu/x2``, ``.gpu/x3``: ``tools/offline_gpu/pack_wheels.sh`` (the wheels of the
    versions installed here), then ``tools/offline_gpu/build_site.sh``. Skipped when ``.gpu/versions.json`` says
@@ -58,6 +59,13 @@ OPTIONS = [
         None,
         "committed folders the GPU phases do not read (comma-separated, e.g. results/ablation), taken out of git's "
         "index and ignored so that every call carries less (the files stay; restore_index=true puts them back)",
+    ),
+    Option(
+        "phases",
+        str,
+        None,
+        "the phases the calls will run (as for `phases.sh start`, e.g. paper_fragment or a+b): leave out every "
+        "committed results folder they do not read (instead of leave_out=) and print the commands with them",
     ),
     Option("restore_index", bool, False, "only put back into git's index what an earlier leave_out= took out"),
 ]
@@ -311,6 +319,58 @@ def restore_index(repo: Path = REPO) -> list[str]:
     return paths
 
 
+PHASES_SCRIPT = TOOLS / "phases.sh"
+RESULT_FOLDERS = ("results/*", "benchmarks/results")
+"""The committed folders ``phases=`` may leave out: those of results/, and the benchmarks' records."""
+_FUNCTION = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\(\) \{(.*?)^\}", re.S | re.M)
+_COMMENT = re.compile(r"(^|\s)#.*$", re.M)
+_RESULTS_PATH = re.compile(r"(?:benchmarks/)?results/[A-Za-z0-9_]*(\$)?")
+
+
+def folders_read_by(phases: list[str], script: str, tests_text: str = "") -> tuple[set[str], set[str]]:
+    """What the named phases of ``script`` (phases.sh's text) read of the committed results: the folders they name
+    (``results/study``, ``benchmarks/results``) and the prefixes of those they name through a variable
+    (``results/robustness_$profile``: ``results/robustness_``), in their own code (comments left out) and in every
+    function of the script they call, and in ``tests_text`` (the tests' sources) for a phase that runs pytest.
+    Refuses an unknown phase, naming the phases there are."""
+    functions = {name: _COMMENT.sub(r"\1", body) for name, body in _FUNCTION.findall(script)}
+    known = sorted(name.removeprefix("phase_") for name in functions if name.startswith("phase_"))
+    for phase in phases:
+        if f"phase_{phase}" not in functions:
+            raise ConfigError(f"phases: unknown phase '{phase}'; phases: {' '.join(known)}")
+    todo, seen, text = [f"phase_{phase}" for phase in phases], set(), []
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        body = functions[name]
+        text.append(body + (tests_text if "pytest" in body else ""))
+        todo += [word for word in re.findall(r"[A-Za-z_][A-Za-z0-9_]*", body) if word in functions]
+    exact, prefixes = set(), set()
+    for match in _RESULTS_PATH.finditer("\n".join(text)):
+        path = match.group(0).rstrip("$")
+        if path.startswith("benchmarks/"):
+            exact.add("benchmarks/results")
+        elif match.group(1):
+            prefixes.add(path)
+        else:
+            exact.add(path)
+    return exact, prefixes
+
+
+def folders_to_leave_out(phases: list[str], repo: Path = REPO) -> list[str]:
+    """The committed result folders (RESULT_FOLDERS) that the phases do not read (:func:`folders_read_by`), for
+    ``leave_out_of_tree``."""
+    tests_text = "\n".join(f.read_text() for f in sorted((repo / "tests").glob("*.py")))
+    exact, prefixes = folders_read_by(phases, (repo / "tools/offline_gpu/phases.sh").read_text(), tests_text)
+    tracked = _git(repo, "ls-files", "--", *RESULT_FOLDERS).splitlines()
+    folders = sorted(
+        {"benchmarks/results" if f.startswith("benchmarks/") else "/".join(f.split("/")[:2]) for f in tracked}
+    )
+    return [f for f in folders if f not in exact and not any(f.startswith(p) for p in prefixes)]
+
+
 def folder_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else 0
 
@@ -426,9 +486,10 @@ def add_resume_files(gpu_dir: Path, plan: list[list[str]], tree: int, resume: Pa
     return plan
 
 
-def call_commands(plan: list[list[str]], installs: int, resumed: bool) -> list[str]:
+def call_commands(plan: list[list[str]], installs: int, resumed: bool, phases: list[str] | None = None) -> list[str]:
     """The command of each call of ``plan``: every call copies its folder into /tmp/wh; call ``installs`` (the last of
-    the site's) installs; the last call restores an earlier wait's files, if any."""
+    the site's) installs; the last call restores an earlier wait's files, if any, and starts ``phases`` (a
+    placeholder where none are given)."""
     commands = []
     for n in range(1, len(plan) + 1):
         parts = [f"{'mkdir -p /tmp/wh && ' if n == 1 else ''}cp .gpu/call{n}/* /tmp/wh/"]
@@ -439,7 +500,10 @@ def call_commands(plan: list[list[str]], installs: int, resumed: bool) -> list[s
                 parts.append("source tools/offline_gpu/install.sh")
             parts.append("bash tools/offline_gpu/phases.sh restore /tmp/wh")
         if n == len(plan):
-            parts.append("bash tools/offline_gpu/phases.sh start <phases> && bash tools/offline_gpu/phases.sh wait 520")
+            started = " ".join(phases) if phases else "<phases>"
+            parts.append(
+                f"bash tools/offline_gpu/phases.sh start {started} && bash tools/offline_gpu/phases.sh wait 520"
+            )
         commands.append(" && ".join(parts))
     return commands
 
@@ -450,6 +514,8 @@ def main(argv: list[str]) -> int:
         if not restore_index():
             print("nothing was left out: git's index is as it was")
         return 0
+    if own["leave_out"] and own["phases"]:
+        raise ConfigError("give phases= (which leaves out what those phases do not read) or leave_out=, not both")
     force = own["force"]
     gpu_dir = REPO / ".gpu"
     stamp = packing_stamp()
@@ -459,8 +525,12 @@ def main(argv: list[str]) -> int:
             f"{', '.join(missing)} not installed here, and the site parts carry them; "
             f'install the project first: pip install -e ".[dev]"'
         )
-    if own["leave_out"]:  # before the packing's minutes: a refusal here costs nothing
-        leave_out_of_tree([path.strip("/") for path in own["leave_out"].split(",") if path.strip("/")])
+    phases = [spec for spec in (own["phases"] or "").split(",") if spec]
+    leave_out = [path.strip("/") for path in (own["leave_out"] or "").split(",") if path.strip("/")]
+    if phases:
+        leave_out = folders_to_leave_out([name for spec in phases for name in spec.split("+")])
+    if leave_out:  # before the packing's minutes: a refusal here costs nothing
+        leave_out_of_tree(leave_out)
     reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
     if reason is None:
         print(
@@ -479,7 +549,7 @@ def main(argv: list[str]) -> int:
         merge_new_into_small(Path(own["resume"]))
         plan = add_resume_files(gpu_dir, plan, tree, Path(own["resume"]))
     print(f"ready to carry beside the working tree ({tree / 2**20:.1f} MiB), one call after another (within 30 s):")
-    for n, (carry, command) in enumerate(zip(plan, call_commands(plan, installs, bool(own["resume"]))), 1):
+    for n, (carry, command) in enumerate(zip(plan, call_commands(plan, installs, bool(own["resume"]), phases)), 1):
         mib = sum(folder_bytes(REPO / path) for path in carry) / 2**20
         print(f"  call {n}: carry {json.dumps(carry)} ({mib:.1f} MiB): {command}")
     print("  then: bash tools/offline_gpu/phases.sh wait 560, call after call")

@@ -872,3 +872,73 @@ def test_the_working_tree_is_counted_as_tar_members_and_ignored_files_are_left_o
     (tmp_path / "big").mkdir()
     (tmp_path / "big" / "ignored").write_bytes(b"x" * 10_000)
     assert prepare.tree_bytes(tmp_path) == 1024 + 1024 + 1024 + 1536
+
+
+SCRIPT_READING_RESULTS = """
+grow() {  # a helper: what it names, the phases that call it read
+  cp -r results/soak_h100 "$HX/"
+}
+phase_one() {  # results/ablation in a comment is not read
+  python3 scripts/study.py out=results/study/x
+  grow
+  for p in scaled paper; do ls "results/robustness_$p"; done
+}
+phase_two() {
+  python3 -m pytest -q tests/
+}
+phase_three() {
+  phase_one
+  ls benchmarks/results/cpu
+}
+"""
+
+
+def test_phases_read_the_result_folders_their_code_helpers_and_tests_name():
+    """A phase reads what its code names (not its comments), what the functions it calls name, the folders a name
+    built from a variable can be (as a prefix), and, where it runs pytest, what the tests name."""
+    prepare = load_tool("prepare")
+    exact, prefixes = prepare.folders_read_by(["one"], SCRIPT_READING_RESULTS)
+    assert exact == {"results/study", "results/soak_h100"} and prefixes == {"results/robustness_"}
+    assert prepare.folders_read_by(["two"], SCRIPT_READING_RESULTS, 'STUDY = "results/coupling/x"') == (
+        {"results/coupling"},
+        set(),
+    )
+    assert prepare.folders_read_by(["one"], SCRIPT_READING_RESULTS, 'STUDY = "results/coupling/x"')[0] == exact
+    assert prepare.folders_read_by(["three"], SCRIPT_READING_RESULTS)[0] == exact | {"benchmarks/results"}
+    with pytest.raises(ConfigError, match="unknown phase 'four'; phases: one three two"):
+        prepare.folders_read_by(["one", "four"], SCRIPT_READING_RESULTS)
+
+
+def test_every_phase_of_the_script_is_found_and_what_it_reads_is_kept(tmp_path):
+    """The phases prepare.py finds in phases.sh are those the script itself lists; in a repository of three result
+    folders, a phase keeps the folders it reads and leaves the others out."""
+    prepare = load_tool("prepare")
+    listed = subprocess.run(["bash", str(TOOLS / "phases.sh")], capture_output=True, text=True).stderr
+    names = set(listed.split("(phases:")[1].rstrip(")\n ").split())
+    with pytest.raises(ConfigError) as info:
+        prepare.folders_read_by(["no_such_phase"], (TOOLS / "phases.sh").read_text())
+    assert set(str(info.value).split("; phases: ")[1].split()) == names and "paper_fragment" in names
+    repo = _git_repo(tmp_path)
+    (repo / "tools/offline_gpu").mkdir(parents=True)
+    (repo / "tools/offline_gpu/phases.sh").write_text(SCRIPT_READING_RESULTS)
+    (repo / "tests").mkdir()
+    (repo / "tests/test_x.py").write_text('ROOT = "results/ablation"\n')
+    for name in ("results/robustness_paper/r.csv", "benchmarks/results/cpu/b.json"):
+        (repo / name).parent.mkdir(parents=True, exist_ok=True)
+        (repo / name).write_text("3\n")
+    subprocess.run(["git", "add", "."], cwd=repo, check=True)
+    subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c"], cwd=repo, check=True
+    )
+    assert prepare.folders_to_leave_out(["one"], repo) == ["benchmarks/results", "results/ablation"]
+    assert prepare.folders_to_leave_out(["two"], repo) == [
+        "benchmarks/results",
+        "results/robustness_paper",
+        "results/study",
+    ]
+
+
+def test_prepare_takes_phases_or_leave_out_not_both():
+    prepare = load_tool("prepare")
+    with pytest.raises(ConfigError, match="phases= .* or leave_out=, not both"):
+        prepare.main(["phases=paper_fragment", "leave_out=results/ablation"])
