@@ -14,6 +14,8 @@
         # one learner group's act per control step: batched forward over the learners against vmap's
     python scripts/benchmark.py mode=legs device=cuda num_envs=131072  # ways to multiply the six leg networks
     python scripts/benchmark.py mode=profile device=cuda num_envs=16384 iterations=2  # where the time goes
+    python scripts/benchmark.py mode=launches device=cpu task=hexapod_flat_paper num_envs=4 steps=20 \
+        env.solver.use_cuda_graph=false  # Warp launches per control step: the nodes of its CUDA graph
     python scripts/benchmark.py mode=determinism device=cuda num_envs=4096 iterations=20 repeats=3
     python scripts/benchmark.py mode=perturbations device=cuda num_envs=16384  # the simulation with each
         # perturbation on, and all at once, against all off

@@ -10,6 +10,8 @@ import sys
 import pytest
 from conftest import REPO
 
+from hexnewton.errors import ConfigError
+
 
 def _measure(out_dir, *args: str) -> list[dict]:
     """Run benchmark.py with ``args`` (modes, sizes, overrides) into a fresh file in ``out_dir``; its records."""
@@ -353,3 +355,48 @@ def test_the_robustness_record_times_a_grid_from_nothing_evaluated_and_counts_it
     assert record["device"].startswith("cpu") and record["seconds"] > 0
     assert record["episodes_per_s"] == pytest.approx(record["episodes"] / record["seconds"])
     assert not (study / "eval").exists() and not (tmp_path / "logs").exists(), "nothing is written beside the study"
+
+
+def test_the_launch_counter_counts_each_kind_by_name_and_puts_warp_back():
+    import warp as wp
+
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+
+    @wp.kernel
+    def add_one(x: wp.array[float]):
+        x[wp.tid()] += 1.0
+
+    x, y = wp.zeros(4, dtype=float, device="cpu"), wp.zeros(4, dtype=float, device="cpu")
+    originals = (wp.launch, wp.launch_tiled, wp.copy, wp.array.zero_, wp.array.fill_)
+    with benchmark.LaunchCounter() as counter:
+        for _ in range(3):
+            wp.launch(add_one, dim=4, inputs=[x], device="cpu")
+        wp.copy(y, x)
+        y.zero_()
+        x.fill_(2.0)
+    wp.launch(add_one, dim=4, inputs=[x], device="cpu")  # after the block: not counted, and warp's own again
+    assert dict(counter.kinds) == {"kernel": 3, "copy": 1, "memset": 2}
+    assert list(counter.kernels.values()) == [3] and "add_one" in next(iter(counter.kernels))
+    assert (wp.launch, wp.launch_tiled, wp.copy, wp.array.zero_, wp.array.fill_) == originals
+    assert x.numpy().tolist() == [3.0] * 4
+
+
+def test_the_launches_record_counts_the_solver_loop_as_it_ran(tmp_path):
+    """mode=launches: a control step's launches by kind add up to its total, per physics step 1/substeps of it,
+    and a solver capped at one iteration launches fewer than at ten (its loop is counted unrolled); a captured step
+    is refused, naming the setting."""
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    out = tmp_path / "launches.json"
+    base = ["mode=launches", "num_envs=2", "steps=2", "device=cpu", "env.solver.use_cuda_graph=false", f"out={out}"]
+    for cap in (1, 10):
+        assert benchmark.main([*base, f"env.solver.iterations={cap}"]) == 0
+    one, ten = json.loads(out.read_text())
+    for record in (one, ten):
+        assert sum(record["by_kind_per_control_step"].values()) == pytest.approx(record["launches_per_control_step"])
+        per_physics = record["launches_per_control_step"] / record["substeps"]
+        assert record["launches_per_physics_step"] == pytest.approx(per_physics)
+        assert record["kernels_per_control_step"] and record["by_kind_per_control_step"]["kernel"] > 0
+    assert (one["solver_iterations_cap"], ten["solver_iterations_cap"]) == (1, 10)
+    assert one["launches_per_control_step"] < ten["launches_per_control_step"]
+    with pytest.raises(ConfigError, match="env.solver.use_cuda_graph=false"):
+        benchmark.main(["mode=launches", "num_envs=2", "steps=1", "device=cpu", f"out={tmp_path / 'no.json'}"])

@@ -108,6 +108,87 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
     }
 
 
+class LaunchCounter:
+    """Counts Warp's launches while active (a context manager): kernels (``wp.launch``), tiled kernels
+    (``wp.launch_tiled``), copies (``wp.copy``) and memsets (``array.zero_``, ``array.fill_``), and each kernel by
+    name. Run eagerly (no graph capture), they are the nodes a captured step holds, its solver loops unrolled to the
+    iterations they ran."""
+
+    KINDS = {"launch": "kernel", "launch_tiled": "tiled_kernel", "copy": "copy"}
+
+    def __init__(self):
+        import collections
+
+        self.kinds = collections.Counter()
+        self.kernels = collections.Counter()
+        self._saved: list[tuple[object, str, object]] = []
+
+    def _counting(self, function, kind: str):
+        def counted(*args, **kwargs):
+            self.kinds[kind] += 1
+            kernel = args[0] if args else kwargs.get("kernel")
+            if kind != "copy":
+                self.kernels[getattr(kernel, "key", str(kernel))] += 1
+            return function(*args, **kwargs)
+
+        return counted
+
+    def __enter__(self):
+        import warp as wp
+
+        for name, kind in self.KINDS.items():
+            self._saved.append((wp, name, getattr(wp, name)))
+            setattr(wp, name, self._counting(getattr(wp, name), kind))
+        for name in ("zero_", "fill_"):
+            method = getattr(wp.array, name)
+            self._saved.append((wp.array, name, method))
+
+            def counted(array, *args, _method=method, **kwargs):
+                self.kinds["memset"] += 1
+                return _method(array, *args, **kwargs)
+
+            setattr(wp.array, name, counted)
+        return self
+
+    def __exit__(self, *exc):
+        for owner, name, original in reversed(self._saved):
+            setattr(owner, name, original)
+        self._saved.clear()
+
+
+def bench_launches(cfg, num_envs: int, steps: int, device: str, top: int = 15) -> dict:
+    """Warp launches per control step of ``cfg``'s simulation (random actions, the step run eagerly:
+    :class:`LaunchCounter`), by kind and the ``top`` kernels by count. On a GPU a captured control step replays
+    these as dependent graph nodes, so at few worlds their count, not the worlds' arithmetic, sets its time."""
+    from hexnewton.sim.env import HexapodEnv
+
+    if cfg.env.solver.use_cuda_graph:
+        raise ConfigError("mode=launches counts an eager step: add env.solver.use_cuda_graph=false")
+    env = HexapodEnv(cfg.env, num_envs, device=device, seed=0)
+    actions = torch.zeros(num_envs, env.num_actions, device=env.device)
+    for _ in range(3):  # lazy buffers, first-step branches
+        env.step(actions)
+    generator = torch.Generator(device=env.device).manual_seed(0)
+    with LaunchCounter() as counter:
+        for _ in range(steps):
+            actions.uniform_(-1.0, 1.0, generator=generator)
+            env.step(actions)
+    per_step = {kind: counter.kinds[kind] / steps for kind in ("kernel", "tiled_kernel", "memset", "copy")}
+    total = sum(per_step.values())
+    return {
+        "mode": "launches",
+        "num_envs": num_envs,
+        "substeps": cfg.env.decimation,
+        "steps": steps,
+        "solver": cfg.env.solver.solver,
+        "solver_iterations_cap": cfg.env.solver.iterations,
+        "launches_per_control_step": total,
+        "launches_per_physics_step": total / cfg.env.decimation,
+        "by_kind_per_control_step": per_step,
+        "kernels_per_control_step": {name: n / steps for name, n in counter.kernels.most_common(top)},
+    }
+
+
 PERTURBATIONS_MEASURED = {
     "off": [],
     "push": ["env.perturb.push_impulse=1.0"],
@@ -1061,6 +1142,8 @@ def main(argv: list[str]) -> int:
             common["device"] = device_name(args.device)
             if mode == "sim":
                 save(bench_sim(cfg, num_envs, args.steps, args.device))
+            elif mode == "launches":
+                save(bench_launches(cfg, num_envs, args.steps, args.device))
             elif mode == "sweep":
                 arch_cfg = lambda arch: load_config([*base, f"arch={arch}"], task=args.task)  # noqa: E731
                 for record in bench_one_simulator(cfg, args.arch, args.steps, args.iterations, args.device, arch_cfg):

@@ -148,6 +148,7 @@ MODES = (
     "perturbations",
     "robustness",
     "differentiable",
+    "launches",
 )
 
 BENCHMARK_OPTIONS = [
