@@ -64,8 +64,9 @@ OPTIONS = [
         "phases",
         str,
         None,
-        "the phases the calls will run (as for `phases.sh start`, e.g. paper_fragment or a+b): leave out every "
-        "committed results folder they do not read (instead of leave_out=) and print the commands with them",
+        "the phases the calls will run, comma-separated (each as `phases.sh start` takes it, e.g. "
+        "paper_fragment,a+b): leave out every committed results folder they do not read (instead of leave_out=) and "
+        "print the commands with them",
     ),
     Option("restore_index", bool, False, "only put back into git's index what an earlier leave_out= took out"),
 ]

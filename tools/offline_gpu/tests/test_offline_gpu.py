@@ -942,3 +942,14 @@ def test_prepare_takes_phases_or_leave_out_not_both():
     prepare = load_tool("prepare")
     with pytest.raises(ConfigError, match="phases= .* or leave_out=, not both"):
         prepare.main(["phases=paper_fragment", "leave_out=results/ablation"])
+
+
+def test_the_last_call_starts_the_phases_given_or_a_placeholder():
+    prepare = load_tool("prepare")
+    plan = [[".gpu/call1"], [".gpu/call2", ".gpu/x3", ".gpu/warp_cache"]]
+    named = prepare.call_commands(plan, installs=2, resumed=False, phases=["paper_fragment", "a+b"])
+    assert named[0] == "mkdir -p /tmp/wh && cp .gpu/call1/* /tmp/wh/" and "start" not in named[0]
+    assert (
+        "source tools/offline_gpu/install.sh && bash tools/offline_gpu/phases.sh start paper_fragment a+b" in named[1]
+    )
+    assert "phases.sh start <phases>" in prepare.call_commands(plan, installs=2, resumed=False)[1]
