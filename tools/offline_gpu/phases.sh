@@ -47,16 +47,22 @@
 #   robustness_target  the same for the target's grid alone: six perturbations of at least 4 levels each
 #   differentiable  the differentiable robot on the card (benchmark.py mode=differentiable) and 8 controllers' coupling
 #   differentiable_target  forward + backward of 32 control steps at 1024 envs, kept substep states on and off
+#   differentiable_bench  the differentiable robot's step replayed against launched, forward against backward, and a
+#          controller's walk beside MuJoCo Warp's, timed alone
+#   coupling  the leg coupling of the scaled study's 30 flat controllers (resumable, from results/coupling)
 #   shac   SHAC against PPO on flat, both architectures (scripts/train.py algorithm=shac beside a PPO run alone), evaluated
 #   graphs  decentralized controllers of the other neighbour graphs (scaled profile, flat), then their robustness grid
 #   paper_sim  the paper profile's simulation alone at 1920 worlds, the solver's iterations 10 / 6 / 4, and a profile
 #   paper_sim_factors  the paper profile's simulation alone at 1920 worlds on flat with one physics factor at a time as
-#          in the scaled profile (the friction cone, the friction, the robot), then the scaled task: where its cost is
+#          in the scaled profile (the friction cone, the friction, the robot), then the scaled task: where its cost is;
+#          then the launches of one control step on the card at 64 and 1920 worlds
 #   box_contacts  the paper profile's map with the body box's contacts by Newton's pipeline or in closed form: the
 #          simulation alone, a profile and the study's layout
 #   layout_profile  the study's layout timed and one iteration profiled (what the GPU's streams and the host did),
 #          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both
 #   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
+#   solver_cg_converged  the same with CG run to convergence (at most 50 iterations), then CG's launches per control step
+#   fragment_layout  the fragment check's shape in a simulator per architecture and in one for both, timed
 #   group_act  a learner group's act per control step at the study's shape (15 learners x 64 envs), batched forward
 #          against vmap's, then the study's layout timed with it (64 x 16 and 128 x 8)
 #   compiled_check  where the compiled PPO update leaves the uncompiled one on CUDA, per architecture: Inductor
@@ -386,6 +392,10 @@ phase_paper_sim_factors() {  # where the paper profile's simulation cost comes f
       out="$b/paper_sim_factors.json"
   done
   python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=1920 steps=50 out="$b/paper_sim_factors.json"
+  # the launches of a control step on the card (MuJoCo Warp picks some kernels by device; the solver's loop runs to
+  # the slowest world), beside benchmarks/results/cpu/launches_per_control_step.json
+  python3 scripts/benchmark.py mode=launches device=cuda task=hexapod_flat_paper num_envs=64,1920 steps=20 \
+    env.solver.use_cuda_graph=false out="$b/launches_per_control_step.json"
 }
 
 phase_box_contacts() {  # the body box's contacts with the map by Newton's pipeline or in closed form: the paper
@@ -438,7 +448,8 @@ phase_solver_cg() {  # MuJoCo Warp's conjugate-gradient solver (no Hessian) agai
 phase_solver_cg_converged() {  # the conjugate-gradient solver run to convergence (capped at 50 iterations, which it
   # reaches in under 0.3 % of steps on the CPU; benchmarks/results/cpu/paper_solver_cg_converged.json) against Newton's
   # (the profile's, capped at 10): the simulation alone at 1920 worlds on flat and the untiled map, then the study's
-  # layout at 64 x 16 with the update compiled, under each solver; timings, alone on the card
+  # layout at 64 x 16 with the update compiled, under each solver; timings, alone on the card; then CG's launches of
+  # one control step on the card at 64 and 1920 worlds
   local b="$HX/bench" task
   for task in hexapod_flat_paper hexapod_rough_paper; do
     python3 scripts/benchmark.py mode=sim device=cuda task=$task num_envs=1920 steps=50 \
@@ -451,6 +462,9 @@ phase_solver_cg_converged() {  # the conjugate-gradient solver run to convergenc
     out="$b/paper_study_layout_newton.json"
   python3 scripts/benchmark.py mode=study $common ppo.num_steps_per_env=16 ppo.compile_update=true \
     env.solver.solver=cg env.solver.iterations=50 out="$b/paper_study_layout_cg_50.json"
+  python3 scripts/benchmark.py mode=launches device=cuda task=hexapod_flat_paper num_envs=64,1920 steps=20 \
+    env.solver.use_cuda_graph=false env.solver.solver=cg env.solver.iterations=50 \
+    out="$b/launches_per_control_step_cg_50.json"
 }
 
 phase_fragment_layout() {  # the fragment check's shape (4 learners per architecture x 16 envs x 64 steps, the update

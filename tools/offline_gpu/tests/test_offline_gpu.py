@@ -5,6 +5,7 @@ import importlib.util
 import io
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -953,3 +954,12 @@ def test_the_last_call_starts_the_phases_given_or_a_placeholder():
         "source tools/offline_gpu/install.sh && bash tools/offline_gpu/phases.sh start paper_fragment a+b" in named[1]
     )
     assert "phases.sh start <phases>" in prepare.call_commands(plan, installs=2, resumed=False)[1]
+
+
+def test_every_phase_is_described_in_the_scripts_header():
+    """`phases.sh`'s header lists each phase with what it runs: none may be added without its line."""
+    script = (TOOLS / "phases.sh").read_text()
+    header = [line for line in script.splitlines() if line.startswith("#   ")]
+    phases = re.findall(r"^phase_([a-z0-9_]+)\(\)", script, re.M)
+    assert len(phases) > 40
+    assert [p for p in phases if not any(line.startswith(f"#   {p} ") for line in header)] == []
