@@ -367,6 +367,7 @@ def test_the_launch_counter_counts_each_kind_by_name_and_puts_warp_back():
         x[wp.tid()] += 1.0
 
     x, y = wp.zeros(4, dtype=float, device="cpu"), wp.zeros(4, dtype=float, device="cpu")
+    nothing = wp.zeros(0, dtype=float, device="cpu")
     originals = (wp.launch, wp.launch_tiled, wp.copy, wp.array.zero_, wp.array.fill_)
     with benchmark.LaunchCounter() as counter:
         for _ in range(3):
@@ -374,8 +375,11 @@ def test_the_launch_counter_counts_each_kind_by_name_and_puts_warp_back():
         wp.copy(y, x)
         y.zero_()
         x.fill_(2.0)
+        wp.launch(add_one, dim=0, inputs=[x], device="cpu")  # no threads: Warp launches nothing
+        wp.launch(add_one, dim=(4, 0), inputs=[x], device="cpu")
+        nothing.zero_()
     wp.launch(add_one, dim=4, inputs=[x], device="cpu")  # after the block: not counted, and warp's own again
-    assert dict(counter.kinds) == {"kernel": 3, "copy": 1, "memset": 2}
+    assert dict(counter.kinds) == {"kernel": 3, "copy": 1, "memset": 2, "empty": 3}
     assert list(counter.kernels.values()) == [3] and "add_one" in next(iter(counter.kernels))
     assert (wp.launch, wp.launch_tiled, wp.copy, wp.array.zero_, wp.array.fill_) == originals
     assert x.numpy().tolist() == [3.0] * 4

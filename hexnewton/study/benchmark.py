@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import math
 import re
 import shutil
 import sys
@@ -112,7 +113,8 @@ class LaunchCounter:
     """Counts Warp's launches while active (a context manager): kernels (``wp.launch``), tiled kernels
     (``wp.launch_tiled``), copies (``wp.copy``) and memsets (``array.zero_``, ``array.fill_``), and each kernel by
     name. Run eagerly (no graph capture), they are the nodes a captured step holds, its solver loops unrolled to the
-    iterations they ran."""
+    iterations they ran. A launch over no threads, or a copy or memset of no elements, launches nothing (Warp returns
+    at once): those are counted apart, as ``empty``."""
 
     KINDS = {"launch": "kernel", "launch_tiled": "tiled_kernel", "copy": "copy"}
 
@@ -123,11 +125,22 @@ class LaunchCounter:
         self.kernels = collections.Counter()
         self._saved: list[tuple[object, str, object]] = []
 
+    @staticmethod
+    def _threads(args: tuple, kwargs: dict) -> int:
+        """The threads a ``wp.launch``/``wp.launch_tiled`` call asks for: the product of its ``dim``."""
+        dim = kwargs["dim"] if "dim" in kwargs else args[1]
+        return math.prod(dim) if isinstance(dim, (tuple, list)) else int(dim)
+
     def _counting(self, function, kind: str):
         def counted(*args, **kwargs):
-            self.kinds[kind] += 1
-            kernel = args[0] if args else kwargs.get("kernel")
-            if kind != "copy":
+            if kind == "copy":
+                dest, src = (list(args) + [kwargs.get("dest"), kwargs.get("src")])[:2]
+                empty = dest.size == 0 or src.size == 0
+            else:
+                empty = self._threads(args, kwargs) == 0
+            self.kinds["empty" if empty else kind] += 1
+            if kind != "copy" and not empty:
+                kernel = args[0] if args else kwargs.get("kernel")
                 self.kernels[getattr(kernel, "key", str(kernel))] += 1
             return function(*args, **kwargs)
 
@@ -144,7 +157,7 @@ class LaunchCounter:
             self._saved.append((wp.array, name, method))
 
             def counted(array, *args, _method=method, **kwargs):
-                self.kinds["memset"] += 1
+                self.kinds["memset" if array.size else "empty"] += 1
                 return _method(array, *args, **kwargs)
 
             setattr(wp.array, name, counted)
@@ -175,6 +188,7 @@ def bench_launches(cfg, num_envs: int, steps: int, device: str, top: int = 15) -
             env.step(actions)
     per_step = {kind: counter.kinds[kind] / steps for kind in ("kernel", "tiled_kernel", "memset", "copy")}
     total = sum(per_step.values())
+    empty = counter.kinds["empty"] / steps
     return {
         "mode": "launches",
         "num_envs": num_envs,
@@ -185,6 +199,7 @@ def bench_launches(cfg, num_envs: int, steps: int, device: str, top: int = 15) -
         "launches_per_control_step": total,
         "launches_per_physics_step": total / cfg.env.decimation,
         "by_kind_per_control_step": per_step,
+        "empty_calls_per_control_step": empty,
         "kernels_per_control_step": {name: n / steps for name, n in counter.kernels.most_common(top)},
     }
 
