@@ -373,13 +373,14 @@ def test_the_launch_counter_counts_each_kind_by_name_and_puts_warp_back():
         for _ in range(3):
             wp.launch(add_one, dim=4, inputs=[x], device="cpu")
         wp.copy(y, x)
+        wp.copy(y, src=nothing)  # no elements: nothing copied
         y.zero_()
         x.fill_(2.0)
         wp.launch(add_one, dim=0, inputs=[x], device="cpu")  # no threads: Warp launches nothing
         wp.launch(add_one, dim=(4, 0), inputs=[x], device="cpu")
         nothing.zero_()
     wp.launch(add_one, dim=4, inputs=[x], device="cpu")  # after the block: not counted, and warp's own again
-    assert dict(counter.kinds) == {"kernel": 3, "copy": 1, "memset": 2, "empty": 3}
+    assert dict(counter.kinds) == {"kernel": 3, "copy": 1, "memset": 2, "empty": 4}
     assert list(counter.kernels.values()) == [3] and "add_one" in next(iter(counter.kernels))
     assert (wp.launch, wp.launch_tiled, wp.copy, wp.array.zero_, wp.array.fill_) == originals
     assert x.numpy().tolist() == [3.0] * 4

@@ -134,7 +134,8 @@ class LaunchCounter:
     def _counting(self, function, kind: str):
         def counted(*args, **kwargs):
             if kind == "copy":
-                dest, src = (list(args) + [kwargs.get("dest"), kwargs.get("src")])[:2]
+                dest = args[0] if args else kwargs["dest"]
+                src = args[1] if len(args) > 1 else kwargs["src"]
                 empty = dest.size == 0 or src.size == 0
             else:
                 empty = self._threads(args, kwargs) == 0
