@@ -4,6 +4,7 @@ command line)."""
 
 from __future__ import annotations
 
+import collections
 import gzip
 import json
 import math
@@ -63,6 +64,15 @@ def bench_sim(cfg, num_envs: int, steps: int, device: str) -> dict:
     return record
 
 
+def step_random_torques(env, actions: torch.Tensor, steps: int) -> None:
+    """``steps`` control steps of ``env`` with actions drawn uniformly in [-1, 1] into ``actions`` (the same draws
+    each call: a generator seeded 0)."""
+    generator = torch.Generator(device=env.device).manual_seed(0)
+    for _ in range(steps):
+        actions.uniform_(-1.0, 1.0, generator=generator)
+        env.step(actions)
+
+
 def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: int) -> dict:
     """Simulation alone on ``env`` (random actions); ``built_from`` (perf_counter) and ``baseline`` (device
     memory) were read before the environment was built, so compile and memory include the build."""
@@ -71,11 +81,8 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
     env.step(actions)
     synchronize(device)
     compile_s = time.perf_counter() - built_from
-    generator = torch.Generator(device=env.device).manual_seed(0)
     start = time.perf_counter()
-    for _ in range(steps):
-        actions.uniform_(-1.0, 1.0, generator=generator)
-        env.step(actions)
+    step_random_torques(env, actions, steps)
     synchronize(device)
     elapsed = time.perf_counter() - start
     guarded = env.pop_guard_count()
@@ -119,8 +126,6 @@ class LaunchCounter:
     KINDS = {"launch": "kernel", "launch_tiled": "tiled_kernel", "copy": "copy"}
 
     def __init__(self):
-        import collections
-
         self.kinds = collections.Counter()
         self.kernels = collections.Counter()
         self._saved: list[tuple[object, str, object]] = []
@@ -182,11 +187,8 @@ def bench_launches(cfg, num_envs: int, steps: int, device: str, top: int = 15) -
     actions = torch.zeros(num_envs, env.num_actions, device=env.device)
     for _ in range(3):  # lazy buffers, first-step branches
         env.step(actions)
-    generator = torch.Generator(device=env.device).manual_seed(0)
     with LaunchCounter() as counter:
-        for _ in range(steps):
-            actions.uniform_(-1.0, 1.0, generator=generator)
-            env.step(actions)
+        step_random_torques(env, actions, steps)
     per_step = {kind: counter.kinds[kind] / steps for kind in ("kernel", "tiled_kernel", "memset", "copy")}
     total = sum(per_step.values())
     empty = counter.kinds["empty"] / steps

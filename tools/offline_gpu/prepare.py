@@ -320,7 +320,6 @@ def restore_index(repo: Path = REPO) -> list[str]:
     return paths
 
 
-PHASES_SCRIPT = TOOLS / "phases.sh"
 RESULT_FOLDERS = ("results/*", "benchmarks/results")
 """The committed folders ``phases=`` may leave out: those of results/, and the benchmarks' records."""
 _FUNCTION = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\(\) \{(.*?)^\}", re.S | re.M)
