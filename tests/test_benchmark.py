@@ -382,6 +382,7 @@ def test_the_launch_counter_counts_each_kind_by_name_and_puts_warp_back():
     wp.launch(add_one, dim=4, inputs=[x], device="cpu")  # after the block: not counted, and warp's own again
     assert dict(counter.kinds) == {"kernel": 3, "copy": 1, "memset": 2, "empty": 4}
     assert list(counter.kernels.values()) == [3] and "add_one" in next(iter(counter.kernels))
+    assert dict(counter.packages) == {__name__.split(".")[0]: 3}  # the module that defines add_one
     assert (wp.launch, wp.launch_tiled, wp.copy, wp.array.zero_, wp.array.fill_) == originals
     assert x.numpy().tolist() == [3.0] * 4
 
@@ -401,6 +402,11 @@ def test_the_launches_record_counts_the_solver_loop_as_it_ran(tmp_path):
         per_physics = record["launches_per_control_step"] / record["substeps"]
         assert record["launches_per_physics_step"] == pytest.approx(per_physics)
         assert record["kernels_per_control_step"] and record["by_kind_per_control_step"]["kernel"] > 0
+        by_package = record["kernels_per_control_step_by_package"]
+        assert sum(by_package.values()) == pytest.approx(
+            record["by_kind_per_control_step"]["kernel"] + record["by_kind_per_control_step"]["tiled_kernel"]
+        )
+        assert {"mujoco_warp", "newton", "hexnewton"} <= set(by_package)
     assert (one["solver_iterations_cap"], ten["solver_iterations_cap"]) == (1, 10)
     assert one["launches_per_control_step"] < ten["launches_per_control_step"]
     with pytest.raises(ConfigError, match="env.solver.use_cuda_graph=false"):

@@ -118,9 +118,10 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
 
 class LaunchCounter:
     """Counts Warp's launches while active (a context manager): kernels (``wp.launch``), tiled kernels
-    (``wp.launch_tiled``), copies (``wp.copy``) and memsets (``array.zero_``, ``array.fill_``), and each kernel by
-    name. Run eagerly (no graph capture), they are the nodes a captured step holds, its solver loops unrolled to the
-    iterations they ran. A launch over no threads, or a copy or memset of no elements, launches nothing (Warp returns
+    (``wp.launch_tiled``), copies (``wp.copy``) and memsets (``array.zero_``, ``array.fill_``), each kernel by name
+    and the kernels by the package that defines them (``mujoco_warp``, ``newton``, ``hexnewton``). Run eagerly (no
+    graph capture), they are the nodes a captured step holds, its solver loops unrolled to the iterations they ran.
+    A launch over no threads, or a copy or memset of no elements, launches nothing (Warp returns
     at once): those are counted apart, as ``empty``."""
 
     KINDS = {"launch": "kernel", "launch_tiled": "tiled_kernel", "copy": "copy"}
@@ -128,6 +129,7 @@ class LaunchCounter:
     def __init__(self):
         self.kinds = collections.Counter()
         self.kernels = collections.Counter()
+        self.packages = collections.Counter()
         self._saved: list[tuple[object, str, object]] = []
 
     @staticmethod
@@ -148,6 +150,7 @@ class LaunchCounter:
             if kind != "copy" and not empty:
                 kernel = args[0] if args else kwargs.get("kernel")
                 self.kernels[getattr(kernel, "key", str(kernel))] += 1
+                self.packages[getattr(getattr(kernel, "func", None), "__module__", "?").split(".")[0]] += 1
             return function(*args, **kwargs)
 
         return counted
@@ -204,6 +207,7 @@ def bench_launches(cfg, num_envs: int, steps: int, device: str, top: int = 15) -
         "by_kind_per_control_step": per_step,
         "empty_calls_per_control_step": empty,
         "kernels_per_control_step": {name: n / steps for name, n in counter.kernels.most_common(top)},
+        "kernels_per_control_step_by_package": {name: n / steps for name, n in counter.packages.most_common()},
     }
 
 
