@@ -365,9 +365,7 @@ def folders_to_leave_out(phases: list[str], repo: Path = REPO) -> list[str]:
     tests_text = "\n".join(f.read_text() for f in sorted((repo / "tests").glob("*.py")))
     exact, prefixes = folders_read_by(phases, (repo / "tools/offline_gpu/phases.sh").read_text(), tests_text)
     tracked = _git(repo, "ls-files", "--", *RESULT_FOLDERS).splitlines()
-    folders = sorted(
-        {"benchmarks/results" if f.startswith("benchmarks/") else "/".join(f.split("/")[:2]) for f in tracked}
-    )
+    folders = sorted({"/".join(f.split("/")[:2]) for f in tracked})  # results/<name>, benchmarks/results
     return [f for f in folders if f not in exact and not any(f.startswith(p) for p in prefixes)]
 
 
