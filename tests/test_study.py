@@ -626,6 +626,14 @@ def test_exported_progress_keeps_the_learning_curve_of_every_row(tmp_path):
         again = tmp_path / f"again_{thin.name}"
         assert thin_progress(thin, again, max_rows=300) == len(list(csv.DictReader(open(thin))))
         assert again.read_text() == thin.read_text()
+    # a resumed run's file lacking a few iterations (rows it lost before the checkpoint it resumed from) is thinned
+    resumed = tmp_path / "resumed.csv"
+    with open(resumed, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(r for r in runs[0] if not 1998 <= int(r["iteration"]) <= 2000)
+    kept = thin_progress(resumed, tmp_path / "resumed_thin.csv", max_rows=300)
+    assert kept == len(list(csv.DictReader(open(tmp_path / "resumed_thin.csv")))) < 3000 * 0.3
 
 
 def test_how_an_update_ran_does_not_make_another_controller():

@@ -29,21 +29,29 @@ def short_number(text: str) -> str:
         return text
 
 
+def is_thinned(iterations: list[int]) -> bool:
+    """Whether a progress file's ``iterations`` are those of a thinned file: most rows more than one iteration after
+    the row before (a few gaps alone are rows a resumed run lost)."""
+    steps = [b - a for a, b in zip(iterations, iterations[1:])]
+    return sum(step > 1 for step in steps) > len(steps) / 2
+
+
 def thin_progress(src: Path, dst: Path, max_rows: int) -> int:
     """Copy ``src`` (a progress.csv) to ``dst`` keeping, where it has more than ``max_rows`` rows, the first and last
     rows, every row in which episodes ended (the learning curve's points) and every k-th iteration besides (timings,
     losses), k such that those are at most ``max_rows``; where episodes ended in more than ``max_rows`` rows, every
-    k-th row alone (at most ``max_rows`` + 2 in all). A file thinned already (its iterations not consecutive) is
-    copied as it is. Fractions to 6 significant digits. ``max_rows`` 0 keeps every
-    row as it is. The rows kept."""
+    k-th row alone (at most ``max_rows`` + 2 in all). A file thinned already (most of its rows not the iteration
+    after the row before) is copied as it is; a resumed run's file that lacks a few iterations (rows lost between
+    the checkpoint it resumed from and the one before) is thinned. Fractions to 6 significant digits. ``max_rows``
+    0 keeps every row as it is. The rows kept."""
     if max_rows == 0:
         shutil.copy2(src, dst)
         return sum(1 for _ in open(src)) - 1
     with open(src, newline="") as f:
         reader = csv.DictReader(f)
         fields, rows = reader.fieldnames, list(reader)
-    if rows and "iteration" in fields and int(rows[-1]["iteration"]) - int(rows[0]["iteration"]) + 1 > len(rows):
-        shutil.copy2(src, dst)  # thinned already (iterations missing): an exported study exported again keeps it
+    if "iteration" in fields and is_thinned([int(r["iteration"]) for r in rows]):
+        shutil.copy2(src, dst)  # an exported study exported again keeps what the first export kept
         return len(rows)
     every = max(1, math.ceil(len(rows) / max_rows))
     # a run whose episodes end in most iterations (terminations on) keeps every k-th row alike, curve points included

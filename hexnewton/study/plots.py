@@ -149,7 +149,8 @@ def plot_progress_columns(
 def plot_forest(rows: list[dict], out: str | Path, *, title: str = "", xlabel: str = "") -> None:
     """One row per ``rows`` entry: its ``difference`` with the interval ``low``..``high`` and ``label`` (top to
     bottom in the given order), a line at zero, the Welch p beside each interval."""
-    fig, ax = plt.subplots(figsize=(7, 0.55 * len(rows) + 1.4), dpi=120)
+    longest_label = max((len(row["label"]) for row in rows), default=0)
+    fig, ax = plt.subplots(figsize=(4.5 + 0.07 * longest_label, 0.55 * len(rows) + 1.4), dpi=120)
     y = np.arange(len(rows))[::-1]
     for yi, row in zip(y, rows):
         ax.errorbar(
@@ -174,5 +175,5 @@ def plot_forest(rows: list[dict], out: str | Path, *, title: str = "", xlabel: s
     ax.set_title(title, fontsize=10)
     ax.margins(x=0.25)
     fig.tight_layout()
-    fig.savefig(out)
+    fig.savefig(out, bbox_inches="tight")  # the p values beside the widest interval stay on the figure
     plt.close(fig)
