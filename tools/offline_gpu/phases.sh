@@ -740,6 +740,12 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
     # an unfinished one: also its finished parts as they go into git (final controllers, evaluation files)
     tar czf "$stage/study_partial.tgz" -C /tmp/study_export study
   fi
+  # the newest checkpoint of every run directory (of the study only while it is unfinished), packed before the
+  # small files: a run still training then sends its progress.csv at least up to the checkpoint sent (a resume
+  # drops the rows past it), never short of it
+  (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
+     ls -v "$d"/model_*.pt | tail -1
+   done | tar czf "$stage/hx_ckpt.tgz" -T -)
   # xz on all cores: a study's progress.csv files (35 MB for 60 learners at 5000 updates) pack 2.2x smaller than gzip.
   # On a restored machine only what changed since `restore` (hx_new.txz): the rest is where the restored files came
   # from, and a whole hx_small.txz once crowded the checkpoints out of the 64 MiB (prepare.py resume= merges the two)
@@ -747,10 +753,6 @@ pack() {  # archives in order of need, each sent while the device tool's limits 
   if [ -f "$HX/.restored" ]; then small=hx_new.txz newer=(-newer .restored); fi
   (cd "$HX" && find . -type f "${newer[@]}" ! -name '*.pt' ! -name 'events.out.tfevents*' ! -name '*trace.json.gz' \
      ! -name driver.pid -print0 | XZ_OPT="-T0 -6" tar cJf "$stage/$small" --null -T -)
-  # the newest checkpoint of every run directory (of the study only while it is unfinished)
-  (cd "$HX" && for d in $(find . "${skip_study[@]}" -name 'model_*.pt' -printf '%h\n' | sort -u); do
-     ls -v "$d"/model_*.pt | tail -1
-   done | tar czf "$stage/hx_ckpt.tgz" -T -)
   # profiler traces (their categorised sums are in the records of hx_small.txz)
   (cd "$HX" && find . -name '*trace.json.gz' -print0 | tar czf "$stage/hx_traces.tgz" --null -T -)
   # Warp's kernel cache (CUDA binaries for this card's architecture): keep it in .gpu/warp_cache_from_gpu/ here;

@@ -66,6 +66,9 @@ def test_pack_sends_small_files_newest_checkpoints_traces_and_kernel_cache(tmp_p
     assert _names((out / "hx_traces.tgz").read_bytes()) == {"bench/profile_centralized_trace.json.gz"}
     checkpoints = _archive(out, "hx_ckpt.tgz")
     assert _names(checkpoints) == {"study/train/flat/centralized_s0/model_157.pt"}  # the newest only, by number
+    # the checkpoints are packed before the progress files, so a run still training never sends progress that ends
+    # before its newest checkpoint sent
+    assert (out / "hx_ckpt.tgz").stat().st_mtime_ns < (out / "hx_small.txz").stat().st_mtime_ns
     cache = _archive(out, "warp_cache.tgz")
     assert _names(cache) == {"warp/kernel.o"}
 
