@@ -496,6 +496,20 @@ def test_ablation_report_puts_each_factor_beside_the_paper_profile(tmp_path):
     assert "paper profile, ppo as in the scaled one: the decentralized controllers score 0.4 lower" in text
     assert "moves by -111.0 (beyond what resampling the controllers explains)" in text
     assert text.index("## Notes on these result files\n\nTrained on the H100.") < text.index("## Figures")
+    assert "learning_curves_flat.png" not in text, "no study has training curves: no curves figure"
+    for study in (baseline, ablation / "ppo"):  # training curves for both: a panel each
+        for arch in ("centralized", "decentralized"):
+            for seed in range(2):
+                run = study / "train" / "flat" / f"{arch}_s{seed}"
+                run.mkdir(parents=True)
+                run.joinpath("progress.csv").write_text(
+                    "iteration,env_steps,episodes,mean_return\n1,1024,0,\n2,2048,4,10.5\n3,3072,4,20.0\n"
+                )
+    importlib.import_module("hexnewton.study.report").main(
+        [f"ablation={ablation}", f"baseline={baseline}", f"doc={doc}"]
+    )
+    assert (ablation / "learning_curves_flat.png").stat().st_size > 5000
+    assert "![learning_curves_flat.png](ablation/learning_curves_flat.png)" in doc.read_text()
     same = difference_of_means(np.arange(10.0), np.arange(10.0))
     assert same["difference"] == 0 and same["low"] < 0 < same["high"] and same["welch_p"] == pytest.approx(1.0)
     with pytest.raises(ConfigError, match="is not a directory"):

@@ -178,6 +178,40 @@ def plot_curves(train_terrain: str, curves: dict, marker: dict | None, out: Path
     plt.close(fig)
 
 
+def plot_ablation_curves(panels: list[tuple[str, dict]], out: Path) -> None:
+    """One panel per study of the ablation (its label and its curves as learning_curves returns them), both
+    architectures' mean training curves with ± std bands, on shared axes so that the studies compare at a glance."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(4, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(3.2 * cols, 2.8 * rows + 0.4), dpi=120, sharex=True, sharey=True, squeeze=False
+    )
+    for ax, (label, curves) in zip(axes.flat, panels):
+        for arch, (seeds, (steps, mean, std)) in curves.items():
+            ax.plot(steps, mean, label=f"{arch} (n={seeds})", lw=1)
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+        ax.set_title(textwrap.fill(label, 34), fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower right")
+    for ax in axes.flat[len(panels) :]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("env steps per controller")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("training return")
+    fig.suptitle("trained on flat: mean episode return of training (mean ± std over seeds)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
 def score_label(summary: list[dict]) -> str:
     """The violins' axis label, with the episodes per controller the summary holds."""
     counts = sorted({int(r["episodes"]) for r in summary})
@@ -376,6 +410,16 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
                 title=f"trained on {tr}, evaluated on {ev}",
                 xlabel="decentralized − centralized mean score\n(95 % bootstrap interval)",
             )
+    labels = dict.fromkeys((r["study"], r["label"]) for r in rows)  # each evaluated study once, in the table's order
+    trained = [(label, Path(study)) for study, label in labels]
+    panels = [
+        (label, learning_curves(study, "flat"))
+        for label, study in trained
+        if all(list((study / "train" / "flat").glob(f"{a}_s*/progress.csv")) for a in ARCHS)
+    ]  # a study that trained nothing of its own (the evaluation factor) has no curves
+    if panels:
+        figures.append("learning_curves_flat.png")
+        plot_ablation_curves(panels, ablation / figures[-1])
     rel = Path(os.path.relpath(ablation, doc.parent))
     lines = [
         "# Which factor decides: the ablation of the paper profile",
