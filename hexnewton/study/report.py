@@ -410,11 +410,10 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
                 title=f"trained on {tr}, evaluated on {ev}",
                 xlabel="decentralized − centralized mean score\n(95 % bootstrap interval)",
             )
-    labels = dict.fromkeys((r["study"], r["label"]) for r in rows)  # each evaluated study once, in the table's order
-    trained = [(label, Path(study)) for study, label in labels]
+    studies = dict.fromkeys((Path(r["study"]), r["label"]) for r in rows)  # each once, in the table's order
     panels = [
         (label, learning_curves(study, "flat"))
-        for label, study in trained
+        for study, label in studies
         if all(list((study / "train" / "flat").glob(f"{a}_s*/progress.csv")) for a in ARCHS)
     ]  # a study that trained nothing of its own (the evaluation factor) has no curves
     if panels:

@@ -495,9 +495,9 @@ phase_compiled_check() {  # where the compiled PPO update leaves the uncompiled 
 phase_paper_fragment() {  # the fragment-length check: 8 seeds per architecture on flat with 16 envs x 64 steps per
   # update (the study: 64 x 16), as many as each factor of the ablation, its shift measured against the study's 15
   # seeds as theirs (on an H100: 56 min of training, 0.64 s per update, and 2 min of evaluation; docs/ABLATION.md);
-  # the update compiled (the paper profile's
-  # fixed rate: the compiled update trains what the uncompiled one does, benchmarks/results/h100/compiled_update_check.json);
-  # resumed from results/fragment_16x64 where that is committed (a check still training, with its checkpoints)
+  # the update compiled (the paper profile's fixed rate: the compiled update trains what the uncompiled one does,
+  # benchmarks/results/h100/compiled_update_check.json); resumed from results/fragment_16x64 where that is committed
+  # (a check still training, with its checkpoints)
   if [ ! -d "$HX/fragment_16x64" ] && [ -d results/fragment_16x64 ]; then
     mkdir -p "$HX" && cp -r results/fragment_16x64 "$HX/"
   fi
