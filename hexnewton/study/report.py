@@ -82,7 +82,7 @@ def check_both_architectures(study: Path, summary: list[dict]) -> None:
             )
     for tr in sorted({r["train_terrain"] for r in summary}):
         for arch in ARCHS:
-            if not list((study / "train" / tr).glob(f"{arch}_s*/progress.csv")):
+            if not progress_files(study, tr, arch):
                 raise ConfigError(f"no learning curves for {arch} under {study / 'train' / tr}")
 
 
@@ -139,12 +139,24 @@ def episode_ends(summary: list[dict], falls_unknown: set[tuple[str, str]] = froz
     return rows
 
 
+def progress_files(study: Path, train_terrain: str, arch: str) -> list[Path]:
+    """The progress.csv of every ``arch`` controller of ``study`` trained on ``train_terrain``, by seed name."""
+    return sorted((study / "train" / train_terrain).glob(f"{arch}_s*/progress.csv"))
+
+
 def learning_curves(
     study: Path, train_terrain: str
 ) -> dict[str, tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
     """Per architecture: how many seeds trained on ``train_terrain``, and their mean curve (env steps, mean, std)."""
-    paths = {a: sorted((study / "train" / train_terrain).glob(f"{a}_s*/progress.csv")) for a in ARCHS}
+    paths = {a: progress_files(study, train_terrain, a) for a in ARCHS}
     return {a: (len(ps), mean_curve([read_csv(p) for p in ps])) for a, ps in paths.items()}
+
+
+def draw_curves(ax, curves: dict, **line) -> None:
+    """Each architecture's mean curve of ``curves`` (as learning_curves returns them) on ``ax``, with a ± std band."""
+    for arch, (seeds, (steps, mean, std)) in curves.items():
+        ax.plot(steps, mean, label=f"{arch} (n={seeds})", **line)
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
 
 
 def plot_curves(train_terrain: str, curves: dict, marker: dict | None, out: Path) -> None:
@@ -155,9 +167,7 @@ def plot_curves(train_terrain: str, curves: dict, marker: dict | None, out: Path
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4), dpi=120)
-    for arch, (seeds, (steps, mean, std)) in curves.items():
-        ax.plot(steps, mean, label=f"{arch} (n={seeds})")
-        ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+    draw_curves(ax, curves)
     if marker and marker.get("env_steps") is not None:
         ax.axvline(marker["env_steps"], color="k", ls="--", lw=1)
         ax.axhline(marker["centralized_final"], color="0.5", ls=":", lw=1)
@@ -194,9 +204,7 @@ def plot_ablation_curves(panels: list[tuple[str, dict]], out: Path) -> None:
         rows, cols, figsize=(3.2 * cols, 2.8 * rows + 0.4), dpi=120, sharex=True, sharey=True, squeeze=False
     )
     for ax, (label, curves) in zip(axes.flat, panels):
-        for arch, (seeds, (steps, mean, std)) in curves.items():
-            ax.plot(steps, mean, label=f"{arch} (n={seeds})", lw=1)
-            ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+        draw_curves(ax, curves, lw=1)
         ax.set_title(textwrap.fill(label, 34), fontsize=8)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6, loc="lower right")
@@ -414,7 +422,7 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
     panels = [
         (label, learning_curves(study, "flat"))
         for study, label in studies
-        if all(list((study / "train" / "flat").glob(f"{a}_s*/progress.csv")) for a in ARCHS)
+        if all(progress_files(study, "flat", a) for a in ARCHS)
     ]  # a study that trained nothing of its own (the evaluation factor) has no curves
     if panels:
         figures.append("learning_curves_flat.png")
