@@ -44,6 +44,8 @@ class SolverCfg:
     # | cg (conjugate gradients: no Hessian, more iterations to converge); SOLVERS
     iterations: int = 10
     ls_iterations: int = 10
+    jacobian: str = "auto"  # auto | dense | sparse: how MuJoCo Warp stores the constraint Jacobian and builds the
+    # Newton solver's Hessian (auto: dense below 60 degrees of freedom, so dense for this robot's 24); JACOBIANS
     integrator: str = "implicitfast"
     cone: str = "pyramidal"
     deterministic: bool = False  # MuJoCo Warp's deterministic mode (CUDA), for run-to-run reproducibility
@@ -81,6 +83,9 @@ CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 """Accepted ``env.solver.contacts``; ``auto`` is MuJoCo Warp's on a plane, Newton's on a height field."""
 SOLVERS = ("newton", "cg")
 """Accepted ``env.solver.solver``: MuJoCo Warp's Newton or conjugate-gradient constraint solver."""
+JACOBIANS = ("auto", "dense", "sparse")
+"""Accepted ``env.solver.jacobian``: MuJoCo's choice by size, or a dense or sparse constraint Jacobian (the same
+equations, stored and multiplied differently)."""
 
 HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
 """Accepted ``env.solver.height_field_colliders``: every collision shape of the URDF collides with a height field, or
@@ -512,6 +517,8 @@ def validate_env(env: EnvCfg | DictConfig) -> None:
         raise ConfigError(f"env.terrain.friction must be a positive friction coefficient, got {env.terrain.friction}")
     if env.solver.solver not in SOLVERS:
         raise ConfigError(f"unknown env.solver.solver '{env.solver.solver}'; accepted: {list(SOLVERS)}")
+    if env.solver.jacobian not in JACOBIANS:
+        raise ConfigError(f"unknown env.solver.jacobian '{env.solver.jacobian}'; accepted: {list(JACOBIANS)}")
     if env.solver.contacts not in CONTACT_PIPELINES:
         raise ConfigError(f"unknown env.solver.contacts '{env.solver.contacts}'; accepted: {list(CONTACT_PIPELINES)}")
     check_height_field_colliders(env.solver.height_field_colliders)

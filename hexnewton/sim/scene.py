@@ -213,6 +213,10 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
     pool_per_world = max(nconmax_per_world, reserved + 2 * (robot.shape_count - legs - boxes))
     nconmax = cfg.solver.nconmax or max(pool_per_world, math.ceil(MIN_CONTACT_POOL / num_envs))
     njmax = cfg.solver.njmax or 4 * nconmax_per_world + 2 * len(JOINT_NAMES)
+    # A sparse constraint Jacobian's nonzeros per world: MuJoCo Warp sizes them from the collision pairs its model
+    # knows, which leaves out the contacts this project finds in closed form (their shapes collide with nothing in
+    # the MuJoCo model) and then drops those contacts' rows without a word; sized for every row touching every dof.
+    njmax_nnz = njmax * robot.joint_dof_count
     solver = newton.solvers.SolverMuJoCo(
         model,
         use_mujoco_contacts=pipeline == "mujoco",
@@ -221,8 +225,10 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
         cone=cfg.solver.cone,
         iterations=cfg.solver.iterations,
         ls_iterations=cfg.solver.ls_iterations,
+        jacobian=cfg.solver.jacobian,
         nconmax=nconmax,
         njmax=njmax,
+        njmax_nnz=njmax_nnz,
         deterministic=wp.DeterministicMode.RUN_TO_RUN if cfg.solver.deterministic and device != "cpu" else None,
     )
     # hitting the solver's iteration limit in a step is normal under random actions; don't print it

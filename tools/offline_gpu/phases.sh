@@ -62,6 +62,8 @@
 #          then one simulator per terrain (both architectures), 128 envs x 8 steps per learner, both
 #   solver_cg  MuJoCo Warp's conjugate-gradient solver against Newton's: the paper profile's simulation and the study's layout
 #   solver_cg_converged  the same with CG run to convergence (at most 50 iterations), then CG's launches per control step
+#   jacobian  MuJoCo Warp's sparse constraint Jacobian against the dense one (the profile's, by MuJoCo's choice for 24
+#          dofs): the paper profile's simulation at 1920 worlds, the study's layout, then the sparse one's launches
 #   fragment_layout  the fragment check's shape in a simulator per architecture and in one for both, timed
 #   group_act  a learner group's act per control step at the study's shape (15 learners x 64 envs), batched forward
 #          against vmap's, then the study's layout timed with it (64 x 16 and 128 x 8)
@@ -465,6 +467,30 @@ phase_solver_cg_converged() {  # the conjugate-gradient solver run to convergenc
   python3 scripts/benchmark.py mode=launches device=cuda task=hexapod_flat_paper num_envs=64,1920 steps=20 \
     env.solver.use_cuda_graph=false env.solver.solver=cg env.solver.iterations=50 \
     out="$b/launches_per_control_step_cg_50.json"
+}
+
+phase_jacobian() {  # the sparse constraint Jacobian (env.solver.jacobian=sparse: the Newton solver's Hessian built
+  # from each contact row's nonzeros, the elliptic cones' part in the same kernel) against the dense one that MuJoCo
+  # picks for this robot's 24 dofs: the same equations (on the CPU the first physics step agrees to 2e-6 and the
+  # simulation runs 1.5-3.2x faster, benchmarks/results/cpu/paper_sim_jacobian.json); the simulation alone at 1920
+  # worlds on flat and the untiled map, the study's layout at 64 x 16 and 128 x 8 with the update compiled, under
+  # each; timings, alone on the card; then the sparse Jacobian's launches of one control step at 64 and 1920 worlds
+  local b="$HX/bench" task jac
+  for task in hexapod_flat_paper hexapod_rough_paper; do
+    for jac in dense sparse; do
+      python3 scripts/benchmark.py mode=sim device=cuda task=$task num_envs=1920 steps=50 env.solver.jacobian=$jac \
+        out="$b/paper_sim_jacobian_$jac.json"
+    done
+  done
+  local common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
+  for jac in sparse dense; do
+    python3 scripts/benchmark.py mode=study $common num_envs=64 ppo.num_steps_per_env=16 ppo.compile_update=true \
+      env.solver.jacobian=$jac out="$b/paper_study_layout_jacobian_$jac.json"
+  done
+  python3 scripts/benchmark.py mode=study $common num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true \
+    env.solver.jacobian=sparse out="$b/paper_study_layout_jacobian_sparse_128x8.json"
+  python3 scripts/benchmark.py mode=launches device=cuda task=hexapod_flat_paper num_envs=64,1920 steps=20 \
+    env.solver.use_cuda_graph=false env.solver.jacobian=sparse out="$b/launches_per_control_step_jacobian_sparse.json"
 }
 
 phase_fragment_layout() {  # the fragment check's shape (4 learners per architecture x 16 envs x 64 steps, the update

@@ -109,6 +109,8 @@ def step_environments(envs: int, steps: int) -> None:
         ["task=hexapod_rough_paper"],
         ["task=hexapod_rough_paper", "env.solver.sorted_contacts=true"],
         ["task=hexapod_flat_paper", "env.solver.solver=cg"],  # the phases solver_cg and solver_cg_converged
+        ["task=hexapod_flat_paper", "env.solver.jacobian=sparse"],  # the phase jacobian
+        ["task=hexapod_rough_paper", "env.solver.jacobian=sparse"],
     ):
         cfg = load_config([*overrides, "device=cpu"])
         env = HexapodEnv(cfg.env, envs, device="cpu", seed=0)
