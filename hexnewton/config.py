@@ -243,8 +243,19 @@ UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout
 values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
 """PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
-EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS))
+EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS), "env.solver.jacobian")
+# the last one also in SIMULATION_EXECUTION_KEYS (below)
 """Override keys that change how a run executes, not what it trains (the same computation up to float rounding)."""
+
+
+SIMULATION_EXECUTION_KEYS = ("env.solver.jacobian",)
+"""Execution-only keys of the simulation: an evaluation takes them from the command line, where the checkpoint's
+config says how it was trained."""
+
+
+def simulation_execution_overrides(overrides: list[str]) -> dict:
+    """The SIMULATION_EXECUTION_KEYS among ``key=value`` ``overrides``, as dotted keys and values."""
+    return dotted_overrides([o for o in overrides if o.split("=", 1)[0].lstrip("+") in SIMULATION_EXECUTION_KEYS])
 
 
 def training_overrides(overrides: list[str]) -> list[str]:

@@ -24,6 +24,9 @@ env:
     friction: 10.0  # Gazebo-Bullet's effective friction on the ground plane (inferred)
   solver:
     cone: elliptic
+    jacobian: sparse  # how MuJoCo Warp stores the constraint Jacobian, not what it computes: the evaluation of the
+    # paper study's flat controllers moved the compared difference by +1.6 (-1.3 to +4.7) on flat and -1.2 (-4.2 to
+    # +2.0) on the 0.10 m map against dense (docs/PERFORMANCE.md); the simulation 1.3-1.8x faster on an H100
 policy:
   init_std: 0.357143  # 1 N·m per torque (log-std 0), in actions of 2.8 N·m
 ppo:

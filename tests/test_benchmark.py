@@ -187,6 +187,8 @@ def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_pat
     (record,) = json.loads(out.read_text())
     assert (record["layout"], record["simulators"], record["learners"], record["worlds"]) == ("per_terrain", 1, 2, 4)
     assert record["collect_s_per_iteration"] > 0 and record["update_s_per_iteration"] > 0
+    # the wall-clock holds both phases and the logging around them
+    assert record["wall_s_per_iteration"] >= record["collect_s_per_iteration"] + record["update_s_per_iteration"]
     assert (record["update_captured"], record["update_compiled"], record["rollout_captured"]) == (False, False, False)
     assert "[hexapod_flat/centralized+decentralized, 2 learners] it" in capsys.readouterr().out  # its progress line
 

@@ -665,11 +665,35 @@ def test_how_an_update_ran_does_not_make_another_controller():
             "ppo.cuda_graph_update=true",
             "ppo.compile_update=true",
             "ppo.cuda_graph_rollout=true",
+            "env.solver.jacobian=sparse",
         ],
         task="hexapod_flat_paper",
     )
     assert same_training(base, ran_otherwise)
     assert not same_training(base, load_config(["device=cpu", "ppo.learning_rate=3e-4"], task="hexapod_flat_paper"))
+
+
+def test_a_studys_evaluation_runs_the_simulation_as_the_command_line_says(tmp_path, monkeypatch):
+    """How the simulation stores its constraint Jacobian is the command line's, not the checkpoint's (which says how
+    the controller was trained): an evaluation of another study's controllers with env.solver.jacobian=sparse runs
+    sparse; training settings on the command line do not reach the evaluation."""
+    from hexnewton.study import protocol
+
+    asked = []
+
+    def evaluated(checkpoints, terrain, episodes, device, joint_noise, stochastic, overrides):
+        asked.append(overrides)
+        raise KeyboardInterrupt  # nothing to evaluate for real here
+
+    monkeypatch.setattr(protocol, "evaluate_side_by_side", evaluated)
+    args = {"eval_terrains": ["rough_010"], "episodes": 2, "profile": "paper", "swap": [], "device": "cpu"}
+    args |= {"eval_joint_noise": 0.0, "stochastic_evaluation": True}
+    controller = {"arch": "centralized", "train_terrain": "flat", "seed": 0, "checkpoint": tmp_path / "model_1.pt"}
+    for overrides in (["env.solver.jacobian=sparse", "num_envs=8"], []):
+        with pytest.raises(KeyboardInterrupt):
+            protocol.eval_phase(args, [controller], tmp_path, overrides)
+    assert asked[0].get("env.solver.jacobian") == "sparse" and "num_envs" not in asked[0]
+    assert "env.solver.jacobian" not in asked[1] and asked[1]["env.terrain"] == asked[0]["env.terrain"]
 
 
 def test_a_study_resumes_with_its_update_launched_otherwise_but_not_with_other_training(tmp_path):

@@ -626,7 +626,9 @@ def bench_study_layout(
     untimed = 2 if rollout_captured else 0
     for sim in sims:
         sim.iterations = [iterations + untimed] * len(sim.runners)
+    started = time.perf_counter()
     train_simulators(sims, batched_updates=True)
+    wall_s = (time.perf_counter() - started) / (iterations + untimed)
     first = sims[0].runners[0]
     timed = first.history[-iterations:]
     collect_s = sum(r["collect_s"] for r in timed) / iterations
@@ -649,6 +651,7 @@ def bench_study_layout(
         "collect_s_per_iteration": collect_s,
         "update_s_per_iteration": update_s,
         "env_steps_per_s": steps / (collect_s + update_s),
+        "wall_s_per_iteration": wall_s,  # the timed call's wall-clock per iteration, its logging included
         # how the updates ran, as resolved from ppo.cuda_graph_update / ppo.compile_update (a compile that fails
         # warns in the log and runs uncompiled)
         "update_captured": all(update.graph is not None for update in updates),

@@ -20,6 +20,7 @@ from hexnewton.config import (
     EXECUTION_ONLY_OVERRIDES,
     from_yaml_text,
     iterations_for,
+    simulation_execution_overrides,
     to_yaml,
     training_overrides,
 )
@@ -189,8 +190,10 @@ def read_eval_csv(path: Path) -> dict | None:
         return None
 
 
-def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
-    """Evaluate what has no valid result file yet; return whether anything was."""
+def eval_phase(args: dict, controllers: list[dict], out: Path, overrides: list[str] | None = None) -> bool:
+    """Evaluate what has no valid result file yet; return whether anything was. Of the command line's
+    ``overrides``, those that change how the simulation runs and not what it computes (config.SIMULATION_EXECUTION_KEYS:
+    the constraint Jacobian's storage) apply to the evaluation too."""
     episodes, evaluated = args["episodes"], False
     for terrain in args["eval_terrains"]:
         todo = [c for c in controllers if read_eval_csv(eval_path(out, c, terrain)) is None]
@@ -204,6 +207,7 @@ def eval_phase(args: dict, controllers: list[dict], out: Path) -> bool:
             flush=True,
         )
         ground = profiles.evaluation_terrain(args["profile"], terrain, args["swap"])
+        ground = {**ground, **simulation_execution_overrides(overrides or [])}
         parts = evaluate_side_by_side(
             [c["checkpoint"] for c in todo],
             terrain,
@@ -464,7 +468,7 @@ def main(argv: list[str], started: float | None = None) -> int:
     train_all([s for _, sims in prepared for s in sims], studies[0][0]["batched_updates"], progress)
     for (args, out), (controllers, _), record in zip(studies, prepared, records):
         t = time.perf_counter()
-        if eval_phase(args, controllers, out):
+        if eval_phase(args, controllers, out, overrides):
             record("eval_s", time.perf_counter() - t)
         write_summary(args, controllers, out)
         print(f"study call done in {time.perf_counter() - call_started:.1f} s ({record.phases()}) -> {out}/summary.csv")

@@ -64,6 +64,8 @@
 #   solver_cg_converged  the same with CG run to convergence (at most 50 iterations), then CG's launches per control step
 #   jacobian  MuJoCo Warp's sparse constraint Jacobian against the dense one (the profile's, by MuJoCo's choice for 24
 #          dofs): the paper profile's simulation at 1920 worlds, the study's layout, then the sparse one's launches
+#   jacobian_check  the paper study's flat controllers (results/study_paper) evaluated with the sparse Jacobian on flat
+#          and the untiled 0.10 m map, 100 sampled episodes each, beside the committed (dense) evaluation
 #   fragment_layout  the fragment check's shape in a simulator per architecture and in one for both, timed
 #   group_act  a learner group's act per control step at the study's shape (15 learners x 64 envs), batched forward
 #          against vmap's, then the study's layout timed with it (64 x 16 and 128 x 8)
@@ -491,6 +493,13 @@ phase_jacobian() {  # the sparse constraint Jacobian (env.solver.jacobian=sparse
     env.solver.jacobian=sparse out="$b/paper_study_layout_jacobian_sparse_128x8.json"
   python3 scripts/benchmark.py mode=launches device=cuda task=hexapod_flat_paper num_envs=64,1920 steps=20 \
     env.solver.use_cuda_graph=false env.solver.jacobian=sparse out="$b/launches_per_control_step_jacobian_sparse.json"
+}
+
+phase_jacobian_check() {  # the paper study's 15 + 15 flat controllers evaluated as the study evaluates them (100
+  # sampled episodes from the same starts, flat and the untiled 0.10 m map) with env.solver.jacobian=sparse, in
+  # $HX/jacobian_check; trains nothing
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat \
+    eval_terrains=flat,rough_010 train_from=results/study_paper env.solver.jacobian=sparse out="$HX/jacobian_check"
 }
 
 phase_fragment_layout() {  # the fragment check's shape (4 learners per architecture x 16 envs x 64 steps, the update

@@ -300,6 +300,15 @@ def leave_out_of_tree(paths: list[str], repo: Path = REPO) -> None:
     )
 
 
+def leave_out_anew(paths: list[str], repo: Path = REPO) -> None:
+    """Put back what an earlier preparation left out, then leave out ``paths`` (none: the whole tree is carried), so
+    that the phases prepared now find every folder they read."""
+    if restore_index(repo):
+        print("(an earlier preparation's folders are back in the index; leaving out anew what these calls do not read)")
+    if paths:
+        leave_out_of_tree(paths, repo)
+
+
 def restore_index(repo: Path = REPO) -> list[str]:
     """Undo ``leave_out_of_tree``: the left-out folders back into git's index as committed, their lines out of
     ``.git/info/exclude``. Returns the folders put back (none if nothing was left out)."""
@@ -527,8 +536,7 @@ def main(argv: list[str]) -> int:
     leave_out = [path.strip("/") for path in (own["leave_out"] or "").split(",") if path.strip("/")]
     if phases:
         leave_out = folders_to_leave_out([name for spec in phases for name in spec.split("+")])
-    if leave_out:  # before the packing's minutes: a refusal here costs nothing
-        leave_out_of_tree(leave_out)
+    leave_out_anew(leave_out)  # before the packing's minutes: a refusal here costs nothing
     reason = "force=true" if force else why_pack_again(gpu_dir, stamp)
     if reason is None:
         print(

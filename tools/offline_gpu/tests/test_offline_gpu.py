@@ -601,6 +601,21 @@ def test_leave_out_shrinks_what_the_calls_carry_and_restore_puts_the_index_back(
     assert prepare.restore_index(repo) == []
 
 
+def test_a_new_preparation_puts_back_what_an_earlier_one_left_out(tmp_path):
+    """Phases prepared after others find every folder they read: an earlier leave-out is undone first, whether the
+    new phases leave out other folders or none."""
+    prepare = load_tool("prepare")
+    repo = _git_repo(tmp_path)
+    (repo / ".git" / "info").mkdir(exist_ok=True)
+    (repo / ".git" / "info" / "exclude").write_text("/.gpu/\n")
+    prepare.leave_out_of_tree(["results/study"], repo)
+    prepare.leave_out_anew(["results/ablation"], repo)
+    assert _carried(repo) == {"results/study/s.csv", "code.py"}
+    prepare.leave_out_anew([], repo)
+    assert _carried(repo) == {"results/ablation/a.csv", "results/study/s.csv", "code.py"}
+    assert prepare.restore_index(repo) == []
+
+
 def test_leave_out_refuses_untracked_folders_and_a_staged_index(tmp_path):
     prepare = load_tool("prepare")
     repo = _git_repo(tmp_path)
