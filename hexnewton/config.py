@@ -243,14 +243,11 @@ UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout
 values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
 """PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
-EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS), "env.solver.jacobian")
-# the last one also in SIMULATION_EXECUTION_KEYS (below)
-"""Override keys that change how a run executes, not what it trains (the same computation up to float rounding)."""
-
-
 SIMULATION_EXECUTION_KEYS = ("env.solver.jacobian",)
-"""Execution-only keys of the simulation: an evaluation takes them from the command line, where the checkpoint's
-config says how it was trained."""
+"""Keys that change how the simulation runs, not what it computes: an evaluation takes them from the command line,
+where the checkpoint's config says how it was trained."""
+EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS), *SIMULATION_EXECUTION_KEYS)
+"""Override keys that change how a run executes, not what it trains (the same computation up to float rounding)."""
 
 
 def simulation_execution_overrides(overrides: list[str]) -> dict:
