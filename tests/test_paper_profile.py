@@ -187,7 +187,9 @@ def test_adam_epsilon_reaches_the_optimizer():
 
 def test_every_setting_the_two_profiles_differ_in_belongs_to_one_factor():
     """The ablation can only switch what a factor names: no difference between the paper and the scaled tasks may
-    fall outside the factors, and swapping every training factor gives the scaled task's settings."""
+    fall outside the factors, and swapping every training factor gives the scaled task's settings, apart from those
+    that only change how a run executes (the paper tasks' sparse constraint Jacobian)."""
+    from hexnewton.config import EXECUTION_ONLY_OVERRIDES, flatten
     from hexnewton.evaluation.episodes import EVAL_INIT_JOINT_NOISE
     from hexnewton.study.profiles import FACTORS, PROFILES, config_for, differing_keys, factor_of
 
@@ -198,9 +200,11 @@ def test_every_setting_the_two_profiles_differ_in_belongs_to_one_factor():
     assert factor_of("ppo.learning_rate") == "ppo" and factor_of("env.terrain.params.tiles_x") == "map"
     training = [f for f in FACTORS if f != "evaluation"]
     for terrain, task in (("flat", "hexapod_flat"), ("rough_010", "hexapod_rough")):
-        every = OmegaConf.to_container(config_for("paper", terrain, training))
-        scaled = OmegaConf.to_container(load_config([f"task={task}"]))
-        assert {k: v for k, v in every.items() if k != "task"} == {k: v for k, v in scaled.items() if k != "task"}
+        every = flatten(OmegaConf.to_container(config_for("paper", terrain, training)))
+        scaled = flatten(OmegaConf.to_container(load_config([f"task={task}"])))
+        aside = {"task", *EXECUTION_ONLY_OVERRIDES}
+        assert {k: v for k, v in every.items() if k not in aside} == {k: v for k, v in scaled.items() if k not in aside}
+        assert every["env.solver.jacobian"] == "sparse", "the variants run as fast as the paper profile"
     assert PROFILES["scaled"].evaluation_joint_noise == EVAL_INIT_JOINT_NOISE
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from omegaconf import DictConfig, OmegaConf
 
-from hexnewton.config import changed_keys, config_from_dict, eval_terrain, load_config
+from hexnewton.config import EXECUTION_ONLY_OVERRIDES, changed_keys, config_from_dict, eval_terrain, load_config
 from hexnewton.errors import ConfigError
 
 
@@ -157,12 +157,14 @@ def evaluation_terrain(profile: str, condition: str, swapped: list[str] | tuple[
 
 
 def differing_keys(profile_a: str = "paper", profile_b: str = "scaled") -> dict[str, set[str]]:
-    """Per kind of ground, the settings (dotted keys) in which the two profiles' tasks differ, ``task`` aside."""
+    """Per kind of ground, the settings (dotted keys) in which the two profiles' tasks differ, ``task`` and the
+    settings that only change how a run executes (config.EXECUTION_ONLY_OVERRIDES: the constraint Jacobian's storage)
+    aside."""
     out = {}
     for kind in ("flat", "rough"):
         a = OmegaConf.to_container(load_config([f"task={PROFILES[profile_a].tasks[kind]}"]))
         b = OmegaConf.to_container(load_config([f"task={PROFILES[profile_b].tasks[kind]}"]))
-        out[kind] = set(changed_keys(a, b)) - {"task"}
+        out[kind] = set(changed_keys(a, b)) - {"task", *EXECUTION_ONLY_OVERRIDES}
     return out
 
 
