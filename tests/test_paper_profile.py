@@ -176,6 +176,26 @@ def test_a_task_that_extends_a_missing_or_itself_is_refused(tmp_path, monkeypatc
         load_config(["task=c"])
 
 
+def test_the_sparse_and_the_dense_constraint_jacobian_step_alike_with_closed_form_contacts():
+    """env.solver.jacobian changes how the constraint Jacobian is stored, not the physics: from the same standing start
+    on a map, where every contact of the legs and the body is found in closed form (shapes MuJoCo Warp's own sizing of
+    the sparse storage knows no contacts of), two control steps of the same torques end in the same state to float
+    rounding, with contacts active; dropped contact rows would leave the sparse robot falling through them."""
+    generator = torch.Generator().manual_seed(0)
+    torques = [torch.rand(2, 18, generator=generator) * 2 - 1 for _ in range(2)]
+    ends = {}
+    for jacobian in ("dense", "sparse"):
+        task = load_config(["task=hexapod_rough_paper", f"env.solver.jacobian={jacobian}"])
+        env = paper_env(2, reset_mode="stand", solver=OmegaConf.to_object(task.env).solver)
+        assert env.solver.mjw_model.is_sparse == (jacobian == "sparse")
+        for action in torques:
+            env.step(action)
+        assert int(env.solver.mjw_data.nefc.numpy().sum()) > 0, "contacts active"
+        ends[jacobian] = (env.root_state()[0].clone(), env.joint_positions().clone())
+    for dense, sparse in zip(ends["dense"], ends["sparse"]):
+        torch.testing.assert_close(sparse, dense, rtol=0, atol=1e-4)
+
+
 def test_adam_epsilon_reaches_the_optimizer():
     from hexnewton.rl.training import build_training
 
