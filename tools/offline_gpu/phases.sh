@@ -64,6 +64,8 @@
 #   solver_cg_converged  the same with CG run to convergence (at most 50 iterations), then CG's launches per control step
 #   jacobian  MuJoCo Warp's sparse constraint Jacobian against the dense one (the profile's, by MuJoCo's choice for 24
 #          dofs): the paper profile's simulation at 1920 worlds, the study's layout, then the sparse one's launches
+#   sparse_profile  what bounds the study's layout now that the paper tasks take the sparse Jacobian: one iteration
+#          under the profiler at 64 x 16 and 128 x 8 (the update compiled), and the scaled task's simulation both ways
 #   jacobian_check  the paper study's flat controllers (results/study_paper) evaluated with the sparse Jacobian on flat
 #          and the untiled 0.10 m map, 100 sampled episodes each, beside the committed (dense) evaluation
 #   fragment_layout  the fragment check's shape in a simulator per architecture and in one for both, timed
@@ -493,6 +495,20 @@ phase_jacobian() {  # the sparse constraint Jacobian (env.solver.jacobian=sparse
     env.solver.jacobian=sparse out="$b/paper_study_layout_jacobian_sparse_128x8.json"
   python3 scripts/benchmark.py mode=launches device=cuda task=hexapod_flat_paper num_envs=64,1920 steps=20 \
     env.solver.use_cuda_graph=false env.solver.jacobian=sparse out="$b/launches_per_control_step_jacobian_sparse.json"
+}
+
+phase_sparse_profile() {  # the study's layout (4 x 15 learners, the update compiled) with the paper tasks' sparse
+  # Jacobian, timed and one iteration under the profiler, at 64 x 16 and 128 x 8; then the scaled task's simulation
+  # at 16384 worlds with the dense and the sparse Jacobian (on the CPU sparse was 1.55x faster there, 64 envs)
+  local b="$HX/bench" shape common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
+  for shape in 64x16 128x8; do
+    python3 scripts/benchmark.py mode=study $common num_envs=${shape%x*} ppo.num_steps_per_env=${shape#*x} \
+      ppo.compile_update=true profile_layout=true out="$b/paper_study_layout_sparse_profile_$shape.json"
+  done
+  python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=16384 steps=100 \
+    env.solver.jacobian=dense out="$b/scaled_sim_jacobian_dense.json"
+  python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=16384 steps=100 \
+    env.solver.jacobian=sparse out="$b/scaled_sim_jacobian_sparse.json"
 }
 
 phase_jacobian_check() {  # the paper study's 15 + 15 flat controllers evaluated as the study evaluates them (100

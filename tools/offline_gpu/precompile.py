@@ -92,9 +92,9 @@ def compile_cuda_beside_cpu_loads(arch: int) -> tuple[list[tuple[str, int, bool]
 def step_environments(envs: int, steps: int) -> None:
     """Build and step the environment on flat ground, on a height field (the closed-form leg contacts, the default),
     on a height field with sorted contacts as evaluations run it, with Newton's contacts for the legs too, and the
-    paper tasks (the drop reset, the catch plane, elliptic friction cones) as they train and evaluate, and the flat one
-    with MuJoCo Warp's conjugate-gradient solver, whose kernels are modules of their own (each: reset, random
-    actions)."""
+    paper tasks (the drop reset, the catch plane, elliptic friction cones, both constraint Jacobians) as they train and
+    evaluate, the scaled flat task with the sparse Jacobian, and the flat paper task with MuJoCo Warp's
+    conjugate-gradient solver, whose kernels are modules of their own (each: reset, random actions)."""
     import torch
 
     from hexnewton.config import load_config
@@ -109,8 +109,11 @@ def step_environments(envs: int, steps: int) -> None:
         ["task=hexapod_rough_paper"],
         ["task=hexapod_rough_paper", "env.solver.sorted_contacts=true"],
         ["task=hexapod_flat_paper", "env.solver.solver=cg"],  # the phases solver_cg and solver_cg_converged
-        ["task=hexapod_flat_paper", "env.solver.jacobian=sparse"],  # the phase jacobian
-        ["task=hexapod_rough_paper", "env.solver.jacobian=sparse"],
+        # the paper tasks take the sparse Jacobian; the dense one for the phase jacobian and for controllers trained
+        # with it (configs that leave it at auto: dense for this robot)
+        ["task=hexapod_flat_paper", "env.solver.jacobian=dense"],
+        ["task=hexapod_rough_paper", "env.solver.jacobian=dense"],
+        ["task=hexapod_flat", "env.solver.jacobian=sparse"],  # the phase sparse_profile
     ):
         cfg = load_config([*overrides, "device=cpu"])
         env = HexapodEnv(cfg.env, envs, device="cpu", seed=0)
