@@ -500,15 +500,15 @@ phase_jacobian() {  # the sparse constraint Jacobian (env.solver.jacobian=sparse
 phase_sparse_profile() {  # the study's layout (4 x 15 learners, the update compiled) with the paper tasks' sparse
   # Jacobian, timed and one iteration under the profiler, at 64 x 16 and 128 x 8; then the scaled task's simulation
   # at 16384 worlds with the dense and the sparse Jacobian (on the CPU sparse was 1.55x faster there, 64 envs)
-  local b="$HX/bench" shape common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
+  local b="$HX/bench" shape jac common="device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=5"
   for shape in 64x16 128x8; do
     python3 scripts/benchmark.py mode=study $common num_envs=${shape%x*} ppo.num_steps_per_env=${shape#*x} \
       ppo.compile_update=true profile_layout=true out="$b/paper_study_layout_sparse_profile_$shape.json"
   done
-  python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=16384 steps=100 \
-    env.solver.jacobian=dense out="$b/scaled_sim_jacobian_dense.json"
-  python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=16384 steps=100 \
-    env.solver.jacobian=sparse out="$b/scaled_sim_jacobian_sparse.json"
+  for jac in dense sparse; do
+    python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_flat num_envs=16384 steps=100 \
+      env.solver.jacobian=$jac out="$b/scaled_sim_jacobian_$jac.json"
+  done
 }
 
 phase_jacobian_check() {  # the paper study's 15 + 15 flat controllers evaluated as the study evaluates them (100

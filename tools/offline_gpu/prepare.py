@@ -303,8 +303,7 @@ def leave_out_of_tree(paths: list[str], repo: Path = REPO) -> None:
 def leave_out_anew(paths: list[str], repo: Path = REPO) -> None:
     """Put back what an earlier preparation left out, then leave out ``paths`` (none: the whole tree is carried), so
     that the phases prepared now find every folder they read."""
-    if restore_index(repo):
-        print("(an earlier preparation's folders are back in the index; leaving out anew what these calls do not read)")
+    restore_index(repo)  # says what it put back
     if paths:
         leave_out_of_tree(paths, repo)
 
