@@ -221,14 +221,15 @@ class PPOCfg:
     # vmapped_update; eager on the CPU. null (the default): on CUDA wherever the update can be batched (not with
     # obs_normalization, RND, symmetry or multi-GPU, which keep rsl-rl's update), never on the CPU; true: also on the
     # CPU (eagerly)
-    compile_update: bool = False  # compile the vmapped update's loss and gradients with torch.compile (Inductor;
-    # Triton kernels on CUDA): fewer, fused kernels per minibatch (on an H100 the study layout's update took 0.219 s
-    # instead of 0.386 s); the first update compiles (under a second more on an H100, tens of seconds on the CPU);
-    # where compiling fails, a warning and the uncompiled update. Off by default. With schedule=adaptive the
-    # decentralized controller's compiled update on CUDA is refused: its KL (the largest leg's) lands on the other
-    # side of the rate's threshold from the uncompiled one's within a few updates (on an H100 the rates part at the
-    # third), so the two train different controllers; at a fixed rate (the paper profile's) they agree to rounding
-    # (parameters 2e-6 apart after 4 updates), as the centralized controller's do under either schedule
+    compile_update: bool = False  # compile the vmapped update's loss and gradients, and its gradient step (clipping and
+    # Adam), with torch.compile (Inductor; Triton kernels on CUDA): fewer, fused kernels per minibatch (on an H100 the
+    # study layout's update took 0.219 s instead of 0.386 s with the loss and gradients compiled); the first update
+    # compiles (under a second more on an H100, tens of seconds on the CPU); where compiling fails, a warning and the
+    # uncompiled update. Off by default. With schedule=adaptive the decentralized controller's compiled update on CUDA
+    # is refused: its KL (the largest leg's) lands on the other side of the rate's threshold from the uncompiled one's
+    # within a few updates (on an H100 the rates part at the third), so the two train different controllers; at a fixed
+    # rate (the paper profile's) they agree to rounding (parameters 2e-6 apart after 4 updates), as the centralized
+    # controller's do under either schedule
     cuda_graph_rollout: bool = False  # capture each simulator's whole rollout (every control step: the learner
     # groups' act, the simulation step, the rollout's writes) as one CUDA graph, replayed every iteration after the
     # first: one launch per simulator and iteration instead of the host issuing every kernel (under the profiler the

@@ -143,9 +143,11 @@ class BatchedUpdate:
         self.data: dict[str, torch.Tensor] | None = None
         self.orders: torch.Tensor | None = None  # (epochs, K, samples) sample order per epoch and learner
         self.grads_of = vmap(grad(self._loss, has_aux=True))
+        self.apply_gradients = self._apply_gradients
         self.compile_loss = compile_loss
-        if compile_loss:
+        if compile_loss:  # the gradients' step too: its ~35 elementwise kernels per minibatch fused into a few
             self.grads_of = compiled_or_eager(self.grads_of)
+            self.apply_gradients = compiled_or_eager(self._apply_gradients)
         self.graph = None
         self.graph_reads: list[int] = []
         self.stream: torch.cuda.Stream | None = None  # where a replayed graph runs (CUDA)
@@ -377,12 +379,24 @@ class BatchedUpdate:
                             (kl < first.desired_kl / 2.0) & (kl > 0.0), torch.clamp(lr * 1.5, max=1e-2), lr
                         )
                         self.lr.copy_(lr)
-                flat_grad = torch.cat([grads[key].reshape(K, self.units, -1) for key in self.live], dim=2)
-                _clip(flat_grad[:, :, : self.actor_columns], first.max_grad_norm)
-                _clip(flat_grad[:, :, self.actor_columns :], first.max_grad_norm)
-                betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
-                _adam(self.flat, flat_grad, self.flat_m1, self.flat_m2, self.step, self.lr, betas, eps)
-                self.sums += torch.stack([surrogate, value, entropy], 1).detach()
+                self.apply_gradients(
+                    grads, torch.stack([surrogate, value, entropy], 1), self.flat, self.flat_m1, self.flat_m2,
+                    self.step, self.lr, self.sums,
+                )  # fmt: skip
+
+    def _apply_gradients(self, grads, losses, flat, m1, m2, step, lr, sums) -> None:
+        """One minibatch's step: every learner's gradients (``grads``, keyed as the parameters) laid out flat, clipped
+        per learner and unit (actor and critic apart, as rsl-rl clips them), one Adam step on ``flat`` with its
+        moments ``m1``, ``m2``, step counts and learning rates, and the minibatch's losses (K, 3) added to ``sums``;
+        all in place. The buffers come as arguments (not read off ``self``) so that a compiled version sees them as
+        its inputs."""
+        first = self.algs[0]
+        flat_grad = torch.cat([grads[key].reshape(self.K, self.units, -1) for key in self.live], dim=2)
+        _clip(flat_grad[:, :, : self.actor_columns], first.max_grad_norm)
+        _clip(flat_grad[:, :, self.actor_columns :], first.max_grad_norm)
+        betas, eps = first.optimizer.param_groups[0]["betas"], first.optimizer.param_groups[0]["eps"]
+        _adam(flat, flat_grad, m1, m2, step, lr, betas, eps)
+        sums.add_(losses.detach())
 
     def _loss(self, p, batch):
         first = self.algs[0]
