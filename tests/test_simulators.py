@@ -122,3 +122,20 @@ def test_many_learners_print_one_progress_line_per_simulator(capsys):
     assert progress[1].startswith("[hexapod_flat/decentralized, 2 learners] it     2/2")
     assert all("ETA" in line for line in progress)
     assert not any(runner.quiet for sim in sims for runner in sim.runners), "each learner prints again afterwards"
+
+
+def test_learners_of_one_kind_on_several_simulators_are_updated_in_one_batch_as_alone():
+    """With batched updates the learners of one architecture on several simulators (the study's two training
+    terrains) go through one batched update, and each learns what it learns when its simulator trains alone: each
+    simulator draws its learners' sample orders from its own random stream."""
+    specs = [("decentralized", "hexapod_flat", [0, 1], 11), ("decentralized", "hexapod_rough", [2, 3], 12)]
+    together = [_simulator(*spec[:3], "cpu", spec[3]) for spec in specs]
+    train_simulators(together, batched_updates=True)
+    batches = [u for sim in together for r in sim.runners for u in r.updates.values()]
+    assert [u.K for u in batches] == [4], "one batch of all four learners"
+    for spec, sim in zip(specs, together):
+        alone = _simulator(*spec[:3], "cpu", spec[3])
+        train_simulators([alone], batched_updates=True)
+        assert [u.K for r in alone.runners for u in r.updates.values()] == [2]
+        for got, want in zip(_weights(sim), _weights(alone)):
+            torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)

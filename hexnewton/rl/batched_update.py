@@ -31,6 +31,32 @@ its parameters, Adam state and learning rate from before it."""
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
+BATCH_SETTINGS = (
+    "num_learning_epochs",
+    "num_mini_batches",
+    "clip_param",
+    "value_loss_coef",
+    "entropy_coef",
+    "max_grad_norm",
+    "use_clipped_value_loss",
+    "schedule",
+    "desired_kl",
+    "normalize_advantage_per_mini_batch",
+)
+"""The PPO settings that learners updated in one batch share."""
+
+
+def batch_kind(alg) -> tuple:
+    """What learners updated in one batch have in common: the classes of algorithm, actor and critic, the PPO
+    settings (BATCH_SETTINGS), Adam's betas and eps, the parameters' names and shapes and the samples per update.
+    Learners of one kind, on any simulators, can go through one :class:`BatchedUpdate`."""
+    shapes = tuple((n, tuple(p.shape)) for n, p in [*alg.actor.named_parameters(), *alg.critic.named_parameters()])
+    adam = alg.optimizer.param_groups[0]
+    samples = alg.storage.num_transitions_per_env * alg.storage.num_envs
+    settings = tuple(getattr(alg, key) for key in BATCH_SETTINGS)
+    return type(alg), type(alg.actor), type(alg.critic), settings, tuple(adam["betas"]), adam["eps"], shapes, samples
+
+
 def batching_problem(algs) -> str | None:
     """Why ``algs`` cannot go through one vmapped update (one architecture, training mode and PPO setting, no
     observation normalisation, scalar std, no RND / symmetry / multi-GPU), or None if they can."""
@@ -45,18 +71,7 @@ def batching_problem(algs) -> str | None:
             return "batched updates support the scalar Gaussian std only"
         if a.rnd is not None or a.symmetry is not None or a.is_multi_gpu:
             return "batched updates do not support RND, symmetry or multi-GPU learners"
-        for key in (
-            "num_learning_epochs",
-            "num_mini_batches",
-            "clip_param",
-            "value_loss_coef",
-            "entropy_coef",
-            "max_grad_norm",
-            "use_clipped_value_loss",
-            "schedule",
-            "desired_kl",
-            "normalize_advantage_per_mini_batch",
-        ):
+        for key in BATCH_SETTINGS:
             if getattr(a, key) != getattr(first, key):
                 return f"batched updates need one PPO setting '{key}' for all learners"
     return None
@@ -169,10 +184,20 @@ class BatchedUpdate:
         self.launch()
         return self.collect()
 
-    def launch(self) -> None:
+    def uniforms(self, learners: int) -> torch.Tensor:
+        """Random numbers from torch's current random stream whose order (argsort) gives ``learners`` learners'
+        sample orders for every epoch: (epochs, learners, samples). :meth:`launch` draws them for all its learners
+        at once where it is given none."""
+        first = self.algs[0]
+        samples = first.storage.num_transitions_per_env * first.storage.num_envs
+        return torch.rand((first.num_learning_epochs, learners, samples), device=self.device)
+
+    def launch(self, uniforms: torch.Tensor | None = None) -> None:
         """Start the update: copy the rollouts in and run (or launch) every epoch and minibatch. A replayed graph is
         launched on this update's own CUDA stream, so that the updates of several batches (one per architecture)
-        launched one after another run at the same time; :meth:`collect` waits for it."""
+        launched one after another run at the same time; :meth:`collect` waits for it. ``uniforms`` (from
+        :meth:`uniforms`, all learners side by side) give the sample orders; None draws them here (learners of
+        several simulators draw their parts from each simulator's own random stream instead)."""
         self._copy_rollouts()
         host_steps = {
             key: [float(alg.optimizer.state.get(p, {}).get("step", 0.0)) for alg, p in zip(self.algs, plist)]
@@ -186,7 +211,7 @@ class BatchedUpdate:
             )
         self.step.copy_(torch.tensor(steps))
         self.lr.copy_(torch.tensor([a.learning_rate for a in self.algs]))
-        self._draw_minibatch_orders()
+        self._draw_minibatch_orders(self.uniforms(self.K) if uniforms is None else uniforms)
         if not self.cuda_graph:
             self._state_in_update_state_out()
         elif not self.graph_reads:
@@ -302,12 +327,15 @@ class BatchedUpdate:
             for k, alg in enumerate(self.algs):
                 self.data[key][k].copy_(get(alg).flatten(0, 1))
 
-    def _draw_minibatch_orders(self) -> None:
-        """Each learner's sample order for every epoch, drawn eagerly into a buffer the update reads: sorting is
-        kept out of a captured graph (CUB's segmented sorts may synchronise with the host, which capture forbids)."""
+    def _draw_minibatch_orders(self, uniforms: torch.Tensor) -> None:
+        """Each learner's sample order for every epoch (the argsort of ``uniforms``), eagerly into a buffer the update
+        reads: sorting is kept out of a captured graph (CUB's segmented sorts may synchronise with the host, which
+        capture forbids)."""
         first = self.algs[0]
         shape = (first.num_learning_epochs, self.K, self.data["actions"].shape[1])
-        orders = torch.argsort(torch.rand(shape, device=self.device), dim=2)
+        if tuple(uniforms.shape) != shape:
+            raise ValueError(f"sample orders of shape {shape} needed, got {tuple(uniforms.shape)}")
+        orders = torch.argsort(uniforms, dim=2)
         if self.orders is None:
             self.orders = orders
         else:

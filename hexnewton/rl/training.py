@@ -33,7 +33,7 @@ from torch.profiler import record_function
 from hexnewton.config import to_yaml
 from hexnewton.errors import ConfigError, TrainingDiverged
 from hexnewton.rl.batched_rollout import learner_groups
-from hexnewton.rl.batched_update import DISCARDED, BatchedUpdate, batching_problem
+from hexnewton.rl.batched_update import DISCARDED, BatchedUpdate, batch_kind, batching_problem
 from hexnewton.rl.checkpoints import (
     CHECKPOINT_FORMAT,
     atomic_torch_save,
@@ -669,9 +669,11 @@ def train_simulators(
 ) -> None:
     """:func:`train_learners` for several simulators at once (e.g. one per training terrain and architecture):
     each iteration, every simulator's rollout advances one control step after another's, and on CUDA each runs on
-    its own stream, so that the simulators' small, latency-bound steps overlap on the GPU; then every update is
+    its own stream, so that the simulators' small, latency-bound steps overlap on the GPU; then the updates, batched
+    per kind of learner across the simulators with ``batched_updates`` (one batch per architecture, say), are all
     launched before any is collected (captured updates of several batches run at the same time). A learner's
-    result does not depend on which simulators it is trained beside (given each simulator's ``rng_seed``)."""
+    result does not depend on which simulators it is trained beside (given each simulator's ``rng_seed``), up to
+    the rounding of a batch of other size."""
     if sum(s.rng_seed is None for s in sims) > 1:
         raise ConfigError(
             "simulators trained together need an rng_seed each (at most one may use the process's stream)"
@@ -697,14 +699,11 @@ def train_simulators(
         t1 = time.perf_counter()
         for t, _ in going:
             t.check_frozen(it)
-        launched = []
         with record_function(UPDATE_SPAN):
-            for t, _ in going:
-                with t.turn():
-                    launched.append(_launch_updates(t.runners, t.active(it), t.batched_updates))
-            losses = [_collect_updates(*pending) for pending in launched]
+            members = [(t, k) for t, _ in going for k in t.active(it)]
+            losses = _collect_updates(*_launch_updates(members, batched_updates))
         t2 = time.perf_counter()
-        for (t, _), lost in zip(going, losses):
+        for t, _ in going:
             stats = t.env.pop_episode_stats()
             t.env.warn_if_overflowed()
             for k in t.active(it):
@@ -714,7 +713,7 @@ def train_simulators(
                     stats[k],
                     t1 - t0,
                     t2 - t1,
-                    lost[k],
+                    losses[(t, k)],
                     time.perf_counter() - wall_start,
                     it + 1,
                 )
@@ -834,35 +833,57 @@ def wants_compiled_update(runner: "HexRunner") -> bool:
     return bool(runner.run_cfg.ppo.get("compile_update", False))
 
 
-def _launch_updates(runners: list["HexRunner"], active: list[int], batched_updates: bool) -> tuple[dict, list]:
-    """Start the PPO updates of the ``active`` learners: batched per architecture with ``batched_updates`` (or per
-    learner with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``) through
-    :class:`hexnewton.rl.batched_update.BatchedUpdate`, launched and not yet collected; rsl-rl's own update runs now.
-    A batch's update object (its buffers, a captured graph) is kept on its first learner's runner for the next
-    iteration. Returns the losses done so far and the launched batches, for :func:`_collect_updates`."""
+def _launch_updates(members: list[tuple["_Trainee", int]], batched_updates: bool) -> tuple[dict, list]:
+    """Start the PPO updates of ``members`` ((simulator, learner index) pairs). With ``batched_updates`` the
+    learners of one kind (:func:`hexnewton.rl.batched_update.batch_kind`: architecture, training mode, PPO settings,
+    samples per update) go through one :class:`hexnewton.rl.batched_update.BatchedUpdate`, across all simulators
+    (say both training terrains' learners of one architecture); without it (or for a learner training alone) a
+    learner goes through one of its own with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``, and through
+    rsl-rl's update, run now, otherwise. Batches are launched, not yet collected. Each simulator draws its learners'
+    sample orders from its own random stream, batch by batch in the order its learners come, so that a learner's
+    update does not depend on which simulators it is batched with. A batch's update object (its buffers, a captured
+    graph) is kept on its first learner's runner for the next iteration. Returns the losses done so far and the
+    launched batches, for :func:`_collect_updates`."""
+    kinds = {}
+    for t, k in members:
+        kinds.setdefault(batch_kind(t.runners[k].alg) if batched_updates else (id(t), k), []).append((t, k))
     losses, batches = {}, {}
-    for k in active:
-        alg, ppo = runners[k].alg, runners[k].run_cfg.ppo
-        if batched_updates and len(active) > 1:
-            batches.setdefault((type(alg), type(alg.actor), type(alg.critic)), []).append(k)
-        elif ppo.get("vmapped_update", False) or wants_graph_update(runners[k]):
-            batches[(k,)] = [k]
+    for key, batch in kinds.items():
+        t, k = batch[0]
+        runner = t.runners[k]
+        vmapped = runner.run_cfg.ppo.get("vmapped_update", False) or wants_graph_update(runner)
+        if (batched_updates and len(members) > 1) or vmapped:
+            batches[key] = batch
         else:
-            with learner_rng(runners[k]):
-                losses[k] = guarded_update(alg)
+            with t.turn(), learner_rng(runner):
+                losses[(t, k)] = guarded_update(runner.alg)
+    updates = {key: _batched_update([t.runners[k] for t, k in batch]) for key, batch in batches.items()}
+    parts = {key: [] for key in batches}  # each simulator's share of a batch's sample orders
+    for t in dict.fromkeys(t for t, _ in members):
+        with t.turn():
+            for key, batch in batches.items():
+                mine = sum(owner is t for owner, _ in batch)
+                if mine:
+                    parts[key].append(updates[key].uniforms(mine))
     launched = []
-    for members in batches.values():  # all launched first: captured updates of several batches run concurrently
-        owner = runners[members[0]]
-        update = owner.updates.get(tuple(members))
-        if update is None:
-            graph = all(wants_graph_update(runners[k]) for k in members)
-            compiled = all(wants_compiled_update(runners[k]) for k in members)
-            update = owner.updates[tuple(members)] = BatchedUpdate(
-                [runners[k].alg for k in members], cuda_graph=graph, compile_loss=compiled
-            )
-        update.launch()
-        launched.append((members, update))
+    for key, batch in batches.items():  # all launched first: captured updates of several batches run concurrently
+        with batch[0][0].turn():
+            updates[key].launch(torch.cat(parts[key], dim=1))
+        launched.append((batch, updates[key]))
     return losses, launched
+
+
+def _batched_update(runners: list["HexRunner"]) -> BatchedUpdate:
+    """The batched update of ``runners``, made at its first use and kept on the first runner."""
+    owner, key = runners[0], tuple(id(r) for r in runners)
+    update = owner.updates.get(key)
+    if update is None:
+        update = owner.updates[key] = BatchedUpdate(
+            [r.alg for r in runners],
+            cuda_graph=all(wants_graph_update(r) for r in runners),
+            compile_loss=all(wants_compiled_update(r) for r in runners),
+        )
+    return update
 
 
 def guarded_update(alg) -> dict:
@@ -892,11 +913,11 @@ def guarded_update(alg) -> dict:
     return {**losses, DISCARDED: True}
 
 
-def _collect_updates(losses: dict, launched: list) -> dict[int, dict]:
-    """Finish the updates :func:`_launch_updates` launched; every active learner's losses."""
-    for members, update in launched:
-        for k, loss in zip(members, update.collect()):
-            losses[k] = loss
+def _collect_updates(losses: dict, launched: list) -> dict[tuple, dict]:
+    """Finish the updates :func:`_launch_updates` launched; every member's losses, keyed by (simulator, learner)."""
+    for batch, update in launched:
+        for member, loss in zip(batch, update.collect()):
+            losses[member] = loss
     return losses
 
 
