@@ -9,6 +9,7 @@ host every step), checkpoints are written atomically, and progress goes to the c
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import copy
 import csv
@@ -837,22 +838,23 @@ def _launch_updates(members: list[tuple["_Trainee", int]], batched_updates: bool
     """Start the PPO updates of ``members`` ((simulator, learner index) pairs). With ``batched_updates`` the
     learners of one kind (:func:`hexnewton.rl.batched_update.batch_kind`: architecture, training mode, PPO settings,
     samples per update) go through one :class:`hexnewton.rl.batched_update.BatchedUpdate`, across all simulators
-    (say both training terrains' learners of one architecture); without it (or for a learner training alone) a
-    learner goes through one of its own with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``, and through
+    (say both training terrains' learners of one architecture); without it (or for a learner its simulator trains
+    alone) a learner goes through one of its own with ``ppo.vmapped_update`` / ``ppo.cuda_graph_update``, and through
     rsl-rl's update, run now, otherwise. Batches are launched, not yet collected. Each simulator draws its learners'
     sample orders from its own random stream, batch by batch in the order its learners come, so that a learner's
     update does not depend on which simulators it is batched with. A batch's update object (its buffers, a captured
     graph) is kept on its first learner's runner for the next iteration. Returns the losses done so far and the
     launched batches, for :func:`_collect_updates`."""
+    learners_of = collections.Counter(t for t, _ in members)
+    batching = {t: batched_updates and n > 1 for t, n in learners_of.items()}  # a learner alone keeps its own update
     kinds = {}
     for t, k in members:
-        kinds.setdefault(batch_kind(t.runners[k].alg) if batched_updates else (id(t), k), []).append((t, k))
+        kinds.setdefault(batch_kind(t.runners[k].alg) if batching[t] else (id(t), k), []).append((t, k))
     losses, batches = {}, {}
     for key, batch in kinds.items():
         t, k = batch[0]
         runner = t.runners[k]
-        vmapped = runner.run_cfg.ppo.get("vmapped_update", False) or wants_graph_update(runner)
-        if (batched_updates and len(members) > 1) or vmapped:
+        if batching[t] or runner.run_cfg.ppo.get("vmapped_update", False) or wants_graph_update(runner):
             batches[key] = batch
         else:
             with t.turn(), learner_rng(runner):
