@@ -75,6 +75,9 @@
 #          uncaptured, the trace alone captured, Inductor captured, that with contiguous parameters, and that at a
 #          constant learning rate (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 8 seeds per architecture on flat at 16 envs x 64 steps per update
+#   paper_fragment_128x8  the same at 128 envs x 8 steps per update, the shape the study's layout collects fastest in
+#   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
+#          batches of 30 learners), 4 and 2 simulators at 64 x 16 and 128 x 8, timed alone
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
 #          fragment check's layouts timed eager and captured
 #   fast   5.12 M env steps of one controller at FAST_ENVS (4096) envs x FAST_MINIBATCHES (16), FAST_ARCHS (both)
@@ -555,6 +558,31 @@ phase_paper_fragment() {  # the fragment-length check: 8 seeds per architecture 
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
     num_envs=16 ppo.num_steps_per_env=64 ppo.compile_update=true out="$HX/fragment_16x64" $(update_override) \
     $(rollout_override)
+}
+
+phase_paper_fragment_128x8() {  # the fragment-length check at 128 envs x 8 steps per update (the study: 64 x 16):
+  # 8 seeds per architecture on flat, as paper_fragment, resumed from results/fragment_128x8 where that is committed;
+  # the study's layout collects faster at this shape (docs/PERFORMANCE.md), which the study may take only if the
+  # comparison stays where it is
+  if [ ! -d "$HX/fragment_128x8" ] && [ -d results/fragment_128x8 ]; then
+    mkdir -p "$HX" && cp -r results/fragment_128x8 "$HX/"
+  fi
+  python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
+    num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true out="$HX/fragment_128x8" $(update_override) \
+    $(rollout_override)
+}
+
+phase_layout_batches() {  # the study's layout with the gradient step compiled and each architecture's learners of
+  # both training terrains updated in one batch: 4 simulators (per terrain and architecture) and 2 (per terrain) at
+  # 64 x 16 and 128 x 8, timed alone (10 iterations: wall_s_per_iteration with the logging)
+  local b="$HX/bench" layout shape
+  for shape in 64x16 128x8; do
+    for layout in per_terrain_and_arch per_terrain; do
+      python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+        iterations=10 num_envs=${shape%x*} ppo.num_steps_per_env=${shape#*x} ppo.compile_update=true \
+        layout=$layout out="$b/layout_batches_${layout}_$shape.json"
+    done
+  done
 }
 
 phase_graph_rollout() {  # the rollout captured as one CUDA graph per simulator (ppo.cuda_graph_rollout): its CUDA
