@@ -46,6 +46,15 @@ STUDY_OPTIONS = [
     Option("train_from", str, None, "evaluate the controllers of this study directory instead of training"),
     Option("batched_updates", bool, False, "the PPO updates of a simulator's learners as one vmapped computation"),
     Option(
+        "simulators",
+        str,
+        "per_terrain_and_arch",
+        "how the learners share simulators: one per training terrain and architecture, or one per training terrain "
+        "for both architectures (fewer, larger simulators: faster on a GPU; other random streams, so a study may be "
+        "resumed under either)",
+        choices=("per_terrain_and_arch", "per_terrain"),
+    ),
+    Option(
         "eval_joint_noise",
         float,
         None,
