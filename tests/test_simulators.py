@@ -12,6 +12,8 @@ from hexnewton.rl.training import Simulator, train_simulators
 def _simulator(
     arch: str, task: str, seeds: list[int], device: str, rng_seed: int | None, iterations: int = 2, steps: int = 6
 ) -> Simulator:
+    """A simulator of learners with ``seeds``, all of ``arch`` or, for ``arch`` a list, learner k of ``arch[k]``."""
+    archs = arch if isinstance(arch, list) else [arch] * len(seeds)
     cfgs = [
         load_config(
             [
@@ -19,13 +21,13 @@ def _simulator(
                 "num_envs=3",
                 f"ppo.num_steps_per_env={steps}",
                 f"seed={seed}",
-                f"arch={arch}",
+                f"arch={one}",
                 "env.episode_length=4",
                 "env.init_joint_noise=0.05",
             ],
             task=task,
         )
-        for seed in seeds
+        for seed, one in zip(seeds, archs)
     ]
     env, runners = build_learners(cfgs, [None] * len(cfgs))
     return simulator_to(env, runners, iterations, rng_seed)
@@ -127,15 +129,17 @@ def test_many_learners_print_one_progress_line_per_simulator(capsys):
 def test_learners_of_one_kind_on_several_simulators_are_updated_in_one_batch_as_alone():
     """With batched updates the learners of one architecture on several simulators (the study's two training
     terrains) go through one batched update, and each learns what it learns when its simulator trains alone: each
-    simulator draws its learners' sample orders from its own random stream."""
-    specs = [("decentralized", "hexapod_flat", [0, 1], 11), ("decentralized", "hexapod_rough", [2, 3], 12)]
+    simulator draws its learners' sample orders from its own random stream, in the order of its own learners."""
+    specs = [  # the second simulator's first batch (centralized) is the first simulator's second
+        ("decentralized", "hexapod_flat", [0, 1], 11),
+        (["centralized", "centralized", "decentralized", "decentralized"], "hexapod_rough", [2, 3, 4, 5], 12),
+    ]
     together = [_simulator(*spec[:3], "cpu", spec[3]) for spec in specs]
     train_simulators(together, batched_updates=True)
     batches = [u for sim in together for r in sim.runners for u in r.updates.values()]
-    assert [u.K for u in batches] == [4], "one batch of all four learners"
+    assert sorted(u.K for u in batches) == [2, 4], "a batch of the four decentralized learners, one of two others"
     for spec, sim in zip(specs, together):
         alone = _simulator(*spec[:3], "cpu", spec[3])
         train_simulators([alone], batched_updates=True)
-        assert [u.K for r in alone.runners for u in r.updates.values()] == [2]
         for got, want in zip(_weights(sim), _weights(alone)):
             torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)

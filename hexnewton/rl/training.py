@@ -860,13 +860,13 @@ def _launch_updates(members: list[tuple["_Trainee", int]], batched_updates: bool
             with t.turn(), learner_rng(runner):
                 losses[(t, k)] = guarded_update(runner.alg)
     updates = {key: _batched_update([t.runners[k] for t, k in batch]) for key, batch in batches.items()}
+    key_of = {member: key for key, batch in batches.items() for member in batch}
     parts = {key: [] for key in batches}  # each simulator's share of a batch's sample orders
     for t in dict.fromkeys(t for t, _ in members):
+        mine = collections.Counter(key_of[(owner, k)] for owner, k in members if owner is t and (owner, k) in key_of)
         with t.turn():
-            for key, batch in batches.items():
-                mine = sum(owner is t for owner, _ in batch)
-                if mine:
-                    parts[key].append(updates[key].uniforms(mine))
+            for key, count in mine.items():  # in the order of this simulator's learners
+                parts[key].append(updates[key].uniforms(count))
     launched = []
     for key, batch in batches.items():  # all launched first: captured updates of several batches run concurrently
         with batch[0][0].turn():
