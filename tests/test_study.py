@@ -714,7 +714,7 @@ def test_a_study_resumes_with_its_update_launched_otherwise_but_not_with_other_t
 
 
 def test_a_study_trains_both_architectures_in_one_simulator_per_terrain_and_resumes_under_either(tmp_path, capsys):
-    """simulators=per_terrain puts a training terrain's learners of both architectures in one simulator; how the
+    """layout=per_terrain puts a training terrain's learners of both architectures in one simulator; how the
     learners share simulators changes their random streams, not what they train, so a later call may take the
     other layout."""
     study = importlib.import_module("hexnewton.study.protocol")
@@ -731,11 +731,11 @@ def test_a_study_trains_both_architectures_in_one_simulator_per_terrain_and_resu
         "batched_updates=true",
         f"out={tmp_path}",
     ]
-    assert study.main([*small, "simulators=per_terrain"]) == 0
+    assert study.main([*small, "layout=per_terrain"]) == 0
     out = capsys.readouterr().out
     assert "[train flat] 2 centralized+decentralized learners x 4 envs in one simulator" in out
     for arch in ("centralized", "decentralized"):
         assert (tmp_path / "train" / "flat" / f"{arch}_s0" / "model_2.pt").is_file()
-    assert json.loads((tmp_path / "study.json").read_text())["settings"]["simulators"] == "per_terrain"
-    assert study.main([*small, "simulators=per_terrain_and_arch"]) == 0
+    assert json.loads((tmp_path / "study.json").read_text())["settings"]["layout"] == "per_terrain"
+    assert study.main([*small, "layout=per_terrain_and_arch"]) == 0
     assert "[train flat] all 2 controllers finished" in capsys.readouterr().out

@@ -46,7 +46,7 @@ STUDY_OPTIONS = [
     Option("train_from", str, None, "evaluate the controllers of this study directory instead of training"),
     Option("batched_updates", bool, False, "the PPO updates of a simulator's learners as one vmapped computation"),
     Option(
-        "simulators",
+        "layout",
         str,
         "per_terrain_and_arch",
         "how the learners share simulators: one per training terrain and architecture, or one per training terrain "

@@ -93,7 +93,7 @@ def same_training(a, b) -> bool:
 def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "") -> tuple[list[dict], list]:
     """Every controller of the study with its final checkpoint, and the simulators (hexnewton.rl.training.Simulator)
     that train what is not finished: the unfinished learners of each training terrain and architecture (of each
-    training terrain with ``simulators=per_terrain``) share one simulator, resumed from their newest checkpoints.
+    training terrain with ``layout=per_terrain``) share one simulator, resumed from their newest checkpoints.
     With ``train_from`` the controllers are another study's, checked to be trained as this variant trains them, and
     there is nothing to train. ``label`` starts the lines printed (a variant's name)."""
     controllers, sims = [], []
@@ -130,7 +130,7 @@ def prepare_training(args: dict, overrides: list[str], out: Path, label: str = "
                 todo.setdefault(arch, []).append((cfg, run_dir))
         if not todo:
             print(f"{name}[train {terrain}] all {len(mine)} controllers finished", flush=True)
-        if todo and args.get("simulators") == "per_terrain":  # both architectures' learners in one simulator
+        if todo and args.get("layout") == "per_terrain":  # both architectures' learners in one simulator
             todo = {"+".join(todo): [learner for learners in todo.values() for learner in learners]}
         for arch, learners in todo.items():
             cfgs, dirs = [c for c, _ in learners], [d for _, d in learners]
@@ -332,7 +332,7 @@ def study_args(own: dict, swap: list[str]) -> dict:
         "eval_joint_noise": noise,
         "device": own["device"],
         "batched_updates": own["batched_updates"],
-        "simulators": own["simulators"],
+        "layout": own["layout"],
         "shard": shard,
         "shards": shards,
         "profile": profile,

@@ -229,12 +229,12 @@ phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates,
 }
 
 phase_paper_study_fast() {  # the paper-profile study from nothing in $HX/study_fast (resumable there) with the
-  # settings that run it fastest (ppo.compile_update=true, simulators=per_terrain; about 40 min on an H100 with its
+  # settings that run it fastest (ppo.compile_update=true, layout=per_terrain; about 40 min on an H100 with its
   # evaluation by docs/PERFORMANCE.md, not yet timed whole): its call records say how long it took, and its results
   # replicate results/study_paper's (the dense Jacobian, a simulator per terrain and architecture) with other random
   # streams
   python3 scripts/study.py device=cuda profile=paper batched_updates=true ppo.compile_update=true \
-    simulators=per_terrain out="$HX/study_fast" $(update_override) ${STUDY_OVERRIDES:-}
+    layout=per_terrain out="$HX/study_fast" $(update_override) ${STUDY_OVERRIDES:-}
 }
 
 phase_paper_ablation() {  # the factor ablation on flat: one study per factor in $HX/ablation/<factor>, all trained at once
