@@ -46,14 +46,19 @@ BATCH_SETTINGS = (
 """The PPO settings that learners updated in one batch share."""
 
 
+def samples_per_update(alg) -> int:
+    """The samples of one learner's rollout: its envs x its steps per update."""
+    return alg.storage.num_transitions_per_env * alg.storage.num_envs
+
+
 def batch_kind(alg) -> tuple:
     """What learners updated in one batch have in common: the classes of algorithm, actor and critic, the PPO
     settings (BATCH_SETTINGS), Adam's betas and eps, the parameters' names and shapes and the samples per update.
     Learners of one kind, on any simulators, can go through one :class:`BatchedUpdate`."""
     shapes = tuple((n, tuple(p.shape)) for n, p in [*alg.actor.named_parameters(), *alg.critic.named_parameters()])
     adam = alg.optimizer.param_groups[0]
-    samples = alg.storage.num_transitions_per_env * alg.storage.num_envs
     settings = tuple(getattr(alg, key) for key in BATCH_SETTINGS)
+    samples = samples_per_update(alg)
     return type(alg), type(alg.actor), type(alg.critic), settings, tuple(adam["betas"]), adam["eps"], shapes, samples
 
 
@@ -189,8 +194,7 @@ class BatchedUpdate:
         sample orders for every epoch: (epochs, learners, samples). :meth:`launch` draws them for all its learners
         at once where it is given none."""
         first = self.algs[0]
-        samples = first.storage.num_transitions_per_env * first.storage.num_envs
-        return torch.rand((first.num_learning_epochs, learners, samples), device=self.device)
+        return torch.rand((first.num_learning_epochs, learners, samples_per_update(first)), device=self.device)
 
     def launch(self, uniforms: torch.Tensor | None = None) -> None:
         """Start the update: copy the rollouts in and run (or launch) every epoch and minibatch. A replayed graph is

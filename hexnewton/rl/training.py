@@ -863,7 +863,7 @@ def _launch_updates(members: list[tuple["_Trainee", int]], batched_updates: bool
     key_of = {member: key for key, batch in batches.items() for member in batch}
     parts = {key: [] for key in batches}  # each simulator's share of a batch's sample orders
     for t in dict.fromkeys(t for t, _ in members):
-        mine = collections.Counter(key_of[(owner, k)] for owner, k in members if owner is t and (owner, k) in key_of)
+        mine = collections.Counter(key_of[m] for m in members if m[0] is t and m in key_of)
         with t.turn():
             for key, count in mine.items():  # in the order of this simulator's learners
                 parts[key].append(updates[key].uniforms(count))
