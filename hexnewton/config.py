@@ -237,16 +237,9 @@ class PPOCfg:
     # H200: docs/PERFORMANCE.md). The same draws and transitions as the eager rollout; a capture
     # that fails warns and the rollouts run eagerly. CUDA only (eager on the CPU), and only where every learner acts
     # in a batched group (a study's batched_updates=true); off by default
-    cuda_graph_acting: bool = False  # capture, per simulator and control step, what torch does between two simulation
-    # steps (the learner groups' act, the records of the step before) as one CUDA graph, replayed every iteration
-    # after the first; the simulation step stays Warp's own graph, launched between them, and each group's action
-    # noise is drawn before the replay as the eager act draws it: the same draws and records as the eager rollout, a
-    # few launches per control step instead of some hundreds of torch operations. A capture that fails warns and
-    # the rollouts run eagerly. CUDA only (eager on the CPU), and only where every learner acts in a batched group;
-    # not with cuda_graph_rollout
 
 
-UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout", "cuda_graph_acting")
+UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout")
 """PPOCfg keys that change how hexnewton's update or rollout is launched, not what it computes: a run with other
 values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)

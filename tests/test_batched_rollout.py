@@ -116,15 +116,14 @@ def test_group_records_what_each_learner_would(device):
         assert advantages.abs().sum() > 0
 
 
-@pytest.mark.parametrize("mode", ["rollout", "acting"])
-def test_a_group_refreshes_into_its_tensors_and_a_captured_rollout_needs_every_learner_in_a_group(mode):
+def test_a_group_refreshes_into_its_tensors_and_a_captured_rollout_needs_every_learner_in_a_group():
     """What a captured rollout relies on: the group's stacked parameters stay the same tensors from one refresh to
-    the next and follow the learners' new values; ppo.cuda_graph_rollout and ppo.cuda_graph_acting are refused where
-    a learner acts alone, and on the CPU the rollout runs eagerly."""
+    the next and follow the learners' new values; ppo.cuda_graph_rollout is refused where a learner acts alone, and
+    on the CPU the rollout runs eagerly."""
     from hexnewton.errors import ConfigError
 
     env, runners, bounds = _learners(
-        [("centralized", "ippo", 0), ("centralized", "ippo", 1)], extra=[f"ppo.cuda_graph_{mode}=true"]
+        [("centralized", "ippo", 0), ("centralized", "ippo", 1)], extra=["ppo.cuda_graph_rollout=true"]
     )
     [(_, group)] = learner_groups([r.alg for r in runners], bounds)
     with torch.inference_mode():
@@ -137,41 +136,38 @@ def test_a_group_refreshes_into_its_tensors_and_a_captured_rollout_needs_every_l
         group.refresh()
     assert all(group.actor_params[n] is held[n] for n in held) and group.std is std
     assert torch.equal(group.actor_params[name][1], param.detach())
-    with pytest.raises(ConfigError, match=f"ppo.cuda_graph_{mode}=true needs every learner to act in a batched group"):
+    with pytest.raises(ConfigError, match="ppo.cuda_graph_rollout=true needs every learner to act in a batched group"):
         train_learners(runners, env, 1, batched_updates=False)
     train_learners(runners, env, 1, batched_updates=True)
     assert [r.current_learning_iteration for r in runners] == [1, 1]
 
 
-@pytest.mark.parametrize("mode", ["rollout", "acting"])
 def test_a_rollout_is_captured_at_the_second_iteration_replayed_after_and_eager_once_a_group_breaks_up(
-    monkeypatch, capsys, mode
+    monkeypatch, capsys
 ):
-    """When a simulator's rollout replays captured graphs (the decision alone; the capture is CUDA's, so it is
-    stood in for here), for the whole rollout (ppo.cuda_graph_rollout) or each control step's acting
-    (ppo.cuda_graph_acting) alike: never the first rollout, captured once at the second, replayed while the same
-    groups act, and eager once a learner of a group has stopped (it then acts alone) or a capture has failed."""
+    """When a simulator's rollout replays a captured graph (the decision alone; the capture is CUDA's, so it is
+    stood in for here): never the first rollout, captured once at the second, replayed while the same groups act,
+    and eager once a learner of a group has stopped (it then acts alone) or a capture has failed."""
     from hexnewton.rl import training
 
     env, runners, _ = _learners(
         [("centralized", "ippo", s) for s in range(2)] + [("decentralized", "ippo", s) for s in range(2)],
-        extra=[f"ppo.cuda_graph_{mode}=true"],
+        extra=["ppo.cuda_graph_rollout=true"],
     )
     trainee = training._Trainee(training.Simulator(env, runners, [3, 1, 3, 3]), batched_updates=True)
     trainee.cuda = True
-    assert trainee.capture_mode == mode
     captured = []
 
     def capture(plan):
         captured.append(plan)
-        return object()
+        trainee.rollout_graph = object()
 
-    monkeypatch.setattr(trainee, f"_capture_{mode}", capture)
-    assert not trainee.captures(trainee.plan(0)), "the first rollout runs eagerly"
+    monkeypatch.setattr(trainee, "_capture_rollout", capture)
+    assert not trainee.replays(trainee.plan(0)), "the first rollout runs eagerly"
     trainee.eager_rollouts += 1
-    assert trainee.captures(trainee.plan(0)) and len(captured) == 1
-    assert trainee.captures(trainee.plan(0)) and len(captured) == 1, "the same groups: replayed, not captured again"
-    assert not trainee.captures(trainee.plan(1)), "learner 1 has stopped: learner 0 acts alone, eagerly"
+    assert trainee.replays(trainee.plan(0)) and len(captured) == 1
+    assert trainee.replays(trainee.plan(0)) and len(captured) == 1, "the same groups: replayed, not captured again"
+    assert not trainee.replays(trainee.plan(1)), "learner 1 has stopped: learner 0 acts alone, eagerly"
     # a capture that fails leaves the rollouts eager, the records' position where it was, and says so once
 
     def refused(plan):
@@ -179,46 +175,14 @@ def test_a_rollout_is_captured_at_the_second_iteration_replayed_after_and_eager_
             group.algs[0].storage.step = 3  # part of a recording
         raise RuntimeError("operation not permitted when stream is capturing\nmore")
 
-    trainee.captured = None
-    monkeypatch.setattr(trainee, f"_capture_{mode}", refused)
-    assert not trainee.captures(trainee.plan(0)) and trainee.capture_mode is None
+    trainee.rollout_graph = None
+    monkeypatch.setattr(trainee, "_capture_rollout", refused)
+    assert not trainee.replays(trainee.plan(0)) and not trainee.graph_rollout
     assert all(r.alg.storage.step == 0 for r in runners)
-    err = capsys.readouterr().err
-    assert "capturing the rollout as CUDA graphs failed (operation not permitted when stream is capturing)" in err
-    assert f"ppo.cuda_graph_{mode}=false gives the same" in err
-    assert not trainee.captures(trainee.plan(0))
-
-
-def test_the_two_ways_of_capturing_a_rollout_are_refused_together():
-    from hexnewton.errors import ConfigError
-    from hexnewton.rl import training
-
-    env, runners, _ = _learners(
-        [("centralized", "ippo", s) for s in range(2)],
-        extra=["ppo.cuda_graph_rollout=true", "ppo.cuda_graph_acting=true"],
+    assert "capturing the rollout as a CUDA graph failed (operation not permitted when stream is capturing)" in (
+        capsys.readouterr().err
     )
-    with pytest.raises(ConfigError, match="two ways of capturing the rollout: set one of them to false"):
-        training._Trainee(training.Simulator(env, runners, 1), batched_updates=True)
-
-
-def test_an_act_given_noise_drawn_before_it_records_what_the_act_drawing_its_own_does():
-    """What the captured acting relies on: a group's noise drawn into its buffer just before the act (draw_noise)
-    is the noise the act draws itself from the same random state, so the actions and records are the same."""
-    env, runners, bounds = _learners([("decentralized", "ippo", 0), ("decentralized", "ippo", 1)])
-    [(_, group)] = learner_groups([r.alg for r in runners], bounds)
-    obs = env.get_observations()
-    records = []
-    for given in (False, True):
-        torch.manual_seed(3)
-        with torch.inference_mode():
-            group.refresh()
-            group.rewind()
-            if given:
-                group.draw_noise()
-            actions = group.act(obs, noise=group.noise if given else None)
-        records.append((actions.clone(), group.storage["actions_log_prob"][:, 0].clone()))
-    assert torch.equal(records[0][0], records[1][0]) and torch.equal(records[0][1], records[1][1])
-    assert records[0][0].std() > 0.1  # noise of order 1 (sigma 1 N m): a difference would show
+    assert not trainee.replays(trainee.plan(0))
 
 
 def test_batched_training_with_learners_that_stop_early():

@@ -226,36 +226,27 @@ def concurrent_and_sequential_updates_agree(device: str) -> None:
         assert a == pytest.approx(b, rel=1e-5, abs=1e-7)
 
 
-@pytest.mark.parametrize("mode", ["rollout", "acting"])
-def test_a_captured_rollout_draws_and_records_what_the_eager_rollout_does(monkeypatch, mode):
+def test_a_captured_rollout_draws_and_records_what_the_eager_rollout_does(monkeypatch):
     """ppo.cuda_graph_rollout=true: from the second iteration each simulator's whole rollout (acting, the simulation
-    step with its resets, the records) replays one CUDA graph; ppo.cuda_graph_acting=true: each control step's
-    acting and records replay a graph of their own, the simulation step launched between them. Two identical sets of
-    learners, one captured and one eager, end two iterations with the same rollout records (the same random draws:
-    an action's noise is of order 1) and the same parameters, up to the rounding of MuJoCo Warp's float atomics."""
-    from test_batched_rollout import STEPS, _learners
+    step with its resets, the records) replays one CUDA graph. Two identical sets of learners, one captured and one
+    eager, end two iterations with the same rollout records (the same random draws: an action's noise is of order
+    1) and the same parameters, up to the rounding of MuJoCo Warp's float atomics."""
+    from test_batched_rollout import _learners
 
     from hexnewton.rl import training
 
     replays = []
-    if mode == "rollout":
-        replay = training._Trainee.replay_rollout
-        monkeypatch.setattr(training._Trainee, "replay_rollout", lambda t, plan: (replays.append(1), replay(t, plan)))
-    else:
-        replay = training._Trainee.replay_acting
-        monkeypatch.setattr(
-            training._Trainee, "replay_acting", lambda t, step, plan: (replays.append(step), replay(t, step, plan))
-        )
+    replay = training._Trainee.replay_rollout
+    monkeypatch.setattr(training._Trainee, "replay_rollout", lambda t, plan: (replays.append(1), replay(t, plan)))
     specs = [("centralized", "ippo", 0), ("centralized", "ippo", 1), ("decentralized", "ippo", 2)]
     specs.append(("decentralized", "ippo", 3))
     runs = {}
     for captured in (True, False):
         torch.manual_seed(0)
-        env, runners, _ = _learners(specs, "cuda", extra=[f"ppo.cuda_graph_{mode}={str(captured).lower()}"])
+        env, runners, _ = _learners(specs, "cuda", extra=[f"ppo.cuda_graph_rollout={str(captured).lower()}"])
         training.train_learners(runners, env, 2, batched_updates=True)
         runs[captured] = runners
-    expected = [1] if mode == "rollout" else list(range(STEPS))
-    assert replays == expected, "the second iteration replayed what was captured"
+    assert len(replays) == 1, "the second iteration replayed the captured rollout"
     for graphed, eager in zip(runs[True], runs[False]):
         for name in ("actions", "rewards", "dones", "values"):
             torch.testing.assert_close(

@@ -115,7 +115,6 @@ class LearnerGroup:
         num_actions = st.actions.shape[-1]
         self.storage["mean"] = torch.zeros(self.K, T, self.N, num_actions, device=device)
         self.storage["std"] = torch.zeros(self.K, T, self.N, num_actions, device=device)
-        self.noise = torch.zeros(self.K, self.N, num_actions, device=device)  # a captured act's noise (draw_noise)
         for k, s in enumerate(storages):
             s.observations = obs[k]
             for name in ("actions", "rewards", "dones", "values", "actions_log_prob", "returns", "advantages"):
@@ -144,20 +143,14 @@ class LearnerGroup:
         """(K, N, values per learner) critic outputs for the group's rows ``obs`` of the simulator."""
         return self.critic_forward(self.critic_params, self._inputs(self.algs[0].critic, obs))
 
-    def draw_noise(self) -> None:
-        """Draw the next act's standard normal noise into ``self.noise`` (K, N, actions): the numbers ``act``
-        without ``noise`` would draw, for an act captured in a CUDA graph to read."""
-        self.noise.normal_()
-
-    def act(self, obs: TensorDict, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Sample every learner's actions for the group's rows ``obs`` (K * N rows) and record them; ``noise`` (K, N,
-        actions; standard normal) is drawn here when not given."""
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """Sample every learner's actions for the group's rows ``obs`` (K * N rows) and record them."""
         step = self.algs[0].storage.step
         if step >= self.algs[0].storage.num_transitions_per_env:
             raise OverflowError("Rollout buffer overflow! Compute returns and update before acting again.")
         mean = self.actor_forward(self.actor_params, self._inputs(self.algs[0].actor, obs))  # (K, N, actions)
         std = self.std.unsqueeze(1).expand_as(mean)
-        actions = mean + std * (torch.randn_like(mean) if noise is None else noise)
+        actions = mean + std * torch.randn_like(mean)
         log_prob = gaussian_log_prob(actions, mean, std)
         if self.per_leg:
             log_prob = log_prob.view(self.K, self.N, NUM_LEGS, -1).sum(-1)

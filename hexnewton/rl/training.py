@@ -508,22 +508,14 @@ class _Trainee:
         self.cuda = torch.device(env.device).type == "cuda"
         self.stream = torch.cuda.Stream(env.device) if self.cuda else None
         self.wp_stream = wp.stream_from_torch(self.stream) if self.cuda else None
-        # what a CUDA capture records, if anything: the whole rollout, or each control step's acting
-        ppos = [r.run_cfg.ppo for r in runners]
-        modes = [mode for mode in ("rollout", "acting") if all(ppo.get(f"cuda_graph_{mode}") for ppo in ppos)]
-        if len(modes) > 1:
+        self.graph_rollout = all(r.run_cfg.ppo.get("cuda_graph_rollout", False) for r in runners)
+        if self.graph_rollout and any(group is None for _, group in self.acting):
             raise ConfigError(
-                "ppo.cuda_graph_rollout and ppo.cuda_graph_acting are two ways of capturing the rollout: set one of "
-                "them to false"
+                "ppo.cuda_graph_rollout=true needs every learner to act in a batched group (batched_updates=true, "
+                "as a study trains; a learner with no neighbour of its architecture acts alone): set "
+                "ppo.cuda_graph_rollout=false"
             )
-        self.capture_mode = modes[0] if modes else None
-        if self.capture_mode and any(group is None for _, group in self.acting):
-            raise ConfigError(
-                f"ppo.cuda_graph_{self.capture_mode}=true needs every learner to act in a batched group "
-                "(batched_updates=true, as a study trains; a learner with no neighbour of its architecture acts "
-                f"alone): set ppo.cuda_graph_{self.capture_mode}=false"
-            )
-        self.captured = self.captured_plan = self.rollout_obs = self.rollout_rng = None
+        self.rollout_graph = self.rollout_obs = self.rollout_rng = self.graph_plan = None
         self.eager_rollouts = 0
         self.rng_state = None
         if sim.rng_seed is not None:
@@ -586,38 +578,36 @@ class _Trainee:
                 f"iteration {it + 1}); check env.physics_dt, env.torque_limit and the solver settings"
             )
 
-    def captures(self, plan: list) -> bool:
-        """Whether this rollout replays what a CUDA capture recorded (``ppo.cuda_graph_rollout``: the whole rollout;
-        ``ppo.cuda_graph_acting``: each control step's acting), capturing it first where nothing is recorded yet for
-        this plan. The first rollout runs eagerly (it loads the kernels and makes the lazy buffers); a plan in which
-        a learner acts alone (its group broken up as learners finish) runs eagerly."""
-        if self.capture_mode is None or not self.cuda or any(isinstance(who, int) for _, who in plan):
+    def replays(self, plan: list) -> bool:
+        """Whether this rollout replays a captured graph (``ppo.cuda_graph_rollout`` on CUDA), capturing it first
+        where there is none yet for this plan. The first rollout runs eagerly (it loads the kernels and makes the
+        lazy buffers); a plan in which a learner acts alone (its group broken up as learners finish) runs eagerly."""
+        if not (self.graph_rollout and self.cuda) or any(isinstance(who, int) for _, who in plan):
             return False
         key = [(rows, id(who)) for rows, who in plan]
-        if self.captured is not None and key != self.captured_plan:
-            self.captured = None  # other groups act now: the graphs recorded the old ones
-        if self.captured is None:
+        if self.rollout_graph is not None and key != self.graph_plan:
+            self.rollout_graph = None  # other groups act now: the graph recorded the old ones
+        if self.rollout_graph is None:
             if self.eager_rollouts == 0:
                 return False
             try:
-                capture = self._capture_rollout if self.capture_mode == "rollout" else self._capture_acting
-                self.captured = capture(plan)
+                self._capture_rollout(plan)
             except RuntimeError as err:  # a capture CUDA or Warp refuses: the rollouts go on eagerly
                 for _, group in plan:
                     group.rewind()
-                option, self.capture_mode = f"ppo.cuda_graph_{self.capture_mode}", None
+                self.graph_rollout = False
                 reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
                 print(
-                    f"warning: capturing the rollout as CUDA graphs failed ({reason}); the rollouts run eagerly "
-                    f"({option}=false gives the same without trying)",
+                    f"warning: capturing the rollout as a CUDA graph failed ({reason}); the rollouts run eagerly "
+                    "(ppo.cuda_graph_rollout=false gives the same without trying)",
                     file=sys.stderr,
                     flush=True,
                 )
                 return False
-            self.captured_plan = key
+            self.graph_plan = key
         return True
 
-    def _capture_rollout(self, plan: list) -> torch.cuda.CUDAGraph:
+    def _capture_rollout(self, plan: list) -> None:
         """Record the whole rollout (``num_steps`` control steps of ``plan``) as one CUDA graph on this simulator's
         stream: torch's capture, with Warp told of it so that the simulation step's conditional nodes go into the
         same graph. Its input and output are ``rollout_obs``; the recording runs nothing."""
@@ -636,55 +626,15 @@ class _Trainee:
                 self.rollout_obs[key].copy_(obs[key])
         for _, group in plan:
             group.rewind()  # the recording counted its steps; the replay makes them
-        return graph
+        self.rollout_graph = graph
 
     def replay_rollout(self, plan: list) -> None:
         """One rollout by the captured graph: the groups' records filled, ``obs`` its last observations."""
         with graph_random_state(self.rollout_rng, self.env.device):
-            self.captured.replay()
+            self.rollout_graph.replay()
         for _, group in plan:
             group.rewind(self.num_steps)
         self.obs = self.rollout_obs
-
-    def _capture_acting(self, plan: list) -> list[torch.cuda.CUDAGraph]:
-        """Record, for each control step k of ``plan``'s rollout, what torch does before simulation step k (the
-        groups' records of step k - 1, then their act, whose actions go to the env) as one CUDA graph on this
-        simulator's stream, and one more for the last step's records: ``num_steps + 1`` graphs sharing one memory
-        pool (replayed in the order recorded). The act reads its noise from each group's ``noise``, drawn before
-        each replay, and the env's own buffers; the recording runs nothing."""
-        env, obs = self.env, self.env.get_observations()
-        pool = torch.cuda.graph_pool_handle()
-        graphs = []
-        for step in range(self.num_steps + 1):
-            graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph, pool=pool, stream=self.stream, capture_error_mode="thread_local"):
-                if step > 0:
-                    for (lo, hi), group in plan:
-                        group.process_env_step(env.rew_buf[lo:hi], env.done_buf[lo:hi], env.time_out_buf[lo:hi])
-                if step < self.num_steps:
-                    env.actions.zero_()  # envs of no entry (learners that have finished) get zero actions
-                    for (lo, hi), group in plan:
-                        env.actions[lo:hi] = group.act(obs[lo:hi], noise=group.noise)
-            graphs.append(graph)
-        for _, group in plan:
-            group.rewind()  # the recording counted its steps; the replays make them
-        return graphs
-
-    def replay_acting(self, step: int, plan: list) -> None:
-        """Control step ``step`` with the captured acting: each group's noise drawn (from this simulator's random
-        stream, in the order the eager step draws it), the step's graph replayed, the simulation step launched."""
-        for _, group in plan:
-            group.draw_noise()
-        self.captured[step].replay()
-        self.env.advance()
-
-    def finish_acting(self, plan: list) -> None:
-        """After the captured acting's last control step: its records (the last graph), the groups' rollout
-        position, ``obs`` the last observations."""
-        self.captured[-1].replay()
-        for _, group in plan:
-            group.rewind(self.num_steps)
-        self.obs = self.env.get_observations().clone()
 
     @contextlib.contextmanager
     def turn(self):
@@ -814,27 +764,19 @@ def _collect_all(going: list) -> None:
             with t.turn():
                 t.note_rollout_start()
                 _begin_rollout(t.runners, plan)
-        stepped = []  # (trainee, plan, whether its acting replays captured graphs), step by step below
+        eager = []
         for t, plan in going:  # captured rollouts first: each one launch, and they overlap on their streams
             with t.turn():
-                replaying = t.captures(plan)
-                if replaying and t.capture_mode == "rollout":
+                if t.replays(plan):
                     t.replay_rollout(plan)
                 else:
-                    stepped.append((t, plan, replaying))
-                    t.eager_rollouts += not replaying
-        for step in range(max((t.num_steps for t, _, _ in stepped), default=0)):
-            for t, plan, replaying in stepped:
+                    eager.append((t, plan))
+                    t.eager_rollouts += 1
+        for step in range(max((t.num_steps for t, _ in eager), default=0)):
+            for t, plan in eager:
                 if step < t.num_steps:  # simulators may collect rollouts of other lengths (a variant's PPO regime)
                     with t.turn():
-                        if replaying:
-                            t.replay_acting(step, plan)
-                        else:
-                            t.obs = _control_step(t.runners, t.env, plan, t.obs, t.actions)
-        for t, plan, replaying in stepped:
-            if replaying:
-                with t.turn():
-                    t.finish_acting(plan)
+                        t.obs = _control_step(t.runners, t.env, plan, t.obs, t.actions)
         for t, plan in going:
             with t.turn():
                 _end_rollout(t.runners, plan, t.obs)

@@ -598,14 +598,6 @@ class HexapodEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self.actions.copy_(actions)
-        self.advance()
-        extras = {"time_outs": self.time_out_buf.clone()}
-        return self.get_observations().clone(), self.rew_buf.clone(), self.done_buf.clone(), extras
-
-    def advance(self) -> None:
-        """One control step on the actions already in ``self.actions`` (what ``step`` does after copying its actions
-        there), its observations, rewards, dones and time-outs left in the env's own buffers (``obs_buf``,
-        ``rew_buf``, ``done_buf``, ``time_out_buf``)."""
         # within a capture of its own (a captured rollout) the step's kernels go into that graph: a graph cannot be
         # launched on a stream that is being captured
         if self.graph is not None and not (
@@ -615,6 +607,8 @@ class HexapodEnv(VecEnv):
         else:
             with wp.ScopedDevice(self.wp_device):
                 self._step_device()
+        extras = {"time_outs": self.time_out_buf.clone()}
+        return self.get_observations().clone(), self.rew_buf.clone(), self.done_buf.clone(), extras
 
     # --- statistics -----------------------------------------------------------------------------------
     def pop_episode_stats(self) -> np.ndarray:

@@ -620,13 +620,10 @@ def bench_study_layout(
     for sim in sims:
         sim.iterations = [1] * len(sim.runners)
     train_simulators(sims, batched_updates=True)  # warm-up: compile and capture
-    # a captured rollout or acting (ppo.cuda_graph_rollout, ppo.cuda_graph_acting) belongs to the call that trains:
-    # its first rollout runs eagerly and its second is captured, both left out of the timing
-    captured = {
-        mode: all(r.run_cfg.ppo.get(f"cuda_graph_{mode}", False) for sim in sims for r in sim.runners)
-        for mode in ("rollout", "acting")
-    }
-    untimed = 2 if any(captured.values()) else 0
+    # a captured rollout (ppo.cuda_graph_rollout) belongs to the call that trains: its first rollout runs eagerly
+    # and its second is captured, both left out of the timing
+    rollout_captured = all(r.run_cfg.ppo.get("cuda_graph_rollout", False) for sim in sims for r in sim.runners)
+    untimed = 2 if rollout_captured else 0
     for sim in sims:
         sim.iterations = [iterations + untimed] * len(sim.runners)
     started = time.perf_counter()
@@ -659,8 +656,7 @@ def bench_study_layout(
         # warns in the log and runs uncompiled)
         "update_captured": all(update.graph is not None for update in updates),
         "update_compiled": all(update.compile_loss for update in updates),
-        "rollout_captured": captured["rollout"] and str(first.env.device).startswith("cuda"),
-        "acting_captured": captured["acting"] and str(first.env.device).startswith("cuda"),
+        "rollout_captured": rollout_captured and str(first.env.device).startswith("cuda"),
         **profiled,
     }
 
