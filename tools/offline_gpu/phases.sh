@@ -572,15 +572,15 @@ phase_paper_fragment() {  # the fragment-length check: 8 seeds per architecture 
 }
 
 phase_paper_fragment_128x8() {  # the fragment-length check at 128 envs x 8 steps per update (the study: 64 x 16):
-  # 8 seeds per architecture on flat, as paper_fragment, resumed from results/fragment_128x8 where that is committed;
+  # 8 seeds per architecture on flat in one simulator (layout=per_terrain), as paper_fragment, resumed from results/fragment_128x8 where that is committed;
   # the study's layout collects faster at this shape (docs/PERFORMANCE.md), which the study may take only if the
   # comparison stays where it is
   if [ ! -d "$HX/fragment_128x8" ] && [ -d results/fragment_128x8 ]; then
     mkdir -p "$HX" && cp -r results/fragment_128x8 "$HX/"
   fi
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
-    num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true out="$HX/fragment_128x8" $(update_override) \
-    $(rollout_override)
+    num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain out="$HX/fragment_128x8" \
+    $(update_override) $(rollout_override) ${STUDY_OVERRIDES:-}
 }
 
 phase_layout_batches() {  # the study's layout with the gradient step compiled and each architecture's learners of
