@@ -76,8 +76,9 @@
 #          constant learning rate (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 8 seeds per architecture on flat at 16 envs x 64 steps per update
 #   paper_fragment_128x8  the same at 128 envs x 8 steps per update, the shape the study's layout collects fastest in
-#   paper_study_fast  the paper-profile study from nothing with the update compiled and a simulator per training
-#          terrain: the whole study timed end to end, and a second run of it with other random streams
+#   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
+#          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
+#          random streams)
 #   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
 #          batches of 30 learners), 4 and 2 simulators at 64 x 16 and 128 x 8, timed alone
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
@@ -229,12 +230,13 @@ phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates,
 }
 
 phase_paper_study_fast() {  # the paper-profile study from nothing in $HX/study_fast (resumable there) with the
-  # settings that run it fastest (ppo.compile_update=true, layout=per_terrain; about 40 min on an H100 with its
-  # evaluation by docs/PERFORMANCE.md, not yet timed whole): its call records say how long it took, and its results
-  # replicate results/study_paper's (the dense Jacobian, a simulator per terrain and architecture) with other random
-  # streams
+  # settings that run it fastest (ppo.compile_update=true, layout=per_terrain, 128 envs x 8 steps per update, which
+  # the fragment check fragment_128x8 cleared; about 34 min on an H100 with its evaluation by docs/PERFORMANCE.md, not
+  # yet timed whole): its call records say how long it took, and its results replicate results/study_paper's (64 x
+  # 16, the dense Jacobian, a simulator per terrain and architecture) with other random streams
   python3 scripts/study.py device=cuda profile=paper batched_updates=true ppo.compile_update=true \
-    layout=per_terrain out="$HX/study_fast" $(update_override) ${STUDY_OVERRIDES:-}
+    layout=per_terrain num_envs=128 ppo.num_steps_per_env=8 out="$HX/study_fast" $(update_override) \
+    ${STUDY_OVERRIDES:-}
 }
 
 phase_paper_ablation() {  # the factor ablation on flat: one study per factor in $HX/ablation/<factor>, all trained at once
