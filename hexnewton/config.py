@@ -75,6 +75,11 @@ class SolverCfg:
     # height field (and with the catch plane beyond its edge): this project's corners-and-grid-points kernel
     # (hexnewton.sim.box_contact_kernels) or Newton's pipeline, whose contacts of the box took 230 of a paper-profile
     # map iteration's 499 ms of GPU time on an H100 (docs/PERFORMANCE.md); LEG_CONTACTS
+    leg_contact_lanes: int = 1  # threads per leg shape testing its height-field cells in the closed-form leg
+    # contacts (then one thread keeps each shape's closest): how they run, not what they find (the same contacts bit for
+    # bit for any number; tests/test_leg_contacts.py). More lanes shorten each thread's walk over a shape's cells,
+    # whose dependent reads bound the kernel on a GPU at a study's world counts; not yet timed on a GPU (the phase
+    # leg_lanes), so 1, the single thread per shape of before
 
 
 RESET_MODES = ("stand", "drop")
@@ -244,7 +249,7 @@ UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout
 values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
 """PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
-SIMULATION_EXECUTION_KEYS = ("env.solver.jacobian",)
+SIMULATION_EXECUTION_KEYS = ("env.solver.jacobian", "env.solver.leg_contact_lanes")
 """Keys that change how the simulation runs, not what it computes: an evaluation takes them from the command line,
 where the checkpoint's config says how it was trained."""
 EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS), *SIMULATION_EXECUTION_KEYS)

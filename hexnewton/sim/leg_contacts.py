@@ -143,9 +143,11 @@ class ClosedFormGroundContacts:
 
 class LegHeightFieldContacts(ClosedFormGroundContacts):
     """The leg shapes' height-field contacts (``robot_kinds``: what :func:`take_leg_shapes` returned beside the
-    shapes); the other arguments those of :class:`ClosedFormGroundContacts`."""
+    shapes); the other arguments those of :class:`ClosedFormGroundContacts`. ``lanes`` threads test each shape's cells
+    (``leg_contact_kernels.leg_height_field_candidates_kernel``), then one thread per shape keeps the closest: the
+    same contacts, bit for bit, for any number of lanes (``env.solver.leg_contact_lanes``)."""
 
-    def __init__(self, model, worlds, shapes_per_robot, robot_shapes, robot_kinds, heights, size_x, size_y):
+    def __init__(self, model, worlds, shapes_per_robot, robot_shapes, robot_kinds, heights, size_x, size_y, lanes=1):
         super().__init__(
             model, worlds, shapes_per_robot, robot_shapes, heights, size_x, size_y, lk.SLOTS_PER_SHAPE,
             "env.solver.leg_contacts",
@@ -153,12 +155,37 @@ class LegHeightFieldContacts(ClosedFormGroundContacts):
         self.leg_shapes = self.shapes
         kinds = np.tile(np.asarray(robot_kinds, dtype=np.int32), worlds)
         self.leg_kinds = wp.array(kinds, dtype=int, device=model.device)
+        if lanes < 1:
+            raise ConfigError(f"env.solver.leg_contact_lanes must be at least 1, got {lanes}")
+        self.lanes = lanes
+        best = (self.shapes.shape[0], lanes, lk.SLOTS_PER_SHAPE)
+        self.lane_best = [
+            wp.zeros(best, dtype=dtype, device=model.device) for dtype in (float, int, wp.vec3, wp.vec3, wp.vec3)
+        ]
 
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
-        self.launch(
-            lk.leg_height_field_contacts_kernel, state, contacts, self.leg_kinds, self.ground_shape, self.contact_range
-        )
+        m = self.model
+        self.reserve(contacts)
+        wp.launch(
+            lk.leg_height_field_candidates_kernel,
+            dim=(self.shapes.shape[0], self.lanes),
+            inputs=[
+                state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes,
+                self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx, self.hy, self.lanes,
+                *self.lane_best,
+            ],
+            device=m.device,
+        )  # fmt: skip
+        wp.launch(
+            lk.leg_height_field_contacts_kernel,
+            dim=self.shapes.shape[0],
+            inputs=[
+                state.body_q, m.shape_body, m.shape_scale, m.shape_margin, self.shapes, self.leg_kinds,
+                self.ground_shape, self.contact_range, self.lanes, *self.lane_best, *self.slot_outputs(contacts),
+            ],
+            device=m.device,
+        )  # fmt: skip
 
 
 class BoxHeightFieldContacts(ClosedFormGroundContacts):
