@@ -79,7 +79,7 @@ class SolverCfg:
     # contacts (then one thread keeps each shape's closest): how they run, not what they find (the same contacts bit for
     # bit for any number; tests/test_leg_contacts.py). More lanes shorten each thread's walk over a shape's cells,
     # whose dependent reads bound the kernel on a GPU at a study's world counts; not yet timed on a GPU (the phase
-    # leg_lanes), so 1, the single thread per shape of before
+    # paper_levers), so 1, the single thread per shape of before
 
 
 RESET_MODES = ("stand", "drop")
@@ -89,6 +89,7 @@ CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 SOLVERS = ("newton", "cg")
 """Accepted ``env.solver.solver``: MuJoCo Warp's Newton or conjugate-gradient constraint solver."""
 JACOBIANS = ("auto", "dense", "sparse")
+COMPILE_MODES = ("default", "max-autotune-no-cudagraphs")
 """Accepted ``env.solver.jacobian``: MuJoCo's choice by size, or a dense or sparse constraint Jacobian (the same
 equations, stored and multiplied differently)."""
 
@@ -235,6 +236,11 @@ class PPOCfg:
     # within a few updates (on an H100 the rates part at the third), so the two train different controllers; at a fixed
     # rate (the paper profile's) they agree to rounding (parameters 2e-6 apart after 4 updates), as the centralized
     # controller's do under either schedule
+    compile_mode: str = "default"  # COMPILE_MODES: torch.compile's mode for compile_update. default: Inductor's own
+    # kernels around cuBLAS's matrix products; max-autotune-no-cudagraphs: also Triton matrix-product templates, timed
+    # against cuBLAS at the first compile and taken where faster, which can fuse a product with the elementwise work
+    # around it (fewer kernels per minibatch step, for an update bound by their number; a longer first compile). How
+    # the update runs, not what it computes (to rounding, as compile_update itself)
     cuda_graph_rollout: bool = False  # capture each simulator's whole rollout (every control step: the learner
     # groups' act, the simulation step, the rollout's writes) as one CUDA graph, replayed every iteration after the
     # first: one launch per simulator and iteration instead of the host issuing every kernel (under the profiler the
@@ -244,7 +250,7 @@ class PPOCfg:
     # in a batched group (a study's batched_updates=true); off by default
 
 
-UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout")
+UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "compile_mode", "cuda_graph_rollout")
 """PPOCfg keys that change how hexnewton's update or rollout is launched, not what it computes: a run with other
 values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
@@ -631,6 +637,8 @@ def validate(cfg: DictConfig) -> None:
             "rounding moves the KL-adaptive learning rate away from the uncompiled update's; accepted: "
             "ppo.compile_update=false (the default), ppo.schedule=fixed (the paper profile's), or device=cpu"
         )
+    if cfg.ppo.compile_mode not in COMPILE_MODES:
+        raise ConfigError(f"unknown ppo.compile_mode '{cfg.ppo.compile_mode}'; accepted: {list(COMPILE_MODES)}")
     if cfg.graph not in NEIGHBOUR_GRAPHS:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
     validate_env(cfg.env)

@@ -79,8 +79,8 @@
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
 #          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
 #          random streams)
-#   leg_lanes  the closed-form leg contacts with 1 and 4 lanes per shape: the map's simulation, a profile, the study's
-#          layout at 128 x 8
+#   paper_levers  the leg contacts in 1 and 4 lanes per shape and the update compiled in max-autotune mode, each timed
+#          alone and in the study's fastest layout (2 simulators, 128 x 8)
 #   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
 #          batches of 30 learners), 4 and 2 simulators at 64 x 16 and 128 x 8, timed alone
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
@@ -437,21 +437,24 @@ phase_box_contacts() {  # the body box's contacts with the map by Newton's pipel
     out="$b/paper_study_layout_box_closed_form.json"
 }
 
-phase_leg_lanes() {  # the closed-form leg contacts with 1 and 4 lanes per shape (the same contacts bit for bit):
-  # the paper map's simulation alone at 1920 and 3840 worlds, a profiled iteration with each (the leg kernels' GPU
-  # time), and the study's layout at 128 x 8 with 4
-  local b="$HX/bench" lanes worlds
+phase_paper_levers() {  # two levers that change how the paper study runs, not what it computes, timed alone: the
+  # closed-form leg contacts with 1 and 4 lanes per shape (the same contacts bit for bit; the map's simulation at 1920
+  # worlds and a profiled iteration with each) and the compiled update in torch.compile's max-autotune mode; then the
+  # study's fastest layout (2 simulators, 128 x 8) as it is, with 4 lanes, and with max-autotune
+  local b="$HX/bench" lanes
   for lanes in 1 4; do
-    for worlds in 1920 3840; do
-      python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_rough_paper num_envs=$worlds steps=50 \
-        env.solver.leg_contact_lanes=$lanes out="$b/paper_sim_leg_lanes_${lanes}_$worlds.json"
-    done
+    python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_rough_paper num_envs=1920 steps=50 \
+      env.solver.leg_contact_lanes=$lanes out="$b/paper_sim_leg_lanes_$lanes.json"
     python3 scripts/benchmark.py mode=profile device=cuda task=hexapod_rough_paper num_envs=1920 iterations=1 \
       arch=centralized env.solver.leg_contact_lanes=$lanes out="$b/paper_profile_rough_leg_lanes_$lanes.json"
   done
-  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
-    iterations=10 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain \
-    env.solver.leg_contact_lanes=4 out="$b/layout_2_simulators_128x8_leg_lanes_4.json"
+  local layout="mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=10
+    num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain"
+  python3 scripts/benchmark.py $layout out="$b/layout_2_simulators_128x8.json"
+  python3 scripts/benchmark.py $layout env.solver.leg_contact_lanes=4 \
+    out="$b/layout_2_simulators_128x8_leg_lanes_4.json"
+  python3 scripts/benchmark.py $layout ppo.compile_mode=max-autotune-no-cudagraphs \
+    out="$b/layout_2_simulators_128x8_max_autotune.json"
 }
 
 phase_layout_profile() {  # what bounds the study layout's collection: the layout (4 simulators of 15 learners x 64
