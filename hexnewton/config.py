@@ -89,9 +89,10 @@ CONTACT_PIPELINES = ("auto", "mujoco", "newton")
 SOLVERS = ("newton", "cg")
 """Accepted ``env.solver.solver``: MuJoCo Warp's Newton or conjugate-gradient constraint solver."""
 JACOBIANS = ("auto", "dense", "sparse")
-COMPILE_MODES = ("default", "max-autotune-no-cudagraphs")
 """Accepted ``env.solver.jacobian``: MuJoCo's choice by size, or a dense or sparse constraint Jacobian (the same
 equations, stored and multiplied differently)."""
+COMPILE_MODES = ("default", "max-autotune-no-cudagraphs")
+"""Accepted ``ppo.compile_mode``: torch.compile's modes that leave the update's CUDA graph to hexnewton's capture."""
 
 HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
 """Accepted ``env.solver.height_field_colliders``: every collision shape of the URDF collides with a height field, or
