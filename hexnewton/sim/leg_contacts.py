@@ -103,15 +103,19 @@ class ClosedFormGroundContacts:
         """Reserve this step's slots and launch ``kernel``, a thread per shape, on (the bodies' poses, the shapes'
         bodies, frames, sizes and margins, the shapes, ``inputs``, the height field and its half extents [m], then
         the slots and ``contacts``' arrays)."""
-        m = self.model
         self.reserve(contacts)
-        shapes = [state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes]
         wp.launch(
             kernel,
             dim=self.shapes.shape[0],
-            inputs=[*shapes, *inputs, self.heights, self.hx, self.hy, *self.slot_outputs(contacts)],
-            device=m.device,
+            inputs=[*self.shape_inputs(state), *inputs, self.heights, self.hx, self.hy, *self.slot_outputs(contacts)],
+            device=self.model.device,
         )
+
+    def shape_inputs(self, state: newton.State) -> list:
+        """What a closed-form kernel reads of the shapes: the bodies' poses, the shapes' bodies, frames, sizes and
+        margins, and the shapes found in closed form."""
+        m = self.model
+        return [state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes]
 
     def slot_outputs(self, contacts: newton.Contacts) -> list:
         """What a closed-form kernel writes its contacts through: the first reserved slot, ``contacts``' arrays and
@@ -171,9 +175,8 @@ class LegHeightFieldContacts(ClosedFormGroundContacts):
             lk.leg_height_field_candidates_kernel,
             dim=(self.shapes.shape[0], self.lanes),
             inputs=[
-                state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes,
-                self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx, self.hy, self.lanes,
-                *self.lane_best,
+                *self.shape_inputs(state), self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx,
+                self.hy, self.lanes, *self.lane_best,
             ],
             device=m.device,
         )  # fmt: skip
