@@ -75,11 +75,6 @@ class SolverCfg:
     # height field (and with the catch plane beyond its edge): this project's corners-and-grid-points kernel
     # (hexnewton.sim.box_contact_kernels) or Newton's pipeline, whose contacts of the box took 230 of a paper-profile
     # map iteration's 499 ms of GPU time on an H100 (docs/PERFORMANCE.md); LEG_CONTACTS
-    leg_contact_lanes: int = 1  # threads per leg shape testing its height-field cells in the closed-form leg
-    # contacts (then one thread keeps each shape's closest): how they run, not what they find (the same contacts bit for
-    # bit for any number; tests/test_leg_contacts.py). More lanes shorten each thread's walk over a shape's cells,
-    # whose dependent reads bound the kernel on a GPU at a study's world counts; not yet timed on a GPU (the phase
-    # paper_levers), so 1, the single thread per shape of before
 
 
 RESET_MODES = ("stand", "drop")
@@ -91,8 +86,6 @@ SOLVERS = ("newton", "cg")
 JACOBIANS = ("auto", "dense", "sparse")
 """Accepted ``env.solver.jacobian``: MuJoCo's choice by size, or a dense or sparse constraint Jacobian (the same
 equations, stored and multiplied differently)."""
-COMPILE_MODES = ("default", "max-autotune-no-cudagraphs")
-"""Accepted ``ppo.compile_mode``: torch.compile's modes that leave the update's CUDA graph to hexnewton's capture."""
 
 HEIGHT_FIELD_COLLIDERS = ("all", "feet_and_body")
 """Accepted ``env.solver.height_field_colliders``: every collision shape of the URDF collides with a height field, or
@@ -237,11 +230,6 @@ class PPOCfg:
     # within a few updates (on an H100 the rates part at the third), so the two train different controllers; at a fixed
     # rate (the paper profile's) they agree to rounding (parameters 2e-6 apart after 4 updates), as the centralized
     # controller's do under either schedule
-    compile_mode: str = "default"  # COMPILE_MODES: torch.compile's mode for compile_update. default: Inductor's own
-    # kernels around cuBLAS's matrix products; max-autotune-no-cudagraphs: also Triton matrix-product templates, timed
-    # against cuBLAS at the first compile and taken where faster, which can fuse a product with the elementwise work
-    # around it (fewer kernels per minibatch step, for an update bound by their number; a longer first compile). How
-    # the update runs, not what it computes (to rounding, as compile_update itself)
     cuda_graph_rollout: bool = False  # capture each simulator's whole rollout (every control step: the learner
     # groups' act, the simulation step, the rollout's writes) as one CUDA graph, replayed every iteration after the
     # first: one launch per simulator and iteration instead of the host issuing every kernel (under the profiler the
@@ -251,12 +239,12 @@ class PPOCfg:
     # in a batched group (a study's batched_updates=true); off by default
 
 
-UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "compile_mode", "cuda_graph_rollout")
+UPDATE_LAUNCH_KEYS = ("cuda_graph_update", "compile_update", "cuda_graph_rollout")
 """PPOCfg keys that change how hexnewton's update or rollout is launched, not what it computes: a run with other
 values trains the same controller."""
 UPDATE_KEYS = ("vmapped_update", *UPDATE_LAUNCH_KEYS)
 """PPOCfg keys of hexnewton's own update, which rsl-rl's PPO does not take."""
-SIMULATION_EXECUTION_KEYS = ("env.solver.jacobian", "env.solver.leg_contact_lanes")
+SIMULATION_EXECUTION_KEYS = ("env.solver.jacobian",)
 """Keys that change how the simulation runs, not what it computes: an evaluation takes them from the command line,
 where the checkpoint's config says how it was trained."""
 EXECUTION_ONLY_OVERRIDES = ("device", *(f"ppo.{key}" for key in UPDATE_KEYS), *SIMULATION_EXECUTION_KEYS)
@@ -638,8 +626,6 @@ def validate(cfg: DictConfig) -> None:
             "rounding moves the KL-adaptive learning rate away from the uncompiled update's; accepted: "
             "ppo.compile_update=false (the default), ppo.schedule=fixed (the paper profile's), or device=cpu"
         )
-    if cfg.ppo.compile_mode not in COMPILE_MODES:
-        raise ConfigError(f"unknown ppo.compile_mode '{cfg.ppo.compile_mode}'; accepted: {list(COMPILE_MODES)}")
     if cfg.graph not in NEIGHBOUR_GRAPHS:
         raise ConfigError(f"unknown neighbour graph '{cfg.graph}'; accepted: {sorted(NEIGHBOUR_GRAPHS)}")
     validate_env(cfg.env)

@@ -281,26 +281,6 @@ def test_an_update_that_cannot_be_compiled_warns_and_runs_uncompiled(monkeypatch
             assert torch.equal(x, y)
 
 
-def test_the_compile_mode_goes_to_torch_compile_and_an_unknown_one_is_refused(monkeypatch):
-    """ppo.compile_mode is torch.compile's mode for the compiled update (its loss and gradients and its gradient
-    step); a mode other than COMPILE_MODES is refused, naming those accepted."""
-    from hexnewton.config import load_config
-    from hexnewton.errors import ConfigError
-
-    modes = []
-
-    def recording(fn, **kwargs):
-        modes.append(kwargs.get("mode"))
-        return fn
-
-    monkeypatch.setattr(torch, "compile", recording)
-    runners, _ = _two_learners_and_twins()
-    BatchedUpdate([r.alg for r in runners], compile_loss=True, compile_mode="max-autotune-no-cudagraphs")
-    assert modes == ["max-autotune-no-cudagraphs"] * 2
-    with pytest.raises(ConfigError, match=r"unknown ppo.compile_mode 'max-autotune'; accepted: \['default', 'max-"):
-        load_config(["ppo.compile_mode=max-autotune"])
-
-
 def test_checkpoint_after_vmapped_update_resumes(tmp_path):
     """The optimizer state written back by the vmapped update survives a checkpoint: a resumed run has the same
     parameters, moments and step counts and trains on."""

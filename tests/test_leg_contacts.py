@@ -122,63 +122,6 @@ def test_closed_form_leg_contacts_match_newtons_deepest_contact_per_shape():
     assert not np.isin(kinds, [int(newton.GeoType.SPHERE), int(newton.GeoType.CAPSULE)]).any()
 
 
-@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
-def test_leg_contacts_are_the_same_bit_for_bit_however_many_lanes_test_a_shapes_cells(device):
-    """The closed-form leg contacts split a shape's cells over lanes (env.solver.leg_contact_lanes threads per shape)
-    and keep the closest candidate, ties to the one a single thread meets first: the contacts written are the same
-    bit for bit with 1, 3 or 4 lanes, on the paper's untiled map and on the scaled profile's finer map, with robots
-    walking and lying on them."""
-    from hexnewton.sim.leg_contacts import LegHeightFieldContacts
-
-    for task in ("hexapod_rough_paper", "hexapod_rough"):
-        env = HexapodEnv(load_config([f"task={task}"]).env, num_envs=8, device=device, seed=0)
-        own = env.leg_contacts
-        shapes, kinds = own.leg_shapes.numpy(), own.leg_kinds.numpy()
-        per_world = len(shapes) // env.num_envs
-        rebuilt = {
-            lanes: LegHeightFieldContacts(
-                env.model,
-                env.num_envs,
-                int(shapes[per_world] - shapes[0]),
-                list(shapes[:per_world]),
-                list(kinds[:per_world]),
-                own.heights.numpy(),
-                2 * own.hx,
-                2 * own.hy,
-                lanes=lanes,
-            )  # fmt: skip
-            for lanes in (1, 3, 4)
-        }
-        generator = torch.Generator().manual_seed(1)
-        touching = 0
-        for step in range(60):
-            env.step((torch.randn(env.num_envs, env.num_actions, generator=generator) * 0.7).to(device))
-            if step % 20 != 19:
-                continue
-            c = env.newton_contacts
-            env.collision_pipeline.collide(env.state_0, c)
-            count = c.rigid_contact_count.numpy().copy()
-            written = {}
-            for lanes, contacts in rebuilt.items():
-                c.rigid_contact_count.assign(count)
-                contacts.write(env.state_0, c)
-                first = int(contacts.first_slot.numpy()[0])
-                slots = slice(first, first + contacts.slots)
-                written[lanes] = [
-                    getattr(c, name).numpy()[slots].copy()
-                    for name in ("rigid_contact_shape1", "rigid_contact_point0", "rigid_contact_point1",
-                                 "rigid_contact_normal", "rigid_contact_offset1")
-                ]  # fmt: skip
-            for lanes in (3, 4):
-                for ours, one in zip(written[lanes], written[1]):
-                    assert np.array_equal(ours, one)
-            touching += int((written[1][0] >= 0).sum())
-        assert touching > 100, f"{task}: legs on the ground"
-    bad = load_config(["task=hexapod_rough_paper", "env.solver.leg_contact_lanes=0"])
-    with pytest.raises(ConfigError, match="env.solver.leg_contact_lanes must be at least 1, got 0"):
-        HexapodEnv(bad.env, num_envs=2, device=device, seed=0)
-
-
 def test_a_rough_trained_controller_walks_on_closed_form_leg_contacts():
     """The study's decentralized_s0 trained on rough_010 (Newton's contacts) walks 80 steps from the evaluation's starts
     on the closed-form contacts without falling, forwards (with shapes left out of MuJoCo's model it flipped)."""

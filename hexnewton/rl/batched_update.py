@@ -121,7 +121,7 @@ class BatchedUpdate:
     drawn before each call from torch's default generator, outside any graph. Elsewhere every call runs eagerly.
     """
 
-    def __init__(self, algs: list, cuda_graph: bool = False, compile_loss: bool = False, compile_mode: str = "default"):
+    def __init__(self, algs: list, cuda_graph: bool = False, compile_loss: bool = False):
         check_batchable(algs)
         self.algs = algs
         first = algs[0]
@@ -166,8 +166,8 @@ class BatchedUpdate:
         self.apply_gradients = self._apply_gradients
         self.compile_loss = compile_loss
         if compile_loss:  # the gradients' step too: its ~35 elementwise kernels per minibatch fused into a few
-            self.grads_of = compiled_or_eager(self.grads_of, compile_mode)
-            self.apply_gradients = compiled_or_eager(self._apply_gradients, compile_mode)
+            self.grads_of = compiled_or_eager(self.grads_of)
+            self.apply_gradients = compiled_or_eager(self._apply_gradients)
         self.graph = None
         self.graph_reads: list[int] = []
         self.stream: torch.cuda.Stream | None = None  # where a replayed graph runs (CUDA)
@@ -465,11 +465,10 @@ class BatchedUpdate:
         return loss, (surrogate, value, entropy_term, kl_mean.max() if self.ippo else kl_mean)
 
 
-def compiled_or_eager(fn, mode: str = "default"):
-    """``fn`` compiled by torch.compile in ``mode`` (``ppo.compile_update``, ``ppo.compile_mode``): its first call
-    compiles it; if that fails (no Triton, an operation Inductor cannot lower), a warning says why and ``fn`` itself
-    serves from then on."""
-    compiled = torch.compile(fn, dynamic=False, mode=mode)
+def compiled_or_eager(fn):
+    """``fn`` compiled by torch.compile (``ppo.compile_update``): its first call compiles it; if that fails (no Triton,
+    an operation Inductor cannot lower), a warning says why and ``fn`` itself serves from then on."""
+    compiled = torch.compile(fn, dynamic=False)
     chosen = None
 
     def call(*args):

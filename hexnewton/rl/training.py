@@ -880,14 +880,10 @@ def _batched_update(runners: list["HexRunner"]) -> BatchedUpdate:
     owner, key = runners[0], tuple(id(r) for r in runners)
     update = owner.updates.get(key)
     if update is None:
-        modes = {r.run_cfg.ppo.get("compile_mode", "default") for r in runners}
-        if len(modes) > 1:
-            raise ConfigError(f"learners updated in one batch need one ppo.compile_mode, got {sorted(modes)}")
         update = owner.updates[key] = BatchedUpdate(
             [r.alg for r in runners],
             cuda_graph=all(wants_graph_update(r) for r in runners),
             compile_loss=all(wants_compiled_update(r) for r in runners),
-            compile_mode=modes.pop(),
         )
     return update
 

@@ -122,7 +122,7 @@ def write_contact(
 
 
 @wp.kernel
-def leg_height_field_candidates_kernel(
+def leg_height_field_contacts_kernel(
     body_q: wp.array[wp.transform],
     shape_body: wp.array[int],
     shape_transform: wp.array[wp.transform],
@@ -135,20 +135,23 @@ def leg_height_field_candidates_kernel(
     heights: wp.array2d[float],
     hx: float,
     hy: float,
-    lanes: int,
-    # each lane's closest contact on each half of the shape's axis: (shapes, lanes, SLOTS_PER_SHAPE)
-    lane_sep: wp.array3d[float],
-    lane_order: wp.array3d[int],
-    lane_p: wp.array3d[wp.vec3],
-    lane_q: wp.array3d[wp.vec3],
-    lane_n: wp.array3d[wp.vec3],
+    first_slot: wp.array[int],
+    # newton.Contacts
+    contact_shape0: wp.array[wp.int32],
+    contact_shape1: wp.array[wp.int32],
+    contact_point0: wp.array[wp.vec3],
+    contact_point1: wp.array[wp.vec3],
+    contact_offset0: wp.array[wp.vec3],
+    contact_offset1: wp.array[wp.vec3],
+    contact_normal_out: wp.array[wp.vec3],
+    contact_margin0: wp.array[wp.float32],
+    contact_margin1: wp.array[wp.float32],
+    contact_tids: wp.array[wp.int32],
+    contact_max: int,
 ):
-    """``lanes`` threads per leg shape, lane k testing the cells under the shape's bounding box whose index in it
-    (row-major) is k modulo ``lanes``: each lane's closest contact on each half of the axis, its separation of the
-    surfaces [m], the points on the shape's core and on the ground, the normal and the candidate's place in the
-    order of a single thread's loop (which :func:`leg_height_field_contacts_kernel` breaks ties by, so that any
-    number of lanes finds what one lane finds)."""
-    tid, lane = wp.tid()
+    """One thread per leg shape: its contacts with the height field, in slots ``first_slot[0] + SLOTS_PER_SHAPE *
+    thread + k``; a slot left empty gets shape -1, which the solver skips."""
+    tid = wp.tid()
     shape = leg_shapes[tid]
     body = shape_body[shape]
     X_ws = wp.transform_multiply(body_q[body], shape_transform[shape])
@@ -173,7 +176,6 @@ def leg_height_field_candidates_kernel(
 
     # the closest contact on each half of the axis (a sphere has only the first): separation of the surfaces [m]
     best_sep = wp.vec2(1.0e10, 1.0e10)
-    best_order = wp.vec2i(2147483647, 2147483647)
     best_p0 = wp.vec3(0.0)
     best_q0 = wp.vec3(0.0)
     best_n0 = wp.vec3(0.0, 0.0, 1.0)
@@ -184,12 +186,8 @@ def leg_height_field_candidates_kernel(
     # the ends' ground below them does not depend on the triangle tested
     under_a = ground_under(a, heights, hx, hy, dx, dy)
     under_b = ground_under(b, heights, hx, hy, dx, dy)
-    cell = int(-1)  # the cell's index in the bounding box, row-major
     for row in range(row_begin, row_end + 1):
         for col in range(col_begin, col_end + 1):
-            cell += 1
-            if cell % lanes != lane:
-                continue  # another lane's cell
             v00 = triangle_vertex(heights, row, col, -hx, -hy, dx, dy)
             v10 = triangle_vertex(heights, row, col + 1, -hx, -hy, dx, dy)
             v11 = triangle_vertex(heights, row + 1, col + 1, -hx, -hy, dx, dy)
@@ -258,93 +256,39 @@ def leg_height_field_candidates_kernel(
                         separation = gap - surfaces
                         if gap > 1.0e-7:
                             n = (p - q) / gap
-                    order = (cell * 2 + sub) * 5 + c  # the candidate's place in one thread's loop
                     if s <= 0.5:
                         if separation < best_sep[0]:
                             best_sep[0] = separation
-                            best_order[0] = order
                             best_p0 = p
                             best_q0 = q
                             best_n0 = n
                     elif separation < best_sep[1]:
                         best_sep[1] = separation
-                        best_order[1] = order
                         best_p1 = p
                         best_q1 = q
                         best_n1 = n
-    lane_sep[tid, lane, 0] = best_sep[0]
-    lane_sep[tid, lane, 1] = best_sep[1]
-    lane_order[tid, lane, 0] = best_order[0]
-    lane_order[tid, lane, 1] = best_order[1]
-    lane_p[tid, lane, 0] = best_p0
-    lane_p[tid, lane, 1] = best_p1
-    lane_q[tid, lane, 0] = best_q0
-    lane_q[tid, lane, 1] = best_q1
-    lane_n[tid, lane, 0] = best_n0
-    lane_n[tid, lane, 1] = best_n1
-
-
-@wp.kernel
-def leg_height_field_contacts_kernel(
-    body_q: wp.array[wp.transform],
-    shape_body: wp.array[int],
-    shape_scale: wp.array[wp.vec3],
-    shape_margin: wp.array[float],
-    leg_shapes: wp.array[int],
-    leg_shape_kind: wp.array[int],
-    ground_shape: int,
-    contact_range: float,
-    lanes: int,
-    lane_sep: wp.array3d[float],
-    lane_order: wp.array3d[int],
-    lane_p: wp.array3d[wp.vec3],
-    lane_q: wp.array3d[wp.vec3],
-    lane_n: wp.array3d[wp.vec3],
-    first_slot: wp.array[int],
-    # newton.Contacts
-    contact_shape0: wp.array[wp.int32],
-    contact_shape1: wp.array[wp.int32],
-    contact_point0: wp.array[wp.vec3],
-    contact_point1: wp.array[wp.vec3],
-    contact_offset0: wp.array[wp.vec3],
-    contact_offset1: wp.array[wp.vec3],
-    contact_normal_out: wp.array[wp.vec3],
-    contact_margin0: wp.array[wp.float32],
-    contact_margin1: wp.array[wp.float32],
-    contact_tids: wp.array[wp.int32],
-    contact_max: int,
-):
-    """One thread per leg shape: of its lanes' closest contacts (:func:`leg_height_field_candidates_kernel`) on each
-    half of its axis the closest, ties to the one first in one thread's loop, written in slots ``first_slot[0] +
-    SLOTS_PER_SHAPE * thread + k``; a slot left empty gets shape -1, which the solver skips."""
-    tid = wp.tid()
-    shape = leg_shapes[tid]
-    body = shape_body[shape]
-    radius = shape_scale[shape][0]
-    half_height = float(0.0)
-    if leg_shape_kind[tid] == CAPSULE:
-        half_height = shape_scale[shape][1]
     X_bw = wp.transform_inverse(body_q[body])
     thickness = radius + shape_margin[shape]
     for k in range(SLOTS_PER_SHAPE):
         slot = first_slot[0] + SLOTS_PER_SHAPE * tid + k
         if slot >= contact_max:
             return
-        best = int(0)
-        for lane in range(1, lanes):
-            sep = lane_sep[tid, lane, k]
-            if sep < lane_sep[tid, best, k] or (
-                sep == lane_sep[tid, best, k] and lane_order[tid, lane, k] < lane_order[tid, best, k]
-            ):
-                best = lane
-        if lane_sep[tid, best, k] > contact_range or (k == 1 and half_height == 0.0):
+        sep = best_sep[k]
+        p = best_p0
+        q = best_q0
+        n = best_n0
+        if k == 1:
+            p = best_p1
+            q = best_q1
+            n = best_n1
+        if sep > contact_range or (k == 1 and half_height == 0.0):
             contact_shape0[slot] = -1
             contact_shape1[slot] = -1
             continue
         write_contact(
-            slot, ground_shape, shape, lane_q[tid, best, k], lane_p[tid, best, k], lane_n[tid, best, k], X_bw,
-            shape_margin[ground_shape], thickness, contact_shape0, contact_shape1, contact_point0, contact_point1,
-            contact_offset0, contact_offset1, contact_normal_out, contact_margin0, contact_margin1, contact_tids,
+            slot, ground_shape, shape, q, p, n, X_bw, shape_margin[ground_shape], thickness,
+            contact_shape0, contact_shape1, contact_point0, contact_point1, contact_offset0, contact_offset1,
+            contact_normal_out, contact_margin0, contact_margin1, contact_tids,
         )  # fmt: skip
 
 

@@ -103,19 +103,15 @@ class ClosedFormGroundContacts:
         """Reserve this step's slots and launch ``kernel``, a thread per shape, on (the bodies' poses, the shapes'
         bodies, frames, sizes and margins, the shapes, ``inputs``, the height field and its half extents [m], then
         the slots and ``contacts``' arrays)."""
+        m = self.model
         self.reserve(contacts)
+        shapes = [state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes]
         wp.launch(
             kernel,
             dim=self.shapes.shape[0],
-            inputs=[*self.shape_inputs(state), *inputs, self.heights, self.hx, self.hy, *self.slot_outputs(contacts)],
-            device=self.model.device,
+            inputs=[*shapes, *inputs, self.heights, self.hx, self.hy, *self.slot_outputs(contacts)],
+            device=m.device,
         )
-
-    def shape_inputs(self, state: newton.State) -> list:
-        """What a closed-form kernel reads of the shapes: the bodies' poses, the shapes' bodies, frames, sizes and
-        margins, and the shapes found in closed form."""
-        m = self.model
-        return [state.body_q, m.shape_body, m.shape_transform, m.shape_scale, m.shape_margin, self.shapes]
 
     def slot_outputs(self, contacts: newton.Contacts) -> list:
         """What a closed-form kernel writes its contacts through: the first reserved slot, ``contacts``' arrays and
@@ -147,11 +143,9 @@ class ClosedFormGroundContacts:
 
 class LegHeightFieldContacts(ClosedFormGroundContacts):
     """The leg shapes' height-field contacts (``robot_kinds``: what :func:`take_leg_shapes` returned beside the
-    shapes); the other arguments those of :class:`ClosedFormGroundContacts`. ``lanes`` threads test each shape's cells
-    (``leg_contact_kernels.leg_height_field_candidates_kernel``), then one thread per shape keeps the closest: the
-    same contacts, bit for bit, for any number of lanes (``env.solver.leg_contact_lanes``)."""
+    shapes); the other arguments those of :class:`ClosedFormGroundContacts`."""
 
-    def __init__(self, model, worlds, shapes_per_robot, robot_shapes, robot_kinds, heights, size_x, size_y, lanes=1):
+    def __init__(self, model, worlds, shapes_per_robot, robot_shapes, robot_kinds, heights, size_x, size_y):
         super().__init__(
             model, worlds, shapes_per_robot, robot_shapes, heights, size_x, size_y, lk.SLOTS_PER_SHAPE,
             "env.solver.leg_contacts",
@@ -159,36 +153,12 @@ class LegHeightFieldContacts(ClosedFormGroundContacts):
         self.leg_shapes = self.shapes
         kinds = np.tile(np.asarray(robot_kinds, dtype=np.int32), worlds)
         self.leg_kinds = wp.array(kinds, dtype=int, device=model.device)
-        if lanes < 1:
-            raise ConfigError(f"env.solver.leg_contact_lanes must be at least 1, got {lanes}")
-        self.lanes = lanes
-        best = (self.shapes.shape[0], lanes, lk.SLOTS_PER_SHAPE)
-        self.lane_best = [
-            wp.zeros(best, dtype=dtype, device=model.device) for dtype in (float, int, wp.vec3, wp.vec3, wp.vec3)
-        ]
 
     def write(self, state: newton.State, contacts: newton.Contacts) -> None:
         """Append this step's leg contacts to ``contacts`` (after ``CollisionPipeline.collide``)."""
-        m = self.model
-        self.reserve(contacts)
-        wp.launch(
-            lk.leg_height_field_candidates_kernel,
-            dim=(self.shapes.shape[0], self.lanes),
-            inputs=[
-                *self.shape_inputs(state), self.leg_kinds, self.ground_shape, self.contact_range, self.heights, self.hx,
-                self.hy, self.lanes, *self.lane_best,
-            ],
-            device=m.device,
-        )  # fmt: skip
-        wp.launch(
-            lk.leg_height_field_contacts_kernel,
-            dim=self.shapes.shape[0],
-            inputs=[
-                state.body_q, m.shape_body, m.shape_scale, m.shape_margin, self.shapes, self.leg_kinds,
-                self.ground_shape, self.contact_range, self.lanes, *self.lane_best, *self.slot_outputs(contacts),
-            ],
-            device=m.device,
-        )  # fmt: skip
+        self.launch(
+            lk.leg_height_field_contacts_kernel, state, contacts, self.leg_kinds, self.ground_shape, self.contact_range
+        )
 
 
 class BoxHeightFieldContacts(ClosedFormGroundContacts):

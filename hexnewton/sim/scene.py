@@ -257,7 +257,6 @@ def build_scene(cfg: EnvCfg, terrain: Terrain, num_envs: int, device: str, pipel
             terrain.heights,
             terrain.size_x,
             terrain.size_y,
-            lanes=cfg.solver.leg_contact_lanes,
         )
     box_contacts = None
     if box_shapes:

@@ -79,8 +79,6 @@
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
 #          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
 #          random streams)
-#   paper_levers  the leg contacts in 1 and 4 lanes per shape and the update compiled in max-autotune mode, each timed
-#          alone and in the study's fastest layout (2 simulators, 128 x 8)
 #   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
 #          batches of 30 learners), 4 and 2 simulators at 64 x 16 and 128 x 8, timed alone
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
@@ -435,26 +433,6 @@ phase_box_contacts() {  # the body box's contacts with the map by Newton's pipel
   python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
     num_envs=64 iterations=3 ppo.num_steps_per_env=16 env.solver.box_contacts=closed_form \
     out="$b/paper_study_layout_box_closed_form.json"
-}
-
-phase_paper_levers() {  # two levers that change how the paper study runs, not what it computes, timed alone: the
-  # closed-form leg contacts with 1 and 4 lanes per shape (the same contacts bit for bit; the map's simulation at 1920
-  # worlds and a profiled iteration with each) and the compiled update in torch.compile's max-autotune mode; then the
-  # study's fastest layout (2 simulators, 128 x 8) as it is, with 4 lanes, and with max-autotune
-  local b="$HX/bench" lanes
-  for lanes in 1 4; do
-    python3 scripts/benchmark.py mode=sim device=cuda task=hexapod_rough_paper num_envs=1920 steps=50 \
-      env.solver.leg_contact_lanes=$lanes out="$b/paper_sim_leg_lanes_$lanes.json"
-    python3 scripts/benchmark.py mode=profile device=cuda task=hexapod_rough_paper num_envs=1920 iterations=1 \
-      arch=centralized env.solver.leg_contact_lanes=$lanes out="$b/paper_profile_rough_leg_lanes_$lanes.json"
-  done
-  local layout="mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 iterations=10
-    num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain"
-  python3 scripts/benchmark.py $layout out="$b/layout_2_simulators_128x8.json"
-  python3 scripts/benchmark.py $layout env.solver.leg_contact_lanes=4 \
-    out="$b/layout_2_simulators_128x8_leg_lanes_4.json"
-  python3 scripts/benchmark.py $layout ppo.compile_mode=max-autotune-no-cudagraphs \
-    out="$b/layout_2_simulators_128x8_max_autotune.json"
 }
 
 phase_layout_profile() {  # what bounds the study layout's collection: the layout (4 simulators of 15 learners x 64
