@@ -21,6 +21,8 @@
         # perturbation on, and all at once, against all off
     python scripts/benchmark.py mode=robustness device=cuda study=results/study \
         perturbations=weakness,push,obs_noise,mass,friction,ground  # the robustness grid, from nothing evaluated
+    python scripts/benchmark.py mode=evaluation device=cuda study=results/study_paper eval_terrain=rough_010 \
+        episodes=100 steps=128  # the study's evaluation on one terrain: the loop, the policy, the simulation
     python scripts/benchmark.py mode=differentiable device=cuda num_envs=1024 horizon=32 \
         controller=results/study/train/flat/centralized_s0/model_157.pt steps=100  # gradients through the
         # physics: forward against forward + backward, and a controller's walk there against MuJoCo Warp's

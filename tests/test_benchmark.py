@@ -193,6 +193,21 @@ def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_pat
     assert "[hexapod_flat/centralized+decentralized, 2 learners] it" in capsys.readouterr().out  # its progress line
 
 
+def test_the_study_layout_with_the_studys_logs_times_its_book_keeping_and_leaves_no_files(tmp_path, monkeypatch):
+    import tempfile
+
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the logs' temporary folder, to look into
+    out = tmp_path / "layout.json"
+    argv = ["mode=study", "layout=per_terrain", "learners=2", "num_envs=2", "iterations=3", "device=cpu"]
+    argv += ["ppo.num_steps_per_env=2", "ppo.num_mini_batches=1", "ppo.num_learning_epochs=1", "study_logs=true"]
+    assert benchmark.main([*argv, f"out={out}"]) == 0
+    (record,) = json.loads(out.read_text())
+    assert 0 < record["bookkeeping_s_per_iteration"] < record["wall_s_per_iteration"]
+    assert record["checkpoint_all_learners_s"] > 0
+    assert not list(tmp_path.glob("hexnewton-bench-logs-*")), "the logs' folder is removed"
+
+
 def test_a_study_layout_loads_only_the_configurations_of_its_tasks(tmp_path, monkeypatch):
     """mode=study with tasks=: the overrides are checked against those tasks alone (an override the default task
     refuses, such as the compiled update beside its KL-adaptive rate on CUDA, is the paper tasks' to accept)."""
@@ -357,6 +372,29 @@ def test_the_robustness_record_times_a_grid_from_nothing_evaluated_and_counts_it
     assert record["device"].startswith("cpu") and record["seconds"] > 0
     assert record["episodes_per_s"] == pytest.approx(record["episodes"] / record["seconds"])
     assert not (study / "eval").exists() and not (tmp_path / "logs").exists(), "nothing is written beside the study"
+
+
+def test_the_evaluation_record_times_a_studys_controllers_side_by_side(tmp_path):
+    """Three of the paper study's controllers on its untiled map, sampled as the study evaluates them: the record
+    counts their worlds and times each part, writing nothing beside the study."""
+    import shutil
+
+    benchmark = importlib.import_module("hexnewton.study.benchmark")
+    committed = REPO / "results/study_paper"
+    study = tmp_path / "study"
+    (study / "train/flat").mkdir(parents=True)
+    shutil.copy(committed / "study.json", study / "study.json")
+    for name in ("centralized_s0", "centralized_s1", "decentralized_s0"):
+        shutil.copytree(committed / "train/flat" / name, study / "train/flat" / name)
+    out = tmp_path / "bench.json"
+    argv = [f"study={study}", "mode=evaluation", "eval_terrain=rough_010", "episodes=2", "steps=3", "device=cpu"]
+    assert benchmark.main([*argv, f"out={out}"]) == 0
+    (record,) = json.loads(out.read_text())
+    assert (record["controllers"], record["worlds"], record["stochastic"]) == (3, 6, True)
+    for key in ("loop_s_per_step", "policy_s_per_step", "sim_s_per_step"):
+        assert record[key] > 0
+    assert record["episode_length_s"] == pytest.approx(record["loop_s_per_step"] * 1024)
+    assert not (study / "eval").exists(), "nothing is written beside the study"
 
 
 def test_the_launch_counter_counts_each_kind_by_name_and_puts_warp_back():

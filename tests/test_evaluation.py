@@ -143,6 +143,45 @@ def test_sampled_actions_are_each_controllers_gaussian_with_noise_of_its_own():
     torch.testing.assert_close(noise_first, noise_second, rtol=1e-4, atol=1e-4)  # common random numbers
 
 
+def test_sampled_actions_are_bit_for_bit_those_of_a_generator_per_controller_seeded_alike():
+    """The committed studies' sampled evaluations drew each controller's noise from a generator of its own, all
+    seeded with the evaluation seed; one draw shared by all must give the same actions to the last bit, call after
+    call, for controllers of both architectures with their own stds."""
+    from rsl_rl.utils import resolve_callable
+    from tensordict import TensorDict
+
+    from hexnewton.config import PolicyCfg
+    from hexnewton.evaluation.episodes import EVAL_SEED, GroupPolicy
+    from hexnewton.layout import ObservationLayout
+    from hexnewton.rl.policies import model_spec
+    from hexnewton.rl.training import action_std
+
+    dim, group = ObservationLayout().dim, 5
+
+    def actor(arch, seed, init_std):
+        torch.manual_seed(seed)
+        spec = dict(model_spec(arch, "local", "ippo", PolicyCfg(init_std=init_std))[0])
+        template = TensorDict({"policy": torch.randn(2, dim)}, batch_size=[2])
+        return resolve_callable(spec.pop("class_name"))(template, {"actor": ["policy"]}, "actor", 18, **spec).eval()
+
+    actors = [actor("centralized", 0, 0.5), actor("centralized", 1, 1.0), actor("decentralized", 2, 0.3)]
+    policy = GroupPolicy(actors, group)
+    generators = [torch.Generator().manual_seed(EVAL_SEED) for _ in actors]
+    for _ in range(2):
+        obs = TensorDict({"policy": torch.randn(len(actors) * group, dim)}, batch_size=[len(actors) * group])
+        with torch.inference_mode():
+            sampled = policy(obs, stochastic_output=True)
+            means = policy(obs)
+            expected = torch.cat(
+                [
+                    means[k * group : (k + 1) * group]
+                    + torch.randn((group, 18), generator=generators[k]) * action_std(actors[k])
+                    for k in range(len(actors))
+                ]
+            )
+        assert torch.equal(sampled, expected)
+
+
 @pytest.mark.slow
 def test_a_checkpoint_trained_in_another_checkout_evaluates_from_any_directory(tmp_path):
     """A committed study controller, as a checkpoint whose config names the URDF by the absolute path of the

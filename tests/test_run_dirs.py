@@ -166,6 +166,29 @@ def test_a_run_whose_steps_are_all_guarded_warns_then_stops(tmp_path, capsys):
     assert runner.current_learning_iteration == 2, "stopped in the third iteration"
 
 
+def test_progress_csv_holds_every_finished_iteration_as_it_trains_and_a_second_call_appends(tmp_path):
+    """The file stays open while training: each row must reach the disk when its iteration ends (a reader, or a
+    run killed there, sees it whole), a second training call appends under the same header, and every checkpoint
+    holds the run's config."""
+    from hexnewton.rl.training import train_learners
+
+    runner, env = build_training(load_config([*SMALL, "max_iterations=4"]), tmp_path)
+    seen = []
+
+    def read_rows(done: int) -> None:
+        with open(tmp_path / "progress.csv", newline="") as f:
+            seen.append([int(row["iteration"]) for row in csv.DictReader(f)])
+
+    train_learners([runner], env, 2, on_iteration=read_rows)
+    train_learners([runner], env, 2, on_iteration=read_rows)
+    assert seen == [[1], [1, 2], [1, 2, 3], [1, 2, 3, 4]]
+    text = (tmp_path / "progress.csv").read_text()
+    assert text.count("iteration,") == 1, "one header"
+    for it in (1, 4):
+        infos = read_checkpoint(tmp_path / f"model_{it}.pt")["infos"]
+        assert from_yaml_text(infos["config_yaml"], "checkpoint").ppo.num_steps_per_env == 4
+
+
 def test_truncate_progress_drops_the_rows_after_the_checkpoint(tmp_path):
     from hexnewton.run_dirs import truncate_progress
 

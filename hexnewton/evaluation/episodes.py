@@ -150,7 +150,8 @@ class GroupPolicy:
     def __init__(self, actors: list[torch.nn.Module], group_size: int, noise_seed: int = EVAL_SEED):
         self.actors, self.group_size = actors, group_size
         self.noise_seed = noise_seed
-        self.generators: list[torch.Generator] | None = None
+        self.generator: torch.Generator | None = None  # the sampled calls' noise (made at the first)
+        self.stds: dict[int, torch.Tensor] = {}  # per run of stacked controllers, their action stds stacked
         runs: list[list[int]] = []  # maximal runs of neighbouring actors that can be stacked
         for k, actor in enumerate(actors):
             if runs and _stackable(actors[runs[-1][-1]], actor):
@@ -170,9 +171,19 @@ class GroupPolicy:
 
     def __call__(self, obs, stochastic_output: bool = False):
         """Each controller's actions on its rows: the policy's mean, or with ``stochastic_output`` a draw from its
-        Gaussian, mean + std * N(0, 1), whose noise comes from the controller's own generator (seeded with
-        ``noise_seed``): the same noise for every controller, whoever shares the simulator (common random numbers)."""
-        parts = []
+        Gaussian, mean + std * N(0, 1). The N(0, 1) is drawn once per call, from one generator seeded with
+        ``noise_seed``, for every controller alike: the same noise for every controller, whoever shares the
+        simulator (common random numbers), and the numbers a generator of each controller's own, seeded alike,
+        would draw, in a few operations instead of a few per controller. The stds are read at the first sampled
+        call (an evaluation does not change its controllers)."""
+        parts, base_noise = [], None
+        if stochastic_output and any(
+            p is not None and self.actors[lo].distribution is not None for lo, _, p in self.runs
+        ):
+            if self.generator is None:
+                self.generator = torch.Generator(device=obs.device).manual_seed(self.noise_seed)
+            shape = (self.group_size, len(JOINT_NAMES))
+            base_noise = torch.randn(shape, generator=self.generator, device=obs.device)
         for lo, hi, params in self.runs:
             if params is None:
                 parts.extend(
@@ -187,20 +198,11 @@ class GroupPolicy:
             output = self.forwards[lo](params, inputs).flatten(0, 1)
             mean = first.distribution.deterministic_output(output) if first.distribution is not None else output
             if stochastic_output and first.distribution is not None:
-                mean = mean + self._noise(lo, hi, mean)
+                if lo not in self.stds:
+                    self.stds[lo] = torch.stack([action_std(self.actors[k]) for k in range(lo, hi)]).unsqueeze(1)
+                mean = mean + (base_noise * self.stds[lo]).flatten(0, 1)  # std * N(0, 1), each controller's rows
             parts.append(mean)
         return torch.cat(parts)
-
-    def _noise(self, lo: int, hi: int, mean: torch.Tensor) -> torch.Tensor:
-        """std * N(0, 1) for controllers lo..hi-1 (their rows of ``mean``), each from its own generator."""
-        if self.generators is None:
-            self.generators = [torch.Generator(device=mean.device).manual_seed(self.noise_seed) for _ in self.actors]
-        shape = (self.group_size, mean.shape[-1])
-        noise = [
-            torch.randn(shape, generator=self.generators[k], device=mean.device) * action_std(self.actors[k])
-            for k in range(lo, hi)
-        ]
-        return torch.cat(noise)
 
 
 def _stackable(a: torch.nn.Module, b: torch.nn.Module) -> bool:
@@ -231,6 +233,24 @@ def evaluate_side_by_side(
     evaluation config further (the ground of a study profile, say); ``group_overrides``, one per checkpoint (a
     checkpoint may come more than once), the perturbations of its group alone (``env.perturb.*`` keys: the levels of a
     robustness grid side by side). Per checkpoint its episodes' results, as :func:`run_episodes` gives them."""
+    env, policy = side_by_side(checkpoints, terrain, episodes, device, joint_noise, overrides, group_overrides)
+    results, _ = run_episodes(env, policy, max_steps=max_steps, stochastic=stochastic)
+    return [
+        {key: value[k * episodes : (k + 1) * episodes] for key, value in results.items()}
+        for k in range(len(checkpoints))
+    ]
+
+
+def side_by_side(
+    checkpoints: list[str | Path],
+    terrain: str,
+    episodes: int,
+    device: str,
+    joint_noise: float = EVAL_INIT_JOINT_NOISE,
+    overrides: dict | None = None,
+    group_overrides: list[dict] | None = None,
+) -> tuple[HexapodEnv, GroupPolicy]:
+    """The simulator and the controllers of :func:`evaluate_side_by_side` (its arguments), not yet run."""
     cfg = evaluation_config(checkpoints[0], terrain, episodes * len(checkpoints), device, joint_noise, overrides)
     # one per checkpoint's group: HexapodEnv refuses any other count
     group_perturb = [perturb_fields(o) for o in group_overrides] if group_overrides is not None else None
@@ -247,12 +267,7 @@ def evaluate_side_by_side(
     for c in checkpoints:
         if str(c) not in loaded:
             loaded[str(c)] = load_actor(c, template, str(env.device))
-    actors = [loaded[str(c)] for c in checkpoints]
-    results, _ = run_episodes(env, GroupPolicy(actors, episodes), max_steps=max_steps, stochastic=stochastic)
-    return [
-        {key: value[k * episodes : (k + 1) * episodes] for key, value in results.items()}
-        for k in range(len(checkpoints))
-    ]
+    return env, GroupPolicy([loaded[str(c)] for c in checkpoints], episodes)
 
 
 def perturb_fields(overrides: dict) -> dict:

@@ -16,6 +16,7 @@ import csv
 import datetime
 import io
 import math
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -116,6 +117,8 @@ class HexRunner(OnPolicyRunner):
         self.history: list[dict] = []
         self.updates: dict[tuple, object] = {}  # BatchedUpdate objects of the batches this runner leads
         self.quiet = False  # no progress line of its own (a simulator of many learners prints one for all of them)
+        self._progress = None  # progress.csv's open file and its writer, from the first row to finish_training
+        self._config_yaml_text = None  # the run's config as checkpoints hold it, serialized at the first save
 
     # --- checkpoints --------------------------------------------------------------------------------
     def save(self, path: str | Path, infos: dict | None = None) -> None:
@@ -133,11 +136,18 @@ class HexRunner(OnPolicyRunner):
             **checkpoint_identity(self.run_cfg),
             "task": self.run_cfg.task,
             "env_steps": self.total_env_steps,
-            "config_yaml": to_yaml(self.run_cfg),
+            "config_yaml": self._config_yaml(),
             "torch_rng": torch.get_rng_state(),
             **(infos or {}),
         }
         atomic_torch_save(data, Path(path))
+
+    def _config_yaml(self) -> str:
+        """The run's config as YAML, serialized once: each checkpoint otherwise spent about half of its time (a 2-core
+        CPU) serializing the same config again."""
+        if self._config_yaml_text is None:
+            self._config_yaml_text = to_yaml(self.run_cfg)
+        return self._config_yaml_text
 
     def load(
         self, path: str | Path, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
@@ -178,11 +188,13 @@ class HexRunner(OnPolicyRunner):
         losses: dict,
         elapsed: float,
         done_its: int,
+        gpu_memory_mb: float | None = None,
     ) -> None:
         """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint. An update discarded for
         non-finite values (``DISCARDED`` in ``losses``) is said and counted; DISCARD_STOP_ITERATIONS of them in a row
         stop the run (:class:`~hexnewton.errors.TrainingDiverged`) before anything of the last is logged or saved, as
-        does a non-finite loss of an update that was applied."""
+        does a non-finite loss of an update that was applied. ``gpu_memory_mb``: the whole GPU's memory in use
+        (:func:`gpu_memory_mb`), read once per iteration for all the learners of a process."""
         losses = dict(losses)
         discarded = losses.pop(DISCARDED, False)
         bad = sorted(name for name, value in losses.items() if not math.isfinite(value))
@@ -216,7 +228,7 @@ class HexRunner(OnPolicyRunner):
         self.timing["collect"] += collect_s
         self.timing["update"] += update_s
         record = self._log(
-            it, total_it, stats_row, collect_s + update_s, collect_s, update_s, losses, elapsed, done_its
+            it, total_it, stats_row, collect_s + update_s, collect_s, update_s, losses, elapsed, done_its, gpu_memory_mb
         )
         self.history.append(record)
         if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
@@ -250,6 +262,9 @@ class HexRunner(OnPolicyRunner):
             self.save(self.log_dir / f"model_{self.current_learning_iteration}.pt")
         if self.writer is not None:
             self.writer.flush()
+        if self._progress is not None:
+            self._progress[0].close()
+            self._progress = None
 
     def _is_secondary_rank(self) -> bool:
         return self.is_distributed and self.gpu_global_rank != 0
@@ -277,6 +292,7 @@ class HexRunner(OnPolicyRunner):
         losses: dict,
         elapsed: float,
         done_its: int,
+        gpu_memory_mb: float | None,
     ) -> dict:
         if self.is_distributed:
             t = torch.tensor(stats, device=self.device)
@@ -296,9 +312,8 @@ class HexRunner(OnPolicyRunner):
             "guarded_resets": guarded,
             **{f"loss_{k}": v for k, v in losses.items()},
         }
-        if self.device.startswith("cuda"):
-            free, total = torch.cuda.mem_get_info(torch.device(self.device))
-            record["gpu_memory_mb"] = (total - free) / 2**20  # whole device, Warp's buffers included
+        if gpu_memory_mb is not None:
+            record["gpu_memory_mb"] = gpu_memory_mb
         if episodes > 0:
             length = s["length"] / episodes
             record.update(
@@ -335,7 +350,7 @@ class HexRunner(OnPolicyRunner):
                 tag = {"loss": "Loss/", "term": "Episode_Reward/", "end": "Episode_Termination/"}[group] + name
             scalars.append((tag, value))
         scalars.append(("Loss/learning_rate", self.alg.learning_rate))
-        scalars.append(("Policy/mean_std", action_std(self.alg.actor).mean().item()))
+        scalars.append(("Policy/mean_std", statistics.fmean(action_std(self.alg.actor).tolist())))  # one read
         # one event with every scalar of the iteration (what add_scalar writes, one value each): one queue entry
         # instead of ~27, which for many learners in one process was most of the logging's time
         summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in scalars])
@@ -355,29 +370,33 @@ class HexRunner(OnPolicyRunner):
         return record
 
     def _write_progress(self, record: dict) -> None:
-        columns = [
-            *PROGRESS_EPISODE_COLUMNS,
-            "steps_per_s",
-            "collect_s",
-            "update_s",
-            "guarded_resets",
-            "gpu_memory_mb",
-            "loss_value",
-            "loss_surrogate",
-            "loss_entropy",
-        ]
-        new = not self.progress_path.exists()
-        if not new and getattr(self, "_progress_columns", None) is None:  # keep the header of a file an earlier
-            with open(self.progress_path, newline="") as f:  # version of the run started (read once)
-                columns = next(csv.reader(f), columns)
-        elif not new:
-            columns = self._progress_columns
-        self._progress_columns = columns
-        with open(self.progress_path, "a", newline="") as f:
+        """One row of progress.csv. The file stays open from the first row to :meth:`finish_training` (opening and
+        closing it each iteration was about half of the logging's time on a 2-core CPU); each row is
+        flushed, so that a reader or a killed run sees whole rows only."""
+        if self._progress is None:
+            columns = [
+                *PROGRESS_EPISODE_COLUMNS,
+                "steps_per_s",
+                "collect_s",
+                "update_s",
+                "guarded_resets",
+                "gpu_memory_mb",
+                "loss_value",
+                "loss_surrogate",
+                "loss_entropy",
+            ]
+            new = not self.progress_path.exists()
+            if not new:  # keep the header of a file an earlier version of the run started
+                with open(self.progress_path, newline="") as f:
+                    columns = next(csv.reader(f), columns)
+            f = open(self.progress_path, "a", newline="")  # noqa: SIM115 - kept open across iterations
             writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
             if new:
                 writer.writeheader()
-            writer.writerow({k: record.get(k, "") for k in columns})
+            self._progress = (f, writer)
+        f, writer = self._progress
+        writer.writerow({k: record.get(k, "") for k in writer.fieldnames})
+        f.flush()
 
 
 class EnvSlice(VecEnv):
@@ -401,6 +420,14 @@ class EnvSlice(VecEnv):
         raise RuntimeError(
             "a learner's EnvSlice is stepped through its shared simulator (hexnewton.rl.training.train_learners)"
         )
+
+
+def gpu_memory_mb(device: str) -> float | None:
+    """The memory in use on the whole GPU of ``device`` [MiB], Warp's buffers included; None on the CPU."""
+    if not str(device).startswith("cuda"):
+        return None
+    free, total = torch.cuda.mem_get_info(torch.device(device))
+    return (total - free) / 2**20
 
 
 def action_std(actor) -> torch.Tensor:
@@ -704,6 +731,7 @@ def train_simulators(
             members = [(t, k) for t, _ in going for k in t.active(it)]
             losses = _collect_updates(*_launch_updates(members, batched_updates))
         t2 = time.perf_counter()
+        memory = {device: gpu_memory_mb(device) for device in {str(t.env.device) for t, _ in going}}
         for t, _ in going:
             stats = t.env.pop_episode_stats()
             t.env.warn_if_overflowed()
@@ -717,6 +745,7 @@ def train_simulators(
                     losses[(t, k)],
                     time.perf_counter() - wall_start,
                     it + 1,
+                    memory[str(t.env.device)],
                 )
         if many and (time.perf_counter() - last_summary >= SUMMARY_EVERY_S or it + 1 == iterations):
             last_summary = time.perf_counter()

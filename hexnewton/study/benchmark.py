@@ -274,6 +274,69 @@ def bench_robustness(study: str, perturbations: str | None, episodes: int, steps
     }
 
 
+def bench_evaluation(study: str, terrain: str, episodes: int, steps: int, device: str) -> dict:
+    """The study's evaluation on ``terrain`` as ``scripts/study.py`` runs it: every controller of ``study`` x
+    ``episodes`` episodes in one simulator, on the study profile's ground for that terrain, actions sampled where the
+    study samples them. ``steps`` control steps of the whole loop (:func:`~hexnewton.evaluation.episodes.run_episodes`)
+    timed after as many untimed ones (compilation and capture), then the controllers' actions alone and the
+    simulation step alone, each per control step; and the torch operations of one policy call."""
+    from torch.profiler import profile
+
+    from hexnewton.config import simulation_execution_overrides
+    from hexnewton.evaluation.episodes import run_episodes, side_by_side
+    from hexnewton.study import profiles
+    from hexnewton.study.robustness import study_controllers
+
+    settings = json.loads((Path(study) / "study.json").read_text())["settings"]
+    controllers = study_controllers(Path(study), None)
+    ground = profiles.evaluation_terrain(settings.get("profile", "scaled"), terrain, settings.get("swap", []))
+    ground = {**ground, **simulation_execution_overrides(settings.get("overrides") or [])}
+    stochastic = bool(settings.get("stochastic_evaluation", False))
+    started = time.perf_counter()
+    env, policy = side_by_side(
+        [c["checkpoint"] for c in controllers], terrain, episodes, device, settings["eval_joint_noise"], ground
+    )
+    build_s = time.perf_counter() - started
+    timings = []
+    for _ in range(2):  # the first compiles and captures
+        synchronize(device)
+        started = time.perf_counter()
+        run_episodes(env, policy, stochastic=stochastic, max_steps=steps, progress_every=0)
+        synchronize(device)
+        timings.append((time.perf_counter() - started) / steps)
+    obs = env.get_observations()
+
+    def act():
+        return policy(obs, stochastic_output=True) if stochastic else policy(obs)
+
+    with torch.inference_mode():
+        policy_s = seconds_per_call(act, steps, device, warm_up=2)
+        actions = act()
+        sim_s = seconds_per_call(lambda: env.step(actions), steps, device, warm_up=1)
+        with profile() as prof:
+            act()
+    ops = [e for e in prof.events() if e.name.startswith("aten::")]
+    return {
+        "mode": "evaluation",
+        "study": str(study),
+        "eval_terrain": terrain,
+        "controllers": len(controllers),
+        "episodes_per_controller": episodes,
+        "worlds": env.num_envs,
+        "stochastic": stochastic,
+        "steps": steps,
+        "build_s": build_s,
+        "first_loop_s_per_step": timings[0],
+        "loop_s_per_step": timings[1],
+        "policy_s_per_step": policy_s,
+        "sim_s_per_step": sim_s,
+        # the whole terrain at this pace: every episode runs to its end (the loop stops when all have ended)
+        "episode_length_s": timings[1] * env.max_episode_length,
+        "policy_torch_ops": len(ops),
+        "policy_torch_ops_top_level": sum(1 for e in ops if e.cpu_parent is None),
+    }
+
+
 def bench_differentiable(
     cfg, num_envs: int, horizon: int, device: str, recorded: bool = True, keep_states: bool = True
 ) -> dict:
@@ -594,6 +657,7 @@ def bench_study_layout(
     iterations: int,
     trace_out: Path | None = None,
     layout: str = "per_terrain_and_arch",
+    study_logs: bool = False,
 ) -> dict:
     """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
     learners (``layout="per_terrain"``: one simulator per task holding both architectures' learners), all trained at
@@ -602,7 +666,13 @@ def bench_study_layout(
     once, and whether the updates were captured as CUDA graphs and compiled. With ``trace_out`` one more iteration
     runs under torch.profiler, its trace is
     saved there (gzipped) and the record says what the GPU and the host did in its collection and its updates
-    (:func:`stream_occupancy`)."""
+    (:func:`stream_occupancy`). With ``study_logs`` every learner writes what a study's learner writes (TensorBoard
+    events, progress.csv) into a temporary folder, and after the timed iterations each learner saves one checkpoint:
+    the record adds the wall-clock of an iteration beside its collection and update (``bookkeeping_s_per_iteration``,
+    from the second timed iteration on) and the time of one checkpoint of every learner
+    (``checkpoint_all_learners_s``)."""
+    import tempfile
+
     from omegaconf import OmegaConf
 
     from hexnewton.rl.multi import build_learners, simulator_to
@@ -613,9 +683,11 @@ def bench_study_layout(
     for cfg in cfgs_by_task.values():
         per_arch = [[OmegaConf.merge(cfg, {"arch": arch, "seed": k}) for k in range(learners // 2)] for arch in archs]
         groups.extend([per_arch[0] + per_arch[1]] if layout == "per_terrain" else per_arch)
+    logs = tempfile.TemporaryDirectory(prefix="hexnewton-bench-logs-") if study_logs else None
     sims = []
     for index, cfgs in enumerate(groups):
-        env, runners = build_learners(cfgs, [None] * len(cfgs))
+        dirs = [Path(logs.name) / f"simulator_{index}" / f"learner_{k}" for k in range(len(cfgs))] if logs else None
+        env, runners = build_learners(cfgs, dirs or [None] * len(cfgs))
         sims.append(simulator_to(env, runners, 0, rng_seed=index))
     for sim in sims:
         sim.iterations = [1] * len(sim.runners)
@@ -626,8 +698,9 @@ def bench_study_layout(
     untimed = 2 if rollout_captured else 0
     for sim in sims:
         sim.iterations = [iterations + untimed] * len(sim.runners)
+    ended = []  # when each iteration's book-keeping ended
     started = time.perf_counter()
-    train_simulators(sims, batched_updates=True)
+    train_simulators(sims, batched_updates=True, on_iteration=lambda _: ended.append(time.perf_counter()))
     wall_s = (time.perf_counter() - started) / (iterations + untimed)
     first = sims[0].runners[0]
     timed = first.history[-iterations:]
@@ -636,9 +709,27 @@ def bench_study_layout(
     worlds = sum(sim.env.num_envs for sim in sims)
     steps = worlds * first.cfg["num_steps_per_env"]
     updates = [update for sim in sims for runner in sim.runners for update in runner.updates.values()]
+    bookkeeping = {}
+    if logs is not None:
+        # from one iteration's end to the next's, less its collection and update: the logging of every learner
+        # (the start's opening of the logs and the end's checkpoints left out)
+        between = [
+            b - a - r["collect_s"] - r["update_s"]
+            for a, b, r in zip(ended[-iterations:], ended[-iterations + 1 :], timed[1:])
+        ]
+        started = time.perf_counter()
+        for sim in sims:
+            for runner in sim.runners:
+                runner.save(runner.log_dir / "model_timed.pt")
+        bookkeeping = {
+            "bookkeeping_s_per_iteration": sum(between) / len(between) if between else None,
+            "checkpoint_all_learners_s": time.perf_counter() - started,
+        }
     profiled = {}
     if trace_out is not None:
         profiled = profiled_layout_iteration(sims, trace_out, {"collection": COLLECT_SPAN, "updates": UPDATE_SPAN})
+    if logs is not None:
+        logs.cleanup()
     return {
         "mode": "study",
         "layout": layout,
@@ -657,6 +748,7 @@ def bench_study_layout(
         "update_captured": all(update.graph is not None for update in updates),
         "update_compiled": all(update.compile_loss for update in updates),
         "rollout_captured": rollout_captured and str(first.env.device).startswith("cuda"),
+        **bookkeeping,
         **profiled,
     }
 
@@ -1202,12 +1294,15 @@ def main(argv: list[str]) -> int:
             elif mode == "study":
                 cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
                 trace = out.with_name(f"{out.stem}_trace.json.gz") if args.profile_layout else None
-                save(bench_study_layout(cfgs, args.learners, args.iterations, trace, args.layout))
+                save(bench_study_layout(cfgs, args.learners, args.iterations, trace, args.layout, args.study_logs))
             elif mode == "perturbations":
                 for record in bench_perturbations(base, args.task, num_envs, args.steps, args.device):
                     save(record)
             elif mode == "robustness":  # the grid's own simulators: num_envs and the task do not apply
                 save(bench_robustness(args.study, args.perturbations, args.episodes, args.grid_steps, args.device))
+                break
+            elif mode == "evaluation":  # the study's own simulator: num_envs and the task do not apply
+                save(bench_evaluation(args.study, args.eval_terrain, args.episodes, args.steps, args.device))
                 break
             elif mode == "differentiable":
                 for recorded in args.recorded:

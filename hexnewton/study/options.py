@@ -158,13 +158,14 @@ MODES = (
     "robustness",
     "differentiable",
     "launches",
+    "evaluation",
 )
 
 BENCHMARK_OPTIONS = [
     Option("mode", str, "sim", "what to measure, comma-separated (see above)", choices=MODES, listed=True),
     Option("device", str, "auto", "auto (cuda where available, else cpu), cpu, cuda or cuda:N"),
     Option("num_envs", int, [64], "env counts, one record each (legs: the minibatch size)", minimum=1, listed=True),
-    Option("steps", int, 200, "control steps per sim record", minimum=1),
+    Option("steps", int, 200, "control steps per sim record (evaluation mode: those timed)", minimum=1),
     Option("iterations", int, 5, "PPO iterations per train record", minimum=1),
     Option(
         "arch", str, "centralized,decentralized", "architectures", choices=("centralized", "decentralized"), listed=True
@@ -190,20 +191,46 @@ BENCHMARK_OPTIONS = [
         "host did in its collection and updates (each stream's busy time, the host's launching) in the record",
     ),
     Option(
+        "study_logs",
+        bool,
+        False,
+        "study mode: each learner writes a study's logs (TensorBoard, progress.csv) in a temporary folder and saves "
+        "one checkpoint after the timed iterations; the record adds the wall-clock per iteration beside collection "
+        "and update, and the time of one checkpoint of every learner",
+    ),
+    Option(
         "repeats",
         int,
         3,
         "runs per setting in determinism mode, updates per variant in update mode, acts per variant in act mode",
         minimum=1,
     ),
-    Option("study", str, "results/study", "robustness mode: the study whose controllers the grid evaluates"),
+    Option(
+        "study",
+        str,
+        "results/study",
+        "robustness mode: the study whose controllers the grid evaluates; evaluation mode: the study whose "
+        "controllers are evaluated side by side",
+    ),
     Option(
         "perturbations",
         str,
         None,
         "robustness mode: the grid's perturbations, comma-separated (unset: all of scripts/robustness.py)",
     ),
-    Option("episodes", int, 100, "robustness mode: episodes per controller and level", minimum=1),
+    Option(
+        "episodes",
+        int,
+        100,
+        "robustness mode: episodes per controller and level; evaluation mode: per controller",
+        minimum=1,
+    ),
+    Option(
+        "eval_terrain",
+        str,
+        "rough_010",
+        "evaluation mode: the terrain of the study's evaluation timed (its profile's ground)",
+    ),
     Option("horizon", int, 32, "differentiable mode: control steps of the rollout differentiated", minimum=1),
     Option(
         "recorded",

@@ -75,10 +75,14 @@
 #          uncaptured, the trace alone captured, Inductor captured, that with contiguous parameters, and that at a
 #          constant learning rate (tools/offline_gpu/compiled_update_check.py)
 #   paper_fragment  the fragment-length check: 8 seeds per architecture on flat at 16 envs x 64 steps per update
-#   paper_fragment_128x8  the same at 128 envs x 8 steps per update, the shape the study's layout collects fastest in
+#   paper_fragment_128x8  the same at 128 envs x 8 steps per update
+#   paper_fragment_256x4  the same at 256 envs x 4 steps per update, the shape the study's layout collects fastest in
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
 #          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
 #          random streams)
+#   paper_bookkeeping  the study's fastest layout (2 simulators, 128 x 8) with every learner writing a study's logs
+#          (the wall-clock beside collection and update, one checkpoint of all 60), and the evaluation of the paper
+#          study's 60 controllers on the untiled 0.10 m map (100 sampled episodes each, 128 control steps timed)
 #   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
 #          batches of 30 learners), 4 and 2 simulators at 64 x 16 and 128 x 8, timed alone
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
@@ -420,6 +424,16 @@ phase_paper_sim_factors() {  # where the paper profile's simulation cost comes f
     env.solver.use_cuda_graph=false out="$b/launches_per_control_step.json"
 }
 
+phase_paper_bookkeeping() {  # what a study spends beside its collection and update, and where its evaluation's
+  # time goes: the study's fastest layout with the study's logs (10 iterations), then the evaluation on one map
+  local b="$HX/bench"
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    iterations=10 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain study_logs=true \
+    out="$b/layout_2_simulators_128x8_study_logs.json"
+  python3 scripts/benchmark.py mode=evaluation device=cuda study=results/study_paper eval_terrain=rough_010 \
+    episodes=100 steps=128 out="$b/paper_evaluation_rough_010.json"
+}
+
 phase_box_contacts() {  # the body box's contacts with the map by Newton's pipeline or in closed form: the paper
   # profile's map simulation alone at 1920 worlds with each, a profiled training iteration with the closed form, and
   # the study's layout (every terrain and architecture at once) with it
@@ -573,16 +587,27 @@ phase_paper_fragment() {  # the fragment-length check: 8 seeds per architecture 
     $(rollout_override)
 }
 
-phase_paper_fragment_128x8() {  # the fragment-length check at 128 envs x 8 steps per update (the study: 64 x 16):
-  # 8 seeds per architecture on flat in one simulator (layout=per_terrain), as paper_fragment, resumed from results/fragment_128x8 where that is committed;
-  # the study's layout collects faster at this shape (docs/PERFORMANCE.md), which the study may take only if the
-  # comparison stays where it is
-  if [ ! -d "$HX/fragment_128x8" ] && [ -d results/fragment_128x8 ]; then
-    mkdir -p "$HX" && cp -r results/fragment_128x8 "$HX/"
+fragment_check() {  # fragment_check ENVS STEPS: the fragment-length check at ENVS envs x STEPS steps per update (the
+  # study: 64 x 16), 8 seeds per architecture on flat in one simulator (layout=per_terrain), as paper_fragment, in
+  # $HX/fragment_<ENVS>x<STEPS>, resumed from results/fragment_<ENVS>x<STEPS> where that is committed
+  local name="fragment_${1}x${2}"
+  if [ ! -d "$HX/$name" ] && [ -d "results/$name" ]; then
+    mkdir -p "$HX" && cp -r "results/$name" "$HX/"
   fi
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
-    num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain out="$HX/fragment_128x8" \
+    num_envs="$1" ppo.num_steps_per_env="$2" ppo.compile_update=true layout=per_terrain out="$HX/$name" \
     $(update_override) $(rollout_override) ${STUDY_OVERRIDES:-}
+}
+
+phase_paper_fragment_128x8() {  # the fragment-length check at 128 envs x 8 steps per update: the study's layout
+  # collects faster at this shape (docs/PERFORMANCE.md), which the study may take only if the comparison stays where
+  # it is (it did: results/ablation/fragment_128x8)
+  fragment_check 128 8
+}
+
+phase_paper_fragment_256x4() {  # the fragment-length check at 256 envs x 4 steps per update, the shape the study's
+  # layout collects fastest in (0.209 s against 0.258 s at 128 x 8, docs/PERFORMANCE.md), beyond the shapes checked
+  fragment_check 256 4
 }
 
 phase_layout_batches() {  # the study's layout with the gradient step compiled and each architecture's learners of
