@@ -193,7 +193,7 @@ def test_the_per_terrain_layout_puts_both_architectures_in_one_simulator(tmp_pat
     assert "[hexapod_flat/centralized+decentralized, 2 learners] it" in capsys.readouterr().out  # its progress line
 
 
-def test_the_study_layout_with_the_studys_logs_times_its_book_keeping_and_leaves_no_files(tmp_path, monkeypatch):
+def test_the_study_layout_with_the_studys_logs_times_its_book_keeping_and_profiles_the_host(tmp_path, monkeypatch):
     import tempfile
 
     benchmark = importlib.import_module("hexnewton.study.benchmark")
@@ -201,10 +201,12 @@ def test_the_study_layout_with_the_studys_logs_times_its_book_keeping_and_leaves
     out = tmp_path / "layout.json"
     argv = ["mode=study", "layout=per_terrain", "learners=2", "num_envs=2", "iterations=3", "device=cpu"]
     argv += ["ppo.num_steps_per_env=2", "ppo.num_mini_batches=1", "ppo.num_learning_epochs=1", "study_logs=true"]
-    assert benchmark.main([*argv, f"out={out}"]) == 0
+    assert benchmark.main([*argv, "host_profile=true", f"out={out}"]) == 0
     (record,) = json.loads(out.read_text())
     assert 0 < record["bookkeeping_s_per_iteration"] < record["wall_s_per_iteration"]
     assert record["checkpoint_all_learners_s"] > 0
+    host = (tmp_path / "layout_host_profile.txt").read_text()  # the timed iterations' host time, by function
+    assert "finish_iteration" in host and "_collect_all" in host
     assert not list(tmp_path.glob("hexnewton-bench-logs-*")), "the logs' folder is removed"
 
 

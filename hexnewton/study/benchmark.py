@@ -658,6 +658,7 @@ def bench_study_layout(
     trace_out: Path | None = None,
     layout: str = "per_terrain_and_arch",
     study_logs: bool = False,
+    host_profile_out: Path | None = None,
 ) -> dict:
     """The study's training layout: per task (training terrain) and architecture one simulator of ``learners // 2``
     learners (``layout="per_terrain"``: one simulator per task holding both architectures' learners), all trained at
@@ -670,7 +671,12 @@ def bench_study_layout(
     events, progress.csv) into a temporary folder, and after the timed iterations each learner saves one checkpoint:
     the record adds the wall-clock of an iteration beside its collection and update (``bookkeeping_s_per_iteration``,
     from the second timed iteration on) and the time of one checkpoint of every learner
-    (``checkpoint_all_learners_s``)."""
+    (``checkpoint_all_learners_s``). With ``host_profile_out`` the timed iterations run under cProfile and the host's
+    time by function (its waits for the GPU among them) is written there as text: the costliest calls with what they
+    call, then the costliest functions by their own time."""
+    import cProfile
+    import io
+    import pstats
     import tempfile
 
     from omegaconf import OmegaConf
@@ -699,9 +705,20 @@ def bench_study_layout(
     for sim in sims:
         sim.iterations = [iterations + untimed] * len(sim.runners)
     ended = []  # when each iteration's book-keeping ended
+    profiler = cProfile.Profile() if host_profile_out is not None else None
     started = time.perf_counter()
+    if profiler is not None:
+        profiler.enable()
     train_simulators(sims, batched_updates=True, on_iteration=lambda _: ended.append(time.perf_counter()))
+    if profiler is not None:
+        profiler.disable()
     wall_s = (time.perf_counter() - started) / (iterations + untimed)
+    if profiler is not None:
+        text = io.StringIO()
+        stats = pstats.Stats(profiler, stream=text)
+        stats.sort_stats("cumulative").print_stats(50)  # where the iterations' time goes, call by call
+        stats.sort_stats("tottime").print_stats(50)  # which functions themselves take it
+        host_profile_out.write_text(text.getvalue())
     first = sims[0].runners[0]
     timed = first.history[-iterations:]
     collect_s = sum(r["collect_s"] for r in timed) / iterations
@@ -1294,7 +1311,10 @@ def main(argv: list[str]) -> int:
             elif mode == "study":
                 cfgs = {task: load_config(base, task=task) for task in (args.tasks or [args.task])}
                 trace = out.with_name(f"{out.stem}_trace.json.gz") if args.profile_layout else None
-                save(bench_study_layout(cfgs, args.learners, args.iterations, trace, args.layout, args.study_logs))
+                host = out.with_name(f"{out.stem}_host_profile.txt") if args.host_profile else None
+                save(
+                    bench_study_layout(cfgs, args.learners, args.iterations, trace, args.layout, args.study_logs, host)
+                )
             elif mode == "perturbations":
                 for record in bench_perturbations(base, args.task, num_envs, args.steps, args.device):
                     save(record)

@@ -199,6 +199,13 @@ BENCHMARK_OPTIONS = [
         "and update, and the time of one checkpoint of every learner",
     ),
     Option(
+        "host_profile",
+        bool,
+        False,
+        "study mode: the timed iterations under cProfile, the host's time by function (its waits for the GPU among "
+        "them) written beside out as <name>_host_profile.txt",
+    ),
+    Option(
         "repeats",
         int,
         3,

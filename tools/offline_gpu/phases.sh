@@ -80,7 +80,7 @@
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
 #          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
 #          random streams)
-#   paper_bookkeeping  the study's fastest layout (2 simulators, 128 x 8) with every learner writing a study's logs
+#   paper_bookkeeping  the study's fastest layout (2 simulators, 128 x 8) with every learner writing a study's logs, timed and under cProfile
 #          (the wall-clock beside collection and update, one checkpoint of all 60), and the evaluation of the paper
 #          study's 60 controllers on the untiled 0.10 m map (100 sampled episodes each, 128 control steps timed)
 #   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
@@ -430,6 +430,10 @@ phase_paper_bookkeeping() {  # what a study spends beside its collection and upd
   python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
     iterations=10 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain study_logs=true \
     out="$b/layout_2_simulators_128x8_study_logs.json"
+  # the same with the host's time by function (cProfile, 20 iterations)
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    iterations=20 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain study_logs=true \
+    host_profile=true out="$b/layout_2_simulators_128x8_study_logs_host.json"
   python3 scripts/benchmark.py mode=evaluation device=cuda study=results/study_paper eval_terrain=rough_010 \
     episodes=100 steps=128 out="$b/paper_evaluation_rough_010.json"
 }
