@@ -235,9 +235,10 @@ phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates,
 
 phase_paper_study_fast() {  # the paper-profile study from nothing in $HX/study_fast (resumable there) with the
   # settings that run it fastest (ppo.compile_update=true, layout=per_terrain, 128 envs x 8 steps per update, which
-  # the fragment check fragment_128x8 cleared; about 34 min on an H100 with its evaluation by docs/PERFORMANCE.md, not
-  # yet timed whole): its call records say how long it took, and its results replicate results/study_paper's (64 x
-  # 16, the dense Jacobian, a simulator per terrain and architecture) with other random streams
+  # the fragment check fragment_128x8 cleared; 0.381 s per iteration on an H100 over its first 2822 iterations, about
+  # 38 min with the evaluation, docs/PERFORMANCE.md): its call records say how long it took, and its results
+  # replicate results/study_paper's (64 x 16, the dense Jacobian, a simulator per terrain and architecture) with
+  # other random streams
   python3 scripts/study.py device=cuda profile=paper batched_updates=true ppo.compile_update=true \
     layout=per_terrain num_envs=128 ppo.num_steps_per_env=8 out="$HX/study_fast" $(update_override) \
     ${STUDY_OVERRIDES:-}
