@@ -392,7 +392,7 @@ def test_the_evaluation_record_times_a_studys_controllers_side_by_side(tmp_path)
     argv = [f"study={study}", "mode=evaluation", "eval_terrain=rough_010", "episodes=2", "steps=3", "device=cpu"]
     assert benchmark.main([*argv, f"out={out}"]) == 0
     (record,) = json.loads(out.read_text())
-    assert (record["controllers"], record["worlds"], record["stochastic"]) == (3, 6, True)
+    assert (record["controllers"], record["worlds"], record["stochastic"], record["task"]) == (3, 6, True, None)
     for key in ("loop_s_per_step", "policy_s_per_step", "sim_s_per_step"):
         assert record[key] > 0
     assert record["episode_length_s"] == pytest.approx(record["loop_s_per_step"] * 1024)

@@ -1255,6 +1255,8 @@ def main(argv: list[str]) -> int:
         return 0
     records = json.loads(out.read_text()) if out.exists() else []
     task = ",".join(args.tasks) if args.tasks else args.task  # the task (study mode: the tasks) measured
+    if set(args.mode) <= {"robustness", "evaluation"}:
+        task = None  # a study's controllers on their own configs: no task of the command line's
     common = {"device": None, "versions": package_versions(), "task": task, "overrides": args.overrides}
 
     def save(record: dict) -> None:
