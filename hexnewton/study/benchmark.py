@@ -716,8 +716,8 @@ def bench_study_layout(
     if profiler is not None:
         text = io.StringIO()
         stats = pstats.Stats(profiler, stream=text)
-        stats.sort_stats("cumulative").print_stats(50)  # where the iterations' time goes, call by call
-        stats.sort_stats("tottime").print_stats(50)  # which functions themselves take it
+        stats.sort_stats("cumulative").print_stats(80)  # where the iterations' time goes, call by call
+        stats.sort_stats("tottime").print_stats(80)  # which functions themselves take it
         host_profile_out.write_text(text.getvalue())
     first = sims[0].runners[0]
     timed = first.history[-iterations:]
