@@ -126,6 +126,31 @@ def test_many_learners_print_one_progress_line_per_simulator(capsys):
     assert not any(runner.quiet for sim in sims for runner in sim.runners), "each learner prints again afterwards"
 
 
+def test_the_progress_line_shows_each_learners_newest_finished_episodes_through_iterations_that_ended_none():
+    """Long episodes end in few iterations (1024 steps at 8 per iteration: one in 128), so the simulator's line takes
+    each learner's return from the newest iteration in which its episodes ended, and says n/a only before any did."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from hexnewton.rl.training import _summary_line
+
+    def runner(history):
+        return SimpleNamespace(
+            history=history,
+            log_dir=Path("study/train/flat/centralized_s0"),
+            run_cfg=SimpleNamespace(arch="centralized", task="hexapod_flat"),
+            current_learning_iteration=len(history),
+        )
+
+    timing = {"collect_s": 0.2, "update_s": 0.1}
+    first = runner([{"mean_return": 10.0, **timing}, timing, timing])
+    second = runner([{"mean_return": 30.0, **timing}, {"mean_return": 20.0, **timing}, timing])
+    line = _summary_line(SimpleNamespace(runners=[first, second], totals=[10, 10]), 3.0, 3)
+    assert line.startswith("[flat/centralized, 2 learners] it     3/10 | return   15.00 (min 10.0, max 20.0) |")
+    none_yet = _summary_line(SimpleNamespace(runners=[runner([timing])], totals=[10]), 1.0, 1)
+    assert "| return     n/a |" in none_yet
+
+
 def test_learners_of_one_kind_on_several_simulators_are_updated_in_one_batch_as_alone():
     """With batched updates the learners of one architecture on several simulators (the study's two training
     terrains) go through one batched update, and each learns what it learns when its simulator trains alone: each

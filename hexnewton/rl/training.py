@@ -759,15 +759,21 @@ def train_simulators(
             runner.finish_training()
 
 
+def _newest_return(history: list[dict]) -> float | None:
+    """The mean return of the newest iteration in ``history`` in which episodes ended (long episodes end in few
+    iterations: 1024 steps at 8 per iteration, one in 128), or None."""
+    return next((r["mean_return"] for r in reversed(history) if "mean_return" in r), None)
+
+
 def _summary_line(t: "_Trainee", elapsed: float, done_its: int) -> str:
     """One progress line for all the learners of a simulator: their iteration, the mean (and range) of their newest
-    mean returns, collect and update time, ETA."""
+    mean returns (each from the newest iteration in which its episodes ended), collect and update time, ETA."""
     records = [r.history[-1] for r in t.runners if r.history]
     first = t.runners[0]
     place = first.log_dir.parent.name if first.log_dir is not None else first.run_cfg.task  # a study: the terrain
     archs = dict.fromkeys(r.run_cfg.arch for r in t.runners)  # a simulator may hold both architectures
     where = f"{place}/{'+'.join(archs)}"
-    returns = [r["mean_return"] for r in records if "mean_return" in r]
+    returns = [value for r in t.runners if (value := _newest_return(r.history)) is not None]
     ret = (
         f"return {np.mean(returns):7.2f} (min {min(returns):.1f}, max {max(returns):.1f})"
         if returns
