@@ -177,13 +177,6 @@ class GroupPolicy:
         would draw, in a few operations instead of a few per controller. The stds are read at the first sampled
         call (an evaluation does not change its controllers)."""
         parts, base_noise = [], None
-        if stochastic_output and any(
-            p is not None and self.actors[lo].distribution is not None for lo, _, p in self.runs
-        ):
-            if self.generator is None:
-                self.generator = torch.Generator(device=obs.device).manual_seed(self.noise_seed)
-            shape = (self.group_size, len(JOINT_NAMES))
-            base_noise = torch.randn(shape, generator=self.generator, device=obs.device)
         for lo, hi, params in self.runs:
             if params is None:
                 parts.extend(
@@ -198,6 +191,11 @@ class GroupPolicy:
             output = self.forwards[lo](params, inputs).flatten(0, 1)
             mean = first.distribution.deterministic_output(output) if first.distribution is not None else output
             if stochastic_output and first.distribution is not None:
+                if base_noise is None:  # this call's one draw, for every controller
+                    if self.generator is None:
+                        self.generator = torch.Generator(device=obs.device).manual_seed(self.noise_seed)
+                    shape = (self.group_size, len(JOINT_NAMES))
+                    base_noise = torch.randn(shape, generator=self.generator, device=obs.device)
                 if lo not in self.stds:
                     self.stds[lo] = torch.stack([action_std(self.actors[k]) for k in range(lo, hi)]).unsqueeze(1)
                 mean = mean + (base_noise * self.stds[lo]).flatten(0, 1)  # std * N(0, 1), each controller's rows

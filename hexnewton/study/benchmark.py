@@ -282,15 +282,15 @@ def bench_evaluation(study: str, terrain: str, episodes: int, steps: int, device
     simulation step alone, each per control step; and the torch operations of one policy call."""
     from torch.profiler import profile
 
-    from hexnewton.config import simulation_execution_overrides
     from hexnewton.evaluation.episodes import run_episodes, side_by_side
-    from hexnewton.study import profiles
+    from hexnewton.study.protocol import evaluation_ground
     from hexnewton.study.robustness import study_controllers
 
     settings = json.loads((Path(study) / "study.json").read_text())["settings"]
     controllers = study_controllers(Path(study), None)
-    ground = profiles.evaluation_terrain(settings.get("profile", "scaled"), terrain, settings.get("swap", []))
-    ground = {**ground, **simulation_execution_overrides(settings.get("overrides") or [])}
+    ground = evaluation_ground(
+        settings.get("profile", "scaled"), terrain, settings.get("swap", []), settings.get("overrides")
+    )
     stochastic = bool(settings.get("stochastic_evaluation", False))
     started = time.perf_counter()
     env, policy = side_by_side(

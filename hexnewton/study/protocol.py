@@ -208,8 +208,7 @@ def eval_phase(args: dict, controllers: list[dict], out: Path, overrides: list[s
             f"[eval {terrain}] {len(todo)} controllers x {episodes} episodes in one simulator ({how} actions)",
             flush=True,
         )
-        ground = profiles.evaluation_terrain(args["profile"], terrain, args["swap"])
-        ground = {**ground, **simulation_execution_overrides(overrides or [])}
+        ground = evaluation_ground(args["profile"], terrain, args["swap"], overrides)
         parts = evaluate_side_by_side(
             [c["checkpoint"] for c in todo],
             terrain,
@@ -222,6 +221,12 @@ def eval_phase(args: dict, controllers: list[dict], out: Path, overrides: list[s
         for c, part in zip(todo, parts):
             write_episode_csv(eval_path(out, c, terrain), part)
     return evaluated
+
+
+def evaluation_ground(profile: str, terrain: str, swap: list[str], overrides: list[str] | None) -> dict:
+    """The config overrides of a study's evaluation on ``terrain``: its profile's ground there, and of ``overrides``
+    those that change how the simulation runs, not what it computes (config.SIMULATION_EXECUTION_KEYS)."""
+    return {**profiles.evaluation_terrain(profile, terrain, swap), **simulation_execution_overrides(overrides or [])}
 
 
 def check_same_study(earlier: dict | None, current: dict, out: Path) -> None:
