@@ -408,9 +408,15 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     doc = tmp_path / "REPRODUCTION.md"
     (paper / "NOTES.md").write_text("The third call's last 900 s of training are not in study.json.\n")
     (deterministic / "violins.png").write_bytes(b"")  # the other study's figure, linked beside this one's
+    again = tmp_path / "paper_again"  # a second paper-profile study (its files only): another fragment length
+    again.mkdir()
+    meta = json.loads((paper / "study.json").read_text())
+    meta["settings"]["overrides"] = ["num_envs=4", "ppo.num_steps_per_env=4", "ppo.compile_update=true"]
+    (again / "study.json").write_text(json.dumps(meta))
+    (again / "summary.csv").write_text(summary)
     assert (
         importlib.import_module("hexnewton.study.report").main(
-            [f"study={paper}", f"beside={deterministic}", f"doc={doc}"]
+            [f"study={paper}", f"beside={deterministic},{again}", f"doc={doc}"]
         )
         == 0
     )
@@ -421,8 +427,14 @@ def test_paper_profile_study_its_variants_and_the_settings_a_study_keeps(tmp_pat
     assert "one whose robot walked past the height map's edge (onto the catch plane" in text
     lines = text.splitlines()
     header = next(line for line in lines if line.startswith("| evaluated on | trained on | decentralized"))
-    assert header.endswith("paper profile, evaluation as in the scaled one: Welch p |")
-    assert sum(line.startswith("| rough_010 | flat |") and line.count("|") == 14 for line in lines) == 1
+    assert "| paper profile, evaluation as in the scaled one: Welch p |" in header
+    # the second paper-profile study is named by what it overrode in training (the execution-only setting left out)
+    assert header.endswith(" paper profile with num_envs=4, ppo.num_steps_per_env=4: Welch p |")
+    assert sum(line.startswith("| rough_010 | flat |") and line.count("|") == 17 for line in lines) == 1
+    with pytest.raises(ConfigError, match=f"beside={tmp_path / 'nothing'}: result file .* is missing"):
+        importlib.import_module("hexnewton.study.report").main(
+            [f"study={paper}", f"beside={deterministic},{tmp_path / 'nothing'}", f"doc={doc}"]
+        )
     with pytest.raises(ConfigError, match="trained with other settings"):
         study.main(_paper_args(tmp_path / "robot", "swap=robot", f"train_from={paper}"))
     with pytest.raises(ConfigError, match="unknown factors \\['tiling'\\]"):

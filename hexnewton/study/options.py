@@ -67,7 +67,7 @@ STUDY_OPTIONS = [
 
 REPORT_OPTIONS = [
     Option("study", str, None, "a study directory (scripts/study.py's out=)"),
-    Option("beside", str, None, "another study whose Table II goes beside this one's"),
+    Option("beside", str, None, "other studies, comma-separated, whose Table II goes beside this one's", listed=True),
     Option("ablation", str, None, "instead: a factor ablation's directory (study.py variants=), one study per variant"),
     Option("baseline", str, "results/study_paper", "the study the ablation's variants are compared with"),
     Option("doc", str, None, "the markdown report to write (unset: REPORT.md in the study or ablation directory)"),

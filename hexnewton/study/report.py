@@ -469,6 +469,27 @@ def ablation_report(ablation: Path, baseline: Path, doc: Path) -> None:
     print(f"ablation report: {ablation / 'ablation.csv'}, {', '.join(figures)}, {doc}")
 
 
+def beside_studies(dirs: list[str], settings: dict) -> list[tuple[str, dict, Path]]:
+    """Other studies whose Table II goes beside a study's (the scaled profile beside the paper's, the paper profile at
+    another fragment length): per study its label, its Table II rows by (evaluated on, trained on) and its directory.
+    A label that would be the study's own or another's (two paper-profile studies) names the overridden settings."""
+    metas = []
+    for other in map(Path, dirs):
+        other_meta = other / "study.json"
+        if not other_meta.is_file():
+            raise ConfigError(f"beside={other}: result file {other_meta} is missing")
+        metas.append((other, json.loads(other_meta.read_text()).get("settings") or {}))
+    plain = [variant_label(s) for _, s in metas]
+    taken = [variant_label(settings), *plain]
+    beside = []
+    for (other, other_settings), label in zip(metas, plain):
+        if taken.count(label) > 1:
+            label = variant_label(other_settings, overrides=True)
+        rows = architecture_table(read_csv(other / "summary.csv"))
+        beside.append((label, {(r["eval_terrain"], r["train_terrain"]): r for r in rows}, other))
+    return beside
+
+
 def main(argv: list[str]) -> int:
     args, _ = parse_options(argv, REPORT_OPTIONS)
     if args["ablation"]:
@@ -488,15 +509,7 @@ def main(argv: list[str]) -> int:
     check_both_architectures(study, summary)
     eval_terrains, train_terrains = summary_terrains(summary)
     table = architecture_table(summary)
-    beside = None
-    if args["beside"]:  # another study's Table II beside this one's (the scaled profile beside the paper's)
-        other = Path(args["beside"])
-        other_meta = other / "study.json"
-        if not other_meta.is_file():
-            raise ConfigError(f"beside={other}: result file {other_meta} is missing")
-        label = variant_label(json.loads(other_meta.read_text()).get("settings") or {})
-        other_table = architecture_table(read_csv(other / "summary.csv"))
-        beside = (label, {(r["eval_terrain"], r["train_terrain"]): r for r in other_table}, other)
+    beside = beside_studies(args["beside"].split(",") if args["beside"] else [], meta.get("settings") or {})
     with open(study / "table2.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(table[0].keys()))
         w.writeheader()
@@ -586,11 +599,11 @@ def render_markdown(
     figures: list[str],
     setup: list[dict],
     ends: list[dict],
-    beside: tuple[str, dict, Path] | None = None,
+    beside: list[tuple[str, dict, Path]] = (),
 ) -> str:
-    """The markdown report; ``beside``: another study's label, Table II rows by (evaluated on, trained on) and
-    directory, whose columns and figures go beside this one's. The study directory's NOTES.md, where there is one
-    (what its result files lack, how to read them), comes after the settings, as it is."""
+    """The markdown report; ``beside``: other studies' labels, Table II rows by (evaluated on, trained on) and
+    directories (:func:`beside_studies`), whose columns and figures go beside this one's. The study directory's
+    NOTES.md, where there is one (what its result files lack, how to read them), comes after the settings, as it is."""
     import os
 
     rel = Path(os.path.relpath(study, doc.parent))
@@ -669,23 +682,19 @@ def render_markdown(
         "",
         "| evaluated on | trained on | decentralized | centralized | Welch p | Cohen's d | top-10 rank-sum p "
         "| paper: decentralized | paper: centralized | paper p |"
-        + (f" {beside[0]}: decentralized | {beside[0]}: centralized | {beside[0]}: Welch p |" if beside else ""),
-        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if beside else ""),
+        + "".join(f" {label}: decentralized | {label}: centralized | {label}: Welch p |" for label, _, _ in beside),
+        "|---|---|---|---|---|---|---|---|---|---|" + "---|---|---|" * len(beside),
     ]
     for row in table:
         paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
         p_cols = f"{fmt(paper[0], paper[1])} | {fmt(paper[2], paper[3])} | {paper[4]:.3f}" if paper else "– | – | –"
-        other = beside[1].get((row["eval_terrain"], row["train_terrain"])) if beside else None
-        b_cols = (
-            ""
-            if not beside
-            else (
-                " – | – | – |"
-                if other is None
-                else f" {fmt(other['decentralized_mean'], other['decentralized_std'])} | "
-                f"{fmt(other['centralized_mean'], other['centralized_std'])} | "
-                f"{other['welch_p']:.3g} |"
-            )
+        others = [rows.get((row["eval_terrain"], row["train_terrain"])) for _, rows, _ in beside]
+        b_cols = "".join(
+            " – | – | – |"
+            if other is None
+            else f" {fmt(other['decentralized_mean'], other['decentralized_std'])} | "
+            f"{fmt(other['centralized_mean'], other['centralized_std'])} | {other['welch_p']:.3g} |"
+            for other in others
         )
         lines.append(
             f"| {row['eval_terrain']} | {row['train_terrain']} | "
@@ -746,19 +755,19 @@ def render_markdown(
                 "of the curves' end."
             )
     lines += ["", "## Figures", ""] + [f"![{f}]({rel / f})" for f in figures]
-    if beside:
-        other_rel = Path(os.path.relpath(beside[2], doc.parent))
-        other_figures = sorted(p.name for p in beside[2].glob("*.png"))
+    for label, _, other in beside:
+        other_rel = Path(os.path.relpath(other, doc.parent))
+        other_figures = sorted(p.name for p in other.glob("*.png"))
         if other_figures:
-            whole = beside[2] / "REPORT.md"
+            whole = other / "REPORT.md"
             lines += [
                 "",
-                f"The {beside[0]}'s (`{beside[2]}`"
+                f"The {label}'s (`{other}`"
                 + (f"; its whole report: [{whole}]({other_rel / 'REPORT.md'})" if whole.is_file() else "")
                 + "):",
                 "",
             ]
-            lines += [f"![{beside[0]}: {f}]({other_rel / f})" for f in other_figures]
+            lines += [f"![{label}: {f}]({other_rel / f})" for f in other_figures]
     lines += ["", "## Where we agree and differ", ""] + discussion(table, markers) + [""]
     for row in table:
         paper = PAPER.get((row["eval_terrain"], row["train_terrain"]))
