@@ -76,9 +76,18 @@ def _leg_mlp_forward(module: LegMLP, params: dict[str, torch.Tensor], x: torch.T
     return h.view(K, legs, N, -1).transpose(1, 2).reshape(K, N, -1)  # leg-major, as LegMLP's output
 
 
-def stacked_params(modules: list[torch.nn.Module]) -> dict[str, torch.Tensor]:
-    names = [n for n, _ in modules[0].named_parameters()]
-    return {n: torch.stack([dict(m.named_parameters())[n].detach() for m in modules]) for n in names}
+def stacked_params(
+    modules: list[torch.nn.Module], out: dict[str, torch.Tensor] | None = None
+) -> dict[str, torch.Tensor]:
+    """Every parameter of ``modules`` (one architecture) stacked along a new first axis, by parameter name; with
+    ``out``, written into its tensors (which stay the same objects) and returned. Each module's parameters are
+    listed once, not once per parameter name."""
+    per_module = [dict(m.named_parameters()) for m in modules]
+    if out is None:
+        return {n: torch.stack([p[n].detach() for p in per_module]) for n in per_module[0]}
+    for n, tensor in out.items():
+        torch.stack([p[n].detach() for p in per_module], out=tensor)
+    return out
 
 
 class LearnerGroup:
@@ -124,17 +133,16 @@ class LearnerGroup:
     def refresh(self) -> None:
         """Stack the learners' current parameters (call after every update, before acting), into the same tensors
         every time (a captured rollout reads them where they are)."""
-        actor = stacked_params([a.actor.mlp for a in self.algs])
-        critic = stacked_params([a.critic.mlp for a in self.algs])
-        std = torch.stack([a.actor.distribution.std_param.detach() for a in self.algs])
-        std = std.clamp(self.std_range[0], self.std_range[1])  # (K, actions)
+        actors, critics = [a.actor.mlp for a in self.algs], [a.critic.mlp for a in self.algs]
+        stds = [a.actor.distribution.std_param.detach() for a in self.algs]
         if not hasattr(self, "std"):
-            self.actor_params, self.critic_params, self.std = actor, critic, std
-            return
-        for mine, new in ((self.actor_params, actor), (self.critic_params, critic)):
-            for name, tensor in new.items():
-                mine[name].copy_(tensor)
-        self.std.copy_(std)
+            self.actor_params, self.critic_params = stacked_params(actors), stacked_params(critics)
+            self.std = torch.stack(stds)
+        else:
+            stacked_params(actors, out=self.actor_params)
+            stacked_params(critics, out=self.critic_params)
+            torch.stack(stds, out=self.std)
+        self.std.clamp_(self.std_range[0], self.std_range[1])  # (K, actions)
 
     def _inputs(self, model, obs: TensorDict) -> torch.Tensor:
         return model_inputs(model, obs).view(self.K, self.N, -1)
