@@ -1,4 +1,4 @@
-"""Throughput benchmark: simulation alone (random actions) and full PPO training, per env count.
+r"""Throughput benchmark: simulation alone (random actions) and full PPO training, per env count.
 
     python scripts/benchmark.py mode=sim device=cuda num_envs=1024,4096,16384,65536 \
         out=benchmarks/results/cpu/sim.json

@@ -1,4 +1,4 @@
-"""Evaluate every checkpoint of some training runs the same way and plot the evaluations against env steps and
+r"""Evaluate every checkpoint of some training runs the same way and plot the evaluations against env steps and
 training time, one curve per run (what a controller does in the MuJoCo Warp environment, whichever trainer made it).
 
     python scripts/checkpoint_curves.py runs=logs/hexapod_flat/<ppo run>,logs/hexapod_flat/<shac run> \

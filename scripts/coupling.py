@@ -1,4 +1,4 @@
-"""How strongly the legs are coupled, through the body and through the controller: for each trained controller, the
+r"""How strongly the legs are coupled, through the body and through the controller: for each trained controller, the
 6 x 7 matrix of how each leg's actions move each leg's stroke (its foot's backward travel relative to the base) and
 the body's progress over a short horizon, by gradients through the differentiable robot, averaged over states from
 the controller's own episodes (MuJoCo Warp, flat ground). Rows: the leg disturbed; columns: lf lm lr rf rm rr body.

@@ -1,4 +1,4 @@
-"""Plot columns of runs' progress.csv against env steps or training time, one panel each, one line per run.
+r"""Plot columns of runs' progress.csv against env steps or training time, one panel each, one line per run.
 
 python scripts/plot_run.py run=logs/hexapod_rough/<run> columns=gpu_memory_mb,guarded_resets,mean_return out=soak.png
 python scripts/plot_run.py run=logs/hexapod_flat/<ppo run>,logs/hexapod_flat/<shac run> \

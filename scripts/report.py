@@ -1,7 +1,8 @@
-"""Statistics, figures and a markdown report from a study's result files (scripts/study.py).
+r"""Statistics, figures and a markdown report from a study's result files (scripts/study.py).
 
     python scripts/report.py study=logs/study                          # writes logs/study/REPORT.md
-    python scripts/report.py study=results/study_paper beside=results/study doc=docs/REPRODUCTION.md
+    python scripts/report.py study=results/study_paper beside=results/study,results/study_paper_128x8 \
+        doc=docs/REPRODUCTION.md
     python scripts/report.py ablation=results/ablation baseline=results/study_paper doc=docs/ABLATION.md
 
 Reads only <study>/summary.csv, <study>/eval/*.csv, <study>/train/*/*/progress.csv and config.yaml and

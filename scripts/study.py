@@ -1,4 +1,4 @@
-"""The paper's protocol in one command: train {centralized, decentralized} x seeds x {flat, rough_010}, then
+r"""The paper's protocol in one command: train {centralized, decentralized} x seeds x {flat, rough_010}, then
 evaluate every final controller for N episodes on flat, rough_005, rough_010 and rough_015 (and, in the paper profile,
 on bumpy_2cm and bumpy_4cm, uneven at the robot's scale: docs/TERRAINS.md), every controller from the same N starts.
 

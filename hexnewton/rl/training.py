@@ -554,6 +554,14 @@ class _Trainee:
         self.actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
         self.start_pose = self.start_length = None
         self.frozen_in_a_row, self.frozen_warned = 0, False
+        self.batch_kinds = {}
+
+    def batch_kind(self, k: int) -> tuple:
+        """Learner ``k``'s :func:`hexnewton.rl.batched_update.batch_kind`, read once per training call (its classes,
+        settings and parameter shapes stay as they are while it trains; reading them is a walk over its modules)."""
+        if k not in self.batch_kinds:
+            self.batch_kinds[k] = batch_kind(self.runners[k].alg)
+        return self.batch_kinds[k]
 
     def active(self, it: int) -> list[int]:
         return [k for k in range(len(self.runners)) if it < self.remaining[k]]
@@ -884,7 +892,7 @@ def _launch_updates(members: list[tuple["_Trainee", int]], batched_updates: bool
     batching = {t: batched_updates and n > 1 for t, n in learners_of.items()}  # a learner alone keeps its own update
     kinds = {}
     for t, k in members:
-        kinds.setdefault(batch_kind(t.runners[k].alg) if batching[t] else (id(t), k), []).append((t, k))
+        kinds.setdefault(t.batch_kind(k) if batching[t] else (id(t), k), []).append((t, k))
     losses, batches = {}, {}
     for key, batch in kinds.items():
         t, k = batch[0]

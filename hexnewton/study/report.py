@@ -762,9 +762,9 @@ def render_markdown(
             whole = other / "REPORT.md"
             lines += [
                 "",
-                f"The {label}'s (`{other}`"
-                + (f"; its whole report: [{whole}]({other_rel / 'REPORT.md'})" if whole.is_file() else "")
-                + "):",
+                f"The figures of `{other}`, the {label}"
+                + (f" (its whole report: [{whole}]({other_rel / 'REPORT.md'}))" if whole.is_file() else "")
+                + ":",
                 "",
             ]
             lines += [f"![{label}: {f}]({other_rel / f})" for f in other_figures]
