@@ -168,3 +168,64 @@ def test_learners_of_one_kind_on_several_simulators_are_updated_in_one_batch_as_
         train_simulators([alone], batched_updates=True)
         for got, want in zip(_weights(sim), _weights(alone)):
             torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)
+
+
+def _logged_simulator(log_root, iterations: int) -> Simulator:
+    """Two batched centralized learners with logs and a checkpoint after every iteration."""
+    cfgs = [
+        load_config(
+            ["device=cpu", "num_envs=3", "ppo.num_steps_per_env=6", f"seed={seed}", "save_interval=1"],
+            task="hexapod_flat",
+        )
+        for seed in (0, 1)
+    ]
+    env, runners = build_learners(cfgs, [log_root / f"s{seed}" for seed in (0, 1)])
+    return simulator_to(env, runners, iterations, None)  # the process's random stream: the rollout draws from it
+
+
+def _checkpoint_leaves(path) -> list:
+    """Everything a checkpoint holds (parameters, optimizer state, iteration, infos with the random state), flat."""
+    return torch.utils._pytree.tree_leaves(torch.load(path, weights_only=False))
+
+
+def _same(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(torch.equal(u, v) if torch.is_tensor(u) else u == v for u, v in zip(a, b))
+
+
+def test_an_iterations_logs_and_checkpoint_do_not_depend_on_the_next_iteration(tmp_path):
+    """The book-keeping of an iteration runs while the next one's rollout does: the checkpoint named by an iteration
+    holds that iteration's parameters, optimizer state and random state whether training went on or stopped there,
+    and every finished iteration's row is in progress.csv."""
+    on = _logged_simulator(tmp_path / "on", 3)
+    train_simulators([on], batched_updates=True)
+    stop = _logged_simulator(tmp_path / "stop", 2)
+    train_simulators([stop], batched_updates=True)
+    for seed in (0, 1):
+        kept, stopped = (_checkpoint_leaves(tmp_path / run / f"s{seed}" / "model_2.pt") for run in ("on", "stop"))
+        assert len(kept) > 10 and _same(kept, stopped)
+        assert not _same(kept, _checkpoint_leaves(tmp_path / "on" / f"s{seed}" / "model_3.pt")), "iteration 3 trained"
+        rows = (tmp_path / "on" / f"s{seed}" / "progress.csv").read_text().splitlines()
+        assert [line.split(",")[0] for line in rows[1:]] == ["1", "2", "3"]
+
+
+def test_an_interrupted_training_keeps_the_last_finished_iteration(tmp_path, monkeypatch):
+    """Ctrl-C in a rollout (where the last iteration's book-keeping is deferred to): that iteration's rows and
+    counters are written before the interrupt goes on, so a checkpoint saved then is named by the iteration whose
+    parameters it holds."""
+    sim = _logged_simulator(tmp_path, 3)
+    steps = {"n": 0}
+    step = sim.env.step
+
+    def interrupted_step(actions):
+        steps["n"] += 1
+        if steps["n"] == 6 + 3:  # in iteration 2's rollout, after iteration 1's book-keeping was due
+            raise KeyboardInterrupt
+        return step(actions)
+
+    monkeypatch.setattr(sim.env, "step", interrupted_step)
+    with pytest.raises(KeyboardInterrupt):
+        train_simulators([sim], batched_updates=True)
+    for runner in sim.runners:
+        assert runner.current_learning_iteration == 1
+        assert [h["iteration"] for h in runner.history] == [1]
+    assert (tmp_path / "s0" / "model_1.pt").is_file() and not (tmp_path / "s0" / "model_2.pt").exists()

@@ -20,7 +20,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +121,8 @@ class HexRunner(OnPolicyRunner):
         self._config_yaml_text = None  # the run's config as checkpoints hold it, serialized at the first save
 
     # --- checkpoints --------------------------------------------------------------------------------
-    def save(self, path: str | Path, infos: dict | None = None) -> None:
+    def save(self, path: str | Path, infos: dict | None = None, rng_state: torch.Tensor | None = None) -> None:
+        """The learner's checkpoint at ``path``; ``rng_state``: the CPU random state it keeps (None: the state now)."""
         data = self.alg.save()
         bad = non_finite_parameters(data)
         if bad:
@@ -137,7 +138,7 @@ class HexRunner(OnPolicyRunner):
             "task": self.run_cfg.task,
             "env_steps": self.total_env_steps,
             "config_yaml": self._config_yaml(),
-            "torch_rng": torch.get_rng_state(),
+            "torch_rng": torch.get_rng_state() if rng_state is None else rng_state,
             **(infos or {}),
         }
         atomic_torch_save(data, Path(path))
@@ -189,12 +190,14 @@ class HexRunner(OnPolicyRunner):
         elapsed: float,
         done_its: int,
         gpu_memory_mb: float | None = None,
+        rng_state: torch.Tensor | None = None,
     ) -> None:
         """Book-keeping after learner iteration ``it``: counters, logs, periodic checkpoint. An update discarded for
         non-finite values (``DISCARDED`` in ``losses``) is said and counted; DISCARD_STOP_ITERATIONS of them in a row
         stop the run (:class:`~hexnewton.errors.TrainingDiverged`) before anything of the last is logged or saved, as
         does a non-finite loss of an update that was applied. ``gpu_memory_mb``: the whole GPU's memory in use
-        (:func:`gpu_memory_mb`), read once per iteration for all the learners of a process."""
+        (:func:`gpu_memory_mb`), read once per iteration for all the learners of a process; ``rng_state``: torch's CPU
+        random state at the iteration's end, which its checkpoint keeps (None: the state now)."""
         losses = dict(losses)
         discarded = losses.pop(DISCARDED, False)
         bad = sorted(name for name, value in losses.items() if not math.isfinite(value))
@@ -232,7 +235,7 @@ class HexRunner(OnPolicyRunner):
         )
         self.history.append(record)
         if self.log_dir is not None and not self._is_secondary_rank() and (it + 1) % self.cfg["save_interval"] == 0:
-            self.save(self.log_dir / f"model_{it + 1}.pt")
+            self.save(self.log_dir / f"model_{it + 1}.pt", rng_state=rng_state)
 
     def _check_guard(self, it: int, guarded: float) -> None:
         """Warn once when more than GUARD_WARN_FRACTION of an iteration's env steps were reset by the guard
@@ -701,7 +704,10 @@ def train_learners(
 
 
 def train_simulators(
-    sims: list[Simulator], batched_updates: bool = False, on_iteration: Callable[[int], None] | None = None
+    sims: list[Simulator],
+    batched_updates: bool = False,
+    on_iteration: Callable[[int], None] | None = None,
+    book_keeping_s: list[float] | None = None,
 ) -> None:
     """:func:`train_learners` for several simulators at once (e.g. one per training terrain and architecture):
     each iteration, every simulator's rollout advances one control step after another's, and on CUDA each runs on
@@ -709,7 +715,10 @@ def train_simulators(
     per kind of learner across the simulators with ``batched_updates`` (one batch per architecture, say), are all
     launched before any is collected (captured updates of several batches run at the same time). A learner's
     result does not depend on which simulators it is trained beside (given each simulator's ``rng_seed``), up to
-    the rounding of a batch of other size."""
+    the rounding of a batch of other size. An iteration's book-keeping (:class:`_IterationEnd`: every learner's
+    counters, checks, logs and periodic checkpoint) runs in the next iteration's collection once its rollout is
+    launched: on CUDA while the GPU simulates, on the CPU as part of the collection's time (``collect_s``); its host
+    time [s] is appended to ``book_keeping_s`` where given."""
     if sum(s.rng_seed is None for s in sims) > 1:
         raise ConfigError(
             "simulators trained together need an rng_seed each (at most one may use the process's stream)"
@@ -725,46 +734,114 @@ def train_simulators(
     for t in trainees:
         for runner in t.runners:
             runner.quiet = many
-    wall_start = last_summary = time.perf_counter()
+    wall_start = time.perf_counter()
     iterations = max((n for t in trainees for n in t.remaining), default=0)
-    for it in range(iterations):
-        going = [(t, t.plan(it)) for t in trainees if t.active(it)]
-        t0 = time.perf_counter()
-        with record_function(COLLECT_SPAN):
-            _collect_all(going)
-        t1 = time.perf_counter()
-        for t, _ in going:
-            t.check_frozen(it)
-        with record_function(UPDATE_SPAN):
-            members = [(t, k) for t, _ in going for k in t.active(it)]
-            losses = _collect_updates(*_launch_updates(members, batched_updates))
-        t2 = time.perf_counter()
-        memory = {device: gpu_memory_mb(device) for device in {str(t.env.device) for t, _ in going}}
-        for t, _ in going:
-            stats = t.env.pop_episode_stats()
-            t.env.warn_if_overflowed()
-            for k in t.active(it):
-                t.runners[k].finish_iteration(
-                    t.starts[k] + it,
-                    t.totals[k],
-                    stats[k],
-                    t1 - t0,
-                    t2 - t1,
-                    losses[(t, k)],
-                    time.perf_counter() - wall_start,
-                    it + 1,
-                    memory[str(t.env.device)],
-                )
-        if many and (time.perf_counter() - last_summary >= SUMMARY_EVERY_S or it + 1 == iterations):
-            last_summary = time.perf_counter()
+    summaries = _Summaries(many, wall_start, iterations)
+    ended = None  # the last iteration's book-keeping, done while the next one's rollout runs on the GPU
+    try:
+        for it in range(iterations):
+            going = [(t, t.plan(it)) for t in trainees if t.active(it)]
+            t0 = time.perf_counter()
+            with record_function(COLLECT_SPAN):
+                _collect_all(going, ended)
+            t1 = time.perf_counter()
             for t, _ in going:
-                print(_summary_line(t, time.perf_counter() - wall_start, it + 1), flush=True)
-        if on_iteration is not None:
-            on_iteration(it + 1)
+                t.check_frozen(it)
+            with record_function(UPDATE_SPAN):
+                members = [(t, k) for t, _ in going for k in t.active(it)]
+                losses = _collect_updates(*_launch_updates(members, batched_updates))
+            t2 = time.perf_counter()
+            memory = {device: gpu_memory_mb(device) for device in {str(t.env.device) for t, _ in going}}
+            stats = {}
+            for t, _ in going:  # read and reset before the next rollout adds to them
+                stats[t] = t.env.pop_episode_stats()
+                t.env.warn_if_overflowed()
+            ended = _IterationEnd(
+                it,
+                going,
+                stats,
+                t1 - t0,
+                t2 - t1,
+                losses,
+                memory,
+                t2 - wall_start,
+                summaries,
+                on_iteration,
+                book_keeping_s,
+            )
+        if ended is not None:
+            ended()
+    except KeyboardInterrupt:
+        if ended is not None:
+            ended()  # the finished iteration's logs and checkpoint, as if it had not been deferred
+        raise
     for t in trainees:
         for runner in t.runners:
             runner.quiet = False
             runner.finish_training()
+
+
+class _Summaries:
+    """When :func:`train_simulators` prints a progress line per simulator: with many learners, every SUMMARY_EVERY_S
+    and after the last iteration."""
+
+    def __init__(self, many: bool, wall_start: float, iterations: int):
+        self.many, self.wall_start, self.last, self.iterations = many, wall_start, wall_start, iterations
+
+    def after(self, going: list, done_its: int) -> None:
+        now = time.perf_counter()
+        if self.many and (now - self.last >= SUMMARY_EVERY_S or done_its == self.iterations):
+            self.last = now
+            for t, _ in going:
+                print(_summary_line(t, now - self.wall_start, done_its), flush=True)
+
+
+@dataclass
+class _IterationEnd:
+    """The book-keeping of one finished iteration of :func:`train_simulators` (every learner's
+    :meth:`HexRunner.finish_iteration`: counters, checks, logs, periodic checkpoint; the progress line;
+    ``on_iteration``), run once. Training runs it while the next iteration's rollout runs on the GPU (on CUDA the host
+    only waits for it then), and before the next update, so a checkpoint holds the parameters of the iteration it
+    is named by, with torch's CPU random state as the iteration left it."""
+
+    it: int
+    going: list  # (trainee, plan) pairs of the simulators that acted
+    stats: dict  # each simulator's episode statistics of the iteration, per learner
+    collect_s: float
+    update_s: float
+    losses: dict  # by (trainee, learner index)
+    memory: dict  # the GPU memory in use [MiB] by device (None on the CPU)
+    elapsed: float  # [s] since the training call began
+    summaries: "_Summaries"
+    on_iteration: Callable[[int], None] | None
+    seconds: list[float] | None  # where the book-keeping's host time [s] is appended (None: nowhere)
+    rng_state: torch.Tensor = field(default_factory=torch.get_rng_state)  # torch's CPU random state at the end
+    done: bool = False
+
+    def __call__(self) -> None:
+        if self.done:
+            return
+        self.done = True
+        started, it = time.perf_counter(), self.it
+        for t, _ in self.going:
+            for k in t.active(it):
+                t.runners[k].finish_iteration(
+                    t.starts[k] + it,
+                    t.totals[k],
+                    self.stats[t][k],
+                    self.collect_s,
+                    self.update_s,
+                    self.losses[(t, k)],
+                    self.elapsed,
+                    it + 1,
+                    self.memory[str(t.env.device)],
+                    rng_state=self.rng_state,
+                )
+        self.summaries.after(self.going, it + 1)
+        if self.seconds is not None:
+            self.seconds.append(time.perf_counter() - started)
+        if self.on_iteration is not None:
+            self.on_iteration(it + 1)
 
 
 def _newest_return(history: list[dict]) -> float | None:
@@ -797,8 +874,9 @@ def _summary_line(t: "_Trainee", elapsed: float, done_its: int) -> str:
     )
 
 
-def _collect_all(going: list) -> None:
-    """One rollout of every simulator in ``going`` ((trainee, plan) pairs), their control steps interleaved."""
+def _collect_all(going: list, meanwhile: Callable[[], None] | None = None) -> None:
+    """One rollout of every simulator in ``going`` ((trainee, plan) pairs), their control steps interleaved;
+    ``meanwhile`` (the last iteration's book-keeping) runs once the rollout is launched, before waiting for it."""
     devices = {t.env.device for t, _ in going if t.cuda}
     for device in devices:  # what the last iteration left on any stream (statistics reset, parameters written)
         torch.cuda.synchronize(device)
@@ -823,6 +901,8 @@ def _collect_all(going: list) -> None:
         for t, plan in going:
             with t.turn():
                 _end_rollout(t.runners, plan, t.obs)
+    if meanwhile is not None:
+        meanwhile()
     for device in devices:  # so that collect_s holds the rollout's GPU work, not only its launches
         torch.cuda.synchronize(device)
 

@@ -669,11 +669,14 @@ def bench_study_layout(
     saved there (gzipped) and the record says what the GPU and the host did in its collection and its updates
     (:func:`stream_occupancy`). With ``study_logs`` every learner writes what a study's learner writes (TensorBoard
     events, progress.csv) into a temporary folder, and after the timed iterations each learner saves one checkpoint:
-    the record adds the wall-clock of an iteration beside its collection and update (``bookkeeping_s_per_iteration``,
-    from the second timed iteration on) and the time of one checkpoint of every learner
-    (``checkpoint_all_learners_s``). With ``host_profile_out`` the timed iterations run under cProfile and the host's
-    time by function (its waits for the GPU among them) is written there as text: the costliest calls with what they
-    call, then the costliest functions by their own time."""
+    the record adds the host time of an iteration's book-keeping (``bookkeeping_s_per_iteration``: every learner's
+    logs, checks and counters) and the time of one checkpoint of every learner (``checkpoint_all_learners_s``). An
+    iteration's book-keeping runs within the next iteration's collection, while its rollout runs on the GPU: what the
+    GPU does not hide of it is in the collection's time (on the CPU, all of it), so what the logs cost the study is
+    the collection with ``study_logs`` against the collection without. With
+    ``host_profile_out`` the timed iterations run under cProfile and the host's time by function (its waits for the
+    GPU among them) is written there as text: the costliest calls with what they call, then the costliest functions
+    by their own time."""
     import cProfile
     import io
     import pstats
@@ -704,12 +707,12 @@ def bench_study_layout(
     untimed = 2 if rollout_captured else 0
     for sim in sims:
         sim.iterations = [iterations + untimed] * len(sim.runners)
-    ended = []  # when each iteration's book-keeping ended
+    book_keeping = []  # each iteration's book-keeping, host time [s]
     profiler = cProfile.Profile() if host_profile_out is not None else None
     started = time.perf_counter()
     if profiler is not None:
         profiler.enable()
-    train_simulators(sims, batched_updates=True, on_iteration=lambda _: ended.append(time.perf_counter()))
+    train_simulators(sims, batched_updates=True, book_keeping_s=book_keeping)
     if profiler is not None:
         profiler.disable()
     wall_s = (time.perf_counter() - started) / (iterations + untimed)
@@ -728,12 +731,7 @@ def bench_study_layout(
     updates = [update for sim in sims for runner in sim.runners for update in runner.updates.values()]
     bookkeeping = {}
     if logs is not None:
-        # from one iteration's end to the next's, less its collection and update: the logging of every learner
-        # (the start's opening of the logs and the end's checkpoints left out)
-        between = [
-            b - a - r["collect_s"] - r["update_s"]
-            for a, b, r in zip(ended[-iterations:], ended[-iterations + 1 :], timed[1:])
-        ]
+        between = book_keeping[-iterations:-1]  # the last iteration's is done after the loop, not in a collection
         started = time.perf_counter()
         for sim in sims:
             for runner in sim.runners:

@@ -195,8 +195,9 @@ BENCHMARK_OPTIONS = [
         bool,
         False,
         "study mode: each learner writes a study's logs (TensorBoard, progress.csv) in a temporary folder and saves "
-        "one checkpoint after the timed iterations; the record adds the wall-clock per iteration beside collection "
-        "and update, and the time of one checkpoint of every learner",
+        "one checkpoint after the timed iterations; the record adds the host time of an iteration's book-keeping and "
+        "of one checkpoint of every learner (an iteration's logs are written during the next collection: what the "
+        "GPU does not hide of them is in the collection's time)",
     ),
     Option(
         "host_profile",
