@@ -39,6 +39,24 @@ def test_one_training_iteration_on_cuda():
     assert all(torch.isfinite(p).all() for p in runner.alg.actor.parameters())
 
 
+def test_the_drop_settles_where_step_by_step_launches_do():
+    """reset_mode=drop on CUDA: the settling replays a captured control step of physics after its first; the robots
+    come to rest where every step launched on its own leaves them, up to the rounding of MuJoCo Warp's float atomics
+    (tests/test_paper_profile.py requires bit equality on the CPU)."""
+    from omegaconf import OmegaConf
+
+    from hexnewton.config import load_config
+    from hexnewton.sim.env import HexapodEnv
+
+    rest = {}
+    for recorded in (True, False):
+        cfg = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env)
+        cfg.solver.use_cuda_graph = recorded
+        env = HexapodEnv(cfg, 16, device="cuda", seed=5)
+        rest[recorded] = env.rest_q.numpy().copy()
+    assert abs(rest[True] - rest[False]).max() < 1e-3
+
+
 def test_deterministic_switch_builds_or_names_itself():
     """newton 1.8 / MuJoCo Warp 3.17 kernels do not compile under Warp's deterministic mode (seen on an H100)."""
     from hexnewton.errors import ConfigError

@@ -50,6 +50,24 @@ def test_dropped_robots_start_every_episode_where_they_came_to_rest():
     assert torch.equal(env.root_state()[0], q0) and torch.equal(env.joint_positions(), joints)
 
 
+@pytest.mark.parametrize("flat", [False, True])
+def test_the_drop_settles_to_the_same_rest_state_replayed_from_a_recording_as_launched_step_by_step(flat):
+    """The drop's settling runs its first control step launch by launch and replays a recording of it for the rest:
+    the robots come to rest in the same state, bit for bit, as where every step is launched, on the map (Newton's
+    contacts) and on the plane (MuJoCo Warp's). A recording that ran a step too few or too many would not."""
+    terrain = TerrainCfg(name="flat", friction=1.0) if flat else None
+
+    def rest(recorded: bool):
+        solver = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env.solver)
+        solver.use_cuda_graph = recorded
+        env = paper_env(3, seed=5, terrain=terrain, init_joint_noise=0.1, settle_time=0.4, solver=solver)
+        return env.rest_q.numpy().copy(), env.rest_qd.numpy().copy()
+
+    (q_recorded, qd_recorded), (q_launched, qd_launched) = rest(True), rest(False)
+    assert np.array_equal(q_recorded, q_launched) and np.array_equal(qd_recorded, qd_launched)
+    assert np.abs(qd_launched).max() > 1e-3, "still moving after 0.4 s: the step count shows in the state"
+
+
 def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_limit():
     """off_terrain=no_progress: past the edge the robot falls onto the catch plane, no guard fires, its reward is 0
     for the rest of the episode, which ends at its step limit, counted as off the terrain; the other env walks on."""

@@ -429,12 +429,30 @@ class HexapodEnv(VecEnv):
         The first episode's random stream is kept, so this costs no randomness of the episodes."""
         self.done_wp.fill_(1)
         self._reset_done(base_height=float(self.cfg.drop_height))
-        for _ in range(math.ceil(self.cfg.settle_time / self.control_dt)):
-            self._physics()
+        self._repeat_physics(math.ceil(self.cfg.settle_time / self.control_dt))
         self.rest_q.assign(self.state_0.joint_q)
         self.rest_qd.assign(self.state_0.joint_qd)
         self.restore_rest = 1
         self.reset_count.zero_()
+
+    def _repeat_physics(self, control_steps: int) -> None:
+        """``control_steps`` control steps of physics alone (the commands as they are): the first launch by launch (it
+        also initialises the solver's lazy buffers), the others, with ``solver.use_cuda_graph``, replayed from one
+        recording of it (a CUDA graph; on the CPU Warp's recorded launches): the same kernels without the host's cost of
+        launching each (on the CPU the same numbers bit for bit; on CUDA up to the order of float atomics)."""
+        if control_steps <= 0:
+            return
+        self._physics()
+        if control_steps == 1:
+            return
+        if not self.cfg.solver.use_cuda_graph:
+            for _ in range(control_steps - 1):
+                self._physics()
+            return
+        with wp.ScopedCapture(device=wp.get_device(self.wp_device)) as capture:
+            self._physics()  # recorded, not run
+        for _ in range(control_steps - 1):
+            wp.capture_launch(capture.graph)
 
     def _observe(self) -> None:
         sl = self.layout.slices

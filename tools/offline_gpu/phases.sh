@@ -80,9 +80,10 @@
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
 #          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
 #          random streams)
-#   paper_bookkeeping  the study's fastest layout (2 simulators, 128 x 8) with every learner writing a study's logs, timed and under cProfile
-#          (the wall-clock beside collection and update, one checkpoint of all 60), and the evaluation of the paper
-#          study's 60 controllers on the untiled 0.10 m map (100 sampled episodes each, 128 control steps timed)
+#   paper_bookkeeping  the study's fastest layout (2 simulators, 128 x 8) timed without and with every learner writing
+#          a study's logs (whether the next collection hides the book-keeping), with them under cProfile, and at
+#          256 x 4 with them, and the evaluation of the paper study's 60 controllers on the untiled 0.10 m map (its
+#          simulator's build, 128 control steps timed)
 #   layout_batches  the study's layout with the gradient step compiled and the updates batched across simulators (two
 #          batches of 30 learners), 4 and 2 simulators at 64 x 16 and 128 x 8, timed alone
 #   graph_rollout  the rollout captured as one CUDA graph per simulator: its CUDA test, then the paper study's and the
@@ -425,16 +426,23 @@ phase_paper_sim_factors() {  # where the paper profile's simulation cost comes f
     env.solver.use_cuda_graph=false out="$b/launches_per_control_step.json"
 }
 
-phase_paper_bookkeeping() {  # what a study spends beside its collection and update, and where its evaluation's
-  # time goes: the study's fastest layout with the study's logs (10 iterations), then the evaluation on one map
-  local b="$HX/bench"
-  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
-    iterations=10 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain study_logs=true \
-    out="$b/layout_2_simulators_128x8_study_logs.json"
-  # the same with the host's time by function (cProfile, 20 iterations)
+phase_paper_bookkeeping() {  # what a study spends beside its collection and update: the study's fastest layout
+  # (2 simulators, 128 x 8, 20 iterations) without and with the study's logs (an iteration's book-keeping runs during
+  # the next collection: hidden if the collection takes as long with the logs as without), with the logs under
+  # cProfile, and the same layout at 256 x 4 with the logs; then the evaluation's simulator on the map
+  local b="$HX/bench" logs
+  for logs in false true; do
+    python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+      iterations=20 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain \
+      study_logs=$logs out="$b/layout_2_simulators_128x8_study_logs_$logs.json"
+  done
   python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
     iterations=20 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain study_logs=true \
     host_profile=true out="$b/layout_2_simulators_128x8_study_logs_host.json"
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    iterations=20 num_envs=256 ppo.num_steps_per_env=4 ppo.compile_update=true layout=per_terrain study_logs=true \
+    out="$b/layout_2_simulators_256x4_study_logs_true.json"
+  # the evaluation's simulator of 6000 worlds on the map: its build (the drop's settling replayed) beside 12.2 s before
   python3 scripts/benchmark.py mode=evaluation device=cuda study=results/study_paper eval_terrain=rough_010 \
     episodes=100 steps=128 out="$b/paper_evaluation_rough_010.json"
 }
