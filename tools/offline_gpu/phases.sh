@@ -604,8 +604,9 @@ fragment_check() {  # fragment_check ENVS STEPS: the fragment-length check at EN
   # study: 64 x 16), 8 seeds per architecture on flat in one simulator (layout=per_terrain), as paper_fragment, in
   # $HX/fragment_<ENVS>x<STEPS>, resumed from results/fragment_<ENVS>x<STEPS> where that is committed
   local name="fragment_${1}x${2}"
-  if [ ! -d "$HX/$name" ] && [ -d "results/$name" ]; then
-    mkdir -p "$HX" && cp -r "results/$name" "$HX/"
+  # the committed folder named in full, so that prepare.py phases= keeps only results/fragment_* for these phases
+  if [ ! -d "$HX/$name" ] && [ -d "results/fragment_${1}x${2}" ]; then
+    mkdir -p "$HX" && cp -r "results/fragment_${1}x${2}" "$HX/"
   fi
   python3 scripts/study.py device=cuda profile=paper batched_updates=true train_terrains=flat seeds=8 \
     num_envs="$1" ppo.num_steps_per_env="$2" ppo.compile_update=true layout=per_terrain out="$HX/$name" \

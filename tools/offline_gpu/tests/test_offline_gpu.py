@@ -957,6 +957,18 @@ def test_every_phase_of_the_script_is_found_and_what_it_reads_is_kept(tmp_path):
     ]
 
 
+def test_the_paper_timing_phases_carry_only_the_results_they_read():
+    """The fragment checks read only their own committed folder (results/fragment_<envs>x<steps>, named in full), and
+    the book-keeping phase the study it evaluates: prepare.py phases= leaves every other results folder behind, so
+    their calls carry a small tree."""
+    prepare = load_tool("prepare")
+    script = (TOOLS / "phases.sh").read_text()
+    for phase in ("paper_fragment_128x8", "paper_fragment_256x4"):
+        assert prepare.folders_read_by([phase], script) == (set(), {"results/fragment_"})
+    exact, prefixes = prepare.folders_read_by(["paper_bookkeeping"], script)
+    assert exact == {"results/study_paper"} and not prefixes
+
+
 def test_prepare_takes_phases_or_leave_out_not_both():
     prepare = load_tool("prepare")
     with pytest.raises(ConfigError, match="phases= .* or leave_out=, not both"):
