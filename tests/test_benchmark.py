@@ -122,6 +122,8 @@ def test_sim_record_is_written_with_throughput_and_no_guarded_resets(simulation_
     )
     assert record["guarded_resets"] == 0 and not record["contacts_overflowed"]
     assert record["newton_contacts_per_env_last_step"] is None  # the plane: MuJoCo Warp's contacts
+    parts = record["build_parts_s"]  # the build's parts (a standing reset: no settling) lie within its time
+    assert set(parts) == {"model", "buffers", "capture"} and 0 < sum(parts.values()) <= record["compile_s"]
 
 
 @pytest.mark.slow

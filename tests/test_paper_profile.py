@@ -61,6 +61,7 @@ def test_the_drop_settles_to_the_same_rest_state_replayed_from_a_recording_as_la
         solver = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env.solver)
         solver.use_cuda_graph = recorded
         env = paper_env(3, seed=5, terrain=terrain, init_joint_noise=0.1, settle_time=0.4, solver=solver)
+        assert set(env.build_seconds) == {"model", "buffers", "settle", "capture"}  # the settling timed as a part
         return env.rest_q.numpy().copy(), env.rest_qd.numpy().copy()
 
     (q_recorded, qd_recorded), (q_launched, qd_launched) = rest(True), rest(False)

@@ -9,7 +9,9 @@ CUDA graph and replayed, so a step makes no host round-trip. Torch sees the Warp
 
 from __future__ import annotations
 
+import contextlib
 import math
+import time
 
 import newton
 import numpy as np
@@ -142,13 +144,19 @@ class HexapodEnv(VecEnv):
                 f"{SORTED_CONTACTS_MIN_TRIANGLE_PAIRS_PER_WORLD}); got num_envs={num_envs}: use fewer envs or "
                 "env.solver.sorted_contacts=false"
             )
+        # [s] of each part of the construction, the device synchronized after each (what a build spends where)
+        self.build_seconds: dict[str, float] = {}
         with wp.ScopedDevice(self.wp_device):
             try:
-                self._build_model()
-                self._build_buffers()
+                with self._timed("model"):  # the scene: robots, terrain, solver, contact pipeline
+                    self._build_model()
+                with self._timed("buffers"):
+                    self._build_buffers()
                 if cfg.reset_mode == "drop":
-                    self._settle_after_drop()
-                self._capture()  # on CUDA this compiles and runs the whole control step once
+                    with self._timed("settle"):
+                        self._settle_after_drop()
+                with self._timed("capture"):
+                    self._capture()  # on CUDA this compiles and runs the whole control step once
             except wp.WarpDeterminismError as err:
                 first = str(err).strip().splitlines()[0]
                 raise ConfigError(
@@ -158,6 +166,14 @@ class HexapodEnv(VecEnv):
             self.reset()
 
     # --- construction ---------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _timed(self, part: str):
+        """Time a part of the construction into ``build_seconds[part]``, until the device has done its work."""
+        started = time.perf_counter()
+        yield
+        wp.synchronize_device(self.wp_device)
+        self.build_seconds[part] = time.perf_counter() - started
+
     def _spawn_box(self) -> wp.vec4:
         """(x_min, x_max, y_min, y_max) [m] of the spawn: the terrain's, or ``spawn_point`` alone."""
         point = self.cfg.spawn_point

@@ -104,6 +104,7 @@ def measure_sim(env, cfg, steps: int, device: str, built_from: float, baseline: 
         "env_steps_per_s": num_envs * steps / elapsed,
         "physics_steps_per_s": num_envs * steps * cfg.env.decimation / elapsed,
         "compile_s": compile_s,
+        "build_parts_s": env.build_seconds,  # of the build: scene, buffers, the drop's settling, the capture
         "cuda_graph": env.graph is not None,
         "episodes_ended": float(stats[0]),
         "guarded_resets": guarded,
@@ -325,7 +326,8 @@ def bench_evaluation(study: str, terrain: str, episodes: int, steps: int, device
         "worlds": env.num_envs,
         "stochastic": stochastic,
         "steps": steps,
-        "build_s": build_s,
+        "build_s": build_s,  # the simulator and the controllers
+        "build_parts_s": env.build_seconds,  # the simulator's: scene, buffers, the drop's settling, the capture
         "first_loop_s_per_step": timings[0],
         "loop_s_per_step": timings[1],
         "policy_s_per_step": policy_s,
