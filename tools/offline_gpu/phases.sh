@@ -102,7 +102,8 @@
 #          15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default); ROLLOUT_GRAPH=1 puts
-# the paper-profile studies' rollouts on one captured CUDA graph per simulator (eager by default).
+# the paper-profile studies' rollouts on one captured CUDA graph per simulator (eager by default); FAST_SHAPE=256x4
+# runs paper_study_fast at 256 envs x 4 steps per update (128x8 unless set).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.txz (all but
@@ -235,14 +236,14 @@ phase_paper_study() {  # the paper-profile study (60 controllers x 5000 updates,
 }
 
 phase_paper_study_fast() {  # the paper-profile study from nothing in $HX/study_fast (resumable there) with the
-  # settings that run it fastest (ppo.compile_update=true, layout=per_terrain, 128 envs x 8 steps per update, which
-  # the fragment check fragment_128x8 cleared; 0.381 s per iteration on an H100 over its first 2822 iterations, about
-  # 38 min with the evaluation, docs/PERFORMANCE.md): its call records say how long it took, and its results
-  # replicate results/study_paper's (64 x 16, the dense Jacobian, a simulator per terrain and architecture) with
-  # other random streams
+  # settings that run it fastest (ppo.compile_update=true, layout=per_terrain, FAST_SHAPE envs x steps per update,
+  # 128x8 unless set, which the fragment check fragment_128x8 cleared; 2250 s over two calls on an H100, about 36 min
+  # in one, with the evaluation: results/study_paper_128x8, docs/PERFORMANCE.md): its call records say how long it
+  # took, and its results replicate results/study_paper's (64 x 16) with other random streams
+  local shape="${FAST_SHAPE:-128x8}"
   python3 scripts/study.py device=cuda profile=paper batched_updates=true ppo.compile_update=true \
-    layout=per_terrain num_envs=128 ppo.num_steps_per_env=8 out="$HX/study_fast" $(update_override) \
-    ${STUDY_OVERRIDES:-}
+    layout=per_terrain num_envs="${shape%x*}" ppo.num_steps_per_env="${shape#*x}" out="$HX/study_fast" \
+    $(update_override) ${STUDY_OVERRIDES:-}
 }
 
 phase_paper_ablation() {  # the factor ablation on flat: one study per factor in $HX/ablation/<factor>, all trained at once
