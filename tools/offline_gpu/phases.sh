@@ -78,8 +78,8 @@
 #   paper_fragment_128x8  the same at 128 envs x 8 steps per update
 #   paper_fragment_256x4  the same at 256 envs x 4 steps per update, the shape the study's layout collects fastest in
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
-#          terrain and 128 envs x 8 steps: the whole study timed end to end, and a second run of it (other shape and
-#          random streams)
+#          terrain and 128 envs x 8 steps (FAST_SHAPE): the whole study timed end to end, and a second run of it
+#          (other shape and random streams)
 #   paper_bookkeeping  the study's fastest layout (2 simulators, 128 x 8) timed without and with every learner writing
 #          a study's logs (whether the next collection hides the book-keeping), with them under cProfile, and at
 #          256 x 4 with them, and the evaluation of the paper study's 60 controllers on the untiled 0.10 m map (its
@@ -427,25 +427,28 @@ phase_paper_sim_factors() {  # where the paper profile's simulation cost comes f
     env.solver.use_cuda_graph=false out="$b/launches_per_control_step.json"
 }
 
-phase_paper_bookkeeping() {  # what a study spends beside its collection and update: the study's fastest layout
-  # (2 simulators, 128 x 8, 20 iterations) without and with the study's logs (an iteration's book-keeping runs during
-  # the next collection: hidden if the collection takes as long with the logs as without), with the logs under
-  # cProfile, and the same layout at 256 x 4 with the logs; then the evaluation's simulator on the map
-  local b="$HX/bench" logs
+fastest_layout() {  # fastest_layout ENVS STEPS FILE [ARG...]: the study's fastest layout (2 simulators x 30 learners,
+  # the update compiled) at ENVS envs x STEPS steps per learner, 20 iterations timed, the record in $HX/bench/FILE
+  local envs="$1" steps="$2" file="$3"
+  shift 3
+  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
+    iterations=20 num_envs="$envs" ppo.num_steps_per_env="$steps" ppo.compile_update=true layout=per_terrain "$@" \
+    out="$HX/bench/$file"
+}
+
+phase_paper_bookkeeping() {  # what a study spends beside its collection and update: the study's fastest layout at
+  # 128 x 8 without and with the study's logs (an iteration's book-keeping runs during the next collection: hidden if
+  # the collection takes as long with the logs as without), with the logs under cProfile, and at 256 x 4 with the
+  # logs; then the evaluation's simulator on the map
+  local logs
   for logs in false true; do
-    python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
-      iterations=20 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain \
-      study_logs=$logs out="$b/layout_2_simulators_128x8_study_logs_$logs.json"
+    fastest_layout 128 8 "layout_2_simulators_128x8_study_logs_$logs.json" study_logs=$logs
   done
-  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
-    iterations=20 num_envs=128 ppo.num_steps_per_env=8 ppo.compile_update=true layout=per_terrain study_logs=true \
-    host_profile=true out="$b/layout_2_simulators_128x8_study_logs_host.json"
-  python3 scripts/benchmark.py mode=study device=cuda tasks=hexapod_flat_paper,hexapod_rough_paper learners=30 \
-    iterations=20 num_envs=256 ppo.num_steps_per_env=4 ppo.compile_update=true layout=per_terrain study_logs=true \
-    out="$b/layout_2_simulators_256x4_study_logs_true.json"
+  fastest_layout 128 8 layout_2_simulators_128x8_study_logs_host.json study_logs=true host_profile=true
+  fastest_layout 256 4 layout_2_simulators_256x4_study_logs_true.json study_logs=true
   # the evaluation's simulator of 6000 worlds on the map: its build (the drop's settling replayed) beside 12.2 s before
   python3 scripts/benchmark.py mode=evaluation device=cuda study=results/study_paper eval_terrain=rough_010 \
-    episodes=100 steps=128 out="$b/paper_evaluation_rough_010.json"
+    episodes=100 steps=128 out="$HX/bench/paper_evaluation_rough_010.json"
 }
 
 phase_box_contacts() {  # the body box's contacts with the map by Newton's pipeline or in closed form: the paper
