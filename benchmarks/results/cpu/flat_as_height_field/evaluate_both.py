@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from hexnewton.evaluation.episodes import evaluation_config, load_policy, run_episodes
+from hexnewton.evaluation.episodes import evaluation_config, load_policy, run_episodes, summarize
 from hexnewton.study.profiles import evaluation_terrain
 
 EPISODES = 32
@@ -43,18 +43,14 @@ for seed in (0, 1):
             env, _, policy = load_policy(checkpoint, cfg)
             start = time.perf_counter()
             result, _ = run_episodes(env, policy, stochastic=True, progress_every=10**9)
-            returns = np.asarray(result["return"], float)
+            summary = summarize(result)
             rows.append(
                 {
                     "controller": checkpoint,
                     "ground": ground,
                     "contact_pipeline": env.contact_pipeline,
-                    "episodes": EPISODES,
-                    "mean_return": round(float(returns.mean()), 2),
-                    "sem_return": round(float(returns.std(ddof=1) / np.sqrt(len(returns))), 2),
-                    "mean_distance_m": round(float(np.mean(result["distance"])), 2),
-                    "falls": int(np.sum(result["fell"])),
-                    "off_terrain": int(np.sum(result["end_reason"] == "off_terrain")),
+                    **summary,
+                    "sem_return": summary["std_return"] / np.sqrt(summary["episodes"]),
                     "wall_s": round(time.perf_counter() - start, 1),
                 }
             )
