@@ -448,6 +448,14 @@ class HexapodEnv(VecEnv):
         self._repeat_physics(math.ceil(self.cfg.settle_time / self.control_dt))
         self.rest_q.assign(self.state_0.joint_q)
         self.rest_qd.assign(self.state_0.joint_qd)
+        diverged = ~np.isfinite(self.rest_q.numpy().reshape(self.num_envs, -1)).all(axis=1)
+        if diverged.any():  # every episode would start from this state and end at once
+            c = self.cfg
+            raise ConfigError(
+                f"the drop (env.reset_mode=drop) diverged: {int(diverged.sum())} of {self.num_envs} robots' state is "
+                f"not finite after env.settle_time={c.settle_time} s at env.physics_dt={c.physics_dt} s, "
+                f"env.armature={c.armature}; the paper tasks settle at env.physics_dt=0.005 with env.armature=0.01"
+            )
         self.restore_rest = 1
         self.reset_count.zero_()
 
