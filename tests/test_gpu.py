@@ -39,22 +39,30 @@ def test_one_training_iteration_on_cuda():
     assert all(torch.isfinite(p).all() for p in runner.alg.actor.parameters())
 
 
-def test_the_drop_settles_where_step_by_step_launches_do():
-    """reset_mode=drop on CUDA: the settling replays a captured control step of physics after its first; the robots
-    come to rest where every step launched on its own leaves them, up to the rounding of MuJoCo Warp's float atomics
-    (tests/test_paper_profile.py requires bit equality on the CPU)."""
+def test_the_drop_settles_to_rest_on_the_ground_replayed_as_launched_step_by_step():
+    """reset_mode=drop on CUDA: the settling replays a captured control step of physics after its first. Both ways
+    every robot comes to rest upright on the map, at the same mean height. The rest poses themselves are not compared:
+    on a GPU the 2 s drop from 1 m is chaotic under the order of MuJoCo Warp's float atomics (an H200, 16 envs: two
+    launched settlings left joints up to 0.30 rad apart, as far as a replayed one from a launched one), so this checks
+    what a replay that ran too few steps would break (robots still falling); tests/test_paper_profile.py requires
+    bit equality on the CPU."""
     from omegaconf import OmegaConf
 
     from hexnewton.config import load_config
     from hexnewton.sim.env import HexapodEnv
 
-    rest = {}
+    heights = {}
     for recorded in (True, False):
         cfg = OmegaConf.to_object(load_config(["task=hexapod_rough_paper"]).env)
         cfg.solver.use_cuda_graph = recorded
         env = HexapodEnv(cfg, 16, device="cuda", seed=5)
-        rest[recorded] = env.rest_q.numpy().copy()
-    assert abs(rest[True] - rest[False]).max() < 1e-3
+        q, qd = env.rest_q.numpy().reshape(16, -1), env.rest_qd.numpy().reshape(16, -1)
+        ground = float(env.terrain_height(*cfg.spawn_point))  # [m] under the spawn point
+        assert abs(qd).max() < 0.05, f"recorded={recorded}: the robots are still moving after the drop"
+        assert (abs(q[:, 6]) > 0.99).all(), f"recorded={recorded}: a robot rests tilted or upside down"
+        heights[recorded] = q[:, 2]
+        assert (heights[recorded] - ground < 0.1).all(), f"recorded={recorded}: a robot is still in the air"
+    assert abs(heights[True].mean() - heights[False].mean()) < 2e-3
 
 
 def test_deterministic_switch_builds_or_names_itself():
