@@ -77,6 +77,7 @@
 #   paper_fragment  the fragment-length check: 8 seeds per architecture on flat at 16 envs x 64 steps per update
 #   paper_fragment_128x8  the same at 128 envs x 8 steps per update
 #   paper_fragment_256x4  the same at 256 envs x 4 steps per update, the shape the study's layout collects fastest in
+#          (results/ablation/fragment_256x4: 3 of 8 decentralized controllers never learned to walk)
 #   paper_study_fast  the paper-profile study from nothing with the update compiled, a simulator per training
 #          terrain and 128 envs x 8 steps (FAST_SHAPE): the whole study timed end to end, and a second run of it
 #          (other shape and random streams)
@@ -102,8 +103,8 @@
 #          15 minutes need
 # STUDY_OVERRIDES are passed to scripts/study.py as further key=value overrides; GRAPH_UPDATE=0 puts the study and
 # the sweep on rsl-rl's eager update instead of the captured one (GRAPH_UPDATE=1, the default); ROLLOUT_GRAPH=1 puts
-# the paper-profile studies' rollouts on one captured CUDA graph per simulator (eager by default); FAST_SHAPE=256x4
-# runs paper_study_fast at 256 envs x 4 steps per update (128x8 unless set).
+# the paper-profile studies' rollouts on one captured CUDA graph per simulator (eager by default); FAST_SHAPE=64x16
+# runs paper_study_fast at 64 envs x 16 steps per update (128x8 unless set; 256x4 failed its fragment check).
 # Everything is written under $HX (default /tmp/hx); `wait` packs it into $OUT, in this order while the device tool's
 # limits (8 files, 16 MiB each, 64 MiB in all) leave room, each archive over 15 MiB as NAME.part-aa, -ab, ...:
 # study_export.tgz (a finished study as scripts/export_study.py writes it for results/study), hx_small.txz (all but
@@ -624,7 +625,8 @@ phase_paper_fragment_128x8() {  # the fragment-length check at 128 envs x 8 step
 }
 
 phase_paper_fragment_256x4() {  # the fragment-length check at 256 envs x 4 steps per update, the shape the study's
-  # layout collects fastest in (0.209 s against 0.258 s at 128 x 8, docs/PERFORMANCE.md), beyond the shapes checked
+  # layout collects fastest in (0.209 s against 0.258 s at 128 x 8, docs/PERFORMANCE.md); its result,
+  # results/ablation/fragment_256x4, rules the shape out for the study
   fragment_check 256 4
 }
 
