@@ -69,11 +69,13 @@ def test_the_drop_settles_to_the_same_rest_state_replayed_from_a_recording_as_la
     assert np.abs(qd_launched).max() > 1e-3, "still moving after 0.4 s: the step count shows in the state"
 
 
-def test_a_drop_that_diverges_is_refused_with_the_physics_step_named():
-    """At 10 ms physics steps (4 per control step) the reference robot's drop onto the map diverges: every episode
-    would start from a non-finite state and end at once; the build says so instead."""
-    with pytest.raises(ConfigError, match=r"diverged: 2 of 2 .*env\.physics_dt=0\.01 s"):
-        paper_env(2, physics_dt=0.01, decimation=4)
+@pytest.mark.parametrize("physics_dt,substeps", [(0.01, 4), (0.02, 2)])
+def test_a_drop_that_diverges_is_refused_with_the_physics_step_named(physics_dt, substeps):
+    """With physics steps of 10 or 20 ms the reference robot's drop onto the map diverges (at 10 ms to a non-finite
+    state, at 20 ms to finite positions thousands of km away, on this CPU): every episode would start from there; the
+    build says so instead."""
+    with pytest.raises(ConfigError, match=rf"diverged: 2 of 2 .*env\.physics_dt={physics_dt} s"):
+        paper_env(2, physics_dt=physics_dt, decimation=substeps)
 
 
 def test_a_robot_that_walks_off_the_map_earns_nothing_more_and_runs_to_the_step_limit():

@@ -77,6 +77,11 @@ def resolve_device(device: str) -> str:
     return "cpu"
 
 
+DROP_DIVERGED_MARGIN = 2.0
+"""[m] How much farther than ``drop_height`` a base may move from where it was dropped while it settles: a robot
+falls about that height and comes to rest near its spawn point; beyond this its physics diverged."""
+
+
 class HexapodEnv(VecEnv):
     """``num_envs`` PhantomX hexapods, each in its own Newton world, on one shared terrain.
 
@@ -445,16 +450,23 @@ class HexapodEnv(VecEnv):
         The first episode's random stream is kept, so this costs no randomness of the episodes."""
         self.done_wp.fill_(1)
         self._reset_done(base_height=float(self.cfg.drop_height))
+        # [m] each base's start (copied: on the CPU numpy() is a view of the state the physics goes on to change)
+        dropped = self.state_0.joint_q.numpy().reshape(self.num_envs, -1)[:, :3].copy()
         self._repeat_physics(math.ceil(self.cfg.settle_time / self.control_dt))
         self.rest_q.assign(self.state_0.joint_q)
         self.rest_qd.assign(self.state_0.joint_qd)
-        diverged = ~np.isfinite(self.rest_q.numpy().reshape(self.num_envs, -1)).all(axis=1)
-        if diverged.any():  # every episode would start from this state and end at once
-            c = self.cfg
+        rest = self.rest_q.numpy().reshape(self.num_envs, -1)
+        with np.errstate(invalid="ignore"):
+            moved = np.linalg.norm(rest[:, :3] - dropped, axis=1)
+        c = self.cfg
+        limit = float(c.drop_height) + DROP_DIVERGED_MARGIN
+        diverged = ~np.isfinite(rest).all(axis=1) | ~(moved < limit)
+        if diverged.any():  # every episode would start from this state
             raise ConfigError(
                 f"the drop (env.reset_mode=drop) diverged: {int(diverged.sum())} of {self.num_envs} robots' state is "
-                f"not finite after env.settle_time={c.settle_time} s at env.physics_dt={c.physics_dt} s, "
-                f"env.armature={c.armature}; the paper tasks settle at env.physics_dt=0.005 with env.armature=0.01"
+                f"not finite or {limit:g} m away after env.settle_time={c.settle_time} s at "
+                f"env.physics_dt={c.physics_dt} s, env.armature={c.armature}; the paper tasks settle at "
+                f"env.physics_dt=0.005 with env.armature=0.01"
             )
         self.restore_rest = 1
         self.reset_count.zero_()
