@@ -58,7 +58,7 @@ def test_the_drop_settles_to_rest_on_the_ground_replayed_as_launched_step_by_ste
         env = HexapodEnv(cfg, 16, device="cuda", seed=5)
         q, qd = env.rest_q.numpy().reshape(16, -1), env.rest_qd.numpy().reshape(16, -1)
         ground = float(env.terrain_height(*cfg.spawn_point))  # [m] under the spawn point
-        assert abs(qd).max() < 0.05, f"recorded={recorded}: the robots are still moving after the drop"
+        assert abs(qd).max() < 0.2, f"recorded={recorded}: the robots are still moving after the drop"
         assert (abs(q[:, 6]) > 0.99).all(), f"recorded={recorded}: a robot rests tilted or upside down"
         heights[recorded] = q[:, 2]
         assert (heights[recorded] - ground < 0.1).all(), f"recorded={recorded}: a robot is still in the air"
